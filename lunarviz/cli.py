@@ -1,0 +1,83 @@
+"""The ``lunarviz`` command. It only translates arguments; the work lives in the core modules.
+
+Every subcommand lives in ``lunarviz/commands/<name>.py`` and exposes
+``register(subparsers) -> argparse.ArgumentParser`` whose parser sets ``func(args) -> int``.
+Errors the user can fix (:class:`~lunarviz.errors.LunarvizError`) become one line on stderr
+and exit code 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import importlib.util
+import logging
+import sys
+
+from . import __version__
+from .errors import LunarvizError
+
+# Order is the order of ``lunarviz --help``. A module that does not exist yet is skipped.
+COMMAND_MODULES = (
+    "serve",
+    "reconstruct",
+    "demo",
+    "calibrate",
+    "hardness",
+    "fit_soil",
+)
+
+EXIT_USAGE = 2
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, but usage errors are one line (plus the usage) and exit code 2."""
+
+    def error(self, message: str):  # noqa: D401
+        self.print_usage(sys.stderr)
+        self.exit(EXIT_USAGE, f"lunarviz: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="lunarviz",
+        description="Measure wheel ruts from stereo images; estimate soil state and hardness "
+        "from rut depth (after the judgment conditions and eqs. 4-8 of the source paper).",
+    )
+    parser.add_argument("--version", action="version", version=f"lunarviz {__version__}")
+    parser.add_argument("-v", "--verbose", action="store_true", help="log progress details")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    for name in COMMAND_MODULES:
+        modname = f"{__package__}.commands.{name}"
+        if importlib.util.find_spec(modname) is None:
+            continue
+        module = importlib.import_module(modname)
+        p = module.register(sub)
+        p.add_argument("--version", action="version", version=f"lunarviz {__version__}")
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the console script; returns the exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(
+        level=logging.INFO if args.verbose else logging.WARNING,
+        format="%(levelname)s %(name)s: %(message)s",
+        stream=sys.stderr,
+    )
+    if not getattr(args, "func", None):
+        parser.print_help(sys.stderr)
+        return EXIT_USAGE
+    try:
+        return int(args.func(args) or 0)
+    except LunarvizError as e:
+        sys.stderr.write(f"lunarviz {args.command}: error: {e}\n")
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        sys.stderr.write("lunarviz: interrupted\n")
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

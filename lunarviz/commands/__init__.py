@@ -1,0 +1,1 @@
+"""One module per subcommand. Each exposes ``register(subparsers)``; the work lives elsewhere."""

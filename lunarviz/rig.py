@@ -1,0 +1,214 @@
+"""The stereo rig: intrinsics, distortion and extrinsics, and the calibration-file contract.
+
+Conventions (DESIGN.md, "Calibration file"): ``X_right = R @ X_left + T``, T in millimetres,
+as ``cv2.stereoCalibrate`` returns them; K 3x3, D 1x5 (k1, k2, p1, p2, k3); image_size [w, h].
+Files are YAML in OpenCV FileStorage form or JSON with the same keys.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from . import atomic
+from .errors import CalibrationError
+
+REQUIRED_KEYS = ("K1", "D1", "K2", "D2", "R", "T", "image_size")
+OPTIONAL_KEYS = ("rms_px", "board", "square_mm", "views", "created_by")
+
+
+@dataclass(frozen=True)
+class StereoRig:
+    """A calibrated stereo pair.
+
+    Attributes:
+        K1, K2: (3, 3) float camera matrices of the left and right camera (pixels).
+        D1, D2: (5,) float OpenCV distortion (k1, k2, p1, p2, k3).
+        R: (3, 3) rotation, left-camera frame to right-camera frame.
+        T: (3,) translation in mm, ``X_right = R @ X_left + T``.
+        image_size: (width, height) in pixels.
+        meta: optional extra keys (rms_px, board, ...), passed through to the file.
+    """
+
+    K1: np.ndarray
+    D1: np.ndarray
+    K2: np.ndarray
+    D2: np.ndarray
+    R: np.ndarray
+    T: np.ndarray
+    image_size: tuple[int, int]
+    meta: dict = field(default_factory=dict, compare=False)
+
+    @property
+    def baseline_mm(self) -> float:
+        """Distance between the two optical centres, mm."""
+        return float(np.linalg.norm(self.T))
+
+    @property
+    def T_left_right(self) -> np.ndarray:
+        """(4, 4) pose of the right camera in the left-camera frame."""
+        M = np.eye(4)
+        M[:3, :3] = self.R.T
+        M[:3, 3] = -self.R.T @ self.T
+        return M
+
+    def projection_matrices(self) -> tuple[np.ndarray, np.ndarray]:
+        """(3, 4) projection matrices of the left and right camera, left-camera frame, no
+        distortion."""
+        P1 = self.K1 @ np.hstack([np.eye(3), np.zeros((3, 1))])
+        P2 = self.K2 @ np.hstack([self.R, self.T.reshape(3, 1)])
+        return P1, P2
+
+    def as_dict(self) -> dict:
+        d = {
+            "K1": self.K1.tolist(),
+            "D1": self.D1.tolist(),
+            "K2": self.K2.tolist(),
+            "D2": self.D2.tolist(),
+            "R": self.R.tolist(),
+            "T": self.T.tolist(),
+            "image_size": [int(self.image_size[0]), int(self.image_size[1])],
+        }
+        d.update(self.meta)
+        return d
+
+
+def make_rig(
+    K1, D1, K2, D2, R, T, image_size, meta: dict | None = None, source: str = "<memory>"
+) -> StereoRig:
+    """Validate arrays and build a :class:`StereoRig`; raises CalibrationError naming ``source``."""
+
+    def arr(name, value, shape):
+        try:
+            a = np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError) as e:
+            raise CalibrationError(f"{source}: {name} is not numeric ({e})") from None
+        if a.size != int(np.prod(shape)):
+            raise CalibrationError(
+                f"{source}: {name} has shape {a.shape}, expected {shape[0]}x{shape[1]}"
+                if len(shape) == 2
+                else f"{source}: {name} has {a.size} values, expected {shape[0]}"
+            )
+        a = a.reshape(shape)
+        if not np.all(np.isfinite(a)):
+            raise CalibrationError(f"{source}: {name} contains NaN or infinity")
+        return a
+
+    K1a, K2a = arr("K1", K1, (3, 3)), arr("K2", K2, (3, 3))
+    for name, K in (("K1", K1a), ("K2", K2a)):
+        if abs(np.linalg.det(K)) < 1e-9 or K[0, 0] <= 0 or K[1, 1] <= 0:
+            raise CalibrationError(f"{source}: {name} is singular or has a non-positive focal length")
+        if not np.allclose(K[2], [0, 0, 1], atol=1e-9):
+            raise CalibrationError(f"{source}: {name} last row is {K[2].tolist()}, expected [0, 0, 1]")
+    D1a, D2a = arr("D1", D1, (5,)), arr("D2", D2, (5,))
+    Ra = arr("R", R, (3, 3))
+    if not np.allclose(Ra @ Ra.T, np.eye(3), atol=1e-5) or np.linalg.det(Ra) < 0:
+        raise CalibrationError(f"{source}: R is not a rotation matrix (R R^T != I or det < 0)")
+    Ta = arr("T", T, (3,))
+    if np.linalg.norm(Ta) <= 0:
+        raise CalibrationError(f"{source}: T is zero: the two cameras are at the same place")
+    size = arr("image_size", image_size, (2,))
+    if np.any(size < 1) or np.any(size != np.round(size)):
+        raise CalibrationError(f"{source}: image_size {size.tolist()} is not two positive integers")
+    return StereoRig(
+        K1a, D1a, K2a, D2a, Ra, Ta, (int(size[0]), int(size[1])), dict(meta or {})
+    )
+
+
+def load_rig(path: str | Path) -> StereoRig:
+    """Read a calibration file (.yaml/.yml in OpenCV FileStorage form, or .json)."""
+    path = Path(path)
+    if not path.is_file():
+        raise CalibrationError(f"{path}: calibration file not found")
+    suffix = path.suffix.lower()
+    if suffix == ".json":
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError) as e:
+            raise CalibrationError(f"{path}: not valid JSON ({e})") from None
+        if not isinstance(data, dict):
+            raise CalibrationError(f"{path}: expected a JSON object with keys {REQUIRED_KEYS}")
+    elif suffix in (".yaml", ".yml", ".xml"):
+        data = _read_filestorage(path)
+    else:
+        raise CalibrationError(f"{path}: unknown calibration format {suffix!r} (use .yaml or .json)")
+    missing = [k for k in REQUIRED_KEYS if k not in data]
+    if missing:
+        raise CalibrationError(f"{path}: missing key(s) {', '.join(missing)}")
+    unknown = [k for k in data if k not in REQUIRED_KEYS + OPTIONAL_KEYS]
+    if unknown:
+        raise CalibrationError(
+            f"{path}: unknown key(s) {', '.join(map(str, unknown))} "
+            f"(expected {', '.join(REQUIRED_KEYS)})"
+        )
+    meta = {k: data[k] for k in OPTIONAL_KEYS if k in data}
+    return make_rig(*(data[k] for k in REQUIRED_KEYS), meta=meta, source=str(path))
+
+
+def _read_filestorage(path: Path) -> dict:
+    import cv2
+
+    try:
+        head = path.read_bytes()[:4096]
+        head.decode("utf-8")
+    except UnicodeDecodeError:
+        raise CalibrationError(f"{path}: not a text file (bad encoding)") from None
+    try:
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+    except cv2.error as e:
+        msg = str(e).strip().splitlines()[-1] if str(e).strip() else "parse error"
+        raise CalibrationError(f"{path}: unreadable YAML ({msg})") from None
+    if not fs.isOpened():
+        raise CalibrationError(f"{path}: unreadable YAML/FileStorage file")
+    try:
+        root = fs.root()
+        out: dict = {}
+        for key in root.keys():
+            node = fs.getNode(key)
+            if node.isMap() and not node.isSeq():
+                mat = node.mat()
+                if mat is None:
+                    raise CalibrationError(f"{path}: key {key} is a map, expected a matrix")
+                out[key] = mat
+            elif node.isSeq():
+                out[key] = [node.at(i).real() for i in range(node.size())]
+            elif node.isReal() or node.isInt():
+                out[key] = node.real()
+            elif node.isString():
+                out[key] = node.string()
+            else:
+                mat = node.mat()
+                out[key] = mat if mat is not None else None
+        return out
+    finally:
+        fs.release()
+
+
+def save_rig(rig: StereoRig, path: str | Path) -> Path:
+    """Write ``rig`` atomically; the format follows the suffix (.yaml/.yml or .json)."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix == ".json":
+        return atomic.write_text(path, json.dumps(rig.as_dict(), indent=2) + "\n")
+    if suffix not in (".yaml", ".yml"):
+        raise CalibrationError(f"{path}: unknown calibration format {suffix!r} (use .yaml or .json)")
+    import cv2
+
+    with atomic.atomic_path(path) as tmp:
+        fs = cv2.FileStorage(str(tmp), cv2.FILE_STORAGE_WRITE)
+        for key in ("K1", "D1", "K2", "D2", "R"):
+            fs.write(key, np.asarray(getattr(rig, key), dtype=np.float64).reshape(
+                (1, 5) if key.startswith("D") else (3, 3)))
+        fs.write("T", rig.T.reshape(3, 1).astype(np.float64))
+        fs.write("image_size", np.array(rig.image_size, dtype=np.float64).reshape(1, 2))
+        for key, value in rig.meta.items():
+            if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value):
+                fs.write(key, float(value))
+            elif isinstance(value, str):
+                fs.write(key, value)
+        fs.release()
+    return path

@@ -1,0 +1,119 @@
+"""The session folder: the one place lunarviz builds paths (DESIGN.md, "Session folder").
+
+    session/
+      left.png, right.png     stereo pair (any format OpenCV reads)
+      calibration.yaml|json   optional; without it: weakly calibrated mode
+      session.toml            optional: file names, parameters, soil model
+      output/                 written by lunarviz, never the inputs
+      ground_truth/           only in sessions made by ``lunarviz demo``
+
+Inputs are never written. Outputs go to ``output/`` through :mod:`lunarviz.atomic`.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .errors import SessionError
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".pgm", ".ppm")
+CALIBRATION_NAMES = ("calibration.yaml", "calibration.yml", "calibration.json")
+
+
+@dataclass(frozen=True)
+class Session:
+    """Resolved paths of a session folder.
+
+    Attributes:
+        root: the session folder.
+        left, right: the stereo pair.
+        calibration: the calibration file, or None (weakly calibrated mode).
+        config: the parsed ``session.toml`` (empty when absent).
+    """
+
+    root: Path
+    left: Path
+    right: Path
+    calibration: Path | None
+    config: dict = field(default_factory=dict, compare=False)
+
+    @property
+    def output(self) -> Path:
+        return self.root / "output"
+
+    @property
+    def debug(self) -> Path:
+        return self.output / "debug"
+
+    @property
+    def exports(self) -> Path:
+        return self.output / "exports"
+
+    @property
+    def ground_truth(self) -> Path:
+        return self.root / "ground_truth"
+
+    def inside(self, relative: str, what: str) -> Path:
+        """Resolve ``relative`` against the session folder; refuse paths that climb out."""
+        return _inside(self.root, relative, what)
+
+
+def _find_image(root: Path, stem: str) -> Path | None:
+    for suffix in IMAGE_SUFFIXES:
+        for cand in (root / f"{stem}{suffix}", root / f"{stem}{suffix.upper()}"):
+            if cand.is_file():
+                return cand
+    return None
+
+
+def _inside(root: Path, relative: str, what: str) -> Path:
+    p = (root / relative).resolve()
+    if not p.is_relative_to(root.resolve()):
+        raise SessionError(f"{root / 'session.toml'}: {what} path {relative!r} leaves the session folder")
+    return p
+
+
+def open_session(root: str | Path) -> Session:
+    """Resolve a session folder's inputs; raise SessionError naming what is missing."""
+    root = Path(root)
+    if not root.is_dir():
+        raise SessionError(f"{root}: not a folder")
+    config: dict = {}
+    toml_path = root / "session.toml"
+    if toml_path.is_file():
+        try:
+            config = tomllib.loads(toml_path.read_text(encoding="utf-8"))
+        except (UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
+            raise SessionError(f"{toml_path}: unreadable TOML ({e})") from None
+    files = config.get("files", {})
+    if not isinstance(files, dict):
+        raise SessionError(f"{toml_path}: [files] must be a table")
+
+    def image(key: str) -> Path:
+        if key in files:
+            p = _inside(root, str(files[key]), key)
+            if not p.is_file():
+                raise SessionError(f"{p}: {key} image named in session.toml not found")
+            return p
+        p = _find_image(root, key)
+        if p is None:
+            raise SessionError(
+                f"{root}: not a session folder: no {key} image ({key}.png or another "
+                f"format OpenCV reads)"
+            )
+        return p
+
+    left, right = image("left"), image("right")
+    calibration: Path | None = None
+    if "calibration" in files:
+        calibration = _inside(root, str(files["calibration"]), "calibration")
+        if not calibration.is_file():
+            raise SessionError(f"{calibration}: calibration file named in session.toml not found")
+    else:
+        for name in CALIBRATION_NAMES:
+            if (root / name).is_file():
+                calibration = root / name
+                break
+    return Session(root=root, left=left, right=right, calibration=calibration, config=config)
