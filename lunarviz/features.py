@@ -1,0 +1,442 @@
+"""Sparse matching, the paper's way: features on the rut and its ground margin, ratio test,
+RANSAC, the rectified-row epipolar constraint and a sub-pixel refinement of each disparity.
+
+Detectors: SIFT by default (``cv2.SIFT_create``); ``"surf"`` when the installed OpenCV has the
+non-free SURF (detected with try/except: PyPI builds raise); ``"auto"`` = SURF if available else
+SIFT (the paper used SURF); ``"orb"`` (``cv2.ORB_create``) and ``"akaze"``
+(``cv2.xfeatures2d.AKAZE_create`` in OpenCV 5, ``cv2.AKAZE_create`` before).
+
+Sub-pixel refinement (:func:`refine_disparity`): for each match, a (2r+1)^2 window of the rectified
+left image around the left point is compared with windows of the rectified right image on the
+SAME rectified row, shifted by whole pixels around the matched right x, by zero-mean normalised
+cross-correlation (``cv2.matchTemplate(TM_CCOEFF_NORMED)``); a parabola through the peak and its two
+neighbours gives the sub-pixel shift. Optionally (``refine="lk"``) a 1-D Lucas-Kanade step then
+polishes the shift with a slanted window: the right window is warped by x' = x + d + g (x - x0),
+solving for the disparity d and its horizontal gradient g (ground seen obliquely changes
+disparity along rows, which biases fronto-parallel windows) with gain/offset normalisation.
+Both are written here because OpenCV's sub-pixel tools (``cornerSubPix``) refine corners of
+one image, not a disparity between two.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
+
+import cv2
+import numpy as np
+
+from .errors import GeometryError, InputError
+from .rut import to_gray_u8
+
+if TYPE_CHECKING:  # pragma: no cover
+    from .rectify import Rectification
+
+log = logging.getLogger(__name__)
+
+DETECTORS = ("sift", "surf", "auto", "orb", "akaze")
+
+
+@dataclass(frozen=True)
+class FeatureConfig:
+    """Parameters of the sparse matcher.
+
+    Attributes:
+        detector: one of ``DETECTORS``.
+        max_features: cap on keypoints per image (0 = no cap for SIFT).
+        ratio: Lowe's ratio-test threshold (best / second-best descriptor distance).
+        ransac_px: RANSAC threshold of the fundamental-matrix fit, pixels.
+        ransac_confidence: RANSAC confidence.
+        epipolar_tol_px: largest |y_left - y_right| in rectified coordinates kept.
+        refine: ``"ncc"`` (NCC + parabola), ``"lk"`` (NCC + parabola, then slanted 1-D
+            Lucas-Kanade) or ``"none"``.
+        window_radius: r of the (2r+1)^2 refinement window, pixels.
+        search_px: whole-pixel search range +- around the matched right x.
+        min_ncc: matches whose NCC peak is below this are dropped after refinement.
+        max_shift_px: refinement moving the right x by more than this drops the match.
+        row_margin_px: the right-image detection mask is every rectified row within this
+            distance of a left-mask row.
+    """
+
+    detector: str = "sift"
+    max_features: int = 0
+    ratio: float = 0.8
+    ransac_px: float = 1.0
+    ransac_confidence: float = 0.999
+    epipolar_tol_px: float = 1.0
+    refine: str = "ncc"
+    window_radius: int = 5
+    search_px: int = 2
+    min_ncc: float = 0.6
+    max_shift_px: float = 1.5
+    row_margin_px: int = 4
+
+
+@dataclass(frozen=True)
+class Keypoints:
+    """Detected features of one image.
+
+    Attributes:
+        xy: (n, 2) float64 pixel positions (x, y).
+        descriptors: (n, d) float32 (SIFT/SURF) or uint8 (ORB/AKAZE).
+        binary: True when descriptors are binary (Hamming distance).
+    """
+
+    xy: np.ndarray
+    descriptors: np.ndarray
+    binary: bool
+
+
+@dataclass(frozen=True)
+class PairMatches:
+    """Putative matches between two images after the ratio test and RANSAC.
+
+    Attributes:
+        xy_left, xy_right: (n, 2) float64 positions in the images matched (all ratio-test matches).
+        inliers: (n,) bool, RANSAC inliers of the fundamental matrix.
+        F: (3, 3) fundamental matrix (``x_right^T F x_left = 0``), or None if RANSAC failed.
+        detector: detector actually used.
+        counts: stage -> count (keypoints_left, keypoints_right, ratio, ransac).
+    """
+
+    xy_left: np.ndarray
+    xy_right: np.ndarray
+    inliers: np.ndarray
+    F: np.ndarray | None
+    detector: str
+    counts: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class SparseMatches:
+    """Matches that passed every test, in rectified and original pixels.
+
+    Attributes:
+        uv_left: (n, 2) pixel (u, v) in the ORIGINAL left image.
+        uv_right: (n, 2) pixel in the original right image.
+        rect_left: (n, 2) rectified left position (x, y).
+        rect_right: (n, 2) rectified right position; after refinement its y equals the left y.
+        disparity: (n,) rect_left x - rect_right x, pixels (sub-pixel when refined).
+        dy: (n,) rectified y_left - y_right of the feature match before refinement.
+        ncc: (n,) NCC peak of the refinement (NaN when ``refine="none"``).
+        detector: detector used.
+        counts: stage -> number of matches surviving it (keypoints_left, keypoints_right, ratio,
+            ransac, epipolar, refined).
+    """
+
+    uv_left: np.ndarray
+    uv_right: np.ndarray
+    rect_left: np.ndarray
+    rect_right: np.ndarray
+    disparity: np.ndarray
+    dy: np.ndarray
+    ncc: np.ndarray
+    detector: str
+    counts: dict = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return int(self.disparity.shape[0])
+
+
+# --------------------------------------------------------------------------- detection
+
+
+def surf_available() -> bool:
+    """True when the installed OpenCV has the non-free SURF (PyPI builds do not)."""
+    try:
+        cv2.xfeatures2d.SURF_create(400)
+        return True
+    except (cv2.error, AttributeError):
+        return False
+
+
+def _make_detector(name: str, max_features: int):
+    if name == "auto":
+        name = "surf" if surf_available() else "sift"
+    if name == "sift":
+        return cv2.SIFT_create(nfeatures=max(0, int(max_features))), False, "sift"
+    if name == "surf":
+        try:
+            return cv2.xfeatures2d.SURF_create(400), False, "surf"
+        except (cv2.error, AttributeError):
+            raise InputError(
+                "detector 'surf': this OpenCV build has no SURF (patented, non-free); "
+                "use 'sift' (default) or 'auto'"
+            ) from None
+    if name == "orb":
+        return cv2.ORB_create(nfeatures=int(max_features) or 10000), True, "orb"
+    if name == "akaze":
+        make = getattr(cv2, "AKAZE_create", None) or cv2.xfeatures2d.AKAZE_create
+        return make(), True, "akaze"
+    raise InputError(f"detector {name!r}: expected one of {', '.join(DETECTORS)}")
+
+
+def detect(
+    image: np.ndarray, mask: np.ndarray | None = None, config: FeatureConfig = FeatureConfig()
+) -> tuple[Keypoints, str]:
+    """Detect and describe features.
+
+    Args:
+        image: (H, W) or (H, W, 3) image.
+        mask: optional (H, W) bool: detect only where True.
+        config: :class:`FeatureConfig` (``detector``, ``max_features``).
+
+    Returns:
+        (:class:`Keypoints`, detector name actually used).
+    """
+    gray = to_gray_u8(image)
+    det, binary, name = _make_detector(config.detector, config.max_features)
+    m = None
+    if mask is not None:
+        mask = np.asarray(mask, bool)
+        if mask.shape != gray.shape:
+            raise InputError(f"feature mask is {mask.shape}, image is {gray.shape}")
+        m = mask.astype(np.uint8) * 255
+    kps, desc = det.detectAndCompute(gray, m)
+    if desc is None or len(kps) == 0:
+        d = 32 if binary else 128
+        return Keypoints(np.zeros((0, 2)), np.zeros((0, d), np.uint8 if binary else np.float32),
+                         binary), name
+    xy = np.array([k.pt for k in kps], dtype=np.float64)
+    return Keypoints(xy, desc, binary), name
+
+
+def ratio_matches(a: Keypoints, b: Keypoints, ratio: float) -> np.ndarray:
+    """Lowe ratio test with mutual-nearest-free brute force (``cv2.BFMatcher.knnMatch``, k=2).
+
+    Returns:
+        (m, 2) int indices (into a, into b) of matches passing the test, one per b index
+        (duplicates resolved by the smaller distance).
+    """
+    if len(a.xy) < 2 or len(b.xy) < 2:
+        return np.zeros((0, 2), np.int64)
+    bf = cv2.BFMatcher(cv2.NORM_HAMMING if a.binary else cv2.NORM_L2)
+    knn = bf.knnMatch(a.descriptors, b.descriptors, k=2)
+    rows = [(m[0].queryIdx, m[0].trainIdx, m[0].distance) for m in knn
+            if len(m) == 2 and m[0].distance < ratio * m[1].distance]
+    if not rows:
+        return np.zeros((0, 2), np.int64)
+    arr = np.array(rows)
+    order = np.argsort(arr[:, 2])
+    arr = arr[order]
+    _, first = np.unique(arr[:, 1], return_index=True)
+    return arr[np.sort(first), :2].astype(np.int64)
+
+
+def fundamental_ransac(
+    xy1: np.ndarray, xy2: np.ndarray, ransac_px: float = 1.0, confidence: float = 0.999,
+    rng: np.random.Generator | int | None = 0,
+) -> tuple[np.ndarray | None, np.ndarray]:
+    """Fundamental matrix by RANSAC (``cv2.findFundamentalMat`` with USAC_MAGSAC).
+
+    OpenCV's USAC takes no seed argument; ``cv2.setRNGSeed`` is set from ``rng`` first so the
+    result is reproducible.
+
+    Returns:
+        F (3, 3) or None, and (n,) bool inlier mask.
+    """
+    n = len(xy1)
+    if n < 8:
+        return None, np.zeros(n, bool)
+    cv2.setRNGSeed(int(np.random.default_rng(rng).integers(0, 2**31 - 1)))
+    F, inl = cv2.findFundamentalMat(
+        xy1.astype(np.float64), xy2.astype(np.float64), cv2.USAC_MAGSAC, ransac_px, confidence,
+        10000,
+    )
+    if F is None or inl is None or F.shape != (3, 3):
+        return None, np.zeros(n, bool)
+    return F, inl.ravel().astype(bool)
+
+
+def match_pair(
+    left: np.ndarray, right: np.ndarray,
+    mask_left: np.ndarray | None = None, mask_right: np.ndarray | None = None,
+    config: FeatureConfig = FeatureConfig(), rng: np.random.Generator | int | None = 0,
+) -> PairMatches:
+    """Detect, ratio-test and RANSAC-filter matches between two (unrectified) images.
+
+    Used by the weakly calibrated rectification and by :func:`sparse_match`.
+    """
+    kl, name = detect(left, mask_left, config)
+    kr, _ = detect(right, mask_right, config)
+    idx = ratio_matches(kl, kr, config.ratio)
+    xy1, xy2 = kl.xy[idx[:, 0]], kr.xy[idx[:, 1]]
+    F, inl = fundamental_ransac(xy1, xy2, config.ransac_px, config.ransac_confidence, rng)
+    counts = {"keypoints_left": len(kl.xy), "keypoints_right": len(kr.xy), "ratio": len(idx),
+              "ransac": int(inl.sum())}
+    log.info("features %s: %s", name, counts)
+    return PairMatches(xy1, xy2, inl, F, name, counts)
+
+
+# --------------------------------------------------------------------------- refinement
+
+
+def refine_disparity(
+    rect_left: np.ndarray, rect_right: np.ndarray, xl: np.ndarray, yl: np.ndarray,
+    xr: np.ndarray, config: FeatureConfig = FeatureConfig(),
+) -> tuple[np.ndarray, np.ndarray]:
+    """Sub-pixel right x on the left point's rectified row (see the module docstring).
+
+    Args:
+        rect_left, rect_right: (H, W) rectified grey images.
+        xl, yl: (n,) rectified left positions (kept fixed).
+        xr: (n,) initial rectified right x.
+        config: ``window_radius``, ``search_px``, ``refine``.
+
+    Returns:
+        xr_refined (n,) float64 (NaN where the window leaves the image or the peak is at the edge
+        of the search range) and ncc (n,) peak correlation.
+    """
+    L = rect_left.astype(np.float32)
+    R = rect_right.astype(np.float32)
+    r, s = int(config.window_radius), int(config.search_px)
+    win = 2 * r + 1
+    h, w = L.shape
+    n = len(xl)
+    out = np.full(n, np.nan)
+    peak = np.full(n, np.nan)
+    for i in range(n):
+        x0, y0, x1 = float(xl[i]), float(yl[i]), float(xr[i])
+        if not (r + 1 <= x0 < w - r - 2 and r + 1 <= y0 < h - r - 2
+                and r + s + 1 <= x1 < w - r - s - 2):
+            continue
+        templ = cv2.getRectSubPix(L, (win, win), (x0, y0))
+        xc = np.round(x1)  # integer-shift grid centred on the matched right x
+        strip = cv2.getRectSubPix(R, (win + 2 * s, win), (xc, y0))
+        if templ.std() < 1e-3:
+            continue
+        cc = cv2.matchTemplate(strip, templ, cv2.TM_CCOEFF_NORMED).ravel()  # 2s+1 values
+        k = int(np.argmax(cc))
+        if k == 0 or k == len(cc) - 1:
+            continue
+        c0, c1, c2 = cc[k - 1], cc[k], cc[k + 1]
+        den = c0 - 2 * c1 + c2
+        delta = 0.5 * (c0 - c2) / den if den < 0 else 0.0
+        out[i] = xc + (k - s) + delta
+        peak[i] = c1
+    if config.refine == "lk":
+        out = _lk_slanted(L, R, xl, yl, out, r)
+    return out, peak
+
+
+def _lk_slanted(L, R, xl, yl, xr, r, iters: int = 10):
+    """1-D Lucas-Kanade with a slanted window (written here: no library refines a disparity
+    with a horizontal disparity gradient). Unknowns per point: d (shift), g (disparity slope
+    along x), a (gain), b (offset): R(x + d + g (x - x0), y) ~ a L(x, y) + b."""
+    h, w = L.shape
+    offs = np.arange(-r, r + 1, dtype=np.float32)
+    gx_full = cv2.Sobel(R, cv2.CV_32F, 1, 0, ksize=1) * 0.5  # central difference
+    out = xr.copy()
+    for i in np.nonzero(np.isfinite(xr))[0]:
+        x0, y0 = float(xl[i]), float(yl[i])
+        T = cv2.getRectSubPix(L, (2 * r + 1, 2 * r + 1), (x0, y0)).astype(np.float64)
+        T = (T - T.mean()) / (T.std() + 1e-9)
+        d = float(xr[i]) - x0
+        g = 0.0
+        ok = True
+        for _ in range(iters):
+            mapx = (x0 + offs[None, :] + d + g * offs[None, :]).repeat(2 * r + 1, 0)
+            mapy = (y0 + offs[:, None]).repeat(2 * r + 1, 1)
+            if mapx.min() < 1 or mapx.max() > w - 2:
+                ok = False
+                break
+            I = cv2.remap(R, mapx.astype(np.float32), mapy.astype(np.float32), cv2.INTER_LINEAR)
+            G = cv2.remap(gx_full, mapx.astype(np.float32), mapy.astype(np.float32),
+                          cv2.INTER_LINEAR).astype(np.float64)
+            I = I.astype(np.float64)
+            mu, sd = I.mean(), I.std() + 1e-9
+            In = (I - mu) / sd
+            Gn = G / sd
+            e = (In - T).ravel()
+            X = np.broadcast_to(offs[None, :], In.shape).astype(np.float64)
+            J = np.stack([Gn.ravel(), (Gn * X).ravel()], axis=1)
+            J -= J.mean(axis=0)  # the zero-mean normalisation removes the offset direction
+            try:
+                step = np.linalg.lstsq(J, -e, rcond=None)[0]
+            except np.linalg.LinAlgError:
+                ok = False
+                break
+            d += float(step[0])
+            g = float(np.clip(g + step[1], -0.5, 0.5))
+            if abs(step[0]) < 1e-4:
+                break
+        out[i] = x0 + d if ok and abs(x0 + d - xr[i]) <= 1.0 else np.nan
+    return out
+
+
+# --------------------------------------------------------------------------- the sparse matcher
+
+
+def _row_mask(mask: np.ndarray, margin: int) -> np.ndarray:
+    rows = mask.any(axis=1)
+    if margin > 0:
+        rows = cv2.dilate(rows.astype(np.uint8)[:, None], np.ones((2 * margin + 1, 1), np.uint8))
+        rows = rows.ravel().astype(bool)
+    return np.repeat(rows[:, None], mask.shape[1], axis=1)
+
+
+def sparse_match(
+    left: np.ndarray, right: np.ndarray, rect: Rectification,
+    mask_left: np.ndarray | None = None, config: FeatureConfig = FeatureConfig(),
+    rng: np.random.Generator | int | None = 0,
+    rectified: tuple[np.ndarray, np.ndarray] | None = None,
+) -> SparseMatches:
+    """Sparse matches on the rut and its margin, in rectified and original-left pixels.
+
+    Args:
+        left, right: original (unrectified) images, same size.
+        rect: the :class:`lunarviz.rectify.Rectification` of the pair.
+        mask_left: optional (H, W) bool in ORIGINAL left pixels (e.g. rut | margin(rut, px));
+            warped into the rectified frame; the right image is searched on the same rows.
+        config: :class:`FeatureConfig`.
+        rng: seed for RANSAC.
+        rectified: optional precomputed ``rect.rectify_pair(left, right)`` (grey).
+
+    Returns:
+        :class:`SparseMatches`.
+
+    Raises:
+        GeometryError: no match survives (no features found on the mask).
+    """
+    if rectified is None:
+        rl, rr = rect.rectify_pair(to_gray_u8(left), to_gray_u8(right))
+    else:
+        rl, rr = (to_gray_u8(a) for a in rectified)
+    ml = mr = None
+    if mask_left is not None:
+        ml = rect.rectify_mask(mask_left)
+        if not ml.any():
+            raise GeometryError("feature mask is empty after rectification")
+        mr = _row_mask(ml, config.row_margin_px)
+    pm = match_pair(rl, rr, ml, mr, config, rng)
+    counts = dict(pm.counts)
+    if len(pm.xy_left) == 0:
+        raise GeometryError(
+            f"no features matched ({counts['keypoints_left']} left, "
+            f"{counts['keypoints_right']} right keypoints): nothing to triangulate")
+    keep = pm.inliers.copy()
+    dy = pm.xy_left[:, 1] - pm.xy_right[:, 1]
+    keep &= np.abs(dy) <= config.epipolar_tol_px
+    counts["epipolar"] = int(keep.sum())
+    xl, yl = pm.xy_left[keep, 0], pm.xy_left[keep, 1]
+    xr0 = pm.xy_right[keep, 0]
+    dyk = dy[keep]
+    if config.refine == "none":
+        xr, ncc = xr0.copy(), np.full(len(xl), np.nan)
+        good = np.ones(len(xl), bool)
+    else:
+        if config.refine not in ("ncc", "lk"):
+            raise InputError(f"refine {config.refine!r}: expected 'ncc', 'lk' or 'none'")
+        xr, ncc = refine_disparity(rl, rr, xl, yl, xr0, config)
+        good = np.isfinite(xr) & (ncc >= config.min_ncc) & (np.abs(xr - xr0) <= config.max_shift_px)
+    counts["refined"] = int(good.sum())
+    xl, yl, xr, dyk, ncc = xl[good], yl[good], xr[good], dyk[good], ncc[good]
+    if len(xl) == 0:
+        raise GeometryError(f"no match survived the epipolar and refinement tests ({counts})")
+    rect_l = np.column_stack([xl, yl])
+    rect_r = np.column_stack([xr, yl])
+    uv_l = rect.to_original(rect_l, "left")
+    uv_r = rect.to_original(rect_r, "right")
+    log.info("sparse matches: %s", counts)
+    return SparseMatches(uv_l, uv_r, rect_l, rect_r, xl - xr, dyk, ncc, pm.detector, counts)
