@@ -1,0 +1,1014 @@
+"""Stereo calibration from chessboard pairs (Zhang's method, via OpenCV), with quality figures.
+
+Pipeline (:func:`calibrate_folder` runs all of it):
+
+1. :func:`pair_views` pairs the images of a folder by name: ``left*`` / ``right*`` files with the
+   same rest of the name (``left07.png`` <-> ``right07.png``), or two folders ``left/`` and
+   ``right/`` holding files of the same name (a ``left``/``right`` prefix is ignored there too).
+2. :func:`detect_pairs` finds the inner corners of every view (``cv2.findChessboardCorners``, then
+   ``cv2.cornerSubPix``), with a progress bar. A view without a board is named and skipped.
+3. :func:`fit_stereo` calibrates each camera alone (``cv2.calibrateCameraExtended``, Zhang), then
+   the pair (``cv2.stereoCalibrateExtended`` with ``CALIB_FIX_INTRINSIC``: each camera's
+   intrinsics are best fixed by its own views, and the pair step only has to find R, T; OpenCV's
+   documentation recommends exactly this because the joint problem can diverge). Outlier views
+   are rejected by the rule of :func:`outlier_mask` and everything is re-fitted once.
+4. Quality: per-view RMS of each camera and of the pair, standard deviations of the intrinsics,
+   the structural parameters of the paper's eq. 2 computed per view from the two mono poses,
+   pattern coverage per camera, residual vertical disparity after rectification and, with
+   ``check=True``, the paper's system-error test (:func:`system_check`).
+
+Conventions: the board's object frame has x along the first (longer) corner row, z = 0 on the
+board, units of ``square_mm``; the rig follows the calibration-file contract
+(``X_right = R X_left + T``, mm). ``--board 12x9`` counts SQUARES like the paper (12 x 9 squares
+= 11 x 8 inner corners).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import re
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from . import __version__
+from .errors import CalibrationError, InputError
+from .progress import progress
+from .rig import StereoRig, make_rig
+
+log = logging.getLogger(__name__)
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".pgm", ".ppm", ".webp")
+MIN_PAIRS = 3
+#: Names of the standard deviations kept from ``calibrateCameraExtended`` (its first 9 values).
+INTRINSIC_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
+#: cornerSubPix stops after 30 iterations or a move below 0.001 px (OpenCV tutorial values use
+#: 0.001; the upstream unit test uses 0.1, pass it explicitly to reproduce that test).
+DEFAULT_SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 0.001)
+#: Levenberg-Marquardt of calibrateCamera / stereoCalibrate.
+DEFAULT_CALIB_CRITERIA = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 100, 1e-12)
+
+
+# --------------------------------------------------------------------------------------------
+# Records
+# --------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Board:
+    """A chessboard, counted in SQUARES as the paper does (12 x 9 squares = 11 x 8 corners).
+
+    Attributes:
+        squares: (columns, rows) of squares.
+        square_mm: side of one square (mm, or any unit: the rig's T comes out in it).
+    """
+
+    squares: tuple[int, int] = (12, 9)
+    square_mm: float = 30.0
+
+    def __post_init__(self):
+        if min(self.squares) < 3:
+            raise InputError(
+                f"board {self.label}: need at least 3 x 3 squares (2 x 2 inner corners)"
+            )
+        if not (self.square_mm > 0 and math.isfinite(self.square_mm)):
+            raise InputError(f"square size {self.square_mm!r} mm: expected a positive number")
+
+    @property
+    def label(self) -> str:
+        return f"{self.squares[0]}x{self.squares[1]}"
+
+    @property
+    def inner(self) -> tuple[int, int]:
+        """(columns, rows) of inner corners: the ``patternSize`` of findChessboardCorners."""
+        return self.squares[0] - 1, self.squares[1] - 1
+
+    @property
+    def n_corners(self) -> int:
+        return self.inner[0] * self.inner[1]
+
+    def object_points(self) -> np.ndarray:
+        """(n_corners, 3) float32 corner coordinates on the board, in the order OpenCV returns
+        corners (row by row, x fastest), z = 0."""
+        cols, rows = self.inner
+        xx, yy = np.meshgrid(np.arange(cols), np.arange(rows))
+        pts = np.zeros((rows * cols, 3), np.float32)
+        pts[:, 0] = xx.ravel() * self.square_mm
+        pts[:, 1] = yy.ravel() * self.square_mm
+        return pts
+
+
+def parse_board(text: str) -> tuple[int, int]:
+    """``"12x9"`` -> ``(12, 9)`` squares; raises InputError on anything else."""
+    m = re.fullmatch(r"\s*(\d+)\s*[xX*]\s*(\d+)\s*", str(text))
+    if not m:
+        raise InputError(f"--board {text!r}: expected COLSxROWS squares, e.g. 12x9")
+    cols, rows = int(m.group(1)), int(m.group(2))
+    if min(cols, rows) < 3:
+        raise InputError(f"--board {text!r}: need at least 3x3 squares (2x2 inner corners)")
+    return cols, rows
+
+
+@dataclass(frozen=True)
+class ViewPair:
+    """Two image files of one board pose. ``name`` is the shared part of the file names."""
+
+    name: str
+    left: Path
+    right: Path
+
+
+@dataclass(frozen=True)
+class CornerParams:
+    """How corners are found and refined.
+
+    Attributes:
+        subpix_window: cornerSubPix half window (w, h) in px; None = automatic: a third of the
+            corner spacing, clipped to [3, 11] (a window must not reach the next corner, and on
+            real, distorted images smaller windows do better: the OpenCV sample set gives RMS
+            0.196 px with (5, 5) and 0.408 px with (11, 11)).
+        subpix_criteria: cornerSubPix termination criteria (type, max_iter, eps).
+        find_flags: findChessboardCorners flags.
+        max_detect_side: boards are searched in a copy downscaled to this longest side (the
+            search is slow on big images and gains nothing from the resolution); refinement
+            always runs at full resolution. 0 = never downscale.
+    """
+
+    subpix_window: tuple[int, int] | None = None
+    subpix_criteria: tuple[int, int, float] = DEFAULT_SUBPIX_CRITERIA
+    find_flags: int = cv2.CALIB_CB_ADAPTIVE_THRESH + cv2.CALIB_CB_NORMALIZE_IMAGE
+    max_detect_side: int = 1280
+
+
+@dataclass(frozen=True)
+class PairCorners:
+    """Detected corners of one pair.
+
+    Attributes:
+        pair: the two files.
+        left, right: (n_corners, 2) float32 sub-pixel corners, same order in both images.
+    """
+
+    pair: ViewPair
+    left: np.ndarray
+    right: np.ndarray
+
+    @property
+    def name(self) -> str:
+        return self.pair.name
+
+
+@dataclass(frozen=True)
+class Detections:
+    """Result of :func:`detect_pairs`.
+
+    Attributes:
+        pairs: the usable pairs, in name order.
+        image_size: (width, height) shared by every view.
+        skipped: (name, reason) of the pairs that could not be used.
+    """
+
+    pairs: tuple[PairCorners, ...]
+    image_size: tuple[int, int]
+    skipped: tuple[tuple[str, str], ...] = ()
+
+
+@dataclass(frozen=True)
+class CameraFit:
+    """One camera calibrated alone (Zhang's method).
+
+    Attributes:
+        K: (3, 3) camera matrix. D: (5,) distortion k1, k2, p1, p2, k3.
+        rms_px: overall RMS reprojection error.
+        per_view_rms_px: (n,) RMS per view.
+        std: (9,) standard deviations of fx, fy, cx, cy, k1, k2, p1, p2, k3 (0 = not estimated).
+        rvecs, tvecs: (n, 3) board pose per view (board frame -> camera frame, tvecs in mm).
+    """
+
+    K: np.ndarray
+    D: np.ndarray
+    rms_px: float
+    per_view_rms_px: np.ndarray
+    std: np.ndarray
+    rvecs: np.ndarray
+    tvecs: np.ndarray
+
+
+@dataclass(frozen=True)
+class StereoFit:
+    """The pair step. R, T: X_right = R X_left + T (mm); per_view_rms_px: (n, 2) left, right."""
+
+    R: np.ndarray
+    T: np.ndarray
+    rms_px: float
+    per_view_rms_px: np.ndarray
+    flags: int
+
+    @property
+    def pair_view_rms_px(self) -> np.ndarray:
+        """(n,) RMS per view over both images."""
+        return np.sqrt(np.mean(self.per_view_rms_px**2, axis=1))
+
+
+@dataclass(frozen=True)
+class Structural:
+    """The paper's eq. 2, per view: right camera into the left camera from the mono poses.
+
+    ``R_eq2 = R1 R2^-1``, ``t_eq2 = t1 - R1 R2^-1 t2`` (X_left = R_eq2 X_right + t_eq2); the same
+    transform in the file's convention is ``R = R_eq2^T``, ``T = -R_eq2^T t_eq2``.
+
+    Attributes:
+        R: (n, 3, 3), T: (n, 3) per view, file convention (X_right = R X_left + T).
+        R_mean: (3, 3) chordal mean of the per-view rotations; T_median: (3,) per-axis median.
+        rot_diff_deg: (n,) angle between each view's R and stereoCalibrate's R.
+        t_diff_mm: (n,) |T_view - T_stereo|.
+        mean_rot_diff_deg, mean_t_diff_mm: the consensus (R_mean, T_median) vs stereoCalibrate.
+    """
+
+    R: np.ndarray
+    T: np.ndarray
+    R_mean: np.ndarray
+    T_median: np.ndarray
+    rot_diff_deg: np.ndarray
+    t_diff_mm: np.ndarray
+    mean_rot_diff_deg: float
+    mean_t_diff_mm: float
+
+
+@dataclass(frozen=True)
+class Rectification:
+    """Residual disparity across the epipolar lines after ``cv2.stereoRectify``.
+
+    Attributes:
+        R1, R2, P1, P2, Q: stereoRectify's outputs (alpha = 0).
+        vertical: True when the rig is side by side (the residual is in y), False if stacked.
+        per_view_rms_px, per_view_max_px: (n,) per view, over all corners.
+        rms_px, mean_abs_px, max_px: over all corners of all views.
+        residuals_px: (n, n_corners) signed residual per corner (y_left - y_right).
+    """
+
+    R1: np.ndarray
+    R2: np.ndarray
+    P1: np.ndarray
+    P2: np.ndarray
+    Q: np.ndarray
+    vertical: bool
+    per_view_rms_px: np.ndarray
+    per_view_max_px: np.ndarray
+    rms_px: float
+    mean_abs_px: float
+    max_px: float
+    residuals_px: np.ndarray
+
+
+@dataclass(frozen=True)
+class Coverage:
+    """Where the pattern was seen in one camera.
+
+    Attributes:
+        grid_counts: (rows, cols) number of corners per cell (all kept views).
+        cell_fraction: fraction of cells holding at least one corner.
+        heat: (h, w) uint16 number of views whose board outline covers each pixel, image
+            downscaled by ``scale``.
+        scale: heat-map pixels per image pixel.
+        area_fraction: fraction of the image covered by at least one board outline.
+    """
+
+    grid_counts: np.ndarray
+    cell_fraction: float
+    heat: np.ndarray
+    scale: float
+    area_fraction: float
+
+
+@dataclass(frozen=True)
+class SystemCheck:
+    """The paper's system-error test: corners triangulated, one plane fitted per view.
+
+    Attributes:
+        points_mm: (n, n_corners, 3) triangulated corners, left-camera frame.
+        per_view_mean_mm, per_view_max_mm: (n,) mean / max |point-to-plane distance|.
+        mean_mm: mean over all corners; max_mm: maximum over all corners.
+        square_mm: (n,) mean measured side of a square per view (adjacent corners, 3D).
+        square_mean_mm, square_std_mm: over all adjacent-corner distances of all views.
+        nominal_square_mm: the board's nominal square.
+        plane_fitter: "lunarviz.plane.fit_plane" or "svd" (which fit was used).
+    """
+
+    points_mm: np.ndarray
+    per_view_mean_mm: np.ndarray
+    per_view_max_mm: np.ndarray
+    mean_mm: float
+    max_mm: float
+    square_mm: np.ndarray
+    square_mean_mm: float
+    square_std_mm: float
+    nominal_square_mm: float
+    plane_fitter: str
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """Everything :func:`calibrate_folder` found; ``rig`` is what goes into the file.
+
+    Attributes:
+        rig: the calibrated pair.
+        board: the board used.
+        image_size: (width, height).
+        views: names of the views in the final fit, in order (index of every per-view array).
+        corners: the :class:`PairCorners` of those views.
+        left, right: final mono fits. stereo: final pair fit.
+        structural: eq. 2 per view. rectification: residual vertical disparity.
+        coverage_left, coverage_right: pattern coverage.
+        rejected: (name, reason) of the views dropped as outliers before the re-fit.
+        skipped: (name, reason) of views that were never usable (no board, unpaired, ...).
+        initial: summary numbers of the fit before outlier rejection.
+        check: the system-error test, or None.
+        warnings: every warning raised on the way, one line each.
+        rejection_rule: the outlier rule in words.
+    """
+
+    rig: StereoRig
+    board: Board
+    image_size: tuple[int, int]
+    views: tuple[str, ...]
+    corners: tuple[PairCorners, ...]
+    left: CameraFit
+    right: CameraFit
+    stereo: StereoFit
+    structural: Structural
+    rectification: Rectification
+    coverage_left: Coverage
+    coverage_right: Coverage
+    rejected: tuple[tuple[str, str], ...]
+    skipped: tuple[tuple[str, str], ...]
+    initial: dict
+    check: SystemCheck | None = None
+    warnings: tuple[str, ...] = ()
+    rejection_rule: str = ""
+    meta: dict = field(default_factory=dict, compare=False)
+
+
+# --------------------------------------------------------------------------------------------
+# 1. Pairing
+# --------------------------------------------------------------------------------------------
+
+
+def _natural_key(s: str):
+    return [int(t) if t.isdigit() else t.lower() for t in re.split(r"(\d+)", s)]
+
+
+def _strip_side(stem: str, side: str) -> str | None:
+    low = stem.lower()
+    if not low.startswith(side):
+        return None
+    return stem[len(side) :].strip("_-. ") or "0"
+
+
+def _images(folder: Path) -> list[Path]:
+    return sorted(
+        (p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES),
+        key=lambda p: _natural_key(p.name),
+    )
+
+
+def pair_views(images_dir: str | Path) -> tuple[list[ViewPair], list[str]]:
+    """Pair the calibration images of ``images_dir``.
+
+    Returns:
+        (pairs in natural name order, warnings about unpaired or duplicate files).
+
+    Raises:
+        CalibrationError: the folder is missing or holds no left/right images at all.
+    """
+    root = Path(images_dir)
+    if not root.is_dir():
+        raise CalibrationError(f"{root}: not a folder (expected calibration images)")
+    warnings: list[str] = []
+    sides: dict[str, dict[str, Path]] = {"left": {}, "right": {}}
+    if (root / "left").is_dir() and (root / "right").is_dir():
+        for side in sides:
+            for p in _images(root / side):
+                key = _strip_side(p.stem, side) or p.stem
+                _add(sides[side], key, p, warnings)
+    else:
+        for p in _images(root):
+            for side in sides:
+                key = _strip_side(p.stem, side)
+                if key is not None:
+                    _add(sides[side], key, p, warnings)
+                    break
+    left, right = sides["left"], sides["right"]
+    if not left and not right:
+        raise CalibrationError(
+            f"{root}: no calibration images (expected image files named left*/right*, "
+            "or folders left/ and right/)"
+        )
+    if not left or not right:
+        have, miss = ("left", "right") if left else ("right", "left")
+        raise CalibrationError(
+            f"{root}: found {len(left or right)} {have} view(s) but no {miss} view "
+            f"(expected {miss}* files beside the {have}* files)"
+        )
+    pairs = []
+    for key in sorted(set(left) | set(right), key=_natural_key):
+        if key in left and key in right:
+            pairs.append(ViewPair(key, left[key], right[key]))
+        else:
+            p = left.get(key) or right.get(key)
+            miss = "right" if key in left else "left"
+            warnings.append(f"{p.relative_to(root)}: unpaired (no matching {miss} view), skipped")
+    return pairs, warnings
+
+
+def _add(d: dict[str, Path], key: str, p: Path, warnings: list[str]) -> None:
+    if key in d:
+        warnings.append(f"{p}: same view name as {d[key].name}, ignored")
+    else:
+        d[key] = p
+
+
+# --------------------------------------------------------------------------------------------
+# 2. Corners
+# --------------------------------------------------------------------------------------------
+
+
+def read_gray(path: Path) -> np.ndarray:
+    """(h, w) uint8 image; raises CalibrationError if OpenCV cannot read it."""
+    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
+    if img is None:
+        raise CalibrationError(f"{path}: not an image OpenCV can read")
+    return img
+
+
+def auto_subpix_window(corners: np.ndarray, inner: tuple[int, int]) -> tuple[int, int]:
+    """Half window for cornerSubPix: a third of the smallest corner spacing, in [3, 11]."""
+    cols, rows = inner
+    g = corners.reshape(rows, cols, 2)
+    d = []
+    if cols > 1:
+        d.append(np.linalg.norm(np.diff(g, axis=1), axis=2).min())
+    if rows > 1:
+        d.append(np.linalg.norm(np.diff(g, axis=0), axis=2).min())
+    w = int(np.clip(round(min(d) / 3.0), 3, 11))
+    return w, w
+
+
+def detect_corners(
+    gray: np.ndarray, board: Board, params: CornerParams | None = None
+) -> np.ndarray | None:
+    """Find and refine the inner corners of ``board`` in one image.
+
+    Args:
+        gray: (h, w) uint8 image.
+        board: the board.
+        params: detection parameters.
+
+    Returns:
+        (n_corners, 2) float32 corners or None when no full board was found.
+    """
+    params = params or CornerParams()
+    h, w = gray.shape[:2]
+    scale = 1.0
+    search = gray
+    if params.max_detect_side and max(h, w) > params.max_detect_side:
+        scale = params.max_detect_side / max(h, w)
+        search = cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    found, corners = cv2.findChessboardCorners(search, board.inner, flags=params.find_flags)
+    if not found or corners is None or len(corners) != board.n_corners:
+        return None
+    corners = corners.astype(np.float32)
+    if scale != 1.0:  # pixel centres: x_full = (x_small + 0.5) / scale - 0.5
+        corners = ((corners + 0.5) / scale - 0.5).astype(np.float32)
+    win = params.subpix_window or auto_subpix_window(corners, board.inner)
+    corners = cv2.cornerSubPix(gray, corners, tuple(win), (-1, -1), params.subpix_criteria)
+    return corners.reshape(-1, 2).astype(np.float32)
+
+
+def _same_order(left: np.ndarray, right: np.ndarray) -> np.ndarray:
+    """Right corners in the left corners' order.
+
+    findChessboardCorners may start a board from either end (a 180 deg turn of the grid maps
+    it onto itself), independently in the two images. The two cameras of a rig see the board
+    nearly the same way up, so the first-to-last-corner direction must agree; if it does not,
+    the right list is reversed.
+    """
+    dl, dr = left[-1] - left[0], right[-1] - right[0]
+    return right[::-1].copy() if float(dl @ dr) < 0 else right
+
+
+def detect_pairs(
+    pairs: list[ViewPair],
+    board: Board,
+    params: CornerParams | None = None,
+    workers: int = 2,
+) -> Detections:
+    """Detect corners in every pair, with a progress bar.
+
+    A view without a full board is named in a warning and its pair skipped; an unreadable file
+    or an image of another size than the first one is a fatal CalibrationError.
+    """
+    params = params or CornerParams()
+
+    def one(pair: ViewPair):
+        gl, gr = read_gray(pair.left), read_gray(pair.right)
+        cl = detect_corners(gl, board, params)
+        cr = detect_corners(gr, board, params)
+        return pair, gl.shape[::-1], gr.shape[::-1], cl, cr
+
+    out: list[PairCorners] = []
+    skipped: list[tuple[str, str]] = []
+    size: tuple[int, int] | None = None
+    size_from: Path | None = None
+    with ThreadPoolExecutor(max_workers=max(1, workers)) as pool:
+        results = pool.map(one, pairs)
+        for pair, sl, sr, cl, cr in progress(
+            results, desc="corners", total=len(pairs), unit="pair"
+        ):
+            for path, s in ((pair.left, sl), (pair.right, sr)):
+                if size is None:
+                    size, size_from = tuple(s), path
+                elif tuple(s) != size:
+                    raise CalibrationError(
+                        f"{path}: image size {s[0]}x{s[1]} differs from {size[0]}x{size[1]} "
+                        f"of {size_from.name}: all views must come from the same cameras"
+                    )
+            missing = [p.name for p, c in ((pair.left, cl), (pair.right, cr)) if c is None]
+            if missing:
+                reason = (
+                    f"{' and '.join(missing)}: no {board.inner[0]}x{board.inner[1]} inner-corner "
+                    f"board ({board.label} squares) found, pair {pair.name} skipped"
+                )
+                log.warning(reason)
+                skipped.append((pair.name, reason))
+                continue
+            out.append(PairCorners(pair, cl, _same_order(cl, cr)))
+    assert size is not None or not pairs
+    return Detections(tuple(out), size or (0, 0), tuple(skipped))
+
+
+# --------------------------------------------------------------------------------------------
+# 3. Fits
+# --------------------------------------------------------------------------------------------
+
+
+def fit_camera(
+    object_points: list[np.ndarray],
+    image_points: list[np.ndarray],
+    image_size: tuple[int, int],
+    flags: int = 0,
+    criteria: tuple | None = DEFAULT_CALIB_CRITERIA,
+) -> CameraFit:
+    """Zhang's calibration of one camera (``cv2.calibrateCameraExtended``)."""
+    kwargs = {"flags": flags}
+    if criteria is not None:
+        kwargs["criteria"] = criteria
+    try:
+        rms, K, D, rvecs, tvecs, std_in, _std_ex, per_view = cv2.calibrateCameraExtended(
+            object_points, image_points, tuple(image_size), None, None, **kwargs
+        )
+    except cv2.error as e:
+        raise CalibrationError(f"calibrateCamera failed: {_cv_msg(e)}") from None
+    return CameraFit(
+        K=np.asarray(K, float),
+        D=np.asarray(D, float).ravel()[:5],
+        rms_px=float(rms),
+        per_view_rms_px=np.asarray(per_view, float).ravel(),
+        std=np.asarray(std_in, float).ravel()[:9],
+        rvecs=np.asarray(rvecs, float).reshape(-1, 3),
+        tvecs=np.asarray(tvecs, float).reshape(-1, 3),
+    )
+
+
+def _cv_msg(e: cv2.error) -> str:
+    lines = [s for s in str(e).strip().splitlines() if s.strip()]
+    return lines[-1].strip() if lines else "OpenCV error"
+
+
+def fit_pair(
+    object_points: list[np.ndarray],
+    left_points: list[np.ndarray],
+    right_points: list[np.ndarray],
+    left: CameraFit,
+    right: CameraFit,
+    image_size: tuple[int, int],
+    flags: int = cv2.CALIB_FIX_INTRINSIC,
+    criteria: tuple = DEFAULT_CALIB_CRITERIA,
+) -> tuple[StereoFit, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``cv2.stereoCalibrateExtended`` from the mono fits.
+
+    Returns:
+        (StereoFit, K1, D1, K2, D2) — the intrinsics are the mono ones unless ``flags`` lets
+        the pair step refine them.
+    """
+    try:
+        out = cv2.stereoCalibrateExtended(
+            object_points,
+            left_points,
+            right_points,
+            left.K.copy(),
+            left.D.reshape(1, 5).copy(),
+            right.K.copy(),
+            right.D.reshape(1, 5).copy(),
+            tuple(image_size),
+            None,
+            None,
+            flags=flags,
+            criteria=criteria,
+        )
+    except cv2.error as e:
+        raise CalibrationError(f"stereoCalibrate failed: {_cv_msg(e)}") from None
+    rms, K1, D1, K2, D2, R, T = out[:7]
+    per_view = np.asarray(out[-1], float).reshape(-1, 2)
+    fit = StereoFit(np.asarray(R, float), np.asarray(T, float).ravel(), float(rms), per_view, flags)
+    return (
+        fit,
+        np.asarray(K1, float),
+        np.asarray(D1, float).ravel()[:5],
+        np.asarray(K2, float),
+        np.asarray(D2, float).ravel()[:5],
+    )
+
+
+REJECTION_RULE = (
+    "a view is an outlier when its RMS reprojection error in any series (left camera, right "
+    "camera, the pair) exceeds max(median + 3 * 1.4826 * MAD, 2 * median) of that series; at "
+    "most a quarter of the views (the worst ones) are dropped and at least 3 kept, then "
+    "everything is re-fitted once"
+)
+
+
+def outlier_mask(series: list[np.ndarray], max_fraction: float = 0.25, keep: int = 3) -> np.ndarray:
+    """Views to reject by :data:`REJECTION_RULE`.
+
+    Args:
+        series: arrays (n,) of per-view RMS (one per camera/pair).
+        max_fraction: at most this fraction of the views is rejected (worst first).
+        keep: never leave fewer views than this.
+
+    Returns:
+        (n,) bool, True = reject.
+    """
+    n = len(series[0])
+    ratio = np.zeros(n)
+    for v in series:
+        v = np.asarray(v, float)
+        med = float(np.median(v))
+        mad = 1.4826 * float(np.median(np.abs(v - med)))
+        thr = max(med + 3.0 * mad, 2.0 * med)
+        if thr > 0:
+            ratio = np.maximum(ratio, v / thr)
+    flagged = np.flatnonzero(ratio > 1.0)
+    limit = min(int(math.floor(max_fraction * n)), max(0, n - keep))
+    worst = flagged[np.argsort(-ratio[flagged])][:limit]
+    mask = np.zeros(n, bool)
+    mask[worst] = True
+    return mask
+
+
+@dataclass(frozen=True)
+class _Fit:
+    left: CameraFit
+    right: CameraFit
+    stereo: StereoFit
+    K1: np.ndarray
+    D1: np.ndarray
+    K2: np.ndarray
+    D2: np.ndarray
+
+
+def _fit_all(corners, board, image_size, mono_flags, stereo_flags, criteria) -> _Fit:
+    obj = [board.object_points() for _ in corners]
+    il = [c.left.reshape(-1, 1, 2) for c in corners]
+    ir = [c.right.reshape(-1, 1, 2) for c in corners]
+    left = fit_camera(obj, il, image_size, mono_flags, criteria)
+    right = fit_camera(obj, ir, image_size, mono_flags, criteria)
+    stereo, K1, D1, K2, D2 = fit_pair(obj, il, ir, left, right, image_size, stereo_flags, criteria)
+    return _Fit(left, right, stereo, K1, D1, K2, D2)
+
+
+def fit_stereo(
+    detections: Detections,
+    board: Board,
+    reject_outliers: bool = True,
+    mono_flags: int = 0,
+    stereo_flags: int = cv2.CALIB_FIX_INTRINSIC,
+    criteria: tuple | None = DEFAULT_CALIB_CRITERIA,
+    check: bool = False,
+    warnings: list[str] | None = None,
+) -> Calibration:
+    """Calibrate both cameras and the pair from detected corners, with all quality numbers.
+
+    Args:
+        detections: from :func:`detect_pairs`.
+        board: the board.
+        reject_outliers: apply :data:`REJECTION_RULE` and re-fit.
+        mono_flags: calibrateCamera flags (0 = fx, fy, cx, cy, k1, k2, p1, p2, k3 free).
+        stereo_flags: stereoCalibrate flags (default CALIB_FIX_INTRINSIC).
+        criteria: Levenberg-Marquardt termination (None = OpenCV's default).
+        check: run the paper's system-error test.
+        warnings: earlier warnings (pairing, detection) to carry into the result.
+
+    Raises:
+        CalibrationError: fewer than 3 usable pairs, or OpenCV fails.
+    """
+    warnings = list(warnings or [])
+    corners = list(detections.pairs)
+    if len(corners) < MIN_PAIRS:
+        raise CalibrationError(
+            f"only {len(corners)} usable pair(s) with a full {board.label}-square board in both "
+            f"views; need at least {MIN_PAIRS} (skipped: "
+            f"{', '.join(n for n, _ in detections.skipped) or 'none'})"
+        )
+    size = detections.image_size
+    fit = _fit_all(corners, board, size, mono_flags, stereo_flags, criteria)
+    initial = {
+        "views": len(corners),
+        "left_rms_px": fit.left.rms_px,
+        "right_rms_px": fit.right.rms_px,
+        "stereo_rms_px": fit.stereo.rms_px,
+        "baseline": float(np.linalg.norm(fit.stereo.T)),
+        # per-view arrays of the first fit (for the report's figure; not in report.json)
+        "_names": [c.name for c in corners],
+        "_left_per_view": fit.left.per_view_rms_px.tolist(),
+        "_right_per_view": fit.right.per_view_rms_px.tolist(),
+        "_pair_per_view": fit.stereo.pair_view_rms_px.tolist(),
+    }
+    rejected: list[tuple[str, str]] = []
+    if reject_outliers:
+        series = [fit.left.per_view_rms_px, fit.right.per_view_rms_px, fit.stereo.pair_view_rms_px]
+        mask = outlier_mask(series)
+        if mask.any():
+            for i in np.flatnonzero(mask):
+                reason = (
+                    f"view {corners[i].name}: RMS left {series[0][i]:.3f}, right "
+                    f"{series[1][i]:.3f}, pair {series[2][i]:.3f} px (medians "
+                    f"{np.median(series[0]):.3f}, {np.median(series[1]):.3f}, "
+                    f"{np.median(series[2]):.3f}): rejected as an outlier"
+                )
+                log.warning(reason)
+                warnings.append(reason)
+                rejected.append((corners[i].name, reason))
+            corners = [c for c, m in zip(corners, mask, strict=True) if not m]
+            fit = _fit_all(corners, board, size, mono_flags, stereo_flags, criteria)
+
+    K1, D1, K2, D2, R, T = fit.K1, fit.D1, fit.K2, fit.D2, fit.stereo.R, fit.stereo.T
+    structural = structural_parameters(fit.left, fit.right, R, T)
+    rect = rectification_residuals(corners, K1, D1, K2, D2, R, T, size)
+    cov_l = coverage([c.left for c in corners], board, size)
+    cov_r = coverage([c.right for c in corners], board, size)
+    for side, cov in (("left", cov_l), ("right", cov_r)):
+        if cov.cell_fraction < 0.5:
+            msg = (
+                f"{side} camera: the board covered only {100 * cov.cell_fraction:.0f}% of the "
+                "image cells; distortion far from the covered area is extrapolated"
+            )
+            log.warning(msg)
+            warnings.append(msg)
+    meta = {
+        "rms_px": float(fit.stereo.rms_px),
+        "board": f"{board.label} squares",
+        "square_mm": float(board.square_mm),
+        "views": len(corners),
+        "created_by": f"lunarviz calibrate {__version__}",
+    }
+    rig = make_rig(K1, D1, K2, D2, R, T, size, meta=meta, source="calibration result")
+    sys_check = system_check(corners, rig, board) if check else None
+    return Calibration(
+        rig=rig,
+        board=board,
+        image_size=tuple(size),
+        views=tuple(c.name for c in corners),
+        corners=tuple(corners),
+        left=fit.left,
+        right=fit.right,
+        stereo=fit.stereo,
+        structural=structural,
+        rectification=rect,
+        coverage_left=cov_l,
+        coverage_right=cov_r,
+        rejected=tuple(rejected),
+        skipped=tuple(detections.skipped),
+        initial=initial,
+        check=sys_check,
+        warnings=tuple(warnings),
+        rejection_rule=REJECTION_RULE if reject_outliers else "off",
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# 4. Quality
+# --------------------------------------------------------------------------------------------
+
+
+def rotation_angle_deg(R: np.ndarray) -> float:
+    """Angle of a rotation matrix, degrees (robust near 0 and 180)."""
+    c = (np.trace(R) - 1.0) / 2.0
+    s = np.linalg.norm([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]]) / 2.0
+    return float(np.degrees(np.arctan2(s, c)))
+
+
+def structural_parameters(
+    left: CameraFit, right: CameraFit, R: np.ndarray, T: np.ndarray
+) -> Structural:
+    """Eq. 2 per view from the two mono poses, compared with stereoCalibrate's (R, T)."""
+    Rs, Ts = [], []
+    for rv1, tv1, rv2, tv2 in zip(left.rvecs, left.tvecs, right.rvecs, right.tvecs, strict=True):
+        R1, R2 = cv2.Rodrigues(rv1)[0], cv2.Rodrigues(rv2)[0]
+        R_eq2 = R1 @ R2.T  # eq. 2: R = R_C1 R_C2^-1 (right camera -> left camera)
+        t_eq2 = tv1 - R_eq2 @ tv2  # eq. 2: t = t_C1 - R_C1 R_C2^-1 t_C2
+        Rs.append(R_eq2.T)  # the file's convention: X_right = R X_left + T
+        Ts.append(-R_eq2.T @ t_eq2)
+    Rs, Ts = np.array(Rs), np.array(Ts)
+    # Chordal L2 mean of rotations: project the arithmetic mean back onto SO(3) (hand-written:
+    # three lines; scipy's Rotation.mean does the same on quaternions).
+    U, _, Vt = np.linalg.svd(Rs.mean(axis=0))
+    R_mean = U @ np.diag([1, 1, np.linalg.det(U @ Vt)]) @ Vt
+    T_med = np.median(Ts, axis=0)
+    return Structural(
+        R=Rs,
+        T=Ts,
+        R_mean=R_mean,
+        T_median=T_med,
+        rot_diff_deg=np.array([rotation_angle_deg(r @ R.T) for r in Rs]),
+        t_diff_mm=np.linalg.norm(Ts - T, axis=1),
+        mean_rot_diff_deg=rotation_angle_deg(R_mean @ R.T),
+        mean_t_diff_mm=float(np.linalg.norm(T_med - T)),
+    )
+
+
+def rectification_residuals(corners, K1, D1, K2, D2, R, T, image_size) -> Rectification:
+    """Rectify (``cv2.stereoRectify``, alpha 0) and measure the residual disparity across the
+    epipolar lines of matched corners (``cv2.undistortPoints`` with R1/P1, R2/P2)."""
+    size = tuple(int(v) for v in image_size)
+    D1, D2 = np.asarray(D1, float).reshape(1, -1), np.asarray(D2, float).reshape(1, -1)
+    R1, R2, P1, P2, Q, _, _ = cv2.stereoRectify(
+        K1, D1, K2, D2, size, R, np.asarray(T, float).reshape(3, 1),
+        flags=cv2.CALIB_ZERO_DISPARITY, alpha=0,
+    )
+    vertical = abs(P2[0, 3]) >= abs(P2[1, 3])  # side by side: residual in y
+    axis = 1 if vertical else 0
+    res = []
+    for c in corners:
+        ul = cv2.undistortPoints(c.left.reshape(-1, 1, 2).astype(np.float64), K1, D1, R=R1, P=P1)
+        ur = cv2.undistortPoints(c.right.reshape(-1, 1, 2).astype(np.float64), K2, D2, R=R2, P=P2)
+        res.append(ul.reshape(-1, 2)[:, axis] - ur.reshape(-1, 2)[:, axis])
+    res = np.array(res)
+    return Rectification(
+        R1=R1,
+        R2=R2,
+        P1=P1,
+        P2=P2,
+        Q=Q,
+        vertical=bool(vertical),
+        per_view_rms_px=np.sqrt(np.mean(res**2, axis=1)),
+        per_view_max_px=np.abs(res).max(axis=1),
+        rms_px=float(np.sqrt(np.mean(res**2))),
+        mean_abs_px=float(np.mean(np.abs(res))),
+        max_px=float(np.abs(res).max()),
+        residuals_px=res,
+    )
+
+
+def coverage(
+    points: list[np.ndarray], board: Board, image_size: tuple[int, int], cols: int = 8
+) -> Coverage:
+    """Corner counts on a coarse grid and a heat map of board outlines for one camera."""
+    w, h = image_size
+    rows = max(1, round(cols * h / w))
+    counts = np.zeros((rows, cols), int)
+    scale = min(1.0, 320.0 / max(w, h))
+    hw, hh = max(1, round(w * scale)), max(1, round(h * scale))
+    heat = np.zeros((hh, hw), np.uint16)
+    ic, ir = board.inner
+    for p in points:
+        cx = np.clip((p[:, 0] / w * cols).astype(int), 0, cols - 1)
+        cy = np.clip((p[:, 1] / h * rows).astype(int), 0, rows - 1)
+        np.add.at(counts, (cy, cx), 1)
+        g = p.reshape(ir, ic, 2)
+        # outline of the corner grid: its four outer edges, in order
+        ring = np.concatenate([g[0, :], g[1:, -1], g[-1, -2::-1], g[-2:0:-1, 0]])
+        mask = np.zeros((hh, hw), np.uint8)
+        cv2.fillPoly(mask, [np.round(ring * scale * 16).astype(np.int32)], 1, cv2.LINE_8, 4)
+        heat += mask
+    return Coverage(
+        grid_counts=counts,
+        cell_fraction=float(np.mean(counts > 0)),
+        heat=heat,
+        scale=scale,
+        area_fraction=float(np.mean(heat > 0)),
+    )
+
+
+def _plane_distances(points: np.ndarray, board: Board) -> tuple[np.ndarray, str]:
+    """Unsigned point-to-plane distances (n,) of one view's corners, and the fitter's name."""
+    try:
+        from .plane import fit_plane  # lands with the ground-plane issue
+    except ImportError:
+        fit_plane = None
+    if fit_plane is not None:
+        try:
+            # threshold = one square: every corner of a board is an inlier unless triangulation
+            # failed badly; the distances are then measured on ALL corners
+            plane = fit_plane(points, threshold_mm=float(board.square_mm), rng=0)
+            n = np.asarray(plane.normal, float)
+            return np.abs(points @ n + float(plane.offset_mm)) / np.linalg.norm(n), (
+                "lunarviz.plane.fit_plane"
+            )
+        except Exception as e:  # pragma: no cover - fall back rather than lose the check
+            log.info("fit_plane failed (%s); using the SVD plane", e)
+    # TODO: drop this fallback once lunarviz.plane.fit_plane is in main.
+    c = points.mean(axis=0)
+    n = np.linalg.svd(points - c, full_matrices=False)[2][-1]
+    return np.abs((points - c) @ n), "svd"
+
+
+def triangulate(
+    left_px: np.ndarray, right_px: np.ndarray, rig: StereoRig
+) -> np.ndarray:
+    """(n, 3) points (mm, left-camera frame) from matched (n, 2) pixels, linear least squares
+    (``cv2.triangulatePoints`` on undistorted normalised coordinates)."""
+    nl = cv2.undistortPoints(left_px.reshape(-1, 1, 2).astype(np.float64), rig.K1, rig.D1)
+    nr = cv2.undistortPoints(right_px.reshape(-1, 1, 2).astype(np.float64), rig.K2, rig.D2)
+    P1 = np.hstack([np.eye(3), np.zeros((3, 1))])
+    P2 = np.hstack([rig.R, rig.T.reshape(3, 1)])
+    X = cv2.triangulatePoints(P1, P2, nl.reshape(-1, 2).T, nr.reshape(-1, 2).T)
+    return (X[:3] / X[3]).T
+
+
+def system_check(corners, rig: StereoRig, board: Board) -> SystemCheck:
+    """The paper's system-error test on every kept pair: triangulate every corner, fit a plane
+    per view, measure point-to-plane distances and the side of the squares."""
+    ic, ir = board.inner
+    pts, means, maxs, sq, all_d, all_sq = [], [], [], [], [], []
+    fitter = "svd"
+    for c in corners:
+        X = triangulate(c.left, c.right, rig)
+        d, fitter = _plane_distances(X, board)
+        g = X.reshape(ir, ic, 3)
+        sides = np.concatenate(
+            [np.linalg.norm(np.diff(g, axis=1), axis=2).ravel(),
+             np.linalg.norm(np.diff(g, axis=0), axis=2).ravel()]
+        )
+        pts.append(X)
+        means.append(d.mean())
+        maxs.append(d.max())
+        sq.append(sides.mean())
+        all_d.append(d)
+        all_sq.append(sides)
+    all_d, all_sq = np.concatenate(all_d), np.concatenate(all_sq)
+    return SystemCheck(
+        points_mm=np.array(pts),
+        per_view_mean_mm=np.array(means),
+        per_view_max_mm=np.array(maxs),
+        mean_mm=float(all_d.mean()),
+        max_mm=float(all_d.max()),
+        square_mm=np.array(sq),
+        square_mean_mm=float(all_sq.mean()),
+        square_std_mm=float(all_sq.std()),
+        nominal_square_mm=float(board.square_mm),
+        plane_fitter=fitter,
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Everything
+# --------------------------------------------------------------------------------------------
+
+
+def calibrate_folder(
+    images_dir: str | Path,
+    board: Board | None = None,
+    corner_params: CornerParams | None = None,
+    reject_outliers: bool = True,
+    mono_flags: int = 0,
+    stereo_flags: int = cv2.CALIB_FIX_INTRINSIC,
+    criteria: tuple | None = DEFAULT_CALIB_CRITERIA,
+    check: bool = False,
+    workers: int = 2,
+) -> Calibration:
+    """Pair, detect, calibrate and measure. See :func:`fit_stereo` for the arguments."""
+    board = board or Board()
+    pairs, warnings = pair_views(images_dir)
+    for w in warnings:
+        log.warning(w)
+    if len(pairs) < MIN_PAIRS:
+        raise CalibrationError(
+            f"{images_dir}: only {len(pairs)} left/right pair(s); need at least {MIN_PAIRS}"
+        )
+    det = detect_pairs(pairs, board, corner_params, workers=workers)
+    warnings += [r for _, r in det.skipped]
+    return fit_stereo(
+        det,
+        board,
+        reject_outliers=reject_outliers,
+        mono_flags=mono_flags,
+        stereo_flags=stereo_flags,
+        criteria=criteria,
+        check=check,
+        warnings=warnings,
+    )
