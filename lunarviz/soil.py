@@ -1,0 +1,565 @@
+"""Soil state and hardness from rut depth: judgment conditions a-j and eqs. 4-8.
+
+A soil model is data, not code: a TOML file (see ``lunarviz/models/paper.toml``, the paper's
+model, loaded by default) with one entry per state (depth range in mm, judgment-condition
+letter, hardness polynomial in kg/cm^2 with coefficients in ascending powers of depth in mm)
+and the two-state overlap answers. Everything here is vectorised numpy: the viewer colours
+millions of points with it.
+
+How depths are judged (DESIGN.md, "Soil state from depth"), for the paper's model:
+
+    depth h (mm)      state(s)                          condition
+    h < 2             compacted, flagged extrapolated   e
+    2 <= h < 5.5      compacted                         e
+    5.5 <= h <= 6     overlap: rule on x                h / g / j
+    6 < h < 8         relatively compacted              d
+    8 <= h <= 9.5     overlap: rule on x                g / f / i
+    9.5 < h < 12      natural                           c
+    12 <= h < 16      relatively loose                  b
+    16 <= h <= 20     loose                             a
+    h > 20            loose, flagged extrapolated       a
+
+Overlap bands are closed; where two ranges only touch (12, 16) the deeper state wins. For a
+point in an overlap band, x is the mean depth of the point and up to ``n_neighbours`` random
+points within ``radius_mm`` of it on the ground plane. x is judged by the same table and
+intersected with the point's two candidate states: one state left gives (f)/(g)/(h), both left
+(x itself in the band) gives (i)/(j). When x falls outside both candidates (e.g. x >= 12 for
+a point at 9 mm) the nearer candidate is taken and ``mean_outside_candidates`` is flagged; the
+paper does not cover this case.
+
+Hardness is evaluated at the point's depth, or at x where the overlap rule ran (the paper:
+"the depth value of sample 13 can be updated to 5.5644 mm"). Negative values (near h = 0) are
+clamped to 0 and flagged; depths outside the penetrometer range (0-27.5 mm) are flagged as
+extrapolations.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+import numpy as np
+
+from .errors import SoilModelError
+
+KPA_PER_KGCM2 = 98.0665
+
+FLAG_STATE_EXTRAPOLATED = 1 << 0  # depth outside the state table (2-20 mm for the paper)
+FLAG_HARDNESS_EXTRAPOLATED = 1 << 1  # depth outside the penetrometer range (0-27.5 mm)
+FLAG_HARDNESS_CLAMPED = 1 << 2  # a polynomial gave a negative hardness, reported as 0
+FLAG_OVERLAP_RULE = 1 << 3  # depth in an overlap band: the mean depth x decided
+FLAG_NO_NEIGHBOURS = 1 << 4  # the overlap rule found no neighbour: x is the point's own depth
+FLAG_MEAN_OUTSIDE = 1 << 5  # x outside both candidate states: the nearer one was taken
+FLAG_INVALID = 1 << 6  # depth is NaN or infinite: nothing was judged
+
+FLAG_NAMES: dict[int, str] = {
+    FLAG_STATE_EXTRAPOLATED: "state_extrapolated",
+    FLAG_HARDNESS_EXTRAPOLATED: "hardness_extrapolated",
+    FLAG_HARDNESS_CLAMPED: "hardness_clamped_to_zero",
+    FLAG_OVERLAP_RULE: "overlap_rule",
+    FLAG_NO_NEIGHBOURS: "no_neighbours",
+    FLAG_MEAN_OUTSIDE: "mean_outside_candidates",
+    FLAG_INVALID: "invalid_depth",
+}
+
+
+def flag_names(flags: int) -> list[str]:
+    """The names of the bits set in one flags value."""
+    return [name for bit, name in FLAG_NAMES.items() if int(flags) & bit]
+
+
+@dataclass(frozen=True)
+class SoilModel:
+    """A soil model: states, their depth ranges, letters and hardness polynomials.
+
+    Attributes:
+        name: short name (``paper`` for the shipped model).
+        state_names: (S,) state names, as in the file.
+        labels: (S,) human-readable names.
+        depth_ranges_mm: (S, 2) closed depth range of each state.
+        letters: (S,) judgment-condition letter when the depth alone decides.
+        overlap_letters: (S,) letter when the overlap rule decides this single state.
+        coefficients: (S,) arrays of polynomial coefficients, ascending powers, kg/cm^2 of mm.
+        calibrated_depth_mm: (2,) depths the hardness fits are backed by.
+        overlaps: ((i, j, letter), ...) state-index pairs that overlap and their letter.
+        source: where the model was read from.
+    """
+
+    name: str
+    state_names: tuple[str, ...]
+    labels: tuple[str, ...]
+    depth_ranges_mm: np.ndarray
+    letters: tuple[str, ...]
+    overlap_letters: tuple[str, ...]
+    coefficients: tuple[np.ndarray, ...]
+    calibrated_depth_mm: np.ndarray
+    overlaps: tuple[tuple[int, int, str], ...]
+    description: str = ""
+    source: str = "<memory>"
+    _table: dict = field(default_factory=dict, compare=False, repr=False)
+
+    @property
+    def n_states(self) -> int:
+        return len(self.state_names)
+
+    @property
+    def state_range_mm(self) -> tuple[float, float]:
+        """The span of the state table (2-20 mm for the paper)."""
+        return float(self.depth_ranges_mm[:, 0].min()), float(self.depth_ranges_mm[:, 1].max())
+
+    @property
+    def code_names(self) -> tuple[str, ...]:
+        """Name of each ``state_code``: one per state, then one per overlap pair ("a+b")."""
+        pairs = tuple(f"{self.state_names[i]}+{self.state_names[j]}" for i, j, _ in self.overlaps)
+        return self.state_names + pairs
+
+    def index(self, state: str) -> int:
+        """Index of a state by name; SoilModelError naming the valid names otherwise."""
+        try:
+            return self.state_names.index(state)
+        except ValueError:
+            raise SoilModelError(
+                f"unknown state {state!r} (model {self.name!r} has: {', '.join(self.state_names)})"
+            ) from None
+
+    def hardness_kgcm2(self, state: str | int, depth_mm) -> np.ndarray:
+        """Raw polynomial value (no clamping) of one state at ``depth_mm``."""
+        i = self.index(state) if isinstance(state, str) else int(state)
+        return np.polynomial.polynomial.polyval(np.asarray(depth_mm, float), self.coefficients[i])
+
+
+def load_model(path: str | Path | None = None) -> SoilModel:
+    """Load a soil model from a TOML file; ``None`` loads the paper's model."""
+    if path is None:
+        text = resources.files("lunarviz").joinpath("models/paper.toml").read_text("utf-8")
+        source = "lunarviz/models/paper.toml"
+    else:
+        path = Path(path)
+        source = str(path)
+        if not path.is_file():
+            raise SoilModelError(f"{path}: soil model file not found")
+        try:
+            text = path.read_text(encoding="utf-8")
+        except UnicodeDecodeError:
+            raise SoilModelError(f"{path}: not a UTF-8 text file") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise SoilModelError(f"{source}: unreadable TOML ({e})") from None
+    return model_from_dict(data, source=source)
+
+
+def model_from_dict(data: dict, source: str = "<memory>") -> SoilModel:
+    """Build and validate a :class:`SoilModel` from the TOML structure."""
+
+    def fail(msg: str):
+        raise SoilModelError(f"{source}: {msg}")
+
+    states = data.get("states")
+    if not isinstance(states, list) or not states:
+        fail("no [[states]] entries")
+    names, labels, ranges, letters, oletters, coeffs = [], [], [], [], [], []
+    for k, st in enumerate(states):
+        if not isinstance(st, dict):
+            fail(f"states[{k}] is not a table")
+        name = st.get("name")
+        if not isinstance(name, str) or not name:
+            fail(f"states[{k}] has no name")
+        if name in names:
+            fail(f"state {name!r} appears twice")
+        rng = st.get("depth_range_mm")
+        if (
+            not isinstance(rng, list)
+            or len(rng) != 2
+            or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in rng)
+            or not rng[0] < rng[1]
+        ):
+            fail(f"state {name!r}: depth_range_mm must be [low, high] with low < high")
+        c = st.get("coefficients")
+        if (
+            not isinstance(c, list)
+            or not c
+            or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in c)
+        ):
+            fail(f"state {name!r}: coefficients must be a non-empty list of numbers")
+        names.append(name)
+        labels.append(str(st.get("label", name.replace("_", " "))))
+        ranges.append([float(rng[0]), float(rng[1])])
+        letters.append(str(st.get("letter", "")))
+        oletters.append(str(st.get("overlap_letter", st.get("letter", ""))))
+        coeffs.append(np.asarray(c, dtype=np.float64))
+    ranges_a = np.asarray(ranges)
+    cal = data.get("calibrated_depth_mm", [0.0, float(ranges_a.max())])
+    if not isinstance(cal, list) or len(cal) != 2 or not cal[0] < cal[1]:
+        fail("calibrated_depth_mm must be [low, high]")
+
+    overlaps: list[tuple[int, int, str]] = []
+    for k, ov in enumerate(data.get("overlaps", [])):
+        pair = ov.get("states") if isinstance(ov, dict) else None
+        if not isinstance(pair, list) or len(pair) != 2 or not all(p in names for p in pair):
+            fail(f"overlaps[{k}]: states must name two states of this model")
+        i, j = sorted(names.index(p) for p in pair)
+        overlaps.append((i, j, str(ov.get("letter", ""))))
+    model_kwargs = dict(
+        name=str(data.get("name", Path(source).stem)),
+        description=str(data.get("description", "")),
+        state_names=tuple(names),
+        labels=tuple(labels),
+        depth_ranges_mm=ranges_a,
+        letters=tuple(letters),
+        overlap_letters=tuple(oletters),
+        coefficients=tuple(coeffs),
+        calibrated_depth_mm=np.asarray(cal, dtype=np.float64),
+        source=source,
+    )
+    table, overlaps = _build_table(ranges_a, overlaps, names, fail)
+    return SoilModel(overlaps=tuple(overlaps), _table=table, **model_kwargs)
+
+
+def _popcount(m: np.ndarray) -> np.ndarray:
+    m = m.astype(np.int64)
+    count = np.zeros(m.shape, np.int64)
+    while np.any(m):
+        count += m & 1
+        m = m >> 1
+    return count
+
+
+def _build_table(ranges: np.ndarray, overlaps, names, fail):
+    """Lookup table: breakpoints, a state bitmask per open zone and per breakpoint.
+
+    zone k (0..B) is the open interval (bp[k-1], bp[k]); zone 0 lies below the table and
+    zone B above it (extrapolated: nearest state).
+    """
+    S = len(names)
+    bps = np.unique(ranges.ravel())
+    lo, hi = ranges[:, 0], ranges[:, 1]
+
+    def states_at(v: float, closed: bool) -> int:
+        inside = (lo <= v) & (v <= hi) if closed else (lo < v) & (v < hi)
+        return int(sum(1 << i for i in range(S) if inside[i]))
+
+    def nearest(v: float) -> int:
+        dist = np.maximum(lo - v, 0) + np.maximum(v - hi, 0)
+        return 1 << int(np.argmin(dist))
+
+    zone = np.zeros(len(bps) + 1, np.int64)
+    zone[0], zone[-1] = nearest(bps[0] - 1.0), nearest(bps[-1] + 1.0)
+    gap = np.zeros(len(bps) + 1, bool)
+    gap[0] = gap[-1] = True
+    for k in range(1, len(bps)):
+        mid = 0.5 * (bps[k - 1] + bps[k])
+        m = states_at(mid, closed=False)
+        if m == 0:
+            m, gap[k] = nearest(mid), True
+        zone[k] = m
+    point = np.zeros(len(bps), np.int64)
+    for k, b in enumerate(bps):
+        m = states_at(b, closed=True)
+        idx = [i for i in range(S) if m >> i & 1]
+        if len(idx) == 2:
+            i, j = idx
+            if min(hi[i], hi[j]) - max(lo[i], lo[j]) <= 0:  # ranges only touch: deeper wins
+                m = 1 << (i if lo[i] > lo[j] else j)
+        point[k] = m
+    counts = np.concatenate([_popcount(zone), _popcount(point)])
+    if counts.max() > 2:
+        fail("more than two states overlap at some depth; at most two may")
+    # Every two-state zone needs a pair entry (its letter may be given in [[overlaps]]).
+    known = {(i, j) for i, j, _ in overlaps}
+    for m in np.concatenate([zone, point]):
+        idx = [i for i in range(S) if int(m) >> i & 1]
+        if len(idx) == 2 and tuple(idx) not in known:
+            overlaps.append((idx[0], idx[1], ""))
+            known.add(tuple(idx))
+    pair_code = {(i, j): S + k for k, (i, j, _) in enumerate(overlaps)}
+    return {"bps": bps, "zone": zone, "point": point, "gap": gap, "pair_code": pair_code}, overlaps
+
+
+def _lookup(model: SoilModel, depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """State bitmask per depth and whether the depth lies outside the state table."""
+    t = model._table
+    bps = t["bps"]
+    k = np.searchsorted(bps, depth, side="left")
+    on_bp = np.zeros(depth.shape, bool)
+    inside = k < len(bps)
+    on_bp[inside] = bps[k[inside]] == depth[inside]
+    mask = np.where(on_bp, t["point"][np.minimum(k, len(bps) - 1)], t["zone"][k])
+    extrap = ~on_bp & t["gap"][k]
+    return mask, extrap
+
+
+@dataclass(frozen=True)
+class SoilResult:
+    """Per-point soil judgment. n points, S states of ``model``.
+
+    Attributes:
+        depth_mm: (n,) the input depth.
+        mean_depth_mm: (n,) x of the overlap rule; NaN where it did not run.
+        n_neighbours: (n,) neighbours that went into x (0 where the rule did not run).
+        condition: (n,) '<U1' judgment-condition letter ('' where invalid).
+        state_mask: (n, S) bool, the state(s) assigned.
+        state_code: (n,) int16: state index, S + k for overlap pair k, -1 invalid.
+        hardness_kgcm2: (n, S) hardness per assigned state, NaN elsewhere (clamped at 0).
+        flags: (n,) uint16 bitmask, see ``FLAG_NAMES``.
+        model: the soil model used.
+    """
+
+    depth_mm: np.ndarray
+    mean_depth_mm: np.ndarray
+    n_neighbours: np.ndarray
+    condition: np.ndarray
+    state_mask: np.ndarray
+    state_code: np.ndarray
+    hardness_kgcm2: np.ndarray
+    flags: np.ndarray
+    model: SoilModel
+
+    def __len__(self) -> int:
+        return len(self.depth_mm)
+
+    @property
+    def hardness_mean_kgcm2(self) -> np.ndarray:
+        """(n,) mean hardness over the assigned states (NaN where invalid)."""
+        return _nan_reduce(np.nanmean, self.hardness_kgcm2)
+
+    @property
+    def hardness_lo_kgcm2(self) -> np.ndarray:
+        return _nan_reduce(np.nanmin, self.hardness_kgcm2)
+
+    @property
+    def hardness_hi_kgcm2(self) -> np.ndarray:
+        return _nan_reduce(np.nanmax, self.hardness_kgcm2)
+
+    def states_of(self, i: int) -> list[str]:
+        """State names of point ``i``, looser first."""
+        return [self.model.state_names[s] for s in np.flatnonzero(self.state_mask[i])]
+
+    def state_names_joined(self) -> np.ndarray:
+        """(n,) object array: state name, or two names joined by '+', '' where invalid."""
+        names = np.array(self.model.code_names + ("",), dtype=object)
+        return names[self.state_code]
+
+    def point(self, i: int) -> dict:
+        """One point as a plain dict (the ``lunarviz hardness --json`` object)."""
+        states = self.states_of(i)
+        idx = [self.model.index(s) for s in states]
+        x = self.mean_depth_mm[i]
+        return {
+            "depth_mm": float(self.depth_mm[i]),
+            "mean_depth_mm": None if not np.isfinite(x) else float(x),
+            "n_neighbours": int(self.n_neighbours[i]),
+            "condition": str(self.condition[i]),
+            "states": states,
+            "hardness_kgcm2": {s: float(self.hardness_kgcm2[i, k]) for s, k in zip(states, idx)},
+            "hardness_kpa": {
+                s: float(self.hardness_kgcm2[i, k] * KPA_PER_KGCM2) for s, k in zip(states, idx)
+            },
+            "flags": flag_names(self.flags[i]),
+            "model": self.model.name,
+        }
+
+
+def _nan_reduce(fn, a: np.ndarray) -> np.ndarray:
+    out = np.full(a.shape[0], np.nan)
+    ok = np.isfinite(a).any(axis=1)
+    if ok.any():
+        out[ok] = fn(a[ok], axis=1)
+    return out
+
+
+def overlap_mean_depth(
+    depth_mm: np.ndarray,
+    xy_mm: np.ndarray,
+    query: np.ndarray,
+    neighbour_mask: np.ndarray | None = None,
+    radius_mm: float = 200.0,
+    n_neighbours: int = 10,
+    rng: np.random.Generator | int | None = 0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """x of the overlap rule for the points ``query`` (indices): mean depth of the point and up
+    to ``n_neighbours`` random other points within ``radius_mm`` on the plane.
+
+    Where a point has at most ``n_neighbours`` eligible neighbours, all of them are used (the
+    paper's sample 13 had one). Where it has more, the neighbours are the cloud points nearest
+    to ``n_neighbours`` locations drawn uniformly in the disc: random over the area, as the
+    paper picks "ten random points" in a region, rather than biased toward dense patches.
+    Duplicates are dropped, so "up to". This sampling is written here because no library
+    offers uniform-in-area neighbour sampling; the KD-tree is scipy's.
+
+    Returns:
+        x: (m,) mean depth; count: (m,) neighbours used.
+    """
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(rng)
+    query = np.asarray(query, dtype=np.int64)
+    m = len(query)
+    x = depth_mm[query].astype(np.float64).copy()
+    count = np.zeros(m, np.int64)
+    if m == 0:
+        return x, count
+    eligible = np.isfinite(depth_mm)
+    if neighbour_mask is not None:
+        eligible &= np.asarray(neighbour_mask, bool)
+    cand = np.flatnonzero(eligible)
+    if len(cand) == 0 or n_neighbours <= 0:
+        return x, count
+    tree = cKDTree(xy_mm[cand])
+    q_xy = xy_mm[query]
+    k = n_neighbours
+    # k + 2 nearest within the radius: the point itself may be among them.
+    dist, nn = tree.query(q_xy, k=k + 2, distance_upper_bound=radius_mm, workers=-1)
+    found = np.isfinite(dist)
+    nn_global = np.where(found, cand[np.minimum(nn, len(cand) - 1)], -1)
+    not_self = found & (nn_global != query[:, None])
+    n_found = not_self.sum(axis=1)
+    few = n_found <= k
+    total = np.zeros(m)
+    if few.any():
+        d = np.where(not_self[few], depth_mm[np.maximum(nn_global[few], 0)], 0.0)
+        total[few] = d.sum(axis=1)
+        count[few] = n_found[few]
+    many = np.flatnonzero(~few)
+    if len(many):
+        r = radius_mm * np.sqrt(rng.random((len(many), k)))
+        theta = rng.random((len(many), k)) * 2 * np.pi
+        loc = q_xy[many, None, :] + np.stack([r * np.cos(theta), r * np.sin(theta)], axis=-1)
+        _, idx = tree.query(loc.reshape(-1, 2), k=1, workers=-1)
+        g = cand[idx].reshape(len(many), k)
+        ok = np.linalg.norm(xy_mm[g] - q_xy[many, None, :], axis=-1) <= radius_mm
+        ok &= g != query[many, None]
+        order = np.argsort(g, axis=1)
+        gs = np.take_along_axis(g, order, axis=1)
+        oks = np.take_along_axis(ok, order, axis=1)
+        oks[:, 1:] &= gs[:, 1:] != gs[:, :-1]  # drop duplicates
+        total[many] = np.where(oks, depth_mm[gs], 0.0).sum(axis=1)
+        count[many] = oks.sum(axis=1)
+    x = (x + total) / (1 + count)
+    return x, count
+
+
+def classify(
+    depth_mm,
+    xy_mm=None,
+    neighbour_mask=None,
+    model: SoilModel | None = None,
+    radius_mm: float = 200.0,
+    n_neighbours: int = 10,
+    rng: np.random.Generator | int | None = 0,
+    mean_depth_mm=None,
+) -> SoilResult:
+    """Judge soil state(s) and hardness for every depth.
+
+    Args:
+        depth_mm: (n,) signed rut depth, mm (positive below the ground).
+        xy_mm: (n, 2) coordinates on the ground plane, mm, for the overlap rule's circle.
+            Without it (and without ``mean_depth_mm``) an overlap point's x is its own depth.
+        neighbour_mask: (n,) bool, points that may serve as neighbours (e.g. rut points).
+        model: the soil model (default: the paper's).
+        radius_mm, n_neighbours: the overlap rule's circle and sample size.
+        rng: seed or generator for the random neighbours.
+        mean_depth_mm: (n,) x given directly (e.g. from neighbour depths a user typed);
+            overrides the neighbour search.
+
+    Returns:
+        A :class:`SoilResult`.
+    """
+    model = model or load_model()
+    depth = np.atleast_1d(np.asarray(depth_mm, dtype=np.float64))
+    n, S = len(depth), model.n_states
+    invalid = ~np.isfinite(depth)
+    dsafe = np.where(invalid, 0.0, depth)
+    flags = np.zeros(n, np.uint16)
+    flags[invalid] |= FLAG_INVALID
+
+    mask, extrap = _lookup(model, dsafe)
+    flags[extrap & ~invalid] |= FLAG_STATE_EXTRAPOLATED
+    cnt = _popcount(mask)
+    over = np.flatnonzero((cnt == 2) & ~invalid)
+
+    x_all = np.full(n, np.nan)
+    n_nb = np.zeros(n, np.int64)
+    if len(over):
+        if mean_depth_mm is not None:
+            x = np.broadcast_to(np.asarray(mean_depth_mm, np.float64), (n,))[over]
+            c = np.full(len(over), -1)
+        elif xy_mm is not None:
+            xy = np.asarray(xy_mm, dtype=np.float64).reshape(n, 2)
+            x, c = overlap_mean_depth(
+                dsafe, xy, over, neighbour_mask, radius_mm, n_neighbours, rng
+            )
+        else:
+            x, c = dsafe[over].copy(), np.zeros(len(over), np.int64)
+        x_all[over] = x
+        n_nb[over] = np.maximum(c, 0)
+        flags[over] |= FLAG_OVERLAP_RULE
+        flags[over[c == 0]] |= FLAG_NO_NEIGHBOURS
+        mx, _ = _lookup(model, np.where(np.isfinite(x), x, dsafe[over]))
+        final = mx & mask[over]
+        empty = final == 0
+        if empty.any():
+            cand = mask[over][empty]
+            lo_bit = cand & -cand  # lowest set bit: the looser state (lower index)
+            hi_bit = cand ^ lo_bit
+            # Deeper than the band -> the looser candidate (lower index), else the firmer one.
+            i_lo = np.log2(lo_bit).astype(int)
+            i_hi = np.log2(hi_bit).astype(int)
+            centre = 0.5 * (
+                np.maximum(model.depth_ranges_mm[i_lo, 0], model.depth_ranges_mm[i_hi, 0])
+                + np.minimum(model.depth_ranges_mm[i_lo, 1], model.depth_ranges_mm[i_hi, 1])
+            )
+            final[empty] = np.where(x[empty] > centre, lo_bit, hi_bit)
+            flags[over[empty]] |= FLAG_MEAN_OUTSIDE
+        mask = mask.copy()
+        mask[over] = final
+
+    state_mask = ((mask[:, None] >> np.arange(S)) & 1).astype(bool)
+    state_mask[invalid] = False
+    n_assigned = state_mask.sum(axis=1)
+
+    # State code and condition letter.
+    code = np.full(n, -1, np.int16)
+    single = n_assigned == 1
+    code[single] = np.argmax(state_mask[single], axis=1)
+    letters = np.array(model.letters, dtype="<U1")
+    oletters = np.array(model.overlap_letters, dtype="<U1")
+    condition = np.full(n, "", dtype="<U1")
+    ran = np.zeros(n, bool)
+    ran[over] = True
+    condition[single & ~ran] = letters[code[single & ~ran]]
+    condition[single & ran] = oletters[code[single & ran]]
+    pair_code = model._table["pair_code"]
+    pair_letter = {(i, j): letter for i, j, letter in model.overlaps}
+    for (i, j), pc in pair_code.items():
+        sel = (n_assigned == 2) & state_mask[:, i] & state_mask[:, j]
+        code[sel] = pc
+        condition[sel] = pair_letter[(i, j)][:1]
+
+    # Hardness at the effective depth (x where the overlap rule ran).
+    h_eff = np.where(ran, np.where(np.isfinite(x_all), x_all, dsafe), dsafe)
+    hard = np.full((n, S), np.nan)
+    for s, coef in enumerate(model.coefficients):
+        sel = np.flatnonzero(state_mask[:, s])
+        y = np.polynomial.polynomial.polyval(h_eff[sel], coef)
+        neg = y < 0
+        flags[sel[neg]] |= FLAG_HARDNESS_CLAMPED
+        hard[sel, s] = np.maximum(y, 0.0)
+    lo_cal, hi_cal = model.calibrated_depth_mm
+    out_cal = ((h_eff < lo_cal) | (h_eff > hi_cal)) & ~invalid
+    flags[out_cal] |= FLAG_HARDNESS_EXTRAPOLATED
+
+    return SoilResult(
+        depth_mm=depth,
+        mean_depth_mm=x_all,
+        n_neighbours=n_nb,
+        condition=condition,
+        state_mask=state_mask,
+        state_code=code,
+        hardness_kgcm2=hard,
+        flags=flags,
+        model=model,
+    )
