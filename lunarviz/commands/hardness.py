@@ -1,0 +1,104 @@
+"""``lunarviz hardness DEPTH_MM``: judge one depth the way the viewer judges a clicked point."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+import numpy as np
+
+from ..errors import InputError
+
+
+def _depth(text: str, what: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise InputError(f"{what} {text!r} is not a number") from None
+    if not math.isfinite(v):
+        raise InputError(f"{what} {text!r} is not a finite number")
+    if v < 0:
+        raise InputError(f"{what} {v} is negative: a rut depth below the ground is >= 0 mm")
+    return v
+
+
+def register(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser(
+        "hardness",
+        help="soil state and hardness for one rut depth",
+        description="Judge one rut depth (mm): judgment condition (a-j), soil state(s) and "
+        "hardness (eqs. 4-8, kg/cm^2 and kPa). With --neighbours, a depth in an overlap band "
+        "(5.5-6 or 8-9.5 mm) is judged on the mean x of it and its neighbours, as the "
+        "paper's overlap rule does.",
+    )
+    p.add_argument("depth_mm", metavar="DEPTH_MM", help="rut depth below the ground, mm")
+    p.add_argument(
+        "--neighbours",
+        metavar="D1,D2,...",
+        help="depths (mm) of up to 10 points within 200 mm, for the overlap rule",
+    )
+    p.add_argument("--state", metavar="NAME", help="skip the judgment: hardness for this state")
+    p.add_argument("--model", metavar="FILE", help="soil model TOML (default: the paper's)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=run)
+    return p
+
+
+def run(args) -> int:
+    from .. import soil
+
+    model = soil.load_model(args.model)
+    depth = _depth(args.depth_mm, "depth")
+    neighbours: list[float] = []
+    if args.neighbours:
+        neighbours = [
+            _depth(t.strip(), "neighbour depth") for t in args.neighbours.split(",") if t.strip()
+        ]
+    if args.state:
+        k = model.index(args.state)  # raises with the valid names
+        y = float(model.hardness_kgcm2(k, depth))
+        flags = []
+        if y < 0:
+            y, flags = 0.0, ["hardness_clamped_to_zero"]
+        lo, hi = model.calibrated_depth_mm
+        if not lo <= depth <= hi:
+            flags.append("hardness_extrapolated")
+        out = {
+            "depth_mm": depth,
+            "mean_depth_mm": None,
+            "condition": "",
+            "states": [args.state],
+            "hardness_kgcm2": {args.state: y},
+            "hardness_kpa": {args.state: y * soil.KPA_PER_KGCM2},
+            "flags": flags + ["state_given"],
+            "model": model.name,
+        }
+    else:
+        x = float(np.mean([depth] + neighbours)) if neighbours else None
+        res = soil.classify([depth], model=model, mean_depth_mm=x)
+        out = res.point(0)
+        out["n_neighbours"] = len(neighbours) if out["mean_depth_mm"] is not None else 0
+    if args.json:
+        sys.stdout.write(json.dumps(out) + "\n")
+        return 0
+    lines = [f"depth            {out['depth_mm']:.4f} mm"]
+    if out.get("mean_depth_mm") is not None:
+        lines.append(
+            f"mean depth x     {out['mean_depth_mm']:.4f} mm "
+            f"(point + {out.get('n_neighbours', 0)} neighbour(s), overlap rule)"
+        )
+    if out["condition"]:
+        lines.append(f"condition        ({out['condition']})")
+    lines.append(f"state            {' + '.join(s.replace('_', ' ') for s in out['states'])}")
+    for s in out["states"]:
+        lines.append(
+            f"hardness         {out['hardness_kgcm2'][s]:.4f} kg/cm^2 = "
+            f"{out['hardness_kpa'][s]:.2f} kPa  ({s.replace('_', ' ')})"
+        )
+    if out["flags"]:
+        lines.append(f"flags            {', '.join(out['flags'])}")
+    lines.append(f"model            {out['model']}")
+    sys.stdout.write("\n".join(lines) + "\n")
+    return 0
