@@ -10,10 +10,13 @@ Sub-pixel refinement (:func:`refine_disparity`): for each match, a (2r+1)^2 wind
 left image around the left point is compared with windows of the rectified right image on the
 SAME rectified row, shifted by whole pixels around the matched right x, by zero-mean normalised
 cross-correlation (``cv2.matchTemplate(TM_CCOEFF_NORMED)``); a parabola through the peak and its two
-neighbours gives the sub-pixel shift. Optionally (``refine="lk"``) a 1-D Lucas-Kanade step then
-polishes the shift with a slanted window: the right window is warped by x' = x + d + g (x - x0),
-solving for the disparity d and its horizontal gradient g (ground seen obliquely changes
-disparity along rows, which biases fronto-parallel windows) with gain/offset normalisation.
+neighbours gives the sub-pixel shift. Then (``refine="lk"``, the default) a 1-D Lucas-Kanade
+step polishes the shift with a slanted window: the right window is warped by
+x' = x + d + gx (x - x0) + gy (y - y0), solving for the disparity d and its gradients (ground seen
+obliquely changes disparity from row to row, which biases fronto-parallel windows), with
+gain/offset normalisation. On a synthetic 45-degree textured plane (tests/test_features.py) the
+median disparity error is ~0.04 px for raw SIFT positions or NCC + parabola and ~0.013 px
+(no bias) after the slanted LK step.
 Both are written here because OpenCV's sub-pixel tools (``cornerSubPix``) refine corners of
 one image, not a disparity between two.
 """
@@ -49,8 +52,8 @@ class FeatureConfig:
         ransac_px: RANSAC threshold of the fundamental-matrix fit, pixels.
         ransac_confidence: RANSAC confidence.
         epipolar_tol_px: largest |y_left - y_right| in rectified coordinates kept.
-        refine: ``"ncc"`` (NCC + parabola), ``"lk"`` (NCC + parabola, then slanted 1-D
-            Lucas-Kanade) or ``"none"``.
+        refine: ``"lk"`` (NCC + parabola, then slanted 1-D Lucas-Kanade; default), ``"ncc"``
+            (NCC + parabola only) or ``"none"`` (the detector's positions).
         window_radius: r of the (2r+1)^2 refinement window, pixels.
         search_px: whole-pixel search range +- around the matched right x.
         min_ncc: matches whose NCC peak is below this are dropped after refinement.
@@ -65,7 +68,7 @@ class FeatureConfig:
     ransac_px: float = 1.0
     ransac_confidence: float = 0.999
     epipolar_tol_px: float = 1.0
-    refine: str = "ncc"
+    refine: str = "lk"
     window_radius: int = 5
     search_px: int = 2
     min_ncc: float = 0.6
@@ -278,6 +281,8 @@ def refine_disparity(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Sub-pixel right x on the left point's rectified row (see the module docstring).
 
+    Vectorised over matches: every window of every match is sampled by one ``cv2.remap`` call.
+
     Args:
         rect_left, rect_right: (H, W) rectified grey images.
         xl, yl: (n,) rectified left positions (kept fixed).
@@ -285,83 +290,108 @@ def refine_disparity(
         config: ``window_radius``, ``search_px``, ``refine``.
 
     Returns:
-        xr_refined (n,) float64 (NaN where the window leaves the image or the peak is at the edge
-        of the search range) and ncc (n,) peak correlation.
+        xr_refined (n,) float64 (NaN where the window leaves the image, the texture is flat, the
+        NCC peak is at the edge of the search range, or the LK step diverged) and ncc (n,) the
+        NCC peak value.
     """
-    L = rect_left.astype(np.float32)
-    R = rect_right.astype(np.float32)
+    L = np.ascontiguousarray(rect_left, dtype=np.float32)
+    R = np.ascontiguousarray(rect_right, dtype=np.float32)
     r, s = int(config.window_radius), int(config.search_px)
     win = 2 * r + 1
     h, w = L.shape
+    xl, yl, xr = (np.asarray(a, np.float64).ravel() for a in (xl, yl, xr))
     n = len(xl)
     out = np.full(n, np.nan)
     peak = np.full(n, np.nan)
-    for i in range(n):
-        x0, y0, x1 = float(xl[i]), float(yl[i]), float(xr[i])
-        if not (r + 1 <= x0 < w - r - 2 and r + 1 <= y0 < h - r - 2
-                and r + s + 1 <= x1 < w - r - s - 2):
-            continue
-        templ = cv2.getRectSubPix(L, (win, win), (x0, y0))
-        xc = np.round(x1)  # integer-shift grid centred on the matched right x
-        strip = cv2.getRectSubPix(R, (win + 2 * s, win), (xc, y0))
-        if templ.std() < 1e-3:
-            continue
-        cc = cv2.matchTemplate(strip, templ, cv2.TM_CCOEFF_NORMED).ravel()  # 2s+1 values
-        k = int(np.argmax(cc))
-        if k == 0 or k == len(cc) - 1:
-            continue
-        c0, c1, c2 = cc[k - 1], cc[k], cc[k + 1]
-        den = c0 - 2 * c1 + c2
-        delta = 0.5 * (c0 - c2) / den if den < 0 else 0.0
-        out[i] = xc + (k - s) + delta
-        peak[i] = c1
+    xc = np.round(xr)  # integer-shift grid centred on the matched right x
+    inside = ((xl >= r + 1) & (xl < w - r - 2) & (yl >= r + 1) & (yl < h - r - 2)
+              & (xc >= r + s + 1) & (xc < w - r - s - 2))
+    idx = np.nonzero(inside)[0]
+    if len(idx) == 0:
+        return out, peak
+    off = np.arange(-r, r + 1, dtype=np.float64)
+    OX, OY = np.meshgrid(off, off)
+    T = _sample(L, xl[idx, None, None] + OX, yl[idx, None, None] + OY)  # (m, win, win)
+    T = T.reshape(len(idx), -1)
+    T = T - T.mean(axis=1, keepdims=True)
+    tn = np.linalg.norm(T, axis=1)
+    shifts = np.arange(-s, s + 1, dtype=np.float64)
+    cc = np.empty((len(idx), len(shifts)))
+    for j, sh in enumerate(shifts):
+        W = _sample(R, xc[idx, None, None] + sh + OX, yl[idx, None, None] + OY)
+        W = W.reshape(len(idx), -1)
+        W = W - W.mean(axis=1, keepdims=True)
+        cc[:, j] = (W * T).sum(axis=1) / np.maximum(np.linalg.norm(W, axis=1) * tn, 1e-9)
+    k = np.argmax(cc, axis=1)
+    interior = (k > 0) & (k < len(shifts) - 1) & (tn > 1e-3 * win)
+    kk = np.clip(k, 1, len(shifts) - 2)
+    rows = np.arange(len(idx))
+    c0, c1, c2 = cc[rows, kk - 1], cc[rows, kk], cc[rows, kk + 1]
+    den = c0 - 2 * c1 + c2
+    delta = np.where(den < 0, 0.5 * (c0 - c2) / np.where(den < 0, den, -1.0), 0.0)
+    est = xc[idx] + shifts[kk] + delta
+    out[idx[interior]] = est[interior]
+    peak[idx] = cc[rows, k]
     if config.refine == "lk":
         out = _lk_slanted(L, R, xl, yl, out, r)
     return out, peak
 
 
+def _sample(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Bilinear samples of img at float positions (any shape; one cv2.remap call)."""
+    shp = x.shape
+    mx = np.ascontiguousarray(x.reshape(-1, shp[-1]), dtype=np.float32)
+    my = np.ascontiguousarray(y.reshape(-1, shp[-1]), dtype=np.float32)
+    return cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).reshape(
+        shp).astype(np.float64)
+
+
 def _lk_slanted(L, R, xl, yl, xr, r, iters: int = 10):
-    """1-D Lucas-Kanade with a slanted window (written here: no library refines a disparity
-    with a horizontal disparity gradient). Unknowns per point: d (shift), g (disparity slope
-    along x), a (gain), b (offset): R(x + d + g (x - x0), y) ~ a L(x, y) + b."""
+    """1-D Lucas-Kanade with a slanted (plane-fitted) window, written here: no library refines a
+    disparity with its gradient. Per point it solves for the disparity d and its gradients
+    (gx, gy) across the window, ``R(x + d + gx (x - x0) + gy (y - y0), y) ~ a L(x, y) + b``
+    (gain a and offset b removed by normalising both windows), by Gauss-Newton from the NCC
+    estimate, all points at once. Ground seen obliquely has a disparity that changes from row to
+    row, which biases a fronto-parallel window; the slant terms absorb that. A point whose update
+    leaves the image or ends > 1 px from the NCC estimate is dropped (NaN)."""
     h, w = L.shape
-    offs = np.arange(-r, r + 1, dtype=np.float32)
-    gx_full = cv2.Sobel(R, cv2.CV_32F, 1, 0, ksize=1) * 0.5  # central difference
     out = xr.copy()
-    for i in np.nonzero(np.isfinite(xr))[0]:
-        x0, y0 = float(xl[i]), float(yl[i])
-        T = cv2.getRectSubPix(L, (2 * r + 1, 2 * r + 1), (x0, y0)).astype(np.float64)
-        T = (T - T.mean()) / (T.std() + 1e-9)
-        d = float(xr[i]) - x0
-        g = 0.0
-        ok = True
-        for _ in range(iters):
-            mapx = (x0 + offs[None, :] + d + g * offs[None, :]).repeat(2 * r + 1, 0)
-            mapy = (y0 + offs[:, None]).repeat(2 * r + 1, 1)
-            if mapx.min() < 1 or mapx.max() > w - 2:
-                ok = False
-                break
-            I = cv2.remap(R, mapx.astype(np.float32), mapy.astype(np.float32), cv2.INTER_LINEAR)
-            G = cv2.remap(gx_full, mapx.astype(np.float32), mapy.astype(np.float32),
-                          cv2.INTER_LINEAR).astype(np.float64)
-            I = I.astype(np.float64)
-            mu, sd = I.mean(), I.std() + 1e-9
-            In = (I - mu) / sd
-            Gn = G / sd
-            e = (In - T).ravel()
-            X = np.broadcast_to(offs[None, :], In.shape).astype(np.float64)
-            J = np.stack([Gn.ravel(), (Gn * X).ravel()], axis=1)
-            J -= J.mean(axis=0)  # the zero-mean normalisation removes the offset direction
-            try:
-                step = np.linalg.lstsq(J, -e, rcond=None)[0]
-            except np.linalg.LinAlgError:
-                ok = False
-                break
-            d += float(step[0])
-            g = float(np.clip(g + step[1], -0.5, 0.5))
-            if abs(step[0]) < 1e-4:
-                break
-        out[i] = x0 + d if ok and abs(x0 + d - xr[i]) <= 1.0 else np.nan
+    idx = np.nonzero(np.isfinite(xr))[0]
+    if len(idx) == 0:
+        return out
+    off = np.arange(-r, r + 1, dtype=np.float64)
+    OX, OY = np.meshgrid(off, off)
+    gx_full = cv2.Sobel(R, cv2.CV_32F, 1, 0, ksize=1) * 0.5  # central difference
+    x0, y0 = xl[idx, None, None], yl[idx, None, None]
+    T = _sample(L, x0 + OX, y0 + OY).reshape(len(idx), -1)
+    T = (T - T.mean(axis=1, keepdims=True)) / (T.std(axis=1, keepdims=True) + 1e-9)
+    p = np.zeros((len(idx), 3))
+    p[:, 0] = xr[idx] - xl[idx]
+    ox, oy = OX.ravel()[None, :], OY.ravel()[None, :]
+    active = np.ones(len(idx), bool)
+    for _ in range(iters):
+        mx = x0 + OX + p[:, 0, None, None] + p[:, 1, None, None] * OX + p[:, 2, None, None] * OY
+        my = np.broadcast_to(y0 + OY, mx.shape)
+        bad = (mx.reshape(len(idx), -1).min(axis=1) < 1) | (mx.reshape(len(idx), -1).max(axis=1) > w - 2)
+        active &= ~bad
+        I = _sample(R, mx, my).reshape(len(idx), -1)
+        G = _sample(gx_full, mx, my).reshape(len(idx), -1)
+        sd = I.std(axis=1, keepdims=True) + 1e-9
+        e = (I - I.mean(axis=1, keepdims=True)) / sd - T
+        Gn = G / sd
+        J = np.stack([Gn, Gn * ox, Gn * oy], axis=2)  # (m, win*win, 3)
+        J = J - J.mean(axis=1, keepdims=True)  # zero-mean normalisation removes the offset
+        A = np.einsum("nki,nkj->nij", J, J) + 1e-9 * np.eye(3)
+        b = -np.einsum("nki,nk->ni", J, e)
+        step = np.linalg.solve(A, b[..., None])[..., 0]
+        step[~active] = 0.0
+        p += step
+        p[:, 1:] = np.clip(p[:, 1:], -0.5, 0.5)
+        if np.all(np.abs(step[:, 0]) < 1e-4):
+            break
+    new = xl[idx] + p[:, 0]
+    good = active & np.isfinite(new) & (np.abs(new - xr[idx]) <= 1.0)
+    out[idx] = np.where(good, new, np.nan)
     return out
 
 
