@@ -1,0 +1,76 @@
+"""``lunarviz demo``: render a stereo session with exact ground truth, or chessboard pairs."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from ..errors import InputError
+
+DESCRIPTION = """\
+Render a rover's stereo view of two wheel ruts in lunar regolith under a low sun (CPU ray
+casting), with exact ground truth, as a session folder that 'lunarviz reconstruct' and
+'lunarviz serve' open: left.png, right.png, calibration.yaml (the true rig) and
+ground_truth/ (plane.json, depth_mm.npy, points_mm.npy, rut_mask.png, samples.csv,
+segments.json, rig.yaml, scene.json). The rig is the paper's: 100 mm baseline,
+2592x1944 px at --scale 1, f ~ 2200 px, on a 1.5 m mast pitched 45 deg.
+
+With --chessboard: render calibration pairs of the paper's board (12x9 squares of 30 mm)
+at random poses in front of the same rig (left_NN.png, right_NN.png), with the true rig
+(calibration.yaml) and the board poses (boards.json) beside them."""
+
+
+def _board(text: str) -> tuple[int, int]:
+    try:
+        a, b = text.lower().split("x")
+        return int(a), int(b)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not COLSxROWS, e.g. 12x9") from None
+
+
+def register(subparsers) -> argparse.ArgumentParser:
+    p = subparsers.add_parser(
+        "demo", help="render a stereo rut scene with exact ground truth (or chessboards)",
+        description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("out_dir", metavar="OUT_DIR", help="folder to write (created)")
+    p.add_argument("--seed", type=int, default=0, help="seed of ground, samples and noise "
+                   "(default 0); the same seed gives identical files")
+    p.add_argument("--scale", type=float, default=1.0,
+                   help="image size and focal length scale (1 = 2592x1944, default 1)")
+    p.add_argument("--distort", action="store_true",
+                   help="apply OpenCV-model lens distortion (recorded in calibration.yaml)")
+    p.add_argument("--depths", default="3,5.8,7,9,10,14,18", metavar="MM,MM,...",
+                   help="rut segment depths in mm, nearest first (default 3,5.8,7,9,10,14,18: "
+                   "every state and both overlap bands, 5.5-6 and 8-9.5)")
+    p.add_argument("--ss", type=int, default=None,
+                   help="sub-rays per pixel along each axis (default 2; chessboards 4)")
+    p.add_argument("--chessboard", action="store_true", help="render calibration pairs instead")
+    p.add_argument("--views", type=int, default=20, help="chessboard pairs (default 20)")
+    p.add_argument("--board", type=_board, default=(12, 9), metavar="COLSxROWS",
+                   help="board size in SQUARES, as the paper counts (default 12x9 = 11x8 "
+                   "inner corners)")
+    p.add_argument("--square-mm", type=float, default=30.0, help="square size (default 30 mm)")
+    p.set_defaults(func=run)
+    return p
+
+
+def run(args) -> int:
+    from .. import demo
+
+    if args.ss is not None and not 1 <= args.ss <= 8:
+        raise InputError(f"--ss: {args.ss}, expected 1-8")
+    if args.chessboard:
+        demo.make_chessboards(args.out_dir, views=args.views, squares=args.board,
+                              square_mm=args.square_mm, seed=args.seed, scale=args.scale,
+                              distort=args.distort,
+                              ss=args.ss or 4)
+        sys.stdout.write(f"wrote {args.views} chessboard pairs to {args.out_dir}\n")
+        return 0
+    res = demo.make_demo(args.out_dir, seed=args.seed, scale=args.scale, distort=args.distort,
+                         depths_mm=demo.parse_depths(args.depths), ss=args.ss or 2)
+    w, h = res.rig.image_size
+    total = sum(res.timings_s.values())
+    sys.stdout.write(f"wrote demo session {args.out_dir} ({w}x{h}, {len(res.scene.segments)} "
+                     f"rut segments) in {total:.1f} s\n")
+    return 0

@@ -1,0 +1,278 @@
+"""CPU ray casting of the synthetic ground (Open3D ``RaycastingScene``) and of chessboards.
+
+Camera model: OpenCV pinhole + distortion (k1, k2, p1, p2, k3); pixel (u, v) = (column, row)
+with integer values at pixel centres, as ``cv2.projectPoints`` returns them. The ray of a
+(distorted) pixel position is found with ``cv2.undistortPoints`` iterated to convergence, so a
+ray hit projects back onto its pixel with ``cv2.projectPoints`` to ~1e-6 px.
+
+Shading: each pixel averages ``ss x ss`` stratified sub-pixel rays (a box filter over the
+pixel). Per sub-ray: the first hit on the height-field mesh, a shadow ray toward the sun
+(``test_occlusions``), a smooth normal from the interpolated height gradient, the albedo from
+the mip pyramid at the level of the ray's footprint, and Lambert's law with a small ambient
+term. Sensor: Gaussian read noise plus shot noise, 8-bit quantisation.
+
+Ground truth is at pixel centres: :meth:`Renderer.cast_pixels` casts the single ray through
+the centre of each pixel; its hit is the pixel's 3D point and depth.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from .progress import bar
+from .scene import Scene
+
+UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 50, 1e-12)
+
+
+@dataclass(frozen=True)
+class Camera:
+    """One camera looking at the ground.
+
+    Attributes:
+        K: (3, 3) camera matrix, pixels.
+        D: (5,) OpenCV distortion (k1, k2, p1, p2, k3).
+        R_cam_ground: (3, 3) rotation G -> camera frame: ``X_cam = R (X_g - C)``.
+        C_ground: (3,) camera centre in G, mm.
+        size: (width, height) in pixels.
+    """
+
+    K: np.ndarray
+    D: np.ndarray
+    R_cam_ground: np.ndarray
+    C_ground: np.ndarray
+    size: tuple[int, int]
+
+    def ray_directions(self, u, v) -> np.ndarray:
+        """(n, 3) float64 unit ray directions in G for pixel positions (u, v) (n,)."""
+        pts = np.stack([np.ravel(u), np.ravel(v)], axis=1).astype(np.float64)
+        if np.any(self.D != 0):
+            xy = cv2.undistortPoints(pts.reshape(-1, 1, 2), self.K, self.D,
+                                     criteria=UNDISTORT_CRITERIA).reshape(-1, 2)
+        else:
+            xy = np.empty_like(pts)
+            K = self.K
+            xy[:, 1] = (pts[:, 1] - K[1, 2]) / K[1, 1]
+            xy[:, 0] = (pts[:, 0] - K[0, 2] - K[0, 1] * xy[:, 1]) / K[0, 0]
+        d = np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        return d @ self.R_cam_ground  # (R^T d^T)^T
+
+    def to_camera(self, P_ground) -> np.ndarray:
+        """(n, 3) G points -> camera frame."""
+        return (np.asarray(P_ground, np.float64) - self.C_ground) @ self.R_cam_ground.T
+
+    def project(self, P_ground) -> np.ndarray:
+        """(n, 2) pixel positions of G points, by ``cv2.projectPoints``."""
+        rvec, _ = cv2.Rodrigues(self.R_cam_ground)
+        tvec = -self.R_cam_ground @ self.C_ground
+        uv, _ = cv2.projectPoints(np.asarray(P_ground, np.float64).reshape(-1, 1, 3), rvec,
+                                  tvec, self.K, self.D)
+        return uv.reshape(-1, 2)
+
+
+@dataclass(frozen=True)
+class Hits:
+    """First hits of rays. n rays.
+
+    Attributes:
+        points_ground: (n, 3) float64 hit points in G, mm (NaN where no hit).
+        t_mm: (n,) distance along the unit ray (inf where no hit).
+        valid: (n,) bool.
+    """
+
+    points_ground: np.ndarray
+    t_mm: np.ndarray
+    valid: np.ndarray
+
+
+class Renderer:
+    """Ray casts a :class:`~lunarviz.scene.Scene` (the mesh is built once)."""
+
+    def __init__(self, scene: Scene, nthreads: int = 0):
+        import open3d as o3d
+
+        self._o3d = o3d
+        self.scene = scene
+        self.nthreads = nthreads
+        V, F = scene.mesh()
+        self._rc = o3d.t.geometry.RaycastingScene(nthreads=nthreads)
+        self._rc.add_triangles(o3d.core.Tensor(V), o3d.core.Tensor(F))
+
+    def _cast(self, origin: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+        rays = np.empty((len(dirs), 6), np.float32)
+        rays[:, :3] = origin
+        rays[:, 3:] = dirs
+        out = self._rc.cast_rays(self._o3d.core.Tensor(rays), nthreads=self.nthreads)
+        return out["t_hit"].numpy()
+
+    def cast(self, camera: Camera, u, v) -> Hits:
+        """First hits of the rays through pixel positions (u, v) (any shape, flattened)."""
+        d = camera.ray_directions(u, v)
+        t = self._cast(camera.C_ground, d).astype(np.float64)
+        valid = np.isfinite(t)
+        P = camera.C_ground + np.where(valid, t, np.nan)[:, None] * d
+        return Hits(points_ground=P, t_mm=t, valid=valid)
+
+    def cast_pixels(self, camera: Camera, rows: slice | None = None) -> Hits:
+        """Hits of the rays through every pixel centre (row-major, ``rows`` of the image)."""
+        w, h = camera.size
+        r = np.arange(h)[rows] if rows is not None else np.arange(h)
+        V, U = np.meshgrid(r.astype(np.float64), np.arange(w, dtype=np.float64), indexing="ij")
+        return self.cast(camera, U, V)
+
+    def shade(self, camera: Camera, u, v, ss_footprint: float = 1.0) -> np.ndarray:
+        """Linear radiance (1 = albedo-1 surface facing the sun) of rays through (u, v).
+
+        ``ss_footprint`` is the sub-ray spacing in pixels (1/ss), for the mip level.
+        """
+        sc = self.scene
+        cfg = sc.config
+        d = camera.ray_directions(u, v)
+        t = self._cast(camera.C_ground, d).astype(np.float64)
+        valid = np.isfinite(t)
+        t = np.where(valid, t, 0.0)
+        P = camera.C_ground + t[:, None] * d
+        n = sc.normals_at(P[:, 0], P[:, 1]).astype(np.float64)
+        sun = sc.sun_ground
+        cos_i = n @ sun
+        # Shadow rays from just above the surface toward the sun.
+        rays = np.empty((len(P), 6), np.float32)
+        rays[:, :3] = P + 0.02 * n
+        rays[:, 3:] = sun
+        occluded = self._rc.test_occlusions(
+            self._o3d.core.Tensor(rays), tnear=0.01, nthreads=self.nthreads
+        ).numpy()
+        direct = np.where(occluded, 0.0, np.maximum(cos_i, 0.0))
+        # Mip level from the sub-ray footprint on the ground: range / f per pixel, stretched by
+        # the obliquity of the ray to the surface.
+        f = 0.5 * (camera.K[0, 0] + camera.K[1, 1])
+        cos_v = np.maximum(np.abs(d @ np.array([0.0, 0.0, 1.0])), 0.05)
+        fp_mm = t / f * ss_footprint / np.sqrt(cos_v)
+        lev = np.log2(np.maximum(fp_mm / cfg.texel_mm, 1e-6))
+        alb = sc.albedo_at(P[:, 0], P[:, 1], lev).astype(np.float64)
+        L = alb * (cfg.ambient + direct)
+        return np.where(valid, L, 0.0)
+
+    def render(
+        self,
+        camera: Camera,
+        ss: int = 2,
+        chunk_rays: int = 2_000_000,
+        desc: str = "render",
+        pbar=None,
+    ) -> np.ndarray:
+        """(h, w) float32 linear radiance image, ``ss x ss`` rays per pixel (box filter)."""
+        w, h = camera.size
+        offs = (np.arange(ss) + 0.5) / ss - 0.5
+        rows_per = max(1, chunk_rays // (w * ss * ss))
+        img = np.empty((h, w), np.float32)
+        own = pbar is None
+        pb = bar(h, desc, unit="row") if own else pbar
+        try:
+            for r0 in range(0, h, rows_per):
+                r1 = min(h, r0 + rows_per)
+                vv = (np.arange(r0, r1, dtype=np.float64)[:, None] + offs[None, :]).ravel()
+                uu = (np.arange(w, dtype=np.float64)[:, None] + offs[None, :]).ravel()
+                V, U = np.meshgrid(vv, uu, indexing="ij")  # (rows*ss, w*ss)
+                L = self.shade(camera, U, V, ss_footprint=1.0 / ss)
+                img[r0:r1] = L.reshape(r1 - r0, ss, w, ss).mean(axis=(1, 3))
+                pb.update(r1 - r0)
+        finally:
+            if own:
+                pb.close()
+        return img
+
+
+def expose(
+    radiance: np.ndarray,
+    rng: np.random.Generator,
+    gain: float,
+    read_noise_dn: float = 1.0,
+    electrons_per_dn: float = 40.0,
+) -> np.ndarray:
+    """Radiance -> 8-bit image: ``gain`` DN per radiance unit, shot noise (``electrons_per_dn``
+    electrons per DN, Poisson approximated as Gaussian) and Gaussian read noise."""
+    dn = radiance.astype(np.float64) * gain
+    sigma = np.sqrt(read_noise_dn**2 + np.maximum(dn, 0.0) / electrons_per_dn)
+    dn = dn + sigma * rng.standard_normal(dn.shape)
+    return np.clip(np.rint(dn), 0, 255).astype(np.uint8)
+
+
+def render_chessboard(
+    camera: Camera,
+    R_cam_board: np.ndarray,
+    t_cam_board: np.ndarray,
+    squares: tuple[int, int],
+    square_mm: float,
+    ss: int = 4,
+    border_squares: float = 1.0,
+    background: float = 0.35,
+    chunk_rays: int = 2_000_000,
+) -> np.ndarray:
+    """(h, w) float32 radiance of a chessboard (``squares`` = (cols, rows) of squares of
+    ``square_mm``) with a white border, posed ``X_cam = R X_board + t`` (board frame: origin
+    at the first inner corner, x along the columns, y along the rows, z into the board).
+
+    The board is a plane, so the ray-plane intersection is solved in closed form (float64)
+    instead of through the ray caster. Each pixel averages ``ss x ss`` sub-rays.
+    """
+    w, h = camera.size
+    cols, rows = squares
+    R = np.asarray(R_cam_board, np.float64)
+    t = np.asarray(t_cam_board, np.float64).reshape(3)
+    n_cam = R[:, 2]  # board normal in the camera frame
+    offs = (np.arange(ss) + 0.5) / ss - 0.5
+    img = np.empty((h, w), np.float32)
+    rows_per = max(1, chunk_rays // (w * ss * ss))
+    # Board frame: inner corners at 0..cols-2, 0..rows-2 squares; squares span -1..cols-1.
+    x_lo, x_hi = (-1 - border_squares) * square_mm, (cols - 1 + border_squares) * square_mm
+    y_lo, y_hi = (-1 - border_squares) * square_mm, (rows - 1 + border_squares) * square_mm
+    cam_ident = Camera(camera.K, camera.D, np.eye(3), np.zeros(3), camera.size)
+    for r0 in range(0, h, rows_per):
+        r1 = min(h, r0 + rows_per)
+        vv = (np.arange(r0, r1, dtype=np.float64)[:, None] + offs[None, :]).ravel()
+        uu = (np.arange(w, dtype=np.float64)[:, None] + offs[None, :]).ravel()
+        V, U = np.meshgrid(vv, uu, indexing="ij")
+        d = cam_ident.ray_directions(U, V)  # camera frame
+        denom = d @ n_cam
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = (t @ n_cam) / denom
+        X = s[:, None] * d - t  # camera frame minus board origin
+        xb = X @ R[:, 0]
+        yb = X @ R[:, 1]
+        on = (s > 0) & (xb >= x_lo) & (xb <= x_hi) & (yb >= y_lo) & (yb <= y_hi)
+        i = np.floor(xb / square_mm) + 1
+        j = np.floor(yb / square_mm) + 1
+        inside = (i >= 0) & (i < cols) & (j >= 0) & (j < rows)
+        black = inside & ((i + j) % 2 == 0)
+        alb = np.where(black, 0.06, 0.9)
+        shade = 0.75 + 0.25 * np.abs(denom)
+        L = np.where(on, alb * shade, background)
+        img[r0:r1] = L.reshape(r1 - r0, ss, w, ss).mean(axis=(1, 3))
+    return img
+
+
+def look_at_rotation(forward: np.ndarray, right_hint: np.ndarray) -> np.ndarray:
+    """Rows x, y, z of a camera frame with z = ``forward`` and x close to ``right_hint``."""
+    z = np.asarray(forward, np.float64)
+    z = z / np.linalg.norm(z)
+    x = np.asarray(right_hint, np.float64)
+    x = x - (x @ z) * z
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    return np.stack([x, y, z])
+
+
+def rotation(rvec) -> np.ndarray:
+    """Rotation matrix of a Rodrigues vector (radians)."""
+    R, _ = cv2.Rodrigues(np.asarray(rvec, np.float64).reshape(3, 1))
+    return R
+
+
+def deg(x: float) -> float:
+    return math.radians(x)
