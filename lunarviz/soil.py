@@ -379,67 +379,108 @@ def overlap_mean_depth(
     radius_mm: float = 200.0,
     n_neighbours: int = 10,
     rng: np.random.Generator | int | None = 0,
-) -> tuple[np.ndarray, np.ndarray]:
+    return_indices: bool = False,
+    max_candidates: int = 100_000,
+):
     """x of the overlap rule for the points ``query`` (indices): mean depth of the point and up
     to ``n_neighbours`` random other points within ``radius_mm`` on the plane.
 
     Where a point has at most ``n_neighbours`` eligible neighbours, all of them are used (the
-    paper's sample 13 had one). Where it has more, the neighbours are the cloud points nearest
-    to ``n_neighbours`` locations drawn uniformly in the disc: random over the area, as the
-    paper picks "ten random points" in a region, rather than biased toward dense patches.
-    Duplicates are dropped, so "up to". This sampling is written here because no library
-    offers uniform-in-area neighbour sampling; the KD-tree is scipy's.
+    paper's sample 13 had one). Where it has more, ``n_neighbours`` distinct ones are drawn
+    uniformly over the disc's area (a uniform location in the disc, then a uniform point of the
+    20 mm grid cell holding it; draws outside the disc or repeated are rejected), as the paper
+    picks "ten random points" in a region, not biased toward densely matched patches. Above
+    ``max_candidates`` eligible points a uniform random subset of that size serves as the
+    candidates (a 200 mm circle then still holds thousands). This sampling is written here
+    because no library offers it; the KD-tree (the few-neighbour case) is scipy's.
 
     Returns:
-        x: (m,) mean depth; count: (m,) neighbours used.
+        x: (m,) mean depth; count: (m,) neighbours used; with ``return_indices`` also
+        idx: (m, n_neighbours) indices of the neighbours used, -1 padded.
     """
     from scipy.spatial import cKDTree
 
     rng = np.random.default_rng(rng)
     query = np.asarray(query, dtype=np.int64)
-    m = len(query)
+    m, k = len(query), int(n_neighbours)
     x = depth_mm[query].astype(np.float64).copy()
     count = np.zeros(m, np.int64)
-    if m == 0:
-        return x, count
+    chosen = np.full((m, max(k, 0)), -1, np.int64)
+
+    def done():
+        return (x, count, chosen) if return_indices else (x, count)
+
     eligible = np.isfinite(depth_mm)
     if neighbour_mask is not None:
         eligible &= np.asarray(neighbour_mask, bool)
     cand = np.flatnonzero(eligible)
-    if len(cand) == 0 or n_neighbours <= 0:
-        return x, count
-    tree = cKDTree(xy_mm[cand])
+    if m == 0 or len(cand) == 0 or k <= 0:
+        return done()
+    if len(cand) > max_candidates:
+        cand = np.sort(rng.choice(cand, max_candidates, replace=False))
+    cxy = xy_mm[cand]
     q_xy = xy_mm[query]
-    k = n_neighbours
+    tree = cKDTree(cxy, balanced_tree=False)
     # k + 2 nearest within the radius: the point itself may be among them.
     dist, nn = tree.query(q_xy, k=k + 2, distance_upper_bound=radius_mm, workers=-1)
     found = np.isfinite(dist)
     nn_global = np.where(found, cand[np.minimum(nn, len(cand) - 1)], -1)
     not_self = found & (nn_global != query[:, None])
     n_found = not_self.sum(axis=1)
-    few = n_found <= k
-    total = np.zeros(m)
-    if few.any():
-        d = np.where(not_self[few], depth_mm[np.maximum(nn_global[few], 0)], 0.0)
-        total[few] = d.sum(axis=1)
-        count[few] = n_found[few]
-    many = np.flatnonzero(~few)
+    few = np.flatnonzero(n_found <= k)
+    if len(few):
+        # all neighbours, packed to the left (stable sort keeps their order)
+        order = np.argsort(~not_self[few], axis=1, kind="stable")[:, :k]
+        picked = np.take_along_axis(np.where(not_self[few], nn_global[few], -1), order, axis=1)
+        chosen[few] = picked
+    many = np.flatnonzero(n_found > k)
     if len(many):
-        r = radius_mm * np.sqrt(rng.random((len(many), k)))
-        theta = rng.random((len(many), k)) * 2 * np.pi
-        loc = q_xy[many, None, :] + np.stack([r * np.cos(theta), r * np.sin(theta)], axis=-1)
-        _, idx = tree.query(loc.reshape(-1, 2), k=1, workers=-1)
-        g = cand[idx].reshape(len(many), k)
-        ok = np.linalg.norm(xy_mm[g] - q_xy[many, None, :], axis=-1) <= radius_mm
+        cell = radius_mm / 10.0
+        origin = cxy.min(axis=0)
+        ij = np.floor((cxy - origin) / cell).astype(np.int64)
+        ny = int(ij[:, 1].max()) + 1
+        nx = int(ij[:, 0].max()) + 1
+        keys = ij[:, 0] * ny + ij[:, 1]
+        order = np.argsort(keys, kind="stable")
+        uniq, start, cnt = np.unique(keys[order], return_index=True, return_counts=True)
+        draws = 3 * k
+        r = radius_mm * np.sqrt(rng.random((len(many), draws)))
+        theta = rng.random((len(many), draws)) * (2 * np.pi)
+        qx, qy = q_xy[many, 0:1], q_xy[many, 1:2]
+        ix = np.floor((qx + r * np.cos(theta) - origin[0]) / cell).astype(np.int64)
+        iy = np.floor((qy + r * np.sin(theta) - origin[1]) / cell).astype(np.int64)
+        inside = (ix >= 0) & (ix < nx) & (iy >= 0) & (iy < ny)
+        lkey = np.where(inside, ix * ny + iy, 0)
+        if nx * ny <= 4_000_000:  # dense cell table: one gather per draw
+            start_d = np.zeros(nx * ny, np.int64)
+            cnt_d = np.zeros(nx * ny, np.int64)
+            start_d[uniq], cnt_d[uniq] = start, cnt
+            c_start, c_cnt = start_d[lkey], cnt_d[lkey]
+        else:  # sparse: binary search among the occupied cells
+            pos = np.minimum(np.searchsorted(uniq, lkey), len(uniq) - 1)
+            c_start, c_cnt = start[pos], np.where(uniq[pos] == lkey, cnt[pos], 0)
+        hit = inside & (c_cnt > 0)
+        pick = c_start + (rng.random(lkey.shape) * c_cnt).astype(np.int64)
+        g = cand[order[np.minimum(pick, len(order) - 1)]]
+        dx, dy = xy_mm[g, 0] - qx, xy_mm[g, 1] - qy
+        ok = hit & (dx * dx + dy * dy <= radius_mm * radius_mm)
         ok &= g != query[many, None]
-        order = np.argsort(g, axis=1)
-        gs = np.take_along_axis(g, order, axis=1)
-        oks = np.take_along_axis(ok, order, axis=1)
-        oks[:, 1:] &= gs[:, 1:] != gs[:, :-1]  # drop duplicates
-        total[many] = np.where(oks, depth_mm[gs], 0.0).sum(axis=1)
-        count[many] = oks.sum(axis=1)
+        # drop repeats: sort each row, mark later copies, map back to draw order
+        srt = np.argsort(np.where(ok, g, -1), axis=1, kind="stable")
+        gs = np.take_along_axis(np.where(ok, g, -1), srt, axis=1)
+        first = np.ones_like(ok)
+        first[:, 1:] = gs[:, 1:] != gs[:, :-1]
+        uniq_mask = np.empty_like(ok)
+        np.put_along_axis(uniq_mask, srt, first, axis=1)
+        ok &= uniq_mask
+        ok &= np.cumsum(ok, axis=1) <= k  # the first k valid draws
+        order2 = np.argsort(~ok, axis=1, kind="stable")[:, :k]
+        chosen[many] = np.take_along_axis(np.where(ok, g, -1), order2, axis=1)
+    valid = chosen >= 0
+    count = valid.sum(axis=1)
+    total = np.where(valid, depth_mm[np.maximum(chosen, 0)], 0.0).sum(axis=1)
     x = (x + total) / (1 + count)
-    return x, count
+    return done()
 
 
 def classify(
