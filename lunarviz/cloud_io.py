@@ -1,0 +1,174 @@
+"""Point-cloud files: binary little-endian PLY with named per-vertex properties, and points.csv.
+
+PLY layout written by :func:`write_ply` (one ``vertex`` element, properties in this order)::
+
+    x, y, z              float   mm, left-camera frame (OpenCV: x right, y down, z forward)
+    red, green, blue     uchar   colour of the left image
+    u, v                 float   pixel in the original (unrectified) left image
+    depth_mm             float   signed depth below the ground plane (positive in the rut)
+    sigma_depth_mm       float   one-sigma depth uncertainty along the plane normal
+    state                short   SoilResult.state_code (see the header's "comment state" lines)
+    condition            uchar   ASCII code of the judgment-condition letter (0 = none)
+    hardness_kgcm2       float   mean hardness over the assigned state(s)
+    hardness_lo_kgcm2    float   lowest / highest hardness when two states are assigned
+    hardness_hi_kgcm2    float
+    flags                ushort  soil.FLAG_NAMES bitmask
+    in_rut               uchar   1 on the rut mask, 0 on the ground margin
+
+The header is written by hand (the format is a few lines of text) and the body with a numpy
+structured array, so millions of points take well under a second; Open3D and trimesh read the
+x/y/z/colour part of the file. :func:`read_ply` reads any binary PLY with one vertex element
+of scalar properties back into a dict of arrays.
+"""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import numpy as np
+
+from . import atomic
+from .errors import InputError
+
+PLY_TYPES = {
+    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
+    "short": "i2", "int16": "i2", "ushort": "u2", "uint16": "u2",
+    "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
+    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
+}
+_NAME_OF = {"i1": "char", "u1": "uchar", "i2": "short", "u2": "ushort", "i4": "int",
+            "u4": "uint", "f4": "float", "f8": "double"}
+
+CLOUD_FIELDS: tuple[tuple[str, str], ...] = (
+    ("x", "f4"), ("y", "f4"), ("z", "f4"),
+    ("red", "u1"), ("green", "u1"), ("blue", "u1"),
+    ("u", "f4"), ("v", "f4"),
+    ("depth_mm", "f4"), ("sigma_depth_mm", "f4"),
+    ("state", "i2"), ("condition", "u1"),
+    ("hardness_kgcm2", "f4"), ("hardness_lo_kgcm2", "f4"), ("hardness_hi_kgcm2", "f4"),
+    ("flags", "u2"), ("in_rut", "u1"),
+)
+
+
+def write_ply(path: str | Path, columns: dict[str, np.ndarray], comments: list[str] = ()) -> Path:
+    """Write a binary little-endian PLY atomically.
+
+    Args:
+        path: target file.
+        columns: property name -> (n,) array; the dtype of each array picks the PLY type
+            (cast to little-endian). Order of the dict is the order in the file.
+        comments: header comment lines (no newlines).
+
+    Returns:
+        The path written.
+    """
+    names = list(columns)
+    n = len(next(iter(columns.values()))) if names else 0
+    dt = []
+    for name in names:
+        a = np.asarray(columns[name])
+        if a.shape != (n,):
+            raise ValueError(f"PLY property {name}: shape {a.shape}, expected ({n},)")
+        code = a.dtype.str[1:]
+        if code not in _NAME_OF:
+            raise ValueError(f"PLY property {name}: unsupported dtype {a.dtype}")
+        dt.append((name, "<" + code))
+    rec = np.empty(n, dtype=dt)
+    for name in names:
+        rec[name] = columns[name]
+    head = ["ply", "format binary_little_endian 1.0"]
+    head += [f"comment {c}" for c in comments]
+    head.append(f"element vertex {n}")
+    head += [f"property {_NAME_OF[t[1:]]} {name}" for name, t in dt]
+    head.append("end_header")
+    with atomic.atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            f.write(("\n".join(head) + "\n").encode("ascii"))
+            f.write(rec.tobytes())
+    return Path(path)
+
+
+def read_ply(path: str | Path) -> dict[str, np.ndarray]:
+    """Read a binary PLY (one ``vertex`` element of scalar properties) into a dict of arrays.
+
+    The header's comment lines come back under the key ``"comments"`` (a list of str).
+
+    Raises:
+        InputError: not a PLY file, ASCII PLY, list properties, or a truncated body.
+    """
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise InputError(f"{path}: cannot read ({e.strerror})") from None
+    end = data.find(b"end_header")
+    if not data.startswith(b"ply") or end < 0:
+        raise InputError(f"{path}: not a PLY file")
+    nl = data.find(b"\n", end)
+    header = data[:nl].decode("ascii", "replace").splitlines()
+    body = data[nl + 1:]
+    fmt = None
+    comments: list[str] = []
+    elements: list[list] = []  # [name, count, [(prop, dtype)]]
+    for line in header[1:]:
+        parts = line.strip().split()
+        if not parts:
+            continue
+        if parts[0] == "format":
+            fmt = parts[1]
+        elif parts[0] == "comment":
+            comments.append(line.strip()[len("comment "):])
+        elif parts[0] == "element":
+            elements.append([parts[1], int(parts[2]), []])
+        elif parts[0] == "property":
+            if parts[1] == "list":
+                raise InputError(f"{path}: list properties are not supported")
+            if not elements or parts[1] not in PLY_TYPES:
+                raise InputError(f"{path}: bad property line {line.strip()!r}")
+            elements[-1][2].append((parts[2], PLY_TYPES[parts[1]]))
+    if fmt not in ("binary_little_endian", "binary_big_endian"):
+        raise InputError(f"{path}: PLY format {fmt!r} not supported (binary only)")
+    order = "<" if fmt == "binary_little_endian" else ">"
+    out: dict = {"comments": comments}
+    offset = 0
+    for name, count, props in elements:
+        dt = np.dtype([(p, order + t) for p, t in props])
+        size = dt.itemsize * count
+        if offset + size > len(body):
+            raise InputError(f"{path}: truncated PLY body (element {name})")
+        rec = np.frombuffer(body, dtype=dt, count=count, offset=offset)
+        offset += size
+        if name == "vertex":
+            for p, _ in props:
+                out[p] = rec[p].astype(rec[p].dtype.newbyteorder("="))
+    return out
+
+
+def write_csv(path: str | Path, columns: dict[str, np.ndarray], formats: dict[str, str]) -> Path:
+    """Write a CSV with a header row atomically.
+
+    Args:
+        path: target file.
+        columns: name -> (n,) array (numbers or str).
+        formats: name -> printf format (e.g. ``"%.4f"``, ``"%d"``, ``"%s"``).
+    """
+    names = list(columns)
+    n = len(columns[names[0]]) if names else 0
+    buf = io.StringIO()
+    buf.write(",".join(names) + "\n")
+    cols = []
+    for name in names:
+        a = np.asarray(columns[name])
+        fmt = formats.get(name, "%s")
+        if fmt == "%s":
+            cols.append(np.asarray(a, dtype=str).astype(object))
+        else:
+            cols.append(np.char.mod(fmt, a).astype(object))
+    if n:
+        rows = cols[0]
+        for c in cols[1:]:
+            rows = rows + "," + c
+        buf.write("\n".join(rows.tolist()))
+        buf.write("\n")
+    return atomic.write_text(path, buf.getvalue())

@@ -1,0 +1,120 @@
+"""Accuracy of a reconstruction against a ``lunarviz demo`` session's ground truth.
+
+Used by the tests and ``bench/bench_reconstruct.py``. Rut-bottom points are reconstructed
+points whose true surface point (``ground_truth/points_mm.npy`` at the nearest left pixel)
+lies on the flat floor of a rut segment (the rectangle ``floor_corners_camera_mm`` of
+``segments.json``, shrunk by ``inset_mm``). The true depth of a point is
+``ground_truth/depth_mm.npy`` bilinearly interpolated at its (u, v).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+
+def _inside_quad(p2: np.ndarray, quad2: np.ndarray, inset: float) -> np.ndarray:
+    c = quad2.mean(axis=0)
+    ok = np.ones(len(p2), bool)
+    for i in range(4):
+        a, b = quad2[i], quad2[(i + 1) % 4]
+        e = b - a
+        nrm = np.array([-e[1], e[0]]) / np.linalg.norm(e)
+        if (c - a) @ nrm < 0:
+            nrm = -nrm
+        ok &= (p2 - a) @ nrm >= inset
+    return ok
+
+
+def evaluate(uv: np.ndarray, depth_mm: np.ndarray, session_root: str | Path,
+             normal=None, state_code=None, inset_mm: float = 5.0) -> dict:
+    """Compare per-point depths (and optionally plane normal and states) with the truth.
+
+    Args:
+        uv: (n, 2) original left pixels of the points.
+        depth_mm: (n,) estimated depth below the ground plane.
+        session_root: the demo session folder.
+        normal: (3,) estimated ground normal (left-camera frame) or None.
+        state_code: (n,) estimated SoilResult.state_code or None.
+        inset_mm: rut-floor rectangles are shrunk by this much.
+
+    Returns:
+        dict: per-point stats on rut-bottom points (median, p95, bias of depth - truth, mm),
+        per-segment (median estimated vs median true depth), normal angle (deg), state
+        agreement.
+    """
+    from . import soil as soil_mod
+
+    gt = Path(session_root) / "ground_truth"
+    D = np.load(gt / "depth_mm.npy").astype(np.float32)
+    P = np.load(gt / "points_mm.npy").astype(np.float32)
+    segs = json.loads((gt / "segments.json").read_text())["segments"]
+    plane = json.loads((gt / "plane.json").read_text())
+    n_true = np.asarray(plane["normal"], float)
+    H, W = D.shape
+    uv = np.asarray(uv, np.float64)
+    ui = np.clip(np.round(uv[:, 0]).astype(int), 0, W - 1)
+    vi = np.clip(np.round(uv[:, 1]).astype(int), 0, H - 1)
+    from scipy.ndimage import map_coordinates
+
+    true = map_coordinates(D.astype(np.float64), [uv[:, 1], uv[:, 0]], order=1, mode="nearest",
+                           prefilter=False)
+    Pt = P[vi, ui].astype(np.float64)
+    # in-plane basis of the true plane
+    ref = np.array([1.0, 0, 0])
+    e1 = ref - n_true * (ref @ n_true)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(n_true, e1)
+    p2 = np.column_stack([Pt @ e1, Pt @ e2])
+    seg_id = np.full(len(uv), -1)
+    for k, s in enumerate(segs):
+        q = np.asarray(s["floor_corners_camera_mm"], float)
+        q2 = np.column_stack([q @ e1, q @ e2])
+        inside = _inside_quad(p2, q2, inset_mm) & np.isfinite(Pt).all(axis=1)
+        seg_id[inside & (seg_id < 0)] = k
+    err = np.asarray(depth_mm, float) - true
+    floor = (seg_id >= 0) & np.isfinite(err)
+    out: dict = {"n_points": int(len(uv)), "n_floor": int(floor.sum())}
+    if floor.any():
+        e = err[floor]
+        out.update(median_abs_mm=float(np.median(np.abs(e))),
+                   p95_abs_mm=float(np.percentile(np.abs(e), 95)),
+                   bias_mm=float(np.median(e)))
+    per_seg = []
+    for k, s in enumerate(segs):
+        sel = floor & (seg_id == k)
+        row = {"name": s["name"], "depth_mm": s["depth_mm"], "n": int(sel.sum())}
+        if sel.any():
+            row["median_est_mm"] = float(np.median(np.asarray(depth_mm)[sel]))
+            row["median_true_mm"] = float(np.median(true[sel]))
+            row["error_mm"] = row["median_est_mm"] - row["median_true_mm"]
+            if state_code is not None:
+                model = soil_mod.load_model()
+                names = np.array(model.code_names + ("",), dtype=object)
+                codes, counts = np.unique(np.asarray(state_code)[sel], return_counts=True)
+                mode = str(names[codes[np.argmax(counts)]])
+                exp = "+".join(s["expected_states"])
+                row["state"] = mode
+                row["expected_state"] = exp
+                row["state_ok"] = mode == exp
+        per_seg.append(row)
+    out["segments"] = per_seg
+    errs = [abs(r["error_mm"]) for r in per_seg if "error_mm" in r]
+    out["segment_max_abs_error_mm"] = float(max(errs)) if errs else None
+    if normal is not None:
+        c = abs(float(np.dot(np.asarray(normal, float), n_true)))
+        out["normal_error_deg"] = math.degrees(math.acos(min(1.0, c)))
+    if state_code is not None and floor.any():
+        model = soil_mod.load_model()
+        edges = np.unique(model.depth_ranges_mm.ravel())
+        far = floor & (np.min(np.abs(true[:, None] - edges[None, :]), axis=1) > 1.0)
+        if far.any():
+            ref_codes = soil_mod.classify(true[far], model=model).state_code
+            out["state_agreement"] = float(np.mean(np.asarray(state_code)[far] == ref_codes))
+            out["state_points"] = int(far.sum())
+        out["segments_state_ok"] = int(sum(bool(r.get("state_ok")) for r in per_seg))
+        out["segments_with_points"] = int(sum(r["n"] > 0 for r in per_seg))
+    return out

@@ -1,0 +1,703 @@
+"""From a stereo pair to a measured rut: the ``lunarviz reconstruct`` pipeline.
+
+Stages (each timed in ``report.json``)::
+
+    load      left, right (+ calibration) read and checked (sizes, calibration image size)
+    rut       rut mask on the left image (lunarviz.rut, the paper's Fig. 4 chain)
+    rectify   calibrated stereoRectify, or weak (Hartley) without calibration / with --weak
+    match     sparse features (lunarviz.features) or dense SGBM + slanted refinement
+              (lunarviz.dense) over the rut and a ground margin around it
+    triangulate  linear least squares; reprojection error bound; depth uncertainty
+    measure   plane (RANSAC + least squares) through the points outside the rut, depth below
+              it, judgment condition, state(s), hardness (lunarviz.measure)
+    write     output/cloud.ply, points.csv, ground.json, report.json, debug/
+
+Outputs are written only after every stage succeeded, each file atomically, report.json last
+(it holds the fingerprint of inputs + parameters that makes a rerun skip when fresh).
+
+Python API: :func:`reconstruct` returns a :class:`Reconstruction`; the command is a thin
+wrapper around it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from . import __version__, atomic, cloud_io
+from .dense import DenseConfig, DisparityMap, dense_match
+from .errors import CalibrationError, GeometryError, InputError, SessionError
+from .features import FeatureConfig
+from .progress import bar
+from .rut import RutConfig
+from .session import Session, open_session
+from .triangulate import Triangulation, triangulate, triangulate_disparity
+
+log = logging.getLogger(__name__)
+
+METHODS = ("sparse", "dense")
+STAGES = ("load", "rut", "rectify", "match", "triangulate", "measure", "write")
+OUTPUT_FILES = ("cloud.ply", "points.csv", "ground.json", "report.json")
+
+
+@dataclass(frozen=True)
+class ReconstructConfig:
+    """Parameters of the whole pipeline (defaults < session.toml [reconstruct] < CLI flags).
+
+    Attributes:
+        method: "dense" (SGBM + slanted refinement) or "sparse" (features, the paper's way).
+        weak: ignore the calibration's extrinsics (weakly calibrated rectification).
+        baseline_mm: assumed baseline in the weak mode with intrinsics (None: the rig's).
+        ground_margin_frac: width of the ground ring around the rut whose points define the
+            plane, as a fraction of the image diagonal.
+        dense_stride: keep every k-th rectified pixel along x and y in the output cloud
+            (matching and refinement use every pixel).
+        dense_refined_only: keep only dense pixels whose sub-pixel refinement converged.
+        sigma_d_px: stated disparity uncertainty (px) for the per-point depth sigma.
+        max_reproj_px: triangulated points with a larger reprojection error are dropped.
+        plane_threshold_mm: RANSAC inlier distance of the ground plane.
+        min_ground_points: fewer ground points than this is an error.
+        radius_mm, n_neighbours: the overlap rule's circle and sample size.
+        soil_model: soil model TOML (None: the paper's).
+        seed: seed of every random step (PSO, RANSAC, neighbour sampling).
+        rut_mask_file: a rut mask image (session-relative path, non-zero = rut) to use instead
+            of the image-based extraction.
+        rut_fallback: when the extraction finds no rut, match the whole frame, fit the ground
+            to all points (RANSAC rejects the rut) and call "rut" the points deeper than
+            ``rut_min_depth_mm`` (report.json says so); False makes it an error.
+        rut_min_depth_mm: depth threshold of that fallback.
+        rut, features, dense: stage configurations.
+    """
+
+    method: str = "dense"
+    weak: bool = False
+    baseline_mm: float | None = None
+    ground_margin_frac: float = 0.04
+    dense_stride: int = 1
+    dense_refined_only: bool = True
+    sigma_d_px: float = 0.05
+    max_reproj_px: float = 1.0
+    plane_threshold_mm: float = 2.0
+    min_ground_points: int = 30
+    radius_mm: float = 200.0
+    n_neighbours: int = 10
+    soil_model: str | None = None
+    seed: int = 0
+    rut_mask_file: str | None = None
+    rut_fallback: bool = True
+    rut_min_depth_mm: float = 1.0
+    rut: RutConfig = RutConfig()
+    features: FeatureConfig = FeatureConfig()
+    dense: DenseConfig = DenseConfig()
+
+    def as_dict(self) -> dict:
+        return _jsonable(dataclasses.asdict(self))
+
+
+def _jsonable(v):
+    if isinstance(v, dict):
+        return {str(k): _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    if isinstance(v, np.ndarray):
+        return _jsonable(v.tolist())
+    if isinstance(v, (np.floating, float)):
+        f = float(v)
+        return f if math.isfinite(f) else None
+    if isinstance(v, (np.integer,)):
+        return int(v)
+    if isinstance(v, (np.bool_,)):
+        return bool(v)
+    return v
+
+
+def config_from_dict(data: dict, base: ReconstructConfig | None = None,
+                     source: str = "session.toml") -> ReconstructConfig:
+    """Overlay a ``[reconstruct]`` table (with optional ``rut``/``features``/``dense`` sub-tables)
+    on ``base``; unknown keys raise SessionError naming them."""
+    base = base or ReconstructConfig()
+    if not isinstance(data, dict):
+        raise SessionError(f"{source}: [reconstruct] must be a table")
+    top = {f.name for f in dataclasses.fields(base)}
+    kw = {}
+    for key, value in data.items():
+        if key not in top:
+            raise SessionError(f"{source}: unknown [reconstruct] key {key!r} "
+                               f"(known: {', '.join(sorted(top))})")
+        cur = getattr(base, key)
+        if dataclasses.is_dataclass(cur):
+            if not isinstance(value, dict):
+                raise SessionError(f"{source}: [reconstruct.{key}] must be a table")
+            names = {f.name for f in dataclasses.fields(cur)}
+            bad = [k for k in value if k not in names]
+            if bad:
+                raise SessionError(f"{source}: unknown [reconstruct.{key}] key(s) {', '.join(bad)}")
+            sub = {k: tuple(v) if isinstance(v, list) else v for k, v in value.items()}
+            kw[key] = dataclasses.replace(cur, **sub)
+        else:
+            kw[key] = tuple(value) if isinstance(value, list) else value
+    cfg = dataclasses.replace(base, **kw)
+    if cfg.method not in METHODS:
+        raise SessionError(f"{source}: method {cfg.method!r}: expected one of {', '.join(METHODS)}")
+    return cfg
+
+
+@dataclass(frozen=True)
+class Reconstruction:
+    """The measured rut. n points.
+
+    Attributes:
+        points_mm: (n, 3) float64, left-camera frame (mm; projective units when not metric).
+        uv: (n, 2) float64 pixel in the ORIGINAL left image.
+        colour: (n, 3) uint8 RGB from the left image.
+        depth_mm: (n,) float64 signed depth below the ground plane (NaN when not metric).
+        sigma_depth_mm: (n,) float64 one-sigma depth uncertainty along the plane normal from
+            the stated disparity uncertainty.
+        in_rut: (n,) bool, on the rut mask (False: ground margin).
+        ground: (n,) bool, used to fit the plane (= ~in_rut).
+        soil: :class:`lunarviz.soil.SoilResult` or None (not metric, or loaded from files).
+        plane: :class:`lunarviz.plane.Plane` or None (not metric).
+        rect_xy: (n, 2) float64 rectified left pixel.
+        disparity_px: (n,) float64.
+        metric: millimetres (False in the projective mode).
+        report: the ``report.json`` dict.
+        rut_mask: (H, W) bool rut mask in the original left image (None when loaded).
+        disparity: the dense :class:`lunarviz.dense.DisparityMap` (None for sparse / loaded).
+    """
+
+    points_mm: np.ndarray
+    uv: np.ndarray
+    colour: np.ndarray
+    depth_mm: np.ndarray
+    sigma_depth_mm: np.ndarray
+    in_rut: np.ndarray
+    ground: np.ndarray
+    soil: object | None
+    plane: object | None
+    rect_xy: np.ndarray
+    disparity_px: np.ndarray
+    metric: bool
+    report: dict = field(default_factory=dict, compare=False)
+    rut_mask: np.ndarray | None = field(default=None, repr=False, compare=False)
+    disparity: DisparityMap | None = field(default=None, repr=False, compare=False)
+
+    def __len__(self) -> int:
+        return int(self.points_mm.shape[0])
+
+
+# --------------------------------------------------------------------------- inputs
+
+
+def _read_image(path: Path, what: str) -> np.ndarray:
+    data = np.fromfile(str(path), dtype=np.uint8) if path.is_file() else None
+    if data is None:
+        raise InputError(f"{path}: {what} image not found")
+    img = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
+    if img is None:
+        raise InputError(f"{path}: {what} image is unreadable (not an image OpenCV can decode)")
+    return img
+
+
+def _file_digest(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def fingerprint(session: Session, cfg: ReconstructConfig) -> str:
+    """sha256 of the inputs' contents, the parameters and the lunarviz version."""
+    h = hashlib.sha256()
+    for p in (session.left, session.right, session.calibration, session.root / "session.toml"):
+        if p is not None and Path(p).is_file():
+            h.update(Path(p).name.encode())
+            h.update(_file_digest(Path(p)).encode())
+    h.update(json.dumps(cfg.as_dict(), sort_keys=True).encode())
+    h.update(__version__.encode())
+    return h.hexdigest()
+
+
+def is_fresh(session: Session, fp: str) -> bool:
+    """Every output exists and report.json carries the same fingerprint."""
+    out = session.output
+    if not all((out / name).is_file() for name in OUTPUT_FILES):
+        return False
+    try:
+        rep = json.loads((out / "report.json").read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError):
+        return False
+    return rep.get("fingerprint") == fp
+
+
+def session_config(session: Session, overrides: dict | None = None) -> ReconstructConfig:
+    """Defaults < session.toml ``[reconstruct]`` < ``overrides`` (flat field names)."""
+    cfg = config_from_dict(session.config.get("reconstruct", {}), source=str(session.root / "session.toml"))
+    if overrides:
+        cfg = config_from_dict({k: v for k, v in overrides.items() if v is not None}, cfg,
+                               source="command line")
+    return cfg
+
+
+# --------------------------------------------------------------------------- pipeline
+
+
+def reconstruct(
+    session_path: str | Path | Session,
+    config: ReconstructConfig | None = None,
+    write: bool = True,
+    force: bool = False,
+) -> Reconstruction:
+    """Run the pipeline on a session folder.
+
+    Args:
+        session_path: session folder (or an opened :class:`Session`).
+        config: parameters; None = defaults overlaid with the session's ``[reconstruct]``.
+        write: write ``output/``; False computes only.
+        force: recompute even when the outputs are fresh.
+
+    Returns:
+        :class:`Reconstruction`. When the outputs are fresh and not ``force``, it is read back
+        from ``output/`` (``soil`` and ``plane`` None, ``report["skipped"]`` True).
+
+    Raises:
+        InputError, CalibrationError, SessionError, GeometryError: one-line messages; nothing is
+        written to ``output/`` when any stage fails.
+    """
+    session = session_path if isinstance(session_path, Session) else open_session(session_path)
+    cfg = config if config is not None else session_config(session)
+    if cfg.method not in METHODS:
+        raise InputError(f"method {cfg.method!r}: expected one of {', '.join(METHODS)}")
+    fp = fingerprint(session, cfg)
+    if write and not force and is_fresh(session, fp):
+        log.info("outputs in %s are fresh: skipping (use --force to redo)", session.output)
+        return load_reconstruction(session.output, skipped=True)
+
+    timings: dict[str, float] = {}
+    rec_parts: dict = {}
+    with bar(len(STAGES), desc="reconstruct", unit="stage") as pbar:
+
+        def stage(name: str):
+            pbar.set_postfix_str(name)
+            return _Timer(name, timings, pbar)
+
+        with stage("load"):
+            left, right, rig = _load_inputs(session)
+        with stage("rut"):
+            rut, region, ground_ring, rut_source = _rut_stage(session, left, cfg)
+        with stage("rectify"):
+            rect, rl, rr, rl_colour = _rectify_stage(left, right, rig, cfg)
+        with stage("match"):
+            m = _match_stage(left, right, rect, rl, rr, region, cfg)
+        with stage("triangulate"):
+            tri, keep_idx = _triangulate_stage(rect, m, cfg)
+        xy = m["rect_xy"][keep_idx]
+        disp = m["disparity"][keep_idx]
+        if m["uv"] is not None:
+            uv = m["uv"][keep_idx]
+        else:
+            uv = rect.to_original(xy, "left")
+        pts = tri.points_mm[tri.keep]
+        H, W = rut.mask.shape
+        ui = np.clip(np.round(uv[:, 0]).astype(np.int64), 0, W - 1)
+        vi = np.clip(np.round(uv[:, 1]).astype(np.int64), 0, H - 1)
+        in_rut = rut.mask[vi, ui]
+        ground = ~in_rut & ground_ring[vi, ui]
+        colour = _colours(rl_colour, left, xy, ui, vi, cfg.method)
+        with stage("measure"):
+            plane, soil_res = None, None
+            depth = np.full(len(pts), np.nan)
+            sigma_depth = np.full(len(pts), np.nan)
+            if rect.metric:
+                fallback = rut_source.startswith("depth")
+                meas = _measure_stage(pts, None if fallback else ground,
+                                      None if fallback else in_rut, cfg)
+                plane, soil_res, depth = meas.plane, meas.soil, meas.depth_mm
+                if fallback:
+                    in_rut = meas.rut_mask
+                    ground = plane.inliers & ~in_rut
+                sigma_depth = tri.sigma_along_mm(plane.normal)[tri.keep]
+        report = _report(session, cfg, fp, rect, rut, rut_source, m, tri, pts, in_rut, ground, plane,
+                         soil_res, depth, sigma_depth, timings)
+        rec = Reconstruction(
+            points_mm=pts, uv=uv, colour=colour, depth_mm=depth, sigma_depth_mm=sigma_depth,
+            in_rut=in_rut, ground=ground, soil=soil_res, plane=plane, rect_xy=xy,
+            disparity_px=disp, metric=bool(rect.metric), report=report, rut_mask=rut.mask,
+            disparity=m.get("dmap"),
+        )
+        rec_parts.update(rut=rut, rl=rl, rr=rr, m=m)
+        if write:
+            with stage("write"):
+                write_outputs(session, rec, rut, rl, rr, m)
+        else:
+            pbar.update(1)
+    return rec
+
+
+class _Timer:
+    def __init__(self, name, timings, pbar):
+        self.name, self.timings, self.pbar = name, timings, pbar
+
+    def __enter__(self):
+        self.t0 = time.perf_counter()
+        return self
+
+    def __exit__(self, *exc):
+        self.timings[self.name] = round(time.perf_counter() - self.t0, 4)
+        if exc[0] is None:
+            self.pbar.update(1)
+        return False
+
+
+def _load_inputs(session: Session):
+    from .rig import load_rig
+
+    left = _read_image(session.left, "left")
+    right = _read_image(session.right, "right")
+    if left.shape[:2] != right.shape[:2]:
+        raise InputError(
+            f"{session.right}: right image is {right.shape[1]}x{right.shape[0]}, left image is "
+            f"{left.shape[1]}x{left.shape[0]}: they must have the same size")
+    rig = None
+    if session.calibration is not None:
+        rig = load_rig(session.calibration)
+        if tuple(rig.image_size) != (left.shape[1], left.shape[0]):
+            raise CalibrationError(
+                f"{session.calibration}: calibration is for {rig.image_size[0]}x"
+                f"{rig.image_size[1]} images, the images are {left.shape[1]}x{left.shape[0]}")
+    return left, right, rig
+
+
+def _rut_stage(session: Session, left: np.ndarray, cfg: ReconstructConfig):
+    """Rut mask, matching region and ground ring (original left pixels) and where the mask
+    came from ("image", "file: ...", "depth (...)")."""
+    from .rut import RutMask, extract_rut, margin
+
+    H, W = left.shape[:2]
+    rut = extract_rut(left, cfg.rut, rng=cfg.seed)
+    source = "image"
+    if cfg.rut_mask_file:
+        path = session.inside(cfg.rut_mask_file, "rut_mask_file")
+        m = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) if path.is_file() else None
+        if m is None:
+            raise InputError(f"{path}: rut mask image not found or unreadable")
+        if m.shape != (H, W):
+            raise InputError(f"{path}: rut mask is {m.shape[1]}x{m.shape[0]}, the images are "
+                             f"{W}x{H}")
+        rut = RutMask(m > 0, rut.threshold, rut.polarity, rut.stages, rut.component_stats,
+                      rut.score)
+        source = f"file: {cfg.rut_mask_file}"
+    if not rut.mask.any():
+        if not cfg.rut_fallback:
+            raise GeometryError("no rut found in the left image (rut extraction kept no "
+                                "component)")
+        log.warning("rut extraction found no rut: matching the whole frame, the rut is what "
+                    "lies deeper than %.1f mm below the RANSAC ground", cfg.rut_min_depth_mm)
+        full = np.ones((H, W), bool)
+        return rut, full, full, (f"depth (image extraction found no rut): points deeper than "
+                                 f"{cfg.rut_min_depth_mm} mm below the RANSAC ground plane")
+    px = cfg.ground_margin_frac * math.hypot(W, H)
+    ring = margin(rut.mask, px)
+    return rut, rut.mask | ring, ring, source
+
+
+def _rectify_stage(left, right, rig, cfg: ReconstructConfig):
+    from .rectify import rectify
+    from .rut import to_gray_u8
+
+    rect = rectify(left, right, rig, weak=cfg.weak, baseline_mm=cfg.baseline_mm, rng=cfg.seed)
+    if not rect.metric:
+        log.warning("no calibration: the reconstruction is projective (no millimetres, "
+                    "no depth or soil state)")
+    rl = rect.rectify_image(to_gray_u8(left), "left", cv2.INTER_CUBIC)
+    rr = rect.rectify_image(to_gray_u8(right), "right", cv2.INTER_CUBIC)
+    rl_colour = rect.rectify_image(left, "left", cv2.INTER_LINEAR)
+    return rect, rl, rr, rl_colour
+
+
+def _match_stage(left, right, rect, rl, rr, region, cfg: ReconstructConfig) -> dict:
+    if cfg.method == "sparse":
+        from .features import sparse_match
+
+        sm = sparse_match(left, right, rect, region, cfg.features, rng=cfg.seed,
+                          rectified=(rl, rr))
+        return {"rect_xy": sm.rect_left, "rect_right": sm.rect_right,
+                "disparity": sm.disparity, "uv": sm.uv_left, "counts": dict(sm.counts),
+                "sparse": sm}
+    region_r = rect.rectify_mask(region) & rect.valid_mask("left")
+    if not region_r.any():
+        raise GeometryError("the rut region is empty after rectification")
+    dm = dense_match(rl, rr, region_r, cfg.dense)
+    sel = region_r & np.isfinite(dm.disparity)
+    if cfg.dense_refined_only and cfg.dense.refine:
+        sel &= dm.refined
+    if cfg.dense_stride > 1:
+        s = int(cfg.dense_stride)
+        grid = np.zeros_like(sel)
+        grid[::s, ::s] = True
+        sel &= grid
+    ys, xs = np.nonzero(sel)
+    if len(xs) == 0:
+        raise GeometryError("dense matching found no valid disparity on the rut region")
+    d = dm.disparity[ys, xs].astype(np.float64)
+    counts = {
+        "region_px": int(region_r.sum()),
+        "sgbm_valid_px": int((region_r & dm.valid).sum()),
+        "refined_px": int((region_r & dm.refined).sum()),
+        "kept_px": int(len(xs)),
+    }
+    return {"rect_xy": np.column_stack([xs, ys]).astype(np.float64), "disparity": d, "uv": None,
+            "counts": counts, "dmap": dm, "region_r": region_r}
+
+
+def _triangulate_stage(rect, m: dict, cfg: ReconstructConfig) -> tuple[Triangulation, np.ndarray]:
+    if "rect_right" in m:
+        tri = triangulate(rect.P1, rect.P2, m["rect_xy"], m["rect_right"], cfg.sigma_d_px,
+                          cfg.max_reproj_px, R1=rect.R1)
+    else:
+        xy = m["rect_xy"]
+        tri = triangulate_disparity(rect.P1, rect.P2, xy[:, 0], xy[:, 1], m["disparity"],
+                                    sigma_d_px=cfg.sigma_d_px, max_reproj_px=cfg.max_reproj_px,
+                                    R1=rect.R1)
+    if not tri.keep.any():
+        raise GeometryError(
+            f"no triangulated point within {cfg.max_reproj_px} px reprojection error "
+            f"({tri.n_dropped_reproj} dropped, {tri.n_dropped_invalid} invalid)")
+    return tri, np.flatnonzero(tri.keep)
+
+
+def _colours(rl_colour, left, xy, ui, vi, method) -> np.ndarray:
+    if method == "dense":
+        xi = np.clip(np.round(xy[:, 0]).astype(np.int64), 0, rl_colour.shape[1] - 1)
+        yi = np.clip(np.round(xy[:, 1]).astype(np.int64), 0, rl_colour.shape[0] - 1)
+        bgr = rl_colour[yi, xi]
+    else:
+        bgr = left[vi, ui]
+    return np.ascontiguousarray(bgr[:, ::-1]).astype(np.uint8)
+
+
+def _measure_stage(pts, ground, in_rut, cfg: ReconstructConfig):
+    from .measure import measure
+    from .soil import load_model
+
+    n = len(pts) if ground is None else int(ground.sum())
+    if n < cfg.min_ground_points:
+        raise GeometryError(
+            f"only {n} ground points around the rut (need >= {cfg.min_ground_points}) "
+            f"for a plane")
+    return measure(pts, ground_mask=ground, rut_mask=in_rut,
+                   rut_min_depth_mm=cfg.rut_min_depth_mm,
+                   model=load_model(cfg.soil_model), threshold_mm=cfg.plane_threshold_mm,
+                   radius_mm=cfg.radius_mm, n_neighbours=cfg.n_neighbours, rng=cfg.seed,
+                   viewpoint=(0.0, 0.0, 0.0))
+
+
+def _stats(a: np.ndarray) -> dict:
+    a = a[np.isfinite(a)]
+    if a.size == 0:
+        return {"n": 0}
+    return {"n": int(a.size), "mean": float(a.mean()), "median": float(np.median(a)),
+            "min": float(a.min()), "max": float(a.max()),
+            "p05": float(np.percentile(a, 5)), "p95": float(np.percentile(a, 95))}
+
+
+def _report(session, cfg, fp, rect, rut, rut_source, m, tri, pts, in_rut, ground, plane, soil_res,
+            depth, sigma_depth, timings) -> dict:
+    counts = {
+        "matches": int(len(tri.keep)),
+        "dropped_reprojection": tri.n_dropped_reproj,
+        "dropped_invalid": tri.n_dropped_invalid,
+        "points": int(len(pts)),
+        "rut_points": int(in_rut.sum()),
+        "ground_points": int(ground.sum()),
+        "plane_inliers": int(plane.n_inliers) if plane is not None else 0,
+        "match_stages": m["counts"],
+    }
+    per_state = {}
+    if soil_res is not None:
+        names = soil_res.model.code_names
+        hard = soil_res.hardness_mean_kgcm2
+        for code, name in enumerate(names):
+            sel = (soil_res.state_code == code) & in_rut
+            if sel.any():
+                per_state[name] = {"rut_points": int(sel.sum()), "depth_mm": _stats(depth[sel]),
+                                   "hardness_kgcm2": _stats(hard[sel])}
+        per_state["invalid"] = {"rut_points": int(((soil_res.state_code < 0) & in_rut).sum())}
+    dm = m.get("dmap")
+    rep = {
+        "lunarviz_version": __version__,
+        "fingerprint": fp,
+        "session": str(session.root),
+        "method": cfg.method,
+        "metric": bool(rect.metric),
+        "units": "mm" if rect.metric else "projective (no millimetres)",
+        "rectification": {"mode": rect.mode, "assumptions": rect.assumptions,
+                          "baseline_mm": _jsonable(rect.baseline_mm),
+                          "stats": _jsonable(rect.stats)},
+        "rut": {"source": rut_source, "threshold": int(rut.threshold), "polarity": rut.polarity,
+                "mask_px": int(rut.mask.sum()), "score": float(rut.score)},
+        "counts": counts,
+        "disparity": {
+            "range_px": list(dm.disparity_range) if dm is not None else None,
+            "stated_sigma_px": cfg.sigma_d_px,
+            "refine_sigma_px_median": (float(np.nanmedian(dm.sigma_px[dm.refined]))
+                                       if dm is not None and dm.refined.any() else None),
+            "timings": _jsonable(dm.timings) if dm is not None else None,
+        },
+        "reprojection_px": _stats(tri.reproj_px[tri.keep]),
+        "depth_mm_rut": _stats(depth[in_rut]),
+        "depth_mm_ground": _stats(depth[ground]),
+        "sigma_depth_mm": _stats(sigma_depth),
+        "plane": plane.as_dict() if plane is not None else None,
+        "per_state": per_state,
+        "timings_s": timings,
+        "parameters": cfg.as_dict(),
+    }
+    return _jsonable(rep)
+
+
+# --------------------------------------------------------------------------- outputs
+
+
+def _colour_disparity(d: np.ndarray) -> np.ndarray:
+    ok = np.isfinite(d)
+    img = np.zeros(d.shape + (3,), np.uint8)
+    if ok.any():
+        lo, hi = np.percentile(d[ok], [1, 99])
+        u8 = np.clip((d - lo) / max(hi - lo, 1e-6) * 255, 0, 255)
+        u8 = np.where(ok, u8, 0).astype(np.uint8)
+        img = cv2.applyColorMap(u8, cv2.COLORMAP_TURBO)
+        img[~ok] = 0
+    return img
+
+
+def _imwrite(path: Path, img: np.ndarray) -> None:
+    with atomic.atomic_path(path) as tmp:
+        if not cv2.imwrite(str(tmp), img):
+            raise InputError(f"{path}: could not write image")
+
+
+def write_outputs(session: Session, rec: Reconstruction, rut, rl, rr, m: dict) -> None:
+    """Write output/ (debug images, cloud.ply, points.csv, ground.json, report.json last)."""
+    out, dbg = session.output, session.debug
+    for i, (name, img) in enumerate(rut.stages.items()):
+        _imwrite(dbg / f"rut_{i:02d}_{name}.png", img)
+    _imwrite(dbg / "rectified_left.png", rl)
+    _imwrite(dbg / "rectified_right.png", rr)
+    dm = m.get("dmap")
+    if dm is not None:
+        _imwrite(dbg / "disparity.png", _colour_disparity(dm.disparity))
+        _imwrite(dbg / "disparity_sgbm.png", _colour_disparity(dm.sgbm))
+        _imwrite(dbg / "refined_mask.png", dm.refined.astype(np.uint8) * 255)
+    else:
+        sm = m["sparse"]
+        vis = cv2.cvtColor(np.hstack([rl, rr]), cv2.COLOR_GRAY2BGR)
+        w = rl.shape[1]
+        for (x0, y0), (x1, y1) in zip(sm.rect_left[::max(1, len(sm) // 2000)],
+                                      sm.rect_right[::max(1, len(sm) // 2000)]):
+            cv2.line(vis, (int(x0), int(y0)), (int(x1) + w, int(y1)), (0, 255, 0), 1)
+        _imwrite(dbg / "sparse_matches.png", vis)
+    write_cloud(out / "cloud.ply", rec)
+    write_points_csv(out / "points.csv", rec)
+    ground = ({"metric": True, **rec.plane.as_dict()} if rec.plane is not None else
+              {"metric": False, "note": "projective reconstruction: no ground plane in mm"})
+    atomic.write_text(out / "ground.json", json.dumps(ground, indent=2) + "\n")
+    atomic.write_text(out / "report.json", json.dumps(rec.report, indent=2) + "\n")
+
+
+def _soil_columns(rec: Reconstruction) -> dict:
+    n = len(rec)
+    s = rec.soil
+    if s is None:
+        return {"state": np.full(n, -1, np.int16), "condition": np.zeros(n, np.uint8),
+                "hardness_kgcm2": np.full(n, np.nan, np.float32),
+                "hardness_lo_kgcm2": np.full(n, np.nan, np.float32),
+                "hardness_hi_kgcm2": np.full(n, np.nan, np.float32),
+                "flags": np.zeros(n, np.uint16), "names": np.full(n, "", dtype=object),
+                "letters": np.full(n, "", dtype=object)}
+    cond = np.asarray(s.condition, dtype="<U1")
+    code = cond.view(np.uint32).astype(np.uint8)  # '' -> 0, 'a' -> 97 (letters are ASCII)
+    return {"state": s.state_code.astype(np.int16), "condition": code,
+            "hardness_kgcm2": s.hardness_mean_kgcm2.astype(np.float32),
+            "hardness_lo_kgcm2": s.hardness_lo_kgcm2.astype(np.float32),
+            "hardness_hi_kgcm2": s.hardness_hi_kgcm2.astype(np.float32),
+            "flags": s.flags.astype(np.uint16), "names": s.state_names_joined(),
+            "letters": cond.astype(object)}
+
+
+def write_cloud(path: Path, rec: Reconstruction) -> None:
+    """cloud.ply (layout in :mod:`lunarviz.cloud_io`)."""
+    sc = _soil_columns(rec)
+    p = rec.points_mm.astype(np.float32)
+    cols = {
+        "x": p[:, 0], "y": p[:, 1], "z": p[:, 2],
+        "red": rec.colour[:, 0], "green": rec.colour[:, 1], "blue": rec.colour[:, 2],
+        "u": rec.uv[:, 0].astype(np.float32), "v": rec.uv[:, 1].astype(np.float32),
+        "depth_mm": rec.depth_mm.astype(np.float32),
+        "sigma_depth_mm": rec.sigma_depth_mm.astype(np.float32),
+        "state": sc["state"], "condition": sc["condition"],
+        "hardness_kgcm2": sc["hardness_kgcm2"], "hardness_lo_kgcm2": sc["hardness_lo_kgcm2"],
+        "hardness_hi_kgcm2": sc["hardness_hi_kgcm2"], "flags": sc["flags"],
+        "in_rut": rec.in_rut.astype(np.uint8),
+    }
+    comments = [f"lunarviz {__version__} reconstruct ({rec.report.get('method')})",
+                "frame: left camera (x right, y down, z forward), "
+                + ("mm" if rec.metric else "projective units")]
+    if rec.soil is not None:
+        comments += [f"state {i} {name}" for i, name in enumerate(rec.soil.model.code_names)]
+        comments.append("state -1 invalid")
+    cloud_io.write_ply(path, cols, comments)
+
+
+CSV_FORMATS = {
+    "u": "%.3f", "v": "%.3f", "x_mm": "%.4f", "y_mm": "%.4f", "z_mm": "%.4f",
+    "depth_mm": "%.4f", "sigma_depth_mm": "%.4f", "state": "%s", "condition": "%s",
+    "hardness_kgcm2": "%.5f", "hardness_lo_kgcm2": "%.5f", "hardness_hi_kgcm2": "%.5f",
+    "flags": "%d", "in_rut": "%d", "red": "%d", "green": "%d", "blue": "%d",
+}
+
+
+def write_points_csv(path: Path, rec: Reconstruction) -> None:
+    """points.csv, one row per point (state names joined by '+' for two states)."""
+    sc = _soil_columns(rec)
+    cols = {
+        "u": rec.uv[:, 0], "v": rec.uv[:, 1],
+        "x_mm": rec.points_mm[:, 0], "y_mm": rec.points_mm[:, 1], "z_mm": rec.points_mm[:, 2],
+        "depth_mm": rec.depth_mm, "sigma_depth_mm": rec.sigma_depth_mm,
+        "state": sc["names"], "condition": sc["letters"],
+        "hardness_kgcm2": sc["hardness_kgcm2"], "hardness_lo_kgcm2": sc["hardness_lo_kgcm2"],
+        "hardness_hi_kgcm2": sc["hardness_hi_kgcm2"], "flags": sc["flags"],
+        "in_rut": rec.in_rut.astype(np.uint8),
+        "red": rec.colour[:, 0], "green": rec.colour[:, 1], "blue": rec.colour[:, 2],
+    }
+    cloud_io.write_csv(path, cols, CSV_FORMATS)
+
+
+def load_reconstruction(output: str | Path, skipped: bool = False) -> Reconstruction:
+    """Read output/cloud.ply + report.json back into a :class:`Reconstruction` (soil and
+    plane None; the per-point soil columns are in the PLY)."""
+    output = Path(output)
+    ply = cloud_io.read_ply(output / "cloud.ply")
+    report = json.loads((output / "report.json").read_text(encoding="utf-8"))
+    if skipped:
+        report = dict(report, skipped=True)
+    pts = np.column_stack([ply["x"], ply["y"], ply["z"]]).astype(np.float64)
+    n = len(pts)
+    in_rut = ply["in_rut"].astype(bool)
+    return Reconstruction(
+        points_mm=pts, uv=np.column_stack([ply["u"], ply["v"]]).astype(np.float64),
+        colour=np.column_stack([ply["red"], ply["green"], ply["blue"]]),
+        depth_mm=ply["depth_mm"].astype(np.float64),
+        sigma_depth_mm=ply["sigma_depth_mm"].astype(np.float64), in_rut=in_rut,
+        ground=~in_rut, soil=None, plane=None, rect_xy=np.full((n, 2), np.nan),
+        disparity_px=np.full(n, np.nan), metric=bool(report.get("metric", True)), report=report,
+    )
