@@ -8,10 +8,15 @@ Pipeline (:func:`calibrate_folder` runs all of it):
 2. :func:`detect_pairs` finds the inner corners of every view (``cv2.findChessboardCorners``, then
    ``cv2.cornerSubPix``), with a progress bar. A view without a board is named and skipped.
 3. :func:`fit_stereo` calibrates each camera alone (``cv2.calibrateCameraExtended``, Zhang), then
-   the pair (``cv2.stereoCalibrateExtended`` with ``CALIB_FIX_INTRINSIC``: each camera's
-   intrinsics are best fixed by its own views, and the pair step only has to find R, T; OpenCV's
-   documentation recommends exactly this because the joint problem can diverge). Outlier views
-   are rejected by the rule of :func:`outlier_mask` and everything is re-fitted once.
+   the pair (``cv2.stereoCalibrateExtended``) in two steps: first with ``CALIB_FIX_INTRINSIC``
+   (R, T only), then, by default, a joint refinement of everything started from that solution
+   (``CALIB_USE_INTRINSIC_GUESS | CALIB_USE_EXTRINSIC_GUESS``). Why: OpenCV advises fixing the
+   intrinsics because a joint fit from scratch can diverge; started from the mono and fixed
+   solutions it cannot wander far, and it adds the constraint that both cameras see the same
+   board pose. On rendered boards with a known rig that cut the baseline error about 4x and the
+   rotation error 3-8x (tests/test_calibrate_rendered.py). If the joint RMS is not lower than
+   the fixed one, the fixed solution is kept (with a warning). Outlier views are rejected by the
+   rule of :func:`outlier_mask` and everything is re-fitted once.
 4. Quality: per-view RMS of each camera and of the pair, standard deviations of the intrinsics,
    the structural parameters of the paper's eq. 2 computed per view from the two mono poses,
    pattern coverage per camera, residual vertical disparity after rectification and, with
@@ -321,7 +326,9 @@ class Calibration:
         image_size: (width, height).
         views: names of the views in the final fit, in order (index of every per-view array).
         corners: the :class:`PairCorners` of those views.
-        left, right: final mono fits. stereo: final pair fit.
+        left, right: final mono fits (their K, D are the mono ones; the rig's may be jointly
+            refined). stereo: final pair fit. stereo_fixed: the CALIB_FIX_INTRINSIC step.
+        joint: True when the rig holds the joint refinement.
         structural: eq. 2 per view. rectification: residual vertical disparity.
         coverage_left, coverage_right: pattern coverage.
         rejected: (name, reason) of the views dropped as outliers before the re-fit.
@@ -340,6 +347,8 @@ class Calibration:
     left: CameraFit
     right: CameraFit
     stereo: StereoFit
+    stereo_fixed: StereoFit
+    joint: bool
     structural: Structural
     rectification: Rectification
     coverage_left: Coverage
@@ -598,8 +607,11 @@ def fit_pair(
     image_size: tuple[int, int],
     flags: int = cv2.CALIB_FIX_INTRINSIC,
     criteria: tuple = DEFAULT_CALIB_CRITERIA,
+    R0: np.ndarray | None = None,
+    T0: np.ndarray | None = None,
 ) -> tuple[StereoFit, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """``cv2.stereoCalibrateExtended`` from the mono fits.
+    """``cv2.stereoCalibrateExtended`` from the mono fits (``R0``, ``T0``: starting R, T, used
+    with ``CALIB_USE_EXTRINSIC_GUESS``).
 
     Returns:
         (StereoFit, K1, D1, K2, D2) — the intrinsics are the mono ones unless ``flags`` lets
@@ -615,8 +627,8 @@ def fit_pair(
             right.K.copy(),
             right.D.reshape(1, 5).copy(),
             tuple(image_size),
-            None,
-            None,
+            None if R0 is None else np.asarray(R0, float).copy(),
+            None if T0 is None else np.asarray(T0, float).reshape(3, 1).copy(),
             flags=flags,
             criteria=criteria,
         )
@@ -679,16 +691,42 @@ class _Fit:
     D1: np.ndarray
     K2: np.ndarray
     D2: np.ndarray
+    fixed: StereoFit  # the CALIB_FIX_INTRINSIC step
+    note: str = ""
 
 
-def _fit_all(corners, board, image_size, mono_flags, stereo_flags, criteria) -> _Fit:
+JOINT_FLAGS = cv2.CALIB_USE_INTRINSIC_GUESS | cv2.CALIB_USE_EXTRINSIC_GUESS
+
+
+def _fit_all(corners, board, image_size, mono_flags, joint, criteria) -> _Fit:
     obj = [board.object_points() for _ in corners]
     il = [c.left.reshape(-1, 1, 2) for c in corners]
     ir = [c.right.reshape(-1, 1, 2) for c in corners]
     left = fit_camera(obj, il, image_size, mono_flags, criteria)
     right = fit_camera(obj, ir, image_size, mono_flags, criteria)
-    stereo, K1, D1, K2, D2 = fit_pair(obj, il, ir, left, right, image_size, stereo_flags, criteria)
-    return _Fit(left, right, stereo, K1, D1, K2, D2)
+    crit = criteria or DEFAULT_CALIB_CRITERIA
+    fixed, K1, D1, K2, D2 = fit_pair(
+        obj, il, ir, left, right, image_size, cv2.CALIB_FIX_INTRINSIC, crit
+    )
+    if not joint:
+        return _Fit(left, right, fixed, K1, D1, K2, D2, fixed)
+    # the joint step keeps the mono model: whatever mono_flags fixed stays fixed
+    flags = JOINT_FLAGS | (mono_flags & ~cv2.CALIB_USE_INTRINSIC_GUESS)
+    note = ""
+    try:
+        out = fit_pair(obj, il, ir, left, right, image_size, flags, crit, fixed.R, fixed.T)
+    except CalibrationError as e:
+        out, note = None, f"joint stereo refinement failed ({e}); intrinsics kept fixed"
+    if out is not None and not out[0].rms_px <= fixed.rms_px * (1 + 1e-9):
+        note = (
+            f"joint stereo refinement did not lower the RMS ({out[0].rms_px:.4f} vs "
+            f"{fixed.rms_px:.4f} px); intrinsics kept fixed"
+        )
+        out = None
+    if out is None:
+        return _Fit(left, right, fixed, K1, D1, K2, D2, fixed, note)
+    stereo, K1, D1, K2, D2 = out
+    return _Fit(left, right, stereo, K1, D1, K2, D2, fixed)
 
 
 def fit_stereo(
@@ -696,7 +734,7 @@ def fit_stereo(
     board: Board,
     reject_outliers: bool = True,
     mono_flags: int = 0,
-    stereo_flags: int = cv2.CALIB_FIX_INTRINSIC,
+    joint: bool = True,
     criteria: tuple | None = DEFAULT_CALIB_CRITERIA,
     check: bool = False,
     warnings: list[str] | None = None,
@@ -708,7 +746,8 @@ def fit_stereo(
         board: the board.
         reject_outliers: apply :data:`REJECTION_RULE` and re-fit.
         mono_flags: calibrateCamera flags (0 = fx, fy, cx, cy, k1, k2, p1, p2, k3 free).
-        stereo_flags: stereoCalibrate flags (default CALIB_FIX_INTRINSIC).
+        joint: after the CALIB_FIX_INTRINSIC step, refine intrinsics and extrinsics jointly
+            (see the module docstring); False = keep each camera's own intrinsics.
         criteria: Levenberg-Marquardt termination (None = OpenCV's default).
         check: run the paper's system-error test.
         warnings: earlier warnings (pairing, detection) to carry into the result.
@@ -725,7 +764,7 @@ def fit_stereo(
             f"{', '.join(n for n, _ in detections.skipped) or 'none'})"
         )
     size = detections.image_size
-    fit = _fit_all(corners, board, size, mono_flags, stereo_flags, criteria)
+    fit = _fit_all(corners, board, size, mono_flags, joint, criteria)
     initial = {
         "views": len(corners),
         "left_rms_px": fit.left.rms_px,
@@ -754,8 +793,11 @@ def fit_stereo(
                 warnings.append(reason)
                 rejected.append((corners[i].name, reason))
             corners = [c for c, m in zip(corners, mask, strict=True) if not m]
-            fit = _fit_all(corners, board, size, mono_flags, stereo_flags, criteria)
+            fit = _fit_all(corners, board, size, mono_flags, joint, criteria)
 
+    if fit.note:
+        log.warning(fit.note)
+        warnings.append(fit.note)
     K1, D1, K2, D2, R, T = fit.K1, fit.D1, fit.K2, fit.D2, fit.stereo.R, fit.stereo.T
     structural = structural_parameters(fit.left, fit.right, R, T)
     rect = rectification_residuals(corners, K1, D1, K2, D2, R, T, size)
@@ -787,6 +829,8 @@ def fit_stereo(
         left=fit.left,
         right=fit.right,
         stereo=fit.stereo,
+        stereo_fixed=fit.fixed,
+        joint=fit.stereo is not fit.fixed,
         structural=structural,
         rectification=rect,
         coverage_left=cov_l,
@@ -986,7 +1030,7 @@ def calibrate_folder(
     corner_params: CornerParams | None = None,
     reject_outliers: bool = True,
     mono_flags: int = 0,
-    stereo_flags: int = cv2.CALIB_FIX_INTRINSIC,
+    joint: bool = True,
     criteria: tuple | None = DEFAULT_CALIB_CRITERIA,
     check: bool = False,
     workers: int = 2,
@@ -1007,7 +1051,7 @@ def calibrate_folder(
         board,
         reject_outliers=reject_outliers,
         mono_flags=mono_flags,
-        stereo_flags=stereo_flags,
+        joint=joint,
         criteria=criteria,
         check=check,
         warnings=warnings,

@@ -50,7 +50,11 @@ def report_dict(cal: Calibration) -> dict:
             "K": K.tolist(),
             "D": D.tolist(),
             "rms_px": fit.rms_px,
+            "mono_K": fit.K.tolist(),
+            "mono_D": fit.D.tolist(),
             "std": {k: _f(v) for k, v in zip(INTRINSIC_NAMES, fit.std, strict=False)},
+            "std_about": "standard deviations from the camera's own calibration "
+            "(calibrateCameraExtended)",
             "per_view_rms_px": _named(names, fit.per_view_rms_px),
         }
 
@@ -80,6 +84,14 @@ def report_dict(cal: Calibration) -> dict:
             "baseline": rig.baseline_mm,
             "rms_px": cal.stereo.rms_px,
             "flags": int(cal.stereo.flags),
+            "intrinsics": "refined jointly by stereoCalibrate, started from the mono fits"
+            if cal.joint
+            else "fixed from each camera's own calibration (CALIB_FIX_INTRINSIC)",
+            "fixed_intrinsics_step": {
+                "rms_px": cal.stereo_fixed.rms_px,
+                "T": cal.stereo_fixed.T.tolist(),
+                "baseline": float(np.linalg.norm(cal.stereo_fixed.T)),
+            },
             "per_view_rms_px": {
                 n: {"left": _f(a), "right": _f(b), "pair": _f(c)}
                 for n, (a, b), c in zip(

@@ -13,8 +13,9 @@ file (K1, D1, K2, D2, R, T, image_size; X_right = R X_left + T, T in mm).
 Views are paired by file name: left07.png <-> right07.png (any left*/right* names with the same
 rest), or folders left/ and right/ holding files of the same name. A view in which the board is
 not found is named and skipped. Each camera is calibrated alone, then the pair with the
-intrinsics fixed; views whose RMS error is an outlier (> max(median + 3 MAD, 2 x median)) are
-dropped and everything is re-fitted. --report DIR writes report.json and figures (per-view
+intrinsics fixed, then everything jointly from there (--fix-intrinsics stops before that);
+views whose RMS error is an outlier (> max(median + 3 MAD, 2 x median)) are dropped and
+everything is re-fitted. --report DIR writes report.json and figures (per-view
 errors, coverage heat maps, a rectified pair with epipolar lines).
 """
 
@@ -59,9 +60,9 @@ def register(subparsers) -> argparse.ArgumentParser:
         help="cornerSubPix stops when a corner moves less than this (default 0.001)",
     )
     p.add_argument(
-        "--refine-intrinsics", action="store_true",
-        help="let the stereo step refine the intrinsics too (default: fixed from each camera's "
-        "own calibration, CALIB_FIX_INTRINSIC)",
+        "--fix-intrinsics", action="store_true",
+        help="keep each camera's own intrinsics (CALIB_FIX_INTRINSIC only); default: refine "
+        "everything jointly, started from that solution",
     )
     p.add_argument("--workers", type=int, default=2, help="threads for corner detection")
     p.set_defaults(func=run)
@@ -87,13 +88,12 @@ def run(args: argparse.Namespace) -> int:
         subpix_window=(args.subpix_window,) * 2 if args.subpix_window else None,
         subpix_criteria=(cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, args.subpix_eps),
     )
-    flags = cv2.CALIB_USE_INTRINSIC_GUESS if args.refine_intrinsics else cv2.CALIB_FIX_INTRINSIC
     cal = cal_mod.calibrate_folder(
         args.images_dir,
         board,
         params,
         reject_outliers=not args.no_reject,
-        stereo_flags=flags,
+        joint=not args.fix_intrinsics,
         check=args.check,
         workers=args.workers,
     )
