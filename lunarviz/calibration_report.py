@@ -173,7 +173,7 @@ def _bar_panel(title, names, series, colors, labels, hlines=(), marked=(), heigh
     group = max(24, 10 * k + 8)
     left, right, top, bottom = 60, 20, 40, 60
     w = left + right + group * n
-    w = max(w, 520)
+    w = max(w, 520, int(left + 8.5 * len(title)))
     img = np.full((height, w, 3), 255, np.uint8)
     vmax = max([float(np.nanmax(series))] + [v for v, _, _ in hlines]) * 1.1 or 1.0
     plot_h = height - top - bottom
