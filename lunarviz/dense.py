@@ -62,6 +62,8 @@ class DenseConfig:
         highpass_sigma: before refining, subtract a Gaussian-blurred copy (this sigma, px) from
             both images, so a brightness offset between the cameras does not bias the step;
             None to refine on raw intensities.
+        field_smooth: side of the box that re-centres the disparity field between iterations
+            (0: the window side). Smaller keeps curved surfaces (rut walls) sharper.
         fill: fill invalid pixels from the background (rows) in the returned ``filled`` map.
     """
 
@@ -82,6 +84,7 @@ class DenseConfig:
     max_shift_px: float = 1.5
     min_texture: float = 1.0
     highpass_sigma: float | None = 4.0
+    field_smooth: int = 0
     fill: bool = True
 
 
@@ -290,6 +293,9 @@ def refine_slanted(
         return cv2.boxFilter(a, cv2.CV_64F, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
 
     n_win = box(m0)
+    ks = cfg.field_smooth or cfg.window
+    ksz = (ks, ks)
+    n_sm = cv2.boxFilter(m0, cv2.CV_64F, ksz, normalize=False, borderType=cv2.BORDER_CONSTANT)
     step = np.zeros((h, w))
     A00 = np.ones((h, w))
     inv00 = np.full((h, w), np.nan)
@@ -341,7 +347,8 @@ def refine_slanted(
             step = np.clip(step, -0.5, 0.5)
             # re-centre every window on the local plane of the field (its box mean: a
             # symmetric box keeps planes), else pixel noise in D is never damped
-            Dm = box(D * m0) / np.maximum(n_win, 1e-9)
+            Dm = cv2.boxFilter(D * m0, cv2.CV_64F, ksz, normalize=False,
+                               borderType=cv2.BORDER_CONSTANT) / np.maximum(n_sm, 1e-9)
             D = np.where(m0 > 0, Dm + step, D).astype(np.float32)
     n_eff = np.maximum(n_win - 3, 1)
     sigma_px = np.sqrt(np.maximum(ssr / n_eff * inv00, 0)).astype(np.float32)
