@@ -17,6 +17,7 @@ the centre of each pixel; its hit is the pixel's 3D point and depth.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -27,6 +28,22 @@ from .progress import bar
 from .scene import Scene
 
 UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 50, 1e-12)
+
+
+@functools.lru_cache(maxsize=8)
+def _undistort_table(K_bytes: bytes, D_bytes: bytes, size: tuple[int, int]) -> np.ndarray:
+    """(h + 2, w + 2, 2) float32: exact undistorted minus pinhole normalised coordinates at
+    pixel positions -1..w, -1..h (entry [v + 1, u + 1])."""
+    K = np.frombuffer(K_bytes).reshape(3, 3)
+    D = np.frombuffer(D_bytes)
+    w, h = size
+    V, U = np.meshgrid(np.arange(-1, h + 1, dtype=np.float64),
+                       np.arange(-1, w + 1, dtype=np.float64), indexing="ij")
+    pts = np.stack([U.ravel(), V.ravel()], 1).reshape(-1, 1, 2)
+    xy = cv2.undistortPoints(pts, K, D, criteria=UNDISTORT_CRITERIA).reshape(h + 2, w + 2, 2)
+    y = (V - K[1, 2]) / K[1, 1]
+    x = (U - K[0, 2] - K[0, 1] * y) / K[0, 0]
+    return (xy - np.stack([x, y], axis=-1)).astype(np.float32)
 
 
 @dataclass(frozen=True)
@@ -47,17 +64,32 @@ class Camera:
     C_ground: np.ndarray
     size: tuple[int, int]
 
-    def ray_directions(self, u, v) -> np.ndarray:
+    def normalized(self, u, v, exact: bool = True) -> np.ndarray:
+        """(n, 2) undistorted normalised coordinates of pixel positions (u, v).
+
+        ``exact``: ``cv2.undistortPoints`` iterated to convergence for every point; otherwise
+        (shading sub-rays) a bilinear lookup in a per-pixel table of the exact values
+        (error ~1e-5 px, much faster).
+        """
+        u = np.ravel(u).astype(np.float64)
+        v = np.ravel(v).astype(np.float64)
+        K = self.K
+        y = (v - K[1, 2]) / K[1, 1]
+        x = (u - K[0, 2] - K[0, 1] * y) / K[0, 0]
+        xy = np.stack([x, y], axis=1)
+        if not np.any(self.D != 0):
+            return xy
+        if exact:
+            pts = np.stack([u, v], axis=1).reshape(-1, 1, 2)
+            return cv2.undistortPoints(pts, K, self.D, criteria=UNDISTORT_CRITERIA).reshape(-1, 2)
+        from .scene import _remap
+
+        lut = _undistort_table(K.tobytes(), self.D.tobytes(), tuple(self.size))
+        return xy + _remap(lut, u + 1.0, v + 1.0, cv2.BORDER_REPLICATE).astype(np.float64)
+
+    def ray_directions(self, u, v, exact: bool = True) -> np.ndarray:
         """(n, 3) float64 unit ray directions in G for pixel positions (u, v) (n,)."""
-        pts = np.stack([np.ravel(u), np.ravel(v)], axis=1).astype(np.float64)
-        if np.any(self.D != 0):
-            xy = cv2.undistortPoints(pts.reshape(-1, 1, 2), self.K, self.D,
-                                     criteria=UNDISTORT_CRITERIA).reshape(-1, 2)
-        else:
-            xy = np.empty_like(pts)
-            K = self.K
-            xy[:, 1] = (pts[:, 1] - K[1, 2]) / K[1, 1]
-            xy[:, 0] = (pts[:, 0] - K[0, 2] - K[0, 1] * xy[:, 1]) / K[0, 0]
+        xy = self.normalized(u, v, exact)
         d = np.concatenate([xy, np.ones((len(xy), 1))], axis=1)
         d /= np.linalg.norm(d, axis=1, keepdims=True)
         return d @ self.R_cam_ground  # (R^T d^T)^T
@@ -132,7 +164,7 @@ class Renderer:
         """
         sc = self.scene
         cfg = sc.config
-        d = camera.ray_directions(u, v)
+        d = camera.ray_directions(u, v, exact=False)
         t = self._cast(camera.C_ground, d).astype(np.float64)
         valid = np.isfinite(t)
         t = np.where(valid, t, 0.0)
@@ -218,41 +250,38 @@ def render_chessboard(
     ``square_mm``) with a white border, posed ``X_cam = R X_board + t`` (board frame: origin
     at the first inner corner, x along the columns, y along the rows, z into the board).
 
-    The board is a plane, so the ray-plane intersection is solved in closed form (float64)
-    instead of through the ray caster. Each pixel averages ``ss x ss`` sub-rays.
+    The board is a plane, so each sub-ray's board coordinates follow in closed form from the
+    plane's homography ``(x, y, 1) ~ [r1 r2 t] (xb, yb, 1)`` (x, y: undistorted normalised
+    coordinates) instead of through the ray caster. Each pixel averages ``ss x ss`` sub-rays.
     """
     w, h = camera.size
     cols, rows = squares
     R = np.asarray(R_cam_board, np.float64)
     t = np.asarray(t_cam_board, np.float64).reshape(3)
-    n_cam = R[:, 2]  # board normal in the camera frame
+    Hinv = np.linalg.inv(np.column_stack([R[:, 0], R[:, 1], t]))
+    shade = 0.75 + 0.25 * abs(R[2, 2])  # Lambert-ish, constant over the board
     offs = (np.arange(ss) + 0.5) / ss - 0.5
     img = np.empty((h, w), np.float32)
     rows_per = max(1, chunk_rays // (w * ss * ss))
     # Board frame: inner corners at 0..cols-2, 0..rows-2 squares; squares span -1..cols-1.
     x_lo, x_hi = (-1 - border_squares) * square_mm, (cols - 1 + border_squares) * square_mm
     y_lo, y_hi = (-1 - border_squares) * square_mm, (rows - 1 + border_squares) * square_mm
-    cam_ident = Camera(camera.K, camera.D, np.eye(3), np.zeros(3), camera.size)
     for r0 in range(0, h, rows_per):
         r1 = min(h, r0 + rows_per)
         vv = (np.arange(r0, r1, dtype=np.float64)[:, None] + offs[None, :]).ravel()
         uu = (np.arange(w, dtype=np.float64)[:, None] + offs[None, :]).ravel()
         V, U = np.meshgrid(vv, uu, indexing="ij")
-        d = cam_ident.ray_directions(U, V)  # camera frame
-        denom = d @ n_cam
-        with np.errstate(divide="ignore", invalid="ignore"):
-            s = (t @ n_cam) / denom
-        X = s[:, None] * d - t  # camera frame minus board origin
-        xb = X @ R[:, 0]
-        yb = X @ R[:, 1]
-        on = (s > 0) & (xb >= x_lo) & (xb <= x_hi) & (yb >= y_lo) & (yb <= y_hi)
+        xy = camera.normalized(U, V, exact=False)
+        x, y = xy[:, 0], xy[:, 1]
+        wz = Hinv[2, 0] * x + Hinv[2, 1] * y + Hinv[2, 2]
+        xb = (Hinv[0, 0] * x + Hinv[0, 1] * y + Hinv[0, 2]) / wz
+        yb = (Hinv[1, 0] * x + Hinv[1, 1] * y + Hinv[1, 2]) / wz
+        on = (wz > 0) & (xb >= x_lo) & (xb <= x_hi) & (yb >= y_lo) & (yb <= y_hi)
         i = np.floor(xb / square_mm) + 1
         j = np.floor(yb / square_mm) + 1
         inside = (i >= 0) & (i < cols) & (j >= 0) & (j < rows)
         black = inside & ((i + j) % 2 == 0)
-        alb = np.where(black, 0.06, 0.9)
-        shade = 0.75 + 0.25 * np.abs(denom)
-        L = np.where(on, alb * shade, background)
+        L = np.where(on, np.where(black, 0.06, 0.9) * shade, background)
         img[r0:r1] = L.reshape(r1 - r0, ss, w, ss).mean(axis=(1, 3))
     return img
 

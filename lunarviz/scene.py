@@ -440,8 +440,8 @@ def _albedo(config: SceneConfig, bounds, craters, rocks, rng) -> tuple[tuple, fl
     h = int(math.ceil((ymax - ymin) / t)) + 1
     shape = (h, w)
     A = np.ones(shape, np.float32)
-    for cell_mm, amp in ((400, 0.10), (120, 0.08), (40, 0.08), (12, 0.12), (4, 0.14),
-                         (2, 0.14), (1, 0.08)):
+    for cell_mm, amp in ((400, 0.08), (120, 0.07), (40, 0.08), (12, 0.13), (4, 0.13),
+                         (2, 0.11), (1, 0.06)):
         A += np.float32(amp) * _octave(rng, shape, cell_mm / t)
     # Bright and dark specks (small fragments, glass beads).
     speck = _octave(rng, shape, 2.5 / t)
