@@ -12,7 +12,8 @@ save them in ``output/debug/``):
                 removes small dark shadows inside the rut, dilation removes the "black holes" left.
 ``closed``      grey closing (``cv2.morphologyEx(MORPH_CLOSE)``), Fig. 4(b).
 ``dilated``     grey dilation (``cv2.dilate``), Fig. 4(c).
-``threshold``   ``dilated > t`` with t maximising Otsu's between-class variance, found by particle
+``blurred``     optional Gaussian low-pass of ``dilated`` (``RutConfig.blur_frac``; not in the paper).
+``threshold``   ``blurred > t`` with t maximising Otsu's between-class variance, found by particle
                 swarm optimisation (:func:`pso_otsu_threshold`, 50 iterations), Fig. 4(d).
 ``smoothed``    Gaussian smoothing of the binary image, Fig. 4(e).
 ``binary``      re-binarised at half level (Fig. 4(h)).
@@ -30,7 +31,7 @@ churned soil of a track may be brighter or darker. ``RutConfig.polarity`` is ``"
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -41,6 +42,7 @@ from .errors import InputError
 log = logging.getLogger(__name__)
 
 POLARITIES = ("dark", "bright", "auto")
+CUES = ("intensity", "walls")
 
 
 @dataclass(frozen=True)
@@ -48,11 +50,33 @@ class RutConfig:
     """Parameters of the rut extraction (defaults follow the paper where it gives a value).
 
     Attributes:
-        polarity: ``"dark"`` (rut darker than the ground), ``"bright"`` or ``"auto"``.
+        polarity: ``"dark"`` (rut darker than the ground), ``"bright"`` or ``"auto"``
+            (cue ``"intensity"`` only).
+        cue: ``"intensity"`` (the paper's chain: the rut differs from the ground in grey
+            level) or ``"walls"`` (a rut under a low sun is a band between a shadowed wall and a
+            lit wall; see :func:`_walls_chain`).
+        wall_z: walls cue: a pixel is shadow when its flattened grey value is more than
+            ``wall_z`` robust standard deviations (1.4826 MAD) below the median, lit when more
+            than ``wall_z`` above.
+        wall_min_length_frac: walls cue: shadow / lit components shorter than this fraction of
+            the diagonal (specks, crater and rock shadows) are not walls.
+        max_width_frac: walls cue: largest rut width along an image row, fraction of the image
+            width (a shadow and a lit wall farther apart than this are not one rut).
+        bridge_frac: walls cue: closing kernel (fraction of the diagonal) applied to the paired
+            bands to bridge rows where a wall fades out.
+        wall_smooth_frac: walls cue: sigma (fraction of the diagonal) of the oriented smoothing
+            along candidate wall directions before the z thresholds (0 disables).
+        wall_angles: walls cue: number of smoothing directions over 180 degrees.
+        wall_close_frac, wall_dilate_frac: walls cue: the paper's closing and dilation kernels
+            (fraction of the diagonal) applied to the shadow and lit maps.
         flatten_sigma_frac: sigma of the illumination-flattening blur as a fraction of the image
             diagonal; 0 disables it (the paper does not flatten).
         close_frac: side of the (elliptic) closing kernel as a fraction of the image diagonal.
         dilate_frac: side of the dilation kernel as a fraction of the image diagonal.
+        blur_frac: sigma of a Gaussian low-pass applied to the dilated image BEFORE the threshold,
+            as a fraction of the diagonal (not in the paper; 0 disables). On textured real
+            ground it suppresses grain-scale texture so the histogram shows the rut as its own
+            mode (an equalised histogram is flat, so Otsu on it alone is a median split).
         pso_iterations: PSO iterations (the paper: 50).
         pso_particles: PSO swarm size.
         smooth_sigma_frac: sigma of the Gaussian smoothing of the binary image (fraction of the
@@ -66,23 +90,38 @@ class RutConfig:
             fraction of the image diagonal.
         max_components: keep at most this many components (best score first; a rover leaves
             two tracks).
-        roi: optional (x0, y0, x1, y1) pixel box; outside it the mask is False and the
-            threshold is computed from the pixels inside only.
+        roi: optional (x0, y0, x1, y1) pixel box (full-resolution pixels); outside it the mask
+            is False and the threshold is computed from the pixels inside only.
+        work_px: the chain runs on the image downscaled (``cv2.INTER_AREA``) so that its longer
+            side is at most this many pixels; the mask is scaled back up. Every ``*_frac``
+            parameter is relative to the image size, so the result barely depends on it; it
+            bounds the run time (a 2592 x 1944 frame runs at 1024 x 768). 0 disables.
     """
 
     polarity: str = "dark"
+    cue: str = "walls"
+    wall_z: float = 3.5
+    wall_min_length_frac: float = 0.05
+    max_width_frac: float = 0.12
+    bridge_frac: float = 0.04
+    wall_smooth_frac: float = 0.02
+    wall_angles: int = 18
+    wall_close_frac: float = 0.008
+    wall_dilate_frac: float = 0.004
     flatten_sigma_frac: float = 0.0
-    close_frac: float = 0.008
-    dilate_frac: float = 0.004
+    close_frac: float = 0.004
+    dilate_frac: float = 0.002
+    blur_frac: float = 0.004
     pso_iterations: int = 50
     pso_particles: int = 16
     smooth_sigma_frac: float = 0.003
     min_area_frac: float = 0.002
     max_area_frac: float = 0.6
     min_elongation: float = 2.0
-    min_length_frac: float = 0.15
+    min_length_frac: float = 0.08
     max_components: int = 2
     roi: tuple[int, int, int, int] | None = None
+    work_px: int = 1024
 
 
 @dataclass(frozen=True)
@@ -94,8 +133,10 @@ class RutMask:
         threshold: the PSO/Otsu threshold t (0-255) applied to the ``dilated`` stage
             (foreground = ``dilated > t``).
         polarity: ``"dark"`` or ``"bright"``: the polarity used (resolved when ``"auto"``).
-        stages: stage name -> (H, W) uint8 image, in processing order (see the module docstring).
-        component_stats: (k, 6) float, one row per component of the ``filled`` stage:
+        stages: stage name -> (h, w) uint8 image, in processing order (see the module docstring),
+            at the WORKING resolution (``RutConfig.work_px``; equal to H, W for small images).
+        component_stats: (k, 6) float (working-resolution pixels), one row per component of
+            the ``filled`` stage:
             area_px, elongation, length_px, cx, cy, kept (1.0 / 0.0).
         score: sum over kept components of area_px * min(elongation, 10); 0 when none kept.
     """
@@ -280,6 +321,31 @@ def component_table(binary: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 # --------------------------------------------------------------------------- the chain
 
 
+def _select(filled: np.ndarray, stages: dict, cfg: RutConfig, t: int, polarity: str) -> RutMask:
+    """Connected components of the filled binary image: keep the long, elongated, large ones
+    (the ruts), drop rocks, craters and the ground itself."""
+    h, w = filled.shape
+    diag = float(np.hypot(h, w))
+    labels, comp = component_table(filled)
+    area_ok = (comp[:, 0] >= cfg.min_area_frac * h * w) & (comp[:, 0] <= cfg.max_area_frac * h * w)
+    shape_ok = (comp[:, 1] >= cfg.min_elongation) & (comp[:, 2] >= cfg.min_length_frac * diag)
+    ok = area_ok & shape_ok
+    score = comp[:, 0] * np.minimum(comp[:, 1], 10.0) if len(comp) else np.zeros(0)
+    order = np.argsort(-np.where(ok, score, -1.0))
+    keep = np.zeros(len(comp), bool)
+    keep[order[: cfg.max_components]] = True
+    keep &= ok
+    keep_lut = np.concatenate([[False], keep])
+    mask = keep_lut[labels]
+    comp_img = np.where(labels > 0, 96, 0).astype(np.uint8)
+    comp_img[mask] = 255
+    stages["components"] = comp_img
+    stages["mask"] = mask.astype(np.uint8) * 255
+    stats = np.column_stack([comp, keep.astype(np.float64)]) if len(comp) else np.zeros((0, 6))
+    total = float(score[keep].sum()) if len(comp) else 0.0
+    return RutMask(mask, int(t), polarity, stages, stats, total)
+
+
 def _chain(gray: np.ndarray, polarity: str, cfg: RutConfig, rng) -> RutMask:
     h, w = gray.shape
     diag = float(np.hypot(h, w))
@@ -324,6 +390,9 @@ def _chain(gray: np.ndarray, polarity: str, cfg: RutConfig, rng) -> RutMask:
     stages["closed"] = closed
     dilated = cv2.dilate(closed, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (kd, kd)))
     stages["dilated"] = dilated
+    if cfg.blur_frac > 0:
+        dilated = cv2.GaussianBlur(dilated, (0, 0), cfg.blur_frac * diag)
+    stages["blurred"] = dilated
 
     t = pso_otsu_threshold(dilated, roi_mask, cfg.pso_iterations, cfg.pso_particles, rng)
     fg = dilated > t
@@ -339,24 +408,140 @@ def _chain(gray: np.ndarray, polarity: str, cfg: RutConfig, rng) -> RutMask:
     filled = ndimage.binary_fill_holes(binary)
     stages["filled"] = filled.astype(np.uint8) * 255
 
-    labels, comp = component_table(filled)
-    area_ok = (comp[:, 0] >= cfg.min_area_frac * h * w) & (comp[:, 0] <= cfg.max_area_frac * h * w)
-    shape_ok = (comp[:, 1] >= cfg.min_elongation) & (comp[:, 2] >= cfg.min_length_frac * diag)
-    ok = area_ok & shape_ok
-    score = comp[:, 0] * np.minimum(comp[:, 1], 10.0) if len(comp) else np.zeros(0)
-    order = np.argsort(-np.where(ok, score, -1.0))
-    keep = np.zeros(len(comp), bool)
-    keep[order[: cfg.max_components]] = True
-    keep &= ok
-    keep_lut = np.concatenate([[False], keep])
-    mask = keep_lut[labels]
-    comp_img = np.where(labels > 0, 96, 0).astype(np.uint8)
-    comp_img[mask] = 255
-    stages["components"] = comp_img
-    stages["mask"] = mask.astype(np.uint8) * 255
-    stats = np.column_stack([comp, keep.astype(np.float64)]) if len(comp) else np.zeros((0, 6))
-    total = float(score[keep].sum()) if len(comp) else 0.0
-    return RutMask(mask, int(t), polarity, stages, stats, total)
+    return _select(filled, stages, cfg, int(t), polarity)
+
+
+def _between(a: np.ndarray, b: np.ndarray, wmax: int) -> np.ndarray:
+    """Pixels lying, along their row, between an ``a`` pixel on the left and a ``b`` pixel on
+    the right at most ``wmax`` apart (both included). (H, W) bool -> (H, W) bool."""
+    h, w = a.shape
+    idx = np.broadcast_to(np.arange(w), (h, w))
+    last_a = np.maximum.accumulate(np.where(a, idx, -10 * w), axis=1)
+    next_b = np.minimum.accumulate(np.where(b, idx, 20 * w)[:, ::-1], axis=1)[:, ::-1]
+    return (next_b - last_a <= wmax) & (last_a >= 0) & (next_b < w)
+
+
+def _line_kernel(sigma: float, angle_deg: float) -> np.ndarray:
+    """A 1-D Gaussian of ``sigma`` px laid along ``angle_deg`` (0 = along image rows)."""
+    half = int(np.ceil(2.5 * sigma))
+    k = np.zeros((2 * half + 1, 2 * half + 1), np.float32)
+    t = np.arange(-half, half + 1, dtype=np.float64)
+    a = np.deg2rad(angle_deg)
+    xs, ys = half + t * np.cos(a), half + t * np.sin(a)
+    wts = np.exp(-0.5 * (t / sigma) ** 2)
+    # bilinear splat of each tap so that every angle has the same total weight
+    x0, y0 = np.floor(xs).astype(int), np.floor(ys).astype(int)
+    fx, fy = xs - x0, ys - y0
+    for dx, dy, wv in ((0, 0, (1 - fx) * (1 - fy)), (1, 0, fx * (1 - fy)),
+                       (0, 1, (1 - fx) * fy), (1, 1, fx * fy)):
+        xi, yi = np.clip(x0 + dx, 0, 2 * half), np.clip(y0 + dy, 0, 2 * half)
+        np.add.at(k, (yi, xi), (wts * wv).astype(np.float32))
+    return k / k.sum()
+
+
+def _oriented_z(img: np.ndarray, sigma: float, n_angles: int) -> tuple[np.ndarray, np.ndarray]:
+    """Robust z-scores of ``img`` smoothed along ``n_angles`` directions (an oriented filter bank,
+    ``cv2.filter2D``); returns the per-pixel minimum and maximum over the directions. Smoothing
+    ALONG a wall averages the ground texture away and keeps the wall's contrast, so faint walls
+    of shallow ruts stand out."""
+    zmin = np.full(img.shape, np.inf, np.float32)
+    zmax = np.full(img.shape, -np.inf, np.float32)
+    for ang in np.arange(n_angles) * (180.0 / n_angles):
+        f = cv2.filter2D(img, cv2.CV_32F, _line_kernel(sigma, ang), borderType=cv2.BORDER_REFLECT)
+        sub = f[::4, ::4]
+        med = float(np.median(sub))
+        mad = 1.4826 * float(np.median(np.abs(sub - med))) + 1e-9
+        z = (f - med) / mad
+        np.minimum(zmin, z, out=zmin)
+        np.maximum(zmax, z, out=zmax)
+    return zmin, zmax
+
+
+def _walls_chain(gray: np.ndarray, cfg: RutConfig, rng) -> RutMask:
+    """The walls cue: a rut seen under a low sun is a band whose one wall is in shadow and
+    whose other wall is lit; the floor itself may look like the ground (same albedo texture).
+
+    Stages: ``gray``; ``flattened`` (grey / Gaussian blur, removes albedo patches larger than the
+    rut); ``equalized`` (the paper's histogram equalisation, for display and the PSO-Otsu value
+    reported); ``closed``/``dilated`` (the paper's morphology, applied to the shadow map:
+    closing joins broken wall segments, dilation the "black holes"); ``shadow``, ``lit``
+    (robust z thresholds, then only long components: walls); ``threshold`` (shadow-lit pairs
+    along rows, whichever order — shadow on the left or on the right — gives the narrower
+    bands, i.e. the ruts rather than the ground between them); then the paper's ``smoothed``,
+    ``binary``, ``filled``, ``components`` and ``mask``.
+
+    Written here (no library segments ruts). The PSO-Otsu threshold of the equalised image is
+    still computed and returned as ``RutMask.threshold`` for the record, but on textured ground
+    an equalised histogram is flat, so Otsu alone is a median split and cannot isolate a thin
+    band; the robust z thresholds replace it in this cue.
+    """
+    h, w = gray.shape
+    diag = float(np.hypot(h, w))
+    stages: dict[str, np.ndarray] = {"gray": gray}
+    sig = max(cfg.flatten_sigma_frac, 0.0) or 0.03
+    bg = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), sig * diag)
+    ratio = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), 1.0) / np.maximum(bg, 1.0)
+    lo, hi = np.percentile(ratio, [0.5, 99.5])
+    stages["flattened"] = np.clip((ratio - lo) / max(hi - lo, 1e-6) * 255, 0, 255).astype(np.uint8)
+    eq = cv2.equalizeHist(stages["flattened"])
+    stages["equalized"] = eq
+    t = pso_otsu_threshold(eq, None, cfg.pso_iterations, cfg.pso_particles, rng)
+    if cfg.wall_smooth_frac > 0:
+        zmin, zmax = _oriented_z(ratio, cfg.wall_smooth_frac * diag, cfg.wall_angles)
+    else:
+        med = float(np.median(ratio))
+        mad = 1.4826 * float(np.median(np.abs(ratio - med))) + 1e-9
+        zmin = zmax = (ratio - med) / mad
+    kc = _odd(cfg.wall_close_frac * diag)
+    kd = _odd(cfg.wall_dilate_frac * diag)
+    ker_c = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (kc, kc))
+    ker_d = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (kd, kd))
+
+    def walls(m: np.ndarray, name: str) -> np.ndarray:
+        m8 = m.astype(np.uint8) * 255
+        m8 = cv2.morphologyEx(m8, cv2.MORPH_CLOSE, ker_c)
+        m8 = cv2.dilate(m8, ker_d)
+        labels, comp = component_table(m8 > 0)
+        ok = comp[:, 2] >= cfg.wall_min_length_frac * diag if len(comp) else np.zeros(0, bool)
+        out = np.concatenate([[False], ok])[labels]
+        stages[name] = out.astype(np.uint8) * 255
+        return out
+
+    inside = np.ones((h, w), bool)
+    if cfg.roi is not None:
+        x0, y0, x1, y1 = (int(v) for v in cfg.roi)
+        inside[:] = False
+        inside[max(0, min(y0, y1)):max(y0, y1), max(0, min(x0, x1)):max(x0, x1)] = True
+        if not inside.any():
+            raise InputError(f"rut roi {cfg.roi} is empty for a {w}x{h} image")
+    shadow = walls((zmin < -cfg.wall_z) & inside, "shadow")
+    lit = walls((zmax > cfg.wall_z) & inside, "lit")
+    stages["closed"] = np.maximum(stages["shadow"], stages["lit"] // 2)
+    stages["dilated"] = stages["closed"]
+    wmax = max(2, int(round(cfg.max_width_frac * w)))
+    cands = [_between(lit, shadow, wmax), _between(shadow, lit, wmax)]
+
+    results = []
+    for fg in cands:
+        st = dict(stages)
+        st["threshold"] = fg.astype(np.uint8) * 255
+        # bridge short breaks along the rut (a wall fading out for a few rows)
+        kb = _odd(cfg.bridge_frac * diag)
+        st["bridged"] = cv2.morphologyEx(st["threshold"], cv2.MORPH_CLOSE,
+                                         cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (kb, kb)))
+        ss = max(cfg.smooth_sigma_frac * diag, 0.3)
+        st["smoothed"] = cv2.GaussianBlur(st["bridged"], (0, 0), ss)
+        binary = st["smoothed"] >= 128
+        st["binary"] = binary.astype(np.uint8) * 255
+        filled = ndimage.binary_fill_holes(binary)
+        st["filled"] = filled.astype(np.uint8) * 255
+        results.append(_select(filled, st, cfg, int(t), "walls"))
+    # the right pairing order (shadow left of the lit wall, or right of it: depends on the sun)
+    # finds the ruts; the other one only finds scraps (or the ground between two ruts)
+    best = max(results, key=lambda r: r.score)
+    log.info("rut walls cue: pairing scores %.0f / %.0f", results[0].score, results[1].score)
+    return best
+
 
 
 def extract_rut(
@@ -377,16 +562,32 @@ def extract_rut(
         kept components) wins. The mask may be empty (no elongated component found); the caller
         decides whether that is an error.
     """
+    if config.cue not in CUES:
+        raise InputError(f"rut cue {config.cue!r}: expected one of {', '.join(CUES)}")
     if config.polarity not in POLARITIES:
         raise InputError(f"rut polarity {config.polarity!r}: expected one of {', '.join(POLARITIES)}")
     gray = to_gray_u8(image)
     if min(gray.shape) < 8:
         raise InputError(f"image of {gray.shape[1]}x{gray.shape[0]} px is too small for rut extraction")
     seed = np.random.default_rng(rng).integers(0, 2**63 - 1)
-    if config.polarity != "auto":
-        return _chain(gray, config.polarity, config, seed)
-    results = [_chain(gray, p, config, seed) for p in ("dark", "bright")]
-    best = max(results, key=lambda r: r.score)
-    log.info("rut polarity auto: dark score %.0f, bright score %.0f -> %s",
-             results[0].score, results[1].score, best.polarity)
+    H, W = gray.shape
+    f = 1.0
+    if config.work_px and max(H, W) > config.work_px:
+        f = config.work_px / max(H, W)
+        gray = cv2.resize(gray, (max(8, round(W * f)), max(8, round(H * f))),
+                          interpolation=cv2.INTER_AREA)
+        if config.roi is not None:
+            config = replace(config, roi=tuple(int(round(v * f)) for v in config.roi))
+    if config.cue == "walls":
+        best = _walls_chain(gray, config, seed)
+    elif config.polarity != "auto":
+        best = _chain(gray, config.polarity, config, seed)
+    else:
+        results = [_chain(gray, p, config, seed) for p in ("dark", "bright")]
+        best = max(results, key=lambda r: r.score)
+        log.info("rut polarity auto: dark score %.0f, bright score %.0f -> %s",
+                 results[0].score, results[1].score, best.polarity)
+    if f != 1.0:
+        up = cv2.resize(best.mask.astype(np.float32), (W, H), interpolation=cv2.INTER_LINEAR)
+        best = replace(best, mask=up >= 0.5)
     return best
