@@ -154,7 +154,13 @@ def triangulate(
     else:
         z = X[:, 2]
         sigma_z = np.abs(ray[:, 2])
-    finite = np.all(np.isfinite(X), axis=1) & np.isfinite(err) & (wl > 0) & (wr > 0)
+    finite = np.all(np.isfinite(X), axis=1) & np.isfinite(err)
+    if R1 is not None:  # metric, calibrated: in front of both cameras
+        finite &= (wl > 0) & (wr > 0)
+    else:  # homographies may flip the sign of w as a whole: keep the majority side
+        sl, sr = np.sign(np.median(wl[finite])) if finite.any() else 1.0, \
+            np.sign(np.median(wr[finite])) if finite.any() else 1.0
+        finite &= (wl * sl > 0) & (wr * sr > 0)
     within = err <= max_reproj_px
     keep = finite & within
     return Triangulation(
