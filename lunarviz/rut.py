@@ -443,18 +443,38 @@ def _oriented_z(img: np.ndarray, sigma: float, n_angles: int) -> tuple[np.ndarra
     """Robust z-scores of ``img`` smoothed along ``n_angles`` directions (an oriented filter bank,
     ``cv2.filter2D``); returns the per-pixel minimum and maximum over the directions. Smoothing
     ALONG a wall averages the ground texture away and keeps the wall's contrast, so faint walls
-    of shallow ruts stand out."""
-    zmin = np.full(img.shape, np.inf, np.float32)
-    zmax = np.full(img.shape, -np.inf, np.float32)
+    of shallow ruts stand out. For speed the bank runs at half resolution when sigma > 20 px
+    (the z maps are scaled back up linearly)."""
+    h, w = img.shape
+    src = img
+    if sigma > 20:
+        src = cv2.resize(img, (max(1, w // 2), max(1, h // 2)), interpolation=cv2.INTER_AREA)
+        sigma = sigma / 2
+    zmin = np.full(src.shape, np.inf, np.float32)
+    zmax = np.full(src.shape, -np.inf, np.float32)
     for ang in np.arange(n_angles) * (180.0 / n_angles):
-        f = cv2.filter2D(img, cv2.CV_32F, _line_kernel(sigma, ang), borderType=cv2.BORDER_REFLECT)
-        sub = f[::4, ::4]
+        f = cv2.filter2D(src, cv2.CV_32F, _line_kernel(sigma, ang), borderType=cv2.BORDER_REFLECT)
+        sub = f[::2, ::2]
         med = float(np.median(sub))
         mad = 1.4826 * float(np.median(np.abs(sub - med))) + 1e-9
         z = (f - med) / mad
         np.minimum(zmin, z, out=zmin)
         np.maximum(zmax, z, out=zmax)
+    if src is not img:
+        zmin = cv2.resize(zmin, (w, h), interpolation=cv2.INTER_LINEAR)
+        zmax = cv2.resize(zmax, (w, h), interpolation=cv2.INTER_LINEAR)
     return zmin, zmax
+
+
+def _big_blur(img: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian blur with a large sigma, computed on a 4x smaller image (the result is smooth at
+    that scale anyway) and scaled back up."""
+    h, w = img.shape
+    if sigma < 16 or min(h, w) < 64:
+        return cv2.GaussianBlur(img, (0, 0), sigma)
+    small = cv2.resize(img, (w // 4, h // 4), interpolation=cv2.INTER_AREA)
+    small = cv2.GaussianBlur(small, (0, 0), sigma / 4)
+    return cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
 
 
 def _walls_chain(gray: np.ndarray, cfg: RutConfig, rng) -> RutMask:
@@ -479,7 +499,7 @@ def _walls_chain(gray: np.ndarray, cfg: RutConfig, rng) -> RutMask:
     diag = float(np.hypot(h, w))
     stages: dict[str, np.ndarray] = {"gray": gray}
     sig = max(cfg.flatten_sigma_frac, 0.0) or 0.03
-    bg = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), sig * diag)
+    bg = _big_blur(gray.astype(np.float32), sig * diag)
     ratio = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), 1.0) / np.maximum(bg, 1.0)
     lo, hi = np.percentile(ratio, [0.5, 99.5])
     stages["flattened"] = np.clip((ratio - lo) / max(hi - lo, 1e-6) * 255, 0, 255).astype(np.uint8)
