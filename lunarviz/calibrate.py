@@ -141,12 +141,18 @@ class CornerParams:
         max_detect_side: boards are searched in a copy downscaled to this longest side (the
             search is slow on big images and gains nothing from the resolution); refinement
             always runs at full resolution. 0 = never downscale.
+        subpix_blur_px: sigma (px) of a Gaussian blur applied to the copy that cornerSubPix
+            refines on (0 = none). cornerSubPix locks onto pixel positions when an edge is
+            only a pixel wide (sharp optics, renders): on the demo's chessboard renders the
+            corner error drops from ~0.06 to ~0.03 px with sigma 1. A symmetric blur does not
+            move a corner.
     """
 
     subpix_window: tuple[int, int] | None = None
     subpix_criteria: tuple[int, int, float] = DEFAULT_SUBPIX_CRITERIA
     find_flags: int = cv2.CALIB_CB_ADAPTIVE_THRESH + cv2.CALIB_CB_NORMALIZE_IMAGE
     max_detect_side: int = 1280
+    subpix_blur_px: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -494,7 +500,10 @@ def detect_corners(
     if scale != 1.0:  # pixel centres: x_full = (x_small + 0.5) / scale - 0.5
         corners = ((corners + 0.5) / scale - 0.5).astype(np.float32)
     win = params.subpix_window or auto_subpix_window(corners, board.inner)
-    corners = cv2.cornerSubPix(gray, corners, tuple(win), (-1, -1), params.subpix_criteria)
+    refine_on = gray
+    if params.subpix_blur_px > 0:
+        refine_on = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), params.subpix_blur_px)
+    corners = cv2.cornerSubPix(refine_on, corners, tuple(win), (-1, -1), params.subpix_criteria)
     return corners.reshape(-1, 2).astype(np.float32)
 
 

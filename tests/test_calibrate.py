@@ -27,6 +27,7 @@ BOARD = C.Board((10, 7), 1.0)
 UPSTREAM = C.CornerParams(
     subpix_window=(5, 5),
     subpix_criteria=(cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 0.1),
+    subpix_blur_px=0.0,
 )
 
 pytestmark = pytest.mark.skipif(not DATA.is_dir(), reason=f"{DATA} not present")

@@ -196,3 +196,34 @@ def test_eq2_per_view_and_fixed_intrinsics_mode(detections):
     assert np.linalg.norm(st.T - TRUE.T, axis=1).max() < 1.0
     assert C.rotation_angle_deg(st.R_mean @ TRUE.R.T) < 0.05
     assert np.linalg.norm(st.T_median - TRUE.T) < 0.3
+
+
+def test_demo_chessboards_recover_the_demo_rig(tmp_path, capsys):
+    """``lunarviz demo --chessboard`` renders (another renderer: 3 x 3 box supersampling, shot
+    and read noise, the paper's rig at half scale, distorted) calibrate to the rig it saved.
+
+    Flatness is limited by the images there, not by the calibration: the same corners
+    triangulated with the TRUE rig are as far from flat (about 0.3 mm at this scale), so the
+    test checks that the calibration adds nothing to it rather than the 0.05 mm bound.
+    """
+    demo = pytest.importorskip("lunarviz.demo")
+    if not hasattr(demo, "make_chessboards"):
+        pytest.skip("lunarviz.demo has no make_chessboards")
+    images = tmp_path / "boards"
+    assert main(["demo", str(images), "--chessboard", "--views", "6", "--scale", "0.5",
+                 "--distort", "--ss", "3"]) == 0
+    true = load_rig(images / "calibration.yaml")
+    out = tmp_path / "calibration.yaml"
+    assert main(["calibrate", str(images), "-o", str(out), "--board", "12x9",
+                 "--square-mm", "30"]) == 0
+    rig = load_rig(out)
+    f_pct, b_mm, rot_deg = _errors(rig, true)
+    cal = C.calibrate_folder(images, BOARD, check=True)
+    with_truth = C.system_check(cal.corners, true, BOARD)
+    print(f"demo boards: focal {f_pct:.4f} %, baseline {b_mm:.4f} mm, rotation {rot_deg:.4f} deg,"
+          f" flatness {cal.check.mean_mm:.4f} mm (true rig: {with_truth.mean_mm:.4f} mm)")
+    assert f_pct < 0.1
+    assert b_mm < 0.2
+    assert rot_deg < 0.05
+    assert cal.check.mean_mm < 1.1 * with_truth.mean_mm
+    assert cal.check.square_mean_mm == pytest.approx(30.0, abs=0.05)

@@ -60,6 +60,11 @@ def register(subparsers) -> argparse.ArgumentParser:
         help="cornerSubPix stops when a corner moves less than this (default 0.001)",
     )
     p.add_argument(
+        "--subpix-blur", type=float, default=1.0, metavar="PX",
+        help="Gaussian sigma (px) of the copy corners are refined on (default 1; 0 = none): "
+        "counters pixel-locking on sharp edges",
+    )
+    p.add_argument(
         "--fix-intrinsics", action="store_true",
         help="keep each camera's own intrinsics (CALIB_FIX_INTRINSIC only); default: refine "
         "everything jointly, started from that solution",
@@ -81,12 +86,15 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"-o {out}: unknown calibration format {out.suffix!r} (use .yaml or .json)")
     if args.subpix_window < 0:
         raise InputError(f"--subpix-window {args.subpix_window}: expected 0 (auto) or a size")
+    if not args.subpix_blur >= 0:
+        raise InputError(f"--subpix-blur {args.subpix_blur}: expected 0 or a positive sigma")
     if not args.subpix_eps > 0:
         raise InputError(f"--subpix-eps {args.subpix_eps}: expected a positive number")
     board = cal_mod.Board(cal_mod.parse_board(args.board), float(args.square_mm))
     params = cal_mod.CornerParams(
         subpix_window=(args.subpix_window,) * 2 if args.subpix_window else None,
         subpix_criteria=(cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, args.subpix_eps),
+        subpix_blur_px=float(args.subpix_blur),
     )
     cal = cal_mod.calibrate_folder(
         args.images_dir,
