@@ -198,6 +198,7 @@ def make_scene(seed: int = 0, scale: float = 1.0, distort: bool = False,
                depths_mm=DEFAULT_DEPTHS_MM) -> tuple[Scene, DemoRig]:
     """The demo ground and the rig over it (no rendering). The scene does not depend on
     ``scale`` or ``distort``: only on ``seed`` and ``depths_mm``."""
+    demo_rig(scale, distort)  # validates scale before the slow part
     cfg = replace(SceneConfig(), depths_mm=tuple(float(d) for d in depths_mm))
     from .scene import _tilt_rotation
 

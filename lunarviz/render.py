@@ -158,37 +158,50 @@ class Renderer:
         return self.cast(camera, U, V)
 
     def shade(self, camera: Camera, u, v, ss_footprint: float = 1.0) -> np.ndarray:
-        """Linear radiance (1 = albedo-1 surface facing the sun) of rays through (u, v).
+        """(n,) float32 linear radiance (1 = albedo-1 surface facing the sun) of the rays
+        through pixel positions (u, v).
 
-        ``ss_footprint`` is the sub-ray spacing in pixels (1/ss), for the mip level.
+        ``ss_footprint`` is the sub-ray spacing in pixels (1/ss), for the mip level. Float32
+        throughout (hit points to ~0.5 um): this is shading, the truth goes through
+        :meth:`cast`.
         """
         sc = self.scene
         cfg = sc.config
-        d = camera.ray_directions(u, v, exact=False)
-        t = self._cast(camera.C_ground, d).astype(np.float64)
+        o3c = self._o3d.core
+        xy = camera.normalized(u, v, exact=False).astype(np.float32)
+        n_rays = len(xy)
+        Rgc = camera.R_cam_ground.T.astype(np.float32)  # camera -> G
+        rays = np.empty((n_rays, 6), np.float32)
+        rays[:, :3] = camera.C_ground
+        d = rays[:, 3:]
+        np.matmul(xy, Rgc[:, :2].T, out=d)
+        d += Rgc[:, 2]
+        t = self._rc.cast_rays(o3c.Tensor(rays), nthreads=self.nthreads)["t_hit"].numpy()
         valid = np.isfinite(t)
-        t = np.where(valid, t, 0.0)
-        P = camera.C_ground + t[:, None] * d
-        n = sc.normals_at(P[:, 0], P[:, 1]).astype(np.float64)
-        sun = sc.sun_ground
+        t = np.where(valid, t, np.float32(0.0))
+        P = camera.C_ground.astype(np.float32) + t[:, None] * d  # d is not unit: t in |d|
+        n = sc.normals_at(P[:, 0], P[:, 1])
+        sun = sc.sun_ground.astype(np.float32)
         cos_i = n @ sun
-        # Shadow rays from just above the surface toward the sun.
-        rays = np.empty((len(P), 6), np.float32)
-        rays[:, :3] = P + 0.02 * n
-        rays[:, 3:] = sun
-        occluded = self._rc.test_occlusions(
-            self._o3d.core.Tensor(rays), tnear=0.01, nthreads=self.nthreads
-        ).numpy()
-        direct = np.where(occluded, 0.0, np.maximum(cos_i, 0.0))
+        lit = np.flatnonzero((cos_i > 0) & valid)
+        # Shadow rays from just above the surface toward the sun (only where it faces the sun).
+        srays = np.empty((len(lit), 6), np.float32)
+        srays[:, :3] = P[lit] + np.float32(0.02) * n[lit]
+        srays[:, 3:] = sun
+        occ = self._rc.test_occlusions(o3c.Tensor(srays), tnear=0.01,
+                                       nthreads=self.nthreads).numpy()
+        direct = np.zeros(n_rays, np.float32)
+        direct[lit] = np.where(occ, np.float32(0.0), cos_i[lit])
         # Mip level from the sub-ray footprint on the ground: range / f per pixel, stretched by
-        # the obliquity of the ray to the surface.
+        # the obliquity of the ray to the ground.
         f = 0.5 * (camera.K[0, 0] + camera.K[1, 1])
-        cos_v = np.maximum(np.abs(d @ np.array([0.0, 0.0, 1.0])), 0.05)
-        fp_mm = t / f * ss_footprint / np.sqrt(cos_v)
-        lev = np.log2(np.maximum(fp_mm / cfg.texel_mm, 1e-6))
-        alb = sc.albedo_at(P[:, 0], P[:, 1], lev).astype(np.float64)
-        L = alb * (cfg.ambient + direct)
-        return np.where(valid, L, 0.0)
+        dn = np.sqrt(np.einsum("ij,ij->i", d, d))
+        cos_v = np.maximum(np.abs(d[:, 2]) / dn, np.float32(0.05))
+        fp_mm = (t * dn) * np.float32(ss_footprint / f) / np.sqrt(cos_v)
+        lev = np.log2(np.maximum(fp_mm / np.float32(cfg.texel_mm), np.float32(1e-6)))
+        alb = sc.albedo_at(P[:, 0], P[:, 1], lev)
+        L = alb * (np.float32(cfg.ambient) + direct)
+        return np.where(valid, L, np.float32(0.0))
 
     def render(
         self,

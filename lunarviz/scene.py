@@ -193,25 +193,26 @@ class Scene:
     def albedo_at(self, x, y, level: float | np.ndarray = 0.0) -> np.ndarray:
         """Albedo at G points, trilinear in the mip pyramid (``level`` 0 = finest)."""
         x = np.asarray(x, dtype=np.float32)
-        y = np.asarray(y, dtype=np.float32)
         shape = x.shape
-        x, y = x.reshape(1, -1), y.reshape(1, -1)
-        lev = np.broadcast_to(np.asarray(level, dtype=np.float32), shape).reshape(1, -1)
+        x = x.ravel()
+        y = np.asarray(y, dtype=np.float32).ravel()
         nlev = len(self.albedo)
-        lev = np.clip(lev, 0.0, nlev - 1.0)
-        lo = np.floor(lev).astype(np.int32)
-        frac = lev - lo
-        out = np.zeros(x.shape, np.float32)
+        lev = np.clip(np.broadcast_to(np.asarray(level, np.float32), shape).ravel(),
+                      0.0, nlev - 1.0)
+        lo = np.minimum(np.floor(lev).astype(np.int32), nlev - 2) if nlev > 1 else \
+            np.zeros(len(x), np.int32)
+        frac = (lev - lo).astype(np.float32)
+        out = np.zeros(len(x), np.float32)
         t = self.config.texel_mm
         for k in range(nlev):
-            w = np.where(lo == k, 1.0 - frac, 0.0) + np.where(lo == k - 1, frac, 0.0)
-            if not np.any(w > 0):
-                continue
-            scale = t * 2.0**k
-            mx = (x - self.tex_x0) / scale
-            my = (y - self.tex_y0) / scale
-            v = _remap(self.albedo[k], mx, my, cv2.BORDER_REFLECT).reshape(1, -1)
-            out += w.astype(np.float32) * v
+            for idx, wk in ((np.flatnonzero(lo == k), lambda i: 1.0 - frac[i]),
+                            (np.flatnonzero(lo == k - 1), lambda i: frac[i])):
+                if len(idx) == 0:
+                    continue
+                scale = np.float32(t * 2.0**k)
+                mx = (x[idx] - np.float32(self.tex_x0)) / scale
+                my = (y[idx] - np.float32(self.tex_y0)) / scale
+                out[idx] += wk(idx) * _remap(self.albedo[k], mx, my, cv2.BORDER_REFLECT)
         return out.reshape(shape)
 
     def normals_at(self, x, y) -> np.ndarray:
@@ -223,8 +224,11 @@ class Scene:
         mx = ((x - self.x0) / self.grid_mm).reshape(1, -1)
         my = ((y - self.y0) / self.grid_mm).reshape(1, -1)
         g = _remap(self.grad, mx, my, cv2.BORDER_REPLICATE).reshape(-1, 2)
-        n = np.stack([-g[:, 0], -g[:, 1], np.ones(len(g), np.float32)], axis=1)
-        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        n = np.empty((len(g), 3), np.float32)
+        inv = 1.0 / np.sqrt(1.0 + np.einsum("ij,ij->i", g, g))
+        n[:, 0] = -g[:, 0] * inv
+        n[:, 1] = -g[:, 1] * inv
+        n[:, 2] = inv
         return n.reshape(*shape, 3)
 
 
