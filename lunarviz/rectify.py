@@ -5,11 +5,12 @@ Modes (:attr:`Rectification.mode`):
 ``"calibrated"``  a full :class:`lunarviz.rig.StereoRig`: ``cv2.stereoRectify`` (Bouguet, the
     OpenCV counterpart of the paper's Fusiello method) + ``cv2.initUndistortRectifyMap``.
     Metric: P1, P2 and Q in mm.
-``"weak_intrinsics"``  intrinsics (K, D per camera) but no extrinsics: a fundamental matrix by
-    RANSAC (USAC_MAGSAC) from SIFT matches between the undistorted images, then
-    ``cv2.stereoRectifyUncalibrated`` (Hartley). The relative pose comes from the essential matrix
-    E = K2^T F K1 (``cv2.recoverPose``); its scale is unobservable, so the baseline length is an
-    assumption (``baseline_mm``, e.g. the rig's nominal 100 mm). Metric under that assumption.
+``"weak_intrinsics"``  intrinsics (K, D per camera) but no extrinsics: SIFT matches between the
+    undistorted images, the essential matrix by RANSAC (``cv2.findEssentialMat``, USAC_MAGSAC,
+    5-point: well posed on near-planar ground, where an 8-point F degenerates), the pose from
+    ``cv2.recoverPose``, F = K2^-T E K1^-1, then ``cv2.stereoRectifyUncalibrated`` (Hartley). The
+    pose's scale is unobservable, so the baseline length is an assumption (``baseline_mm``, e.g.
+    the rig's nominal 100 mm). Metric under that assumption.
 ``"projective"``  nothing known: F by RANSAC, Hartley rectification, the canonical camera pair
     P1 = H1 [I | 0], P2 = H2 [[e']_x F | e'] (Hartley & Zisserman, result 9.14). A reconstruction
     is projective: no millimetres.
@@ -288,8 +289,29 @@ def rectify_weak(
         raise GeometryError(
             f"weak rectification: only {int(pm.inliers.sum())} RANSAC inliers among "
             f"{len(pm.xy_left)} matches; need >= 15 to estimate the fundamental matrix")
-    p1, p2 = pm.xy_left[pm.inliers], pm.xy_right[pm.inliers]
-    F = pm.F
+    R_est = t_est = None
+    if mode == "weak_intrinsics":
+        # With intrinsics the essential matrix is the better-posed model (5-point RANSAC; F from
+        # 8+ points degenerates on a near-planar scene such as flat ground): E by USAC_MAGSAC on
+        # normalised coordinates, then F = K2^-T E K1^-1 for Hartley's rectification.
+        n1 = cv2.undistortPoints(pm.xy_left.reshape(-1, 1, 2), K1, None).reshape(-1, 2)
+        n2 = cv2.undistortPoints(pm.xy_right.reshape(-1, 1, 2), K2, None).reshape(-1, 2)
+        f_mean = float(np.mean([K1[0, 0], K1[1, 1], K2[0, 0], K2[1, 1]]))
+        cv2.setRNGSeed(int(np.random.default_rng(rng).integers(0, 2**31 - 1)))
+        E, emask = cv2.findEssentialMat(n1, n2, np.eye(3), cv2.USAC_MAGSAC, 0.999,
+                                        ransac_px / f_mean)
+        if E is None or E.shape != (3, 3) or emask is None:
+            raise GeometryError("weak rectification: the essential-matrix RANSAC failed")
+        _, R_est, t_est, pmask = cv2.recoverPose(E, n1, n2, np.eye(3), mask=emask.copy())
+        inl = pmask.ravel() > 0
+        if inl.sum() < 15:
+            raise GeometryError(f"weak rectification: only {int(inl.sum())} inliers of the "
+                                "essential matrix; need >= 15")
+        F = np.linalg.inv(K2).T @ _skew(t_est.ravel()) @ R_est @ np.linalg.inv(K1)
+        p1, p2 = pm.xy_left[inl], pm.xy_right[inl]
+    else:
+        p1, p2 = pm.xy_left[pm.inliers], pm.xy_right[pm.inliers]
+        F = pm.F
     ok, H1, H2 = cv2.stereoRectifyUncalibrated(p1.reshape(-1, 1, 2), p2.reshape(-1, 1, 2), F, size,
                                                threshold=5.0 * ransac_px)
     if not ok:
@@ -304,11 +326,7 @@ def rectify_weak(
                  median_abs_dy_rectified_px=float(np.median(np.abs(dy_rect))),
                  inliers=int(len(p1)), detector=pm.detector)
     if mode == "weak_intrinsics":
-        E = K2.T @ F @ K1
-        n1 = cv2.undistortPoints(p1.reshape(-1, 1, 2), K1, None).reshape(-1, 2)
-        n2 = cv2.undistortPoints(p2.reshape(-1, 1, 2), K2, None).reshape(-1, 2)
-        _, R, t, _ = cv2.recoverPose(E, n1, n2, np.eye(3))
-        T = t.ravel() * float(baseline_mm)
+        R, T = R_est, t_est.ravel() * float(baseline_mm)
         P1 = H1 @ K1 @ np.hstack([np.eye(3), np.zeros((3, 1))])
         P2 = H2 @ K2 @ np.hstack([R, T.reshape(3, 1)])
         metric = True

@@ -130,3 +130,44 @@ def test_weak_rectification_of_the_curiosity_navcam_pair():
     # the disparities stay plausible (README: 13-33 px raw) and the map round trip is exact
     uv = raw.xy_left[raw.inliers][:200]
     assert np.abs(rect.to_original(rect.to_rectified(uv)) - uv).max() < 1e-6
+
+
+def test_weak_modes_on_a_synthetic_textured_pair():
+    """Intrinsics only: Hartley rectification + pose from the essential matrix; with the true
+    baseline length as the assumption, triangulated points are metric. Nothing known: rows are
+    aligned but the result is flagged projective."""
+    from synth_stereo import plane_points, render, small_rig, texture
+
+    rig = small_rig()
+    tex = texture(seed=1)
+    left, right = render(rig, "left", tex), render(rig, "right", tex)
+    rect = rectify(left, right, rig, weak=True, rng=0)
+    assert rect.mode == "weak_intrinsics" and rect.metric and rect.Q is None
+    assert "assumed 100.0" in rect.assumptions
+    assert rect.stats["median_abs_dy_rectified_px"] < 0.2
+    R_est = np.array(rect.stats["R_est"])
+    angle = np.degrees(np.linalg.norm(cv2.Rodrigues(R_est @ rig.R.T)[0]))
+    assert angle < 0.2, angle
+    # triangulate true correspondences through the weak geometry: metric within ~1 %
+    rng = np.random.default_rng(0)
+    uv = np.column_stack([rng.uniform(150, 650, 300), rng.uniform(150, 450, 300)])
+    X = plane_points(rig, uv)
+    ur, _ = cv2.projectPoints(X, cv2.Rodrigues(rig.R)[0], rig.T, rig.K2, rig.D2)
+    rl, rr = rect.to_rectified(uv, "left"), rect.to_rectified(ur.reshape(-1, 2), "right")
+    assert np.median(np.abs(rl[:, 1] - rr[:, 1])) < 0.2
+    Xt = rect.triangulate(rl, rr)
+    rel = np.linalg.norm(Xt - X, axis=1) / np.linalg.norm(X, axis=1)
+    assert np.median(rel) < 0.01, np.median(rel)
+
+    proj = rectify(left, right, None, rng=0)
+    assert proj.mode == "projective" and not proj.metric and np.isnan(proj.baseline_mm)
+    assert proj.stats["median_abs_dy_rectified_px"] < 0.2
+    # the projective cameras reproduce the rectified correspondences
+    pl = proj.to_rectified(uv, "left")
+    pr = proj.to_rectified(ur.reshape(-1, 2), "right")
+    Xp = proj.triangulate(pl, pr)
+    h = np.column_stack([Xp, np.ones(len(Xp))])
+    for P, x in ((proj.P1, pl), (proj.P2, pr)):
+        q = h @ P.T
+        # lens distortion is unmodelled in the projective mode, so allow a few px
+        assert np.median(np.linalg.norm(q[:, :2] / q[:, 2:] - x, axis=1)) < 3.0
