@@ -1,0 +1,49 @@
+"""``lunarviz serve [SESSION_DIR | CLOUD.ply/.pcd]``: the inspection viewer in the browser."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def register(sub) -> argparse.ArgumentParser:
+    p = sub.add_parser(
+        "serve",
+        help="inspect a session (or a point cloud) in the browser",
+        description="Open a session folder in the browser viewer: the rut in 3D coloured by "
+        "image, depth, soil state, hardness or depth uncertainty; click a point to read its "
+        "depth, condition, state(s) and hardness; sample it by the paper's overlap rule or with "
+        "a circle; export PLY/CSV. The session is reconstructed first when output/ is missing "
+        "or stale. A .ply/.pcd point cloud (e.g. a LiDAR scan, mm) is measured the same way. "
+        "Without an argument, the bundled demo session (assets/demo).",
+    )
+    p.add_argument("input", nargs="?", default=None, metavar="SESSION_DIR|CLOUD",
+                   help="session folder, or a .ply/.pcd point cloud (default: the demo)")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="address to listen on (default 127.0.0.1, this machine only)")
+    p.add_argument("--port", type=int, default=8080, help="port (default 8080)")
+    p.add_argument("--units", choices=("mm", "m"), default="mm",
+                   help="units of a point-cloud file's coordinates (default mm)")
+    p.set_defaults(func=run)
+    return p
+
+
+def run(args) -> int:
+    from ..errors import InputError
+    from ..viewer.data import open_any
+
+    if not 0 < args.port < 65536:
+        raise InputError(f"--port {args.port}: expected 1-65535")
+    from ..viewer.app import ViewerApp, check_port_free
+
+    check_port_free(args.host, args.port)  # before a possibly long reconstruction
+    data = open_any(args.input, units=args.units)
+    app = ViewerApp(data, host=args.host, port=args.port).start()
+    sys.stdout.write(f"lunarviz serve: {data.source} ({len(data)} points) at {app.url} "
+                     "(Ctrl+C to stop)\n")
+    if args.host not in ("127.0.0.1", "localhost", "::1"):
+        sys.stdout.write(f"lunarviz serve: listening on {args.host}: reachable from other "
+                         "machines\n")
+    sys.stdout.flush()
+    app.serve_forever()
+    return 0

@@ -1,0 +1,359 @@
+"""What the viewer shows: one :class:`ViewerData` record per opened cloud, and its builders.
+
+Three sources end in the same record:
+
+* a session folder: ``output/`` (reconstructed first when missing or stale, through
+  :func:`lunarviz.reconstruct.reconstruct`, which skips when the outputs are fresh), read back
+  from ``cloud.ply`` + ``ground.json``; the calibration gives the camera frustums;
+* a point-cloud file (.ply/.pcd, e.g. a LiDAR scan of a rut): read with Open3D and measured
+  with :func:`lunarviz.measure.measure` (ground plane by RANSAC over all points, depth, state,
+  hardness) exactly as the pipeline measures stereo points;
+* a :class:`~lunarviz.measure.Measurement` made in memory (tests, benchmarks).
+
+Frame and units: the left-camera frame (or the scanner's frame), millimetres.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import InputError, SessionError
+from ..measure import Measurement, measure
+from ..plane import Plane
+from ..soil import SoilModel, load_model
+
+log = logging.getLogger(__name__)
+
+CLOUD_SUFFIXES = (".ply", ".pcd")
+
+
+@dataclass(frozen=True)
+class CameraPose:
+    """A camera to draw as a frustum.
+
+    Attributes:
+        name: label ("left", "right").
+        R_world_cam: (3, 3) rotation camera -> data frame (OpenCV axes: z forward, y down).
+        centre_mm: (3,) optical centre in the data frame, mm.
+        fov_y_rad: vertical field of view.
+        aspect: image width / height.
+    """
+
+    name: str
+    R_world_cam: np.ndarray
+    centre_mm: np.ndarray
+    fov_y_rad: float
+    aspect: float
+
+
+@dataclass(frozen=True)
+class ViewerData:
+    """Per-point record of n points, S states of ``model``.
+
+    Attributes:
+        points_mm: (n, 3) float64 points, mm.
+        rgb: (n, 3) uint8 colour (grey when the source has none).
+        uv: (n, 2) float64 pixel in the original left image (NaN for clouds).
+        depth_mm: (n,) signed depth below the ground plane (positive in the rut).
+        sigma_depth_mm: (n,) one-sigma depth uncertainty (NaN when unknown).
+        state_code: (n,) int16 ``SoilResult.state_code`` (-1 invalid).
+        condition: (n,) '<U1' judgment-condition letter ('' where invalid).
+        hardness_kgcm2: (n,) mean hardness over the assigned states.
+        hardness_lo_kgcm2, hardness_hi_kgcm2: (n,) lowest / highest of the two.
+        state_hardness_kgcm2: (n, S) hardness per assigned state, NaN elsewhere.
+        flags: (n,) uint16 ``soil.FLAG_NAMES`` bitmask.
+        in_rut: (n,) bool, rut points (the overlap rule's neighbour candidates).
+        xy_mm: (n, 2) in-plane coordinates (the 200 mm circle lives here).
+        plane: the ground plane.
+        model: the soil model the states refer to.
+        cameras: cameras to draw.
+        source: what was opened (for titles and messages).
+        exports_dir: where exports are written (``session/output/exports``).
+        radius_mm, n_neighbours: the overlap rule's circle and sample size.
+        seed: seed of the viewer's random draws (the overlap rule's neighbours).
+    """
+
+    points_mm: np.ndarray
+    rgb: np.ndarray
+    uv: np.ndarray
+    depth_mm: np.ndarray
+    sigma_depth_mm: np.ndarray
+    state_code: np.ndarray
+    condition: np.ndarray
+    hardness_kgcm2: np.ndarray
+    hardness_lo_kgcm2: np.ndarray
+    hardness_hi_kgcm2: np.ndarray
+    state_hardness_kgcm2: np.ndarray
+    flags: np.ndarray
+    in_rut: np.ndarray
+    xy_mm: np.ndarray
+    plane: Plane
+    model: SoilModel
+    cameras: tuple[CameraPose, ...]
+    source: str
+    exports_dir: Path
+    radius_mm: float = 200.0
+    n_neighbours: int = 10
+    seed: int = 0
+
+    def __len__(self) -> int:
+        return int(self.points_mm.shape[0])
+
+    def states_of(self, i: int) -> list[str]:
+        """State names of point ``i`` (looser first; two for conditions (i)/(j))."""
+        c = int(self.state_code[i])
+        if c < 0:
+            return []
+        return self.model.code_names[c].split("+")
+
+    def plane_point(self, xy_mm) -> np.ndarray:
+        """(m, 3) points on the ground plane at in-plane coordinates ``xy_mm`` (m, 2)."""
+        xy = np.asarray(xy_mm, dtype=np.float64).reshape(-1, 2)
+        e1, e2 = self.plane.basis()
+        n = self.plane.normal
+        return -self.plane.offset_mm * n + xy[:, :1] * e1 + xy[:, 1:] * e2
+
+
+def _state_hardness(model: SoilModel, code: np.ndarray, depth: np.ndarray, mean, lo, hi):
+    """(n, S) hardness per state from the PLY's mean/lo/hi columns.
+
+    cloud.ply stores the mean, lowest and highest hardness, not which of two states gave which.
+    The two polynomials are evaluated at the point's depth and the stored lo/hi are handed out
+    in that order (within an overlap band, 0.5-1.5 mm wide, the order does not change).
+    """
+    n, S = len(code), model.n_states
+    out = np.full((n, S), np.nan)
+    single = (code >= 0) & (code < S)
+    out[np.flatnonzero(single), code[single]] = mean[single]
+    for k, (i, j, _) in enumerate(model.overlaps):
+        sel = np.flatnonzero(code == S + k)
+        if not len(sel):
+            continue
+        yi = model.hardness_kgcm2(i, depth[sel])
+        yj = model.hardness_kgcm2(j, depth[sel])
+        i_low = yi <= yj
+        out[sel, i] = np.where(i_low, lo[sel], hi[sel])
+        out[sel, j] = np.where(i_low, hi[sel], lo[sel])
+    return out
+
+
+def from_measurement(
+    meas: Measurement,
+    rgb=None,
+    uv=None,
+    sigma_depth_mm=None,
+    source: str = "<memory>",
+    exports_dir: str | Path = "exports",
+    cameras: tuple[CameraPose, ...] = (),
+    radius_mm: float = 200.0,
+    n_neighbours: int = 10,
+    seed: int = 0,
+) -> ViewerData:
+    """A :class:`ViewerData` from a measurement (plus optional colour, pixels, sigma)."""
+    n = len(meas.depth_mm)
+    s = meas.soil
+    rgb = np.full((n, 3), 170, np.uint8) if rgb is None else np.asarray(rgb, np.uint8)
+    return ViewerData(
+        points_mm=np.asarray(meas.points_mm, np.float64),
+        rgb=rgb.reshape(n, 3),
+        uv=np.full((n, 2), np.nan) if uv is None else np.asarray(uv, np.float64),
+        depth_mm=np.asarray(meas.depth_mm, np.float64),
+        sigma_depth_mm=np.full(n, np.nan) if sigma_depth_mm is None
+        else np.asarray(sigma_depth_mm, np.float64),
+        state_code=s.state_code.astype(np.int16),
+        condition=np.asarray(s.condition, "<U1"),
+        hardness_kgcm2=s.hardness_mean_kgcm2,
+        hardness_lo_kgcm2=s.hardness_lo_kgcm2,
+        hardness_hi_kgcm2=s.hardness_hi_kgcm2,
+        state_hardness_kgcm2=np.asarray(s.hardness_kgcm2, np.float64),
+        flags=s.flags.astype(np.uint16),
+        in_rut=np.asarray(meas.rut_mask, bool),
+        xy_mm=np.asarray(meas.xy_mm, np.float64),
+        plane=meas.plane,
+        model=s.model,
+        cameras=tuple(cameras),
+        source=source,
+        exports_dir=Path(exports_dir),
+        radius_mm=radius_mm,
+        n_neighbours=n_neighbours,
+        seed=seed,
+    )
+
+
+def load_cloud_file(path: str | Path, units: str = "mm", model: SoilModel | None = None,
+                    seed: int = 0) -> ViewerData:
+    """Read a .ply/.pcd point cloud (Open3D) and measure it: ground, depth, state, hardness.
+
+    Args:
+        path: the cloud file.
+        units: "mm" or "m" (a LiDAR scan in metres is scaled to mm).
+        model: soil model (default: the paper's).
+        seed: RANSAC and overlap-rule seed.
+
+    Raises:
+        InputError: unreadable or empty cloud, unknown suffix.
+    """
+    import open3d as o3d
+
+    path = Path(path)
+    if path.suffix.lower() not in CLOUD_SUFFIXES:
+        raise InputError(f"{path}: expected a session folder or a .ply/.pcd point cloud")
+    if not path.is_file():
+        raise InputError(f"{path}: no such file")
+    pcd = o3d.io.read_point_cloud(str(path))
+    pts = np.asarray(pcd.points, dtype=np.float64)
+    if len(pts) == 0:
+        raise InputError(f"{path}: empty point cloud (no points Open3D can read)")
+    pts = pts[np.isfinite(pts).all(axis=1)]
+    if len(pts) < 3:
+        raise InputError(f"{path}: {len(pts)} finite points: too few for a ground plane")
+    if units not in ("mm", "m"):
+        raise InputError(f"units {units!r}: expected mm or m")
+    if units == "m":
+        pts = pts * 1000.0
+    rgb = None
+    if pcd.has_colors() and len(pcd.colors) == len(pcd.points):
+        col = np.asarray(pcd.colors)
+        col = col[np.isfinite(np.asarray(pcd.points)).all(axis=1)]
+        rgb = np.clip(np.round(col * 255), 0, 255).astype(np.uint8)
+    # A scanner at the origin looks at the ground: orient the normal toward it.
+    meas = measure(pts, model=model, rng=seed)
+    return from_measurement(meas, rgb=rgb, source=str(path),
+                            exports_dir=path.parent / "output" / "exports", seed=seed)
+
+
+def _cameras_from_rig(calibration: Path | None) -> tuple[CameraPose, ...]:
+    if calibration is None:
+        return ()
+    from ..rig import load_rig
+
+    rig = load_rig(calibration)
+    w, h = rig.image_size
+    cams = []
+    for name, K, R, C in (
+        ("left", rig.K1, np.eye(3), np.zeros(3)),
+        # X_right = R X_left + T: the right camera's centre is -R^T T, its axes R^T.
+        ("right", rig.K2, rig.R.T, -rig.R.T @ np.asarray(rig.T, float).ravel()),
+    ):
+        fov = 2.0 * np.arctan2(h / 2.0, float(K[1, 1]))
+        cams.append(CameraPose(name, np.asarray(R, float), np.asarray(C, float), float(fov), w / h))
+    return tuple(cams)
+
+
+def load_session_output(session, model: SoilModel | None = None) -> ViewerData:
+    """Read ``session/output/`` (cloud.ply, ground.json) into a :class:`ViewerData`.
+
+    Raises:
+        SessionError: output missing, projective (no mm), or state codes that do not match
+            the soil model.
+    """
+    from .. import cloud_io
+
+    out = session.output
+    ply_path, ground_path = out / "cloud.ply", out / "ground.json"
+    for p in (ply_path, ground_path):
+        if not p.is_file():
+            raise SessionError(f"{p}: missing (run 'lunarviz reconstruct {session.root}')")
+    ply = cloud_io.read_ply(ply_path)
+    try:
+        ground = json.loads(ground_path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise SessionError(f"{ground_path}: unreadable ({e})") from None
+    if not ground.get("metric", True) or "normal" not in ground:
+        raise SessionError(f"{ground_path}: projective reconstruction (no ground plane in mm): "
+                           "the viewer needs a calibrated or baseline-scaled session")
+    missing = [k for k in ("x", "y", "z", "depth_mm", "state", "flags") if k not in ply]
+    if missing:
+        raise SessionError(f"{ply_path}: lacks the properties {', '.join(missing)}")
+    pts = np.column_stack([ply["x"], ply["y"], ply["z"]]).astype(np.float64)
+    n = len(pts)
+    if n == 0:
+        raise SessionError(f"{ply_path}: empty point cloud")
+    model = model or load_model()
+    names = {}
+    for c in ply.get("comments", []):
+        parts = c.split()
+        if len(parts) == 3 and parts[0] == "state":
+            names[int(parts[1])] = parts[2]
+    expect = dict(enumerate(model.code_names))
+    if names and any(names.get(k) != v for k, v in expect.items()):
+        raise SessionError(f"{ply_path}: its state codes ({names}) do not match the soil "
+                           f"model {model.name!r}")
+    normal = np.asarray(ground["normal"], np.float64)
+    plane = Plane(normal=normal, offset_mm=float(ground["offset_mm"]), inliers=np.zeros(n, bool),
+                  rms_mm=float(ground.get("rms_mm", np.nan)),
+                  n_inliers=int(ground.get("n_inliers", 0)),
+                  threshold_mm=float(ground.get("threshold_mm", np.nan)))
+
+    def col(name, dtype=np.float64, fill=np.nan):
+        return ply[name].astype(dtype) if name in ply else np.full(n, fill, dtype)
+
+    depth = col("depth_mm")
+    code = col("state", np.int16, -1)
+    mean, lo, hi = col("hardness_kgcm2"), col("hardness_lo_kgcm2"), col("hardness_hi_kgcm2")
+    cond_codes = col("condition", np.uint8, 0)
+    condition = np.where(cond_codes > 0, cond_codes.view("S1").astype("<U1"), "").astype("<U1")
+    rgb = (np.column_stack([ply["red"], ply["green"], ply["blue"]]).astype(np.uint8)
+           if "red" in ply else np.full((n, 3), 170, np.uint8))
+    cfg = {}
+    try:
+        from ..reconstruct import session_config
+
+        c = session_config(session)
+        cfg = {"radius_mm": c.radius_mm, "n_neighbours": c.n_neighbours, "seed": c.seed}
+    except Exception as e:  # the session's own parameters are a nicety, not a requirement
+        log.info("session parameters not read: %s", e)
+    return ViewerData(
+        points_mm=pts, rgb=rgb,
+        uv=np.column_stack([col("u"), col("v")]),
+        depth_mm=depth, sigma_depth_mm=col("sigma_depth_mm"),
+        state_code=code, condition=condition,
+        hardness_kgcm2=mean, hardness_lo_kgcm2=lo, hardness_hi_kgcm2=hi,
+        state_hardness_kgcm2=_state_hardness(model, code, depth, mean, lo, hi),
+        flags=col("flags", np.uint16, 0),
+        in_rut=col("in_rut", np.uint8, 0).astype(bool),
+        xy_mm=plane.to_plane_xy(pts), plane=plane, model=model,
+        cameras=_cameras_from_rig(session.calibration),
+        source=str(session.root), exports_dir=session.exports, **cfg,
+    )
+
+
+def open_session_data(path: str | Path, reconstruct_if_stale: bool = True) -> ViewerData:
+    """Open a session folder for viewing, reconstructing first when output/ is missing or
+    stale (progress bars on stderr)."""
+    from ..session import open_session
+
+    session = open_session(path)
+    model = None
+    if reconstruct_if_stale:
+        from ..reconstruct import reconstruct, session_config
+
+        cfg = session_config(session)
+        reconstruct(session, cfg, write=True)  # skips (reads back) when fresh
+        model = load_model(cfg.soil_model)
+    return load_session_output(session, model=model)
+
+
+def open_any(path: str | Path | None, units: str = "mm") -> ViewerData:
+    """``lunarviz serve`` input: None (the bundled demo), a session folder or a cloud file."""
+    if path is None:
+        from ..demo import bundled_demo_path
+
+        demo = bundled_demo_path()
+        if not demo.is_dir():
+            raise SessionError(f"{demo}: the bundled demo session is missing "
+                               "(make one with 'lunarviz demo OUT_DIR' and serve OUT_DIR)")
+        return open_session_data(demo)
+    path = Path(path)
+    if path.is_dir():
+        return open_session_data(path)
+    if path.suffix.lower() in CLOUD_SUFFIXES:
+        return load_cloud_file(path, units=units)
+    if not path.exists():
+        raise InputError(f"{path}: no such file or folder")
+    raise InputError(f"{path}: expected a session folder or a .ply/.pcd point cloud")

@@ -1,0 +1,96 @@
+"""Exports from the viewer: cloud PLY with every attribute, points CSV, samples CSV.
+
+All files go through :mod:`lunarviz.cloud_io` (atomic writes) into ``session/output/exports/``;
+the layouts are the pipeline's (``cloud.ply`` and ``points.csv`` of :mod:`lunarviz.reconstruct`),
+so an export reads back with :func:`lunarviz.cloud_io.read_ply` like the pipeline's own output.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .. import __version__, cloud_io
+from .data import ViewerData
+
+SAMPLE_COLUMNS = (
+    "id", "kind", "index", "x_mm", "y_mm", "z_mm", "u", "v", "depth_mm", "sigma_depth_mm",
+    "radius_mm", "n_points", "mean_depth_mm", "median_depth_mm", "sigma_region_mm",
+    "n_neighbours", "condition", "states", "hardness_kgcm2", "hardness_lo_kgcm2",
+    "hardness_hi_kgcm2", "hardness_kpa", "flags",
+)
+SAMPLE_FORMATS = {
+    "id": "%d", "kind": "%s", "index": "%d", "x_mm": "%.4f", "y_mm": "%.4f", "z_mm": "%.4f",
+    "u": "%.3f", "v": "%.3f", "depth_mm": "%.4f", "sigma_depth_mm": "%.4f", "radius_mm": "%.1f",
+    "n_points": "%d", "mean_depth_mm": "%.4f", "median_depth_mm": "%.4f",
+    "sigma_region_mm": "%.4f", "n_neighbours": "%d", "condition": "%s", "states": "%s",
+    "hardness_kgcm2": "%.5f", "hardness_lo_kgcm2": "%.5f", "hardness_hi_kgcm2": "%.5f",
+    "hardness_kpa": "%.3f", "flags": "%s",
+}
+
+
+def _condition_codes(condition: np.ndarray) -> np.ndarray:
+    cond = np.asarray(condition, dtype="<U1")
+    return cond.view(np.uint32).astype(np.uint8)  # '' -> 0, 'a' -> 97
+
+
+def cloud_columns(data: ViewerData) -> dict[str, np.ndarray]:
+    """The cloud.ply columns (lunarviz.cloud_io layout) of ``data``."""
+    p = data.points_mm.astype(np.float32)
+    return {
+        "x": p[:, 0], "y": p[:, 1], "z": p[:, 2],
+        "red": data.rgb[:, 0], "green": data.rgb[:, 1], "blue": data.rgb[:, 2],
+        "u": data.uv[:, 0].astype(np.float32), "v": data.uv[:, 1].astype(np.float32),
+        "depth_mm": data.depth_mm.astype(np.float32),
+        "sigma_depth_mm": data.sigma_depth_mm.astype(np.float32),
+        "state": data.state_code.astype(np.int16),
+        "condition": _condition_codes(data.condition),
+        "hardness_kgcm2": data.hardness_kgcm2.astype(np.float32),
+        "hardness_lo_kgcm2": data.hardness_lo_kgcm2.astype(np.float32),
+        "hardness_hi_kgcm2": data.hardness_hi_kgcm2.astype(np.float32),
+        "flags": data.flags.astype(np.uint16),
+        "in_rut": data.in_rut.astype(np.uint8),
+    }
+
+
+def write_cloud_ply(data: ViewerData, path: str | Path) -> Path:
+    """cloud PLY with every per-point attribute (binary, atomic)."""
+    comments = [f"lunarviz {__version__} serve export of {data.source}",
+                "frame: left camera (x right, y down, z forward), mm"]
+    comments += [f"state {i} {name}" for i, name in enumerate(data.model.code_names)]
+    comments.append("state -1 invalid")
+    return cloud_io.write_ply(path, cloud_columns(data), comments)
+
+
+def write_points_csv(data: ViewerData, path: str | Path) -> Path:
+    """points.csv, one row per point (the pipeline's columns; states joined by '+')."""
+    from ..reconstruct import CSV_FORMATS
+
+    names = np.array(data.model.code_names + ("",), dtype=object)[data.state_code]
+    cols = {
+        "u": data.uv[:, 0], "v": data.uv[:, 1],
+        "x_mm": data.points_mm[:, 0], "y_mm": data.points_mm[:, 1], "z_mm": data.points_mm[:, 2],
+        "depth_mm": data.depth_mm, "sigma_depth_mm": data.sigma_depth_mm,
+        "state": names, "condition": np.asarray(data.condition, "<U1").astype(object),
+        "hardness_kgcm2": data.hardness_kgcm2, "hardness_lo_kgcm2": data.hardness_lo_kgcm2,
+        "hardness_hi_kgcm2": data.hardness_hi_kgcm2, "flags": data.flags,
+        "in_rut": data.in_rut.astype(np.uint8),
+        "red": data.rgb[:, 0], "green": data.rgb[:, 1], "blue": data.rgb[:, 2],
+    }
+    return cloud_io.write_csv(path, cols, CSV_FORMATS)
+
+
+def write_samples_csv(samples: list[dict], path: str | Path) -> Path:
+    """samples.csv: one row per sample (keys of SAMPLE_COLUMNS; missing -> empty / NaN)."""
+    cols = {}
+    for name in SAMPLE_COLUMNS:
+        fmt = SAMPLE_FORMATS[name]
+        vals = [s.get(name) for s in samples]
+        if fmt == "%s":
+            cols[name] = np.array(["" if v is None else str(v) for v in vals], dtype=object)
+        elif fmt == "%d":
+            cols[name] = np.array([-1 if v is None else int(v) for v in vals], dtype=np.int64)
+        else:
+            cols[name] = np.array([np.nan if v is None else float(v) for v in vals], np.float64)
+    return cloud_io.write_csv(path, cols, SAMPLE_FORMATS)

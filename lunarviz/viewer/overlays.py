@@ -1,0 +1,172 @@
+"""Colour overlays on absolute scales, and their legends.
+
+Every overlay maps a per-point quantity to RGB with a fixed scale (the same depth has the same
+colour in every session, so two ruts can be compared by eye):
+
+    image      the left image's colour
+    depth      signed rut depth, DEPTH_SCALE_MM (turbo colormap; OpenCV's)
+    state      soil state: a fixed colour per state, distinct colours for the two-state answers
+               (i)/(j), and for depths below / above the state table (extrapolated)
+    hardness   mean hardness over the assigned state(s), HARDNESS_SCALE_KGCM2 (viridis)
+    sigma      one-sigma depth uncertainty, SIGMA_SCALE_MM (inferno)
+
+Legends are small RGB images drawn with OpenCV (colour bar with ticks) or, for the state
+overlay, an HTML table of swatches with the point count of each class.
+"""
+
+from __future__ import annotations
+
+import html
+
+import cv2
+import numpy as np
+
+from ..soil import FLAG_INVALID, FLAG_STATE_EXTRAPOLATED
+from .data import ViewerData
+
+OVERLAYS = ("image", "depth", "state", "hardness", "sigma")
+OVERLAY_LABELS = {
+    "image": "image colour",
+    "depth": "rut depth (mm)",
+    "state": "soil state",
+    "hardness": "hardness (kg/cm^2)",
+    "sigma": "depth uncertainty (mm)",
+}
+DEPTH_SCALE_MM = (-5.0, 25.0)
+HARDNESS_SCALE_KGCM2 = (0.0, 1.2)  # the paper's states reach ~0.7 kg/cm^2 at 20 mm
+SIGMA_SCALE_MM = (0.0, 2.0)
+NAN_RGB = (110, 110, 110)
+
+# Fixed state colours (RGB), loose (warm) to compacted (cool), for the paper's state names;
+# another model's states get colours from PALETTE in order.
+STATE_RGB = {
+    "loose": (215, 48, 31),
+    "relatively_loose": (252, 141, 89),
+    "natural": (254, 224, 139),
+    "relatively_compacted": (145, 191, 219),
+    "compacted": (69, 117, 180),
+}
+PAIR_RGB = ((26, 152, 80), (152, 78, 163), (255, 0, 255), (0, 200, 200))  # (i), (j), others
+PALETTE = ((228, 26, 28), (255, 127, 0), (255, 255, 51), (55, 126, 184), (77, 175, 74),
+           (166, 86, 40), (247, 129, 191))
+BELOW_RGB = (200, 200, 200)  # shallower than the state table (ground, < 2 mm): extrapolated
+ABOVE_RGB = (103, 0, 31)  # deeper than the state table (> 20 mm): extrapolated
+INVALID_RGB = (20, 20, 20)
+
+
+def _colormap(values: np.ndarray, lo: float, hi: float, cmap: int) -> np.ndarray:
+    """(n, 3) uint8 RGB of ``values`` on the fixed scale [lo, hi]; NaN -> NAN_RGB."""
+    v = np.asarray(values, np.float64)
+    t = np.clip((v - lo) / (hi - lo), 0.0, 1.0)
+    idx = np.round(np.nan_to_num(t) * 255).astype(np.uint8)
+    lut = cv2.applyColorMap(np.arange(256, dtype=np.uint8).reshape(-1, 1), cmap)[:, 0, ::-1]
+    out = lut[idx]
+    out[~np.isfinite(v)] = NAN_RGB
+    return out
+
+
+def state_classes(data: ViewerData) -> list[tuple[str, tuple[int, int, int], np.ndarray]]:
+    """(label, colour, mask) of every state-overlay class, in legend order."""
+    m = data.model
+    S = m.n_states
+    code = data.state_code.astype(np.int64)
+    extrap = (data.flags & FLAG_STATE_EXTRAPOLATED) != 0
+    invalid = ((data.flags & FLAG_INVALID) != 0) | (code < 0)
+    lo, hi = m.state_range_mm
+    below = extrap & ~invalid & (data.depth_mm < lo)
+    above = extrap & ~invalid & ~below
+    plain = ~extrap & ~invalid
+    classes = []
+    for s, name in enumerate(m.state_names):
+        rgb = STATE_RGB.get(name, PALETTE[s % len(PALETTE)])
+        d0, d1 = m.depth_ranges_mm[s]
+        classes.append((f"{m.labels[s]} ({m.letters[s]}, {d0:g}-{d1:g} mm)", rgb,
+                        plain & (code == s)))
+    for k, (i, j, letter) in enumerate(m.overlaps):
+        classes.append((f"{m.labels[i]} + {m.labels[j]} ({letter})",
+                        PAIR_RGB[k % len(PAIR_RGB)], plain & (code == S + k)))
+    classes.append((f"below {lo:g} mm (extrapolated)", BELOW_RGB, below))
+    classes.append((f"above {hi:g} mm (extrapolated)", ABOVE_RGB, above))
+    classes.append(("invalid depth", INVALID_RGB, invalid))
+    return classes
+
+
+def colours(data: ViewerData, overlay: str) -> np.ndarray:
+    """(n, 3) uint8 RGB of every point for ``overlay`` (one of OVERLAYS)."""
+    if overlay == "image":
+        return data.rgb
+    if overlay == "depth":
+        return _colormap(data.depth_mm, *DEPTH_SCALE_MM, cv2.COLORMAP_TURBO)
+    if overlay == "hardness":
+        return _colormap(data.hardness_kgcm2, *HARDNESS_SCALE_KGCM2, cv2.COLORMAP_VIRIDIS)
+    if overlay == "sigma":
+        return _colormap(data.sigma_depth_mm, *SIGMA_SCALE_MM, cv2.COLORMAP_INFERNO)
+    if overlay == "state":
+        out = np.empty((len(data), 3), np.uint8)
+        out[:] = INVALID_RGB
+        for _, rgb, mask in state_classes(data):
+            out[mask] = rgb
+        return out
+    raise ValueError(f"unknown overlay {overlay!r} (known: {', '.join(OVERLAYS)})")
+
+
+def colour_bar(lo: float, hi: float, cmap: int, title: str, ticks: int = 7,
+               width: int = 340, height: int = 78) -> np.ndarray:
+    """(height, width, 3) uint8 RGB legend image: a horizontal colour bar with ticks."""
+    img = np.full((height, width, 3), 255, np.uint8)
+    x0, x1, y0, y1 = 12, width - 12, 24, 46
+    t = np.linspace(0, 255, x1 - x0).astype(np.uint8).reshape(1, -1)
+    bar = cv2.applyColorMap(t, cmap)[0]  # BGR
+    img[y0:y1, x0:x1] = bar[None, :, :]
+    img = np.ascontiguousarray(img)  # drawn in BGR, flipped at the end
+    cv2.rectangle(img, (x0, y0), (x1 - 1, y1 - 1), (0, 0, 0), 1)
+    cv2.putText(img, title, (x0, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    for k in range(ticks):
+        f = k / (ticks - 1)
+        x = int(round(x0 + f * (x1 - x0 - 1)))
+        v = lo + f * (hi - lo)
+        cv2.line(img, (x, y1), (x, y1 + 4), (0, 0, 0), 1)
+        label = f"{v:g}" if abs(v) >= 10 or v == 0 else f"{v:.2g}"
+        (tw, _), _ = cv2.getTextSize(label, cv2.FONT_HERSHEY_SIMPLEX, 0.38, 1)
+        cv2.putText(img, label, (min(max(x - tw // 2, 0), width - tw), y1 + 17),
+                    cv2.FONT_HERSHEY_SIMPLEX, 0.38, (0, 0, 0), 1, cv2.LINE_AA)
+    return img[:, :, ::-1].copy()
+
+
+def legend_image(overlay: str) -> np.ndarray | None:
+    """Colour-bar legend of a scalar overlay (None for image / state)."""
+    if overlay == "depth":
+        return colour_bar(*DEPTH_SCALE_MM, cv2.COLORMAP_TURBO, "rut depth, mm (below ground +)")
+    if overlay == "hardness":
+        return colour_bar(*HARDNESS_SCALE_KGCM2, cv2.COLORMAP_VIRIDIS,
+                          "hardness, kg/cm^2 (x 98.07 = kPa)")
+    if overlay == "sigma":
+        return colour_bar(*SIGMA_SCALE_MM, cv2.COLORMAP_INFERNO, "depth uncertainty 1-sigma, mm")
+    return None
+
+
+def legend_html(data: ViewerData, overlay: str) -> str:
+    """HTML legend text: swatches + counts for the state overlay, a caption otherwise."""
+    if overlay == "state":
+        rows = []
+        for label, rgb, mask in state_classes(data):
+            n = int(mask.sum())  # absent classes keep their row: the scale is fixed
+            rows.append(
+                '<tr><td><span style="display:inline-block;width:14px;height:14px;'
+                f'background:rgb{rgb};border:1px solid #444"></span></td>'
+                f'<td style="padding-left:6px">{html.escape(label)}</td>'
+                f'<td style="text-align:right;padding-left:8px">{n}</td></tr>'
+            )
+        return ('<div style="font-size:12px"><b>soil state</b> (points)'
+                f'<table>{"".join(rows)}</table></div>')
+    if overlay == "image":
+        return '<div style="font-size:12px"><b>image colour</b> (left image)</div>'
+    nan = {"depth": data.depth_mm, "hardness": data.hardness_kgcm2,
+           "sigma": data.sigma_depth_mm}[overlay]
+    n_nan = int((~np.isfinite(nan)).sum())
+    extra = (f'; <span style="background:rgb{NAN_RGB};color:white">&nbsp;grey&nbsp;</span> '
+             f"= unknown ({n_nan} points)") if n_nan else ""
+    scale = {"depth": DEPTH_SCALE_MM, "hardness": HARDNESS_SCALE_KGCM2,
+             "sigma": SIGMA_SCALE_MM}[overlay]
+    return (f'<div style="font-size:12px"><b>{html.escape(OVERLAY_LABELS[overlay])}</b>: fixed '
+            f"scale {scale[0]:g} to {scale[1]:g}, clipped{extra}</div>")
