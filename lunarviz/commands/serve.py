@@ -21,7 +21,7 @@ def register(sub) -> argparse.ArgumentParser:
                    help="session folder, or a .ply/.pcd point cloud (default: the demo)")
     p.add_argument("--host", default="127.0.0.1",
                    help="address to listen on (default 127.0.0.1, this machine only)")
-    p.add_argument("--port", type=int, default=8080, help="port (default 8080)")
+    p.add_argument("--port", type=int, default=8080, help="port (default 8080; 0: any free port)")
     p.add_argument("--units", choices=("mm", "m"), default="mm",
                    help="units of a point-cloud file's coordinates (default mm)")
     p.set_defaults(func=run)
@@ -32,8 +32,8 @@ def run(args) -> int:
     from ..errors import InputError
     from ..viewer.data import open_any
 
-    if not 0 < args.port < 65536:
-        raise InputError(f"--port {args.port}: expected 1-65535")
+    if not 0 <= args.port < 65536:
+        raise InputError(f"--port {args.port}: expected 0-65535 (0: any free port)")
     from ..viewer.app import ViewerApp, check_port_free
 
     check_port_free(args.host, args.port)  # before a possibly long reconstruction

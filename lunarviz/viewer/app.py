@@ -156,7 +156,7 @@ class ViewerApp:
         check_port_free(self.host, self.port)
         server = viser.ViserServer(host=self.host, port=self.port, verbose=False,
                                    label="lunarviz")
-        if server.get_port() != self.port:  # lost a race for the port: viser took another
+        if self.port and server.get_port() != self.port:  # lost a race: viser took another
             server.stop()
             raise InputError(f"port {self.port} on {self.host} is in use (pick another with "
                              "--port)")

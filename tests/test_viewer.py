@@ -1,0 +1,192 @@
+"""Viewer core without a browser: picking, overlays, sampling, exports, loading, CLI errors."""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from lunarviz import cloud_io
+from lunarviz.soil import KPA_PER_KGCM2, classify
+from lunarviz.viewer import exports, overlays
+from lunarviz.viewer.data import load_cloud_file
+from lunarviz.viewer.histogram import histogram_image
+from lunarviz.viewer.picking import RayPicker, tan_tolerance
+from lunarviz.viewer.sampling import CircleSampler, overlap_sample, point_record
+from lunarviz.viewer.synthetic import synthetic_rut
+
+
+@pytest.fixture(scope="module")
+def scene():
+    return synthetic_rut(30_000, seed=1)
+
+
+def test_core_imports_without_viser():
+    code = ("import sys, lunarviz.measure, lunarviz.soil, lunarviz.plane, lunarviz.reconstruct, "
+            "lunarviz.cloud_io, lunarviz.viewer.data, lunarviz.viewer.picking, "
+            "lunarviz.viewer.sampling, lunarviz.viewer.overlays, lunarviz.viewer.exports; "
+            "print('viser' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"
+
+
+def test_synthetic_scene_is_measured_exactly(scene):
+    d = scene.data
+    assert np.max(np.abs(d.depth_mm - scene.true_depth_mm)) < 1e-6
+    # each segment gets the states of its depth (3 mm compacted e, 7 relatively compacted d...)
+    expect = {3.0: "e", 7.0: "d", 10.5: "c", 14.0: "b", 18.0: "a"}
+    for k, depth in enumerate(scene.depths_mm):
+        if depth in expect:
+            assert set(d.condition[scene.segment == k]) == {expect[depth]}
+
+
+def brute_pick(points, o, dvec, tan_tol, min_r):
+    dvec = dvec / np.linalg.norm(dvec)
+    v = points - o
+    t = v @ dvec
+    off = np.linalg.norm(v - t[:, None] * dvec, axis=1)
+    r = np.maximum(min_r, tan_tol * t)
+    ok = (t > 0) & (off <= r)
+    if not ok.any():
+        return None
+    tf = t[ok].min()
+    front = ok & (t <= tf + 2 * max(min_r, tan_tol * tf))
+    cand = np.flatnonzero(front)
+    return cand[np.argmin(off[cand] / r[cand])]
+
+
+def test_pick_matches_brute_force_and_takes_the_front_surface(scene):
+    d = scene.data
+    picker = RayPicker(d.points_mm)
+    rng = np.random.default_rng(0)
+    tt = tan_tolerance(6, np.radians(60), 800)
+    for i in rng.choice(len(d), 40, replace=False):
+        o = np.array([50.0, -300.0, -100.0])
+        dvec = d.points_mm[i] - o
+        p = picker.pick(o, dvec, tt, 1.0)
+        assert p is not None
+        assert p.index == brute_pick(d.points_mm, o, dvec, tt, 1.0)
+        # within the pick cone of the aimed point
+        assert np.linalg.norm(d.points_mm[p.index] - d.points_mm[i]) < 3 * tt * np.linalg.norm(dvec) + 5
+    # a ray into the void picks nothing
+    assert picker.pick(np.zeros(3), np.array([0.0, -1.0, 0.0]), tt, 1.0) is None
+    # two layers: the nearer one wins even when the farther point is closer to the ray
+    pts = np.array([[0.0, 0.0, 1000.0], [0.5, 0.0, 1000.0], [0.0, 0.0, 1100.0]])
+    p = RayPicker(pts).pick(np.zeros(3), np.array([0.0, 0.0, 1.0]), 0.003, 0.5)
+    assert p.index == 0
+    p = RayPicker(pts[1:]).pick(np.zeros(3), np.array([0.0, 0.0, 1.0]), 0.003, 0.5)
+    assert p.index == 0  # (0.5, 0, 1000): off the ray but in front
+
+
+def test_state_overlay_colours_are_fixed_per_state(scene):
+    d = scene.data
+    rgb = overlays.colours(d, "state")
+    for k, depth in enumerate(scene.depths_mm):
+        m = scene.segment == k
+        if depth == 3.0:
+            assert (rgb[m] == overlays.STATE_RGB["compacted"]).all()
+        if depth == 18.0:
+            assert (rgb[m] == overlays.STATE_RGB["loose"]).all()
+        if depth == 9.0:  # overlap: (i) pair colour, or one of the two states
+            allowed = {overlays.PAIR_RGB[0], overlays.STATE_RGB["natural"],
+                       overlays.STATE_RGB["relatively_compacted"]}
+            assert {tuple(c) for c in np.unique(rgb[m], axis=0)} <= allowed
+            assert (rgb[m & (d.condition == "i")] == overlays.PAIR_RGB[0]).all()
+    assert (rgb[scene.segment == -1] == overlays.BELOW_RGB).all()  # ground: below 2 mm
+    depth = overlays.colours(d, "depth")
+    # absolute scale: the same depth has the same colour whatever the cloud
+    other = synthetic_rut(2000, depths_mm=(9.0,), seed=5).data
+    c1 = depth[scene.segment == 3][0]
+    c2 = overlays.colours(other, "depth")[other.in_rut][0]
+    assert (c1 == c2).all()
+    for o in overlays.OVERLAYS:
+        assert overlays.colours(d, o).shape == (len(d), 3)
+    assert overlays.legend_image("depth").shape[2] == 3
+    assert "natural + relatively compacted (i)" in overlays.legend_html(d, "state")
+
+
+def test_overlap_sample_and_circle(scene):
+    d = scene.data
+    i = int(np.flatnonzero(scene.segment == 3)[0])  # 9 mm: overlap band 8-9.5
+    s = overlap_sample(d, i)
+    assert s is not None and 1 <= len(s.neighbours) <= 10
+    nb = s.neighbours
+    assert d.in_rut[nb].all()
+    assert (np.linalg.norm(d.xy_mm[nb] - d.xy_mm[i], axis=1) <= 200.0 + 1e-9).all()
+    assert s.x_mm == pytest.approx((d.depth_mm[i] + d.depth_mm[nb].sum()) / (1 + len(nb)))
+    ref = classify(np.array([d.depth_mm[i]]), mean_depth_mm=np.array([s.x_mm]))
+    assert s.judgment.condition == ref.condition[0]
+    assert overlap_sample(d, i).neighbours.tolist() == nb.tolist()  # seeded
+    j = int(np.flatnonzero(scene.segment == 2)[0])  # 7 mm: no overlap
+    assert overlap_sample(d, j) is None
+    # circle inside the 14 mm segment: every rut point is 14 mm
+    c = CircleSampler(d).stats(d.plane.to_plane_xy(scene.segment_centres_mm[5])[0], 50.0)
+    assert c.n > 10 and c.mean_mm == pytest.approx(14.0) and c.median_mm == pytest.approx(14.0)
+    assert c.sigma_mm == pytest.approx(0.0, abs=1e-9)
+    assert c.judgment.condition == "b" and c.judgment.states == ("relatively_loose",)
+    rec = point_record(d, j)
+    assert rec["states"] == ["relatively_compacted"] and rec["condition"] == "d"
+    h = d.model.hardness_kgcm2("relatively_compacted", 7.0)
+    assert rec["hardness_kgcm2"]["relatively_compacted"] == pytest.approx(h)
+    assert rec["hardness_kpa"]["relatively_compacted"] == pytest.approx(h * KPA_PER_KGCM2)
+
+
+def test_exports_round_trip(scene, tmp_path):
+    d = scene.data
+    p = exports.write_cloud_ply(d, tmp_path / "cloud.ply")
+    ply = cloud_io.read_ply(p)
+    assert [name for name, _ in cloud_io.CLOUD_FIELDS] == [k for k in ply if k != "comments"]
+    np.testing.assert_allclose(ply["depth_mm"], d.depth_mm, atol=1e-4)
+    assert (ply["state"] == d.state_code).all()
+    assert "state 5 natural+relatively_compacted" in ply["comments"]
+    csv = exports.write_points_csv(d, tmp_path / "points.csv").read_text().splitlines()
+    assert csv[0].startswith("u,v,x_mm,y_mm,z_mm,depth_mm")
+    assert len(csv) == len(d) + 1
+    s = exports.write_samples_csv([{"id": 1, "kind": "point", "depth_mm": 9.0,
+                                    "condition": "i", "states": "natural+relatively_compacted"}],
+                                  tmp_path / "samples.csv").read_text().splitlines()
+    assert s[0].split(",")[:3] == ["id", "kind", "index"] and s[1].startswith("1,point,-1")
+
+
+def test_histogram_image_counts():
+    img = histogram_image(np.r_[np.full(100, 5.0), np.full(50, 15.0)], (0, 20), "d", bins=20)
+    assert img.shape == (190, 340, 3) and img.dtype == np.uint8
+    bar = np.array([180, 110, 40])[::-1]  # the bars' RGB
+    cols = np.flatnonzero((np.abs(img.astype(int) - bar).sum(axis=2) < 10).any(axis=0))
+    assert len(cols) > 0
+
+
+def test_cloud_file_is_measured(scene, tmp_path):
+    import open3d as o3d
+
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(scene.data.points_mm))
+    f = tmp_path / "scan.pcd"
+    o3d.io.write_point_cloud(str(f), pcd)
+    d = load_cloud_file(f)
+    assert d.exports_dir == tmp_path / "output" / "exports"
+    # RANSAC over all points (no ground mask) finds the same ground
+    assert abs(d.plane.normal @ scene.normal) > 0.9999
+    seg = scene.segment == 5
+    assert np.median(d.depth_mm[seg]) == pytest.approx(14.0, abs=0.05)
+    assert (d.condition[seg] == "b").mean() > 0.99
+
+
+def test_serve_bad_input_is_one_line_exit_2(run_cli, tmp_path):
+    code, _, err = run_cli("serve", tmp_path)  # a folder without left/right images
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "not a session folder" in err
+    empty = tmp_path / "empty.ply"
+    empty.write_text("ply\nformat ascii 1.0\nelement vertex 0\nproperty float x\n"
+                     "property float y\nproperty float z\nend_header\n")
+    code, _, err = run_cli("serve", empty, "--port", "0")
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "empty point cloud" in err
+    code, _, err = run_cli("serve", tmp_path / "nothing.ply")
+    assert code == 2 and "no such file" in err
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen(1)
+        port = s.getsockname()[1]
+        code, _, err = run_cli("serve", empty, "--port", str(port))
+    assert code == 2 and len(err.strip().splitlines()) == 1 and f"port {port}" in err

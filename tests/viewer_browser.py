@@ -1,0 +1,114 @@
+"""Helpers for driving the viewer in Debian's headless chromium (Playwright, no download)."""
+
+from __future__ import annotations
+
+import shutil
+import socket
+import threading
+import time
+
+import numpy as np
+
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--no-first-run"]
+VIEWPORT = {"width": 1280, "height": 800}
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def chromium_path() -> str | None:
+    return shutil.which("chromium")
+
+
+def wait_for(cond, timeout=20.0, step=0.05, what="condition"):
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        v = cond()
+        if v:
+            return v
+        time.sleep(step)
+    raise TimeoutError(f"timed out after {timeout:.0f} s waiting for {what}")
+
+
+def connect(app, page, known: set[int]):
+    """Load the viewer in ``page``; return the new ClientView (waits for its camera state)."""
+    page.goto(app.url)
+    view = wait_for(lambda: next((v for k, v in list(app.views.items()) if k not in known), None),
+                    what="the tab's websocket connection")
+    known.add(view.client.client_id)
+
+    def has_camera():
+        try:
+            return view.client.camera.image_height > 0
+        except AssertionError:
+            return False
+
+    wait_for(has_camera, what="the tab's camera message")
+    return view
+
+
+def set_camera(view, position, look_at, up, timeout=10.0):
+    """Set the tab's camera from the server and wait until the browser has applied it."""
+    cam = view.client.camera
+    event = threading.Event()
+    target = np.asarray(look_at, float)
+
+    def on_update(c):
+        if np.allclose(c.look_at, target, atol=1e-4):
+            event.set()
+
+    cam.on_update(on_update)
+    cam.up_direction = tuple(float(v) for v in up)
+    cam.position = tuple(float(v) for v in position)
+    cam.look_at = tuple(float(v) for v in look_at)
+    if not event.wait(timeout):
+        raise TimeoutError("the browser did not echo the camera pose")
+    time.sleep(0.3)
+
+
+def project(view, p_world) -> np.ndarray:
+    """(m, 2) CSS-pixel positions in the canvas of world points (OpenCV camera model with
+    the tab's pose, vertical fov and canvas size)."""
+    import viser.transforms as vtf
+
+    cam = view.client.camera
+    R = vtf.SO3(np.asarray(cam.wxyz)).as_matrix()
+    pc = (np.asarray(p_world, float).reshape(-1, 3) - np.asarray(cam.position)) @ R
+    W, H = cam.image_width, cam.image_height
+    f = (H / 2) / np.tan(cam.fov / 2)
+    return np.stack([W / 2 + f * pc[:, 0] / pc[:, 2], H / 2 + f * pc[:, 1] / pc[:, 2]], axis=1)
+
+
+def screenshot(page) -> np.ndarray:
+    """(H, W, 3) uint8 RGB screenshot of the page."""
+    import cv2
+
+    png = page.screenshot()
+    return cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)[:, :, ::-1]
+
+
+def cloud_pixels(img: np.ndarray, panel_frac: float = 0.72) -> int:
+    """Pixels left of the GUI panel that are not the white background."""
+    a = img[:, : int(img.shape[1] * panel_frac)].astype(np.int16)
+    return int((a.min(axis=2) < 235).sum())
+
+
+def wait_rendered(page, min_pixels: int = 2000, timeout: float = 30.0) -> np.ndarray:
+    """Screenshots until the cloud is drawn and two in a row agree (the render settled).
+
+    (``ClientHandle.get_render`` would be the natural round trip, but after it the browser
+    stops echoing server-set camera poses in viser 1.1, so the tests do not use it.)
+    """
+    t0, last = time.time(), -1
+    while time.time() - t0 < timeout:
+        img = screenshot(page)
+        n = cloud_pixels(img)
+        if n >= min_pixels and abs(n - last) <= 0.01 * n:
+            return img
+        last = n
+        time.sleep(0.1)
+    raise TimeoutError(f"the cloud was not drawn within {timeout:.0f} s")
