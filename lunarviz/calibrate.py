@@ -133,26 +133,28 @@ class CornerParams:
 
     Attributes:
         subpix_window: cornerSubPix half window (w, h) in px; None = automatic: a third of the
-            corner spacing, clipped to [3, 11] (a window must not reach the next corner, and on
-            real, distorted images smaller windows do better: the OpenCV sample set gives RMS
-            0.196 px with (5, 5) and 0.408 px with (11, 11)).
+            smallest corner spacing of the view, clipped to [3, 20] (the window must stay well
+            clear of the next corner: on the OpenCV sample set, with ~25-40 px spacing, (5, 5)
+            gives RMS 0.196 px and a fixed (11, 11) 0.408 px; on full-scale demo renders, with
+            ~60 px spacing, 20 beats 11).
         subpix_criteria: cornerSubPix termination criteria (type, max_iter, eps).
         find_flags: findChessboardCorners flags.
         max_detect_side: boards are searched in a copy downscaled to this longest side (the
             search is slow on big images and gains nothing from the resolution); refinement
             always runs at full resolution. 0 = never downscale.
-        subpix_blur_px: sigma (px) of a Gaussian blur applied to the copy that cornerSubPix
-            refines on (0 = none). cornerSubPix locks onto pixel positions when an edge is
-            only a pixel wide (sharp optics, renders): on the demo's chessboard renders the
-            corner error drops from ~0.06 to ~0.03 px with sigma 1. A symmetric blur does not
-            move a corner.
+        subpix_blur_px: sigma (px) of a Gaussian blur applied to the (float) copy that
+            cornerSubPix refines on (0 = none). cornerSubPix locks onto pixel positions when an
+            edge is only a pixel wide (sharp optics, renders): on the demo's half-scale
+            chessboard renders the corner error drops from 0.063 to 0.034 px with sigma 1.5,
+            on the OpenCV sample set the RMS stays 0.19 px. A symmetric blur does not move a
+            corner.
     """
 
     subpix_window: tuple[int, int] | None = None
     subpix_criteria: tuple[int, int, float] = DEFAULT_SUBPIX_CRITERIA
     find_flags: int = cv2.CALIB_CB_ADAPTIVE_THRESH + cv2.CALIB_CB_NORMALIZE_IMAGE
     max_detect_side: int = 1280
-    subpix_blur_px: float = 1.0
+    subpix_blur_px: float = 1.5
 
 
 @dataclass(frozen=True)
@@ -461,7 +463,7 @@ def read_gray(path: Path) -> np.ndarray:
 
 
 def auto_subpix_window(corners: np.ndarray, inner: tuple[int, int]) -> tuple[int, int]:
-    """Half window for cornerSubPix: a third of the smallest corner spacing, in [3, 11]."""
+    """Half window for cornerSubPix: a third of the smallest corner spacing, in [3, 20]."""
     cols, rows = inner
     g = corners.reshape(rows, cols, 2)
     d = []
@@ -469,7 +471,7 @@ def auto_subpix_window(corners: np.ndarray, inner: tuple[int, int]) -> tuple[int
         d.append(np.linalg.norm(np.diff(g, axis=1), axis=2).min())
     if rows > 1:
         d.append(np.linalg.norm(np.diff(g, axis=0), axis=2).min())
-    w = int(np.clip(round(min(d) / 3.0), 3, 11))
+    w = int(np.clip(round(min(d) / 3.0), 3, 20))
     return w, w
 
 
@@ -527,13 +529,16 @@ def detect_pairs(
 ) -> Detections:
     """Detect corners in every pair, with a progress bar.
 
-    A view without a full board is named in a warning and its pair skipped; an unreadable file
-    or an image of another size than the first one is a fatal CalibrationError.
+    A view without a full board, or a file OpenCV cannot read, is named in a warning and its
+    pair skipped; an image of another size than the first one is a fatal CalibrationError.
     """
     params = params or CornerParams()
 
     def one(pair: ViewPair):
-        gl, gr = read_gray(pair.left), read_gray(pair.right)
+        try:
+            gl, gr = read_gray(pair.left), read_gray(pair.right)
+        except CalibrationError as e:
+            return pair, None, None, None, str(e)
         cl = detect_corners(gl, board, params)
         cr = detect_corners(gr, board, params)
         return pair, gl.shape[::-1], gr.shape[::-1], cl, cr
@@ -547,6 +552,11 @@ def detect_pairs(
         for pair, sl, sr, cl, cr in progress(
             results, desc="corners", total=len(pairs), unit="pair"
         ):
+            if sl is None:
+                reason = f"{cr}, pair {pair.name} skipped"
+                log.warning(reason)
+                skipped.append((pair.name, reason))
+                continue
             for path, s in ((pair.left, sl), (pair.right, sr)):
                 if size is None:
                     size, size_from = tuple(s), path

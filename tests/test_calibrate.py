@@ -249,3 +249,24 @@ def test_bad_output_suffix_and_board(tmp_path, capsys):
     assert ".txt" in _err_line(capsys)
     assert main(["calibrate", str(DATA), "-o", str(tmp_path / "c.yaml"), "--board", "9"]) == 2
     assert "--board" in _err_line(capsys)
+
+
+def test_unreadable_view_is_skipped_with_warning(tmp_path, caplog):
+    d = _copy_pairs(tmp_path / "imgs", ["01", "02", "03"])
+    (d / "left04.png").write_bytes(b"not a png")
+    shutil.copy(DATA / "right04.jpg", d / "right04.jpg")
+    cal = C.calibrate_folder(d, BOARD)
+    assert cal.views == ("01", "02", "03")
+    assert any("left04.png: not an image OpenCV can read, pair 04 skipped" in m
+               for m in caplog.messages)
+
+
+def test_big_images_are_searched_downscaled_and_refined_at_full_size():
+    img = cv2.imread(str(DATA / "left01.jpg"), cv2.IMREAD_GRAYSCALE)
+    big = cv2.resize(img, None, fx=3, fy=3, interpolation=cv2.INTER_CUBIC)  # 1920 x 1440
+    small = C.detect_corners(img, BOARD, C.CornerParams(subpix_blur_px=0))
+    full = C.detect_corners(big, BOARD, C.CornerParams(max_detect_side=1280, subpix_blur_px=0))
+    assert full is not None
+    # the same corners, in the big image's pixels (centres: x_big = 3 (x + 0.5) - 0.5)
+    err = np.linalg.norm(full - (3 * (small + 0.5) - 0.5), axis=1)
+    assert np.median(err) < 0.15 * 3, np.median(err)

@@ -53,15 +53,15 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument(
         "--subpix-window", type=int, default=0, metavar="PX",
         help="cornerSubPix half window in px (0 = automatic: a third of the corner spacing, "
-        "3..11)",
+        "3..20)",
     )
     p.add_argument(
         "--subpix-eps", type=float, default=0.001, metavar="PX",
         help="cornerSubPix stops when a corner moves less than this (default 0.001)",
     )
     p.add_argument(
-        "--subpix-blur", type=float, default=1.0, metavar="PX",
-        help="Gaussian sigma (px) of the copy corners are refined on (default 1; 0 = none): "
+        "--subpix-blur", type=float, default=1.5, metavar="PX",
+        help="Gaussian sigma (px) of the copy corners are refined on (default 1.5; 0 = none): "
         "counters pixel-locking on sharp edges",
     )
     p.add_argument(
