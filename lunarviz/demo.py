@@ -36,7 +36,9 @@ import io
 import json
 import logging
 import math
+import os
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -571,16 +573,23 @@ def make_chessboards(
     outline = _board_outline(squares, square_mm)
     records = []
     nd = max(2, len(str(views)))
-    with bar(2 * views, f"demo: chessboards {cams.rig.image_size[0]}x{cams.rig.image_size[1]}",
-             unit="img") as pb:
-        for i, (R, t) in enumerate(poses):
-            for name, cam, Rc, tc in (("left", cam_l, R, t),
-                                      ("right", cam_r, R_lr @ R, R_lr @ t + T)):
-                uv = cam.project(outline @ R.T + t)
-                img = _render_board_bbox(cam, Rc, tc, squares, square_mm, ss, uv)
-                _imwrite(out / f"{name}_{i + 1:0{nd}d}.png", expose(img, rng, 230.0))
-                pb.update(1)
-            records.append({"view": i + 1, "R_left_board": R.tolist(), "t_left_board_mm": t.tolist()})
+    jobs = []
+    for i, (R, t) in enumerate(poses):
+        for name, cam, Rc, tc in (("left", cam_l, R, t), ("right", cam_r, R_lr @ R, R_lr @ t + T)):
+            jobs.append((f"{name}_{i + 1:0{nd}d}.png", cam, Rc, tc, cam.project(outline @ R.T + t)))
+        records.append({"view": i + 1, "R_left_board": R.tolist(), "t_left_board_mm": t.tolist()})
+
+    def one(job):
+        _, cam, Rc, tc, uv = job
+        return _render_board_bbox(cam, Rc, tc, squares, square_mm, ss, uv)
+
+    w, h = cams.rig.image_size
+    with bar(len(jobs), f"demo: chessboards {w}x{h}", unit="img") as pb, \
+            ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as ex:
+        # Rendering in threads; the noise is drawn in order, so files do not depend on timing.
+        for job, img in zip(jobs, ex.map(one, jobs)):
+            _imwrite(out / job[0], expose(img, rng, 230.0))
+            pb.update(1)
     save_rig(cams.rig, out / "calibration.yaml")
     atomic.write_text(out / "boards.json", json.dumps({
         "created_by": "lunarviz demo --chessboard",

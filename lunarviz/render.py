@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import functools
 import math
+import os
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import cv2
@@ -134,6 +136,8 @@ class Renderer:
         V, F = scene.mesh()
         self._rc = o3d.t.geometry.RaycastingScene(nthreads=nthreads)
         self._rc.add_triangles(o3d.core.Tensor(V), o3d.core.Tensor(F))
+        # Build the BVH now (Open3D commits lazily on the first query), before threads query.
+        self._cast(np.array([0.0, 0.0, 1e6]), np.array([[0.0, 0.0, -1.0]]))
 
     def _cast(self, origin: np.ndarray, dirs: np.ndarray) -> np.ndarray:
         rays = np.empty((len(dirs), 6), np.float32)
@@ -157,7 +161,8 @@ class Renderer:
         V, U = np.meshgrid(r.astype(np.float64), np.arange(w, dtype=np.float64), indexing="ij")
         return self.cast(camera, U, V)
 
-    def shade(self, camera: Camera, u, v, ss_footprint: float = 1.0) -> np.ndarray:
+    def shade(self, camera: Camera, u, v, ss_footprint: float = 1.0,
+              nthreads: int | None = None) -> np.ndarray:
         """(n,) float32 linear radiance (1 = albedo-1 surface facing the sun) of the rays
         through pixel positions (u, v).
 
@@ -168,6 +173,7 @@ class Renderer:
         sc = self.scene
         cfg = sc.config
         o3c = self._o3d.core
+        nthreads = self.nthreads if nthreads is None else nthreads
         xy = camera.normalized(u, v, exact=False).astype(np.float32)
         n_rays = len(xy)
         Rgc = camera.R_cam_ground.T.astype(np.float32)  # camera -> G
@@ -176,7 +182,7 @@ class Renderer:
         d = rays[:, 3:]
         np.matmul(xy, Rgc[:, :2].T, out=d)
         d += Rgc[:, 2]
-        t = self._rc.cast_rays(o3c.Tensor(rays), nthreads=self.nthreads)["t_hit"].numpy()
+        t = self._rc.cast_rays(o3c.Tensor(rays), nthreads=nthreads)["t_hit"].numpy()
         valid = np.isfinite(t)
         t = np.where(valid, t, np.float32(0.0))
         P = camera.C_ground.astype(np.float32) + t[:, None] * d  # d is not unit: t in |d|
@@ -189,7 +195,7 @@ class Renderer:
         srays[:, :3] = P[lit] + np.float32(0.02) * n[lit]
         srays[:, 3:] = sun
         occ = self._rc.test_occlusions(o3c.Tensor(srays), tnear=0.01,
-                                       nthreads=self.nthreads).numpy()
+                                       nthreads=nthreads).numpy()
         direct = np.zeros(n_rays, np.float32)
         direct[lit] = np.where(occ, np.float32(0.0), cos_i[lit])
         # Mip level from the sub-ray footprint on the ground: range / f per pixel, stretched by
@@ -207,26 +213,39 @@ class Renderer:
         self,
         camera: Camera,
         ss: int = 2,
-        chunk_rays: int = 2_000_000,
+        chunk_rays: int = 1_000_000,
         desc: str = "render",
         pbar=None,
+        workers: int | None = None,
     ) -> np.ndarray:
-        """(h, w) float32 linear radiance image, ``ss x ss`` rays per pixel (box filter)."""
+        """(h, w) float32 linear radiance image, ``ss x ss`` rays per pixel (box filter).
+
+        Row blocks are shaded by ``workers`` threads (default: one per core; numpy, OpenCV and
+        Embree release the GIL), each block independent, so the result does not depend on
+        the number of workers.
+        """
         w, h = camera.size
         offs = (np.arange(ss) + 0.5) / ss - 0.5
         rows_per = max(1, chunk_rays // (w * ss * ss))
         img = np.empty((h, w), np.float32)
+        workers = workers or os.cpu_count() or 1
+        nthreads = self.nthreads if workers == 1 else 1
+
+        def block(r0: int) -> int:
+            r1 = min(h, r0 + rows_per)
+            vv = (np.arange(r0, r1, dtype=np.float64)[:, None] + offs[None, :]).ravel()
+            uu = (np.arange(w, dtype=np.float64)[:, None] + offs[None, :]).ravel()
+            V, U = np.meshgrid(vv, uu, indexing="ij")  # (rows*ss, w*ss)
+            L = self.shade(camera, U, V, ss_footprint=1.0 / ss, nthreads=nthreads)
+            img[r0:r1] = L.reshape(r1 - r0, ss, w, ss).mean(axis=(1, 3))
+            return r1 - r0
+
         own = pbar is None
         pb = bar(h, desc, unit="row") if own else pbar
         try:
-            for r0 in range(0, h, rows_per):
-                r1 = min(h, r0 + rows_per)
-                vv = (np.arange(r0, r1, dtype=np.float64)[:, None] + offs[None, :]).ravel()
-                uu = (np.arange(w, dtype=np.float64)[:, None] + offs[None, :]).ravel()
-                V, U = np.meshgrid(vv, uu, indexing="ij")  # (rows*ss, w*ss)
-                L = self.shade(camera, U, V, ss_footprint=1.0 / ss)
-                img[r0:r1] = L.reshape(r1 - r0, ss, w, ss).mean(axis=(1, 3))
-                pb.update(r1 - r0)
+            with ThreadPoolExecutor(max_workers=workers) as ex:
+                for done in ex.map(block, range(0, h, rows_per)):
+                    pb.update(done)
         finally:
             if own:
                 pb.close()

@@ -80,7 +80,7 @@ class SceneConfig:
     slope_y: float = 0.03
     sun_elevation_deg: float = 25.0
     sun_azimuth_deg: float = 60.0
-    ambient: float = 0.1
+    ambient: float = 0.14
     grid_mm: float = 5.0
     texel_mm: float = 1.0
     n_craters: int = 10
