@@ -206,7 +206,8 @@ def detect(
 
 
 def ratio_matches(a: Keypoints, b: Keypoints, ratio: float) -> np.ndarray:
-    """Lowe ratio test with mutual-nearest-free brute force (``cv2.BFMatcher.knnMatch``, k=2).
+    """Lowe ratio test over all pairs: FLANN KD-trees (``cv2.FlannBasedMatcher``, k=2) for float
+    descriptors, brute force Hamming (``cv2.BFMatcher``) for binary ones.
 
     Returns:
         (m, 2) int indices (into a, into b) of matches passing the test, one per b index
@@ -214,17 +215,77 @@ def ratio_matches(a: Keypoints, b: Keypoints, ratio: float) -> np.ndarray:
     """
     if len(a.xy) < 2 or len(b.xy) < 2:
         return np.zeros((0, 2), np.int64)
-    bf = cv2.BFMatcher(cv2.NORM_HAMMING if a.binary else cv2.NORM_L2)
-    knn = bf.knnMatch(a.descriptors, b.descriptors, k=2)
+    if a.binary:
+        knn = cv2.BFMatcher(cv2.NORM_HAMMING).knnMatch(a.descriptors, b.descriptors, k=2)
+    else:
+        flann = cv2.FlannBasedMatcher({"algorithm": 1, "trees": 4}, {"checks": 64})
+        knn = flann.knnMatch(np.ascontiguousarray(a.descriptors, np.float32),
+                             np.ascontiguousarray(b.descriptors, np.float32), k=2)
     rows = [(m[0].queryIdx, m[0].trainIdx, m[0].distance) for m in knn
             if len(m) == 2 and m[0].distance < ratio * m[1].distance]
-    if not rows:
+    return _unique_right(np.array(rows) if rows else np.zeros((0, 3)))
+
+
+def _unique_right(arr: np.ndarray) -> np.ndarray:
+    """(m, 3) rows (i_a, i_b, distance) -> (k, 2) int, one row per i_b (smallest distance)."""
+    if len(arr) == 0:
         return np.zeros((0, 2), np.int64)
-    arr = np.array(rows)
-    order = np.argsort(arr[:, 2])
-    arr = arr[order]
+    arr = arr[np.argsort(arr[:, 2], kind="stable")]
     _, first = np.unique(arr[:, 1], return_index=True)
     return arr[np.sort(first), :2].astype(np.int64)
+
+
+def row_band_matches(a: Keypoints, b: Keypoints, ratio: float, tol_px: float,
+                     chunk: int = 256) -> np.ndarray:
+    """Ratio-test matching restricted to the rectified-row constraint (written here: OpenCV's
+    matchers take no geometric gating). Each left feature is compared only with right features
+    whose |y_left - y_right| <= tol_px, so the best and second-best candidates of the ratio test
+    both lie on the epipolar line; far fewer comparisons than all pairs, and fewer distractors.
+
+    Distances are exact (L2 for float descriptors; Hamming via unpacked bits for binary ones),
+    computed in chunks of ``chunk`` left features sorted by y.
+
+    Returns:
+        (m, 2) int indices (into a, into b), one row per b index.
+    """
+    if len(a.xy) < 1 or len(b.xy) < 2:
+        return np.zeros((0, 2), np.int64)
+
+    def prep(k):
+        if k.binary:
+            d = np.unpackbits(k.descriptors, axis=1).astype(np.float32)
+        else:
+            d = k.descriptors.astype(np.float32)
+        return d, (d * d).sum(axis=1)
+
+    da, na = prep(a)
+    db, nb = prep(b)
+    oa, ob = np.argsort(a.xy[:, 1], kind="stable"), np.argsort(b.xy[:, 1], kind="stable")
+    ya, yb = a.xy[oa, 1], b.xy[ob, 1]
+    rows = []
+    for s0 in range(0, len(oa), chunk):
+        ia = oa[s0:s0 + chunk]
+        lo = np.searchsorted(yb, ya[s0] - tol_px, "left")
+        hi = np.searchsorted(yb, ya[min(s0 + chunk, len(oa)) - 1] + tol_px, "right")
+        if hi - lo < 2:
+            continue
+        ib = ob[lo:hi]
+        d2 = na[ia, None] + nb[None, ib] - 2.0 * (da[ia] @ db[ib].T)
+        d2[np.abs(a.xy[ia, 1][:, None] - b.xy[ib, 1][None, :]) > tol_px] = np.inf
+        if d2.shape[1] < 2:
+            continue
+        part = np.argpartition(d2, 1, axis=1)[:, :2]
+        v = np.take_along_axis(d2, part, axis=1)
+        swap = v[:, 1] < v[:, 0]
+        part[swap] = part[swap][:, ::-1]
+        v[swap] = v[swap][:, ::-1]
+        best, second = np.sqrt(np.maximum(v[:, 0], 0)), np.sqrt(np.maximum(v[:, 1], 0))
+        # binary descriptors: unpacked squared L2 equals the Hamming distance; ratio on it
+        if a.binary:
+            best, second = v[:, 0], v[:, 1]
+        ok = np.isfinite(best) & (best < ratio * second)
+        rows.append(np.column_stack([ia[ok], ib[part[ok, 0]], best[ok]]))
+    return _unique_right(np.concatenate(rows) if rows else np.zeros((0, 3)))
 
 
 def fundamental_ransac(
@@ -256,14 +317,20 @@ def match_pair(
     left: np.ndarray, right: np.ndarray,
     mask_left: np.ndarray | None = None, mask_right: np.ndarray | None = None,
     config: FeatureConfig = FeatureConfig(), rng: np.random.Generator | int | None = 0,
+    row_tol_px: float | None = None,
 ) -> PairMatches:
-    """Detect, ratio-test and RANSAC-filter matches between two (unrectified) images.
+    """Detect, ratio-test and RANSAC-filter matches between two images.
 
-    Used by the weakly calibrated rectification and by :func:`sparse_match`.
+    Used by the weakly calibrated rectification (all pairs, FLANN) and by :func:`sparse_match`
+    (rectified images: ``row_tol_px`` restricts candidates to the same rows, see
+    :func:`row_band_matches`).
     """
     kl, name = detect(left, mask_left, config)
     kr, _ = detect(right, mask_right, config)
-    idx = ratio_matches(kl, kr, config.ratio)
+    if row_tol_px is None:
+        idx = ratio_matches(kl, kr, config.ratio)
+    else:
+        idx = row_band_matches(kl, kr, config.ratio, row_tol_px)
     xy1, xy2 = kl.xy[idx[:, 0]], kr.xy[idx[:, 1]]
     F, inl = fundamental_ransac(xy1, xy2, config.ransac_px, config.ransac_confidence, rng)
     counts = {"keypoints_left": len(kl.xy), "keypoints_right": len(kr.xy), "ratio": len(idx),
@@ -342,8 +409,10 @@ def _sample(img: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     shp = x.shape
     mx = np.ascontiguousarray(x.reshape(-1, shp[-1]), dtype=np.float32)
     my = np.ascontiguousarray(y.reshape(-1, shp[-1]), dtype=np.float32)
-    return cv2.remap(img, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).reshape(
-        shp).astype(np.float64)
+    step = 30000  # cv2.remap needs maps of fewer than 32767 rows
+    parts = [cv2.remap(img, mx[i:i + step], my[i:i + step], cv2.INTER_LINEAR,
+                       borderMode=cv2.BORDER_REPLICATE) for i in range(0, len(mx), step)]
+    return np.concatenate(parts).reshape(shp).astype(np.float64)
 
 
 def _lk_slanted(L, R, xl, yl, xr, r, iters: int = 10):
@@ -439,7 +508,7 @@ def sparse_match(
         if not ml.any():
             raise GeometryError("feature mask is empty after rectification")
         mr = _row_mask(ml, config.row_margin_px)
-    pm = match_pair(rl, rr, ml, mr, config, rng)
+    pm = match_pair(rl, rr, ml, mr, config, rng, row_tol_px=config.epipolar_tol_px)
     counts = dict(pm.counts)
     if len(pm.xy_left) == 0:
         raise GeometryError(

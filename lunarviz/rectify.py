@@ -243,7 +243,8 @@ def rectify_weak(
             the scale is unobservable without it).
         mask_left: optional bool mask restricting the left features (usually None: the whole
             image constrains F best).
-        feature_config: :class:`lunarviz.features.FeatureConfig` (default SIFT, ratio 0.8);
+        feature_config: :class:`lunarviz.features.FeatureConfig` (default SIFT, at most 8000
+            features, ratio 0.8);
             its ``ransac_px`` is overridden by ``ransac_px``.
         ransac_px: RANSAC threshold, pixels.
         rng: seed for RANSAC.
@@ -273,7 +274,8 @@ def rectify_weak(
         K1 = K2 = nominal_intrinsics(size)
         D1 = D2 = np.zeros(5)
         mode = "projective"
-    cfg = replace(feature_config or FeatureConfig(), ransac_px=ransac_px)
+    # 8000 SIFT features constrain F amply; more only cost time
+    cfg = replace(feature_config or FeatureConfig(max_features=8000), ransac_px=ransac_px)
     # Undistorted, unrectified images (identity warps in the projective mode).
     u1 = cv2.initUndistortRectifyMap(K1, D1, np.eye(3), K1, size, cv2.CV_32FC1)
     u2 = cv2.initUndistortRectifyMap(K2, D2, np.eye(3), K2, size, cv2.CV_32FC1)
