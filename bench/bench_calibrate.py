@@ -1,4 +1,4 @@
-"""Benchmark: stereo calibration of full-scale ``lunarviz demo --chessboard`` renders vs the true rig.
+"""Benchmark: calibration of full-scale ``lunarviz demo --chessboard`` renders vs the true rig.
 
     .venv/bin/python bench/bench_calibrate.py [--views 20] [--scale 1] [--ss 4] [--out DIR]
 

@@ -22,9 +22,9 @@ Pipeline (:func:`calibrate_folder` runs all of it):
    pattern coverage per camera, residual vertical disparity after rectification and, with
    ``check=True``, the paper's system-error test (:func:`system_check`).
 
-Conventions: the board's object frame has x along the first (longer) corner row, z = 0 on the
-board, units of ``square_mm``; the rig follows the calibration-file contract
-(``X_right = R X_left + T``, mm). ``--board 12x9`` counts SQUARES like the paper (12 x 9 squares
+Conventions: the board's object frame has its origin at the first inner corner OpenCV returns,
+x along the corner rows, y along the columns, z = 0 on the board, units of ``square_mm``; the
+rig follows the calibration-file contract (``X_right = R X_left + T``, mm). ``--board 12x9`` counts SQUARES like the paper (12 x 9 squares
 = 11 x 8 inner corners).
 """
 
@@ -34,7 +34,7 @@ import logging
 import math
 import re
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -82,6 +82,13 @@ class Board:
             )
         if not (self.square_mm > 0 and math.isfinite(self.square_mm)):
             raise InputError(f"square size {self.square_mm!r} mm: expected a positive number")
+
+        if self.squares[0] == self.squares[1]:
+            log.warning(
+                "board %s: the corner grid is square, so its orientation is ambiguous between "
+                "views; a board with an odd and an even count of squares (12x9) avoids it",
+                self.label,
+            )
 
     @property
     def label(self) -> str:
@@ -367,12 +374,19 @@ class Calibration:
     check: SystemCheck | None = None
     warnings: tuple[str, ...] = ()
     rejection_rule: str = ""
-    meta: dict = field(default_factory=dict, compare=False)
 
 
 # --------------------------------------------------------------------------------------------
 # 1. Pairing
 # --------------------------------------------------------------------------------------------
+
+
+def _names(items, limit: int = 10) -> str:
+    names = [n for n, _ in items]
+    if not names:
+        return "none"
+    more = f" and {len(names) - limit} more" if len(names) > limit else ""
+    return ", ".join(names[:limit]) + more
 
 
 def _natural_key(s: str):
@@ -778,9 +792,9 @@ def fit_stereo(
     corners = list(detections.pairs)
     if len(corners) < MIN_PAIRS:
         raise CalibrationError(
-            f"only {len(corners)} usable pair(s) with a full {board.label}-square board in both "
-            f"views; need at least {MIN_PAIRS} (skipped: "
-            f"{', '.join(n for n, _ in detections.skipped) or 'none'})"
+            f"only {len(corners)} usable pair(s) with a full {board.label}-square board "
+            f"({board.inner[0]}x{board.inner[1]} inner corners) in both views; need at least "
+            f"{MIN_PAIRS} (skipped: {_names(detections.skipped)})"
         )
     size = detections.image_size
     fit = _fit_all(corners, board, size, mono_flags, joint, criteria)

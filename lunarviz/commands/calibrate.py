@@ -83,7 +83,9 @@ def run(args: argparse.Namespace) -> int:
 
     out = Path(args.output)
     if out.suffix.lower() not in (".yaml", ".yml", ".json"):
-        raise InputError(f"-o {out}: unknown calibration format {out.suffix!r} (use .yaml or .json)")
+        raise InputError(
+            f"-o {out}: unknown calibration format {out.suffix!r} (use .yaml or .json)"
+        )
     if args.subpix_window < 0:
         raise InputError(f"--subpix-window {args.subpix_window}: expected 0 (auto) or a size")
     if not args.subpix_blur >= 0:
