@@ -270,3 +270,33 @@ def test_big_images_are_searched_downscaled_and_refined_at_full_size():
     # the same corners, in the big image's pixels (centres: x_big = 3 (x + 0.5) - 0.5)
     err = np.linalg.norm(full - (3 * (small + 0.5) - 0.5), axis=1)
     assert np.median(err) < 0.15 * 3, np.median(err)
+
+
+def test_report_names_rejected_views(upstream_detections, tmp_path):
+    from lunarviz.calibration_report import write_report
+
+    det = upstream_detections
+    bad = det.pairs[2]
+    rng = np.random.default_rng(2)
+    noisy = replace(bad, right=bad.right + rng.normal(0, 2.0, bad.right.shape).astype(np.float32))
+    cal = C.fit_stereo(replace(det, pairs=det.pairs[:2] + (noisy,) + det.pairs[3:]), BOARD)
+    written = write_report(cal, tmp_path / "rep")
+    data = json.loads((tmp_path / "rep" / "report.json").read_text())
+    assert [r["view"] for r in data["rejected"]] == [bad.name]
+    assert bad.name not in data["views_used"] and "median" in data["rejection_rule"]
+    assert data["initial_fit"]["views"] == 13 and "_names" not in data["initial_fit"]
+    fig = cv2.imread(str(tmp_path / "rep" / "per_view_errors.png"))
+    assert fig.shape[0] > 500  # two panels: first fit with the rejected view, final fit
+    assert {p.name for p in written} >= {"report.json", "per_view_errors.png"}
+
+
+def test_fix_intrinsics_keeps_the_mono_intrinsics(tmp_path, capsys):
+    out, rep = tmp_path / "c.yaml", tmp_path / "rep"
+    assert main(["calibrate", str(DATA), "-o", str(out), "--board", "10x7", "--square-mm", "1",
+                 "--fix-intrinsics", "--report", str(rep)]) == 0
+    rig = load_rig(out)
+    data = json.loads((rep / "report.json").read_text())
+    np.testing.assert_allclose(rig.K1, data["left"]["mono_K"], rtol=1e-12)
+    np.testing.assert_allclose(rig.D2, data["right"]["mono_D"], rtol=1e-12)
+    assert "fixed" in data["stereo"]["intrinsics"]
+    assert data["stereo"]["rms_px"] < 0.7
