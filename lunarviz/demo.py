@@ -19,7 +19,9 @@ Session folder written by :func:`make_demo` (DESIGN.md contract)::
         rut_mask.png            uint8 0/255, pixels whose centre ray hits a rut (floor +
                                 walls, berms excluded)
         samples.csv             sample pixels: u, v, x_mm, y_mm, z_mm, depth_mm, segment,
-                                state, condition, hardness_kgcm2 (lunarviz.soil.classify)
+                                state, condition, hardness_kgcm2, flags (lunarviz.soil.
+                                classify over the rows, rut rows as the overlap rule's
+                                neighbours; two states and hardnesses joined by '+')
         segments.json           per rut segment: true depth, expected state(s), extents
         rig.yaml                copy of the true rig
         scene.json              scene parameters, seed, scale, timings
@@ -139,7 +141,8 @@ def visible_bounds(cams: list[Camera], step: int = 16) -> tuple[float, float, fl
         v = np.concatenate([np.zeros_like(cu), np.full_like(cu, h - 1), cv, cv])
         d = cam.ray_directions(u, v)
         if np.any(d[:, 2] >= -1e-3):
-            raise InputError("the demo camera sees the horizon: the ground would not fill the frame")
+            raise InputError("the demo camera sees the horizon: the ground would not fill "
+                             "the frame")
         s = -cam.C_ground[2] / d[:, 2]
         P = cam.C_ground + s[:, None] * d
         xs += [P[:, 0].min(), P[:, 0].max()]
@@ -423,19 +426,22 @@ def _visible(renderer: Renderer, cam: Camera, Pg: np.ndarray, tol_mm: float = 0.
 
 
 def _write_samples(path: Path, s: dict, res, scene: Scene) -> None:
+    from . import soil
+
     names = res.state_names_joined()
     model = res.model
     buf = io.StringIO()
     wr = csv.writer(buf, lineterminator="\n")
     wr.writerow(["u", "v", "x_mm", "y_mm", "z_mm", "depth_mm", "segment", "state",
-                 "condition", "hardness_kgcm2"])
+                 "condition", "hardness_kgcm2", "flags"])
     for i in range(len(s["uv"])):
         states = res.states_of(i)
         hard = "+".join(f"{res.hardness_kgcm2[i, model.index(st)]:.4f}" for st in states)
         seg = scene.segments[s["segment"][i]].name if s["segment"][i] >= 0 else "ground"
         x, y, z = s["P_cam"][i]
         wr.writerow([int(s["uv"][i, 0]), int(s["uv"][i, 1]), f"{x:.4f}", f"{y:.4f}", f"{z:.4f}",
-                     f"{s['depth'][i]:.4f}", seg, names[i], res.condition[i], hard])
+                     f"{s['depth'][i]:.4f}", seg, names[i], res.condition[i], hard,
+                     "|".join(soil.flag_names(res.flags[i]))])
     atomic.write_text(path, buf.getvalue())
 
 
@@ -491,7 +497,8 @@ def _segments_json(scene: Scene, cams: DemoRig, P: np.ndarray, depth: np.ndarray
 
 
 def board_poses(cams: DemoRig, n: int, squares: tuple[int, int], square_mm: float,
-                rng: np.random.Generator, margin_px: float = 8.0) -> list[tuple[np.ndarray, np.ndarray]]:
+                rng: np.random.Generator, margin_px: float = 8.0,
+                ) -> list[tuple[np.ndarray, np.ndarray]]:
     """``n`` random board poses (R, t: X_left = R X_board + t) fully seen by both cameras."""
     cols, rows = squares
     cam_l = replace(cams.left, R_cam_ground=np.eye(3), C_ground=np.zeros(3))

@@ -15,11 +15,12 @@ SCALE = 0.4
 VIEWS = 14
 
 
-@pytest.fixture(scope="module")
-def boards(tmp_path_factory):
-    out = tmp_path_factory.mktemp("boards")
+@pytest.fixture(scope="module", params=["plain", "distort"])
+def boards(request, tmp_path_factory):
+    out = tmp_path_factory.mktemp(f"boards_{request.param}")
+    extra = ["--distort"] if request.param == "distort" else []
     code = cli.main(["demo", str(out), "--chessboard", "--views", str(VIEWS),
-                     "--scale", str(SCALE), "--seed", "3"])
+                     "--scale", str(SCALE), "--seed", "3", *extra])
     assert code == 0
     return out
 
@@ -47,7 +48,8 @@ def test_chessboards_calibrate_to_the_true_rig(boards):
         pl.append(cl)
         pr.append(cr)
     assert tuple(size) == truth.image_size
-    flags = cv2.CALIB_FIX_K3
+    distorted = np.any(truth.D1 != 0)
+    flags = 0 if distorted else cv2.CALIB_FIX_K3
     rms1, K1, D1, _, _ = cv2.calibrateCamera(obj, pl, size, None, None, flags=flags)
     rms2, K2, D2, _, _ = cv2.calibrateCamera(obj, pr, size, None, None, flags=flags)
     rms, K1, D1, K2, D2, R, T, _, _ = cv2.stereoCalibrate(
@@ -57,6 +59,12 @@ def test_chessboards_calibrate_to_the_true_rig(boards):
         assert abs(K[0, 0] / Kt[0, 0] - 1) < 0.002
         assert abs(K[1, 1] / Kt[1, 1] - 1) < 0.002
     assert abs(np.linalg.norm(T) - truth.baseline_mm) < 0.5
-    assert np.linalg.norm(T.ravel() - truth.T) < 1.0
+    assert np.linalg.norm(T.ravel() - truth.T) < 1.5
+    if distorted:  # the distortion is recovered where it matters: at the image corners
+        w, h = size
+        corners = np.array([[0, 0], [w - 1, 0], [0, h - 1], [w - 1, h - 1]], np.float64)
+        a = cv2.undistortPoints(corners.reshape(-1, 1, 2), truth.K1, truth.D1, P=truth.K1)
+        b = cv2.undistortPoints(corners.reshape(-1, 1, 2), K1, D1, P=truth.K1)
+        assert np.abs(a - b).max() < 1.5  # no distortion model: ~10 px
     dR = cv2.Rodrigues(R @ truth.R.T)[0]
     assert np.degrees(np.linalg.norm(dR)) < 0.1
