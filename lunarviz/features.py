@@ -24,7 +24,7 @@ one image, not a disparity between two.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
 import cv2
@@ -58,8 +58,14 @@ class FeatureConfig:
         search_px: whole-pixel search range +- around the matched right x.
         min_ncc: matches whose NCC peak is below this are dropped after refinement.
         max_shift_px: refinement moving the right x by more than this drops the match.
-        row_margin_px: the right-image detection mask is every rectified row within this
-            distance of a left-mask row.
+        row_margin_px: the right-image detection mask (see :func:`right_search_mask`) is grown
+            by this many rows.
+        disparity_px: (min, max) disparity searched, rectified pixels; None = see
+            :func:`disparity_range`.
+        detect_scale: detect and match features on images resized by this factor (0.5 quarters
+            the SIFT cost on a 2592 x 1944 frame); positions are scaled back and the sub-pixel
+            refinement runs on the full-resolution rectified images, so precision is kept
+            (``search_px`` is widened to cover the coarser positions).
     """
 
     detector: str = "sift"
@@ -74,6 +80,8 @@ class FeatureConfig:
     min_ncc: float = 0.6
     max_shift_px: float = 1.5
     row_margin_px: int = 4
+    disparity_px: tuple[float, float] | None = None
+    detect_scale: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -325,8 +333,26 @@ def match_pair(
     (rectified images: ``row_tol_px`` restricts candidates to the same rows, see
     :func:`row_band_matches`).
     """
-    kl, name = detect(left, mask_left, config)
-    kr, _ = detect(right, mask_right, config)
+    sc = float(config.detect_scale)
+    if not 0.1 <= sc <= 1.0:
+        raise InputError(f"detect_scale {sc}: expected a factor in [0.1, 1]")
+    if sc != 1.0:
+        def small(img, m):
+            g = to_gray_u8(img)
+            size = (max(8, round(g.shape[1] * sc)), max(8, round(g.shape[0] * sc)))
+            gs = cv2.resize(g, size, interpolation=cv2.INTER_AREA)
+            ms = None if m is None else cv2.resize(m.astype(np.uint8), size,
+                                                   interpolation=cv2.INTER_NEAREST) > 0
+            return gs, ms
+        (ls, mls), (rs, mrs) = small(left, mask_left), small(right, mask_right)
+        kl, name = detect(ls, mls, config)
+        kr, _ = detect(rs, mrs, config)
+        # pixel-centre convention: x_full = (x_small + 0.5) / s - 0.5
+        kl = Keypoints((kl.xy + 0.5) / sc - 0.5, kl.descriptors, kl.binary)
+        kr = Keypoints((kr.xy + 0.5) / sc - 0.5, kr.descriptors, kr.binary)
+    else:
+        kl, name = detect(left, mask_left, config)
+        kr, _ = detect(right, mask_right, config)
     if row_tol_px is None:
         idx = ratio_matches(kl, kr, config.ratio)
     else:
@@ -467,12 +493,36 @@ def _lk_slanted(L, R, xl, yl, xr, r, iters: int = 10):
 # --------------------------------------------------------------------------- the sparse matcher
 
 
-def _row_mask(mask: np.ndarray, margin: int) -> np.ndarray:
-    rows = mask.any(axis=1)
-    if margin > 0:
-        rows = cv2.dilate(rows.astype(np.uint8)[:, None], np.ones((2 * margin + 1, 1), np.uint8))
-        rows = rows.ravel().astype(bool)
-    return np.repeat(rows[:, None], mask.shape[1], axis=1)
+def right_search_mask(mask_left: np.ndarray, d_min: float, d_max: float,
+                      row_margin: int) -> np.ndarray:
+    """Where the right matches of left-mask pixels can be, in rectified pixels: pixel (x, y) is
+    searched when some left-mask pixel (x + d, y) exists with d in [d_min, d_max] (prefix sums
+    along rows), grown by ``row_margin`` rows. (H, W) bool -> (H, W) bool."""
+    m = np.asarray(mask_left, bool)
+    h, w = m.shape
+    lo, hi = int(np.floor(d_min)), int(np.ceil(d_max))
+    S = np.zeros((h, w + 1), np.int32)
+    np.cumsum(m, axis=1, out=S[:, 1:])
+    x = np.arange(w)
+    a = np.clip(x + lo, 0, w)          # first column of the window (inclusive)
+    b = np.clip(x + hi + 1, 0, w)      # one past the last
+    out = (S[:, b] - S[:, a]) > 0
+    if row_margin > 0:
+        out = cv2.dilate(out.astype(np.uint8), np.ones((2 * row_margin + 1, 1), np.uint8)) > 0
+    return out
+
+
+def disparity_range(rect: Rectification, config: FeatureConfig) -> tuple[float, float]:
+    """The disparity search range in rectified pixels: ``config.disparity_px`` when set; else
+    [-2, 0.15 w] in the calibrated mode (points in front of the rig have d >= 0) and
+    [-0.15 w, 0.15 w] in the weak modes (Hartley's homographies may shift disparities)."""
+    if config.disparity_px is not None:
+        lo, hi = config.disparity_px
+        return float(lo), float(hi)
+    w = rect.rect_size[0]
+    if rect.mode == "calibrated":
+        return -2.0, 0.15 * w
+    return -0.15 * w, 0.15 * w
 
 
 def sparse_match(
@@ -507,7 +557,14 @@ def sparse_match(
         ml = rect.rectify_mask(mask_left)
         if not ml.any():
             raise GeometryError("feature mask is empty after rectification")
-        mr = _row_mask(ml, config.row_margin_px)
+        d_lo, d_hi = disparity_range(rect, config)
+        mr = right_search_mask(ml, d_lo, d_hi, config.row_margin_px)
+    if config.detect_scale < 1.0:
+        # coarser detections: widen the row tolerance and the refinement search to match
+        k = 1.0 / config.detect_scale
+        config = replace(config, epipolar_tol_px=config.epipolar_tol_px * k,
+                         search_px=max(config.search_px, int(np.ceil(config.search_px * k))),
+                         max_shift_px=config.max_shift_px * k)
     pm = match_pair(rl, rr, ml, mr, config, rng, row_tol_px=config.epipolar_tol_px)
     counts = dict(pm.counts)
     if len(pm.xy_left) == 0:

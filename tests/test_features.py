@@ -79,3 +79,23 @@ def test_no_features_is_a_geometry_error(scene):
     flat = np.full_like(left, 120)
     with pytest.raises(GeometryError, match="no features"):
         sparse_match(flat, flat, rect, rut)
+
+
+def test_half_scale_detection_keeps_the_precision(scene):
+    rig, left, right, rect, rut = scene
+    region = rut | margin(rut, 40)
+    m = sparse_match(left, right, rect, region, FeatureConfig(detect_scale=0.5), rng=0)
+    assert len(m) > 100, m.counts
+    err = m.rect_right[:, 0] - _true_xr(rig, rect, m.uv_left)
+    assert np.median(np.abs(err)) < 0.025
+    assert np.all(np.abs(m.dy) <= 2 * FeatureConfig().epipolar_tol_px)
+
+
+def test_right_search_mask_covers_the_disparity_range():
+    from lunarviz.features import right_search_mask
+
+    m = np.zeros((5, 40), bool)
+    m[2, 20] = True
+    out = right_search_mask(m, 3, 7, 1)
+    assert out[2, 13:18].all() and not out[2, 12] and not out[2, 18]
+    assert out[1, 15] and out[3, 15] and not out[0, 15]
