@@ -467,12 +467,13 @@ def _lk_slanted(L, R, xl, yl, xr, r, iters: int = 10):
     for _ in range(iters):
         mx = x0 + OX + p[:, 0, None, None] + p[:, 1, None, None] * OX + p[:, 2, None, None] * OY
         my = np.broadcast_to(y0 + OY, mx.shape)
-        bad = (mx.reshape(len(idx), -1).min(axis=1) < 1) | (mx.reshape(len(idx), -1).max(axis=1) > w - 2)
+        flat = mx.reshape(len(idx), -1)
+        bad = (flat.min(axis=1) < 1) | (flat.max(axis=1) > w - 2)
         active &= ~bad
-        I = _sample(R, mx, my).reshape(len(idx), -1)
+        Iw = _sample(R, mx, my).reshape(len(idx), -1)
         G = _sample(gx_full, mx, my).reshape(len(idx), -1)
-        sd = I.std(axis=1, keepdims=True) + 1e-9
-        e = (I - I.mean(axis=1, keepdims=True)) / sd - T
+        sd = Iw.std(axis=1, keepdims=True) + 1e-9
+        e = (Iw - Iw.mean(axis=1, keepdims=True)) / sd - T
         Gn = G / sd
         J = np.stack([Gn, Gn * ox, Gn * oy], axis=2)  # (m, win*win, 3)
         J = J - J.mean(axis=1, keepdims=True)  # zero-mean normalisation removes the offset

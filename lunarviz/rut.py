@@ -12,7 +12,8 @@ save them in ``output/debug/``):
                 removes small dark shadows inside the rut, dilation removes the "black holes" left.
 ``closed``      grey closing (``cv2.morphologyEx(MORPH_CLOSE)``), Fig. 4(b).
 ``dilated``     grey dilation (``cv2.dilate``), Fig. 4(c).
-``blurred``     optional Gaussian low-pass of ``dilated`` (``RutConfig.blur_frac``; not in the paper).
+``blurred``     optional Gaussian low-pass of ``dilated`` (``RutConfig.blur_frac``; not in the
+                paper).
 ``threshold``   ``blurred > t`` with t maximising Otsu's between-class variance, found by particle
                 swarm optimisation (:func:`pso_otsu_threshold`, 50 iterations), Fig. 4(d).
 ``smoothed``    Gaussian smoothing of the binary image, Fig. 4(e).
@@ -205,7 +206,8 @@ def pso_otsu_threshold(
     rng = np.random.default_rng(rng)
     img = np.asarray(image)
     if img.dtype != np.uint8 or img.ndim != 2:
-        raise InputError(f"pso_otsu_threshold: expected a 2-D uint8 image, got {img.dtype} {img.shape}")
+        raise InputError(
+            f"pso_otsu_threshold: expected a 2-D uint8 image, got {img.dtype} {img.shape}")
     m = None if mask is None else np.asarray(mask, dtype=np.uint8)
     hist = cv2.calcHist([img], [0], m, [256], [0, 256]).ravel()
     fitness_table = between_class_variance(hist)
@@ -585,10 +587,12 @@ def extract_rut(
     if config.cue not in CUES:
         raise InputError(f"rut cue {config.cue!r}: expected one of {', '.join(CUES)}")
     if config.polarity not in POLARITIES:
-        raise InputError(f"rut polarity {config.polarity!r}: expected one of {', '.join(POLARITIES)}")
+        raise InputError(
+            f"rut polarity {config.polarity!r}: expected one of {', '.join(POLARITIES)}")
     gray = to_gray_u8(image)
     if min(gray.shape) < 8:
-        raise InputError(f"image of {gray.shape[1]}x{gray.shape[0]} px is too small for rut extraction")
+        raise InputError(
+            f"image of {gray.shape[1]}x{gray.shape[0]} px is too small for rut extraction")
     seed = np.random.default_rng(rng).integers(0, 2**63 - 1)
     H, W = gray.shape
     f = 1.0

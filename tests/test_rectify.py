@@ -98,8 +98,9 @@ def test_size_mismatch_is_a_calibration_error():
 
 
 def _navcam():
-    left = cv2.imread(str(NAVCAM / "NLB_524534514EDR_F0562034NCAM00280M_.jpeg"), cv2.IMREAD_GRAYSCALE)
-    right = cv2.imread(str(NAVCAM / "NRB_524534514EDR_F0562034NCAM00280M_.jpeg"), cv2.IMREAD_GRAYSCALE)
+    name = "B_524534514EDR_F0562034NCAM00280M_.jpeg"
+    left = cv2.imread(str(NAVCAM / f"NL{name}"), cv2.IMREAD_GRAYSCALE)
+    right = cv2.imread(str(NAVCAM / f"NR{name}"), cv2.IMREAD_GRAYSCALE)
     if left is None or right is None:
         pytest.skip(f"Navcam pair not found in {NAVCAM}")
     return left, right
