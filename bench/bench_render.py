@@ -2,9 +2,12 @@
 
 Usage: .venv/bin/python bench/bench_render.py [--scales 1,0.5] [--seed 0] [--distort]
 
-Prints one row per scale: image size, rays cast, seconds per stage (scene = height field +
-albedo texture, mesh = Open3D BVH, render = both images + the left truth rays, truth = files),
-total, and the peak resident memory of the process so far.
+Prints one row per scale: image size, rays cast, wall seconds per stage (scene = height field
++ albedo texture, mesh = Open3D BVH, render = both images + the left truth rays, truth =
+files), total wall time, CPU seconds over all threads (rendering runs one thread per core, so
+on 2 idle cores the wall time is about cpu / 2 plus the single-threaded scene build), and the
+peak resident memory of the process so far. The load average is printed because other
+processes on the same cores stretch the wall time.
 """
 
 from __future__ import annotations
@@ -31,13 +34,14 @@ def main() -> int:
     args = ap.parse_args()
     print(f"cores: {os.cpu_count()}, load average: {os.getloadavg()[0]:.2f}")
     print(f"{'scale':>5} {'size':>11} {'Mrays':>6} {'scene':>6} {'mesh':>5} {'render':>7} "
-          f"{'truth':>6} {'total':>6} {'target':>6} {'peakMB':>7}")
+          f"{'truth':>6} {'total':>6} {'cpu':>6} {'target':>6} {'peakMB':>7}")
     for s in (float(x) for x in args.scales.split(",")):
         with tempfile.TemporaryDirectory() as tmp:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             res = demo.make_demo(Path(tmp) / "demo", seed=args.seed, scale=s,
                                  distort=args.distort, ss=args.ss)
             total = time.perf_counter() - t0
+            cpu = time.process_time() - c0
         w, h = res.rig.image_size
         # primary + shadow rays for both images, plus one truth ray per left pixel.
         mrays = (2 * 2 * w * h * args.ss**2 + w * h) / 1e6
@@ -45,7 +49,7 @@ def main() -> int:
         target = 60.0 if s >= 1 else 15.0 if s >= 0.5 else float("nan")
         peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         print(f"{s:>5} {f'{w}x{h}':>11} {mrays:>6.1f} {t['scene_s']:>6.1f} {t['mesh_s']:>5.1f} "
-              f"{t['render_s']:>7.1f} {t['truth_s']:>6.1f} {total:>6.1f} {target:>6.0f} "
+              f"{t['render_s']:>7.1f} {t['truth_s']:>6.1f} {total:>6.1f} {cpu:>6.1f} {target:>6.0f} "
               f"{peak:>7.0f}")
     print(f"load average after: {os.getloadavg()[0]:.2f} (other processes share the cores)")
     return 0
