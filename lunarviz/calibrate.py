@@ -682,19 +682,23 @@ def fit_pair(
 
 REJECTION_RULE = (
     "a view is an outlier when its RMS reprojection error in any series (left camera, right "
-    "camera, the pair) exceeds max(median + 3 * 1.4826 * MAD, 2 * median) of that series; at "
+    "camera, the pair) exceeds max(median + 3 * 1.4826 * MAD, 2 * median, 0.1 px) of that "
+    "series (below 0.1 px a view is never an outlier: that is corner-detection noise); at "
     "most a quarter of the views (the worst ones) are dropped and at least 3 kept, then "
     "everything is re-fitted once"
 )
 
 
-def outlier_mask(series: list[np.ndarray], max_fraction: float = 0.25, keep: int = 3) -> np.ndarray:
+def outlier_mask(
+    series: list[np.ndarray], max_fraction: float = 0.25, keep: int = 3, floor_px: float = 0.1
+) -> np.ndarray:
     """Views to reject by :data:`REJECTION_RULE`.
 
     Args:
         series: arrays (n,) of per-view RMS (one per camera/pair).
         max_fraction: at most this fraction of the views is rejected (worst first).
         keep: never leave fewer views than this.
+        floor_px: errors below this are never outliers, however tight the others are.
 
     Returns:
         (n,) bool, True = reject.
@@ -705,7 +709,7 @@ def outlier_mask(series: list[np.ndarray], max_fraction: float = 0.25, keep: int
         v = np.asarray(v, float)
         med = float(np.median(v))
         mad = 1.4826 * float(np.median(np.abs(v - med)))
-        thr = max(med + 3.0 * mad, 2.0 * med)
+        thr = max(med + 3.0 * mad, 2.0 * med, floor_px)
         if thr > 0:
             ratio = np.maximum(ratio, v / thr)
     flagged = np.flatnonzero(ratio > 1.0)

@@ -300,3 +300,11 @@ def test_fix_intrinsics_keeps_the_mono_intrinsics(tmp_path, capsys):
     np.testing.assert_allclose(rig.D2, data["right"]["mono_D"], rtol=1e-12)
     assert "fixed" in data["stereo"]["intrinsics"]
     assert data["stereo"]["rms_px"] < 0.7
+
+
+def test_outlier_rule_has_an_absolute_floor():
+    clean = np.full(9, 0.016)
+    # 3x the median, but still sub-0.1 px corner noise: kept
+    assert not C.outlier_mask([np.r_[clean, 0.05]]).any()
+    # a real outlier is still found
+    assert np.flatnonzero(C.outlier_mask([np.r_[clean, 0.5]])).tolist() == [9]
