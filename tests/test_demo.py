@@ -99,6 +99,7 @@ def test_opencv_projection_lands_on_the_renderers_ray_hits(which, request):
     res = request.getfixturevalue(which)
     rig = load_rig(res.root / "calibration.yaml")
     assert np.any(rig.D1 != 0) == (which == "distorted")
+    assert np.isfinite(np.load(res.root / "ground_truth" / "depth_mm.npy")).all()
     rows = _samples(res.root)
     uv = np.array([[float(r["u"]), float(r["v"])] for r in rows])
     P = np.array([[float(r["x_mm"]), float(r["y_mm"]), float(r["z_mm"])] for r in rows])
