@@ -244,7 +244,7 @@ def rectify_weak(
         mask_left: optional bool mask restricting the left features (usually None: the whole
             image constrains F best).
         feature_config: :class:`lunarviz.features.FeatureConfig` (default SIFT, at most 8000
-            features, ratio 0.8);
+            features, ratio 0.8, detection at half resolution above 1600 px);
             its ``ransac_px`` is overridden by ``ransac_px``.
         ransac_px: RANSAC threshold, pixels.
         rng: seed for RANSAC.
@@ -274,8 +274,11 @@ def rectify_weak(
         K1 = K2 = nominal_intrinsics(size)
         D1 = D2 = np.zeros(5)
         mode = "projective"
-    # 8000 SIFT features constrain F amply; more only cost time
-    cfg = replace(feature_config or FeatureConfig(max_features=8000), ransac_px=ransac_px)
+    # 8000 SIFT features constrain F amply; more only cost time. On frames larger than
+    # 1600 px, detect at half resolution (2592 x 1944 demo: 18.8 s -> 3.5 s under load, fresh
+    # matches after rectification 0.05 px median |dy| either way).
+    default = FeatureConfig(max_features=8000, detect_scale=0.5 if max(w, h) > 1600 else 1.0)
+    cfg = replace(feature_config or default, ransac_px=ransac_px)
     # Undistorted, unrectified images (identity warps in the projective mode).
     u1 = cv2.initUndistortRectifyMap(K1, D1, np.eye(3), K1, size, cv2.CV_32FC1)
     u2 = cv2.initUndistortRectifyMap(K2, D2, np.eye(3), K2, size, cv2.CV_32FC1)
