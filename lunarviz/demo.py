@@ -597,6 +597,12 @@ def make_chessboards(
         for job, img in zip(jobs, ex.map(one, jobs)):
             _imwrite(out / job[0], expose(img, rng, 230.0))
             pb.update(1)
+    written = {job[0] for job in jobs}
+    stale = sorted(p.name for p in out.glob("*.png")
+                   if p.name.startswith(("left", "right")) and p.name not in written)
+    if stale:
+        log.warning("%s: %d older view(s) not from this run are still there (e.g. %s); "
+                    "calibrate would pair them too", out, len(stale), stale[0])
     save_rig(cams.rig, out / "calibration.yaml")
     atomic.write_text(out / "boards.json", json.dumps({
         "created_by": "lunarviz demo --chessboard",
