@@ -99,3 +99,31 @@ def test_right_search_mask_covers_the_disparity_range():
     out = right_search_mask(m, 3, 7, 1)
     assert out[2, 13:18].all() and not out[2, 12] and not out[2, 18]
     assert out[1, 15] and out[3, 15] and not out[0, 15]
+
+
+def test_sparse_matching_on_the_real_navcam_pair_after_weak_rectification():
+    """Real Curiosity Navcam pair, projective (no calibration): every match obeys the rectified
+    row constraint; the median |dy| of the feature matches is well below the raw pair's ~2.4 px;
+    the original pixels map back onto the rectified ones exactly."""
+    from pathlib import Path
+
+    import cv2
+
+    from lunarviz.rectify import rectify
+
+    d = Path(__file__).parents[1].parent / "shared" / "data" / "msl_navcam_stereo_sol1431"
+    name = "B_524534514EDR_F0562034NCAM00280M_.jpeg"
+    left = cv2.imread(str(d / f"NL{name}"), cv2.IMREAD_GRAYSCALE)
+    right = cv2.imread(str(d / f"NR{name}"), cv2.IMREAD_GRAYSCALE)
+    if left is None or right is None:
+        pytest.skip(f"Navcam pair not found in {d}")
+    rect = rectify(left, right, None, rng=0)
+    region = np.zeros(left.shape, bool)
+    region[600:950, 100:900] = True  # the regolith and rocks below the outcrop
+    m = sparse_match(left, right, rect, region, FeatureConfig(), rng=0)
+    assert len(m) > 500, m.counts
+    assert np.all(np.abs(m.dy) <= FeatureConfig().epipolar_tol_px)
+    assert np.median(np.abs(m.dy)) < 0.25
+    assert np.median(m.ncc) > 0.9
+    assert np.abs(rect.to_rectified(m.uv_left) - m.rect_left).max() < 1e-6
+    assert np.abs(rect.to_rectified(m.uv_right, "right") - m.rect_right).max() < 1e-6
