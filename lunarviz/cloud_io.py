@@ -23,7 +23,6 @@ of scalar properties back into a dict of arrays.
 
 from __future__ import annotations
 
-import io
 from pathlib import Path
 
 import numpy as np
@@ -145,30 +144,36 @@ def read_ply(path: str | Path) -> dict[str, np.ndarray]:
     return out
 
 
-def write_csv(path: str | Path, columns: dict[str, np.ndarray], formats: dict[str, str]) -> Path:
+def write_csv(path: str | Path, columns: dict[str, np.ndarray], formats: dict[str, str],
+              chunk: int = 100_000) -> Path:
     """Write a CSV with a header row atomically.
 
     Args:
         path: target file.
-        columns: name -> (n,) array (numbers or str).
+        columns: name -> (n,) array (numbers or str; str values must not contain commas).
         formats: name -> printf format (e.g. ``"%.4f"``, ``"%d"``, ``"%s"``).
+        chunk: rows formatted per step (one ``%`` of a repeated row template: C speed).
     """
     names = list(columns)
     n = len(columns[names[0]]) if names else 0
-    buf = io.StringIO()
-    buf.write(",".join(names) + "\n")
+    row = ",".join(formats.get(k, "%s") for k in names) + "\n"
     cols = []
-    for name in names:
-        a = np.asarray(columns[name])
-        fmt = formats.get(name, "%s")
-        if fmt == "%s":
-            cols.append(np.asarray(a, dtype=str).astype(object))
+    for k in names:
+        a = np.asarray(columns[k])
+        fmt = formats.get(k, "%s")
+        if fmt.endswith("d"):
+            a = a.astype(np.int64)
+        elif fmt == "%s":
+            a = a.astype(object)
         else:
-            cols.append(np.char.mod(fmt, a).astype(object))
-    if n:
-        rows = cols[0]
-        for c in cols[1:]:
-            rows = rows + "," + c
-        buf.write("\n".join(rows.tolist()))
-        buf.write("\n")
-    return atomic.write_text(path, buf.getvalue())
+            a = a.astype(np.float64)
+        cols.append(a)
+    with atomic.atomic_path(path) as tmp:
+        with open(tmp, "w", encoding="utf-8", newline="") as f:
+            f.write(",".join(names) + "\n")
+            for s0 in range(0, n, chunk):
+                part = [c[s0:s0 + chunk].tolist() for c in cols]
+                m = len(part[0])
+                flat = [v for tup in zip(*part) for v in tup]
+                f.write((row * m) % tuple(flat))
+    return Path(path)

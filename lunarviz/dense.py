@@ -5,21 +5,25 @@ Pipeline (:func:`dense_match`):
 1. **Semi-global matching** (``cv2.StereoSGBM``, 3-way by default) over the region of interest
    (the rut and its margin, or the full frame when no mask is given). The disparity search
    range is estimated from a downscaled SGBM pass when the caller does not give one.
-2. **Left-right consistency**: SGBM is run a second time on the horizontally flipped pair
-   (right image as reference); a left pixel is kept when the right disparity found at its
-   match agrees within ``lr_max_diff`` px.
+2. **Left-right consistency**: by default OpenCV SGBM's own check (``disp12MaxDiff``, the
+   right-reference disparities come from the same cost volume); optionally SGBM is run a
+   second time on the horizontally flipped pair (right image as reference) and a left pixel
+   is kept when the right disparity found at its match agrees within ``lr_max_diff`` px.
 3. **Sub-pixel refinement** with slanted support windows: per window a Gauss-Newton /
    Lucas-Kanade step on an affine disparity model ``d(x, y) = d0 + a*(x-cx) + b*(y-cy)``,
    iterated on a per-pixel disparity field (the warp follows the field, so the support window
    is slanted, not fronto-parallel). It starts from a *smoothed* SGBM disparity and runs
    coarse-to-fine in scale space (the images are blurred less at every stage), then checks
    convergence per pixel. All windows are solved at once: the 3x3 normal equations are
-   assembled from box filters of products of gradients and coordinates.
+   window sums of squared gradients weighted by the offsets (1, u, v, u^2, uv, v^2) from the
+   window centre (separable filters), solved in closed form. The work runs on bands of rows
+   split into the column runs that hold mask pixels, so it follows the mask.
 4. **Occlusion fill** (optional, for full-frame benchmarks): invalid pixels take the smaller
    (background) disparity of the nearest valid pixels on the same row.
 
-Libraries: OpenCV does SGBM, the box filters and the warps (``cv2.remap``). Written by hand
-(no library offers them): the flipped-pair left-right check, the row-wise occlusion fill, the
+Libraries: OpenCV does SGBM (and its left-right check), the window sums
+(``cv2.sepFilter2D``) and the warps (``cv2.remap``). Written by hand (no library offers
+them): the optional flipped-pair left-right check, the row-wise occlusion fill, the
 affine-disparity LK step with its vectorised closed-form 3x3 solve, and the per-pixel
 disparity uncertainty from the LK covariance.
 
@@ -51,6 +55,9 @@ class DenseConfig:
         disparity_range: (min, max) disparity in px, or None to estimate it.
         margin_px: how far around the mask the region of interest reaches.
         lr_max_diff: left-right check tolerance in px.
+        lr_check: "internal" (OpenCV SGBM's own check, ``disp12MaxDiff``, from the same cost
+            volume: no second pass) or "flipped" (a second SGBM on the mirrored pair with the
+            right image as reference, checked here; twice the cost).
         refine: run the slanted-window sub-pixel refinement.
         window: side of the refinement's support window, px (odd).
         start_smooth: side of the box used to smooth the SGBM disparity before refining.
@@ -75,17 +82,18 @@ class DenseConfig:
     disparity_range: tuple[float, float] | None = None
     margin_px: int = 40
     lr_max_diff: float = 1.0
+    lr_check: str = "internal"
     refine: bool = True
     window: int = 21
     start_smooth: int = 15
-    blur_schedule: tuple[float, ...] = (2.0, 1.2, 0.7)
-    iterations: int = 4
+    blur_schedule: tuple[float, ...] = (1.5, 0.7)
+    iterations: int = 3
     converge_px: float = 0.01
     max_shift_px: float = 1.5
     min_texture: float = 1.0
     highpass_sigma: float | None = 4.0
     field_smooth: int = 0
-    fill: bool = True
+    fill: bool = False
 
 
 @dataclass(frozen=True)
@@ -131,7 +139,7 @@ def to_grey(img: np.ndarray) -> np.ndarray:
     return img
 
 
-def _sgbm(cfg: DenseConfig, dmin: int, ndisp: int) -> cv2.StereoSGBM:
+def _sgbm(cfg: DenseConfig, dmin: int, ndisp: int, internal_lr: bool = False) -> cv2.StereoSGBM:
     bs = cfg.block_size
     mode = {
         "3way": cv2.STEREO_SGBM_MODE_SGBM_3WAY,
@@ -144,7 +152,7 @@ def _sgbm(cfg: DenseConfig, dmin: int, ndisp: int) -> cv2.StereoSGBM:
         blockSize=bs,
         P1=8 * bs * bs,
         P2=32 * bs * bs,
-        disp12MaxDiff=-1,  # our own left-right check below
+        disp12MaxDiff=max(1, int(round(cfg.lr_max_diff))) if internal_lr else -1,
         uniquenessRatio=cfg.uniqueness,
         speckleWindowSize=cfg.speckle_window,
         speckleRange=cfg.speckle_range,
@@ -255,6 +263,7 @@ def refine_slanted(
     d0: np.ndarray,
     mask: np.ndarray,
     cfg: DenseConfig,
+    right_offset: int = 0,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Sub-pixel refinement with slanted (affine-disparity) support windows.
 
@@ -265,41 +274,49 @@ def refine_slanted(
     right image's warped x-gradient with pixel coordinates; solved in closed form.
 
     Args:
-        left, right: (h, w) uint8 / float grey rectified images (same size).
+        left, right: (h, w) and (h, w_r) uint8 / float grey rectified images (same rows).
         d0: (h, w) float start disparity (already smooth), NaN where unknown.
         mask: (h, w) bool, pixels to refine and to use as support.
         cfg: window, blur_schedule, iterations, converge_px, max_shift_px, min_texture.
+        right_offset: column of ``right`` that corresponds to column 0 of ``left`` (when
+            ``right`` is a crop reaching further left, for the disparity search).
 
     Returns:
         (disparity (h, w) float32 NaN where not refined, converged (h, w) bool,
          sigma_px (h, w) float32 from the LK covariance).
     """
     h, w = left.shape
+    wr = right.shape[1]
     L0 = left.astype(np.float32)
     R0 = right.astype(np.float32)
     if cfg.highpass_sigma:
         L0 = L0 - cv2.GaussianBlur(L0, (0, 0), cfg.highpass_sigma)
         R0 = R0 - cv2.GaussianBlur(R0, (0, 0), cfg.highpass_sigma)
     D = np.where(mask & np.isfinite(d0), d0, 0.0).astype(np.float32)
-    m0 = (mask & np.isfinite(d0)).astype(np.float64)
+    m0 = (mask & np.isfinite(d0)).astype(np.float32)
     start = D.copy()
-    X = np.broadcast_to(np.arange(w, dtype=np.float64)[None, :], (h, w))
-    Y = np.broadcast_to(np.arange(h, dtype=np.float64)[:, None], (h, w))
     mapy = np.ascontiguousarray(np.broadcast_to(np.arange(h, dtype=np.float32)[:, None], (h, w)))
-    xs = np.arange(w, dtype=np.float32)[None, :]
-    k = (cfg.window, cfg.window)
+    xs = np.arange(w, dtype=np.float32)[None, :] + np.float32(right_offset)
+    r = cfg.window // 2
+    ones = np.ones(2 * r + 1, np.float32)
+    u1 = np.arange(-r, r + 1, dtype=np.float32)
+    u2 = u1 * u1
+
+    def sep(a, kx, ky):
+        # window sums of a * kx(x - cx) * ky(y - cy) (correlation: kernel index = offset)
+        return cv2.sepFilter2D(a, cv2.CV_32F, kx, ky, borderType=cv2.BORDER_CONSTANT)
 
     def box(a):
-        return cv2.boxFilter(a, cv2.CV_64F, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
+        return sep(a, ones, ones)
 
     n_win = box(m0)
     ks = cfg.field_smooth or cfg.window
     ksz = (ks, ks)
-    n_sm = cv2.boxFilter(m0, cv2.CV_64F, ksz, normalize=False, borderType=cv2.BORDER_CONSTANT)
-    step = np.zeros((h, w))
-    A00 = np.ones((h, w))
-    inv00 = np.full((h, w), np.nan)
-    ssr = np.zeros((h, w))
+    n_sm = cv2.boxFilter(m0, cv2.CV_32F, ksz, normalize=False, borderType=cv2.BORDER_CONSTANT)
+    step = np.zeros((h, w), np.float32)
+    A00 = np.ones((h, w), np.float32)
+    inv00 = np.full((h, w), np.nan, np.float32)
+    e = np.zeros((h, w), np.float32)
     for sigma in cfg.blur_schedule:
         if sigma > 0:
             Ls = cv2.GaussianBlur(L0, (0, 0), sigma)
@@ -311,45 +328,41 @@ def refine_slanted(
             mapx = xs - D
             Rw = cv2.remap(Rs, mapx, mapy, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
             Gw = cv2.remap(Gx, mapx, mapy, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
-            inside = (mapx >= 1) & (mapx <= w - 2)
-            m = m0 * inside
-            e = (Ls - Rw).astype(np.float64) * m
-            g = Gw.astype(np.float64) * m
+            m = m0 * ((mapx >= 1) & (mapx <= wr - 2))
+            e = (Ls - Rw) * m
+            g = Gw * m
             g2 = g * g
             ge = g * e
-            S = box(g2)
-            Sx, Sy = box(g2 * X), box(g2 * Y)
-            Sxx, Sxy, Syy = box(g2 * X * X), box(g2 * X * Y), box(g2 * Y * Y)
-            B, Bx, By = box(ge), box(ge * X), box(ge * Y)
-            ssr = box(e * e)
-            A00 = S
-            A01 = Sx - X * S
-            A02 = Sy - Y * S
-            A11 = Sxx - 2 * X * Sx + X * X * S
-            A12 = Sxy - X * Sy - Y * Sx + X * Y * S
-            A22 = Syy - 2 * Y * Sy + Y * Y * S
+            # the 3x3 normal equations of every window, coordinates relative to its centre
+            A00 = box(g2)
+            A01 = sep(g2, u1, ones)
+            A02 = sep(g2, ones, u1)
+            A11 = sep(g2, u2, ones)
+            A12 = sep(g2, u1, u1)
+            A22 = sep(g2, ones, u2)
+            b0 = -box(ge)
+            b1 = -sep(ge, u1, ones)
+            b2 = -sep(ge, ones, u1)
             # a small ridge on the slopes keeps flat-textured windows well posed
-            ridge = 1e-6 * S * cfg.window**2
-            A11 = A11 + ridge
-            A22 = A22 + ridge
-            b0 = -B
-            b1 = -(Bx - X * B)
-            b2 = -(By - Y * B)
-            # closed-form 3x3 solve (Cramer / cofactors), only d0 is needed
+            ridge = 1e-6 * A00 * cfg.window**2
+            A11 += ridge
+            A22 += ridge
+            # closed-form 3x3 solve (cofactors); only the disparity offset is needed
             c00 = A11 * A22 - A12 * A12
             c01 = A02 * A12 - A01 * A22
             c02 = A01 * A12 - A02 * A11
             det = A00 * c00 + A01 * c01 + A02 * c02
-            ok = np.abs(det) > 1e-12 * np.maximum(A00, 1e-30) ** 3
+            ok = np.abs(det) > 1e-9 * np.maximum(A00, 1e-12) * np.abs(c00)
             det_safe = np.where(ok, det, 1.0)
             step = np.where(ok, (c00 * b0 + c01 * b1 + c02 * b2) / det_safe, 0.0)
             inv00 = np.where(ok, c00 / det_safe, np.nan)
-            step = np.clip(step, -0.5, 0.5)
+            np.clip(step, -0.5, 0.5, out=step)
             # re-centre every window on the local plane of the field (its box mean: a
             # symmetric box keeps planes), else pixel noise in D is never damped
-            Dm = cv2.boxFilter(D * m0, cv2.CV_64F, ksz, normalize=False,
-                               borderType=cv2.BORDER_CONSTANT) / np.maximum(n_sm, 1e-9)
+            Dm = cv2.boxFilter(D * m0, cv2.CV_32F, ksz, normalize=False,
+                               borderType=cv2.BORDER_CONSTANT) / np.maximum(n_sm, 1e-6)
             D = np.where(m0 > 0, Dm + step, D).astype(np.float32)
+    ssr = box(e * e)
     n_eff = np.maximum(n_win - 3, 1)
     sigma_px = np.sqrt(np.maximum(ssr / n_eff * inv00, 0)).astype(np.float32)
     texture = A00 / np.maximum(n_win, 1)
@@ -363,6 +376,48 @@ def refine_slanted(
     )
     out = np.where(m0 > 0, D, np.nan).astype(np.float32)
     return out, converged, sigma_px
+
+
+def _runs(cols: np.ndarray) -> list[tuple[int, int]]:
+    d = np.diff(np.concatenate([[0], cols.astype(np.int8), [0]]))
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
+
+
+def refine_tiled(
+    left: np.ndarray,
+    right: np.ndarray,
+    d0: np.ndarray,
+    mask: np.ndarray,
+    cfg: DenseConfig,
+    dmax: float,
+    tile: int = 192,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`refine_slanted` on bands of ``tile`` rows, each split into the column runs that
+    hold mask pixels (with a margin), so the cost follows the mask, not its bounding box.
+    Each piece is solved with a margin of two windows on every side and only its core is
+    kept (the margin makes the pieces agree with one global solve to ~1e-3 px)."""
+    h, w = left.shape
+    pad = 2 * (cfg.window + (cfg.field_smooth or cfg.window))
+    out = np.full((h, w), np.nan, np.float32)
+    conv = np.zeros((h, w), bool)
+    sig = np.full((h, w), np.nan, np.float32)
+    for y0 in range(0, h, tile):
+        y1 = min(h, y0 + tile)
+        cols = mask[y0:y1].any(axis=0)
+        if not cols.any():
+            continue
+        cols = cv2.dilate(cols.astype(np.uint8)[None, :], np.ones((1, 2 * pad + 1), np.uint8))[0] > 0
+        ya, yb = max(0, y0 - pad), min(h, y1 + pad)
+        for xa, xb in _runs(cols):
+            xr0 = max(0, int(xa - math.ceil(dmax) - 8))
+            d, c, sg = refine_slanted(left[ya:yb, xa:xb], right[ya:yb, xr0:xb],
+                                      d0[ya:yb, xa:xb], mask[ya:yb, xa:xb], cfg,
+                                      right_offset=xa - xr0)
+            core = slice(y0 - ya, y0 - ya + (y1 - y0))
+            out[y0:y1, xa:xb] = d[core]
+            conv[y0:y1, xa:xb] = c[core]
+            sig[y0:y1, xa:xb] = sg[core]
+    return out, conv, sig
 
 
 def _roi(mask: np.ndarray | None, shape: tuple[int, int], margin: int) -> tuple[int, int, int, int]:
@@ -407,7 +462,7 @@ def dense_match(
     region = None
     if mask is not None and mask.any():
         k = 2 * cfg.margin_px + 1
-        region = cv2.dilate(mask.astype(np.uint8), cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))) > 0
+        region = cv2.dilate(mask.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
     x0, y0, x1, y1 = _roi(mask, (h, w), cfg.margin_px)
     if cfg.disparity_range is None:
         dlo, dhi = estimate_disparity_range(lg, rg, rows=(y0, y1))
@@ -424,14 +479,18 @@ def dense_match(
     L = np.ascontiguousarray(lg[cy0:cy1, cx0:cx1])
     R = np.ascontiguousarray(rg[cy0:cy1, cx0:cx1])
     t0 = time.perf_counter()
-    matcher = _sgbm(cfg, dmin, ndisp)
+    if cfg.lr_check not in ("internal", "flipped"):
+        raise ValueError(f"lr_check {cfg.lr_check!r}: expected 'internal' or 'flipped'")
+    internal = cfg.lr_check == "internal"
+    matcher = _sgbm(cfg, dmin, ndisp, internal_lr=internal)
     dl = _run_sgbm(matcher, L, R, dmin)
-    # right-reference disparity from the flipped pair (same positive disparities)
-    dr = _run_sgbm(matcher, np.ascontiguousarray(R[:, ::-1]), np.ascontiguousarray(L[:, ::-1]),
-                   dmin)[:, ::-1]
+    if not internal:
+        # right-reference disparity from the flipped pair (same positive disparities)
+        dr = _run_sgbm(matcher, np.ascontiguousarray(R[:, ::-1]),
+                       np.ascontiguousarray(L[:, ::-1]), dmin)[:, ::-1]
     t["sgbm"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    valid = left_right_check(dl, dr, cfg.lr_max_diff)
+    valid = np.isfinite(dl) if internal else left_right_check(dl, dr, cfg.lr_max_diff)
     sg = np.where(valid, dl, np.nan).astype(np.float32)
     t["lr_check"] = time.perf_counter() - t0
 
@@ -455,7 +514,7 @@ def dense_match(
         start = _smooth_valid(sgbm_full[sl], v, cfg.start_smooth)
         # refine only where the smoothed start agrees with SGBM (not across depth edges)
         ok = v & np.isfinite(start) & (np.abs(start - sgbm_full[sl]) < 1.0)
-        d_ref, conv, sig = refine_slanted(L, R, start, ok, cfg)
+        d_ref, conv, sig = refine_tiled(L, R, start, ok, cfg, dmax=dmin + ndisp)
         conv &= np.abs(d_ref - sgbm_full[sl]) < cfg.max_shift_px
         sub = disp[sl]
         sub[conv] = d_ref[conv]

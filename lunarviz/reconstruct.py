@@ -82,7 +82,7 @@ class ReconstructConfig:
     weak: bool = False
     baseline_mm: float | None = None
     ground_margin_frac: float = 0.04
-    dense_stride: int = 1
+    dense_stride: int = 2
     dense_refined_only: bool = True
     sigma_d_px: float = 0.05
     max_reproj_px: float = 1.0

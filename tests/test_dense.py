@@ -72,7 +72,7 @@ def test_middlebury_motorcycle_bad2():
     skdata = pytest.importorskip("skimage.data")
     left, right, gt = skdata.stereo_motorcycle()
     known = np.isfinite(gt)
-    res = dense_match(left[..., ::-1], right[..., ::-1])
+    res = dense_match(left[..., ::-1], right[..., ::-1], config=DenseConfig(fill=True))
     bad = _bad(res.filled, gt, known)
     # measured 0.104 here (OpenCV SGBM with common settings, holes counted bad: 0.201)
     assert bad <= 0.18, bad
@@ -84,7 +84,7 @@ def test_middlebury_aloe_bad2(shared_data):
     R = cv2.imread(str(d / "aloeR.jpg"))
     G = cv2.imread(str(d / "aloeGT.png"), cv2.IMREAD_GRAYSCALE).astype(np.float32)
     known = G > 0
-    res = dense_match(L, R, config=DenseConfig(refine=False))
+    res = dense_match(L, R, config=DenseConfig(refine=False, fill=True))
     bad = _bad(res.filled, G, known)
     print(f"aloe bad-2.0 over all ground-truth pixels: {bad:.3f}")
     # measured 0.222 here (no target in the issue: reported)

@@ -2,10 +2,11 @@
 
 Scale 0.5 (1296 x 972, f = 1100 px): one pixel of disparity is ~28 mm along the ground normal,
 twice the full-scale figure, so the errors roughly double. Measured here on seed 3, dense with
-the true rut mask: median |depth - truth| 0.47 mm on rut-floor points, p95 1.65 mm, bias -0.05 mm,
-ground normal 0.004 deg off, state right for 98 % of points > 1 mm from a band edge;
-plain SGBM on the same points: median 3.9 mm. (The image-based rut extraction finds no rut on
-these renders yet; the pipeline then falls back to the depth-based rut, tested below.)
+the true rut mask: median |depth - truth| 0.46 mm on rut-floor points, p95 1.54 mm, bias -0.04 mm,
+ground normal 0.004 deg off, state right for 99.5 % of points > 1 mm from a band edge;
+per-segment medians within 0.1 mm near the rover, up to 1.0 mm on the far, narrow segments;
+plain SGBM on the same points: median 3.9 mm. When the image-based rut extraction finds no
+rut the pipeline falls back to a depth-based rut (tested below).
 """
 
 from __future__ import annotations
@@ -127,9 +128,9 @@ def test_accuracy_scale_half(tmp_path):
     rec = reconstruct(root, cfg, write=False)
     ev = evaluate(rec.uv, rec.depth_mm, root, rec.plane.normal, rec.soil.state_code)
     print({k: v for k, v in ev.items() if k != "segments"})
-    assert ev["n_floor"] > 10000
-    assert ev["median_abs_mm"] < 0.7  # measured 0.47
-    assert ev["p95_abs_mm"] < 2.5  # measured 1.65
-    assert abs(ev["bias_mm"]) < 0.2  # measured -0.05
+    assert ev["n_floor"] > 5000  # stride 2: ~9700 floor points
+    assert ev["median_abs_mm"] < 0.7  # measured 0.46
+    assert ev["p95_abs_mm"] < 2.5  # measured 1.54
+    assert abs(ev["bias_mm"]) < 0.2  # measured -0.04
     assert ev["normal_error_deg"] < 0.05  # measured 0.004
-    assert ev["state_agreement"] > 0.95  # measured 0.984
+    assert ev["state_agreement"] > 0.95  # measured 0.995
