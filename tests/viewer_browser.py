@@ -56,9 +56,11 @@ def set_camera(view, position, look_at, up, timeout=10.0):
     cam = view.client.camera
     event = threading.Event()
     target = np.asarray(look_at, float)
+    target_pos = np.asarray(position, float)
 
     def on_update(c):
-        if np.allclose(c.look_at, target, atol=1e-4):
+        if (np.allclose(c.look_at, target, atol=1e-4)
+                and np.allclose(c.position, target_pos, atol=1e-4)):
             event.set()
 
     cam.on_update(on_update)
@@ -67,20 +69,30 @@ def set_camera(view, position, look_at, up, timeout=10.0):
     cam.look_at = tuple(float(v) for v in look_at)
     if not event.wait(timeout):
         raise TimeoutError("the browser did not echo the camera pose")
-    time.sleep(0.3)
+    # Let the orbit controls settle (damping after a drag keeps moving the camera); project()
+    # then uses the pose the browser last reported.
+    t0 = time.time()
+    while time.time() - t0 < timeout:
+        ts = cam.update_timestamp
+        time.sleep(0.4)
+        if cam.update_timestamp == ts:
+            break
 
 
-def project(view, p_world) -> np.ndarray:
-    """(m, 2) CSS-pixel positions in the canvas of world points (OpenCV camera model with
-    the tab's pose, vertical fov and canvas size)."""
+def project(page, view, p_world) -> np.ndarray:
+    """(m, 2) CSS-pixel page positions of world points (OpenCV camera model with the tab's
+    pose and vertical fov over the canvas's box; the camera's image_width/height are the
+    render buffer's, which viser shrinks when frames are slow)."""
     import viser.transforms as vtf
 
     cam = view.client.camera
+    box = page.locator("canvas").first.bounding_box()
     R = vtf.SO3(np.asarray(cam.wxyz)).as_matrix()
     pc = (np.asarray(p_world, float).reshape(-1, 3) - np.asarray(cam.position)) @ R
-    W, H = cam.image_width, cam.image_height
+    W, H = box["width"], box["height"]
     f = (H / 2) / np.tan(cam.fov / 2)
-    return np.stack([W / 2 + f * pc[:, 0] / pc[:, 2], H / 2 + f * pc[:, 1] / pc[:, 2]], axis=1)
+    return np.stack([box["x"] + W / 2 + f * pc[:, 0] / pc[:, 2],
+                     box["y"] + H / 2 + f * pc[:, 1] / pc[:, 2]], axis=1)
 
 
 def screenshot(page) -> np.ndarray:
