@@ -1,7 +1,20 @@
-"""Rut extraction: the paper's Fig. 4 chain, from one grey image to a boolean rut mask.
+"""Rut extraction: from one grey image to a boolean rut mask.
 
-Stages (each kept as a uint8 image in :attr:`RutMask.stages`, in this order, so the pipeline can
-save them in ``output/debug/``):
+Two cues (``RutConfig.cue``):
+
+``"walls"`` (default)  a rut under a low sun is a band between a SHADOWED wall and a LIT wall;
+    its floor may have the ground's albedo and texture (it does in ``lunarviz demo`` renders,
+    where the paper's intensity chain finds nothing: IoU 0.0). See :func:`_walls_chain`.
+    Measured against ``ground_truth/rut_mask.png``: IoU 0.73 / 0.81 / 0.77 (seeds 0-2, scale
+    0.25, used for tuning), 0.80 (seed 7, scale 0.25), 0.73 (seed 3, scale 0.5), 0.74 (seed 5,
+    scale 1; precision 0.87, recall 0.84; 0.7 s). What it misses is mostly the shallowest (3 mm)
+    segment, whose walls cast almost no shadow.
+``"intensity"``  the paper's Fig. 4 chain, for ruts whose grey level differs from the ground
+    (churned or compacted soil, tread marks). Real Perseverance tracks (NLF sol 670, in a region
+    of interest): IoU 0.72 against a hand-drawn outline.
+
+Stages of the intensity chain (each kept as a uint8 image in :attr:`RutMask.stages`, in this
+order, so the pipeline can save them in ``output/debug/``):
 
 ``gray``        the input as 8-bit grey (colour averaged to grey, 16-bit scaled by its maximum).
 ``flattened``   optional illumination flattening (grey divided by a heavy Gaussian blur of itself);
@@ -23,10 +36,17 @@ save them in ``output/debug/``):
                 dropped ones (rocks, craters, small or compact blobs) 96.
 ``mask``        the final rut mask, Fig. 4(j).
 
-Polarity: under a low sun the rut of our renders is darker than the ground; on real frames the
-churned soil of a track may be brighter or darker. ``RutConfig.polarity`` is ``"dark"``,
-``"bright"`` or ``"auto"`` (run both and keep the one whose kept components score higher, see
-:func:`extract_rut`).
+The walls cue keeps the same frame (gray, flattened, equalized, threshold, smoothed, binary,
+filled, components, mask) with ``shadow``, ``lit``, ``walls`` (both: shadow 255, lit 127) and
+``bridged`` in between.
+
+Polarity (intensity cue): on real frames the churned soil of a track may be brighter or darker
+than the ground. ``RutConfig.polarity`` is ``"dark"``, ``"bright"`` or ``"auto"`` (run both and
+keep the one whose kept components score higher, see :func:`extract_rut`).
+
+Caveat (both cues): on textured ground an equalised histogram is flat, so Otsu's threshold of
+it is close to a median split; the intensity chain therefore works when the rut covers a good
+part of the image or of ``RutConfig.roi``.
 """
 
 from __future__ import annotations
@@ -485,12 +505,14 @@ def _walls_chain(gray: np.ndarray, cfg: RutConfig, rng) -> RutMask:
 
     Stages: ``gray``; ``flattened`` (grey / Gaussian blur, removes albedo patches larger than the
     rut); ``equalized`` (the paper's histogram equalisation, for display and the PSO-Otsu value
-    reported); ``closed``/``dilated`` (the paper's morphology, applied to the shadow map:
-    closing joins broken wall segments, dilation the "black holes"); ``shadow``, ``lit``
-    (robust z thresholds, then only long components: walls); ``threshold`` (shadow-lit pairs
-    along rows, whichever order — shadow on the left or on the right — gives the narrower
-    bands, i.e. the ruts rather than the ground between them); then the paper's ``smoothed``,
-    ``binary``, ``filled``, ``components`` and ``mask``.
+    reported); ``shadow``, ``lit`` (robust z thresholds of the grey level smoothed ALONG each of
+    ``wall_angles`` directions — an oriented filter bank, so faint walls of shallow ruts stand out
+    of the texture — then the paper's closing and dilation of each map, then only long
+    components: walls); ``walls`` (both maps); ``threshold`` (pixels between a lit and a shadowed
+    wall along a row, at most ``max_width_frac`` apart; both orders — shadow on the left or on
+    the right of the lit wall, which depends on the sun — are tried and the one whose components
+    score higher wins); ``bridged`` (closing across rows where a wall fades); then the paper's
+    ``smoothed``, ``binary``, ``filled``, ``components`` and ``mask``.
 
     Written here (no library segments ruts). The PSO-Otsu threshold of the equalised image is
     still computed and returned as ``RutMask.threshold`` for the record, but on textured ground
@@ -538,8 +560,7 @@ def _walls_chain(gray: np.ndarray, cfg: RutConfig, rng) -> RutMask:
             raise InputError(f"rut roi {cfg.roi} is empty for a {w}x{h} image")
     shadow = walls((zmin < -cfg.wall_z) & inside, "shadow")
     lit = walls((zmax > cfg.wall_z) & inside, "lit")
-    stages["closed"] = np.maximum(stages["shadow"], stages["lit"] // 2)
-    stages["dilated"] = stages["closed"]
+    stages["walls"] = np.maximum(stages["shadow"], stages["lit"] // 2)  # shadow 255, lit 127
     wmax = max(2, int(round(cfg.max_width_frac * w)))
     cands = [_between(lit, shadow, wmax), _between(shadow, lit, wmax)]
 
