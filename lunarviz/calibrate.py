@@ -43,6 +43,7 @@ import numpy as np
 
 from . import __version__
 from .errors import CalibrationError, InputError
+from .imageio import read_image
 from .progress import progress
 from .rig import StereoRig, make_rig
 
@@ -470,11 +471,9 @@ def _add(d: dict[str, Path], key: str, p: Path, warnings: list[str]) -> None:
 
 
 def read_gray(path: Path) -> np.ndarray:
-    """(h, w) uint8 image; raises CalibrationError if OpenCV cannot read it."""
-    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE)
-    if img is None:
-        raise CalibrationError(f"{path}: not an image OpenCV can read")
-    return img
+    """(h, w) uint8 image (16-bit, colour and alpha converted); raises CalibrationError if
+    it is missing, empty, truncated, corrupt or too large (:func:`lunarviz.imageio.read_image`)."""
+    return read_image(path, "calibration", mode="gray", error=CalibrationError)
 
 
 def auto_subpix_window(corners: np.ndarray, inner: tuple[int, int]) -> tuple[int, int]:

@@ -257,7 +257,7 @@ def test_unreadable_view_is_skipped_with_warning(tmp_path, caplog):
     shutil.copy(DATA / "right04.jpg", d / "right04.jpg")
     cal = C.calibrate_folder(d, BOARD)
     assert cal.views == ("01", "02", "03")
-    assert any("left04.png: not an image OpenCV can read, pair 04 skipped" in m
+    assert any("left04.png: calibration image is not an image file" in m and "pair 04 skipped" in m
                for m in caplog.messages)
 
 

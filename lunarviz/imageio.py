@@ -1,0 +1,146 @@
+"""Reading input images: the one place lunarviz decodes an image file.
+
+:func:`read_image` refuses, with one-line messages naming the file, what OpenCV alone would
+turn into ``None``, a crash or a silent half-image: a missing or empty file, a file that is
+no image, a truncated or corrupt one (libjpeg fills a truncated JPEG with grey and returns
+it), and a header claiming more pixels than :data:`MAX_PIXELS` (refused before any pixel
+buffer is allocated, not with an out-of-memory crash).
+
+What a camera legitimately produces is converted, not refused: 16-bit images (12-bit
+sensors often store 0..4095 in 16 bits, so the shift to 8 bits follows the highest bit in
+use, not a fixed >> 8 that would leave them nearly black), grey or colour, and an alpha
+channel (dropped).
+
+Validation uses Pillow (header only, then a full decode that raises on truncation without
+printing to the terminal); the pixels come from OpenCV so that orientation and colour
+order (BGR) are OpenCV's, as everywhere else in lunarviz.
+"""
+
+from __future__ import annotations
+
+import io
+import re
+import struct
+import warnings
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from .errors import InputError, LunarvizError
+
+#: Largest image accepted, in pixels (64 Mpx: 8000 x 8000; the paper's camera is 5 Mpx).
+MAX_PIXELS = 64_000_000
+
+
+def _shift_to_u8(img: np.ndarray) -> np.ndarray:
+    """uint16/int32/float image -> uint8. Integers: drop the bits above the highest one in use
+    (a 12-bit image in 16 bits becomes >> 4); floats: scale the maximum to 255."""
+    if img.dtype == np.uint8:
+        return img
+    if np.issubdtype(img.dtype, np.integer):
+        a = np.clip(img.astype(np.int64), 0, None)
+        top = int(a.max()) if a.size else 0
+        shift = max(0, top.bit_length() - 8)
+        return (a >> shift).astype(np.uint8)
+    f = np.nan_to_num(img.astype(np.float64), nan=0.0, posinf=0.0, neginf=0.0)
+    top = float(f.max()) if f.size else 0.0
+    if top <= 0:
+        return np.zeros(img.shape, np.uint8)
+    return np.clip(np.round(f * (255.0 / top)), 0, 255).astype(np.uint8)
+
+
+def _check_with_pillow(path: Path, data: bytes, what: str, error: type[LunarvizError]) -> None:
+    """Header size limit and a full decode with Pillow (every format of
+    :data:`lunarviz.session.IMAGE_SUFFIXES`); raises ``error`` on anything else."""
+    from PIL import Image, UnidentifiedImageError
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            im = Image.open(io.BytesIO(data))
+            w, h = im.size
+            if w < 1 or h < 1:
+                raise error(f"{path}: {what} image header claims {w}x{h} pixels")
+            if w * h > MAX_PIXELS:
+                raise error(
+                    f"{path}: {what} image is {w}x{h} pixels, more than the limit of "
+                    f"{MAX_PIXELS // 1_000_000} Mpx (refused before decoding)"
+                )
+            im.load()
+    except UnidentifiedImageError:
+        # Not handed on to OpenCV: its decoders print to the terminal on such files.
+        raise error(
+            f"{path}: {what} image is not an image file (unknown format or corrupt header)"
+        ) from None
+    except Image.DecompressionBombError as e:
+        m = re.search(r"\((\d+) pixels\)", str(e))
+        claim = f"{int(m.group(1)) / 1e6:.0f} Mpx" if m else "a huge size"
+        raise error(
+            f"{path}: {what} image header claims {claim}, more than the limit of "
+            f"{MAX_PIXELS // 1_000_000} Mpx (refused before decoding)"
+        ) from None
+    except LunarvizError:
+        raise
+    except (OSError, ValueError, SyntaxError, EOFError, struct.error, MemoryError) as e:
+        reason = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        kind = "truncated" if "truncat" in reason.lower() else "corrupt"
+        raise error(f"{path}: {what} image is {kind} ({reason})") from None
+
+
+def read_image(
+    path: str | Path,
+    what: str,
+    mode: str = "color",
+    error: type[LunarvizError] = InputError,
+) -> np.ndarray:
+    """Read an image file as 8 bits.
+
+    Args:
+        path: the image file.
+        what: what the image is, for messages ("left", "calibration view", ...).
+        mode: "color" -> (H, W, 3) uint8 BGR; "gray" -> (H, W) uint8.
+        error: the LunarvizError subclass to raise.
+
+    Returns:
+        The image (alpha dropped, 16-bit shifted to 8 bits, grey replicated or colour
+        converted as ``mode`` asks).
+
+    Raises:
+        ``error``: missing, empty, unreadable, truncated, corrupt or too large.
+    """
+    if mode not in ("color", "gray"):
+        raise ValueError(f"mode {mode!r}: expected 'color' or 'gray'")
+    path = Path(path)
+    if not path.is_file():
+        raise error(f"{path}: {what} image not found")
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise error(f"{path}: {what} image cannot be read ({e.strerror})") from None
+    if not data:
+        raise error(f"{path}: {what} image is empty (0 bytes)")
+    _check_with_pillow(path, data, what, error)
+    try:
+        img = cv2.imdecode(
+            np.frombuffer(data, np.uint8), cv2.IMREAD_ANYDEPTH | cv2.IMREAD_ANYCOLOR
+        )
+    except cv2.error as e:  # e.g. CV_IO_MAX_IMAGE_PIXELS on a format Pillow lacks
+        msg = str(e).strip().splitlines()[-1] if str(e).strip() else "decoder error"
+        raise error(f"{path}: {what} image cannot be decoded ({msg})") from None
+    if img is None or img.size == 0:
+        raise error(f"{path}: {what} image is not one OpenCV can decode (corrupt)")
+    if img.ndim == 3 and img.shape[2] == 4:
+        img = cv2.cvtColor(img, cv2.COLOR_BGRA2BGR)
+    elif img.ndim == 3 and img.shape[2] == 2:  # grey + alpha
+        img = np.ascontiguousarray(img[:, :, 0])
+    elif img.ndim == 3 and img.shape[2] == 1:
+        img = np.ascontiguousarray(img[:, :, 0])
+    if img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] != 3):
+        raise error(f"{path}: {what} image has an unsupported layout {img.shape}")
+    img = _shift_to_u8(img)
+    if mode == "gray" and img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+    elif mode == "color" and img.ndim == 2:
+        img = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+    return img
