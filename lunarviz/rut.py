@@ -5,10 +5,12 @@ Two cues (``RutConfig.cue``):
 ``"walls"`` (default)  a rut under a low sun is a band between a SHADOWED wall and a LIT wall;
     its floor may have the ground's albedo and texture (it does in ``lunarviz demo`` renders,
     where the paper's intensity chain finds nothing: IoU 0.0). See :func:`_walls_chain`.
-    Measured against ``ground_truth/rut_mask.png``: IoU 0.73 / 0.81 / 0.77 (seeds 0-2, scale
-    0.25, used for tuning), 0.80 (seed 7, scale 0.25), 0.73 (seed 3, scale 0.5), 0.74 (seed 5,
-    scale 1; precision 0.87, recall 0.84; 0.7 s). What it misses is mostly the shallowest (3 mm)
-    segment, whose walls cast almost no shadow.
+    Measured against ``ground_truth/rut_mask.png`` (IoU): 0.91 / 0.90 / 0.88 (seeds 0-2, scale
+    0.25, used for tuning), 0.90 (seed 7, scale 0.25), 0.90 (seed 11, scale 0.25, --distort),
+    0.86 (seed 3, scale 0.5), 0.88 (seed 5, scale 1: precision 0.88, recall 0.998; 0.5 s).
+    The shallowest (3 mm) segment casts almost no shadow; it is recovered by continuing the
+    bands along their fitted edges (``RutConfig.extend_frac``); without that the IoUs are
+    0.73-0.81. The excess is mostly the lit wall's outer edge and the berm beside it.
 ``"intensity"``  the paper's Fig. 4 chain, for ruts whose grey level differs from the ground
     (churned or compacted soil, tread marks). Real Perseverance tracks (NLF sol 670, in a region
     of interest): IoU 0.72 against a hand-drawn outline.
@@ -38,7 +40,8 @@ order, so the pipeline can save them in ``output/debug/``):
 
 The walls cue keeps the same frame (gray, flattened, equalized, threshold, smoothed, binary,
 filled, components, mask) with ``shadow``, ``lit``, ``walls`` (both: shadow 255, lit 127) and
-``bridged`` in between.
+``bridged`` in between, and ``extended`` (bands continued along their fitted edges, see
+``RutConfig.extend_frac``) before ``mask``.
 
 Polarity (intensity cue): on real frames the churned soil of a track may be brighter or darker
 than the ground. ``RutConfig.polarity`` is ``"dark"``, ``"bright"`` or ``"auto"`` (run both and
@@ -88,6 +91,11 @@ class RutConfig:
         wall_smooth_frac: walls cue: sigma (fraction of the diagonal) of the oriented smoothing
             along candidate wall directions before the z thresholds (0 disables).
         wall_angles: walls cue: number of smoothing directions over 180 degrees.
+        extend_frac: walls cue: a kept band that stops inside the image (a shallow segment whose
+            walls cast no shadow) is extended along its fitted straight edges by at most this
+            fraction of the image extent along the band (0 disables). Straight ruts on a plane
+            image as bands with straight edges, so the fit is exact for them; curved tracks are
+            only approximated.
         wall_close_frac, wall_dilate_frac: walls cue: the paper's closing and dilation kernels
             (fraction of the diagonal) applied to the shadow and lit maps.
         flatten_sigma_frac: sigma of the illumination-flattening blur as a fraction of the image
@@ -126,6 +134,7 @@ class RutConfig:
     max_width_frac: float = 0.12
     bridge_frac: float = 0.04
     wall_smooth_frac: float = 0.02
+    extend_frac: float = 1.0
     wall_angles: int = 18
     wall_close_frac: float = 0.008
     wall_dilate_frac: float = 0.004
@@ -583,7 +592,61 @@ def _walls_chain(gray: np.ndarray, cfg: RutConfig, rng) -> RutMask:
     # finds the ruts; the other one only finds scraps (or the ground between two ruts)
     best = max(results, key=lambda r: r.score)
     log.info("rut walls cue: pairing scores %.0f / %.0f", results[0].score, results[1].score)
+    if cfg.extend_frac > 0 and best.mask.any():
+        ext = _extend_bands(best.mask, cfg.extend_frac)
+        st = {k: v for k, v in best.stages.items() if k != "mask"}
+        st["extended"] = ext.astype(np.uint8) * 255
+        st["mask"] = st["extended"]  # the final stage stays last
+        best = replace(best, mask=ext, stages=st)
     return best
+
+
+def _extend_bands(mask: np.ndarray, frac: float) -> np.ndarray:
+    """Extend each band of ``mask`` beyond its ends along straight edges fitted to it (written
+    here: a per-row left/right edge, fitted by a robust straight line in the row index; for a
+    band closer to horizontal the same on the transposed mask). Rows the band already covers
+    are left alone."""
+    out = mask.copy()
+    n, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
+    for lab in range(1, n):
+        comp = labels == lab
+        ys, xs = np.nonzero(comp)
+        if len(ys) < 20:
+            continue
+        cov = np.cov(np.vstack([xs, ys]))
+        evals, evecs = np.linalg.eigh(cov)
+        major = evecs[:, 1]
+        vertical = abs(major[1]) >= abs(major[0])
+        c = comp if vertical else comp.T
+        o = out if vertical else out.T  # a view: writing into it writes into out
+        H, W = c.shape
+        rows = np.nonzero(c.any(axis=1))[0]
+        if len(rows) < 10:
+            continue
+        idx = np.arange(W)
+        left = np.where(c[rows], idx, W).min(axis=1).astype(float)
+        right = np.where(c[rows], idx, -1).max(axis=1).astype(float)
+        fits = []
+        for edge in (left, right):
+            keep = np.ones(len(rows), bool)
+            for _ in range(3):  # robust straight line: refit without > 3 MAD residuals
+                coef = np.polyfit(rows[keep], edge[keep], 1)
+                res = edge - np.polyval(coef, rows)
+                mad = 1.4826 * np.median(np.abs(res[keep] - np.median(res[keep]))) + 0.5
+                keep = np.abs(res) <= 3 * mad
+            fits.append(coef)
+        L = int(round(frac * H))
+        new_rows = np.r_[np.arange(max(0, rows.min() - L), rows.min()),
+                         np.arange(rows.max() + 1, min(H, rows.max() + 1 + L))]
+        if len(new_rows) == 0:
+            continue
+        xl = np.polyval(fits[0], new_rows)
+        xr = np.polyval(fits[1], new_rows)
+        for r, a, b in zip(new_rows, xl, xr, strict=True):
+            if b <= a or b < 0 or a > W - 1:
+                continue
+            o[r, max(0, int(np.ceil(a))):min(W, int(np.floor(b)) + 1)] = True
+    return out
 
 
 

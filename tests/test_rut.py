@@ -168,8 +168,8 @@ def test_perseverance_tracks_against_a_hand_drawn_outline():
 
 def test_walls_cue_on_a_demo_scene(tmp_path):
     """A rendered scene with exact truth (ground_truth/rut_mask.png), seed 7 at scale 0.25 —
-    a seed the defaults were not tuned on (tuning used seeds 0-2 at 0.25; seed 3 at 0.5 gave
-    0.73). The paper's intensity chain finds no rut here: the rut floor has the ground's albedo
+    a seed the defaults were not tuned on (tuning used seeds 0-2 at 0.25). Measured: IoU 0.905.
+    The paper's intensity chain finds no rut here: the rut floor has the ground's albedo
     texture and only its shadowed and lit walls tell it apart."""
     demo = pytest.importorskip("lunarviz.demo")
     demo.make_demo(tmp_path / "s", seed=7, scale=0.25)
@@ -177,8 +177,15 @@ def test_walls_cue_on_a_demo_scene(tmp_path):
     truth = cv2.imread(str(tmp_path / "s" / "ground_truth" / "rut_mask.png"), 0) > 0
     r = extract_rut(left, RutConfig(), rng=0)
     iou = _iou(r.mask, truth)
-    print(f"demo seed 7 scale 0.25: walls-cue IoU {iou:.3f}")
-    assert iou >= 0.6
+    recall = (r.mask & truth).sum() / truth.sum()
+    print(f"demo seed 7 scale 0.25: walls-cue IoU {iou:.3f}, recall {recall:.3f}")
+    assert iou >= 0.8 and recall >= 0.9
+    assert list(r.stages)[-1] == "mask" and np.array_equal(r.stages["mask"] > 0, r.mask)
+    # without continuing the bands the shallow segment is lost: the option does something
+    short = extract_rut(left, RutConfig(extend_frac=0.0), rng=0)
+    assert (short.mask & truth).sum() / truth.sum() < recall - 0.05
     # no rocks or craters in the mask: it is made of long bands only
     kept = r.component_stats[r.component_stats[:, 5] > 0]
     assert len(kept) >= 1 and np.all(kept[:, 1] >= RutConfig().min_elongation)
+    # the paper's intensity chain on the same image: nothing like the rut
+    assert _iou(extract_rut(left, RutConfig(cue="intensity")).mask, truth) < 0.3
