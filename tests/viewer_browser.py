@@ -110,17 +110,19 @@ def cloud_pixels(img: np.ndarray, panel_frac: float = 0.72) -> int:
 
 
 def wait_rendered(page, min_pixels: int = 2000, timeout: float = 30.0) -> np.ndarray:
-    """Screenshots until the cloud is drawn and two in a row agree (the render settled).
+    """Screenshots until the cloud is drawn and two in a row agree pixel for pixel (the
+    render settled, fade-in done); returns the last one.
 
     (``ClientHandle.get_render`` would be the natural round trip, but after it the browser
     stops echoing server-set camera poses in viser 1.1, so the tests do not use it.)
     """
-    t0, last = time.time(), -1
+    t0, last = time.time(), None
     while time.time() - t0 < timeout:
         img = screenshot(page)
-        n = cloud_pixels(img)
-        if n >= min_pixels and abs(n - last) <= 0.01 * n:
+        a = img[:, : int(img.shape[1] * 0.72)].astype(np.int16)
+        if (cloud_pixels(img) >= min_pixels and last is not None
+                and np.abs(a - last).mean() < 0.05):
             return img
-        last = n
-        time.sleep(0.1)
+        last = a
+        time.sleep(0.05)
     raise TimeoutError(f"the cloud was not drawn within {timeout:.0f} s")
