@@ -32,7 +32,7 @@ def bench_pick(n: int, rays: int = 300) -> None:
     print(f"synthetic rut of {n} points measured in {time.perf_counter() - t:.2f} s")
     pts = scene.data.points_mm
     t = time.perf_counter()
-    picker = RayPicker(pts)
+    picker = RayPicker(pts, normal=scene.data.plane.normal)  # as the app builds it
     print(f"KD-tree built in {(time.perf_counter() - t) * 1e3:.0f} ms (once per cloud)")
     rng = np.random.default_rng(0)
     tt = tan_tolerance(6, np.radians(60), 800)

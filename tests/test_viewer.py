@@ -60,18 +60,20 @@ def brute_pick(points, o, dvec, tan_tol, min_r):
 
 def test_pick_matches_brute_force_and_takes_the_front_surface(scene):
     d = scene.data
-    picker = RayPicker(d.points_mm)
+    pickers = [RayPicker(d.points_mm), RayPicker(d.points_mm, normal=d.plane.normal)]
     rng = np.random.default_rng(0)
     tt = tan_tolerance(6, np.radians(60), 800)
     for i in rng.choice(len(d), 40, replace=False):
         o = np.array([50.0, -300.0, -100.0])
         dvec = d.points_mm[i] - o
-        p = picker.pick(o, dvec, tt, 1.0)
-        assert p is not None
-        assert p.index == brute_pick(d.points_mm, o, dvec, tt, 1.0)
+        want = brute_pick(d.points_mm, o, dvec, tt, 1.0)
+        for picker in pickers:
+            p = picker.pick(o, dvec, tt, 1.0)
+            assert p is not None and p.index == want
         # within the pick cone of the aimed point
         assert np.linalg.norm(d.points_mm[p.index] - d.points_mm[i]) < 3 * tt * np.linalg.norm(dvec) + 5
     # a ray into the void picks nothing
+    picker = pickers[1]
     assert picker.pick(np.zeros(3), np.array([0.0, -1.0, 0.0]), tt, 1.0) is None
     # two layers: the nearer one wins even when the farther point is closer to the ray
     pts = np.array([[0.0, 0.0, 1000.0], [0.5, 0.0, 1000.0], [0.0, 0.0, 1100.0]])

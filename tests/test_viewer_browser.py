@@ -239,3 +239,48 @@ def test_orbit_drag_is_not_a_pick(env):
              what="the camera to orbit")
     time.sleep(0.3)
     assert view.selected is None
+
+
+def test_demo_session_click_matches_core(env, tmp_path):
+    """The bundled demo, copied (output/ dropped) and reconstructed by the viewer's loader."""
+    from lunarviz.demo import bundled_demo_path
+    from lunarviz.soil import classify
+    from lunarviz.viewer.data import open_any
+
+    src = bundled_demo_path()
+    session = tmp_path / "demo"
+    shutil.copytree(src, session, ignore=shutil.ignore_patterns("output"))
+    data = open_any(session)  # reconstructs: output/ is missing
+    assert (session / "output" / "cloud.ply").is_file()
+    app = ViewerApp(data, port=free_port()).start()
+    page = env["browser"].new_page(viewport=VIEWPORT)
+    try:
+        view = connect(app, page, set())
+        wait_rendered(page)
+        # a rut point judged by its depth alone (no overlap band, inside the state table)
+        ok = data.in_rut & (data.state_code >= 0) & (data.state_code < data.model.n_states)
+        ok &= data.flags == 0
+        cand = np.flatnonzero(ok)
+        i = int(cand[np.argmin(np.abs(data.depth_mm[cand] - np.median(data.depth_mm[cand])))])
+        n = data.plane.normal
+        p = data.points_mm[i]
+        set_camera(view, app.to_world(p + 700 * n - 250 * np.cross(n, [1.0, 0, 0])),
+                   app.to_world(p), n)
+        view.selected = None
+        u, v = project(page, view, app.world[i])[0]
+        page.mouse.click(float(u), float(v))
+        got = wait_for(lambda: view.selected, what="the pick")
+        assert np.linalg.norm(project(page, view, app.world[got])[0] - (u, v)) <= 6.0
+        text = wait_for(lambda: (t := panel_text(page)) and f"Point {got}" in t and t,
+                        what="the panel")
+        core = classify(np.array([data.depth_mm[got]]), model=data.model)
+        if not core.flags[0]:  # judged by its depth alone: the core's answer is exact
+            st = core.states_of(0)
+            assert f"condition: ({core.condition[0]})" in text
+            for s in st:
+                h = core.hardness_kgcm2[0, data.model.index(s)]
+                assert f"{s.replace('_', ' ')}: {h:.4f} kg/cm² = {h * 98.0665:.2f} kPa" in text
+        assert f"condition: ({data.condition[got]})" in text
+    finally:
+        page.close()
+        app.stop()

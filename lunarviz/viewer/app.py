@@ -12,6 +12,7 @@ and are routed to the tab that clicked.
 
 from __future__ import annotations
 
+import dataclasses
 import errno
 import html
 import logging
@@ -120,7 +121,8 @@ class ViewerApp:
         finite = np.isfinite(p).all(axis=1)
         self.centre_mm = 0.5 * (p[finite].min(axis=0) + p[finite].max(axis=0))
         self.world = ((p - self.centre_mm) / 1000.0).astype(np.float32)
-        self.picker = RayPicker(np.where(finite[:, None], p, 1e12))
+        self._finite_idx = np.flatnonzero(finite)  # the picker sees finite points only
+        self.picker = RayPicker(p[finite], normal=data.plane.normal)
         self.circles = CircleSampler(data)
         self.spacing_mm = _median_spacing(p[finite])
         self.point_size_mm = 1.8 * self.spacing_mm
@@ -183,6 +185,11 @@ class ViewerApp:
         d = self.data
         n = d.plane.normal
         server.scene.set_up_direction(tuple(float(v) for v in n))
+        # The colours are data (flat-shaded points): no image-based lighting, no shadows. In
+        # software WebGL (SwiftShader, no GPU) the default HDRI + shadow maps took the first
+        # settled render of the demo from ~3 s to ~12 s.
+        server.scene.configure_environment_map(None)
+        server.scene.configure_default_lights(True, cast_shadow=False)
         # From a little behind and above the left camera, looking at the cloud's centre.
         cam0 = d.cameras[0].centre_mm if d.cameras else self.centre_mm + 1500.0 * n
         pos = self.to_world(self.centre_mm + 1.25 * (cam0 - self.centre_mm) + 150.0 * n)
@@ -211,9 +218,12 @@ class ViewerApp:
     def pick_ray(self, origin_world, direction_world, fov_y: float, image_height: int):
         """Pick with a ray in scene coordinates; returns the :class:`Pick` or None."""
         o_mm = self.to_mm(origin_world)
-        return self.picker.pick(o_mm, np.asarray(direction_world, float),
+        pick = self.picker.pick(o_mm, np.asarray(direction_world, float),
                                 tan_tolerance(self.tol_px, fov_y, image_height),
                                 min_radius=0.5 * self.point_size_mm)
+        if pick is None:
+            return None
+        return dataclasses.replace(pick, index=int(self._finite_idx[pick.index]))
 
     def ground_hit_xy(self, origin_world, direction_world) -> np.ndarray | None:
         """In-plane coordinates where the ray meets the ground plane (None: parallel/behind)."""

@@ -44,9 +44,12 @@ class RayPicker:
     Args:
         points: (n, 3) float points (any unit; rays must be in the same frame and unit).
         leafsize: KD-tree leaf size.
+        normal: (3,) optional direction along which the cloud is thin (the ground normal):
+            rays are also clipped to the slab the points occupy along it, so an oblique ray
+            is covered by a few balls instead of crossing the whole bounding box.
     """
 
-    def __init__(self, points: np.ndarray, leafsize: int = 32):
+    def __init__(self, points: np.ndarray, leafsize: int = 32, normal=None):
         from scipy.spatial import cKDTree
 
         self.points = np.ascontiguousarray(np.asarray(points, dtype=np.float64))
@@ -55,6 +58,11 @@ class RayPicker:
         self.tree = cKDTree(self.points, leafsize=leafsize, balanced_tree=False)
         self.lo = self.points.min(axis=0)
         self.hi = self.points.max(axis=0)
+        self.normal = None
+        if normal is not None:
+            self.normal = np.asarray(normal, np.float64) / np.linalg.norm(normal)
+            h = self.points @ self.normal
+            self.slab = (float(h.min()), float(h.max()))
 
     def _clip(self, o: np.ndarray, d: np.ndarray, pad: float) -> tuple[float, float] | None:
         """[t0, t1] of the ray inside the bounding box grown by ``pad`` (slab test)."""
@@ -86,6 +94,17 @@ class RayPicker:
         if span is None:
             return empty
         t0, t1 = span
+        if self.normal is not None:  # clip to the slab lo <= (o + t d) . n <= hi (+ r_max)
+            ho, hd = float(o @ self.normal), float(d @ self.normal)
+            lo, hi = self.slab[0] - r_max, self.slab[1] + r_max
+            if abs(hd) < 1e-12:
+                if not lo <= ho <= hi:
+                    return empty
+            else:
+                ta, tb = sorted(((lo - ho) / hd, (hi - ho) / hd))
+                t0, t1 = max(t0, ta), min(t1, tb)
+                if t1 < t0:
+                    return empty
 
         def radius(t):
             return np.maximum(min_radius, tan_tol * t)
