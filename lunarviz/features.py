@@ -65,7 +65,9 @@ class FeatureConfig:
         detect_scale: detect and match features on images resized by this factor (0.5 quarters
             the SIFT cost on a 2592 x 1944 frame); positions are scaled back and the sub-pixel
             refinement runs on the full-resolution rectified images, so precision is kept
-            (``search_px`` is widened to cover the coarser positions).
+            (``search_px`` is widened to cover the coarser positions). None = 0.5 when the
+            longer image side exceeds 1600 px, else 1. On the full-size demo (seed 5): median
+            depth error 0.36 mm with 0.5 (5100 matches) vs 0.37 mm with 1 (17900 matches).
     """
 
     detector: str = "sift"
@@ -81,7 +83,7 @@ class FeatureConfig:
     max_shift_px: float = 1.5
     row_margin_px: int = 4
     disparity_px: tuple[float, float] | None = None
-    detect_scale: float = 1.0
+    detect_scale: float | None = None
 
 
 @dataclass(frozen=True)
@@ -321,6 +323,12 @@ def fundamental_ransac(
     return F, inl.ravel().astype(bool)
 
 
+def _detect_scale(config: FeatureConfig, shape: tuple[int, ...]) -> float:
+    if config.detect_scale is not None:
+        return float(config.detect_scale)
+    return 0.5 if max(shape[:2]) > 1600 else 1.0
+
+
 def match_pair(
     left: np.ndarray, right: np.ndarray,
     mask_left: np.ndarray | None = None, mask_right: np.ndarray | None = None,
@@ -333,7 +341,7 @@ def match_pair(
     (rectified images: ``row_tol_px`` restricts candidates to the same rows, see
     :func:`row_band_matches`).
     """
-    sc = float(config.detect_scale)
+    sc = _detect_scale(config, np.asarray(left).shape[:2])
     if not 0.1 <= sc <= 1.0:
         raise InputError(f"detect_scale {sc}: expected a factor in [0.1, 1]")
     if sc != 1.0:
@@ -463,28 +471,33 @@ def _lk_slanted(L, R, xl, yl, xr, r, iters: int = 10):
     p = np.zeros((len(idx), 3))
     p[:, 0] = xr[idx] - xl[idx]
     ox, oy = OX.ravel()[None, :], OY.ravel()[None, :]
-    active = np.ones(len(idx), bool)
+    active = np.ones(len(idx), bool)  # still inside the image
+    todo = np.arange(len(idx))  # not converged yet: only these are updated
     for _ in range(iters):
-        mx = x0 + OX + p[:, 0, None, None] + p[:, 1, None, None] * OX + p[:, 2, None, None] * OY
-        my = np.broadcast_to(y0 + OY, mx.shape)
-        flat = mx.reshape(len(idx), -1)
+        if len(todo) == 0:
+            break
+        pt = p[todo]
+        mx = (x0[todo] + OX + pt[:, 0, None, None] + pt[:, 1, None, None] * OX
+              + pt[:, 2, None, None] * OY)
+        my = np.broadcast_to(y0[todo] + OY, mx.shape)
+        flat = mx.reshape(len(todo), -1)
         bad = (flat.min(axis=1) < 1) | (flat.max(axis=1) > w - 2)
-        active &= ~bad
-        Iw = _sample(R, mx, my).reshape(len(idx), -1)
-        G = _sample(gx_full, mx, my).reshape(len(idx), -1)
+        Iw = _sample(R, mx, my).reshape(len(todo), -1)
+        G = _sample(gx_full, mx, my).reshape(len(todo), -1)
         sd = Iw.std(axis=1, keepdims=True) + 1e-9
-        e = (Iw - Iw.mean(axis=1, keepdims=True)) / sd - T
+        e = (Iw - Iw.mean(axis=1, keepdims=True)) / sd - T[todo]
         Gn = G / sd
         J = np.stack([Gn, Gn * ox, Gn * oy], axis=2)  # (m, win*win, 3)
         J = J - J.mean(axis=1, keepdims=True)  # zero-mean normalisation removes the offset
-        A = np.einsum("nki,nkj->nij", J, J) + 1e-9 * np.eye(3)
-        b = -np.einsum("nki,nk->ni", J, e)
-        step = np.linalg.solve(A, b[..., None])[..., 0]
-        step[~active] = 0.0
-        p += step
-        p[:, 1:] = np.clip(p[:, 1:], -0.5, 0.5)
-        if np.all(np.abs(step[:, 0]) < 1e-4):
-            break
+        Jt = J.transpose(0, 2, 1)
+        A = Jt @ J + 1e-9 * np.eye(3)
+        b = -(Jt @ e[..., None])
+        step = np.linalg.solve(A, b)[..., 0]
+        step[bad] = 0.0
+        active[todo[bad]] = False
+        p[todo] += step
+        p[todo, 1:] = np.clip(p[todo, 1:], -0.5, 0.5)
+        todo = todo[~bad & (np.abs(step[:, 0]) >= 1e-4)]
     new = xl[idx] + p[:, 0]
     good = active & np.isfinite(new) & (np.abs(new - xr[idx]) <= 1.0)
     out[idx] = np.where(good, new, np.nan)
@@ -497,20 +510,26 @@ def _lk_slanted(L, R, xl, yl, xr, r, iters: int = 10):
 def right_search_mask(mask_left: np.ndarray, d_min: float, d_max: float,
                       row_margin: int) -> np.ndarray:
     """Where the right matches of left-mask pixels can be, in rectified pixels: pixel (x, y) is
-    searched when some left-mask pixel (x + d, y) exists with d in [d_min, d_max] (prefix sums
-    along rows), grown by ``row_margin`` rows. (H, W) bool -> (H, W) bool."""
-    m = np.asarray(mask_left, bool)
+    searched when some left-mask pixel (x + d, y) exists with d in [d_min, d_max] (a
+    horizontal ``cv2.dilate``), grown by ``row_margin`` rows. (H, W) bool -> (H, W) bool."""
+    m = np.asarray(mask_left, bool).astype(np.uint8)
     h, w = m.shape
     lo, hi = int(np.floor(d_min)), int(np.ceil(d_max))
-    S = np.zeros((h, w + 1), np.int32)
-    np.cumsum(m, axis=1, out=S[:, 1:])
-    x = np.arange(w)
-    a = np.clip(x + lo, 0, w)          # first column of the window (inclusive)
-    b = np.clip(x + hi + 1, 0, w)      # one past the last
-    out = (S[:, b] - S[:, a]) > 0
+    if lo > 0 or hi < 0:  # shift, m'(x) = m(x + shift), so that the window contains 0
+        shift = lo if lo > 0 else hi
+        shifted = np.zeros_like(m)
+        if abs(shift) < w:
+            if shift > 0:
+                shifted[:, :w - shift] = m[:, shift:]
+            else:
+                shifted[:, -shift:] = m[:, :w + shift]
+        m, lo, hi = shifted, lo - shift, hi - shift
+    # dilate: out(x) = max over k in [0, n) of m(x + k - anchor); k - anchor = d in [lo, hi]
+    out = cv2.dilate(m, np.ones((1, hi - lo + 1), np.uint8), anchor=(-lo, 0),
+                     borderType=cv2.BORDER_CONSTANT, borderValue=0)
     if row_margin > 0:
-        out = cv2.dilate(out.astype(np.uint8), np.ones((2 * row_margin + 1, 1), np.uint8)) > 0
-    return out
+        out = cv2.dilate(out, np.ones((2 * row_margin + 1, 1), np.uint8))
+    return out > 0
 
 
 def disparity_range(rect: Rectification, config: FeatureConfig) -> tuple[float, float]:
@@ -560,9 +579,11 @@ def sparse_match(
             raise GeometryError("feature mask is empty after rectification")
         d_lo, d_hi = disparity_range(rect, config)
         mr = right_search_mask(ml, d_lo, d_hi, config.row_margin_px)
-    if config.detect_scale < 1.0:
+    sc = _detect_scale(config, rl.shape[:2])
+    config = replace(config, detect_scale=sc)
+    if sc < 1.0:
         # coarser detections: widen the row tolerance and the refinement search to match
-        k = 1.0 / config.detect_scale
+        k = 1.0 / sc
         config = replace(config, epipolar_tol_px=config.epipolar_tol_px * k,
                          search_px=max(config.search_px, int(np.ceil(config.search_px * k))),
                          max_shift_px=config.max_shift_px * k)

@@ -277,7 +277,7 @@ def rectify_weak(
     # 8000 SIFT features constrain F amply; more only cost time. On frames larger than
     # 1600 px, detect at half resolution (2592 x 1944 demo: 18.8 s -> 3.5 s under load, fresh
     # matches after rectification 0.05 px median |dy| either way).
-    default = FeatureConfig(max_features=8000, detect_scale=0.5 if max(w, h) > 1600 else 1.0)
+    default = FeatureConfig(max_features=8000)  # detect_scale None: 0.5 above 1600 px
     cfg = replace(feature_config or default, ransac_px=ransac_px)
     # Undistorted, unrectified images (identity warps in the projective mode).
     u1 = cv2.initUndistortRectifyMap(K1, D1, np.eye(3), K1, size, cv2.CV_32FC1)
