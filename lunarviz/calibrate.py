@@ -543,8 +543,10 @@ def detect_pairs(
 ) -> Detections:
     """Detect corners in every pair, with a progress bar.
 
-    A view without a full board, or a file OpenCV cannot read, is named in a warning and its
-    pair skipped; an image of another size than the first one is a fatal CalibrationError.
+    A view without a full board, or a file that cannot be read, is named in
+    ``Detections.skipped`` and its pair skipped (:func:`calibrate_folder` logs them once the
+    calibration can go on); an image of another size than the first one is a fatal
+    CalibrationError.
     """
     params = params or CornerParams()
 
@@ -568,7 +570,6 @@ def detect_pairs(
         ):
             if sl is None:
                 reason = f"{cr}, pair {pair.name} skipped"
-                log.warning(reason)
                 skipped.append((pair.name, reason))
                 continue
             for path, s in ((pair.left, sl), (pair.right, sr)):
@@ -585,11 +586,9 @@ def detect_pairs(
                     f"{' and '.join(missing)}: no {board.inner[0]}x{board.inner[1]} inner-corner "
                     f"board ({board.label} squares) found, pair {pair.name} skipped"
                 )
-                log.warning(reason)
                 skipped.append((pair.name, reason))
                 continue
             out.append(PairCorners(pair, cl, _same_order(cl, cr)))
-    assert size is not None or not pairs
     return Detections(tuple(out), size or (0, 0), tuple(skipped))
 
 
@@ -795,10 +794,15 @@ def fit_stereo(
     warnings = list(warnings or [])
     corners = list(detections.pairs)
     if len(corners) < MIN_PAIRS:
+        # one line: the first skip reason names a file and what was wrong with it
+        first = (
+            "; " + re.sub(r", pair \S+ skipped$", "", detections.skipped[0][1])
+            if detections.skipped else ""
+        )
         raise CalibrationError(
             f"only {len(corners)} usable pair(s) with a full {board.label}-square board "
             f"({board.inner[0]}x{board.inner[1]} inner corners) in both views; need at least "
-            f"{MIN_PAIRS} (skipped: {_names(detections.skipped)})"
+            f"{MIN_PAIRS} (skipped: {_names(detections.skipped)}{first})"
         )
     size = detections.image_size
     fit = _fit_all(corners, board, size, mono_flags, joint, criteria)
@@ -1074,14 +1078,18 @@ def calibrate_folder(
 ) -> Calibration:
     """Pair, detect, calibrate and measure. See :func:`fit_stereo` for the arguments."""
     board = board or Board()
+    # Warnings are logged only when the calibration goes on: a fatal error is ONE line
+    # (carrying the first warning), not a screen of warnings above it.
     pairs, warnings = pair_views(images_dir)
-    for w in warnings:
-        log.warning(w)
     if len(pairs) < MIN_PAIRS:
         raise CalibrationError(
             f"{images_dir}: only {len(pairs)} left/right pair(s); need at least {MIN_PAIRS}"
+            + (f" ({warnings[0]})" if warnings else "")
         )
     det = detect_pairs(pairs, board, corner_params, workers=workers)
+    if len(det.pairs) >= MIN_PAIRS:
+        for w in warnings + [r for _, r in det.skipped]:
+            log.warning(w)
     warnings += [r for _, r in det.skipped]
     return fit_stereo(
         det,

@@ -74,6 +74,10 @@ def main(argv: list[str] | None = None) -> int:
     except LunarvizError as e:
         sys.stderr.write(f"lunarviz {args.command}: error: {e}\n")
         return EXIT_USAGE
+    except OSError as e:  # the file system said no (permissions, disk full): not a bug
+        where = f"{e.filename}: " if e.filename else ""
+        sys.stderr.write(f"lunarviz {args.command}: error: {where}{e.strerror or e}\n")
+        return EXIT_USAGE
     except KeyboardInterrupt:
         sys.stderr.write("lunarviz: interrupted\n")
         return 130

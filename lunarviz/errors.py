@@ -32,3 +32,7 @@ class SessionError(LunarvizError):
 
 class GeometryError(LunarvizError):
     """A geometric fit is impossible (too few points, degenerate configuration)."""
+
+
+class OutputError(LunarvizError):
+    """An output file cannot be written (its folder is a file, no permission, disk full)."""

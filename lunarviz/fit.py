@@ -164,11 +164,14 @@ def fit_model(
             f"{source}: unknown state(s) {', '.join(unknown)} "
             f"(the base model has: {', '.join(base.state_names)})"
         )
-    fits = [
-        fit_state(s, *readings[s], degree=degree, surface_point=surface_point)
-        for s in base.state_names
-        if s in readings
-    ]
+    try:
+        fits = [
+            fit_state(s, *readings[s], degree=degree, surface_point=surface_point)
+            for s in base.state_names
+            if s in readings
+        ]
+    except ReadingsError as e:
+        raise ReadingsError(f"{source}: {e}") from None
     by_state = {f.state: f for f in fits}
     max_depth = max(float(np.max(h)) for h, _ in readings.values())
     data = model_to_dict(base)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -159,8 +160,14 @@ def _read_filestorage(path: Path) -> dict:
         raise CalibrationError(f"{path}: not a text file (bad encoding)") from None
     try:
         fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-    except cv2.error as e:
+    except (cv2.error, SystemError) as e:  # the binding may wrap cv2.error in SystemError
+        e = e.__cause__ or e.__context__ or e if isinstance(e, SystemError) else e
         msg = str(e).strip().splitlines()[-1] if str(e).strip() else "parse error"
+        # "OpenCV(5.1) .../persistence_yml.cpp:684: error: (-212:Parsing error) parseValue in
+        # function 'FILE(4): Missing , between the elements'" -> "line 4: Missing , ..."
+        m = re.search(r"in function '.*\((\d+)\): (.*?)'?$", msg)
+        if m:
+            msg = f"line {m.group(1)}: {m.group(2)}"
         raise CalibrationError(f"{path}: unreadable YAML ({msg})") from None
     if not fs.isOpened():
         raise CalibrationError(f"{path}: unreadable YAML/FileStorage file")

@@ -131,6 +131,11 @@ class SoilModel:
         return np.polynomial.polynomial.polyval(np.asarray(depth_mm, float), self.coefficients[i])
 
 
+MODEL_KEYS = ("name", "description", "calibrated_depth_mm", "states", "overlaps")
+STATE_KEYS = ("name", "label", "depth_range_mm", "letter", "overlap_letter", "coefficients")
+OVERLAP_KEYS = ("states", "letter")
+
+
 def load_model(path: str | Path | None = None) -> SoilModel:
     """Load a soil model from a TOML file; ``None`` loads the paper's model."""
     if path is None:
@@ -158,6 +163,13 @@ def model_from_dict(data: dict, source: str = "<memory>") -> SoilModel:
     def fail(msg: str):
         raise SoilModelError(f"{source}: {msg}")
 
+    def no_unknown(table: dict, known: tuple[str, ...], where: str):
+        unknown = [k for k in table if k not in known]
+        if unknown:  # a misspelt key would otherwise be silently ignored
+            fail(f"unknown key(s) {', '.join(map(str, unknown))} {where}"
+                 f"(expected {', '.join(known)})")
+
+    no_unknown(data, MODEL_KEYS, "")
     states = data.get("states")
     if not isinstance(states, list) or not states:
         fail("no [[states]] entries")
@@ -165,6 +177,7 @@ def model_from_dict(data: dict, source: str = "<memory>") -> SoilModel:
     for k, st in enumerate(states):
         if not isinstance(st, dict):
             fail(f"states[{k}] is not a table")
+        no_unknown(st, STATE_KEYS, f"in states[{k}] ")
         name = st.get("name")
         if not isinstance(name, str) or not name:
             fail(f"states[{k}] has no name")
@@ -184,7 +197,7 @@ def model_from_dict(data: dict, source: str = "<memory>") -> SoilModel:
             or not c
             or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in c)
         ):
-            fail(f"state {name!r}: coefficients must be a non-empty list of numbers")
+            fail(f"state {name!r}: coefficients must be a non-empty list of finite numbers")
         names.append(name)
         labels.append(str(st.get("label", name.replace("_", " "))))
         ranges.append([float(rng[0]), float(rng[1])])
@@ -193,11 +206,18 @@ def model_from_dict(data: dict, source: str = "<memory>") -> SoilModel:
         coeffs.append(np.asarray(c, dtype=np.float64))
     ranges_a = np.asarray(ranges)
     cal = data.get("calibrated_depth_mm", [0.0, float(ranges_a.max())])
-    if not isinstance(cal, list) or len(cal) != 2 or not cal[0] < cal[1]:
+    if (
+        not isinstance(cal, list)
+        or len(cal) != 2
+        or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in cal)
+        or not cal[0] < cal[1]
+    ):
         fail("calibrated_depth_mm must be [low, high]")
 
     overlaps: list[tuple[int, int, str]] = []
     for k, ov in enumerate(data.get("overlaps", [])):
+        if isinstance(ov, dict):
+            no_unknown(ov, OVERLAP_KEYS, f"in overlaps[{k}] ")
         pair = ov.get("states") if isinstance(ov, dict) else None
         if not isinstance(pair, list) or len(pair) != 2 or not all(p in names for p in pair):
             fail(f"overlaps[{k}]: states must name two states of this model")

@@ -1,0 +1,637 @@
+"""Robustness corpus: bad inputs to every command (issue 6, part 1).
+
+One row of :data:`CASES` per case: a builder that makes the input in ``tmp_path`` and returns
+the argv, the substring the error line must contain, and the file (or option) it must name.
+:func:`test_case` runs each row in-process through ``lunarviz.cli.main`` and checks, for a
+refused input:
+
+- exit code 2, no exception escaping ``main`` (a user would see a traceback);
+- exactly ONE line on stderr (captured at the file-descriptor level, so OpenCV/libpng
+  chatter counts; and WARNING log records count as lines too, as a user would see them),
+  naming the file and the problem;
+- every file under ``tmp_path`` byte-identical (sha256) and no new file anywhere (no
+  temporary files, no partial outputs).
+
+Some awkward inputs are VALID and must be accepted (``accept=True``): 16-bit (12 bits in
+16, as rover cameras store them), colour and alpha images are converted by
+``lunarviz.imageio.read_image`` for ``reconstruct`` and ``calibrate``; a perfectly flat
+point cloud is a flat ground scan for ``serve``. For those: exit code 0, inputs unchanged,
+new files only where the command writes its outputs, no temporary files left.
+
+``serve`` never starts a server here: :class:`_NoServe` replaces the viewer app, so a bad
+input that slipped through shows up as exit 0 instead of a hang; every case also runs under
+a SIGALRM timeout.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import signal
+import socket
+import warnings
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import inputs as I  # noqa: N812  (tests/robustness/inputs.py)
+import numpy as np
+import pytest
+
+CASE_TIMEOUT_S = 60
+
+
+@dataclass
+class Fx:
+    """What builders get besides ``tmp``: prebuilt valid inputs (copy them, never modify)."""
+
+    session: Path  # tiny valid session (181x136, calibrated)
+    finalizers: list
+
+    def session_copy(self, dst: Path) -> Path:
+        return I.copy_tree(self.session, dst)
+
+    def defer(self, fn: Callable[[], object]) -> None:
+        self.finalizers.append(fn)
+
+
+@dataclass(frozen=True)
+class Case:
+    id: str
+    build: Callable[[Path, Fx], list[str]]  # -> argv (command first)
+    expect: str  # substring of the error line (of stdout when accept)
+    names: str  # the file (or option) the error line must name; "" for accepted cases
+    accept: bool = False  # valid input: exit 0
+    outputs: tuple[str, ...] = ()  # accept: paths (relative to tmp) that may be created
+    xfail: str | None = None
+
+    @property
+    def command(self) -> str:
+        return self.id.split(":")[0]
+
+
+# ------------------------------------------------------------------------------- builders
+# Each returns the argv; paths are absolute inside ``t`` (the case's tmp_path).
+
+
+def _s(*parts) -> list[str]:
+    return [str(p) for p in parts]
+
+
+def _model(t: Path, text: str | bytes, name: str = "model.toml") -> Path:
+    p = t / name
+    p.write_bytes(text if isinstance(text, bytes) else text.encode())
+    return p
+
+
+def _paper() -> str:
+    return I.PAPER_MODEL.read_text()
+
+
+def _csv(t: Path, text: str | bytes, name: str = "readings.csv") -> Path:
+    p = t / name
+    p.write_bytes(text if isinstance(text, bytes) else text.encode())
+    return p
+
+
+GOOD_CSV = "state,depth_mm,hardness_kgcm2\n" + "".join(
+    f"{s},{h},{0.01 * h * k}\n"
+    for k, s in enumerate(
+        ["loose", "relatively_loose", "natural", "relatively_compacted", "compacted"], 1)
+    for h in (2.5, 5, 7.5, 10, 12.5, 15)
+)
+
+
+def _views(t: Path, make, names=("01", "02", "03")) -> Path:
+    """A calibration folder whose left/right NN.png files are made by ``make(path, side)``."""
+    d = t / "views"
+    d.mkdir()
+    for n in names:
+        for side in ("left", "right"):
+            make(d / f"{side}{n}.png", side)
+    return d
+
+
+def _cal_args(d: Path, t: Path, *extra) -> list[str]:
+    return _s("calibrate", d, "-o", t / "out" / "calibration.yaml", *extra)
+
+
+def _board_views(t: Path, convert) -> Path:
+    """The OpenCV sample pairs converted by ``convert(src, dst_png)``."""
+    src = I.chessboard_views(t / "src")
+    d = t / "views"
+    for p in sorted(src.iterdir()):
+        convert(p, d / (p.stem + ".png"))
+    return d
+
+
+def _session(t: Path, fx: Fx) -> Path:
+    return fx.session_copy(t / "sess")
+
+
+def _yaml_calibration(s: Path, edit: Callable[[str], str]) -> None:
+    p = s / "calibration.yaml"
+    p.write_text(edit(p.read_text()))
+
+
+def _replace_yaml_matrix(key: str, rows: int, cols: int, data: str):
+    def edit(text: str) -> str:
+        lines = text.splitlines(keepends=True)
+        out, skip = [], False
+        for line in lines:
+            if line.startswith(f"{key}:"):
+                out.append(f"{key}: !!opencv-matrix\n   rows: {rows}\n   cols: {cols}\n"
+                           f"   dt: d\n   data: [ {data} ]\n")
+                skip = True
+                continue
+            if skip and (line.startswith(" ") or line.startswith("\t")):
+                continue
+            skip = False
+            out.append(line)
+        return "".join(out)
+
+    return edit
+
+
+def _toml(s: Path, text: str) -> None:
+    (s / "session.toml").write_text(text)
+
+
+def _recon(s: Path) -> list[str]:
+    return _s("reconstruct", s)
+
+
+def _with_session(edit) -> Callable[[Path, Fx], list[str]]:
+    """Builder: copy the valid session, apply ``edit(session, tmp)``, reconstruct it."""
+
+    def build(t: Path, fx: Fx) -> list[str]:
+        s = _session(t, fx)
+        edit(s, t)
+        return _recon(s)
+
+    return build
+
+
+def _busy_port(t: Path, fx: Fx) -> list[str]:
+    sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    sock.bind(("127.0.0.1", 0))
+    sock.listen(1)
+    fx.defer(sock.close)
+    port = sock.getsockname()[1]
+    I.ply(t / "flat.ply", I.grid_points())
+    return _s("serve", t / "flat.ply", "--port", port)
+
+
+def _symlink_out(s: Path, t: Path) -> None:
+    outside = I.write_png(t / "outside.png", cv2.imread(str(s / "left.png")))
+    (s / "link.png").symlink_to(outside)
+    _toml(s, '[files]\nleft = "link.png"\n')
+
+
+# ---------------------------------------------------------------------------------- table
+
+LEFT_SHAPE = (136, 181)  # the tiny session's images (h, w)
+
+CASES: list[Case] = [
+    # ---------------------------------------------------------------- hardness
+    Case("hardness:depth-nan", lambda t, fx: ["hardness", "nan"], "not a finite number", "nan"),
+    Case("hardness:depth-negative", lambda t, fx: ["hardness", "-3"], "negative", "-3"),
+    Case("hardness:depth-text", lambda t, fx: ["hardness", "deep"], "not a number", "deep"),
+    Case("hardness:neighbour-inf", lambda t, fx: ["hardness", "7", "--neighbours", "6,inf"],
+         "not a finite number", "inf"),
+    Case("hardness:state-unknown", lambda t, fx: ["hardness", "7", "--state", "mud"],
+         "mud", "mud"),
+    Case("hardness:model-missing", lambda t, fx: _s("hardness", "7", "--model", t / "no.toml"),
+         "not found", "no.toml"),
+    Case("hardness:model-empty",
+         lambda t, fx: _s("hardness", "7", "--model", _model(t, "")), "", "model.toml"),
+    Case("hardness:model-unreadable-toml",
+         lambda t, fx: _s("hardness", "7", "--model", _model(t, "name = [\n")),
+         "unreadable TOML", "model.toml"),
+    Case("hardness:model-bad-encoding",
+         lambda t, fx: _s("hardness", "7", "--model", _model(t, b'name = "sol\xe9"\n')),
+         "UTF-8", "model.toml"),
+    Case("hardness:model-nan-coefficient",
+         lambda t, fx: _s("hardness", "7", "--model", _model(
+             t, _paper().replace("coefficients = [2.747e-3,", "coefficients = [nan,"))),
+         "", "model.toml"),
+    Case("hardness:model-unknown-key",
+         lambda t, fx: _s("hardness", "7", "--model", _model(t, "colour = 3\n" + _paper())),
+         "colour", "model.toml"),
+    Case("hardness:model-no-states",
+         lambda t, fx: _s("hardness", "7", "--model", _model(
+             t, 'name = "x"\ncalibrated_depth_mm = [0.0, 27.5]\n')),
+         "states", "model.toml"),
+    # ---------------------------------------------------------------- fit-soil
+    Case("fit-soil:csv-missing",
+         lambda t, fx: _s("fit-soil", t / "no.csv", "-o", t / "out" / "m.toml"),
+         "not found", "no.csv"),
+    Case("fit-soil:csv-empty",
+         lambda t, fx: _s("fit-soil", _csv(t, ""), "-o", t / "out" / "m.toml"),
+         "", "readings.csv"),
+    Case("fit-soil:csv-wrong-columns",
+         lambda t, fx: _s("fit-soil", _csv(t, "soil,depth,kg\nloose,3,0.1\n"),
+                          "-o", t / "out" / "m.toml"),
+         "missing column", "readings.csv"),
+    Case("fit-soil:csv-bad-encoding",
+         lambda t, fx: _s("fit-soil", _csv(t, GOOD_CSV.encode() + b"l\xe9ger,3,0.1\n"),
+                          "-o", t / "out" / "m.toml"),
+         "UTF-8", "readings.csv"),
+    Case("fit-soil:csv-utf16",
+         lambda t, fx: _s("fit-soil", _csv(t, GOOD_CSV.encode("utf-16")),
+                          "-o", t / "out" / "m.toml"),
+         "UTF-8", "readings.csv"),
+    Case("fit-soil:csv-not-a-number",
+         lambda t, fx: _s("fit-soil", _csv(t, GOOD_CSV + "loose,abc,0.1\n"),
+                          "-o", t / "out" / "m.toml"),
+         "not a number", "readings.csv"),
+    Case("fit-soil:csv-nan",
+         lambda t, fx: _s("fit-soil", _csv(t, GOOD_CSV + "loose,nan,0.1\n"),
+                          "-o", t / "out" / "m.toml"),
+         "finite", "readings.csv"),
+    Case("fit-soil:csv-header-only",
+         lambda t, fx: _s("fit-soil", _csv(t, "state,depth_mm,hardness_kgcm2\n"),
+                          "-o", t / "out" / "m.toml"),
+         "no readings", "readings.csv"),
+    Case("fit-soil:csv-unknown-state",
+         lambda t, fx: _s("fit-soil", _csv(t, GOOD_CSV + "mud,3,0.1\nmud,5,0.2\nmud,7,0.3\n"),
+                          "-o", t / "out" / "m.toml"),
+         "mud", "readings.csv"),
+    Case("fit-soil:csv-too-few-for-degree",
+         lambda t, fx: _s("fit-soil", _csv(t, "state,depth_mm,hardness_kgcm2\nloose,3,0.1\n"),
+                          "-o", t / "out" / "m.toml", "--degree", "4", "--no-surface-point"),
+         "", "readings.csv"),
+    Case("fit-soil:base-unreadable-toml",
+         lambda t, fx: _s("fit-soil", _csv(t, GOOD_CSV), "-o", t / "out" / "m.toml",
+                          "--base", _model(t, "[[states]\n", "base.toml")),
+         "unreadable TOML", "base.toml"),
+    Case("fit-soil:output-parent-is-a-file",
+         lambda t, fx: _s("fit-soil", _csv(t, GOOD_CSV), "-o", t / "readings.csv" / "m.toml"),
+         "", "m.toml"),
+    Case("fit-soil:output-not-toml",
+         lambda t, fx: _s("fit-soil", _csv(t, GOOD_CSV), "-o", t / "out" / "m.txt"),
+         ".toml", "m.txt"),
+    # ---------------------------------------------------------------- calibrate
+    Case("calibrate:folder-missing",
+         lambda t, fx: _cal_args(t / "nowhere", t), "not a folder", "nowhere"),
+    Case("calibrate:folder-empty",
+         lambda t, fx: (t.joinpath("views").mkdir(), _cal_args(t / "views", t))[1],
+         "no calibration images", "views"),
+    Case("calibrate:only-left-views",
+         lambda t, fx: _cal_args(_views(t, lambda p, s: I.write_png(p, I.noise())
+                                        if s == "left" else None), t),
+         "no right view", "views"),
+    Case("calibrate:no-board-uniform",
+         lambda t, fx: _cal_args(_views(t, lambda p, s: I.write_png(
+             p, np.full((48, 64), 128, np.uint8))), t),
+         "board", "left01.png"),
+    Case("calibrate:no-board-noise",
+         lambda t, fx: _cal_args(_views(t, lambda p, s: I.write_png(p, I.noise())), t),
+         "board", "left01.png"),
+    Case("calibrate:views-empty-files",
+         lambda t, fx: _cal_args(_views(t, lambda p, s: p.write_bytes(b"")), t),
+         "empty", "left01.png"),
+    Case("calibrate:views-corrupt",
+         lambda t, fx: _cal_args(_views(t, lambda p, s: I.corrupt(I.write_png(p, I.noise()))),
+                                 t),
+         "not an image file", "left01.png"),
+    Case("calibrate:views-truncated",
+         lambda t, fx: _cal_args(_views(t, lambda p, s: I.truncate(I.write_png(p, I.noise()))),
+                                 t),
+         "truncated", "left01.png"),
+    Case("calibrate:views-huge-dimensions",
+         lambda t, fx: _cal_args(_views(t, lambda p, s: I.huge_png(p)), t),
+         "Mpx", "left01.png"),
+    Case("calibrate:mismatched-sizes",
+         lambda t, fx: _cal_args(_board_views(t, lambda src, dst: I.write_png(
+             dst, cv2.resize(cv2.imread(str(src)), (320, 240))
+             if src.stem.startswith("right") else cv2.imread(str(src)))), t,
+             "--board", "10x7"),
+         "differs", "right"),
+    Case("calibrate:bad-board", lambda t, fx: _cal_args(
+        I.chessboard_views(t / "views"), t, "--board", "2x2"), "--board", "--board"),
+    Case("calibrate:bad-square", lambda t, fx: _cal_args(
+        I.chessboard_views(t / "views"), t, "--square-mm", "-5"), "square", "-5"),
+    Case("calibrate:output-unknown-suffix", lambda t, fx: _s(
+        "calibrate", I.chessboard_views(t / "views"), "-o", t / "c.txt"), ".txt", "c.txt"),
+    # valid: 16-bit / colour / alpha views are converted to 8-bit grey and calibrate
+    Case("calibrate:accepts-16bit-views",
+         lambda t, fx: _cal_args(_board_views(t, I.to_16bit), t, "--board", "10x7"),
+         "calibration.yaml", "", accept=True, outputs=("out/calibration.yaml",)),
+    Case("calibrate:accepts-colour-alpha-views",
+         lambda t, fx: _cal_args(_board_views(t, lambda a, b: I.to_colour(a, b, alpha=True)),
+                                 t, "--board", "10x7"),
+         "calibration.yaml", "", accept=True, outputs=("out/calibration.yaml",)),
+    # ---------------------------------------------------------------- reconstruct
+    Case("reconstruct:session-missing", lambda t, fx: _recon(t / "nowhere"),
+         "not a folder", "nowhere"),
+    Case("reconstruct:not-a-session",
+         lambda t, fx: (t.joinpath("empty_dir").mkdir(), _recon(t / "empty_dir"))[1],
+         "not a session folder", "empty_dir"),
+    Case("reconstruct:right-missing",
+         _with_session(lambda s, t: (s / "right.png").unlink()), "no right image", "sess"),
+    Case("reconstruct:left-empty",
+         _with_session(lambda s, t: (s / "left.png").write_bytes(b"")), "empty", "left.png"),
+    Case("reconstruct:left-truncated",
+         _with_session(lambda s, t: I.truncate(s / "left.png")), "truncated", "left.png"),
+    Case("reconstruct:left-corrupt",
+         _with_session(lambda s, t: I.corrupt(s / "left.png")), "not an image file",
+         "left.png"),
+    Case("reconstruct:left-is-text",
+         _with_session(lambda s, t: (s / "left.png").write_text("left image, honest\n")),
+         "not an image file", "left.png"),
+    Case("reconstruct:right-huge-dimensions",
+         _with_session(lambda s, t: I.huge_png(s / "right.png")), "Mpx", "right.png"),
+    Case("reconstruct:mismatched-sizes",
+         _with_session(lambda s, t: I.write_png(s / "right.png", cv2.resize(
+             cv2.imread(str(s / "right.png")), (90, 68)))), "", "right.png"),
+    Case("reconstruct:calibration-image-size-mismatch",
+         _with_session(lambda s, t: _yaml_calibration(s, _replace_yaml_matrix(
+             "image_size", 1, 2, "640., 480."))), "640x480", "calibration.yaml"),
+    Case("reconstruct:calibration-K1-wrong-shape",
+         _with_session(lambda s, t: _yaml_calibration(s, _replace_yaml_matrix(
+             "K1", 2, 2, "1., 0., 0., 1."))), "K1 has shape", "calibration.yaml"),
+    Case("reconstruct:calibration-T-nan",
+         _with_session(lambda s, t: _yaml_calibration(s, _replace_yaml_matrix(
+             "T", 3, 1, ".nan, 0., 0."))), "NaN", "calibration.yaml"),
+    Case("reconstruct:calibration-K-singular",
+         _with_session(lambda s, t: _yaml_calibration(s, _replace_yaml_matrix(
+             "K2", 3, 3, "0., 0., 90., 0., 0., 68., 0., 0., 1."))), "singular",
+         "calibration.yaml"),
+    Case("reconstruct:calibration-R-not-rotation",
+         _with_session(lambda s, t: _yaml_calibration(s, _replace_yaml_matrix(
+             "R", 3, 3, "2., 0., 0., 0., 1., 0., 0., 0., 1."))), "rotation", "calibration.yaml"),
+    Case("reconstruct:calibration-unknown-key",
+         _with_session(lambda s, t: _yaml_calibration(s, lambda x: x + "baseline: 100.\n")),
+         "unknown key", "calibration.yaml"),
+    Case("reconstruct:calibration-missing-key",
+         _with_session(lambda s, t: _yaml_calibration(s, lambda x: x.replace("D2:", "D3:"))),
+         "missing key", "calibration.yaml"),
+    Case("reconstruct:calibration-unreadable-yaml",
+         _with_session(lambda s, t: (s / "calibration.yaml").write_text(
+             "%YAML 1.2\n---\nK1: [1, 2\n  : : ]\n")), "", "calibration.yaml"),
+    Case("reconstruct:calibration-binary-yaml",
+         _with_session(lambda s, t: (s / "calibration.yaml").write_bytes(
+             bytes(range(256)) * 4)), "", "calibration.yaml"),
+    Case("reconstruct:calibration-unreadable-json",
+         _with_session(lambda s, t: ((s / "calibration.yaml").unlink(),
+                                     (s / "calibration.json").write_text('{"K1": [1, 2'))),
+         "not valid JSON", "calibration.json"),
+    Case("reconstruct:calibration-json-not-object",
+         _with_session(lambda s, t: ((s / "calibration.yaml").unlink(),
+                                     (s / "calibration.json").write_text("[1, 2, 3]"))),
+         "JSON object", "calibration.json"),
+    Case("reconstruct:session-toml-unreadable",
+         _with_session(lambda s, t: _toml(s, "[files\nleft = 1\n")), "unreadable TOML",
+         "session.toml"),
+    Case("reconstruct:session-toml-bad-encoding",
+         _with_session(lambda s, t: (s / "session.toml").write_bytes(b'# \xff\xfe\n')),
+         "", "session.toml"),
+    Case("reconstruct:session-toml-left-climbs-out",
+         _with_session(lambda s, t: (I.write_png(t / "outside.png", I.noise()),
+                                     _toml(s, '[files]\nleft = "../outside.png"\n'))),
+         "leaves the session folder", "session.toml"),
+    Case("reconstruct:session-toml-calibration-absolute",
+         _with_session(lambda s, t: _toml(
+             s, f'[files]\ncalibration = "{I.calibration_json(t / "elsewhere.json")}"\n')),
+         "leaves the session folder", "session.toml"),
+    Case("reconstruct:session-toml-left-symlink-out",
+         _with_session(_symlink_out), "leaves the session folder", "session.toml"),
+    Case("reconstruct:session-toml-rut-mask-climbs-out",
+         _with_session(lambda s, t: (I.write_png(t / "mask.png", np.zeros(LEFT_SHAPE, np.uint8)),
+                                     _toml(s, '[reconstruct]\nrut_mask_file = "../mask.png"\n'))),
+         "leaves the session folder", "session.toml"),
+    Case("reconstruct:session-toml-unknown-key",
+         _with_session(lambda s, t: _toml(s, "[reconstruct]\nmethd = \"dense\"\n")),
+         "methd", "session.toml"),
+    Case("reconstruct:session-toml-files-not-table",
+         _with_session(lambda s, t: _toml(s, 'files = "left.png"\n')), "table", "session.toml"),
+    Case("reconstruct:uniform-images-no-features",
+         lambda t, fx: _recon(I.pair_session(t / "uniform_sess", np.full((48, 64), 120, np.uint8),
+                                             np.full((48, 64), 120, np.uint8))),
+         "", "uniform_sess"),
+    # valid: a 12-bit-in-16 / colour / alpha pair is converted and reconstructed
+    Case("reconstruct:accepts-16bit-pair",
+         _with_session(lambda s, t: [I.to_16bit(s / f"{n}.png", s / f"{n}.png")
+                                     for n in ("left", "right")]),
+         "points", "", accept=True, outputs=("sess/output",)),
+    Case("reconstruct:accepts-colour-pair",
+         _with_session(lambda s, t: [I.to_colour(s / f"{n}.png", s / f"{n}.png")
+                                     for n in ("left", "right")]),
+         "points", "", accept=True, outputs=("sess/output",)),
+    Case("reconstruct:accepts-alpha-pair",
+         _with_session(lambda s, t: [I.to_colour(s / f"{n}.png", s / f"{n}.png", alpha=True)
+                                     for n in ("left", "right")]),
+         "points", "", accept=True, outputs=("sess/output",)),
+    # ---------------------------------------------------------------- serve
+    Case("serve:missing", lambda t, fx: _s("serve", t / "no.ply"), "no such file", "no.ply"),
+    Case("serve:not-a-session",
+         lambda t, fx: (t.joinpath("empty_dir").mkdir(), _s("serve", t / "empty_dir"))[1],
+         "not a session folder", "empty_dir"),
+    Case("serve:unknown-suffix",
+         lambda t, fx: (t.joinpath("cloud.xyz").write_text("1 2 3\n"),
+                        _s("serve", t / "cloud.xyz"))[1], ".ply", "cloud.xyz"),
+    Case("serve:ply-no-points", lambda t, fx: _s("serve", I.ply(t / "c.ply", np.zeros((0, 3)))),
+         "empty point cloud", "c.ply"),
+    Case("serve:ply-empty-file",
+         lambda t, fx: (t.joinpath("c.ply").write_bytes(b""), _s("serve", t / "c.ply"))[1],
+         "", "c.ply"),
+    Case("serve:ply-corrupt",
+         lambda t, fx: (t.joinpath("c.ply").write_bytes(b"ply\nformat binary_little_endian 1.0\n"
+                                                         b"element vertex 1000\nproperty float x"
+                                                         b"\nend_header\n\x00\x01"),
+                        _s("serve", t / "c.ply"))[1], "", "c.ply"),
+    Case("serve:ply-all-nan",
+         lambda t, fx: _s("serve", I.ply(t / "c.ply", np.full((50, 3), np.nan))),
+         "finite points", "c.ply"),
+    Case("serve:ply-collinear",
+         lambda t, fx: _s("serve", I.ply(t / "c.ply", np.outer(np.arange(200.0), [1, 2, 3])
+                                         + [0, 0, 1500])), "", "c.ply"),
+    Case("serve:ply-one-point-repeated",
+         lambda t, fx: _s("serve", I.ply(t / "c.ply", np.tile([[1.0, 2, 1500]], (100, 1)))),
+         "", "c.ply"),
+    Case("serve:pcd-garbage",
+         lambda t, fx: (t.joinpath("c.pcd").write_text("not a pcd\n"),
+                        _s("serve", t / "c.pcd"))[1], "", "c.pcd"),
+    Case("serve:port-in-use", _busy_port, "in use", "port"),
+    Case("serve:port-out-of-range",
+         lambda t, fx: _s("serve", I.ply(t / "c.ply", I.grid_points()), "--port", "70000"),
+         "--port", "70000"),
+    Case("serve:session-bad-calibration",
+         lambda t, fx: (lambda s: (_yaml_calibration(s, lambda x: x + "baseline: 1.\n"),
+                                   _s("serve", s))[1])(_session(t, fx)),
+         "unknown key", "calibration.yaml"),
+    # valid: a perfectly flat (coplanar) scan is flat ground: measured, depth ~0, served
+    Case("serve:accepts-coplanar-cloud",
+         lambda t, fx: _s("serve", I.ply(t / "c.ply", I.grid_points()), "--port", "0"),
+         "900 points", "", accept=True),
+    # ---------------------------------------------------------------- demo
+    Case("demo:scale-zero", lambda t, fx: _s("demo", t / "d", "--scale", "0"), "--scale",
+         "--scale"),
+    Case("demo:scale-nan", lambda t, fx: _s("demo", t / "d", "--scale", "nan"), "--scale",
+         "--scale"),
+    Case("demo:out-is-a-file",
+         lambda t, fx: (t.joinpath("d").write_text("x"), _s("demo", t / "d", "--scale", "0.1"))[1],
+         "not a folder", "d"),
+    Case("demo:depths-not-numbers",
+         lambda t, fx: _s("demo", t / "d", "--depths", "3,deep"), "--depths", "deep"),
+    Case("demo:depths-negative",
+         lambda t, fx: _s("demo", t / "d", "--depths", "3,-5"), "", "--depths"),
+    Case("demo:ss-out-of-range", lambda t, fx: _s("demo", t / "d", "--ss", "9"), "--ss", "--ss"),
+    Case("demo:chessboard-zero-views",
+         lambda t, fx: _s("demo", t / "d", "--chessboard", "--views", "0"), "--views", "--views"),
+    Case("demo:chessboard-bad-board",
+         lambda t, fx: _s("demo", t / "d", "--chessboard", "--board", "12-9"), "", "12-9"),
+]
+
+
+# Known failures in modules being written by others right now (strict: an xfail that starts
+# passing fails the suite, so the entry must then be removed).
+_IMG = ("reconstruct._read_image does not go through lunarviz.imageio.read_image: ")
+KNOWN = {
+    "reconstruct:left-empty": _IMG + "'unreadable' instead of 'empty'",
+    "reconstruct:left-truncated": _IMG + "libpng prints a second line on stderr",
+    "reconstruct:left-corrupt": _IMG + "OpenCV prints WARN/ERROR lines on stderr",
+    "reconstruct:left-is-text": _IMG + "vague 'unreadable' message",
+    "reconstruct:right-huge-dimensions": _IMG + "cv2.error escapes (traceback) on the header",
+    "reconstruct:accepts-16bit-pair": _IMG + "IMREAD_COLOR shifts 12-bit data by 8 bits "
+    "(near-black images, no ground points)",
+    "reconstruct:uniform-images-no-features": "reconstruct logs a 'no rut found' warning "
+    "above its error line, and the error does not name the session",
+    "serve:ply-empty-file": "viewer.data.load_cloud_file: Open3D's RPly prints to stderr",
+    "serve:ply-corrupt": "viewer.data.load_cloud_file: Open3D's RPly prints to stderr, numpy "
+    "overflow RuntimeWarnings on the garbage values",
+    "serve:ply-collinear": "viewer.data.load_cloud_file: the plane error does not name the file",
+    "serve:ply-one-point-repeated": "viewer.data.load_cloud_file: the plane error does not "
+    "name the file",
+}
+
+# --------------------------------------------------------------------------------- runner
+
+
+def _snapshot(root: Path) -> dict[str, str]:
+    """{relative path: sha256} of every file (symlinks by target name) under ``root``."""
+    out = {}
+    for p in sorted(root.rglob("*")):
+        rel = str(p.relative_to(root))
+        if p.is_symlink():
+            out[rel] = "symlink->" + str(p.readlink())
+        elif p.is_file():
+            out[rel] = hashlib.sha256(p.read_bytes()).hexdigest()
+    return out
+
+
+class _NoServe:
+    """Stands in for ViewerApp: records that serving was reached, never listens."""
+
+    served: list = []
+
+    def __init__(self, data, host="127.0.0.1", port=8080, **kw):
+        self.data, self.url = data, f"http://{host}:{port}"
+
+    def start(self):
+        _NoServe.served.append(self.data)
+        return self
+
+    def serve_forever(self):
+        return None
+
+
+class _Timeout(Exception):
+    pass
+
+
+def _alarm(signum, frame):
+    raise _Timeout(f"case took more than {CASE_TIMEOUT_S} s")
+
+
+@pytest.fixture(scope="module")
+def valid_session(tmp_path_factory) -> Path:
+    return I.tiny_session(tmp_path_factory.mktemp("valid") / "session")
+
+
+def _params():
+    out = []
+    for c in CASES:
+        reason = c.xfail or KNOWN.get(c.id)
+        marks = [pytest.mark.xfail(strict=True, reason=reason)] if reason else []
+        out.append(pytest.param(c, id=c.id, marks=marks))
+    return out
+
+
+@pytest.mark.parametrize("case", _params())
+def test_case(case: Case, tmp_path, valid_session, capfd, caplog, monkeypatch):
+    import logging
+
+    from lunarviz.cli import main
+    from lunarviz.viewer import app as viewer_app
+
+    monkeypatch.setattr(viewer_app, "ViewerApp", _NoServe)
+    _NoServe.served = []
+    fx = Fx(session=valid_session, finalizers=[])
+    t = tmp_path / "case"
+    t.mkdir()
+    try:
+        argv = case.build(t, fx)
+        before = _snapshot(t)
+        capfd.readouterr()
+        caplog.clear()
+        old = signal.signal(signal.SIGALRM, _alarm)
+        signal.alarm(CASE_TIMEOUT_S)
+        try:
+            with caplog.at_level(logging.WARNING), warnings.catch_warnings(record=True) as pyw:
+                warnings.simplefilter("always")  # a user sees each RuntimeWarning on stderr
+                try:
+                    code = main(argv)
+                except SystemExit as e:  # argparse usage errors
+                    code = e.code if isinstance(e.code, int) else 1
+        finally:
+            signal.alarm(0)
+            signal.signal(signal.SIGALRM, old)
+        cap = capfd.readouterr()
+    finally:
+        for fn in fx.finalizers:
+            fn()
+    after = _snapshot(t)
+    logged = [f"{r.levelname} {r.name}: {r.getMessage()}" for r in caplog.records
+              if r.levelno >= logging.WARNING]
+    err_lines = [ln for ln in cap.err.splitlines() if ln.strip()]
+    # argparse prints its usage block before its error line (its convention, kept): the
+    # error line is what counts
+    if err_lines and err_lines[0].startswith("usage:"):
+        err_lines = [ln for ln in err_lines if ln.startswith("lunarviz")]
+    shown = err_lines + logged + [f"{w.category.__name__}: {w.message}" for w in pyw]
+    tmp_left = [p for p in after if ".tmp" in Path(p).name]
+    assert not tmp_left, f"temporary files left behind: {tmp_left}"
+    changed = [p for p in before if after.get(p) != before[p]]
+    assert not changed, f"input files changed or removed: {changed}"
+    if case.accept:
+        assert code == 0, f"valid input refused (exit {code}): {cap.err.strip()}"
+        assert case.expect in cap.out, cap.out
+        new = [p for p in after if p not in before]
+        stray = [p for p in new if not any(p == o or p.startswith(o + "/")
+                                           for o in case.outputs)]
+        assert not stray, f"files written outside the outputs: {stray}"
+        assert "Traceback" not in cap.err
+        return
+    assert not _NoServe.served, "serve got as far as serving a bad input"
+    assert code == 2, f"exit {code}, expected 2; stderr: {cap.err.strip()!r}"
+    assert "Traceback" not in cap.err
+    assert len(shown) == 1, "expected ONE line on stderr, got:\n" + "\n".join(shown)
+    line = shown[0]
+    assert line.startswith("lunarviz"), line
+    assert case.names in line, f"error line does not name {case.names!r}: {line}"
+    assert case.expect in line, f"error line lacks {case.expect!r}: {line}"
+    new = [p for p in after if p not in before]
+    assert not new, f"files written although the input was refused: {new}"
+
+
+def test_corpus_covers_every_command():
+    from lunarviz.cli import COMMAND_MODULES
+
+    commands = {c.command for c in CASES}
+    assert {m.replace("_", "-") for m in COMMAND_MODULES} <= commands
+    refused = [c for c in CASES if not c.accept]
+    assert len(refused) >= 40
+    assert len({c.id for c in CASES}) == len(CASES)
+    assert set(KNOWN) <= {c.id for c in CASES}
