@@ -557,7 +557,9 @@ def sparse_match(
         left, right: original (unrectified) images, same size.
         rect: the :class:`lunarviz.rectify.Rectification` of the pair.
         mask_left: optional (H, W) bool in ORIGINAL left pixels (e.g. rut | margin(rut, px));
-            warped into the rectified frame; the right image is searched on the same rows.
+            warped into the rectified frame; the right image is searched where those pixels'
+            matches can be (:func:`right_search_mask`, :func:`disparity_range`). Pixels near the
+            border of the rectified images' valid area are never used.
         config: :class:`FeatureConfig`.
         rng: seed for RANSAC.
         rectified: optional precomputed ``rect.rectify_pair(left, right)`` (grey).
@@ -572,13 +574,18 @@ def sparse_match(
         rl, rr = rect.rectify_pair(to_gray_u8(left), to_gray_u8(right))
     else:
         rl, rr = (to_gray_u8(a) for a in rectified)
-    ml = mr = None
+    # never detect on (or next to) the black border the rectification warps in: its edges
+    # make strong, meaningless features
+    ker = np.ones((2 * config.window_radius + 5,) * 2, np.uint8)
+    valid_l = cv2.erode(rect.valid_mask("left").astype(np.uint8), ker) > 0
+    valid_r = cv2.erode(rect.valid_mask("right").astype(np.uint8), ker) > 0
+    ml, mr = valid_l, valid_r
     if mask_left is not None:
-        ml = rect.rectify_mask(mask_left)
+        ml = rect.rectify_mask(mask_left) & valid_l
         if not ml.any():
             raise GeometryError("feature mask is empty after rectification")
         d_lo, d_hi = disparity_range(rect, config)
-        mr = right_search_mask(ml, d_lo, d_hi, config.row_margin_px)
+        mr = right_search_mask(ml, d_lo, d_hi, config.row_margin_px) & valid_r
     sc = _detect_scale(config, rl.shape[:2])
     config = replace(config, detect_scale=sc)
     if sc < 1.0:

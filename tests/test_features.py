@@ -66,12 +66,12 @@ def test_other_detectors(scene, detector):
     assert np.median(np.abs(err)) < 0.05
 
 
-def test_surf_absent_is_a_clear_error():
+def test_surf_absent_is_a_clear_error(scene):
+    rig, left, right, rect, rut = scene
     if surf_available():
         pytest.skip("this OpenCV has SURF")
     with pytest.raises(InputError, match="SURF"):
-        sparse_match(np.zeros((64, 64), np.uint8), np.zeros((64, 64), np.uint8), None,
-                     None, FeatureConfig(detector="surf"), rectified=(np.zeros((64, 64)),) * 2)
+        sparse_match(left, right, rect, rut, FeatureConfig(detector="surf"))
 
 
 def test_no_features_is_a_geometry_error(scene):
