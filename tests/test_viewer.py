@@ -192,3 +192,35 @@ def test_serve_bad_input_is_one_line_exit_2(run_cli, tmp_path):
         port = s.getsockname()[1]
         code, _, err = run_cli("serve", empty, "--port", str(port))
     assert code == 2 and len(err.strip().splitlines()) == 1 and f"port {port}" in err
+
+
+def test_serve_command_serves_a_cloud_on_loopback(scene, tmp_path):
+    import threading
+    import urllib.request
+
+    import open3d as o3d
+
+    f = tmp_path / "scan.ply"
+    o3d.io.write_point_cloud(str(f), o3d.geometry.PointCloud(
+        o3d.utility.Vector3dVector(scene.data.points_mm)))
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    proc = subprocess.Popen([sys.executable, "-m", "lunarviz", "serve", str(f), "--port",
+                             str(port)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    timer = threading.Timer(90, proc.kill)
+    timer.start()
+    try:
+        line = ""
+        while "lunarviz serve:" not in line:
+            line = proc.stdout.readline()
+            assert line, proc.stderr.read()
+        url = f"http://127.0.0.1:{port}/"
+        assert url in line and f"({len(scene.data)} points)" in line
+        with urllib.request.urlopen(url, timeout=10) as r:
+            assert r.status == 200 and b"<html" in r.read().lower()
+    finally:
+        timer.cancel()
+        proc.terminate()
+        proc.wait(timeout=10)

@@ -104,6 +104,11 @@ def test_click_rut_point_panel_matches_core(env, k, letter):
         loc = page.locator("xpath=//*[contains(., 'random rut points') and contains(., 'x = ')]")
         body = wait_for(lambda: loc.count() and loc.last.inner_text(), what="the overlap panel")
         assert f"{view.sample.x_mm:.4f} mm" in body
+        if k == 3:
+            time.sleep(0.5)
+            shot = env["out"] / "viewer_pick_overlap.png"
+            shot.write_bytes(page.screenshot())
+            print(f"screenshot: {shot}")
     else:
         assert view.sample is None
 

@@ -480,10 +480,12 @@ class ClientView:
             thickness=2.0, thickness_units="screen")]
         if len(s.neighbours):
             nb = app.to_world(d.points_mm[s.neighbours] + 2.0 * lift)
-            self._overlap_nodes.append(sc.add_point_cloud(
-                "/overlap/neighbours", nb, colors=(255, 0, 255),
-                point_size=3.0 * app.point_size_mm / 1000.0, precision="float32",
-                point_shape="circle"))
+            r = max(1.2 * app.point_size_mm, 2.0) / 1000.0
+            for k, q in enumerate(nb):
+                self._overlap_nodes.append(sc.add_icosphere(
+                    f"/overlap/neighbour_{k}", radius=r, color=(255, 0, 255),
+                    position=tuple(float(v) for v in q), cast_shadow=False,
+                    receive_shadow=False))
             p0 = app.to_world(d.points_mm[s.index])
             links = np.stack([np.repeat(p0[None], len(nb), axis=0), nb], axis=1)
             self._overlap_nodes.append(sc.add_line_segments(
