@@ -47,9 +47,13 @@ class Fx:
 
     session: Path  # tiny valid session (181x136, calibrated)
     finalizers: list
+    reconstructed: Callable[[], Path] = lambda: None  # the same, with fresh output/ (lazy)
 
     def session_copy(self, dst: Path) -> Path:
         return I.copy_tree(self.session, dst)
+
+    def reconstructed_copy(self, dst: Path) -> Path:
+        return I.copy_tree(self.reconstructed(), dst)
 
     def defer(self, fn: Callable[[], object]) -> None:
         self.finalizers.append(fn)
@@ -168,6 +172,17 @@ def _with_session(edit) -> Callable[[Path, Fx], list[str]]:
         s = _session(t, fx)
         edit(s, t)
         return _recon(s)
+
+    return build
+
+
+def _with_output(edit, command: str = "serve") -> Callable[[Path, Fx], list[str]]:
+    """Builder: copy the reconstructed session (fresh output/), apply ``edit(session)``."""
+
+    def build(t: Path, fx: Fx) -> list[str]:
+        s = fx.reconstructed_copy(t / "sess")
+        edit(s)
+        return _s(command, s, *(["--port", "0"] if command == "serve" else []))
 
     return build
 
@@ -406,6 +421,13 @@ CASES: list[Case] = [
          "methd", "session.toml"),
     Case("reconstruct:session-toml-files-not-table",
          _with_session(lambda s, t: _toml(s, 'files = "left.png"\n')), "table", "session.toml"),
+    Case("reconstruct:right-uniform-late-failure",
+         _with_session(lambda s, t: I.write_png(s / "right.png",
+                                                np.full(LEFT_SHAPE, 120, np.uint8))),
+         "", "sess"),
+    Case("reconstruct:refused-keeps-old-outputs",
+         _with_output(lambda s: _yaml_calibration(s, lambda x: x + "baseline: 1.\n"),
+                      "reconstruct"), "unknown key", "calibration.yaml"),
     Case("reconstruct:uniform-images-no-features",
          lambda t, fx: _recon(I.pair_session(t / "uniform_sess", np.full((48, 64), 120, np.uint8),
                                              np.full((48, 64), 120, np.uint8))),
@@ -461,6 +483,16 @@ CASES: list[Case] = [
          lambda t, fx: (lambda s: (_yaml_calibration(s, lambda x: x + "baseline: 1.\n"),
                                    _s("serve", s))[1])(_session(t, fx)),
          "unknown key", "calibration.yaml"),
+    Case("serve:session-output-cloud-truncated",
+         _with_output(lambda s: I.truncate(s / "output" / "cloud.ply", 0.6)), "truncated",
+         "cloud.ply"),
+    Case("serve:session-output-ground-corrupt",
+         _with_output(lambda s: (s / "output" / "ground.json").write_text("{oops")),
+         "unreadable", "ground.json"),
+    # valid: a session without output/ is reconstructed first, then served
+    Case("serve:accepts-session-reconstructs-first",
+         lambda t, fx: _s("serve", _session(t, fx), "--port", "0"), "points", "",
+         accept=True, outputs=("sess/output",)),
     # valid: a perfectly flat (coplanar) scan is flat ground: measured, depth ~0, served
     Case("serve:accepts-coplanar-cloud",
          lambda t, fx: _s("serve", I.ply(t / "c.ply", I.grid_points()), "--port", "0"),
@@ -498,6 +530,8 @@ KNOWN = {
     "(near-black images, no ground points)",
     "reconstruct:uniform-images-no-features": "reconstruct logs a 'no rut found' warning "
     "above its error line, and the error does not name the session",
+    "reconstruct:right-uniform-late-failure": "reconstruct: 'dense matching found no valid "
+    "disparity' does not name the session",
     "serve:ply-empty-file": "viewer.data.load_cloud_file: Open3D's RPly prints to stderr",
     "serve:ply-corrupt": "viewer.data.load_cloud_file: Open3D's RPly prints to stderr, numpy "
     "overflow RuntimeWarnings on the garbage values",
@@ -550,6 +584,23 @@ def valid_session(tmp_path_factory) -> Path:
     return I.tiny_session(tmp_path_factory.mktemp("valid") / "session")
 
 
+@pytest.fixture(scope="module")
+def reconstructed(tmp_path_factory, valid_session) -> Callable[[], Path]:
+    """valid_session with its outputs, made on first use (one reconstruct, ~1 s)."""
+    cache: list[Path] = []
+
+    def get() -> Path:
+        if not cache:
+            from lunarviz.reconstruct import reconstruct
+
+            s = I.copy_tree(valid_session, tmp_path_factory.mktemp("rec") / "session")
+            reconstruct(s, write=True)
+            cache.append(s)
+        return cache[0]
+
+    return get
+
+
 def _params():
     out = []
     for c in CASES:
@@ -560,7 +611,7 @@ def _params():
 
 
 @pytest.mark.parametrize("case", _params())
-def test_case(case: Case, tmp_path, valid_session, capfd, caplog, monkeypatch):
+def test_case(case: Case, tmp_path, valid_session, reconstructed, capfd, caplog, monkeypatch):
     import logging
 
     from lunarviz.cli import main
@@ -568,7 +619,7 @@ def test_case(case: Case, tmp_path, valid_session, capfd, caplog, monkeypatch):
 
     monkeypatch.setattr(viewer_app, "ViewerApp", _NoServe)
     _NoServe.served = []
-    fx = Fx(session=valid_session, finalizers=[])
+    fx = Fx(session=valid_session, finalizers=[], reconstructed=reconstructed)
     t = tmp_path / "case"
     t.mkdir()
     try:
