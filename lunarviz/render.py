@@ -177,23 +177,27 @@ class Renderer:
         xy = camera.normalized(u, v, exact=False).astype(np.float32)
         n_rays = len(xy)
         Rgc = camera.R_cam_ground.T.astype(np.float32)  # camera -> G
+        C = camera.C_ground.astype(np.float32)
+        x, y = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
+        # Direction columns (not unit: Open3D's t_hit is in units of |d|).
+        d = [x * Rgc[k, 0] + y * Rgc[k, 1] + Rgc[k, 2] for k in range(3)]
         rays = np.empty((n_rays, 6), np.float32)
-        rays[:, :3] = camera.C_ground
-        d = rays[:, 3:]
-        np.matmul(xy, Rgc[:, :2].T, out=d)
-        d += Rgc[:, 2]
+        for k in range(3):
+            rays[:, k] = C[k]
+            rays[:, 3 + k] = d[k]
         t = self._rc.cast_rays(o3c.Tensor(rays), nthreads=nthreads)["t_hit"].numpy()
         valid = np.isfinite(t)
         t = np.where(valid, t, np.float32(0.0))
-        P = camera.C_ground.astype(np.float32) + t[:, None] * d  # d is not unit: t in |d|
-        n = sc.normals_at(P[:, 0], P[:, 1])
+        P = [C[k] + t * d[k] for k in range(3)]
+        n = sc.normals_at(P[0], P[1])
         sun = sc.sun_ground.astype(np.float32)
-        cos_i = n @ sun
+        cos_i = n[:, 0] * sun[0] + n[:, 1] * sun[1] + n[:, 2] * sun[2]
         lit = np.flatnonzero((cos_i > 0) & valid)
         # Shadow rays from just above the surface toward the sun (only where it faces the sun).
         srays = np.empty((len(lit), 6), np.float32)
-        srays[:, :3] = P[lit] + np.float32(0.02) * n[lit]
-        srays[:, 3:] = sun
+        for k in range(3):
+            srays[:, k] = P[k][lit] + np.float32(0.02) * n[lit, k]
+            srays[:, 3 + k] = sun[k]
         occ = self._rc.test_occlusions(o3c.Tensor(srays), tnear=0.01,
                                        nthreads=nthreads).numpy()
         direct = np.zeros(n_rays, np.float32)
@@ -201,11 +205,11 @@ class Renderer:
         # Mip level from the sub-ray footprint on the ground: range / f per pixel, stretched by
         # the obliquity of the ray to the ground.
         f = 0.5 * (camera.K[0, 0] + camera.K[1, 1])
-        dn = np.sqrt(np.einsum("ij,ij->i", d, d))
-        cos_v = np.maximum(np.abs(d[:, 2]) / dn, np.float32(0.05))
+        dn = np.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        cos_v = np.maximum(np.abs(d[2]) / dn, np.float32(0.05))
         fp_mm = (t * dn) * np.float32(ss_footprint / f) / np.sqrt(cos_v)
         lev = np.log2(np.maximum(fp_mm / np.float32(cfg.texel_mm), np.float32(1e-6)))
-        alb = sc.albedo_at(P[:, 0], P[:, 1], lev)
+        alb = sc.albedo_at(P[0], P[1], lev)
         L = alb * (np.float32(cfg.ambient) + direct)
         return np.where(valid, L, np.float32(0.0))
 
