@@ -224,3 +224,27 @@ def test_serve_command_serves_a_cloud_on_loopback(scene, tmp_path):
         timer.cancel()
         proc.terminate()
         proc.wait(timeout=10)
+
+
+def test_session_output_reads_back_every_attribute(scene, tmp_path):
+    """cloud.ply + ground.json -> ViewerData: the per-state hardness of two-state points is
+    recovered from the stored lo/hi columns."""
+    import json
+
+    from lunarviz.session import Session
+    from lunarviz.viewer.data import load_session_output
+
+    d = scene.data
+    out = tmp_path / "output"
+    exports.write_cloud_ply(d, out / "cloud.ply")
+    (out / "ground.json").write_text(json.dumps({"metric": True, **d.plane.as_dict()}))
+    back = load_session_output(Session(tmp_path, tmp_path / "left.png", tmp_path / "right.png",
+                                       None))
+    assert back.exports_dir == out / "exports"
+    np.testing.assert_allclose(back.depth_mm, d.depth_mm, atol=1e-4)
+    assert (back.state_code == d.state_code).all() and (back.condition == d.condition).all()
+    np.testing.assert_allclose(back.state_hardness_kgcm2, d.state_hardness_kgcm2, rtol=1e-5,
+                               atol=1e-6)
+    np.testing.assert_allclose(back.xy_mm, d.xy_mm, atol=1e-2)
+    two = d.state_code >= d.model.n_states
+    assert two.sum() > 100  # the (i)/(j) points were exercised

@@ -296,7 +296,7 @@ class ClientView:
         self.frustums = []
         for cam in d.cameras:
             self.frustums.append(sc.add_camera_frustum(
-                f"/cameras/{cam.name}", fov=cam.fov_y_rad, aspect=cam.aspect, scale=0.05,
+                f"/cameras/{cam.name}", fov=cam.fov_y_rad, aspect=cam.aspect, scale=0.03,
                 thickness=2.0, thickness_units="screen",
                 color=(200, 40, 40) if cam.name == "left" else (40, 40, 200),
                 wxyz=vtf.SO3.from_matrix(cam.R_world_cam).wxyz,
