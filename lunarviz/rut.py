@@ -93,9 +93,9 @@ class RutConfig:
         wall_angles: walls cue: number of smoothing directions over 180 degrees.
         extend_frac: walls cue: a kept band that stops inside the image (a shallow segment whose
             walls cast no shadow) is extended along its fitted straight edges by at most this
-            fraction of the image extent along the band (0 disables). Straight ruts on a plane
-            image as bands with straight edges, so the fit is exact for them; curved tracks are
-            only approximated.
+            fraction of its own length (0 disables). Straight ruts on a plane image as bands with
+            straight edges, so the fit is exact for them; only long (>= 40 % of the image) and
+            straight bands are extended, curved tracks are left as found.
         wall_close_frac, wall_dilate_frac: walls cue: the paper's closing and dilation kernels
             (fraction of the diagonal) applied to the shadow and lit maps.
         flatten_sigma_frac: sigma of the illumination-flattening blur as a fraction of the image
@@ -134,7 +134,7 @@ class RutConfig:
     max_width_frac: float = 0.12
     bridge_frac: float = 0.04
     wall_smooth_frac: float = 0.02
-    extend_frac: float = 1.0
+    extend_frac: float = 0.5
     wall_angles: int = 18
     wall_close_frac: float = 0.008
     wall_dilate_frac: float = 0.004
@@ -601,32 +601,37 @@ def _walls_chain(gray: np.ndarray, cfg: RutConfig, rng) -> RutMask:
     return best
 
 
-def _extend_bands(mask: np.ndarray, frac: float) -> np.ndarray:
+def _extend_bands(mask: np.ndarray, frac: float, min_span: float = 0.4,
+                  max_rms_frac: float = 0.004) -> np.ndarray:
     """Extend each band of ``mask`` beyond its ends along straight edges fitted to it (written
     here: a per-row left/right edge, fitted by a robust straight line in the row index; for a
-    band closer to horizontal the same on the transposed mask). Rows the band already covers
-    are left alone."""
+    band closer to horizontal the same on the transposed mask). Only bands that are long (they
+    span at least ``min_span`` of the image along their axis) and straight (edge residual RMS
+    at most ``max_rms_frac`` of the image diagonal) are extended, by at most ``frac`` times
+    their own length; rows the band already covers are left alone. Curved tracks are therefore
+    not extrapolated."""
     out = mask.copy()
+    diag = float(np.hypot(*mask.shape))
     n, labels = cv2.connectedComponents(mask.astype(np.uint8), connectivity=8)
     for lab in range(1, n):
         comp = labels == lab
         ys, xs = np.nonzero(comp)
         if len(ys) < 20:
             continue
-        cov = np.cov(np.vstack([xs, ys]))
-        evals, evecs = np.linalg.eigh(cov)
+        evals, evecs = np.linalg.eigh(np.cov(np.vstack([xs, ys])))
         major = evecs[:, 1]
         vertical = abs(major[1]) >= abs(major[0])
         c = comp if vertical else comp.T
         o = out if vertical else out.T  # a view: writing into it writes into out
         H, W = c.shape
         rows = np.nonzero(c.any(axis=1))[0]
-        if len(rows) < 10:
+        span = rows.max() - rows.min() + 1
+        if len(rows) < 10 or span < min_span * H:
             continue
         idx = np.arange(W)
         left = np.where(c[rows], idx, W).min(axis=1).astype(float)
         right = np.where(c[rows], idx, -1).max(axis=1).astype(float)
-        fits = []
+        fits, rms = [], []
         for edge in (left, right):
             keep = np.ones(len(rows), bool)
             for _ in range(3):  # robust straight line: refit without > 3 MAD residuals
@@ -635,7 +640,12 @@ def _extend_bands(mask: np.ndarray, frac: float) -> np.ndarray:
                 mad = 1.4826 * np.median(np.abs(res[keep] - np.median(res[keep]))) + 0.5
                 keep = np.abs(res) <= 3 * mad
             fits.append(coef)
-        L = int(round(frac * H))
+            rms.append(float(np.sqrt(np.mean(res[keep] ** 2))))
+        if max(rms) > max_rms_frac * diag:
+            log.info("rut band %d not extended: edge RMS %.1f px (curved or ragged)", lab,
+                     max(rms))
+            continue
+        L = int(round(frac * span))
         new_rows = np.r_[np.arange(max(0, rows.min() - L), rows.min()),
                          np.arange(rows.max() + 1, min(H, rows.max() + 1 + L))]
         if len(new_rows) == 0:
@@ -647,7 +657,6 @@ def _extend_bands(mask: np.ndarray, frac: float) -> np.ndarray:
                 continue
             o[r, max(0, int(np.ceil(a))):min(W, int(np.floor(b)) + 1)] = True
     return out
-
 
 
 def extract_rut(
