@@ -189,3 +189,22 @@ def test_walls_cue_on_a_demo_scene(tmp_path):
     assert len(kept) >= 1 and np.all(kept[:, 1] >= RutConfig().min_elongation)
     # the paper's intensity chain on the same image: nothing like the rut
     assert _iou(extract_rut(left, RutConfig(cue="intensity")).mask, truth) < 0.3
+
+
+def test_band_extension_continues_straight_bands_only():
+    from lunarviz.rut import _extend_bands
+
+    h, w = 400, 300
+    straight = np.zeros((h, w), bool)
+    for y in range(150, h):  # a straight band, widening toward the bottom, missing its top
+        c, half = 100 + 0.2 * y, 10 + 0.03 * y
+        straight[y, int(c - half):int(c + half) + 1] = True
+    ext = _extend_bands(straight, 0.5)
+    assert ext[150:].sum() == straight[150:].sum()  # rows already covered are left alone
+    assert ext[30:150].any(axis=1).all() and not ext[:20].any()  # at most half its length
+    assert abs(np.nonzero(ext[100])[0].mean() - (100 + 0.2 * 100)) < 1.5
+    curved = np.zeros((h, w), bool)
+    for y in range(150, h):  # a curved band: left as found
+        c = 60 + 0.004 * (y - 150) ** 2
+        curved[y, int(c - 12):int(c + 12)] = True
+    assert np.array_equal(_extend_bands(curved, 0.5), curved)
