@@ -1,10 +1,10 @@
 """Reading input images: the one place lunarviz decodes an image file.
 
-:func:`read_image` refuses, with one-line messages naming the file, what OpenCV alone would
-turn into ``None``, a crash or a silent half-image: a missing or empty file, a file that is
-no image, a truncated or corrupt one (libjpeg fills a truncated JPEG with grey and returns
-it), and a header claiming more pixels than :data:`MAX_PIXELS` (refused before any pixel
-buffer is allocated, not with an out-of-memory crash).
+:func:`read_image` refuses, with one-line messages naming the file, what OpenCV alone turns
+into ``None`` (with libpng/OpenCV chatter on the terminal), a traceback or a vague
+"unreadable": a missing or empty file, a file that is no image, a truncated or corrupt one,
+and a header claiming more pixels than :data:`MAX_PIXELS` (refused before any pixel buffer
+is allocated: OpenCV raises cv2.error above 2^30 pixels and tries to allocate below).
 
 What a camera legitimately produces is converted, not refused: 16-bit images (12-bit
 sensors often store 0..4095 in 16 bits, so the shift to 8 bits follows the highest bit in

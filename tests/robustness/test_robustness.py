@@ -329,6 +329,12 @@ CASES: list[Case] = [
         I.chessboard_views(t / "views"), t, "--square-mm", "-5"), "square", "-5"),
     Case("calibrate:output-unknown-suffix", lambda t, fx: _s(
         "calibrate", I.chessboard_views(t / "views"), "-o", t / "c.txt"), ".txt", "c.txt"),
+    # valid: a huge view among good ones is refused with a warning naming it, the rest calibrate
+    Case("calibrate:skips-huge-view",
+         lambda t, fx: _cal_args((lambda d: (I.huge_png(d / "left09.png"),
+                                             I.huge_png(d / "right09.png"), d)[2])(
+             I.chessboard_views(t / "views")), t, "--board", "10x7"),
+         "calibration.yaml", "", accept=True, outputs=("out/calibration.yaml",)),
     # valid: 16-bit / colour / alpha views are converted to 8-bit grey and calibrate
     Case("calibrate:accepts-16bit-views",
          lambda t, fx: _cal_args(_board_views(t, I.to_16bit), t, "--board", "10x7"),
@@ -349,6 +355,12 @@ CASES: list[Case] = [
          _with_session(lambda s, t: (s / "left.png").write_bytes(b"")), "empty", "left.png"),
     Case("reconstruct:left-truncated",
          _with_session(lambda s, t: I.truncate(s / "left.png")), "truncated", "left.png"),
+    Case("reconstruct:left-truncated-jpeg",
+         _with_session(lambda s, t: (
+             (s / "left.jpg").write_bytes(cv2.imencode(".jpg", cv2.imread(str(s / "left.png")))[1]
+                                         .tobytes()),
+             (s / "left.png").unlink(), I.truncate(s / "left.jpg", 0.6))),
+         "truncated", "left.jpg"),
     Case("reconstruct:left-corrupt",
          _with_session(lambda s, t: I.corrupt(s / "left.png")), "not an image file",
          "left.png"),
@@ -523,6 +535,7 @@ _IMG = ("reconstruct._read_image does not go through lunarviz.imageio.read_image
 KNOWN = {
     "reconstruct:left-empty": _IMG + "'unreadable' instead of 'empty'",
     "reconstruct:left-truncated": _IMG + "libpng prints a second line on stderr",
+    "reconstruct:left-truncated-jpeg": _IMG + "'unreadable' instead of 'truncated'",
     "reconstruct:left-corrupt": _IMG + "OpenCV prints WARN/ERROR lines on stderr",
     "reconstruct:left-is-text": _IMG + "vague 'unreadable' message",
     "reconstruct:right-huge-dimensions": _IMG + "cv2.error escapes (traceback) on the header",
@@ -686,3 +699,31 @@ def test_corpus_covers_every_command():
     assert len(refused) >= 40
     assert len({c.id for c in CASES}) == len(CASES)
     assert set(KNOWN) <= {c.id for c in CASES}
+
+
+# In a real process logging goes to stderr through the CLI's basicConfig (in-process, pytest's
+# handlers take the records): these cases, which log warnings on the way or reach OpenCV,
+# are also run as ``python -m lunarviz`` to check that the user really sees one line.
+REAL_PROCESS = ("calibrate:no-board-uniform", "calibrate:views-truncated",
+                "reconstruct:calibration-unreadable-yaml", "fit-soil:csv-bad-encoding")
+
+
+@pytest.mark.parametrize("case_id", REAL_PROCESS)
+def test_real_process_prints_one_line(case_id, tmp_path, valid_session, reconstructed):
+    import os
+    import subprocess
+    import sys
+
+    case = next(c for c in CASES if c.id == case_id)
+    t = tmp_path / "case"
+    t.mkdir()
+    argv = case.build(t, Fx(session=valid_session, finalizers=[], reconstructed=reconstructed))
+    before = _snapshot(t)
+    env = {k: v for k, v in os.environ.items() if k != "LUNARVIZ_PROGRESS"}
+    r = subprocess.run([sys.executable, "-m", "lunarviz", *argv], capture_output=True,
+                       text=True, timeout=CASE_TIMEOUT_S, env=env, cwd=t)
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode == 2, r.stderr
+    assert len(lines) == 1, r.stderr
+    assert case.names in lines[0] and case.expect in lines[0], lines[0]
+    assert _snapshot(t) == before

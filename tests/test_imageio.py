@@ -1,0 +1,76 @@
+"""lunarviz.imageio.read_image: conversions with exact expected pixels, refusals by message."""
+
+from __future__ import annotations
+
+import resource
+import sys
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+sys.path.insert(0, str(Path(__file__).parent / "robustness"))
+import inputs as I  # noqa: E402, N812
+
+from lunarviz.errors import CalibrationError, InputError  # noqa: E402
+from lunarviz.imageio import MAX_PIXELS, read_image  # noqa: E402
+
+
+def test_12bit_in_16_is_shifted_by_its_highest_bit(tmp_path):
+    g = np.array([[0, 16, 2048, 4095]], np.uint16).repeat(3, 0)  # 12-bit sensor values
+    cv2.imwrite(str(tmp_path / "a.png"), g)
+    out = read_image(tmp_path / "a.png", "left", mode="gray")
+    assert out.dtype == np.uint8
+    np.testing.assert_array_equal(out[0], [0, 1, 128, 255])  # >> 4, not >> 8 (0, 0, 8, 15)
+    full = np.array([[0, 256, 65535]], np.uint16)
+    cv2.imwrite(str(tmp_path / "b.png"), full)
+    np.testing.assert_array_equal(read_image(tmp_path / "b.png", "x", "gray")[0], [0, 1, 255])
+
+
+def test_colour_alpha_and_grey_conversions(tmp_path):
+    bgr = I.noise(5, 7, 3, seed=3)
+    bgra = np.dstack([bgr, np.full((5, 7), 9, np.uint8)])
+    cv2.imwrite(str(tmp_path / "a.png"), bgra)
+    np.testing.assert_array_equal(read_image(tmp_path / "a.png", "x"), bgr)  # alpha dropped
+    np.testing.assert_array_equal(
+        read_image(tmp_path / "a.png", "x", "gray"), cv2.cvtColor(bgr, cv2.COLOR_BGR2GRAY))
+    g = I.noise(5, 7, seed=4)
+    cv2.imwrite(str(tmp_path / "g.png"), g)
+    c = read_image(tmp_path / "g.png", "x", "color")
+    assert c.shape == (5, 7, 3) and all((c[..., k] == g).all() for k in range(3))
+
+
+def test_huge_header_is_refused_without_allocating(tmp_path):
+    I.huge_png(tmp_path / "h.png", 60000, 60000)
+    I.huge_png(tmp_path / "m.png", 9000, 9000)  # 81 Mpx: under Pillow's bomb limit, over ours
+    rss0 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    t = time.perf_counter()
+    with pytest.raises(InputError, match=r"h\.png: left image header claims 3600 Mpx"):
+        read_image(tmp_path / "h.png", "left")
+    with pytest.raises(CalibrationError, match=r"m\.png: .* 9000x9000 pixels, more than"):
+        read_image(tmp_path / "m.png", "calibration", error=CalibrationError)
+    assert time.perf_counter() - t < 1.0
+    assert resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - rss0 < 200_000  # kB
+    assert 9000 * 9000 > MAX_PIXELS
+
+
+@pytest.mark.parametrize(
+    "make, message",
+    [
+        (lambda p: None, "left image not found"),
+        (lambda p: p.write_bytes(b""), "left image is empty"),
+        (lambda p: p.write_text("hello"), "not an image file"),
+        (lambda p: I.truncate(I.write_png(p, I.noise())), "left image is truncated"),
+        (lambda p: I.corrupt(I.write_png(p, I.noise(seed=2))), "left image is"),
+    ],
+    ids=["missing", "empty", "text", "truncated", "corrupt"],
+)
+def test_refusals_name_the_file(tmp_path, capfd, make, message):
+    p = tmp_path / "left.png"
+    make(p)
+    with pytest.raises(InputError, match=message) as e:
+        read_image(p, "left")
+    assert str(p) in str(e.value) and "\n" not in str(e.value)
+    assert capfd.readouterr().err == ""  # no decoder chatter on the terminal
