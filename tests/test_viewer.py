@@ -71,7 +71,8 @@ def test_pick_matches_brute_force_and_takes_the_front_surface(scene):
             p = picker.pick(o, dvec, tt, 1.0)
             assert p is not None and p.index == want
         # within the pick cone of the aimed point
-        assert np.linalg.norm(d.points_mm[p.index] - d.points_mm[i]) < 3 * tt * np.linalg.norm(dvec) + 5
+        gap = np.linalg.norm(d.points_mm[p.index] - d.points_mm[i])
+        assert gap < 3 * tt * np.linalg.norm(dvec) + 5
     # a ray into the void picks nothing
     picker = pickers[1]
     assert picker.pick(np.zeros(3), np.array([0.0, -1.0, 0.0]), tt, 1.0) is None

@@ -299,6 +299,7 @@ class ClientView:
                 f"/cameras/{cam.name}", fov=cam.fov_y_rad, aspect=cam.aspect, scale=0.03,
                 thickness=2.0, thickness_units="screen",
                 color=(200, 40, 40) if cam.name == "left" else (40, 40, 200),
+                image=cam.image,
                 wxyz=vtf.SO3.from_matrix(cam.R_world_cam).wxyz,
                 position=tuple(float(v) for v in app.to_world(cam.centre_mm))))
             sc.add_label(f"/cameras/{cam.name}/label", f"{cam.name} camera",

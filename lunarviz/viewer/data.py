@@ -42,6 +42,7 @@ class CameraPose:
         centre_mm: (3,) optical centre in the data frame, mm.
         fov_y_rad: vertical field of view.
         aspect: image width / height.
+        image: (h, w, 3) uint8 RGB thumbnail of the camera's image, or None.
     """
 
     name: str
@@ -49,6 +50,7 @@ class CameraPose:
     centre_mm: np.ndarray
     fov_y_rad: float
     aspect: float
+    image: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -227,7 +229,21 @@ def load_cloud_file(path: str | Path, units: str = "mm", model: SoilModel | None
                             exports_dir=path.parent / "output" / "exports", seed=seed)
 
 
-def _cameras_from_rig(calibration: Path | None) -> tuple[CameraPose, ...]:
+def _thumbnail(path: Path | None, width: int = 320) -> np.ndarray | None:
+    """RGB thumbnail of an image file (None when unreadable: the frustum is drawn bare)."""
+    import cv2
+
+    if path is None:
+        return None
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        return None
+    h, w = img.shape[:2]
+    img = cv2.resize(img, (width, max(1, round(h * width / w))), interpolation=cv2.INTER_AREA)
+    return np.ascontiguousarray(img[:, :, ::-1])
+
+
+def _cameras_from_rig(calibration: Path | None, images=(None, None)) -> tuple[CameraPose, ...]:
     if calibration is None:
         return ()
     from ..rig import load_rig
@@ -235,13 +251,14 @@ def _cameras_from_rig(calibration: Path | None) -> tuple[CameraPose, ...]:
     rig = load_rig(calibration)
     w, h = rig.image_size
     cams = []
-    for name, K, R, C in (
+    for (name, K, R, C), img in zip((
         ("left", rig.K1, np.eye(3), np.zeros(3)),
         # X_right = R X_left + T: the right camera's centre is -R^T T, its axes R^T.
         ("right", rig.K2, rig.R.T, -rig.R.T @ np.asarray(rig.T, float).ravel()),
-    ):
+    ), images):
         fov = 2.0 * np.arctan2(h / 2.0, float(K[1, 1]))
-        cams.append(CameraPose(name, np.asarray(R, float), np.asarray(C, float), float(fov), w / h))
+        cams.append(CameraPose(name, np.asarray(R, float), np.asarray(C, float), float(fov), w / h,
+                               _thumbnail(img)))
     return tuple(cams)
 
 
@@ -318,7 +335,7 @@ def load_session_output(session, model: SoilModel | None = None) -> ViewerData:
         flags=col("flags", np.uint16, 0),
         in_rut=col("in_rut", np.uint8, 0).astype(bool),
         xy_mm=plane.to_plane_xy(pts), plane=plane, model=model,
-        cameras=_cameras_from_rig(session.calibration),
+        cameras=_cameras_from_rig(session.calibration, (session.left, session.right)),
         source=str(session.root), exports_dir=session.exports, **cfg,
     )
 

@@ -150,7 +150,8 @@ class RayPicker:
         if slab is None:
             slab = 2.0 * max(min_radius, tan_tol * t_front)
         front = t <= t_front + slab
-        k = np.flatnonzero(front)[np.argmin(off[front] / np.maximum(min_radius, tan_tol * t[front]))]
+        rel = off[front] / np.maximum(min_radius, tan_tol * t[front])  # offset in cone radii
+        k = np.flatnonzero(front)[np.argmin(rel)]
         return Pick(int(idx[k]), float(t[k]), float(off[k]), int(len(idx)))
 
 
