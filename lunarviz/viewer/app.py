@@ -266,6 +266,8 @@ class ClientView:
         self.samples: list[dict] = []
         self.next_id = 1
         self.last_export: Path | None = None
+        self._circle_xy: np.ndarray | None = None
+        self._overlap_nodes: list = []
         self._build_scene()
         self._build_gui()
 
@@ -277,6 +279,7 @@ class ClientView:
             point_size=app.point_size_mm / 1000.0, precision="float32", point_shape="square",
             point_shading="flat",
         )
+        self._cloud_overlay = self.overlay
         # Ground plane as a translucent quad over the cloud's extent.
         xy = d.xy_mm[np.isfinite(d.xy_mm).all(axis=1)]
         lo, hi = xy.min(axis=0), xy.max(axis=0)
@@ -375,8 +378,10 @@ class ClientView:
     # ------------------------------------------------------------------ view controls
     def set_overlay(self, overlay: str) -> None:
         with self.lock:
+            if overlay != self._cloud_overlay:  # colours are sent once per change
+                self.cloud.colors = self.app.colours(overlay)
+                self._cloud_overlay = overlay
             self.overlay = overlay
-            self.cloud.colors = self.app.colours(overlay)
             img = overlays.legend_image(overlay)
             if img is not None:
                 self.gui_legend_img.image = img
@@ -507,7 +512,7 @@ class ClientView:
             + note)
 
     def _remove_overlap_nodes(self) -> None:
-        for h in getattr(self, "_overlap_nodes", []):
+        for h in self._overlap_nodes:
             h.remove()
         self._overlap_nodes = []
 
@@ -519,7 +524,7 @@ class ClientView:
 
     def _circle_changed(self) -> None:
         with self.lock:
-            if getattr(self, "_circle_xy", None) is None:
+            if self._circle_xy is None:
                 return
             c = self.app.circles.stats(self._circle_xy, float(self.gui_radius.value),
                                        rut_only=bool(self.gui_rut_only.value))
