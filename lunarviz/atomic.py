@@ -23,6 +23,8 @@ def atomic_path(target: str | os.PathLike, suffix: str | None = None) -> Iterato
     """
     target = Path(target)
     suffix = target.suffix if suffix is None else suffix
+    if target.is_dir():
+        raise OutputError(f"{target}: cannot write here (a folder of that name exists)")
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(
@@ -36,7 +38,10 @@ def atomic_path(target: str | os.PathLike, suffix: str | None = None) -> Iterato
         yield tmp_path
         # mkstemp makes the file 0600; give it the permissions a plain open() would have.
         os.chmod(tmp_path, 0o666 & ~_umask())
-        os.replace(tmp_path, target)
+        try:
+            os.replace(tmp_path, target)
+        except OSError as e:  # the error would name the temporary file
+            raise OutputError(f"{target}: cannot write here ({e.strerror or e})") from None
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
             tmp_path.unlink()

@@ -440,6 +440,15 @@ CASES: list[Case] = [
     Case("reconstruct:refused-keeps-old-outputs",
          _with_output(lambda s: _yaml_calibration(s, lambda x: x + "baseline: 1.\n"),
                       "reconstruct"), "unknown key", "calibration.yaml"),
+    Case("reconstruct:fresh-output-cloud-truncated",
+         _with_output(lambda s: I.truncate(s / "output" / "cloud.ply", 0.6), "reconstruct"),
+         "truncated", "cloud.ply"),
+    Case("reconstruct:output-is-a-file",
+         _with_session(lambda s, t: (s / "output").write_text("not a folder\n")),
+         "", "output"),
+    Case("reconstruct:output-cloud-is-a-folder-writes-nothing",
+         _with_session(lambda s, t: (s / "output" / "cloud.ply").mkdir(parents=True)),
+         "", "cloud.ply"),
     Case("reconstruct:uniform-images-no-features",
          lambda t, fx: _recon(I.pair_session(t / "uniform_sess", np.full((48, 64), 120, np.uint8),
                                              np.full((48, 64), 120, np.uint8))),
@@ -545,6 +554,8 @@ KNOWN = {
     "above its error line, and the error does not name the session",
     "reconstruct:right-uniform-late-failure": "reconstruct: 'dense matching found no valid "
     "disparity' does not name the session",
+    "reconstruct:output-cloud-is-a-folder-writes-nothing": "reconstruct.write_outputs writes "
+    "the debug images before it finds cloud.ply cannot be written (partial output/)",
     "serve:ply-empty-file": "viewer.data.load_cloud_file: Open3D's RPly prints to stderr",
     "serve:ply-corrupt": "viewer.data.load_cloud_file: Open3D's RPly prints to stderr, numpy "
     "overflow RuntimeWarnings on the garbage values",
