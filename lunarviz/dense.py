@@ -71,6 +71,8 @@ class DenseConfig:
             None to refine on raw intensities.
         field_smooth: side of the box that re-centres the disparity field between iterations
             (0: the window side). Smaller keeps curved surfaces (rut walls) sharper.
+        final_field_smooth: the same box for the last stage (-1: as ``field_smooth``; 1: no
+            re-centring in the last stage, each pixel keeps its own window's answer).
         fill: fill invalid pixels from the background (rows) in the returned ``filled`` map.
     """
 
@@ -93,6 +95,7 @@ class DenseConfig:
     min_texture: float = 1.0
     highpass_sigma: float | None = 4.0
     field_smooth: int = 0
+    final_field_smooth: int = -1
     fill: bool = False
 
 
@@ -310,14 +313,17 @@ def refine_slanted(
         return sep(a, ones, ones)
 
     n_win = box(m0)
-    ks = cfg.field_smooth or cfg.window
-    ksz = (ks, ks)
-    n_sm = cv2.boxFilter(m0, cv2.CV_32F, ksz, normalize=False, borderType=cv2.BORDER_CONSTANT)
+    ks_all = cfg.field_smooth or cfg.window
     step = np.zeros((h, w), np.float32)
     A00 = np.ones((h, w), np.float32)
     inv00 = np.full((h, w), np.nan, np.float32)
     e = np.zeros((h, w), np.float32)
-    for sigma in cfg.blur_schedule:
+    for stage, sigma in enumerate(cfg.blur_schedule):
+        last = stage == len(cfg.blur_schedule) - 1
+        ks = cfg.final_field_smooth if (last and cfg.final_field_smooth > 0) else ks_all
+        ksz = (ks, ks)
+        n_sm = cv2.boxFilter(m0, cv2.CV_32F, ksz, normalize=False,
+                             borderType=cv2.BORDER_CONSTANT)
         if sigma > 0:
             Ls = cv2.GaussianBlur(L0, (0, 0), sigma)
             Rs = cv2.GaussianBlur(R0, (0, 0), sigma)
@@ -380,7 +386,7 @@ def refine_slanted(
 
 def _runs(cols: np.ndarray) -> list[tuple[int, int]]:
     d = np.diff(np.concatenate([[0], cols.astype(np.int8), [0]]))
-    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True))
 
 
 def refine_tiled(
@@ -406,7 +412,8 @@ def refine_tiled(
         cols = mask[y0:y1].any(axis=0)
         if not cols.any():
             continue
-        cols = cv2.dilate(cols.astype(np.uint8)[None, :], np.ones((1, 2 * pad + 1), np.uint8))[0] > 0
+        cols = cv2.dilate(cols.astype(np.uint8)[None, :],
+                          np.ones((1, 2 * pad + 1), np.uint8))[0] > 0
         ya, yb = max(0, y0 - pad), min(h, y1 + pad)
         for xa, xb in _runs(cols):
             xr0 = max(0, int(xa - math.ceil(dmax) - 8))

@@ -59,6 +59,8 @@ class ReconstructConfig:
         baseline_mm: assumed baseline in the weak mode with intrinsics (None: the rig's).
         ground_margin_frac: width of the ground ring around the rut whose points define the
             plane, as a fraction of the image diagonal.
+        ground_gap_frac: the ring starts this far from the rut edge (fraction of the image
+            diagonal), leaving out the berms that wheels push up beside a rut.
         dense_stride: keep every k-th rectified pixel along x and y in the output cloud
             (matching and refinement use every pixel).
         dense_refined_only: keep only dense pixels whose sub-pixel refinement converged.
@@ -82,6 +84,7 @@ class ReconstructConfig:
     weak: bool = False
     baseline_mm: float | None = None
     ground_margin_frac: float = 0.04
+    ground_gap_frac: float = 0.0
     dense_stride: int = 2
     dense_refined_only: bool = True
     sigma_d_px: float = 0.05
@@ -163,7 +166,8 @@ class Reconstruction:
         sigma_depth_mm: (n,) float64 one-sigma depth uncertainty along the plane normal from
             the stated disparity uncertainty.
         in_rut: (n,) bool, on the rut mask (False: ground margin).
-        ground: (n,) bool, used to fit the plane (= ~in_rut).
+        ground: (n,) bool, the ground points offered to the plane fit (off the rut, on the ring
+            around it; in the depth fallback: plane inliers off the rut).
         soil: :class:`lunarviz.soil.SoilResult` or None (not metric, or loaded from files).
         plane: :class:`lunarviz.plane.Plane` or None (not metric).
         rect_xy: (n, 2) float64 rectified left pixel.
@@ -241,7 +245,8 @@ def is_fresh(session: Session, fp: str) -> bool:
 
 def session_config(session: Session, overrides: dict | None = None) -> ReconstructConfig:
     """Defaults < session.toml ``[reconstruct]`` < ``overrides`` (flat field names)."""
-    cfg = config_from_dict(session.config.get("reconstruct", {}), source=str(session.root / "session.toml"))
+    cfg = config_from_dict(session.config.get("reconstruct", {}),
+                           source=str(session.root / "session.toml"))
     if overrides:
         cfg = config_from_dict({k: v for k, v in overrides.items() if v is not None}, cfg,
                                source="command line")
@@ -283,7 +288,6 @@ def reconstruct(
         return load_reconstruction(session.output, skipped=True)
 
     timings: dict[str, float] = {}
-    rec_parts: dict = {}
     with bar(len(STAGES), desc="reconstruct", unit="stage") as pbar:
 
         def stage(name: str):
@@ -326,15 +330,14 @@ def reconstruct(
                     in_rut = meas.rut_mask
                     ground = plane.inliers & ~in_rut
                 sigma_depth = tri.sigma_along_mm(plane.normal)[tri.keep]
-        report = _report(session, cfg, fp, rect, rut, rut_source, m, tri, pts, in_rut, ground, plane,
-                         soil_res, depth, sigma_depth, timings)
+        report = _report(session, cfg, fp, rect, rut, rut_source, m, tri, pts, in_rut, ground,
+                         plane, soil_res, depth, sigma_depth, timings)
         rec = Reconstruction(
             points_mm=pts, uv=uv, colour=colour, depth_mm=depth, sigma_depth_mm=sigma_depth,
             in_rut=in_rut, ground=ground, soil=soil_res, plane=plane, rect_xy=xy,
             disparity_px=disp, metric=bool(rect.metric), report=report, rut_mask=rut.mask,
             disparity=m.get("dmap"),
         )
-        rec_parts.update(rut=rut, rl=rl, rr=rr, m=m)
         if write:
             with stage("write"):
                 write_outputs(session, rec, rut, rl, rr, m)
@@ -405,9 +408,11 @@ def _rut_stage(session: Session, left: np.ndarray, cfg: ReconstructConfig):
         full = np.ones((H, W), bool)
         return rut, full, full, (f"depth (image extraction found no rut): points deeper than "
                                  f"{cfg.rut_min_depth_mm} mm below the RANSAC ground plane")
-    px = cfg.ground_margin_frac * math.hypot(W, H)
-    ring = margin(rut.mask, px)
-    return rut, rut.mask | ring, ring, source
+    diag = math.hypot(W, H)
+    gap = cfg.ground_gap_frac * diag
+    outer = margin(rut.mask, gap + cfg.ground_margin_frac * diag)
+    ring = outer & ~margin(rut.mask, gap) if gap > 0 else outer
+    return rut, rut.mask | outer, ring, source
 
 
 def _rectify_stage(left, right, rig, cfg: ReconstructConfig):
@@ -603,7 +608,7 @@ def write_outputs(session: Session, rec: Reconstruction, rut, rl, rr, m: dict) -
         vis = cv2.cvtColor(np.hstack([rl, rr]), cv2.COLOR_GRAY2BGR)
         w = rl.shape[1]
         for (x0, y0), (x1, y1) in zip(sm.rect_left[::max(1, len(sm) // 2000)],
-                                      sm.rect_right[::max(1, len(sm) // 2000)]):
+                                      sm.rect_right[::max(1, len(sm) // 2000)], strict=True):
             cv2.line(vis, (int(x0), int(y0)), (int(x1) + w, int(y1)), (0, 255, 0), 1)
         _imwrite(dbg / "sparse_matches.png", vis)
     write_cloud(out / "cloud.ply", rec)

@@ -2,7 +2,8 @@
 
 Points come from linear least-squares (DLT) triangulation with the rectification's P1, P2
 (which act on the LEFT-camera frame), vectorised over points; ``cv2.triangulatePoints`` gives
-the same points (:func:`triangulate_cv`) but runs a per-point SVD, far too slow for dense clouds. For each point:
+the same points (:func:`triangulate_cv`) but runs a per-point SVD, far too slow for dense
+clouds. For each point:
 
 * the reprojection error (px): the larger of the left and right distances between the
   rectified match and the projection of the triangulated point;

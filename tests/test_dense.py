@@ -74,7 +74,7 @@ def test_middlebury_motorcycle_bad2():
     known = np.isfinite(gt)
     res = dense_match(left[..., ::-1], right[..., ::-1], config=DenseConfig(fill=True))
     bad = _bad(res.filled, gt, known)
-    # measured 0.104 here (OpenCV SGBM with common settings, holes counted bad: 0.201)
+    # measured 0.093 here (OpenCV SGBM with common settings, holes counted bad: 0.201)
     assert bad <= 0.18, bad
 
 
@@ -87,5 +87,5 @@ def test_middlebury_aloe_bad2(shared_data):
     res = dense_match(L, R, config=DenseConfig(refine=False, fill=True))
     bad = _bad(res.filled, G, known)
     print(f"aloe bad-2.0 over all ground-truth pixels: {bad:.3f}")
-    # measured 0.222 here (no target in the issue: reported)
+    # measured 0.172 here (no target in the issue: reported)
     assert bad < 0.3, bad
