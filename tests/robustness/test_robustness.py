@@ -428,6 +428,10 @@ CASES: list[Case] = [
          _with_session(lambda s, t: (I.write_png(t / "mask.png", np.zeros(LEFT_SHAPE, np.uint8)),
                                      _toml(s, '[reconstruct]\nrut_mask_file = "../mask.png"\n'))),
          "leaves the session folder", "session.toml"),
+    Case("reconstruct:session-toml-soil-model-climbs-out",
+         _with_session(lambda s, t: (_model(t, _paper()),
+                                     _toml(s, '[reconstruct]\nsoil_model = "../model.toml"\n'))),
+         "leaves the session folder", "session.toml"),
     Case("reconstruct:session-toml-unknown-key",
          _with_session(lambda s, t: _toml(s, "[reconstruct]\nmethd = \"dense\"\n")),
          "methd", "session.toml"),
@@ -556,6 +560,8 @@ KNOWN = {
     "disparity' does not name the session",
     "reconstruct:output-cloud-is-a-folder-writes-nothing": "reconstruct.write_outputs writes "
     "the debug images before it finds cloud.ply cannot be written (partial output/)",
+    "reconstruct:session-toml-soil-model-climbs-out": "reconstruct.session_config opens "
+    "[reconstruct] soil_model relative to the working directory, unconfined",
     "serve:ply-empty-file": "viewer.data.load_cloud_file: Open3D's RPly prints to stderr",
     "serve:ply-corrupt": "viewer.data.load_cloud_file: Open3D's RPly prints to stderr, numpy "
     "overflow RuntimeWarnings on the garbage values",
