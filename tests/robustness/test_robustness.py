@@ -157,6 +157,16 @@ def _replace_yaml_matrix(key: str, rows: int, cols: int, data: str):
     return edit
 
 
+def _json_calibration(**changes) -> Callable[[Path, Path], None]:
+    """Session edit: replace calibration.yaml by a JSON calibration with ``changes``."""
+
+    def edit(s: Path, t: Path) -> None:
+        (s / "calibration.yaml").unlink()
+        I.calibration_json(s / "calibration.json", **{"image_size": [181, 136], **changes})
+
+    return edit
+
+
 def _toml(s: Path, text: str) -> None:
     (s / "session.toml").write_text(text)
 
@@ -403,6 +413,23 @@ CASES: list[Case] = [
     Case("reconstruct:calibration-unreadable-json",
          _with_session(lambda s, t: ((s / "calibration.yaml").unlink(),
                                      (s / "calibration.json").write_text('{"K1": [1, 2'))),
+         "not valid JSON", "calibration.json"),
+    Case("reconstruct:calibration-json-nan",
+         _with_session(_json_calibration(D1=[float("nan"), 0, 0, 0, 0])), "NaN",
+         "calibration.json"),
+    Case("reconstruct:calibration-json-D-wrong-length",
+         _with_session(_json_calibration(D2=[0, 0, 0, 0])), "D2 has 4 values",
+         "calibration.json"),
+    Case("reconstruct:calibration-json-K-not-numeric",
+         _with_session(_json_calibration(K1="identity")), "K1", "calibration.json"),
+    Case("reconstruct:calibration-json-T-zero",
+         _with_session(_json_calibration(T=[0, 0, 0])), "T is zero", "calibration.json"),
+    Case("reconstruct:calibration-json-missing-R",
+         _with_session(_json_calibration(R=...)), "missing key(s) R", "calibration.json"),
+    Case("reconstruct:calibration-json-utf16",
+         _with_session(lambda s, t: ((s / "calibration.yaml").unlink(),
+                                     (s / "calibration.json").write_bytes(
+                                         '{"K1": 1}'.encode("utf-16")))),
          "not valid JSON", "calibration.json"),
     Case("reconstruct:calibration-json-not-object",
          _with_session(lambda s, t: ((s / "calibration.yaml").unlink(),
