@@ -68,8 +68,13 @@ def read_readings(path: str | Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     header = [h.strip() for h in (reader.fieldnames or [])]
     missing = [c for c in REQUIRED_COLUMNS if c not in header]
     if missing:
+        hint = ""
+        if len(header) == 1 and any(sep in header[0] for sep in ";\t|"):
+            sep = next(sep for sep in ";\t|" if sep in header[0])
+            hint = f"; the header is separated by {sep!r}, expected commas"
         raise ReadingsError(
-            f"{path}: missing column(s) {', '.join(missing)} (need {', '.join(REQUIRED_COLUMNS)})"
+            f"{path}: missing column(s) {', '.join(missing)} (need {', '.join(REQUIRED_COLUMNS)}"
+            f"{hint})"
         )
     reader.fieldnames = header
     out: dict[str, tuple[list, list]] = {}

@@ -49,6 +49,8 @@ def register(sub) -> argparse.ArgumentParser:
 def run(args) -> int:
     from .. import soil
 
+    model_neighbours = 10  # the paper's overlap rule: 10 points within 200 mm
+
     model = soil.load_model(args.model)
     depth = _depth(args.depth_mm, "depth")
     neighbours: list[float] = []
@@ -56,6 +58,11 @@ def run(args) -> int:
         neighbours = [
             _depth(t.strip(), "neighbour depth") for t in args.neighbours.split(",") if t.strip()
         ]
+        if len(neighbours) > model_neighbours:
+            raise InputError(
+                f"--neighbours: {len(neighbours)} depths; the overlap rule averages a point with "
+                f"at most {model_neighbours} neighbours"
+            )
     if args.state:
         k = model.index(args.state)  # raises with the valid names
         y = float(model.hardness_kgcm2(k, depth))

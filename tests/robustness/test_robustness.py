@@ -224,6 +224,9 @@ CASES: list[Case] = [
     Case("hardness:depth-text", lambda t, fx: ["hardness", "deep"], "not a number", "deep"),
     Case("hardness:neighbour-inf", lambda t, fx: ["hardness", "7", "--neighbours", "6,inf"],
          "not a finite number", "inf"),
+    Case("hardness:too-many-neighbours",
+         lambda t, fx: ["hardness", "7", "--neighbours", ",".join(["6"] * 11)],
+         "at most 10", "--neighbours"),
     Case("hardness:state-unknown", lambda t, fx: ["hardness", "7", "--state", "mud"],
          "mud", "mud"),
     Case("hardness:model-missing", lambda t, fx: _s("hardness", "7", "--model", t / "no.toml"),
@@ -258,6 +261,10 @@ CASES: list[Case] = [
          lambda t, fx: _s("fit-soil", _csv(t, "soil,depth,kg\nloose,3,0.1\n"),
                           "-o", t / "out" / "m.toml"),
          "missing column", "readings.csv"),
+    Case("fit-soil:csv-semicolons",
+         lambda t, fx: _s("fit-soil", _csv(t, GOOD_CSV.replace(",", ";")),
+                          "-o", t / "out" / "m.toml"),
+         "separated by ';'", "readings.csv"),
     Case("fit-soil:csv-bad-encoding",
          lambda t, fx: _s("fit-soil", _csv(t, GOOD_CSV.encode() + b"l\xe9ger,3,0.1\n"),
                           "-o", t / "out" / "m.toml"),
@@ -571,24 +578,7 @@ CASES: list[Case] = [
 
 # Known failures in modules being written by others right now (strict: an xfail that starts
 # passing fails the suite, so the entry must then be removed).
-_IMG = ("reconstruct._read_image does not go through lunarviz.imageio.read_image: ")
 KNOWN = {
-    "reconstruct:left-empty": _IMG + "'unreadable' instead of 'empty'",
-    "reconstruct:left-truncated": _IMG + "libpng prints a second line on stderr",
-    "reconstruct:left-truncated-jpeg": _IMG + "'unreadable' instead of 'truncated'",
-    "reconstruct:left-corrupt": _IMG + "OpenCV prints WARN/ERROR lines on stderr",
-    "reconstruct:left-is-text": _IMG + "vague 'unreadable' message",
-    "reconstruct:right-huge-dimensions": _IMG + "cv2.error escapes (traceback) on the header",
-    "reconstruct:accepts-16bit-pair": _IMG + "IMREAD_COLOR shifts 12-bit data by 8 bits "
-    "(near-black images, no ground points)",
-    "reconstruct:uniform-images-no-features": "reconstruct logs a 'no rut found' warning "
-    "above its error line, and the error does not name the session",
-    "reconstruct:right-uniform-late-failure": "reconstruct: 'dense matching found no valid "
-    "disparity' does not name the session",
-    "reconstruct:output-cloud-is-a-folder-writes-nothing": "reconstruct.write_outputs writes "
-    "the debug images before it finds cloud.ply cannot be written (partial output/)",
-    "reconstruct:session-toml-soil-model-climbs-out": "reconstruct.session_config opens "
-    "[reconstruct] soil_model relative to the working directory, unconfined",
     "serve:ply-empty-file": "viewer.data.load_cloud_file: Open3D's RPly prints to stderr",
     "serve:ply-corrupt": "viewer.data.load_cloud_file: Open3D's RPly prints to stderr, numpy "
     "overflow RuntimeWarnings on the garbage values",
