@@ -69,6 +69,9 @@ def _check_with_pillow(path: Path, data: bytes, what: str, error: type[LunarvizE
                 )
             im.load()
     except UnidentifiedImageError:
+        if data[:4] in (b"II*\0", b"MM\0*"):  # a TIFF layout Pillow lacks (float RGB, ...)
+            _check_tiff_size(path, data, what, error)
+            return
         # Not handed on to OpenCV: its decoders print to the terminal on such files.
         raise error(
             f"{path}: {what} image is not an image file (unknown format or corrupt header)"
@@ -86,6 +89,26 @@ def _check_with_pillow(path: Path, data: bytes, what: str, error: type[LunarvizE
         reason = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
         kind = "truncated" if "truncat" in reason.lower() else "corrupt"
         raise error(f"{path}: {what} image is {kind} ({reason})") from None
+
+
+def _check_tiff_size(path: Path, data: bytes, what: str, error: type[LunarvizError]) -> None:
+    """Header size limit of a TIFF Pillow cannot open, with tifffile when it is installed
+    (OpenCV itself refuses above 2^30 pixels)."""
+    try:
+        import tifffile
+    except ImportError:
+        return
+    try:
+        with tifffile.TiffFile(io.BytesIO(data)) as tif:
+            shape = tif.pages[0].shape
+    except Exception as e:  # noqa: BLE001 - any parse failure is a corrupt file here
+        raise error(f"{path}: {what} image is a corrupt TIFF ({e})") from None
+    h, w = (int(shape[0]), int(shape[1])) if len(shape) >= 2 else (0, 0)
+    if h * w > MAX_PIXELS:
+        raise error(
+            f"{path}: {what} image is {w}x{h} pixels, more than the limit of "
+            f"{MAX_PIXELS // 1_000_000} Mpx (refused before decoding)"
+        )
 
 
 def read_image(

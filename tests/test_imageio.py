@@ -74,3 +74,11 @@ def test_refusals_name_the_file(tmp_path, capfd, make, message):
         read_image(p, "left")
     assert str(p) in str(e.value) and "\n" not in str(e.value)
     assert capfd.readouterr().err == ""  # no decoder chatter on the terminal
+
+
+def test_float_rgb_tiff_pillow_lacks_is_read_by_opencv(tmp_path):
+    a = (np.arange(20 * 30 * 3, dtype=np.float32).reshape(20, 30, 3) / (20 * 30 * 3 - 1))
+    cv2.imwrite(str(tmp_path / "f.tif"), a)
+    out = read_image(tmp_path / "f.tif", "left")
+    assert out.shape == (20, 30, 3) and out.dtype == np.uint8
+    np.testing.assert_array_equal(out, np.round(a * 255).astype(np.uint8))  # max -> 255
