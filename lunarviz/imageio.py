@@ -19,6 +19,7 @@ order (BGR) are OpenCV's, as everywhere else in lunarviz.
 from __future__ import annotations
 
 import io
+import logging
 import re
 import struct
 import warnings
@@ -57,7 +58,8 @@ def _check_with_pillow(path: Path, data: bytes, what: str, error: type[LunarvizE
 
     try:
         with warnings.catch_warnings():
-            warnings.simplefilter("ignore", Image.DecompressionBombWarning)
+            # bomb and corrupt-EXIF warnings: a refusal below says it in one line instead
+            warnings.simplefilter("ignore")
             im = Image.open(io.BytesIO(data))
             w, h = im.size
             if w < 1 or h < 1:
@@ -98,11 +100,18 @@ def _check_tiff_size(path: Path, data: bytes, what: str, error: type[LunarvizErr
         import tifffile
     except ImportError:
         return
+    quiet = logging.getLogger("tifffile")
+    level = quiet.level
+    quiet.setLevel(logging.CRITICAL)  # it logs what the refusal below says in one line
     try:
-        with tifffile.TiffFile(io.BytesIO(data)) as tif:
-            shape = tif.pages[0].shape
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            with tifffile.TiffFile(io.BytesIO(data)) as tif:
+                shape = tif.pages[0].shape
     except Exception as e:  # noqa: BLE001 - any parse failure is a corrupt file here
         raise error(f"{path}: {what} image is a corrupt TIFF ({e})") from None
+    finally:
+        quiet.setLevel(level)
     h, w = (int(shape[0]), int(shape[1])) if len(shape) >= 2 else (0, 0)
     if h * w > MAX_PIXELS:
         raise error(
