@@ -144,6 +144,41 @@ def read_ply(path: str | Path) -> dict[str, np.ndarray]:
     return out
 
 
+def ply_complete(path: str | Path) -> bool:
+    """True when ``path`` is a binary PLY whose body holds every vertex its header announces
+    (a cheap check: header parsed, sizes compared, body not read)."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            head = f.read(65536)
+        size = path.stat().st_size
+    except OSError:
+        return False
+    end = head.find(b"end_header")
+    if not head.startswith(b"ply") or end < 0:
+        return False
+    nl = head.find(b"\n", end)
+    try:
+        body = _body_size(head[:nl].decode("ascii"))
+    except (KeyError, ValueError, IndexError, UnicodeDecodeError):
+        return False
+    return size >= nl + 1 + body
+
+
+def _body_size(header: str) -> int:
+    total, count, row = 0, 0, 0
+    for line in header.splitlines():
+        parts = line.split()
+        if not parts:
+            continue
+        if parts[0] == "element":
+            total += count * row
+            count, row = int(parts[2]), 0
+        elif parts[0] == "property":
+            row += np.dtype(PLY_TYPES[parts[1]]).itemsize
+    return total + count * row
+
+
 def write_csv(path: str | Path, columns: dict[str, np.ndarray], formats: dict[str, str],
               chunk: int = 100_000) -> Path:
     """Write a CSV with a header row atomically.
@@ -174,6 +209,6 @@ def write_csv(path: str | Path, columns: dict[str, np.ndarray], formats: dict[st
             for s0 in range(0, n, chunk):
                 part = [c[s0:s0 + chunk].tolist() for c in cols]
                 m = len(part[0])
-                flat = [v for tup in zip(*part) for v in tup]
+                flat = [v for tup in zip(*part, strict=True) for v in tup]
                 f.write((row * m) % tuple(flat))
     return Path(path)

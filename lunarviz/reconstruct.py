@@ -26,6 +26,7 @@ import hashlib
 import json
 import logging
 import math
+import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,7 +36,7 @@ import numpy as np
 
 from . import __version__, atomic, cloud_io
 from .dense import DenseConfig, DisparityMap, dense_match
-from .errors import CalibrationError, GeometryError, InputError, SessionError
+from .errors import CalibrationError, GeometryError, InputError, OutputError, SessionError
 from .features import FeatureConfig
 from .progress import bar
 from .rut import RutConfig
@@ -202,13 +203,9 @@ class Reconstruction:
 
 
 def _read_image(path: Path, what: str) -> np.ndarray:
-    data = np.fromfile(str(path), dtype=np.uint8) if path.is_file() else None
-    if data is None:
-        raise InputError(f"{path}: {what} image not found")
-    img = cv2.imdecode(data, cv2.IMREAD_COLOR) if data.size else None
-    if img is None:
-        raise InputError(f"{path}: {what} image is unreadable (not an image OpenCV can decode)")
-    return img
+    from .imageio import read_image
+
+    return read_image(path, what, "color")
 
 
 def _file_digest(path: Path) -> str:
@@ -282,11 +279,26 @@ def reconstruct(
     cfg = config if config is not None else session_config(session)
     if cfg.method not in METHODS:
         raise InputError(f"method {cfg.method!r}: expected one of {', '.join(METHODS)}")
+    if cfg.soil_model:
+        cfg = dataclasses.replace(
+            cfg, soil_model=str(session.inside(str(cfg.soil_model), "soil_model")))
     fp = fingerprint(session, cfg)
     if write and not force and is_fresh(session, fp):
         log.info("outputs in %s are fresh: skipping (use --force to redo)", session.output)
         return load_reconstruction(session.output, skipped=True)
 
+    if write:
+        check_writable(session)
+    try:
+        return _run(session, cfg, fp, write)
+    except GeometryError as e:
+        msg = str(e)
+        if str(session.root) not in msg:
+            msg = f"{session.root}: {msg}"
+        raise GeometryError(msg) from None
+
+
+def _run(session: Session, cfg: ReconstructConfig, fp: str, write: bool) -> Reconstruction:
     timings: dict[str, float] = {}
     with bar(len(STAGES), desc="reconstruct", unit="stage") as pbar:
 
@@ -403,7 +415,7 @@ def _rut_stage(session: Session, left: np.ndarray, cfg: ReconstructConfig):
         if not cfg.rut_fallback:
             raise GeometryError("no rut found in the left image (rut extraction kept no "
                                 "component)")
-        log.warning("rut extraction found no rut: matching the whole frame, the rut is what "
+        log.info("rut extraction found no rut: matching the whole frame, the rut is what "
                     "lies deeper than %.1f mm below the RANSAC ground", cfg.rut_min_depth_mm)
         full = np.ones((H, W), bool)
         return rut, full, full, (f"depth (image extraction found no rut): points deeper than "
@@ -421,8 +433,8 @@ def _rectify_stage(left, right, rig, cfg: ReconstructConfig):
 
     rect = rectify(left, right, rig, weak=cfg.weak, baseline_mm=cfg.baseline_mm, rng=cfg.seed)
     if not rect.metric:
-        log.warning("no calibration: the reconstruction is projective (no millimetres, "
-                    "no depth or soil state)")
+        log.info("no calibration: the reconstruction is projective (no millimetres, "
+                 "no depth or soil state)")
     rl = rect.rectify_image(to_gray_u8(left), "left", cv2.INTER_CUBIC)
     rr = rect.rectify_image(to_gray_u8(right), "right", cv2.INTER_CUBIC)
     rl_colour = rect.rectify_image(left, "left", cv2.INTER_LINEAR)
@@ -591,6 +603,22 @@ def _imwrite(path: Path, img: np.ndarray) -> None:
             raise InputError(f"{path}: could not write image")
 
 
+def check_writable(session: Session) -> None:
+    """Refuse before any work when an output cannot be written (output/ or debug/ a file,
+    an output file a folder), so a failed write never leaves a partial output/."""
+    out, dbg = session.output, session.debug
+    for folder in (out, dbg):
+        if folder.exists() and not folder.is_dir():
+            raise OutputError(f"{folder}: exists and is not a folder (lunarviz writes its "
+                              f"outputs there)")
+    for name in OUTPUT_FILES:
+        if (out / name).is_dir():
+            raise OutputError(f"{out / name}: is a folder, cannot write the output file")
+    probe = out if out.is_dir() else session.root
+    if not os.access(probe, os.W_OK):
+        raise OutputError(f"{probe}: not writable")
+
+
 def write_outputs(session: Session, rec: Reconstruction, rut, rl, rr, m: dict) -> None:
     """Write output/ (debug images, cloud.ply, points.csv, ground.json, report.json last)."""
     out, dbg = session.output, session.debug
@@ -691,7 +719,10 @@ def load_reconstruction(output: str | Path, skipped: bool = False) -> Reconstruc
     """Read output/cloud.ply + report.json back into a :class:`Reconstruction` (soil and
     plane None; the per-point soil columns are in the PLY)."""
     output = Path(output)
-    ply = cloud_io.read_ply(output / "cloud.ply")
+    try:
+        ply = cloud_io.read_ply(output / "cloud.ply")
+    except InputError as e:
+        raise InputError(f"{e} (run with --force to redo the reconstruction)") from None
     report = json.loads((output / "report.json").read_text(encoding="utf-8"))
     if skipped:
         report = dict(report, skipped=True)

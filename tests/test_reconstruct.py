@@ -91,7 +91,7 @@ def _bad(run_cli, session, message):
 
 def test_bad_inputs(session, run_cli):
     (session / "left.png").write_bytes(b"not an image")
-    _bad(run_cli, session, "unreadable")
+    _bad(run_cli, session, "not an image file")
     img = cv2.imread(str(session / "right.png"))
     cv2.imwrite(str(session / "left.png"), cv2.resize(img, (100, 80)))
     _bad(run_cli, session, "same size")
