@@ -522,6 +522,11 @@ CASES: list[Case] = [
                                                          b"element vertex 1000\nproperty float x"
                                                          b"\nend_header\n\x00\x01"),
                         _s("serve", t / "c.ply"))[1], "", "c.ply"),
+    Case("serve:ply-bad-element-line",
+         lambda t, fx: (t.joinpath("c.ply").write_text(
+             "ply\nformat ascii 1.0\nelement vertex many\nproperty float x\nproperty float y\n"
+             "property float z\nend_header\n1 2 3\n"), _s("serve", t / "c.ply"))[1],
+         "", "c.ply"),
     Case("serve:ply-all-nan",
          lambda t, fx: _s("serve", I.ply(t / "c.ply", np.full((50, 3), np.nan))),
          "finite points", "c.ply"),
@@ -545,6 +550,11 @@ CASES: list[Case] = [
     Case("serve:session-output-cloud-truncated",
          _with_output(lambda s: I.truncate(s / "output" / "cloud.ply", 0.6)), "truncated",
          "cloud.ply"),
+    Case("serve:session-output-cloud-bad-header",
+         _with_output(lambda s: (s / "output" / "cloud.ply").write_bytes(
+             (s / "output" / "cloud.ply").read_bytes().replace(b"element vertex ",
+                                                                 b"element vertex x", 1))),
+         "", "cloud.ply"),
     Case("serve:session-output-ground-corrupt",
          _with_output(lambda s: (s / "output" / "ground.json").write_text("{oops")),
          "unreadable", "ground.json"),
@@ -579,6 +589,9 @@ CASES: list[Case] = [
 # Known failures in modules being written by others right now (strict: an xfail that starts
 # passing fails the suite, so the entry must then be removed).
 KNOWN = {
+    "serve:session-output-cloud-bad-header": "cloud_io.read_ply: a malformed 'element' line "
+    "raises ValueError (traceback)",
+    "serve:ply-bad-element-line": "viewer.data.load_cloud_file: Open3D's RPly prints to stderr",
     "serve:ply-empty-file": "viewer.data.load_cloud_file: Open3D's RPly prints to stderr",
     "serve:ply-corrupt": "viewer.data.load_cloud_file: Open3D's RPly prints to stderr, numpy "
     "overflow RuntimeWarnings on the garbage values",
