@@ -119,11 +119,14 @@ def read_ply(path: str | Path) -> dict[str, np.ndarray]:
         elif parts[0] == "comment":
             comments.append(line.strip()[len("comment "):])
         elif parts[0] == "element":
+            if len(parts) != 3 or not parts[2].isdigit():
+                raise InputError(f"{path}: bad PLY element line {line.strip()!r} "
+                                 f"(expected 'element NAME COUNT')")
             elements.append([parts[1], int(parts[2]), []])
         elif parts[0] == "property":
             if parts[1] == "list":
                 raise InputError(f"{path}: list properties are not supported")
-            if not elements or parts[1] not in PLY_TYPES:
+            if not elements or len(parts) != 3 or parts[1] not in PLY_TYPES:
                 raise InputError(f"{path}: bad property line {line.strip()!r}")
             elements[-1][2].append((parts[2], PLY_TYPES[parts[1]]))
     if fmt not in ("binary_little_endian", "binary_big_endian"):

@@ -589,8 +589,6 @@ CASES: list[Case] = [
 # Known failures in modules being written by others right now (strict: an xfail that starts
 # passing fails the suite, so the entry must then be removed).
 KNOWN = {
-    "serve:session-output-cloud-bad-header": "cloud_io.read_ply: a malformed 'element' line "
-    "raises ValueError (traceback)",
     "serve:ply-bad-element-line": "viewer.data.load_cloud_file: Open3D's RPly prints to stderr",
     "serve:ply-empty-file": "viewer.data.load_cloud_file: Open3D's RPly prints to stderr",
     "serve:ply-corrupt": "viewer.data.load_cloud_file: Open3D's RPly prints to stderr, numpy "
