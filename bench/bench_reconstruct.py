@@ -5,6 +5,20 @@ dense (SGBM + slanted refinement), plain SGBM (no refinement), sparse (features)
 full-image SIFT + brute-force matching + triangulation baseline. Prints one JSON object.
 
     .venv/bin/python bench/bench_reconstruct.py [--seed 11] [--scale 1] [--session DIR]
+
+Measured here (2 cores shared with other jobs; rut-floor points of 14 segments; image rut mask):
+
+    seed 11  dense   median 0.281 mm  p95 0.859  bias +0.022  normal 0.0045 deg  state 99.96 %
+                     segments 12/14 within 0.15 mm (L6 -0.33, R7 -0.16: ~3 m away, 0.01 px)
+             SGBM    median 1.787 mm  p95 5.29   bias +0.64   normal 0.092 deg   state 79.9 %
+             sparse  median 0.435 mm  p95 1.36   segments all within 0.145 mm
+             SIFT+BF baseline (103k keypoints each): detect 19 s, brute-force match 866 s
+                     (under load), median 1.04 mm with the TRUE plane
+    seed 23  dense   median 0.279 mm  p95 0.837  bias +0.080  normal 0.0038 deg  state 99.99 %
+                     segments 12/14 within 0.15 mm (L7 -0.19, L2 0.151)
+             SGBM    median 1.775 mm; sparse median 0.472 mm (segments up to 0.72 mm)
+    timing   `lunarviz reconstruct` CLI on a quiet machine: dense 8.2 s wall (stages 6.0 s:
+             match 4.3 = SGBM 0.6 + refinement 3.0; writes 1.8 s), sparse 3.6 s; peak RSS 0.6 GB
 """
 
 from __future__ import annotations
