@@ -13,7 +13,8 @@ PLY layout written by :func:`write_ply` (one ``vertex`` element, properties in t
     hardness_lo_kgcm2    float   lowest / highest hardness when two states are assigned
     hardness_hi_kgcm2    float
     flags                ushort  soil.FLAG_NAMES bitmask
-    in_rut               uchar   1 on the rut mask, 0 on the ground margin
+    in_rut               uchar   0 ground margin, 1 on the rut mask, 2 on the rut floor (the
+                                 overlap rule's neighbour candidates)
 
 The header is written by hand (the format is a few lines of text) and the body with a numpy
 structured array, so millions of points take well under a second; Open3D and trimesh read the

@@ -24,7 +24,9 @@ class Measurement:
         plane: the fitted ground plane.
         depth_mm: (n,) signed depth below the plane (positive in the rut).
         xy_mm: (n, 2) in-plane coordinates (the overlap rule's circle lives here).
-        rut_mask: (n,) bool, points that may serve as the overlap rule's neighbours.
+        rut_mask: (n,) bool, rut points.
+        neighbour_mask: (n,) bool, rut-floor points: those that may serve as the overlap rule's
+            neighbours (see :func:`floor_mask`).
         soil: per-point soil judgment.
     """
 
@@ -33,7 +35,53 @@ class Measurement:
     depth_mm: np.ndarray
     xy_mm: np.ndarray
     rut_mask: np.ndarray
+    neighbour_mask: np.ndarray
     soil: SoilResult
+
+
+def floor_mask(
+    points_mm: np.ndarray,
+    normal: np.ndarray,
+    candidates: np.ndarray,
+    max_slope_deg: float = 8.0,
+    radius_mm: float = 20.0,
+    k: int = 40,
+    min_support: int = 6,
+) -> np.ndarray:
+    """Candidates that lie on a rut floor, not on its walls.
+
+    The overlap rule averages the depth of the rut around a point; wall points (and ground
+    points the rut mask took in) would pull that mean toward 0 and turn a 5.8 mm floor's (j)
+    into (h). A point is on the floor when the local surface (total least squares over its up
+    to ``k`` neighbours within ``radius_mm``) is within ``max_slope_deg`` of the ground plane.
+    Points with fewer than ``min_support`` neighbours (sparse clouds) are kept: their slope is
+    unknown. Local PCA normals are batched by hand (numpy); the KD-tree is scipy's.
+
+    Returns:
+        (n,) bool.
+    """
+    from scipy.spatial import cKDTree
+
+    p = np.asarray(points_mm, dtype=np.float64)
+    out = np.zeros(len(p), bool)
+    idx = np.flatnonzero(np.asarray(candidates, bool) & np.isfinite(p).all(axis=1))
+    if len(idx) == 0:
+        return out
+    q = p[idx]
+    kk = min(k, len(q))
+    dist, nn = cKDTree(q).query(q, k=kk, distance_upper_bound=radius_mm, workers=-1)
+    dist, nn = dist.reshape(len(q), kk), nn.reshape(len(q), kk)  # k = 1 returns 1-D arrays
+    ok = np.isfinite(dist)
+    cnt = ok.sum(axis=1)
+    nb = q[np.where(ok, nn, 0)]  # (m, k, 3)
+    w = ok[..., None]
+    mu = (nb * w).sum(axis=1) / np.maximum(cnt, 1)[:, None]
+    r = (nb - mu[:, None, :]) * w
+    _, vecs = np.linalg.eigh(np.einsum("mki,mkj->mij", r, r))
+    cos = np.abs(vecs[:, :, 0] @ np.asarray(normal, float))
+    flat = cos >= np.cos(np.radians(max_slope_deg))
+    out[idx] = flat | (cnt < min_support)
+    return out
 
 
 def measure(
@@ -48,6 +96,7 @@ def measure(
     rng: np.random.Generator | int | None = 0,
     viewpoint=(0.0, 0.0, 0.0),
     plane: Plane | None = None,
+    floor_max_slope_deg: float | None = 8.0,
 ) -> Measurement:
     """Fit the ground, measure depth and judge the soil of every point.
 
@@ -55,8 +104,10 @@ def measure(
         points_mm: (n, 3) points, mm (left-camera frame, or any frame with ``viewpoint``).
         ground_mask: (n,) bool, points known to be undisturbed ground (the rut's surroundings);
             None fits the plane to all points (RANSAC rejects the rut as outliers).
-        rut_mask: (n,) bool, points in the rut (neighbour candidates for the overlap rule);
-            None takes points deeper than ``rut_min_depth_mm``.
+        rut_mask: (n,) bool, points in the rut; None takes points deeper than
+            ``rut_min_depth_mm``. The overlap rule's neighbours are the rut points deeper than
+            ``rut_min_depth_mm`` on a floor (:func:`floor_mask`, ``floor_max_slope_deg``;
+            None skips the slope test).
         model: soil model (default: the paper's).
         threshold_mm: RANSAC inlier distance.
         radius_mm, n_neighbours: the overlap rule.
@@ -79,13 +130,16 @@ def measure(
     depth = plane.depth_mm(p)
     xy = plane.to_plane_xy(p)
     rut = depth > rut_min_depth_mm if rut_mask is None else np.asarray(rut_mask, bool)
+    neighbours = rut & (depth > rut_min_depth_mm)
+    if floor_max_slope_deg is not None:
+        neighbours = floor_mask(p, plane.normal, neighbours, max_slope_deg=floor_max_slope_deg)
     result = classify(
         depth,
         xy_mm=xy,
-        neighbour_mask=rut,
+        neighbour_mask=neighbours,
         model=model or load_model(),
         radius_mm=radius_mm,
         n_neighbours=n_neighbours,
         rng=rng,
     )
-    return Measurement(p, plane, depth, xy, rut, result)
+    return Measurement(p, plane, depth, xy, rut, neighbours, result)

@@ -167,6 +167,8 @@ class Reconstruction:
         sigma_depth_mm: (n,) float64 one-sigma depth uncertainty along the plane normal from
             the stated disparity uncertainty.
         in_rut: (n,) bool, on the rut mask (False: ground margin).
+        floor: (n,) bool, rut-floor points, the overlap rule's neighbour candidates
+            (:func:`lunarviz.measure.floor_mask`); written as ``in_rut`` = 2.
         ground: (n,) bool, the ground points offered to the plane fit (off the rut, on the ring
             around it; in the depth fallback: plane inliers off the rut).
         soil: :class:`lunarviz.soil.SoilResult` or None (not metric, or loaded from files).
@@ -194,6 +196,7 @@ class Reconstruction:
     report: dict = field(default_factory=dict, compare=False)
     rut_mask: np.ndarray | None = field(default=None, repr=False, compare=False)
     disparity: DisparityMap | None = field(default=None, repr=False, compare=False)
+    floor: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     def __len__(self) -> int:
         return int(self.points_mm.shape[0])
@@ -330,7 +333,7 @@ def _run(session: Session, cfg: ReconstructConfig, fp: str, write: bool) -> Reco
         ground = ~in_rut & ground_ring[vi, ui]
         colour = _colours(rl_colour, left, xy, ui, vi, cfg.method)
         with stage("measure"):
-            plane, soil_res = None, None
+            plane, soil_res, floor = None, None, None
             depth = np.full(len(pts), np.nan)
             sigma_depth = np.full(len(pts), np.nan)
             if rect.metric:
@@ -338,6 +341,7 @@ def _run(session: Session, cfg: ReconstructConfig, fp: str, write: bool) -> Reco
                 meas = _measure_stage(pts, None if fallback else ground,
                                       None if fallback else in_rut, cfg)
                 plane, soil_res, depth = meas.plane, meas.soil, meas.depth_mm
+                floor = meas.neighbour_mask
                 if fallback:
                     in_rut = meas.rut_mask
                     ground = plane.inliers & ~in_rut
@@ -348,7 +352,7 @@ def _run(session: Session, cfg: ReconstructConfig, fp: str, write: bool) -> Reco
             points_mm=pts, uv=uv, colour=colour, depth_mm=depth, sigma_depth_mm=sigma_depth,
             in_rut=in_rut, ground=ground, soil=soil_res, plane=plane, rect_xy=xy,
             disparity_px=disp, metric=bool(rect.metric), report=report, rut_mask=rut.mask,
-            disparity=m.get("dmap"),
+            disparity=m.get("dmap"), floor=floor,
         )
         if write:
             with stage("write"):
@@ -668,6 +672,14 @@ def _soil_columns(rec: Reconstruction) -> dict:
             "letters": cond.astype(object)}
 
 
+def _in_rut_code(rec: Reconstruction) -> np.ndarray:
+    """0 ground margin, 1 rut, 2 rut floor (the overlap rule's neighbour candidates)."""
+    code = rec.in_rut.astype(np.uint8)
+    if rec.floor is not None:
+        code = code + (rec.floor & rec.in_rut).astype(np.uint8)
+    return code
+
+
 def write_cloud(path: Path, rec: Reconstruction) -> None:
     """cloud.ply (layout in :mod:`lunarviz.cloud_io`)."""
     sc = _soil_columns(rec)
@@ -681,7 +693,7 @@ def write_cloud(path: Path, rec: Reconstruction) -> None:
         "state": sc["state"], "condition": sc["condition"],
         "hardness_kgcm2": sc["hardness_kgcm2"], "hardness_lo_kgcm2": sc["hardness_lo_kgcm2"],
         "hardness_hi_kgcm2": sc["hardness_hi_kgcm2"], "flags": sc["flags"],
-        "in_rut": rec.in_rut.astype(np.uint8),
+        "in_rut": _in_rut_code(rec),
     }
     comments = [f"lunarviz {__version__} reconstruct ({rec.report.get('method')})",
                 "frame: left camera (x right, y down, z forward), "
@@ -710,7 +722,7 @@ def write_points_csv(path: Path, rec: Reconstruction) -> None:
         "state": sc["names"], "condition": sc["letters"],
         "hardness_kgcm2": sc["hardness_kgcm2"], "hardness_lo_kgcm2": sc["hardness_lo_kgcm2"],
         "hardness_hi_kgcm2": sc["hardness_hi_kgcm2"], "flags": sc["flags"],
-        "in_rut": rec.in_rut.astype(np.uint8),
+        "in_rut": _in_rut_code(rec),
         "red": rec.colour[:, 0], "green": rec.colour[:, 1], "blue": rec.colour[:, 2],
     }
     cloud_io.write_csv(path, cols, CSV_FORMATS)
@@ -730,6 +742,7 @@ def load_reconstruction(output: str | Path, skipped: bool = False) -> Reconstruc
     pts = np.column_stack([ply["x"], ply["y"], ply["z"]]).astype(np.float64)
     n = len(pts)
     in_rut = ply["in_rut"].astype(bool)
+    floor = ply["in_rut"] == 2
     return Reconstruction(
         points_mm=pts, uv=np.column_stack([ply["u"], ply["v"]]).astype(np.float64),
         colour=np.column_stack([ply["red"], ply["green"], ply["blue"]]),
@@ -737,4 +750,5 @@ def load_reconstruction(output: str | Path, skipped: bool = False) -> Reconstruc
         sigma_depth_mm=ply["sigma_depth_mm"].astype(np.float64), in_rut=in_rut,
         ground=~in_rut, soil=None, plane=None, rect_xy=np.full((n, 2), np.nan),
         disparity_px=np.full(n, np.nan), metric=bool(report.get("metric", True)), report=report,
+        floor=floor,
     )

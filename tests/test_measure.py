@@ -41,3 +41,27 @@ def test_measure_without_masks_finds_the_ground_by_ransac():
     m = measure(pts)
     assert np.max(np.abs(m.depth_mm - depth)) < 1e-6
     assert np.array_equal(m.rut_mask, depth > 1.0)
+
+
+def test_overlap_neighbours_come_from_the_rut_floor_not_its_walls():
+    """A 5.8 mm rut with 20 mm walls each side: with wall points as neighbours x drops below
+    5.5 mm and (j) becomes (h); on the floor alone x stays 5.8 mm -> (j)."""
+    rng = np.random.default_rng(2)
+    n = 60_000
+    a = rng.uniform(-300, 300, n)  # across the rut
+    b = rng.uniform(-150, 150, n)  # along it
+    depth = np.clip((75 - np.abs(a)) / 20, 0, 1) * 5.8  # floor |a| < 55, walls 55-75
+    normal = np.array([0.0, 0.0, -1.0])  # camera above (z toward it is negative)
+    pts = np.c_[a, b, 2000 + depth]
+    in_rut = np.abs(a) < 75
+    m = measure(pts, ground_mask=~in_rut, rut_mask=in_rut)
+    assert m.plane.normal @ normal > 0.9999
+    walls = in_rut & (np.abs(a) > 57) & (np.abs(a) < 73)
+    floor = np.abs(a) < 53
+    assert not m.neighbour_mask[walls].any()
+    assert m.neighbour_mask[floor].all()
+    centre = np.flatnonzero(floor & (np.abs(b) < 20))
+    assert set(m.soil.condition[centre]) == {"j"}
+    # the same cloud without the slope test: walls are neighbours, x drops, (h) appears
+    m2 = measure(pts, ground_mask=~in_rut, rut_mask=in_rut, floor_max_slope_deg=None)
+    assert (m2.soil.condition[centre] == "h").mean() > 0.5

@@ -117,7 +117,7 @@ def test_overlap_sample_and_circle(scene):
     s = overlap_sample(d, i)
     assert s is not None and 1 <= len(s.neighbours) <= 10
     nb = s.neighbours
-    assert d.in_rut[nb].all()
+    assert d.in_rut[nb].all() and d.floor[nb].all()  # the pipeline's own candidates
     assert (np.linalg.norm(d.xy_mm[nb] - d.xy_mm[i], axis=1) <= 200.0 + 1e-9).all()
     assert s.x_mm == pytest.approx((d.depth_mm[i] + d.depth_mm[nb].sum()) / (1 + len(nb)))
     ref = classify(np.array([d.depth_mm[i]]), mean_depth_mm=np.array([s.x_mm]))
@@ -249,3 +249,4 @@ def test_session_output_reads_back_every_attribute(scene, tmp_path):
     np.testing.assert_allclose(back.xy_mm, d.xy_mm, atol=1e-2)
     two = d.state_code >= d.model.n_states
     assert two.sum() > 100  # the (i)/(j) points were exercised
+    assert (back.floor == (d.floor & d.in_rut)).all() and back.floor.any()  # in_rut = 2

@@ -69,7 +69,9 @@ class ViewerData:
         hardness_lo_kgcm2, hardness_hi_kgcm2: (n,) lowest / highest of the two.
         state_hardness_kgcm2: (n, S) hardness per assigned state, NaN elsewhere.
         flags: (n,) uint16 ``soil.FLAG_NAMES`` bitmask.
-        in_rut: (n,) bool, rut points (the overlap rule's neighbour candidates).
+        in_rut: (n,) bool, rut points.
+        floor: (n,) bool, rut-floor points: the overlap rule's neighbour candidates, as in the
+            pipeline (``lunarviz.measure.floor_mask``; ``in_rut`` = 2 in cloud.ply).
         xy_mm: (n, 2) in-plane coordinates (the 200 mm circle lives here).
         plane: the ground plane.
         model: the soil model the states refer to.
@@ -93,6 +95,7 @@ class ViewerData:
     state_hardness_kgcm2: np.ndarray
     flags: np.ndarray
     in_rut: np.ndarray
+    floor: np.ndarray
     xy_mm: np.ndarray
     plane: Plane
     model: SoilModel
@@ -175,6 +178,7 @@ def from_measurement(
         state_hardness_kgcm2=np.asarray(s.hardness_kgcm2, np.float64),
         flags=s.flags.astype(np.uint16),
         in_rut=np.asarray(meas.rut_mask, bool),
+        floor=np.asarray(meas.neighbour_mask, bool),
         xy_mm=np.asarray(meas.xy_mm, np.float64),
         plane=meas.plane,
         model=s.model,
@@ -334,6 +338,7 @@ def load_session_output(session, model: SoilModel | None = None) -> ViewerData:
         state_hardness_kgcm2=_state_hardness(model, code, depth, mean, lo, hi),
         flags=col("flags", np.uint16, 0),
         in_rut=col("in_rut", np.uint8, 0).astype(bool),
+        floor=col("in_rut", np.uint8, 0) == 2,
         xy_mm=plane.to_plane_xy(pts), plane=plane, model=model,
         cameras=_cameras_from_rig(session.calibration, (session.left, session.right)),
         source=str(session.root), exports_dir=session.exports, **cfg,

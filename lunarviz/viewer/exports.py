@@ -50,7 +50,7 @@ def cloud_columns(data: ViewerData) -> dict[str, np.ndarray]:
         "hardness_lo_kgcm2": data.hardness_lo_kgcm2.astype(np.float32),
         "hardness_hi_kgcm2": data.hardness_hi_kgcm2.astype(np.float32),
         "flags": data.flags.astype(np.uint16),
-        "in_rut": data.in_rut.astype(np.uint8),
+        "in_rut": data.in_rut.astype(np.uint8) + (data.floor & data.in_rut).astype(np.uint8),
     }
 
 
@@ -75,7 +75,7 @@ def write_points_csv(data: ViewerData, path: str | Path) -> Path:
         "state": names, "condition": np.asarray(data.condition, "<U1").astype(object),
         "hardness_kgcm2": data.hardness_kgcm2, "hardness_lo_kgcm2": data.hardness_lo_kgcm2,
         "hardness_hi_kgcm2": data.hardness_hi_kgcm2, "flags": data.flags,
-        "in_rut": data.in_rut.astype(np.uint8),
+        "in_rut": data.in_rut.astype(np.uint8) + (data.floor & data.in_rut).astype(np.uint8),
         "red": data.rgb[:, 0], "green": data.rgb[:, 1], "blue": data.rgb[:, 2],
     }
     return cloud_io.write_csv(path, cols, CSV_FORMATS)

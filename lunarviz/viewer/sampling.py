@@ -86,7 +86,7 @@ def overlap_sample(data: ViewerData, index: int, draw: int = 0) -> OverlapSample
         return None
     rng = np.random.default_rng([int(data.seed), i, int(draw)])
     x, _, nb = overlap_mean_depth(
-        data.depth_mm, data.xy_mm, np.array([i]), neighbour_mask=data.in_rut,
+        data.depth_mm, data.xy_mm, np.array([i]), neighbour_mask=data.floor,
         radius_mm=data.radius_mm, n_neighbours=data.n_neighbours, rng=rng, return_indices=True,
     )
     nb = nb[0][nb[0] >= 0]
