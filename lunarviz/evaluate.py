@@ -83,6 +83,15 @@ def evaluate(uv: np.ndarray, depth_mm: np.ndarray, session_root: str | Path,
         out.update(median_abs_mm=float(np.median(np.abs(e))),
                    p95_abs_mm=float(np.percentile(np.abs(e), 95)),
                    bias_mm=float(np.median(e)))
+    # The overlap rule applied to the TRUE depths at the same points, neighbours drawn among the
+    # true rut-floor points: the answer a perfect measurement would give. On the demo's 0.4 m
+    # segments a 200 mm circle reaches the adjacent segments, so a 5.8 mm floor is not always
+    # (j): compare with this, not only with the nominal state.
+    rule_codes = None
+    if state_code is not None and floor.any():
+        rule_codes = soil_mod.classify(
+            np.where(np.isfinite(true), true, 0.0), xy_mm=p2, neighbour_mask=floor, rng=0
+        ).state_code
     per_seg = []
     for k, s in enumerate(segs):
         sel = floor & (seg_id == k)
@@ -100,6 +109,9 @@ def evaluate(uv: np.ndarray, depth_mm: np.ndarray, session_root: str | Path,
                 row["state"] = mode
                 row["expected_state"] = exp
                 row["state_ok"] = mode == exp
+                rc, rn = np.unique(rule_codes[sel], return_counts=True)
+                row["rule_state"] = str(names[rc[np.argmax(rn)]])
+                row["rule_state_ok"] = mode == row["rule_state"]
         per_seg.append(row)
     out["segments"] = per_seg
     errs = [abs(r["error_mm"]) for r in per_seg if "error_mm" in r]
@@ -116,5 +128,6 @@ def evaluate(uv: np.ndarray, depth_mm: np.ndarray, session_root: str | Path,
             out["state_agreement"] = float(np.mean(np.asarray(state_code)[far] == ref_codes))
             out["state_points"] = int(far.sum())
         out["segments_state_ok"] = int(sum(bool(r.get("state_ok")) for r in per_seg))
+        out["segments_rule_state_ok"] = int(sum(bool(r.get("rule_state_ok")) for r in per_seg))
         out["segments_with_points"] = int(sum(r["n"] > 0 for r in per_seg))
     return out
