@@ -41,21 +41,25 @@ class Measurement:
 
 def floor_mask(
     points_mm: np.ndarray,
-    normal: np.ndarray,
+    plane: Plane,
     candidates: np.ndarray,
     max_slope_deg: float = 8.0,
     radius_mm: float = 20.0,
     k: int = 40,
     min_support: int = 6,
+    max_probes: int = 5_000,
 ) -> np.ndarray:
     """Candidates that lie on a rut floor, not on its walls.
 
     The overlap rule averages the depth of the rut around a point; wall points (and ground
     points the rut mask took in) would pull that mean toward 0 and turn a 5.8 mm floor's (j)
-    into (h). A point is on the floor when the local surface (total least squares over its up
-    to ``k`` neighbours within ``radius_mm``) is within ``max_slope_deg`` of the ground plane.
-    Points with fewer than ``min_support`` neighbours (sparse clouds) are kept: their slope is
-    unknown. Local PCA normals are batched by hand (numpy); the KD-tree is scipy's.
+    into (h). The local surface is fitted (total least squares over up to ``k`` candidates
+    within ``radius_mm``) at up to ``max_probes`` evenly spread probe points; each candidate
+    takes the slope of its nearest probe, and is on the floor when that slope is at most
+    ``max_slope_deg`` from the ground plane. A probe with fewer than ``min_support``
+    neighbours has no known slope: such points are dropped in a dense cloud (they sit at its
+    edges) and kept in a sparse one, where most slopes are unknown (sparse feature matches).
+    Batched local PCA is written here (numpy); the KD-trees are scipy's.
 
     Returns:
         (n,) bool.
@@ -68,9 +72,11 @@ def floor_mask(
     if len(idx) == 0:
         return out
     q = p[idx]
+    tree = cKDTree(q, balanced_tree=False)
+    probes = np.unique(np.linspace(0, len(q) - 1, min(len(q), max_probes)).astype(np.int64))
     kk = min(k, len(q))
-    dist, nn = cKDTree(q).query(q, k=kk, distance_upper_bound=radius_mm, workers=-1)
-    dist, nn = dist.reshape(len(q), kk), nn.reshape(len(q), kk)  # k = 1 returns 1-D arrays
+    dist, nn = tree.query(q[probes], k=kk, distance_upper_bound=radius_mm, workers=-1)
+    dist, nn = dist.reshape(len(probes), kk), nn.reshape(len(probes), kk)  # k = 1 gives 1-D
     ok = np.isfinite(dist)
     cnt = ok.sum(axis=1)
     nb = q[np.where(ok, nn, 0)]  # (m, k, 3)
@@ -78,9 +84,20 @@ def floor_mask(
     mu = (nb * w).sum(axis=1) / np.maximum(cnt, 1)[:, None]
     r = (nb - mu[:, None, :]) * w
     _, vecs = np.linalg.eigh(np.einsum("mki,mkj->mij", r, r))
-    cos = np.abs(vecs[:, :, 0] @ np.asarray(normal, float))
-    flat = cos >= np.cos(np.radians(max_slope_deg))
-    out[idx] = flat | (cnt < min_support)
+    cos = np.abs(vecs[:, :, 0] @ plane.normal)
+    slope = np.where(cnt >= min_support, np.degrees(np.arccos(np.clip(cos, 0, 1))), np.nan)
+    if len(probes) < len(q):  # every candidate takes its nearest probe's slope
+        d1, near = cKDTree(q[probes]).query(q, k=1, workers=-1)
+        slope = np.where(d1 <= radius_mm, slope[near], np.nan)
+    else:
+        slope_all = np.full(len(q), np.nan)
+        slope_all[probes] = slope
+        slope = slope_all
+    known = np.isfinite(slope)
+    if known.mean() >= 0.5:
+        out[idx] = known & (slope <= max_slope_deg)
+    else:
+        out[idx] = ~(slope > max_slope_deg)
     return out
 
 
@@ -132,7 +149,7 @@ def measure(
     rut = depth > rut_min_depth_mm if rut_mask is None else np.asarray(rut_mask, bool)
     neighbours = rut & (depth > rut_min_depth_mm)
     if floor_max_slope_deg is not None:
-        neighbours = floor_mask(p, plane.normal, neighbours, max_slope_deg=floor_max_slope_deg)
+        neighbours = floor_mask(p, plane, neighbours, max_slope_deg=floor_max_slope_deg)
     result = classify(
         depth,
         xy_mm=xy,

@@ -56,12 +56,17 @@ def test_overlap_neighbours_come_from_the_rut_floor_not_its_walls():
     in_rut = np.abs(a) < 75
     m = measure(pts, ground_mask=~in_rut, rut_mask=in_rut)
     assert m.plane.normal @ normal > 0.9999
-    walls = in_rut & (np.abs(a) > 57) & (np.abs(a) < 73)
-    floor = np.abs(a) < 53
+    inner = np.abs(b) < 140  # one-sided differences at the cloud's edge
+    walls = in_rut & (np.abs(a) > 57) & (np.abs(a) < 73) & inner
+    floor = (np.abs(a) < 53) & inner
     assert not m.neighbour_mask[walls].any()
     assert m.neighbour_mask[floor].all()
     centre = np.flatnonzero(floor & (np.abs(b) < 20))
     assert set(m.soil.condition[centre]) == {"j"}
+    # a sparse cloud (slopes unknown) keeps its rut points as candidates
+    sparse = rng.choice(n, 300, replace=False)
+    ms = measure(pts[sparse], ground_mask=~in_rut[sparse], rut_mask=in_rut[sparse])
+    assert ms.neighbour_mask[in_rut[sparse] & (depth[sparse] > 1)].mean() > 0.9
     # the same cloud without the slope test: walls are neighbours, x drops, (h) appears
     m2 = measure(pts, ground_mask=~in_rut, rut_mask=in_rut, floor_max_slope_deg=None)
     assert (m2.soil.condition[centre] == "h").mean() > 0.5
