@@ -3,7 +3,7 @@
     .venv/bin/python bench/bench_plane_soil.py [--points 1000000] [--repeat 3]
 
 The cloud is a tilted ground 2.1 m from the camera (0.3 mm noise) with 30 % of the points in
-ruts whose depths span 2-20 mm (every state and both overlap bands, so the overlap rule runs on
+two 150 mm wide ruts whose depths span 2-20 mm along their length (every state and both overlap bands, so the overlap rule runs on
 about a tenth of the points). Open3D's ``segment_plane`` (1000 iterations, same threshold) runs
 alone on the same cloud in the same process; the target is the whole lunarviz chain faster than
 that one call. Best of ``--repeat`` runs each.
@@ -27,6 +27,12 @@ def make_cloud(n: int, seed: int = 0):
     e2 = np.cross(normal, e1)
     uv = rng.uniform(-1250, 1250, (n, 2))
     in_rut = rng.random(n) < 0.3
+    # rut points lie in two 150 mm wide ruts 0.8 m apart (the dense cloud of a rut scene)
+    uv[in_rut, 0] = rng.uniform(-75, 75, in_rut.sum()) + np.where(
+        rng.random(in_rut.sum()) < 0.5, -400.0, 400.0)
+    ground = ~in_rut
+    far = np.abs(np.abs(uv[ground, 0]) - 400) < 75
+    uv[np.flatnonzero(ground)[far], 0] += np.where(uv[np.flatnonzero(ground)[far], 0] > 0, 150, -150)
     depth = np.where(in_rut, 2 + 18 * (uv[:, 1] + 1250) / 2500, 0.0)
     pts = -1480 * normal + uv[:, :1] * e1 + uv[:, 1:] * e2
     pts -= (depth + rng.normal(0, 0.3, n))[:, None] * normal

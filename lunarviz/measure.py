@@ -47,15 +47,16 @@ def floor_mask(
     radius_mm: float = 20.0,
     k: int = 40,
     min_support: int = 6,
-    max_probes: int = 5_000,
+    max_probes: int = 50_000,
 ) -> np.ndarray:
     """Candidates that lie on a rut floor, not on its walls.
 
     The overlap rule averages the depth of the rut around a point; wall points (and ground
     points the rut mask took in) would pull that mean toward 0 and turn a 5.8 mm floor's (j)
     into (h). The local surface is fitted (total least squares over up to ``k`` candidates
-    within ``radius_mm``) at up to ``max_probes`` evenly spread probe points; each candidate
-    takes the slope of its nearest probe, and is on the floor when that slope is at most
+    within ``radius_mm``) at one probe point per ``radius_mm / 4`` cell of the ground plane
+    (at most ``max_probes``, then the nearest probe serves); each candidate takes its cell's
+    slope, and is on the floor when that slope is at most
     ``max_slope_deg`` from the ground plane. A probe with fewer than ``min_support``
     neighbours has no known slope: such points are dropped in a dense cloud (they sit at its
     edges) and kept in a sparse one, where most slopes are unknown (sparse feature matches).
@@ -73,7 +74,16 @@ def floor_mask(
         return out
     q = p[idx]
     tree = cKDTree(q, balanced_tree=False)
-    probes = np.unique(np.linspace(0, len(q) - 1, min(len(q), max_probes)).astype(np.int64))
+    # One probe per (radius / 4)-sized cell on the plane; a cell's points take its slope.
+    ij = (plane.to_plane_xy(q) // (radius_mm / 4)).astype(np.int64)
+    ij -= ij.min(axis=0)
+    keys = ij[:, 0] * (int(ij[:, 1].max()) + 1) + ij[:, 1]
+    _, probes, cell_of = np.unique(keys, return_index=True, return_inverse=True)
+    if len(probes) > max_probes:  # a huge cloud: an evenly spread subset of the cells
+        keep = np.unique(np.linspace(0, len(probes) - 1, max_probes).astype(np.int64))
+        probes = probes[keep]
+    else:
+        keep = None
     kk = min(k, len(q))
     dist, nn = tree.query(q[probes], k=kk, distance_upper_bound=radius_mm, workers=-1)
     dist, nn = dist.reshape(len(probes), kk), nn.reshape(len(probes), kk)  # k = 1 gives 1-D
@@ -86,13 +96,11 @@ def floor_mask(
     _, vecs = np.linalg.eigh(np.einsum("mki,mkj->mij", r, r))
     cos = np.abs(vecs[:, :, 0] @ plane.normal)
     slope = np.where(cnt >= min_support, np.degrees(np.arccos(np.clip(cos, 0, 1))), np.nan)
-    if len(probes) < len(q):  # every candidate takes its nearest probe's slope
+    if keep is None:
+        slope = slope[cell_of]
+    else:  # every candidate takes its nearest probe's slope
         d1, near = cKDTree(q[probes]).query(q, k=1, workers=-1)
         slope = np.where(d1 <= radius_mm, slope[near], np.nan)
-    else:
-        slope_all = np.full(len(q), np.nan)
-        slope_all[probes] = slope
-        slope = slope_all
     known = np.isfinite(slope)
     if known.mean() >= 0.5:
         out[idx] = known & (slope <= max_slope_deg)
