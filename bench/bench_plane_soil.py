@@ -4,9 +4,11 @@
 
 The cloud is a tilted ground 2.1 m from the camera (0.3 mm noise) with 30 % of the points in
 two 150 mm wide ruts whose depths span 2-20 mm along their length (every state and both overlap bands, so the overlap rule runs on
-about a tenth of the points). Open3D's ``segment_plane`` (1000 iterations, same threshold) runs
+about 3 % of the points). Open3D's ``segment_plane`` (1000 iterations, same threshold) runs
 alone on the same cloud in the same process; the target is the whole lunarviz chain faster than
-that one call. Best of ``--repeat`` runs each.
+that one call. Open3D stops early by default once its confidence bound is met, so "1000
+iterations" needs ``probability=1``; the early-stopping call is timed too. Best of
+``--repeat`` runs each.
 """
 
 from __future__ import annotations
@@ -71,12 +73,16 @@ def main() -> None:
                        args.repeat)
     t_chain, m = best(lambda: measure(pts, threshold_mm=1.5, model=model), args.repeat)
 
-    def o3d_call():
+    def o3d_call(probability):
         pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
-        return pc.segment_plane(distance_threshold=1.5, ransac_n=3, num_iterations=1000)
+        return pc.segment_plane(distance_threshold=1.5, ransac_n=3, num_iterations=1000,
+                                probability=probability)
 
     t_conv, _ = best(lambda: o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts)), 1)
-    t_o3d, (o3d_model, _) = best(o3d_call, args.repeat)
+    # probability=1 makes Open3D run all 1000 iterations; its default (0.99999999) stops as
+    # soon as that confidence is reached (~40 iterations at 70 % inliers): both are shown.
+    t_o3d, (o3d_model, _) = best(lambda: o3d_call(1.0), args.repeat)
+    t_o3d_early, _ = best(lambda: o3d_call(0.99999999), args.repeat)
 
     ours_err = np.degrees(np.arccos(min(1.0, abs(m.plane.normal @ normal))))
     o3d_n = np.asarray(o3d_model[:3]) / np.linalg.norm(o3d_model[:3])
@@ -90,7 +96,10 @@ def main() -> None:
     print(f"{'lunarviz classify (state+hardness)':36s} {t_soil:8.3f}")
     print(f"{'lunarviz measure (whole chain)':36s} {t_chain:8.3f}")
     print(f"{'Open3D segment_plane (1000 it.)':36s} {t_o3d:8.3f}  (of which numpy->Open3D {t_conv:.3f})")
-    print(f"ratio chain / segment_plane: {t_chain / t_o3d:.2f}  (target < 1)")
+    print(f"{'Open3D segment_plane (early stop)':36s} {t_o3d_early:8.3f}  (default probability)")
+    print(f"ratio chain / segment_plane (1000 it.): {t_chain / t_o3d:.2f}  (target < 1)")
+    print(f"ratio chain / segment_plane (early stop): {t_chain / t_o3d_early:.2f}")
+    print(f"ratio fit_plane / segment_plane (early stop): {t_plane / t_o3d_early:.2f}")
     print(f"normal error: lunarviz {ours_err:.4f} deg, Open3D {o3d_err:.4f} deg")
     print(f"states: {np.bincount(res.state_code, minlength=7).tolist()}")
 
