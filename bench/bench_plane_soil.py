@@ -3,9 +3,10 @@
     .venv/bin/python bench/bench_plane_soil.py [--points 1000000] [--repeat 3]
 
 The cloud is a tilted ground 2.1 m from the camera (0.3 mm noise) with 30 % of the points in
-two 150 mm wide ruts whose depths span 2-20 mm along their length (every state and both overlap bands, so the overlap rule runs on
-about 3 % of the points). Open3D's ``segment_plane`` (1000 iterations, same threshold) runs
-alone on the same cloud in the same process; the target is the whole lunarviz chain faster than
+two 150 mm wide ruts whose depths span 2-20 mm along their length (every state and both
+overlap bands, so the overlap rule runs on about 3 % of the points). Open3D's
+``segment_plane`` (1000 iterations, same threshold) runs alone on the same cloud in the same
+process; the target is the whole lunarviz chain faster than
 that one call. Open3D stops early by default once its confidence bound is met, so "1000
 iterations" needs ``probability=1``; the early-stopping call is timed too. Best of
 ``--repeat`` runs each.
@@ -31,10 +32,13 @@ def make_cloud(n: int, seed: int = 0):
     in_rut = rng.random(n) < 0.3
     # rut points lie in two 150 mm wide ruts 0.8 m apart (the dense cloud of a rut scene)
     uv[in_rut, 0] = rng.uniform(-75, 75, in_rut.sum()) + np.where(
-        rng.random(in_rut.sum()) < 0.5, -400.0, 400.0)
+        rng.random(in_rut.sum()) < 0.5, -400.0, 400.0
+    )
     ground = ~in_rut
     far = np.abs(np.abs(uv[ground, 0]) - 400) < 75
-    uv[np.flatnonzero(ground)[far], 0] += np.where(uv[np.flatnonzero(ground)[far], 0] > 0, 150, -150)
+    uv[np.flatnonzero(ground)[far], 0] += np.where(
+        uv[np.flatnonzero(ground)[far], 0] > 0, 150, -150
+    )
     depth = np.where(in_rut, 2 + 18 * (uv[:, 1] + 1250) / 2500, 0.0)
     pts = -1480 * normal + uv[:, :1] * e1 + uv[:, 1:] * e2
     pts -= (depth + rng.normal(0, 0.3, n))[:, None] * normal
@@ -69,14 +73,16 @@ def main() -> None:
     t_plane, plane = best(lambda: fit_plane(pts, threshold_mm=1.5, rng=0), args.repeat)
     t_depth, d = best(lambda: plane.depth_mm(pts), args.repeat)
     xy = plane.to_plane_xy(pts)
-    t_soil, res = best(lambda: classify(d, xy_mm=xy, neighbour_mask=d > 1.0, model=model),
-                       args.repeat)
+    t_soil, res = best(
+        lambda: classify(d, xy_mm=xy, neighbour_mask=d > 1.0, model=model), args.repeat
+    )
     t_chain, m = best(lambda: measure(pts, threshold_mm=1.5, model=model), args.repeat)
 
     def o3d_call(probability):
         pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
-        return pc.segment_plane(distance_threshold=1.5, ransac_n=3, num_iterations=1000,
-                                probability=probability)
+        return pc.segment_plane(
+            distance_threshold=1.5, ransac_n=3, num_iterations=1000, probability=probability
+        )
 
     t_conv, _ = best(lambda: o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts)), 1)
     # probability=1 makes Open3D run all 1000 iterations; its default (0.99999999) stops as
@@ -95,7 +101,10 @@ def main() -> None:
     print(f"{'lunarviz depth':36s} {t_depth:8.3f}")
     print(f"{'lunarviz classify (state+hardness)':36s} {t_soil:8.3f}")
     print(f"{'lunarviz measure (whole chain)':36s} {t_chain:8.3f}")
-    print(f"{'Open3D segment_plane (1000 it.)':36s} {t_o3d:8.3f}  (of which numpy->Open3D {t_conv:.3f})")
+    print(
+        f"{'Open3D segment_plane (1000 it.)':36s} {t_o3d:8.3f}"
+        f"  (of which numpy->Open3D {t_conv:.3f})"
+    )
     print(f"{'Open3D segment_plane (early stop)':36s} {t_o3d_early:8.3f}  (default probability)")
     print(f"ratio chain / segment_plane (1000 it.): {t_chain / t_o3d:.2f}  (target < 1)")
     print(f"ratio chain / segment_plane (early stop): {t_chain / t_o3d_early:.2f}")

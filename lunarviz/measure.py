@@ -149,7 +149,11 @@ def measure(
             inl = np.zeros(len(p), bool)
             inl[np.flatnonzero(np.asarray(ground_mask, bool))] = plane.inliers
             plane = Plane(
-                plane.normal, plane.offset_mm, inl, plane.rms_mm, plane.n_inliers,
+                plane.normal,
+                plane.offset_mm,
+                inl,
+                plane.rms_mm,
+                plane.n_inliers,
                 plane.threshold_mm,
             )
     depth = plane.depth_mm(p)

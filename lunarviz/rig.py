@@ -102,9 +102,13 @@ def make_rig(
     K1a, K2a = arr("K1", K1, (3, 3)), arr("K2", K2, (3, 3))
     for name, K in (("K1", K1a), ("K2", K2a)):
         if abs(np.linalg.det(K)) < 1e-9 or K[0, 0] <= 0 or K[1, 1] <= 0:
-            raise CalibrationError(f"{source}: {name} is singular or has a non-positive focal length")
+            raise CalibrationError(
+                f"{source}: {name} is singular or has a non-positive focal length"
+            )
         if not np.allclose(K[2], [0, 0, 1], atol=1e-9):
-            raise CalibrationError(f"{source}: {name} last row is {K[2].tolist()}, expected [0, 0, 1]")
+            raise CalibrationError(
+                f"{source}: {name} last row is {K[2].tolist()}, expected [0, 0, 1]"
+            )
     D1a, D2a = arr("D1", D1, (5,)), arr("D2", D2, (5,))
     Ra = arr("R", R, (3, 3))
     if not np.allclose(Ra @ Ra.T, np.eye(3), atol=1e-5) or np.linalg.det(Ra) < 0:
@@ -115,9 +119,7 @@ def make_rig(
     size = arr("image_size", image_size, (2,))
     if np.any(size < 1) or np.any(size != np.round(size)):
         raise CalibrationError(f"{source}: image_size {size.tolist()} is not two positive integers")
-    return StereoRig(
-        K1a, D1a, K2a, D2a, Ra, Ta, (int(size[0]), int(size[1])), dict(meta or {})
-    )
+    return StereoRig(K1a, D1a, K2a, D2a, Ra, Ta, (int(size[0]), int(size[1])), dict(meta or {}))
 
 
 def load_rig(path: str | Path) -> StereoRig:
@@ -136,7 +138,9 @@ def load_rig(path: str | Path) -> StereoRig:
     elif suffix in (".yaml", ".yml", ".xml"):
         data = _read_filestorage(path)
     else:
-        raise CalibrationError(f"{path}: unknown calibration format {suffix!r} (use .yaml or .json)")
+        raise CalibrationError(
+            f"{path}: unknown calibration format {suffix!r} (use .yaml or .json)"
+        )
     missing = [k for k in REQUIRED_KEYS if k not in data]
     if missing:
         raise CalibrationError(f"{path}: missing key(s) {', '.join(missing)}")
@@ -202,18 +206,28 @@ def save_rig(rig: StereoRig, path: str | Path) -> Path:
     if suffix == ".json":
         return atomic.write_text(path, json.dumps(rig.as_dict(), indent=2) + "\n")
     if suffix not in (".yaml", ".yml"):
-        raise CalibrationError(f"{path}: unknown calibration format {suffix!r} (use .yaml or .json)")
+        raise CalibrationError(
+            f"{path}: unknown calibration format {suffix!r} (use .yaml or .json)"
+        )
     import cv2
 
     with atomic.atomic_path(path) as tmp:
         fs = cv2.FileStorage(str(tmp), cv2.FILE_STORAGE_WRITE)
         for key in ("K1", "D1", "K2", "D2", "R"):
-            fs.write(key, np.asarray(getattr(rig, key), dtype=np.float64).reshape(
-                (1, 5) if key.startswith("D") else (3, 3)))
+            fs.write(
+                key,
+                np.asarray(getattr(rig, key), dtype=np.float64).reshape(
+                    (1, 5) if key.startswith("D") else (3, 3)
+                ),
+            )
         fs.write("T", rig.T.reshape(3, 1).astype(np.float64))
         fs.write("image_size", np.array(rig.image_size, dtype=np.float64).reshape(1, 2))
         for key, value in rig.meta.items():
-            if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value):
+            if (
+                isinstance(value, (int, float))
+                and not isinstance(value, bool)
+                and math.isfinite(value)
+            ):
                 fs.write(key, float(value))
             elif isinstance(value, str):
                 fs.write(key, value)

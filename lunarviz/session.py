@@ -71,7 +71,9 @@ def _find_image(root: Path, stem: str) -> Path | None:
 def _inside(root: Path, relative: str, what: str) -> Path:
     p = (root / relative).resolve()
     if not p.is_relative_to(root.resolve()):
-        raise SessionError(f"{root / 'session.toml'}: {what} path {relative!r} leaves the session folder")
+        raise SessionError(
+            f"{root / 'session.toml'}: {what} path {relative!r} leaves the session folder"
+        )
     return p
 
 

@@ -166,8 +166,10 @@ def model_from_dict(data: dict, source: str = "<memory>") -> SoilModel:
     def no_unknown(table: dict, known: tuple[str, ...], where: str):
         unknown = [k for k in table if k not in known]
         if unknown:  # a misspelt key would otherwise be silently ignored
-            fail(f"unknown key(s) {', '.join(map(str, unknown))} {where}"
-                 f"(expected {', '.join(known)})")
+            fail(
+                f"unknown key(s) {', '.join(map(str, unknown))} {where}"
+                f"(expected {', '.join(known)})"
+            )
 
     no_unknown(data, MODEL_KEYS, "")
     states = data.get("states")
@@ -550,9 +552,7 @@ def classify(
             c = np.full(len(over), -1)
         elif xy_mm is not None:
             xy = np.asarray(xy_mm, dtype=np.float64).reshape(n, 2)
-            x, c = overlap_mean_depth(
-                dsafe, xy, over, neighbour_mask, radius_mm, n_neighbours, rng
-            )
+            x, c = overlap_mean_depth(dsafe, xy, over, neighbour_mask, radius_mm, n_neighbours, rng)
         else:
             x, c = dsafe[over].copy(), np.zeros(len(over), np.int64)
         x_all[over] = x

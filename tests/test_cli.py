@@ -46,7 +46,9 @@ def test_hardness_plain_and_given_state(run_cli):
     assert code == 0 and "0.7124 kg/cm^2" in out and "loose" in out
     code, out, _ = run_cli("hardness", "10", "--state", "compacted", "--json")
     d = json.loads(out)
-    assert d["states"] == ["compacted"] and d["hardness_kgcm2"]["compacted"] == pytest.approx(1.35901)
+    assert d["states"] == ["compacted"] and d["hardness_kgcm2"]["compacted"] == pytest.approx(
+        1.35901
+    )
     code, out, _ = run_cli("hardness", "30", "--json")
     assert "hardness_extrapolated" in json.loads(out)["flags"]
 
@@ -81,10 +83,16 @@ def test_malformed_model_file(run_cli, tmp_path):
 def test_console_script_runs_as_a_process():
     p = subprocess.run(
         [sys.executable, "-m", "lunarviz", "hardness", "9", "--json"],
-        capture_output=True, text=True, timeout=120,
+        capture_output=True,
+        text=True,
+        timeout=120,
     )
     assert p.returncode == 0, p.stderr
     assert json.loads(p.stdout)["condition"] == "i"
-    p = subprocess.run([sys.executable, "-m", "lunarviz", "hardness", "inf"],
-                       capture_output=True, text=True, timeout=120)
+    p = subprocess.run(
+        [sys.executable, "-m", "lunarviz", "hardness", "inf"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert p.returncode == 2 and p.stderr.count("\n") == 1

@@ -5,7 +5,6 @@ from __future__ import annotations
 import csv
 
 import numpy as np
-import pytest
 
 from lunarviz import fit, soil
 
@@ -38,8 +37,10 @@ def test_recovers_the_paper_coefficients_and_degrees(tmp_path, run_cli):
     # the fitted model judges exactly like the paper's
     d = np.linspace(0, 27.5, 500)
     assert np.allclose(
-        soil.classify(d, model=m).hardness_kgcm2, soil.classify(d, model=PAPER).hardness_kgcm2,
-        equal_nan=True, atol=1e-9,
+        soil.classify(d, model=m).hardness_kgcm2,
+        soil.classify(d, model=PAPER).hardness_kgcm2,
+        equal_nan=True,
+        atol=1e-9,
     )
     assert list(m.calibrated_depth_mm) == [0.0, 27.5]
 
@@ -62,7 +63,8 @@ def test_noisy_readings_report_r2_and_residuals():
     assert set(f.loo_rmse_kgcm2) == {2, 3, 4}
     assert 0.99 < f.r2 < 1.0
     assert np.allclose(
-        f.residuals_kgcm2, f.hardness_kgcm2 - np.polynomial.polynomial.polyval(f.depth_mm, f.coefficients)
+        f.residuals_kgcm2,
+        f.hardness_kgcm2 - np.polynomial.polynomial.polyval(f.depth_mm, f.coefficients),
     )
 
 

@@ -30,8 +30,9 @@ def test_measure_recovers_depths_and_states():
     assert m.plane.normal @ normal > 0.99999
     assert np.max(np.abs(m.depth_mm - depth)) < 1e-6
     names = np.array(load_model().code_names)[m.soil.state_code[in_rut]]
-    expected = np.array(["compacted", "relatively_compacted", "natural", "relatively_loose",
-                         "loose"])[seg[in_rut]]
+    expected = np.array(
+        ["compacted", "relatively_compacted", "natural", "relatively_loose", "loose"]
+    )[seg[in_rut]]
     assert np.array_equal(names, expected)
     assert m.plane.inliers[~in_rut].all() and not m.plane.inliers[in_rut].any()
 
@@ -59,7 +60,9 @@ def test_overlap_neighbours_come_from_the_rut_floor_not_its_walls():
     inner = np.abs(b) < 140  # one-sided differences at the cloud's edge
     walls = in_rut & (np.abs(a) > 57) & (np.abs(a) < 73) & inner
     floor = (np.abs(a) < 53) & inner
-    assert m.neighbour_mask[walls].mean() < 0.02  # probes near the foot of a wall may be on the floor
+    assert (
+        m.neighbour_mask[walls].mean() < 0.02
+    )  # probes near the foot of a wall may be on the floor
     assert m.neighbour_mask[floor].mean() > 0.98
     centre = np.flatnonzero(floor & (np.abs(b) < 20))
     assert set(m.soil.condition[centre]) == {"j"}

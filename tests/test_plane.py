@@ -23,8 +23,9 @@ def tilted_scene(n=60_000, outlier_frac=0.3, noise=0.2, seed=0):
     true_depth = np.zeros(n)
     out = rng.random(n) < outlier_frac
     # outliers: rut floor 2-25 mm below, berm/rock 3-40 mm above
-    true_depth[out] = np.where(rng.random(out.sum()) < 0.7, rng.uniform(2, 25, out.sum()),
-                               -rng.uniform(3, 40, out.sum()))
+    true_depth[out] = np.where(
+        rng.random(out.sum()) < 0.7, rng.uniform(2, 25, out.sum()), -rng.uniform(3, 40, out.sum())
+    )
     pts = base - true_depth[:, None] * normal + rng.normal(0, noise, (n, 1)) * normal
     return pts, normal, offset, true_depth, out
 

@@ -153,7 +153,10 @@ def test_flags_extrapolation_and_clamping():
     assert r.flags[0] & soil.FLAG_HARDNESS_CLAMPED
     assert r.flags[0] & soil.FLAG_STATE_EXTRAPOLATED
     assert r.flags[1] & soil.FLAG_STATE_EXTRAPOLATED and not r.flags[1] & soil.FLAG_HARDNESS_CLAMPED
-    assert r.flags[2] & soil.FLAG_STATE_EXTRAPOLATED and not r.flags[2] & soil.FLAG_HARDNESS_EXTRAPOLATED
+    assert (
+        r.flags[2] & soil.FLAG_STATE_EXTRAPOLATED
+        and not r.flags[2] & soil.FLAG_HARDNESS_EXTRAPOLATED
+    )
     assert r.flags[3] & soil.FLAG_HARDNESS_EXTRAPOLATED
     assert r.flags[4] & soil.FLAG_INVALID and r.state_code[4] == -1 and r.condition[4] == ""
     assert np.all(np.isnan(r.hardness_kgcm2[4]))
