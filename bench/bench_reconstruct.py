@@ -42,6 +42,7 @@ from lunarviz.reconstruct import ReconstructConfig, reconstruct
 def _summary(ev: dict) -> dict:
     keys = ("n_floor", "median_abs_mm", "p95_abs_mm", "bias_mm", "segment_max_abs_error_mm",
             "normal_error_deg", "state_agreement", "segments_state_ok", "segments_rule_state_ok",
+            "segments_area_state_ok",
             "segments_with_points")
     out = {k: (round(ev[k], 4) if isinstance(ev.get(k), float) else ev.get(k)) for k in keys}
     out["segments"] = {s["name"]: round(s["error_mm"], 3)

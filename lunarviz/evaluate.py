@@ -109,6 +109,12 @@ def evaluate(uv: np.ndarray, depth_mm: np.ndarray, session_root: str | Path,
                 row["state"] = mode
                 row["expected_state"] = exp
                 row["state_ok"] = mode == exp
+                # the segment judged as one area, as the paper judges a region: its median
+                # measured depth, with x = that median
+                med = row["median_est_mm"]
+                area = soil_mod.classify([med], model=model, mean_depth_mm=[med]).state_code[0]
+                row["area_state"] = str(names[area])
+                row["area_state_ok"] = row["area_state"] == exp
                 rc, rn = np.unique(rule_codes[sel], return_counts=True)
                 row["rule_state"] = str(names[rc[np.argmax(rn)]])
                 row["rule_state_ok"] = mode == row["rule_state"]
@@ -129,5 +135,6 @@ def evaluate(uv: np.ndarray, depth_mm: np.ndarray, session_root: str | Path,
             out["state_points"] = int(far.sum())
         out["segments_state_ok"] = int(sum(bool(r.get("state_ok")) for r in per_seg))
         out["segments_rule_state_ok"] = int(sum(bool(r.get("rule_state_ok")) for r in per_seg))
+        out["segments_area_state_ok"] = int(sum(bool(r.get("area_state_ok")) for r in per_seg))
         out["segments_with_points"] = int(sum(r["n"] > 0 for r in per_seg))
     return out

@@ -134,3 +134,6 @@ def test_accuracy_scale_half(tmp_path):
     assert abs(ev["bias_mm"]) < 0.2  # measured -0.04
     assert ev["normal_error_deg"] < 0.05  # measured 0.004
     assert ev["state_agreement"] > 0.95  # measured 0.995
+    # each segment judged as one area (its median depth, x = that median), as the paper
+    # judges a region (the two-state 5.8 / 9 mm floors are the hard ones): measured 13 of 14
+    assert ev["segments_area_state_ok"] >= ev["segments_with_points"] - 1
