@@ -89,6 +89,57 @@ def write_ply(path: str | Path, columns: dict[str, np.ndarray], comments: list[s
     return Path(path)
 
 
+def check_ply(path: str | Path) -> int:
+    """Check a PLY file's header and body length before a reader that prints to the terminal
+    (Open3D's RPly) sees it; return the vertex count.
+
+    Raises:
+        InputError: empty file, not a PLY file, bad header, no vertices, truncated body.
+    """
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+        with open(path, "rb") as f:
+            head = f.read(65536)
+    except OSError as e:
+        raise InputError(f"{path}: cannot read ({e.strerror})") from None
+    if size == 0:
+        raise InputError(f"{path}: empty file (0 bytes), not a point cloud")
+    end = head.find(b"end_header")
+    if not head.startswith(b"ply") or end < 0:
+        raise InputError(f"{path}: not a PLY file (no 'ply' ... 'end_header' header)")
+    nl = head.find(b"\n", end)
+    body = size - (nl + 1 if nl >= 0 else len(head))
+    fmt, elements = None, []  # [name, count, itemsize or None (list properties)]
+    for line in head[:end].decode("ascii", "replace").splitlines()[1:]:
+        parts = line.split()
+        if not parts:
+            continue
+        if parts[0] == "format" and len(parts) >= 2:
+            fmt = parts[1]
+        elif parts[0] == "element":
+            if len(parts) != 3 or not parts[2].isdigit():
+                raise InputError(f"{path}: bad element line {line.strip()!r}")
+            elements.append([parts[1], int(parts[2]), 0])
+        elif parts[0] == "property" and elements:
+            if len(parts) >= 3 and parts[1] == "list":
+                elements[-1][2] = None
+            elif len(parts) >= 3 and parts[1] in PLY_TYPES and elements[-1][2] is not None:
+                elements[-1][2] += np.dtype(PLY_TYPES[parts[1]]).itemsize
+            elif elements[-1][2] is not None:
+                raise InputError(f"{path}: bad property line {line.strip()!r}")
+    if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
+        raise InputError(f"{path}: unknown PLY format {fmt!r}")
+    n = next((c for name, c, _ in elements if name == "vertex"), 0)
+    if n == 0:
+        raise InputError(f"{path}: empty point cloud (the PLY has no vertices)")
+    if fmt != "ascii" and all(s is not None for _, _, s in elements):
+        need = sum(c * s for _, c, s in elements)
+        if body < need:
+            raise InputError(f"{path}: truncated PLY body ({body} of {need} bytes)")
+    return n
+
+
 def read_ply(path: str | Path) -> dict[str, np.ndarray]:
     """Read a binary PLY (one ``vertex`` element of scalar properties) into a dict of arrays.
 

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError, SessionError
+from ..errors import GeometryError, InputError, SessionError
 from ..measure import Measurement, measure
 from ..plane import Plane
 from ..soil import SoilModel, load_model
@@ -211,6 +211,10 @@ def load_cloud_file(path: str | Path, units: str = "mm", model: SoilModel | None
         raise InputError(f"{path}: expected a session folder or a .ply/.pcd point cloud")
     if not path.is_file():
         raise InputError(f"{path}: no such file")
+    if path.suffix.lower() == ".ply":
+        from ..cloud_io import check_ply
+
+        check_ply(path)
     pcd = o3d.io.read_point_cloud(str(path))
     pts = np.asarray(pcd.points, dtype=np.float64)
     if len(pts) == 0:
@@ -228,7 +232,10 @@ def load_cloud_file(path: str | Path, units: str = "mm", model: SoilModel | None
         col = col[np.isfinite(np.asarray(pcd.points)).all(axis=1)]
         rgb = np.clip(np.round(col * 255), 0, 255).astype(np.uint8)
     # A scanner at the origin looks at the ground: orient the normal toward it.
-    meas = measure(pts, model=model, rng=seed)
+    try:
+        meas = measure(pts, model=model, rng=seed)
+    except GeometryError as e:
+        raise GeometryError(f"{path}: {e}") from None
     return from_measurement(meas, rgb=rgb, source=str(path),
                             exports_dir=path.parent / "output" / "exports", seed=seed)
 

@@ -588,15 +588,7 @@ CASES: list[Case] = [
 
 # Known failures in modules being written by others right now (strict: an xfail that starts
 # passing fails the suite, so the entry must then be removed).
-KNOWN = {
-    "serve:ply-bad-element-line": "viewer.data.load_cloud_file: Open3D's RPly prints to stderr",
-    "serve:ply-empty-file": "viewer.data.load_cloud_file: Open3D's RPly prints to stderr",
-    "serve:ply-corrupt": "viewer.data.load_cloud_file: Open3D's RPly prints to stderr, numpy "
-    "overflow RuntimeWarnings on the garbage values",
-    "serve:ply-collinear": "viewer.data.load_cloud_file: the plane error does not name the file",
-    "serve:ply-one-point-repeated": "viewer.data.load_cloud_file: the plane error does not "
-    "name the file",
-}
+KNOWN: dict[str, str] = {}
 
 # --------------------------------------------------------------------------------- runner
 
