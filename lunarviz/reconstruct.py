@@ -406,9 +406,9 @@ def _rut_stage(session: Session, left: np.ndarray, cfg: ReconstructConfig):
     source = "image"
     if cfg.rut_mask_file:
         path = session.inside(cfg.rut_mask_file, "rut_mask_file")
-        m = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE) if path.is_file() else None
-        if m is None:
-            raise InputError(f"{path}: rut mask image not found or unreadable")
+        from .imageio import read_image
+
+        m = read_image(path, "rut mask", mode="gray", error=InputError)
         if m.shape != (H, W):
             raise InputError(f"{path}: rut mask is {m.shape[1]}x{m.shape[0]}, the images are "
                              f"{W}x{H}")
