@@ -16,7 +16,8 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 TARGET = ROOT / "docs" / "cli.md"
-WIDTH = "100"  # argparse wraps help at $COLUMNS; fixed so the output does not depend on the terminal
+# argparse wraps help at $COLUMNS; fixed, so the output does not depend on the terminal
+WIDTH = "100"
 
 
 def subparsers(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
@@ -65,14 +66,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.check:
         current = TARGET.read_text(encoding="utf-8") if TARGET.is_file() else ""
         if current != text:
-            print(f"{TARGET}: stale; run python scripts/cli_reference.py", file=sys.stderr)
+            print(f"{TARGET}: stale; run python scripts/cli_reference.py", file=sys.stderr)  # noqa: T201 (a script)
             return 1
         return 0
     sys.path.insert(0, str(ROOT))
     from lunarviz.atomic import write_text
 
     write_text(TARGET, text)
-    print(f"wrote {TARGET}")
+    print(f"wrote {TARGET}")  # noqa: T201 (a script)
     return 0
 
 
