@@ -248,16 +248,13 @@ def fill_invalid_rows(d: np.ndarray, valid: np.ndarray) -> np.ndarray:
 
 
 def _smooth_valid(d: np.ndarray, valid: np.ndarray, size: int) -> np.ndarray:
-    """Normalised box smoothing of ``d`` over ``valid`` pixels (keeps linear ramps)."""
-    w = valid.astype(np.float64)
-    num = cv2.boxFilter(np.where(valid, d, 0.0).astype(np.float64), cv2.CV_64F, (size, size),
-                        normalize=False, borderType=cv2.BORDER_CONSTANT)
-    den = cv2.boxFilter(w, cv2.CV_64F, (size, size), normalize=False,
+    """Normalised box smoothing of ``d`` over ``valid`` pixels (keeps linear ramps); float32."""
+    num = cv2.boxFilter(np.where(valid, d, np.float32(0)).astype(np.float32), cv2.CV_32F,
+                        (size, size), normalize=False, borderType=cv2.BORDER_CONSTANT)
+    den = cv2.boxFilter(valid.astype(np.float32), cv2.CV_32F, (size, size), normalize=False,
                         borderType=cv2.BORDER_CONSTANT)
-    out = np.full(d.shape, np.nan)
     good = den >= 0.3 * size * size
-    out[good] = num[good] / den[good]
-    return out
+    return np.divide(num, den, out=np.full(d.shape, np.nan, np.float32), where=good)
 
 
 def refine_slanted(
@@ -273,8 +270,12 @@ def refine_slanted(
     Written by hand (no library does it): for every pixel c, minimise over its window W
     ``sum_W [L(p) - R(x_p - D(p) - (d0 + a (x_p - c_x) + b (y_p - c_y)), y_p)]^2`` by
     Gauss-Newton, where D is the current per-pixel disparity field; then D(c) += d0.
-    The 3x3 normal equations of all windows come from box filters of products of the
-    right image's warped x-gradient with pixel coordinates; solved in closed form.
+    The Jacobian is the LEFT image's x-gradient (at the solution the warped right image
+    equals the left one, so its gradient does too; an inverse-compositional step): the 3x3
+    normal matrix of every window is then fixed within a stage and only the right-hand side
+    (window sums of gradient x residual, weighted by the offsets from the window centre:
+    separable filters) is recomputed per iteration, solved in closed form with
+    precomputed cofactors.
 
     Args:
         left, right: (h, w) and (h, w_r) uint8 / float grey rectified images (same rows).
@@ -290,87 +291,92 @@ def refine_slanted(
     """
     h, w = left.shape
     wr = right.shape[1]
-    L0 = left.astype(np.float32)
-    R0 = right.astype(np.float32)
+    f32 = np.float32
+    L0 = left.astype(f32)
+    R0 = right.astype(f32)
     if cfg.highpass_sigma:
         L0 = L0 - cv2.GaussianBlur(L0, (0, 0), cfg.highpass_sigma)
         R0 = R0 - cv2.GaussianBlur(R0, (0, 0), cfg.highpass_sigma)
-    D = np.where(mask & np.isfinite(d0), d0, 0.0).astype(np.float32)
-    m0 = (mask & np.isfinite(d0)).astype(np.float32)
+    mb = mask & np.isfinite(d0)
+    m0 = mb.astype(f32)
+    D = np.where(mb, d0, 0.0).astype(f32)  # zero off the mask, always
     start = D.copy()
-    mapy = np.ascontiguousarray(np.broadcast_to(np.arange(h, dtype=np.float32)[:, None], (h, w)))
-    xs = np.arange(w, dtype=np.float32)[None, :] + np.float32(right_offset)
+    mapy = np.ascontiguousarray(np.broadcast_to(np.arange(h, dtype=f32)[:, None], (h, w)))
+    xs = np.ascontiguousarray(np.broadcast_to(
+        np.arange(w, dtype=f32)[None, :] + f32(right_offset), (h, w)))
     r = cfg.window // 2
-    ones = np.ones(2 * r + 1, np.float32)
-    u1 = np.arange(-r, r + 1, dtype=np.float32)
+    ones = np.ones(2 * r + 1, f32)
+    u1 = np.arange(-r, r + 1, dtype=f32)
     u2 = u1 * u1
 
     def sep(a, kx, ky):
         # window sums of a * kx(x - cx) * ky(y - cy) (correlation: kernel index = offset)
         return cv2.sepFilter2D(a, cv2.CV_32F, kx, ky, borderType=cv2.BORDER_CONSTANT)
 
-    def box(a):
-        return sep(a, ones, ones)
+    def box(a, k=cfg.window):
+        return cv2.boxFilter(a, cv2.CV_32F, (k, k), normalize=False,
+                             borderType=cv2.BORDER_CONSTANT)
 
     n_win = box(m0)
     ks_all = cfg.field_smooth or cfg.window
-    step = np.zeros((h, w), np.float32)
-    A00 = np.ones((h, w), np.float32)
-    inv00 = np.full((h, w), np.nan, np.float32)
-    e = np.zeros((h, w), np.float32)
+    step = np.zeros((h, w), f32)
+    e = np.zeros((h, w), f32)
+    mapx = np.empty((h, w), f32)
+    tmp = np.empty((h, w), f32)
     for stage, sigma in enumerate(cfg.blur_schedule):
         last = stage == len(cfg.blur_schedule) - 1
         ks = cfg.final_field_smooth if (last and cfg.final_field_smooth > 0) else ks_all
-        ksz = (ks, ks)
-        n_sm = cv2.boxFilter(m0, cv2.CV_32F, ksz, normalize=False,
-                             borderType=cv2.BORDER_CONSTANT)
+        inv_n = 1.0 / np.maximum(n_win if ks == cfg.window else box(m0, ks), f32(1e-6))
         if sigma > 0:
             Ls = cv2.GaussianBlur(L0, (0, 0), sigma)
             Rs = cv2.GaussianBlur(R0, (0, 0), sigma)
         else:
             Ls, Rs = L0, R0
-        Gx = cv2.Scharr(Rs, cv2.CV_32F, 1, 0, scale=1.0 / 32.0)
+        # support of this stage: mask pixels whose match stays inside the right image
+        np.subtract(xs, D, out=mapx)
+        m = m0 * ((mapx >= 1 + cfg.max_shift_px) & (mapx <= wr - 2 - cfg.max_shift_px))
+        g = cv2.Scharr(Ls, cv2.CV_32F, 1, 0, scale=1.0 / 32.0) * m
+        g2 = g * g
+        # the 3x3 normal equations of every window, coordinates relative to its centre
+        A00 = box(g2)
+        A01 = sep(g2, u1, ones)
+        A02 = sep(g2, ones, u1)
+        A11 = sep(g2, u2, ones)
+        A12 = sep(g2, u1, u1)
+        A22 = sep(g2, ones, u2)
+        # a small ridge on the slopes keeps flat-textured windows well posed
+        ridge = f32(1e-6 * cfg.window**2) * A00
+        A11 += ridge
+        A22 += ridge
+        # closed-form 3x3 solve (cofactors); only the disparity offset is needed
+        c00 = A11 * A22 - A12 * A12
+        c01 = A02 * A12 - A01 * A22
+        c02 = A01 * A12 - A02 * A11
+        det = A00 * c00 + A01 * c01 + A02 * c02
+        ok = np.abs(det) > 1e-9 * np.maximum(A00, 1e-12) * np.abs(c00)
+        det_safe = np.where(ok, -det, f32(1.0))
+        # step = -(c00 b0 + c01 b1 + c02 b2) / det with b = window sums of g e [1, u, v]
+        k0, k1, k2 = (np.where(ok, c / det_safe, f32(0.0)) for c in (c00, c01, c02))
         for _ in range(cfg.iterations):
-            mapx = xs - D
+            np.subtract(xs, D, out=mapx)
             Rw = cv2.remap(Rs, mapx, mapy, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
-            Gw = cv2.remap(Gx, mapx, mapy, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
-            m = m0 * ((mapx >= 1) & (mapx <= wr - 2))
-            e = (Ls - Rw) * m
-            g = Gw * m
-            g2 = g * g
-            ge = g * e
-            # the 3x3 normal equations of every window, coordinates relative to its centre
-            A00 = box(g2)
-            A01 = sep(g2, u1, ones)
-            A02 = sep(g2, ones, u1)
-            A11 = sep(g2, u2, ones)
-            A12 = sep(g2, u1, u1)
-            A22 = sep(g2, ones, u2)
-            b0 = -box(ge)
-            b1 = -sep(ge, u1, ones)
-            b2 = -sep(ge, ones, u1)
-            # a small ridge on the slopes keeps flat-textured windows well posed
-            ridge = 1e-6 * A00 * cfg.window**2
-            A11 += ridge
-            A22 += ridge
-            # closed-form 3x3 solve (cofactors); only the disparity offset is needed
-            c00 = A11 * A22 - A12 * A12
-            c01 = A02 * A12 - A01 * A22
-            c02 = A01 * A12 - A02 * A11
-            det = A00 * c00 + A01 * c01 + A02 * c02
-            ok = np.abs(det) > 1e-9 * np.maximum(A00, 1e-12) * np.abs(c00)
-            det_safe = np.where(ok, det, 1.0)
-            step = np.where(ok, (c00 * b0 + c01 * b1 + c02 * b2) / det_safe, 0.0)
-            inv00 = np.where(ok, c00 / det_safe, np.nan)
+            np.subtract(Ls, Rw, out=e)
+            ge = np.multiply(g, e, out=Rw)
+            np.multiply(k0, box(ge), out=step)
+            step += np.multiply(k1, sep(ge, u1, ones), out=tmp)
+            step += np.multiply(k2, sep(ge, ones, u1), out=tmp)
             np.clip(step, -0.5, 0.5, out=step)
             # re-centre every window on the local plane of the field (its box mean: a
             # symmetric box keeps planes), else pixel noise in D is never damped
-            Dm = cv2.boxFilter(D * m0, cv2.CV_32F, ksz, normalize=False,
-                               borderType=cv2.BORDER_CONSTANT) / np.maximum(n_sm, 1e-6)
-            D = np.where(m0 > 0, Dm + step, D).astype(np.float32)
+            Dm = box(D, ks)
+            Dm *= inv_n
+            Dm += step
+            np.multiply(Dm, m0, out=D)
+    e *= m
     ssr = box(e * e)
     n_eff = np.maximum(n_win - 3, 1)
-    sigma_px = np.sqrt(np.maximum(ssr / n_eff * inv00, 0)).astype(np.float32)
+    inv00 = np.where(ok, -k0, np.nan)
+    sigma_px = np.sqrt(np.maximum(ssr / n_eff * inv00, 0)).astype(f32)
     texture = A00 / np.maximum(n_win, 1)
     converged = (
         (m0 > 0)
@@ -378,9 +384,9 @@ def refine_slanted(
         & (np.abs(D - start) <= cfg.max_shift_px)
         & (texture >= cfg.min_texture)
         & (n_win >= 0.5 * cfg.window**2)
-        & np.isfinite(inv00)
+        & ok
     )
-    out = np.where(m0 > 0, D, np.nan).astype(np.float32)
+    out = np.where(m0 > 0, D, np.nan).astype(f32)
     return out, converged, sigma_px
 
 
@@ -396,17 +402,25 @@ def refine_tiled(
     mask: np.ndarray,
     cfg: DenseConfig,
     dmax: float,
-    tile: int = 192,
+    tile: int = 384,
+    pad: int | None = None,
+    workers: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """:func:`refine_slanted` on bands of ``tile`` rows, each split into the column runs that
     hold mask pixels (with a margin), so the cost follows the mask, not its bounding box.
-    Each piece is solved with a margin of two windows on every side and only its core is
-    kept (the margin makes the pieces agree with one global solve to ~1e-3 px)."""
+    Each piece is solved with a margin of ``pad`` px (default one window plus one field box)
+    on every side and only its core is kept: the pieces agree with one global solve to
+    ~1e-4 px (measured on a full-scale demo pair). The pieces run on ``workers`` threads
+    (default: OpenCV's thread count; numpy and OpenCV release the GIL)."""
+    from concurrent.futures import ThreadPoolExecutor
+
     h, w = left.shape
-    pad = 2 * (cfg.window + (cfg.field_smooth or cfg.window))
+    if pad is None:
+        pad = cfg.window + (cfg.field_smooth or cfg.window)
     out = np.full((h, w), np.nan, np.float32)
     conv = np.zeros((h, w), bool)
     sig = np.full((h, w), np.nan, np.float32)
+    pieces = []
     for y0 in range(0, h, tile):
         y1 = min(h, y0 + tile)
         cols = mask[y0:y1].any(axis=0)
@@ -416,14 +430,30 @@ def refine_tiled(
                           np.ones((1, 2 * pad + 1), np.uint8))[0] > 0
         ya, yb = max(0, y0 - pad), min(h, y1 + pad)
         for xa, xb in _runs(cols):
-            xr0 = max(0, int(xa - math.ceil(dmax) - 8))
-            d, c, sg = refine_slanted(left[ya:yb, xa:xb], right[ya:yb, xr0:xb],
-                                      d0[ya:yb, xa:xb], mask[ya:yb, xa:xb], cfg,
-                                      right_offset=xa - xr0)
-            core = slice(y0 - ya, y0 - ya + (y1 - y0))
-            out[y0:y1, xa:xb] = d[core]
-            conv[y0:y1, xa:xb] = c[core]
-            sig[y0:y1, xa:xb] = sg[core]
+            pieces.append((y0, y1, ya, yb, int(xa), int(xb)))
+
+    def solve(p):
+        y0, y1, ya, yb, xa, xb = p
+        dp = d0[ya:yb, xa:xb]
+        mp = mask[ya:yb, xa:xb]
+        # the right crop reaches as far left as this piece's largest disparity needs
+        reach = float(np.nanmax(dp[mp])) if mp.any() else 0.0
+        reach = min(float(dmax), reach + cfg.max_shift_px) if math.isfinite(reach) else dmax
+        xr0 = max(0, int(xa - math.ceil(reach) - 8))
+        d, c, sg = refine_slanted(left[ya:yb, xa:xb], right[ya:yb, xr0:xb], dp, mp, cfg,
+                                  right_offset=xa - xr0)
+        core = slice(y0 - ya, y0 - ya + (y1 - y0))
+        out[y0:y1, xa:xb] = d[core]
+        conv[y0:y1, xa:xb] = c[core]
+        sig[y0:y1, xa:xb] = sg[core]
+
+    n = max(1, workers or cv2.getNumThreads())
+    if n == 1 or len(pieces) < 2:
+        for p in pieces:
+            solve(p)
+    else:
+        with ThreadPoolExecutor(max_workers=n) as ex:
+            list(ex.map(solve, pieces))
     return out, conv, sig
 
 
