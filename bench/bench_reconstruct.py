@@ -83,6 +83,30 @@ def baseline_sift(root: Path) -> dict:
             "accuracy_true_plane": _summary(ev)}
 
 
+def lunarviz_configs(true_rut_mask: bool = False) -> dict[str, ReconstructConfig]:
+    """The lunarviz variants compared: dense (SGBM + refinement), plain SGBM, sparse."""
+    extra = {"rut_mask_file": "ground_truth/rut_mask.png"} if true_rut_mask else {}
+    return {
+        "dense": ReconstructConfig(**extra),
+        "sgbm_plain": ReconstructConfig(dense=DenseConfig(refine=False), **extra),
+        "sparse": ReconstructConfig(method="sparse", **extra),
+    }
+
+
+def run_lunarviz(root: Path, cfg: ReconstructConfig) -> dict:
+    """One ``reconstruct`` (no writes) timed and evaluated against the session's truth."""
+    t0 = time.perf_counter()
+    try:
+        rec = reconstruct(root, cfg, write=False)
+    except Exception as e:  # report and go on
+        return {"error": str(e)}
+    wall = time.perf_counter() - t0
+    ev = evaluate(rec.uv, rec.depth_mm, root, rec.plane.normal, rec.soil.state_code)
+    return {"wall_s": round(wall, 2), "stages_s": rec.report["timings_s"],
+            "points": len(rec), "rut_source": rec.report["rut"]["source"],
+            "accuracy": _summary(ev)}
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("--seed", type=int, default=11)
@@ -103,24 +127,8 @@ def main(argv=None) -> int:
         make_demo(root, seed=args.seed, scale=args.scale)
         result["render_s"] = round(time.perf_counter() - t0, 1)
     result["session"] = str(root)
-    extra = {"rut_mask_file": "ground_truth/rut_mask.png"} if args.true_rut_mask else {}
-    runs = {
-        "dense": ReconstructConfig(**extra),
-        "sgbm_plain": ReconstructConfig(dense=DenseConfig(refine=False), **extra),
-        "sparse": ReconstructConfig(method="sparse", **extra),
-    }
-    for name, cfg in runs.items():
-        t0 = time.perf_counter()
-        try:
-            rec = reconstruct(root, cfg, write=False)
-        except Exception as e:  # report and go on
-            result[name] = {"error": str(e)}
-            continue
-        wall = time.perf_counter() - t0
-        ev = evaluate(rec.uv, rec.depth_mm, root, rec.plane.normal, rec.soil.state_code)
-        result[name] = {"wall_s": round(wall, 2), "stages_s": rec.report["timings_s"],
-                        "points": len(rec), "rut_source": rec.report["rut"]["source"],
-                        "accuracy": _summary(ev)}
+    for name, cfg in lunarviz_configs(args.true_rut_mask).items():
+        result[name] = run_lunarviz(root, cfg)
         print(name, json.dumps(result[name]), file=sys.stderr)
     if not args.no_baseline:
         result["baseline_sift_bf"] = baseline_sift(root)

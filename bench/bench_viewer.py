@@ -23,7 +23,8 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))
 
 
-def bench_pick(n: int, rays: int = 300) -> None:
+def bench_pick(n: int, rays: int = 300) -> dict:
+    """Print and return the pick latency (ms) at ``n`` points over ``rays`` rays."""
     from lunarviz.viewer.picking import RayPicker, tan_tolerance
     from lunarviz.viewer.synthetic import synthetic_rut
 
@@ -47,6 +48,8 @@ def bench_pick(n: int, rays: int = 300) -> None:
     print(f"pick latency at {n} points: median {np.median(ms):.2f} ms, p95 "
           f"{np.percentile(ms, 95):.2f} ms, max {ms.max():.2f} ms over {rays} rays "
           f"({hits} hits; target <= 20 ms)")
+    return {"points": n, "rays": rays, "hits": int(hits), "median_ms": float(np.median(ms)),
+            "p95_ms": float(np.percentile(ms, 95)), "max_ms": float(ms.max())}
 
 
 def bench_render() -> None:

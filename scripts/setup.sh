@@ -2,17 +2,22 @@
 # Sets up lunarviz on a fresh Debian 12 machine (run as root or with sudo rights).
 #   bash scripts/setup.sh          # runtime: system libraries, .venv, the package
 #   bash scripts/setup.sh --test   # the same, plus the test tools and Debian's chromium
+#   bash scripts/setup.sh --bench  # the same as --test, plus pcl-tools (python -m bench's PCL peer)
 # Idempotent: a second run only checks what is there.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
 want_test=0
+want_bench=0
 [ "${1:-}" = "--test" ] && want_test=1
+[ "${1:-}" = "--bench" ] && want_test=1 && want_bench=1
 
 # System packages. libusb-1.0-0: Open3D's wheel links it ("libusb-1.0.so.0: cannot open shared
 # object file" otherwise); libgomp1: Open3D/OpenCV's OpenMP runtime; chromium: the viewer tests.
 pkgs=(libusb-1.0-0 libgomp1 libgl1 libglib2.0-0)
 [ "$want_test" = 1 ] && pkgs+=(chromium)
+# pcl-tools: pcl_sac_segmentation_plane, the PCL plane fit `python -m bench` compares against.
+[ "$want_bench" = 1 ] && pkgs+=(pcl-tools)
 missing=()
 for p in "${pkgs[@]}"; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
