@@ -8,6 +8,13 @@ Each browser tab (viser client) gets its own :class:`ClientView`: its own cloud 
 selection, samples, circle, histogram and GUI; several tabs work at once. Clicks arrive
 through one scene-level ``on_click`` callback (a click, not a drag: orbiting keeps working)
 and are routed to the tab that clicked.
+
+Concurrency: viser runs synchronous callbacks on a thread pool, so one tab's clicks could be
+handled out of order (a quick second click overtaken by the first: the panel showed the older
+pick). Clicks are therefore taken on viser's event loop, in arrival order, into a per-tab
+queue that one worker at a time drains (newest pending click wins); a tab's view is registered
+before its scene and GUI are built (a click meanwhile waits for them) and is dropped again if
+the tab left while it was being built.
 """
 
 from __future__ import annotations
@@ -19,6 +26,7 @@ import logging
 import socket
 import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -132,6 +140,7 @@ class ViewerApp:
         self._lock = threading.Lock()
         self._export_lock = threading.Lock()
         self.colour_cache: dict[str, np.ndarray] = {}
+        self._click_pool: ThreadPoolExecutor | None = None
 
     # ------------------------------------------------------------------ frames
     def to_world(self, p_mm) -> np.ndarray:
@@ -163,6 +172,7 @@ class ViewerApp:
             raise InputError(f"port {self.port} on {self.host} is in use (pick another with "
                              "--port)")
         self.server = server
+        self._click_pool = ThreadPoolExecutor(max_workers=4, thread_name_prefix="lunarviz-click")
         self._setup_scene(server)
         server.on_client_connect(self._on_connect)
         server.on_client_disconnect(self._on_disconnect)
@@ -173,6 +183,9 @@ class ViewerApp:
         if self.server is not None:
             self.server.stop()
             self.server = None
+        if self._click_pool is not None:
+            self._click_pool.shutdown(wait=False, cancel_futures=True)
+            self._click_pool = None
 
     def serve_forever(self) -> None:
         try:
@@ -200,19 +213,33 @@ class ViewerApp:
             server.initial_camera.fov = float(d.cameras[0].fov_y_rad) * 1.25
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
-        view = ClientView(self, client)
-        with self._lock:
-            self.views[client.client_id] = view
+        view = ClientView(self, client, build=False)
+        with view.lock:  # registered first: a click that arrives meanwhile waits for the GUI
+            with self._lock:
+                self.views[client.client_id] = view
+            try:
+                view.build()
+            except Exception:
+                self._on_disconnect(client)
+                raise
+        # viser runs connect and disconnect callbacks on its thread pool in any order: a tab
+        # that left while its view was built must not stay in the map.
+        server = self.server
+        if server is None or client.client_id not in server.get_clients():
+            self._on_disconnect(client)
 
     def _on_disconnect(self, client: viser.ClientHandle) -> None:
         with self._lock:
-            self.views.pop(client.client_id, None)
-
-    def _on_click(self, event) -> None:
-        with self._lock:
-            view = self.views.get(event.client_id)
+            view = self.views.pop(client.client_id, None)
         if view is not None:
-            view.on_click(np.asarray(event.ray_origin), np.asarray(event.ray_direction))
+            view.closed = True
+
+    async def _on_click(self, event) -> None:
+        # On viser's event loop, in the order the tab sent its clicks (no blocking here).
+        view = self.views.get(event.client_id)
+        pool = self._click_pool
+        if view is not None and pool is not None:
+            view.queue_click(np.asarray(event.ray_origin), np.asarray(event.ray_direction), pool)
 
     # ------------------------------------------------------------------ picking
     def pick_ray(self, origin_world, direction_world, fov_y: float, image_height: int):
@@ -254,7 +281,7 @@ class ViewerApp:
 class ClientView:
     """One browser tab: its cloud colours, selection, samples, circle and GUI."""
 
-    def __init__(self, app: ViewerApp, client: viser.ClientHandle):
+    def __init__(self, app: ViewerApp, client: viser.ClientHandle, build: bool = True):
         self.app, self.client = app, client
         self.data = app.data
         self.lock = threading.RLock()
@@ -268,8 +295,22 @@ class ClientView:
         self.last_export: Path | None = None
         self._circle_xy: np.ndarray | None = None
         self._overlap_nodes: list = []
-        self._build_scene()
-        self._build_gui()
+        self.closed = False
+        self._pending_click: tuple[np.ndarray, np.ndarray] | None = None
+        self._click_worker = False  # a worker is draining this tab's clicks
+        self._click_lock = threading.Lock()
+        self.n_clicks = 0  # clicks handled
+        self.n_clicks_superseded = 0  # pending clicks replaced by a newer one before handling
+        if build:
+            self.build()
+
+    def build(self) -> None:
+        """Send this tab's scene and GUI (skipped for a tab that already left)."""
+        with self.lock:
+            if not self.closed:
+                self._build_scene()
+            if not self.closed:
+                self._build_gui()
 
     # ------------------------------------------------------------------ scene
     def _build_scene(self) -> None:
@@ -401,6 +442,36 @@ class ClientView:
                 h.visible = v
 
     # ------------------------------------------------------------------ clicks
+    def queue_click(self, origin_world, direction_world, pool: ThreadPoolExecutor) -> None:
+        """Queue a click (call in arrival order). One worker at a time handles this tab's
+        clicks; a click still pending when a newer one arrives is superseded (not handled)."""
+        with self._click_lock:
+            if self._pending_click is not None:
+                self.n_clicks_superseded += 1
+            self._pending_click = (origin_world, direction_world)
+            if self._click_worker:
+                return
+            self._click_worker = True
+        try:
+            pool.submit(self._drain_clicks)
+        except RuntimeError:  # the pool was shut down: the server is stopping
+            with self._click_lock:
+                self._click_worker = False
+
+    def _drain_clicks(self) -> None:
+        while True:
+            with self._click_lock:
+                ray, self._pending_click = self._pending_click, None
+                if ray is None or self.closed:
+                    self._click_worker = False
+                    return
+            try:
+                with self.lock:
+                    self.on_click(*ray)
+                    self.n_clicks += 1
+            except Exception:
+                log.exception("click on tab %s failed", self.client.client_id)
+
     def on_click(self, origin_world: np.ndarray, direction_world: np.ndarray) -> None:
         cam = self.client.camera
         try:
