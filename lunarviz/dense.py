@@ -74,6 +74,10 @@ class DenseConfig:
         final_field_smooth: the same box for the last stage (-1: as ``field_smooth``; 1: no
             re-centring in the last stage, each pixel keeps its own window's answer).
         fill: fill invalid pixels from the background (rows) in the returned ``filled`` map.
+        sgbm_band: with a mask and an estimated range, SGBM runs on bands of this many rows,
+            each over its own columns and its own disparity range (ground seen obliquely
+            spans ~12 px of disparity per 256 rows of a full-scale image, the whole ROI
+            ~100): ~3x less work. 0: one pass over the ROI.
     """
 
     block_size: int = 5
@@ -97,6 +101,7 @@ class DenseConfig:
     field_smooth: int = 0
     final_field_smooth: int = -1
     fill: bool = False
+    sgbm_band: int = 256
 
 
 @dataclass(frozen=True)
@@ -169,6 +174,36 @@ def _run_sgbm(matcher, left: np.ndarray, right: np.ndarray, dmin: int) -> np.nda
     return d
 
 
+def _lowres_disparity(left: np.ndarray, right: np.ndarray,
+                      max_width: int = 480) -> tuple[np.ndarray, float]:
+    """SGBM disparity of a copy downscaled to at most ``max_width`` columns (NaN invalid, in
+    the copy's pixels) and the scale factor."""
+    h, w = left.shape
+    s = min(1.0, max_width / w)
+    ls = cv2.resize(left, None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
+    rs = cv2.resize(right, None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
+    ndisp = 16 * max(1, math.ceil(ls.shape[1] * 0.4 / 16))
+    m = cv2.StereoSGBM_create(0, ndisp, 5, P1=200, P2=800, disp12MaxDiff=1, uniquenessRatio=15,
+                              speckleWindowSize=50, speckleRange=2,
+                              mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+    d = _run_sgbm(m, ls, rs, 0)
+    d[:, : ndisp] = np.nan  # no full search range at the left border
+    # SGBM piles textureless pixels at the ends of the search range: drop them
+    d[~((d > 1) & (d < ndisp - 4))] = np.nan
+    return d, s
+
+
+def _range_of(d: np.ndarray, s: float) -> tuple[float, float] | None:
+    """Search range (full-resolution px) covering the low-resolution disparities ``d``: robust
+    ends (a few % of wrong matches sit far out), then a generous margin; None if < 50."""
+    v = d[np.isfinite(d)]
+    if v.size < 50:
+        return None
+    lo, hi = np.percentile(v, [2.0, 98.0]) / s
+    span = hi - lo
+    return float(max(0.0, lo - 0.25 * span - 4 / s)), float(hi + 0.25 * span + 4 / s)
+
+
 def estimate_disparity_range(
     left: np.ndarray, right: np.ndarray, rows: tuple[int, int] | None = None, max_width: int = 480
 ) -> tuple[float, float]:
@@ -182,27 +217,14 @@ def estimate_disparity_range(
     Returns:
         (min, max) disparity in full-resolution pixels, widened by a safety margin.
     """
-    h, w = left.shape
-    s = min(1.0, max_width / w)
-    ls = cv2.resize(left, None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
-    rs = cv2.resize(right, None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
-    ndisp = 16 * max(1, math.ceil(ls.shape[1] * 0.4 / 16))
-    m = cv2.StereoSGBM_create(0, ndisp, 5, P1=200, P2=800, disp12MaxDiff=1, uniquenessRatio=15,
-                              speckleWindowSize=50, speckleRange=2,
-                              mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
-    d = _run_sgbm(m, ls, rs, 0)
-    d[:, : ndisp] = np.nan  # no full search range at the left border
+    d, s = _lowres_disparity(left, right, max_width)
     if rows is not None:
         y0, y1 = int(rows[0] * s), max(int(rows[1] * s), int(rows[0] * s) + 1)
         d = d[y0:y1]
-    # SGBM piles textureless pixels at the ends of the search range: drop them
-    v = d[np.isfinite(d) & (d > 1) & (d < ndisp - 4)]
-    if v.size < 50:
-        return 0.0, float(16 * math.ceil(w * 0.25 / 16))
-    # robust ends (a few % of wrong matches sit far out), then a generous margin
-    lo, hi = np.percentile(v, [2.0, 98.0]) / s
-    span = hi - lo
-    return float(max(0.0, lo - 0.25 * span - 4 / s)), float(hi + 0.25 * span + 4 / s)
+    r = _range_of(d, s)
+    if r is None:
+        return 0.0, float(16 * math.ceil(left.shape[1] * 0.25 / 16))
+    return r
 
 
 def left_right_check(d_left: np.ndarray, d_right: np.ndarray, max_diff: float) -> np.ndarray:
@@ -501,39 +523,69 @@ def dense_match(
         k = 2 * cfg.margin_px + 1
         region = cv2.dilate(mask.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
     x0, y0, x1, y1 = _roi(mask, (h, w), cfg.margin_px)
-    if cfg.disparity_range is None:
-        dlo, dhi = estimate_disparity_range(lg, rg, rows=(y0, y1))
-    else:
-        dlo, dhi = cfg.disparity_range
-    dmin = int(math.floor(dlo))
-    ndisp = 16 * max(1, math.ceil((math.ceil(dhi) - dmin + 1) / 16))
-    t["range"] = time.perf_counter() - t0
-
-    # crop: rows of the ROI, columns from x0 - dmax (the right image's reach) to x1
-    pad = cfg.block_size + 2
-    cy0, cy1 = max(0, y0 - pad), min(h, y1 + pad)
-    cx0, cx1 = max(0, x0 - (dmin + ndisp) - pad), min(w, x1 + pad)
-    L = np.ascontiguousarray(lg[cy0:cy1, cx0:cx1])
-    R = np.ascontiguousarray(rg[cy0:cy1, cx0:cx1])
-    t0 = time.perf_counter()
     if cfg.lr_check not in ("internal", "flipped"):
         raise ValueError(f"lr_check {cfg.lr_check!r}: expected 'internal' or 'flipped'")
-    internal = cfg.lr_check == "internal"
-    matcher = _sgbm(cfg, dmin, ndisp, internal_lr=internal)
-    dl = _run_sgbm(matcher, L, R, dmin)
-    if not internal:
-        # right-reference disparity from the flipped pair (same positive disparities)
-        dr = _run_sgbm(matcher, np.ascontiguousarray(R[:, ::-1]),
-                       np.ascontiguousarray(L[:, ::-1]), dmin)[:, ::-1]
-    t["sgbm"] = time.perf_counter() - t0
+    low, s = None, 1.0
+    if cfg.disparity_range is None:
+        low, s = _lowres_disparity(lg, rg)
+        sy0 = int(y0 * s)
+        roi_range = (_range_of(low[sy0:max(int(y1 * s), sy0 + 1)], s)
+                     or (0.0, float(16 * math.ceil(w * 0.25 / 16))))
+    else:
+        roi_range = tuple(cfg.disparity_range)
+    t["range"] = time.perf_counter() - t0
+
+    # SGBM on bands of rows (one band: the ROI), each over the columns its part of the region
+    # needs plus the right image's reach (its largest disparity), with its own search range
     t0 = time.perf_counter()
-    valid = np.isfinite(dl) if internal else left_right_check(dl, dr, cfg.lr_max_diff)
-    sg = np.where(valid, dl, np.nan).astype(np.float32)
-    t["lr_check"] = time.perf_counter() - t0
+    pad = cfg.block_size + 2
+    banded = region is not None and low is not None and cfg.sgbm_band > 0
+    band = cfg.sgbm_band if banded else max(1, y1 - y0)
+    internal = cfg.lr_check == "internal"
+    sgbm_full = np.full((h, w), np.nan, np.float32)
+    cx0, cx1, dlo_all, dhi_all = w, 0, math.inf, -math.inf
+    for b0 in range(y0, y1, band):
+        b1 = min(y1, b0 + band)
+        bx0, bx1 = x0, x1
+        if region is not None:
+            cols = np.flatnonzero(region[b0:b1, x0:x1].any(axis=0))
+            if cols.size == 0:
+                continue
+            bx0, bx1 = x0 + int(cols[0]), x0 + int(cols[-1]) + 1
+        lo, hi = roi_range
+        if banded:
+            r = _range_of(low[int(b0 * s):max(int(b1 * s), int(b0 * s) + 1),
+                              int(bx0 * s):int(math.ceil(bx1 * s))], s)
+            if r is not None:
+                lo, hi = r
+        dmin = int(math.floor(lo))
+        ndisp = 16 * max(1, math.ceil((math.ceil(hi) - dmin + 1) / 16))
+        # rows above the band give SGBM's top-down path its context
+        ya, yb = max(0, b0 - (4 * pad if banded else pad)), min(h, b1 + pad)
+        ca, cb = max(0, bx0 - (dmin + ndisp) - pad), min(w, bx1 + pad)
+        L = np.ascontiguousarray(lg[ya:yb, ca:cb])
+        R = np.ascontiguousarray(rg[ya:yb, ca:cb])
+        matcher = _sgbm(cfg, dmin, ndisp, internal_lr=internal)
+        dl = _run_sgbm(matcher, L, R, dmin)
+        if not internal:
+            # right-reference disparity from the flipped pair (same positive disparities)
+            dr = _run_sgbm(matcher, np.ascontiguousarray(R[:, ::-1]),
+                           np.ascontiguousarray(L[:, ::-1]), dmin)[:, ::-1]
+            dl = np.where(left_right_check(dl, dr, cfg.lr_max_diff), dl, np.nan)
+        core = slice(b0 - ya, b0 - ya + (b1 - b0)) if banded else slice(0, yb - ya)
+        rows = slice(b0, b1) if banded else slice(ya, yb)
+        sgbm_full[rows, ca:cb] = dl[core]
+        cx0, cx1 = min(cx0, ca), max(cx1, cb)
+        dlo_all, dhi_all = min(dlo_all, dmin), max(dhi_all, dmin + ndisp)
+    t["sgbm"] = time.perf_counter() - t0
+    if cx1 <= cx0:  # no band held region pixels (cannot happen with a non-empty mask)
+        cx0, cx1, dlo_all, dhi_all = x0, x1, 0, 16
+    cy0, cy1 = max(0, y0 - pad), min(h, y1 + pad)
+    dmin, ndisp = int(dlo_all), int(dhi_all - dlo_all)
+    L = np.ascontiguousarray(lg[cy0:cy1, cx0:cx1])
+    R = np.ascontiguousarray(rg[cy0:cy1, cx0:cx1])
 
     full = lambda fillv, dt: np.full((h, w), fillv, dtype=dt)  # noqa: E731
-    sgbm_full = full(np.nan, np.float32)
-    sgbm_full[cy0:cy1, cx0:cx1] = sg
     inroi = np.zeros((h, w), bool)
     inroi[y0:y1, x0:x1] = True
     if region is not None:

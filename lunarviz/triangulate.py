@@ -66,30 +66,53 @@ def _linear(P1: np.ndarray, P2: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.
 
     Written by hand because ``cv2.triangulatePoints`` runs one SVD per point (~15 us each,
     2 s for 140k points); this solves every point's 3x3 normal equations of the same four
-    DLT rows at once (same answer for points at finite distance; the tests compare them).
+    DLT rows at once (same answer for points at finite distance; the tests compare them),
+    in closed form (cofactors) on (n,) columns: ~10x faster than batched
+    ``einsum`` + ``np.linalg.solve``. Singular systems give non-finite points.
     """
     n = len(a)
     if n == 0:
         return np.zeros((0, 3))
-    rows = np.empty((n, 4, 4))
-    rows[:, 0] = a[:, :1] * P1[2] - P1[0]
-    rows[:, 1] = a[:, 1:2] * P1[2] - P1[1]
-    rows[:, 2] = b[:, :1] * P2[2] - P2[0]
-    rows[:, 3] = b[:, 1:2] * P2[2] - P2[1]
-    # scale each row to unit norm (as the homogeneous DLT would weigh them)
-    rows /= np.linalg.norm(rows[:, :, :3], axis=2, keepdims=True)
-    A = rows[:, :, :3]
-    c = -rows[:, :, 3]
-    AtA = np.einsum("nki,nkj->nij", A, A)
-    Atc = np.einsum("nki,nk->ni", A, c)
+    P1 = np.asarray(P1, np.float64)
+    P2 = np.asarray(P2, np.float64)
+    # the four DLT rows [A | -c], each scaled to a unit A (as the homogeneous DLT weighs them)
+    rows = [(a[:, 0], P1, 0), (a[:, 1], P1, 1), (b[:, 0], P2, 0), (b[:, 1], P2, 1)]
+    S = [np.zeros(n) for _ in range(6)]  # AtA: 00 01 02 11 12 22
+    t = [np.zeros(n) for _ in range(3)]  # Atc
+    for coord, P, i in rows:
+        r0 = coord * P[2, 0] - P[i, 0]
+        r1 = coord * P[2, 1] - P[i, 1]
+        r2 = coord * P[2, 2] - P[i, 2]
+        c = P[i, 3] - coord * P[2, 3]
+        with np.errstate(all="ignore"):
+            s = 1.0 / np.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+        r0 *= s
+        r1 *= s
+        r2 *= s
+        c *= s
+        S[0] += r0 * r0
+        S[1] += r0 * r1
+        S[2] += r0 * r2
+        S[3] += r1 * r1
+        S[4] += r1 * r2
+        S[5] += r2 * r2
+        t[0] += r0 * c
+        t[1] += r1 * c
+        t[2] += r2 * c
+    a00, a01, a02, a11, a12, a22 = S
+    c00 = a11 * a22 - a12 * a12
+    c01 = a02 * a12 - a01 * a22
+    c02 = a01 * a12 - a02 * a11
+    c11 = a00 * a22 - a02 * a02
+    c12 = a01 * a02 - a00 * a12
+    c22 = a00 * a11 - a01 * a01
     with np.errstate(all="ignore"):
-        try:
-            return np.linalg.solve(AtA, Atc[..., None])[..., 0]
-        except np.linalg.LinAlgError:
-            out = np.full((n, 3), np.nan)
-            ok = np.abs(np.linalg.det(AtA)) > 1e-300
-            out[ok] = np.linalg.solve(AtA[ok], Atc[ok][..., None])[..., 0]
-            return out
+        inv = 1.0 / (a00 * c00 + a01 * c01 + a02 * c02)
+        out = np.empty((n, 3))
+        out[:, 0] = (c00 * t[0] + c01 * t[1] + c02 * t[2]) * inv
+        out[:, 1] = (c01 * t[0] + c11 * t[1] + c12 * t[2]) * inv
+        out[:, 2] = (c02 * t[0] + c12 * t[1] + c22 * t[2]) * inv
+    return out
 
 
 def triangulate_cv(P1: np.ndarray, P2: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -100,9 +123,12 @@ def triangulate_cv(P1: np.ndarray, P2: np.ndarray, a: np.ndarray, b: np.ndarray)
 
 
 def _project(P: np.ndarray, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    h = X @ P[:, :3].T + P[:, 3]
+    # column arithmetic, not ``X @ P.T``: a (n, 3) x (3, 4) product goes to BLAS, whose
+    # threads were 10x slower than this on a busy 2-core machine
+    x0, x1, x2 = X[:, 0], X[:, 1], X[:, 2]
+    h = [x0 * P[i, 0] + x1 * P[i, 1] + x2 * P[i, 2] + P[i, 3] for i in range(3)]
     with np.errstate(divide="ignore", invalid="ignore"):
-        return h[:, :2] / h[:, 2:3], h[:, 2]
+        return np.column_stack([h[0] / h[2], h[1] / h[2]]), h[2]
 
 
 def triangulate(
