@@ -303,7 +303,8 @@ def reconstruct(
 
 def _run(session: Session, cfg: ReconstructConfig, fp: str, write: bool) -> Reconstruction:
     timings: dict[str, float] = {}
-    with bar(len(STAGES), desc="reconstruct", unit="stage") as pbar:
+    with bar(len(STAGES), desc="reconstruct", unit="stage") as pbar, \
+            _DebugImages(enabled=write) as debug:
 
         def stage(name: str):
             pbar.set_postfix_str(name)
@@ -313,10 +314,15 @@ def _run(session: Session, cfg: ReconstructConfig, fp: str, write: bool) -> Reco
             left, right, rig = _load_inputs(session)
         with stage("rut"):
             rut, region, ground_ring, rut_source = _rut_stage(session, left, cfg)
+        for i, (name, img) in enumerate(rut.stages.items()):
+            debug.add(f"rut_{i:02d}_{name}.png", img)
         with stage("rectify"):
             rect, rl, rr, rl_colour = _rectify_stage(left, right, rig, cfg)
+        debug.add("rectified_left.png", rl)
+        debug.add("rectified_right.png", rr)
         with stage("match"):
             m = _match_stage(left, right, rect, rl, rr, region, cfg)
+        _queue_match_images(debug, m, rl, rr)
         with stage("triangulate"):
             tri, keep_idx = _triangulate_stage(rect, m, cfg)
         xy = m["rect_xy"][keep_idx]
@@ -356,22 +362,27 @@ def _run(session: Session, cfg: ReconstructConfig, fp: str, write: bool) -> Reco
         )
         if write:
             with stage("write"):
-                write_outputs(session, rec, rut, rl, rr, m)
+                write_outputs(session, rec, debug)
         else:
             pbar.update(1)
     return rec
 
 
 class _Timer:
+    """Wall time of a stage into ``timings[name]``, process CPU time (all threads, user +
+    system) into ``timings["cpu"][name]``."""
+
     def __init__(self, name, timings, pbar):
         self.name, self.timings, self.pbar = name, timings, pbar
 
     def __enter__(self):
         self.t0 = time.perf_counter()
+        self.c0 = time.process_time()
         return self
 
     def __exit__(self, *exc):
         self.timings[self.name] = round(time.perf_counter() - self.t0, 4)
+        self.timings.setdefault("cpu", {})[self.name] = round(time.process_time() - self.c0, 4)
         if exc[0] is None:
             self.pbar.update(1)
         return False
@@ -476,7 +487,10 @@ def _match_stage(left, right, rect, rl, rr, region, cfg: ReconstructConfig) -> d
         "refined_px": int((region_r & dm.refined).sum()),
         "kept_px": int(len(xs)),
     }
-    return {"rect_xy": np.column_stack([xs, ys]).astype(np.float64), "disparity": d, "uv": None,
+    # the original left pixel of each rectified pixel is what the rectification map holds
+    # (the same transform as rect.to_original, to float32 precision: 1e-4 px; 10x faster)
+    uv = np.column_stack([rect.maps[0][ys, xs], rect.maps[1][ys, xs]]).astype(np.float64)
+    return {"rect_xy": np.column_stack([xs, ys]).astype(np.float64), "disparity": d, "uv": uv,
             "counts": counts, "dmap": dm, "region_r": region_r}
 
 
@@ -580,7 +594,8 @@ def _report(session, cfg, fp, rect, rut, rut_source, m, tri, pts, in_rut, ground
         "sigma_depth_mm": _stats(sigma_depth),
         "plane": plane.as_dict() if plane is not None else None,
         "per_state": per_state,
-        "timings_s": timings,
+        "timings_s": {k: v for k, v in timings.items() if k != "cpu"},
+        "timings_cpu_s": dict(timings.get("cpu", {})),
         "parameters": cfg.as_dict(),
     }
     return _jsonable(rep)
@@ -601,11 +616,68 @@ def _colour_disparity(d: np.ndarray) -> np.ndarray:
     return img
 
 
-def _imwrite(path: Path, img: np.ndarray) -> None:
-    # debug images: fast PNG compression (level 1: ~3x faster than the default, ~10 % larger)
-    with atomic.atomic_path(path) as tmp:
-        if not cv2.imwrite(str(tmp), img, [cv2.IMWRITE_PNG_COMPRESSION, 1]):
-            raise OutputError(f"{path}: could not write image")
+class _DebugImages:
+    """Debug images, PNG-encoded on one background thread while the pipeline runs (OpenCV
+    releases the GIL, and most stages use one core), written to ``debug/`` only once every
+    stage has succeeded. Fast compression (level 1: ~3x faster than the default, ~10 %
+    larger). Disabled (``add`` does nothing) when nothing is written."""
+
+    def __init__(self, enabled: bool = True):
+        from concurrent.futures import ThreadPoolExecutor
+
+        self._pool = (ThreadPoolExecutor(max_workers=1, thread_name_prefix="lunarviz-png")
+                      if enabled else None)
+        self._jobs: list = []
+
+    def add(self, name: str, image) -> None:
+        """Queue ``image`` ((h, w[, 3]) uint8, or a callable making it) as ``debug/name``."""
+        if self._pool is not None:
+            self._jobs.append((name, self._pool.submit(_encode_png, name, image)))
+
+    def write(self, folder: Path) -> None:
+        """Wait for the encodings and write them atomically into ``folder``."""
+        for name, job in self._jobs:
+            data = job.result()
+            with atomic.atomic_path(folder / name) as tmp, open(tmp, "wb") as f:
+                f.write(data)
+        self._jobs = []
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        if self._pool is not None:
+            self._pool.shutdown(wait=True, cancel_futures=True)
+        return False
+
+
+def _encode_png(name: str, image) -> np.ndarray:
+    img = image() if callable(image) else image
+    ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    if not ok:
+        raise OutputError(f"debug/{name}: could not encode the image")
+    return buf
+
+
+def _queue_match_images(debug: _DebugImages, m: dict, rl: np.ndarray, rr: np.ndarray) -> None:
+    dm = m.get("dmap")
+    if dm is not None:
+        debug.add("disparity.png", lambda: _colour_disparity(dm.disparity))
+        debug.add("disparity_sgbm.png", lambda: _colour_disparity(dm.sgbm))
+        debug.add("refined_mask.png", lambda: dm.refined.astype(np.uint8) * 255)
+        return
+    sm = m["sparse"]
+
+    def draw():
+        vis = cv2.cvtColor(np.hstack([rl, rr]), cv2.COLOR_GRAY2BGR)
+        w = rl.shape[1]
+        step = max(1, len(sm) // 2000)
+        for (x0, y0), (x1, y1) in zip(sm.rect_left[::step], sm.rect_right[::step],
+                                      strict=True):
+            cv2.line(vis, (int(x0), int(y0)), (int(x1) + w, int(y1)), (0, 255, 0), 1)
+        return vis
+
+    debug.add("sparse_matches.png", draw)
 
 
 def check_writable(session: Session) -> None:
@@ -624,31 +696,19 @@ def check_writable(session: Session) -> None:
         raise OutputError(f"{probe}: not writable")
 
 
-def write_outputs(session: Session, rec: Reconstruction, rut, rl, rr, m: dict) -> None:
-    """Write output/ (debug images, cloud.ply, points.csv, ground.json, report.json last)."""
-    out, dbg = session.output, session.debug
-    for i, (name, img) in enumerate(rut.stages.items()):
-        _imwrite(dbg / f"rut_{i:02d}_{name}.png", img)
-    _imwrite(dbg / "rectified_left.png", rl)
-    _imwrite(dbg / "rectified_right.png", rr)
-    dm = m.get("dmap")
-    if dm is not None:
-        _imwrite(dbg / "disparity.png", _colour_disparity(dm.disparity))
-        _imwrite(dbg / "disparity_sgbm.png", _colour_disparity(dm.sgbm))
-        _imwrite(dbg / "refined_mask.png", dm.refined.astype(np.uint8) * 255)
-    else:
-        sm = m["sparse"]
-        vis = cv2.cvtColor(np.hstack([rl, rr]), cv2.COLOR_GRAY2BGR)
-        w = rl.shape[1]
-        for (x0, y0), (x1, y1) in zip(sm.rect_left[::max(1, len(sm) // 2000)],
-                                      sm.rect_right[::max(1, len(sm) // 2000)], strict=True):
-            cv2.line(vis, (int(x0), int(y0)), (int(x1) + w, int(y1)), (0, 255, 0), 1)
-        _imwrite(dbg / "sparse_matches.png", vis)
+def write_outputs(session: Session, rec: Reconstruction, debug: _DebugImages) -> None:
+    """Write output/ (cloud.ply, points.csv, debug images, ground.json, report.json last:
+    it carries the time of the other writes as its ``write`` stage)."""
+    out = session.output
+    t0, c0 = time.perf_counter(), time.process_time()
     write_cloud(out / "cloud.ply", rec)
     write_points_csv(out / "points.csv", rec)
+    debug.write(session.debug)
     ground = ({"metric": True, **rec.plane.as_dict()} if rec.plane is not None else
               {"metric": False, "note": "projective reconstruction: no ground plane in mm"})
     atomic.write_text(out / "ground.json", json.dumps(ground, indent=2) + "\n")
+    rec.report.setdefault("timings_s", {})["write"] = round(time.perf_counter() - t0, 4)
+    rec.report.setdefault("timings_cpu_s", {})["write"] = round(time.process_time() - c0, 4)
     atomic.write_text(out / "report.json", json.dumps(rec.report, indent=2) + "\n")
 
 
