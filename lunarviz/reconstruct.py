@@ -450,8 +450,13 @@ def _rectify_stage(left, right, rig, cfg: ReconstructConfig):
     if not rect.metric:
         log.info("no calibration: the reconstruction is projective (no millimetres, "
                  "no depth or soil state)")
-    rl = rect.rectify_image(to_gray_u8(left), "left", cv2.INTER_CUBIC)
-    rr = rect.rectify_image(to_gray_u8(right), "right", cv2.INTER_CUBIC)
+    # Lanczos, not INTER_CUBIC: OpenCV's cubic (Keys, a = -0.75) does not reproduce a linear
+    # ramp, it moves the image content by up to +-0.033 px (as the refinement sees the demo
+    # texture) depending on the sampling phase of the map; left and right phases differ, so
+    # disparities came out biased by up to 0.05 px per rut segment (2.8 mm at 3.3 m, scale
+    # 0.5). Lanczos4 moves it by <= 0.002 px (tests/test_reconstruct_distort.py).
+    rl = rect.rectify_image(to_gray_u8(left), "left", cv2.INTER_LANCZOS4)
+    rr = rect.rectify_image(to_gray_u8(right), "right", cv2.INTER_LANCZOS4)
     rl_colour = rect.rectify_image(left, "left", cv2.INTER_LINEAR)
     return rect, rl, rr, rl_colour
 
