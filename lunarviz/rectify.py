@@ -21,13 +21,14 @@ Modes (:attr:`Rectification.mode`):
 Conventions: a rectified pixel of side s is ``M_s @ [x_n, y_n, 1]`` (homogeneous) where
 (x_n, y_n) are the undistorted normalised coordinates of the original pixel (``K_s^-1`` after
 removing the lens distortion D_s). M_s = P_s[:, :3] @ R_s in the calibrated and weak_intrinsics
-cases and H_s @ K_s in the projective one. :meth:`Rectification.to_rectified` and :meth:`Rectification.to_original` apply it
-both ways (the inverse re-applies the distortion with ``cv2.projectPoints``, so a round trip is
-exact up to the undistortion solver's tolerance). P1 and P2 project points of the LEFT-camera
-frame (mm) to rectified pixels: triangulate rectified matches with ``cv2.triangulatePoints(P1, P2,
-...)``. Q (4 x 4, ``cv2.reprojectImageTo3D``) exists only in the calibrated mode, where it maps
-(x, y, disparity, 1) to the RECTIFIED left-camera frame; :attr:`Rectification.R1` rotates the
-left-camera frame into it.
+cases and H_s @ K_s in the projective one. :meth:`Rectification.to_rectified` and
+:meth:`Rectification.to_original` apply it both ways (the inverse re-applies the distortion
+with ``cv2.projectPoints``, so a round trip is exact up to the undistortion solver's
+tolerance). P1 and P2 project points of the LEFT-camera frame (mm) to rectified pixels:
+triangulate rectified matches with ``cv2.triangulatePoints(P1, P2, ...)``. Q (4 x 4,
+``cv2.reprojectImageTo3D``) exists only in the calibrated mode, where it maps (x, y, disparity,
+1) to the RECTIFIED left-camera frame; :attr:`Rectification.R1` rotates the left-camera frame
+into it.
 """
 
 from __future__ import annotations
@@ -451,13 +452,16 @@ def relative_pose(
     homography to ~0.1 px, and the planar pose has a twin (the other physically plausible
     decomposition of that homography, baseline along the ground normal) that fits the matches
     almost as well. A single robust essential-matrix estimate lands on it now and then (USAC
-    MAGSAC on the seed-31 demo: baseline 86 deg off, only 23 % of the inliers in front of the
-    cameras). So the pose is chosen among candidates from several estimators: the essential
+    MAGSAC on the seed-31 demo at scale 0.5: baseline 86 deg off, rotation 3.8 deg off, and
+    ``cv2.recoverPose`` found only 1204 of its 5168 inliers in front of the cameras). So the
+    pose is chosen among candidates from several estimators: the essential
     matrix by ``cv2.findEssentialMat`` (USAC_MAGSAC, USAC_ACCURATE, LMEDS, RANSAC; each through
     ``cv2.recoverPose``) and the ground homography (``cv2.findHomography`` +
     ``cv2.decomposeHomographyMat``, as ORB-SLAM does for planar scenes). Each is refined on its
     inliers' Sampson distances, then kept only if it puts >= 90 % of them in front of both
-    cameras (cheirality); the one with the lowest robust cost wins.
+    cameras (cheirality) and its baseline is within 45 deg of the image x axis (a side-by-side
+    pair); the one with the lowest robust cost wins, unless another such pose costs less than
+    twice as much (then the data cannot tell them apart and it refuses).
 
     Args:
         xy_left, xy_right: (n, 2) matched pixels of the UNDISTORTED images (camera matrices K1,
@@ -519,8 +523,7 @@ def relative_pose(
     scored = sorted((score(*c) for c in cands), key=lambda s: s["cost"])
     starts: list[dict] = []
     for s in scored:
-        if s["inliers"].sum() >= 15 and not any(
-                _same_pose(s, o) for o in starts):
+        if s["inliers"].sum() >= 15 and not any(_same_pose(s, o) for o in starts):
             starts.append(s)
     refined: list[dict] = []
     for s in starts:
@@ -538,13 +541,12 @@ def relative_pose(
     # Without it (pure rotation, a far scene) the baseline direction is undetermined.
     from scipy.spatial.transform import Rotation
 
-    inl = data_best_inl = min(refined, key=lambda r: r["cost"])["inliers"]
+    inl = min(refined, key=lambda r: r["cost"])["inliers"]
     ra = a[inl] / np.linalg.norm(a[inl], axis=1, keepdims=True)
     rb = b[inl] / np.linalg.norm(b[inl], axis=1, keepdims=True)
-    rot, _ = Rotation.align_vectors(rb, ra)
-    pred = rot.apply(ra)
+    pred = Rotation.align_vectors(rb, ra)[0].apply(ra)
     pred = pred[:, :2] / pred[:, 2:3]
-    parallax = float(np.median(np.linalg.norm(pred - n2[data_best_inl], axis=1)) * f)
+    parallax = float(np.median(np.linalg.norm(pred - n2[inl], axis=1)) * f)
     if parallax < _MIN_PARALLAX_PX:
         raise GeometryError(
             f"weak rectification: a pure rotation explains the matches to {parallax:.2f} px "
