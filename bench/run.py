@@ -1,8 +1,11 @@
 """Benchmarks against peers, side by side in one run; prints one table per part.
 
     .venv/bin/python -m bench              # = --quick: everything below, demo at --scale 0.5
-    .venv/bin/python -m bench --full       # reconstruction at full scale (~15 min more)
+    .venv/bin/python -m bench --full       # reconstruction at full scale
     .venv/bin/python bench/run.py --parts plane --plane-sizes 100000,1000000
+
+Measured here (2 shared cores, load 3-10): --quick 2.3 min; --full 25 min, of which the
+baseline's exhaustive matching of 103k x 104k SIFT keypoints took 19 min wall (10.5 min CPU).
 
 Parts (``--parts``, comma-separated; default all):
 
@@ -16,8 +19,8 @@ Parts (``--parts``, comma-separated; default all):
 2. ``reconstruct``: a rendered demo session (exact ground truth), lunarviz dense / plain SGBM /
    sparse vs the plain full-image SIFT + exhaustive brute-force matching baseline of
    bench/bench_reconstruct.py. ``--quick`` (the default) renders at ``--scale 0.5``
-   (1296 x 972) where the baseline's exhaustive matching takes seconds; ``--full`` renders at
-   scale 1 (2592 x 1944) where it took ~15 min on this machine. No subsampling either way.
+   (1296 x 972) where the baseline's exhaustive matching takes 10-20 s; ``--full`` renders at
+   scale 1 (2592 x 1944) where it takes 15-20 min here. No subsampling either way.
 3. ``viewer``: server-side pick latency at 1M points (bench/bench_viewer.py).
 
 Every measured item runs in its own child process (``python -m bench.run --task ...``) so that
@@ -205,7 +208,10 @@ def _f(v, fmt="{:.3g}", none="—"):
 
 def _table(head: list[str], rows: list[list[str]]) -> list[str]:
     w = [max(len(h), *(len(r[i]) for r in rows)) if rows else len(h) for i, h in enumerate(head)]
-    line = lambda cells: "| " + " | ".join(c.ljust(w[i]) for i, c in enumerate(cells)) + " |"  # noqa: E731
+
+    def line(cells):
+        return "| " + " | ".join(c.ljust(w[i]) for i, c in enumerate(cells)) + " |"
+
     return [line(head), "|" + "|".join("-" * (x + 2) for x in w) + "|", *map(line, rows)]
 
 
@@ -318,7 +324,8 @@ def format_viewer(part: dict) -> list[str]:
                     [[f"{r['points']:,}", str(r["rays"]), f"{r['median_ms']:.2f}",
                       f"{r['p95_ms']:.2f}", f"{r['max_ms']:.2f}", "<= 20 ms",
                       f"{part['peak_rss_mb']:.0f}"]]), "",
-            "- Server-side RayPicker.pick on a synthetic 1M-point rut (KD-tree built once), "
+            f"- Server-side RayPicker.pick on a synthetic {r['points']:,}-point rut (KD-tree "
+            "built once), "
             "6 px tolerance, rays toward random points; "
             f"load {part['load_before']} -> {part['load_after']}."]
 
@@ -333,7 +340,8 @@ def format_memory(res: dict) -> list[str]:
     for m, x in res.get("reconstruct", {}).get("methods", {}).items():
         rows.append([f"reconstruct: {REC_LABELS[m]}", f"{x['peak_rss_mb']:.0f}"])
     if "viewer" in res and "peak_rss_mb" in res["viewer"]:
-        rows.append(["viewer pick (1M points)", f"{res['viewer']['peak_rss_mb']:.0f}"])
+        n = res["viewer"].get("result", {}).get("points", 0)
+        rows.append([f"viewer pick ({n:,} points)", f"{res['viewer']['peak_rss_mb']:.0f}"])
     return ["## 4. Peak memory (ru_maxrss of one child process each)", "",
             *_table(["part", "peak RSS MB"], rows)]
 
@@ -360,9 +368,9 @@ def main(argv=None) -> int:
                                  description="lunarviz benchmarks against peers, one run.")
     mode = ap.add_mutually_exclusive_group()
     mode.add_argument("--quick", action="store_true",
-                      help="default: reconstruction on a scale-0.5 demo (about 5 min in all)")
+                      help="default: reconstruction on a scale-0.5 demo (about 2-3 min in all)")
     mode.add_argument("--full", action="store_true",
-                      help="reconstruction at full scale 2592x1944 (the baseline: ~15 min)")
+                      help="reconstruction at full scale 2592x1944 (about 25 min: the baseline)")
     ap.add_argument("--parts", default=",".join(PARTS), help="comma-separated: " + ",".join(PARTS))
     ap.add_argument("--plane-sizes", default="100000,1000000")
     ap.add_argument("--repeat", type=int, default=5, help="timed runs per plane tool (median)")
