@@ -190,6 +190,15 @@ def machine() -> dict:
     except (OSError, subprocess.SubprocessError):
         libs["pcl-tools"] = None
     info["libraries"] = libs
+    try:  # which code was measured: the commit, and files changed since (a shared work tree)
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=REPO,
+                              capture_output=True, text=True, timeout=10).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no",
+                                "lunarviz"], cwd=REPO, capture_output=True, text=True,
+                               timeout=10).stdout.split("\n")
+        info["git"] = {"head": head, "modified": [d[3:] for d in dirty if d.strip()]}
+    except (OSError, subprocess.SubprocessError):
+        pass
     info["load_average"] = [round(v, 2) for v in os.getloadavg()]
     info["date_utc"] = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     return info
@@ -224,7 +233,9 @@ def format_machine(m: dict) -> list[str]:
         f"Libraries: {libs}",
         f"Load average at start (1/5/15 min): {' / '.join(map(str, m['load_average']))}; "
         f"{m['date_utc']}",
-    ]
+    ] + ([f"Code: commit {m['git']['head']}"
+          + (f", uncommitted changes in {', '.join(m['git']['modified'])}"
+             if m["git"]["modified"] else "")] if m.get("git", {}).get("head") else [])
 
 
 def format_plane(part: dict) -> list[str]:
