@@ -534,13 +534,14 @@ def right_search_mask(mask_left: np.ndarray, d_min: float, d_max: float,
 
 def disparity_range(rect: Rectification, config: FeatureConfig) -> tuple[float, float]:
     """The disparity search range in rectified pixels: ``config.disparity_px`` when set; else
-    [-2, 0.15 w] in the calibrated mode (points in front of the rig have d >= 0) and
-    [-0.15 w, 0.15 w] in the weak modes (Hartley's homographies may shift disparities)."""
+    [-2, 0.15 w] in the calibrated and weak_intrinsics modes (both rectified by
+    ``stereoRectify``: points in front of the rig have d >= 0) and [-0.15 w, 0.15 w] in the
+    projective mode (Hartley's homographies may shift disparities)."""
     if config.disparity_px is not None:
         lo, hi = config.disparity_px
         return float(lo), float(hi)
     w = rect.rect_size[0]
-    if rect.mode == "calibrated":
+    if rect.mode in ("calibrated", "weak_intrinsics"):
         return -2.0, 0.15 * w
     return -0.15 * w, 0.15 * w
 
