@@ -62,11 +62,11 @@ def analyse(root: Path, cfg: ReconstructConfig) -> dict:
     Xt = np.column_stack([_bilinear(P[..., k], uv) for k in range(3)])
     true_depth = _bilinear(D, uv)
     # true disparity of the rectified pixel: project the true point with both cameras
-    h1 = Xt @ rect.P1[:, :3].T + rect.P1[:, 3]
+    # (the true point is read at the pixel's own original position, so its left projection
+    # is the rectified pixel to 1e-4 px: the true disparity is that pixel's x minus the right
+    # projection)
     h2 = Xt @ rect.P2[:, :3].T + rect.P2[:, 3]
-    xl, yl = h1[:, 0] / h1[:, 2], h1[:, 1] / h1[:, 2]
-    xr = h2[:, 0] / h2[:, 2]
-    d_true = xl - xr + (rec.rect_xy[:, 0] - xl)  # at the rectified pixel itself
+    d_true = rec.rect_xy[:, 0] - h2[:, 0] / h2[:, 2]
     d_err = rec.disparity_px - d_true
     dep_tp = -(rec.points_mm @ n_t + off_t)  # estimated point below the TRUE plane
     e_tot = rec.depth_mm - true_depth
@@ -110,7 +110,8 @@ def analyse(root: Path, cfg: ReconstructConfig) -> dict:
             continue
         est = np.median(rec.depth_mm[sel]) - np.median(true_depth[sel])
         rows.append({
-            "name": s["name"], "n": int(sel.sum()), "range_m": round(float(np.median(rng_mm[sel])) / 1e3, 2),
+            "name": s["name"], "n": int(sel.sum()),
+            "range_m": round(float(np.median(rng_mm[sel])) / 1e3, 2),
             "error_mm": round(float(est), 3),
             "plane_mm": round(float(np.median(e_plane[sel])), 3),
             "plane_from_true_pts_mm": round(float(np.median(e_scene_plane[sel])), 3),

@@ -61,7 +61,13 @@ class DenseConfig:
         refine: run the slanted-window sub-pixel refinement.
         window: side of the refinement's support window, px (odd).
         start_smooth: side of the box used to smooth the SGBM disparity before refining.
-        blur_schedule: Gaussian sigmas of the coarse-to-fine stages (image blur, px).
+        blur_schedule: Gaussian sigmas of the coarse-to-fine stages (image blur, px; 0: the
+            images as they are). The last stage unblurred keeps the finest texture, which
+            carries most of the information: on demo scenes at scale 1 (8 sessions: one
+            scene under 6 sensor-noise draws, 2 other scenes) window 25, (1.5, 0) and 4
+            iterations gave a per-point median of 0.130 mm (p95 0.40) and per-segment
+            errors of 0.058 mm RMS, against 0.152 (0.49) and 0.083 mm with window 21,
+            (1.5, 0.7) and 3 iterations (bench/analysis_dense_bias.py).
         iterations: Gauss-Newton iterations per stage.
         converge_px: a pixel has converged when its last update is below this.
         max_shift_px: refined disparity may move at most this far from the smoothed start.
@@ -90,10 +96,10 @@ class DenseConfig:
     lr_max_diff: float = 1.0
     lr_check: str = "internal"
     refine: bool = True
-    window: int = 21
+    window: int = 25
     start_smooth: int = 15
-    blur_schedule: tuple[float, ...] = (1.5, 0.7)
-    iterations: int = 3
+    blur_schedule: tuple[float, ...] = (1.5, 0.0)
+    iterations: int = 4
     converge_px: float = 0.01
     max_shift_px: float = 1.5
     min_texture: float = 1.0
@@ -483,12 +489,14 @@ def _roi(mask: np.ndarray | None, shape: tuple[int, int], margin: int) -> tuple[
     h, w = shape
     if mask is None or not mask.any():
         return 0, 0, w, h
-    ys, xs = np.nonzero(mask)
+    # row / column projections: ~100x cheaper than np.nonzero of a full-size mask
+    ys = np.flatnonzero(mask.any(axis=1))
+    xs = np.flatnonzero(mask.any(axis=0))
     return (
-        max(0, int(xs.min()) - margin),
-        max(0, int(ys.min()) - margin),
-        min(w, int(xs.max()) + margin + 1),
-        min(h, int(ys.max()) + margin + 1),
+        max(0, int(xs[0]) - margin),
+        max(0, int(ys[0]) - margin),
+        min(w, int(xs[-1]) + margin + 1),
+        min(h, int(ys[-1]) + margin + 1),
     )
 
 

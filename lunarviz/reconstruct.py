@@ -61,7 +61,10 @@ class ReconstructConfig:
         ground_margin_frac: width of the ground ring around the rut whose points define the
             plane, as a fraction of the image diagonal.
         ground_gap_frac: the ring starts this far from the rut edge (fraction of the image
-            diagonal), leaving out the berms that wheels push up beside a rut.
+            diagonal; 0.01 = 32 px at full scale, ~30 mm at 2 m), leaving out the berms that
+            wheels push up beside a rut: the demo's 1-2 mm berms (peak ~10 mm from the
+            edge) inside the ring lifted and tilted the plane, +0.1 mm of depth on the near
+            segments even with perfect points (bench/analysis_dense_bias.py).
         dense_stride: keep every k-th rectified pixel along x and y in the output cloud
             (matching and refinement use every pixel).
         dense_refined_only: keep only dense pixels whose sub-pixel refinement converged.
@@ -85,7 +88,7 @@ class ReconstructConfig:
     weak: bool = False
     baseline_mm: float | None = None
     ground_margin_frac: float = 0.04
-    ground_gap_frac: float = 0.0
+    ground_gap_frac: float = 0.01
     dense_stride: int = 2
     dense_refined_only: bool = True
     sigma_d_px: float = 0.05
