@@ -30,6 +30,7 @@ from viser_client import (
     PANEL_PLACEHOLDER,
     ProtocolClient,
     ServeProcess,
+    churn,
     click_message,
     free_port,
     plan_clicks,
@@ -42,10 +43,15 @@ from lunarviz.viewer.data import open_any
 N_CLIENTS, N_CLICKS, N_WARM = 10, 200, 20
 CLICK_TIMEOUT_S = 10.0
 # RSS growth allowed between the warm-up (20 clicks per client) and the end (200 per client).
-# Measured on the demo (24k points): +0.0 to +1.5 MB over the 1800 clicks after warm-up, and
-# ~120 MB total (bench/bench_viewer_load.py prints the curve); allocator noise is a few MB. A
-# per-click leak of even 10 kB (a retained histogram PNG is ~15 kB) would add >= 18 MB.
+# Measured on the demo (~25k points; the server idles at ~114 MB, ~152 MB with 10 clients):
+# +1.8 to +2.5 MB over the 1800 clicks after warm-up, levelling off (10 x 1000 clicks: +1.8 MB,
+# flat from ~600 clicks per client; bench/bench_viewer_load.py prints the curve). A per-click
+# leak of 10 kB (one retained histogram image is ~16 kB) would add 18 MB.
 RSS_GROWTH_MB = 15.0
+# Churn after the load: 8 rounds of 10 clients that connect, click and leave. Before the viewer
+# collected and trimmed on disconnect (app._trim_heap) RSS rose +65 MB over 8 rounds (freed
+# memory kept in malloc's arenas, no live objects left); after, +2 to +10 MB.
+CHURN_ROUNDS, CHURN_GROWTH_MB = 8, 25.0
 
 
 @pytest.fixture(scope="module")
@@ -83,6 +89,8 @@ def test_ten_clients_200_clicks_each(demo):
         res = asyncio.run(run_load(srv.url, plans, srv.rss_mb, marks=(N_WARM,),
                                    timeout=CLICK_TIMEOUT_S))
         rss_end, cpu = srv.rss_mb(), srv.cpu_s()
+        rss_churn = asyncio.run(churn(srv.url, plans, CHURN_ROUNDS, srv.rss_mb,
+                                      timeout=3 * CLICK_TIMEOUT_S))
         assert srv.proc.poll() is None, "the server died"
         err = srv.stderr()
     wall = time.time() - t0
@@ -91,8 +99,9 @@ def test_ten_clients_200_clicks_each(demo):
           f"{res['t_connect']:.1f} s, clicks {res['t_clicks']:.1f} s; latency median "
           f"{np.median(lat):.0f} ms, p95 {np.percentile(lat, 95):.0f} ms, max {lat.max():.0f} ms; "
           f"server RSS {rss0:.1f} MB idle, {res['rss'][N_WARM]:.1f} MB after warm-up, "
-          f"{rss_end:.1f} MB at the end; server CPU {cpu:.1f} s; test wall {wall:.1f} s, "
-          f"CPU {os.times().user - c0.user:.1f} s; load {os.getloadavg()[0]:.2f}")
+          f"{res['rss'][-1]:.1f} MB after the clicks, {rss_end:.1f} MB once the clients left, "
+          f"{rss_churn} MB after each churn round; server CPU {cpu:.1f} s; test wall "
+          f"{wall:.1f} s, CPU {os.times().user - c0.user:.1f} s; load {os.getloadavg()[0]:.2f}")
 
     assert "Traceback" not in err and "Error" not in err, err[-3000:]
     assert len(lat) == N_CLIENTS * N_CLICKS  # every click answered (else click() raised)
@@ -106,8 +115,10 @@ def test_ten_clients_200_clicks_each(demo):
         assert c.foreign == []
         for a in got[:: max(1, N_CLICKS // 50)]:
             check_answer(data, a.index, a.content)
-    growth = rss_end - res["rss"][N_WARM]
+    growth = res["rss"][-1] - res["rss"][N_WARM]
     assert growth < RSS_GROWTH_MB, f"server RSS grew {growth:.1f} MB after warm-up"
+    growth = max(rss_churn) - rss_end
+    assert growth < CHURN_GROWTH_MB, f"server RSS grew {growth:.1f} MB over the churn"
 
 
 def test_back_to_back_clicks_newest_wins(demo):
@@ -241,7 +252,15 @@ def test_three_browser_tabs_click_at_once(demo):
             ok = np.flatnonzero((uv[:, 0] > x0 + 40) & (uv[:, 0] < x0 + 0.6 * w)  # not the GUI
                                 & (uv[:, 1] > y0 + 40) & (uv[:, 1] < y0 + h - 40)
                                 & np.isfinite(uv).all(axis=1))
-            targets.append((rng.choice(ok, n_clicks, replace=False), uv))
+            cand = rng.choice(ok, 4 * n_clicks, replace=False)
+            # only pixels where the canvas itself takes the click (viser's "software WebGL"
+            # notification covers a corner of it and swallows clicks)
+            on_canvas = page.evaluate(
+                "pts => pts.map(([x, y]) => document.elementFromPoint(x, y)?.tagName === 'CANVAS')",
+                uv[cand].tolist())
+            cand = cand[np.asarray(on_canvas, bool)]
+            assert len(cand) >= n_clicks
+            targets.append((cand[:n_clicks], uv))
         t1 = time.time()
         for j in range(n_clicks):
             for page, view, (idx, uv) in zip(pages, views, targets):  # all tabs, no waiting
@@ -250,7 +269,8 @@ def test_three_browser_tabs_click_at_once(demo):
             for k, (page, view, (idx, uv)) in enumerate(zip(pages, views, targets)):
                 ta = time.time()
                 got = wait_for(lambda v=view: v.selected, timeout=CLICK_TIMEOUT_S,
-                               what=f"tab {k}'s pick {j}")
+                               what=f"tab {k}'s pick {j} (clicks handled {view.n_clicks}, "
+                               f"panel {view.gui_point.content[:60]!r})")
                 t_sel += time.time() - ta
                 ta = time.time()
                 assert np.linalg.norm(uv[got] - uv[idx[j]]) <= 6.0

@@ -207,6 +207,10 @@ class ProtocolClient:
                 return
             if "_markdown" in m["updates"]:
                 self.markdown[uuid] = m["updates"]["_markdown"]
+                # viser creates a markdown element empty and sends its content as an update
+                # (merged into the create message only when both leave in one window)
+                if self.panel_uuid is None and self.markdown[uuid] == PANEL_PLACEHOLDER:
+                    self.panel_uuid = uuid
                 if uuid == self.panel_uuid:
                     self.answers.append(PanelAnswer(t, self.markdown[uuid]))
         elif typ == "GuiRemoveMessage":
@@ -328,6 +332,28 @@ async def run_load(url: str, plans: list[dict], rss, marks=(), timeout: float = 
     out = dict(clients=clients, latencies=latencies, rss=samples, t_connect=t_connect,
                t_clicks=t_clicks)
     await asyncio.gather(*[c.close() for c in clients])
+    return out
+
+
+async def churn(url: str, plans: list[dict], rounds: int, rss, timeout: float = 60.0) -> list:
+    """Connect/disconnect churn: ``rounds`` times, every client (one per plan) connects, makes 3
+    clicks (each answered) and leaves, every other one with 3 more clicks still in flight.
+    Returns ``rss()`` after each round (1 s after its clients left)."""
+    out = []
+
+    async def visit(k: int, p: dict):
+        c = await ProtocolClient(url, p["camera"]).connect(timeout=timeout)
+        for direction, _, expect in p["rays"][:3]:
+            await c.click(p["origin"], direction, expect, timeout=timeout)
+        if k % 2:
+            for direction, _, _ in p["rays"][3:6]:
+                await c.send(click_message(p["origin"], direction))
+        await c.close()
+
+    for _ in range(rounds):
+        await asyncio.gather(*[visit(k, p) for k, p in enumerate(plans)])
+        await asyncio.sleep(1.0)
+        out.append(round(rss(), 1))
     return out
 
 

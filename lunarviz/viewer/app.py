@@ -107,6 +107,33 @@ def _polyline_segments(p: np.ndarray, closed: bool = True) -> np.ndarray:
     return np.stack([p if closed else p[:-1], q], axis=1)
 
 
+def _trim_heap() -> None:
+    """Collect a departed tab's objects (its handles and callbacks form reference cycles) and
+    hand the freed heap back to the OS (glibc's ``malloc_trim``; a no-op elsewhere).
+
+    A tab's scene is serialised in large short-lived buffers: without this, the server's RSS
+    crept from ~155 to ~255 MB over 350 tab visits (bench/bench_viewer_load.py churn) with the
+    live Python objects unchanged: memory freed but kept in malloc's arenas.
+    """
+    import gc
+
+    gc.collect()
+    global _MALLOC_TRIM
+    if _MALLOC_TRIM is None:
+        import ctypes
+        import ctypes.util
+
+        try:
+            _MALLOC_TRIM = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
+        except (OSError, AttributeError):  # not glibc
+            _MALLOC_TRIM = False
+    if _MALLOC_TRIM:
+        _MALLOC_TRIM(0)
+
+
+_MALLOC_TRIM = None
+
+
 def _fmt(v: float, nd: int = 3) -> str:
     return "n/a" if v is None or not np.isfinite(v) else f"{v:.{nd}f}"
 
@@ -233,6 +260,8 @@ class ViewerApp:
             view = self.views.pop(client.client_id, None)
         if view is not None:
             view.closed = True
+            del view
+            _trim_heap()
 
     async def _on_click(self, event) -> None:
         # On viser's event loop, in the order the tab sent its clicks (no blocking here).
