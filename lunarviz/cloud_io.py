@@ -24,6 +24,7 @@ of scalar properties back into a dict of arrays.
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -242,15 +243,20 @@ def write_csv(path: str | Path, columns: dict[str, np.ndarray], formats: dict[st
         path: target file.
         columns: name -> (n,) array (numbers or str; str values must not contain commas).
         formats: name -> printf format (e.g. ``"%.4f"``, ``"%d"``, ``"%s"``).
-        chunk: rows formatted per step (one ``%`` of a repeated row template: C speed).
+        chunk: rows formatted per step.
+
+    Every cell is exactly ``format % value``. With only ``%.Nf``, ``%d`` and ``%s`` formats
+    the rows are built by :func:`_format_rows` (vectorised, ~3x faster than the ``%``
+    operator); other formats, or values it does not handle, go through one ``%`` of a
+    repeated row template per chunk.
     """
     names = list(columns)
     n = len(columns[names[0]]) if names else 0
-    row = ",".join(formats.get(k, "%s") for k in names) + "\n"
+    fmts = [formats.get(k, "%s") for k in names]
+    row = ",".join(fmts) + "\n"
     cols = []
-    for k in names:
+    for k, fmt in zip(names, fmts, strict=True):
         a = np.asarray(columns[k])
-        fmt = formats.get(k, "%s")
         if fmt.endswith("d"):
             a = a.astype(np.int64)
         elif fmt == "%s":
@@ -258,12 +264,122 @@ def write_csv(path: str | Path, columns: dict[str, np.ndarray], formats: dict[st
         else:
             a = a.astype(np.float64)
         cols.append(a)
+    fast = all(f in ("%d", "%s") or _FIXED.fullmatch(f) for f in fmts)
     with atomic.atomic_path(path) as tmp:
-        with open(tmp, "w", encoding="utf-8", newline="") as f:
-            f.write(",".join(names) + "\n")
+        with open(tmp, "wb") as f:
+            f.write((",".join(names) + "\n").encode("utf-8"))
             for s0 in range(0, n, chunk):
-                part = [c[s0:s0 + chunk].tolist() for c in cols]
-                m = len(part[0])
-                flat = [v for tup in zip(*part, strict=True) for v in tup]
-                f.write((row * m) % tuple(flat))
+                part = [c[s0:s0 + chunk] for c in cols]
+                data = _format_rows(part, fmts) if fast else None
+                if data is None:
+                    flat = [v for tup in zip(*(c.tolist() for c in part), strict=True)
+                            for v in tup]
+                    data = ((row * len(part[0])) % tuple(flat)).encode("utf-8")
+                f.write(data)
     return Path(path)
+
+
+_FIXED = re.compile(r"%\.(\d)f")
+_TRIPLES = np.array([[ord(ch) for ch in f"{i:03d}"] for i in range(1000)], np.uint8).T.copy()
+_WORDS = np.array([list(b"nan"), list(b"inf")], np.uint8).T.copy()  # (3, 2)
+
+
+def _format_rows(cols: list[np.ndarray], fmts: list[str]) -> bytes | None:
+    """The CSV rows ``",".join(fmt % value) + "\n"`` of ``cols``, or None when a value is
+    outside what is handled here (|value| * 10**N >= 1e15, a NUL in a string).
+
+    Written by hand: numpy's ``savetxt`` formats row by row with ``%`` (slower) and no
+    library offers printf-exact fixed-point formatting of arrays at C speed. The rows are a
+    character matrix, one row of it per character position (contiguous), NUL where a cell is
+    shorter than its column's width; transposed, and the NULs deleted by ``bytes.translate``.
+    Digits come three at a time from a lookup table, using float64 arithmetic (exact for
+    integers below 2**53). Exactness: a float goes through ``rint(v * 10**N)``, equal to the
+    correctly rounded decimal ``%.Nf`` prints unless ``v * 10**N`` lies within rounding error
+    of a half-integer; those few cells are formatted by ``%`` and their digits taken from it.
+    """
+    n = len(cols[0])
+    blocks = []
+    for a, fmt in zip(cols, fmts, strict=True):
+        if fmt == "%s":
+            b = _str_block(a)
+        elif fmt == "%d":
+            if len(a) and int(np.abs(a).max()) >= 2**53:
+                return None
+            b = _number_block(a < 0, np.abs(a).astype(np.float64), 0)
+        else:
+            b = _fixed_block(a, int(_FIXED.fullmatch(fmt).group(1)), fmt)
+        if b is None:
+            return None
+        blocks.append(b)
+    width = sum(len(b) for b in blocks) + len(blocks)
+    C = np.empty((width, n), np.uint8)
+    j = 0
+    for b in blocks:
+        C[j:j + len(b)] = b
+        j += len(b)
+        C[j] = ord(",")
+        j += 1
+    C[-1] = ord("\n")
+    return np.ascontiguousarray(C.T).tobytes().translate(None, b"\x00")
+
+
+def _str_block(a: np.ndarray) -> np.ndarray | None:
+    uniq, inv = np.unique(a.astype(str), return_inverse=True)  # str() of each cell, as %s
+    enc = [u.encode("utf-8") for u in uniq.tolist()]
+    if any(b"\x00" in e for e in enc):
+        return None
+    w = max([1] + [len(e) for e in enc])
+    table = np.zeros((w, len(enc)), np.uint8)
+    for j, e in enumerate(enc):
+        table[:len(e), j] = np.frombuffer(e, np.uint8)
+    return table[:, inv.reshape(-1)]
+
+
+def _fixed_block(v: np.ndarray, nd: int, fmt: str) -> np.ndarray | None:
+    finite = np.isfinite(v)
+    x = np.where(finite, v, 0.0) * 10.0**nd
+    if np.abs(x).max(initial=0.0) >= 1e15:
+        return None
+    q = np.abs(np.rint(x))
+    # the exact v * 10**nd may lie on the other side of a half-integer than x: let % decide
+    amb = np.abs(np.abs(x - np.floor(x)) - 0.5) <= np.abs(x) * 1e-14 + 1e-300
+    for j in np.flatnonzero(amb & finite):
+        q[j] = float(int((fmt % float(v[j])).lstrip("-").replace(".", "")))
+    b = _number_block(np.signbit(v), q, nd)
+    if not finite.all():  # nan / inf / -inf as % prints them, in the last 3 integer places
+        bad = np.flatnonzero(~finite)
+        vb = v[bad]
+        nint = len(b) - 1 - (nd + 1 if nd else 0)
+        b[:, bad] = 0
+        b[0, bad] = np.where(np.isinf(vb) & (vb < 0), ord("-"), 0)
+        b[nint - 2:nint + 1, bad] = _WORDS[:, np.isinf(vb).astype(np.int64)]
+    return b
+
+
+def _number_block(neg: np.ndarray, q: np.ndarray, nd: int) -> np.ndarray:
+    """(w, n) uint8 characters of [-]digits[.decimals] for sign ``neg`` and the float64
+    integers ``q`` = |value| * 10**nd (< 2**53), NUL in place of leading zeros."""
+    n = len(q)
+    ip = np.floor(q / 10.0**nd)  # exact: q < 2**53
+    nint = max(3, len(str(int(ip.max(initial=0.0)))))  # >= 3: room for nan / inf
+    total = nint + nd
+    nchunk = -(-total // 3)
+    digits = np.empty((3 * nchunk, n), np.uint8)
+    rest = q
+    for i in range(nchunk):
+        hi = np.floor(rest / 1000.0)
+        tri = (rest - hi * 1000.0).astype(np.int64)
+        digits[3 * (nchunk - 1 - i):3 * (nchunk - i)] = _TRIPLES[:, tri]
+        rest = hi
+    digits = digits[3 * nchunk - total:]
+    b = np.empty((1 + nint + (1 + nd if nd else 0), n), np.uint8)
+    b[0] = np.where(neg, ord("-"), 0)
+    b[1:1 + nint] = digits[:nint]
+    # no leading zeros: integer position k (0 = units) is blank when 10**k > ip, k >= 1
+    for k in range(1, nint):
+        row = b[nint - k]
+        row[ip < 10.0**k] = 0
+    if nd:
+        b[1 + nint] = ord(".")
+        b[2 + nint:] = digits[nint:]
+    return b

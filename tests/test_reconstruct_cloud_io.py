@@ -59,3 +59,38 @@ def test_csv(tmp_path):
                    "n": np.array([3, 4]), "d": np.array([np.nan, 1.0])},
                   {"u": "%.2f", "state": "%s", "n": "%d", "d": "%.3f"})
     assert p.read_text().splitlines() == ["u,state,n,d", "1.50,loose,3,nan", "2.25,a+b,4,1.000"]
+
+
+def test_csv_vectorised_rows_equal_printf(tmp_path):
+    """The vectorised writer gives exactly ``fmt % value`` per cell: halves (binary-exact and
+    near-decimal), -0.0, tiny negatives, nan/inf, large values, ints, strings."""
+    from lunarviz import cloud_io
+
+    rng = np.random.default_rng(5)
+    n = 20000
+    v = rng.normal(0, 10 ** rng.uniform(-3, 4, n), n)
+    k = rng.permutation(n)
+    v[k[:200]] = np.nan
+    v[k[200:250]] = np.inf
+    v[k[250:300]] = -np.inf
+    v[k[300:400]] = -0.0
+    v[k[400:1400]] = rng.integers(-10**5, 10**5, 1000) / 10**4 + 5e-5  # near decimal halves
+    v[k[1400:2400]] = rng.integers(-1000, 1000, 1000) / 8  # exact binary halves
+    v[k[2400:3000]] = -rng.uniform(0, 1e-5, 600)  # prints as -0.0000
+    v[k[3000:3100]] = rng.uniform(1e9, 1e10, 100)
+    cols = {f"f{i}": v[rng.permutation(n)] for i in range(5)}
+    fmts = {"f0": "%.0f", "f1": "%.1f", "f2": "%.3f", "f3": "%.4f", "f4": "%.5f"}
+    cols["i"] = rng.integers(-10**12, 10**12, n)
+    cols["b"] = rng.integers(0, 255, n).astype(np.uint8)
+    cols["s"] = np.array(["loose", "a+b", "", "é"], dtype=object)[rng.integers(0, 4, n)]
+    fmts.update(i="%d", b="%d", s="%s")
+    rows = cloud_io._format_rows(
+        [np.asarray(cols[c]).astype(object if f == "%s" else np.int64 if f == "%d"
+                                    else np.float64) for c, f in fmts.items()],
+        list(fmts.values()))
+    ref = "".join(",".join(f % val for f, val in zip(fmts.values(), r, strict=True)) + "\n"
+                  for r in zip(*(cols[c].tolist() for c in fmts), strict=True))
+    assert rows.decode("utf-8") == ref
+    # and through write_csv, with a chunk boundary inside
+    p = write_csv(tmp_path / "p.csv", cols, fmts, chunk=7000)
+    assert p.read_text(encoding="utf-8") == ",".join(fmts) + "\n" + ref
