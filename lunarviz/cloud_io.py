@@ -246,7 +246,7 @@ def write_csv(path: str | Path, columns: dict[str, np.ndarray], formats: dict[st
         chunk: rows formatted per step.
 
     Every cell is exactly ``format % value``. With only ``%.Nf``, ``%d`` and ``%s`` formats
-    the rows are built by :func:`_format_rows` (vectorised, ~3x faster than the ``%``
+    the rows are built by :func:`_format_rows` (vectorised, ~2x faster than the ``%``
     operator); other formats, or values it does not handle, go through one ``%`` of a
     repeated row template per chunk.
     """

@@ -131,6 +131,27 @@ def _project(P: np.ndarray, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         return np.column_stack([h[0] / h[2], h[1] / h[2]]), h[2]
 
 
+def _ray_shift(P1, P2, a, b, X, sigma_d, R1) -> np.ndarray | None:
+    """Closed form of ``0.5 * (X(d + sigma_d) - X(d - sigma_d))`` for the calibrated parallel
+    pair (R1 given: the left camera centre is the origin and Z = f B / d, so the point slides
+    along its ray as ``X * d / d'``): ``-X d sigma_d / (d^2 - sigma_d^2)``, d = xl - xr.
+    Checked against the finite difference of the triangulation on a few points; None (use
+    the finite difference) when it does not hold."""
+    if R1 is None or len(a) == 0:
+        return None
+    d = a[:, 0] - b[:, 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ray = X * (-d * sigma_d / (d * d - sigma_d * sigma_d))[:, None]
+    k = np.linspace(0, len(a) - 1, min(len(a), 16)).astype(np.int64)
+    dx = np.array([[sigma_d, 0.0]])
+    ref = 0.5 * (_linear(P1, P2, a[k], b[k] - dx) - _linear(P1, P2, a[k], b[k] + dx))
+    scale = np.abs(ref).max(initial=0.0)
+    ok = np.isfinite(ref).all() and np.isfinite(ray[k]).all()
+    if not ok or np.abs(ray[k] - ref).max(initial=0.0) > 1e-6 * max(scale, 1e-12):
+        return None
+    return ray
+
+
 def triangulate(
     P1: np.ndarray,
     P2: np.ndarray,
@@ -160,19 +181,21 @@ def triangulate(
     b = np.asarray(xy_right, np.float64).reshape(-1, 2)
     n = len(a)
     X = np.empty((n, 3))
-    Xp = np.empty((n, 3))
-    Xm = np.empty((n, 3))
     dx = np.array([[sigma_d_px, 0.0]])
     for s in range(0, n, chunk):
         sl = slice(s, s + chunk)
         X[sl] = _linear(P1, P2, a[sl], b[sl])
-        # disparity d = xl - xr: +sigma_d means the right x moves left
-        Xp[sl] = _linear(P1, P2, a[sl], b[sl] - dx)
-        Xm[sl] = _linear(P1, P2, a[sl], b[sl] + dx)
+    ray = _ray_shift(P1, P2, a, b, X, sigma_d_px, R1)
+    if ray is None:
+        ray = np.empty((n, 3))
+        for s in range(0, n, chunk):
+            sl = slice(s, s + chunk)
+            # disparity d = xl - xr: +sigma_d means the right x moves left
+            ray[sl] = 0.5 * (_linear(P1, P2, a[sl], b[sl] - dx)
+                             - _linear(P1, P2, a[sl], b[sl] + dx))
     pl, wl = _project(P1, X)
     pr, wr = _project(P2, X)
     err = np.maximum(np.linalg.norm(pl - a, axis=1), np.linalg.norm(pr - b, axis=1))
-    ray = 0.5 * (Xp - Xm)
     if R1 is not None:
         z = X @ np.asarray(R1)[2]
         # P2[0, 3] = -f * B for the parallel rectified pair (stereoRectify): B in mm
