@@ -106,6 +106,7 @@ def test_ten_clients_200_clicks_each(demo):
     assert "Traceback" not in err and "Error" not in err, err[-3000:]
     assert len(lat) == N_CLIENTS * N_CLICKS  # every click answered (else click() raised)
     assert lat.max() < CLICK_TIMEOUT_S * 1e3
+    assert res["t_clicks"] < 90.0  # 2000 clicks took 8-15 s at load 3-9 on 2 cores
     for c, p in zip(res["clients"], plans):
         # the scene arrived as the server holds it
         np.testing.assert_array_equal(c.cloud_points(), ref.world)
@@ -113,7 +114,7 @@ def test_ten_clients_200_clicks_each(demo):
         got = [a for a in c.answers if a.content != PANEL_PLACEHOLDER]
         assert [a.index for a in got] == [r[2] for r in p["rays"]]
         assert c.foreign == []
-        for a in got[:: max(1, N_CLICKS // 50)]:
+        for a in got:
             check_answer(data, a.index, a.content)
     growth = res["rss"][-1] - res["rss"][N_WARM]
     assert growth < RSS_GROWTH_MB, f"server RSS grew {growth:.1f} MB after warm-up"

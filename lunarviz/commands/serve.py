@@ -34,9 +34,10 @@ def run(args) -> int:
 
     if not 0 <= args.port < 65536:
         raise InputError(f"--port {args.port}: expected 0-65535 (0: any free port)")
-    from ..viewer.app import ViewerApp, check_port_free
+    from ..viewer.app import ViewerApp, check_port_free, mmap_large_buffers
 
     check_port_free(args.host, args.port)  # before a possibly long reconstruction
+    mmap_large_buffers()  # before loading: keeps the long-lived server's heap compact
     data = open_any(args.input, units=args.units)
     app = ViewerApp(data, host=args.host, port=args.port).start()
     sys.stdout.write(f"lunarviz serve: {data.source} ({len(data)} points) at {app.url} "

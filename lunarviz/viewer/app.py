@@ -107,31 +107,52 @@ def _polyline_segments(p: np.ndarray, closed: bool = True) -> np.ndarray:
     return np.stack([p if closed else p[:-1], q], axis=1)
 
 
-def _trim_heap() -> None:
-    """Collect a departed tab's objects (its handles and callbacks form reference cycles) and
-    hand the freed heap back to the OS (glibc's ``malloc_trim``; a no-op elsewhere).
-
-    A tab's scene is serialised in large short-lived buffers: without this, the server's RSS
-    crept from ~155 to ~255 MB over 350 tab visits (bench/bench_viewer_load.py churn) with the
-    live Python objects unchanged: memory freed but kept in malloc's arenas.
-    """
-    import gc
-
-    gc.collect()
-    global _MALLOC_TRIM
-    if _MALLOC_TRIM is None:
+def _libc():
+    """glibc through ctypes, or None (another C library: the memory tuning below is skipped)."""
+    global _LIBC
+    if _LIBC is None:
         import ctypes
         import ctypes.util
 
         try:
-            _MALLOC_TRIM = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim
-        except (OSError, AttributeError):  # not glibc
-            _MALLOC_TRIM = False
-    if _MALLOC_TRIM:
-        _MALLOC_TRIM(0)
+            lib = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+            _LIBC = lib if hasattr(lib, "malloc_trim") and hasattr(lib, "mallopt") else False
+        except OSError:
+            _LIBC = False
+    return _LIBC or None
 
 
-_MALLOC_TRIM = None
+_LIBC = None
+M_MMAP_THRESHOLD = -3  # glibc malloc.h
+
+
+def mmap_large_buffers() -> None:
+    """Serve allocations above 1 MiB from mmap, always (glibc's default threshold rises to the
+    largest block freed so far, so a tab's multi-MB scene messages came to live in the heap,
+    where freeing them rarely returned memory to the OS). Process-wide: ``lunarviz serve``
+    calls it before loading the data (the loading's temporaries fragment the heap too).
+    Measured with 10 tabs on a 1M-point cloud: server RSS 1314 -> 667 MB, and flat over
+    connect/disconnect churn instead of +8 MB per 10 tab visits (bench/bench_viewer_load.py).
+    """
+    lib = _libc()
+    if lib is not None:
+        lib.mallopt(M_MMAP_THRESHOLD, 1 << 20)
+
+
+def _trim_heap() -> None:
+    """Collect a departed tab's objects (its handles and callbacks form reference cycles) and
+    hand the freed heap back to the OS (glibc's ``malloc_trim``; a no-op elsewhere).
+
+    Without this the server's RSS crept from ~155 to ~255 MB over 350 tab visits of the demo
+    (bench/bench_viewer_load.py churn) with the live Python objects unchanged: memory freed
+    but kept in malloc's arenas.
+    """
+    import gc
+
+    gc.collect()
+    lib = _libc()
+    if lib is not None:
+        lib.malloc_trim(0)
 
 
 def _fmt(v: float, nd: int = 3) -> str:
@@ -198,6 +219,7 @@ class ViewerApp:
             server.stop()
             raise InputError(f"port {self.port} on {self.host} is in use (pick another with "
                              "--port)")
+        mmap_large_buffers()
         self.server = server
         self._click_pool = ThreadPoolExecutor(max_workers=4, thread_name_prefix="lunarviz-click")
         self._setup_scene(server)
