@@ -709,8 +709,9 @@ def write_outputs(session: Session, rec: Reconstruction, debug: _DebugImages) ->
     it carries the time of the other writes as its ``write`` stage)."""
     out = session.output
     t0, c0 = time.perf_counter(), time.process_time()
-    write_cloud(out / "cloud.ply", rec)
-    write_points_csv(out / "points.csv", rec)
+    sc = _soil_columns(rec)  # once for both files (the hardness columns are computed)
+    write_cloud(out / "cloud.ply", rec, sc)
+    write_points_csv(out / "points.csv", rec, sc)
     debug.write(session.debug)
     ground = ({"metric": True, **rec.plane.as_dict()} if rec.plane is not None else
               {"metric": False, "note": "projective reconstruction: no ground plane in mm"})
@@ -748,9 +749,9 @@ def _in_rut_code(rec: Reconstruction) -> np.ndarray:
     return code
 
 
-def write_cloud(path: Path, rec: Reconstruction) -> None:
-    """cloud.ply (layout in :mod:`lunarviz.cloud_io`)."""
-    sc = _soil_columns(rec)
+def write_cloud(path: Path, rec: Reconstruction, sc: dict | None = None) -> None:
+    """cloud.ply (layout in :mod:`lunarviz.cloud_io`); ``sc``: :func:`_soil_columns` of rec."""
+    sc = sc if sc is not None else _soil_columns(rec)
     p = rec.points_mm.astype(np.float32)
     cols = {
         "x": p[:, 0], "y": p[:, 1], "z": p[:, 2],
@@ -780,9 +781,10 @@ CSV_FORMATS = {
 }
 
 
-def write_points_csv(path: Path, rec: Reconstruction) -> None:
-    """points.csv, one row per point (state names joined by '+' for two states)."""
-    sc = _soil_columns(rec)
+def write_points_csv(path: Path, rec: Reconstruction, sc: dict | None = None) -> None:
+    """points.csv, one row per point (state names joined by '+' for two states); ``sc``:
+    :func:`_soil_columns` of rec."""
+    sc = sc if sc is not None else _soil_columns(rec)
     cols = {
         "u": rec.uv[:, 0], "v": rec.uv[:, 1],
         "x_mm": rec.points_mm[:, 0], "y_mm": rec.points_mm[:, 1], "z_mm": rec.points_mm[:, 2],
