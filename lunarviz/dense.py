@@ -71,7 +71,8 @@ class DenseConfig:
         iterations: Gauss-Newton iterations per stage.
         converge_px: a pixel has converged when its last update is below this.
         max_shift_px: refined disparity may move at most this far from the smoothed start.
-        min_texture: minimum mean squared gradient (grey levels^2/px^2) in a window.
+        min_texture: minimum mean squared gradient (grey levels^2/px^2) in a window, of the
+            left image and of the right one around the match.
         highpass_sigma: before refining, subtract a Gaussian-blurred copy (this sigma, px) from
             both images, so a brightness offset between the cameras does not bias the step;
             None to refine on raw intensities.
@@ -406,11 +407,20 @@ def refine_slanted(
     inv00 = np.where(ok, -k0, np.nan)
     sigma_px = np.sqrt(np.maximum(ssr / n_eff * inv00, 0)).astype(f32)
     texture = A00 / np.maximum(n_win, 1)
+    # the Jacobian is the left image's: check that the right image has texture at the match
+    # too (a blank or saturated right image must not converge on the left's texture alone)
+    gr = cv2.Scharr(Rs, cv2.CV_32F, 1, 0, scale=1.0 / 32.0)
+    tex_r = cv2.boxFilter(gr * gr, cv2.CV_32F, (cfg.window, cfg.window),
+                          borderType=cv2.BORDER_REPLICATE)
+    np.subtract(xs, D, out=mapx)
+    texture_r = cv2.remap(tex_r, mapx, mapy, cv2.INTER_LINEAR,
+                          borderMode=cv2.BORDER_CONSTANT, borderValue=0)
     converged = (
         (m0 > 0)
         & (np.abs(step) < cfg.converge_px)
         & (np.abs(D - start) <= cfg.max_shift_px)
         & (texture >= cfg.min_texture)
+        & (texture_r >= cfg.min_texture)
         & (n_win >= 0.5 * cfg.window**2)
         & ok
     )

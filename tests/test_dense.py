@@ -89,3 +89,13 @@ def test_middlebury_aloe_bad2(shared_data):
     print(f"aloe bad-2.0 over all ground-truth pixels: {bad:.3f}")
     # measured 0.172 here (no target in the issue: reported)
     assert bad < 0.3, bad
+
+
+def test_blank_right_image_refines_nothing():
+    """The refinement's Jacobian is the left image's gradient: a textureless right image must
+    still leave every pixel unrefined (no convergence on the left's texture alone)."""
+    L, R, D = render_slanted_pair(h=120, w=200)
+    ok = dense_match(L, R)
+    blank = dense_match(L, np.full_like(R, 120))
+    assert ok.refined.mean() > 0.2  # measured 0.30 (the left 50 columns have no match)
+    assert not blank.refined.any()
