@@ -49,8 +49,8 @@ CLICK_TIMEOUT_S = 10.0
 # leak of 10 kB (one retained histogram image is ~16 kB) would add 18 MB.
 RSS_GROWTH_MB = 15.0
 # Churn after the load: 8 rounds of 10 clients that connect, click and leave. Before the viewer
-# collected and trimmed on disconnect (app._trim_heap) RSS rose +65 MB over 8 rounds (freed
-# memory kept in malloc's arenas, no live objects left); after, +2 to +10 MB.
+# collected and trimmed on disconnect (app._trim_heap, app.mmap_large_buffers) RSS rose +65 MB
+# over 8 rounds (freed memory kept in malloc's arenas, no live objects left); now +1 to +4 MB.
 CHURN_ROUNDS, CHURN_GROWTH_MB = 8, 25.0
 
 

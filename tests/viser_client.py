@@ -36,6 +36,7 @@ import msgspec.msgpack
 import numpy as np
 import viser
 import websockets.asyncio.client
+import websockets.exceptions
 import zstandard
 from websockets.typing import Subprotocol
 
