@@ -3,7 +3,8 @@ speaking viser's websocket protocol (``tests/viser_client.py``), each clicking k
 waiting for each answer (the point panel update), then connect/disconnect churn.
 
 Prints one JSON record (also written to bench/out/viewer_load.json): click latency percentiles
-under load (send -> the panel's markdown update received), clicks answered, the server's RSS
+under load (send -> the panel's markdown update received; all clicks, and after the first
+``--rss-every`` clicks per client), clicks answered, the server's RSS
 every ``--rss-every`` clicks per client and after each churn round, server CPU time, wall and
 CPU time of this process, and the machine's load.
 
@@ -48,6 +49,11 @@ def prepare(points: int, work: Path) -> Path:
 
     scene = synthetic_rut(points, seed=0)
     return write_cloud_ply(scene.data, work / f"rut_{points}.ply")
+
+
+def _percentiles(ms: np.ndarray) -> dict:
+    return {"median": round(float(np.median(ms)), 1), "p95": round(float(np.percentile(ms, 95)), 1),
+            "p99": round(float(np.percentile(ms, 99)), 1), "max": round(float(ms.max()), 1)}
 
 
 def main(argv=None) -> int:
@@ -105,10 +111,10 @@ def main(argv=None) -> int:
                 clicks_answered=int(len(lat)), clients_with_wrong_or_foreign_answers=int(wrong),
                 connect_all_s=round(res["t_connect"], 2), clicks_wall_s=round(res["t_clicks"], 2),
                 clicks_per_s=round(len(lat) / res["t_clicks"], 1),
-                latency_ms={"median": round(float(np.median(lat)), 1),
-                            "p95": round(float(np.percentile(lat, 95)), 1),
-                            "p99": round(float(np.percentile(lat, 99)), 1),
-                            "max": round(float(lat.max()), 1)},
+                latency_ms=_percentiles(lat),
+                latency_ms_after_warmup=_percentiles(np.concatenate(
+                    [np.asarray(x[marks[0] if marks else 0:]) for x in res["latencies"]]) * 1e3),
+                first_click_ms_max=round(max(x[0] for x in res["latencies"]) * 1e3, 1),
                 bytes_per_client_mb=round(res["clients"][0].n_bytes / 1e6, 2),
                 rss_mb_by_clicks={**{str(m): round(res["rss"][m], 1) for m in marks},
                                   str(args.clicks): round(res["rss"][-1], 1)},
