@@ -129,11 +129,11 @@ def test_accuracy_scale_half(tmp_path):
     ev = evaluate(rec.uv, rec.depth_mm, root, rec.plane.normal, rec.soil.state_code)
     print({k: v for k, v in ev.items() if k != "segments"})
     assert ev["n_floor"] > 5000  # stride 2: ~9700 floor points
-    assert ev["median_abs_mm"] < 0.7  # measured 0.46
-    assert ev["p95_abs_mm"] < 2.5  # measured 1.54
-    assert abs(ev["bias_mm"]) < 0.2  # measured -0.04
-    assert ev["normal_error_deg"] < 0.05  # measured 0.004
-    assert ev["state_agreement"] > 0.95  # measured 0.995
+    assert ev["median_abs_mm"] < 0.4  # measured 0.21 (0.46 before Lanczos rectification)
+    assert ev["p95_abs_mm"] < 1.5  # measured 0.80
+    assert abs(ev["bias_mm"]) < 0.2  # measured +0.0004
+    assert ev["normal_error_deg"] < 0.05  # measured 0.005
+    assert ev["state_agreement"] > 0.95  # measured 0.996
     # each segment judged as one area (its median depth, x = that median), as the paper
     # judges a region (the two-state 5.8 / 9 mm floors are the hard ones): measured 13 of 14
     assert ev["segments_area_state_ok"] >= ev["segments_with_points"] - 1

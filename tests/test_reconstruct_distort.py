@@ -3,7 +3,7 @@
 The chain a user runs: render chessboards of the (distorted) demo rig, `calibrate` them, put the
 calibration beside a `--distort` scene of the same rig, `reconstruct`. The bounds are the ones
 the undistorted scene of the same seed meets (seed 3, scale 0.5, rut mask from the truth:
-median 0.27 mm, p95 1.01 mm, normal 0.003 deg, worst segment 0.53 mm); scale 0.5 doubles the
+median 0.21 mm, p95 0.80 mm, normal 0.005 deg, worst segment 0.70 mm); scale 0.5 doubles the
 full-scale errors. A control run that ignores the distortion shows the calibration matters.
 
 Why distorted scenes were worse (median 0.59, p95 2.16, worst segment 2.9 mm): the rectified
@@ -61,16 +61,17 @@ def test_distorted_scene_after_calibration_is_as_good(distorted):
     root, _, _ = distorted
     ev = _evaluate(root)
     print({k: v for k, v in ev.items() if k != "segments"})
-    # measured with the user's calibration (the undistorted scene; before the fix):
-    assert ev["n_floor"] > 5000  # 10323
-    assert ev["median_abs_mm"] < 0.4  # 0.29 (0.27; 0.59)
-    assert ev["p95_abs_mm"] < 1.5  # 1.18 (1.01; 2.16)
-    assert abs(ev["bias_mm"]) < 0.2  # 0.05 (0.02; 0.10)
-    assert ev["normal_error_deg"] < 0.05  # 0.020, from the calibration (0.003; 0.035)
-    # every segment (median over its rut floor): 0.90 (0.53; 2.88, R7 at 3.3 m). Other seeds
+    # measured with the user's calibration (the undistorted scene; before the Lanczos fix),
+    # after the dense refinement's window-25 change:
+    assert ev["n_floor"] > 5000  # 9780
+    assert ev["median_abs_mm"] < 0.4  # 0.25 (0.21; 0.59)
+    assert ev["p95_abs_mm"] < 1.5  # 0.86 (0.80; 2.16)
+    assert abs(ev["bias_mm"]) < 0.2  # 0.04 (0.0004; 0.10)
+    assert ev["normal_error_deg"] < 0.05  # 0.014, from the calibration (0.005; 0.035)
+    # every segment (median over its rut floor): 0.71 (0.70; 2.88, R7 at 3.3 m). Other seeds
     # with the true rig: 0.72-1.27 distorted, 0.53-0.95 undistorted (before: 2.2-3.0, 1.0-1.4)
     assert ev["segment_max_abs_error_mm"] < 1.1
-    assert ev["state_agreement"] > 0.95  # 0.99
+    assert ev["state_agreement"] > 0.95  # 0.997
 
 
 def test_ignoring_the_distortion_is_measurably_worse(distorted, tmp_path):
