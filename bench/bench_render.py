@@ -49,8 +49,8 @@ def main() -> int:
         target = 60.0 if s >= 1 else 15.0 if s >= 0.5 else float("nan")
         peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
         print(f"{s:>5} {f'{w}x{h}':>11} {mrays:>6.1f} {t['scene_s']:>6.1f} {t['mesh_s']:>5.1f} "
-              f"{t['render_s']:>7.1f} {t['truth_s']:>6.1f} {total:>6.1f} {cpu:>6.1f} {target:>6.0f} "
-              f"{peak:>7.0f}")
+              f"{t['render_s']:>7.1f} {t['truth_s']:>6.1f} {total:>6.1f} {cpu:>6.1f} "
+              f"{target:>6.0f} {peak:>7.0f}")
     print(f"load average after: {os.getloadavg()[0]:.2f} (other processes share the cores)")
     return 0
 

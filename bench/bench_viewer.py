@@ -53,8 +53,7 @@ def bench_pick(n: int, rays: int = 300) -> dict:
 
 
 def bench_render() -> None:
-    from viewer_browser import (CHROMIUM_ARGS, VIEWPORT, chromium_path, free_port,
-                                wait_rendered)
+    from viewer_browser import CHROMIUM_ARGS, VIEWPORT, chromium_path, free_port, wait_rendered
 
     from lunarviz.viewer.app import ViewerApp
     from lunarviz.viewer.data import open_any

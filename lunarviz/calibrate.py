@@ -16,8 +16,9 @@ Pipeline (:func:`calibrate_folder` runs all of it):
    board pose. On 8 full-scale demo chessboard renders with a known rig it cut the baseline
    error from 0.011 to 0.001 mm, the rotation error from 0.011 to 0.002 deg and halved the
    focal error; on the other rendered sets it was as good (differences < 0.002 mm). If the
-   joint RMS is not lower than the fixed one, the fixed solution is kept (with a warning). Outlier views are rejected by the
-   rule of :func:`outlier_mask` and everything is re-fitted once.
+   joint RMS is not lower than the fixed one, the fixed solution is kept (with a warning).
+   Outlier views are rejected by the rule of :func:`outlier_mask` and everything is re-fitted
+   once.
 4. Quality: per-view RMS of each camera and of the pair, standard deviations of the intrinsics,
    the structural parameters of the paper's eq. 2 computed per view from the two mono poses,
    pattern coverage per camera, residual vertical disparity after rectification and, with
@@ -25,8 +26,8 @@ Pipeline (:func:`calibrate_folder` runs all of it):
 
 Conventions: the board's object frame has its origin at the first inner corner OpenCV returns,
 x along the corner rows, y along the columns, z = 0 on the board, units of ``square_mm``; the
-rig follows the calibration-file contract (``X_right = R X_left + T``, mm). ``--board 12x9`` counts SQUARES like the paper (12 x 9 squares
-= 11 x 8 inner corners).
+rig follows the calibration-file contract (``X_right = R X_left + T``, mm). ``--board 12x9``
+counts SQUARES like the paper (12 x 9 squares = 11 x 8 inner corners).
 """
 
 from __future__ import annotations

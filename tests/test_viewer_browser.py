@@ -9,16 +9,23 @@ import time
 
 import numpy as np
 import pytest
+from viewer_browser import (
+    CHROMIUM_ARGS,
+    VIEWPORT,
+    chromium_path,
+    connect,
+    free_port,
+    project,
+    screenshot,
+    set_camera,
+    wait_for,
+    wait_rendered,
+)
 
 from lunarviz import cloud_io
 from lunarviz.viewer import overlays
 from lunarviz.viewer.app import ViewerApp
 from lunarviz.viewer.synthetic import synthetic_rut
-
-from viewer_browser import (
-    CHROMIUM_ARGS, VIEWPORT, chromium_path, connect, free_port, project, screenshot, set_camera,
-    wait_for, wait_rendered,
-)
 
 pytestmark = [pytest.mark.browser]
 
@@ -128,7 +135,7 @@ def test_overlays_switch_with_legend_and_screenshot(env):
     view._set_extras_visible()
     for overlay in ("state", "depth", "hardness", "image"):
         # choose it in the browser's dropdown, as a user does
-        page.locator("input[value='%s']" % view.gui_overlay.value).first.click()
+        page.locator(f"input[value='{view.gui_overlay.value}']").first.click()
         page.get_by_role("option", name=overlays.OVERLAY_LABELS[overlay]).click()
         wait_for(lambda o=overlay: view.overlay == o, what=f"overlay {overlay}")
         time.sleep(0.8)
@@ -147,7 +154,7 @@ def test_overlays_switch_with_legend_and_screenshot(env):
             assert view.gui_legend_img.visible
     view.gui_show.value = True
     view._set_extras_visible()
-    page.locator("input[value='%s']" % view.gui_overlay.value).first.click()
+    page.locator(f"input[value='{view.gui_overlay.value}']").first.click()
     page.get_by_role("option", name=overlays.OVERLAY_LABELS["state"]).click()
     wait_for(lambda: view.overlay == "state", what="overlay state")
 
