@@ -125,7 +125,7 @@ def main(argv=None) -> int:
     ap.add_argument("--scale", type=float, default=1.0)
     ap.add_argument("--session", type=Path, default=None, help="reuse a rendered session")
     ap.add_argument("--no-baseline", action="store_true",
-                    help="skip the full-image SIFT + brute-force baseline (~15 min here)")
+                    help="skip the full-image SIFT + brute-force baseline (3-15 min here)")
     ap.add_argument("--true-rut-mask", action="store_true",
                     help="use ground_truth/rut_mask.png instead of the image extraction")
     args = ap.parse_args(argv)

@@ -4,8 +4,9 @@
     .venv/bin/python -m bench --full       # reconstruction at full scale
     .venv/bin/python bench/run.py --parts plane --plane-sizes 100000,1000000
 
-Measured here (2 shared cores, load 3-10): --quick 2.3 min; --full 25 min, of which the
-baseline's exhaustive matching of 103k x 104k SIFT keypoints took 19 min wall (10.5 min CPU).
+Measured here: --quick 75 s on a quiet machine (load ~2), 2.3 min at load 3-10; --full's
+reconstruction part 3.6 min quiet (the baseline's exhaustive matching of 103k x 104k SIFT
+keypoints: 194 s), 25 min at load 3-10 (that matching: 19 min wall, 10.5 min CPU).
 
 Parts (``--parts``, comma-separated; default all):
 
@@ -381,7 +382,7 @@ def main(argv=None) -> int:
     mode.add_argument("--quick", action="store_true",
                       help="default: reconstruction on a scale-0.5 demo (about 2-3 min in all)")
     mode.add_argument("--full", action="store_true",
-                      help="reconstruction at full scale 2592x1944 (about 25 min: the baseline)")
+                      help="reconstruction at full scale 2592x1944 (5-25 min: the baseline)")
     ap.add_argument("--parts", default=",".join(PARTS), help="comma-separated: " + ",".join(PARTS))
     ap.add_argument("--plane-sizes", default="100000,1000000")
     ap.add_argument("--repeat", type=int, default=5, help="timed runs per plane tool (median)")
