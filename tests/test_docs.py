@@ -56,7 +56,8 @@ def test_files_the_readme_names_exist():
     names = set(re.findall(r"`((?:bench|tests|scripts|lunarviz|assets|docs)/[\w./-]+)`", README))
     names |= set(re.findall(r"\]\(((?:docs|assets)/[\w./-]+)\)", README))
     assert len(names) > 10  # the pattern still finds the README's references
-    missing = sorted(n for n in names if not (ROOT / n.split(" ")[0]).exists())
+    outputs = ("bench/out/",)  # what the benchmarks write (git-ignored), not repository files
+    missing = sorted(n for n in names if not n.startswith(outputs) and not (ROOT / n).exists())
     assert not missing, f"README names files that do not exist: {missing}"
 
 
