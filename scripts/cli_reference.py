@@ -20,20 +20,12 @@ TARGET = ROOT / "docs" / "cli.md"
 WIDTH = "100"
 
 
-def subparsers(parser: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
-    """The subcommand parsers of ``parser`` in registry order."""
-    for action in parser._actions:  # argparse has no public accessor for subparsers
-        if isinstance(action, argparse._SubParsersAction):
-            return dict(action.choices)
-    return {}
-
-
 def render() -> str:
     """The reference as Markdown."""
     old = os.environ.get("COLUMNS")
     os.environ["COLUMNS"] = WIDTH
     try:
-        from lunarviz.cli import build_parser
+        from lunarviz.cli import build_parser, command_parsers
 
         parser = build_parser()
         parts = [
@@ -48,7 +40,7 @@ def render() -> str:
             parser.format_help().rstrip(),
             "```",
         ]
-        for name, sub in subparsers(parser).items():
+        for name, sub in command_parsers(parser).items():
             parts += ["", f"## lunarviz {name}", "", "```text", sub.format_help().rstrip(), "```"]
         return "\n".join(parts) + "\n"
     finally:

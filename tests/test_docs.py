@@ -10,17 +10,16 @@ from pathlib import Path
 
 import pytest
 
-from lunarviz.cli import build_parser
+from lunarviz.cli import build_parser, command_parsers
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text(encoding="utf-8")
 
 
 def _commands() -> dict[str, argparse.ArgumentParser]:
-    for action in build_parser()._actions:
-        if isinstance(action, argparse._SubParsersAction):
-            return dict(action.choices)
-    raise AssertionError("lunarviz has no subcommands")
+    commands = command_parsers(build_parser())
+    assert commands, "lunarviz has no subcommands"
+    return commands
 
 
 def _section(name: str) -> str:
