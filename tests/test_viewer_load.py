@@ -24,6 +24,7 @@ import weakref
 
 import numpy as np
 import pytest
+from viewer_browser import free_port
 from viser_client import (
     CONDITION_RE,
     DEPTH_RE,
@@ -32,7 +33,6 @@ from viser_client import (
     ServeProcess,
     churn,
     click_message,
-    free_port,
     plan_clicks,
     run_load,
 )

@@ -25,7 +25,6 @@ import contextlib
 import os
 import re
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -38,6 +37,7 @@ import viser
 import websockets.asyncio.client
 import websockets.exceptions
 import zstandard
+from viewer_browser import free_port
 from websockets.typing import Subprotocol
 
 FOV, W, H = 1.0, 1280, 800  # the load clients' camera (vertical fov, image size)
@@ -45,12 +45,6 @@ PANEL_PLACEHOLDER = "_Click a point of the cloud._"  # the point panel's first c
 POINT_RE = re.compile(r"\*\*Point (\d+)\*\*")
 DEPTH_RE = re.compile(r"- depth: \*\*(\S+) ± (\S+) mm\*\*")
 CONDITION_RE = re.compile(r"- condition: \*\*\((\S+)\)\*\*")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 # ---------------------------------------------------------------------------- wire format
