@@ -211,29 +211,6 @@ def _range_of(d: np.ndarray, s: float) -> tuple[float, float] | None:
     return float(max(0.0, lo - 0.25 * span - 4 / s)), float(hi + 0.25 * span + 4 / s)
 
 
-def estimate_disparity_range(
-    left: np.ndarray, right: np.ndarray, rows: tuple[int, int] | None = None, max_width: int = 480
-) -> tuple[float, float]:
-    """Disparity search range from SGBM on a downscaled copy of the pair.
-
-    Args:
-        left, right: (h, w) uint8 grey rectified images.
-        rows: optional (y0, y1) band of rows that matters.
-        max_width: the copy is downscaled to at most this width.
-
-    Returns:
-        (min, max) disparity in full-resolution pixels, widened by a safety margin.
-    """
-    d, s = _lowres_disparity(left, right, max_width)
-    if rows is not None:
-        y0, y1 = int(rows[0] * s), max(int(rows[1] * s), int(rows[0] * s) + 1)
-        d = d[y0:y1]
-    r = _range_of(d, s)
-    if r is None:
-        return 0.0, float(16 * math.ceil(left.shape[1] * 0.25 / 16))
-    return r
-
-
 def left_right_check(d_left: np.ndarray, d_right: np.ndarray, max_diff: float) -> np.ndarray:
     """Left pixels whose match in the right image has a consistent disparity.
 
