@@ -495,9 +495,7 @@ def _match_stage(left, right, rect, rl, rr, region, cfg: ReconstructConfig) -> d
         "refined_px": int((region_r & dm.refined).sum()),
         "kept_px": int(len(xs)),
     }
-    # the original left pixel of each rectified pixel is what the rectification map holds
-    # (the same transform as rect.to_original, to float32 precision: 1e-4 px; 10x faster)
-    uv = np.column_stack([rect.maps[0][ys, xs], rect.maps[1][ys, xs]]).astype(np.float64)
+    uv = rect.original_at(xs, ys)
     return {"rect_xy": np.column_stack([xs, ys]).astype(np.float64), "disparity": d, "uv": uv,
             "counts": counts, "dmap": dm, "region_r": region_r}
 

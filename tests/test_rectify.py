@@ -87,6 +87,10 @@ def test_calibrated_maps_match_point_mapping():
     xy = np.column_stack([xs.ravel(), ys.ravel()]).astype(float)
     from_map = np.column_stack([mx[ys.ravel(), xs.ravel()], my[ys.ravel(), xs.ravel()]])
     assert np.abs(rect.to_original(xy, "left") - from_map).max() < 0.01
+    # original_at (what reconstruct's dense path uses) is that map lookup, on either side
+    np.testing.assert_array_equal(rect.original_at(xs.ravel(), ys.ravel()), from_map)
+    assert np.abs(rect.to_original(xy, "right")
+                  - rect.original_at(xs.ravel(), ys.ravel(), "right")).max() < 0.01
 
 
 def test_size_mismatch_is_a_calibration_error():
