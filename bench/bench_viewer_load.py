@@ -23,7 +23,6 @@ import argparse
 import asyncio
 import json
 import os
-import platform
 import shutil
 import sys
 import tempfile
@@ -34,6 +33,7 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "tests"))
+sys.path.insert(0, str(REPO))  # the bench package (its machine description)
 
 
 def prepare(points: int, work: Path) -> Path:
@@ -76,9 +76,9 @@ def main(argv=None) -> int:
 
     os.environ.setdefault("LUNARVIZ_PROGRESS", "0")
     t_start, c_start = time.time(), os.times()
-    rec: dict = {"machine": f"{platform.node()} {platform.machine()}, {os.cpu_count()} cores, "
-                            f"Python {platform.python_version()}",
-                 "load_before": [round(x, 2) for x in os.getloadavg()]}
+    from bench.run import machine
+
+    rec: dict = {"machine": machine(), "load_before": [round(x, 2) for x in os.getloadavg()]}
     with tempfile.TemporaryDirectory(prefix="lunarviz_load_") as tmp:
         work = Path(tmp)
         t = time.time()
