@@ -31,6 +31,10 @@ Hardness is evaluated at the point's depth, or at x where the overlap rule ran (
 "the depth value of sample 13 can be updated to 5.5644 mm"). Negative values (near h = 0) are
 clamped to 0 and flagged; depths outside the penetrometer range (0-27.5 mm) are flagged as
 extrapolations.
+
+Physically impossible depths (:func:`implausible_depth`: deeper than 10x the calibrated range's
+upper end, or more than 50 mm above the ground) are judged like invalid ones: state -1, no
+condition, hardness NaN, flag ``depth_implausible``; they serve as nobody's neighbour.
 """
 
 from __future__ import annotations
@@ -54,6 +58,7 @@ FLAG_OVERLAP_RULE = 1 << 3  # depth in an overlap band: the mean depth x decided
 FLAG_NO_NEIGHBOURS = 1 << 4  # the overlap rule found no neighbour: x is the point's own depth
 FLAG_MEAN_OUTSIDE = 1 << 5  # x outside both candidate states: the nearer one was taken
 FLAG_INVALID = 1 << 6  # depth is NaN or infinite: nothing was judged
+FLAG_IMPLAUSIBLE = 1 << 7  # depth physically impossible for a rut: no state, no hardness
 
 FLAG_NAMES: dict[int, str] = {
     FLAG_STATE_EXTRAPOLATED: "state_extrapolated",
@@ -63,7 +68,15 @@ FLAG_NAMES: dict[int, str] = {
     FLAG_NO_NEIGHBOURS: "no_neighbours",
     FLAG_MEAN_OUTSIDE: "mean_outside_candidates",
     FLAG_INVALID: "invalid_depth",
+    FLAG_IMPLAUSIBLE: "depth_implausible",
 }
+
+# A depth beyond this factor times the upper end of the model's calibrated range (275 mm for
+# the paper's 27.5 mm), or above the ground by more than ROUGH_GROUND_MM (stones and berms
+# reach a few centimetres), is not a rut depth but a mismatch or a surface that is not the
+# ground: it gets no state and no hardness (issue 11: a road pair wrote -701 m and 2e11 kg/cm^2).
+IMPLAUSIBLE_DEPTH_FACTOR = 10.0
+ROUGH_GROUND_MM = 50.0
 
 
 def flag_names(flags: int) -> list[str]:
@@ -505,6 +518,37 @@ def overlap_mean_depth(
     return done()
 
 
+def implausible_depth(
+    depth_mm,
+    model: SoilModel | None = None,
+    rough_limit_mm: float = ROUGH_GROUND_MM,
+    depth_factor: float = IMPLAUSIBLE_DEPTH_FACTOR,
+) -> np.ndarray:
+    """Which depths are physically impossible for a rut (finite ones only; NaN is "invalid").
+
+    Args:
+        depth_mm: (n,) signed depth, mm (positive below the ground).
+        model: the soil model whose ``calibrated_depth_mm`` upper end sets the scale (default:
+            the paper's, 27.5 mm).
+        rough_limit_mm: a point higher than this above the ground plane (depth below
+            ``-rough_limit_mm``) is not on the ground; None or inf disables the test.
+        depth_factor: a point deeper than ``depth_factor`` x the calibrated range's upper end
+            is not in a rut; None or inf disables the test.
+
+    Returns:
+        (n,) bool.
+    """
+    model = model or load_model()
+    d = np.atleast_1d(np.asarray(depth_mm, dtype=np.float64))
+    out = np.zeros(d.shape, bool)
+    finite = np.isfinite(d)
+    if depth_factor is not None and np.isfinite(depth_factor):
+        out |= finite & (d > float(depth_factor) * float(model.calibrated_depth_mm[1]))
+    if rough_limit_mm is not None and np.isfinite(rough_limit_mm):
+        out |= finite & (d < -float(rough_limit_mm))
+    return out
+
+
 def classify(
     depth_mm,
     xy_mm=None,
@@ -514,6 +558,8 @@ def classify(
     n_neighbours: int = 10,
     rng: np.random.Generator | int | None = 0,
     mean_depth_mm=None,
+    rough_limit_mm: float | None = ROUGH_GROUND_MM,
+    implausible_factor: float | None = IMPLAUSIBLE_DEPTH_FACTOR,
 ) -> SoilResult:
     """Judge soil state(s) and hardness for every depth.
 
@@ -527,6 +573,9 @@ def classify(
         rng: seed or generator for the random neighbours.
         mean_depth_mm: (n,) x given directly (e.g. from neighbour depths a user typed);
             overrides the neighbour search.
+        rough_limit_mm, implausible_factor: the limits of :func:`implausible_depth`; such
+            depths get state -1, no condition, hardness NaN and ``FLAG_IMPLAUSIBLE`` (None
+            disables a limit).
 
     Returns:
         A :class:`SoilResult`.
@@ -534,10 +583,19 @@ def classify(
     model = model or load_model()
     depth = np.atleast_1d(np.asarray(depth_mm, dtype=np.float64))
     n, S = len(depth), model.n_states
-    invalid = ~np.isfinite(depth)
+    nonfinite = ~np.isfinite(depth)
+    implausible = implausible_depth(depth, model, rough_limit_mm, implausible_factor)
+    invalid = nonfinite | implausible  # judged alike: nothing is judged
     dsafe = np.where(invalid, 0.0, depth)
     flags = np.zeros(n, np.uint16)
-    flags[invalid] |= FLAG_INVALID
+    flags[nonfinite] |= FLAG_INVALID
+    flags[implausible] |= FLAG_IMPLAUSIBLE
+    # An invalid or impossible depth is nobody's neighbour (the search sees dsafe, where
+    # they read 0 mm).
+    if neighbour_mask is not None:
+        neighbour_mask = np.broadcast_to(np.asarray(neighbour_mask, bool), (n,)) & ~invalid
+    elif invalid.any():
+        neighbour_mask = ~invalid
 
     mask, extrap = _lookup(model, dsafe)
     flags[extrap & ~invalid] |= FLAG_STATE_EXTRAPOLATED

@@ -259,3 +259,34 @@ def test_vectorised_on_a_million_points():
     assert np.array_equal(r.state_code[single][:1000], ref.state_code)
     assert np.all(r.n_neighbours[~single] <= 10)
     assert np.all(r.state_code >= 0)
+
+
+def test_implausible_depths_get_no_state_and_no_hardness():
+    """Issue 11: a road pair wrote depths of -701 m and hardness 2e11 kg/cm^2."""
+    r = soil.classify([701000.0, -800.0, 275.1, -50.1, 275.0, -50.0, 30.0], model=M)
+    bad = [0, 1, 2, 3]  # beyond 10 x 27.5 mm, or more than 50 mm above the ground
+    for i in bad:
+        assert r.flags[i] & soil.FLAG_IMPLAUSIBLE and soil.flag_names(r.flags[i]) == [
+            "depth_implausible"]
+        assert r.state_code[i] == -1 and r.condition[i] == ""
+        assert np.all(np.isnan(r.hardness_kgcm2[i])) and np.isnan(r.hardness_mean_kgcm2[i])
+    for i in (4, 5, 6):  # just inside: judged (extrapolated), with a hardness
+        assert not r.flags[i] & soil.FLAG_IMPLAUSIBLE and r.state_code[i] >= 0
+        assert np.isfinite(r.hardness_mean_kgcm2[i])
+    assert np.array_equal(soil.implausible_depth(r.depth_mm, M),
+                          [True, True, True, True, False, False, False])
+    # the limits are parameters (None disables one)
+    assert not soil.implausible_depth([-80.0], M, rough_limit_mm=100.0)[0]
+    r2 = soil.classify([-80.0, 701000.0], model=M, rough_limit_mm=None, implausible_factor=None)
+    assert not (r2.flags & soil.FLAG_IMPLAUSIBLE).any()
+    assert soil.classify([-80.0], model=M, rough_limit_mm=100.0).state_code[0] >= 0
+    assert soil.FLAG_IMPLAUSIBLE == 128 and soil.FLAG_NAMES[128] == "depth_implausible"
+
+
+def test_implausible_points_are_nobodys_neighbour_and_sample_13_is_unchanged():
+    xy = np.array([[0.0, 0.0], [150.0, 0.0], [900.0, 0.0], [50.0, 0.0], [0.0, 60.0]])
+    r = soil.classify([5.8237, 5.3052, 5.0, 701000.0, -800.0], xy_mm=xy, model=M)
+    assert r.mean_depth_mm[0] == pytest.approx(5.5644, abs=1e-4)  # the paper's x
+    assert r.n_neighbours[0] == 1 and r.condition[0] == "j"
+    assert r.states_of(0) == [RCOMP, COMP]
+    assert list(r.state_code[3:]) == [-1, -1]
