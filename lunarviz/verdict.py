@@ -1,0 +1,431 @@
+"""A verdict on every result: ok, doubtful or failed, each reason a measured figure against its
+limit (issue 11, part 3).
+
+The pipeline measures a handful of figures while it runs (how well the ground plane fits, how
+much of the rut lies on no surface, whether the disparity search matches what the rig can see,
+how many rut points there are, how many depths are outside the soil model's range or physically
+impossible, whether the ground is where the camera pose says it should be) and hands them to
+:func:`assess` as a plain dict. Each figure is checked against the limits of
+:class:`VerdictLimits` (``[reconstruct.verdict]`` of session.toml); a figure that is missing or
+None (or NaN) is not an error: its check is listed as ``not measured`` and decides nothing.
+
+The verdict is the worst status of the checks:
+
+* ``ok``: every measured figure is within its limits;
+* ``doubtful``: a figure is past its doubtful limit: the numbers are written, but a person should
+  look before using them;
+* ``failed``: a figure is past its failed limit (or the reconstruction has no millimetres): the
+  depths, states and hardnesses are not a measurement of a rut.
+
+Zero ruts is a valid answer ("no rut in this pair"): the rut-point check is then ok.
+
+Pure and headless: no I/O, no logging of its own; the CLI prints, the viewer shows a banner.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+OK, DOUBTFUL, FAILED, NOT_MEASURED = "ok", "doubtful", "failed", "not measured"
+_RANK = {NOT_MEASURED: -1, OK: 0, DOUBTFUL: 1, FAILED: 2}
+
+
+@dataclass(frozen=True)
+class VerdictLimits:
+    """The limits of every check (``[reconstruct.verdict]`` of session.toml).
+
+    "doubtful" limits flag a result a person should look at; "failed" limits flag one that is
+    not a rut measurement at all. A check with only a doubtful limit never fails on its own.
+
+    Attributes:
+        ground_points_doubtful: fewer points offered to the plane fit is doubtful. 300 points
+            put the plane's offset within ~sigma/17 of the truth (sigma/sqrt(n)), well under the
+            depth noise; the demo's ground ring holds tens of thousands.
+        ground_points_failed: fewer is failed: the pipeline's own minimum for a plane
+            (``ReconstructConfig.min_ground_points``, 30).
+        ground_inlier_doubtful: a lower share of the ground points within the RANSAC band of
+            the fitted plane is doubtful. Undisturbed ground around a rut is a plane to within
+            the noise, so nearly all of it is inlier (the demo: > 0.9); below 0.6 a large part
+            of the "ground" is something else (rocks, the rut, sky mismatches).
+        ground_inlier_failed: below 0.3 the plane is a minority model: it may not be the
+            ground at all (Middlebury's Motorcycle gives such fits).
+        ground_rms_sigma_factor, ground_rms_floor_mm: the plane inliers' RMS is doubtful above
+            ``factor x sigma + floor``, sigma being the median predicted depth sigma of the
+            ground points (from the stated disparity sigma). 3 sigma is the usual noise bound;
+            the 0.5 mm floor is the micro-relief of undisturbed regolith (grains, clods) that
+            no matcher removes and that is not a fault. Doubtful only: a rough ground blurs
+            depths but does not make them wrong (the inlier band bounds the RMS anyway).
+        no_surface_doubtful: a larger share of the rut mask on no surface (sky, black,
+            saturated, textureless) is doubtful: a few percent at the mask's edges (dilation,
+            wall shadows judged black) is normal, more is not.
+        no_surface_failed: above a quarter the mask is not on a rut (issue 11: a third of a
+            mask in the sky went with IoU 0.32).
+        disparity_slack_px: the searched disparity range may overhang the rig's by this many
+            pixels in all before it is doubtful: SGBM searches in steps of 16 px.
+        disparity_failed_frac: the overhang is failed beyond this fraction of the rig's own
+            range width (the search is then twice what the rig can see: the range was
+            estimated from something that is not the surface, e.g. the sky), and so is a
+            search that does not meet the rig's range at all.
+        rut_points_doubtful: ruts found but fewer rut points is doubtful: a state histogram and
+            the overlap rule's 10 neighbours per point need a few hundred points (the demo's
+            rut has ~10^5).
+        rut_points_failed: fewer is failed: nothing to judge a state on. (Zero ruts found is
+            ok: "no rut in this pair".)
+        outside_calibrated_doubtful: a larger share of rut depths outside the soil model's
+            ``calibrated_depth_mm`` is doubtful: their hardness is an extrapolation of the
+            penetrometer fits. A fifth leaves room for the rim points of a rut (depths near 0,
+            half of them below it by noise). Doubtful only: the depths may well be right (a
+            40 mm pothole); the hardness is flagged per point.
+        implausible_doubtful: a larger share of physically impossible rut depths (see
+            :func:`lunarviz.soil.implausible_depth`) is doubtful: they get no hardness, and a
+            few are isolated mismatches.
+        implausible_failed: above a tenth the matcher measured something that is not the
+            ground (the road pair's -701 m to +16 m).
+        implausible_depth_factor, rough_ground_mm: what is impossible: deeper than this factor
+            times the upper end of the soil model's calibrated range (275 mm for the paper's),
+            or above the ground plane by more than ``rough_ground_mm`` (stones and berms reach
+            a few centimetres; 50 mm). Passed to :func:`lunarviz.soil.classify` and
+            :func:`lunarviz.soil.implausible_depth` by the pipeline.
+        tilt_doubtful_deg: a larger angle between the fitted ground normal and the one the
+            camera pose predicts is doubtful. A rover's pose (mast pitch, IMU) is known to a
+            degree or two and the ground ahead of the wheels is within ~10 deg of the ground
+            under them on terrain a rover drives.
+        tilt_failed_deg: beyond 25 deg (steeper than the slopes rovers are allowed on) the
+            plane is a rock face, a wall or the background.
+        camera_height_doubtful_mm: a camera height above the fitted plane outside this range
+            is doubtful: 0.15 m (a camera that low sees no rut floor) to 4 m (above any rover
+            mast, 1.5 m for the paper's rig and Yutu, ~2 m for Navcams, and lab gantries).
+        camera_height_failed_mm: outside this range the plane cannot be the ground the rig
+            stands on (2 cm to 20 m).
+        usable_doubtful: a smaller share of the left image where stereo can work is doubtful:
+            a rover view with sky keeps about half; a fifth is a view mostly of sky or shadow.
+        usable_failed: below 5 % there is next to nothing to measure.
+    """
+
+    ground_points_doubtful: int = 300
+    ground_points_failed: int = 30
+    ground_inlier_doubtful: float = 0.60
+    ground_inlier_failed: float = 0.30
+    ground_rms_sigma_factor: float = 3.0
+    ground_rms_floor_mm: float = 0.5
+    no_surface_doubtful: float = 0.05
+    no_surface_failed: float = 0.25
+    disparity_slack_px: float = 16.0
+    disparity_failed_frac: float = 1.0
+    rut_points_doubtful: int = 200
+    rut_points_failed: int = 10
+    outside_calibrated_doubtful: float = 0.20
+    implausible_doubtful: float = 0.01
+    implausible_failed: float = 0.10
+    implausible_depth_factor: float = 10.0
+    rough_ground_mm: float = 50.0
+    tilt_doubtful_deg: float = 10.0
+    tilt_failed_deg: float = 25.0
+    camera_height_doubtful_mm: tuple[float, float] = (150.0, 4000.0)
+    camera_height_failed_mm: tuple[float, float] = (20.0, 20000.0)
+    usable_doubtful: float = 0.20
+    usable_failed: float = 0.05
+
+
+@dataclass(frozen=True)
+class Check:
+    """One check: the measured figure, the limit it was compared with, the outcome.
+
+    Attributes:
+        name: short key (``ground_inlier_fraction``...).
+        value: the measured figure (None when not measured).
+        limit: the limit crossed (doubtful or failed), or the doubtful limit when ok; None
+            when the check has no limit (not measured, metric).
+        status: "ok", "doubtful", "failed" or "not measured".
+        text: one sentence: the figure against its limit, and what it means.
+    """
+
+    name: str
+    value: object
+    limit: object
+    status: str
+    text: str
+
+    def as_dict(self) -> dict:
+        return {"name": self.name, "value": self.value, "limit": self.limit,
+                "status": self.status, "text": self.text}
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """The verdict on one result.
+
+    Attributes:
+        status: "ok", "doubtful" or "failed" (the worst of the checks).
+        reasons: the checks that are doubtful or failed, worst first.
+        checks: every check, in a fixed order (not measured ones included).
+    """
+
+    status: str
+    reasons: tuple[Check, ...]
+    checks: tuple[Check, ...]
+
+    @property
+    def reason_texts(self) -> list[str]:
+        return [c.text for c in self.reasons]
+
+    def as_dict(self) -> dict:
+        """``{"verdict", "verdict_reasons", "checks"}``, merged into report.json."""
+        return {"verdict": self.status, "verdict_reasons": self.reason_texts,
+                "checks": {c.name: c.as_dict() for c in self.checks}}
+
+
+def _num(v) -> float | None:
+    """A finite-or-infinite float, or None for missing / None / NaN / not a number."""
+    if v is None or isinstance(v, bool):
+        return None
+    try:
+        f = float(v)
+    except (TypeError, ValueError):
+        return None
+    return None if math.isnan(f) else f
+
+
+def _count(v: float):
+    """A count as an int (JSON shows 5000, not 5000.0); infinities stay floats."""
+    return int(v) if math.isfinite(v) else v
+
+
+def _g(v: float) -> str:
+    """A figure in a sentence: 3 significant digits, no exponent for everyday sizes."""
+    if math.isinf(v):
+        return "inf" if v > 0 else "-inf"
+    if v == int(v) and abs(v) < 1e6:
+        return str(int(v))
+    return f"{v:.3g}" if abs(v) < 1e-2 or abs(v) >= 1e3 else f"{v:.2f}"
+
+
+def _not_measured(name: str, what: str) -> Check:
+    return Check(name, None, None, NOT_MEASURED, f"{what}: not measured")
+
+
+def _low(name, what, v, doubtful, failed, meaning, fmt=_g) -> Check:
+    """A figure that must not be low: failed below ``failed``, doubtful below ``doubtful``."""
+    if failed is not None and v < failed:
+        return Check(name, v, failed, FAILED, f"{what} {fmt(v)} < {fmt(failed)}: {meaning}")
+    if v < doubtful:
+        return Check(name, v, doubtful, DOUBTFUL, f"{what} {fmt(v)} < {fmt(doubtful)}: {meaning}")
+    return Check(name, v, doubtful, OK, f"{what} {fmt(v)} >= {fmt(doubtful)}")
+
+
+def _high(name, what, v, doubtful, failed, meaning, fmt=_g) -> Check:
+    """A figure that must not be high: failed above ``failed``, doubtful above ``doubtful``."""
+    if failed is not None and v > failed:
+        return Check(name, v, failed, FAILED, f"{what} {fmt(v)} > {fmt(failed)}: {meaning}")
+    if v > doubtful:
+        return Check(name, v, doubtful, DOUBTFUL, f"{what} {fmt(v)} > {fmt(doubtful)}: {meaning}")
+    return Check(name, v, doubtful, OK, f"{what} {fmt(v)} <= {fmt(doubtful)}")
+
+
+def _pct(v: float) -> str:
+    return f"{100 * v:.1f} %" if 0 < abs(v) < 0.1 else f"{100 * v:.0f} %"
+
+
+def _range(r) -> tuple[float, float] | None:
+    if r is None or isinstance(r, (str, bytes)):
+        return None
+    try:
+        lo, hi = (_num(x) for x in r)
+    except (TypeError, ValueError):
+        return None
+    if lo is None or hi is None:
+        return None
+    return (min(lo, hi), max(lo, hi))
+
+
+def _check_metric(f: dict, lim: VerdictLimits) -> Check:
+    m = f.get("metric")
+    if m is None:
+        return _not_measured("metric", "units")
+    if not bool(m):
+        return Check("metric", False, True, FAILED,
+                     "projective reconstruction (no millimetres): no depth, state or hardness")
+    return Check("metric", True, True, OK, "millimetres (calibrated or baseline-scaled)")
+
+
+def _check_ground_points(f: dict, lim: VerdictLimits) -> Check:
+    v = _num(f.get("ground_points"))
+    if v is None:
+        return _not_measured("ground_points", "ground points")
+    return _low("ground_points", "ground points", _count(v), lim.ground_points_doubtful,
+                lim.ground_points_failed, "too few for a trustworthy ground plane")
+
+
+def _check_inliers(f: dict, lim: VerdictLimits) -> Check:
+    v = _num(f.get("ground_inlier_fraction"))
+    if v is None:
+        return _not_measured("ground_inlier_fraction", "ground inlier fraction")
+    return _low("ground_inlier_fraction", "ground inlier fraction", v, lim.ground_inlier_doubtful,
+                lim.ground_inlier_failed, "the plane fit may not be on the ground",
+                fmt=lambda x: f"{x:.2f}")
+
+
+def _check_rms(f: dict, lim: VerdictLimits) -> Check:
+    rms, sigma = _num(f.get("ground_rms_mm")), _num(f.get("ground_sigma_mm"))
+    if rms is None or sigma is None:
+        return _not_measured("ground_rms", "ground RMS against the predicted sigma")
+    limit = lim.ground_rms_sigma_factor * sigma + lim.ground_rms_floor_mm
+    what = (f"ground RMS {rms:.2f} mm {'>' if rms > limit else '<='} {limit:.2f} mm "
+            f"({lim.ground_rms_sigma_factor:g} x sigma {sigma:.2f} mm + "
+            f"{lim.ground_rms_floor_mm:g} mm)")
+    if rms > limit:
+        return Check("ground_rms", rms, limit, DOUBTFUL,
+                     what + ": the ground is rougher than the noise, or not a plane")
+    return Check("ground_rms", rms, limit, OK, what)
+
+
+def _check_no_surface(f: dict, lim: VerdictLimits) -> Check:
+    v = _num(f.get("rut_no_surface_fraction"))
+    if v is None:
+        return _not_measured("rut_no_surface_fraction", "share of the rut on no surface")
+    return _high("rut_no_surface_fraction", "share of the rut mask on no surface", v,
+                 lim.no_surface_doubtful, lim.no_surface_failed,
+                 "the rut mask lies partly on sky, black, saturated or textureless areas",
+                 fmt=_pct)
+
+
+def _check_disparity(f: dict, lim: VerdictLimits) -> Check:
+    name = "disparity_range"
+    s, r = _range(f.get("disparity_range_px")), _range(f.get("rig_disparity_range_px"))
+    if s is None or r is None:
+        return _not_measured(name, "disparity range against the rig's")
+    inter = max(0.0, min(s[1], r[1]) - max(s[0], r[0]))
+    over = (s[1] - s[0]) - inter
+    rig_w = r[1] - r[0]
+    failed = max(lim.disparity_slack_px, lim.disparity_failed_frac * rig_w)
+    what = (f"disparity search {_g(s[0])}-{_g(s[1])} px against the rig's "
+            f"{_g(r[0])}-{_g(r[1])} px")
+    if inter <= 0 and s[1] > s[0]:
+        return Check(name, over, 0.0, FAILED,
+                     f"{what}: outside what the rig can see (the range was not estimated from "
+                     "the surface)")
+    if over > failed:
+        return Check(name, over, failed, FAILED,
+                     f"{what}: {_g(over)} px outside > {_g(failed)} px (the range was not "
+                     "estimated from the surface)")
+    if over > lim.disparity_slack_px:
+        return Check(name, over, lim.disparity_slack_px, DOUBTFUL,
+                     f"{what}: {_g(over)} px outside > {_g(lim.disparity_slack_px)} px (part of "
+                     "the search is beyond what the rig can see)")
+    return Check(name, over, lim.disparity_slack_px, OK,
+                 f"{what}: {_g(over)} px outside <= {_g(lim.disparity_slack_px)} px")
+
+
+def _check_rut_points(f: dict, lim: VerdictLimits) -> Check:
+    name = "rut_points"
+    n_ruts, v = _num(f.get("n_ruts")), _num(f.get("rut_points"))
+    if n_ruts is not None and n_ruts == 0:
+        return Check(name, _count(v or 0), None, OK, "no rut in this pair")
+    if v is None:
+        return _not_measured(name, "rut points")
+    what = "rut points" if n_ruts is None else f"rut points ({_g(n_ruts)} ruts found)"
+    return _low(name, what, _count(v), lim.rut_points_doubtful, lim.rut_points_failed,
+                "too few to judge the soil on")
+
+
+def _check_calibrated(f: dict, lim: VerdictLimits) -> Check:
+    v = _num(f.get("depth_outside_calibrated_fraction"))
+    if v is None:
+        return _not_measured("depth_outside_calibrated_fraction",
+                             "share of rut depths outside the soil model's calibrated range")
+    return _high("depth_outside_calibrated_fraction",
+                 "share of rut depths outside the soil model's calibrated range", v,
+                 lim.outside_calibrated_doubtful, None,
+                 "their hardness is an extrapolation of the penetrometer fits", fmt=_pct)
+
+
+def _check_implausible(f: dict, lim: VerdictLimits) -> Check:
+    v = _num(f.get("implausible_depth_fraction"))
+    if v is None:
+        return _not_measured("implausible_depth_fraction", "share of implausible rut depths")
+    return _high("implausible_depth_fraction", "share of physically impossible rut depths", v,
+                 lim.implausible_doubtful, lim.implausible_failed,
+                 "the matcher measured something that is not the ground there (no hardness "
+                 "given)", fmt=_pct)
+
+
+def _check_tilt(f: dict, lim: VerdictLimits) -> Check:
+    v = _num(f.get("plane_tilt_deg"))
+    if v is None:
+        return _not_measured("plane_tilt_deg", "ground tilt against the camera pose (no pose "
+                             "known)")
+    return _high("plane_tilt_deg", "ground plane tilt against the camera pose", abs(v),
+                 lim.tilt_doubtful_deg, lim.tilt_failed_deg,
+                 "the fitted plane is not where the pose puts the ground",
+                 fmt=lambda x: f"{x:.1f} deg")
+
+
+def _check_height(f: dict, lim: VerdictLimits) -> Check:
+    name = "camera_height_mm"
+    v = _num(f.get(name))
+    if v is None:
+        return _not_measured(name, "camera height above the ground plane")
+    (d_lo, d_hi), (f_lo, f_hi) = lim.camera_height_doubtful_mm, lim.camera_height_failed_mm
+    what = f"camera height above the ground plane {_g(round(v))} mm"
+    meaning = "the plane is not the ground the rig stands on"
+    if v < f_lo or v > f_hi:
+        side = "<" if v < f_lo else ">"
+        return Check(name, v, [f_lo, f_hi], FAILED,
+                     f"{what} {side} {_g(f_lo if v < f_lo else f_hi)} mm: {meaning}")
+    if v < d_lo or v > d_hi:
+        side = "<" if v < d_lo else ">"
+        return Check(name, v, [d_lo, d_hi], DOUBTFUL,
+                     f"{what} {side} {_g(d_lo if v < d_lo else d_hi)} mm: implausible for a "
+                     "rover or lab rig")
+    return Check(name, v, [d_lo, d_hi], OK, f"{what} within {_g(d_lo)}-{_g(d_hi)} mm")
+
+
+def _check_usable(f: dict, lim: VerdictLimits) -> Check:
+    v = _num(f.get("usable_fraction"))
+    if v is None:
+        return _not_measured("usable_fraction", "usable share of the left image")
+    return _low("usable_fraction", "usable share of the left image", v, lim.usable_doubtful,
+                lim.usable_failed, "most of the view is sky, shadow, glare or blank", fmt=_pct)
+
+
+CHECKS = (_check_metric, _check_usable, _check_ground_points, _check_inliers, _check_rms,
+          _check_tilt, _check_height, _check_disparity, _check_no_surface, _check_rut_points,
+          _check_calibrated, _check_implausible)
+
+
+# Figures in millimetres, ignored (not measured) in a projective reconstruction.
+MM_FIGURES = ("ground_rms_mm", "ground_sigma_mm", "camera_height_mm",
+              "depth_outside_calibrated_fraction", "implausible_depth_fraction")
+
+
+def assess(figures: dict, limits: VerdictLimits = VerdictLimits()) -> Verdict:
+    """Judge one result from the figures the pipeline measured.
+
+    Args:
+        figures: measured figures (see the module docstring of :mod:`lunarviz.verdict` and
+            issue 11): ``metric``, ``ground_points``, ``ground_inlier_fraction``,
+            ``ground_rms_mm``, ``ground_sigma_mm``, ``rut_points``,
+            ``rut_no_surface_fraction``, ``disparity_range_px``, ``rig_disparity_range_px``,
+            ``depth_outside_calibrated_fraction``, ``implausible_depth_fraction``,
+            ``plane_tilt_deg``, ``camera_height_mm``, ``usable_fraction``, ``n_ruts``. Any
+            may be missing or None: its check is then "not measured".
+        limits: the limits.
+
+    Returns:
+        A :class:`Verdict`. With no figure measured at all it is doubtful ("nothing was
+        measured"): an unchecked result is not an ok one.
+    """
+    figures = dict(figures or {})
+    if figures.get("metric") is False:  # projective units: figures in mm mean nothing
+        for key in MM_FIGURES:
+            figures.pop(key, None)
+    checks = tuple(fn(figures, limits) for fn in CHECKS)
+    bad = [c for c in checks if c.status in (DOUBTFUL, FAILED)]
+    bad.sort(key=lambda c: -_RANK[c.status])  # failed first, stable within a status
+    if all(c.status == NOT_MEASURED for c in checks):
+        none = Check("nothing_measured", None, None, DOUBTFUL,
+                     "no figure was measured: the result was not assessed")
+        return Verdict(DOUBTFUL, (none,), checks + (none,))
+    status = max((c.status for c in checks), key=_RANK.__getitem__)
+    return Verdict(status, tuple(bad), checks)

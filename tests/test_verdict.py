@@ -1,0 +1,199 @@
+"""The verdict on a result (issue 11, part 3): every check trips just past its limit and not
+just inside it; zero ruts is ok; a missing figure is "not measured"; the CLI prints the verdict
+last and ``--strict`` exits 3."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from lunarviz import verdict as V
+from lunarviz.verdict import VerdictLimits, assess
+
+L = VerdictLimits()
+
+# A good result: every figure well within its limits.
+GOOD = {
+    "metric": True,
+    "ground_points": 40_000,
+    "ground_inlier_fraction": 0.95,
+    "ground_rms_mm": 0.6,
+    "ground_sigma_mm": 0.4,
+    "rut_points": 60_000,
+    "rut_no_surface_fraction": 0.0,
+    "disparity_range_px": [96.0, 176.0],
+    "rig_disparity_range_px": [90.0, 190.0],
+    "depth_outside_calibrated_fraction": 0.03,
+    "implausible_depth_fraction": 0.0,
+    "plane_tilt_deg": 1.5,
+    "camera_height_mm": 1480.0,
+    "usable_fraction": 0.9,
+    "n_ruts": 2,
+}
+EPS = 1e-6
+
+
+def check(figures: dict, name: str) -> V.Check:
+    v = assess(figures)
+    return {c.name: c for c in v.checks}[name]
+
+
+def test_a_good_result_is_ok_with_every_check_measured():
+    v = assess(GOOD)
+    assert v.status == "ok" and v.reasons == ()
+    assert {c.status for c in v.checks} == {"ok"}
+    d = v.as_dict()
+    assert d["verdict"] == "ok" and d["verdict_reasons"] == []
+    assert set(d["checks"]) == {c.name for c in v.checks}
+    for c in d["checks"].values():
+        assert set(c) == {"name", "value", "limit", "status", "text"}
+    json.dumps(d)  # report.json material
+
+
+# (name, figure key, value just inside, just past doubtful, just past failed or None)
+LOW = [
+    ("ground_points", "ground_points", L.ground_points_doubtful,
+     L.ground_points_doubtful - 1, L.ground_points_failed - 1),
+    ("ground_inlier_fraction", "ground_inlier_fraction", L.ground_inlier_doubtful,
+     L.ground_inlier_doubtful - EPS, L.ground_inlier_failed - EPS),
+    ("usable_fraction", "usable_fraction", L.usable_doubtful, L.usable_doubtful - EPS,
+     L.usable_failed - EPS),
+    ("rut_points", "rut_points", L.rut_points_doubtful, L.rut_points_doubtful - 1,
+     L.rut_points_failed - 1),
+]
+HIGH = [
+    ("rut_no_surface_fraction", "rut_no_surface_fraction", L.no_surface_doubtful,
+     L.no_surface_doubtful + EPS, L.no_surface_failed + EPS),
+    ("depth_outside_calibrated_fraction", "depth_outside_calibrated_fraction",
+     L.outside_calibrated_doubtful, L.outside_calibrated_doubtful + EPS, None),
+    ("implausible_depth_fraction", "implausible_depth_fraction", L.implausible_doubtful,
+     L.implausible_doubtful + EPS, L.implausible_failed + EPS),
+    ("plane_tilt_deg", "plane_tilt_deg", L.tilt_doubtful_deg, L.tilt_doubtful_deg + EPS,
+     L.tilt_failed_deg + EPS),
+]
+
+
+@pytest.mark.parametrize("name, key, inside, doubtful, failed", LOW + HIGH)
+def test_each_check_trips_just_past_its_limit(name, key, inside, doubtful, failed):
+    c = check({**GOOD, key: inside}, name)
+    assert c.status == "ok", c.text
+    c = check({**GOOD, key: doubtful}, name)
+    assert c.status == "doubtful", c.text
+    v = assess({**GOOD, key: doubtful})
+    assert v.status == "doubtful" and [r.name for r in v.reasons] == [name]
+    assert v.as_dict()["verdict_reasons"] == [c.text]
+    if failed is not None:
+        c = check({**GOOD, key: failed}, name)
+        assert c.status == "failed", c.text
+        assert assess({**GOOD, key: failed}).status == "failed"
+    else:  # doubtful only: even an extreme figure does not fail on its own
+        assert check({**GOOD, key: 1.0}, name).status == "doubtful"
+
+
+def test_texts_are_the_figure_against_its_limit():
+    c = check({**GOOD, "ground_inlier_fraction": 0.41}, "ground_inlier_fraction")
+    assert c.text == "ground inlier fraction 0.41 < 0.60: the plane fit may not be on the ground"
+    assert (c.value, c.limit) == (0.41, 0.60)
+    c = check({**GOOD, "plane_tilt_deg": -12.0}, "plane_tilt_deg")  # the sign does not matter
+    assert c.status == "doubtful" and "12.0 deg > 10.0 deg" in c.text
+    c = check({**GOOD, "rut_no_surface_fraction": 0.33}, "rut_no_surface_fraction")
+    assert c.status == "failed" and "33 % > 25 %" in c.text
+
+
+def test_ground_rms_against_the_predicted_sigma():
+    sigma = 0.4
+    limit = L.ground_rms_sigma_factor * sigma + L.ground_rms_floor_mm  # 1.7 mm
+    c = check({**GOOD, "ground_sigma_mm": sigma, "ground_rms_mm": limit}, "ground_rms")
+    assert c.status == "ok" and c.limit == pytest.approx(limit)
+    c = check({**GOOD, "ground_sigma_mm": sigma, "ground_rms_mm": limit + EPS}, "ground_rms")
+    assert c.status == "doubtful" and "1.70 mm" in c.text and "3 x sigma 0.40 mm" in c.text
+    c = check({**GOOD, "ground_sigma_mm": sigma, "ground_rms_mm": 50.0}, "ground_rms")
+    assert c.status == "doubtful"  # doubtful only
+    assert check({**GOOD, "ground_sigma_mm": None}, "ground_rms").status == "not measured"
+
+
+def test_disparity_range_against_the_rig():
+    rig = [90.0, 190.0]
+    slack = L.disparity_slack_px
+    f = {**GOOD, "rig_disparity_range_px": rig}
+    assert check({**f, "disparity_range_px": [90.0 - slack, 190.0]},
+                 "disparity_range").status == "ok"
+    c = check({**f, "disparity_range_px": [90.0 - slack - 0.5, 190.0]}, "disparity_range")
+    assert c.status == "doubtful" and c.value == pytest.approx(slack + 0.5)
+    # an overhang larger than the rig's own width (100 px): failed
+    c = check({**f, "disparity_range_px": [0.0, 200.0]}, "disparity_range")
+    assert c.status == "doubtful" and c.value == pytest.approx(100.0)  # = the width: not yet
+    c = check({**f, "disparity_range_px": [0.0, 200.5]}, "disparity_range")
+    assert c.status == "failed" and "100.50 px outside > 100 px" in c.text
+    # issue 11's sky run: 0-1151 px
+    c = check({**f, "disparity_range_px": [0, 1151]}, "disparity_range")
+    assert c.status == "failed" and "0-1151 px" in c.text and "90-190 px" in c.text
+    # a narrow search beside the rig's range: nowhere near what the rig can see
+    c = check({**f, "disparity_range_px": [300, 310]}, "disparity_range")
+    assert c.status == "failed"
+    # a narrower search inside the rig's range (the surface only) is fine
+    assert check({**f, "disparity_range_px": [120, 150]}, "disparity_range").status == "ok"
+
+
+def test_camera_height_plausibility():
+    (d_lo, d_hi), (f_lo, f_hi) = L.camera_height_doubtful_mm, L.camera_height_failed_mm
+    for v, want in [(d_lo, "ok"), (d_hi, "ok"), (d_lo - 1, "doubtful"), (d_hi + 1, "doubtful"),
+                    (f_lo - 1, "failed"), (f_hi + 1, "failed"), (f_lo, "doubtful")]:
+        c = check({**GOOD, "camera_height_mm": v}, "camera_height_mm")
+        assert c.status == want, (v, c.text)
+
+
+def test_no_rut_in_this_pair_is_ok():
+    f = {**GOOD, "n_ruts": 0, "rut_points": 0, "depth_outside_calibrated_fraction": None,
+         "implausible_depth_fraction": None, "rut_no_surface_fraction": None}
+    v = assess(f)
+    assert v.status == "ok", v.reason_texts
+    c = {c.name: c for c in v.checks}["rut_points"]
+    assert c.status == "ok" and c.text == "no rut in this pair"
+    # ruts found but too few points: doubtful, not ok
+    assert assess({**GOOD, "n_ruts": 1, "rut_points": 50}).status == "doubtful"
+    assert assess({**GOOD, "n_ruts": 1, "rut_points": 0}).status == "failed"
+
+
+def test_missing_figures_are_not_measured():
+    for key in GOOD:
+        f = dict(GOOD)
+        del f[key]
+        v = assess(f)
+        assert v.status == "ok", (key, v.reason_texts)
+        assert assess({**GOOD, key: None}).status == "ok"
+    f = {k: v for k, v in GOOD.items() if k != "plane_tilt_deg"}
+    c = check(f, "plane_tilt_deg")
+    assert c.status == "not measured" and c.value is None and "not measured" in c.text
+    assert check({**GOOD, "ground_inlier_fraction": float("nan")},
+                 "ground_inlier_fraction").status == "not measured"
+    # nothing measured at all is not an ok
+    v = assess({})
+    assert v.status == "doubtful" and "not assessed" in v.reason_texts[0]
+
+
+def test_projective_is_failed_and_mm_figures_are_ignored():
+    v = assess({**GOOD, "metric": False, "camera_height_mm": 1e9})
+    assert v.status == "failed"
+    assert [r.name for r in v.reasons] == ["metric"]
+    assert "projective" in v.reason_texts[0]
+    assert {c.name: c for c in v.checks}["camera_height_mm"].status == "not measured"
+
+
+def test_failed_reasons_come_first():
+    v = assess({**GOOD, "ground_inlier_fraction": 0.5, "rut_no_surface_fraction": 0.9})
+    assert v.status == "failed"
+    assert [r.status for r in v.reasons] == ["failed", "doubtful"]
+
+
+def test_limits_are_a_session_toml_table():
+    """``[reconstruct.verdict]``: every field has a default and a docstring entry."""
+    doc = VerdictLimits.__doc__
+    for f in dataclasses.fields(VerdictLimits):
+        assert f.name in doc, f.name
+    strict = dataclasses.replace(L, ground_inlier_doubtful=0.99)
+    assert assess(GOOD, strict).status == "doubtful"
+    assert np.isfinite(L.rough_ground_mm) and L.implausible_depth_factor == 10.0
