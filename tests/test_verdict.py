@@ -197,3 +197,100 @@ def test_limits_are_a_session_toml_table():
     strict = dataclasses.replace(L, ground_inlier_doubtful=0.99)
     assert assess(GOOD, strict).status == "doubtful"
     assert np.isfinite(L.rough_ground_mm) and L.implausible_depth_factor == 10.0
+
+
+# --------------------------------------------------------------------------- the CLI
+
+
+@pytest.fixture
+def fake_session(tmp_path, monkeypatch):
+    """A session folder whose reconstruction returns a crafted report (no pipeline run)."""
+    import types
+
+    import cv2
+
+    import lunarviz.reconstruct as rc
+
+    img = np.full((8, 8, 3), 128, np.uint8)
+    for name in ("left.png", "right.png"):
+        cv2.imwrite(str(tmp_path / name), img)
+    holder = {}
+
+    def fake(session, cfg=None, write=True, force=False):
+        return types.SimpleNamespace(report=holder["report"], metric=holder.get("metric", True))
+
+    monkeypatch.setattr(rc, "reconstruct", fake)
+
+    def use(report: dict, metric: bool = True):
+        holder["report"], holder["metric"] = report, metric
+        return tmp_path
+
+    return use
+
+
+def report_of(v: V.Verdict, **extra) -> dict:
+    return {"counts": {"points": 1000, "rut_points": 400, "ground_points": 600,
+                       "dropped_reprojection": 3},
+            "depth_mm_rut": {"n": 400, "median": 9.5, "p95": 14.0}, **v.as_dict(), **extra}
+
+
+def test_cli_prints_an_ok_verdict_last_on_stdout(run_cli, fake_session):
+    s = fake_session(report_of(assess(GOOD)))
+    code, out, err = run_cli("reconstruct", s, "--strict")
+    assert code == 0 and err == ""
+    lines = out.strip().splitlines()
+    assert lines[-1] == "verdict: ok"
+    assert "rut depth median 9.50 mm" in lines[0]
+
+
+def test_cli_doubtful_goes_to_stderr_and_strict_exits_3(run_cli, fake_session):
+    v = assess({**GOOD, "ground_inlier_fraction": 0.41, "plane_tilt_deg": 12.0})
+    s = fake_session(report_of(v))
+    code, out, err = run_cli("reconstruct", s)
+    assert code == 0  # without --strict a doubtful result is still a result
+    assert "verdict" not in out
+    last = err.strip().splitlines()[-1]
+    assert last == "verdict: doubtful — " + "; ".join(v.reason_texts)
+    assert "ground inlier fraction 0.41 < 0.60: the plane fit may not be on the ground" in last
+    code, out, err = run_cli("reconstruct", s, "--strict")
+    assert code == 3 and err.strip().splitlines()[-1].startswith("verdict: doubtful — ")
+
+
+def test_cli_failed_and_strict(run_cli, fake_session):
+    v = assess({**GOOD, "metric": False})
+    s = fake_session(report_of(v), metric=False)
+    code, out, err = run_cli("reconstruct", s, "--strict")
+    assert code == 3
+    assert "projective reconstruction: no millimetres" in out
+    assert err.strip().splitlines()[-1].startswith("verdict: failed — projective")
+
+
+def test_cli_no_rut_in_this_pair(run_cli, fake_session):
+    v = assess({**GOOD, "n_ruts": 0, "rut_points": 0})
+    rep = report_of(v, ruts={"n_tracks": 0, "n_depressions": 0})
+    rep["depth_mm_rut"] = {"n": 0}
+    code, out, err = run_cli("reconstruct", fake_session(rep), "--strict")
+    assert code == 0 and err == ""
+    lines = out.strip().splitlines()
+    assert lines[-2:] == ["no rut in this pair", "verdict: ok"]
+    assert "projective" not in lines[0]  # millimetres, just no rut
+    # one track found: no such line
+    rep["ruts"] = {"n_tracks": 1, "n_depressions": 0}
+    _, out, _ = run_cli("reconstruct", fake_session(rep))
+    assert "no rut in this pair" not in out
+
+
+def test_cli_old_report_without_a_verdict_is_not_assessed(run_cli, fake_session):
+    rep = report_of(assess(GOOD), skipped=True)
+    del rep["verdict"], rep["verdict_reasons"]
+    s = fake_session(rep)
+    code, out, err = run_cli("reconstruct", s)
+    assert code == 0 and "up to date" in out
+    assert err.strip().splitlines()[-1] == "verdict: not assessed (report.json has no verdict)"
+    code, _, _ = run_cli("reconstruct", s, "--strict")
+    assert code == 3
+
+
+def test_cli_input_errors_stay_exit_2(run_cli, tmp_path):
+    code, _, err = run_cli("reconstruct", tmp_path / "nowhere", "--strict")
+    assert code == 2 and "not a folder" in err

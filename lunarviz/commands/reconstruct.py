@@ -1,9 +1,17 @@
-"""``lunarviz reconstruct SESSION``: stereo pair -> measured rut (cloud, ground, soil, report)."""
+"""``lunarviz reconstruct SESSION``: stereo pair -> measured rut (cloud, ground, soil, report).
+
+The last line printed is the verdict (:mod:`lunarviz.verdict`, report.json's ``verdict`` and
+``verdict_reasons``): ``verdict: ok`` on stdout, ``verdict: doubtful — <reasons>`` or
+``verdict: failed — <reasons>`` on stderr. Exit codes: 0 done (whatever the verdict, unless
+``--strict``), 2 input errors (the CLI's), 3 with ``--strict`` when the verdict is not ok.
+"""
 
 from __future__ import annotations
 
 import argparse
 import sys
+
+EXIT_NOT_OK = 3  # --strict: the verdict is doubtful, failed or missing
 
 
 def register(sub) -> argparse.ArgumentParser:
@@ -13,7 +21,11 @@ def register(sub) -> argparse.ArgumentParser:
         description="Reconstruct the rut of a session folder: rut mask, rectification, sparse "
         "or dense matching, triangulation, ground plane, depth, soil state and hardness. "
         "Writes SESSION/output/ (cloud.ply, points.csv, ground.json, report.json, debug/). "
-        "Skips when the outputs are newer than the inputs with the same parameters.",
+        "Skips when the outputs are newer than the inputs with the same parameters. "
+        "The last line printed is the verdict on the result: 'verdict: ok' (stdout), or "
+        "'verdict: doubtful — <reasons>' / 'verdict: failed — <reasons>' (stderr), each "
+        "reason a measured figure against its limit ([reconstruct.verdict] of session.toml). "
+        "Exit status: 0 done, 2 input error, 3 with --strict when the verdict is not ok.",
     )
     p.add_argument("session", metavar="SESSION", help="session folder (left/right images, "
                    "optional calibration.yaml|json, optional session.toml)")
@@ -27,6 +39,10 @@ def register(sub) -> argparse.ArgumentParser:
                    help="assumed baseline for --weak (default: the calibration's)")
     p.add_argument("--seed", type=int, default=None, help="seed of every random step")
     p.add_argument("--force", action="store_true", help="recompute even when outputs are fresh")
+    p.add_argument("--strict", action="store_true",
+                   help=f"exit {EXIT_NOT_OK} when the verdict is doubtful or failed (or missing, "
+                   "from an old report.json): for scripts that must not use an untrusted result "
+                   "(input errors stay exit 2)")
     p.set_defaults(func=run)
     return p
 
@@ -42,14 +58,45 @@ def run(args) -> int:
     r = rec.report
     if r.get("skipped"):
         sys.stdout.write(f"{session.output}: up to date (use --force to redo)\n")
-        return 0
-    c = r["counts"]
-    line = (f"{session.output}: {c['points']} points ({c['rut_points']} on the rut, "
-            f"{c['ground_points']} ground), {c['dropped_reprojection']} dropped by reprojection")
-    if rec.metric and r.get("depth_mm_rut", {}).get("n"):
-        d = r["depth_mm_rut"]
-        line += f"; rut depth median {d['median']:.2f} mm, p95 {d['p95']:.2f} mm"
     else:
+        sys.stdout.write(summary_line(session.output, rec.metric, r) + "\n")
+    if no_rut(r):
+        sys.stdout.write("no rut in this pair\n")
+    sys.stdout.flush()
+    status, line = verdict_line(r)
+    (sys.stdout if status == "ok" else sys.stderr).write(line + "\n")
+    return EXIT_NOT_OK if args.strict and status != "ok" else 0
+
+
+def summary_line(output, metric: bool, r: dict) -> str:
+    """Points, rut and ground counts, and the rut depth, in one line."""
+    c = r.get("counts", {})
+    line = (f"{output}: {c.get('points', 0)} points ({c.get('rut_points', 0)} on the rut, "
+            f"{c.get('ground_points', 0)} ground), {c.get('dropped_reprojection', 0)} dropped by "
+            "reprojection")
+    d = r.get("depth_mm_rut") or {}
+    if not metric:
         line += "; projective reconstruction: no millimetres"
-    sys.stdout.write(line + "\n")
-    return 0
+    elif d.get("n"):
+        line += f"; rut depth median {d['median']:.2f} mm, p95 {d['p95']:.2f} mm"
+    return line
+
+
+def no_rut(r: dict) -> bool:
+    """report.json says the pair holds no rut (no track and no depression found)."""
+    ruts = r.get("ruts")
+    if not isinstance(ruts, dict) or "n_tracks" not in ruts:
+        return False
+    return ruts.get("n_tracks") == 0 and ruts.get("n_depressions", 0) == 0
+
+
+def verdict_line(r: dict) -> tuple[str, str]:
+    """(status, the line to print) from report.json's ``verdict`` / ``verdict_reasons``;
+    ("not assessed", ...) for a report without them (one written before verdicts existed)."""
+    status = r.get("verdict")
+    if status not in ("ok", "doubtful", "failed"):
+        return "not assessed", "verdict: not assessed (report.json has no verdict)"
+    reasons = [str(x) for x in r.get("verdict_reasons") or []]
+    if status == "ok":
+        return status, "verdict: ok"
+    return status, f"verdict: {status} — " + ("; ".join(reasons) or "no reason given")
