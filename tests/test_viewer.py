@@ -250,3 +250,138 @@ def test_session_output_reads_back_every_attribute(scene, tmp_path):
     two = d.state_code >= d.model.n_states
     assert two.sum() > 100  # the (i)/(j) points were exercised
     assert (back.floor == (d.floor & d.in_rut)).all() and back.floor.any()  # in_rut = 2
+
+
+# --------------------------------------------------------------------------- verdict and ruts
+
+
+def _with_ruts(scene, status="doubtful"):
+    """The scene with a verdict, one rut record along its centre line and per-point rut ids."""
+    import dataclasses
+
+    from lunarviz.verdict import assess
+    from lunarviz.viewer.data import RutRecord
+
+    d = scene.data
+    figures = {"metric": True, "ground_inlier_fraction": 0.41 if status != "ok" else 0.95,
+               "rut_points": int(d.in_rut.sum()), "n_ruts": 1}
+    if status == "failed":
+        figures["rut_no_surface_fraction"] = 0.5
+    c = scene.segment_centres_mm
+    rut = RutRecord(id=1, kind="track", outline_uv=np.array([[0.0, 0.0], [10.0, 0.0],
+                                                             [10.0, 10.0]]),
+                    centreline_mm=c, width_mm=160.0, length_mm=1820.0, area_mm2=291200.0,
+                    depth_median_mm=9.0, depth_p95_mm=18.0, depth_max_mm=18.0,
+                    n_points=int(d.in_rut.sum()))
+    return dataclasses.replace(d, verdict=assess(figures).as_dict(), ruts=(rut,),
+                               ground_model="plane", rut_id=d.in_rut.astype(np.uint8))
+
+
+def test_banner_and_rut_panel_text(scene):
+    from lunarviz.viewer import panels
+
+    d = _with_ruts(scene)
+    html_ = panels.banner_html(d.verdict)
+    assert "verdict: doubtful" in html_ and panels.BANNER_COLOURS["doubtful"][0] in html_
+    assert "ground inlier fraction 0.41 &lt; 0.60: the plane fit may not be on the ground" in html_
+    assert "not measured" in html_  # every check listed, in the collapsible part
+    ok = _with_ruts(scene, "ok")
+    assert panels.BANNER_COLOURS["ok"][0] in panels.banner_html(ok.verdict)
+    failed = _with_ruts(scene, "failed")
+    assert panels.BANNER_COLOURS["failed"][0] in panels.banner_html(failed.verdict)
+    assert panels.banner_html(None) is None and panels.banner_html(scene.data.verdict) is None
+    opts = panels.rut_options(d)
+    assert opts == ("-", "1: track, median 9.00 mm")
+    r = panels.rut_of_option(d, opts[1])
+    assert r is d.ruts[0] and panels.rut_of_option(d, "-") is None
+    md = panels.rut_markdown(r, d)
+    assert "**Rut 1** (track)" in md and "median **9.00 mm**" in md and "2912.0 cm²" in md
+    assert "1 rut found" in panels.rut_markdown(None, d)
+
+
+def test_rut_id_overlay_only_when_the_cloud_has_ids(scene):
+    d = _with_ruts(scene)
+    assert "rut" not in overlays.available(scene.data) and "rut" in overlays.available(d)
+    rgb = overlays.colours(d, "rut")
+    assert (rgb[d.in_rut] == overlays.rut_rgb(1)).all()
+    assert (rgb[~d.in_rut] == overlays.NO_RUT_RGB).all()
+    legend = overlays.legend_html(d, "rut")
+    assert "rut 1 (track)" in legend and f">{int(d.in_rut.sum())}<" in legend
+    # implausible depths are listed with the invalid ones in the state legend
+    assert "invalid or implausible depth" in overlays.legend_html(d, "state")
+
+
+def test_session_output_brings_verdict_ruts_and_rut_ids(scene, tmp_path):
+    import json
+
+    from lunarviz.errors import SessionError
+    from lunarviz.session import Session
+    from lunarviz.viewer.data import load_session_output
+
+    d = _with_ruts(scene)
+    out = tmp_path / "output"
+    exports.write_cloud_ply(d, out / "cloud.ply")  # with rut_id
+    (out / "ground.json").write_text(json.dumps({"metric": True, **d.plane.as_dict()}))
+    (out / "report.json").write_text(json.dumps({"counts": {}, **d.verdict}))
+    r = d.ruts[0]
+    (out / "ruts.json").write_text(json.dumps({"ground_model": "quadratic", "ruts": [{
+        "id": 1, "kind": "track", "outline_uv": r.outline_uv.tolist(),
+        "centreline_mm": r.centreline_mm.tolist(), "width_mm": 160.0, "length_mm": 1820.0,
+        "area_mm2": 291200.0, "depth_mm": {"median": 9.0, "p95": 18.0, "max": 18.0},
+        "n_points": r.n_points}]}))
+    session = Session(tmp_path, tmp_path / "left.png", tmp_path / "right.png", None)
+    back = load_session_output(session)
+    assert back.verdict == d.verdict and back.verdict["verdict"] == "doubtful"
+    assert back.ground_model == "quadratic" and len(back.ruts) == 1
+    b = back.ruts[0]
+    assert (b.id, b.kind, b.n_points, b.depth_p95_mm) == (1, "track", r.n_points, 18.0)
+    np.testing.assert_allclose(b.centreline_mm, r.centreline_mm)
+    assert (back.rut_id == d.rut_id).all()
+    # an old report (no verdict), no ruts.json, no rut_id: nothing shown, nothing fails
+    (out / "report.json").write_text(json.dumps({"counts": {}}))
+    (out / "ruts.json").unlink()
+    exports.write_cloud_ply(scene.data, out / "cloud.ply")
+    old = load_session_output(session)
+    assert old.verdict is None and old.ruts == () and old.rut_id is None
+    (out / "ruts.json").write_text('{"ruts": [{"kind": "track"}]}')  # no id
+    with pytest.raises(SessionError, match="ruts.json: ruts\\[0\\] is malformed"):
+        load_session_output(session)
+
+
+def test_app_shows_the_banner_and_draws_the_chosen_rut(scene):
+    """Server side, no browser: the tab's GUI built on the server's own handles."""
+    from viewer_browser import free_port
+
+    from lunarviz.viewer.app import ClientView, ViewerApp
+
+    d = _with_ruts(scene)
+    app = ViewerApp(d, port=free_port()).start()
+    try:
+        view = ClientView(app, app.server)
+        assert view.gui_verdict is not None
+        assert "verdict: doubtful" in view.gui_verdict.content
+        assert "ground inlier fraction 0.41" in view.gui_verdict.content
+        assert overlays.OVERLAY_LABELS["rut"] in view.gui_overlay.options
+        view.set_overlay("rut")
+        assert (view.cloud.colors[d.in_rut] == overlays.rut_rgb(1)).all()
+        assert view.gui_rut.options[1] == "1: track, median 9.00 mm"
+        view.gui_rut.value = view.gui_rut.options[1]  # as a user choosing it
+        assert view.selected_rut is d.ruts[0]
+        assert view._rut_node is not None
+        pts = np.asarray(view._rut_node.points).reshape(-1, 3)
+        want = app.to_world(d.ruts[0].centreline_mm + 2.0 * d.plane.normal)
+        np.testing.assert_allclose(pts[0], want[0], atol=1e-5)
+        np.testing.assert_allclose(pts[-1], want[-1], atol=1e-5)
+        assert "**Rut 1** (track)" in view.gui_rut_info.content
+        view.select_rut(None)
+        assert view._rut_node is None and view.gui_rut.value == "-"
+        # without a verdict or ruts: no banner, no rut folder, no rut-id colouring
+        plain = ViewerApp(scene.data, port=free_port()).start()
+        try:
+            v2 = ClientView(plain, plain.server)
+            assert v2.gui_verdict is None and v2.gui_rut is None
+            assert overlays.OVERLAY_LABELS["rut"] not in v2.gui_overlay.options
+        finally:
+            plain.stop()
+    finally:
+        app.stop()

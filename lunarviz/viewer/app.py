@@ -34,8 +34,8 @@ import viser
 import viser.transforms as vtf
 
 from ..errors import InputError
-from . import exports, overlays
-from .data import ViewerData
+from . import exports, overlays, panels
+from .data import RutRecord, ViewerData
 from .histogram import histogram_image
 from .picking import RayPicker, tan_tolerance
 from .sampling import CircleSampler, overlap_sample, point_record
@@ -346,6 +346,8 @@ class ClientView:
         self.last_export: Path | None = None
         self._circle_xy: np.ndarray | None = None
         self._overlap_nodes: list = []
+        self.selected_rut: RutRecord | None = None
+        self._rut_node = None
         self.closed = False
         self._pending_click: tuple[np.ndarray, np.ndarray] | None = None
         self._click_worker = False  # a worker is draining this tab's clicks
@@ -388,6 +390,13 @@ class ClientView:
             self.outline = sc.add_line_segments(
                 "/rut_outline", np.concatenate(segs).astype(np.float32), colors=(255, 230, 0),
                 thickness=2.5, thickness_units="screen")
+        lines = [self._centreline_segments(r) for r in d.ruts]
+        lines = [seg for seg in lines if len(seg)]
+        self.centrelines = None
+        if lines:
+            self.centrelines = sc.add_line_segments(
+                "/ruts/centrelines", np.concatenate(lines), colors=(0, 200, 255),
+                thickness=1.5, thickness_units="screen")
         self.frustums = []
         for cam in d.cameras:
             self.frustums.append(sc.add_camera_frustum(
@@ -403,12 +412,15 @@ class ClientView:
     # ------------------------------------------------------------------ GUI
     def _build_gui(self) -> None:
         g, d = self.client.gui, self.data
+        banner = panels.banner_html(d.verdict)
+        self.gui_verdict = g.add_html(banner) if banner is not None else None
         g.add_markdown(f"**lunarviz** — {html.escape(Path(d.source).name or d.source)}: "
                        f"{len(d)} points, {int(d.in_rut.sum())} on the rut; ground RMS "
                        f"{_fmt(d.plane.rms_mm, 2)} mm")
         with g.add_folder("View"):
             self.gui_overlay = g.add_dropdown(
-                "Colour by", options=[overlays.OVERLAY_LABELS[o] for o in overlays.OVERLAYS],
+                "Colour by",
+                options=[overlays.OVERLAY_LABELS[o] for o in overlays.available(d)],
                 initial_value=overlays.OVERLAY_LABELS[self.overlay])
             self.gui_legend_img = g.add_image(
                 overlays.legend_image("depth"), format="png", visible=False)
@@ -417,6 +429,14 @@ class ClientView:
                                          max=float(np.ceil(max(20.0, 6 * self.app.point_size_mm))),
                                          step=0.1, initial_value=round(self.app.point_size_mm, 1))
             self.gui_show = g.add_checkbox("Ground plane, outline, cameras", initial_value=True)
+        self.gui_rut = self.gui_rut_info = None
+        if d.ruts:
+            with g.add_folder("Ruts"):
+                opts = panels.rut_options(d)
+                self.gui_rut = g.add_dropdown("Rut", options=opts, initial_value=opts[0])
+                self.gui_rut_info = g.add_markdown(panels.rut_markdown(None, d))
+            self.gui_rut.on_update(lambda _: self.select_rut(
+                panels.rut_of_option(self.data, self.gui_rut.value)))
         with g.add_folder("Selection"):
             self.gui_mode = g.add_dropdown("Click to", options=MODES, initial_value=MODES[0])
             self.gui_point = g.add_markdown("_Click a point of the cloud._")
@@ -488,9 +508,42 @@ class ClientView:
 
     def _set_extras_visible(self) -> None:
         v = bool(self.gui_show.value)
-        for h in [self.ground, self.outline, *self.frustums]:
+        for h in [self.ground, self.outline, self.centrelines, *self.frustums]:
             if h is not None:
                 h.visible = v
+
+    # ------------------------------------------------------------------ ruts
+    def _centreline_segments(self, r: RutRecord) -> np.ndarray:
+        """(k-1, 2, 3) float32 scene segments of a rut's centreline, lifted 2 mm toward the
+        camera side of the ground so the cloud does not hide it."""
+        c = np.asarray(r.centreline_mm, np.float64).reshape(-1, 3)
+        c = c[np.isfinite(c).all(axis=1)]
+        if len(c) < 2:
+            return np.zeros((0, 2, 3), np.float32)
+        lifted = c + 2.0 * self.data.plane.normal
+        return _polyline_segments(self.app.to_world(lifted), closed=False).astype(np.float32)
+
+    def select_rut(self, rut: RutRecord | int | None) -> None:
+        """Show a rut's numbers and draw its centreline highlighted (None: clear)."""
+        with self.lock:
+            if rut is not None and not isinstance(rut, RutRecord):
+                rut = self.data.rut(int(rut))
+            want = panels.NO_RUT if rut is None else panels.rut_label(rut)
+            if self.gui_rut is not None and self.gui_rut.value != want:
+                self.gui_rut.value = want  # its callback comes back here with the same rut
+                return
+            self.selected_rut = rut
+            if self._rut_node is not None:
+                self._rut_node.remove()
+                self._rut_node = None
+            if rut is not None:
+                seg = self._centreline_segments(rut)
+                if len(seg):
+                    self._rut_node = self.client.scene.add_line_segments(
+                        "/ruts/selected", seg, colors=(255, 0, 255), thickness=5.0,
+                        thickness_units="screen")
+            if self.gui_rut_info is not None:
+                self.gui_rut_info.content = panels.rut_markdown(rut, self.data)
 
     # ------------------------------------------------------------------ clicks
     def queue_click(self, origin_world, direction_world, pool: ThreadPoolExecutor) -> None:

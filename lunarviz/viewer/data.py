@@ -10,6 +10,10 @@ Three sources end in the same record:
   hardness) exactly as the pipeline measures stereo points;
 * a :class:`~lunarviz.measure.Measurement` made in memory (tests, benchmarks).
 
+A session also brings what its report.json judged (the verdict and its reasons, shown as a
+banner) and, when ``output/ruts.json`` exists, the ruts found (a list to pick from, each with
+its centreline); cloud.ply's optional ``rut_id`` property colours points by rut.
+
 Frame and units: the left-camera frame (or the scanner's frame), millimetres.
 """
 
@@ -54,6 +58,33 @@ class CameraPose:
 
 
 @dataclass(frozen=True)
+class RutRecord:
+    """One rut of ``output/ruts.json``.
+
+    Attributes:
+        id: rut id (1, 2, ...; cloud.ply's ``rut_id``, 0 = no rut).
+        kind: "track" or "depression".
+        outline_uv: (m, 2) outline polygon in the original left image, px.
+        centreline_mm: (k, 3) centreline polyline, left-camera frame, mm.
+        width_mm, length_mm, area_mm2: size (NaN when not given).
+        depth_median_mm, depth_p95_mm, depth_max_mm: depth statistics (NaN when not given).
+        n_points: points of the rut.
+    """
+
+    id: int
+    kind: str
+    outline_uv: np.ndarray
+    centreline_mm: np.ndarray
+    width_mm: float = float("nan")
+    length_mm: float = float("nan")
+    area_mm2: float = float("nan")
+    depth_median_mm: float = float("nan")
+    depth_p95_mm: float = float("nan")
+    depth_max_mm: float = float("nan")
+    n_points: int = 0
+
+
+@dataclass(frozen=True)
 class ViewerData:
     """Per-point record of n points, S states of ``model``.
 
@@ -80,6 +111,11 @@ class ViewerData:
         exports_dir: where exports are written (``session/output/exports``).
         radius_mm, n_neighbours: the overlap rule's circle and sample size.
         seed: seed of the viewer's random draws (the overlap rule's neighbours).
+        verdict: report.json's ``{"verdict", "verdict_reasons", "checks"}`` (None: no
+            report, or one written before verdicts).
+        ruts: the ruts of ``output/ruts.json`` (empty without it).
+        ground_model: ruts.json's ``ground_model`` ("plane", "quadratic"; None without it).
+        rut_id: (n,) uint8 rut id per point, 0 = none (None: cloud.ply has no ``rut_id``).
     """
 
     points_mm: np.ndarray
@@ -105,9 +141,17 @@ class ViewerData:
     radius_mm: float = 200.0
     n_neighbours: int = 10
     seed: int = 0
+    verdict: dict | None = None
+    ruts: tuple[RutRecord, ...] = ()
+    ground_model: str | None = None
+    rut_id: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.points_mm.shape[0])
+
+    def rut(self, rut_id: int) -> RutRecord | None:
+        """The rut with this id, or None."""
+        return next((r for r in self.ruts if r.id == int(rut_id)), None)
 
     def states_of(self, i: int) -> list[str]:
         """State names of point ``i`` (looser first; two for conditions (i)/(j))."""
@@ -240,6 +284,78 @@ def load_cloud_file(path: str | Path, units: str = "mm", model: SoilModel | None
                             exports_dir=path.parent / "output" / "exports", seed=seed)
 
 
+def load_verdict(report_path: str | Path) -> dict | None:
+    """The verdict of a report.json: ``{"verdict", "verdict_reasons", "checks"}``, or None when
+    the file is missing, unreadable or has no verdict (a report from before verdicts)."""
+    path = Path(report_path)
+    if not path.is_file():
+        return None
+    try:
+        rep = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as e:
+        log.warning("%s: unreadable, no verdict shown (%s)", path, e)
+        return None
+    status = rep.get("verdict") if isinstance(rep, dict) else None
+    if status not in ("ok", "doubtful", "failed"):
+        return None
+    reasons = rep.get("verdict_reasons") or []
+    checks = rep.get("checks") if isinstance(rep.get("checks"), dict) else {}
+    return {"verdict": status, "verdict_reasons": [str(r) for r in reasons], "checks": checks}
+
+
+def _float(v) -> float:
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return float("nan")
+
+
+def _array(v, cols: int) -> np.ndarray:
+    a = np.asarray(v if v is not None else [], dtype=np.float64)
+    if a.size == 0:
+        return np.zeros((0, cols))
+    return a.reshape(-1, cols)
+
+
+def load_ruts(path: str | Path) -> tuple[tuple[RutRecord, ...], str | None]:
+    """The ruts of an ``output/ruts.json`` and its ground model; ((), None) without the file.
+
+    Format: ``{"ruts": [{"id", "kind", "outline_uv": [[u, v], ...], "centreline_mm":
+    [[x, y, z], ...], "width_mm", "length_mm", "area_mm2", "depth_mm": {"median", "p95",
+    "max"}, "n_points"}], "ground_model": "plane" | "quadratic"}``.
+
+    Raises:
+        SessionError: the file exists but is not that format (named, with what was wrong).
+    """
+    path = Path(path)
+    if not path.is_file():
+        return (), None
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise SessionError(f"{path}: unreadable ({e})") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("ruts", []), list):
+        raise SessionError(f"{path}: expected {{\"ruts\": [...], \"ground_model\": ...}}")
+    out = []
+    for k, r in enumerate(doc.get("ruts", [])):
+        try:
+            depth = r.get("depth_mm") or {}
+            out.append(RutRecord(
+                id=int(r["id"]), kind=str(r.get("kind", "track")),
+                outline_uv=_array(r.get("outline_uv"), 2),
+                centreline_mm=_array(r.get("centreline_mm"), 3),
+                width_mm=_float(r.get("width_mm")), length_mm=_float(r.get("length_mm")),
+                area_mm2=_float(r.get("area_mm2")),
+                depth_median_mm=_float(depth.get("median")),
+                depth_p95_mm=_float(depth.get("p95")), depth_max_mm=_float(depth.get("max")),
+                n_points=int(r.get("n_points") or 0)))
+        except (AttributeError, KeyError, TypeError, ValueError) as e:
+            raise SessionError(f"{path}: ruts[{k}] is malformed ({type(e).__name__}: {e})") \
+                from None
+    gm = doc.get("ground_model")
+    return tuple(out), (str(gm) if gm is not None else None)
+
+
 def _thumbnail(path: Path | None, width: int = 320) -> np.ndarray | None:
     """RGB thumbnail of an image file (None when unreadable: the frustum is drawn bare)."""
     import cv2
@@ -274,7 +390,8 @@ def _cameras_from_rig(calibration: Path | None, images=(None, None)) -> tuple[Ca
 
 
 def load_session_output(session, model: SoilModel | None = None) -> ViewerData:
-    """Read ``session/output/`` (cloud.ply, ground.json) into a :class:`ViewerData`.
+    """Read ``session/output/`` (cloud.ply, ground.json; report.json's verdict and ruts.json
+    when present) into a :class:`ViewerData`.
 
     Raises:
         SessionError: output missing, projective (no mm), or state codes that do not match
@@ -336,6 +453,7 @@ def load_session_output(session, model: SoilModel | None = None) -> ViewerData:
         cfg = {"radius_mm": c.radius_mm, "n_neighbours": c.n_neighbours, "seed": c.seed}
     except Exception as e:  # the session's own parameters are a nicety, not a requirement
         log.info("session parameters not read: %s", e)
+    ruts, ground_model = load_ruts(out / "ruts.json")
     return ViewerData(
         points_mm=pts, rgb=rgb,
         uv=np.column_stack([col("u"), col("v")]),
@@ -348,7 +466,9 @@ def load_session_output(session, model: SoilModel | None = None) -> ViewerData:
         floor=col("in_rut", np.uint8, 0) == 2,
         xy_mm=plane.to_plane_xy(pts), plane=plane, model=model,
         cameras=_cameras_from_rig(session.calibration, (session.left, session.right)),
-        source=str(session.root), exports_dir=session.exports, **cfg,
+        source=str(session.root), exports_dir=session.exports,
+        verdict=load_verdict(out / "report.json"), ruts=ruts, ground_model=ground_model,
+        rut_id=ply["rut_id"].astype(np.uint8) if "rut_id" in ply else None, **cfg,
     )
 
 

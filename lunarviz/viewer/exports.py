@@ -36,9 +36,10 @@ def _condition_codes(condition: np.ndarray) -> np.ndarray:
 
 
 def cloud_columns(data: ViewerData) -> dict[str, np.ndarray]:
-    """The cloud.ply columns (lunarviz.cloud_io layout) of ``data``."""
+    """The cloud.ply columns (lunarviz.cloud_io layout, plus ``rut_id`` when the data has it)
+    of ``data``."""
     p = data.points_mm.astype(np.float32)
-    return {
+    cols = {
         "x": p[:, 0], "y": p[:, 1], "z": p[:, 2],
         "red": data.rgb[:, 0], "green": data.rgb[:, 1], "blue": data.rgb[:, 2],
         "u": data.uv[:, 0].astype(np.float32), "v": data.uv[:, 1].astype(np.float32),
@@ -52,6 +53,9 @@ def cloud_columns(data: ViewerData) -> dict[str, np.ndarray]:
         "flags": data.flags.astype(np.uint16),
         "in_rut": data.in_rut.astype(np.uint8) + (data.floor & data.in_rut).astype(np.uint8),
     }
+    if data.rut_id is not None:  # the pipeline's optional per-point rut id (0 = none)
+        cols["rut_id"] = np.asarray(data.rut_id).astype(np.uint8)
+    return cols
 
 
 def write_cloud_ply(data: ViewerData, path: str | Path) -> Path:

@@ -9,6 +9,8 @@ colour in every session, so two ruts can be compared by eye):
                (i)/(j), and for depths below / above the state table (extrapolated)
     hardness   mean hardness over the assigned state(s), HARDNESS_SCALE_KGCM2 (viridis)
     sigma      one-sigma depth uncertainty, SIGMA_SCALE_MM (inferno)
+    rut        rut id (cloud.ply's ``rut_id``): a fixed colour per id, grey off the ruts;
+               offered only when the cloud has rut ids (:func:`available`)
 
 Legends are small RGB images drawn with OpenCV (colour bar with ticks) or, for the state
 overlay, an HTML table of swatches with the point count of each class.
@@ -24,13 +26,14 @@ import numpy as np
 from ..soil import FLAG_INVALID, FLAG_STATE_EXTRAPOLATED
 from .data import ViewerData
 
-OVERLAYS = ("image", "depth", "state", "hardness", "sigma")
+OVERLAYS = ("image", "depth", "state", "hardness", "sigma", "rut")
 OVERLAY_LABELS = {
     "image": "image colour",
     "depth": "rut depth (mm)",
     "state": "soil state",
     "hardness": "hardness (kg/cm^2)",
     "sigma": "depth uncertainty (mm)",
+    "rut": "rut id",
 }
 DEPTH_SCALE_MM = (-5.0, 25.0)
 HARDNESS_SCALE_KGCM2 = (0.0, 1.2)  # the paper's states reach ~0.7 kg/cm^2 at 20 mm
@@ -52,6 +55,20 @@ PALETTE = ((228, 26, 28), (255, 127, 0), (255, 255, 51), (55, 126, 184), (77, 17
 BELOW_RGB = (200, 200, 200)  # shallower than the state table (ground, < 2 mm): extrapolated
 ABOVE_RGB = (103, 0, 31)  # deeper than the state table (> 20 mm): extrapolated
 INVALID_RGB = (20, 20, 20)
+NO_RUT_RGB = (150, 150, 150)  # rut id 0: not on a rut
+# rut ids 1, 2, ...: distinct colours (Tableau 10), repeating after ten
+RUT_RGB = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
+           (140, 86, 75), (227, 119, 194), (188, 189, 34), (23, 190, 207), (127, 127, 127))
+
+
+def available(data: ViewerData) -> tuple[str, ...]:
+    """The overlays this cloud can show ("rut" only with per-point rut ids)."""
+    return tuple(o for o in OVERLAYS if o != "rut" or data.rut_id is not None)
+
+
+def rut_rgb(rut_id: int) -> tuple[int, int, int]:
+    """Colour of one rut id (NO_RUT_RGB for 0)."""
+    return NO_RUT_RGB if int(rut_id) <= 0 else RUT_RGB[(int(rut_id) - 1) % len(RUT_RGB)]
 
 
 def _colormap(values: np.ndarray, lo: float, hi: float, cmap: int) -> np.ndarray:
@@ -87,7 +104,7 @@ def state_classes(data: ViewerData) -> list[tuple[str, tuple[int, int, int], np.
                         PAIR_RGB[k % len(PAIR_RGB)], plain & (code == S + k)))
     classes.append((f"below {lo:g} mm (extrapolated)", BELOW_RGB, below))
     classes.append((f"above {hi:g} mm (extrapolated)", ABOVE_RGB, above))
-    classes.append(("invalid depth", INVALID_RGB, invalid))
+    classes.append(("invalid or implausible depth", INVALID_RGB, invalid))
     return classes
 
 
@@ -101,6 +118,15 @@ def colours(data: ViewerData, overlay: str) -> np.ndarray:
         return _colormap(data.hardness_kgcm2, *HARDNESS_SCALE_KGCM2, cv2.COLORMAP_VIRIDIS)
     if overlay == "sigma":
         return _colormap(data.sigma_depth_mm, *SIGMA_SCALE_MM, cv2.COLORMAP_INFERNO)
+    if overlay == "rut":
+        out = np.empty((len(data), 3), np.uint8)
+        out[:] = NO_RUT_RGB
+        if data.rut_id is not None:
+            ids = np.asarray(data.rut_id).astype(np.int64)
+            on = ids > 0
+            lut = np.asarray(RUT_RGB, np.uint8)
+            out[on] = lut[(ids[on] - 1) % len(RUT_RGB)]
+        return out
     if overlay == "state":
         out = np.empty((len(data), 3), np.uint8)
         out[:] = INVALID_RGB
@@ -161,6 +187,20 @@ def legend_html(data: ViewerData, overlay: str) -> str:
                 f'<table>{"".join(rows)}</table></div>')
     if overlay == "image":
         return '<div style="font-size:12px"><b>image colour</b> (left image)</div>'
+    if overlay == "rut":
+        ids = (np.asarray(data.rut_id).astype(np.int64) if data.rut_id is not None
+               else np.zeros(len(data), np.int64))
+        kinds = {r.id: r.kind for r in data.ruts}
+        rows = []
+        for k in [int(v) for v in np.unique(ids)]:
+            label = "no rut" if k == 0 else f"rut {k}" + (f" ({kinds[k]})" if k in kinds else "")
+            rows.append(
+                '<tr><td><span style="display:inline-block;width:14px;height:14px;'
+                f'background:rgb{rut_rgb(k)};border:1px solid #444"></span></td>'
+                f'<td style="padding-left:6px">{html.escape(label)}</td>'
+                f'<td style="text-align:right;padding-left:8px">{int((ids == k).sum())}</td></tr>')
+        return ('<div style="font-size:12px"><b>rut id</b> (points)'
+                f'<table>{"".join(rows)}</table></div>')
     nan = {"depth": data.depth_mm, "hardness": data.hardness_kgcm2,
            "sigma": data.sigma_depth_mm}[overlay]
     n_nan = int((~np.isfinite(nan)).sum())

@@ -1,0 +1,87 @@
+"""Text of the viewer's report panels, headless: the verdict banner and the rut list.
+
+The banner tops the GUI panel when the session's report.json has a verdict (green ok, amber
+doubtful, red failed), with its reasons, each a measured figure against its limit, and every
+check in a collapsible list. The rut list names each rut of ``output/ruts.json``; a chosen rut
+shows its numbers (the app draws its centreline).
+"""
+
+from __future__ import annotations
+
+import html
+
+import numpy as np
+
+from .data import RutRecord, ViewerData
+
+# (background, text) colours of the banner per verdict
+BANNER_COLOURS = {
+    "ok": ("#2e7d32", "#ffffff"),
+    "doubtful": ("#ffb300", "#000000"),
+    "failed": ("#c62828", "#ffffff"),
+}
+BANNER_TITLES = {
+    "ok": "verdict: ok",
+    "doubtful": "verdict: doubtful — look before you use these numbers",
+    "failed": "verdict: failed — these are not measurements of a rut",
+}
+NO_RUT = "-"
+
+
+def banner_html(verdict: dict | None) -> str | None:
+    """The verdict banner (HTML), or None without a verdict."""
+    if not verdict or verdict.get("verdict") not in BANNER_COLOURS:
+        return None
+    status = verdict["verdict"]
+    bg, fg = BANNER_COLOURS[status]
+    reasons = "".join(f"<li>{html.escape(str(r))}</li>"
+                      for r in verdict.get("verdict_reasons") or [])
+    checks = verdict.get("checks") or {}
+    rows = "".join(
+        f"<li><b>{html.escape(str(c.get('status', '')))}</b>: "
+        f"{html.escape(str(c.get('text', name)))}</li>"
+        for name, c in checks.items() if isinstance(c, dict))
+    more = (f'<details style="margin-top:4px"><summary>all {len(checks)} checks</summary>'
+            f'<ul style="margin:2px 0 0 0;padding-left:18px">{rows}</ul></details>'
+            if rows else "")
+    body = f'<ul style="margin:4px 0 0 0;padding-left:18px">{reasons}</ul>' if reasons else ""
+    return (f'<div class="lunarviz-verdict lunarviz-verdict-{status}" style="background:{bg};'
+            f'color:{fg};padding:6px 8px;border-radius:4px;font-size:12px">'
+            f'<b>{html.escape(BANNER_TITLES[status])}</b>{body}{more}</div>')
+
+
+def _mm(v: float, nd: int = 1) -> str:
+    return "n/a" if v is None or not np.isfinite(v) else f"{v:.{nd}f}"
+
+
+def rut_label(r: RutRecord) -> str:
+    """One line per rut in the list: id, kind, median depth."""
+    return f"{r.id}: {r.kind}, median {_mm(r.depth_median_mm, 2)} mm"
+
+
+def rut_options(data: ViewerData) -> tuple[str, ...]:
+    """Dropdown options: NO_RUT, then one label per rut."""
+    return (NO_RUT,) + tuple(rut_label(r) for r in data.ruts)
+
+
+def rut_of_option(data: ViewerData, option: str) -> RutRecord | None:
+    """The rut a dropdown option names (None for NO_RUT or an unknown label)."""
+    return next((r for r in data.ruts if rut_label(r) == option), None)
+
+
+def rut_markdown(r: RutRecord | None, data: ViewerData) -> str:
+    """The chosen rut's numbers."""
+    if r is None:
+        n = len(data.ruts)
+        gm = f" Ground model: {data.ground_model}." if data.ground_model else ""
+        return (f"_{n} rut{'s' if n != 1 else ''} found; choose one to see its numbers and "
+                f"centreline._{gm}" if n else "_No rut in this pair._" + gm)
+    return "\n".join([
+        f"**Rut {r.id}** ({r.kind})",
+        "",
+        f"- depth: median **{_mm(r.depth_median_mm, 2)} mm**, p95 {_mm(r.depth_p95_mm, 2)} mm, "
+        f"max {_mm(r.depth_max_mm, 2)} mm",
+        f"- width {_mm(r.width_mm)} mm, length {_mm(r.length_mm)} mm, "
+        f"area {_mm(r.area_mm2 / 100.0, 1)} cm²",
+        f"- {r.n_points} points; centreline of {len(r.centreline_mm)} vertices",
+    ])
