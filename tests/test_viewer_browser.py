@@ -296,3 +296,45 @@ def test_demo_session_click_matches_core(env, tmp_path):
     finally:
         page.close()
         app.stop()
+
+
+def test_verdict_banner_and_rut_list_in_the_browser(env):
+    """A doubtful session: the amber banner with its reason tops the panel; choosing a rut
+    in the list shows its numbers and draws its centreline."""
+    import dataclasses
+
+    from lunarviz.verdict import assess
+    from lunarviz.viewer.data import RutRecord
+
+    scene = env["scene"]
+    d = scene.data
+    v = assess({"metric": True, "ground_inlier_fraction": 0.41, "rut_points": 5000, "n_ruts": 1})
+    rut = RutRecord(id=1, kind="track", outline_uv=np.zeros((0, 2)),
+                    centreline_mm=scene.segment_centres_mm, width_mm=160.0, length_mm=1820.0,
+                    area_mm2=291200.0, depth_median_mm=9.0, depth_p95_mm=18.0,
+                    depth_max_mm=18.0, n_points=int(d.in_rut.sum()))
+    data = dataclasses.replace(d, verdict=v.as_dict(), ruts=(rut,),
+                               rut_id=d.in_rut.astype(np.uint8))
+    app = ViewerApp(data, port=free_port()).start()
+    page = env["browser"].new_page(viewport=VIEWPORT)
+    try:
+        view = connect(app, page, set())
+        banner = page.locator(".lunarviz-verdict")
+        wait_for(lambda: banner.count() == 1, what="the verdict banner")
+        text = banner.inner_text()
+        assert "verdict: doubtful" in text
+        assert "ground inlier fraction 0.41 < 0.60: the plane fit may not be on the ground" in text
+        bg = banner.evaluate("e => getComputedStyle(e).backgroundColor")
+        assert bg == "rgb(255, 179, 0)"
+        # above everything else in the panel: the title line comes after it
+        title = page.get_by_text("lunarviz —").first
+        assert banner.bounding_box()["y"] < title.bounding_box()["y"]
+        # the rut list, as a user chooses from it
+        page.locator("input[value='-']").first.click()
+        page.get_by_role("option", name="1: track, median 9.00 mm").click()
+        wait_for(lambda: view.selected_rut is not None, what="the rut choice")
+        assert view._rut_node is not None
+        wait_for(lambda: page.get_by_text("Rut 1").count() > 0, what="the rut's numbers")
+    finally:
+        page.close()
+        app.stop()

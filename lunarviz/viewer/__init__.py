@@ -14,5 +14,6 @@ Modules:
     sampling   the overlap rule for one picked point, and user-placed circles.
     exports    cloud PLY, points CSV and samples CSV (atomic).
     histogram  depth / hardness histogram images (OpenCV drawing).
+    panels     the verdict banner (report.json) and the rut list (ruts.json), as text.
     app        the viser server (per-tab state, GUI, scene).
 """
