@@ -15,6 +15,7 @@ PLY layout written by :func:`write_ply` (one ``vertex`` element, properties in t
     flags                ushort  soil.FLAG_NAMES bitmask
     in_rut               uchar   0 ground margin, 1 on the rut mask, 2 on the rut floor (the
                                  overlap rule's neighbour candidates)
+    rut_id               uchar   the rut the point lies in (output/ruts.json ids; 0 none)
 
 The header is written by hand (the format is a few lines of text) and the body with a numpy
 structured array, so millions of points take well under a second; Open3D and trimesh read the
@@ -48,7 +49,7 @@ CLOUD_FIELDS: tuple[tuple[str, str], ...] = (
     ("depth_mm", "f4"), ("sigma_depth_mm", "f4"),
     ("state", "i2"), ("condition", "u1"),
     ("hardness_kgcm2", "f4"), ("hardness_lo_kgcm2", "f4"), ("hardness_hi_kgcm2", "f4"),
-    ("flags", "u2"), ("in_rut", "u1"),
+    ("flags", "u2"), ("in_rut", "u1"), ("rut_id", "u1"),
 )
 
 

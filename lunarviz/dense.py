@@ -181,34 +181,47 @@ def _run_sgbm(matcher, left: np.ndarray, right: np.ndarray, dmin: int) -> np.nda
     return d
 
 
-def _lowres_disparity(left: np.ndarray, right: np.ndarray,
-                      max_width: int = 480) -> tuple[np.ndarray, float]:
+def _lowres_disparity(left: np.ndarray, right: np.ndarray, max_width: int = 480,
+                      bounds: tuple[float, float] | None = None) -> tuple[np.ndarray, float]:
     """SGBM disparity of a copy downscaled to at most ``max_width`` columns (NaN invalid, in
-    the copy's pixels) and the scale factor."""
+    the copy's pixels) and the scale factor. ``bounds`` (full-resolution px) is the range the
+    rig can produce (:func:`lunarviz.surface.disparity_bounds`); without it the search is
+    [0, 0.4 w] as before."""
     h, w = left.shape
     s = min(1.0, max_width / w)
     ls = cv2.resize(left, None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
     rs = cv2.resize(right, None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
-    ndisp = 16 * max(1, math.ceil(ls.shape[1] * 0.4 / 16))
-    m = cv2.StereoSGBM_create(0, ndisp, 5, P1=200, P2=800, disp12MaxDiff=1, uniquenessRatio=15,
-                              speckleWindowSize=50, speckleRange=2,
+    if bounds is None:
+        dmin, ndisp = 0, 16 * max(1, math.ceil(ls.shape[1] * 0.4 / 16))
+    else:
+        dmin = int(math.floor(bounds[0] * s))
+        ndisp = 16 * max(1, math.ceil((bounds[1] * s - dmin + 1) / 16))
+        ndisp = min(ndisp, 16 * max(1, (ls.shape[1] // 2) // 16))
+    m = cv2.StereoSGBM_create(dmin, ndisp, 5, P1=200, P2=800, disp12MaxDiff=1,
+                              uniquenessRatio=15, speckleWindowSize=50, speckleRange=2,
                               mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
-    d = _run_sgbm(m, ls, rs, 0)
-    d[:, : ndisp] = np.nan  # no full search range at the left border
+    d = _run_sgbm(m, ls, rs, dmin)
+    d[:, : max(0, dmin + ndisp)] = np.nan  # no full search range at the left border
     # SGBM piles textureless pixels at the ends of the search range: drop them
-    d[~((d > 1) & (d < ndisp - 4))] = np.nan
+    d[~((d > dmin + 1) & (d < dmin + ndisp - 4))] = np.nan
     return d, s
 
 
-def _range_of(d: np.ndarray, s: float) -> tuple[float, float] | None:
+def _range_of(d: np.ndarray, s: float, bounds: tuple[float, float] | None = None
+              ) -> tuple[float, float] | None:
     """Search range (full-resolution px) covering the low-resolution disparities ``d``: robust
-    ends (a few % of wrong matches sit far out), then a generous margin; None if < 50."""
+    ends (a few % of wrong matches sit far out), then a generous margin, clipped to ``bounds``
+    (what the rig can produce); None if < 50 disparities."""
     v = d[np.isfinite(d)]
     if v.size < 50:
         return None
     lo, hi = np.percentile(v, [2.0, 98.0]) / s
     span = hi - lo
-    return float(max(0.0, lo - 0.25 * span - 4 / s)), float(hi + 0.25 * span + 4 / s)
+    lo, hi = float(lo - 0.25 * span - 4 / s), float(hi + 0.25 * span + 4 / s)
+    if bounds is None:
+        return max(0.0, lo), hi
+    lo, hi = max(lo, bounds[0]), min(hi, bounds[1])
+    return (lo, hi) if hi > lo else None
 
 
 def left_right_check(d_left: np.ndarray, d_right: np.ndarray, max_diff: float) -> np.ndarray:
@@ -492,6 +505,8 @@ def dense_match(
     right: np.ndarray,
     mask: np.ndarray | None = None,
     config: DenseConfig | None = None,
+    bounds: tuple[float, float] | None = None,
+    surface: np.ndarray | None = None,
 ) -> DisparityMap:
     """Dense disparity of a rectified pair over ``mask`` and a margin (or the full frame).
 
@@ -500,6 +515,11 @@ def dense_match(
         mask: optional (h, w) bool region of interest in the rectified left image (e.g. the
             rut); matching covers it plus ``config.margin_px`` around it.
         config: :class:`DenseConfig`.
+        bounds: (lo, hi) disparities the rig can produce (rectified px,
+            :func:`lunarviz.surface.disparity_bounds`): every search range is clipped to it.
+        surface: optional (h, w) bool usable surface (:mod:`lunarviz.surface`): search ranges
+            are estimated from it only (a sky's garbage disparities cannot widen them), and
+            nothing off it is returned.
 
     Returns:
         :class:`DisparityMap` in full rectified-image coordinates (NaN outside the ROI).
@@ -522,12 +542,17 @@ def dense_match(
         raise ValueError(f"lr_check {cfg.lr_check!r}: expected 'internal' or 'flipped'")
     low, s = None, 1.0
     if cfg.disparity_range is None:
-        low, s = _lowres_disparity(lg, rg)
+        low, s = _lowres_disparity(lg, rg, bounds=bounds)
+        if surface is not None:
+            low[cv2.resize(surface.astype(np.uint8), (low.shape[1], low.shape[0]),
+                           interpolation=cv2.INTER_NEAREST) == 0] = np.nan
         sy0 = int(y0 * s)
-        roi_range = (_range_of(low[sy0:max(int(y1 * s), sy0 + 1)], s)
-                     or (0.0, float(16 * math.ceil(w * 0.25 / 16))))
+        fallback = (0.0, float(16 * math.ceil(w * 0.25 / 16))) if bounds is None else bounds
+        roi_range = _range_of(low[sy0:max(int(y1 * s), sy0 + 1)], s, bounds) or fallback
     else:
         roi_range = tuple(cfg.disparity_range)
+        if bounds is not None:
+            roi_range = (max(roi_range[0], bounds[0]), min(roi_range[1], bounds[1]))
     t["range"] = time.perf_counter() - t0
 
     # SGBM on bands of rows (one band: the ROI), each over the columns its part of the region
@@ -550,7 +575,7 @@ def dense_match(
         lo, hi = roi_range
         if banded:
             r = _range_of(low[int(b0 * s):max(int(b1 * s), int(b0 * s) + 1),
-                              int(bx0 * s):int(math.ceil(bx1 * s))], s)
+                              int(bx0 * s):int(math.ceil(bx1 * s))], s, bounds)
             if r is not None:
                 lo, hi = r
         dmin = int(math.floor(lo))
@@ -558,6 +583,16 @@ def dense_match(
         # rows above the band give SGBM's top-down path its context
         ya, yb = max(0, b0 - (4 * pad if banded else pad)), min(h, b1 + pad)
         ca, cb = max(0, bx0 - (dmin + ndisp) - pad), min(w, bx1 + pad)
+        # a band is never narrower than its search (SGBM needs width > numDisparities; a
+        # 496 px band once got a 0-752 px search and OpenCV failed to allocate): widen it
+        # to the right if it can, else narrow the search to what the band can hold
+        need = ndisp + max(0, dmin) + cfg.block_size + 1
+        if cb - ca < need:
+            cb = min(w, ca + need)
+        if cb - ca < need:
+            ndisp = 16 * ((cb - ca - max(0, dmin) - cfg.block_size - 1) // 16)
+            if ndisp < 16:
+                continue
         L = np.ascontiguousarray(lg[ya:yb, ca:cb])
         R = np.ascontiguousarray(rg[ya:yb, ca:cb])
         matcher = _sgbm(cfg, dmin, ndisp, internal_lr=internal)
@@ -585,6 +620,8 @@ def dense_match(
     inroi[y0:y1, x0:x1] = True
     if region is not None:
         inroi &= region
+    if surface is not None:
+        inroi &= surface
     sgbm_full[~inroi] = np.nan
     valid_full = np.isfinite(sgbm_full)
 

@@ -40,13 +40,15 @@ from .errors import CalibrationError, GeometryError, InputError, OutputError, Se
 from .features import FeatureConfig
 from .progress import bar
 from .rut import RutConfig
+from .rutfind import RutFindConfig
 from .session import Session, open_session
 from .triangulate import Triangulation, triangulate, triangulate_disparity
 
 log = logging.getLogger(__name__)
 
 METHODS = ("sparse", "dense")
-STAGES = ("load", "rut", "rectify", "match", "triangulate", "measure", "write")
+RUT_FINDERS = ("geometry", "image")
+STAGES = ("load", "rectify", "rut", "match", "triangulate", "measure", "write")
 OUTPUT_FILES = ("cloud.ply", "points.csv", "ground.json", "report.json")
 
 
@@ -77,11 +79,18 @@ class ReconstructConfig:
         seed: seed of every random step (PSO, RANSAC, neighbour sampling).
         rut_mask_file: a rut mask image (session-relative path, non-zero = rut) to use instead
             of the image-based extraction.
-        rut_fallback: when the extraction finds no rut, match the whole frame, fit the ground
-            to all points (RANSAC rejects the rut) and call "rut" the points deeper than
-            ``rut_min_depth_mm`` (report.json says so); False makes it an error.
-        rut_min_depth_mm: depth threshold of that fallback.
-        rut, features, dense: stage configurations.
+        rut_finder: "geometry" (default: ruts are where a coarse dense pass of the whole
+            usable surface lies significantly below the ground model, :mod:`lunarviz.rutfind`;
+            the image chain only reports its agreement) or "image" (the paper's Fig. 4 chain
+            decides, :mod:`lunarviz.rut`). Without a metric rectification (no calibration
+            file) the image chain is used, and report.json says so.
+        rut_fallback: image finder only: when the extraction finds no rut, match the whole
+            frame, fit the ground to all points (RANSAC rejects the rut) and call "rut" the
+            points deeper than ``rut_min_depth_mm`` (report.json says so); False makes it an
+            error.
+        rut_min_depth_mm: the shallowest rut: the geometry finder's floor on its threshold,
+            and the image finder's fallback threshold.
+        rut, rutfind, features, dense: stage configurations.
     """
 
     method: str = "dense"
@@ -100,9 +109,11 @@ class ReconstructConfig:
     soil_model: str | None = None
     seed: int = 0
     rut_mask_file: str | None = None
+    rut_finder: str = "geometry"
     rut_fallback: bool = True
     rut_min_depth_mm: float = 1.0
     rut: RutConfig = RutConfig()
+    rutfind: RutFindConfig = RutFindConfig()
     features: FeatureConfig = FeatureConfig()
     dense: DenseConfig = DenseConfig()
 
@@ -127,34 +138,45 @@ def _jsonable(v):
     return v
 
 
+def _overlay(cur, value: dict, where: str, source: str):
+    """``cur`` (a config dataclass) with the keys of ``value`` replaced, sub-tables recursively;
+    unknown keys raise SessionError naming them."""
+    if not isinstance(value, dict):
+        raise SessionError(f"{source}: [{where}] must be a table")
+    names = {f.name for f in dataclasses.fields(cur)}
+    bad = [k for k in value if k not in names]
+    if bad:
+        raise SessionError(f"{source}: unknown [{where}] key(s) {', '.join(bad)} "
+                           f"(known: {', '.join(sorted(names))})")
+    kw = {}
+    for k, v in value.items():
+        sub = getattr(cur, k)
+        if dataclasses.is_dataclass(sub):
+            kw[k] = _overlay(sub, v, f"{where}.{k}", source)
+        else:
+            kw[k] = tuple(v) if isinstance(v, list) else v
+    return dataclasses.replace(cur, **kw)
+
+
 def config_from_dict(data: dict, base: ReconstructConfig | None = None,
                      source: str = "session.toml") -> ReconstructConfig:
-    """Overlay a ``[reconstruct]`` table (with optional ``rut``/``features``/``dense`` sub-tables)
-    on ``base``; unknown keys raise SessionError naming them."""
+    """Overlay a ``[reconstruct]`` table (with optional ``rut``/``rutfind``/``features``/
+    ``dense`` sub-tables, themselves with sub-tables) on ``base``; unknown keys raise
+    SessionError naming them."""
     base = base or ReconstructConfig()
     if not isinstance(data, dict):
         raise SessionError(f"{source}: [reconstruct] must be a table")
     top = {f.name for f in dataclasses.fields(base)}
-    kw = {}
-    for key, value in data.items():
+    for key in data:
         if key not in top:
             raise SessionError(f"{source}: unknown [reconstruct] key {key!r} "
                                f"(known: {', '.join(sorted(top))})")
-        cur = getattr(base, key)
-        if dataclasses.is_dataclass(cur):
-            if not isinstance(value, dict):
-                raise SessionError(f"{source}: [reconstruct.{key}] must be a table")
-            names = {f.name for f in dataclasses.fields(cur)}
-            bad = [k for k in value if k not in names]
-            if bad:
-                raise SessionError(f"{source}: unknown [reconstruct.{key}] key(s) {', '.join(bad)}")
-            sub = {k: tuple(v) if isinstance(v, list) else v for k, v in value.items()}
-            kw[key] = dataclasses.replace(cur, **sub)
-        else:
-            kw[key] = tuple(value) if isinstance(value, list) else value
-    cfg = dataclasses.replace(base, **kw)
+    cfg = _overlay(base, data, "reconstruct", source)
     if cfg.method not in METHODS:
         raise SessionError(f"{source}: method {cfg.method!r}: expected one of {', '.join(METHODS)}")
+    if cfg.rut_finder not in RUT_FINDERS:
+        raise SessionError(f"{source}: rut_finder {cfg.rut_finder!r}: expected one of "
+                           f"{', '.join(RUT_FINDERS)}")
     return cfg
 
 
@@ -182,6 +204,8 @@ class Reconstruction:
         report: the ``report.json`` dict.
         rut_mask: (H, W) bool rut mask in the original left image (None when loaded).
         disparity: the dense :class:`lunarviz.dense.DisparityMap` (None for sparse / loaded).
+        rut_id: (n,) uint8, the id of the rut a point lies in (``ruts``; 0 none).
+        ruts: the :class:`lunarviz.rutfind.Rut` records (geometry finder; empty otherwise).
     """
 
     points_mm: np.ndarray
@@ -200,6 +224,8 @@ class Reconstruction:
     rut_mask: np.ndarray | None = field(default=None, repr=False, compare=False)
     disparity: DisparityMap | None = field(default=None, repr=False, compare=False)
     floor: np.ndarray | None = field(default=None, repr=False, compare=False)
+    rut_id: np.ndarray | None = field(default=None, repr=False, compare=False)
+    ruts: tuple = field(default=(), repr=False, compare=False)
 
     def __len__(self) -> int:
         return int(self.points_mm.shape[0])
@@ -315,16 +341,17 @@ def _run(session: Session, cfg: ReconstructConfig, fp: str, write: bool) -> Reco
 
         with stage("load"):
             left, right, rig = _load_inputs(session)
-        with stage("rut"):
-            rut, region, ground_ring, rut_source = _rut_stage(session, left, cfg)
-        for i, (name, img) in enumerate(rut.stages.items()):
-            debug.add(f"rut_{i:02d}_{name}.png", img)
         with stage("rectify"):
             rect, rl, rr, rl_colour = _rectify_stage(left, right, rig, cfg)
         debug.add("rectified_left.png", rl)
         debug.add("rectified_right.png", rr)
+        with stage("rut"):
+            rs = _rut_stage(session, left, rect, rl, rr, cfg)
+        for i, (name, img) in enumerate(rs.rut.stages.items()):
+            debug.add(f"rut_{i:02d}_{name}.png", img)
+        _queue_rut_images(debug, rs, rl)
         with stage("match"):
-            m = _match_stage(left, right, rect, rl, rr, region, cfg)
+            m = _match_stage(left, right, rect, rl, rr, rs, cfg)
         _queue_match_images(debug, m, rl, rr)
         with stage("triangulate"):
             tri, keep_idx = _triangulate_stage(rect, m, cfg)
@@ -335,18 +362,22 @@ def _run(session: Session, cfg: ReconstructConfig, fp: str, write: bool) -> Reco
         else:
             uv = rect.to_original(xy, "left")
         pts = tri.points_mm[tri.keep]
-        H, W = rut.mask.shape
+        hr, wr = rs.rut_r.shape
+        xi = np.clip(np.round(xy[:, 0]).astype(np.int64), 0, wr - 1)
+        yi = np.clip(np.round(xy[:, 1]).astype(np.int64), 0, hr - 1)
+        H, W = left.shape[:2]
         ui = np.clip(np.round(uv[:, 0]).astype(np.int64), 0, W - 1)
         vi = np.clip(np.round(uv[:, 1]).astype(np.int64), 0, H - 1)
-        in_rut = rut.mask[vi, ui]
-        ground = ~in_rut & ground_ring[vi, ui]
+        rut_id = rs.labels_r[yi, xi].clip(0, 255).astype(np.uint8)
+        in_rut = rs.rut_r[yi, xi]
+        ground = ~in_rut & rs.ring_r[yi, xi]
         colour = _colours(rl_colour, left, xy, ui, vi, cfg.method)
         with stage("measure"):
             plane, soil_res, floor = None, None, None
             depth = np.full(len(pts), np.nan)
             sigma_depth = np.full(len(pts), np.nan)
             if rect.metric:
-                fallback = rut_source.startswith("depth")
+                fallback = rs.source.startswith("depth")
                 meas = _measure_stage(pts, None if fallback else ground,
                                       None if fallback else in_rut, cfg)
                 plane, soil_res, depth = meas.plane, meas.soil, meas.depth_mm
@@ -355,13 +386,14 @@ def _run(session: Session, cfg: ReconstructConfig, fp: str, write: bool) -> Reco
                     in_rut = meas.rut_mask
                     ground = plane.inliers & ~in_rut
                 sigma_depth = tri.sigma_along_mm(plane.normal)[tri.keep]
-        report = _report(session, cfg, fp, rect, rut, rut_source, m, tri, pts, in_rut, ground,
+        report = _report(session, cfg, fp, rect, rs, m, tri, pts, in_rut, ground,
                          plane, soil_res, depth, sigma_depth, timings)
         rec = Reconstruction(
             points_mm=pts, uv=uv, colour=colour, depth_mm=depth, sigma_depth_mm=sigma_depth,
             in_rut=in_rut, ground=ground, soil=soil_res, plane=plane, rect_xy=xy,
-            disparity_px=disp, metric=bool(rect.metric), report=report, rut_mask=rut.mask,
-            disparity=m.get("dmap"), floor=floor,
+            disparity_px=disp, metric=bool(rect.metric), report=report,
+            rut_mask=rs.rut_mask_original(), disparity=m.get("dmap"), floor=floor,
+            rut_id=rut_id, ruts=rs.ruts,
         )
         if write:
             with stage("write"):
@@ -410,14 +442,59 @@ def _load_inputs(session: Session):
     return left, right, rig
 
 
-def _rut_stage(session: Session, left: np.ndarray, cfg: ReconstructConfig):
-    """Rut mask, matching region and ground ring (original left pixels) and where the mask
-    came from ("image", "file: ...", "depth (...)")."""
-    from .rut import RutMask, extract_rut, margin
+@dataclass
+class _Ruts:
+    """The rut stage's answer, in RECTIFIED left pixels (where the matching happens).
+
+    Attributes:
+        rut: the image chain's :class:`lunarviz.rut.RutMask` (its stages are debug images; an
+            empty one when the image chain did not run).
+        source: where the rut came from, for report.json ("geometry ...", "image", "file: ...",
+            "depth (...)").
+        rut_r, labels_r, ring_r, region_r: (h_r, w_r) rut mask, rut ids (0 none), ground ring,
+            matching region.
+        ruts: :class:`lunarviz.rutfind.Rut` records (geometry finder).
+        finding: the :class:`lunarviz.rutfind.RutFinding` (geometry finder) or None.
+        original: the rut mask in original left pixels when known (image / file sources).
+    """
+
+    rut: object
+    source: str
+    rut_r: np.ndarray
+    labels_r: np.ndarray
+    ring_r: np.ndarray
+    region_r: np.ndarray
+    rect: object
+    ruts: tuple = ()
+    finding: object | None = None
+    original: np.ndarray | None = None
+
+    def rut_mask_original(self) -> np.ndarray:
+        if self.original is None:
+            from .rutfind import to_original_mask
+
+            self.original = to_original_mask(self.rect, self.rut_r)
+        return self.original
+
+
+def _ring(rut_r: np.ndarray, cfg: ReconstructConfig) -> np.ndarray:
+    from .rut import margin
+
+    h, w = rut_r.shape
+    diag = math.hypot(w, h)
+    gap = cfg.ground_gap_frac * diag
+    outer = margin(rut_r, gap + cfg.ground_margin_frac * diag)
+    return outer & ~margin(rut_r, gap) if gap > 0 else outer
+
+
+def _rut_stage(session: Session, left: np.ndarray, rect, rl: np.ndarray, rr: np.ndarray,
+               cfg: ReconstructConfig) -> _Ruts:
+    """Rut mask, rut ids, ground ring and matching region (rectified left pixels)."""
+    from .rut import RutMask, extract_rut
 
     H, W = left.shape[:2]
-    rut = extract_rut(left, cfg.rut, rng=cfg.seed)
-    source = "image"
+    valid = rect.valid_mask("left")
+    shape_r = valid.shape
     if cfg.rut_mask_file:
         path = session.inside(cfg.rut_mask_file, "rut_mask_file")
         from .imageio import read_image
@@ -426,23 +503,52 @@ def _rut_stage(session: Session, left: np.ndarray, cfg: ReconstructConfig):
         if m.shape != (H, W):
             raise InputError(f"{path}: rut mask is {m.shape[1]}x{m.shape[0]}, the images are "
                              f"{W}x{H}")
-        rut = RutMask(m > 0, rut.threshold, rut.polarity, rut.stages, rut.component_stats,
-                      rut.score)
-        source = f"file: {cfg.rut_mask_file}"
-    if not rut.mask.any():
-        if not cfg.rut_fallback:
-            raise GeometryError("no rut found in the left image (rut extraction kept no "
-                                "component)")
-        log.info("rut extraction found no rut: matching the whole frame, the rut is what "
-                    "lies deeper than %.1f mm below the RANSAC ground", cfg.rut_min_depth_mm)
-        full = np.ones((H, W), bool)
-        return rut, full, full, (f"depth (image extraction found no rut): points deeper than "
-                                 f"{cfg.rut_min_depth_mm} mm below the RANSAC ground plane")
-    diag = math.hypot(W, H)
-    gap = cfg.ground_gap_frac * diag
-    outer = margin(rut.mask, gap + cfg.ground_margin_frac * diag)
-    ring = outer & ~margin(rut.mask, gap) if gap > 0 else outer
-    return rut, rut.mask | outer, ring, source
+        rut = RutMask(m > 0, 0, "file", {}, None, 0.0)
+        return _from_original(rut, f"file: {cfg.rut_mask_file}", rect, valid, cfg)
+    geometric = cfg.rut_finder == "geometry" and rect.metric
+    want_image = not geometric or cfg.rutfind.image_cue
+    rut = extract_rut(left, cfg.rut, rng=cfg.seed) if want_image else \
+        RutMask(np.zeros((H, W), bool), 0, "none", {}, None, 0.0)
+    if not geometric:
+        if cfg.rut_finder == "geometry":
+            log.info("no metric rectification: the rut comes from the image chain")
+        if not rut.mask.any():
+            if not cfg.rut_fallback:
+                raise GeometryError("no rut found in the left image (rut extraction kept no "
+                                    "component)")
+            log.info("rut extraction found no rut: matching the whole frame, the rut is what "
+                     "lies deeper than %.1f mm below the RANSAC ground", cfg.rut_min_depth_mm)
+            z = np.zeros(shape_r, bool)
+            return _Ruts(rut, f"depth (image extraction found no rut): points deeper than "
+                         f"{cfg.rut_min_depth_mm} mm below the RANSAC ground plane",
+                         z, z.astype(np.int32), valid, valid, rect,
+                         original=np.zeros((H, W), bool))
+        src = "image" if cfg.rut_finder == "image" else \
+            "image (no metric rectification for the geometry finder)"
+        return _from_original(rut, src, rect, valid, cfg)
+    from .rutfind import find_ruts
+
+    cue_r = rect.rectify_mask(rut.mask) if rut.mask.any() else None
+    finding = find_ruts(rect, rl, rr, cfg.rutfind, rut_min_depth_mm=cfg.rut_min_depth_mm,
+                        image_cue_mask=cue_r, rng=cfg.seed)
+    rut_r = finding.mask
+    usable = finding.surface.usable
+    if rut_r.any():
+        ring = _ring(rut_r, cfg) & usable
+        region = (rut_r | ring) & valid
+    else:  # no rut in this pair: the coarse cloud of the ground is the answer
+        ring, region = usable & valid, np.zeros(shape_r, bool)
+    src = (f"geometry: {finding.report['n_tracks']} track(s), "
+           f"{finding.report['n_depressions']} depression(s) below the "
+           f"{finding.report['ground_model']} ground")
+    return _Ruts(rut, src, rut_r, finding.labels, ring, region, rect, finding.ruts, finding)
+
+
+def _from_original(rut, source: str, rect, valid: np.ndarray, cfg: ReconstructConfig) -> _Ruts:
+    rut_r = rect.rectify_mask(rut.mask) & valid
+    ring = _ring(rut_r, cfg) & valid
+    return _Ruts(rut, source, rut_r, rut_r.astype(np.int32), ring, (rut_r | ring) & valid, rect,
+                 original=rut.mask)
 
 
 def _rectify_stage(left, right, rig, cfg: ReconstructConfig):
@@ -464,19 +570,28 @@ def _rectify_stage(left, right, rig, cfg: ReconstructConfig):
     return rect, rl, rr, rl_colour
 
 
-def _match_stage(left, right, rect, rl, rr, region, cfg: ReconstructConfig) -> dict:
+def _match_stage(left, right, rect, rl, rr, rs: _Ruts, cfg: ReconstructConfig) -> dict:
+    region_r = rs.region_r
+    if rs.finding is not None and not region_r.any():
+        return _coarse_points(rect, rs.finding)
     if cfg.method == "sparse":
         from .features import sparse_match
 
+        region = rs.rut_mask_original() | rect_to_original_region(rect, rs)
         sm = sparse_match(left, right, rect, region, cfg.features, rng=cfg.seed,
                           rectified=(rl, rr))
         return {"rect_xy": sm.rect_left, "rect_right": sm.rect_right,
                 "disparity": sm.disparity, "uv": sm.uv_left, "counts": dict(sm.counts),
                 "sparse": sm}
-    region_r = rect.rectify_mask(region) & rect.valid_mask("left")
     if not region_r.any():
         raise GeometryError("the rut region is empty after rectification")
-    dm = dense_match(rl, rr, region_r, cfg.dense)
+    bounds = surface = None
+    if rs.finding is not None:
+        from .surface import disparity_bounds
+
+        bounds = disparity_bounds(rect, cfg.rutfind.min_range_mm)
+        surface = rs.finding.surface.usable
+    dm = dense_match(rl, rr, region_r, cfg.dense, bounds=bounds, surface=surface)
     sel = region_r & np.isfinite(dm.disparity)
     if cfg.dense_refined_only and cfg.dense.refine:
         sel &= dm.refined
@@ -498,6 +613,23 @@ def _match_stage(left, right, rect, rl, rr, region, cfg: ReconstructConfig) -> d
     uv = rect.original_at(xs, ys)
     return {"rect_xy": np.column_stack([xs, ys]).astype(np.float64), "disparity": d, "uv": uv,
             "counts": counts, "dmap": dm, "region_r": region_r}
+
+
+def rect_to_original_region(rect, rs: _Ruts) -> np.ndarray:
+    """The ground ring of ``rs`` in original left pixels (the sparse matcher's region)."""
+    from .rutfind import to_original_mask
+
+    return to_original_mask(rect, rs.ring_r)
+
+
+def _coarse_points(rect, finding) -> dict:
+    """No rut in the pair: the coarse pass's matches (every refined coarse pixel) are the
+    cloud, all ground."""
+    xy, d = finding.coarse_xy, finding.coarse_disparity
+    if len(xy) == 0:
+        raise GeometryError("the coarse pass matched no pixel")
+    return {"rect_xy": xy, "disparity": d, "uv": rect.to_original(xy, "left"),
+            "counts": {"coarse_px": int(len(xy))}}
 
 
 def _triangulate_stage(rect, m: dict, cfg: ReconstructConfig) -> tuple[Triangulation, np.ndarray]:
@@ -542,6 +674,21 @@ def _measure_stage(pts, ground, in_rut, cfg: ReconstructConfig):
                    viewpoint=(0.0, 0.0, 0.0))
 
 
+def _rut_report(rs: _Ruts) -> dict:
+    rut = rs.rut
+    out = {"source": rs.source, "finder": "geometry" if rs.finding is not None else "image",
+           "mask_px_rectified": int(rs.rut_r.sum()),
+           "image_cue": {"threshold": int(rut.threshold), "polarity": rut.polarity,
+                         "mask_px": int(rut.mask.sum()), "score": float(rut.score)}}
+    if rs.original is not None:
+        out["mask_px"] = int(rs.original.sum())
+    if rs.finding is not None:
+        out.update(rs.finding.report)
+        out["ruts"] = [r.as_dict() | {"outline_uv": None} for r in rs.ruts]
+        out["ruts_file"] = "ruts.json"
+    return out
+
+
 def _stats(a: np.ndarray) -> dict:
     a = a[np.isfinite(a)]
     if a.size == 0:
@@ -551,7 +698,7 @@ def _stats(a: np.ndarray) -> dict:
             "p05": float(np.percentile(a, 5)), "p95": float(np.percentile(a, 95))}
 
 
-def _report(session, cfg, fp, rect, rut, rut_source, m, tri, pts, in_rut, ground, plane, soil_res,
+def _report(session, cfg, fp, rect, rs: _Ruts, m, tri, pts, in_rut, ground, plane, soil_res,
             depth, sigma_depth, timings) -> dict:
     counts = {
         "matches": int(len(tri.keep)),
@@ -584,8 +731,7 @@ def _report(session, cfg, fp, rect, rut, rut_source, m, tri, pts, in_rut, ground
         "rectification": {"mode": rect.mode, "assumptions": rect.assumptions,
                           "baseline_mm": _jsonable(rect.baseline_mm),
                           "stats": _jsonable(rect.stats)},
-        "rut": {"source": rut_source, "threshold": int(rut.threshold), "polarity": rut.polarity,
-                "mask_px": int(rut.mask.sum()), "score": float(rut.score)},
+        "rut": _rut_report(rs),
         "counts": counts,
         "disparity": {
             "range_px": list(dm.disparity_range) if dm is not None else None,
@@ -665,6 +811,68 @@ def _encode_png(name: str, image) -> np.ndarray:
     return buf
 
 
+def _queue_rut_images(debug: _DebugImages, rs: _Ruts, rl: np.ndarray) -> None:
+    """The geometry finder's stages: usable surface, coarse depth, the ruts over the image."""
+    f = rs.finding
+    if f is None:
+        return
+
+    def surface():
+        vis = cv2.cvtColor(rl, cv2.COLOR_GRAY2BGR)
+        bad = ~f.surface.usable
+        vis[bad] = (0.4 * vis[bad] + np.array([0, 0, 150])).astype(np.uint8)
+        return vis
+
+    def depth():
+        d = f.depth
+        ok = np.isfinite(d)
+        u8 = np.clip((np.where(ok, d, 0) + 5.0) / 30.0 * 255, 0, 255).astype(np.uint8)
+        img = cv2.applyColorMap(u8, cv2.COLORMAP_TURBO)
+        img[~ok] = 0
+        return img
+
+    def ruts():
+        vis = cv2.cvtColor(rl, cv2.COLOR_GRAY2BGR)
+        cols = [(0, 200, 255), (255, 120, 0), (0, 255, 0), (255, 0, 255), (0, 0, 255)]
+        for r in rs.ruts:
+            m = (rs.labels_r == r.id).astype(np.uint8)
+            cs, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+            cv2.drawContours(vis, cs, -1, cols[(r.id - 1) % len(cols)], 2)
+            if cs:
+                x, y, _, _ = cv2.boundingRect(max(cs, key=cv2.contourArea))
+                cv2.putText(vis, f"{r.id} {r.kind}", (x, max(12, y - 4)),
+                            cv2.FONT_HERSHEY_SIMPLEX, 0.6, cols[(r.id - 1) % len(cols)], 2)
+        return vis
+
+    debug.add("ruts_00_surface.png", surface)
+    debug.add("ruts_01_coarse_depth.png", depth)
+    debug.add("ruts_02_found.png", ruts)
+
+
+def ruts_json(rec: Reconstruction) -> dict:
+    """The ``output/ruts.json`` contract: every rut with its outline (original left pixels),
+    centreline (left-camera frame, mm), size and depth statistics, the coarse ones of the
+    finder and the fine ones of the measured points."""
+    rep = rec.report.get("rut", {})
+    ruts = []
+    for r in rec.ruts:
+        d = r.as_dict()
+        d["depth_mm_coarse"] = d.pop("depth_mm")
+        sel = (rec.rut_id == r.id) if rec.rut_id is not None else np.zeros(len(rec), bool)
+        dd = rec.depth_mm[sel]
+        dd = dd[np.isfinite(dd)]
+        d["n_points"] = int(sel.sum())
+        d["depth_mm"] = ({"median": float(np.median(dd)), "p95": float(np.percentile(dd, 95)),
+                          "max": float(dd.max()), "mean": float(dd.mean())} if dd.size else None)
+        ruts.append(d)
+    return _jsonable({
+        "ruts": ruts, "n_tracks": rep.get("n_tracks", 0),
+        "n_depressions": rep.get("n_depressions", 0),
+        "ground_model": rep.get("ground_model"), "source": rep.get("source"),
+        "frames": "outline_uv: original left image pixels; centreline_mm: left-camera frame, mm",
+    })
+
+
 def _queue_match_images(debug: _DebugImages, m: dict, rl: np.ndarray, rr: np.ndarray) -> None:
     dm = m.get("dmap")
     if dm is not None:
@@ -711,6 +919,8 @@ def write_outputs(session: Session, rec: Reconstruction, debug: _DebugImages) ->
     write_cloud(out / "cloud.ply", rec, sc)
     write_points_csv(out / "points.csv", rec, sc)
     debug.write(session.debug)
+    if rec.ruts or rec.report.get("rut", {}).get("finder") == "geometry":
+        atomic.write_text(out / "ruts.json", json.dumps(ruts_json(rec), indent=1) + "\n")
     ground = ({"metric": True, **rec.plane.as_dict()} if rec.plane is not None else
               {"metric": False, "note": "projective reconstruction: no ground plane in mm"})
     atomic.write_text(out / "ground.json", json.dumps(ground, indent=2) + "\n")
@@ -747,6 +957,13 @@ def _in_rut_code(rec: Reconstruction) -> np.ndarray:
     return code
 
 
+def _rut_ids(rec: Reconstruction) -> np.ndarray:
+    """(n,) uint8 rut id per point (0: none)."""
+    if rec.rut_id is None:
+        return rec.in_rut.astype(np.uint8)
+    return np.asarray(rec.rut_id, np.uint8)
+
+
 def write_cloud(path: Path, rec: Reconstruction, sc: dict | None = None) -> None:
     """cloud.ply (layout in :mod:`lunarviz.cloud_io`); ``sc``: :func:`_soil_columns` of rec."""
     sc = sc if sc is not None else _soil_columns(rec)
@@ -760,7 +977,7 @@ def write_cloud(path: Path, rec: Reconstruction, sc: dict | None = None) -> None
         "state": sc["state"], "condition": sc["condition"],
         "hardness_kgcm2": sc["hardness_kgcm2"], "hardness_lo_kgcm2": sc["hardness_lo_kgcm2"],
         "hardness_hi_kgcm2": sc["hardness_hi_kgcm2"], "flags": sc["flags"],
-        "in_rut": _in_rut_code(rec),
+        "in_rut": _in_rut_code(rec), "rut_id": _rut_ids(rec),
     }
     comments = [f"lunarviz {__version__} reconstruct ({rec.report.get('method')})",
                 "frame: left camera (x right, y down, z forward), "
@@ -775,7 +992,7 @@ CSV_FORMATS = {
     "u": "%.3f", "v": "%.3f", "x_mm": "%.4f", "y_mm": "%.4f", "z_mm": "%.4f",
     "depth_mm": "%.4f", "sigma_depth_mm": "%.4f", "state": "%s", "condition": "%s",
     "hardness_kgcm2": "%.5f", "hardness_lo_kgcm2": "%.5f", "hardness_hi_kgcm2": "%.5f",
-    "flags": "%d", "in_rut": "%d", "red": "%d", "green": "%d", "blue": "%d",
+    "flags": "%d", "in_rut": "%d", "rut_id": "%d", "red": "%d", "green": "%d", "blue": "%d",
 }
 
 
@@ -792,6 +1009,7 @@ def write_points_csv(path: Path, rec: Reconstruction, sc: dict | None = None) ->
         "hardness_hi_kgcm2": sc["hardness_hi_kgcm2"], "flags": sc["flags"],
         "in_rut": _in_rut_code(rec),
         "red": rec.colour[:, 0], "green": rec.colour[:, 1], "blue": rec.colour[:, 2],
+        "rut_id": _rut_ids(rec),
     }
     cloud_io.write_csv(path, cols, CSV_FORMATS)
 
@@ -818,5 +1036,5 @@ def load_reconstruction(output: str | Path, skipped: bool = False) -> Reconstruc
         sigma_depth_mm=ply["sigma_depth_mm"].astype(np.float64), in_rut=in_rut,
         ground=~in_rut, soil=None, plane=None, rect_xy=np.full((n, 2), np.nan),
         disparity_px=np.full(n, np.nan), metric=bool(report.get("metric", True)), report=report,
-        floor=floor,
+        floor=floor, rut_id=ply["rut_id"] if "rut_id" in ply else None,
     )

@@ -108,13 +108,33 @@ def test_too_few_ground_points(session, run_cli):
     _bad(run_cli, session, "ground points")
 
 
-def test_depth_fallback_finds_the_ruts(demo_small):
+def _truth_at(root, uv):
+    truth = cv2.imread(str(root / "ground_truth" / "rut_mask.png"), 0) > 0
+    ui = np.clip(np.round(uv[:, 0]).astype(int), 0, truth.shape[1] - 1)
+    vi = np.clip(np.round(uv[:, 1]).astype(int), 0, truth.shape[0] - 1)
+    return truth[vi, ui]
+
+
+def test_geometry_finder_finds_the_ruts(demo_small):
     rec = reconstruct(demo_small, ReconstructConfig(), write=False)
+    rep = rec.report["rut"]
+    assert rep["finder"] == "geometry" and rep["n_tracks"] == 2, rep["source"]
+    tracks = [r.id for r in rec.ruts if r.kind == "track"]
+    on = _truth_at(demo_small, rec.uv)
+    in_track = np.isin(rec.rut_id, tracks)
+    # points called track are on the true ruts, and the true ruts' points are called track
+    assert on[in_track].mean() > 0.95
+    assert in_track[on].mean() > 0.85
+    # each track is long and about a wheel wide (the demo: 150 mm at the ground level)
+    for r in rec.ruts:
+        if r.kind == "track":
+            assert r.length_mm > 1500 and 90 < r.width_mm < 200, r
+
+
+def test_image_finder_and_its_depth_fallback(demo_small):
+    rec = reconstruct(demo_small, ReconstructConfig(rut_finder="image"), write=False)
     assert rec.report["rut"]["source"].startswith("depth") or rec.report["rut"]["source"] == "image"
-    truth = cv2.imread(str(demo_small / "ground_truth" / "rut_mask.png"), 0) > 0
-    ui = np.clip(np.round(rec.uv[:, 0]).astype(int), 0, truth.shape[1] - 1)
-    vi = np.clip(np.round(rec.uv[:, 1]).astype(int), 0, truth.shape[0] - 1)
-    on = truth[vi, ui]
+    on = _truth_at(demo_small, rec.uv)
     # points called rut are mostly on the true rut
     assert on[rec.in_rut].mean() > 0.8
 

@@ -1,0 +1,516 @@
+"""Geometry-first rut finding: ruts are where the surface lies below the ground.
+
+The image cue (the paper's Fig. 4 chain, :mod:`lunarviz.rut`) finds a rut where it is darker,
+or between a shadowed and a lit wall; on a rover's images (sky in view, a high sun, real
+asphalt) it lands on the sky or a random patch. Geometry does not care about light:
+
+1. **Coarse pass** over the whole usable surface (:mod:`lunarviz.surface`): the rectified
+   pair downscaled so its longer side is ``work_px`` (~1/4 of a 5 MP frame), SGBM within the
+   disparity range the rig can produce, then the slanted-window refinement with a small
+   window (:func:`lunarviz.dense.dense_match`). At 648 x 486 px this takes ~0.2 s and gives
+   ~1 mm of depth noise at 2 m on the demo's regolith.
+2. **Ground model**: RANSAC plane (:func:`lunarviz.plane.fit_plane`) through the coarse points
+   within ``max_range_mm`` (the far field's noise grows as Z^2), threshold from the measured
+   noise; ``ground_model = "quadratic"`` adds a robust quadratic height field over the plane
+   (cambered roads, undulating terrain); ``"auto"`` takes it when it lowers the ground's robust
+   residual by ``auto_gain`` (the choice is reported).
+3. **Noise model**: the smoothed depth of the ground inliers gives sigma(Z) = a Z^2 (stereo
+   depth noise grows with the square of the range); a pixel is significantly below the
+   ground when its smoothed depth exceeds ``max(k sigma(Z), rut_min_depth_mm)``.
+4. **Ruts** = connected regions of such pixels (hysteresis: grown into pixels deeper than
+   ``grow`` times that threshold), closed and hole-filled, measured in 3D on the ground
+   plane: area, length (principal axis), width (area / length). Elongated regions are
+   ``track``s; compact ones of a footprint's size or more are ``depression``s (a footprint, a
+   pothole, a crater); the rest is noise. An optional prior (``track_width_mm``) pairs
+   parallel tracks of one vehicle.
+5. **Image cue** (optional): the paper's chain on the left image; each rut reports the share of
+   its pixels the image cue agrees with.
+
+The fine dense pass of :mod:`lunarviz.reconstruct` then runs only on the ruts and their
+ground ring.
+
+Libraries: OpenCV (resizing, SGBM via :mod:`lunarviz.dense`, morphology, components,
+contours), numpy. Written here (no library does it): the noise model, the hysteresis on a
+range-dependent threshold and the rut shape measures.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+from .dense import DenseConfig, dense_match
+from .errors import GeometryError
+from .plane import Plane, fit_plane
+from .surface import SurfaceConfig, SurfaceMask, disparity_bounds, usable_surface
+from .triangulate import triangulate_disparity
+
+log = logging.getLogger(__name__)
+
+GROUND_MODELS = ("plane", "quadratic", "auto")
+COARSE_DENSE = DenseConfig(window=11, start_smooth=7, blur_schedule=(1.0, 0.0), iterations=4,
+                           converge_px=0.03, margin_px=0, sgbm_band=96)
+
+
+@dataclass(frozen=True)
+class RutFindConfig:
+    """Parameters of the geometry-first rut finder (``[reconstruct.rutfind]`` in session.toml).
+
+    Attributes:
+        work_px: longer side of the coarse pass's images (px).
+        min_range_mm: the nearest surface the cameras look at; bounds the disparity search.
+        max_range_mm: the ground model is fitted to points within this range of the camera.
+        ground_model: "plane" (default), "quadratic" or "auto".
+        auto_gain: "auto" takes the quadratic model when it lowers the ground's robust residual
+            (MAD) to this fraction of the plane's or less.
+        k_sigma: a pixel is below the ground when its smoothed depth exceeds k sigma(Z).
+        grow: hysteresis: a rut grows into neighbouring pixels deeper than this fraction of the
+            threshold (its walls, down to the zero crossing).
+        smooth_px: side of the box that smooths the coarse depth (coarse pixels).
+        min_track_length_mm: shortest track.
+        min_elongation: length / width of a track.
+        min_depression_area_mm2: smallest compact depression reported (a boot print is
+            ~30 000 mm^2; the demo's smallest crater ~2 000 mm^2).
+        min_seed_px: a region needs this many coarse pixels above the full threshold.
+        track_width_mm: optional prior: the distance between the wheel tracks of the rover
+            (centre to centre); parallel tracks this far apart (+- wheel_width_mm) are paired.
+        wheel_width_mm: optional prior: the wheel width (the pairing tolerance; default 150).
+        image_cue: run the paper's image chain too and report each rut's agreement with it.
+        surface: the usable-surface mask's parameters.
+        dense: the coarse pass's dense matching.
+    """
+
+    work_px: int = 680
+    min_range_mm: float = 500.0
+    max_range_mm: float = 8000.0
+    ground_model: str = "plane"
+    auto_gain: float = 0.8
+    k_sigma: float = 3.0
+    grow: float = 0.5
+    smooth_px: int = 5
+    min_track_length_mm: float = 300.0
+    min_elongation: float = 3.0
+    min_depression_area_mm2: float = 1500.0
+    min_seed_px: int = 12
+    track_width_mm: float | None = None
+    wheel_width_mm: float | None = None
+    image_cue: bool = True
+    surface: SurfaceConfig = SurfaceConfig()
+    dense: DenseConfig = COARSE_DENSE
+
+
+@dataclass(frozen=True)
+class Rut:
+    """One rut (a wheel track or a compact depression).
+
+    Attributes:
+        id: 1.. in order of decreasing area.
+        kind: "track" or "depression".
+        area_mm2, length_mm, width_mm: on the ground plane.
+        depth_mm: statistics of the coarse depth (median, p95, max, mean), mm.
+        n_px: coarse pixels.
+        centreline_mm: (m, 3) left-camera frame polyline on the rut floor (one point for a
+            depression).
+        outline_uv: list of (k, 2) closed polygons in the ORIGINAL left image (pixels).
+        image_cue_agreement: share of its pixels the image cue marks too (None: not run).
+        pair: id of the parallel track paired with it by the track-width prior, or None.
+    """
+
+    id: int
+    kind: str
+    area_mm2: float
+    length_mm: float
+    width_mm: float
+    depth_mm: dict
+    n_px: int
+    centreline_mm: np.ndarray
+    outline_uv: list
+    image_cue_agreement: float | None = None
+    pair: int | None = None
+
+    def as_dict(self) -> dict:
+        return {
+            "id": self.id, "kind": self.kind, "area_mm2": round(self.area_mm2, 1),
+            "length_mm": round(self.length_mm, 1), "width_mm": round(self.width_mm, 1),
+            "depth_mm": {k: round(v, 3) for k, v in self.depth_mm.items()},
+            "n_px_coarse": self.n_px,
+            "centreline_mm": np.round(self.centreline_mm, 2).tolist(),
+            "outline_uv": [np.round(p, 1).tolist() for p in self.outline_uv],
+            "image_cue_agreement": (None if self.image_cue_agreement is None
+                                    else round(self.image_cue_agreement, 3)),
+            "pair": self.pair,
+        }
+
+
+@dataclass(frozen=True)
+class RutFinding:
+    """What the coarse pass found.
+
+    Attributes:
+        labels: (h_r, w_r) int32 at full rectified resolution: 0 none, k = rut id k.
+        ruts: the :class:`Rut` records.
+        surface: the usable surface (full rectified resolution).
+        plane: the ground plane (left-camera frame).
+        report: numbers for report.json (coarse size, disparity ranges, ground model, noise
+            model, counts, timings).
+        depth: (hc, wc) float32 coarse depth below the ground model (debug image).
+        scale: coarse / full rectified scale.
+        coarse_xy: (m, 2) full-resolution rectified positions of the coarse matches.
+        coarse_disparity: (m,) their disparities (full-resolution px).
+    """
+
+    labels: np.ndarray
+    ruts: tuple[Rut, ...]
+    surface: SurfaceMask
+    plane: Plane
+    report: dict
+    depth: np.ndarray = field(repr=False)
+    scale: float = 1.0
+    coarse_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)), repr=False)
+    coarse_disparity: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
+
+    @property
+    def mask(self) -> np.ndarray:
+        return self.labels > 0
+
+
+def _smooth(d: np.ndarray, ok: np.ndarray, k: int) -> np.ndarray:
+    num = cv2.boxFilter(np.where(ok, d, 0).astype(np.float32), -1, (k, k), normalize=False)
+    den = cv2.boxFilter(ok.astype(np.float32), -1, (k, k), normalize=False)
+    out = np.full(d.shape, np.nan, np.float32)
+    good = den >= 0.4 * k * k
+    out[good] = num[good] / den[good]
+    return out
+
+
+def _quadratic_terms(xy: np.ndarray) -> np.ndarray:
+    x, y = xy[:, 0] / 1000.0, xy[:, 1] / 1000.0  # metres: well-conditioned
+    return np.column_stack([np.ones_like(x), x, y, x * x, x * y, y * y])
+
+
+def _fit_quadratic(xy: np.ndarray, r: np.ndarray, scale: float, rounds: int = 4) -> np.ndarray:
+    """Robust (Tukey-weighted) least squares of the plane residual r (mm) over the in-plane
+    coordinates: the quadratic height field's 6 coefficients (metres in, mm out)."""
+    A = _quadratic_terms(xy)
+    w = np.ones(len(r))
+    c = np.zeros(6)
+    for _ in range(rounds):
+        sw = np.sqrt(w)
+        c, *_ = np.linalg.lstsq(A * sw[:, None], r * sw, rcond=None)
+        u = (r - A @ c) / (4.685 * max(scale, 1e-6))
+        w = np.where(np.abs(u) < 1, (1 - u * u) ** 2, 0.0)
+        if w.sum() < 10:
+            break
+    return c
+
+
+def _mad(v: np.ndarray) -> float:
+    v = v[np.isfinite(v)]
+    return float(1.4826 * np.median(np.abs(v - np.median(v)))) if v.size else math.nan
+
+
+def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = None,
+              rut_min_depth_mm: float = 1.0, image_cue_mask: np.ndarray | None = None,
+              rng: int | np.random.Generator | None = 0) -> RutFinding:
+    """Find the ruts of a rectified pair from geometry.
+
+    Args:
+        rect: the :class:`lunarviz.rectify.Rectification` (metric).
+        rl, rr: (h_r, w_r) rectified grey images (uint8).
+        cfg: :class:`RutFindConfig`.
+        rut_min_depth_mm: the shallowest rut reported (``ReconstructConfig.rut_min_depth_mm``).
+        image_cue_mask: optional (h_r, w_r) bool image-cue rut mask in rectified pixels.
+        rng: seed of the RANSAC ground fit.
+
+    Returns:
+        :class:`RutFinding`.
+
+    Raises:
+        GeometryError: no usable surface, or too few coarse points for a ground model.
+    """
+    cfg = cfg or RutFindConfig()
+    if cfg.ground_model not in GROUND_MODELS:
+        raise GeometryError(f"ground_model {cfg.ground_model!r}: expected one of "
+                            f"{', '.join(GROUND_MODELS)}")
+    if not rect.metric:
+        raise GeometryError("geometry-first rut finding needs a metric rectification "
+                            "(a calibration file)")
+    t: dict[str, float] = {}
+    t0 = time.perf_counter()
+    h, w = rl.shape[:2]
+    surface = usable_surface(rl, rect.valid_mask("left"), cfg.surface)
+    if surface.fractions["usable"] < 0.02:
+        raise GeometryError(f"only {100 * surface.fractions['usable']:.1f} % of the left image "
+                            f"is usable surface (no signal {surface.fractions['no_signal']:.2f}, "
+                            f"saturated {surface.fractions['saturated']:.2f}, textureless "
+                            f"{surface.fractions['textureless']:.2f})")
+    t["surface"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    s = min(1.0, cfg.work_px / max(h, w))
+    ls = cv2.resize(rl, None, fx=s, fy=s, interpolation=cv2.INTER_AREA) if s < 1 else rl
+    rs = cv2.resize(rr, None, fx=s, fy=s, interpolation=cv2.INTER_AREA) if s < 1 else rr
+    hc, wc = ls.shape[:2]
+    us = cv2.resize(surface.usable.astype(np.uint8), (wc, hc),
+                    interpolation=cv2.INTER_NEAREST) > 0
+    lo, hi = disparity_bounds(rect, cfg.min_range_mm)
+    bounds_c = (lo * s, hi * s)
+    dm = dense_match(ls, rs, us, cfg.dense, bounds=bounds_c, surface=us)
+    t["coarse_dense"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    ok = dm.refined & us
+    ys, xs = np.nonzero(ok)
+    if len(xs) < 200:
+        raise GeometryError(f"the coarse pass matched only {len(xs)} pixels of the usable "
+                            f"surface: no ground to measure")
+    d = dm.disparity[ys, xs].astype(np.float64)
+    X = (xs + 0.5) / s - 0.5
+    Y = (ys + 0.5) / s - 0.5
+    tri = triangulate_disparity(rect.P1, rect.P2, X, Y, d / s, sigma_d_px=0.05,
+                                max_reproj_px=math.inf, R1=rect.R1)
+    P = tri.points_mm
+    rng_ = np.linalg.norm(P, axis=1)
+    good = np.isfinite(P).all(axis=1) & (tri.z_mm > 0)
+    near = good & (rng_ <= cfg.max_range_mm)
+    if near.sum() < 200:
+        near = good
+    # noise at the median range, first guess from the refinement's own sigma
+    z_med = float(np.median(tri.z_mm[near]))
+    fb = abs(float(rect.P2[0, 3]) - float(rect.P1[0, 3]))
+    sig_px = dm.sigma_px[ys, xs]
+    sig_guess = float(np.nanmedian(sig_px)) if np.isfinite(sig_px).any() else 0.05
+    thr0 = max(2.0, 4.0 * z_med**2 * max(sig_guess, 0.02) / s / fb)
+    near_idx = np.flatnonzero(near)
+    gen = np.random.default_rng(rng)
+    if len(near_idx) > 60_000:  # plenty for a plane; keeps the fit ~0.05 s
+        near_idx = np.sort(gen.choice(near_idx, 60_000, replace=False))
+    plane = fit_plane(P[near_idx], threshold_mm=thr0, rng=gen, viewpoint=(0.0, 0.0, 0.0))
+    depth_pts = plane.depth_mm(P)
+    inl = near & (np.abs(depth_pts) <= thr0)
+    # noise model sigma(Z) = a Z^2 from the ground inliers' residuals
+    a_raw = _mad(depth_pts[inl] / tri.z_mm[inl] ** 2)
+    xy = plane.to_plane_xy(P)
+    model = "plane"
+    quad = None
+    mad_plane = _mad(depth_pts[inl])
+    if cfg.ground_model in ("quadratic", "auto") and inl.sum() >= 50:
+        c = _fit_quadratic(xy[inl], -depth_pts[inl], mad_plane)
+        corr = _quadratic_terms(xy) @ c  # height of the ground above the plane, mm
+        mad_quad = _mad((depth_pts + corr)[inl])
+        if cfg.ground_model == "quadratic" or mad_quad <= cfg.auto_gain * mad_plane:
+            model, quad = "quadratic", c
+            depth_pts = depth_pts + corr
+    t["ground"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    D = np.full((hc, wc), np.nan, np.float32)
+    Z = np.full((hc, wc), np.nan, np.float32)
+    D[ys, xs] = np.where(good, depth_pts, np.nan)
+    Z[ys, xs] = np.where(good, tri.z_mm, np.nan)
+    okD = np.isfinite(D)
+    k = max(1, int(cfg.smooth_px) | 1)
+    Ds = _smooth(D, okD, k)
+    Zs = _smooth(Z, okD, k)
+    ground_px = np.zeros((hc, wc), bool)
+    ground_px[ys[inl], xs[inl]] = True
+    gsel = ground_px & np.isfinite(Ds)
+    a = _mad(Ds[gsel] / Zs[gsel] ** 2) if gsel.sum() >= 50 else a_raw
+    if not math.isfinite(a) or a <= 0:
+        a = a_raw
+    sigma = a * Zs**2
+    thr = np.maximum(cfg.k_sigma * sigma, rut_min_depth_mm)
+    fin = np.isfinite(Ds)
+    seed = fin & (Ds > thr)
+    low = fin & (Ds > cfg.grow * thr)
+    seed = cv2.morphologyEx(seed.astype(np.uint8), cv2.MORPH_OPEN,
+                            np.ones((2, 2), np.uint8)) > 0
+    n, lab = cv2.connectedComponents(low.astype(np.uint8), connectivity=8)
+    if n > 1:
+        cnt = np.bincount(lab[seed], minlength=n)
+        keep = cnt >= cfg.min_seed_px
+        keep[0] = False
+        region = keep[lab]
+    else:
+        region = np.zeros((hc, wc), bool)
+    # close small gaps (unmatched pixels, noise) and fill holes
+    region = cv2.morphologyEx(region.astype(np.uint8), cv2.MORPH_CLOSE,
+                              cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))) > 0
+    region &= us
+    region = _fill_holes(region)
+
+    # measure the regions in 3D
+    fc = float(rect.P1[0, 0]) * s
+    nrm = plane.normal
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(region.astype(np.uint8), connectivity=8)
+    Pimg = np.full((hc, wc, 3), np.nan, np.float32)
+    Pimg[ys, xs] = P
+    XYimg = np.full((hc, wc, 2), np.nan, np.float32)
+    XYimg[ys, xs] = xy
+    cands = []
+    for i in range(1, n):
+        comp = lab == i
+        sel = comp & okD
+        if sel.sum() < cfg.min_seed_px:
+            continue
+        Pi = Pimg[sel].astype(np.float64)
+        ri = np.linalg.norm(Pi, axis=1)
+        cos = np.abs(Pi @ nrm) / np.maximum(ri, 1e-9)
+        foot = (Pi[:, 2] / fc) ** 2 / np.maximum(cos, 0.05)  # mm^2 per coarse pixel
+        area = float(np.median(foot) * comp.sum())
+        q = XYimg[sel].astype(np.float64)
+        mu = q.mean(axis=0)
+        _, vecs = np.linalg.eigh(np.cov((q - mu).T))
+        major = vecs[:, 1]
+        t_ = (q - mu) @ major
+        lo_t, hi_t = np.percentile(t_, [1, 99])
+        length = float(max(hi_t - lo_t, 1.0))
+        width = area / length
+        dd = Ds[sel]
+        dd = dd[np.isfinite(dd)]
+        depth = {"median": float(np.median(D[sel])), "p95": float(np.percentile(D[sel], 95)),
+                 "max": float(np.max(dd)) if dd.size else math.nan,
+                 "mean": float(np.mean(D[sel]))}
+        elong = length / max(width, 1e-6)
+        if elong >= cfg.min_elongation and length >= cfg.min_track_length_mm:
+            kind = "track"
+        elif area >= cfg.min_depression_area_mm2 and elong < cfg.min_elongation:
+            kind = "depression"
+        else:
+            continue
+        # centreline: median floor position in bins along the principal axis
+        nb = max(2, min(40, int(length // 50))) if kind == "track" else 1
+        edges = np.linspace(lo_t, hi_t, nb + 1)
+        line = []
+        for b in range(nb):
+            m = (t_ >= edges[b]) & (t_ <= edges[b + 1])
+            if m.sum() >= 3:
+                line.append(np.median(Pi[m], axis=0))
+        cands.append(dict(comp=comp, kind=kind, area=area, length=length, width=width,
+                          depth=depth, n_px=int(comp.sum()),
+                          line=np.array(line).reshape(-1, 3), major=major, mu=mu))
+    cands.sort(key=lambda c: -c["area"])
+    labels_c = np.zeros((hc, wc), np.int32)
+    for j, c in enumerate(cands, start=1):
+        labels_c[c["comp"]] = j
+    labels = cv2.resize(labels_c, (w, h), interpolation=cv2.INTER_NEAREST) if s < 1 else labels_c
+    labels = np.where(surface.usable, labels, 0).astype(np.int32)
+    pairs = _pair_tracks(cands, cfg)
+    ruts = []
+    for j, c in enumerate(cands, start=1):
+        agree = None
+        if image_cue_mask is not None:
+            m = labels == j
+            agree = float(image_cue_mask[m].mean()) if m.any() else 0.0
+        ruts.append(Rut(
+            id=j, kind=c["kind"], area_mm2=c["area"], length_mm=c["length"],
+            width_mm=c["width"], depth_mm=c["depth"], n_px=c["n_px"],
+            centreline_mm=c["line"], outline_uv=_outline_uv(rect, labels == j),
+            image_cue_agreement=agree, pair=pairs.get(j)))
+    t["ruts"] = time.perf_counter() - t0
+    report = {
+        "method": "geometry",
+        "coarse": {"scale": round(s, 4), "size": [wc, hc],
+                   "disparity_bounds_px": [round(lo, 2), round(hi, 2)],
+                   "disparity_range_px": [round(v / s, 2) for v in dm.disparity_range],
+                   "matched_px": int(len(xs)), "usable_px": int(us.sum())},
+        "surface": {**{k: round(v, 4) for k, v in surface.fractions.items()},
+                    "texture_dn": {k: round(v, 3) for k, v in surface.texture_dn.items()}},
+        "ground_model": model,
+        "ground": {"normal": [float(v) for v in plane.normal],
+                   "offset_mm": float(plane.offset_mm), "threshold_mm": round(thr0, 3),
+                   "inlier_fraction": round(float(inl.sum() / max(near.sum(), 1)), 4),
+                   "rms_mm": round(float(plane.rms_mm), 4),
+                   "mad_mm": round(mad_plane, 4),
+                   "quadratic_mm": None if quad is None else [float(v) for v in quad]},
+        "noise": {"model": "sigma_mm = a * Z_mm^2 (smoothed coarse depth of the ground)",
+                  "a_per_mm": a, "sigma_mm_at_2m": a * 4e6, "k_sigma": cfg.k_sigma},
+        "n_tracks": sum(r.kind == "track" for r in ruts),
+        "n_depressions": sum(r.kind == "depression" for r in ruts),
+        "timings_s": {k: round(v, 4) for k, v in t.items()},
+    }
+    return RutFinding(labels=labels, ruts=tuple(ruts), surface=surface, plane=plane,
+                      report=report, depth=Ds, scale=s,
+                      coarse_xy=np.column_stack([X, Y])[good], coarse_disparity=(d / s)[good])
+
+
+def _fill_holes(m: np.ndarray) -> np.ndarray:
+    """Holes of a binary mask filled (the background reachable from the border stays)."""
+    if not m.any():
+        return m
+    inv = (~m).astype(np.uint8)
+    n, lab, stats, _ = cv2.connectedComponentsWithStats(inv, connectivity=4)
+    h, w = m.shape
+    x0, y0 = stats[:, cv2.CC_STAT_LEFT], stats[:, cv2.CC_STAT_TOP]
+    x1, y1 = x0 + stats[:, cv2.CC_STAT_WIDTH], y0 + stats[:, cv2.CC_STAT_HEIGHT]
+    border = (x0 == 0) | (y0 == 0) | (x1 == w) | (y1 == h)
+    hole = ~border
+    hole[0] = hole[0] and m[lab == 0].size == 0
+    return m | (hole[lab] & (inv > 0))
+
+
+def _outline_uv(rect, mask_r: np.ndarray) -> list:
+    """Closed polygons of a rectified mask, in original left pixels."""
+    if not mask_r.any():
+        return []
+    cs, _ = cv2.findContours(mask_r.astype(np.uint8), cv2.RETR_EXTERNAL,
+                             cv2.CHAIN_APPROX_SIMPLE)
+    out = []
+    for c in cs:
+        if len(c) < 3:
+            continue
+        c = cv2.approxPolyDP(c, 1.5, True).reshape(-1, 2).astype(np.float64)
+        out.append(rect.to_original(c, "left"))
+    return out
+
+
+def _pair_tracks(cands: list, cfg: RutFindConfig) -> dict[int, int]:
+    """Pair parallel tracks whose centrelines lie ``track_width_mm`` apart (the rover's prior)."""
+    if cfg.track_width_mm is None:
+        return {}
+    tol = cfg.wheel_width_mm or 150.0
+    tracks = [(j, c) for j, c in enumerate(cands, start=1) if c["kind"] == "track"]
+    out: dict[int, int] = {}
+    for a in range(len(tracks)):
+        for b in range(a + 1, len(tracks)):
+            ja, ca = tracks[a]
+            jb, cb = tracks[b]
+            if ja in out or jb in out:
+                continue
+            if abs(float(ca["major"] @ cb["major"])) < math.cos(math.radians(10)):
+                continue
+            perp = np.array([-ca["major"][1], ca["major"][0]])
+            sep = abs(float((cb["mu"] - ca["mu"]) @ perp))
+            if abs(sep - cfg.track_width_mm) <= tol:
+                out[ja], out[jb] = jb, ja
+    return out
+
+
+def to_original_mask(rect, mask_r: np.ndarray, step: int = 8) -> np.ndarray:
+    """A rectified-left mask in ORIGINAL left pixels: the inverse map (original -> rectified,
+    :meth:`Rectification.to_rectified`) sampled every ``step`` px, interpolated bilinearly
+    (``scipy.ndimage.map_coordinates``), then ``cv2.remap`` of the mask."""
+    from scipy.ndimage import map_coordinates
+
+    W, H = rect.image_size
+    gu = np.arange(0, W + step, step, dtype=np.float64)
+    gv = np.arange(0, H + step, step, dtype=np.float64)
+    uu, vv = np.meshgrid(gu, gv)
+    xy = rect.to_rectified(np.column_stack([uu.ravel(), vv.ravel()]), "left")
+    mx = xy[:, 0].reshape(uu.shape)
+    my = xy[:, 1].reshape(uu.shape)
+    vi, ui = np.mgrid[0:H, 0:W].astype(np.float32) / step
+    mapx = map_coordinates(mx, [vi, ui], order=1, mode="nearest").astype(np.float32)
+    mapy = map_coordinates(my, [vi, ui], order=1, mode="nearest").astype(np.float32)
+    m = cv2.remap(mask_r.astype(np.uint8) * 255, mapx, mapy, cv2.INTER_NEAREST,
+                  borderMode=cv2.BORDER_CONSTANT)
+    return m > 127
+
+
+__all__ = ["GROUND_MODELS", "Rut", "RutFindConfig", "RutFinding", "find_ruts",
+           "to_original_mask"]
