@@ -41,6 +41,7 @@ from .features import FeatureConfig
 from .progress import bar
 from .rut import RutConfig
 from .rutfind import RutFindConfig
+from .verdict import VerdictLimits
 from .session import Session, open_session
 from .triangulate import Triangulation, triangulate, triangulate_disparity
 
@@ -90,7 +91,11 @@ class ReconstructConfig:
             error.
         rut_min_depth_mm: the shallowest rut: the geometry finder's floor on its threshold,
             and the image finder's fallback threshold.
+        camera_pitch_deg: optional: how far the left camera's optical axis points below the
+            horizontal (the demo's mast camera: 45); with it the verdict checks the fitted
+            ground's tilt against the one this pose expects.
         rut, rutfind, features, dense: stage configurations.
+        verdict: the limits of the verdict's checks (:mod:`lunarviz.verdict`).
     """
 
     method: str = "dense"
@@ -113,9 +118,11 @@ class ReconstructConfig:
     rut_fallback: bool = True
     rut_min_depth_mm: float = 1.0
     rut: RutConfig = RutConfig()
+    camera_pitch_deg: float | None = None
     rutfind: RutFindConfig = RutFindConfig()
     features: FeatureConfig = FeatureConfig()
     dense: DenseConfig = DenseConfig()
+    verdict: VerdictLimits = VerdictLimits()
 
     def as_dict(self) -> dict:
         return _jsonable(dataclasses.asdict(self))
@@ -388,6 +395,8 @@ def _run(session: Session, cfg: ReconstructConfig, fp: str, write: bool) -> Reco
                 sigma_depth = tri.sigma_along_mm(plane.normal)[tri.keep]
         report = _report(session, cfg, fp, rect, rs, m, tri, pts, in_rut, ground,
                          plane, soil_res, depth, sigma_depth, timings)
+        report.update(_verdict(cfg, rect, rs, m, in_rut, ground, plane, soil_res, depth,
+                               sigma_depth, rl))
         rec = Reconstruction(
             points_mm=pts, uv=uv, colour=colour, depth_mm=depth, sigma_depth_mm=sigma_depth,
             in_rut=in_rut, ground=ground, soil=soil_res, plane=plane, rect_xy=xy,
@@ -672,6 +681,48 @@ def _measure_stage(pts, ground, in_rut, cfg: ReconstructConfig):
                    model=load_model(cfg.soil_model), threshold_mm=cfg.plane_threshold_mm,
                    radius_mm=cfg.radius_mm, n_neighbours=cfg.n_neighbours, rng=cfg.seed,
                    viewpoint=(0.0, 0.0, 0.0))
+
+
+def _verdict(cfg, rect, rs: _Ruts, m, in_rut, ground, plane, soil_res, depth, sigma_depth,
+             rl) -> dict:
+    """The figures the verdict judges (:func:`lunarviz.verdict.assess`), and its answer."""
+    from .soil import FLAG_IMPLAUSIBLE
+    from .surface import disparity_bounds, usable_surface
+    from .verdict import assess
+
+    surface = (rs.finding.surface if rs.finding is not None
+               else usable_surface(rl, rect.valid_mask("left"), cfg.rutfind.surface))
+    fig: dict = {"metric": bool(rect.metric), "ground_points": int(ground.sum()),
+                 "rut_points": int(in_rut.sum()), "usable_fraction": surface.fractions["usable"],
+                 "n_ruts": len(rs.ruts) if rs.finding is not None else int(bool(in_rut.any()))}
+    if rs.rut_r.any():
+        fig["rut_no_surface_fraction"] = float((~surface.usable[rs.rut_r]).mean())
+    elif rs.finding is not None:
+        fig["rut_no_surface_fraction"] = 0.0
+    dm = m.get("dmap")
+    if dm is not None:
+        fig["disparity_range_px"] = list(dm.disparity_range)
+    fig["rig_disparity_range_px"] = list(disparity_bounds(rect, cfg.rutfind.min_range_mm))
+    if plane is not None:
+        g = ground & plane.inliers
+        fig["ground_inlier_fraction"] = float(g.sum() / max(int(ground.sum()), 1))
+        fig["ground_rms_mm"] = float(plane.rms_mm)
+        if g.any():
+            fig["ground_sigma_mm"] = float(np.nanmedian(sigma_depth[g]))
+        fig["camera_height_mm"] = float(plane.offset_mm)
+        if cfg.camera_pitch_deg is not None:
+            p = math.radians(cfg.camera_pitch_deg)
+            up = np.array([0.0, -math.cos(p), -math.sin(p)])  # world up in the camera frame
+            fig["plane_tilt_deg"] = float(np.degrees(np.arccos(
+                np.clip(abs(float(plane.normal @ up)), 0.0, 1.0))))
+    if soil_res is not None and in_rut.any():
+        lo, hi = soil_res.model.calibrated_depth_mm
+        d = depth[in_rut]
+        fig["depth_outside_calibrated_fraction"] = float(((d < lo) | (d > hi)).mean())
+        fig["implausible_depth_fraction"] = float(
+            ((soil_res.flags[in_rut] & FLAG_IMPLAUSIBLE) > 0).mean())
+    v = assess(fig, cfg.verdict)
+    return {**v.as_dict(), "verdict_figures": _jsonable(fig)}
 
 
 def _rut_report(rs: _Ruts) -> dict:
