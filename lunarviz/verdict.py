@@ -27,6 +27,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 OK, DOUBTFUL, FAILED, NOT_MEASURED = "ok", "doubtful", "failed", "not measured"
 _RANK = {NOT_MEASURED: -1, OK: 0, DOUBTFUL: 1, FAILED: 2}
 
@@ -429,3 +431,53 @@ def assess(figures: dict, limits: VerdictLimits = VerdictLimits()) -> Verdict:
         return Verdict(DOUBTFUL, (none,), checks + (none,))
     status = max((c.status for c in checks), key=_RANK.__getitem__)
     return Verdict(status, tuple(bad), checks)
+
+
+# --------------------------------------------------------------------------- figure helpers
+
+
+def depth_figures(depth_mm, model=None, limits: VerdictLimits = VerdictLimits()) -> dict:
+    """``depth_outside_calibrated_fraction`` and ``implausible_depth_fraction`` of rut depths.
+
+    Args:
+        depth_mm: (n,) signed depths of the rut points, mm (NaN ones are left out: invalid,
+            not implausible).
+        model: the soil model (default: the paper's): its ``calibrated_depth_mm``.
+        limits: ``implausible_depth_factor`` and ``rough_ground_mm``.
+
+    Returns:
+        The two figures (None each when no rut depth is finite).
+    """
+    from .soil import implausible_depth, load_model
+
+    model = model or load_model()
+    d = np.asarray(depth_mm, np.float64).ravel()
+    d = d[np.isfinite(d)]
+    if d.size == 0:
+        return {"depth_outside_calibrated_fraction": None, "implausible_depth_fraction": None}
+    lo, hi = (float(v) for v in model.calibrated_depth_mm)
+    bad = implausible_depth(d, model, limits.rough_ground_mm, limits.implausible_depth_factor)
+    return {"depth_outside_calibrated_fraction": float(np.mean((d < lo) | (d > hi))),
+            "implausible_depth_fraction": float(np.mean(bad))}
+
+
+def plane_figures(normal, offset_mm: float, expected_normal=None) -> dict:
+    """``camera_height_mm`` and ``plane_tilt_deg`` of a ground plane ``normal . p + offset = 0``
+    in the left-camera frame (the camera at the origin).
+
+    Args:
+        normal: (3,) plane normal (any length).
+        offset_mm: plane offset, mm.
+        expected_normal: (3,) the ground normal the camera pose predicts, or None (no pose:
+            the tilt is not measured). Either sign: the angle between the two lines is taken.
+    """
+    n = np.asarray(normal, np.float64).ravel()
+    norm = float(np.linalg.norm(n))
+    if not norm or not math.isfinite(norm) or not math.isfinite(float(offset_mm)):
+        return {"camera_height_mm": None, "plane_tilt_deg": None}
+    tilt = None
+    if expected_normal is not None:
+        e = np.asarray(expected_normal, np.float64).ravel()
+        cos = abs(float(n @ e)) / (norm * float(np.linalg.norm(e)))
+        tilt = math.degrees(math.acos(min(1.0, cos)))
+    return {"camera_height_mm": abs(float(offset_mm)) / norm, "plane_tilt_deg": tilt}

@@ -294,3 +294,22 @@ def test_cli_old_report_without_a_verdict_is_not_assessed(run_cli, fake_session)
 def test_cli_input_errors_stay_exit_2(run_cli, tmp_path):
     code, _, err = run_cli("reconstruct", tmp_path / "nowhere", "--strict")
     assert code == 2 and "not a folder" in err
+
+
+def test_figure_helpers():
+    from lunarviz import soil
+
+    m = soil.load_model()
+    f = V.depth_figures([5.0, 10.0, 30.0, -1.0, 701000.0, -800.0, np.nan, 20.0], m)
+    assert f["depth_outside_calibrated_fraction"] == pytest.approx(4 / 7)  # 30, -1, 701000, -800
+    assert f["implausible_depth_fraction"] == pytest.approx(2 / 7)
+    assert V.depth_figures([np.nan], m)["implausible_depth_fraction"] is None
+    strict = dataclasses.replace(L, rough_ground_mm=0.5)
+    assert V.depth_figures([-1.0, 5.0], m, strict)["implausible_depth_fraction"] == 0.5
+    n = np.array([0.0, -np.sqrt(0.5), -np.sqrt(0.5)])
+    p = V.plane_figures(2 * n, 2 * 1480.0, expected_normal=-n)
+    assert p["camera_height_mm"] == pytest.approx(1480.0)
+    assert p["plane_tilt_deg"] == pytest.approx(0.0, abs=1e-6)
+    tilted = np.array([0.0, -np.sin(np.radians(57)), -np.cos(np.radians(57))])
+    assert V.plane_figures(tilted, 1000.0, n)["plane_tilt_deg"] == pytest.approx(12.0)
+    assert V.plane_figures(n, 1000.0)["plane_tilt_deg"] is None
