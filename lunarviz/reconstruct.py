@@ -783,6 +783,9 @@ def _report(session, cfg, fp, rect, rs: _Ruts, m, tri, pts, in_rut, ground, plan
                           "baseline_mm": _jsonable(rect.baseline_mm),
                           "stats": _jsonable(rect.stats)},
         "rut": _rut_report(rs),
+        "ruts": ({"n_tracks": rs.finding.report["n_tracks"],
+                  "n_depressions": rs.finding.report["n_depressions"], "file": "ruts.json"}
+                 if rs.finding is not None else None),
         "counts": counts,
         "disparity": {
             "range_px": list(dm.disparity_range) if dm is not None else None,
