@@ -301,8 +301,8 @@ def _check_disparity(f: dict, lim: VerdictLimits) -> Check:
     over = (s[1] - s[0]) - inter
     rig_w = r[1] - r[0]
     failed = max(lim.disparity_slack_px, lim.disparity_failed_frac * rig_w)
-    what = (f"disparity search {_g(s[0])}-{_g(s[1])} px against the rig's "
-            f"{_g(r[0])}-{_g(r[1])} px")
+    what = (f"disparity search {_g(s[0])} to {_g(s[1])} px against the rig's "
+            f"{_g(r[0])} to {_g(r[1])} px")
     if inter <= 0 and s[1] > s[0]:
         return Check(name, over, 0.0, FAILED,
                      f"{what}: outside what the rig can see (the range was not estimated from "

@@ -130,7 +130,7 @@ def test_disparity_range_against_the_rig():
     assert c.status == "failed" and "100.50 px outside > 100 px" in c.text
     # issue 11's sky run: 0-1151 px
     c = check({**f, "disparity_range_px": [0, 1151]}, "disparity_range")
-    assert c.status == "failed" and "0-1151 px" in c.text and "90-190 px" in c.text
+    assert c.status == "failed" and "0 to 1151 px" in c.text and "90 to 190 px" in c.text
     # a narrow search beside the rig's range: nowhere near what the rig can see
     c = check({**f, "disparity_range_px": [300, 310]}, "disparity_range")
     assert c.status == "failed"

@@ -269,8 +269,8 @@ def _with_ruts(scene, status="doubtful"):
     if status == "failed":
         figures["rut_no_surface_fraction"] = 0.5
     c = scene.segment_centres_mm
-    rut = RutRecord(id=1, kind="track", outline_uv=np.array([[0.0, 0.0], [10.0, 0.0],
-                                                             [10.0, 10.0]]),
+    rut = RutRecord(id=1, kind="track",
+                    outline_uv=(np.array([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0]]),),
                     centreline_mm=c, width_mm=160.0, length_mm=1820.0, area_mm2=291200.0,
                     depth_median_mm=9.0, depth_p95_mm=18.0, depth_max_mm=18.0,
                     n_points=int(d.in_rut.sum()))
@@ -325,25 +325,37 @@ def test_session_output_brings_verdict_ruts_and_rut_ids(scene, tmp_path):
     (out / "ground.json").write_text(json.dumps({"metric": True, **d.plane.as_dict()}))
     (out / "report.json").write_text(json.dumps({"counts": {}, **d.verdict}))
     r = d.ruts[0]
-    (out / "ruts.json").write_text(json.dumps({"ground_model": "quadratic", "ruts": [{
-        "id": 1, "kind": "track", "outline_uv": r.outline_uv.tolist(),
+    # as reconstruct.ruts_json writes it: outline polygons, coarse figures, extra keys
+    (out / "ruts.json").write_text(json.dumps({"ground_model": "quadratic", "n_tracks": 1,
+                                               "n_depressions": 1, "ruts": [{
+        "id": 1, "kind": "track", "outline_uv": [r.outline_uv[0].tolist(), [[5, 5], [6, 5],
+                                                                            [6, 6]]],
         "centreline_mm": r.centreline_mm.tolist(), "width_mm": 160.0, "length_mm": 1820.0,
-        "area_mm2": 291200.0, "depth_mm": {"median": 9.0, "p95": 18.0, "max": 18.0},
-        "n_points": r.n_points}]}))
+        "area_mm2": 291200.0, "depth_mm_coarse": {"median": 8.8},
+        "depth_mm": {"median": 9.0, "p95": 18.0, "max": 18.0, "mean": 10.2},
+        "n_px_coarse": 900, "n_points": r.n_points, "pair": 2, "image_cue_agreement": None}, {
+        "id": 2, "kind": "depression", "outline_uv": [[1, 1], [2, 1], [2, 2]],  # one polygon
+        "centreline_mm": [r.centreline_mm[0].tolist()], "depth_mm": None, "n_points": 0}]}))
     session = Session(tmp_path, tmp_path / "left.png", tmp_path / "right.png", None)
     back = load_session_output(session)
     assert back.verdict == d.verdict and back.verdict["verdict"] == "doubtful"
-    assert back.ground_model == "quadratic" and len(back.ruts) == 1
-    b = back.ruts[0]
-    assert (b.id, b.kind, b.n_points, b.depth_p95_mm) == (1, "track", r.n_points, 18.0)
+    assert back.ground_model == "quadratic" and len(back.ruts) == 2
+    b, dep = back.ruts
+    assert (b.id, b.kind, b.n_points, b.depth_p95_mm, b.pair) == (1, "track", r.n_points,
+                                                                   18.0, 2)
+    assert len(b.outline_uv) == 2 and b.outline_uv[1].shape == (3, 2)
     np.testing.assert_allclose(b.centreline_mm, r.centreline_mm)
+    assert dep.kind == "depression" and dep.centreline_mm.shape == (1, 3)
+    assert len(dep.outline_uv) == 1 and np.isnan(dep.depth_median_mm) and dep.pair is None
     assert (back.rut_id == d.rut_id).all()
     # an old report (no verdict), no ruts.json, no rut_id: nothing shown, nothing fails
     (out / "report.json").write_text(json.dumps({"counts": {}}))
     (out / "ruts.json").unlink()
     exports.write_cloud_ply(scene.data, out / "cloud.ply")
     old = load_session_output(session)
-    assert old.verdict is None and old.ruts == () and old.rut_id is None
+    assert old.verdict is None and old.ruts == ()
+    assert old.rut_id is None or not old.rut_id.any()
+    assert "rut" not in overlays.available(old)
     (out / "ruts.json").write_text('{"ruts": [{"kind": "track"}]}')  # no id
     with pytest.raises(SessionError, match="ruts.json: ruts\\[0\\] is malformed"):
         load_session_output(session)
@@ -351,6 +363,8 @@ def test_session_output_brings_verdict_ruts_and_rut_ids(scene, tmp_path):
 
 def test_app_shows_the_banner_and_draws_the_chosen_rut(scene):
     """Server side, no browser: the tab's GUI built on the server's own handles."""
+    import dataclasses
+
     from viewer_browser import free_port
 
     from lunarviz.viewer.app import ClientView, ViewerApp
@@ -376,6 +390,13 @@ def test_app_shows_the_banner_and_draws_the_chosen_rut(scene):
         assert "**Rut 1** (track)" in view.gui_rut_info.content
         view.select_rut(None)
         assert view._rut_node is None and view.gui_rut.value == "-"
+        # a depression (one centre point) is marked by a sphere
+        dep = dataclasses.replace(d.ruts[0], id=2, kind="depression",
+                                  centreline_mm=d.ruts[0].centreline_mm[:1])
+        view.data = dataclasses.replace(d, ruts=(d.ruts[0], dep))
+        view.select_rut(dep)
+        assert view.selected_rut is dep and view._rut_node is not None
+        assert "**Rut 2** (depression)" in view.gui_rut_info.content
         # without a verdict or ruts: no banner, no rut folder, no rut-id colouring
         plain = ViewerApp(scene.data, port=free_port()).start()
         try:

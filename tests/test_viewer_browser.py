@@ -309,7 +309,7 @@ def test_verdict_banner_and_rut_list_in_the_browser(env):
     scene = env["scene"]
     d = scene.data
     v = assess({"metric": True, "ground_inlier_fraction": 0.41, "rut_points": 5000, "n_ruts": 1})
-    rut = RutRecord(id=1, kind="track", outline_uv=np.zeros((0, 2)),
+    rut = RutRecord(id=1, kind="track", outline_uv=(),
                     centreline_mm=scene.segment_centres_mm, width_mm=160.0, length_mm=1820.0,
                     area_mm2=291200.0, depth_median_mm=9.0, depth_p95_mm=18.0,
                     depth_max_mm=18.0, n_points=int(d.in_rut.sum()))

@@ -538,10 +538,18 @@ class ClientView:
                 self._rut_node = None
             if rut is not None:
                 seg = self._centreline_segments(rut)
+                c = np.asarray(rut.centreline_mm, np.float64).reshape(-1, 3)
+                c = c[np.isfinite(c).all(axis=1)]
                 if len(seg):
                     self._rut_node = self.client.scene.add_line_segments(
                         "/ruts/selected", seg, colors=(255, 0, 255), thickness=5.0,
                         thickness_units="screen")
+                elif len(c):  # a depression: its one centre point
+                    pos = self.app.to_world(c[0] + 2.0 * self.data.plane.normal)
+                    self._rut_node = self.client.scene.add_icosphere(
+                        "/ruts/selected", radius=max(3.0 * self.app.point_size_mm, 5.0) / 1000,
+                        color=(255, 0, 255), position=tuple(float(v) for v in pos),
+                        cast_shadow=False, receive_shadow=False)
             if self.gui_rut_info is not None:
                 self.gui_rut_info.content = panels.rut_markdown(rut, self.data)
 

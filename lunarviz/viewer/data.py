@@ -64,16 +64,19 @@ class RutRecord:
     Attributes:
         id: rut id (1, 2, ...; cloud.ply's ``rut_id``, 0 = no rut).
         kind: "track" or "depression".
-        outline_uv: (m, 2) outline polygon in the original left image, px.
-        centreline_mm: (k, 3) centreline polyline, left-camera frame, mm.
+        outline_uv: closed outline polygons, each (m, 2), in the original left image, px.
+        centreline_mm: (k, 3) centreline polyline, left-camera frame, mm (one point for a
+            depression).
         width_mm, length_mm, area_mm2: size (NaN when not given).
-        depth_median_mm, depth_p95_mm, depth_max_mm: depth statistics (NaN when not given).
+        depth_median_mm, depth_p95_mm, depth_max_mm: depth statistics of the measured points
+            (NaN when not given).
         n_points: points of the rut.
+        pair: id of the parallel track paired with it (None: not paired).
     """
 
     id: int
     kind: str
-    outline_uv: np.ndarray
+    outline_uv: tuple[np.ndarray, ...]
     centreline_mm: np.ndarray
     width_mm: float = float("nan")
     length_mm: float = float("nan")
@@ -82,6 +85,7 @@ class RutRecord:
     depth_p95_mm: float = float("nan")
     depth_max_mm: float = float("nan")
     n_points: int = 0
+    pair: int | None = None
 
 
 @dataclass(frozen=True)
@@ -317,12 +321,23 @@ def _array(v, cols: int) -> np.ndarray:
     return a.reshape(-1, cols)
 
 
+def _polygons(v) -> tuple[np.ndarray, ...]:
+    """Outline polygons from ``[[u, v], ...]`` (one) or ``[[[u, v], ...], ...]`` (several)."""
+    if not v:
+        return ()
+    first = v[0]
+    if isinstance(first, (list, tuple)) and first and isinstance(first[0], (list, tuple)):
+        return tuple(_array(p, 2) for p in v)
+    return (_array(v, 2),)
+
+
 def load_ruts(path: str | Path) -> tuple[tuple[RutRecord, ...], str | None]:
     """The ruts of an ``output/ruts.json`` and its ground model; ((), None) without the file.
 
-    Format: ``{"ruts": [{"id", "kind", "outline_uv": [[u, v], ...], "centreline_mm":
-    [[x, y, z], ...], "width_mm", "length_mm", "area_mm2", "depth_mm": {"median", "p95",
-    "max"}, "n_points"}], "ground_model": "plane" | "quadratic"}``.
+    Format: ``{"ruts": [{"id", "kind", "outline_uv": [[u, v], ...] (or a list of such
+    polygons), "centreline_mm": [[x, y, z], ...], "width_mm", "length_mm", "area_mm2",
+    "depth_mm": {"median", "p95", "max"} (or null), "n_points", "pair"}], "ground_model":
+    "plane" | "quadratic"}``; other keys are ignored.
 
     Raises:
         SessionError: the file exists but is not that format (named, with what was wrong).
@@ -342,13 +357,14 @@ def load_ruts(path: str | Path) -> tuple[tuple[RutRecord, ...], str | None]:
             depth = r.get("depth_mm") or {}
             out.append(RutRecord(
                 id=int(r["id"]), kind=str(r.get("kind", "track")),
-                outline_uv=_array(r.get("outline_uv"), 2),
+                outline_uv=_polygons(r.get("outline_uv")),
                 centreline_mm=_array(r.get("centreline_mm"), 3),
                 width_mm=_float(r.get("width_mm")), length_mm=_float(r.get("length_mm")),
                 area_mm2=_float(r.get("area_mm2")),
                 depth_median_mm=_float(depth.get("median")),
                 depth_p95_mm=_float(depth.get("p95")), depth_max_mm=_float(depth.get("max")),
-                n_points=int(r.get("n_points") or 0)))
+                n_points=int(r.get("n_points") or 0),
+                pair=int(r["pair"]) if r.get("pair") is not None else None))
         except (AttributeError, KeyError, TypeError, ValueError) as e:
             raise SessionError(f"{path}: ruts[{k}] is malformed ({type(e).__name__}: {e})") \
                 from None

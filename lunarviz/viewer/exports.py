@@ -36,8 +36,8 @@ def _condition_codes(condition: np.ndarray) -> np.ndarray:
 
 
 def cloud_columns(data: ViewerData) -> dict[str, np.ndarray]:
-    """The cloud.ply columns (lunarviz.cloud_io layout, plus ``rut_id`` when the data has it)
-    of ``data``."""
+    """The cloud.ply columns (lunarviz.cloud_io layout) of ``data`` (``rut_id`` 0 when the data
+    has no rut ids)."""
     p = data.points_mm.astype(np.float32)
     cols = {
         "x": p[:, 0], "y": p[:, 1], "z": p[:, 2],
@@ -52,9 +52,9 @@ def cloud_columns(data: ViewerData) -> dict[str, np.ndarray]:
         "hardness_hi_kgcm2": data.hardness_hi_kgcm2.astype(np.float32),
         "flags": data.flags.astype(np.uint16),
         "in_rut": data.in_rut.astype(np.uint8) + (data.floor & data.in_rut).astype(np.uint8),
+        "rut_id": (np.zeros(len(data), np.uint8) if data.rut_id is None
+                   else np.asarray(data.rut_id).astype(np.uint8)),  # 0 = none / unknown
     }
-    if data.rut_id is not None:  # the pipeline's optional per-point rut id (0 = none)
-        cols["rut_id"] = np.asarray(data.rut_id).astype(np.uint8)
     return cols
 
 

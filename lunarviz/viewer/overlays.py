@@ -10,7 +10,7 @@ colour in every session, so two ruts can be compared by eye):
     hardness   mean hardness over the assigned state(s), HARDNESS_SCALE_KGCM2 (viridis)
     sigma      one-sigma depth uncertainty, SIGMA_SCALE_MM (inferno)
     rut        rut id (cloud.ply's ``rut_id``): a fixed colour per id, grey off the ruts;
-               offered only when the cloud has rut ids (:func:`available`)
+               offered only when some point has a rut id (:func:`available`)
 
 Legends are small RGB images drawn with OpenCV (colour bar with ticks) or, for the state
 overlay, an HTML table of swatches with the point count of each class.
@@ -62,8 +62,9 @@ RUT_RGB = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 1
 
 
 def available(data: ViewerData) -> tuple[str, ...]:
-    """The overlays this cloud can show ("rut" only with per-point rut ids)."""
-    return tuple(o for o in OVERLAYS if o != "rut" or data.rut_id is not None)
+    """The overlays this cloud can show ("rut" only when some point has a rut id)."""
+    has_ids = data.rut_id is not None and bool(np.any(data.rut_id))
+    return tuple(o for o in OVERLAYS if o != "rut" or has_ids)
 
 
 def rut_rgb(rut_id: int) -> tuple[int, int, int]:

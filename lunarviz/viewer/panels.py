@@ -83,5 +83,6 @@ def rut_markdown(r: RutRecord | None, data: ViewerData) -> str:
         f"max {_mm(r.depth_max_mm, 2)} mm",
         f"- width {_mm(r.width_mm)} mm, length {_mm(r.length_mm)} mm, "
         f"area {_mm(r.area_mm2 / 100.0, 1)} cm²",
-        f"- {r.n_points} points; centreline of {len(r.centreline_mm)} vertices",
+        f"- {r.n_points} points; centreline of {len(r.centreline_mm)} vertices"
+        + (f"; paired with rut {r.pair}" if r.pair is not None else ""),
     ])
