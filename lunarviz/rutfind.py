@@ -345,7 +345,8 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
     region = _fill_holes(region)
 
     # measure the regions in 3D
-    fc = float(rect.P1[0, 0]) * s
+    R1 = np.eye(3) if rect.R1 is None else np.asarray(rect.R1, float)
+    fc = float((np.asarray(rect.P1, float)[:, :3] @ R1.T)[0, 0]) * s  # coarse focal length
     nrm = plane.normal
     n, lab, stats, _ = cv2.connectedComponentsWithStats(region.astype(np.uint8), connectivity=8)
     Pimg = np.full((hc, wc, 3), np.nan, np.float32)
