@@ -122,6 +122,8 @@ def measure(
     viewpoint=(0.0, 0.0, 0.0),
     plane: Plane | None = None,
     floor_max_slope_deg: float | None = 8.0,
+    rough_limit_mm: float | None = 50.0,
+    implausible_factor: float | None = 10.0,
 ) -> Measurement:
     """Fit the ground, measure depth and judge the soil of every point.
 
@@ -139,6 +141,9 @@ def measure(
         rng: seed or generator (RANSAC and the neighbour sampling).
         viewpoint: the plane's normal is turned toward it.
         plane: use this plane instead of fitting one.
+        rough_limit_mm, implausible_factor: physically impossible depths (above the ground by
+            more than the first, deeper than the second times the model's calibrated range)
+            get no state and no hardness (:func:`lunarviz.soil.implausible_depth`).
     """
     p = np.asarray(points_mm, dtype=np.float64).reshape(-1, 3)
     rng = np.random.default_rng(rng)
@@ -170,5 +175,7 @@ def measure(
         radius_mm=radius_mm,
         n_neighbours=n_neighbours,
         rng=rng,
+        rough_limit_mm=rough_limit_mm,
+        implausible_factor=implausible_factor,
     )
     return Measurement(p, plane, depth, xy, rut, neighbours, result)

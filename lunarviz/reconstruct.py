@@ -680,7 +680,8 @@ def _measure_stage(pts, ground, in_rut, cfg: ReconstructConfig):
                    rut_min_depth_mm=cfg.rut_min_depth_mm,
                    model=load_model(cfg.soil_model), threshold_mm=cfg.plane_threshold_mm,
                    radius_mm=cfg.radius_mm, n_neighbours=cfg.n_neighbours, rng=cfg.seed,
-                   viewpoint=(0.0, 0.0, 0.0))
+                   viewpoint=(0.0, 0.0, 0.0), rough_limit_mm=cfg.verdict.rough_ground_mm,
+                   implausible_factor=cfg.verdict.implausible_depth_factor)
 
 
 def _verdict(cfg, rect, rs: _Ruts, m, in_rut, ground, plane, soil_res, depth, sigma_depth,
