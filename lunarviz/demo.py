@@ -52,7 +52,21 @@ from .errors import InputError
 from .progress import bar
 from .render import Camera, Renderer, expose, look_at_rotation, render_chessboard, rotation
 from .rig import StereoRig, make_rig, save_rig
-from .scene import DEFAULT_DEPTHS_MM, Scene, SceneConfig, build_scene
+from .scene import (
+    DEFAULT_DEPTHS_MM,
+    DEPRESSIONS,
+    TRACK_OFFSETS_MM,
+    Scene,
+    SceneConfig,
+    _depth_along,
+    _end_window,
+    _track_order,
+    build_scene,
+    depression_radius_mm,
+    layout_coords,
+    layout_tracks,
+    track_point,
+)
 
 log = logging.getLogger(__name__)
 
@@ -69,6 +83,14 @@ C_RIGHT_IN_LEFT_MM = (100.0, 0.35, -0.6)  # right optical centre in the left-cam
 ROLL_DEG = 0.4
 BUNDLED_DEMO = Path(__file__).resolve().parents[1] / "assets" / "demo"
 TARGET_GROUND_DN = 105.0  # grey level of flat sunlit ground of albedo 1
+HORIZON_PITCH_DEG = 18.0  # --horizon: a rover mast camera's view, the sky in the top rows
+FINE_RANGE_MM = 5000.0  # --horizon: the height field reaches this ground distance
+SEGMENT_RANGE_MM = 4000.0  # --horizon: depth segments lie within this ground distance
+WORKING_RANGE_MM = 3500.0  # the paper's working range
+MIN_FEATURE_PX = 30  # truth features with fewer visible pixels are not listed
+SEGMENT_INSET_MM = 5.0  # segment_ids.png: plateau floors shrunk by this much
+SKIES = ("black", "bright")
+RUT_ALBEDOS = ("darker", "same")
 
 
 def bundled_demo_path() -> Path:
@@ -103,10 +125,12 @@ def image_size(scale: float) -> tuple[int, int]:
 
 
 def demo_rig(scale: float = 1.0, distort: bool = False,
-             R_world_ground: np.ndarray | None = None) -> DemoRig:
+             R_world_ground: np.ndarray | None = None,
+             pitch_deg: float = PITCH_DEG) -> DemoRig:
     """The demo rig at ``scale`` (image size and K scale; distortion does not).
 
     ``R_world_ground`` is the tilt of the ground (G -> W); identity when None.
+    ``pitch_deg``: the cameras' pitch below the horizontal (45; ``--horizon`` 18).
     """
     if not (0.05 <= scale <= 2.0):
         raise InputError(f"--scale: {scale} is outside 0.05-2")
@@ -117,7 +141,7 @@ def demo_rig(scale: float = 1.0, distort: bool = False,
     R_lr = rotation(RVEC_LEFT_RIGHT)
     c_r = np.array(C_RIGHT_IN_LEFT_MM)
     T = -R_lr @ c_r
-    p = math.radians(PITCH_DEG)
+    p = math.radians(pitch_deg)
     # World W: x right, y forward, z up. Camera rows x, y (down in the image), z (forward).
     R_cw = look_at_rotation([0.0, math.cos(p), -math.sin(p)], [1.0, 0.0, 0.0])
     R_cw = rotation([0.0, 0.0, math.radians(ROLL_DEG)]) @ R_cw
@@ -131,8 +155,14 @@ def demo_rig(scale: float = 1.0, distort: bool = False,
     return DemoRig(rig=rig, left=left, right=right)
 
 
-def visible_bounds(cams: list[Camera], step: int = 16) -> tuple[float, float, float, float]:
-    """Bounding box (x_min, x_max, y_min, y_max) in G of the plane z = 0 seen by ``cams``."""
+def visible_bounds(cams: list[Camera], step: int = 16, max_range_mm: float | None = None,
+                   ) -> tuple[float, float, float, float]:
+    """Bounding box (x_min, x_max, y_min, y_max) in G of the plane z = 0 seen by ``cams``.
+
+    A ray that meets the plane beyond ``max_range_mm`` (ground distance from the camera) or
+    not at all (it sees the horizon) counts as the point at that distance in its horizontal
+    direction; without ``max_range_mm`` such rays are clipped at ``FINE_RANGE_MM``.
+    """
     xs, ys = [], []
     for cam in cams:
         w, h = cam.size
@@ -140,11 +170,17 @@ def visible_bounds(cams: list[Camera], step: int = 16) -> tuple[float, float, fl
         u = np.concatenate([cu, cu, np.zeros_like(cv), np.full_like(cv, w - 1)])
         v = np.concatenate([np.zeros_like(cu), np.full_like(cu, h - 1), cv, cv])
         d = cam.ray_directions(u, v)
-        if np.any(d[:, 2] >= -1e-3):
-            raise InputError("the demo camera sees the horizon: the ground would not fill "
-                             "the frame")
-        s = -cam.C_ground[2] / d[:, 2]
-        P = cam.C_ground + s[:, None] * d
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s = -cam.C_ground[2] / d[:, 2]
+            P = cam.C_ground + s[:, None] * d
+        limit = max_range_mm
+        if limit is None and np.any(d[:, 2] >= -1e-3):
+            limit = FINE_RANGE_MM
+        if limit is not None:
+            r = np.hypot(P[:, 0] - cam.C_ground[0], P[:, 1] - cam.C_ground[1])
+            far = (d[:, 2] >= -1e-3) | ~(r <= limit)
+            hd = d[far, :2] / np.linalg.norm(d[far, :2], axis=1, keepdims=True)
+            P[far, :2] = cam.C_ground[:2] + limit * hd
         xs += [P[:, 0].min(), P[:, 0].max()]
         ys += [P[:, 1].min(), P[:, 1].max()]
     return min(xs), max(xs), min(ys), max(ys)
@@ -199,23 +235,215 @@ def parse_depths(text: str) -> tuple[float, ...]:
     return vals
 
 
+@dataclass(frozen=True)
+class SceneOptions:
+    """What ``lunarviz demo`` can change in the scene (defaults: the original scene).
+
+    Attributes:
+        horizon: pitch the cameras 18 deg down (instead of 45) so the far field and the sky
+            are in view; the ground continues to the horizon.
+        sky: ``"black"`` (lunar: ~0 DN plus sensor noise) or ``"bright"`` (smooth, Mars-like,
+            may saturate). Only seen with ``horizon``.
+        sun_elev_deg, sun_az_deg: the sun in W (azimuth from +y toward +x).
+        yaw_deg: rotate the track layout about G's z axis (positive: counterclockwise seen
+            from above, the far end toward -x).
+        curve_mm: signed radius of the tracks' (concentric) arcs; None or 0 = straight.
+        ruts: number of tracks, 0-4.
+        rut_albedo: ``"darker"`` or ``"same"`` (no albedo cue on the rut floor).
+        depression: ``"none"``, ``"footprint"`` or ``"pothole"``.
+    """
+
+    horizon: bool = False
+    sky: str = "black"
+    sun_elev_deg: float = 25.0
+    sun_az_deg: float = 60.0
+    yaw_deg: float = 0.0
+    curve_mm: float | None = None
+    ruts: int = 2
+    rut_albedo: str = "darker"
+    depression: str = "none"
+
+    def validated(self) -> SceneOptions:
+        """Self with normalised values; InputError naming the option otherwise."""
+        if self.sky not in SKIES:
+            raise InputError(f"--sky: {self.sky!r}, expected black or bright")
+        if not (math.isfinite(self.sun_elev_deg) and 0.0 < self.sun_elev_deg <= 90.0):
+            raise InputError(f"--sun-elev: {self.sun_elev_deg}, expected 0-90 deg (above 0)")
+        if not math.isfinite(self.sun_az_deg):
+            raise InputError(f"--sun-az: {self.sun_az_deg}, expected an angle in deg")
+        if not (math.isfinite(self.yaw_deg) and -90.0 <= self.yaw_deg <= 90.0):
+            raise InputError(f"--yaw: {self.yaw_deg}, expected -90-90 deg")
+        ruts = self.ruts
+        if isinstance(ruts, bool) or int(ruts) != ruts or not 0 <= ruts <= 4:
+            raise InputError(f"--ruts: {ruts}, expected 0-4")
+        curve = self.curve_mm
+        if curve is not None and not math.isfinite(curve):
+            raise InputError(f"--curve: {curve}, expected a radius in mm")
+        curve = None if not curve else float(curve)
+        if curve is not None:
+            need = 2000.0 + max((abs(o) for o in TRACK_OFFSETS_MM[:int(ruts)]), default=0.0)
+            if abs(curve) < need:
+                raise InputError(f"--curve: {curve:g}, expected |R| >= {need:.0f} mm "
+                                 f"(0 = straight)")
+        if self.rut_albedo not in RUT_ALBEDOS:
+            raise InputError(f"--rut-albedo: {self.rut_albedo!r}, expected darker or same")
+        if self.depression not in DEPRESSIONS:
+            raise InputError(f"--depression: {self.depression!r}, expected none, footprint "
+                             f"or pothole")
+        return replace(self, curve_mm=curve, ruts=int(ruts),
+                       sun_elev_deg=float(self.sun_elev_deg), sun_az_deg=float(self.sun_az_deg),
+                       yaw_deg=float(self.yaw_deg))
+
+    @property
+    def pitch_deg(self) -> float:
+        return HORIZON_PITCH_DEG if self.horizon else PITCH_DEG
+
+    def plain_tracks(self) -> bool:
+        """The original track layout: two straight tracks along y, no far field."""
+        return (not self.horizon and self.yaw_deg == 0.0 and self.curve_mm is None
+                and self.ruts == 2)
+
+
+def _ground_hits(cam: Camera, u, v, max_range_mm: float | None = None):
+    """G points where the pixel rays meet z = 0 (rows of NaN beyond the range or above
+    the horizon)."""
+    d = cam.ray_directions(u, v)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        s = np.where(d[:, 2] < -1e-6, -cam.C_ground[2] / d[:, 2], np.nan)
+    P = cam.C_ground + s[:, None] * d
+    if max_range_mm is not None:
+        r = np.hypot(P[:, 0] - cam.C_ground[0], P[:, 1] - cam.C_ground[1])
+        P[~(r <= max_range_mm)] = np.nan
+    return P
+
+
+def _pivot_y(cam: Camera, max_range_mm: float | None) -> float:
+    """y in G of the middle of the ground seen along the image's centre column."""
+    w, h = cam.size
+    v = np.linspace(0, h - 1, 400)
+    P = _ground_hits(cam, np.full_like(v, (w - 1) / 2), v, max_range_mm)
+    y = P[np.isfinite(P[:, 1]), 1]
+    return float(0.5 * (y.min() + y.max()))
+
+
+def _in_view(cam: Camera, P_ground: np.ndarray, margin_px: float = 2.0) -> np.ndarray:
+    w, h = cam.size
+    front = cam.to_camera(P_ground)[:, 2] > 1.0
+    uv = cam.project(np.where(front[:, None], P_ground, cam.C_ground + cam.R_cam_ground[2]))
+    return front & (uv[:, 0] >= margin_px) & (uv[:, 0] <= w - 1 - margin_px) & (
+        uv[:, 1] >= margin_px) & (uv[:, 1] <= h - 1 - margin_px)
+
+
+def _track_visible_ranges(cfg: SceneConfig, cams: list[Camera],
+                          max_range_mm: float | None) -> list[tuple[float, float]]:
+    """Per track, (start, end) along it of the longest stretch of its centre line that every
+    camera sees (within ``max_range_mm`` ground distance); (0, 0) when none."""
+    py = cfg.track_pivot_mm[1]
+    R = cfg.curve_radius_mm
+    reach = min(0.9 * math.pi * abs(R), 20000.0) if R else 20000.0
+    t = py + np.arange(-reach, reach, 10.0)
+    out = []
+    for tr in layout_tracks(cfg):
+        xy = track_point(cfg, tr.offset_mm, t)
+        P = np.column_stack([xy, np.zeros(len(t))])
+        ok = np.ones(len(t), bool)
+        for cam in cams:
+            ok &= _in_view(cam, P)
+            if max_range_mm is not None:
+                ok &= np.hypot(P[:, 0] - cam.C_ground[0], P[:, 1] - cam.C_ground[1]) \
+                    <= max_range_mm
+        if not ok.any():
+            out.append((0.0, 0.0))
+            continue
+        # longest run of consecutive visible samples
+        edges = np.diff(np.concatenate([[0], ok.astype(np.int8), [0]]))
+        starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+        i = int(np.argmax(ends - starts))
+        out.append((float(t[starts[i]]), float(t[ends[i] - 1])))
+    return out
+
+
+def _place_depression(cfg: SceneConfig, cam: Camera, kind: str,
+                      rng: np.random.Generator) -> SceneConfig:
+    """``cfg`` with a footprint or pothole at a random spot in view, within 3 m, away from
+    the tracks."""
+    if kind == "footprint":
+        size = (float(rng.uniform(280.0, 320.0)), float(rng.uniform(110.0, 130.0)))
+        depth, wall, shape = float(rng.uniform(10.0, 25.0)), 12.0, (0.0, 0.0, 0.0, 0.0)
+    else:
+        diam = float(rng.uniform(300.0, 450.0))
+        size = (diam * float(rng.uniform(1.0, 1.12)), diam)
+        depth, wall = float(rng.uniform(36.0, 44.0)), 10.0
+        shape = (float(rng.uniform(0.03, 0.07)), float(rng.uniform(0, 2 * math.pi)),
+                 float(rng.uniform(0.015, 0.035)), float(rng.uniform(0, 2 * math.pi)))
+    cfg = replace(cfg, depression=kind, depression_size_mm=size, depression_depth_mm=depth,
+                  depression_wall_mm=wall, depression_shape=shape,
+                  depression_angle_deg=float(rng.uniform(0.0, 180.0)))
+    rad = depression_radius_mm(cfg)
+    clear = 0.5 * cfg.rut_width_mm + rad + 40.0
+    w, h = cam.size
+    ring = np.linspace(0, 2 * math.pi, 24, endpoint=False)
+    for _ in range(400):
+        u = rng.uniform(0.1, 0.9) * (w - 1)
+        v = rng.uniform(0.3, 0.92) * (h - 1)
+        P = _ground_hits(cam, [u], [v], 3200.0)[0]
+        if not np.isfinite(P).all():
+            continue
+        lat, _ = layout_coords(cfg, P[0], P[1])
+        if any(abs(float(lat) - o) < clear for o in cfg.rut_centres_x_mm):
+            continue
+        edge = np.column_stack([P[0] + 1.1 * rad * np.cos(ring), P[1] + 1.1 * rad * np.sin(ring),
+                                np.zeros(len(ring))])
+        if not _in_view(cam, edge, 4.0).all():
+            continue
+        return replace(cfg, depression_centre_mm=(float(P[0]), float(P[1])))
+    raise InputError(f"--depression: {kind}: no room in view away from the "
+                     f"{len(cfg.rut_centres_x_mm)} tracks")
+
+
 def make_scene(seed: int = 0, scale: float = 1.0, distort: bool = False,
-               depths_mm=DEFAULT_DEPTHS_MM) -> tuple[Scene, DemoRig]:
+               depths_mm=DEFAULT_DEPTHS_MM, **options) -> tuple[Scene, DemoRig]:
     """The demo ground and the rig over it (no rendering). The scene does not depend on
-    ``scale`` or ``distort``: only on ``seed`` and ``depths_mm``."""
+    ``scale`` or ``distort``: only on ``seed``, ``depths_mm`` and the options.
+
+    Keyword options: those of :class:`SceneOptions` (``horizon``, ``sky``, ``sun_elev_deg``,
+    ``sun_az_deg``, ``yaw_deg``, ``curve_mm``, ``ruts``, ``rut_albedo``, ``depression``);
+    their defaults give the original scene, bit for bit.
+    """
+    try:
+        opt = SceneOptions(**options).validated()
+    except TypeError as e:
+        raise InputError(f"make_scene: {e}") from None
     demo_rig(scale, distort)  # validates scale before the slow part
     cfg = replace(SceneConfig(), depths_mm=tuple(float(d) for d in depths_mm))
+    if opt != SceneOptions():
+        cfg = replace(cfg, sun_elevation_deg=opt.sun_elev_deg, sun_azimuth_deg=opt.sun_az_deg,
+                      sky=opt.sky, rut_albedo=opt.rut_albedo, far_field=opt.horizon,
+                      rut_centres_x_mm=TRACK_OFFSETS_MM[:opt.ruts], yaw_deg=opt.yaw_deg,
+                      curve_radius_mm=opt.curve_mm)
     from .scene import _tilt_rotation
 
     R_wg = _tilt_rotation(cfg.slope_x, cfg.slope_y)
     # Bounds from the full-scale undistorted rig, so every scale/distortion sees one scene.
-    full = demo_rig(1.0, False, R_wg)
-    full_d = demo_rig(1.0, True, R_wg)
-    bounds = visible_bounds([full.left, full.right, full_d.left, full_d.right])
-    near, far = _rut_visible_y(cfg, [full.left, full.right, full_d.left, full_d.right])
-    cfg = replace(cfg, rut_y_range_mm=(near + 60.0, far - 120.0))
+    full = demo_rig(1.0, False, R_wg, opt.pitch_deg)
+    full_d = demo_rig(1.0, True, R_wg, opt.pitch_deg)
+    cams4 = [full.left, full.right, full_d.left, full_d.right]
+    bounds = visible_bounds(cams4, max_range_mm=FINE_RANGE_MM if opt.horizon else None)
+    if opt.plain_tracks():
+        near, far = _rut_visible_y(cfg, cams4)
+        cfg = replace(cfg, rut_y_range_mm=(near + 60.0, far - 120.0))
+    else:
+        cfg = replace(cfg, track_pivot_mm=(0.0, _pivot_y(
+            full.left, WORKING_RANGE_MM if opt.horizon else None)))
+        vis = _track_visible_ranges(cfg, cams4, SEGMENT_RANGE_MM if opt.horizon else None)
+        ranges = tuple((a + 60.0, b - 120.0) if b - a > 180.0 else (a, a) for a, b in vis)
+        cfg = replace(cfg, track_ranges_mm=ranges)
+        if ranges:
+            cfg = replace(cfg, rut_y_range_mm=max(ranges, key=lambda r: r[1] - r[0]))
+    if opt.depression != "none":
+        cfg = _place_depression(cfg, full.left, opt.depression, np.random.default_rng([seed, 4]))
     scene = build_scene(cfg, bounds, rng=seed)
-    return scene, demo_rig(scale, distort, R_wg)
+    return scene, demo_rig(scale, distort, R_wg, opt.pitch_deg)
 
 
 def plane_in_camera(scene: Scene, cam: Camera) -> tuple[np.ndarray, float]:
@@ -234,6 +462,7 @@ def make_demo(
     ss: int = 2,
     samples_per_segment: int = 16,
     ground_samples: int = 60,
+    **options,
 ) -> DemoResult:
     """Render a stereo session with ground truth into ``out_dir`` (see the module docstring).
 
@@ -246,6 +475,9 @@ def make_demo(
         depths_mm: rut segment depths, nearest first in the left rut.
         ss: sub-rays per pixel along each axis.
         samples_per_segment, ground_samples: rows of ``samples.csv``.
+        **options: scene options (:class:`SceneOptions`: ``horizon``, ``sky``,
+            ``sun_elev_deg``, ``sun_az_deg``, ``yaw_deg``, ``curve_mm``, ``ruts``,
+            ``rut_albedo``, ``depression``); the defaults give the original scene.
     """
     from . import soil
 
@@ -254,7 +486,8 @@ def make_demo(
         raise InputError(f"{out}: exists and is not a folder")
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
-    scene, cams = make_scene(seed, scale, distort, depths_mm)
+    scene, cams = make_scene(seed, scale, distort, depths_mm, **options)
+    opt = SceneOptions(**options).validated()
     timings["scene_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     renderer = Renderer(scene)
@@ -284,6 +517,9 @@ def make_demo(
     rut_mask = np.where(scene.rut_footprint(P[..., 0], P[..., 1]) & np.isfinite(depth),
                         255, 0).astype(np.uint8)
     n_c, d_c = plane_in_camera(scene, cams.left)
+    rut_ids, features = _truth_features(scene, renderer, cams, P)
+    seg_ids = scene.segment_index(P[..., 0], P[..., 1], SEGMENT_INSET_MM) + 1
+    seg_ids = np.where(np.isfinite(depth), seg_ids, 0).astype(np.uint8)
 
     gt = out / "ground_truth"
     for name, img in imgs.items():
@@ -293,6 +529,23 @@ def make_demo(
     _save_npy(gt / "depth_mm.npy", depth)
     _save_npy(gt / "points_mm.npy", P_cam)
     _imwrite(gt / "rut_mask.png", rut_mask)
+    _imwrite(gt / "rut_ids.png", rut_ids)
+    _imwrite(gt / "segment_ids.png", seg_ids)
+    camera_meta = {"pitch_deg": opt.pitch_deg, "mast_height_mm": MAST_HEIGHT_MM,
+                   "horizon": opt.horizon}
+    atomic.write_text(gt / "ruts.json", json.dumps({
+        "description": "Truth features of the left image: tracks (wheel ruts) and compact "
+        "depressions (craters, a footprint, a pothole). id = value in rut_ids.png (0 = none); "
+        "footprint = floor + walls, berms and crater rims excluded (rut_mask.png: tracks "
+        f"only). Features with < {MIN_FEATURE_PX} visible pixels are neither listed nor in "
+        "rut_ids.png. depth_mm: nominal floor depths (a crater: its bowl's centre). "
+        "length_mm: visible length (tracks: of the centre line seen by the left camera). "
+        "outline_uv: the largest outer contour of the feature's pixels (cv2.findContours, "
+        "approxPolyDP 1 px), outlines_uv: all of them. centreline_mm: left-camera frame, mm, "
+        "nominal floor points of the visible centre line (depressions: the centre).",
+        "features": features,
+        "camera": camera_meta,
+    }, indent=1) + "\n")
     tilt = math.degrees(math.acos(float(np.clip(scene.R_world_ground[2, 2], -1, 1))))
     atomic.write_text(gt / "plane.json", json.dumps({
         "frame": "left camera (OpenCV: x right, y down, z forward), mm",
@@ -326,6 +579,11 @@ def make_demo(
                                   "C_ground_mm": cams.left.C_ground.tolist()},
         "craters_xyr_mm": scene.craters.round(2).tolist(),
         "rocks_xyr_mm": scene.rocks.round(2).tolist(),
+        "options": asdict(opt),
+        "camera": camera_meta,
+        "tracks": [{"name": tr.name, "offset_mm": tr.offset_mm, "range_mm": list(tr.range_mm),
+                    "extent_mm": [v if math.isfinite(v) else None for v in tr.extent_mm]}
+                   for tr in scene.tracks],
         "timings_s": {k: round(v, 3) for k, v in timings.items()},
     }, indent=2) + "\n")
     log.info("demo: wrote %s (%dx%d) in %.1f s", out, w, h, sum(timings.values()))
@@ -352,6 +610,98 @@ def _save_npy(path: Path, arr: np.ndarray) -> None:
     atomic.write_bytes(path, buf.getvalue())
 
 
+def _outlines(mask: np.ndarray) -> list[list[list[int]]]:
+    """Outer contours of ``mask`` (largest first), approximated to ~1 px."""
+    cs, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    cs = sorted(cs, key=lambda c: -cv2.contourArea(c) - len(c))
+    return [cv2.approxPolyDP(c, 1.0, True).reshape(-1, 2).tolist() for c in cs]
+
+
+def _track_centreline(scene: Scene, renderer: Renderer, cam: Camera, tr,
+                      step_mm: float = 5.0) -> np.ndarray:
+    """(n, 3) G nominal floor points of the track's centre line that the camera sees (its
+    pixel ray meets the surface within 10 mm of the point)."""
+    cfg = scene.config
+    ny, nx = scene.heights_mm.shape
+    if tr.bounded:
+        a, b = tr.extent_mm
+    else:  # through the whole height field: its along range is y
+        a, b = scene.y0, scene.y0 + scene.grid_mm * (ny - 1)
+    t = np.arange(a, b, step_mm)
+    xy = track_point(cfg, tr.offset_mm, t)
+    order, y_range = _track_order(tr, scene.segments)
+    z = -_depth_along(cfg, order, t, y_range) * _end_window(tr, t)
+    P = np.column_stack([xy, z])
+    ok = _in_view(cam, P, 0.0)
+    idx = np.flatnonzero(ok)
+    if len(idx):
+        uv = cam.project(P[idx])
+        hits = renderer.cast(cam, uv[:, 0], uv[:, 1])
+        err = np.linalg.norm(hits.points_ground[:, :2] - P[idx, :2], axis=1)
+        ok[idx] = hits.valid & (err < 10.0)
+    return P[ok]
+
+
+def _truth_features(scene: Scene, renderer: Renderer, cams: DemoRig, P: np.ndarray,
+                    ) -> tuple[np.ndarray, list[dict]]:
+    """``rut_ids.png`` and the ``features`` of ``ruts.json`` from the left pixels' true G
+    points ``P`` (h, w, 3)."""
+    cfg = scene.config
+    X, Y = P[..., 0], P[..., 1]
+    hit = np.isfinite(X)
+    cands = []
+    for tr in scene.tracks:
+        segs = [s.depth_mm for s in scene.segments if s.rut == tr.index] or [tr.depths_mm[0]]
+        cands.append(("track", "track", tr.name, scene.track_footprint(tr.index, X, Y), {
+            "depth_mm": {"min": min(segs), "max": max(segs)},
+            "width_mm": cfg.rut_width_mm, "track": tr}))
+    if cfg.depression != "none":
+        L, W = cfg.depression_size_mm
+        cx, cy = cfg.depression_centre_mm
+        d = cfg.depression_depth_mm
+        cands.append(("depression", cfg.depression, cfg.depression,
+                      scene.depression_footprint(X, Y), {
+                          "depth_mm": {"min": d, "max": d}, "width_mm": W, "length_mm": L,
+                          "centre": (cx, cy, -d), "profile": "flat"}))
+    for k, (cx, cy, rad) in enumerate(scene.craters):
+        d = 0.2 * rad
+        cands.append(("depression", "crater", f"crater {k + 1}",
+                      scene.crater_footprint(k, X, Y), {
+                          "depth_mm": {"min": d, "max": d}, "width_mm": 2 * rad,
+                          "length_mm": 2 * rad, "centre": (cx, cy, -d), "profile": "bowl"}))
+    ids = np.zeros(X.shape, np.uint8)
+    features = []
+    for kind, source, name, mask, extra in cands:
+        m = mask & hit & (ids == 0)
+        n = int(m.sum())
+        if n < MIN_FEATURE_PX or len(features) >= 255:
+            continue
+        fid = len(features) + 1
+        ids[m] = fid
+        outlines = _outlines(m)
+        f = {"id": fid, "kind": kind, "source": source, "name": name,
+             "depth_mm": extra["depth_mm"], "width_mm": float(extra["width_mm"])}
+        if kind == "track":
+            tr = extra["track"]
+            C = _track_centreline(scene, renderer, cams.left, tr)
+            f["length_mm"] = float(5.0 * len(C))
+            keep = C[::10] if len(C) else C
+            if len(C) and (len(C) - 1) % 10:
+                keep = np.vstack([keep, C[-1:]])
+            f["centreline_mm"] = cams.left.to_camera(keep).round(2).tolist() if len(C) else []
+            f["lateral_offset_mm"] = tr.offset_mm
+        else:
+            f["length_mm"] = float(extra["length_mm"])
+            f["centreline_mm"] = cams.left.to_camera(np.array([extra["centre"]])).round(2).tolist()
+            f["centre_ground_mm"] = [round(float(v), 2) for v in extra["centre"]]
+            f["profile"] = extra["profile"]
+        f["visible_px"] = n
+        f["outline_uv"] = outlines[0] if outlines else []
+        f["outlines_uv"] = outlines
+        features.append(f)
+    return ids, features
+
+
 def _samples(scene: Scene, renderer: Renderer, cams: DemoRig, rng: np.random.Generator,
              per_segment: int, n_ground: int) -> dict:
     """Sample pixels with exact truth: rut-floor points of every segment, plus ground."""
@@ -366,7 +716,8 @@ def _samples(scene: Scene, renderer: Renderer, cams: DemoRig, rng: np.random.Gen
             m = 4 * per_segment
             x = seg.x_centre_mm + rng.uniform(-1, 1, m) * (0.5 * cfg.floor_width_mm - margin)
             y = rng.uniform(y0 + margin, y1 - margin, m)
-            uv = np.rint(cams.left.project(np.stack([x, y, np.zeros(m)], 1)))
+            xy = track_point(cfg, x, y)  # lateral, along -> G (identity by default)
+            uv = np.rint(cams.left.project(np.stack([xy[:, 0], xy[:, 1], np.zeros(m)], 1)))
             ok = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
             uv = np.unique(uv[ok], axis=0)
             if len(uv) == 0:
@@ -395,6 +746,11 @@ def _samples(scene: Scene, renderer: Renderer, cams: DemoRig, rng: np.random.Gen
         for feats, f in ((scene.craters, 2.5), (scene.rocks, 1.5)):
             for cx, cy, rad in feats:
                 good &= np.hypot(Pg[:, 0] - cx, Pg[:, 1] - cy) > f * rad
+        if cfg.depression != "none":
+            good &= scene.depression_sd(Pg[:, 0], Pg[:, 1]) > 40.0
+        if scene.far is not None:  # on the height field, not the far plane
+            fx0, fy0, fx1, fy1 = scene.far.fine_rect
+            good &= (Pg[:, 0] > fx0) & (Pg[:, 0] < fx1) & (Pg[:, 1] > fy0) & (Pg[:, 1] < fy1)
         good &= _visible(renderer, cams.right, Pg)
         for q in uv[good][: n_ground - got]:
             rows_uv.append(q)
@@ -458,11 +814,19 @@ def _segments_json(scene: Scene, cams: DemoRig, P: np.ndarray, depth: np.ndarray
         vs, us = np.nonzero(seg_map == k)
         a = 0.5 * scene.config.floor_width_mm
         y0, y1 = seg.y_range_mm
-        corners_g = np.array([[seg.x_centre_mm - a, y0, -d], [seg.x_centre_mm + a, y0, -d],
-                              [seg.x_centre_mm + a, y1, -d], [seg.x_centre_mm - a, y1, -d]])
+        cfg = scene.config
+        lat = np.array([seg.x_centre_mm - a, seg.x_centre_mm + a, seg.x_centre_mm + a,
+                        seg.x_centre_mm - a])
+        xy = track_point(cfg, lat, np.array([y0, y0, y1, y1]))
+        corners_g = np.column_stack([xy, np.full(4, -d)])
+        # The floor's outline sampled along its edges (for curved tracks its bounding box).
+        tt = np.linspace(y0, y1, 33)
+        edge = np.concatenate([track_point(cfg, seg.x_centre_mm - a, tt),
+                               track_point(cfg, seg.x_centre_mm + a, tt)])
         entry = {
             "name": seg.name,
-            "rut": ("left", "right")[seg.rut],
+            "rut": scene.tracks[seg.rut].name,
+            "segment_id": k + 1,
             "index": seg.index,
             "depth_mm": d,
             "expected_states": states,
@@ -475,8 +839,11 @@ def _segments_json(scene: Scene, cams: DemoRig, P: np.ndarray, depth: np.ndarray
             "true_mean_depth_mm": float(np.mean(depth[vs, us])) if len(vs) else None,
             "pixel_bbox_uv": [int(us.min()), int(vs.min()), int(us.max()), int(vs.max())]
             if len(vs) else None,
-            "ground_x_range_mm": [seg.x_centre_mm - a, seg.x_centre_mm + a],
-            "ground_y_range_mm": [y0, y1],
+            "ground_x_range_mm": [float(edge[:, 0].min()), float(edge[:, 0].max())],
+            "ground_y_range_mm": [float(edge[:, 1].min()), float(edge[:, 1].max())],
+            "along_range_mm": [y0, y1],
+            "lateral_offset_mm": seg.x_centre_mm,
+            "floor_is_rectangle": not cfg.curve_radius_mm,
             "floor_corners_camera_mm": cams.left.to_camera(corners_g).round(3).tolist(),
         }
         out.append(entry)
@@ -485,7 +852,13 @@ def _segments_json(scene: Scene, cams: DemoRig, P: np.ndarray, depth: np.ndarray
         "Floor pixels: left pixels whose centre ray hits the flat floor (2 mm in from its "
         "edges) of the plateau. expected_* from lunarviz.soil.classify at the nominal depth "
         "with the overlap rule's mean x = that depth. Ground frame G: x across, y along the "
-        "ruts, z along the plane normal; floor_corners_camera_mm in the left-camera frame.",
+        "ruts, z along the plane normal; floor_corners_camera_mm in the left-camera frame "
+        "(on curved tracks the chord quadrilateral, floor_is_rectangle false). "
+        "ground_truth/segment_ids.png: segment_id of the plateau floor (shrunk by "
+        "segment_ids_inset_mm on every side) each left pixel's centre ray hits, 0 elsewhere; "
+        "along_range_mm and lateral_offset_mm are in the track layout's coordinates "
+        "(= y and x of G for the default layout).",
+        "segment_ids_inset_mm": SEGMENT_INSET_MM,
         "rut_width_mm": scene.config.rut_width_mm,
         "floor_width_mm": scene.config.floor_width_mm,
         "transition_mm": scene.config.transition_mm,

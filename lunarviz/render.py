@@ -9,7 +9,9 @@ Shading: each pixel averages ``ss x ss`` stratified sub-pixel rays (a box filter
 pixel). Per sub-ray: the first hit on the height-field mesh, a shadow ray toward the sun
 (``test_occlusions``), a smooth normal from the interpolated height gradient, the albedo from
 the mip pyramid at the level of the ray's footprint, and Lambert's law with a small ambient
-term. Sensor: Gaussian read noise plus shot noise, 8-bit quantisation.
+term. A ray that hits nothing sees the sky (:meth:`~lunarviz.scene.Scene.sky_radiance`:
+black, or a smooth bright sky). Sensor: Gaussian read noise plus shot noise, 8-bit
+quantisation.
 
 Ground truth is at pixel centres: :meth:`Renderer.cast_pixels` casts the single ray through
 the centre of each pixel; its hit is the pixel's 3D point and depth.
@@ -211,7 +213,11 @@ class Renderer:
         lev = np.log2(np.maximum(fp_mm / np.float32(cfg.texel_mm), np.float32(1e-6)))
         alb = sc.albedo_at(P[0], P[1], lev)
         L = alb * (np.float32(cfg.ambient) + direct)
-        return np.where(valid, L, np.float32(0.0))
+        out = np.where(valid, L, np.float32(0.0))
+        if cfg.sky != "black" and not valid.all():
+            miss = np.flatnonzero(~valid)
+            out[miss] = sc.sky_radiance(np.stack([d[k][miss] for k in range(3)], axis=1))
+        return out
 
     def render(
         self,

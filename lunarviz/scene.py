@@ -1,4 +1,4 @@
-"""A synthetic patch of lunar ground with two wheel ruts: the height field and albedo that
+"""A synthetic patch of lunar ground with wheel ruts: the height field and albedo that
 ``lunarviz demo`` renders.
 
 Ground frame G (millimetres): x across the ruts (to the right as the rover cameras look),
@@ -10,35 +10,66 @@ relief is along G's z, so the depth of a point below the ground plane is exactly
 What is in the height field ``z = h(x, y)`` (a regular grid, meshed into triangles):
 
 * sub-millimetre roughness (multi-octave noise, zero mean, ``roughness_rms_mm``);
-* two parallel ruts (``rut_centres_x_mm``, ~0.8 m apart, ``rut_width_mm`` wide) with a flat
-  floor (``floor_width_mm``), cosine walls, 1-2 mm berms beside them (higher beside deeper
-  rut), and faint grouser ridges (zero-mean sine) on the floor;
-* along each rut the depth steps through ``depths_mm`` in segments of equal length joined by
-  short cosine transitions; the right rut runs through the same depths in reverse order, so
-  every depth is seen both near and far;
-* a few small craters (bowl + rim) and rocks, kept away from the ruts.
+* 0 to 4 parallel tracks (default two, ``rut_centres_x_mm``, ~0.8 m apart, ``rut_width_mm``
+  wide) with a flat floor (``floor_width_mm``), cosine walls, 1-2 mm berms beside them
+  (higher beside deeper rut), and faint grouser ridges (zero-mean sine) on the floor;
+* along each track the depth steps through ``depths_mm`` in segments of equal length joined
+  by short cosine transitions; every other track runs through the same depths in reverse
+  order, so every depth is seen both near and far;
+* a few small craters (bowl + rim) and rocks, kept away from the ruts;
+* optionally a single compact depression (a footprint or a pothole) away from the tracks.
+
+Track layout. Each track is a curve at a constant lateral offset (``rut_centres_x_mm``) from
+a reference line, with an along-track coordinate ``t``. By default the reference line is G's
+y axis: lateral offset = x, t = y (the original layout, computed with exactly the original
+arithmetic). ``yaw_deg`` rotates the layout about G's z axis through ``track_pivot_mm``
+(right-handed: positive yaw turns the far end of the tracks toward -x, the direction of
+increasing t becomes (-sin yaw, cos yaw)); ``curve_radius_mm`` bends the reference line into
+an arc of that signed radius (positive: curving toward +x), tangent to the unrotated y axis
+at the pivot, and the tracks into concentric arcs. There t is the arc length along the
+reference arc (t = pivot y at the pivot).
+
+Far field (``far_field``, for a camera that sees the horizon): beyond the fine height field
+the ground continues as the plane z = 0 out to ``far_field_mm`` (3 km, beyond the Moon's
+~2.3 km horizon distance for a 1.5 m mast), with a periodic coarse albedo texture. The fine
+height field is tapered to exactly 0 at its edges so the two join without a gap; the tracks
+end (100 mm ramps) before the taper; the fine albedo gives way to the far texture over
+200 mm at the edge of the view's fine bounds. Rays that hit nothing see the sky (``sky``).
 
 The albedo is a texture in G (``texel_mm`` texels, with a mip pyramid for the renderer), so
 both cameras see the same texture attached to the surface: multi-octave noise from 400 mm
 patches down to 1 mm grains, bright and dark specks, brighter rocks, bright crater rims and
-ejecta, slightly darker compacted rut floors.
+ejecta, slightly darker compacted rut floors (``rut_albedo = "darker"``; ``"same"``: no
+albedo cue at all).
 """
 
 from __future__ import annotations
 
+import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
 
 from .errors import InputError
 
+log = logging.getLogger(__name__)
+
 # The issue's list plus 9 mm so that both overlap bands (5.5-6 and 8-9.5 mm) are covered:
 # 3 compacted, 5.8 compacted/relatively compacted (j), 7 relatively compacted, 9 natural/
 # relatively compacted (i), 10 natural, 14 relatively loose, 18 loose.
 DEFAULT_DEPTHS_MM = (3.0, 5.8, 7.0, 9.0, 10.0, 14.0, 18.0)
 MIN_SEGMENT_MM = 250.0
+# Lateral offsets of 0-4 tracks: the default pair, then one 800 mm right of the right track,
+# then one 800 mm left of the left track (two pairs side by side).
+TRACK_OFFSETS_MM = (-400.0, 400.0, 1200.0, -1200.0)
+TRACK_NAMES = ("left", "right", "T3", "T4")
+SEGMENT_PREFIXES = ("L", "R", "T3_", "T4_")
+TRACK_END_RAMP_MM = 100.0
+FAR_TEXEL_MM = 8.0
+EDGE_TAPER_MM = 150.0
+DEPRESSIONS = ("none", "footprint", "pothole")
 
 
 @dataclass(frozen=True)
@@ -46,13 +77,16 @@ class SceneConfig:
     """Parameters of the synthetic ground (lengths in mm, angles in degrees).
 
     Attributes:
-        depths_mm: the rut depth of each segment, nearest first (left rut; the right rut
-            runs through them in reverse order).
-        rut_centres_x_mm: x of the two rut centre lines in G.
+        depths_mm: the rut depth of each segment, first along the track first (left track;
+            the right track and T4 run through them in reverse order).
+        rut_centres_x_mm: lateral offsets of the track centre lines from the layout's
+            reference line (x in G for the default straight, unyawed layout); 0-4 tracks.
         rut_width_mm: full width of a rut at the ground level (floor + walls).
         floor_width_mm: width of its flat floor.
-        rut_y_range_mm: (start, end) of the segmented stretch along y; segments share it
-            equally (each must be >= 250 mm).
+        rut_y_range_mm: (start, end) along the tracks of the segmented stretch; segments
+            share it equally (each must be >= 250 mm).
+        track_ranges_mm: per track (start, end) of its segmented stretch, overriding
+            ``rut_y_range_mm`` (None: every track uses ``rut_y_range_mm``).
         transition_mm: length of the cosine transition between segments.
         berm_height_mm: berm height beside the shallowest / deepest segments.
         grouser_amplitude_mm, grouser_period_mm: zero-mean sine ridges on the rut floor.
@@ -64,13 +98,28 @@ class SceneConfig:
         grid_mm: spacing of the height-field mesh.
         texel_mm: albedo texel size.
         n_craters, n_rocks: counts of small craters and rocks.
+        yaw_deg: rotation of the track layout about G's z axis (see the module docstring).
+        curve_radius_mm: signed radius of the reference arc; None = straight tracks.
+        track_pivot_mm: (x, y) in G the layout turns about (and the arc is tangent at).
+        rut_albedo: ``"darker"`` (compacted floors 12 % darker) or ``"same"``.
+        depression: ``"none"``, ``"footprint"`` or ``"pothole"``.
+        depression_centre_mm: (x, y) in G of the depression's centre.
+        depression_size_mm: (length, width) of the depression at the ground level.
+        depression_depth_mm: its flat floor's depth.
+        depression_angle_deg: direction of its length axis, from +x toward +y.
+        depression_wall_mm: horizontal width of its (cosine) walls.
+        depression_shape: pothole outline harmonics (a3, phase3, a5, phase5).
+        far_field: continue the ground as the plane z = 0 beyond the height field.
+        far_field_mm: half size of the far-field square.
+        sky: ``"black"`` (lunar) or ``"bright"`` (a smooth Mars-like sky).
     """
 
     depths_mm: tuple[float, ...] = DEFAULT_DEPTHS_MM
-    rut_centres_x_mm: tuple[float, float] = (-400.0, 400.0)
+    rut_centres_x_mm: tuple[float, ...] = (-400.0, 400.0)
     rut_width_mm: float = 150.0
     floor_width_mm: float = 110.0
     rut_y_range_mm: tuple[float, float] = (700.0, 3900.0)
+    track_ranges_mm: tuple[tuple[float, float], ...] | None = None
     transition_mm: float = 60.0
     berm_height_mm: tuple[float, float] = (1.0, 2.0)
     grouser_amplitude_mm: float = 0.15
@@ -85,6 +134,46 @@ class SceneConfig:
     texel_mm: float = 1.0
     n_craters: int = 10
     n_rocks: int = 60
+    yaw_deg: float = 0.0
+    curve_radius_mm: float | None = None
+    track_pivot_mm: tuple[float, float] = (0.0, 2000.0)
+    rut_albedo: str = "darker"
+    depression: str = "none"
+    depression_centre_mm: tuple[float, float] = (0.0, 0.0)
+    depression_size_mm: tuple[float, float] = (0.0, 0.0)
+    depression_depth_mm: float = 0.0
+    depression_angle_deg: float = 0.0
+    depression_wall_mm: float = 15.0
+    depression_shape: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    far_field: bool = False
+    far_field_mm: float = 3.0e6
+    sky: str = "black"
+
+
+@dataclass(frozen=True)
+class Track:
+    """One wheel track.
+
+    Attributes:
+        name: ``left``, ``right``, ``T3``, ``T4``.
+        index: position in ``Scene.tracks``.
+        offset_mm: lateral offset of the centre line from the layout's reference line.
+        depths_mm: its segment depths in order of increasing along-track coordinate.
+        range_mm: (start, end) along the track of its segmented stretch.
+        extent_mm: (start, end) along the track where the rut exists (100 mm ramps at the
+            ends); (-inf, inf): through the whole height field.
+    """
+
+    name: str
+    index: int
+    offset_mm: float
+    depths_mm: tuple[float, ...]
+    range_mm: tuple[float, float]
+    extent_mm: tuple[float, float] = (-math.inf, math.inf)
+
+    @property
+    def bounded(self) -> bool:
+        return math.isfinite(self.extent_mm[0]) or math.isfinite(self.extent_mm[1])
 
 
 @dataclass(frozen=True)
@@ -92,12 +181,13 @@ class Segment:
     """One rut segment of constant depth.
 
     Attributes:
-        name: ``L1``..``Ln`` (left rut, nearest first) or ``R1``..``Rn``.
-        rut: 0 (left) or 1 (right).
-        index: position along the rut, 0 = nearest.
+        name: ``L1``..``Ln`` (left track, first along first), ``R1``..``Rn``, ``T3_1``...
+        rut: index of its track in ``Scene.tracks`` (0 left, 1 right, 2 T3, 3 T4).
+        index: position along the track, 0 = first (nearest in the default layout).
         depth_mm: the nominal floor depth below the ground plane.
-        y_range_mm: (start, end) in G of the plateau (full depth, transitions excluded).
-        x_centre_mm: rut centre line x in G.
+        y_range_mm: (start, end) along the track of the plateau (full depth, transitions
+            excluded); y in G for the default layout.
+        x_centre_mm: lateral offset of the track's centre line (x in G by default).
     """
 
     name: str
@@ -109,8 +199,24 @@ class Segment:
 
 
 @dataclass(frozen=True)
+class FarField:
+    """The plane z = 0 around the height field.
+
+    Attributes:
+        rect: (x0, y0, x1, y1) in G of the height-field mesh.
+        albedo: mip pyramid (periodic) of ``FAR_TEXEL_MM`` texels.
+        fine_rect: (x0, y0, x1, y1) of the fine albedo texture; the far texture takes over
+            across its outer 200 mm.
+    """
+
+    rect: tuple[float, float, float, float]
+    albedo: tuple[np.ndarray, ...]
+    fine_rect: tuple[float, float, float, float]
+
+
+@dataclass(frozen=True)
 class Scene:
-    """The ground: height grid, albedo pyramid, sun, segments.
+    """The ground: height grid, albedo pyramid, sun, tracks, segments.
 
     Attributes:
         config: the parameters used.
@@ -121,9 +227,11 @@ class Scene:
         albedo: tuple of 2D float32 arrays, level k has texels of ``texel_mm * 2**k``.
         R_world_ground: (3, 3) rotation G -> W (the tilt of the ground).
         sun_ground: (3,) unit vector toward the sun, in G.
-        segments: the rut segments, left rut first.
+        segments: the rut segments, left track first.
         craters: (m, 3) x, y, radius of the craters, mm.
         rocks: (k, 3) x, y, radius of the rocks, mm.
+        tracks: the tracks (0-4).
+        far: the far field, or None.
     """
 
     config: SceneConfig
@@ -139,6 +247,8 @@ class Scene:
     segments: tuple[Segment, ...]
     craters: np.ndarray
     rocks: np.ndarray
+    tracks: tuple[Track, ...] = ()
+    far: FarField | None = None
     _cache: dict = field(default_factory=dict, compare=False, repr=False)
 
     @property
@@ -147,7 +257,7 @@ class Scene:
 
     def mesh(self) -> tuple[np.ndarray, np.ndarray]:
         """The height field as a triangle mesh: vertices (n, 3) float32 in G, triangles
-        (m, 3) uint32 (two per grid cell)."""
+        (m, 3) uint32 (two per grid cell), plus the far field's triangles if any."""
         ny, nx = self.heights_mm.shape
         g = self.grid_mm
         xs = (self.x0 + g * np.arange(nx)).astype(np.float32)
@@ -158,19 +268,70 @@ class Scene:
         a, b = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel()
         c, d = idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
         F = np.concatenate([np.stack([a, b, d], 1), np.stack([a, d, c], 1)])
+        if self.far is None:
+            return V, F
+        # Four rectangles around the height field, reaching 20 mm under its tapered edge.
+        F_mm = self.config.far_field_mm
+        x0, y0, x1, y1 = (float(xs[0]) + 20, float(ys[0]) + 20, float(xs[-1]) - 20,
+                          float(ys[-1]) - 20)
+        rects = [(-F_mm, -F_mm, F_mm, y0), (-F_mm, y1, F_mm, F_mm),
+                 (-F_mm, y0, x0, y1), (x1, y0, F_mm, y1)]
+        Vf, Ff = [], []
+        for k, (a0, b0, a1, b1) in enumerate(rects):
+            Vf += [(a0, b0, 0.0), (a1, b0, 0.0), (a1, b1, 0.0), (a0, b1, 0.0)]
+            o = len(V) + 4 * k
+            Ff += [(o, o + 1, o + 2), (o, o + 2, o + 3)]
+        V = np.concatenate([V, np.array(Vf, np.float32)])
+        F = np.concatenate([F, np.array(Ff, np.uint32)])
         return V, F
 
+    # ------------------------------------------------------------------ track geometry
+
+    def layout_coords(self, x, y) -> tuple[np.ndarray, np.ndarray]:
+        """Lateral offset from the reference line and along-track coordinate of G points."""
+        return layout_coords(self.config, x, y)
+
+    def track_point(self, offset_mm, t) -> np.ndarray:
+        """(n, 2) G (x, y) of the points at lateral offset ``offset_mm`` and along ``t``."""
+        return track_point(self.config, offset_mm, t)
+
+    def _track_distances(self, x, y) -> list[np.ndarray]:
+        """Per track: |lateral distance| to its centre line, inf outside its extent."""
+        lat, along = self.layout_coords(x, y)
+        out = []
+        for tr in self.tracks:
+            s = np.abs(lat - tr.offset_mm)
+            if tr.bounded:
+                a, b = tr.extent_mm
+                s = np.where((along >= a) & (along <= b), s, np.inf)
+            out.append(s)
+        return out
+
     def rut_coordinates(self, x, y) -> tuple[np.ndarray, np.ndarray]:
-        """Distance to the nearest rut centre line (mm) and which rut (0/1) for G points."""
+        """Distance to the nearest track centre line (mm) and which track (index, -1 when
+        there are none) for G points."""
         x = np.asarray(x, dtype=np.float64)
-        c = np.asarray(self.config.rut_centres_x_mm, dtype=np.float64)
-        d0, d1 = np.abs(x - c[0]), np.abs(x - c[1])
-        return np.minimum(d0, d1), (d1 < d0).astype(np.int8)
+        y = np.asarray(y, dtype=np.float64)
+        ds = self._track_distances(x, y)
+        if not ds:
+            shape = np.broadcast(x, y).shape
+            return np.full(shape, np.inf), np.full(shape, -1, np.int8)
+        if len(ds) == 2:  # the original arithmetic
+            d0, d1 = ds
+            return np.minimum(d0, d1), (d1 < d0).astype(np.int8)
+        stack = np.stack(np.broadcast_arrays(*ds))
+        return stack.min(axis=0), stack.argmin(axis=0).astype(np.int8)
 
     def rut_footprint(self, x, y) -> np.ndarray:
-        """True where the G point (x, y) lies inside a rut (floor and walls, berms excluded)."""
+        """True where the G point (x, y) lies inside a track (floor and walls, berms
+        excluded)."""
         s, _ = self.rut_coordinates(x, y)
         return s < 0.5 * self.config.rut_width_mm
+
+    def track_footprint(self, k: int, x, y) -> np.ndarray:
+        """True where the G point lies inside track ``k`` (floor and walls)."""
+        return self._track_distances(np.asarray(x, np.float64),
+                                     np.asarray(y, np.float64))[k] < 0.5 * self.config.rut_width_mm
 
     def segment_index(self, x, y, floor_margin_mm: float = 0.0) -> np.ndarray:
         """Index into ``segments`` of the plateau floor the G point lies on, -1 elsewhere.
@@ -180,15 +341,42 @@ class Scene:
         x = np.asarray(x, dtype=np.float64)
         y = np.asarray(y, dtype=np.float64)
         s, rut = self.rut_coordinates(x, y)
-        out = np.full(x.shape, -1, np.int32)
+        _, along = self.layout_coords(x, y)
+        along = np.broadcast_to(along, s.shape)
+        out = np.full(s.shape, -1, np.int32)
         on_floor = s < 0.5 * self.config.floor_width_mm - floor_margin_mm
         for k, seg in enumerate(self.segments):
             y0, y1 = seg.y_range_mm
-            sel = on_floor & (rut == seg.rut) & (y >= y0 + floor_margin_mm) & (
-                y <= y1 - floor_margin_mm
+            sel = on_floor & (rut == seg.rut) & (along >= y0 + floor_margin_mm) & (
+                along <= y1 - floor_margin_mm
             )
             out[sel] = k
         return out
+
+    # ------------------------------------------------------------------ depressions
+
+    def depression_sd(self, x, y) -> np.ndarray:
+        """Signed horizontal distance (mm, < 0 inside) to the depression's outline."""
+        return _depression_sd(self.config, np.asarray(x, np.float64), np.asarray(y, np.float64))
+
+    def depression_footprint(self, x, y) -> np.ndarray:
+        """True inside the depression (floor and walls); all False without one."""
+        if self.config.depression == "none":
+            return np.zeros(np.broadcast(np.asarray(x), np.asarray(y)).shape, bool)
+        return self.depression_sd(x, y) < 0.0
+
+    def crater_footprint(self, k: int, x, y) -> np.ndarray:
+        """True inside crater ``k``'s bowl (below the ground; the rim excluded), off rocks."""
+        cx, cy, rad = self.craters[k]
+        x = np.asarray(x, np.float64)
+        y = np.asarray(y, np.float64)
+        inside = np.hypot(x - cx, y - cy) < rad
+        for rx, ry, rr in self.rocks:
+            if math.hypot(rx - cx, ry - cy) < rad + rr:
+                inside &= np.hypot(x - rx, y - ry) >= rr
+        return inside
+
+    # ------------------------------------------------------------------ appearance
 
     def albedo_at(self, x, y, level: float | np.ndarray = 0.0) -> np.ndarray:
         """Albedo at G points, trilinear in the mip pyramid (``level`` 0 = finest)."""
@@ -196,40 +384,97 @@ class Scene:
         shape = x.shape
         x = x.ravel()
         y = np.asarray(y, dtype=np.float32).ravel()
-        nlev = len(self.albedo)
-        lev = np.clip(np.broadcast_to(np.asarray(level, np.float32), shape).ravel(),
-                      0.0, nlev - 1.0)
-        lo = np.minimum(np.floor(lev).astype(np.int32), nlev - 2) if nlev > 1 else \
-            np.zeros(len(x), np.int32)
-        frac = (lev - lo).astype(np.float32)
+        lev_all = np.broadcast_to(np.asarray(level, np.float32), shape).ravel()
+        if self.far is None:
+            return _pyramid_lookup(self.albedo, self.config.texel_mm, self.tex_x0, self.tex_y0,
+                                   x, y, lev_all, cv2.BORDER_REFLECT).reshape(shape)
+        # Fine texture inside its rectangle, the periodic far texture outside, blended over
+        # the rectangle's outer 200 mm.
+        x0, y0, x1, y1 = self.far.fine_rect
+        inner = np.minimum(np.minimum(x - np.float32(x0), np.float32(x1) - x),
+                           np.minimum(y - np.float32(y0), np.float32(y1) - y))
+        wf = np.clip(inner / np.float32(200.0), 0.0, 1.0).astype(np.float32)
         out = np.zeros(len(x), np.float32)
-        t = self.config.texel_mm
-        for k in range(nlev):
-            for idx, wk in ((np.flatnonzero(lo == k), lambda i: 1.0 - frac[i]),
-                            (np.flatnonzero(lo == k - 1), lambda i: frac[i])):
-                if len(idx) == 0:
-                    continue
-                scale = np.float32(t * 2.0**k)
-                mx = (x[idx] - np.float32(self.tex_x0)) / scale
-                my = (y[idx] - np.float32(self.tex_y0)) / scale
-                out[idx] += wk(idx) * _remap(self.albedo[k], mx, my, cv2.BORDER_REFLECT)
+        fi = np.flatnonzero(wf > 0)
+        if len(fi):
+            out[fi] = wf[fi] * _pyramid_lookup(
+                self.albedo, self.config.texel_mm, self.tex_x0, self.tex_y0, x[fi], y[fi],
+                lev_all[fi], cv2.BORDER_REFLECT)
+        oi = np.flatnonzero(wf < 1)
+        if len(oi):
+            shift = np.float32(math.log2(FAR_TEXEL_MM / self.config.texel_mm))
+            out[oi] += (1.0 - wf[oi]) * self.far_albedo(x[oi], y[oi], lev_all[oi] - shift)
         return out.reshape(shape)
+
+    def far_albedo(self, x, y, level) -> np.ndarray:
+        """Albedo of the far field: the periodic texture plus a 12x larger, rotated copy of
+        it (so the period does not show)."""
+        lev = np.asarray(level, np.float32)
+        a = _pyramid_lookup(self.far.albedo, FAR_TEXEL_MM, 0.0, 0.0, x, y, lev,
+                            cv2.BORDER_WRAP)
+        c, s = np.float32(math.cos(0.7)), np.float32(math.sin(0.7))
+        k = np.float32(1.0 / 12.3)
+        xr, yr = k * (c * x - s * y), k * (s * x + c * y)
+        b = _pyramid_lookup(self.far.albedo, FAR_TEXEL_MM, 0.0, 0.0, xr, yr,
+                            lev - np.float32(math.log2(12.3)), cv2.BORDER_WRAP)
+        return np.clip(a + 0.4 * (b - 1.0), 0.25, 2.2).astype(np.float32)
 
     def normals_at(self, x, y) -> np.ndarray:
         """(..., 3) unit shading normals at G points, from the bilinearly interpolated height
-        gradient (smooth across triangles)."""
+        gradient (smooth across triangles); (0, 0, 1) on the far field."""
         x = np.asarray(x, dtype=np.float32)
         y = np.asarray(y, dtype=np.float32)
         shape = x.shape
         mx = ((x - self.x0) / self.grid_mm).reshape(1, -1)
         my = ((y - self.y0) / self.grid_mm).reshape(1, -1)
         g = _remap(self.grad, mx, my, cv2.BORDER_REPLICATE).reshape(-1, 2)
+        if self.far is not None:
+            ny, nx = self.heights_mm.shape
+            out = ((mx < 0) | (my < 0) | (mx > nx - 1) | (my > ny - 1)).reshape(-1)
+            g[out] = 0.0
         n = np.empty((len(g), 3), np.float32)
         inv = 1.0 / np.sqrt(1.0 + np.einsum("ij,ij->i", g, g))
         n[:, 0] = -g[:, 0] * inv
         n[:, 1] = -g[:, 1] * inv
         n[:, 2] = inv
         return n.reshape(*shape, 3)
+
+    def sky_radiance(self, d_ground: np.ndarray) -> np.ndarray:
+        """(n,) float32 radiance of the sky in the (n, 3) G directions: 0 for ``"black"``;
+        for ``"bright"`` 1.5x flat sunlit ground overhead, 2x at the horizon, brighter
+        toward the sun (saturates near it)."""
+        n = len(d_ground)
+        cfg = self.config
+        if cfg.sky != "bright" or n == 0:
+            return np.zeros(n, np.float32)
+        d = np.asarray(d_ground, np.float64)
+        d = d / np.linalg.norm(d, axis=1, keepdims=True)
+        el = np.arcsin(np.clip(d @ self.R_world_ground[2], -1.0, 1.0))
+        ang = np.arccos(np.clip(d @ self.sun_ground, -1.0, 1.0))
+        flat = cfg.ambient + max(float(self.sun_ground[2]), 0.05)
+        L = flat * (1.5 + 0.5 * np.exp(-np.maximum(el, 0.0) / 0.1) + 1.2 * np.exp(-ang / 0.15))
+        return L.astype(np.float32)
+
+
+def _pyramid_lookup(levels, texel_mm, tx0, ty0, x, y, lev, border) -> np.ndarray:
+    """Trilinear lookup of (flat) G points in a mip pyramid."""
+    nlev = len(levels)
+    lev = np.clip(lev, 0.0, nlev - 1.0)
+    lo = np.minimum(np.floor(lev).astype(np.int32), nlev - 2) if nlev > 1 else \
+        np.zeros(len(x), np.int32)
+    frac = (lev - lo).astype(np.float32)
+    out = np.zeros(len(x), np.float32)
+    t = texel_mm
+    for k in range(nlev):
+        for idx, wk in ((np.flatnonzero(lo == k), lambda i: 1.0 - frac[i]),
+                        (np.flatnonzero(lo == k - 1), lambda i: frac[i])):
+            if len(idx) == 0:
+                continue
+            scale = np.float32(t * 2.0**k)
+            mx = (x[idx] - np.float32(tx0)) / scale
+            my = (y[idx] - np.float32(ty0)) / scale
+            out[idx] += wk(idx) * _remap(levels[k], mx, my, border)
+    return out
 
 
 def _remap(src: np.ndarray, mx: np.ndarray, my: np.ndarray, border: int) -> np.ndarray:
@@ -266,6 +511,20 @@ def _octave(rng: np.random.Generator, shape: tuple[int, int], cell: float) -> np
     return out / max(float(out.std()), 1e-6)
 
 
+def _periodic_noise(rng: np.random.Generator, n: int) -> np.ndarray:
+    """(n, n) float32 periodic noise of unit variance with a ~1/f amplitude spectrum over
+    wavelengths of 2 to n/4 samples (FFT-filtered white noise)."""
+    white = rng.standard_normal((n, n)).astype(np.float32)
+    f = np.fft.rfft2(white)
+    ky = np.fft.fftfreq(n)[:, None]
+    kx = np.fft.rfftfreq(n)[None, :]
+    k = np.sqrt(kx * kx + ky * ky)
+    filt = np.where(k > 4.0 / n, 1.0 / np.maximum(k, 1e-9), 0.0) * np.exp(-((k / 0.35) ** 2))
+    out = np.fft.irfft2(f * filt, s=(n, n)).astype(np.float32)
+    out -= out.mean()
+    return out / max(float(out.std()), 1e-6)
+
+
 def _tilt_rotation(slope_x: float, slope_y: float) -> np.ndarray:
     """Rotation G -> W taking G's z axis to the plane normal (-sx, -sy, 1)/|.| in W."""
     n = np.array([-slope_x, -slope_y, 1.0])
@@ -279,15 +538,98 @@ def _tilt_rotation(slope_x: float, slope_y: float) -> np.ndarray:
     return R
 
 
-def layout_segments(config: SceneConfig) -> tuple[Segment, ...]:
-    """The rut segments of ``config``: equal lengths over ``rut_y_range_mm``."""
+# --------------------------------------------------------------------------- track layout
+
+
+def _plain_layout(config: SceneConfig) -> bool:
+    return config.yaw_deg == 0.0 and not config.curve_radius_mm
+
+
+def layout_coords(config: SceneConfig, x, y) -> tuple[np.ndarray, np.ndarray]:
+    """(lateral, along) coordinates of G points in the track layout of ``config``.
+
+    The default layout returns x and y themselves (the original arithmetic, bit for bit).
+    """
+    if _plain_layout(config):
+        return x, y
+    x = np.asarray(x, np.float64)
+    y = np.asarray(y, np.float64)
+    px, py = config.track_pivot_mm
+    a = math.radians(config.yaw_deg)
+    c, s = math.cos(a), math.sin(a)
+    dx, dy = x - px, y - py
+    xl = c * dx + s * dy  # the inverse rotation
+    yl = -s * dx + c * dy
+    R = config.curve_radius_mm
+    if not R:
+        return xl, yl + py
+    sg = math.copysign(1.0, R)
+    qx, qy = xl - R, yl
+    r = np.hypot(qx, qy)
+    return R - sg * r, py + abs(R) * np.arctan2(qy, -sg * qx)
+
+
+def track_point(config: SceneConfig, offset_mm, t) -> np.ndarray:
+    """(n, 2) G (x, y) of the layout points at lateral ``offset_mm`` and along ``t``."""
+    t = np.asarray(t, np.float64).ravel()
+    o = np.broadcast_to(np.asarray(offset_mm, np.float64), t.shape)
+    if _plain_layout(config):
+        return np.stack([o, t], axis=1)
+    px, py = config.track_pivot_mm
+    R = config.curve_radius_mm
+    if not R:
+        xl, yl = o, t - py
+    else:
+        sg = math.copysign(1.0, R)
+        r = abs(R) - sg * o
+        th = (t - py) / abs(R)
+        xl, yl = R - sg * r * np.cos(th), r * np.sin(th)
+    a = math.radians(config.yaw_deg)
+    c, s = math.cos(a), math.sin(a)
+    return np.stack([px + c * xl - s * yl, py + s * xl + c * yl], axis=1)
+
+
+def track_direction(config: SceneConfig, t) -> np.ndarray:
+    """(n, 2) unit direction of increasing ``t`` in G (any offset: the tracks are parallel)."""
+    t = np.asarray(t, np.float64).ravel()
+    R = config.curve_radius_mm
+    th = (t - config.track_pivot_mm[1]) / abs(R) if R else np.zeros_like(t)
+    a = math.radians(config.yaw_deg) - (math.copysign(1.0, R) * th if R else 0.0)
+    # Unrotated, the arc's direction at angle th is (sg sin th, cos th).
+    return np.stack([-np.sin(a), np.cos(a)], axis=1)
+
+
+def layout_tracks(config: SceneConfig) -> tuple[Track, ...]:
+    """The tracks of ``config`` (extents unbounded; :func:`build_scene` bounds them)."""
+    depths = tuple(float(d) for d in config.depths_mm)
+    ranges = config.track_ranges_mm
+    out = []
+    for k, off in enumerate(config.rut_centres_x_mm):
+        rng_k = tuple(ranges[k]) if ranges is not None else tuple(config.rut_y_range_mm)
+        out.append(Track(name=TRACK_NAMES[k], index=k, offset_mm=float(off),
+                         depths_mm=depths if k % 2 == 0 else depths[::-1], range_mm=rng_k))
+    return tuple(out)
+
+
+def layout_segments(config: SceneConfig, tracks: tuple[Track, ...] | None = None,
+                    ) -> tuple[Segment, ...]:
+    """The rut segments of ``config``: equal lengths over each track's segmented stretch.
+
+    A track whose stretch is too short for every depth gets the first depths that fit
+    (>= 250 mm each; a warning is logged); InputError when not even the longest fits them
+    all.
+    """
     depths = [float(d) for d in config.depths_mm]
     if not depths:
         raise InputError("--depths: empty list, expected e.g. 3,5.8,7,9,10,14,18")
     for d in depths:
         if not math.isfinite(d) or d <= 0 or d > 40:
             raise InputError(f"--depths: {d} mm is not a rut depth in (0, 40] mm")
-    y0, y1 = config.rut_y_range_mm
+    tracks = layout_tracks(config) if tracks is None else tracks
+    if not tracks:
+        return ()
+    longest = max(tracks, key=lambda tr: tr.range_mm[1] - tr.range_mm[0])
+    y0, y1 = longest.range_mm
     L = (y1 - y0) / len(depths)
     if L < MIN_SEGMENT_MM:
         raise InputError(
@@ -297,22 +639,42 @@ def layout_segments(config: SceneConfig) -> tuple[Segment, ...]:
         )
     half_t = 0.5 * config.transition_mm
     out = []
-    for rut, order in ((0, depths), (1, depths[::-1])):
+    for tr in tracks:
+        y0, y1 = tr.range_mm
+        order = list(tr.depths_mm)
+        n = len(order)
+        if (y1 - y0) / n < MIN_SEGMENT_MM:
+            n = int((y1 - y0) // MIN_SEGMENT_MM)
+            log.warning("demo: track %s shows %.0f mm: %d of its %d depth segments fit",
+                        tr.name, max(y1 - y0, 0.0), n, len(order))
+            order = order[:n]
+        if n == 0:
+            continue
+        L = (y1 - y0) / n
         for i, d in enumerate(order):
             a = y0 + i * L + (half_t if i > 0 else 0.0)
-            b = y0 + (i + 1) * L - (half_t if i < len(order) - 1 else 0.0)
+            b = y0 + (i + 1) * L - (half_t if i < n - 1 else 0.0)
             out.append(Segment(
-                name=f"{'LR'[rut]}{i + 1}", rut=rut, index=i, depth_mm=d,
-                y_range_mm=(a, b), x_centre_mm=float(config.rut_centres_x_mm[rut]),
+                name=f"{SEGMENT_PREFIXES[tr.index]}{i + 1}", rut=tr.index, index=i,
+                depth_mm=d, y_range_mm=(a, b), x_centre_mm=tr.offset_mm,
             ))
     return tuple(out)
 
 
-def _depth_along(config: SceneConfig, order: list[float], y: np.ndarray) -> np.ndarray:
+def _track_order(tr: Track, segments: tuple[Segment, ...]) -> tuple[list[float], tuple]:
+    """Depths and stretch the relief of track ``tr`` steps through (its laid segments)."""
+    segs = [s for s in segments if s.rut == tr.index]
+    if not segs:
+        return list(tr.depths_mm[:1]), tr.range_mm
+    return [s.depth_mm for s in segs], tr.range_mm
+
+
+def _depth_along(config: SceneConfig, order: list[float], y: np.ndarray,
+                 y_range: tuple[float, float] | None = None) -> np.ndarray:
     """Rut floor depth along y: steps with cosine transitions centred on the boundaries."""
-    y0, y1 = config.rut_y_range_mm
+    y0, y1 = config.rut_y_range_mm if y_range is None else y_range
     L = (y1 - y0) / len(order)
-    d = np.full(y.shape, order[0], dtype=np.float64)
+    d = np.full(np.shape(y), order[0], dtype=np.float64)
     T = config.transition_mm
     for i in range(1, len(order)):
         b = y0 + i * L
@@ -321,36 +683,131 @@ def _depth_along(config: SceneConfig, order: list[float], y: np.ndarray) -> np.n
     return d
 
 
-def _rut_weight(config: SceneConfig, x: np.ndarray) -> np.ndarray:
+def _end_window(tr: Track, along: np.ndarray) -> np.ndarray | float:
+    """1 inside the track's extent, cosine ramps to 0 over its last 100 mm at both ends."""
+    if not tr.bounded:
+        return 1.0
+    a, b = tr.extent_mm
+    r = TRACK_END_RAMP_MM
+    u = np.clip(np.minimum(along - a, b - along) / r, 0.0, 1.0)
+    return 0.5 - 0.5 * np.cos(np.pi * u)
+
+
+def _wall_weight(s, a, b):
+    return np.where(s <= a, 1.0, np.where(
+        s >= b, 0.0, 0.5 + 0.5 * np.cos(np.pi * np.clip((s - a) / (b - a), 0, 1))))
+
+
+def _rut_weight(config: SceneConfig, x: np.ndarray, tracks=(), y=None) -> np.ndarray:
     """1 on the rut floors, cosine down to 0 at the rut edges, 0 outside."""
     a = 0.5 * config.floor_width_mm
     b = 0.5 * config.rut_width_mm
-    out = np.zeros(np.shape(x))
-    for c in config.rut_centres_x_mm:
-        s = np.abs(x - c)
-        out = np.maximum(out, np.where(s <= a, 1.0, np.where(
-            s >= b, 0.0, 0.5 + 0.5 * np.cos(np.pi * np.clip((s - a) / (b - a), 0, 1)))))
+    if y is None:  # the default layout: a function of x only (the original arithmetic)
+        out = np.zeros(np.shape(x))
+        for c in config.rut_centres_x_mm:
+            s = np.abs(x - c)
+            out = np.maximum(out, _wall_weight(s, a, b))
+        return out
+    lat, along = layout_coords(config, x, y)
+    out = np.zeros(np.broadcast(lat, along).shape)
+    for tr in tracks:
+        out = np.maximum(out, _wall_weight(np.abs(lat - tr.offset_mm), a, b)
+                         * _end_window(tr, along))
     return out
 
 
-def _rut_relief(config: SceneConfig, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Relief (mm, along G's z) of both ruts and their berms at G points (broadcasting)."""
+def _rut_relief(config: SceneConfig, x: np.ndarray, y: np.ndarray, tracks=(),
+                segments=()) -> np.ndarray:
+    """Relief (mm, along G's z) of the tracks and their berms at G points (broadcasting)."""
     a = 0.5 * config.floor_width_mm
     b = 0.5 * config.rut_width_mm
     depths = list(config.depths_mm)
     lo_d, hi_d = min(depths), max(depths)
     bh0, bh1 = config.berm_height_mm
-    out = np.zeros(np.broadcast(x, y).shape, dtype=np.float64)
-    grouser = config.grouser_amplitude_mm * np.sin(2 * np.pi * y / config.grouser_period_mm)
-    for rut, order in ((0, depths), (1, depths[::-1])):
-        s = np.abs(x - config.rut_centres_x_mm[rut])
-        w = np.where(s <= a, 1.0, np.where(s >= b, 0.0,
-                     0.5 + 0.5 * np.cos(np.pi * np.clip((s - a) / (b - a), 0, 1))))
-        d = _depth_along(config, order, y)
+    lat, along = layout_coords(config, x, y)
+    out = np.zeros(np.broadcast(lat, along).shape, dtype=np.float64)
+    grouser = config.grouser_amplitude_mm * np.sin(2 * np.pi * along / config.grouser_period_mm)
+    for tr in tracks:
+        order, y_range = _track_order(tr, segments)
+        s = np.abs(lat - tr.offset_mm)
+        w = _wall_weight(s, a, b)
+        d = _depth_along(config, order, along, y_range)
         frac = 0.0 if hi_d == lo_d else (d - lo_d) / (hi_d - lo_d)
         berm = bh0 + (bh1 - bh0) * np.clip(frac, 0, 1)
-        out += -d * w + grouser * w + berm * np.exp(-(((s - (b + 10.0)) / 9.0) ** 2))
+        rel = -d * w + grouser * w + berm * np.exp(-(((s - (b + 10.0)) / 9.0) ** 2))
+        if tr.bounded:
+            rel = rel * _end_window(tr, along)
+        out += rel
     return out
+
+
+def _bound_tracks(config: SceneConfig, tracks: tuple[Track, ...],
+                  rect: tuple[float, float, float, float]) -> tuple[Track, ...]:
+    """Tracks ending where their centre line leaves ``rect`` (x0, y0, x1, y1), walking both
+    ways from the pivot (at most 0.9 pi of a curve's arc)."""
+    x0, y0, x1, y1 = rect
+    py = config.track_pivot_mm[1]
+    R = config.curve_radius_mm
+    reach = 0.9 * math.pi * abs(R) if R else 60000.0
+    step = 10.0
+    out = []
+    for tr in tracks:
+        ext = []
+        for sign in (-1.0, 1.0):
+            t = py + sign * np.arange(0.0, reach, step)
+            p = track_point(config, tr.offset_mm, t)
+            inside = (p[:, 0] > x0) & (p[:, 0] < x1) & (p[:, 1] > y0) & (p[:, 1] < y1)
+            if not inside[0]:
+                ext.append(py)
+                continue
+            n = int(np.argmin(inside)) if not inside.all() else len(t)
+            ext.append(float(t[max(n - 1, 0)]))
+        out.append(replace(tr, extent_mm=(min(ext), max(ext))))
+    return tuple(out)
+
+
+# --------------------------------------------------------------------------- depressions
+
+
+def _depression_sd(config: SceneConfig, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Signed horizontal distance to the depression's outline (< 0 inside): a rounded
+    rectangle for a footprint, a wobbly circle for a pothole."""
+    cx, cy = config.depression_centre_mm
+    a = math.radians(config.depression_angle_deg)
+    c, s = math.cos(a), math.sin(a)
+    dx, dy = x - cx, y - cy
+    u = c * dx + s * dy
+    v = -s * dx + c * dy
+    L, W = config.depression_size_mm
+    if config.depression == "footprint":
+        rc = 0.45 * W
+        qx = np.abs(u) - 0.5 * L + rc
+        qy = np.abs(v) - 0.5 * W + rc
+        outside = np.hypot(np.maximum(qx, 0.0), np.maximum(qy, 0.0))
+        return outside + np.minimum(np.maximum(qx, qy), 0.0) - rc
+    # pothole: radius varies with the angle (3rd and 5th harmonics); length/width stretch
+    a3, p3, a5, p5 = config.depression_shape
+    un, vn = u / (0.5 * L), v / (0.5 * W)
+    th = np.arctan2(vn, un)
+    rho = np.hypot(un, vn) / (1.0 + a3 * np.cos(3 * th + p3) + a5 * np.cos(5 * th + p5))
+    return (rho - 1.0) * 0.5 * min(L, W)
+
+
+def _depression_relief(config: SceneConfig, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    sd = _depression_sd(config, x, y)
+    ww = config.depression_wall_mm
+    w = np.where(sd <= -ww, 1.0, np.where(sd >= 0.0, 0.0,
+                 0.5 - 0.5 * np.cos(np.pi * np.clip(-sd / ww, 0.0, 1.0))))
+    return -config.depression_depth_mm * w
+
+
+def depression_radius_mm(config: SceneConfig) -> float:
+    """Radius of a circle around the depression's centre that contains it."""
+    if config.depression == "none":
+        return 0.0
+    L, W = config.depression_size_mm
+    a3, _, a5, _ = config.depression_shape
+    return 0.5 * max(L, W) * (1.0 + abs(a3) + abs(a5))
 
 
 def build_scene(
@@ -361,11 +818,10 @@ def build_scene(
 ) -> Scene:
     """Build the ground over ``bounds_xy_mm`` = (x_min, x_max, y_min, y_max) in G.
 
-    The albedo covers the bounds (plus 50 mm); the mesh extends ``margin_mm`` further so
-    that shadows cast from just outside the view are right.
+    The albedo covers the bounds (plus 50 mm; with a far field the whole mesh); the mesh
+    extends ``margin_mm`` further so that shadows cast from just outside the view are right.
     """
     rng = _rng(rng)
-    segments = layout_segments(config)
     xmin, xmax, ymin, ymax = bounds_xy_mm
     g = config.grid_mm
     x0, y0 = xmin - margin_mm, ymin - margin_mm
@@ -373,6 +829,13 @@ def build_scene(
     ny = int(math.ceil((ymax - ymin + 2 * margin_mm) / g)) + 1
     xs = x0 + g * np.arange(nx)
     ys = y0 + g * np.arange(ny)
+    tracks = layout_tracks(config)
+    if config.far_field or not _plain_layout(config):
+        # Tracks end inside the height field (with a far field: before its tapered edge).
+        m = 100.0 if config.far_field else margin_mm - 100.0
+        tracks = _bound_tracks(config, tracks, (xmin - m, ymin - m, xmax + m, ymax + m))
+    segments = layout_segments(config, tracks)
+    plain = _plain_layout(config) and not any(tr.bounded for tr in tracks)
 
     # Roughness: zero mean, features of ~200, ~50, ~15 and ~5 mm. The wheel smooths the rut
     # floor: there the long wavelengths are gone and the rest is halved, so a segment's floor
@@ -380,13 +843,30 @@ def build_scene(
     lo = 0.25 * _octave(rng, (ny, nx), 200.0 / g) + 0.6 * _octave(rng, (ny, nx), 50.0 / g)
     hi = 0.5 * _octave(rng, (ny, nx), 15.0 / g) + 0.35 * _octave(rng, (ny, nx), 1.0)
     k = config.roughness_rms_mm / float(np.sqrt(lo.var() + hi.var()))
-    w_rut = _rut_weight(config, xs[None, :])
+    if plain:
+        w_rut = _rut_weight(config, xs[None, :])
+    else:
+        w_rut = _rut_weight(config, xs[None, :], tracks, ys[:, None])
     H = k * (lo * (1.0 - w_rut) + hi * (1.0 - 0.5 * w_rut)).astype(np.float64)
+    del lo, hi, w_rut
     H -= H.mean()
-    H += _rut_relief(config, xs[None, :], ys[:, None])
+    H += _rut_relief(config, xs[None, :], ys[:, None], tracks, segments)
+    dep_r = depression_radius_mm(config)
+    if dep_r > 0:
+        H += _depression_relief(config, xs[None, :], ys[:, None])
 
-    # Craters and rocks, away from the ruts.
+    # Craters and rocks, away from the ruts (and the depression).
     keep_out = 0.5 * config.rut_width_mm + 60.0
+    dcx, dcy = config.depression_centre_mm
+
+    def lateral(cx, cy):
+        if plain:  # the original arithmetic
+            return min((abs(cx - c) for c in config.rut_centres_x_mm), default=math.inf)
+        lat, along = layout_coords(config, cx, cy)
+        ds = [abs(float(lat) - tr.offset_mm) for tr in tracks
+              if tr.extent_mm[0] - 300 <= float(along) <= tr.extent_mm[1] + 300]
+        return min(ds) if ds else math.inf
+
     def place(n, rmin, rmax):
         out = []
         tries = 0
@@ -395,8 +875,10 @@ def build_scene(
             rad = float(np.exp(rng.uniform(math.log(rmin), math.log(rmax))))
             cx = float(rng.uniform(xmin, xmax))
             cy = float(rng.uniform(ymin, ymax))
-            s = min(abs(cx - c) for c in config.rut_centres_x_mm)
+            s = lateral(cx, cy)
             if s < keep_out + 2.0 * rad:
+                continue
+            if dep_r > 0 and math.hypot(cx - dcx, cy - dcy) < dep_r + 2.5 * rad + 40.0:
                 continue
             out.append((cx, cy, rad))
         return np.array(out, dtype=np.float64).reshape(-1, 3)
@@ -417,12 +899,32 @@ def build_scene(
         rr = np.hypot(xs[None, j0:j1] - cx, ys[i0:i1, None] - cy) / rad
         h = 0.6 * rad * np.sqrt(np.clip(1.0 - rr**2, 0.0, None))
         H[i0:i1, j0:j1] = np.maximum(H[i0:i1, j0:j1], h)
+    if config.far_field:
+        # Taper to exactly 0 at the mesh edge (the far field continues at z = 0).
+        def ramp(n):
+            d = np.minimum(np.arange(n), np.arange(n)[::-1]) * g
+            u = np.clip(d / EDGE_TAPER_MM, 0.0, 1.0)
+            return 0.5 - 0.5 * np.cos(np.pi * u)
+
+        H *= ramp(ny)[:, None] * ramp(nx)[None, :]
     heights = H.astype(np.float32)
     gy, gx = np.gradient(H, g)
     grad = np.stack([gx, gy], axis=-1).astype(np.float32)
+    del H, gx, gy
 
-    albedo, tx0, ty0 = _albedo(config, (xmin - 50, xmax + 50, ymin - 50, ymax + 50),
-                               craters, rocks, rng)
+    tex_bounds = (xmin - 50, xmax + 50, ymin - 50, ymax + 50)
+    albedo, tx0, ty0 = _albedo(config, tex_bounds, craters, rocks, rng, tracks, plain)
+    far = None
+    if config.far_field:
+        frng = np.random.default_rng(int(rng.integers(2**62)))
+        A = 1.0 + 0.14 * _periodic_noise(frng, 2048)
+        np.clip(A, 0.25, 2.2, out=A)
+        levels = [A.astype(np.float32)]
+        while len(levels) < 8:
+            levels.append(cv2.pyrDown(levels[-1]))
+        far = FarField(rect=(float(xs[0]), float(ys[0]), float(xs[-1]), float(ys[-1])),
+                       albedo=tuple(levels), fine_rect=(xmin - 50, ymin - 50, xmax + 50,
+                                                        ymax + 50))
 
     R_wg = _tilt_rotation(config.slope_x, config.slope_y)
     el, az = math.radians(config.sun_elevation_deg), math.radians(config.sun_azimuth_deg)
@@ -432,11 +934,12 @@ def build_scene(
         config=config, x0=float(x0), y0=float(y0), heights_mm=heights, grad=grad,
         tex_x0=tx0, tex_y0=ty0, albedo=albedo, R_world_ground=R_wg,
         sun_ground=sun_g / np.linalg.norm(sun_g), segments=segments,
-        craters=craters, rocks=rocks,
+        craters=craters, rocks=rocks, tracks=tracks, far=far,
     )
 
 
-def _albedo(config: SceneConfig, bounds, craters, rocks, rng) -> tuple[tuple, float, float]:
+def _albedo(config: SceneConfig, bounds, craters, rocks, rng, tracks=(), plain=True,
+            ) -> tuple[tuple, float, float]:
     """The albedo texture (mean ~1) and its mip pyramid; returns (levels, x0, y0)."""
     t = config.texel_mm
     xmin, xmax, ymin, ymax = bounds
@@ -456,11 +959,29 @@ def _albedo(config: SceneConfig, bounds, craters, rocks, rng) -> tuple[tuple, fl
     ys = ymin + t * np.arange(h)
     # Compacted rut floors are a little darker (as rover tracks look on the Moon).
     a, b = 0.5 * config.floor_width_mm, 0.5 * config.rut_width_mm + 5.0
-    for c in config.rut_centres_x_mm:
-        s = np.abs(xs - c)
-        wgt = np.where(s <= a, 1.0, np.where(s >= b, 0.0,
-                       0.5 + 0.5 * np.cos(np.pi * np.clip((s - a) / (b - a), 0, 1))))
-        A *= (1.0 - 0.12 * wgt).astype(np.float32)[None, :]
+    if config.rut_albedo == "same":
+        pass
+    elif plain:
+        for c in config.rut_centres_x_mm:
+            s = np.abs(xs - c)
+            wgt = np.where(s <= a, 1.0, np.where(s >= b, 0.0,
+                           0.5 + 0.5 * np.cos(np.pi * np.clip((s - a) / (b - a), 0, 1))))
+            A *= (1.0 - 0.12 * wgt).astype(np.float32)[None, :]
+    elif tracks:
+        # The weight is smooth (20 mm walls): computed at the centres of 4 x 4 texel blocks
+        # and interpolated bilinearly (cv2.resize's half-pixel convention aligns the two).
+        hc, wc = -(-h // 4), -(-w // 4)
+        xc = xmin + t * (4.0 * np.arange(wc) + 1.5)
+        yc = ymin + t * (4.0 * np.arange(hc) + 1.5)
+        lat, along = layout_coords(config, xc[None, :], yc[:, None])
+        wgt = np.zeros(np.broadcast(lat, along).shape)
+        for tr in tracks:
+            wgt = np.maximum(wgt, _wall_weight(np.abs(lat - tr.offset_mm), a, b)
+                             * _end_window(tr, along))
+        up = cv2.resize((1.0 - 0.12 * wgt).astype(np.float32), (4 * wc, 4 * hc),
+                        interpolation=cv2.INTER_LINEAR)
+        A *= up[:h, :w]
+        del up
     for cx, cy, rad in craters:
         R2 = 3.0 * rad
         i0, i1 = np.searchsorted(ys, [cy - R2, cy + R2])

@@ -11,9 +11,15 @@ DESCRIPTION = """\
 Render a rover's stereo view of two wheel ruts in lunar regolith under a low sun (CPU ray
 casting), with exact ground truth, as a session folder that 'lunarviz reconstruct' and
 'lunarviz serve' open: left.png, right.png, calibration.yaml (the true rig) and
-ground_truth/ (plane.json, depth_mm.npy, points_mm.npy, rut_mask.png, samples.csv,
-segments.json, rig.yaml, scene.json). The rig is the paper's: 100 mm baseline,
-2592x1944 px at --scale 1, f ~ 2200 px, on a 1.5 m mast pitched 45 deg.
+ground_truth/ (plane.json, depth_mm.npy, points_mm.npy, rut_mask.png, rut_ids.png,
+ruts.json, segment_ids.png, samples.csv, segments.json, rig.yaml, scene.json). The rig is
+the paper's: 100 mm baseline, 2592x1944 px at --scale 1, f ~ 2200 px, on a 1.5 m mast
+pitched 45 deg.
+
+Scenes that look like users' scenes: --horizon (pitched 18 deg, far field and sky in view),
+--sky, --sun-elev/--sun-az (e.g. a high sun at 65 deg: almost no wall shadows), --yaw
+(tracks at an angle), --curve (curved tracks), --ruts 0-4, --rut-albedo same (no albedo
+cue), --depression footprint|pothole. The defaults render the original scene exactly.
 
 With --chessboard: render calibration pairs of the paper's board (12x9 squares of 30 mm)
 at random poses in front of the same rig (left_NN.png, right_NN.png), with the true rig
@@ -43,6 +49,33 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--depths", default="3,5.8,7,9,10,14,18", metavar="MM,MM,...",
                    help="rut segment depths in mm, nearest first (default 3,5.8,7,9,10,14,18: "
                    "every state and both overlap bands, 5.5-6 and 8-9.5)")
+    p.add_argument("--horizon", action="store_true",
+                   help="pitch the cameras 18 deg down instead of 45: the far field (the "
+                   "ground continues to the horizon) and the sky are in view")
+    p.add_argument("--sky", choices=("black", "bright"), default="black",
+                   help="what rays that hit nothing see (with --horizon): black (lunar, ~0 DN "
+                   "plus noise, default) or bright (a smooth Mars-like sky, may saturate)")
+    p.add_argument("--sun-elev", type=float, default=25.0, metavar="DEG",
+                   help="sun elevation above the horizontal (default 25; e.g. 65 for a high "
+                   "sun with almost no wall shadows)")
+    p.add_argument("--sun-az", type=float, default=60.0, metavar="DEG",
+                   help="sun azimuth from straight ahead toward the right (default 60)")
+    p.add_argument("--yaw", type=float, default=0.0, metavar="DEG",
+                   help="rotate the tracks about the ground normal so they cross the frame "
+                   "at an angle (-90-90, positive counterclockwise seen from above; default 0)")
+    p.add_argument("--curve", type=float, default=None, metavar="R_MM",
+                   help="curved tracks: concentric arcs of signed radius R (positive curves to "
+                   "the right, |R| >= 2000 mm plus the track offsets; default straight)")
+    p.add_argument("--ruts", type=int, default=2, metavar="N",
+                   help="number of tracks, 0-4 (0: undisturbed ground; 1: the left track; 2: "
+                   "the pair, default; 3-4: a second pair beside it)")
+    p.add_argument("--rut-albedo", choices=("darker", "same"), default="darker",
+                   help="rut floor 12%% darker than the ground (default) or the same (no "
+                   "albedo cue at all)")
+    p.add_argument("--depression", choices=("none", "footprint", "pothole"), default="none",
+                   help="a single compact depression in view, away from the tracks: a "
+                   "footprint (~300 x 120 mm, 10-25 mm deep, flat floor) or a pothole "
+                   "(300-450 mm across, ~40 mm deep, steep walls); default none")
     p.add_argument("--ss", type=int, default=None,
                    help="sub-rays per pixel along each axis (default 2; chessboards 4)")
     p.add_argument("--chessboard", action="store_true", help="render calibration pairs instead")
@@ -68,9 +101,12 @@ def run(args) -> int:
         sys.stdout.write(f"wrote {args.views} chessboard pairs to {args.out_dir}\n")
         return 0
     res = demo.make_demo(args.out_dir, seed=args.seed, scale=args.scale, distort=args.distort,
-                         depths_mm=demo.parse_depths(args.depths), ss=args.ss or 2)
+                         depths_mm=demo.parse_depths(args.depths), ss=args.ss or 2,
+                         horizon=args.horizon, sky=args.sky, sun_elev_deg=args.sun_elev,
+                         sun_az_deg=args.sun_az, yaw_deg=args.yaw, curve_mm=args.curve,
+                         ruts=args.ruts, rut_albedo=args.rut_albedo, depression=args.depression)
     w, h = res.rig.image_size
     total = sum(res.timings_s.values())
-    sys.stdout.write(f"wrote demo session {args.out_dir} ({w}x{h}, {len(res.scene.segments)} "
-                     f"rut segments) in {total:.1f} s\n")
+    sys.stdout.write(f"wrote demo session {args.out_dir} ({w}x{h}, {len(res.scene.tracks)} "
+                     f"tracks, {len(res.scene.segments)} rut segments) in {total:.1f} s\n")
     return 0
