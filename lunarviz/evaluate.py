@@ -2,18 +2,30 @@
 
 Used by the tests and ``bench/bench_reconstruct.py``. Rut-bottom points are reconstructed
 points whose true surface point (``ground_truth/points_mm.npy`` at the nearest left pixel)
-lies on the flat floor of a rut segment (the rectangle ``floor_corners_camera_mm`` of
-``segments.json``, shrunk by ``inset_mm``). The true depth of a point is
-``ground_truth/depth_mm.npy`` bilinearly interpolated at its (u, v).
+lies on the flat floor of a rut segment, shrunk by ``inset_mm``: read from the per-pixel
+truth ``ground_truth/segment_ids.png`` (segment i + 1 of ``segments.json``, made with
+``segment_ids_inset_mm``), so curved and yawed tracks are exact too; sessions without it
+(older renders) or another inset fall back to the rectangle ``floor_corners_camera_mm``.
+The true depth of a point is ``ground_truth/depth_mm.npy`` bilinearly interpolated at its
+(u, v).
+
+:func:`rut_detection` scores a predicted rut mask against ``ground_truth/rut_ids.png`` and
+``ruts.json`` within the working range.
 """
 
 from __future__ import annotations
 
 import json
+import logging
 import math
 from pathlib import Path
 
+import cv2
 import numpy as np
+
+from .errors import InputError
+
+log = logging.getLogger(__name__)
 
 
 def _inside_quad(p2: np.ndarray, quad2: np.ndarray, inset: float) -> np.ndarray:
@@ -51,7 +63,8 @@ def evaluate(uv: np.ndarray, depth_mm: np.ndarray, session_root: str | Path,
     gt = Path(session_root) / "ground_truth"
     D = np.load(gt / "depth_mm.npy").astype(np.float32)
     P = np.load(gt / "points_mm.npy").astype(np.float32)
-    segs = json.loads((gt / "segments.json").read_text())["segments"]
+    seg_doc = json.loads((gt / "segments.json").read_text())
+    segs = seg_doc["segments"]
     plane = json.loads((gt / "plane.json").read_text())
     n_true = np.asarray(plane["normal"], float)
     H, W = D.shape
@@ -70,11 +83,23 @@ def evaluate(uv: np.ndarray, depth_mm: np.ndarray, session_root: str | Path,
     e2 = np.cross(n_true, e1)
     p2 = np.column_stack([Pt @ e1, Pt @ e2])
     seg_id = np.full(len(uv), -1)
-    for k, s in enumerate(segs):
-        q = np.asarray(s["floor_corners_camera_mm"], float)
-        q2 = np.column_stack([q @ e1, q @ e2])
-        inside = _inside_quad(p2, q2, inset_mm) & np.isfinite(Pt).all(axis=1)
-        seg_id[inside & (seg_id < 0)] = k
+    ids_png = gt / "segment_ids.png"
+    exact = ids_png.exists() and seg_doc.get("segment_ids_inset_mm") == inset_mm
+    if exact:
+        ids = cv2.imread(str(ids_png), cv2.IMREAD_UNCHANGED)
+        if ids is None or ids.shape != (H, W):
+            raise InputError(f"{ids_png}: unreadable or not {W}x{H}")
+        seg_id = ids[vi, ui].astype(np.int64) - 1
+        seg_id[~np.isfinite(Pt).all(axis=1)] = -1
+    else:
+        if not all(s.get("floor_is_rectangle", True) for s in segs):
+            log.warning("evaluate: inset %.1f mm differs from segment_ids.png's; curved "
+                        "floors approximated by their chord quadrilaterals", inset_mm)
+        for k, s in enumerate(segs):
+            q = np.asarray(s["floor_corners_camera_mm"], float)
+            q2 = np.column_stack([q @ e1, q @ e2])
+            inside = _inside_quad(p2, q2, inset_mm) & np.isfinite(Pt).all(axis=1)
+            seg_id[inside & (seg_id < 0)] = k
     err = np.asarray(depth_mm, float) - true
     floor = (seg_id >= 0) & np.isfinite(err)
     out: dict = {"n_points": int(len(uv)), "n_floor": int(floor.sum())}
@@ -137,4 +162,77 @@ def evaluate(uv: np.ndarray, depth_mm: np.ndarray, session_root: str | Path,
         out["segments_rule_state_ok"] = int(sum(bool(r.get("rule_state_ok")) for r in per_seg))
         out["segments_area_state_ok"] = int(sum(bool(r.get("area_state_ok")) for r in per_seg))
         out["segments_with_points"] = int(sum(r["n"] > 0 for r in per_seg))
+    return out
+
+
+def rut_detection(pred_mask: np.ndarray, session_root: str | Path,
+                  max_range_mm: float = 3500.0, min_required_px: int = 50) -> dict:
+    """Score a predicted rut mask against a demo session's truth features.
+
+    Only pixels whose true 3D point lies within ``max_range_mm`` of the left camera count,
+    on both sides (farther pixels and sky are excluded from the prediction too).
+
+    Args:
+        pred_mask: (H, W) bool, True where a rut or depression is predicted, in the
+            original left image.
+        session_root: the demo session folder (``ground_truth/rut_ids.png``, ``ruts.json``,
+            ``points_mm.npy``).
+        max_range_mm: the working range (the paper's: 3.5 m).
+        min_required_px: features with fewer in-range pixels are not required.
+
+    Returns:
+        dict: ``iou``, ``precision``, ``recall`` (pixels, in range; NaN when undefined),
+        ``true_px``, ``pred_px``, ``in_range_px``; ``features``: per truth feature ``id``,
+        ``kind``, ``source``, ``name``, ``in_range_px``, ``covered`` (fraction of its
+        in-range pixels inside pred_mask), ``found`` (covered >= 0.5), ``required``
+        (in_range_px >= min_required_px); ``required``/``found_required`` counts and
+        ``feature_recall`` (found / required, NaN without required features).
+    """
+    gt = Path(session_root) / "ground_truth"
+    ids_png = gt / "rut_ids.png"
+    if ids_png.exists():
+        ids = cv2.imread(str(ids_png), cv2.IMREAD_UNCHANGED)
+        meta = json.loads((gt / "ruts.json").read_text())["features"]
+    else:  # an older render: the tracks' mask, one feature per connected region
+        mask = cv2.imread(str(gt / "rut_mask.png"), cv2.IMREAD_UNCHANGED)
+        if mask is None:
+            raise InputError(f"{gt}: no rut_ids.png or rut_mask.png")
+        n, ids = cv2.connectedComponents((mask > 0).astype(np.uint8))
+        ids = ids.astype(np.uint8)
+        meta = [{"id": k, "kind": "track", "source": "track", "name": f"region {k}"}
+                for k in range(1, n)]
+    P = np.load(gt / "points_mm.npy", mmap_mode="r")
+    pred = np.asarray(pred_mask)
+    if pred.shape != ids.shape:
+        raise InputError(f"rut_detection: pred_mask is {pred.shape}, the session's left "
+                         f"image is {ids.shape}")
+    pred = pred.astype(bool)
+    rng_mm = np.sqrt(np.einsum("hwc,hwc->hw", P, P, dtype=np.float64))
+    inr = np.isfinite(rng_mm) & (rng_mm <= max_range_mm)
+    truth = (ids > 0) & inr
+    p = pred & inr
+    tp = int((truth & p).sum())
+    n_t, n_p = int(truth.sum()), int(p.sum())
+    union = int((truth | p).sum())
+    nan = float("nan")
+    out: dict = {
+        "iou": tp / union if union else nan,
+        "precision": tp / n_p if n_p else nan,
+        "recall": tp / n_t if n_t else nan,
+        "true_px": n_t, "pred_px": n_p, "in_range_px": int(inr.sum()),
+        "max_range_mm": float(max_range_mm),
+    }
+    feats = []
+    for f in meta:
+        m = (ids == f["id"]) & inr
+        n = int(m.sum())
+        cov = float((m & pred).sum() / n) if n else 0.0
+        feats.append({"id": int(f["id"]), "kind": f["kind"], "source": f.get("source"),
+                      "name": f.get("name"), "in_range_px": n, "covered": cov,
+                      "found": bool(n and cov >= 0.5), "required": n >= min_required_px})
+    req = [f for f in feats if f["required"]]
+    out["features"] = feats
+    out["required"] = len(req)
+    out["found_required"] = sum(f["found"] for f in req)
+    out["feature_recall"] = out["found_required"] / len(req) if req else nan
     return out
