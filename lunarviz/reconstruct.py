@@ -594,12 +594,11 @@ def _match_stage(left, right, rect, rl, rr, rs: _Ruts, cfg: ReconstructConfig) -
                 "sparse": sm}
     if not region_r.any():
         raise GeometryError("the rut region is empty after rectification")
-    bounds = surface = None
-    if rs.finding is not None:
-        from .surface import disparity_bounds
+    from .surface import disparity_bounds
 
-        bounds = disparity_bounds(rect, cfg.rutfind.min_range_mm)
-        surface = rs.finding.surface.usable
+    # every search stays within what the rig can produce (a sky once made it 0-1151 px)
+    bounds = disparity_bounds(rect, cfg.rutfind.min_range_mm)
+    surface = rs.finding.surface.usable if rs.finding is not None else None
     dm = dense_match(rl, rr, region_r, cfg.dense, bounds=bounds, surface=surface)
     sel = region_r & np.isfinite(dm.disparity)
     if cfg.dense_refined_only and cfg.dense.refine:
@@ -1047,7 +1046,7 @@ CSV_FORMATS = {
     "u": "%.3f", "v": "%.3f", "x_mm": "%.4f", "y_mm": "%.4f", "z_mm": "%.4f",
     "depth_mm": "%.4f", "sigma_depth_mm": "%.4f", "state": "%s", "condition": "%s",
     "hardness_kgcm2": "%.5f", "hardness_lo_kgcm2": "%.5f", "hardness_hi_kgcm2": "%.5f",
-    "flags": "%d", "in_rut": "%d", "rut_id": "%d", "red": "%d", "green": "%d", "blue": "%d",
+    "flags": "%d", "in_rut": "%d", "red": "%d", "green": "%d", "blue": "%d", "rut_id": "%d",
 }
 
 

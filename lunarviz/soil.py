@@ -59,6 +59,7 @@ FLAG_NO_NEIGHBOURS = 1 << 4  # the overlap rule found no neighbour: x is the poi
 FLAG_MEAN_OUTSIDE = 1 << 5  # x outside both candidate states: the nearer one was taken
 FLAG_INVALID = 1 << 6  # depth is NaN or infinite: nothing was judged
 FLAG_IMPLAUSIBLE = 1 << 7  # depth physically impossible for a rut: no state, no hardness
+FLAG_HARDNESS_WITHHELD = 1 << 8  # deeper than the fits can be stretched: state, no hardness
 
 FLAG_NAMES: dict[int, str] = {
     FLAG_STATE_EXTRAPOLATED: "state_extrapolated",
@@ -69,6 +70,7 @@ FLAG_NAMES: dict[int, str] = {
     FLAG_MEAN_OUTSIDE: "mean_outside_candidates",
     FLAG_INVALID: "invalid_depth",
     FLAG_IMPLAUSIBLE: "depth_implausible",
+    FLAG_HARDNESS_WITHHELD: "hardness_withheld",
 }
 
 # A depth beyond this factor times the upper end of the model's calibrated range (275 mm for
@@ -77,6 +79,11 @@ FLAG_NAMES: dict[int, str] = {
 # ground: it gets no state and no hardness (issue 11: a road pair wrote -701 m and 2e11 kg/cm^2).
 IMPLAUSIBLE_DEPTH_FACTOR = 10.0
 ROUGH_GROUND_MM = 50.0
+# A hardness polynomial is not stretched beyond this factor times the calibrated range's upper
+# end (55 mm for the paper): the loose fit gives 1.9 kg/cm^2 at 40 mm (a pothole, flagged
+# extrapolated) but 143 at 100 mm and 1.3e4 at 270 mm, numbers no soil has. Deeper points keep
+# their (extrapolated) state; their hardness is NaN and flagged hardness_withheld.
+HARDNESS_MAX_EXTRAPOLATION = 2.0
 
 
 def flag_names(flags: int) -> list[str]:
@@ -560,6 +567,7 @@ def classify(
     mean_depth_mm=None,
     rough_limit_mm: float | None = ROUGH_GROUND_MM,
     implausible_factor: float | None = IMPLAUSIBLE_DEPTH_FACTOR,
+    hardness_max_factor: float | None = HARDNESS_MAX_EXTRAPOLATION,
 ) -> SoilResult:
     """Judge soil state(s) and hardness for every depth.
 
@@ -576,6 +584,9 @@ def classify(
         rough_limit_mm, implausible_factor: the limits of :func:`implausible_depth`; such
             depths get state -1, no condition, hardness NaN and ``FLAG_IMPLAUSIBLE`` (None
             disables a limit).
+        hardness_max_factor: no hardness (NaN, ``FLAG_HARDNESS_WITHHELD``) where the
+            effective depth exceeds this factor times the calibrated range's upper end (None
+            disables it).
 
     Returns:
         A :class:`SoilResult`.
@@ -670,6 +681,10 @@ def classify(
     lo_cal, hi_cal = model.calibrated_depth_mm
     out_cal = ((h_eff < lo_cal) | (h_eff > hi_cal)) & ~invalid
     flags[out_cal] |= FLAG_HARDNESS_EXTRAPOLATED
+    if hardness_max_factor is not None and np.isfinite(hardness_max_factor):
+        withheld = (h_eff > float(hardness_max_factor) * hi_cal) & ~invalid
+        hard[withheld] = np.nan
+        flags[withheld] |= FLAG_HARDNESS_WITHHELD
 
     return SoilResult(
         depth_mm=depth,

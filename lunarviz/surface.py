@@ -120,7 +120,7 @@ def usable_surface(image: np.ndarray, valid: np.ndarray | None = None,
     diag = math.hypot(hs, ws)
     k = max(3, int(round(cfg.window_frac * diag)) | 1)
     hp = gs - cv2.GaussianBlur(gs, (0, 0), max(0.7, cfg.highpass_sigma_frac * diag))
-    rms = np.sqrt(cv2.boxFilter(hp * hp, -1, (k, k)))
+    rms = np.sqrt(np.maximum(cv2.boxFilter(hp * hp, -1, (k, k)), 0.0))
     mean = cv2.boxFilter(gs, -1, (k, k))
     sat = cv2.boxFilter((gs >= cfg.saturated_dn).astype(np.float32), -1, (k, k))
     vs = np.ones((hs, ws), bool)

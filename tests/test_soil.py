@@ -270,9 +270,11 @@ def test_implausible_depths_get_no_state_and_no_hardness():
             "depth_implausible"]
         assert r.state_code[i] == -1 and r.condition[i] == ""
         assert np.all(np.isnan(r.hardness_kgcm2[i])) and np.isnan(r.hardness_mean_kgcm2[i])
-    for i in (4, 5, 6):  # just inside: judged (extrapolated), with a hardness
+    for i in (4, 5, 6):  # just inside: judged (extrapolated)
         assert not r.flags[i] & soil.FLAG_IMPLAUSIBLE and r.state_code[i] >= 0
-        assert np.isfinite(r.hardness_mean_kgcm2[i])
+    # with a hardness where the fits may be stretched (<= 2 x 27.5 mm), withheld beyond
+    assert np.isfinite(r.hardness_mean_kgcm2[5]) and np.isfinite(r.hardness_mean_kgcm2[6])
+    assert np.isnan(r.hardness_mean_kgcm2[4]) and r.flags[4] & soil.FLAG_HARDNESS_WITHHELD
     assert np.array_equal(soil.implausible_depth(r.depth_mm, M),
                           [True, True, True, True, False, False, False])
     # the limits are parameters (None disables one)
@@ -281,6 +283,22 @@ def test_implausible_depths_get_no_state_and_no_hardness():
     assert not (r2.flags & soil.FLAG_IMPLAUSIBLE).any()
     assert soil.classify([-80.0], model=M, rough_limit_mm=100.0).state_code[0] >= 0
     assert soil.FLAG_IMPLAUSIBLE == 128 and soil.FLAG_NAMES[128] == "depth_implausible"
+
+
+def test_hardness_is_not_stretched_beyond_twice_the_calibrated_range():
+    # the loose fit (eq. 4) at 40 mm (a pothole) is a number a soil can have, flagged
+    # extrapolated; at 100 mm it would be 143 kg/cm^2 and at 270 mm 1.3e4: withheld
+    r = soil.classify([40.0, 55.0, 55.1, 100.0, 270.0], model=M)
+    y40 = np.polynomial.polynomial.polyval(40.0, M.coefficients[0])
+    assert r.hardness_mean_kgcm2[0] == pytest.approx(y40) and 1.5 < y40 < 2.5
+    assert r.flags[0] & soil.FLAG_HARDNESS_EXTRAPOLATED
+    assert np.isfinite(r.hardness_mean_kgcm2[1])
+    for i in (2, 3, 4):
+        assert np.isnan(r.hardness_mean_kgcm2[i]) and r.flags[i] & soil.FLAG_HARDNESS_WITHHELD
+        assert r.state_code[i] == 0 and r.flags[i] & soil.FLAG_STATE_EXTRAPOLATED  # loose
+    assert not (r.flags[:2] & soil.FLAG_HARDNESS_WITHHELD).any()
+    off = soil.classify([100.0], model=M, hardness_max_factor=None)
+    assert np.isfinite(off.hardness_mean_kgcm2[0]) and off.hardness_mean_kgcm2[0] > 100
 
 
 def test_implausible_points_are_nobodys_neighbour_and_sample_13_is_unchanged():

@@ -87,6 +87,8 @@ def run(args) -> int:
         res = soil.classify([depth], model=model, mean_depth_mm=x)
         out = res.point(0)
         out["n_neighbours"] = len(neighbours) if out["mean_depth_mm"] is not None else 0
+    for key in ("hardness_kgcm2", "hardness_kpa"):  # NaN (withheld) is null in JSON
+        out[key] = {k: (v if np.isfinite(v) else None) for k, v in out[key].items()}
     if args.json:
         sys.stdout.write(json.dumps(out) + "\n")
         return 0
@@ -98,10 +100,19 @@ def run(args) -> int:
         )
     if out["condition"]:
         lines.append(f"condition        ({out['condition']})")
-    lines.append(f"state            {' + '.join(s.replace('_', ' ') for s in out['states'])}")
+    if out["states"]:
+        lines.append(f"state            {' + '.join(s.replace('_', ' ') for s in out['states'])}")
+    else:
+        lines.append("state            none: not a rut depth (depth_implausible)")
     for s in out["states"]:
+        y = out["hardness_kgcm2"][s]
+        if y is None:
+            limit = soil.HARDNESS_MAX_EXTRAPOLATION * model.calibrated_depth_mm[1]
+            lines.append(f"hardness         withheld: the penetrometer fits are not stretched "
+                         f"beyond {limit:g} mm  ({s.replace('_', ' ')})")
+            continue
         lines.append(
-            f"hardness         {out['hardness_kgcm2'][s]:.4f} kg/cm^2 = "
+            f"hardness         {y:.4f} kg/cm^2 = "
             f"{out['hardness_kpa'][s]:.2f} kPa  ({s.replace('_', ' ')})"
         )
     if out["flags"]:
