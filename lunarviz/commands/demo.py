@@ -52,7 +52,7 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--horizon", action="store_true",
                    help="pitch the cameras 18 deg down instead of 45: the far field (the "
                    "ground continues to the horizon) and the sky are in view")
-    p.add_argument("--sky", choices=("black", "bright"), default="black",
+    p.add_argument("--sky", default="black", metavar="black|bright",
                    help="what rays that hit nothing see (with --horizon): black (lunar, ~0 DN "
                    "plus noise, default) or bright (a smooth Mars-like sky, may saturate)")
     p.add_argument("--sun-elev", type=float, default=25.0, metavar="DEG",
@@ -69,10 +69,10 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--ruts", type=int, default=2, metavar="N",
                    help="number of tracks, 0-4 (0: undisturbed ground; 1: the left track; 2: "
                    "the pair, default; 3-4: a second pair beside it)")
-    p.add_argument("--rut-albedo", choices=("darker", "same"), default="darker",
+    p.add_argument("--rut-albedo", default="darker", metavar="darker|same",
                    help="rut floor 12%% darker than the ground (default) or the same (no "
                    "albedo cue at all)")
-    p.add_argument("--depression", choices=("none", "footprint", "pothole"), default="none",
+    p.add_argument("--depression", default="none", metavar="none|footprint|pothole",
                    help="a single compact depression in view, away from the tracks: a "
                    "footprint (~300 x 120 mm, 10-25 mm deep, flat floor) or a pothole "
                    "(300-450 mm across, ~40 mm deep, steep walls); default none")
