@@ -512,14 +512,15 @@ def _octave(rng: np.random.Generator, shape: tuple[int, int], cell: float) -> np
 
 
 def _periodic_noise(rng: np.random.Generator, n: int) -> np.ndarray:
-    """(n, n) float32 periodic noise of unit variance with a ~1/f amplitude spectrum over
-    wavelengths of 2 to n/4 samples (FFT-filtered white noise)."""
+    """(n, n) float32 periodic noise of unit variance with a ~1/sqrt(f) amplitude spectrum
+    over wavelengths of 2 to n/4 samples (FFT-filtered white noise)."""
     white = rng.standard_normal((n, n)).astype(np.float32)
     f = np.fft.rfft2(white)
     ky = np.fft.fftfreq(n)[:, None]
     kx = np.fft.rfftfreq(n)[None, :]
     k = np.sqrt(kx * kx + ky * ky)
-    filt = np.where(k > 4.0 / n, 1.0 / np.maximum(k, 1e-9), 0.0) * np.exp(-((k / 0.35) ** 2))
+    filt = np.where(k > 4.0 / n, 1.0 / np.sqrt(np.maximum(k, 1e-9)), 0.0)
+    filt *= np.exp(-((k / 0.35) ** 2))
     out = np.fft.irfft2(f * filt, s=(n, n)).astype(np.float32)
     out -= out.mean()
     return out / max(float(out.std()), 1e-6)
@@ -917,7 +918,7 @@ def build_scene(
     far = None
     if config.far_field:
         frng = np.random.default_rng(int(rng.integers(2**62)))
-        A = 1.0 + 0.14 * _periodic_noise(frng, 2048)
+        A = 1.0 + 0.25 * _periodic_noise(frng, 2048)
         np.clip(A, 0.25, 2.2, out=A)
         levels = [A.astype(np.float32)]
         while len(levels) < 8:
