@@ -16,8 +16,21 @@ Session folder written by :func:`make_demo` (DESIGN.md contract)::
         depth_mm.npy            (H, W) float32 depth below the plane of each left pixel's
                                 centre ray hit (NaN where no hit)
         points_mm.npy           (H, W, 3) float32 that hit in the left-camera frame, mm
-        rut_mask.png            uint8 0/255, pixels whose centre ray hits a rut (floor +
-                                walls, berms excluded)
+        rut_mask.png            uint8 0/255, pixels whose centre ray hits a track (floor +
+                                walls, berms excluded); tracks only, no depressions
+        rut_ids.png             uint8, 0 = no rut/depression, k = id of the ruts.json
+                                feature whose footprint (floor + walls; berms and crater
+                                rims excluded) the centre ray hits
+        ruts.json               {"features": [{id, kind (track|depression), source (track|
+                                crater|footprint|pothole), name (left/right/T3/T4/crater k/
+                                footprint/pothole), depth_mm {min, max} (nominal floor),
+                                width_mm, length_mm (visible length), visible_px,
+                                outline_uv (largest outer contour, ~1 px), outlines_uv (all),
+                                centreline_mm (left-camera frame; depressions: the centre)}],
+                                "camera": {pitch_deg, mast_height_mm, horizon}}; only
+                                features with >= 30 visible pixels (also in rut_ids.png)
+        segment_ids.png         uint8, i + 1 = segment i of segments.json whose plateau floor
+                                (shrunk by 5 mm) the centre ray hits, 0 elsewhere
         samples.csv             sample pixels: u, v, x_mm, y_mm, z_mm, depth_mm, segment,
                                 state, condition, hardness_kgcm2, flags (lunarviz.soil.
                                 classify over the rows, rut rows as the overlap rule's
@@ -25,6 +38,13 @@ Session folder written by :func:`make_demo` (DESIGN.md contract)::
         segments.json           per rut segment: true depth, expected state(s), extents
         rig.yaml                copy of the true rig
         scene.json              scene parameters, seed, scale, timings
+
+Scene options (keyword arguments of :func:`make_demo` and :func:`make_scene`, flags of
+``lunarviz demo``; :class:`SceneOptions`): ``horizon`` (18 deg pitch, the ground continues
+as a far field to 3 km, rays that hit nothing are sky: ``depth_mm`` NaN), ``sky``,
+``sun_elev_deg``/``sun_az_deg``, ``yaw_deg``, ``curve_mm``, ``ruts`` (0-4), ``rut_albedo``,
+``depression``. Their defaults reproduce the original scene file for file (the random draws
+happen in the same order).
 
 Per-pixel truth is at pixel centres (the ray through (u, v) = (column, row)); the images are
 shaded with ``ss x ss`` sub-rays per pixel, so the truth is the point seen at the centre of
