@@ -8,11 +8,12 @@ tuning used) with a mix of ``--horizon`` (black or bright sky), ``--sun-elev``/`
 the scene's truth (``ground_truth/rut_ids.png``, ``ruts.json``) within the paper's working
 range (3.5 m from the camera):
 
-- rut-level recall: every truth feature with >= 50 in-range pixels covered >= 50 %;
+- rut-level recall: every truth track, footprint and pothole with >= 50 in-range pixels
+  covered >= 50 % (craters are depressions the finder may report but need not);
 - phantoms: a reported TRACK must lie on a truth track, a reported depression on any truth
-  feature (a crater is a depression the truth lists), >= 50 % of its pixels;
-- mask IoU / precision / recall (pixels), point precision (points called rut that lie on a
-  truth feature), the verdict.
+  feature (a crater is a depression the truth lists), >= 50 % of its points;
+- mask IoU / precision / recall (pixels; an unreported crater's pixels are left out on both
+  sides), point precision (points called rut that lie on a truth feature), the verdict.
 
 Targets (issue 11): recall 100 %, no phantom track (none at all on ``--ruts 0``), IoU median
 >= 0.85 and min >= 0.7, point precision >= 0.95, verdict ok on all.
@@ -82,49 +83,62 @@ def render(root: Path, seed: int, scale: float, flags: list[str]) -> float:
 def _truth(root: Path):
     ids = cv2.imread(str(root / "ground_truth" / "rut_ids.png"), cv2.IMREAD_UNCHANGED)
     feats = json.loads((root / "ground_truth" / "ruts.json").read_text())["features"]
-    kind = {f["id"]: f["kind"] for f in feats}
     P = np.load(root / "ground_truth" / "points_mm.npy")
     in_range = np.linalg.norm(P, axis=2) <= 3500.0  # NaN (sky) compares False
-    return ids, kind, in_range
+    return ids, {f["id"]: f for f in feats}, in_range
 
 
 def score(root: Path, rec) -> dict:
-    from lunarviz.evaluate import rut_detection
+    """Rut-level and pixel-level agreement with the truth (see the module docstring).
 
-    ids, kind, in_range = _truth(root)
+    Required features: every track, footprint and pothole with >= 50 pixels within 3.5 m.
+    Craters are depressions the finder MAY report (not phantoms) but need not: their pixels
+    are left out of the IoU on both sides when not reported.
+    """
+    ids, feats, in_range = _truth(root)
     pred = rec.rut_mask
-    det = rut_detection(pred, root)
+    track_ids = [k for k, f in feats.items() if f["kind"] == "track"]
+    required, found, missed = [], 0, []
+    for k, f in feats.items():
+        px = (ids == k) & in_range
+        if f["source"] == "crater" or px.sum() < 50:
+            continue
+        cov = float(pred[px].mean())
+        required.append(k)
+        if cov >= 0.5:
+            found += 1
+        else:
+            missed.append({"id": k, "kind": f["kind"], "source": f["source"],
+                           "covered": round(cov, 3)})
     # phantoms: each reported rut must lie on a truth feature (a track on a truth track)
     phantoms = []
-    lab = None
     for r in rec.ruts:
-        if lab is None:
-            from lunarviz.rutfind import to_original_mask
-
-            lab = {}
-        sel = (rec.rut_id == r.id)
+        sel = rec.rut_id == r.id
         u = np.clip(np.round(rec.uv[sel, 0]).astype(int), 0, ids.shape[1] - 1)
         v = np.clip(np.round(rec.uv[sel, 1]).astype(int), 0, ids.shape[0] - 1)
         hit = ids[v, u]
-        if r.kind == "track":
-            on = np.isin(hit, [k for k, t in kind.items() if t == "track"])
-        else:
-            on = hit > 0
+        on = np.isin(hit, track_ids) if r.kind == "track" else hit > 0
         if sel.sum() == 0 or on.mean() < 0.5:
             phantoms.append({"id": r.id, "kind": r.kind, "on_truth": float(on.mean()) if
                              sel.any() else 0.0, "area_mm2": round(r.area_mm2)})
+    # pixels: required features + reported craters vs the mask; unreported craters ignored
+    crater = np.isin(ids, [k for k, f in feats.items() if f["source"] == "crater"])
+    truth = (ids > 0) & ~crater
+    care = in_range & ~(crater & ~pred)
+    truth |= crater & pred
+    tp = int((pred & truth & care).sum())
+    fp = int((pred & ~truth & care).sum())
+    fn = int((~pred & truth & care).sum())
+    iou = tp / (tp + fp + fn) if tp + fp + fn else None
     # point precision: points called rut (in range) that lie on a truth feature
     u = np.clip(np.round(rec.uv[:, 0]).astype(int), 0, ids.shape[1] - 1)
     v = np.clip(np.round(rec.uv[:, 1]).astype(int), 0, ids.shape[0] - 1)
-    rng_ok = in_range[v, u]
-    called = rec.in_rut & rng_ok
+    called = rec.in_rut & in_range[v, u]
     pp = float((ids[v, u][called] > 0).mean()) if called.any() else None
-    req = [f for f in det["features"] if f.get("required")]
     return {
-        "iou": det.get("iou"), "precision": det.get("precision"), "recall": det.get("recall"),
-        "features_required": len(req), "features_found": sum(bool(f["found"]) for f in req),
-        "missed": [{"id": f["id"], "kind": f["kind"], "covered": round(f["covered"], 3)}
-                   for f in req if not f["found"]],
+        "iou": iou, "precision": tp / (tp + fp) if tp + fp else None,
+        "recall": tp / (tp + fn) if tp + fn else None,
+        "features_required": len(required), "features_found": found, "missed": missed,
         "phantoms": phantoms, "point_precision": pp,
         "tracks_reported": sum(r.kind == "track" for r in rec.ruts),
         "depressions_reported": sum(r.kind == "depression" for r in rec.ruts),

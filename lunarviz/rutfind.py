@@ -64,7 +64,8 @@ class RutFindConfig:
     Attributes:
         work_px: longer side of the coarse pass's images (px).
         min_range_mm: the nearest surface the cameras look at; bounds the disparity search.
-        max_range_mm: the ground model is fitted to points within this range of the camera.
+        max_range_mm: the ground model is fitted to, and ruts are looked for among, points
+            within this range of the camera (beyond it this rig's depth noise is centimetres).
         ground_model: "plane" (default), "quadratic" or "auto".
         auto_gain: "auto" takes the quadratic model when it lowers the ground's robust residual
             (MAD) to this fraction of the plane's or less.
@@ -76,7 +77,13 @@ class RutFindConfig:
         min_elongation: length / width of a track.
         min_depression_area_mm2: smallest compact depression reported (a boot print is
             ~30 000 mm^2; the demo's smallest crater ~2 000 mm^2).
+        min_depression_depth_mm: a compact depression must reach this deep (and twice its
+            threshold): the demo's undisturbed ground has 1-2 mm dips 100 mm across, a boot
+            print is 5-25 mm deep, a crater's bowl a fifth of its radius.
         min_seed_px: a region needs this many coarse pixels above the full threshold.
+        max_seed_sigma_mm: a rut starts only where the coarse depth noise is at most this (3
+            sigma = 6 mm: the demo rig reaches it at ~3.3 m on a horizon view at scale 0.5,
+            farther at full scale); it may grow beyond.
         track_width_mm: optional prior: the distance between the wheel tracks of the rover
             (centre to centre); parallel tracks this far apart (+- wheel_width_mm) are paired.
         wheel_width_mm: optional prior: the wheel width (the pairing tolerance; default 150).
@@ -96,7 +103,9 @@ class RutFindConfig:
     min_track_length_mm: float = 300.0
     min_elongation: float = 3.0
     min_depression_area_mm2: float = 1500.0
+    min_depression_depth_mm: float = 3.0
     min_seed_px: int = 12
+    max_seed_sigma_mm: float = 2.0
     track_width_mm: float | None = None
     wheel_width_mm: float | None = None
     image_cue: bool = True
@@ -292,9 +301,20 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
         near_idx = np.sort(gen.choice(near_idx, 60_000, replace=False))
     plane = fit_plane(P[near_idx], threshold_mm=thr0, rng=gen, viewpoint=(0.0, 0.0, 0.0))
     depth_pts = plane.depth_mm(P)
-    inl = near & (np.abs(depth_pts) <= thr0)
-    # noise model sigma(Z) = a Z^2 from the ground inliers' residuals
-    a_raw = _mad(depth_pts[inl] / tri.z_mm[inl] ** 2)
+    # first noise model sigma(Z) = a Z^2, robust over every near point (the ruts are a
+    # minority), then the ground = points within 3 sigma(Z): a fixed RANSAC threshold that
+    # fits the far field takes in the near ruts, whose depth then counts as "noise"
+    a_raw = _mad(depth_pts[near] / tri.z_mm[near] ** 2)
+    inl = near & (np.abs(depth_pts) <= np.maximum(3.0 * a_raw * tri.z_mm**2, 0.5))
+    # RANSAC + unweighted least squares let the far field (noise ~ Z^2, and coarse-pass biases)
+    # tilt the plane: -0.9 mm near the rover on a horizon view. Refit weighted by 1/sigma^2.
+    for _ in range(2):
+        if inl.sum() < 50:
+            break
+        plane = _weighted_plane(P[inl], 1.0 / (a_raw * tri.z_mm[inl] ** 2) ** 2, plane)
+        depth_pts = plane.depth_mm(P)
+        a_raw = _mad(depth_pts[near] / tri.z_mm[near] ** 2)
+        inl = near & (np.abs(depth_pts) <= np.maximum(3.0 * a_raw * tri.z_mm**2, 0.5))
     xy = plane.to_plane_xy(P)
     model = "plane"
     quad = None
@@ -319,14 +339,21 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
     Zs = _smooth(Z, okD, k)
     ground_px = np.zeros((hc, wc), bool)
     ground_px[ys[inl], xs[inl]] = True
+    # the noise by range, robust over every matched pixel within max_range (the ruts are a
+    # minority of each range bin): the ground's own inlier set would truncate the far tails
+    in_range = np.isfinite(Ds) & (Zs <= cfg.max_range_mm)
     gsel = ground_px & np.isfinite(Ds)
     a = _mad(Ds[gsel] / Zs[gsel] ** 2) if gsel.sum() >= 50 else a_raw
     if not math.isfinite(a) or a <= 0:
         a = a_raw
-    sigma = a * Zs**2
+    z_bins, s_bins = _noise_bins(Zs[in_range], Ds[in_range], a)
+    sigma = _noise_at(Zs, z_bins, s_bins)
     thr = np.maximum(cfg.k_sigma * sigma, rut_min_depth_mm)
-    fin = np.isfinite(Ds)
-    seed = fin & (Ds > thr)
+    fin = in_range  # no rut is looked for beyond max_range (sigma there is centimetres)
+    # a rut starts only where the noise lets a few-mm rut be told from it; it may grow
+    # beyond (a track running into the far field), but correlated far-field noise blobs of
+    # 10 mm at 6 m (sigma 5 mm) cannot start one
+    seed = fin & (Ds > thr) & (sigma <= cfg.max_seed_sigma_mm)
     low = fin & (Ds > cfg.grow * thr)
     seed = cv2.morphologyEx(seed.astype(np.uint8), cv2.MORPH_OPEN,
                             np.ones((2, 2), np.uint8)) > 0
@@ -380,7 +407,9 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
         elong = length / max(width, 1e-6)
         if elong >= cfg.min_elongation and length >= cfg.min_track_length_mm:
             kind = "track"
-        elif area >= cfg.min_depression_area_mm2 and elong < cfg.min_elongation:
+        elif (area >= cfg.min_depression_area_mm2 and elong < cfg.min_elongation
+              and depth["max"] >= max(cfg.min_depression_depth_mm,
+                                      2.0 * float(np.nanmedian(thr[sel])))):
             kind = "depression"
         else:
             continue
@@ -429,8 +458,13 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
                    "rms_mm": round(float(plane.rms_mm), 4),
                    "mad_mm": round(mad_plane, 4),
                    "quadratic_mm": None if quad is None else [float(v) for v in quad]},
-        "noise": {"model": "sigma_mm = a * Z_mm^2 (smoothed coarse depth of the ground)",
-                  "a_per_mm": a, "sigma_mm_at_2m": a * 4e6, "k_sigma": cfg.k_sigma},
+        "noise": {"model": "sigma(Z): robust scale (1.4826 median |depth|) of the smoothed "
+                           "coarse ground depth in range bins, non-decreasing, Z^2 beyond",
+                  "range_mm": [round(float(v), 1) for v in z_bins],
+                  "sigma_mm": [round(float(v), 4) for v in s_bins],
+                  "a_per_mm": a, "sigma_mm_at_2m": float(_noise_at(np.array([2000.0]), z_bins,
+                                                                   s_bins)[0]),
+                  "k_sigma": cfg.k_sigma},
         "n_tracks": sum(r.kind == "track" for r in ruts),
         "n_depressions": sum(r.kind == "depression" for r in ruts),
         "timings_s": {k: round(v, 4) for k, v in t.items()},
@@ -438,6 +472,51 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
     return RutFinding(labels=labels, ruts=tuple(ruts), surface=surface, plane=plane,
                       report=report, depth=Ds, scale=s,
                       coarse_xy=np.column_stack([X, Y])[good], coarse_disparity=(d / s)[good])
+
+
+def _weighted_plane(p: np.ndarray, w: np.ndarray, prev: Plane) -> Plane:
+    """Weighted total least squares plane (weighted centroid, smallest eigenvector of the
+    weighted scatter), normal turned like ``prev``'s (toward the camera)."""
+    w = w / w.sum()
+    c = w @ p
+    q = p - c
+    _, vecs = np.linalg.eigh((q * w[:, None]).T @ q)
+    n = vecs[:, 0]
+    if n @ prev.normal < 0:
+        n = -n
+    d = -float(n @ c)
+    r = q @ n
+    return Plane(n, d, prev.inliers, float(np.sqrt(w @ (r * r))), len(p), prev.threshold_mm)
+
+
+def _noise_bins(z: np.ndarray, d: np.ndarray, a: float, n_bins: int = 12,
+                min_per_bin: int = 200) -> tuple[np.ndarray, np.ndarray]:
+    """The ground's depth noise by range: (range, sigma) at the centres of up to ``n_bins``
+    range quantile bins, sigma = 1.4826 median |depth| (about 0, so a ground model that drifts
+    with range counts as noise too), made non-decreasing with range. Stereo noise grows at
+    least as Z^2; at coarse resolution the far field's texture blurs and it grows faster, so
+    one a Z^2 fitted where most pixels are (near) would let far noise through as ruts."""
+    ok = np.isfinite(z) & np.isfinite(d)
+    z, d = z[ok], d[ok]
+    nb = int(min(n_bins, len(z) // min_per_bin))
+    if nb < 2:
+        zz = np.array([2000.0])
+        return zz, a * zz**2
+    edges = np.quantile(z, np.linspace(0, 1, nb + 1))
+    idx = np.clip(np.searchsorted(edges, z, side="right") - 1, 0, nb - 1)
+    zc = np.array([np.median(z[idx == i]) for i in range(nb)])
+    sc = np.array([1.4826 * np.median(np.abs(d[idx == i])) for i in range(nb)])
+    return zc, np.maximum.accumulate(np.maximum(sc, 1e-6))
+
+
+def _noise_at(z: np.ndarray, zc: np.ndarray, sc: np.ndarray) -> np.ndarray:
+    """sigma at ranges ``z`` from the bins: interpolated, Z^2 beyond either end."""
+    z = np.asarray(z, np.float64)
+    out = np.interp(z, zc, sc)
+    lo, hi = z < zc[0], z > zc[-1]
+    out[lo] = sc[0] * (z[lo] / zc[0]) ** 2
+    out[hi] = sc[-1] * (z[hi] / zc[-1]) ** 2
+    return out.astype(np.float32)
 
 
 def _fill_holes(m: np.ndarray) -> np.ndarray:
