@@ -396,7 +396,7 @@ def _run(session: Session, cfg: ReconstructConfig, fp: str, write: bool) -> Reco
         report = _report(session, cfg, fp, rect, rs, m, tri, pts, in_rut, ground,
                          plane, soil_res, depth, sigma_depth, timings)
         report.update(_verdict(cfg, rect, rs, m, in_rut, ground, plane, soil_res, depth,
-                               sigma_depth, rl))
+                               sigma_depth, rl, rut_id))
         rec = Reconstruction(
             points_mm=pts, uv=uv, colour=colour, depth_mm=depth, sigma_depth_mm=sigma_depth,
             in_rut=in_rut, ground=ground, soil=soil_res, plane=plane, rect_xy=xy,
@@ -684,7 +684,7 @@ def _measure_stage(pts, ground, in_rut, cfg: ReconstructConfig):
 
 
 def _verdict(cfg, rect, rs: _Ruts, m, in_rut, ground, plane, soil_res, depth, sigma_depth,
-             rl) -> dict:
+             rl, rut_id) -> dict:
     """The figures the verdict judges (:func:`lunarviz.verdict.assess`), and its answer."""
     from .soil import FLAG_IMPLAUSIBLE
     from .surface import disparity_bounds, usable_surface
@@ -715,10 +715,15 @@ def _verdict(cfg, rect, rs: _Ruts, m, in_rut, ground, plane, soil_res, depth, si
             up = np.array([0.0, -math.cos(p), -math.sin(p)])  # world up in the camera frame
             fig["plane_tilt_deg"] = float(np.degrees(np.arccos(
                 np.clip(abs(float(plane.normal @ up)), 0.0, 1.0))))
-    if soil_res is not None and in_rut.any():
+    # the soil model is for wheel ruts: a pothole's or a crater's depth beyond the
+    # penetrometer's range is measured right, its hardness flagged per point
+    tracks = [r.id for r in rs.ruts if r.kind == "track"]
+    judged = in_rut & np.isin(rut_id, tracks) if rs.finding is not None else in_rut
+    if soil_res is not None and judged.any():
         lo, hi = soil_res.model.calibrated_depth_mm
-        d = depth[in_rut]
+        d = depth[judged]
         fig["depth_outside_calibrated_fraction"] = float(((d < lo) | (d > hi)).mean())
+    if soil_res is not None and in_rut.any():
         fig["implausible_depth_fraction"] = float(
             ((soil_res.flags[in_rut] & FLAG_IMPLAUSIBLE) > 0).mean())
     v = assess(fig, cfg.verdict)

@@ -73,10 +73,12 @@ class RutFindConfig:
         grow: hysteresis: a rut grows into neighbouring pixels deeper than this fraction of the
             threshold (its walls, down to the zero crossing).
         smooth_px: side of the box that smooths the coarse depth (coarse pixels).
-        min_track_length_mm: shortest track.
+        min_track_length_mm: shortest track (a crater cut by the image border can look
+            elongated over 400-450 mm; a wheel track in view is longer).
         min_elongation: length / width of a track.
         min_depression_area_mm2: smallest compact depression reported (a boot print is
-            ~30 000 mm^2; the demo's smallest crater ~2 000 mm^2).
+            ~30 000 mm^2, a 62 mm bowl 3 000 mm^2; smaller dips are the ground's roughness
+            or noise).
         min_depression_depth_mm: a compact depression must reach this deep (and twice its
             threshold): the demo's undisturbed ground has 1-2 mm dips 100 mm across, a boot
             print is 5-25 mm deep, a crater's bowl a fifth of its radius.
@@ -100,9 +102,9 @@ class RutFindConfig:
     k_sigma: float = 3.0
     grow: float = 0.5
     smooth_px: int = 5
-    min_track_length_mm: float = 300.0
+    min_track_length_mm: float = 600.0
     min_elongation: float = 3.0
-    min_depression_area_mm2: float = 1500.0
+    min_depression_area_mm2: float = 3000.0
     min_depression_depth_mm: float = 3.0
     min_seed_px: int = 12
     max_seed_sigma_mm: float = 2.0
