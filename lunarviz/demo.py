@@ -314,6 +314,23 @@ class SceneOptions:
                        sun_elev_deg=float(self.sun_elev_deg), sun_az_deg=float(self.sun_az_deg),
                        yaw_deg=float(self.yaw_deg))
 
+    @classmethod
+    def from_kwargs(cls, options: dict) -> SceneOptions:
+        """Validated options from keyword arguments; the flag names (``sun_elev``,
+        ``sun_az``, ``yaw``, ``curve``) are accepted for the unit-carrying ones."""
+        alias = {"sun_elev": "sun_elev_deg", "sun_az": "sun_az_deg", "yaw": "yaw_deg",
+                 "curve": "curve_mm"}
+        kw = {}
+        for k, v in options.items():
+            name = alias.get(k, k)
+            if name in kw:
+                raise InputError(f"make_demo: {k} given twice (as {name})")
+            kw[name] = v
+        try:
+            return cls(**kw).validated()
+        except TypeError as e:
+            raise InputError(f"make_demo: {e}") from None
+
     @property
     def pitch_deg(self) -> float:
         return HORIZON_PITCH_DEG if self.horizon else PITCH_DEG
@@ -427,13 +444,11 @@ def make_scene(seed: int = 0, scale: float = 1.0, distort: bool = False,
     ``scale`` or ``distort``: only on ``seed``, ``depths_mm`` and the options.
 
     Keyword options: those of :class:`SceneOptions` (``horizon``, ``sky``, ``sun_elev_deg``,
-    ``sun_az_deg``, ``yaw_deg``, ``curve_mm``, ``ruts``, ``rut_albedo``, ``depression``);
-    their defaults give the original scene, bit for bit.
+    ``sun_az_deg``, ``yaw_deg``, ``curve_mm``, ``ruts``, ``rut_albedo``, ``depression``; the
+    flag spellings ``sun_elev``, ``sun_az``, ``yaw``, ``curve`` work too); their defaults give
+    the original scene, bit for bit.
     """
-    try:
-        opt = SceneOptions(**options).validated()
-    except TypeError as e:
-        raise InputError(f"make_scene: {e}") from None
+    opt = SceneOptions.from_kwargs(options)
     demo_rig(scale, distort)  # validates scale before the slow part
     cfg = replace(SceneConfig(), depths_mm=tuple(float(d) for d in depths_mm))
     if opt != SceneOptions():
@@ -507,7 +522,7 @@ def make_demo(
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     scene, cams = make_scene(seed, scale, distort, depths_mm, **options)
-    opt = SceneOptions(**options).validated()
+    opt = SceneOptions.from_kwargs(options)
     timings["scene_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     renderer = Renderer(scene)

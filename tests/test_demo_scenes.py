@@ -409,3 +409,9 @@ def test_bad_options_are_one_line_and_exit_2(tmp_path, capsys):
         assert flag in err[0], (args, err)
     with pytest.raises(demo.InputError, match="--ruts: 7, expected 0-4"):
         demo.make_scene(ruts=7)
+    with pytest.raises(demo.InputError, match="unexpected keyword"):
+        demo.make_scene(ruts_n=2)
+    # the flag spellings work as keyword arguments too
+    opt = demo.SceneOptions.from_kwargs({"yaw": 10, "curve": 0, "sun_elev": 65, "sun_az": 5})
+    assert opt == demo.SceneOptions(yaw_deg=10.0, sun_elev_deg=65.0, sun_az_deg=5.0)
+    assert demo.SceneOptions.from_kwargs({}) == demo.SceneOptions()
