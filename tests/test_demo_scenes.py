@@ -104,6 +104,10 @@ def test_horizon_top_rows_are_black_sky_without_depth(horizon):
         assert np.isfinite(depth[below, u]).all(), u
     sky = np.isnan(depth)
     assert sky[:3].all() and not sky[-3:].any()
+    # no pinholes: below the first ground pixel of a column everything is ground (the far
+    # field joins the height field without a gap)
+    first = np.argmax(~sky, axis=0)
+    assert not (sky & (np.arange(h)[:, None] >= first[None, :])).any()
     # black sky: read noise only (sigma 1 DN, clipped at 0)
     assert left[sky].mean() < 1.0 and np.percentile(left[sky], 99) <= 3
     assert 90 < np.median(left[~sky]) < 130
