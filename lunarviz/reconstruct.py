@@ -385,6 +385,9 @@ def _run(session: Session, cfg: ReconstructConfig, fp: str, write: bool) -> Reco
             sigma_depth = np.full(len(pts), np.nan)
             if rect.metric:
                 fallback = rs.source.startswith("depth")
+                if rs.finding is not None and in_rut.any() and "dmap" in m:
+                    in_rut, ground, rut_id = _refine_ruts(rs, pts, xy, tri, in_rut, ground,
+                                                          rut_id, cfg)
                 meas = _measure_stage(pts, None if fallback else ground,
                                       None if fallback else in_rut, cfg)
                 plane, soil_res, depth = meas.plane, meas.soil, meas.depth_mm
@@ -664,6 +667,27 @@ def _colours(rl_colour, left, xy, ui, vi, method) -> np.ndarray:
     else:
         bgr = left[vi, ui]
     return np.ascontiguousarray(bgr[:, ::-1]).astype(np.uint8)
+
+
+def _refine_ruts(rs: _Ruts, pts, xy, tri, in_rut, ground, rut_id, cfg: ReconstructConfig):
+    """The ruts' edges redrawn from the fine points (:func:`lunarviz.rutfind.refine_ruts`):
+    depth below the ring's plane, the same fit the measure stage makes. Updates ``rs`` (mask,
+    labels, outlines) and returns (in_rut, ground, rut_id) per point."""
+    from .plane import fit_plane
+    from .rutfind import refine_ruts, rut_outline_uv
+
+    if int(ground.sum()) < cfg.min_ground_points:
+        return in_rut, ground, rut_id  # the measure stage refuses it with its message
+    plane = fit_plane(pts[ground], threshold_mm=cfg.plane_threshold_mm, rng=cfg.seed,
+                      viewpoint=(0.0, 0.0, 0.0))
+    z = tri.z_mm[tri.keep]
+    ids, labels = refine_ruts(xy, plane.depth_mm(pts), z, ground, rs.labels_r, rs.region_r,
+                              cfg.dense_stride, cfg.rutfind, cfg.rut_min_depth_mm)
+    rs.labels_r, rs.rut_r, rs.original = labels, labels > 0, None
+    rs.ruts = tuple(dataclasses.replace(r, outline_uv=rut_outline_uv(rs.rect, labels == r.id))
+                    for r in rs.ruts)
+    in_rut = ids > 0
+    return in_rut, ground & ~in_rut, ids.clip(0, 255).astype(np.uint8)
 
 
 def _measure_stage(pts, ground, in_rut, cfg: ReconstructConfig):

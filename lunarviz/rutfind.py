@@ -190,11 +190,11 @@ class RutFinding:
         return self.labels > 0
 
 
-def _smooth(d: np.ndarray, ok: np.ndarray, k: int) -> np.ndarray:
+def _smooth(d: np.ndarray, ok: np.ndarray, k: int, min_share: float = 0.4) -> np.ndarray:
     num = cv2.boxFilter(np.where(ok, d, 0).astype(np.float32), -1, (k, k), normalize=False)
     den = cv2.boxFilter(ok.astype(np.float32), -1, (k, k), normalize=False)
     out = np.full(d.shape, np.nan, np.float32)
-    good = den >= 0.4 * k * k
+    good = den >= min_share * k * k
     out[good] = num[good] / den[good]
     return out
 
@@ -442,7 +442,7 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
         ruts.append(Rut(
             id=j, kind=c["kind"], area_mm2=c["area"], length_mm=c["length"],
             width_mm=c["width"], depth_mm=c["depth"], n_px=c["n_px"],
-            centreline_mm=c["line"], outline_uv=_outline_uv(rect, labels == j),
+            centreline_mm=c["line"], outline_uv=rut_outline_uv(rect, labels == j),
             image_cue_agreement=agree, pair=pairs.get(j)))
     t["ruts"] = time.perf_counter() - t0
     report = {
@@ -474,6 +474,81 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
     return RutFinding(labels=labels, ruts=tuple(ruts), surface=surface, plane=plane,
                       report=report, depth=Ds, scale=s,
                       coarse_xy=np.column_stack([X, Y])[good], coarse_disparity=(d / s)[good])
+
+
+def refine_ruts(xy: np.ndarray, depth_mm: np.ndarray, z_mm: np.ndarray, ground: np.ndarray,
+                labels_r: np.ndarray, region_r: np.ndarray, stride: int,
+                cfg: RutFindConfig | None = None, rut_min_depth_mm: float = 1.0
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """Redraw the coarse ruts' edges with the fine dense pass's depths.
+
+    The coarse pass sees the rut at ~1/4 resolution with ~1 mm of noise: its edges are a
+    coarse pixel off and its shallow walls missing. The fine points (on a grid of ``stride``
+    rectified pixels) have ~10x less noise. Their depth (below the measuring plane) is
+    smoothed on that grid; the noise by range comes from the ground ring's points; a rut is
+    every connected set of grid cells deeper than ``grow`` x the threshold that holds a cell of
+    a coarse rut deeper than the threshold, within the matched region. Cells take the id of the
+    nearest confirmed coarse cell.
+
+    Args:
+        xy: (n, 2) rectified pixels of the points (multiples of ``stride``).
+        depth_mm, z_mm: (n,) depth below the plane and range of each point.
+        ground: (n,) bool, the ring's ground points (the noise by range).
+        labels_r: (h_r, w_r) coarse rut ids; region_r: (h_r, w_r) matched region.
+        stride: grid step of the points.
+
+    Returns:
+        (rut id per point (n,) int32, refined labels (h_r, w_r) int32).
+    """
+    from scipy.ndimage import distance_transform_edt
+
+    cfg = cfg or RutFindConfig()
+    h, w = labels_r.shape
+    st = max(1, int(stride))
+    hg, wg = (h + st - 1) // st, (w + st - 1) // st
+    gx = np.clip(np.round(xy[:, 0]).astype(np.int64) // st, 0, wg - 1)
+    gy = np.clip(np.round(xy[:, 1]).astype(np.int64) // st, 0, hg - 1)
+    fin = np.isfinite(depth_mm) & np.isfinite(z_mm)
+    D = np.full((hg, wg), np.nan, np.float32)
+    Z = np.full((hg, wg), np.nan, np.float32)
+    D[gy[fin], gx[fin]] = depth_mm[fin]
+    Z[gy[fin], gx[fin]] = z_mm[fin]
+    ok = np.isfinite(D)
+    # ~40 % of the grid has no point (the refinement did not converge there, scattered):
+    # a 5-cell box over whatever converged
+    Ds = _smooth(D, ok, 5, 0.2)
+    Zs = _smooth(Z, ok, 5, 0.2)
+    g = ground & fin
+    Lg = labels_r[::st, ::st][:hg, :wg]
+    if g.sum() < 100:
+        return Lg[gy, gx].astype(np.int32), labels_r
+    zd = Zs[gy[g], gx[g]]
+    dd = Ds[gy[g], gx[g]]
+    a = _mad(dd / zd**2)
+    zb, sb = _noise_bins(zd, dd, a if math.isfinite(a) else 1e-7)
+    fz = np.isfinite(Zs)
+    sig = np.full((hg, wg), np.inf, np.float32)
+    sig[fz] = _noise_at(Zs[fz], zb, sb)
+    thr = np.maximum(cfg.k_sigma * sig, rut_min_depth_mm)
+    reg = region_r[::st, ::st][:hg, :wg]
+    good = np.isfinite(Ds) & reg
+    seed = good & (Lg > 0) & (Ds > thr)
+    # coarse rut cells the fine pass could not measure (a shadowed floor that did not
+    # converge) stay rut; the ones it measured shallow are dropped
+    unknown = reg & (Lg > 0) & ~np.isfinite(Ds)
+    low = (good & (Ds > cfg.grow * thr)) | unknown
+    n, lab = cv2.connectedComponents(low.astype(np.uint8), connectivity=8)
+    keep = np.bincount(lab[seed], minlength=n) > 0
+    keep[0] = False
+    mask = keep[lab]
+    mask = cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)) > 0
+    mask = _fill_holes(mask) & reg
+    if not seed.any():
+        return np.zeros(len(xy), np.int32), np.zeros_like(labels_r)
+    _, (iy, ix) = distance_transform_edt(~seed, return_indices=True)
+    Lnew = np.where(mask, Lg[iy, ix], 0).astype(np.int32)
+    big = cv2.resize(Lnew, (wg * st, hg * st), interpolation=cv2.INTER_NEAREST)[:h, :w]
+    return Lnew[gy, gx].astype(np.int32), big.astype(np.int32)
 
 
 def _weighted_plane(p: np.ndarray, w: np.ndarray, prev: Plane) -> Plane:
@@ -536,7 +611,7 @@ def _fill_holes(m: np.ndarray) -> np.ndarray:
     return m | (hole[lab] & (inv > 0))
 
 
-def _outline_uv(rect, mask_r: np.ndarray) -> list:
+def rut_outline_uv(rect, mask_r: np.ndarray) -> list:
     """Closed polygons of a rectified mask, in original left pixels."""
     if not mask_r.any():
         return []
