@@ -6,7 +6,7 @@ tuning used) with a mix of ``--horizon`` (black or bright sky), ``--sun-elev``/`
 ``--rut-albedo same`` and ``--depression``; ``lunarviz reconstruct``'s default pipeline
 (geometry-first rut finding) then runs on it, and its rut mask and points are compared with
 the scene's truth (``ground_truth/rut_ids.png``, ``ruts.json``) within the paper's working
-range (3.5 m from the camera):
+range (3.5 m from the camera) on the pixels both cameras see:
 
 - rut-level recall: every truth track, footprint and pothole with >= 50 in-range pixels
   covered >= 50 % (craters are depressions the finder may report but need not);
@@ -85,7 +85,20 @@ def _truth(root: Path):
     feats = json.loads((root / "ground_truth" / "ruts.json").read_text())["features"]
     P = np.load(root / "ground_truth" / "points_mm.npy")
     in_range = np.linalg.norm(P, axis=2) <= 3500.0  # NaN (sky) compares False
-    return ids, {f["id"]: f for f in feats}, in_range
+    # ... and seen by the right camera too (the left image's outer columns are not: no
+    # stereo method can measure them)
+    from lunarviz.rig import load_rig
+
+    rig = load_rig(root / "calibration.yaml")
+    ok = np.isfinite(P).all(axis=2)
+    q = P[ok].reshape(-1, 1, 3).astype(np.float64)
+    rvec, _ = cv2.Rodrigues(rig.R)
+    uv, _ = cv2.projectPoints(q, rvec, rig.T.reshape(3, 1), rig.K2, rig.D2)
+    uv = uv.reshape(-1, 2)
+    w, h = rig.image_size
+    seen = np.zeros(ok.shape, bool)
+    seen[ok] = (uv[:, 0] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= h - 1)
+    return ids, {f["id"]: f for f in feats}, in_range & seen
 
 
 def score(root: Path, rec) -> dict:
