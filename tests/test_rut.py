@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 from pathlib import Path
 
@@ -15,23 +16,38 @@ from lunarviz.rut import (
     between_class_variance,
     extract_rut,
     margin,
+    no_surface_mask,
     pso_otsu_threshold,
     to_gray_u8,
 )
 
-DATA = Path(__file__).parents[1].parent / "shared" / "data"
-MER = DATA / "mer_spirit_navcam_cahv_single"
-M20 = DATA / "m20_navcam_cahvore_single"
-OUTLINE = Path(__file__).parent / "data" / "nlf_0670_tracks_outline.json"
+# Everything the tests read is in the repository (tests/data/real_frames/README.md: sources,
+# licences, checksums): half-size copies of real Perseverance and Spirit Navcam frames and the
+# track outlines drawn by eye on them.
+FRAMES = Path(__file__).parent / "data" / "real_frames"
+NLF = FRAMES / "nlf_0670_half_gray.png"
+SPIRIT_TRACKS = FRAMES / "2n295663162_half_u16.png"
+REAL = ("nlf_0670", "nrf_0731", "2n292280938", "2n295212876", "2n295663162")
 STAGES = ("gray", "flattened", "equalized", "threshold", "smoothed", "binary", "filled",
           "components", "mask")
 
 
 def _read(path: Path) -> np.ndarray:
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if img is None:
-        pytest.skip(f"{path} not found")
+    assert img is not None, f"{path} is missing (it is part of the repository)"
     return img
+
+
+def _frame(name: str) -> tuple[np.ndarray, np.ndarray, dict]:
+    """A real frame's copy and its hand-drawn truth (polygons scaled from source pixels)."""
+    spec = json.loads((FRAMES / f"{name}_outline.json").read_text())
+    img = _read(FRAMES / spec["copy"])
+    assert [img.shape[1], img.shape[0]] == spec["copy_size"]
+    truth = np.zeros(img.shape[:2], np.uint8)
+    f = img.shape[1] / spec["size"][0]
+    for poly in spec["polygons_xy"]:
+        cv2.fillPoly(truth, [np.round(np.array(poly, float) * f).astype(np.int32)], 1)
+    return img, truth > 0, spec
 
 
 def _iou(a, b):
@@ -62,9 +78,9 @@ def test_pso_finds_the_otsu_optimum(name):
         img = np.concatenate([rng.normal(70, 12, 5000), rng.normal(170, 20, 3000)])
         img = np.clip(img, 0, 255).astype(np.uint8).reshape(80, 100)
     elif name == "spirit":
-        img = to_gray_u8(_read(MER / "2n295663162fflb1dnp1902l0m1.img.jpg"))
+        img = to_gray_u8(_read(SPIRIT_TRACKS))
     else:
-        img = to_gray_u8(_read(M20 / "NLF_0670_0726421423_362ECM_N0320604NCAM08111_01_095J01.png"))
+        img = to_gray_u8(_read(NLF))
     t_cv, _ = cv2.threshold(img, 0, 255, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
     sb = between_class_variance(cv2.calcHist([img], [0], None, [256], [0, 256]))
     assert int(np.argmax(sb)) == int(t_cv)  # our variance table agrees with OpenCV's Otsu
@@ -121,20 +137,25 @@ def test_bad_options():
 # ----------------------------------------------------------------------------- real frames
 
 
-def test_masks_on_real_spirit_and_perseverance_frames():
-    """Masks are produced on every real frame with wheel tracks (JPEG browse products, the 16-bit
-    PDS .img decoded per the data README, and the Perseverance PNG), with both cues."""
-    frames = {p.name: _read(p) for p in sorted(MER.glob("2n295[26]*.img.jpg"))}
-    raw = (MER / "2n295663162fflb1dnp1902l0m1.img").read_bytes()
-    img16 = np.frombuffer(raw, ">u2", 1024 * 1024, offset=40960).reshape(1024, 1024)
-    assert 0 < img16.max() <= 4095
-    frames["2n295663162fflb1dnp1902l0m1.img"] = img16
-    frames["NLF"] = _read(M20 / "NLF_0670_0726421423_362ECM_N0320604NCAM08111_01_095J01.png")
-    assert len(frames) == 4
-    g16 = to_gray_u8(img16).astype(float)
-    gj = to_gray_u8(frames["2n295663162fflb1dnp1902l0m1.img.jpg"]).astype(float)
-    assert np.corrcoef(g16.ravel(), gj.ravel())[0, 1] > 0.98  # README: 0.988-0.997
-    for name, img in frames.items():
+def test_real_frame_copies_are_intact():
+    """The copies in tests/data/real_frames match their SHA256SUMS; the Spirit copies keep the
+    12-bit range of the PDS data (0..4079) as 16-bit PNGs, so the 16-bit path is exercised."""
+    sums = dict(line.split()[::-1] for line in (FRAMES / "SHA256SUMS").read_text().splitlines())
+    for name in REAL:
+        spec = json.loads((FRAMES / f"{name}_outline.json").read_text())
+        digest = hashlib.sha256((FRAMES / spec["copy"]).read_bytes()).hexdigest()
+        assert sums[spec["copy"]] == digest, spec["copy"]
+    img16 = _read(SPIRIT_TRACKS)
+    assert img16.dtype == np.uint16 and 0 < img16.max() <= 4095
+    g = to_gray_u8(img16)
+    assert g.dtype == np.uint8 and g.max() == 255
+
+
+def test_masks_on_real_frames_with_every_cue():
+    """Every cue yields a mask of the frame's shape on every real frame (8-bit Perseverance,
+    16-bit Spirit) and none of them claims half the frame."""
+    for name in REAL:
+        img, _, _ = _frame(name)
         for cfg in (RutConfig(), RutConfig(cue="intensity", polarity="auto")):
             r = extract_rut(img, cfg, rng=0)
             assert r.mask.shape == img.shape[:2] and r.mask.dtype == bool, name
@@ -142,26 +163,87 @@ def test_masks_on_real_spirit_and_perseverance_frames():
             assert r.mask.mean() < 0.5, (name, cfg.cue)
 
 
-def test_perseverance_tracks_against_a_hand_drawn_outline():
-    """The tread tracks in the bottom-right corner of NLF sol 670, against a coarse polygon drawn
-    by eye (tests/data/nlf_0670_tracks_outline.json). The extraction runs in the region of
-    interest stored with the outline (the corner where the tracks are; the rest of this frame is
-    a sandy slope with no tracks), intensity cue, auto polarity (finds dark). Measured IoU: 0.72."""
-    spec = json.loads(OUTLINE.read_text())
-    img = _read(DATA / spec["image"])
-    truth = np.zeros(img.shape[:2], np.uint8)
-    cv2.fillPoly(truth, [np.array(spec["polygon_xy"], np.int32)], 1)
-    truth = truth > 0
-    cfg = RutConfig(cue="intensity", polarity="auto", roi=tuple(spec["roi"]))
-    r = extract_rut(img, cfg, rng=0)
-    iou = _iou(r.mask, truth)
-    print(f"NLF sol 670 tracks: IoU {iou:.3f} vs the hand-drawn outline "
-          f"(polarity {r.polarity}, threshold {r.threshold})")
-    assert r.polarity == "dark"
-    assert iou >= 0.5
-    # an outline shifted off the tracks scores low: the IoU measures something
-    assert _iou(r.mask, np.roll(truth, -120, axis=0)) < 0.2
+@pytest.fixture(scope="module")
+def tracks_results():
+    """The tracks cue (defaults) on every real frame, whole frame, no region of interest."""
+    out = {}
+    for name in REAL:
+        img, truth, _ = _frame(name)
+        out[name] = (extract_rut(img, RutConfig(cue="tracks"), rng=0), truth)
+    return out
 
+
+def test_tracks_cue_on_real_frames_against_hand_outlines(tracks_results):
+    """Whole frames, against the outlines drawn by eye (tests/data/real_frames/*_outline.json).
+    Measured (defaults, these half-size copies; the full-size originals give the same to 0.01):
+    NLF sol 670 IoU 0.575 (precision 0.99, recall 0.58); Spirit sol 1902 IoU 0.20 (precision
+    0.84, recall 0.21), sol 1907 IoU 0.12 (precision 0.34, recall 0.16); frames with no track:
+    NRF sol 731 claims 2.0 % of the frame (a far-field band), Spirit sol 1869 12.3 % (a solar
+    panel). Before this cue: whole-frame walls and intensity cues 0.00-0.09 on every frame (the
+    intensity chain needed a hand-set ROI on NLF: 0.72 inside it). The bounds below are
+    regression floors just under these numbers, NOT the issue's targets (see the strict xfail
+    test below). The defaults were chosen on these same five frames: there is no held-out
+    real frame."""
+    m = {n: (r.mask, t) for n, (r, t) in tracks_results.items()}
+    for name, (mask, truth) in m.items():
+        print(f"{name}: IoU {_iou(mask, truth):.3f}, claimed {mask.mean():.4f} of the frame")
+    nlf, nlf_truth = m["nlf_0670"]
+    assert _iou(nlf, nlf_truth) >= 0.5
+    assert (nlf & nlf_truth).sum() / nlf.sum() >= 0.8  # what it claims is mostly track
+    assert tracks_results["nlf_0670"][0].polarity == "dark"
+    assert _iou(nlf, np.roll(nlf_truth, -60, axis=0)) < 0.1  # the IoU measures something
+    for name in ("2n295212876", "2n295663162"):
+        mask, truth = m[name]
+        assert _iou(mask, truth) >= 0.08, name
+        assert (mask & truth).sum() / max(mask.sum(), 1) >= 0.3, name
+    assert m["nrf_0731"][0].mean() <= 0.03  # no track there: a far-field band of 2 %
+    for name, (r, _) in tracks_results.items():
+        assert list(r.stages)[-1] == "mask" and r.stages["surface"].shape == r.stages["mask"].shape
+        small = cv2.resize(r.mask.astype(np.uint8), r.stages["mask"].shape[::-1],
+                           interpolation=cv2.INTER_AREA) > 0
+        assert _iou(small, r.stages["mask"] > 0) > 0.9 or not r.mask.any(), name
+
+
+@pytest.mark.xfail(strict=True, reason="issue 11 targets not met yet: measured NLF 0.575, "
+                   "Spirit 0.20 / 0.12, no-track frames 2.0 % and 12.3 % claimed")
+def test_tracks_cue_meets_the_issue_targets(tracks_results):
+    """Issue 11: NLF whole frame IoU >= 0.85; Spirit frames with tracks IoU >= 0.8; frames
+    where a person sees no track: at most 0.5 % of the frame claimed. Strict xfail: when the
+    cue gets there this test fails and must become a plain test."""
+    m = {n: (r.mask, t) for n, (r, t) in tracks_results.items()}
+    assert _iou(*m["nlf_0670"]) >= 0.85
+    assert _iou(*m["2n295212876"]) >= 0.8 and _iou(*m["2n295663162"]) >= 0.8
+    assert m["nrf_0731"][0].mean() <= 0.005 and m["2n292280938"][0].mean() <= 0.005
+
+
+def test_no_surface_mask_on_real_frames():
+    """Sky (smooth, touching the top, everything above its lowest pixel per column) and the far
+    field right below the horizon are not ground; a frame looking down at soil is all ground
+    but for a thin border. NRF sol 731: the sky is the top ~55 % (the horizon at y ~ 540 of 968
+    at the frame's centre column, read off the image)."""
+    img, _, _ = _frame("nrf_0731")
+    g = to_gray_u8(img)
+    ground, sky = no_surface_mask(g, RutConfig())
+    h, w = g.shape
+    assert sky[: int(0.5 * h)].mean() > 0.97 and not sky[int(0.62 * h):].any()
+    assert not ground[: int(0.5 * h)].any() and ground[int(0.7 * h):].mean() > 0.9
+    img, _, _ = _frame("2n295212876")
+    ground, sky = no_surface_mask(to_gray_u8(img), RutConfig())
+    assert sky.mean() < 0.01 and ground.mean() > 0.9
+
+
+def test_perseverance_tracks_in_the_old_region_of_interest():
+    """The paper's intensity chain given a hand-set region of interest (the bottom-right corner
+    of NLF sol 670, [940, 760, 1288, 968] source px) finds the dark tread tracks there:
+    measured IoU 0.72 against the whole-frame outline (the outline lies inside that ROI)."""
+    img, truth, _ = _frame("nlf_0670")
+    roi = (470, 380, 644, 484)  # the ROI above, in the half-size copy
+    r = extract_rut(img, RutConfig(cue="intensity", polarity="auto", roi=roi), rng=0)
+    iou = _iou(r.mask, truth)
+    print(f"NLF sol 670 tracks, intensity chain in the ROI: IoU {iou:.3f}")
+    assert r.polarity == "dark"
+    assert iou >= 0.6
+    assert _iou(r.mask, np.roll(truth, -60, axis=0)) < 0.2
 
 # ----------------------------------------------------------------------------- demo scene
 
