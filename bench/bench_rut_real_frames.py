@@ -1,13 +1,21 @@
-"""Rut masks on the real Mars frames with wheel tracks, saved with every stage; and timings.
+"""Rut masks on real single Mars rover frames, whole frame, against outlines drawn by eye.
 
 Usage: .venv/bin/python bench/bench_rut_real_frames.py [OUT_DIR]   (default bench/out/rut_real)
 
-For each frame (Spirit sol 1902/1907 browse JPEGs, the sol-1907 16-bit PDS .img decoded per the
-data README, Perseverance NLF sol 670) and each cue (walls = default, intensity with auto
-polarity) it writes ``<frame>_<cue>_mask.png``, ``<frame>_<cue>_overlay.png`` and the stage
-images under ``<frame>_<cue>_stages/``; for NLF it also runs the ROI of the hand-drawn outline
-(tests/data/nlf_0670_tracks_outline.json) and prints the IoU. Nothing here has depth truth: the
-masks are for looking at.
+Frames: the half-size copies in tests/data/real_frames (Perseverance NLF sol 670 with tread
+tracks, NRF sol 731 with none; Spirit sol 1869 with none, sols 1902 and 1907 with tracks) and,
+when lunarviz's shared data folder ../shared/data is there, the full-size originals (Spirit
+decoded from the 16-bit PDS .img per its README). Truth: tests/data/real_frames/*_outline.json
+(polygons in source pixels; empty = a person sees no track). For each frame and cue (walls =
+default, intensity with auto polarity, tracks; and for NLF the intensity chain in the hand-set
+region of interest the old test used) it prints IoU, precision, recall, the share of the frame
+claimed and the time, and writes ``<frame>_<cue>_mask.png``, ``_overlay.png`` (mask red, outline
+cyan) and the stage images under ``<frame>_<cue>_stages/``.
+
+Measured (2-core machine shared with other jobs; tracks cue, copies; the originals agree to
+0.01): NLF IoU 0.575 (precision 0.99, recall 0.58), Spirit sol 1902 0.20, sol 1907 0.12, no-track
+frames 2.0 % (NRF) and 12.3 % (Spirit sol 1869, a solar panel) claimed; 0.7-1.6 s per frame.
+The issue's targets (0.85, 0.8, nothing claimed) are NOT met; the last lines say so.
 """
 
 from __future__ import annotations
@@ -21,14 +29,13 @@ import cv2
 import numpy as np
 
 from lunarviz.atomic import atomic_path
-from lunarviz.rut import RutConfig, extract_rut
+from lunarviz.rut import RutConfig, extract_rut, to_gray_u8
 
 REPO = Path(__file__).resolve().parents[1]
-DATA = REPO.parent / "shared" / "data"
-MER = DATA / "mer_spirit_navcam_cahv_single"
-NLF = (DATA / "m20_navcam_cahvore_single"
-       / "NLF_0670_0726421423_362ECM_N0320604NCAM08111_01_095J01.png")
-OUTLINE = REPO / "tests" / "data" / "nlf_0670_tracks_outline.json"
+FRAMES = REPO / "tests" / "data" / "real_frames"
+SHARED = REPO.parent / "shared" / "data"
+NAMES = ("nlf_0670", "nrf_0731", "2n292280938", "2n295212876", "2n295663162")
+NLF_ROI = (940, 760, 1288, 968)  # source px: the corner the old ROI test used
 
 
 def imwrite(path: Path, img: np.ndarray) -> None:
@@ -37,47 +44,83 @@ def imwrite(path: Path, img: np.ndarray) -> None:
             raise OSError(f"cannot write {path}")
 
 
-def overlay(img: np.ndarray, mask: np.ndarray) -> np.ndarray:
-    g = img if img.ndim == 3 else cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
-    g = np.ascontiguousarray(g[..., :3]).astype(np.uint8).copy()
+def read_source(spec: dict) -> np.ndarray | None:
+    """The full-size original from ../shared/data, or None when it is not there."""
+    path = SHARED / spec["image"]
+    if not path.exists():
+        return None
+    if path.suffix == ".img":  # PDS3, attached label, pixels from byte 40960 (data README)
+        raw = path.read_bytes()
+        return np.frombuffer(raw, ">u2", 1024 * 1024, offset=40960).reshape(1024, 1024)
+    return cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+
+
+def truth_for(spec: dict, shape: tuple[int, ...]) -> np.ndarray:
+    f = shape[1] / spec["size"][0]
+    t = np.zeros(shape[:2], np.uint8)
+    for poly in spec["polygons_xy"]:
+        cv2.fillPoly(t, [np.round(np.array(poly, float) * f).astype(np.int32)], 1)
+    return t > 0
+
+
+def overlay(img: np.ndarray, mask: np.ndarray, truth: np.ndarray) -> np.ndarray:
+    g = cv2.cvtColor(to_gray_u8(img), cv2.COLOR_GRAY2BGR)
     g[mask] = (0.5 * g[mask] + np.array([0, 0, 127])).astype(np.uint8)
+    contours, _ = cv2.findContours(truth.astype(np.uint8), cv2.RETR_EXTERNAL,
+                                   cv2.CHAIN_APPROX_SIMPLE)
+    cv2.drawContours(g, contours, -1, (255, 255, 0), 1)
     return g
 
 
 def main(out: Path) -> int:
-    frames = {p.name.split(".")[0] + "_jpg": cv2.imread(str(p))
-              for p in sorted(MER.glob("2n295[26]*.img.jpg"))}
-    raw = (MER / "2n295663162fflb1dnp1902l0m1.img").read_bytes()
-    img16 = np.frombuffer(raw, ">u2", 1024 * 1024, offset=40960).reshape(1024, 1024)
-    frames["2n295663162fflb1dnp1902l0m1_img16"] = img16
-    frames["NLF_0670"] = cv2.imread(str(NLF))
-    spec = json.loads(OUTLINE.read_text())
     runs = []
-    for name, img in frames.items():
-        runs.append((name, "walls", img, RutConfig()))
-        runs.append((name, "intensity", img, RutConfig(cue="intensity", polarity="auto")))
-    runs.append(("NLF_0670", "intensity_roi", frames["NLF_0670"],
-                 RutConfig(cue="intensity", polarity="auto", roi=tuple(spec["roi"]))))
-    for name, cue, img, cfg in runs:
+    for name in NAMES:
+        spec = json.loads((FRAMES / f"{name}_outline.json").read_text())
+        copy = cv2.imread(str(FRAMES / spec["copy"]), cv2.IMREAD_UNCHANGED)
+        for label, img in (("copy", copy), ("original", read_source(spec))):
+            if img is None:
+                continue
+            cfgs = {"walls": RutConfig(), "intensity": RutConfig(cue="intensity", polarity="auto"),
+                    "tracks": RutConfig(cue="tracks")}
+            if name == "nlf_0670":
+                f = img.shape[1] / spec["size"][0]
+                cfgs["intensity_roi"] = RutConfig(cue="intensity", polarity="auto",
+                                                  roi=tuple(int(round(v * f)) for v in NLF_ROI))
+            for cue, cfg in cfgs.items():
+                runs.append((name, label, cue, img, cfg, truth_for(spec, img.shape)))
+    results = {}
+    print(f"{'frame':12s} {'input':8s} {'cue':13s} {'IoU':>6s} {'prec':>5s} {'recall':>6s} "
+          f"{'claimed':>8s} {'time':>6s}")
+    for name, label, cue, img, cfg, truth in runs:
         t0 = time.perf_counter()
         r = extract_rut(img, cfg, rng=0)
         dt = time.perf_counter() - t0
-        base = f"{name}_{cue}"
-        imwrite(out / f"{base}_mask.png", r.mask.astype(np.uint8) * 255)
-        shown = img if img.dtype == np.uint8 else (img.astype(np.float64) * 255 / max(img.max(), 1)
-                                                   ).astype(np.uint8)
-        imwrite(out / f"{base}_overlay.png", overlay(shown, r.mask))
+        m = r.mask
+        inter = float((m & truth).sum())
+        iou = inter / max(float((m | truth).sum()), 1.0)
+        prec = inter / max(float(m.sum()), 1.0)
+        rec = inter / float(truth.sum()) if truth.any() else float("nan")
+        results[(name, label, cue)] = (iou, m.mean())
+        print(f"{name:12s} {label:8s} {cue:13s} {iou:6.3f} {prec:5.2f} {rec:6.2f} "
+              f"{100 * m.mean():7.2f}% {dt:5.2f}s")
+        base = f"{name}_{label}_{cue}"
+        imwrite(out / f"{base}_mask.png", m.astype(np.uint8) * 255)
+        imwrite(out / f"{base}_overlay.png", overlay(img, m, truth))
         for i, (stage, simg) in enumerate(r.stages.items()):
             imwrite(out / f"{base}_stages" / f"{i:02d}_{stage}.png", simg)
-        extra = ""
-        if cue == "intensity_roi":
-            truth = np.zeros(r.mask.shape, np.uint8)
-            cv2.fillPoly(truth, [np.array(spec["polygon_xy"], np.int32)], 1)
-            truth = truth > 0
-            iou = (truth & r.mask).sum() / (truth | r.mask).sum()
-            extra = f"  IoU vs hand-drawn outline {iou:.3f}"
-        print(f"{base:45s} {dt:5.2f} s  polarity {r.polarity:6s} threshold {r.threshold:3d}  "
-              f"mask {100 * r.mask.mean():5.1f} %{extra}")
+    print("\nissue 11 targets (tracks cue, copies):")
+    targets = (("nlf_0670", "IoU", 0.85), ("2n295212876", "IoU", 0.8),
+               ("2n295663162", "IoU", 0.8), ("nrf_0731", "claimed", 0.0),
+               ("2n292280938", "claimed", 0.0))
+    for name, what, goal in targets:
+        iou, claimed = results[(name, "copy", "tracks")]
+        if what == "IoU":
+            ok = iou >= goal
+            print(f"  {name:12s} IoU {iou:.3f} (target >= {goal}): {'met' if ok else 'NOT met'}")
+        else:
+            ok = claimed <= 0.005
+            print(f"  {name:12s} no track, {100 * claimed:.1f} % of the frame claimed (target: "
+                  f"none, <= 0.5 %): {'met' if ok else 'NOT met'}")
     print(f"written to {out}")
     return 0
 
