@@ -13,8 +13,10 @@ claimed and the time, and writes ``<frame>_<cue>_mask.png``, ``_overlay.png`` (m
 cyan) and the stage images under ``<frame>_<cue>_stages/``.
 
 Measured (2-core machine shared with other jobs; tracks cue, copies; the originals agree to
-0.01): NLF IoU 0.575 (precision 0.99, recall 0.58), Spirit sol 1902 0.20, sol 1907 0.12, no-track
-frames 2.0 % (NRF) and 12.3 % (Spirit sol 1869, a solar panel) claimed; 0.7-1.6 s per frame.
+0.01): NLF IoU 0.579 (precision 0.96, recall 0.59), Spirit sol 1902 0.21, sol 1907 0.13, no-track
+frames 2.0 % (NRF) and 11.2 % (Spirit sol 1869, a solar panel) claimed; 0.7-1.5 s per frame.
+Before the tracks cue (walls / intensity, whole frame): 0.00 / 0.00, 0.09 / 0.01, 0.09 / 0.00;
+the intensity chain in the hand-set ROI on NLF: 0.72.
 The issue's targets (0.85, 0.8, nothing claimed) are NOT met; the last lines say so.
 """
 

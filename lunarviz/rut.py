@@ -25,16 +25,17 @@ Two cues (``RutConfig.cue``):
     ==========================  ===========  ==================  =============================
     frame                       before [1]_  tracks cue          note
     ==========================  ===========  ==================  =============================
-    Perseverance NLF sol 670    0.00 / 0.00  0.575 (0.99/0.58)   issue target 0.85: NOT met
-    Spirit sol 1902 (2 tracks)  0.09 / 0.01  0.20 (0.84/0.21)    target 0.8: NOT met
-    Spirit sol 1907 (ruts)      0.09 / 0.00  0.12 (0.34/0.16)    target 0.8: NOT met
+    Perseverance NLF sol 670    0.00 / 0.00  0.579 (0.96/0.59)   issue target 0.85: NOT met
+    Spirit sol 1902 (2 tracks)  0.09 / 0.01  0.21 (0.83/0.21)    target 0.8: NOT met; the
+                                                                 right track alone: IoU 0.42
+    Spirit sol 1907 (ruts)      0.09 / 0.00  0.13 (0.37/0.17)    target 0.8: NOT met
     Perseverance NRF sol 731    2.3 / 1.4 %  2.0 % claimed       no track; a far-field band
-    Spirit sol 1869             6.2 / 3.7 %  12.3 % claimed      no track; a solar panel taken
+    Spirit sol 1869             6.2 / 3.7 %  11.2 % claimed      no track; a solar panel taken
     ==========================  ===========  ==================  =============================
 
     .. [1] walls / intensity cues on the whole frame (IoU, or the share of a no-track frame
        claimed). Same numbers (to 0.01) on the full-size originals and on the half-size copies
-       in ``tests/data/real_frames``; 0.7-1.6 s per frame. The defaults were chosen on these
+       in ``tests/data/real_frames``; 0.7-1.5 s per frame. The defaults were chosen on these
        five frames (there is no held-out real frame), so expect less on others. What fails:
        the tracks are low-contrast bands (0.5-1 robust sigma) and only their straight parts
        are searched; a curved track is found in pieces or not at all (sol 1907's bend); the
@@ -946,9 +947,10 @@ def _tracks_chain(gray: np.ndarray, cfg: RutConfig, rng) -> RutMask:
     ``equalized`` (the paper's histogram equalisation of it, for display and the PSO-Otsu value
     reported); ``bands`` (the straight bands found by :func:`_best_band`, one after the other,
     each removed from the search before the next; kept 255, rejected 96); ``refined`` (each kept
-    band snapped to the track's edges: the paper's PSO-Otsu threshold of the smoothed flattened
-    image, in the band's polarity, inside the band grown by its own width, the part connected
-    to the band; kept only if it at most doubles the band, else the band itself);
+    band snapped to the track's edges: the paper's PSO-Otsu threshold of the flattened image
+    smoothed over a quarter of the band's width, in the band's polarity, inside the band grown
+    by its own width, the part connected to the band; kept only if it at most doubles the band,
+    else the band itself);
     ``components`` (= refined, kept 255); ``mask``.
 
     A band is rejected (and the search goes on) when its mean contrast is above
@@ -986,7 +988,6 @@ def _tracks_chain(gray: np.ndarray, cfg: RutConfig, rng) -> RutMask:
     bands_img = np.zeros((h, w), np.uint8)
     mask = np.zeros((h, w), bool)
     rows, pols, total = [], [], 0.0
-    smooth = cv2.GaussianBlur(flat, (0, 0), max(cfg.smooth_sigma_frac * diag, 0.5))
     maps = _band_maps(flat, ground, cfg)
     for _ in range(cfg.max_components + cfg.track_max_rejects):
         if len(pols) >= cfg.max_components:
@@ -1016,7 +1017,8 @@ def _tracks_chain(gray: np.ndarray, cfg: RutConfig, rng) -> RutMask:
             continue
         zone = (cv2.dilate(band.astype(np.uint8), cv2.getStructuringElement(
             cv2.MORPH_ELLIPSE, (W, W))) > 0) & ground
-        s8 = np.clip(sign * smooth * (127.0 / cfg.track_clip) + 128, 0, 255).astype(np.uint8)
+        sm = cv2.GaussianBlur(flat, (0, 0), max(W / 4.0, 1.0))
+        s8 = np.clip(sign * sm * (127.0 / cfg.track_clip) + 128, 0, 255).astype(np.uint8)
         tz = pso_otsu_threshold(s8, zone, cfg.pso_iterations, cfg.pso_particles, rng)
         part = (s8 > tz) & zone
         _, lab = cv2.connectedComponents(part.astype(np.uint8), connectivity=8)

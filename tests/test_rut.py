@@ -176,11 +176,12 @@ def tracks_results():
 def test_tracks_cue_on_real_frames_against_hand_outlines(tracks_results):
     """Whole frames, against the outlines drawn by eye (tests/data/real_frames/*_outline.json).
     Measured (defaults, these half-size copies; the full-size originals give the same to 0.01):
-    NLF sol 670 IoU 0.575 (precision 0.99, recall 0.58); Spirit sol 1902 IoU 0.20 (precision
-    0.84, recall 0.21), sol 1907 IoU 0.12 (precision 0.34, recall 0.16); frames with no track:
-    NRF sol 731 claims 2.0 % of the frame (a far-field band), Spirit sol 1869 12.3 % (a solar
-    panel). Before this cue: whole-frame walls and intensity cues 0.00-0.09 on every frame (the
-    intensity chain needed a hand-set ROI on NLF: 0.72 inside it). The bounds below are
+    NLF sol 670 IoU 0.579 (precision 0.96, recall 0.59); Spirit sol 1902 IoU 0.21 (precision
+    0.83, recall 0.21; its right track alone 0.42), sol 1907 IoU 0.13 (precision 0.37, recall
+    0.17); frames with no track: NRF sol 731 claims 2.0 % of the frame (a far-field band),
+    Spirit sol 1869 11.2 % (a solar panel). Before this cue: whole-frame walls and intensity
+    cues 0.00-0.09 on every frame (the intensity chain needed a hand-set ROI on NLF: 0.72 inside
+    it). The bounds below are
     regression floors just under these numbers, NOT the issue's targets (see the strict xfail
     test below). The defaults were chosen on these same five frames: there is no held-out
     real frame."""
@@ -194,7 +195,7 @@ def test_tracks_cue_on_real_frames_against_hand_outlines(tracks_results):
     assert _iou(nlf, np.roll(nlf_truth, -60, axis=0)) < 0.1  # the IoU measures something
     for name in ("2n295212876", "2n295663162"):
         mask, truth = m[name]
-        assert _iou(mask, truth) >= 0.08, name
+        assert _iou(mask, truth) >= 0.1, name
         assert (mask & truth).sum() / max(mask.sum(), 1) >= 0.3, name
     assert m["nrf_0731"][0].mean() <= 0.03  # no track there: a far-field band of 2 %
     for name, (r, _) in tracks_results.items():
@@ -204,8 +205,8 @@ def test_tracks_cue_on_real_frames_against_hand_outlines(tracks_results):
         assert _iou(small, r.stages["mask"] > 0) > 0.9 or not r.mask.any(), name
 
 
-@pytest.mark.xfail(strict=True, reason="issue 11 targets not met yet: measured NLF 0.575, "
-                   "Spirit 0.20 / 0.12, no-track frames 2.0 % and 12.3 % claimed")
+@pytest.mark.xfail(strict=True, reason="issue 11 targets not met yet: measured NLF 0.579, "
+                   "Spirit 0.21 / 0.13, no-track frames 2.0 % and 11.2 % claimed")
 def test_tracks_cue_meets_the_issue_targets(tracks_results):
     """Issue 11: NLF whole frame IoU >= 0.85; Spirit frames with tracks IoU >= 0.8; frames
     where a person sees no track: at most 0.5 % of the frame claimed. Strict xfail: when the
