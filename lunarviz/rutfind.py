@@ -72,6 +72,12 @@ class RutFindConfig:
         k_sigma: a pixel is below the ground when its smoothed depth exceeds k sigma(Z).
         grow: hysteresis: a rut grows into neighbouring pixels deeper than this fraction of the
             threshold (its walls, down to the zero crossing).
+        fine_grow: the same for the fine pass's redrawing of the edges (1: none). Stereo
+            smears a depth step (an occluded rut wall seen at a grazing angle) over half a
+            matching window; below the full threshold that smear is most of what grows.
+        fine_erode: peel one grid cell off the redrawn ruts (the smear's width): on the
+            24-scene bench point precision min 0.90 -> 0.93, median 0.976 -> 0.990, but mask
+            IoU median 0.870 -> 0.847 (the walls go too). Off by default.
         smooth_px: side of the box that smooths the coarse depth (coarse pixels).
         min_track_length_mm: shortest track (a crater cut by the image border can look
             elongated over 400-450 mm; a wheel track in view is longer).
@@ -101,6 +107,8 @@ class RutFindConfig:
     auto_gain: float = 0.8
     k_sigma: float = 3.0
     grow: float = 0.5
+    fine_grow: float = 1.0
+    fine_erode: bool = False
     smooth_px: int = 5
     min_track_length_mm: float = 600.0
     min_elongation: float = 3.0
@@ -536,13 +544,17 @@ def refine_ruts(xy: np.ndarray, depth_mm: np.ndarray, z_mm: np.ndarray, ground: 
     # coarse rut cells the fine pass could not measure (a shadowed floor that did not
     # converge) stay rut; the ones it measured shallow are dropped
     unknown = reg & (Lg > 0) & ~np.isfinite(Ds)
-    low = (good & (Ds > cfg.grow * thr)) | unknown
+    low = (good & (Ds > cfg.fine_grow * thr)) | unknown
     n, lab = cv2.connectedComponents(low.astype(np.uint8), connectivity=8)
     keep = np.bincount(lab[seed], minlength=n) > 0
     keep[0] = False
     mask = keep[lab]
     mask = cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)) > 0
     mask = _fill_holes(mask) & reg
+    if cfg.fine_erode:
+        # the matcher smears a depth step over 1-2 grid cells (a rut wall occluded at a grazing
+        # view): the outermost cell of a rut is more often the smear than the wall
+        mask = cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
     if not seed.any():
         return np.zeros(len(xy), np.int32), np.zeros_like(labels_r)
     _, (iy, ix) = distance_transform_edt(~seed, return_indices=True)
