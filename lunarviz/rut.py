@@ -749,9 +749,10 @@ def no_surface_mask(gray: np.ndarray, cfg: RutConfig) -> tuple[np.ndarray, np.nd
     its median over the lower half of the frame) connected to the top edge; it lies above the
     horizon, so every pixel above the lowest sky pixel of its column is sky too. Black: pixels
     darker than ``black_frac`` times the median grey level connected to the image border
-    (vignetted corners, the black wedges of linearized frames). Both are grown by
-    ``horizon_frac`` of the diagonal (downward for the sky: the horizon and far field right below
-    it), and a border of 1 % of the diagonal is dropped.
+    (vignetted corners, the black wedges of linearized frames). The sky is grown downward by
+    ``horizon_frac`` of the diagonal (the horizon and the far field right below it), the black
+    by 1 % of the diagonal, and a border of 1 % of the diagonal is dropped. Rover hardware is
+    NOT found here (a solar panel or a mast part passes as ground).
 
     Args:
         gray: (h, w) uint8 grey image.
@@ -1041,7 +1042,7 @@ def extract_rut(
     config: RutConfig = RutConfig(),
     rng: np.random.Generator | int | None = 0,
 ) -> RutMask:
-    """Extract the rut mask from one image (the paper's Fig. 4 chain).
+    """Extract the rut mask from one image (the paper's Fig. 4 chain, or the walls or tracks cue).
 
     Args:
         image: (H, W) grey or (H, W, 3) BGR image, uint8/uint16/float.

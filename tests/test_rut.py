@@ -236,7 +236,8 @@ def test_no_surface_mask_on_real_frames():
 def test_perseverance_tracks_in_the_old_region_of_interest():
     """The paper's intensity chain given a hand-set region of interest (the bottom-right corner
     of NLF sol 670, [940, 760, 1288, 968] source px) finds the dark tread tracks there:
-    measured IoU 0.72 against the whole-frame outline (the outline lies inside that ROI)."""
+    measured IoU 0.72 against the whole-frame outline (all but its top 15 source rows at the right
+    border lie inside that ROI)."""
     img, truth, _ = _frame("nlf_0670")
     roi = (470, 380, 644, 484)  # the ROI above, in the half-size copy
     r = extract_rut(img, RutConfig(cue="intensity", polarity="auto", roi=roi), rng=0)
