@@ -550,10 +550,16 @@ def _rut_stage(session: Session, left: np.ndarray, rect, rl: np.ndarray, rr: np.
         region = (rut_r | ring) & valid
     else:  # no rut in this pair: the coarse cloud of the ground is the answer
         ring, region = usable & valid, np.zeros(shape_r, bool)
-    src = (f"geometry: {finding.report['n_tracks']} track(s), "
-           f"{finding.report['n_depressions']} depression(s) below the "
-           f"{finding.report['ground_model']} ground")
-    return _Ruts(rut, src, rut_r, finding.labels, ring, region, rect, finding.ruts, finding)
+    return _Ruts(rut, _geometry_source(finding.report), rut_r, finding.labels, ring, region,
+                 rect, finding.ruts, finding)
+
+
+def _geometry_source(rep: dict) -> str:
+    s = (f"geometry: {rep['n_tracks']} track(s), {rep['n_depressions']} depression(s) below "
+         f"the {rep['ground_model']} ground")
+    if rep.get("dropped_by_fine_pass"):
+        s += f" ({rep['dropped_by_fine_pass']} coarse candidate(s) not confirmed by the fine pass)"
+    return s
 
 
 def _from_original(rut, source: str, rect, valid: np.ndarray, cfg: ReconstructConfig) -> _Ruts:
@@ -683,9 +689,23 @@ def _refine_ruts(rs: _Ruts, pts, xy, tri, in_rut, ground, rut_id, cfg: Reconstru
     z = tri.z_mm[tri.keep]
     ids, labels = refine_ruts(xy, plane.depth_mm(pts), z, ground, rs.labels_r, rs.region_r,
                               cfg.dense_stride, cfg.rutfind, cfg.rut_min_depth_mm)
+    # a coarse rut the fine points do not confirm (fewer than min_rut_points left: a far
+    # noise blob the coarse pass let through) is dropped; the rest are renumbered 1..
+    counts = np.bincount(ids, minlength=len(rs.ruts) + 1)
+    kept = [r for r in rs.ruts if counts[r.id] >= cfg.rutfind.min_rut_points]
+    remap = np.zeros(max(len(rs.ruts), int(labels.max())) + 1, np.int32)
+    for new, r in enumerate(kept, start=1):
+        remap[r.id] = new
+    ids, labels = remap[ids], remap[labels]
     rs.labels_r, rs.rut_r, rs.original = labels, labels > 0, None
-    rs.ruts = tuple(dataclasses.replace(r, outline_uv=rut_outline_uv(rs.rect, labels == r.id))
-                    for r in rs.ruts)
+    rs.ruts = tuple(dataclasses.replace(r, id=new, outline_uv=rut_outline_uv(rs.rect, labels == new))
+                    for new, r in enumerate(kept, start=1))
+    if rs.finding is not None:
+        rep = rs.finding.report
+        rep["n_tracks"] = sum(r.kind == "track" for r in rs.ruts)
+        rep["n_depressions"] = sum(r.kind == "depression" for r in rs.ruts)
+        rep["dropped_by_fine_pass"] = len(counts) - 1 - len(kept)
+        rs.source = _geometry_source(rep)
     in_rut = ids > 0
     return in_rut, ground & ~in_rut, ids.clip(0, 255).astype(np.uint8)
 

@@ -89,6 +89,7 @@ class RutFindConfig:
             threshold): the demo's undisturbed ground has 1-2 mm dips 100 mm across, a boot
             print is 5-25 mm deep, a crater's bowl a fifth of its radius.
         min_seed_px: a region needs this many coarse pixels above the full threshold.
+        min_rut_points: a rut the fine pass confirms with fewer points is dropped.
         max_seed_sigma_mm: a rut starts only where the coarse depth noise is at most this (3
             sigma = 6 mm: the demo rig reaches it at ~3.3 m on a horizon view at scale 0.5,
             farther at full scale); it may grow beyond.
@@ -115,6 +116,7 @@ class RutFindConfig:
     min_depression_area_mm2: float = 3000.0
     min_depression_depth_mm: float = 3.0
     min_seed_px: int = 12
+    min_rut_points: int = 50
     max_seed_sigma_mm: float = 2.0
     track_width_mm: float | None = None
     wheel_width_mm: float | None = None
