@@ -983,7 +983,9 @@ def _queue_match_images(debug: _DebugImages, m: dict, rl: np.ndarray, rr: np.nda
         debug.add("disparity_sgbm.png", lambda: _colour_disparity(dm.sgbm))
         debug.add("refined_mask.png", lambda: dm.refined.astype(np.uint8) * 255)
         return
-    sm = m["sparse"]
+    sm = m.get("sparse")
+    if sm is None:  # no rut: the coarse pass's points are the cloud (ruts_* images show it)
+        return
 
     def draw():
         vis = cv2.cvtColor(np.hstack([rl, rr]), cv2.COLOR_GRAY2BGR)
