@@ -1,4 +1,5 @@
-"""Shared fixtures. ``shared/`` (real data nobody on the team made) lies beside the repo."""
+"""Shared fixtures. Every file a test reads lies inside the repository: real data sets (each with
+its README, licence and SHA256SUMS) are in ``tests/data/``; nothing here looks outside the repo."""
 
 from __future__ import annotations
 
@@ -8,18 +9,16 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED = REPO.parent / "shared"
-DATA = SHARED / "data"
+TEST_DATA = REPO / "tests" / "data"
 
 os.environ.setdefault("LUNARVIZ_PROGRESS", "0")
 
 
 @pytest.fixture(scope="session")
-def shared_data() -> Path:
-    """The folder of real data sets (each with a README saying what truth it carries)."""
-    if not DATA.is_dir():
-        pytest.fail(f"{DATA} is missing: shared/ must lie beside the repository")
-    return DATA
+def test_data() -> Path:
+    """``tests/data``: the real data sets the tests use (each with a README saying what truth it
+    carries, where it came from and what was changed)."""
+    return TEST_DATA
 
 
 @pytest.fixture

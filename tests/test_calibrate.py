@@ -1,6 +1,6 @@
 """Calibration on OpenCV's real stereo chessboard set, against its published numbers, and bad input.
 
-Data: ../shared/data/opencv_stereo_chessboard (README.md, expected_results.json): 13 pairs,
+Data: tests/data/opencv_stereo_chessboard (README.md, expected_results.json): 13 pairs,
 640x480, 9x6 inner corners = a 10x7-square board in our --board convention, square 1.0.
 """
 
@@ -20,8 +20,8 @@ from lunarviz.cli import main
 from lunarviz.errors import CalibrationError, InputError
 from lunarviz.rig import load_rig
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "opencv_stereo_chessboard"
-EXPECTED = json.loads((DATA / "expected_results.json").read_text()) if DATA.is_dir() else {}
+DATA = Path(__file__).resolve().parent / "data" / "opencv_stereo_chessboard"
+EXPECTED = json.loads((DATA / "expected_results.json").read_text())
 BOARD = C.Board((10, 7), 1.0)
 # the upstream test's exact procedure: cornerSubPix (5,5), (EPS+COUNT, 30, 0.1)
 UPSTREAM = C.CornerParams(
@@ -29,9 +29,6 @@ UPSTREAM = C.CornerParams(
     subpix_criteria=(cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 0.1),
     subpix_blur_px=0.0,
 )
-
-pytestmark = pytest.mark.skipif(not DATA.is_dir(), reason=f"{DATA} not present")
-
 
 @pytest.fixture(scope="module")
 def upstream_detections():

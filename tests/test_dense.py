@@ -70,6 +70,8 @@ def _bad(disp, gt, known, thr=2.0):
 
 def test_middlebury_motorcycle_bad2():
     skdata = pytest.importorskip("skimage.data")
+    # bundled in scikit-image's wheel (skimage/data/motorcycle_*.png, motorcycle_disp.npz): no
+    # download, no cache; checked with the network blocked and an empty HOME (0.26.0)
     left, right, gt = skdata.stereo_motorcycle()
     known = np.isfinite(gt)
     res = dense_match(left[..., ::-1], right[..., ::-1], config=DenseConfig(fill=True))
@@ -78,8 +80,8 @@ def test_middlebury_motorcycle_bad2():
     assert bad <= 0.18, bad
 
 
-def test_middlebury_aloe_bad2(shared_data):
-    d = shared_data / "middlebury_aloe_opencv"
+def test_middlebury_aloe_bad2(test_data):
+    d = test_data / "middlebury_aloe"
     L = cv2.imread(str(d / "aloeL.jpg"))
     R = cv2.imread(str(d / "aloeR.jpg"))
     G = cv2.imread(str(d / "aloeGT.png"), cv2.IMREAD_GRAYSCALE).astype(np.float32)

@@ -111,12 +111,11 @@ def test_sparse_matching_on_the_real_navcam_pair_after_weak_rectification():
 
     from lunarviz.rectify import rectify
 
-    d = Path(__file__).parents[1].parent / "shared" / "data" / "msl_navcam_stereo_sol1431"
+    d = Path(__file__).resolve().parent / "data" / "msl_navcam_stereo_sol1431"
     name = "B_524534514EDR_F0562034NCAM00280M_.jpeg"
     left = cv2.imread(str(d / f"NL{name}"), cv2.IMREAD_GRAYSCALE)
     right = cv2.imread(str(d / f"NR{name}"), cv2.IMREAD_GRAYSCALE)
-    if left is None or right is None:
-        pytest.skip(f"Navcam pair not found in {d}")
+    assert left is not None and right is not None, f"Navcam pair not found in {d}"
     rect = rectify(left, right, None, rng=0)
     region = np.zeros(left.shape, bool)
     region[600:950, 100:900] = True  # the regolith and rocks below the outcrop

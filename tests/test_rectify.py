@@ -13,8 +13,7 @@ from lunarviz.features import FeatureConfig, match_pair
 from lunarviz.rectify import rectify, rectify_calibrated, rectify_weak
 from lunarviz.rig import make_rig
 
-DATA = Path(__file__).parents[1].parent / "shared" / "data"
-NAVCAM = DATA / "msl_navcam_stereo_sol1431"
+NAVCAM = Path(__file__).resolve().parent / "data" / "msl_navcam_stereo_sol1431"
 
 
 def synthetic_rig(w=1296, h=972):
@@ -105,8 +104,7 @@ def _navcam():
     name = "B_524534514EDR_F0562034NCAM00280M_.jpeg"
     left = cv2.imread(str(NAVCAM / f"NL{name}"), cv2.IMREAD_GRAYSCALE)
     right = cv2.imread(str(NAVCAM / f"NR{name}"), cv2.IMREAD_GRAYSCALE)
-    if left is None or right is None:
-        pytest.skip(f"Navcam pair not found in {NAVCAM}")
+    assert left is not None and right is not None, f"Navcam pair not found in {NAVCAM}"
     return left, right
 
 

@@ -18,7 +18,7 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[2]
 DEMO = REPO / "assets" / "demo"
-CHESSBOARDS = REPO.parent / "shared" / "data" / "opencv_stereo_chessboard"
+CHESSBOARDS = REPO / "tests" / "data" / "opencv_stereo_chessboard"
 PAPER_MODEL = REPO / "lunarviz" / "models" / "paper.toml"
 
 
