@@ -736,9 +736,14 @@ def _verdict(cfg, rect, rs: _Ruts, m, in_rut, ground, plane, soil_res, depth, si
 
     surface = (rs.finding.surface if rs.finding is not None
                else usable_surface(rl, rect.valid_mask("left"), cfg.rutfind.surface))
+    # the soil is judged on wheel ruts: with the geometry finder the rut figures count tracks
+    # (a crater of 80 points is a depression worth showing, not a rut too thin to judge)
+    tracks = [r.id for r in rs.ruts if r.kind == "track"]
+    on_tracks = in_rut & np.isin(rut_id, tracks) if rs.finding is not None else in_rut
     fig: dict = {"metric": bool(rect.metric), "ground_points": int(ground.sum()),
-                 "rut_points": int(in_rut.sum()), "usable_fraction": surface.fractions["usable"],
-                 "n_ruts": len(rs.ruts) if rs.finding is not None else int(bool(in_rut.any()))}
+                 "rut_points": int(on_tracks.sum()),
+                 "usable_fraction": surface.fractions["usable"],
+                 "n_ruts": len(tracks) if rs.finding is not None else int(bool(in_rut.any()))}
     if rs.rut_r.any():
         fig["rut_no_surface_fraction"] = float((~surface.usable[rs.rut_r]).mean())
     elif rs.finding is not None:
@@ -761,8 +766,7 @@ def _verdict(cfg, rect, rs: _Ruts, m, in_rut, ground, plane, soil_res, depth, si
                 np.clip(abs(float(plane.normal @ up)), 0.0, 1.0))))
     # the soil model is for wheel ruts: a pothole's or a crater's depth beyond the
     # penetrometer's range is measured right, its hardness flagged per point
-    tracks = [r.id for r in rs.ruts if r.kind == "track"]
-    judged = in_rut & np.isin(rut_id, tracks) if rs.finding is not None else in_rut
+    judged = on_tracks
     if soil_res is not None and judged.any():
         lo, hi = soil_res.model.calibrated_depth_mm
         d = depth[judged]

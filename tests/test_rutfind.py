@@ -1,0 +1,130 @@
+"""Geometry-first rut finding (lunarviz.rutfind) on rendered scenes nobody tuned for.
+
+Reduced-scale ``lunarviz demo`` renders with exact truth (``ground_truth/rut_ids.png``,
+``ruts.json``): a horizon view under a high sun (sky in view, almost no wall shadows: the
+image cue's worst case), and undisturbed ground (``--ruts 0``). The 24-scene benchmark at
+scale 0.5 is ``bench/bench_rutfind.py``.
+"""
+
+from __future__ import annotations
+
+import json
+
+import cv2
+import numpy as np
+import pytest
+
+from lunarviz.reconstruct import ReconstructConfig, reconstruct
+from lunarviz.rutfind import _noise_at, _noise_bins
+
+
+def _truth(root):
+    ids = cv2.imread(str(root / "ground_truth" / "rut_ids.png"), cv2.IMREAD_UNCHANGED)
+    feats = {f["id"]: f for f in json.loads(
+        (root / "ground_truth" / "ruts.json").read_text())["features"]}
+    return ids, feats
+
+
+def _ids_at(ids, uv):
+    u = np.clip(np.round(uv[:, 0]).astype(int), 0, ids.shape[1] - 1)
+    v = np.clip(np.round(uv[:, 1]).astype(int), 0, ids.shape[0] - 1)
+    return ids[v, u]
+
+
+@pytest.fixture(scope="module")
+def horizon_high_sun(tmp_path_factory):
+    from lunarviz.demo import make_demo
+
+    root = tmp_path_factory.mktemp("hz") / "s"
+    make_demo(root, seed=301, scale=0.3, horizon=True, sun_elev=65.0, yaw=12.0)
+    return root
+
+
+def test_tracks_under_a_high_sun_with_the_sky_in_view(horizon_high_sun):
+    root = horizon_high_sun
+    rec = reconstruct(root, ReconstructConfig(), write=True)
+    ids, feats = _truth(root)
+    tracks_true = [k for k, f in feats.items() if f["kind"] == "track"]
+    assert len(tracks_true) == 2
+    rep = rec.report
+    assert rep["verdict"] == "ok", rep["verdict_reasons"]
+    assert rep["rut"]["finder"] == "geometry"
+    # the sky is no surface, and no rut lies on it
+    assert rep["rut"]["surface"]["no_signal"] > 0.03
+    assert rep["verdict_figures"]["rut_no_surface_fraction"] == 0.0
+    # every reported track lies on a true track; both true tracks are found
+    hit = _ids_at(ids, rec.uv)
+    reported = [r for r in rec.ruts if r.kind == "track"]
+    assert len(reported) == 2
+    for r in reported:
+        on = hit[rec.rut_id == r.id]
+        assert np.isin(on, tracks_true).mean() > 0.8, r  # measured 0.86-0.98 at scale 0.3
+    mask = rec.rut_mask
+    for k in tracks_true:
+        P = np.load(root / "ground_truth" / "points_mm.npy")
+        near = (ids == k) & (np.linalg.norm(P, axis=2) <= 3500)
+        assert mask[near].mean() > 0.6, k
+    # points called rut are on a rut (a crater is a depression the truth lists)
+    assert (hit[rec.in_rut] > 0).mean() > 0.88  # measured 0.92 here (scale 0.5 bench: 0.97)
+    # ruts.json: every rut with its outline in the left image and its centreline
+    out = json.loads((root / "output" / "ruts.json").read_text())
+    assert len(out["ruts"]) == len(rec.ruts) and out["n_tracks"] == 2
+    for r in out["ruts"]:
+        assert r["outline_uv"] and len(r["outline_uv"][0]) >= 3
+        assert r["n_points"] > 0 and r["depth_mm"]["median"] > 1.0
+    t = [r for r in out["ruts"] if r["kind"] == "track"]
+    assert all(len(r["centreline_mm"]) >= 5 and r["length_mm"] > 1000 for r in t)
+
+
+def test_undisturbed_ground_has_no_track(tmp_path):
+    from lunarviz.demo import make_demo
+
+    root = tmp_path / "s"
+    make_demo(root, seed=302, scale=0.3, ruts=0, horizon=True)
+    rec = reconstruct(root, ReconstructConfig(), write=False)
+    ids, feats = _truth(root)
+    assert not [r for r in rec.ruts if r.kind == "track"]
+    hit = _ids_at(ids, rec.uv)
+    for r in rec.ruts:  # a depression must be one the truth lists (a crater)
+        assert (hit[rec.rut_id == r.id] > 0).mean() > 0.5, r
+    assert rec.report["verdict"] == "ok", rec.report["verdict_reasons"]
+
+
+def test_no_rut_in_this_pair_is_an_answer(tmp_path, run_cli):
+    from lunarviz.demo import make_demo
+
+    root = tmp_path / "s"
+    make_demo(root, seed=303, scale=0.25, ruts=0)
+    # craters are depressions; leave them out so the pair has nothing to report
+    (root / "session.toml").write_text(
+        "[reconstruct.rutfind]\nmin_depression_area_mm2 = 1e12\n")
+    code, out, err = run_cli("reconstruct", root, "--strict")
+    assert code == 0, err
+    assert "no rut in this pair" in out
+    assert out.strip().splitlines()[-1] == "verdict: ok"
+    rep = json.loads((root / "output" / "report.json").read_text())
+    assert rep["ruts"] == {"n_tracks": 0, "n_depressions": 0, "file": "ruts.json"}
+    assert json.loads((root / "output" / "ruts.json").read_text())["ruts"] == []
+    from lunarviz.cloud_io import read_ply
+
+    ply = read_ply(root / "output" / "cloud.ply")
+    assert len(ply["x"]) > 1000 and not ply["in_rut"].any() and not ply["rut_id"].any()
+    near = np.sqrt(ply["x"] ** 2 + ply["y"] ** 2 + ply["z"] ** 2) < 2500
+    assert np.nanmedian(np.abs(ply["depth_mm"][near])) < 1.0  # the ground, measured
+
+
+def test_noise_bins_follow_the_range():
+    # depth noise growing as Z^3 (faster than stereo's Z^2: the coarse far field), 10 % ruts
+    rng = np.random.default_rng(0)
+    z = rng.uniform(1500, 7000, 60_000)
+    sigma = 0.5 * (z / 2000) ** 3
+    d = rng.normal(0, sigma)
+    d[:6000] += 15.0  # ruts: a minority of every bin
+    zc, sc = _noise_bins(z, d, a=1e-7)
+    assert np.all(np.diff(sc) >= 0)
+    got = _noise_at(np.array([2000.0, 4000.0, 6500.0]), zc, sc)
+    want = 0.5 * (np.array([2000.0, 4000.0, 6500.0]) / 2000) ** 3
+    assert np.all(np.abs(got / want - 1) < 0.3), (got, want)
+    # one a Z^2 fitted over all of it would be far off at both ends
+    a = 1.4826 * np.median(np.abs(d / z**2))
+    assert a * 6500.0**2 < 0.7 * want[2]
