@@ -12,7 +12,9 @@ Inputs are never written. Outputs go to ``output/`` through :mod:`lunarviz.atomi
 
 from __future__ import annotations
 
+import difflib
 import tomllib
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -20,6 +22,68 @@ from .errors import SessionError
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".pgm", ".ppm")
 CALIBRATION_NAMES = ("calibration.yaml", "calibration.yml", "calibration.json")
+# what session.toml may hold (README, "Inputs"); [reconstruct] is checked by
+# lunarviz.reconstruct.config_from_dict against ReconstructConfig's fields
+TABLES = ("files", "reconstruct")
+FILE_KEYS = ("left", "right", "calibration")
+
+
+def nearest(name: str, known: Iterable[str]) -> str:
+    """The known name closest to a misspelt ``name`` (``difflib.get_close_matches``, case
+    ignored), or ``""`` when none is close."""
+    known = list(known)
+    lower = {k.lower(): k for k in known}
+    hit = difflib.get_close_matches(str(name).lower(), list(lower), n=1)
+    return lower[hit[0]] if hit else ""
+
+
+def did_you_mean(name: str, known: Iterable[str], form: str = "{!r}") -> str:
+    """``" (did you mean 'x'?)"`` for the nearest known name, else ``" (known: 'a', 'b')"``;
+    ``form`` formats each name (``"[{}]"`` for tables). Append it to an "unknown ..." message."""
+    known = sorted(known)
+    near = nearest(name, known)
+    if near:
+        return f" (did you mean {form.format(near)}?)"
+    return f" (known: {', '.join(form.format(k) for k in known)})"
+
+
+def _check_config(config: dict, toml_path: Path) -> None:
+    """Refuse unknown top-level tables and keys and unknown ``[files]`` keys, naming the nearest
+    known name (issue 12: a misspelt ``[fils]`` was silently ignored)."""
+    for key, value in config.items():
+        if key in TABLES:
+            if not isinstance(value, dict):
+                raise SessionError(f"{toml_path}: [{key}] must be a table")
+            continue
+        if isinstance(value, dict):
+            hint = did_you_mean(key, TABLES, "[{}]")
+            if not nearest(key, TABLES) and key in _reconstruct_tables():
+                hint = f" (did you mean [reconstruct.{key}]?)"
+            raise SessionError(f"{toml_path}: unknown table [{key}]{hint}")
+        if key in FILE_KEYS:
+            hint = f" (did you mean [files] {key}?)"
+        else:
+            hint = did_you_mean(key, TABLES, "[{}]")
+        raise SessionError(f"{toml_path}: unknown top-level key {key!r}{hint}")
+    for key, value in config.get("files", {}).items():
+        if key not in FILE_KEYS:
+            raise SessionError(f"{toml_path}: unknown [files] key {key!r}"
+                               f"{did_you_mean(key, FILE_KEYS)}")
+        if not isinstance(value, str):
+            raise SessionError(f"{toml_path}: [files] {key} must be a path (a string), "
+                               f"got {value!r}")
+
+
+def _reconstruct_tables() -> set[str]:
+    """The sub-tables of ``[reconstruct]`` (a user may write ``[rutfind]`` for
+    ``[reconstruct.rutfind]``). Imported only on this error path: reconstruct imports us."""
+    import dataclasses
+
+    from .reconstruct import ReconstructConfig
+
+    cfg = ReconstructConfig()
+    return {f.name for f in dataclasses.fields(cfg)
+            if dataclasses.is_dataclass(getattr(cfg, f.name))}
 
 
 @dataclass(frozen=True)
@@ -89,9 +153,8 @@ def open_session(root: str | Path) -> Session:
             config = tomllib.loads(toml_path.read_text(encoding="utf-8"))
         except (UnicodeDecodeError, tomllib.TOMLDecodeError) as e:
             raise SessionError(f"{toml_path}: unreadable TOML ({e})") from None
+    _check_config(config, toml_path)
     files = config.get("files", {})
-    if not isinstance(files, dict):
-        raise SessionError(f"{toml_path}: [files] must be a table")
 
     def image(key: str) -> Path:
         if key in files:
