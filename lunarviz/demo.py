@@ -101,7 +101,6 @@ D2_DISTORTED = (-0.058, 0.074, -0.0003, 0.0005, -0.018)
 RVEC_LEFT_RIGHT = (0.0035, -0.0087, 0.0021)  # right camera slightly rotated (~0.57 deg)
 C_RIGHT_IN_LEFT_MM = (100.0, 0.35, -0.6)  # right optical centre in the left-camera frame
 ROLL_DEG = 0.4
-BUNDLED_DEMO = Path(__file__).resolve().parents[1] / "assets" / "demo"
 TARGET_GROUND_DN = 105.0  # grey level of flat sunlit ground of albedo 1
 HORIZON_PITCH_DEG = 18.0  # --horizon: a rover mast camera's view, the sky in the top rows
 FINE_RANGE_MM = 5000.0  # --horizon: the height field reaches this ground distance
@@ -114,8 +113,13 @@ RUT_ALBEDOS = ("darker", "same")
 
 
 def bundled_demo_path() -> Path:
-    """The demo session shipped in ``assets/demo`` (made by ``lunarviz demo``)."""
-    return BUNDLED_DEMO
+    """A writable copy, in the user's data folder, of the demo session shipped as package data
+    (``lunarviz/data/demo`` = ``assets/demo``, made by ``lunarviz demo``): what ``lunarviz serve``
+    opens, so its outputs and exports never land in the package or the source tree
+    (:func:`lunarviz.userdata.demo_session`)."""
+    from .userdata import demo_session
+
+    return demo_session()
 
 
 @dataclass(frozen=True)

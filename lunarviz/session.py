@@ -7,18 +7,25 @@
       output/                 written by lunarviz, never the inputs
       ground_truth/           only in sessions made by ``lunarviz demo``
 
-Inputs are never written. Outputs go to ``output/`` through :mod:`lunarviz.atomic`.
+Inputs are never written. Outputs go to ``output/`` through :mod:`lunarviz.atomic`; when the
+session folder cannot be written (read-only media, someone else's folder) they go to a folder of
+the user's data folder instead (:func:`lunarviz.userdata.session_output`), which
+``Session.output`` names.
 """
 
 from __future__ import annotations
 
 import difflib
+import logging
+import os
 import tomllib
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import SessionError
+
+log = logging.getLogger(__name__)
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".pgm", ".ppm")
 CALIBRATION_NAMES = ("calibration.yaml", "calibration.yml", "calibration.json")
@@ -95,6 +102,7 @@ class Session:
         left, right: the stereo pair.
         calibration: the calibration file, or None (weakly calibrated mode).
         config: the parsed ``session.toml`` (empty when absent).
+        output_dir: where outputs go when not ``root/output`` (a read-only session folder).
     """
 
     root: Path
@@ -102,10 +110,11 @@ class Session:
     right: Path
     calibration: Path | None
     config: dict = field(default_factory=dict, compare=False)
+    output_dir: Path | None = None
 
     @property
     def output(self) -> Path:
-        return self.root / "output"
+        return self.output_dir if self.output_dir is not None else self.root / "output"
 
     @property
     def debug(self) -> Path:
@@ -181,4 +190,20 @@ def open_session(root: str | Path) -> Session:
             if (root / name).is_file():
                 calibration = root / name
                 break
-    return Session(root=root, left=left, right=right, calibration=calibration, config=config)
+    output_dir = None
+    if not _writable(root / "output"):
+        from .userdata import session_output
+
+        output_dir = session_output(root)
+        log.warning("%s cannot be written: outputs go to %s", root, output_dir)
+    return Session(root=root, left=left, right=right, calibration=calibration, config=config,
+                   output_dir=output_dir)
+
+
+def _writable(out: Path) -> bool:
+    """Can lunarviz write ``out`` (the session's output folder), or create it?"""
+    if out.is_dir():
+        return os.access(out, os.W_OK | os.X_OK)
+    if out.exists():
+        return True  # a file named output: let the writer's error name it
+    return os.access(out.parent, os.W_OK | os.X_OK)

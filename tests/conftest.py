@@ -14,6 +14,19 @@ TEST_DATA = REPO / "tests" / "data"
 os.environ.setdefault("LUNARVIZ_PROGRESS", "0")
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _user_data_dir(tmp_path_factory):
+    """The user's data folder (the demo's writable copy, outputs of read-only sessions) is a
+    temporary one: the tests never write into the real one (lunarviz.userdata)."""
+    old = os.environ.get("LUNARVIZ_DATA_DIR")
+    os.environ["LUNARVIZ_DATA_DIR"] = str(tmp_path_factory.mktemp("user_data"))
+    yield Path(os.environ["LUNARVIZ_DATA_DIR"])
+    if old is None:
+        os.environ.pop("LUNARVIZ_DATA_DIR", None)
+    else:
+        os.environ["LUNARVIZ_DATA_DIR"] = old
+
+
 @pytest.fixture(scope="session")
 def test_data() -> Path:
     """``tests/data``: the real data sets the tests use (each with a README saying what truth it

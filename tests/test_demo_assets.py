@@ -1,4 +1,5 @@
-"""The bundled demo session (assets/demo) is small, opens, and is what the command makes."""
+"""The bundled demo session (assets/demo, package data lunarviz/data/demo) is small, opens, and is
+what the command makes."""
 
 from __future__ import annotations
 
@@ -16,7 +17,13 @@ ASSET = Path(__file__).resolve().parents[1] / "assets" / "demo"
 
 
 def test_bundled_demo_is_small_and_opens():
-    assert demo.bundled_demo_path() == ASSET
+    from lunarviz.userdata import bundled_demo_source, data_dir
+
+    # shipped as package data (lunarviz/data/demo links here); served from a writable copy
+    assert Path(str(bundled_demo_source())).resolve() == ASSET
+    copy = demo.bundled_demo_path()
+    assert copy == data_dir() / "demo" and not copy.resolve().is_relative_to(ASSET.parents[1])
+    assert (copy / "left.png").read_bytes() == (ASSET / "left.png").read_bytes()
     total = sum(p.stat().st_size for p in ASSET.rglob("*") if p.is_file()
                 and "output" not in p.relative_to(ASSET).parts)
     assert total <= 15 * 1024 * 1024, f"assets/demo is {total / 2**20:.1f} MB"
