@@ -130,7 +130,8 @@ def main(argv=None) -> int:
     med = {k: float(np.median([r["total_s"] for r in v])) for k, v in runs.items()}
     out = {"machine": machine(), "session": str(session.root),
            "image_size": list(rig.image_size), "peer_ndisp": ndisp,
-           "median_total_s": med, "ratio_lunarviz_over_peer": round(med["lunarviz"] / med["peer"], 3),
+           "median_total_s": med,
+           "ratio_lunarviz_over_peer": round(med["lunarviz"] / med["peer"], 3),
            "runs": runs}
     sys.stdout.write(json.dumps(out, indent=1) + "\n")
     return 0

@@ -41,9 +41,9 @@ from .features import FeatureConfig
 from .progress import bar
 from .rut import RutConfig
 from .rutfind import RutFindConfig
-from .verdict import VerdictLimits
-from .session import Session, open_session
+from .session import Session, did_you_mean, open_session
 from .triangulate import Triangulation, triangulate, triangulate_disparity
+from .verdict import VerdictLimits
 
 log = logging.getLogger(__name__)
 
@@ -151,10 +151,9 @@ def _overlay(cur, value: dict, where: str, source: str):
     if not isinstance(value, dict):
         raise SessionError(f"{source}: [{where}] must be a table")
     names = {f.name for f in dataclasses.fields(cur)}
-    bad = [k for k in value if k not in names]
-    if bad:
-        raise SessionError(f"{source}: unknown [{where}] key(s) {', '.join(bad)} "
-                           f"(known: {', '.join(sorted(names))})")
+    for k in value:
+        if k not in names:
+            raise SessionError(f"{source}: unknown [{where}] key {k!r}{did_you_mean(k, names)}")
     kw = {}
     for k, v in value.items():
         sub = getattr(cur, k)
@@ -176,8 +175,8 @@ def config_from_dict(data: dict, base: ReconstructConfig | None = None,
     top = {f.name for f in dataclasses.fields(base)}
     for key in data:
         if key not in top:
-            raise SessionError(f"{source}: unknown [reconstruct] key {key!r} "
-                               f"(known: {', '.join(sorted(top))})")
+            raise SessionError(f"{source}: unknown [reconstruct] key {key!r}"
+                               f"{did_you_mean(key, top)}")
     cfg = _overlay(base, data, "reconstruct", source)
     if cfg.method not in METHODS:
         raise SessionError(f"{source}: method {cfg.method!r}: expected one of {', '.join(METHODS)}")
@@ -698,8 +697,9 @@ def _refine_ruts(rs: _Ruts, pts, xy, tri, in_rut, ground, rut_id, cfg: Reconstru
         remap[r.id] = new
     ids, labels = remap[ids], remap[labels]
     rs.labels_r, rs.rut_r, rs.original = labels, labels > 0, None
-    rs.ruts = tuple(dataclasses.replace(r, id=new, outline_uv=rut_outline_uv(rs.rect, labels == new))
-                    for new, r in enumerate(kept, start=1))
+    rs.ruts = tuple(
+        dataclasses.replace(r, id=new, outline_uv=rut_outline_uv(rs.rect, labels == new))
+        for new, r in enumerate(kept, start=1))
     if rs.finding is not None:
         rep = rs.finding.report
         rep["n_tracks"] = sum(r.kind == "track" for r in rs.ruts)

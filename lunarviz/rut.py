@@ -961,7 +961,6 @@ def _tracks_chain(gray: np.ndarray, cfg: RutConfig, rng) -> RutMask:
     best band scores below ``track_min_score`` or ``max_components`` bands are kept.
     """
     h, w = gray.shape
-    diag = float(np.hypot(h, w))
     stages: dict[str, np.ndarray] = {"gray": gray}
     ground, _ = no_surface_mask(gray, cfg)
     if cfg.roi is not None:

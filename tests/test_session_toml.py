@@ -120,8 +120,6 @@ def test_misspelt_reconstruct_key_is_refused_naming_file_and_key(session):
     assert "min_depresion_area_mm2" in msg and "[reconstruct.rutfind]" in msg
 
 
-@pytest.mark.xfail(strict=True, reason="needs lunarviz/reconstruct.py (_overlay, config_from_dict) "
-                   "to call lunarviz.session.did_you_mean; drop this mark when it does")
 def test_misspelt_reconstruct_key_names_the_nearest_field(session):
     assert _refused(session, '[reconstruct]\nmethd = "dense"\n', True) == \
         "unknown [reconstruct] key 'methd' (did you mean 'method'?)"
