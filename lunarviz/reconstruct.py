@@ -730,9 +730,8 @@ def _measure_stage(pts, ground, in_rut, cfg: ReconstructConfig):
 def _verdict(cfg, rect, rs: _Ruts, m, in_rut, ground, plane, soil_res, depth, sigma_depth,
              rl, rut_id) -> dict:
     """The figures the verdict judges (:func:`lunarviz.verdict.assess`), and its answer."""
-    from .soil import FLAG_IMPLAUSIBLE
     from .surface import disparity_bounds, usable_surface
-    from .verdict import assess
+    from .verdict import assess, depth_figures, plane_figures
 
     surface = (rs.finding.surface if rs.finding is not None
                else usable_surface(rl, rect.valid_mask("left"), cfg.rutfind.surface))
@@ -758,22 +757,20 @@ def _verdict(cfg, rect, rs: _Ruts, m, in_rut, ground, plane, soil_res, depth, si
         fig["ground_rms_mm"] = float(plane.rms_mm)
         if g.any():
             fig["ground_sigma_mm"] = float(np.nanmedian(sigma_depth[g]))
-        fig["camera_height_mm"] = float(plane.offset_mm)
+        up = None
         if cfg.camera_pitch_deg is not None:
             p = math.radians(cfg.camera_pitch_deg)
             up = np.array([0.0, -math.cos(p), -math.sin(p)])  # world up in the camera frame
-            fig["plane_tilt_deg"] = float(np.degrees(np.arccos(
-                np.clip(abs(float(plane.normal @ up)), 0.0, 1.0))))
+        fig.update(plane_figures(plane.normal, plane.offset_mm, up))
     # the soil model is for wheel ruts: a pothole's or a crater's depth beyond the
     # penetrometer's range is measured right, its hardness flagged per point
-    judged = on_tracks
-    if soil_res is not None and judged.any():
-        lo, hi = soil_res.model.calibrated_depth_mm
-        d = depth[judged]
-        fig["depth_outside_calibrated_fraction"] = float(((d < lo) | (d > hi)).mean())
     if soil_res is not None and in_rut.any():
-        fig["implausible_depth_fraction"] = float(
-            ((soil_res.flags[in_rut] & FLAG_IMPLAUSIBLE) > 0).mean())
+        model = soil_res.model
+        fig["implausible_depth_fraction"] = depth_figures(
+            depth[in_rut], model, cfg.verdict)["implausible_depth_fraction"]
+        if on_tracks.any():
+            fig["depth_outside_calibrated_fraction"] = depth_figures(
+                depth[on_tracks], model, cfg.verdict)["depth_outside_calibrated_fraction"]
     v = assess(fig, cfg.verdict)
     return {**v.as_dict(), "verdict_figures": _jsonable(fig)}
 
