@@ -698,7 +698,8 @@ def _refine_ruts(rs: _Ruts, pts, xy, tri, in_rut, ground, rut_id, cfg: Reconstru
     ids, labels = remap[ids], remap[labels]
     rs.labels_r, rs.rut_r, rs.original = labels, labels > 0, None
     rs.ruts = tuple(
-        dataclasses.replace(r, id=new, outline_uv=rut_outline_uv(rs.rect, labels == new))
+        dataclasses.replace(r, id=new, outline_uv=rut_outline_uv(rs.rect, labels == new),
+                            pair=int(remap[r.pair]) if r.pair and remap[r.pair] else None)
         for new, r in enumerate(kept, start=1))
     if rs.finding is not None:
         rep = rs.finding.report

@@ -128,3 +128,42 @@ def test_noise_bins_follow_the_range():
     # one a Z^2 fitted over all of it would be far off at both ends
     a = 1.4826 * np.median(np.abs(d / z**2))
     assert a * 6500.0**2 < 0.7 * want[2]
+
+
+def test_quadratic_ground_is_recovered_through_ruts():
+    from lunarviz.rutfind import _fit_quadratic, _quadratic_terms
+
+    # a cambered road: 30 mm of crown over 3 m, 0.5 mm noise, two ruts 12 mm deep (15 %)
+    rng = np.random.default_rng(1)
+    xy = rng.uniform(-1500, 1500, (40_000, 2))
+    c_true = np.array([2.0, 1.5, -0.8, -13.3, 0.4, 2.1])  # mm, metres in
+    h = _quadratic_terms(xy) @ c_true + rng.normal(0, 0.5, len(xy))
+    rut = (np.abs(xy[:, 0] - 400) < 75) | (np.abs(xy[:, 0] + 400) < 75)
+    h[rut] -= 12.0
+    c = _fit_quadratic(xy, h, scale=0.5)
+    grid = rng.uniform(-1500, 1500, (1000, 2))
+    err = _quadratic_terms(grid) @ (c - c_true)
+    assert np.max(np.abs(err)) < 0.3  # the ruts do not pull the ground down
+
+
+def test_ground_model_choice_is_reported_and_tracks_pair(horizon_high_sun):
+    from dataclasses import replace
+
+    from lunarviz.rutfind import RutFindConfig
+
+    base = ReconstructConfig()
+    # flat demo ground: "auto" keeps the plane (a quadratic gains nothing), "quadratic" is used
+    # when asked; the demo's tracks are 800 mm apart: the prior pairs them
+    auto = reconstruct(horizon_high_sun, replace(base, rutfind=RutFindConfig(
+        ground_model="auto", track_width_mm=800.0)), write=False)
+    assert auto.report["rut"]["ground_model"] == "plane"
+    tracks = [r for r in auto.ruts if r.kind == "track"]
+    assert len(tracks) == 2 and tracks[0].pair == tracks[1].id and tracks[1].pair == tracks[0].id
+    quad = reconstruct(horizon_high_sun, replace(base, rutfind=RutFindConfig(
+        ground_model="quadratic")), write=False)
+    assert quad.report["rut"]["ground_model"] == "quadratic"
+    assert len(quad.report["rut"]["ground"]["quadratic_mm"]) == 6
+    assert sum(r.kind == "track" for r in quad.ruts) == 2
+    none = reconstruct(horizon_high_sun, replace(base, rutfind=RutFindConfig(
+        track_width_mm=2000.0)), write=False)
+    assert all(r.pair is None for r in none.ruts)
