@@ -31,8 +31,15 @@ def main(argv=None) -> int:
 
     import cv2
     from playwright.sync_api import sync_playwright
-    from viewer_browser import (CHROMIUM_ARGS, VIEWPORT, chromium_path, connect, free_port,
-                                screenshot, set_camera)
+    from viewer_browser import (
+        CHROMIUM_ARGS,
+        VIEWPORT,
+        chromium_path,
+        connect,
+        free_port,
+        screenshot,
+        set_camera,
+    )
 
     from lunarviz.demo import make_demo
     from lunarviz.reconstruct import reconstruct
