@@ -24,7 +24,13 @@ asphalt) it lands on the sky or a random patch. Geometry does not care about lig
    pothole, a crater); the rest is noise. An optional prior (``track_width_mm``) pairs
    parallel tracks of one vehicle.
 5. **Image cue** (optional): the paper's chain on the left image; each rut reports the share of
-   its pixels the image cue agrees with.
+   its pixels the image cue agrees with. It does not move the mask: on the 24 scenes of
+   ``bench/bench_rutfind.py`` the image cue alone reaches a mask IoU of 0.44 median (0.0 at
+   worst: a high sun, a bright sky); adding its pixels near a geometric rut changes the IoU by
+   -0.001 (0.870 median), intersecting with it halves it (0.45).
+6. **Edges from the fine pass** (:func:`refine_ruts`, run by :mod:`lunarviz.reconstruct`):
+   the fine points' own depths redraw each rut's edges, and a rut they do not confirm is
+   dropped.
 
 The fine dense pass of :mod:`lunarviz.reconstruct` then runs only on the ruts and their
 ground ring.
