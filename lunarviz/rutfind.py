@@ -10,13 +10,17 @@ asphalt) it lands on the sky or a random patch. Geometry does not care about lig
    window (:func:`lunarviz.dense.dense_match`). At 648 x 486 px this takes ~0.2 s and gives
    ~1 mm of depth noise at 2 m on the demo's regolith.
 2. **Ground model**: RANSAC plane (:func:`lunarviz.plane.fit_plane`) through the coarse points
-   within ``max_range_mm`` (the far field's noise grows as Z^2), threshold from the measured
-   noise; ``ground_model = "quadratic"`` adds a robust quadratic height field over the plane
-   (cambered roads, undulating terrain); ``"auto"`` takes it when it lowers the ground's robust
-   residual by ``auto_gain`` (the choice is reported).
-3. **Noise model**: the smoothed depth of the ground inliers gives sigma(Z) = a Z^2 (stereo
-   depth noise grows with the square of the range); a pixel is significantly below the
-   ground when its smoothed depth exceeds ``max(k sigma(Z), rut_min_depth_mm)``.
+   within ``max_range_mm``, then refitted by weighted total least squares (weights 1/sigma^2
+   with sigma = a Z^2, the ground = points within 3 sigma): unweighted, the far field tilted
+   the plane by -0.9 mm near the rover on a horizon view. ``ground_model = "quadratic"`` adds a
+   robust (Tukey) quadratic height field over the plane (cambered roads, undulating terrain);
+   ``"auto"`` takes it when it lowers the ground's robust residual to ``auto_gain`` of the
+   plane's (the choice is reported).
+3. **Noise model**: the robust scale of the smoothed coarse depth in range bins, made
+   non-decreasing with range (stereo noise grows at least as Z^2; the coarse far field's
+   grows faster); a pixel is significantly below the ground when its smoothed depth exceeds
+   ``max(k sigma(Z), rut_min_depth_mm)``, and a rut starts only where sigma(Z) is at most
+   ``max_seed_sigma_mm``.
 4. **Ruts** = connected regions of such pixels (hysteresis: grown into pixels deeper than
    ``grow`` times that threshold), closed and hole-filled, measured in 3D on the ground
    plane: area, length (principal axis), width (area / length). Elongated regions are
@@ -627,7 +631,7 @@ def _fill_holes(m: np.ndarray) -> np.ndarray:
     x1, y1 = x0 + stats[:, cv2.CC_STAT_WIDTH], y0 + stats[:, cv2.CC_STAT_HEIGHT]
     border = (x0 == 0) | (y0 == 0) | (x1 == w) | (y1 == h)
     hole = ~border
-    hole[0] = hole[0] and m[lab == 0].size == 0
+    hole[0] = False  # label 0 is the mask itself
     return m | (hole[lab] & (inv > 0))
 
 
