@@ -93,6 +93,7 @@ import numpy as np
 from scipy import ndimage
 
 from .errors import InputError
+from .groundview import CameraModel, ground_range, ortho_maps
 
 log = logging.getLogger(__name__)
 
@@ -188,6 +189,20 @@ class RutConfig:
         track_max_rejects: tracks cue: at most this many rejected bands before the search stops.
         track_work_px: tracks cue: like ``work_px``, for this cue (the band search is the
             costly part; 512 px keeps it under 2 s per frame).
+        camera: tracks cue: the frame's camera model (:class:`lunarviz.groundview.CameraModel`,
+            in pixels of the image given to :func:`extract_rut`), or None. With it, a band whose
+            ground points lie (median) farther than ``ortho_range_m`` from the camera is rejected
+            (far field: not a track the rover is measuring), and ``ortho_search`` is possible.
+        wheel_width_m: tracks cue with ``ortho_search``: the rover's wheel width; the band
+            widths searched are it times ``track_width_factors`` (0: ``track_widths``).
+        track_width_factors: see ``wheel_width_m``.
+        ortho_range_m: tracks cue with ``camera``: farthest ground (horizontal metres) where a
+            band may lie; also the extent of the ground-plane view.
+        ortho_px: tracks cue, ``ortho_search``: largest side of the ground-plane view (pixels).
+        ortho_search: tracks cue with ``camera``: search the bands on the bird's-eye view of
+            the ground (:func:`lunarviz.groundview.ortho_maps`; a track has one width there)
+            instead of the image, and map the mask back. Measured worse on the real frames
+            (NLF 0.00, Spirit sol 1902 0.40, sol 1907 0.00, sol 1869 17.8 % claimed), so off.
     """
 
     polarity: str = "dark"
@@ -230,6 +245,12 @@ class RutConfig:
     track_max_contrast: float = 1.2
     track_max_rejects: int = 4
     track_work_px: int = 512
+    camera: CameraModel | None = None
+    wheel_width_m: float = 0.0
+    track_width_factors: tuple[float, ...] = (0.7, 1.0, 1.5, 2.2)
+    ortho_range_m: float = 8.0
+    ortho_px: int = 512
+    ortho_search: bool = False
 
 
 @dataclass(frozen=True)
@@ -940,6 +961,98 @@ def _best_band(maps: list, blocked: np.ndarray, shape: tuple[int, int], cfg: Rut
     return score, bmask, sign, W, j - i, ang
 
 
+def _search_bands(flat: np.ndarray, ground: np.ndarray, cfg: RutConfig, rng,
+                  ranges: np.ndarray | None = None):
+    """The band search and snap of :func:`_tracks_chain` on one (flattened) image: returns
+    the mask, the ``bands`` stage, the band rows, their polarities and the total score. With
+    ``ranges`` (metres from the camera to each pixel's ground point, inf above the horizon) a
+    band whose median range is beyond ``ortho_range_m`` is rejected (far field)."""
+    h, w = flat.shape
+    avail = ground.copy()
+    bands_img = np.zeros((h, w), np.uint8)
+    mask = np.zeros((h, w), bool)
+    rows, pols, total = [], [], 0.0
+    maps = _band_maps(flat, ground, cfg)
+    for _ in range(cfg.max_components + cfg.track_max_rejects):
+        if len(pols) >= cfg.max_components:
+            break
+        found = _best_band(maps, ~avail, (h, w), cfg)
+        if found is None or found[0] < cfg.track_min_score:
+            break
+        score, band, sign, W, L, ang = found
+        band &= ground
+        contrast = float(np.mean(sign * flat[band])) if band.any() else 0.0
+        ys, xs = np.nonzero(band)
+        # a near-vertical band hugging the left or right border is the vignetting's residue
+        hugs = (bool(xs.size) and min(ang, 180.0 - ang) < cfg.track_min_tilt_deg
+                and min(xs.mean(), w - 1 - xs.mean()) < max(2 * W, 0.04 * w))
+        far = (ranges is not None and bool(band.any())
+               and float(np.median(ranges[band])) > cfg.ortho_range_m)
+        kept = bool(band.any()) and contrast <= cfg.track_max_contrast and not hugs and not far
+        rows.append([float(band.sum()), L / max(W, 1), float(L),
+                     float(xs.mean()) if xs.size else 0.0, float(ys.mean()) if ys.size else 0.0,
+                     1.0 if kept else 0.0])
+        verdict = ("kept" if kept else "rejected (border)" if hugs
+                   else "rejected (far field: beyond ortho_range_m)" if far
+                   else "rejected (contrast: hardware, shadow or patch)")
+        log.info("rut tracks cue: band %s, angle %.0f deg, width %d px, length %d px, score "
+                 "%.2f, contrast %.2f -> %s", "bright" if sign > 0 else "dark", ang, W, L,
+                 score, contrast, verdict)
+        avail &= ~(cv2.dilate(band.astype(np.uint8), np.ones((W, W), np.uint8)) > 0)
+        bands_img[band & (bands_img == 0)] = 255 if kept else 96
+        if not kept:
+            continue
+        zone = (cv2.dilate(band.astype(np.uint8), cv2.getStructuringElement(
+            cv2.MORPH_ELLIPSE, (W, W))) > 0) & ground
+        sm = cv2.GaussianBlur(flat, (0, 0), max(W / 4.0, 1.0))
+        s8 = np.clip(sign * sm * (127.0 / cfg.track_clip) + 128, 0, 255).astype(np.uint8)
+        tz = pso_otsu_threshold(s8, zone, cfg.pso_iterations, cfg.pso_particles, rng)
+        part = (s8 > tz) & zone
+        _, lab = cv2.connectedComponents(part.astype(np.uint8), connectivity=8)
+        ids = np.unique(lab[band & part])
+        part = ndimage.binary_fill_holes(np.isin(lab, ids[ids > 0]) | band)
+        mask |= part if part.sum() <= 2 * band.sum() else band
+        pols.append("bright" if sign > 0 else "dark")
+        total += score
+    return mask, bands_img, rows, pols, total
+
+
+def _ortho_search(flat: np.ndarray, ground: np.ndarray, cfg: RutConfig, rng, stages: dict):
+    """:func:`_search_bands` on the ground-plane view (:mod:`lunarviz.groundview`) of the
+    flattened image, the mask mapped back to the image. With ``wheel_width_m`` the band widths
+    are that width times ``track_width_factors`` on the ground (a track has one width there)."""
+    h, w = flat.shape
+    empty = np.zeros((h, w), bool)
+    nothing = (empty, np.zeros((h, w), np.uint8), [], [], 0.0)
+    try:
+        ov = ortho_maps(cfg.camera, (h, w), cfg.ortho_range_m, cfg.ortho_px)
+    except InputError as exc:
+        log.info("rut tracks cue: no ground-plane view (%s); no track searched", exc)
+        return nothing
+    G = cv2.remap(ground.astype(np.float32), ov.to_image_x, ov.to_image_y, cv2.INTER_LINEAR,
+                  borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0.5
+    G &= ov.valid
+    F = cv2.remap(flat, ov.to_image_x, ov.to_image_y, cv2.INTER_LINEAR,
+                  borderMode=cv2.BORDER_CONSTANT, borderValue=0) * G
+    stages["ortho"] = np.clip(F * (127.0 / cfg.track_clip) + 128, 0, 255).astype(np.uint8)
+    if G.sum() < 0.05 * G.size or G.sum() < 0.02 * h * w:
+        log.info("rut tracks cue: %.1f m^2 of ground within %.1f m; no track searched",
+                 G.sum() * ov.px_m**2, cfg.ortho_range_m)
+        return nothing
+    ocfg = cfg
+    if cfg.wheel_width_m > 0:
+        d = float(np.hypot(*G.shape))
+        ocfg = replace(cfg, track_widths=tuple(
+            k * cfg.wheel_width_m / ov.px_m / d for k in cfg.track_width_factors))
+    mo, bo, rows, pols, total = _search_bands(F, G, ocfg, rng)
+    stages["ortho_bands"] = bo
+    back = cv2.remap(mo.astype(np.float32), ov.to_ortho_x, ov.to_ortho_y, cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_CONSTANT, borderValue=0) >= 0.5
+    bands = cv2.remap(bo, ov.to_ortho_x, ov.to_ortho_y, cv2.INTER_NEAREST,
+                      borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    return back & ground, bands, rows, pols, total
+
+
 def _tracks_chain(gray: np.ndarray, cfg: RutConfig, rng) -> RutMask:
     """The tracks cue, for real single rover frames (sky, horizon, rocks, rover hardware).
 
@@ -984,49 +1097,11 @@ def _tracks_chain(gray: np.ndarray, cfg: RutConfig, rng) -> RutMask:
     stages["equalized"] = eq
     t = pso_otsu_threshold(eq, ground, cfg.pso_iterations, cfg.pso_particles, rng)
 
-    avail = ground.copy()
-    bands_img = np.zeros((h, w), np.uint8)
-    mask = np.zeros((h, w), bool)
-    rows, pols, total = [], [], 0.0
-    maps = _band_maps(flat, ground, cfg)
-    for _ in range(cfg.max_components + cfg.track_max_rejects):
-        if len(pols) >= cfg.max_components:
-            break
-        found = _best_band(maps, ~avail, (h, w), cfg)
-        if found is None or found[0] < cfg.track_min_score:
-            break
-        score, band, sign, W, L, ang = found
-        band &= ground
-        contrast = float(np.mean(sign * flat[band])) if band.any() else 0.0
-        ys, xs = np.nonzero(band)
-        # a near-vertical band hugging the left or right border is the vignetting's residue
-        hugs = (bool(xs.size) and min(ang, 180.0 - ang) < cfg.track_min_tilt_deg
-                and min(xs.mean(), w - 1 - xs.mean()) < max(2 * W, 0.04 * w))
-        kept = bool(band.any()) and contrast <= cfg.track_max_contrast and not hugs
-        rows.append([float(band.sum()), L / max(W, 1), float(L),
-                     float(xs.mean()) if xs.size else 0.0, float(ys.mean()) if ys.size else 0.0,
-                     1.0 if kept else 0.0])
-        verdict = ("kept" if kept else "rejected (border)" if hugs
-                   else "rejected (contrast: hardware, shadow or patch)")
-        log.info("rut tracks cue: band %s, angle %.0f deg, width %d px, length %d px, score "
-                 "%.2f, contrast %.2f -> %s", "bright" if sign > 0 else "dark", ang, W, L,
-                 score, contrast, verdict)
-        avail &= ~(cv2.dilate(band.astype(np.uint8), np.ones((W, W), np.uint8)) > 0)
-        bands_img[band & (bands_img == 0)] = 255 if kept else 96
-        if not kept:
-            continue
-        zone = (cv2.dilate(band.astype(np.uint8), cv2.getStructuringElement(
-            cv2.MORPH_ELLIPSE, (W, W))) > 0) & ground
-        sm = cv2.GaussianBlur(flat, (0, 0), max(W / 4.0, 1.0))
-        s8 = np.clip(sign * sm * (127.0 / cfg.track_clip) + 128, 0, 255).astype(np.uint8)
-        tz = pso_otsu_threshold(s8, zone, cfg.pso_iterations, cfg.pso_particles, rng)
-        part = (s8 > tz) & zone
-        _, lab = cv2.connectedComponents(part.astype(np.uint8), connectivity=8)
-        ids = np.unique(lab[band & part])
-        part = ndimage.binary_fill_holes(np.isin(lab, ids[ids > 0]) | band)
-        mask |= part if part.sum() <= 2 * band.sum() else band
-        pols.append("bright" if sign > 0 else "dark")
-        total += score
+    if cfg.camera is not None and cfg.ortho_search:
+        mask, bands_img, rows, pols, total = _ortho_search(flat, ground, cfg, rng, stages)
+    else:
+        ranges = None if cfg.camera is None else ground_range(cfg.camera, (h, w))
+        mask, bands_img, rows, pols, total = _search_bands(flat, ground, cfg, rng, ranges)
     stages["bands"] = bands_img
     stages["refined"] = mask.astype(np.uint8) * 255
     stages["components"] = stages["refined"]
@@ -1073,6 +1148,8 @@ def extract_rut(
                           interpolation=cv2.INTER_AREA)
         if config.roi is not None:
             config = replace(config, roi=tuple(int(round(v * f)) for v in config.roi))
+        if config.camera is not None:
+            config = replace(config, camera=config.camera.scaled(f))
     if config.cue == "walls":
         best = _walls_chain(gray, config, seed)
     elif config.cue == "tracks":

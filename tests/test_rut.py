@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -11,6 +12,7 @@ import numpy as np
 import pytest
 
 from lunarviz.errors import InputError
+from lunarviz.groundview import ground_range, load_camera, ortho_maps
 from lunarviz.rut import (
     RutConfig,
     between_class_variance,
@@ -48,6 +50,16 @@ def _frame(name: str) -> tuple[np.ndarray, np.ndarray, dict]:
     for poly in spec["polygons_xy"]:
         cv2.fillPoly(truth, [np.round(np.array(poly, float) * f).astype(np.int32)], 1)
     return img, truth > 0, spec
+
+
+def _camera_config(name: str, img: np.ndarray) -> RutConfig:
+    """The tracks cue with the frame's camera model (tests/data/real_frames/cameras.json)."""
+    cams = json.loads((FRAMES / "cameras.json").read_text())["frames"]
+    c = cams[name]
+    spec = json.loads((FRAMES / f"{name}_outline.json").read_text())
+    scale = c["model_px_per_source_px"] * spec["size"][0] / img.shape[1]
+    cam = load_camera(FRAMES / c["file"], scale, c["camera_height_m"])
+    return RutConfig(cue="tracks", camera=cam, wheel_width_m=c["wheel_width_m"])
 
 
 def _iou(a, b):
@@ -205,13 +217,64 @@ def test_tracks_cue_on_real_frames_against_hand_outlines(tracks_results):
         assert _iou(small, r.stages["mask"] > 0) > 0.9 or not r.mask.any(), name
 
 
-@pytest.mark.xfail(strict=True, reason="issue 11 targets not met yet: measured NLF 0.579, "
-                   "Spirit 0.21 / 0.13, no-track frames 2.0 % and 11.2 % claimed")
-def test_tracks_cue_meets_the_issue_targets(tracks_results):
+@pytest.fixture(scope="module")
+def camera_results():
+    """The tracks cue with each frame's camera model (far-field bands rejected)."""
+    out = {}
+    for name in REAL:
+        img, truth, _ = _frame(name)
+        out[name] = (extract_rut(img, _camera_config(name, img), rng=0), truth)
+    return out
+
+
+def test_camera_models_map_pixels_to_the_ground_and_back():
+    """CAHV: a pixel's ground point projects back onto the pixel; ground below the camera by
+    its height; the ortho maps are inverse to each other on the ground."""
+    img, _, _ = _frame("2n295663162")
+    cam = _camera_config("2n295663162", img).camera
+    xs, ys = np.array([10.0, 256.0, 500.0]), np.array([300.0, 400.0, 500.0])
+    G, ok = cam.ground_of_pixels(xs, ys)
+    assert ok.all() and np.allclose(G[:, 2] - cam.C[2], 1.5)
+    px, py, front = cam.project(G)
+    assert front.all() and np.allclose(px, xs, atol=1e-6) and np.allclose(py, ys, atol=1e-6)
+    ov = ortho_maps(cam, img.shape[:2])
+    yy, xx = 400, 256
+    ox, oy = ov.to_ortho_x[yy, xx], ov.to_ortho_y[yy, xx]
+    assert ox >= 0 and oy >= 0
+    r0, c0 = int(round(oy)), int(round(ox))
+    assert abs(ov.to_image_x[r0, c0] - xx) < 3 and abs(ov.to_image_y[r0, c0] - yy) < 3
+    r = ground_range(cam, img.shape[:2])
+    assert np.isinf(r[0, 0]) or r[0, 0] > r[-1, 256]  # farther up the frame
+    nrf, _, _ = _frame("nrf_0731")
+    rn = ground_range(_camera_config("nrf_0731", nrf).camera, nrf.shape[:2])
+    assert np.nanmin(rn) > 7.5  # sol 731 looks out at 13 deg down: no ground within 7.5 m
+
+
+def test_tracks_cue_with_camera_models(tracks_results, camera_results):
+    """With the camera model a band whose ground lies beyond ``ortho_range_m`` (8 m) is not a
+    track the rover can be measuring. Measured: NRF sol 731 2.0 % -> 0.0 % claimed (its
+    nearest ground is 8.2 m away); the other four frames unchanged (NLF 0.579, Spirit 0.21 /
+    0.13, sol 1869 11.2 %). The ground-plane band search (``ortho_search=True``) was measured
+    worse (NLF 0.00, Spirit 0.40 / 0.00, sol 1869 17.8 %) and is not the default."""
+    for name, (r, truth) in camera_results.items():
+        print(f"{name} (camera): IoU {_iou(r.mask, truth):.3f}, claimed {r.mask.mean():.4f}")
+    assert camera_results["nrf_0731"][0].mask.mean() <= 0.005
+    for name in ("nlf_0670", "2n295212876", "2n295663162"):
+        assert _iou(camera_results[name][0].mask, camera_results[name][1]) >= _iou(
+            tracks_results[name][0].mask, tracks_results[name][1]) - 0.01, name
+    img, truth, _ = _frame("2n295663162")
+    r = extract_rut(img, replace(_camera_config("2n295663162", img), ortho_search=True), rng=0)
+    assert r.mask.shape == truth.shape and "ortho" in r.stages and r.mask.mean() < 0.5
+
+
+@pytest.mark.xfail(strict=True, reason="issue 11 targets not met yet: measured (tracks cue with "
+                   "camera models) NLF 0.579, Spirit 0.21 / 0.13, no-track frames 0.0 % (NRF) "
+                   "and 11.2 % (Spirit sol 1869, a solar panel) claimed")
+def test_tracks_cue_meets_the_issue_targets(camera_results):
     """Issue 11: NLF whole frame IoU >= 0.85; Spirit frames with tracks IoU >= 0.8; frames
     where a person sees no track: at most 0.5 % of the frame claimed. Strict xfail: when the
     cue gets there this test fails and must become a plain test."""
-    m = {n: (r.mask, t) for n, (r, t) in tracks_results.items()}
+    m = {n: (r.mask, t) for n, (r, t) in camera_results.items()}
     assert _iou(*m["nlf_0670"]) >= 0.85
     assert _iou(*m["2n295212876"]) >= 0.8 and _iou(*m["2n295663162"]) >= 0.8
     assert m["nrf_0731"][0].mean() <= 0.005 and m["2n292280938"][0].mean() <= 0.005
