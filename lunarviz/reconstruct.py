@@ -744,6 +744,10 @@ def _verdict(cfg, rect, rs: _Ruts, m, in_rut, ground, plane, soil_res, depth, si
                  "rut_points": int(on_tracks.sum()),
                  "usable_fraction": surface.fractions["usable"],
                  "n_ruts": len(tracks) if rs.finding is not None else int(bool(in_rut.any()))}
+    if rs.finding is not None:
+        noise = rs.finding.report["noise"]
+        fig["detectable_fraction"] = noise["detectable_fraction"]
+        fig["min_detectable_depth_mm"] = noise["min_detectable_depth_mm"]
     if rs.rut_r.any():
         fig["rut_no_surface_fraction"] = float((~surface.usable[rs.rut_r]).mean())
     elif rs.finding is not None:

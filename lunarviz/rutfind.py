@@ -375,7 +375,8 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
     # a rut starts only where the noise lets a few-mm rut be told from it; it may grow
     # beyond (a track running into the far field), but correlated far-field noise blobs of
     # 10 mm at 6 m (sigma 5 mm) cannot start one
-    seed = fin & (Ds > thr) & (sigma <= cfg.max_seed_sigma_mm)
+    can_start = fin & (sigma <= cfg.max_seed_sigma_mm)
+    seed = can_start & (Ds > thr)
     low = fin & (Ds > cfg.grow * thr)
     seed = cv2.morphologyEx(seed.astype(np.uint8), cv2.MORPH_OPEN,
                             np.ones((2, 2), np.uint8)) > 0
@@ -486,7 +487,11 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
                   "sigma_mm": [round(float(v), 4) for v in s_bins],
                   "a_per_mm": a, "sigma_mm_at_2m": float(_noise_at(np.array([2000.0]), z_bins,
                                                                    s_bins)[0]),
-                  "k_sigma": cfg.k_sigma},
+                  "k_sigma": cfg.k_sigma,
+                  # where a rut can be told from the noise at all, and the shallowest one there
+                  "detectable_fraction": round(float(can_start.sum() / max(fin.sum(), 1)), 4),
+                  "min_detectable_depth_mm": round(float(max(cfg.k_sigma * s_bins[0],
+                                                             rut_min_depth_mm)), 3)},
         "n_tracks": sum(r.kind == "track" for r in ruts),
         "n_depressions": sum(r.kind == "depression" for r in ruts),
         "timings_s": {k: round(v, 4) for k, v in t.items()},

@@ -103,6 +103,10 @@ class VerdictLimits:
         usable_doubtful: a smaller share of the left image where stereo can work is doubtful:
             a rover view with sky keeps about half; a fifth is a view mostly of sky or shadow.
         usable_failed: below 5 % there is next to nothing to measure.
+        detectable_doubtful: a smaller share of the measured surface (within the rut finder's
+            range) where the depth noise lets a rut start (sigma <= ``max_seed_sigma_mm``) is
+            doubtful: "no rut" there may only mean "none the rig could see" (a horizon view
+            keeps ~0.6, the demo's 45 deg view 1.0).
     """
 
     ground_points_doubtful: int = 300
@@ -128,6 +132,7 @@ class VerdictLimits:
     camera_height_failed_mm: tuple[float, float] = (20.0, 20000.0)
     usable_doubtful: float = 0.20
     usable_failed: float = 0.05
+    detectable_doubtful: float = 0.30
 
 
 @dataclass(frozen=True)
@@ -391,9 +396,22 @@ def _check_usable(f: dict, lim: VerdictLimits) -> Check:
                 lim.usable_failed, "most of the view is sky, shadow, glare or blank", fmt=_pct)
 
 
+def _check_detectable(f: dict, lim: VerdictLimits) -> Check:
+    v = _num(f.get("detectable_fraction"))
+    if v is None:
+        return _not_measured("detectable_fraction", "share of the surface where a rut can be "
+                             "told from the noise")
+    depth = _num(f.get("min_detectable_depth_mm"))
+    shallow = f" (the shallowest rut seen there: {depth:.1f} mm)" if depth is not None else ""
+    return _low("detectable_fraction", "share of the surface where a rut can be told from the "
+                "noise" + shallow, v, lim.detectable_doubtful, None,
+                "elsewhere the depth noise hides ruts: 'no rut' may mean 'none the rig could "
+                "see'", fmt=_pct)
+
+
 CHECKS = (_check_metric, _check_usable, _check_ground_points, _check_inliers, _check_rms,
           _check_tilt, _check_height, _check_disparity, _check_no_surface, _check_rut_points,
-          _check_calibrated, _check_implausible)
+          _check_calibrated, _check_implausible, _check_detectable)
 
 
 # Figures in millimetres, ignored (not measured) in a projective reconstruction.

@@ -32,6 +32,8 @@ GOOD = {
     "camera_height_mm": 1480.0,
     "usable_fraction": 0.9,
     "n_ruts": 2,
+    "detectable_fraction": 0.9,
+    "min_detectable_depth_mm": 1.5,
 }
 EPS = 1e-6
 
@@ -63,6 +65,8 @@ LOW = [
      L.usable_failed - EPS),
     ("rut_points", "rut_points", L.rut_points_doubtful, L.rut_points_doubtful - 1,
      L.rut_points_failed - 1),
+    ("detectable_fraction", "detectable_fraction", L.detectable_doubtful,
+     L.detectable_doubtful - EPS, None),
 ]
 HIGH = [
     ("rut_no_surface_fraction", "rut_no_surface_fraction", L.no_surface_doubtful,
@@ -90,7 +94,8 @@ def test_each_check_trips_just_past_its_limit(name, key, inside, doubtful, faile
         assert c.status == "failed", c.text
         assert assess({**GOOD, key: failed}).status == "failed"
     else:  # doubtful only: even an extreme figure does not fail on its own
-        assert check({**GOOD, key: 1.0}, name).status == "doubtful"
+        extreme = 0.0 if any(row[0] == name for row in LOW) else 1.0
+        assert check({**GOOD, key: extreme}, name).status == "doubtful"
 
 
 def test_texts_are_the_figure_against_its_limit():
@@ -313,3 +318,16 @@ def test_figure_helpers():
     tilted = np.array([0.0, -np.sin(np.radians(57)), -np.cos(np.radians(57))])
     assert V.plane_figures(tilted, 1000.0, n)["plane_tilt_deg"] == pytest.approx(12.0)
     assert V.plane_figures(n, 1000.0)["plane_tilt_deg"] is None
+
+
+def test_a_rig_that_cannot_see_ruts_is_doubtful_not_ok():
+    # "no rut" from a rig whose depth noise hides ruts on most of the surface is no answer
+    blind = V.assess({"metric": True, "n_ruts": 0, "rut_points": 0,
+                      "detectable_fraction": 0.12, "min_detectable_depth_mm": 7.5})
+    assert blind.status == "doubtful"
+    (r,) = blind.reasons
+    assert r.name == "detectable_fraction" and "12 %" in r.text and "7.5 mm" in r.text
+    sees = V.assess({"metric": True, "n_ruts": 0, "rut_points": 0,
+                     "detectable_fraction": 0.31})
+    assert sees.status == "ok"
+    assert next(c for c in sees.checks if c.name == "detectable_fraction").status == "ok"
