@@ -12,11 +12,19 @@ region of interest the old test used) it prints IoU, precision, recall, the shar
 claimed and the time, and writes ``<frame>_<cue>_mask.png``, ``_overlay.png`` (mask red, outline
 cyan) and the stage images under ``<frame>_<cue>_stages/``.
 
-Measured (2-core machine shared with other jobs; tracks cue, copies; the originals agree to
-0.01): NLF IoU 0.579 (precision 0.96, recall 0.59), Spirit sol 1902 0.21, sol 1907 0.13, no-track
-frames 2.0 % (NRF) and 11.2 % (Spirit sol 1869, a solar panel) claimed; 0.7-1.5 s per frame.
-Before the tracks cue (walls / intensity, whole frame): 0.00 / 0.00, 0.09 / 0.01, 0.09 / 0.00;
-the intensity chain in the hand-set ROI on NLF: 0.72.
+Cues ``tracks_cam*`` / ``tracks_ortho*`` add the frame's camera model
+(tests/data/real_frames/cameras.json, see lunarviz/groundview.py): far-field bands rejected;
+``_follow``: bands followed past their ends on the ground-plane view; ``_ortho``: the band search
+on the ground-plane view itself.
+
+Measured (2-core machine shared with other jobs; copies; the originals agree to 0.01):
+tracks_cam (the issue's row): NLF IoU 0.712 (precision 0.96, recall 0.73), Spirit sol 1902
+0.21, sol 1907 0.14, no-track frames 0.0 % (NRF) and 11.6 % (Spirit sol 1869, a solar panel)
+claimed; tracks without the camera the same except NRF 2.1 %. tracks_cam_follow: 0.712 / 0.21 /
+0.17, 0.0 % / 12.0 %. tracks_ortho: 0.00 / 0.41 / 0.00, 0.0 % / 18.6 %. tracks_ortho_follow:
+0.00 / 0.32 / 0.16, 0.0 % / 18.6 %. 0.4-1.6 s per frame. Before (2026-12-16, tracks cue):
+0.579 / 0.21 / 0.13, 2.0 % / 11.2 %; walls / intensity, whole frame: 0.00 / 0.00, 0.09 / 0.01,
+0.09 / 0.00; the intensity chain in the hand-set ROI on NLF: 0.72.
 The issue's targets (0.85, 0.8, nothing claimed) are NOT met; the last lines say so.
 """
 
@@ -25,12 +33,14 @@ from __future__ import annotations
 import json
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
 import numpy as np
 
 from lunarviz.atomic import atomic_path
+from lunarviz.groundview import load_camera
 from lunarviz.rut import RutConfig, extract_rut, to_gray_u8
 
 REPO = Path(__file__).resolve().parents[1]
@@ -84,6 +94,15 @@ def main(out: Path) -> int:
                 continue
             cfgs = {"walls": RutConfig(), "intensity": RutConfig(cue="intensity", polarity="auto"),
                     "tracks": RutConfig(cue="tracks")}
+            cam_spec = json.loads((FRAMES / "cameras.json").read_text())["frames"][name]
+            cam = load_camera(FRAMES / cam_spec["file"], cam_spec["model_px_per_source_px"]
+                              * spec["size"][0] / img.shape[1], cam_spec["camera_height_m"])
+            cc = RutConfig(cue="tracks", camera=cam, wheel_width_m=cam_spec["wheel_width_m"])
+            cfgs["tracks_cam"] = cc
+            cfgs["tracks_cam_follow"] = replace(cc, track_follow=True)
+            cfgs["tracks_ortho"] = replace(cc, ortho_search=True)
+            cfgs["tracks_ortho_follow"] = replace(cc, ortho_search=True, track_follow=True,
+                                                  track_max_contrast=1.5)
             if name == "nlf_0670":
                 f = img.shape[1] / spec["size"][0]
                 cfgs["intensity_roi"] = RutConfig(cue="intensity", polarity="auto",
@@ -91,7 +110,7 @@ def main(out: Path) -> int:
             for cue, cfg in cfgs.items():
                 runs.append((name, label, cue, img, cfg, truth_for(spec, img.shape)))
     results = {}
-    print(f"{'frame':12s} {'input':8s} {'cue':13s} {'IoU':>6s} {'prec':>5s} {'recall':>6s} "
+    print(f"{'frame':12s} {'input':8s} {'cue':19s} {'IoU':>6s} {'prec':>5s} {'recall':>6s} "
           f"{'claimed':>8s} {'time':>6s}")
     for name, label, cue, img, cfg, truth in runs:
         t0 = time.perf_counter()
@@ -103,19 +122,19 @@ def main(out: Path) -> int:
         prec = inter / max(float(m.sum()), 1.0)
         rec = inter / float(truth.sum()) if truth.any() else float("nan")
         results[(name, label, cue)] = (iou, m.mean())
-        print(f"{name:12s} {label:8s} {cue:13s} {iou:6.3f} {prec:5.2f} {rec:6.2f} "
+        print(f"{name:12s} {label:8s} {cue:19s} {iou:6.3f} {prec:5.2f} {rec:6.2f} "
               f"{100 * m.mean():7.2f}% {dt:5.2f}s")
         base = f"{name}_{label}_{cue}"
         imwrite(out / f"{base}_mask.png", m.astype(np.uint8) * 255)
         imwrite(out / f"{base}_overlay.png", overlay(img, m, truth))
         for i, (stage, simg) in enumerate(r.stages.items()):
             imwrite(out / f"{base}_stages" / f"{i:02d}_{stage}.png", simg)
-    print("\nissue 11 targets (tracks cue, copies):")
+    print("\nissue 11 targets (tracks cue with the camera models, copies):")
     targets = (("nlf_0670", "IoU", 0.85), ("2n295212876", "IoU", 0.8),
                ("2n295663162", "IoU", 0.8), ("nrf_0731", "claimed", 0.0),
                ("2n292280938", "claimed", 0.0))
     for name, what, goal in targets:
-        iou, claimed = results[(name, "copy", "tracks")]
+        iou, claimed = results[(name, "copy", "tracks_cam")]
         if what == "IoU":
             ok = iou >= goal
             print(f"  {name:12s} IoU {iou:.3f} (target >= {goal}): {'met' if ok else 'NOT met'}")

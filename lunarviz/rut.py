@@ -22,16 +22,15 @@ Two cues (``RutConfig.cue``):
     inside the band grown by its width. See :func:`_tracks_chain`. Measured over the WHOLE
     frame against outlines drawn by eye (``tests/data/real_frames/``; IoU, precision / recall):
 
-    ==========================  ===========  ==================  =============================
-    frame                       before [1]_  tracks cue          note
-    ==========================  ===========  ==================  =============================
-    Perseverance NLF sol 670    0.00 / 0.00  0.579 (0.96/0.59)   issue target 0.85: NOT met
-    Spirit sol 1902 (2 tracks)  0.09 / 0.01  0.21 (0.83/0.21)    target 0.8: NOT met; the
-                                                                 right track alone: IoU 0.42
-    Spirit sol 1907 (ruts)      0.09 / 0.00  0.13 (0.37/0.17)    target 0.8: NOT met
-    Perseverance NRF sol 731    2.3 / 1.4 %  2.0 % claimed       no track; a far-field band
-    Spirit sol 1869             6.2 / 3.7 %  11.2 % claimed      no track; a solar panel taken
-    ==========================  ===========  ==================  =============================
+    ==========================  ===========  ==================  ==============  ==============
+    frame                       before [1]_  tracks, 2026-12-16  tracks [2]_     issue target
+    ==========================  ===========  ==================  ==============  ==============
+    Perseverance NLF sol 670    0.00 / 0.00  0.579 (0.96/0.59)   0.712           0.85: NOT met
+    Spirit sol 1902 (2 tracks)  0.09 / 0.01  0.21 (0.83/0.21)    0.21            0.8: NOT met
+    Spirit sol 1907 (ruts)      0.09 / 0.00  0.13 (0.37/0.17)    0.14            0.8: NOT met
+    Perseverance NRF sol 731    2.3 / 1.4 %  2.0 % claimed       0.0 % claimed   none: met
+    Spirit sol 1869             6.2 / 3.7 %  11.2 % claimed      11.6 % claimed  none: NOT met
+    ==========================  ===========  ==================  ==============  ==============
 
     .. [1] walls / intensity cues on the whole frame (IoU, or the share of a no-track frame
        claimed). Same numbers (to 0.01) on the full-size originals and on the half-size copies
@@ -40,8 +39,22 @@ Two cues (``RutConfig.cue``):
        the tracks are low-contrast bands (0.5-1 robust sigma) and only their straight parts
        are searched; a curved track is found in pieces or not at all (sol 1907's bend); the
        wide churned patch of sol 1902 is not a band; rover hardware is not masked (a solar
-       panel passes as a bright band). Ideas not done: ground-plane rectification with the
-       frames' CAHV(ORE) models (tracks then have constant width), a hardware mask.
+       panel passes as a bright band).
+    .. [2] the mask continued into the 1 % border strip the band search leaves out
+       (``track_to_border``: NLF 0.579 -> 0.712, its tracks run along the frame's edges;
+       sol 1869 11.2 -> 11.6 %), and ``RutConfig(camera=...)`` with the frame's CAHV model
+       (``lunarviz.groundview``; ``tests/data/real_frames/cameras.json``): bands whose ground
+       lies beyond ``ortho_range_m`` (8 m) are rejected; NRF sol 731 sees no ground nearer than
+       8.2 m (without the camera: 2.1 %). The other frames are the same with or without it.
+       Also measured, and off by default because they are worse overall: the band search on
+       the ground-plane (bird's-eye) view, ``ortho_search=True``: NLF 0.00 (wind ripples are
+       long straight bands there too and the track corner is small), sol 1902 0.41, sol 1907
+       0.00, sol 1869 18.6 %; with ``track_follow=True`` and ``track_max_contrast=1.5`` it
+       follows sol 1907's bend (0.16) and gives sol 1902 0.32, NLF still 0.00. Following the
+       image-space bands on the ground view (``track_follow=True`` alone): NLF 0.712,
+       sol 1902 0.21, sol 1907 0.17, sol 1869 12.0 %. A rover-body box (deck and solar
+       panels from the model) was tried for sol 1869 and dropped: a box does not fit the
+       wings and masked the ground between them.
 
 Stages of the intensity chain (each kept as a uint8 image in :attr:`RutMask.stages`, in this
 order, so the pipeline can save them in ``output/debug/``):
@@ -202,7 +215,14 @@ class RutConfig:
         ortho_search: tracks cue with ``camera``: search the bands on the bird's-eye view of
             the ground (:func:`lunarviz.groundview.ortho_maps`; a track has one width there)
             instead of the image, and map the mask back. Measured worse on the real frames
-            (NLF 0.00, Spirit sol 1902 0.40, sol 1907 0.00, sol 1869 17.8 % claimed), so off.
+            (NLF 0.00, Spirit sol 1902 0.41, sol 1907 0.00, sol 1869 18.6 % claimed), so off.
+        track_follow: tracks cue: continue each kept band past its ends along a curving
+            track (:func:`_follow`; on the ground-plane view when ``camera`` is given). Off:
+            measured +0.03 on sol 1907, -0.01 on sol 1902, +0.4 % claimed on sol 1869.
+        track_to_border: tracks cue: continue the mask into the border strip (1 % of the
+            diagonal) that the band search leaves out, by replicating its inner edge.
+        follow_min_z, follow_turn_deg: ``track_follow``: the weakest bar contrast (robust
+            sigma of the flattened image) followed, and the largest turn per half-width step.
     """
 
     polarity: str = "dark"
@@ -251,6 +271,10 @@ class RutConfig:
     ortho_range_m: float = 8.0
     ortho_px: int = 512
     ortho_search: bool = False
+    track_follow: bool = False
+    track_to_border: bool = True
+    follow_min_z: float = 0.3
+    follow_turn_deg: float = 20.0
 
 
 @dataclass(frozen=True)
@@ -961,8 +985,89 @@ def _best_band(maps: list, blocked: np.ndarray, shape: tuple[int, int], cfg: Rut
     return score, bmask, sign, W, j - i, ang
 
 
+def _bar_contrast(flat: np.ndarray, ground: np.ndarray, p: np.ndarray, u: np.ndarray,
+                  W: float, L: float) -> float:
+    """Mean of ``flat`` in a W x L rectangle centred at p along u, minus the mean of each
+    W/2-wide flank beside it; the weaker of the two (bars differ from both flanks); NaN when
+    the rectangle leaves the ground."""
+    n = np.array([-u[1], u[0]])
+    t = np.linspace(-L / 2, L / 2, max(3, int(L)))
+    s_in = np.linspace(-W / 2, W / 2, max(3, int(W)))
+    s_out = np.linspace(W / 2 + 1, W, max(2, int(W / 2)))
+
+    def mean(ss):
+        pts = p[None, None, :] + t[:, None, None] * u + ss[None, :, None] * n
+        x, y = pts[..., 0].ravel(), pts[..., 1].ravel()
+        h, w = flat.shape
+        if x.min() < 0 or y.min() < 0 or x.max() > w - 1 or y.max() > h - 1:
+            return np.nan
+        g = ndimage.map_coordinates(ground.astype(np.float32), [y, x], order=0)
+        if g.mean() < 0.8:
+            return np.nan
+        return float(ndimage.map_coordinates(flat, [y, x], order=1).mean())
+
+    mi, ml, mr = mean(s_in), mean(-s_out), mean(s_out)
+    if np.isnan(mi) or (np.isnan(ml) and np.isnan(mr)):
+        return np.nan
+    return float(np.nanmin([mi - ml, mi - mr]))
+
+
+def _follow(flat: np.ndarray, ground: np.ndarray, band: np.ndarray, sign: int, W: int,
+            cfg: RutConfig, ranges: np.ndarray | None) -> np.ndarray:
+    """Continue a kept band past both its ends along a possibly curving track: step half a
+    width at a time, turning by at most ``follow_turn_deg`` toward the direction whose bar
+    contrast (:func:`_bar_contrast`, in the band's polarity, window 2 widths) is highest,
+    while it stays above ``follow_min_z``. With ``ranges`` (a camera model) the width scales
+    with the inverse ground range (a track narrows with distance). Returns the swept mask."""
+    h, w = flat.shape
+    ys, xs = np.nonzero(band)
+    out = np.zeros((h, w), np.uint8)
+    if xs.size < 10:
+        return out > 0
+    P = np.c_[xs, ys].astype(np.float64)
+    c = P.mean(axis=0)
+    ev, evec = np.linalg.eigh(np.cov((P - c).T))
+    u = evec[:, -1]
+    proj = (P - c) @ u
+    rng_ref = None
+    if ranges is not None:
+        r = ranges[band]
+        r = r[np.isfinite(r)]
+        rng_ref = float(np.median(r)) if r.size else None
+    turns = np.deg2rad(np.linspace(-cfg.follow_turn_deg, cfg.follow_turn_deg, 5))
+    for d0 in (u, -u):
+        p = c + d0 * (proj.max() if d0 is u else -proj.min())
+        d = d0.copy()
+        pts = [p.copy()]
+        for _ in range(400):
+            Wp = float(W)
+            if rng_ref is not None:
+                ri, ci = int(np.clip(p[1], 0, h - 1)), int(np.clip(p[0], 0, w - 1))
+                rp = float(ranges[ri, ci])
+                if not np.isfinite(rp) or rp > cfg.ortho_range_m:
+                    break
+                Wp = float(np.clip(W * rng_ref / max(rp, 1e-3), 3, 3 * W))
+            best = None
+            for a in turns:
+                ca, sa = np.cos(a), np.sin(a)
+                dd = np.array([ca * d[0] - sa * d[1], sa * d[0] + ca * d[1]])
+                nn = np.array([-dd[1], dd[0]])
+                for k in (-0.25, 0.0, 0.25):
+                    q = p + dd * (Wp / 2) + nn * (k * Wp)
+                    z = _bar_contrast(flat, ground, q + dd * Wp, dd, Wp, 2 * Wp)
+                    if not np.isnan(z) and (best is None or sign * z > best[0]):
+                        best = (sign * z, q, dd)
+            if best is None or best[0] < cfg.follow_min_z:
+                break
+            _, p, d = best
+            pts.append(p.copy())
+            cv2.line(out, tuple(int(round(v)) for v in pts[-2]), tuple(int(round(v)) for v in p),
+                     1, max(1, int(round(Wp))))
+    return (out > 0) & ground
+
+
 def _search_bands(flat: np.ndarray, ground: np.ndarray, cfg: RutConfig, rng,
-                  ranges: np.ndarray | None = None):
+                  ranges: np.ndarray | None = None, view=None):
     """The band search and snap of :func:`_tracks_chain` on one (flattened) image: returns
     the mask, the ``bands`` stage, the band rows, their polarities and the total score. With
     ``ranges`` (metres from the camera to each pixel's ground point, inf above the horizon) a
@@ -1012,6 +1117,18 @@ def _search_bands(flat: np.ndarray, ground: np.ndarray, cfg: RutConfig, rng,
         ids = np.unique(lab[band & part])
         part = ndimage.binary_fill_holes(np.isin(lab, ids[ids > 0]) | band)
         mask |= part if part.sum() <= 2 * band.sum() else band
+        if cfg.track_follow and view is None:
+            mask |= _follow(flat, ground, band, sign, W, cfg, ranges)
+        elif cfg.track_follow:  # follow on the ground-plane view, where the width is constant
+            ov, fo, go = view
+            bo = cv2.remap(band.astype(np.float32), ov.to_image_x, ov.to_image_y,
+                           cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 0.5
+            Wo = _odd(cfg.wheel_width_m / ov.px_m) if cfg.wheel_width_m > 0 else W
+            so = _follow(fo, go, bo & go, sign, Wo, cfg, None)
+            mask |= cv2.remap(so.astype(np.float32), ov.to_ortho_x, ov.to_ortho_y,
+                              cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                              borderValue=0) >= 0.5
+            mask &= ground
         pols.append("bright" if sign > 0 else "dark")
         total += score
     return mask, bands_img, rows, pols, total
@@ -1101,10 +1218,29 @@ def _tracks_chain(gray: np.ndarray, cfg: RutConfig, rng) -> RutMask:
         mask, bands_img, rows, pols, total = _ortho_search(flat, ground, cfg, rng, stages)
     else:
         ranges = None if cfg.camera is None else ground_range(cfg.camera, (h, w))
-        mask, bands_img, rows, pols, total = _search_bands(flat, ground, cfg, rng, ranges)
+        view = None
+        if cfg.camera is not None and cfg.track_follow:
+            try:
+                ov = ortho_maps(cfg.camera, (h, w), cfg.ortho_range_m, cfg.ortho_px)
+                go = cv2.remap(ground.astype(np.float32), ov.to_image_x, ov.to_image_y,
+                               cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                               borderValue=0) > 0.5
+                go &= ov.valid
+                fo = cv2.remap(flat, ov.to_image_x, ov.to_image_y, cv2.INTER_LINEAR,
+                               borderMode=cv2.BORDER_CONSTANT, borderValue=0) * go
+                view = (ov, fo, go)
+            except InputError:
+                view = None
+        mask, bands_img, rows, pols, total = _search_bands(flat, ground, cfg, rng, ranges, view)
     stages["bands"] = bands_img
     stages["refined"] = mask.astype(np.uint8) * 255
     stages["components"] = stages["refined"]
+    if cfg.track_to_border and mask.any():
+        # the border strip was left out of the search (box filters), not out of the ground:
+        # a track that reaches it goes on to the frame's edge
+        b = max(2, int(round(0.01 * np.hypot(h, w))))
+        inner = np.ascontiguousarray(mask[b:-b, b:-b].astype(np.uint8))
+        mask = mask | (cv2.copyMakeBorder(inner, b, b, b, b, cv2.BORDER_REPLICATE) > 0)
     stages["mask"] = mask.astype(np.uint8) * 255
     polarity = max(set(pols), key=pols.count) if pols else "dark"
     stats = np.array(rows) if rows else np.zeros((0, 6))

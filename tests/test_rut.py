@@ -187,13 +187,12 @@ def tracks_results():
 
 def test_tracks_cue_on_real_frames_against_hand_outlines(tracks_results):
     """Whole frames, against the outlines drawn by eye (tests/data/real_frames/*_outline.json).
-    Measured (defaults, these half-size copies; the full-size originals give the same to 0.01):
-    NLF sol 670 IoU 0.579 (precision 0.96, recall 0.59); Spirit sol 1902 IoU 0.21 (precision
-    0.83, recall 0.21; its right track alone 0.42), sol 1907 IoU 0.13 (precision 0.37, recall
-    0.17); frames with no track: NRF sol 731 claims 2.0 % of the frame (a far-field band),
-    Spirit sol 1869 11.2 % (a solar panel). Before this cue: whole-frame walls and intensity
-    cues 0.00-0.09 on every frame (the intensity chain needed a hand-set ROI on NLF: 0.72 inside
-    it). The bounds below are
+    Measured (defaults, no camera model, these half-size copies; the full-size originals give
+    the same to 0.01): NLF sol 670 IoU 0.712 (0.579 before the mask was continued into the
+    border strip); Spirit sol 1902 IoU 0.21, sol 1907 IoU 0.14; frames with no track: NRF sol
+    731 claims 2.1 % of the frame (a far-field band), Spirit sol 1869 11.6 % (a solar panel).
+    Before this cue: whole-frame walls and intensity cues 0.00-0.09 on every frame (the
+    intensity chain needed a hand-set ROI on NLF: 0.72 inside it). The bounds below are
     regression floors just under these numbers, NOT the issue's targets (see the strict xfail
     test below). The defaults were chosen on these same five frames: there is no held-out
     real frame."""
@@ -201,7 +200,7 @@ def test_tracks_cue_on_real_frames_against_hand_outlines(tracks_results):
     for name, (mask, truth) in m.items():
         print(f"{name}: IoU {_iou(mask, truth):.3f}, claimed {mask.mean():.4f} of the frame")
     nlf, nlf_truth = m["nlf_0670"]
-    assert _iou(nlf, nlf_truth) >= 0.5
+    assert _iou(nlf, nlf_truth) >= 0.65
     assert (nlf & nlf_truth).sum() / nlf.sum() >= 0.8  # what it claims is mostly track
     assert tracks_results["nlf_0670"][0].polarity == "dark"
     assert _iou(nlf, np.roll(nlf_truth, -60, axis=0)) < 0.1  # the IoU measures something
@@ -252,10 +251,12 @@ def test_camera_models_map_pixels_to_the_ground_and_back():
 
 def test_tracks_cue_with_camera_models(tracks_results, camera_results):
     """With the camera model a band whose ground lies beyond ``ortho_range_m`` (8 m) is not a
-    track the rover can be measuring. Measured: NRF sol 731 2.0 % -> 0.0 % claimed (its
-    nearest ground is 8.2 m away); the other four frames unchanged (NLF 0.579, Spirit 0.21 /
-    0.13, sol 1869 11.2 %). The ground-plane band search (``ortho_search=True``) was measured
-    worse (NLF 0.00, Spirit 0.40 / 0.00, sol 1869 17.8 %) and is not the default."""
+    track the rover can be measuring. Measured: NRF sol 731 2.1 % -> 0.0 % claimed (its
+    nearest ground is 8.2 m away); the other four frames unchanged (NLF 0.712, Spirit 0.21 /
+    0.14, sol 1869 11.6 %). The ground-plane band search (``ortho_search=True``) was measured
+    worse (NLF 0.00, Spirit 0.41 / 0.00, sol 1869 18.6 %) and is not the default; so is
+    following the bands on it (``track_follow``: sol 1907 0.17, sol 1902 0.21, sol 1869
+    12.0 %)."""
     for name, (r, truth) in camera_results.items():
         print(f"{name} (camera): IoU {_iou(r.mask, truth):.3f}, claimed {r.mask.mean():.4f}")
     assert camera_results["nrf_0731"][0].mask.mean() <= 0.005
@@ -265,11 +266,15 @@ def test_tracks_cue_with_camera_models(tracks_results, camera_results):
     img, truth, _ = _frame("2n295663162")
     r = extract_rut(img, replace(_camera_config("2n295663162", img), ortho_search=True), rng=0)
     assert r.mask.shape == truth.shape and "ortho" in r.stages and r.mask.mean() < 0.5
+    # following the band on the ground view: measured sol 1907 0.143 -> 0.173 (off by default)
+    base = camera_results["2n295663162"][0].mask
+    r = extract_rut(img, replace(_camera_config("2n295663162", img), track_follow=True), rng=0)
+    assert r.mask.sum() >= base.sum() and _iou(r.mask, truth) >= _iou(base, truth)
 
 
 @pytest.mark.xfail(strict=True, reason="issue 11 targets not met yet: measured (tracks cue with "
-                   "camera models) NLF 0.579, Spirit 0.21 / 0.13, no-track frames 0.0 % (NRF) "
-                   "and 11.2 % (Spirit sol 1869, a solar panel) claimed")
+                   "camera models) NLF 0.712, Spirit 0.21 / 0.14, no-track frames 0.0 % (NRF) "
+                   "and 11.6 % (Spirit sol 1869, a solar panel) claimed")
 def test_tracks_cue_meets_the_issue_targets(camera_results):
     """Issue 11: NLF whole frame IoU >= 0.85; Spirit frames with tracks IoU >= 0.8; frames
     where a person sees no track: at most 0.5 % of the frame claimed. Strict xfail: when the
