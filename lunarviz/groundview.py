@@ -184,14 +184,15 @@ def ground_range(cam: CameraModel, shape: tuple[int, int]) -> np.ndarray:
     return np.where(ok, r, np.inf).astype(np.float32)
 
 
-def load_camera(path, scale: float = 1.0, camera_height_m: float = 1.5) -> CameraModel:
-    """A camera model from a file: a Mars 2020 raw-feed metadata ``.json`` or a PDS3 label
-    text (anything else) holding a ``GEOMETRIC_CAMERA_MODEL`` group."""
+def load_camera(path, scale: float = 1.0, camera_height_m: float | None = None) -> CameraModel:
+    """A camera model from a file: a Mars 2020 raw-feed metadata ``.json`` (camera height
+    1.9 m unless given) or a PDS3 label text (anything else) holding a
+    ``GEOMETRIC_CAMERA_MODEL`` group (1.5 m unless given: MER Navcam)."""
     import json
     from pathlib import Path
 
     p = Path(path)
     text = p.read_text(encoding="latin-1")
     if p.suffix.lower() == ".json":
-        return from_m20_metadata(json.loads(text), scale, camera_height_m)
-    return from_pds_label(text, scale, camera_height_m)
+        return from_m20_metadata(json.loads(text), scale, camera_height_m or 1.9)
+    return from_pds_label(text, scale, camera_height_m or 1.5)
