@@ -54,7 +54,13 @@ Two cues (``RutConfig.cue``):
        image-space bands on the ground view (``track_follow=True`` alone): NLF 0.712,
        sol 1902 0.21, sol 1907 0.17, sol 1869 12.0 %. A rover-body box (deck and solar
        panels from the model) was tried for sol 1869 and dropped: a box does not fit the
-       wings and masked the ground between them.
+       wings and masked the ground between them. Also tried and dropped (numbers NLF / 1902 /
+       1907 / sol 1869 claimed): growing each band into adjacent smoother soil (0.745 / 0.23 /
+       0.14 / 15.6 %: the solar panel is smooth too); a wider snap zone (0.69 / 0.26 / 0.17 /
+       13.2 %); masking bright regions with a few-sided polygon outline as hardware (sol 1869
+       10.3 %, the panels break up on their grid lines); judging ground-view bands by their
+       tilt in the image (NLF stays 0.00: its tracks are a thin sliver at the edge of the
+       ground view, where the near field is compressed).
 
 Stages of the intensity chain (each kept as a uint8 image in :attr:`RutMask.stages`, in this
 order, so the pipeline can save them in ``output/debug/``):
