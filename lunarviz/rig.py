@@ -8,6 +8,7 @@ Files are YAML in OpenCV FileStorage form or JSON with the same keys.
 from __future__ import annotations
 
 import json
+import logging
 import math
 import re
 from dataclasses import dataclass, field
@@ -20,6 +21,9 @@ from .errors import CalibrationError
 
 REQUIRED_KEYS = ("K1", "D1", "K2", "D2", "R", "T", "image_size")
 OPTIONAL_KEYS = ("rms_px", "board", "square_mm", "views", "created_by")
+
+log = logging.getLogger(__name__)
+_warned_extras: set[tuple[str, tuple[str, ...]]] = set()  # (file, keys) already logged
 
 
 @dataclass(frozen=True)
@@ -109,7 +113,7 @@ def make_rig(
             raise CalibrationError(
                 f"{source}: {name} last row is {K[2].tolist()}, expected [0, 0, 1]"
             )
-    D1a, D2a = arr("D1", D1, (5,)), arr("D2", D2, (5,))
+    D1a, D2a = arr("D1", _dist5("D1", D1, source), (5,)), arr("D2", _dist5("D2", D2, source), (5,))
     Ra = arr("R", R, (3, 3))
     if not np.allclose(Ra @ Ra.T, np.eye(3), atol=1e-5) or np.linalg.det(Ra) < 0:
         raise CalibrationError(f"{source}: R is not a rotation matrix (R R^T != I or det < 0)")
@@ -120,6 +124,26 @@ def make_rig(
     if np.any(size < 1) or np.any(size != np.round(size)):
         raise CalibrationError(f"{source}: image_size {size.tolist()} is not two positive integers")
     return StereoRig(K1a, D1a, K2a, D2a, Ra, Ta, (int(size[0]), int(size[1])), dict(meta or {}))
+
+
+def _dist5(name: str, D, source: str):
+    """OpenCV distortion of 4 (k1 k2 p1 p2), 8, 12 or 14 values as the 5 lunarviz uses, when
+    the terms beyond k3 are zero (they are, unless CALIB_RATIONAL_MODEL & co were set);
+    anything else is returned unchanged for :func:`make_rig` to refuse by its shape."""
+    try:
+        a = np.asarray(D, dtype=np.float64).ravel()
+    except (TypeError, ValueError):
+        return D
+    if a.size == 4:
+        return np.append(a, 0.0)
+    if a.size in (8, 12, 14):
+        if np.any(a[5:] != 0):
+            raise CalibrationError(
+                f"{source}: {name} has {a.size} values with non-zero k4.. terms "
+                f"{a[5:].tolist()}: lunarviz uses k1, k2, p1, p2, k3 only"
+            )
+        return a[:5]
+    return D
 
 
 def load_rig(path: str | Path) -> StereoRig:
@@ -144,14 +168,22 @@ def load_rig(path: str | Path) -> StereoRig:
     missing = [k for k in REQUIRED_KEYS if k not in data]
     if missing:
         raise CalibrationError(f"{path}: missing key(s) {', '.join(missing)}")
-    unknown = [k for k in data if k not in REQUIRED_KEYS + OPTIONAL_KEYS]
-    if unknown:
-        raise CalibrationError(
-            f"{path}: unknown key(s) {', '.join(map(str, unknown))} "
-            f"(expected {', '.join(REQUIRED_KEYS)})"
-        )
     meta = {k: data[k] for k in OPTIONAL_KEYS if k in data}
-    return make_rig(*(data[k] for k in REQUIRED_KEYS), meta=meta, source=str(path))
+    rig = make_rig(*(data[k] for k in REQUIRED_KEYS), meta=meta, source=str(path))
+    note_ignored_keys(path, [k for k in data if k not in REQUIRED_KEYS + OPTIONAL_KEYS])
+    return rig
+
+
+def note_ignored_keys(path: str | Path, keys) -> None:
+    """Log (once per file and key set) the keys of a calibration file that lunarviz does not
+    use: what cv2.stereoCalibrate / stereoRectify also return (E, F, R1, R2, P1, P2, Q, rms,
+    ...), comments of other tools. They are ignored, not refused; the keys lunarviz uses are
+    still checked (shape, NaN, focal, rotation) by :func:`make_rig`."""
+    keys = tuple(str(k) for k in keys)
+    if not keys or (str(path), keys) in _warned_extras:
+        return
+    _warned_extras.add((str(path), keys))
+    log.warning("%s: ignored key(s) not used by lunarviz: %s", path, ", ".join(keys))
 
 
 def _read_filestorage(path: Path) -> dict:

@@ -405,9 +405,9 @@ CASES: list[Case] = [
     Case("reconstruct:calibration-R-not-rotation",
          _with_session(lambda s, t: _yaml_calibration(s, _replace_yaml_matrix(
              "R", 3, 3, "2., 0., 0., 0., 1., 0., 0., 0., 1."))), "rotation", "calibration.yaml"),
-    Case("reconstruct:calibration-unknown-key",
-         _with_session(lambda s, t: _yaml_calibration(s, lambda x: x + "baseline: 100.\n")),
-         "unknown key", "calibration.yaml"),
+    Case("reconstruct:calibration-D-wrong-shape",  # extra keys are ignored; known ones checked
+         _with_session(lambda s, t: _yaml_calibration(s, _replace_yaml_matrix(
+             "D1", 1, 3, "0., 0., 0."))), "D1 has 3 values", "calibration.yaml"),
     Case("reconstruct:calibration-missing-key",
          _with_session(lambda s, t: _yaml_calibration(s, lambda x: x.replace("D2:", "D3:"))),
          "missing key", "calibration.yaml"),
@@ -425,7 +425,7 @@ CASES: list[Case] = [
          _with_session(_json_calibration(D1=[float("nan"), 0, 0, 0, 0])), "NaN",
          "calibration.json"),
     Case("reconstruct:calibration-json-D-wrong-length",
-         _with_session(_json_calibration(D2=[0, 0, 0, 0])), "D2 has 4 values",
+         _with_session(_json_calibration(D2=[0, 0, 0])), "D2 has 3 values",
          "calibration.json"),
     Case("reconstruct:calibration-json-K-not-numeric",
          _with_session(_json_calibration(K1="identity")), "K1", "calibration.json"),
@@ -480,8 +480,8 @@ CASES: list[Case] = [
                                                 np.full(LEFT_SHAPE, 120, np.uint8))),
          "", "sess"),
     Case("reconstruct:refused-keeps-old-outputs",
-         _with_output(lambda s: _yaml_calibration(s, lambda x: x + "baseline: 1.\n"),
-                      "reconstruct"), "unknown key", "calibration.yaml"),
+         _with_output(lambda s: _yaml_calibration(s, _replace_yaml_matrix(
+             "D1", 1, 3, "0., 0., 0.")), "reconstruct"), "D1 has 3 values", "calibration.yaml"),
     Case("reconstruct:fresh-output-cloud-truncated",
          _with_output(lambda s: I.truncate(s / "output" / "cloud.ply", 0.6), "reconstruct"),
          "truncated", "cloud.ply"),
@@ -548,9 +548,9 @@ CASES: list[Case] = [
          lambda t, fx: _s("serve", I.ply(t / "c.ply", I.grid_points()), "--port", "70000"),
          "--port", "70000"),
     Case("serve:session-bad-calibration",
-         lambda t, fx: (lambda s: (_yaml_calibration(s, lambda x: x + "baseline: 1.\n"),
-                                   _s("serve", s))[1])(_session(t, fx)),
-         "unknown key", "calibration.yaml"),
+         lambda t, fx: (lambda s: (_yaml_calibration(s, _replace_yaml_matrix(
+             "D1", 1, 3, "0., 0., 0.")), _s("serve", s))[1])(_session(t, fx)),
+         "D1 has 3 values", "calibration.yaml"),
     Case("serve:session-output-cloud-truncated",
          _with_output(lambda s: I.truncate(s / "output" / "cloud.ply", 0.6)), "truncated",
          "cloud.ply"),
