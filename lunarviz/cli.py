@@ -23,6 +23,7 @@ COMMAND_MODULES = (
     "reconstruct",
     "demo",
     "calibrate",
+    "import_calibration",
     "hardness",
     "fit_soil",
 )

@@ -132,6 +132,20 @@ class Session:
         """Resolve ``relative`` against the session folder; refuse paths that climb out."""
         return _inside(self.root, relative, what)
 
+    def left_size(self) -> tuple[int, int]:
+        """(width, height) of the left image, from its header (for calibration files that
+        carry no image size: OpenCV stereo_calib's intrinsics.yml / extrinsics.yml)."""
+        from PIL import Image, UnidentifiedImageError
+
+        try:
+            with Image.open(self.left) as im:
+                return int(im.size[0]), int(im.size[1])
+        except (OSError, UnidentifiedImageError):
+            from .imageio import read_image
+
+            img = read_image(self.left, "left image", error=SessionError)
+            return int(img.shape[1]), int(img.shape[0])
+
 
 def _find_image(root: Path, stem: str) -> Path | None:
     for suffix in IMAGE_SUFFIXES:

@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 import pytest
 
+from lunarviz.cli import main
 from lunarviz.errors import CalibrationError
 from lunarviz.rig import load_rig, make_rig
 
@@ -129,3 +130,85 @@ def test_own_format_known_keys_still_checked(tmp_path, key, value, needle):
     with pytest.raises(CalibrationError, match=needle) as e:
         load_rig(path)
     assert str(path) in str(e.value) and "\n" not in str(e.value)
+
+
+# ------------------------------------------------------------------- 2. OpenCV stereo_calib
+
+
+def _stereo_calib_files(tmp_path: Path) -> tuple[Path, Path]:
+    """intrinsics.yml / extrinsics.yml as samples/cpp/stereo_calib.cpp writes them."""
+    R1, R2, P1, P2, Q, _, _ = _rectify()
+    intr = _fs_write(tmp_path / "intrinsics.yml", {
+        "M1": RIG.K1, "D1": RIG.D1.reshape(1, 5), "M2": RIG.K2, "D2": RIG.D2.reshape(1, 5)})
+    extr = _fs_write(tmp_path / "extrinsics.yml", {
+        "R": RIG.R, "T": RIG.T.reshape(3, 1), "R1": R1, "R2": R2, "P1": P1, "P2": P2, "Q": Q})
+    return intr, extr
+
+
+def test_opencv_stereo_calib_pair_with_image_size(tmp_path, capsys):
+    intr, extr = _stereo_calib_files(tmp_path)
+    out = tmp_path / "calibration.yaml"
+    assert main(["import-calibration", str(intr), str(extr), "-o", str(out),
+                 "--image-size", "1280x960"]) == 0
+    assert_same_rig(load_rig(out))
+    text = capsys.readouterr().out
+    assert "OpenCV stereo_calib" in text and f"baseline {RIG.baseline_mm:.3f} mm" in text
+    # either order
+    out2 = tmp_path / "c2.json"
+    assert main(["import-calibration", str(extr), str(intr), "-o", str(out2),
+                 "--image-size", "1280x960"]) == 0
+    assert_same_rig(load_rig(out2))
+
+
+def test_opencv_stereo_calib_image_size_from_the_session(tmp_path, capsys):
+    intr, extr = _stereo_calib_files(tmp_path)
+    sess = tmp_path / "sess"
+    sess.mkdir()
+    for name in ("left.png", "right.png"):
+        cv2.imwrite(str(sess / name), np.zeros((960, 1280), np.uint8))
+    assert main(["import-calibration", str(intr), str(extr), "-o", str(sess)]) == 0
+    assert_same_rig(load_rig(sess / "calibration.yaml"))
+
+
+def test_opencv_stereo_calib_real_intrinsics_need_a_size(tmp_path, capsys):
+    """OpenCV's own sample intrinsics.yml (M1 D1 M2 D2; no extrinsics shipped) with an
+    extrinsics.yml written here: without --image-size it is refused in one line."""
+    extr = _fs_write(tmp_path / "extrinsics.yml", {"R": np.eye(3), "T": [[-3.3], [0.04], [0.0]]})
+    out = tmp_path / "calibration.yaml"
+    args = ["import-calibration", str(CHESS / "intrinsics.yml"), str(extr), "-o", str(out)]
+    assert main(args) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--image-size" in err[0] and not out.exists()
+    assert main(args + ["--image-size", "640x480"]) == 0
+    rig = load_rig(out)
+    assert rig.K1[0, 0] == pytest.approx(534.80326845051309, rel=1e-12)
+    assert rig.D2[1] == pytest.approx(-0.11214173641213163, rel=1e-12)
+    assert rig.image_size == (640, 480)
+
+
+def refused(capsys, sources, needle, names, extra=()):
+    """exit 2, one line on stderr naming ``names`` and saying ``needle``; nothing written."""
+    out = Path(sources[0]).parent / "out_calibration.yaml"
+    code = main(["import-calibration", *map(str, sources), "-o", str(out), *extra])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2, err
+    assert len(err) == 1, err
+    assert needle in err[0] and str(names) in err[0], err[0]
+    assert not out.exists()
+    assert not any(p.name.startswith(".out_calibration") for p in out.parent.iterdir())
+
+
+@pytest.mark.parametrize("edit,needle", [
+    (lambda i, e: i.pop("M2"), "missing key M2"),
+    (lambda i, e: i.update(M1=np.array([[np.nan, 0, 1], [0, 1, 1], [0, 0, 1]])), "NaN"),
+    (lambda i, e: i.update(M1=RIG.K1 * [[-1], [1], [1]]), "non-positive focal"),
+    (lambda i, e: i.update(D1=np.zeros((1, 3))), "D1 has 3 values"),
+    (lambda i, e: e.update(T=np.zeros((2, 1))), "T has 2 values"),
+])
+def test_opencv_stereo_calib_bad_input(tmp_path, capsys, edit, needle):
+    intr = {"M1": RIG.K1, "D1": RIG.D1.reshape(1, 5), "M2": RIG.K2, "D2": RIG.D2.reshape(1, 5)}
+    extr = {"R": RIG.R, "T": RIG.T.reshape(3, 1)}
+    edit(intr, extr)
+    i = _fs_write(tmp_path / "intrinsics.yml", intr)
+    e = _fs_write(tmp_path / "extrinsics.yml", extr)
+    refused(capsys, [i, e], needle, tmp_path, ("--image-size", "1280x960"))

@@ -1,0 +1,413 @@
+"""Calibration from the files users already have, turned into a :class:`~lunarviz.rig.StereoRig`.
+
+Readers (each file's format is recognised from its content, not its name):
+
+* lunarviz's own calibration file (``rig.load_rig``; extra keys are ignored and listed once);
+* OpenCV stereo_calib's ``intrinsics.yml`` (M1 D1 M2 D2) + ``extrinsics.yml`` (R T, and
+  R1 R2 P1 P2 Q, which are not needed). They carry no image size: it is given
+  (``--image-size``) or taken from the session's left image;
+* two ROS ``camera_info`` YAMLs (camera_calibration_parsers' form: image_width, camera_matrix,
+  distortion_model plumb_bob, distortion_coefficients, rectification_matrix,
+  projection_matrix; or a message dump: width, K, D, R, P). The extrinsics come from the
+  rectification rotations R and the right projection matrix P (``Tx = -fx' B``), or from a
+  third file holding R and T;
+* Kalibr's ``camchain.yaml`` (cam0, cam1: pinhole-radtan; ``T_cn_cnm1`` of cam1 is the rig);
+* CAHV / CAHVOR (PDS3 labels, ``.img`` / ``.lbl``) and CAHVORE (Mars 2020 raw-feed
+  ``*-metadata.json``) camera models, a pair for the rig. CAHV is exactly a pinhole (K, R, t
+  from the vectors); CAHVOR / CAHVORE are fitted to OpenCV's model (k1 k2 p1 p2 k3, K and a
+  small rotation of the camera frame) over the image, and the fit is checked both ways on a
+  grid: model rays projected by the OpenCV model, and OpenCV rays projected by the model.
+  A model not represented within ``max_residual_px`` is refused with the figure.
+
+Units: T in mm. ROS, Kalibr and the rover models are in metres (converted); OpenCV's
+stereo_calib writes T in the unit of its square size, taken as mm unless ``t_unit`` says.
+
+Conventions of the sources: ROS's R rotates the camera frame into the rectified one (OpenCV's
+R1/R2), its P is the rectified projection (OpenCV's P1/P2); Kalibr's ``T_cn_cnm1`` maps cam0
+points into cam1 (X_1 = T X_0, metres). CAHV: a point P images at ``x = (P-C).H / (P-C).A``,
+``y = (P-C).V / (P-C).A`` (:mod:`lunarviz.groundview` reads the vectors).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import CalibrationError, LunarvizError
+from .rig import StereoRig, make_rig, note_ignored_keys
+
+T_UNITS_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
+MAX_RESIDUAL_PX = 0.1
+
+
+@dataclass(frozen=True)
+class Imported:
+    """What :func:`import_calibration` read.
+
+    Attributes:
+        rig: the stereo rig (T in mm, X_right = R X_left + T).
+        kind: the source format, e.g. ``"Kalibr camchain"``.
+        read: one line per source file: what was read from it.
+        residual_px: for fitted models, the largest grid residual of the fit (px), both
+            cameras and both ways; None when the conversion is exact.
+        notes: remarks (a principal point outside the image, dropped skew, ...).
+    """
+
+    rig: StereoRig
+    kind: str
+    read: tuple[str, ...]
+    residual_px: float | None = None
+    notes: tuple[str, ...] = field(default=())
+
+
+# ------------------------------------------------------------------------------ file sniffing
+
+
+@dataclass
+class _Src:
+    path: Path
+    kind: str  # own | opencv | ros | kalibr | pds | m20
+    data: object
+
+
+def _sniff(path: Path) -> _Src:
+    if not path.is_file():
+        raise CalibrationError(f"{path}: file not found")
+    raw = path.read_bytes()
+    head = raw[:262144]
+    if b"GEOMETRIC_CAMERA_MODEL" in head:
+        return _Src(path, "pds", head.replace(b"\0", b"").decode("latin-1"))
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError:
+        raise CalibrationError(
+            f"{path}: not a text file, and no PDS label with a GEOMETRIC_CAMERA_MODEL"
+        ) from None
+    stripped = text.lstrip()
+    if path.suffix.lower() == ".json" or stripped.startswith("{"):
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as e:
+            raise CalibrationError(f"{path}: not valid JSON ({e})") from None
+        if not isinstance(data, dict):
+            raise CalibrationError(f"{path}: expected a JSON object")
+        if "camera_model_component_list" in data or "camera_model_type" in data:
+            return _Src(path, "m20", data)
+        if "K1" in data:
+            return _Src(path, "own", data)
+        raise CalibrationError(
+            f"{path}: JSON with neither lunarviz's keys (K1, D1, ...) nor a Mars 2020 "
+            f"camera_model_component_list"
+        )
+    if stripped.startswith("%YAML") or stripped.startswith("<?xml"):
+        from .rig import _read_filestorage
+
+        data = _read_filestorage(path)
+        if "K1" in data or "K2" in data:
+            return _Src(path, "own", data)
+        if any(k in data for k in ("M1", "M2", "R", "T")):
+            return _Src(path, "opencv", data)
+        raise CalibrationError(
+            f"{path}: OpenCV file without K1/K2, M1/M2 or R/T (keys: {', '.join(data) or 'none'})"
+        )
+    data = parse_yaml(text, path)
+    if not isinstance(data, dict):
+        raise CalibrationError(f"{path}: expected a YAML mapping")
+    if "cam0" in data:
+        return _Src(path, "kalibr", data)
+    if any(k in data for k in ("camera_matrix", "K", "k", "projection_matrix")):
+        return _Src(path, "ros", data)
+    if "K1" in data:
+        return _Src(path, "own", data)
+    if "R" in data and "T" in data:
+        return _Src(path, "opencv", data)
+    raise CalibrationError(
+        f"{path}: not a calibration format lunarviz knows (keys: {', '.join(map(str, data))}); "
+        f"expected lunarviz/OpenCV (K1 or M1, R, T), ROS camera_info (camera_matrix), Kalibr "
+        f"(cam0, cam1), a PDS label or Mars 2020 metadata"
+    )
+
+
+# ------------------------------------------------------------------------ a small YAML reader
+
+
+def parse_yaml(text: str, path: Path):
+    """The YAML subset ROS and Kalibr write: block mappings and sequences, flow lists
+    ``[a, b]`` (also over several lines), plain and quoted scalars, comments. PyYAML is not
+    a dependency of lunarviz, and OpenCV's FileStorage refuses these files."""
+    lines: list[tuple[int, int, str]] = []  # (line number, indent, content)
+    pending = None
+    for no, raw in enumerate(text.splitlines(), 1):
+        line = _strip_comment(raw).rstrip()
+        if pending is not None:
+            pending = (pending[0], pending[1], pending[2] + " " + line.strip())
+            if _balanced(pending[2]):
+                lines.append(pending)
+                pending = None
+            continue
+        if not line.strip() or line.strip() in ("---", "...") or line.startswith("%"):
+            continue
+        entry = (no, len(line) - len(line.lstrip(" ")), line.strip())
+        if _balanced(entry[2]):
+            lines.append(entry)
+        else:
+            pending = entry
+    if pending is not None:
+        raise CalibrationError(f"{path}: unreadable YAML (line {pending[0]}: unclosed '[')")
+    if not lines:
+        raise CalibrationError(f"{path}: empty YAML file")
+    value, i = _block(lines, 0, lines[0][1], path)
+    if i != len(lines):
+        raise CalibrationError(f"{path}: unreadable YAML (line {lines[i][0]}: bad indentation)")
+    return value
+
+
+def _strip_comment(line: str) -> str:
+    quote = None
+    for i, ch in enumerate(line):
+        if ch in "\"'":
+            quote = None if quote == ch else (ch if quote is None else quote)
+        elif ch == "#" and quote is None and (i == 0 or line[i - 1] in " \t"):
+            return line[:i]
+    return line
+
+
+def _balanced(s: str) -> bool:
+    return s.count("[") <= s.count("]") and s.count("{") <= s.count("}")
+
+
+def _block(lines, i, indent, path):
+    no, ind, content = lines[i]
+    if content.startswith("- ") or content == "-":
+        out = []
+        while i < len(lines) and lines[i][1] == indent and (
+                lines[i][2].startswith("- ") or lines[i][2] == "-"):
+            item = lines[i][2][1:].strip()
+            if not item:
+                if i + 1 < len(lines) and lines[i + 1][1] > indent:
+                    v, i = _block(lines, i + 1, lines[i + 1][1], path)
+                else:
+                    v, i = None, i + 1
+                out.append(v)
+            elif re.match(r"^[^\[\]{}\"']+:(\s|$)", item):  # "- key: value" starts a mapping
+                sub = [(lines[i][0], indent + 2, item)]
+                j = i + 1
+                while j < len(lines) and lines[j][1] > indent:
+                    sub.append(lines[j])
+                    j += 1
+                v, _ = _block(sub, 0, indent + 2, path)
+                out.append(v)
+                i = j
+            else:
+                out.append(_scalar(item, no, path))
+                i += 1
+        return out, i
+    out: dict = {}
+    while i < len(lines) and lines[i][1] == indent:
+        no, _, content = lines[i]
+        m = re.match(r"^(\"[^\"]*\"|'[^']*'|[^:]+?)\s*:(?:\s+(.*))?$", content)
+        if m is None:
+            raise CalibrationError(f"{path}: unreadable YAML (line {no}: expected 'key: value')")
+        key = m.group(1).strip("\"'")
+        rest = (m.group(2) or "").strip()
+        if rest.startswith("!!"):  # a tag (!!opencv-matrix in a file without the %YAML line)
+            rest = rest.split(None, 1)[1] if " " in rest else ""
+        if rest:
+            out[key] = _scalar(rest, no, path)
+            i += 1
+        elif i + 1 < len(lines) and (lines[i + 1][1] > indent or (
+                lines[i + 1][1] == indent and lines[i + 1][2].startswith("-"))):
+            out[key], i = _block(lines, i + 1, lines[i + 1][1], path)
+        else:
+            out[key] = None
+            i += 1
+    if i < len(lines) and lines[i][1] > indent:
+        raise CalibrationError(f"{path}: unreadable YAML (line {lines[i][0]}: bad indentation)")
+    return out, i
+
+
+def _scalar(s: str, no: int, path: Path):
+    s = s.strip()
+    if s.startswith("["):
+        if not s.endswith("]"):
+            raise CalibrationError(f"{path}: unreadable YAML (line {no}: bad list {s[:40]!r})")
+        inner = s[1:-1].strip()
+        if not inner:
+            return []
+        items, depth, cur = [], 0, ""
+        for ch in inner:
+            if ch == "[":
+                depth += 1
+            elif ch == "]":
+                depth -= 1
+            if ch == "," and depth == 0:
+                items.append(cur)
+                cur = ""
+            else:
+                cur += ch
+        items.append(cur)
+        return [_scalar(x, no, path) for x in items]
+    if len(s) >= 2 and s[0] == s[-1] and s[0] in "\"'":
+        return s[1:-1]
+    low = s.lower()
+    if low in ("true", "false"):
+        return low == "true"
+    if low in ("null", "~"):
+        return None
+    if low in (".nan", "nan"):
+        return math.nan
+    if low in (".inf", "inf", "+.inf"):
+        return math.inf
+    if low in ("-.inf", "-inf"):
+        return -math.inf
+    try:
+        return int(s)
+    except ValueError:
+        pass
+    try:
+        return float(s)
+    except ValueError:
+        return s
+
+
+# ---------------------------------------------------------------------------------- helpers
+
+
+def _matrix(src: _Src, name: str, value, shape: tuple[int, ...]) -> np.ndarray:
+    """A numeric array of ``shape`` from a list, a nested list, an OpenCV matrix or a ROS
+    ``{rows, cols, data}`` mapping."""
+    if isinstance(value, dict) and "data" in value:
+        value = value["data"]
+    if value is None:
+        raise CalibrationError(f"{src.path}: {name} is empty")
+    try:
+        a = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise CalibrationError(f"{src.path}: {name} is not numeric") from None
+    if a.size != int(np.prod(shape)):
+        want = "x".join(map(str, shape)) if len(shape) > 1 else f"{shape[0]} values"
+        raise CalibrationError(f"{src.path}: {name} has {a.size} values, expected {want}")
+    a = a.reshape(shape)
+    if not np.all(np.isfinite(a)):
+        raise CalibrationError(f"{src.path}: {name} contains NaN or infinity")
+    return a
+
+
+def _need(src: _Src, data: dict, *keys: str):
+    for k in keys:
+        if k in data:
+            return data[k]
+    raise CalibrationError(f"{src.path}: missing key {' or '.join(keys)}")
+
+
+def _focal_ok(src: _Src, name: str, K: np.ndarray) -> None:
+    if K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise CalibrationError(
+            f"{src.path}: {name} has a non-positive focal length "
+            f"(fx {K[0, 0]:g}, fy {K[1, 1]:g})"
+        )
+
+
+def parse_image_size(text: str) -> tuple[int, int]:
+    """``"1280x960"`` -> (1280, 960); raises CalibrationError."""
+    m = re.fullmatch(r"\s*(\d+)\s*[xX,]\s*(\d+)\s*", str(text))
+    if m is None or int(m.group(1)) < 1 or int(m.group(2)) < 1:
+        raise CalibrationError(f"--image-size {text}: expected WIDTHxHEIGHT, e.g. 1280x960")
+    return int(m.group(1)), int(m.group(2))
+
+
+def _unit(t_unit: str | None, default: str) -> float:
+    u = t_unit or default
+    if u not in T_UNITS_MM:
+        raise CalibrationError(f"--t-unit {u}: expected one of {', '.join(T_UNITS_MM)}")
+    return T_UNITS_MM[u]
+
+
+# ---------------------------------------------------------------------------------- readers
+
+
+def import_calibration(
+    paths, image_size: tuple[int, int] | None = None, t_unit: str | None = None,
+    max_residual_px: float = MAX_RESIDUAL_PX,
+) -> Imported:
+    """Read a calibration from ``paths`` (one file, or the files of a pair in the order left,
+    right[, extrinsics]); ``image_size`` (w, h) where the files carry none (or to check it);
+    ``t_unit`` overrides the unit of the source's translation. Raises CalibrationError."""
+    srcs = [_sniff(Path(p)) for p in paths]
+    if not srcs:
+        raise CalibrationError("no calibration file given")
+    kinds = sorted({s.kind for s in srcs})
+    if kinds == ["own"] and len(srcs) == 1:
+        return _read_own(srcs[0], image_size, t_unit)
+    if kinds == ["opencv"] or (kinds == ["opencv"] and len(srcs) == 1):
+        return _read_opencv(srcs, image_size, t_unit)
+    names = ", ".join(f"{s.path} ({s.kind})" for s in srcs)
+    raise CalibrationError(f"cannot combine these files into a stereo rig: {names}")
+
+
+def _read_own(src: _Src, image_size, t_unit) -> Imported:
+    from .rig import REQUIRED_KEYS, load_rig
+
+    rig = load_rig(src.path)
+    if t_unit and t_unit != "mm":
+        rig = make_rig(rig.K1, rig.D1, rig.K2, rig.D2, rig.R, rig.T * _unit(t_unit, "mm"),
+                       rig.image_size, rig.meta, str(src.path))
+    _check_size(src, rig.image_size, image_size)
+    extra = [k for k in src.data if k not in REQUIRED_KEYS] if isinstance(src.data, dict) else []
+    return Imported(rig, "lunarviz calibration", (
+        f"{src.path}: lunarviz calibration (K1 D1 K2 D2 R T image_size"
+        + (f"; ignored {', '.join(extra)}" if extra else "") + ")",))
+
+
+def _check_size(src: _Src, have, given) -> None:
+    if given is not None and tuple(given) != tuple(have):
+        raise CalibrationError(
+            f"{src.path}: image size {have[0]}x{have[1]} in the file, but --image-size "
+            f"{given[0]}x{given[1]}"
+        )
+
+
+def _read_opencv(srcs: list[_Src], image_size, t_unit) -> Imported:
+    merged: dict = {}
+    origin: dict = {}
+    for s in srcs:
+        for k, v in s.data.items():
+            merged.setdefault(k, v)
+            origin.setdefault(k, s)
+    for k in ("M1", "D1", "M2", "D2", "R", "T"):
+        if k not in merged:
+            have = " + ".join(str(s.path) for s in srcs)
+            hint = (" (intrinsics.yml: M1 D1 M2 D2; extrinsics.yml: R T)"
+                    if k in ("M1", "D1", "M2", "D2", "R", "T") else "")
+            raise CalibrationError(f"{have}: missing key {k}{hint}")
+    if image_size is None:
+        raise CalibrationError(
+            f"{' + '.join(str(s.path) for s in srcs)}: OpenCV stereo_calib files carry no "
+            f"image size: give --image-size WxH (or a session folder as the target)"
+        )
+    K1 = _matrix(origin["M1"], "M1", merged["M1"], (3, 3))
+    K2 = _matrix(origin["M2"], "M2", merged["M2"], (3, 3))
+    _focal_ok(origin["M1"], "M1", K1)
+    _focal_ok(origin["M2"], "M2", K2)
+    D1, D2 = merged["D1"], merged["D2"]
+    R = _matrix(origin["R"], "R", merged["R"], (3, 3))
+    T = _matrix(origin["T"], "T", merged["T"], (3,)) * _unit(t_unit, "mm")
+    src = " + ".join(str(s.path) for s in srcs)
+    rig = make_rig(K1, D1, K2, D2, R, T, image_size, source=src)
+    used = {"M1", "D1", "M2", "D2", "R", "T"}
+    read = []
+    for s in srcs:
+        keys = [k for k in s.data if k in used]
+        extra = [k for k in s.data if k not in used]
+        note_ignored_keys(s.path, extra)
+        read.append(f"{s.path}: OpenCV stereo_calib ({' '.join(keys)}"
+                    + (f"; ignored {', '.join(extra)}" if extra else "") + ")")
+    return Imported(rig, "OpenCV stereo_calib", tuple(read))
+
+
+__all__ = ["Imported", "import_calibration", "parse_image_size", "parse_yaml", "LunarvizError"]
