@@ -7,20 +7,34 @@ PLY layout written by :func:`write_ply` (one ``vertex`` element, properties in t
     u, v                 float   pixel in the original (unrectified) left image
     depth_mm             float   signed depth below the ground plane (positive in the rut)
     sigma_depth_mm       float   one-sigma depth uncertainty along the plane normal
-    state                short   SoilResult.state_code (see the header's "comment state" lines)
+    state                int     SoilResult.state_code (see the header's "comment state" lines)
     condition            uchar   ASCII code of the judgment-condition letter (0 = none)
     hardness_kgcm2       float   mean hardness over the assigned state(s)
     hardness_lo_kgcm2    float   lowest / highest hardness when two states are assigned
     hardness_hi_kgcm2    float
-    flags                ushort  soil.FLAG_NAMES bitmask
+    flags                int     soil.FLAG_NAMES bitmask
     in_rut               uchar   0 ground margin, 1 on the rut mask, 2 on the rut floor (the
                                  overlap rule's neighbour candidates)
     rut_id               uchar   the rut the point lies in (output/ruts.json ids; 0 none)
 
+Only ``uchar``, ``int`` (int32), ``float`` and ``double`` are used: those are the PLY types every
+common reader keeps. Measured (Open3D 0.20, trimesh 4-5, plyfile 1.1, CloudCompare 2.11):
+Open3D's tensor reader (``open3d.t.io.read_point_cloud``) skips ``char``, ``short``, ``ushort``
+and ``uint`` properties ("unsupported datatype"), so ``state`` and ``flags`` (written as ``short``
+and ``ushort`` by earlier builds) are ``int``; Open3D's legacy reader keeps x, y, z and the
+colours of any file; trimesh (``metadata["_ply_raw"]``) and plyfile keep every type;
+CloudCompare keeps every type but only under a ``scalar_`` name (below). Older files still
+load: :func:`read_ply` reads any scalar type and :func:`cloud_layout` casts to today's.
+
+Flavours (:data:`FLAVOURS`, :func:`flavour_columns`): ``lunarviz`` is the layout above (the
+session contract, ``output/cloud.ply``); ``cloudcompare`` is the same file with every property
+but x, y, z, red, green, blue renamed ``scalar_<name>`` (``scalar_depth_mm``, ``scalar_state``,
+...): CloudCompare loads a PLY property as a scalar field only when its name starts with
+``scalar_`` (and shows it without the prefix), otherwise it keeps X Y Z R G B alone.
+
 The header is written by hand (the format is a few lines of text) and the body with a numpy
-structured array, so millions of points take well under a second; Open3D and trimesh read the
-x/y/z/colour part of the file. :func:`read_ply` reads any binary PLY with one vertex element
-of scalar properties back into a dict of arrays.
+structured array, so millions of points take well under a second. :func:`read_ply` reads any
+binary PLY with one vertex element of scalar properties back into a dict of arrays.
 """
 
 from __future__ import annotations
@@ -47,10 +61,53 @@ CLOUD_FIELDS: tuple[tuple[str, str], ...] = (
     ("red", "u1"), ("green", "u1"), ("blue", "u1"),
     ("u", "f4"), ("v", "f4"),
     ("depth_mm", "f4"), ("sigma_depth_mm", "f4"),
-    ("state", "i2"), ("condition", "u1"),
+    ("state", "i4"), ("condition", "u1"),
     ("hardness_kgcm2", "f4"), ("hardness_lo_kgcm2", "f4"), ("hardness_hi_kgcm2", "f4"),
-    ("flags", "u2"), ("in_rut", "u1"), ("rut_id", "u1"),
+    ("flags", "i4"), ("in_rut", "u1"), ("rut_id", "u1"),
 )
+CLOUD_DTYPES: dict[str, np.dtype] = {name: np.dtype(t) for name, t in CLOUD_FIELDS}
+
+FLAVOURS = ("lunarviz", "cloudcompare")
+CLOUDCOMPARE_PREFIX = "scalar_"
+_CLOUDCOMPARE_KEEP = ("x", "y", "z", "red", "green", "blue")  # read as coordinates / colours
+
+
+def cloud_layout(columns: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """``columns`` in the :data:`CLOUD_FIELDS` order and types (a ``short`` state of an old
+    file becomes ``int``); names not in the layout follow, unchanged."""
+    out = {name: np.asarray(columns[name]).astype(t, copy=False)
+           for name, t in CLOUD_DTYPES.items() if name in columns}
+    out.update((k, v) for k, v in columns.items() if k not in out and k != "comments")
+    return out
+
+
+def flavour_columns(columns: dict[str, np.ndarray], flavour: str) -> dict[str, np.ndarray]:
+    """``columns`` named for ``flavour`` (one of :data:`FLAVOURS`): ``lunarviz`` unchanged,
+    ``cloudcompare`` with ``scalar_`` before every name but x, y, z, red, green, blue."""
+    if flavour == "lunarviz":
+        return dict(columns)
+    if flavour == "cloudcompare":
+        return {(k if k in _CLOUDCOMPARE_KEEP or k.startswith(CLOUDCOMPARE_PREFIX)
+                 else CLOUDCOMPARE_PREFIX + k): v for k, v in columns.items()}
+    raise ValueError(f"unknown PLY flavour {flavour!r} (expected {', '.join(FLAVOURS)})")
+
+
+def write_cloud(path: str | Path, columns: dict[str, np.ndarray], comments: list[str] = (),
+                flavour: str = "lunarviz") -> Path:
+    """Write a cloud in the :data:`CLOUD_FIELDS` layout (types cast) named for ``flavour``."""
+    return write_ply(path, flavour_columns(cloud_layout(columns), flavour), comments)
+
+
+def export_cloud(src: str | Path, dst: str | Path, flavour: str = "lunarviz",
+                 comment: str | None = None) -> Path:
+    """Rewrite the cloud PLY ``src`` (any lunarviz version, either flavour) as ``dst`` in the
+    current layout, named for ``flavour``; its comments are kept, ``comment`` appended."""
+    check_ply(src)
+    cols = read_ply(src)
+    comments = list(cols.pop("comments"))
+    cols = {(k[len(CLOUDCOMPARE_PREFIX):] if k.startswith(CLOUDCOMPARE_PREFIX) else k): v
+            for k, v in cols.items()}
+    return write_cloud(dst, cols, comments + ([comment] if comment else []), flavour)
 
 
 def write_ply(path: str | Path, columns: dict[str, np.ndarray], comments: list[str] = ()) -> Path:

@@ -1048,19 +1048,19 @@ def _soil_columns(rec: Reconstruction) -> dict:
     n = len(rec)
     s = rec.soil
     if s is None:
-        return {"state": np.full(n, -1, np.int16), "condition": np.zeros(n, np.uint8),
+        return {"state": np.full(n, -1, np.int32), "condition": np.zeros(n, np.uint8),
                 "hardness_kgcm2": np.full(n, np.nan, np.float32),
                 "hardness_lo_kgcm2": np.full(n, np.nan, np.float32),
                 "hardness_hi_kgcm2": np.full(n, np.nan, np.float32),
-                "flags": np.zeros(n, np.uint16), "names": np.full(n, "", dtype=object),
+                "flags": np.zeros(n, np.int32), "names": np.full(n, "", dtype=object),
                 "letters": np.full(n, "", dtype=object)}
     cond = np.asarray(s.condition, dtype="<U1")
     code = cond.view(np.uint32).astype(np.uint8)  # '' -> 0, 'a' -> 97 (letters are ASCII)
-    return {"state": s.state_code.astype(np.int16), "condition": code,
+    return {"state": s.state_code.astype(np.int32), "condition": code,  # int32: PLY types
             "hardness_kgcm2": s.hardness_mean_kgcm2.astype(np.float32),
             "hardness_lo_kgcm2": s.hardness_lo_kgcm2.astype(np.float32),
             "hardness_hi_kgcm2": s.hardness_hi_kgcm2.astype(np.float32),
-            "flags": s.flags.astype(np.uint16), "names": s.state_names_joined(),
+            "flags": s.flags.astype(np.int32), "names": s.state_names_joined(),
             "letters": cond.astype(object)}
 
 
@@ -1100,7 +1100,7 @@ def write_cloud(path: Path, rec: Reconstruction, sc: dict | None = None) -> None
     if rec.soil is not None:
         comments += [f"state {i} {name}" for i, name in enumerate(rec.soil.model.code_names)]
         comments.append("state -1 invalid")
-    cloud_io.write_ply(path, cols, comments)
+    cloud_io.write_cloud(path, cols, comments)  # CLOUD_FIELDS types (every reader keeps them)
 
 
 CSV_FORMATS = {

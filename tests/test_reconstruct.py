@@ -54,7 +54,8 @@ def test_cli_outputs_schema_and_skip(session, run_cli):
                 "hardness_hi_kgcm2", "flags", "in_rut"):
         assert key in ply, key
     assert ply["x"].dtype == np.float32 and ply["red"].dtype == np.uint8
-    assert ply["state"].dtype == np.int16 and ply["flags"].dtype == np.uint16
+    # int32, not short/ushort: Open3D's tensor reader skips those (tests/test_cloud_readers.py)
+    assert ply["state"].dtype == np.int32 and ply["flags"].dtype == np.int32
     n = len(ply["x"])
     rep = json.loads((o / "report.json").read_text())
     assert rep["counts"]["points"] == n > 1000

@@ -28,6 +28,7 @@ def test_ply_round_trip_and_open3d(tmp_path):
         assert back[k].dtype == v.dtype and np.array_equal(back[k], v), k
     assert ply_complete(p)
     head = p.read_bytes()[:300].decode("ascii", "replace")
+    # write_ply writes (and read_ply reads) any scalar type: short/ushort as in older clouds
     assert "format binary_little_endian 1.0" in head and "property short state" in head
     # a standard reader gets the positions
     o3d = pytest.importorskip("open3d")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import socket
 import subprocess
 import sys
@@ -143,8 +144,17 @@ def test_exports_round_trip(scene, tmp_path):
     p = exports.write_cloud_ply(d, tmp_path / "cloud.ply")
     ply = cloud_io.read_ply(p)
     assert [name for name, _ in cloud_io.CLOUD_FIELDS] == [k for k in ply if k != "comments"]
+    assert all(ply[name].dtype == np.dtype(t) for name, t in cloud_io.CLOUD_FIELDS)
     np.testing.assert_allclose(ply["depth_mm"], d.depth_mm, atol=1e-4)
     assert (ply["state"] == d.state_code).all()
+    # the second cloud button: the CloudCompare flavour (scalar_ names), beside cloud.ply
+    from lunarviz.viewer.app import ViewerApp
+
+    app = ViewerApp(dataclasses.replace(d, exports_dir=tmp_path / "exp"))
+    cc = app.export("cloud_cloudcompare", [])
+    assert cc == tmp_path / "exp" / "cloud_cloudcompare.ply"
+    assert (cloud_io.read_ply(cc)["scalar_state"] == d.state_code).all()
+    assert app.export("cloud", []) == tmp_path / "exp" / "cloud.ply"
     assert "state 5 natural+relatively_compacted" in ply["comments"]
     csv = exports.write_points_csv(d, tmp_path / "points.csv").read_text().splitlines()
     assert csv[0].startswith("u,v,x_mm,y_mm,z_mm,depth_mm")

@@ -320,8 +320,10 @@ class ViewerApp:
         """Write one export into ``exports_dir`` (atomic); returns its path."""
         out = self.data.exports_dir
         with self._export_lock:
-            if kind == "cloud":
-                return exports.write_cloud_ply(self.data, out / "cloud.ply")
+            if kind in ("cloud", "cloud_cloudcompare"):
+                flavour = "lunarviz" if kind == "cloud" else "cloudcompare"
+                name = exports.CLOUD_EXPORT_NAMES[flavour]
+                return exports.write_cloud_ply(self.data, out / name, flavour)
             if kind == "points":
                 return exports.write_points_csv(self.data, out / "points.csv")
             if kind == "samples":
@@ -462,6 +464,7 @@ class ClientView:
             self.gui_hist = g.add_image(self._histogram(), format="png")
         with g.add_folder("Export"):
             self.gui_exp_cloud = g.add_button("Cloud PLY (all attributes)")
+            self.gui_exp_cc = g.add_button("Cloud PLY for CloudCompare (scalar_ names)")
             self.gui_exp_points = g.add_button("Points CSV")
             self.gui_exp_samples = g.add_button("Samples CSV")
             self.gui_export = g.add_markdown(
@@ -479,6 +482,7 @@ class ClientView:
         self.gui_clear.on_click(lambda _: self.clear_samples())
         self.gui_hist_q.on_update(lambda _: self._update_histogram())
         self.gui_exp_cloud.on_click(lambda _: self.export("cloud"))
+        self.gui_exp_cc.on_click(lambda _: self.export("cloud_cloudcompare"))
         self.gui_exp_points.on_click(lambda _: self.export("points"))
         self.gui_exp_samples.on_click(lambda _: self.export("samples"))
         self.set_overlay(self.overlay)

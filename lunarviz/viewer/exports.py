@@ -1,8 +1,12 @@
-"""Exports from the viewer: cloud PLY with every attribute, points CSV, samples CSV.
+"""Exports from the viewer: cloud PLY with every attribute (lunarviz or CloudCompare names),
+points CSV, samples CSV.
 
 All files go through :mod:`lunarviz.cloud_io` (atomic writes) into ``session/output/exports/``;
 the layouts are the pipeline's (``cloud.ply`` and ``points.csv`` of :mod:`lunarviz.reconstruct`),
 so an export reads back with :func:`lunarviz.cloud_io.read_ply` like the pipeline's own output.
+The CloudCompare flavour (``cloud_cloudcompare.ply``) is the same cloud with ``scalar_`` names
+(:func:`lunarviz.cloud_io.flavour_columns`), the only properties CloudCompare loads as scalar
+fields.
 """
 
 from __future__ import annotations
@@ -45,12 +49,12 @@ def cloud_columns(data: ViewerData) -> dict[str, np.ndarray]:
         "u": data.uv[:, 0].astype(np.float32), "v": data.uv[:, 1].astype(np.float32),
         "depth_mm": data.depth_mm.astype(np.float32),
         "sigma_depth_mm": data.sigma_depth_mm.astype(np.float32),
-        "state": data.state_code.astype(np.int16),
+        "state": data.state_code.astype(np.int32),
         "condition": _condition_codes(data.condition),
         "hardness_kgcm2": data.hardness_kgcm2.astype(np.float32),
         "hardness_lo_kgcm2": data.hardness_lo_kgcm2.astype(np.float32),
         "hardness_hi_kgcm2": data.hardness_hi_kgcm2.astype(np.float32),
-        "flags": data.flags.astype(np.uint16),
+        "flags": data.flags.astype(np.int32),
         "in_rut": data.in_rut.astype(np.uint8) + (data.floor & data.in_rut).astype(np.uint8),
         "rut_id": (np.zeros(len(data), np.uint8) if data.rut_id is None
                    else np.asarray(data.rut_id).astype(np.uint8)),  # 0 = none / unknown
@@ -58,13 +62,17 @@ def cloud_columns(data: ViewerData) -> dict[str, np.ndarray]:
     return cols
 
 
-def write_cloud_ply(data: ViewerData, path: str | Path) -> Path:
-    """cloud PLY with every per-point attribute (binary, atomic)."""
+CLOUD_EXPORT_NAMES = {"lunarviz": "cloud.ply", "cloudcompare": "cloud_cloudcompare.ply"}
+
+
+def write_cloud_ply(data: ViewerData, path: str | Path, flavour: str = "lunarviz") -> Path:
+    """cloud PLY with every per-point attribute (binary, atomic); ``flavour`` one of
+    :data:`lunarviz.cloud_io.FLAVOURS` (``cloudcompare``: ``scalar_`` names)."""
     comments = [f"lunarviz {__version__} serve export of {data.source}",
                 "frame: left camera (x right, y down, z forward), mm"]
     comments += [f"state {i} {name}" for i, name in enumerate(data.model.code_names)]
     comments.append("state -1 invalid")
-    return cloud_io.write_ply(path, cloud_columns(data), comments)
+    return cloud_io.write_cloud(path, cloud_columns(data), comments, flavour)
 
 
 def write_points_csv(data: ViewerData, path: str | Path) -> Path:
