@@ -26,6 +26,7 @@ COMMAND_MODULES = (
     "import_calibration",
     "hardness",
     "fit_soil",
+    "export_cloud",
 )
 
 EXIT_USAGE = 2
