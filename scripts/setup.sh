@@ -13,9 +13,10 @@ want_bench=0
 [ "${1:-}" = "--bench" ] && want_test=1 && want_bench=1
 
 # System packages. libusb-1.0-0: Open3D's wheel links it ("libusb-1.0.so.0: cannot open shared
-# object file" otherwise); libgomp1: Open3D/OpenCV's OpenMP runtime; chromium: the viewer tests.
+# object file" otherwise); libgomp1: Open3D/OpenCV's OpenMP runtime; chromium: the viewer tests;
+# cloudcompare xvfb xauth: tests/test_cloud_readers.py opens clouds in CloudCompare under xvfb-run.
 pkgs=(libusb-1.0-0 libgomp1 libgl1 libglib2.0-0)
-[ "$want_test" = 1 ] && pkgs+=(chromium)
+[ "$want_test" = 1 ] && pkgs+=(chromium cloudcompare xvfb xauth)
 # pcl-tools: pcl_sac_segmentation_plane, the PCL plane fit `python -m bench` compares against.
 [ "$want_bench" = 1 ] && pkgs+=(pcl-tools)
 missing=()
