@@ -346,8 +346,21 @@ def import_calibration(
         return _read_own(srcs[0], image_size, t_unit)
     if kinds == ["opencv"] or (kinds == ["opencv"] and len(srcs) == 1):
         return _read_opencv(srcs, image_size, t_unit)
-    names = ", ".join(f"{s.path} ({s.kind})" for s in srcs)
-    raise CalibrationError(f"cannot combine these files into a stereo rig: {names}")
+    if srcs[0].kind == "ros":
+        return _read_ros(srcs, image_size, t_unit)
+    if kinds == ["kalibr"] and len(srcs) == 1:
+        return _read_kalibr(srcs[0], image_size, t_unit)
+    names = ", ".join(f"{s.path} ({KIND_NAMES[s.kind]})" for s in srcs)
+    raise CalibrationError(
+        f"cannot make a stereo rig of {names}: give one lunarviz or Kalibr file, OpenCV "
+        f"intrinsics + extrinsics, two ROS camera_info files (+ extrinsics), or two camera "
+        f"models (left, right)"
+    )
+
+
+KIND_NAMES = {"own": "lunarviz calibration", "opencv": "OpenCV FileStorage", "ros":
+              "ROS camera_info", "kalibr": "Kalibr camchain", "pds": "PDS label",
+              "m20": "Mars 2020 metadata"}
 
 
 def _read_own(src: _Src, image_size, t_unit) -> Imported:
@@ -408,6 +421,136 @@ def _read_opencv(srcs: list[_Src], image_size, t_unit) -> Imported:
         read.append(f"{s.path}: OpenCV stereo_calib ({' '.join(keys)}"
                     + (f"; ignored {', '.join(extra)}" if extra else "") + ")")
     return Imported(rig, "OpenCV stereo_calib", tuple(read))
+
+
+def _size_of(src: _Src, data: dict, wkeys, hkeys) -> tuple[int, int]:
+    w, h = _need(src, data, *wkeys), _need(src, data, *hkeys)
+    try:
+        size = (int(w), int(h))
+    except (TypeError, ValueError):
+        raise CalibrationError(f"{src.path}: image size {w!r} x {h!r} is not two integers") \
+            from None
+    if size[0] < 1 or size[1] < 1 or (w, h) != size:
+        raise CalibrationError(f"{src.path}: image size {w!r} x {h!r} is not two positive integers")
+    return size
+
+
+def _read_ros(srcs: list[_Src], image_size, t_unit) -> Imported:
+    """Two ROS camera_info files (left, right), optionally a third with R and T."""
+    if len(srcs) not in (2, 3) or srcs[1].kind != "ros":
+        raise CalibrationError(
+            f"{srcs[0].path}: a ROS camera_info file needs its partner: give left.yaml "
+            f"right.yaml [extrinsics.yml]"
+        )
+    cams = []
+    for s in srcs[:2]:
+        d = s.data
+        model = str(d.get("distortion_model", "plumb_bob")).strip()
+        if model not in ("plumb_bob", "rational_polynomial"):
+            raise CalibrationError(
+                f"{s.path}: distortion_model {model!r} is not supported (lunarviz uses OpenCV's "
+                f"plumb_bob: k1, k2, p1, p2, k3)"
+            )
+        K = _matrix(s, "camera_matrix", _need(s, d, "camera_matrix", "K", "k"), (3, 3))
+        _focal_ok(s, "camera_matrix", K)
+        Dv = _need(s, d, "distortion_coefficients", "D", "d")
+        Dv = Dv["data"] if isinstance(Dv, dict) and "data" in Dv else Dv
+        D = _matrix(s, "distortion_coefficients", Dv, (len(Dv) if isinstance(Dv, list) else 5,))
+        Rr = _matrix(s, "rectification_matrix", _need(s, d, "rectification_matrix", "R", "r"),
+                     (3, 3))
+        P = _matrix(s, "projection_matrix", _need(s, d, "projection_matrix", "P", "p"), (3, 4))
+        if P[0, 0] <= 0 or P[1, 1] <= 0:
+            raise CalibrationError(f"{s.path}: projection_matrix has a non-positive focal length")
+        size = _size_of(s, d, ("image_width", "width"), ("image_height", "height"))
+        cams.append((s, K, D, Rr, P, size))
+    (s1, K1, D1, R1, P1, size1), (s2, K2, D2, R2, P2, size2) = cams
+    if size1 != size2:
+        raise CalibrationError(
+            f"{s2.path}: image size {size2[0]}x{size2[1]} differs from the left camera's "
+            f"{size1[0]}x{size1[1]} ({s1.path})"
+        )
+    _check_size(s1, size1, image_size)
+    read = [f"{s1.path}: ROS camera_info (left: K D R P, {size1[0]}x{size1[1]})",
+            f"{s2.path}: ROS camera_info (right: K D R P)"]
+    if len(srcs) == 3:
+        e = srcs[2]
+        if e.kind not in ("opencv", "own") or "R" not in e.data or "T" not in e.data:
+            raise CalibrationError(f"{e.path}: expected the extrinsics R and T (OpenCV YAML)")
+        R = _matrix(e, "R", e.data["R"], (3, 3))
+        T = _matrix(e, "T", e.data["T"], (3,)) * _unit(t_unit, "mm")
+        read.append(f"{e.path}: extrinsics (R T)")
+    else:
+        for s, Rr in ((s1, R1), (s2, R2)):
+            if not np.allclose(Rr @ Rr.T, np.eye(3), atol=1e-5) or np.linalg.det(Rr) < 0:
+                raise CalibrationError(f"{s.path}: rectification_matrix is not a rotation")
+        # P_i = K' [I | t_i] on the rectified frame: X_rect_i = R_i X_i = X_rect + t_i
+        t1 = np.linalg.solve(P1[:, :3], P1[:, 3])
+        t2 = np.linalg.solve(P2[:, :3], P2[:, 3])
+        if np.linalg.norm(t2 - t1) <= 1e-12:
+            raise CalibrationError(
+                f"{s2.path}: projection_matrix has Tx = 0 (no baseline in these files): give "
+                f"the extrinsics R, T as a third file"
+            )
+        R = R2.T @ R1
+        T = R2.T @ (t2 - t1) * _unit(t_unit, "m")
+        read[1] = read[1][:-1] + f", Tx {P2[0, 3]:g} -> baseline {np.linalg.norm(T):.3f} mm)"
+    src = f"{s1.path} + {s2.path}"
+    rig = make_rig(K1, D1, K2, D2, R, T, size1, source=src)
+    return Imported(rig, "ROS camera_info pair", tuple(read))
+
+
+def _read_kalibr(src: _Src, image_size, t_unit) -> Imported:
+    d = src.data
+    if "cam1" not in d:
+        raise CalibrationError(f"{src.path}: Kalibr camchain without cam1 (a stereo rig needs two)")
+    cams = []
+    for name in ("cam0", "cam1"):
+        c = d[name]
+        if not isinstance(c, dict):
+            raise CalibrationError(f"{src.path}: {name} is not a mapping")
+        model = str(c.get("camera_model", "pinhole"))
+        dist = str(c.get("distortion_model", "radtan"))
+        if model != "pinhole":
+            raise CalibrationError(
+                f"{src.path}: {name} camera_model {model!r} is not supported (pinhole only)"
+            )
+        if dist == "equidistant":
+            raise CalibrationError(
+                f"{src.path}: {name} distortion_model equidistant (fisheye) is not supported: "
+                f"lunarviz rectifies with OpenCV's pinhole model (k1, k2, p1, p2, k3) only; "
+                f"recalibrate with pinhole-radtan"
+            )
+        if dist not in ("radtan", "none"):
+            raise CalibrationError(
+                f"{src.path}: {name} distortion_model {dist!r} is not supported (radtan only)"
+            )
+        fu, fv, pu, pv = _matrix(src, f"{name} intrinsics", _need(src, c, "intrinsics"), (4,))
+        K = np.array([[fu, 0, pu], [0, fv, pv], [0, 0, 1]], float)
+        _focal_ok(src, f"{name} intrinsics", K)
+        D = (np.zeros(4) if dist == "none" else
+             _matrix(src, f"{name} distortion_coeffs", _need(src, c, "distortion_coeffs"), (4,)))
+        res = _matrix(src, f"{name} resolution", _need(src, c, "resolution"), (2,))
+        if np.any(res < 1) or np.any(res != np.round(res)):
+            raise CalibrationError(
+                f"{src.path}: {name} resolution {res.tolist()} is not two positive integers")
+        cams.append((K, D, (int(res[0]), int(res[1]))))
+    (K1, D1, size1), (K2, D2, size2) = cams
+    if size1 != size2:
+        raise CalibrationError(
+            f"{src.path}: cam1 resolution {size2[0]}x{size2[1]} differs from cam0's "
+            f"{size1[0]}x{size1[1]}"
+        )
+    _check_size(src, size1, image_size)
+    M = _matrix(src, "cam1 T_cn_cnm1", _need(src, d["cam1"], "T_cn_cnm1"), (4, 4))
+    if not np.allclose(M[3], [0, 0, 0, 1], atol=1e-9):
+        raise CalibrationError(f"{src.path}: cam1 T_cn_cnm1 last row is {M[3].tolist()}, "
+                               f"expected [0, 0, 0, 1]")
+    rig = make_rig(K1, np.append(D1, 0.0), K2, np.append(D2, 0.0), M[:3, :3],
+                   M[:3, 3] * _unit(t_unit, "m"), size1, source=str(src.path))
+    more = [k for k in d if k not in ("cam0", "cam1")]
+    read = (f"{src.path}: Kalibr camchain (cam0, cam1 pinhole-radtan, T_cn_cnm1"
+            + (f"; ignored {', '.join(more)}" if more else "") + ")",)
+    return Imported(rig, "Kalibr camchain", read)
 
 
 __all__ = ["Imported", "import_calibration", "parse_image_size", "parse_yaml", "LunarvizError"]

@@ -212,3 +212,128 @@ def test_opencv_stereo_calib_bad_input(tmp_path, capsys, edit, needle):
     i = _fs_write(tmp_path / "intrinsics.yml", intr)
     e = _fs_write(tmp_path / "extrinsics.yml", extr)
     refused(capsys, [i, e], needle, tmp_path, ("--image-size", "1280x960"))
+
+
+# ------------------------------------------------------------------- 3. ROS camera_info pair
+
+
+def _flat(a) -> str:
+    return "[" + ", ".join(repr(float(x)) for x in np.asarray(a).ravel()) + "]"
+
+
+def _ros_yaml(name, K, D, R, P, size=(1280, 960), model="plumb_bob") -> str:
+    """camera_calibration_parsers' writeCalibrationYml layout (P in metres)."""
+    return (f"image_width: {size[0]}\nimage_height: {size[1]}\ncamera_name: {name}\n"
+            f"camera_matrix:\n  rows: 3\n  cols: 3\n  data: {_flat(K)}\n"
+            f"distortion_model: {model}\n"
+            f"distortion_coefficients:\n  rows: 1\n  cols: {np.size(D)}\n  data: {_flat(D)}\n"
+            f"rectification_matrix:\n  rows: 3\n  cols: 3\n  data: {_flat(R)}\n"
+            f"projection_matrix:\n  rows: 3\n  cols: 4\n  data: {_flat(P)}\n")
+
+
+def _ros_files(tmp_path, **right_edits):
+    R1, R2, P1, P2, _, _, _ = _rectify()
+    P2 = P2.copy()
+    P2[:, 3] /= 1000.0  # ROS: metres
+    left = tmp_path / "left.yaml"
+    right = tmp_path / "right.yaml"
+    left.write_text(_ros_yaml("left", RIG.K1, RIG.D1, R1, P1))
+    kw = dict(name="right", K=RIG.K2, D=RIG.D2, R=R2, P=P2) | right_edits
+    right.write_text(_ros_yaml(**kw))
+    return left, right
+
+
+def test_ros_camera_info_pair_gives_the_rig_back(tmp_path, capsys):
+    left, right = _ros_files(tmp_path)
+    out = tmp_path / "calibration.yaml"
+    assert main(["import-calibration", str(left), str(right), "-o", str(out)]) == 0
+    assert_same_rig(load_rig(out))
+    assert "ROS camera_info" in capsys.readouterr().out
+
+
+def test_ros_message_dump_form_and_separate_extrinsics(tmp_path, capsys):
+    """`rostopic echo` form (height, width, D, K, R, P flat lists) with R = I and P = K|0 on
+    both cameras (an unrectified pair): the extrinsics come from a third file."""
+    def dump(K, D):
+        P = np.hstack([K, np.zeros((3, 1))])
+        return (f"height: 960\nwidth: 1280\ndistortion_model: \"plumb_bob\"\nD: {_flat(D)}\n"
+                f"K: {_flat(K)}\nR: {_flat(np.eye(3))}\nP: {_flat(P)}\n"
+                f"binning_x: 0  # a comment\n")
+    left, right = tmp_path / "l.yaml", tmp_path / "r.yaml"
+    left.write_text(dump(RIG.K1, RIG.D1))
+    right.write_text(dump(RIG.K2, RIG.D2))
+    refused(capsys, [left, right], "Tx = 0", right)
+    extr = _fs_write(tmp_path / "extrinsics.yml", {"R": RIG.R, "T": RIG.T.reshape(3, 1)})
+    out = tmp_path / "calibration.json"
+    assert main(["import-calibration", str(left), str(right), str(extr), "-o", str(out)]) == 0
+    assert_same_rig(load_rig(out))
+
+
+@pytest.mark.parametrize("edit,needle", [
+    (dict(model="equidistant"), "distortion_model 'equidistant'"),
+    (dict(K=RIG.K2 * [[0], [1], [1]]), "non-positive focal"),
+    (dict(D=[0.1, float("nan"), 0, 0, 0]), "NaN"),
+    (dict(R=np.eye(2)), "rectification_matrix has 4 values"),
+    (dict(size=(640, 480)), "differs from the left"),
+])
+def test_ros_bad_input(tmp_path, capsys, edit, needle):
+    left, right = _ros_files(tmp_path, **edit)
+    refused(capsys, [left, right], needle, right)
+
+
+def test_ros_missing_key_and_single_file(tmp_path, capsys):
+    left, right = _ros_files(tmp_path)
+    right.write_text(right.read_text().replace("projection_matrix", "projection"))
+    refused(capsys, [left, right], "missing key projection_matrix", right)
+    refused(capsys, [left], "needs its partner", left)
+
+
+# ----------------------------------------------------------------------- 4. Kalibr camchain
+
+
+def _camchain(cam0_model="pinhole", dist="radtan", T=None, fu=None) -> str:
+    M = np.eye(4)
+    M[:3, :3], M[:3, 3] = RIG.R, RIG.T / 1000.0
+    M = M if T is None else T
+    rows = "\n".join(f"  - {_flat(r)}" for r in M)
+
+    def cam(K, D, extra=""):
+        return (f"  camera_model: {cam0_model}\n"
+                f"  intrinsics: {_flat([fu or K[0, 0], K[1, 1], K[0, 2], K[1, 2]])}\n"
+                f"  distortion_model: {dist}\n  distortion_coeffs: {_flat(D[:4])}\n"
+                f"  resolution: [1280, 960]\n  rostopic: /stereo/left/image_raw\n{extra}")
+    return ("# Kalibr camchain\ncam0:\n" + cam(RIG.K1, RIG.D1)
+            + "  cam_overlaps: [1]\ncam1:\n  T_cn_cnm1:\n" + rows + "\n"
+            + cam(RIG.K2, RIG.D2, "  cam_overlaps: [0]\n"))
+
+
+def test_kalibr_camchain_gives_the_rig_back(tmp_path, capsys):
+    rig0 = make_rig(RIG.K1, np.append(RIG.D1[:4], 0), RIG.K2, np.append(RIG.D2[:4], 0),
+                    RIG.R, RIG.T, RIG.image_size)
+    path = tmp_path / "camchain.yaml"
+    path.write_text(_camchain())
+    out = tmp_path / "calibration.yaml"
+    assert main(["import-calibration", str(path), "-o", str(out)]) == 0
+    assert_same_rig(load_rig(out), rig0)
+    assert "Kalibr camchain" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("kw,needle", [
+    (dict(dist="equidistant"), "equidistant (fisheye) is not supported"),
+    (dict(cam0_model="omni"), "camera_model 'omni'"),
+    (dict(fu=-5.0), "non-positive focal"),
+    (dict(T=np.eye(3)), "T_cn_cnm1 has 9 values, expected 4x4"),
+    (dict(T=np.full((4, 4), np.nan)), "NaN"),
+])
+def test_kalibr_bad_input(tmp_path, capsys, kw, needle):
+    path = tmp_path / "camchain.yaml"
+    path.write_text(_camchain(**kw))
+    refused(capsys, [path], needle, path)
+
+
+def test_kalibr_single_camera_and_unreadable_yaml(tmp_path, capsys):
+    path = tmp_path / "camchain.yaml"
+    path.write_text(_camchain().split("cam1:")[0])
+    refused(capsys, [path], "without cam1", path)
+    path.write_text("cam0:\n  intrinsics: [1, 2\n")
+    refused(capsys, [path], "unreadable YAML", path)
