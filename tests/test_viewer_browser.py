@@ -193,6 +193,9 @@ def test_samples_and_exports_download(env):
     assert (ply["state"] == d.state_code).all()
     np.testing.assert_allclose(ply["hardness_kgcm2"], d.hardness_kgcm2, rtol=1e-6)
     assert (d.exports_dir / "cloud.ply").is_file()  # also written in session/output/exports
+    cc = download("Cloud PLY for CloudCompare")
+    assert cc.name == "cloud_cloudcompare.ply"
+    assert (cloud_io.read_ply(cc)["scalar_state"] == d.state_code).all()
     pts = download("Points CSV").read_text().splitlines()
     head = pts[0].split(",")
     row = dict(zip(head, pts[1 + got].split(",")))
