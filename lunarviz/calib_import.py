@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import CalibrationError, LunarvizError
+from .errors import CalibrationError, InputError, LunarvizError
 from .rig import StereoRig, make_rig, note_ignored_keys
 
 T_UNITS_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
@@ -80,7 +80,8 @@ def _sniff(path: Path) -> _Src:
         raise CalibrationError(f"{path}: file not found")
     raw = path.read_bytes()
     head = raw[:262144]
-    if b"GEOMETRIC_CAMERA_MODEL" in head:
+    if (b"GEOMETRIC_CAMERA_MODEL" in head or path.suffix.lower() in (".img", ".lbl")
+            or re.search(rb"^\s*(PDS_VERSION_ID|GROUP|OBJECT)\s*=", head, re.M)):
         return _Src(path, "pds", head.replace(b"\0", b"").decode("latin-1"))
     try:
         text = raw.decode("utf-8")
@@ -350,6 +351,8 @@ def import_calibration(
         return _read_ros(srcs, image_size, t_unit)
     if kinds == ["kalibr"] and len(srcs) == 1:
         return _read_kalibr(srcs[0], image_size, t_unit)
+    if set(kinds) <= {"pds", "m20"}:
+        return _read_cmod_pair(srcs, image_size, t_unit, max_residual_px)
     names = ", ".join(f"{s.path} ({KIND_NAMES[s.kind]})" for s in srcs)
     raise CalibrationError(
         f"cannot make a stereo rig of {names}: give one lunarviz or Kalibr file, OpenCV "
@@ -551,6 +554,368 @@ def _read_kalibr(src: _Src, image_size, t_unit) -> Imported:
     read = (f"{src.path}: Kalibr camchain (cam0, cam1 pinhole-radtan, T_cn_cnm1"
             + (f"; ignored {', '.join(more)}" if more else "") + ")",)
     return Imported(rig, "Kalibr camchain", read)
+
+
+# ---------------------------------------------------------- CAHV, CAHVOR, CAHVORE camera models
+
+CMOD_TYPES = ("CAHV", "CAHVOR", "CAHVORE")
+GRID = (33, 25)  # residual grid over the image (columns, rows), corners included
+FIT_GRID = (41, 31)
+RANGE_M = 2.0  # points along the model's rays (matters only for a non-central CAHVORE)
+
+
+@dataclass(frozen=True)
+class CameraVectors:
+    """A CAHV, CAHVOR or CAHVORE camera model (Yakimovsky & Cunningham; Gennery 2001).
+
+    Attributes:
+        kind: "CAHV", "CAHVOR" or "CAHVORE".
+        C: (3,) centre (metres, the model's frame); A: (3,) unit axis; H, V: (3,) model px.
+        O: (3,) unit optical axis and R: (3,) radial terms (CAHVOR, CAHVORE), E: (3,)
+            entrance-pupil terms and linearity (CAHVORE: 1 perspective, 0 fisheye).
+        frame: the reference frame the label names, or None.
+        size: (w, h) of the image the label describes, or None.
+    """
+
+    kind: str
+    C: np.ndarray
+    A: np.ndarray
+    H: np.ndarray
+    V: np.ndarray
+    O: np.ndarray | None = None  # noqa: E741 (the model's name)
+    R: np.ndarray | None = None
+    E: np.ndarray | None = None
+    linearity: float = 1.0
+    frame: str | None = None
+    size: tuple[int, int] | None = None
+
+    def project(self, P: np.ndarray) -> np.ndarray:
+        """(N, 2) model pixels of points P (N, 3)."""
+        d = P - self.C
+        if self.kind != "CAHV":
+            zeta = d @ self.O
+            lamv = d - zeta[:, None] * self.O
+            lam = np.linalg.norm(lamv, axis=1)
+            if self.kind == "CAHVOR":
+                tau = (lam / zeta) ** 2
+                mu = self.R[0] + self.R[1] * tau + self.R[2] * tau ** 2
+                d = d + mu[:, None] * lamv
+            else:
+                theta = np.arctan2(lam, zeta)
+                for _ in range(50):  # the ray from the entrance pupil C + s(theta) O to P
+                    f = (zeta - self._shift(theta)) * np.sin(theta) - lam * np.cos(theta)
+                    h = 1e-7
+                    f2 = (zeta - self._shift(theta + h)) * np.sin(theta + h) \
+                        - lam * np.cos(theta + h)
+                    step = f / np.where(np.abs(f2 - f) > 0, (f2 - f) / h, 1.0)
+                    theta = theta - step
+                    if np.all(np.abs(step) < 1e-13):
+                        break
+                chi = self._chi(theta)
+                chip = (1 + self.R[0]) * chi + self.R[1] * chi ** 3 + self.R[2] * chi ** 5
+                u = lamv / np.where(lam > 0, lam, 1.0)[:, None]
+                d = self.O[None, :] + chip[:, None] * u
+        za = d @ self.A
+        return np.stack([(d @ self.H) / za, (d @ self.V) / za], axis=1)
+
+    def rays(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Origins (N, 3) and unit directions (N, 3) of the rays of model pixels xy (N, 2)."""
+        x, y = xy[:, :1], xy[:, 1:]
+        w = np.cross(self.V - y * self.A, self.H - x * self.A)
+        w = w * np.sign(w @ self.A)[:, None]
+        origin = np.broadcast_to(self.C, w.shape).copy()
+        if self.kind != "CAHV":
+            wo = w / (w @ self.O)[:, None]
+            lamv = wo - self.O
+            lp = np.linalg.norm(lamv, axis=1)
+            u = lamv / np.where(lp > 0, lp, 1.0)[:, None]
+            r0, r1, r2 = self.R
+            t = lp.copy()  # both models: lp = t (1 + r0 + r1 t^2 + r2 t^4), solved for t
+            for _ in range(100):
+                g = (1 + r0) * t + r1 * t ** 3 + r2 * t ** 5 - lp
+                dg = (1 + r0) + 3 * r1 * t ** 2 + 5 * r2 * t ** 4
+                step = g / dg
+                t = t - step
+                if np.all(np.abs(step) < 1e-14):
+                    break
+            if self.kind == "CAHVOR":
+                w = self.O[None, :] + t[:, None] * u
+            else:
+                theta = self._theta(t)
+                w = np.cos(theta)[:, None] * self.O + np.sin(theta)[:, None] * u
+                origin = origin + self._shift(theta)[:, None] * self.O
+        return origin, w / np.linalg.norm(w, axis=1)[:, None]
+
+    def _chi(self, theta):
+        L = self.linearity
+        if L > 1e-15:
+            return np.tan(L * theta) / L
+        if L < -1e-15:
+            return np.sin(L * theta) / L
+        return theta
+
+    def _theta(self, chi):
+        L = self.linearity
+        if L > 1e-15:
+            return np.arctan(L * chi) / L
+        if L < -1e-15:
+            return np.arcsin(np.clip(L * chi, -1, 1)) / L
+        return chi
+
+    def _shift(self, theta):
+        if self.E is None:
+            return np.zeros_like(theta)
+        t2 = theta * theta
+        st = np.where(np.abs(theta) > 1e-8, theta / np.where(theta == 0, 1, np.sin(theta)), 1.0)
+        return (st - 1.0) * (self.E[0] + self.E[1] * t2 + self.E[2] * t2 * t2)
+
+
+def _vec3(src: _Src, name: str, text: str) -> np.ndarray:
+    """Three numbers "a, b, c" (stricter than groundview's reader: NaN and extra values are
+    refused, not skipped)."""
+    items = [x.strip() for x in text.strip().strip("()").split(",")]
+    try:
+        v = np.array([float(x) for x in items], float)
+    except ValueError:
+        v = np.array([])
+    if v.size != 3:
+        raise CalibrationError(f"{src.path}: {name} ({text.strip()}): expected 3 numbers")
+    if not np.all(np.isfinite(v)):
+        raise CalibrationError(f"{src.path}: {name} contains NaN or infinity")
+    return v
+
+
+def read_camera_model(src: _Src) -> CameraVectors:
+    """The camera model of a PDS3 label or Mars 2020 metadata file."""
+    from . import groundview
+
+    if src.kind == "pds":
+        label = src.data
+        g = re.search(r"GROUP\s*=\s*GEOMETRIC_CAMERA_MODEL(.*?)END_GROUP", label, re.S)
+        if g is None:
+            raise CalibrationError(f"{src.path}: PDS label without a GEOMETRIC_CAMERA_MODEL group")
+        group = g.group(1)
+        m = re.search(r"MODEL_TYPE\s*=\s*\"?(\w+)", group)
+        kind = m.group(1).upper() if m else "CAHV"
+
+        def comp(k):
+            c = re.search(rf"MODEL_COMPONENT_{k}\s*=\s*\(([^)]*)\)", group)
+            if c is None:
+                raise CalibrationError(f"{src.path}: {kind} model without MODEL_COMPONENT_{k}")
+            return _vec3(src, f"MODEL_COMPONENT_{k}", c.group(1))
+
+        def scalar(k, default):
+            c = re.search(rf"MODEL_COMPONENT_{k}\s*=\s*([-+0-9.eE]+)", group)
+            return float(c.group(1)) if c else default
+
+        if kind not in CMOD_TYPES:
+            raise CalibrationError(
+                f"{src.path}: camera model type {kind} is not supported ({', '.join(CMOD_TYPES)})"
+            )
+        vecs = [comp(k) for k in range(1, {"CAHV": 4, "CAHVOR": 6, "CAHVORE": 7}[kind] + 1)]
+        try:
+            groundview.from_pds_label(label)  # groundview's reader agrees on C, A, H, V
+        except InputError as e:
+            raise CalibrationError(f"{src.path}: {e}") from None
+        mtype, mparm = scalar(8, 1), scalar(9, 0.0)
+        f = re.search(r"REFERENCE_COORD_SYSTEM_NAME\s*=\s*\"?(\w+)", group)
+        fi = re.search(r"REFERENCE_COORD_SYSTEM_INDEX\s*=\s*\(([^)]*)\)", group)
+        frame = (f.group(1) + (f" ({fi.group(1)})" if fi else "")) if f else None
+        size = None
+        im = re.search(r"OBJECT\s*=\s*IMAGE\s(.*?)END_OBJECT\s*=\s*IMAGE", label, re.S)
+        if im:
+            ls = re.search(r"\bLINE_SAMPLES\s*=\s*(\d+)", im.group(1))
+            ln = re.search(r"\bLINES\s*=\s*(\d+)", im.group(1))
+            if ls and ln:
+                size = (int(ls.group(1)), int(ln.group(1)))
+    else:
+        meta = src.data
+        kind = str(meta.get("camera_model_type", "")).upper()
+        if "camera_model_component_list" not in meta:
+            raise CalibrationError(f"{src.path}: Mars 2020 metadata without a camera model "
+                                   f"(camera_model_component_list)")
+        if kind not in CMOD_TYPES:
+            raise CalibrationError(
+                f"{src.path}: camera model type {kind or 'none'} is not supported "
+                f"({', '.join(CMOD_TYPES)})"
+            )
+        parts = str(meta["camera_model_component_list"]).split(";")
+        n = {"CAHV": 4, "CAHVOR": 6, "CAHVORE": 7}[kind]
+        if len(parts) < n:
+            raise CalibrationError(
+                f"{src.path}: {kind} model with {len(parts)} components, expected {n}")
+        vecs = [_vec3(src, f"camera model component {i + 1}", parts[i]) for i in range(n)]
+        try:
+            groundview.from_m20_metadata(meta)
+        except InputError as e:
+            raise CalibrationError(f"{src.path}: {e}") from None
+        try:
+            mtype = float(parts[7]) if len(parts) > 7 else 1
+            mparm = float(parts[8]) if len(parts) > 8 else 0.0
+        except ValueError:
+            raise CalibrationError(f"{src.path}: CAHVORE type/parameter {parts[7:9]} are not "
+                                   f"numbers") from None
+        frame = None
+        size = None
+        dim = re.findall(r"\d+", str(meta.get("dimension", "")))
+        if len(dim) == 2:
+            size = (int(dim[0]), int(dim[1]))
+    linearity = 1.0
+    if kind == "CAHVORE":
+        linearity = {1: 1.0, 2: 0.0}.get(int(mtype), mparm if int(mtype) == 3 else None)
+        if linearity is None:
+            raise CalibrationError(f"{src.path}: CAHVORE model type {mtype:g} is not 1, 2 or 3")
+    C, A, H, V = vecs[:4]
+    nA = np.linalg.norm(A)
+    if abs(nA - 1) > 1e-3:
+        raise CalibrationError(f"{src.path}: the model's A is not a unit vector (|A| = {nA:g})")
+    O = R = E = None  # noqa: E741
+    if kind != "CAHV":
+        O, R = vecs[4] / np.linalg.norm(vecs[4]), vecs[5]  # noqa: E741
+    if kind == "CAHVORE":
+        E = vecs[6]
+    return CameraVectors(kind, C, A / nA, H, V, O, R, E, float(linearity), frame, size)
+
+
+def cahv_pinhole(m: CameraVectors, where) -> tuple[np.ndarray, np.ndarray, float]:
+    """K (3, 3, no skew), R_cam (world -> camera, rows x right, y down, z = A) and the skew
+    (px) of the CAHV part of ``m``: ``x = fx X/Z + skew Y/Z + cx``, ``y = fy Y/Z + cy``."""
+    a = m.A
+    hc, vc = float(a @ m.H), float(a @ m.V)
+    Hp, Vp = m.H - hc * a, m.V - vc * a
+    fy = float(np.linalg.norm(Vp))
+    if fy <= 0:
+        raise CalibrationError(f"{where}: the model's V is parallel to A (non-positive focal)")
+    e2 = Vp / fy
+    e1 = np.cross(e2, a)
+    fx, skew = float(Hp @ e1), float(Hp @ e2)
+    if fx <= 0:
+        raise CalibrationError(
+            f"{where}: non-positive focal length fx {fx:g} (H points left of V x A: mirrored axes)"
+        )
+    K = np.array([[fx, 0.0, hc], [0.0, fy, vc], [0.0, 0.0, 1.0]])
+    return K, np.stack([e1, e2, a]), skew
+
+
+def _grid(size, n) -> np.ndarray:
+    xs = np.linspace(0, size[0] - 1, n[0])
+    ys = np.linspace(0, size[1] - 1, n[1])
+    return np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
+
+
+def grid_residual(m: CameraVectors, K, D, R_cam, size, n=GRID) -> float:
+    """Largest pixel distance, over a grid of the image, between the model and the OpenCV
+    camera (K, D, R_cam at the model's C), rays projected both ways: the model's rays by
+    OpenCV, and OpenCV's rays by the model."""
+    import cv2
+
+    g = _grid(size, n)
+    o, d = m.rays(g)
+    X = (o + RANGE_M * d - m.C) @ R_cam.T
+    p1, _ = cv2.projectPoints(X.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K, D)
+    e1 = np.linalg.norm(p1.reshape(-1, 2) - g, axis=1)
+    crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-14)
+    xn = cv2.undistortPoints(g.reshape(-1, 1, 2), K, D, criteria=crit).reshape(-1, 2)
+    rays = np.hstack([xn, np.ones((len(xn), 1))]) @ R_cam
+    P = m.C + RANGE_M * rays / np.linalg.norm(rays, axis=1)[:, None]
+    e2 = np.linalg.norm(m.project(P) - g, axis=1)
+    return float(max(np.nanmax(e1), np.nanmax(e2)))
+
+
+def fit_opencv(m: CameraVectors, size, where) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """K, D (5,), R_cam of OpenCV's pinhole + k1 k2 p1 p2 k3 fitted to ``m`` over the image
+    (least squares over a grid of the model's rays; the camera frame may turn a little)."""
+    import cv2
+    from scipy.optimize import least_squares
+
+    K0, R0, _ = cahv_pinhole(m, where)
+    g = _grid(size, FIT_GRID)
+    o, d = m.rays(g)
+    obj = ((o + RANGE_M * d - m.C) @ R0.T).reshape(-1, 1, 3)
+
+    def unpack(p):
+        K = np.array([[p[3], 0, p[5]], [0, p[4], p[6]], [0, 0, 1.0]])
+        return p[:3], K, p[7:12]
+
+    def res(p):
+        r, K, D = unpack(p)
+        proj, _ = cv2.projectPoints(obj, r, np.zeros(3), K, D)
+        return (proj.reshape(-1, 2) - g).ravel()
+
+    def jac(p):
+        r, K, D = unpack(p)
+        _, J = cv2.projectPoints(obj, r, np.zeros(3), K, D)
+        return np.hstack([J[:, 0:3], J[:, 6:10], J[:, 10:15]])
+
+    p0 = np.concatenate([np.zeros(3), [K0[0, 0], K0[1, 1], K0[0, 2], K0[1, 2]], np.zeros(5)])
+    sol = least_squares(res, p0, jac=jac, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15,
+                        max_nfev=2000)
+    r, K, D = unpack(sol.x)
+    return K, D, cv2.Rodrigues(r)[0] @ R0
+
+
+def _read_cmod_pair(srcs, image_size, t_unit, max_residual_px) -> Imported:
+    if len(srcs) != 2:
+        raise CalibrationError(
+            f"{srcs[0].path}: a camera model gives one camera: give two (left, right)"
+            if len(srcs) == 1 else
+            f"{len(srcs)} camera models given: give two (left, right)"
+        )
+    models = [read_camera_model(s) for s in srcs]
+    (s1, m1), (s2, m2) = zip(srcs, models)
+    if m1.frame and m2.frame and m1.frame != m2.frame:
+        raise CalibrationError(
+            f"{s2.path}: model in frame {m2.frame}, the left one ({s1.path}) in {m1.frame}: "
+            f"a pair's models must share their reference frame"
+        )
+    notes = []
+    sizes = []
+    for s, m in zip(srcs, models):
+        size = image_size or m.size
+        if size is None:
+            raise CalibrationError(
+                f"{s.path}: the label gives no image size: give --image-size WxH")
+        sizes.append(tuple(size))
+    if sizes[0] != sizes[1]:
+        raise CalibrationError(
+            f"{s2.path}: image {sizes[1][0]}x{sizes[1][1]} differs from the left's "
+            f"{sizes[0][0]}x{sizes[0][1]} ({s1.path}); give --image-size WxH"
+        )
+    size = sizes[0]
+    cams, read, worst = [], [], 0.0
+    fitted = any(m.kind != "CAHV" for m in models)
+    for s, m, side in ((s1, m1, "left"), (s2, m2, "right")):
+        if m.kind == "CAHV":  # exactly a pinhole (a skew, if any, is dropped and measured)
+            K, Rc, skew = cahv_pinhole(m, s.path)
+            D = np.zeros(5)
+            r = grid_residual(m, K, D, Rc, size)
+            if abs(skew) > 0:
+                notes.append(f"{s.path}: CAHV skew {skew:.3g} px dropped (lunarviz's K has "
+                             f"none): {r:.2g} px at most")
+        else:
+            K, D, Rc = fit_opencv(m, size, s.path)
+            r = grid_residual(m, K, D, Rc, size)
+        if r > max_residual_px:
+            raise CalibrationError(
+                f"{s.path}: {m.kind} model not represented by OpenCV's distortion model within "
+                f"{max_residual_px:g} px: fit residual {r:.3f} px over the {size[0]}x{size[1]} "
+                f"image"
+            )
+        worst = max(worst, r)
+        cx, cy = K[0, 2], K[1, 2]
+        if not (0 <= cx < size[0] and 0 <= cy < size[1]):
+            notes.append(f"{s.path}: principal point ({cx:.1f}, {cy:.1f}) lies outside the "
+                         f"{size[0]}x{size[1]} image: check --image-size (the model's pixel grid)")
+        cams.append((K, D, Rc, m))
+        read.append(f"{s.path}: {m.kind} ({side}"
+                    + (f", frame {m.frame}" if m.frame else "")
+                    + (f", fit residual {r:.4f} px" if m.kind != "CAHV" else "") + ")")
+    (K1, D1, R1, m1), (K2, D2, R2, m2) = cams
+    R = R2 @ R1.T
+    T = R2 @ (m1.C - m2.C) * _unit(t_unit, "m")
+    rig = make_rig(K1, D1, K2, D2, R, T, size, source=f"{s1.path} + {s2.path}")
+    kind = "+".join(sorted({m1.kind, m2.kind}, key=CMOD_TYPES.index)) + " camera models"
+    return Imported(rig, kind, tuple(read), worst if fitted else None, tuple(notes))
 
 
 __all__ = ["Imported", "import_calibration", "parse_image_size", "parse_yaml", "LunarvizError"]

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import logging
+import re
 from pathlib import Path
 
 import cv2
@@ -337,3 +338,219 @@ def test_kalibr_single_camera_and_unreadable_yaml(tmp_path, capsys):
     refused(capsys, [path], "without cam1", path)
     path.write_text("cam0:\n  intrinsics: [1, 2\n")
     refused(capsys, [path], "unreadable YAML", path)
+
+
+# ------------------------------------------------------------------ 5. CAHV pairs (PDS3 labels)
+
+
+def _label(C, A, H, V, extra=(), kind=None, frame="ROVER_FRAME") -> str:
+    """A PDS3 GEOMETRIC_CAMERA_MODEL group like the MER labels' (full float precision)."""
+    vecs = [C, A, H, V, *extra]
+    kind = kind or {4: "CAHV", 6: "CAHVOR", 7: "CAHVORE"}[len(vecs)]
+    comps = "".join(f"  MODEL_COMPONENT_{i + 1} = ({','.join(repr(float(x)) for x in v)})\n"
+                    for i, v in enumerate(vecs))
+    return (f"GROUP = GEOMETRIC_CAMERA_MODEL\n  MODEL_TYPE = {kind}\n{comps}"
+            f"  REFERENCE_COORD_SYSTEM_NAME = {frame}\nEND_GROUP = GEOMETRIC_CAMERA_MODEL\n")
+
+
+def _cahv_of(K, R_cam, C):
+    """CAHV vectors of a pinhole K (no skew) at C (m) looking along R_cam's third row."""
+    e1, e2, a = R_cam
+    return C, a, K[0, 0] * e1 + K[0, 2] * a, K[1, 1] * e2 + K[1, 2] * a
+
+
+R_LEFT = _rotation(1.2, -0.4, 0.3)  # rover frame -> left camera
+C_LEFT = np.array([0.45, 0.14, -1.23])
+
+
+def _cahv_pair(tmp_path, rig=RIG):
+    R_right = rig.R @ R_LEFT
+    C_right = C_LEFT - R_right.T @ rig.T / 1000.0
+    left, right = tmp_path / "left.lbl", tmp_path / "right.lbl"
+    left.write_text(_label(*_cahv_of(rig.K1, R_LEFT, C_LEFT)))
+    right.write_text(_label(*_cahv_of(rig.K2, R_right, C_right)))
+    return left, right
+
+
+def test_cahv_pair_is_exactly_the_pinhole_rig(tmp_path, capsys):
+    rig0 = make_rig(RIG.K1, np.zeros(5), RIG.K2, np.zeros(5), RIG.R, RIG.T, RIG.image_size)
+    left, right = _cahv_pair(tmp_path, rig0)
+    out = tmp_path / "calibration.yaml"
+    assert main(["import-calibration", str(left), str(right), "-o", str(out),
+                 "--image-size", "1280x960"]) == 0
+    assert_same_rig(load_rig(out), rig0)
+    text = capsys.readouterr().out
+    assert "CAHV camera models" in text and f"baseline {RIG.baseline_mm:.3f} mm" in text
+    assert "fit residual" not in text
+
+
+def _shifted_partner(path: Path, tmp_path: Path, baseline_m=0.2) -> Path:
+    """A right camera for a real single model: the same vectors, C moved by baseline_m along
+    the camera's x axis (the real pairs' partners are not in tests/data)."""
+    from lunarviz.calib_import import _sniff, cahv_pinhole, read_camera_model
+
+    text = path.read_text(encoding="latin-1")
+    m = read_camera_model(_sniff(path))
+    _, R_cam, _ = cahv_pinhole(m, path)
+    C2 = m.C + baseline_m * R_cam[0]
+    if path.suffix == ".json":
+        meta = json.loads(text)
+        parts = meta["camera_model_component_list"].split(";")
+        parts[0] = "(" + ",".join(repr(float(x)) for x in C2) + ")"
+        meta["camera_model_component_list"] = ";".join(parts)
+        new = json.dumps(meta)
+    else:
+        new = re.sub(r"MODEL_COMPONENT_1(\s*)= \([^)]*\)",
+                     lambda mm: f"MODEL_COMPONENT_1{mm.group(1)}= ("
+                     + ",".join(repr(float(x)) for x in C2) + ")", text)
+    out = tmp_path / ("right_" + path.name)
+    out.write_text(new, encoding="latin-1")
+    return out
+
+
+@pytest.mark.parametrize("name", ["2n295663162_camera_model.lbl", "2n295212876_camera_model.lbl"])
+def test_real_spirit_cahv_converts_exactly(tmp_path, capsys, name):
+    left = REAL / name
+    right = _shifted_partner(left, tmp_path)
+    out = tmp_path / "calibration.yaml"
+    assert main(["import-calibration", str(left), str(right), "-o", str(out),
+                 "--image-size", "1024x1024"]) == 0
+    rig = load_rig(out)
+    np.testing.assert_allclose(rig.T, [-200.0, 0.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(rig.R, np.eye(3), atol=1e-12)
+    assert rig.K1[0, 2] == pytest.approx(511.5, abs=0.01)  # A.H, cameras.json
+    assert np.all(rig.D1 == 0)
+    # exact up to the skew the vectors carry (1e-4 px), which lunarviz's K cannot hold
+    text = capsys.readouterr().out
+    figure = float(text.split("dropped (lunarviz's K has none): ")[1].split(" px")[0])
+    assert figure < 1e-4
+
+
+@pytest.mark.parametrize("edit,needle", [
+    (lambda t: t.replace("GROUP = GEOMETRIC_CAMERA_MODEL", "GROUP = OTHER"),
+     "without a GEOMETRIC_CAMERA_MODEL"),
+    (lambda t: t.replace("MODEL_TYPE = CAHV", "MODEL_TYPE = PSPH"), "type PSPH is not supported"),
+    (lambda t: t.replace("MODEL_COMPONENT_3", "MODEL_COMPONENT_X"), "MODEL_COMPONENT_3"),
+    (lambda t: t.replace("MODEL_COMPONENT_2 = (", "MODEL_COMPONENT_2 = (nan,"), "3 numbers"),
+    (lambda t: re.sub(r"(MODEL_COMPONENT_4 = \()[^,]*", r"\1nan", t), "NaN"),
+])
+def test_cahv_bad_labels(tmp_path, capsys, edit, needle):
+    left, right = _cahv_pair(tmp_path)
+    right.write_text(edit(right.read_text()))
+    refused(capsys, [left, right], needle, right, ("--image-size", "1280x960"))
+
+
+def test_cahv_mirrored_single_and_other_frame(tmp_path, capsys):
+    left, right = _cahv_pair(tmp_path)
+    C, A, H, V = _cahv_of(RIG.K2, RIG.R @ R_LEFT, C_LEFT)
+    right.write_text(_label(C, A, -H + 2 * (A @ H) * A, V))
+    refused(capsys, [left, right], "non-positive focal", right, ("--image-size", "1280x960"))
+    refused(capsys, [left], "give two", left, ("--image-size", "1280x960"))
+    refused(capsys, [left, left], "no image size", left)
+    right.write_text(_label(C, A, H, V, frame="SITE_FRAME"))
+    refused(capsys, [left, right], "share their reference frame", right,
+            ("--image-size", "1280x960"))
+
+
+# ------------------------------------------------- 6. CAHVOR / CAHVORE fitted to OpenCV's model
+
+RADIAL = make_rig(RIG.K1, [-0.21, 0.08, 0, 0, 0], RIG.K2, [-0.19, 0.05, 0, 0, 0], RIG.R,
+                  RIG.T, RIG.image_size)
+
+
+def _cahvor_pair(tmp_path, kind="CAHVOR", rig=RADIAL, json_right=False):
+    """A CAHVOR (or perspective CAHVORE, E = 0) pair with O = A and R = (0, k1, k2): exactly
+    OpenCV's radial k1, k2, so the fit must give the rig back."""
+    R_right = rig.R @ R_LEFT
+    C_right = C_LEFT - R_right.T @ rig.T / 1000.0
+    paths = []
+    for name, K, D, Rc, C in (("left", rig.K1, rig.D1, R_LEFT, C_LEFT),
+                              ("right", rig.K2, rig.D2, R_right, C_right)):
+        C_, A, H, V = _cahv_of(K, Rc, C)
+        extra = [A, [0.0, D[0], D[1]]] + ([[0.0, 0.0, 0.0]] if kind == "CAHVORE" else [])
+        if json_right:
+            p = tmp_path / f"{name}-metadata.json"
+            vecs = [C_, A, H, V, *extra]
+            p.write_text(json.dumps({
+                "camera_model_type": kind, "dimension": "(1280,960)",
+                "camera_model_component_list": ";".join(
+                    "(" + ",".join(repr(float(x)) for x in v) + ")" for v in vecs) + ";1;0.0"}))
+        else:
+            p = tmp_path / f"{name}.lbl"
+            p.write_text(_label(C_, A, H, V, extra, kind=kind))
+        paths.append(p)
+    return paths
+
+
+@pytest.mark.parametrize("kind", ["CAHVOR", "CAHVORE"])
+def test_cahvor_radial_pair_fits_back_to_the_rig(tmp_path, capsys, kind):
+    left, right = _cahvor_pair(tmp_path, kind)
+    out = tmp_path / "calibration.yaml"
+    assert main(["import-calibration", str(left), str(right), "-o", str(out),
+                 "--image-size", "1280x960"]) == 0
+    assert_same_rig(load_rig(out), RADIAL, d_atol=1e-7)
+    text = capsys.readouterr().out
+    figure = float(text.split("fit residual ")[1].split(" px")[0])
+    assert figure < 1e-4
+
+
+def test_cahvore_metadata_pair_takes_its_size_from_dimension(tmp_path, capsys):
+    left, right = _cahvor_pair(tmp_path, "CAHVORE", json_right=True)
+    out = tmp_path / "calibration.yaml"
+    assert main(["import-calibration", str(left), str(right), "-o", str(out)]) == 0
+    assert_same_rig(load_rig(out), RADIAL, d_atol=1e-7)
+
+
+def test_real_spirit_cahvor_is_refused_with_its_residual_then_accepted(tmp_path, capsys):
+    """Spirit sol 1869 EDR (CAHVOR, 1024 x 1024): O is 2.7 deg off A and the CAHV part has a
+    0.7 px skew; OpenCV's five terms leave ~1.03 px at the corners."""
+    left = REAL / "2n292280938_camera_model.lbl"
+    right = _shifted_partner(left, tmp_path)
+    refused(capsys, [left, right], "fit residual 1.0", left, ("--image-size", "1024x1024"))
+    out = tmp_path / "calibration.yaml"
+    assert main(["import-calibration", str(left), str(right), "-o", str(out),
+                 "--image-size", "1024x1024", "--max-residual", "1.5"]) == 0
+    text = capsys.readouterr().out
+    figure = float(text.split("  fit residual ")[1].split(" px")[0])
+    assert 0.9 < figure < 1.1
+    rig = load_rig(out)
+    assert rig.baseline_mm == pytest.approx(200.0, abs=1e-6)
+    assert abs(rig.T[0] + 200) < 1.0  # the fitted camera frame turns a little
+
+
+@pytest.mark.parametrize("name,size,low,high", [
+    ("nrf_0731_metadata.json", None, 15, 30),  # model grid = the PNG's (cameras.json)
+    ("nlf_0670_metadata.json", "5120x3840", 40, 80),  # the full sensor
+])
+def test_real_perseverance_cahvore_fisheye_is_refused_with_its_residual(
+        tmp_path, capsys, name, size, low, high):
+    """Perseverance Navcam CAHVORE, type 2 (fisheye, linearity 0) over 96 x 73 deg: not a
+    pinhole + five terms; the one line gives the figure; --max-residual above it converts."""
+    left = REAL / name
+    right = _shifted_partner(left, tmp_path, 0.424)
+    extra = ("--image-size", size) if size else ()
+    refused(capsys, [left, right], "fit residual", left, extra)
+    out = tmp_path / "calibration.yaml"
+    assert main(["import-calibration", str(left), str(right), "-o", str(out), *extra,
+                 "--max-residual", str(high)]) == 0
+    figure = float(capsys.readouterr().out.split("  fit residual ")[1].split(" px")[0])
+    assert low < figure < high
+    assert load_rig(out).baseline_mm == pytest.approx(424.0, abs=1e-6)
+
+
+@pytest.mark.parametrize("edit,needle", [
+    (lambda m: m.pop("camera_model_component_list"), "without a camera model"),
+    (lambda m: m.update(camera_model_type="PSPH"), "type PSPH is not supported"),
+    (lambda m: m.update(camera_model_component_list=";".join(
+        m["camera_model_component_list"].split(";")[:3])), "3 components, expected 7"),
+    (lambda m: m.update(camera_model_component_list=m["camera_model_component_list"]
+                        .replace("(0.950849,", "(nan,")), "NaN"),
+    (lambda m: m.update(camera_model_component_list=m["camera_model_component_list"]
+                        .replace(";2;0.0", ";7;0.0")), "type 7"),
+])
+def test_m20_bad_metadata(tmp_path, capsys, edit, needle):
+    meta = json.loads((REAL / "nlf_0670_metadata.json").read_text())
+    edit(meta)
+    bad = tmp_path / "bad-metadata.json"
+    bad.write_text(json.dumps(meta))
+    refused(capsys, [bad, bad], needle, bad, ("--max-residual", "100"))
