@@ -85,9 +85,13 @@ class RutFindConfig:
         fine_grow: the same for the fine pass's redrawing of the edges (1: none). Stereo
             smears a depth step (an occluded rut wall seen at a grazing angle) over half a
             matching window; below the full threshold that smear is most of what grows.
-        fine_erode: peel one grid cell off the redrawn ruts (the smear's width): on the
-            24-scene bench point precision min 0.90 -> 0.93, median 0.976 -> 0.990, but mask
-            IoU median 0.870 -> 0.847 (the walls go too). Off by default.
+        fine_erode: peel one grid cell off every side of the redrawn ruts: on the 24-scene
+            bench point precision min 0.90 -> 0.93, median 0.976 -> 0.990, but mask IoU median
+            0.870 -> 0.847 (the walls go too). Off by default.
+        fine_erode_near: peel this many grid cells off the side of each rut that faces the
+            camera (below it in the image), where the occluded near wall's smear spills onto
+            the ground: with 2 (the default), point precision min 0.90 -> 0.94, median 0.978 ->
+            0.984, IoU median 0.870 -> 0.863 and min 0.769 -> 0.799 (0: none).
         smooth_px: side of the box that smooths the coarse depth (coarse pixels).
         min_track_length_mm: shortest track (a crater cut by the image border can look
             elongated over 400-450 mm; a wheel track in view is longer).
@@ -120,6 +124,7 @@ class RutFindConfig:
     grow: float = 0.5
     fine_grow: float = 1.0
     fine_erode: bool = False
+    fine_erode_near: int = 2
     smooth_px: int = 5
     min_track_length_mm: float = 600.0
     min_elongation: float = 3.0
@@ -572,6 +577,12 @@ def refine_ruts(xy: np.ndarray, depth_mm: np.ndarray, z_mm: np.ndarray, ground: 
         # the matcher smears a depth step over 1-2 grid cells (a rut wall occluded at a grazing
         # view): the outermost cell of a rut is more often the smear than the wall
         mask = cv2.erode(mask.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0
+    # the occluded wall is the one nearer the camera, below the rut in the image: there the
+    # smear spills onto the ground in front of it; peel the rut's lowest cells per column
+    for _ in range(int(cfg.fine_erode_near)):
+        below = np.zeros_like(mask)
+        below[:-1] = mask[1:]
+        mask &= below
     if not seed.any():
         return np.zeros(len(xy), np.int32), np.zeros_like(labels_r)
     _, (iy, ix) = distance_transform_edt(~seed, return_indices=True)
