@@ -146,8 +146,14 @@ def _dist5(name: str, D, source: str):
     return D
 
 
-def load_rig(path: str | Path) -> StereoRig:
-    """Read a calibration file (.yaml/.yml in OpenCV FileStorage form, or .json)."""
+def load_rig(path: str | Path, image_size: tuple[int, int] | None = None) -> StereoRig:
+    """Read a calibration file (.yaml/.yml in OpenCV FileStorage form, or .json).
+
+    The same readers as ``lunarviz import-calibration`` stand behind it for the one-file
+    formats a session's ``calibration.yaml`` may be: a Kalibr ``camchain.yaml``, or OpenCV
+    stereo_calib's intrinsics and extrinsics keys (M1 D1 M2 D2 R T) in one file, whose image
+    size is ``image_size`` or, when the file lies in a session folder, its left image's.
+    """
     path = Path(path)
     if not path.is_file():
         raise CalibrationError(f"{path}: calibration file not found")
@@ -160,7 +166,16 @@ def load_rig(path: str | Path) -> StereoRig:
         if not isinstance(data, dict):
             raise CalibrationError(f"{path}: expected a JSON object with keys {REQUIRED_KEYS}")
     elif suffix in (".yaml", ".yml", ".xml"):
-        data = _read_filestorage(path)
+        try:
+            data = _read_filestorage(path)
+        except CalibrationError as e:  # not OpenCV's YAML: perhaps Kalibr's or ROS's
+            other = _plain_yaml(path)
+            if other is None:
+                raise e from None
+            data = other
+        if "K1" not in data and "K2" not in data and (
+                "cam0" in data or any(k in data for k in ("M1", "M2"))):
+            return _import_one(path, image_size)
     else:
         raise CalibrationError(
             f"{path}: unknown calibration format {suffix!r} (use .yaml or .json)"
@@ -172,6 +187,36 @@ def load_rig(path: str | Path) -> StereoRig:
     rig = make_rig(*(data[k] for k in REQUIRED_KEYS), meta=meta, source=str(path))
     note_ignored_keys(path, [k for k in data if k not in REQUIRED_KEYS + OPTIONAL_KEYS])
     return rig
+
+
+def _plain_yaml(path: Path) -> dict | None:
+    """A YAML file OpenCV's FileStorage refuses (Kalibr, ROS), read by the importer's small
+    YAML reader; None when that fails too (the FileStorage error is then the one to show)."""
+    from .calib_import import parse_yaml
+
+    try:
+        data = parse_yaml(path.read_text(encoding="utf-8"), path)
+    except (CalibrationError, UnicodeDecodeError):
+        return None
+    return data if isinstance(data, dict) else None
+
+
+def _import_one(path: Path, image_size) -> StereoRig:
+    from .calib_import import import_calibration
+
+    if image_size is None:
+        from .session import _find_image
+
+        left = _find_image(path.parent, "left")
+        if left is not None:
+            from PIL import Image
+
+            try:
+                with Image.open(left) as im:
+                    image_size = (int(im.size[0]), int(im.size[1]))
+            except OSError:
+                image_size = None
+    return import_calibration([path], image_size).rig
 
 
 def note_ignored_keys(path: str | Path, keys) -> None:

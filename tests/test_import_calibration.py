@@ -554,3 +554,27 @@ def test_m20_bad_metadata(tmp_path, capsys, edit, needle):
     bad = tmp_path / "bad-metadata.json"
     bad.write_text(json.dumps(meta))
     refused(capsys, [bad, bad], needle, bad, ("--max-residual", "100"))
+
+
+# ------------------------------------------------- the same readers behind a session's file
+
+
+def test_session_calibration_yaml_may_be_a_kalibr_camchain_or_opencv_keys(tmp_path):
+    from lunarviz.session import open_session
+
+    sess = tmp_path / "sess"
+    sess.mkdir()
+    for name in ("left.png", "right.png"):
+        cv2.imwrite(str(sess / name), np.zeros((960, 1280), np.uint8))
+    (sess / "calibration.yaml").write_text(_camchain())
+    rig = load_rig(open_session(sess).calibration)
+    np.testing.assert_allclose(rig.T, RIG.T, atol=1e-9)
+    # stereo_calib's keys in one file: the image size comes from the session's left image
+    R1, R2, P1, P2, Q, _, _ = _rectify()
+    _fs_write(sess / "calibration.yaml", {
+        "M1": RIG.K1, "D1": RIG.D1.reshape(1, 5), "M2": RIG.K2, "D2": RIG.D2.reshape(1, 5),
+        "R": RIG.R, "T": RIG.T.reshape(3, 1), "Q": Q})
+    assert_same_rig(load_rig(open_session(sess).calibration))
+    (sess / "left.png").unlink()
+    with pytest.raises(CalibrationError, match="image size"):
+        load_rig(sess / "calibration.yaml")

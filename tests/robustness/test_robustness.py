@@ -587,6 +587,25 @@ CASES: list[Case] = [
          lambda t, fx: _s("demo", t / "d", "--chessboard", "--views", "0"), "--views", "--views"),
     Case("demo:chessboard-bad-board",
          lambda t, fx: _s("demo", t / "d", "--chessboard", "--board", "12-9"), "", "12-9"),
+    # import-calibration (tests/test_import_calibration.py has every reader's cases)
+    Case("import-calibration:source-missing",
+         lambda t, fx: _s("import-calibration", t / "nothing.yaml", "-o", t / "c.yaml"),
+         "not found", "nothing.yaml"),
+    Case("import-calibration:binary-source",
+         lambda t, fx: (t.joinpath("x.yaml").write_bytes(bytes(range(256)) * 4),
+                        _s("import-calibration", t / "x.yaml", "-o", t / "c.yaml"))[1],
+         "not a text file", "x.yaml"),
+    Case("import-calibration:unknown-format",
+         lambda t, fx: (t.joinpath("x.yaml").write_text("name: cam\nwidth: 4\n"),
+                        _s("import-calibration", t / "x.yaml", "-o", t / "c.yaml"))[1],
+         "not a calibration format", "x.yaml"),
+    Case("import-calibration:bad-image-size",
+         lambda t, fx: (t.joinpath("x.yaml").write_text("name: cam\n"),
+                        _s("import-calibration", t / "x.yaml", "-o", t / "c.yaml",
+                           "--image-size", "640-480"))[1], "WIDTHxHEIGHT", "--image-size"),
+    Case("import-calibration:bad-output-suffix",
+         lambda t, fx: _s("import-calibration", t / "x.yaml", "-o", t / "c.txt"),
+         "unknown calibration format", "c.txt"),
 ]
 
 
