@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import CalibrationError, InputError, LunarvizError
+from .errors import CalibrationError, InputError
 from .rig import StereoRig, make_rig, note_ignored_keys
 
 T_UNITS_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
@@ -345,7 +345,7 @@ def import_calibration(
     kinds = sorted({s.kind for s in srcs})
     if kinds == ["own"] and len(srcs) == 1:
         return _read_own(srcs[0], image_size, t_unit)
-    if kinds == ["opencv"] or (kinds == ["opencv"] and len(srcs) == 1):
+    if kinds == ["opencv"]:
         return _read_opencv(srcs, image_size, t_unit)
     if srcs[0].kind == "ros":
         return _read_ros(srcs, image_size, t_unit)
@@ -367,14 +367,14 @@ KIND_NAMES = {"own": "lunarviz calibration", "opencv": "OpenCV FileStorage", "ro
 
 
 def _read_own(src: _Src, image_size, t_unit) -> Imported:
-    from .rig import REQUIRED_KEYS, load_rig
+    from .rig import OPTIONAL_KEYS, REQUIRED_KEYS, load_rig
 
     rig = load_rig(src.path)
     if t_unit and t_unit != "mm":
         rig = make_rig(rig.K1, rig.D1, rig.K2, rig.D2, rig.R, rig.T * _unit(t_unit, "mm"),
                        rig.image_size, rig.meta, str(src.path))
     _check_size(src, rig.image_size, image_size)
-    extra = [k for k in src.data if k not in REQUIRED_KEYS] if isinstance(src.data, dict) else []
+    extra = [k for k in src.data if k not in REQUIRED_KEYS + OPTIONAL_KEYS]
     return Imported(rig, "lunarviz calibration", (
         f"{src.path}: lunarviz calibration (K1 D1 K2 D2 R T image_size"
         + (f"; ignored {', '.join(extra)}" if extra else "") + ")",))
@@ -398,9 +398,8 @@ def _read_opencv(srcs: list[_Src], image_size, t_unit) -> Imported:
     for k in ("M1", "D1", "M2", "D2", "R", "T"):
         if k not in merged:
             have = " + ".join(str(s.path) for s in srcs)
-            hint = (" (intrinsics.yml: M1 D1 M2 D2; extrinsics.yml: R T)"
-                    if k in ("M1", "D1", "M2", "D2", "R", "T") else "")
-            raise CalibrationError(f"{have}: missing key {k}{hint}")
+            raise CalibrationError(
+                f"{have}: missing key {k} (intrinsics.yml: M1 D1 M2 D2; extrinsics.yml: R T)")
     if image_size is None:
         raise CalibrationError(
             f"{' + '.join(str(s.path) for s in srcs)}: OpenCV stereo_calib files carry no "
@@ -755,7 +754,9 @@ def read_camera_model(src: _Src) -> CameraVectors:
         except ValueError:
             raise CalibrationError(f"{src.path}: CAHVORE type/parameter {parts[7:9]} are not "
                                    f"numbers") from None
-        frame = None
+        # the rover frame moves with the rover: a pair's models share site and drive
+        frame = (f"rover frame at site {meta['site']} drive {meta['drive']}"
+                 if "site" in meta and "drive" in meta else None)
         size = None
         dim = re.findall(r"\d+", str(meta.get("dimension", "")))
         if len(dim) == 2:
@@ -918,4 +919,5 @@ def _read_cmod_pair(srcs, image_size, t_unit, max_residual_px) -> Imported:
     return Imported(rig, kind, tuple(read), worst if fitted else None, tuple(notes))
 
 
-__all__ = ["Imported", "import_calibration", "parse_image_size", "parse_yaml", "LunarvizError"]
+__all__ = ["CameraVectors", "Imported", "import_calibration", "parse_image_size", "parse_yaml",
+           "read_camera_model"]

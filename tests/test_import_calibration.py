@@ -578,3 +578,13 @@ def test_session_calibration_yaml_may_be_a_kalibr_camchain_or_opencv_keys(tmp_pa
     (sess / "left.png").unlink()
     with pytest.raises(CalibrationError, match="image size"):
         load_rig(sess / "calibration.yaml")
+
+
+def test_m20_pair_from_two_rover_positions_is_refused(tmp_path, capsys):
+    left = REAL / "nrf_0731_metadata.json"
+    right = _shifted_partner(left, tmp_path, 0.424)
+    meta = json.loads(right.read_text())
+    meta["drive"] += 2
+    right.write_text(json.dumps(meta))
+    refused(capsys, [left, right], "share their reference frame", right,
+            ("--max-residual", "100"))
