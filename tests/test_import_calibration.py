@@ -502,8 +502,9 @@ def test_cahvore_metadata_pair_takes_its_size_from_dimension(tmp_path, capsys):
 
 
 def test_real_spirit_cahvor_is_refused_with_its_residual_then_accepted(tmp_path, capsys):
-    """Spirit sol 1869 EDR (CAHVOR, 1024 x 1024): O is 2.7 deg off A and the CAHV part has a
-    0.7 px skew; OpenCV's five terms leave ~1.03 px at the corners."""
+    """Spirit sol 1869 EDR (CAHVOR, 1024 x 1024): O is 7.5 deg off A (distortion centred
+    away from the principal point: 0.91 px left by OpenCV's five terms) and the CAHV part has
+    a 0.72 px skew, which lunarviz's K cannot hold: 1.03 px at the worst grid point."""
     left = REAL / "2n292280938_camera_model.lbl"
     right = _shifted_partner(left, tmp_path)
     refused(capsys, [left, right], "fit residual 1.0", left, ("--image-size", "1024x1024"))
