@@ -589,3 +589,15 @@ def test_m20_pair_from_two_rover_positions_is_refused(tmp_path, capsys):
     right.write_text(json.dumps(meta))
     refused(capsys, [left, right], "share their reference frame", right,
             ("--max-residual", "100"))
+
+
+def test_t_unit_and_image_size_checks(tmp_path, capsys):
+    left, right = _ros_files(tmp_path)
+    out = tmp_path / "calibration.yaml"
+    # the pair's P written in metres, read as if in mm: T comes out 1000 times smaller
+    assert main(["import-calibration", str(left), str(right), "-o", str(out),
+                 "--t-unit", "mm"]) == 0
+    np.testing.assert_allclose(load_rig(out).T, RIG.T / 1000.0, atol=1e-9)
+    refused(capsys, [left, right], "but --image-size 640x480", left,
+            ("--image-size", "640x480"))
+    refused(capsys, [left, right], "WIDTHxHEIGHT", "--image-size", ("--image-size", "0x480"))
