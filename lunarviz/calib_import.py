@@ -12,6 +12,8 @@ Readers (each file's format is recognised from its content, not its name):
   rectification rotations R and the right projection matrix P (``Tx = -fx' B``), or from a
   third file holding R and T;
 * Kalibr's ``camchain.yaml`` (cam0, cam1: pinhole-radtan; ``T_cn_cnm1`` of cam1 is the rig);
+* MATLAB's stereoParameters saved as a struct (``.mat``; Katwijk's LocCam/PanCam form):
+  R = RotationOfCamera2', T = TranslationOfCamera2, principal points made 0-based;
 * CAHV / CAHVOR (PDS3 labels, ``.img`` / ``.lbl``) and CAHVORE (Mars 2020 raw-feed
   ``*-metadata.json``) camera models, a pair for the rig. CAHV is exactly a pinhole (K, R, t
   from the vectors); CAHVOR / CAHVORE are fitted to OpenCV's model (k1 k2 p1 p2 k3, K and a
@@ -80,6 +82,8 @@ def _sniff(path: Path) -> _Src:
         raise CalibrationError(f"{path}: file not found")
     raw = path.read_bytes()
     head = raw[:262144]
+    if head.startswith(b"MATLAB 5.0 MAT-file") or path.suffix.lower() == ".mat":
+        return _Src(path, "matlab", _read_mat(path))
     if (b"GEOMETRIC_CAMERA_MODEL" in head or path.suffix.lower() in (".img", ".lbl")
             or re.search(rb"^\s*(PDS_VERSION_ID|GROUP|OBJECT)\s*=", head, re.M)):
         return _Src(path, "pds", head.replace(b"\0", b"").decode("latin-1"))
@@ -351,6 +355,8 @@ def import_calibration(
         return _read_ros(srcs, image_size, t_unit)
     if kinds == ["kalibr"] and len(srcs) == 1:
         return _read_kalibr(srcs[0], image_size, t_unit)
+    if kinds == ["matlab"] and len(srcs) == 1:
+        return _read_matlab(srcs[0], image_size, t_unit)
     if set(kinds) <= {"pds", "m20"}:
         return _read_cmod_pair(srcs, image_size, t_unit, max_residual_px)
     names = ", ".join(f"{s.path} ({KIND_NAMES[s.kind]})" for s in srcs)
@@ -363,7 +369,7 @@ def import_calibration(
 
 KIND_NAMES = {"own": "lunarviz calibration", "opencv": "OpenCV FileStorage", "ros":
               "ROS camera_info", "kalibr": "Kalibr camchain", "pds": "PDS label",
-              "m20": "Mars 2020 metadata"}
+              "m20": "Mars 2020 metadata", "matlab": "MATLAB stereoParameters"}
 
 
 def _read_own(src: _Src, image_size, t_unit) -> Imported:
@@ -553,6 +559,85 @@ def _read_kalibr(src: _Src, image_size, t_unit) -> Imported:
     read = (f"{src.path}: Kalibr camchain (cam0, cam1 pinhole-radtan, T_cn_cnm1"
             + (f"; ignored {', '.join(more)}" if more else "") + ")",)
     return Imported(rig, "Kalibr camchain", read)
+
+
+# ------------------------------------------------------- MATLAB stereoParameters (as a struct)
+
+
+def _read_mat(path: Path):
+    from scipy.io import loadmat
+
+    try:
+        m = loadmat(str(path), squeeze_me=True, struct_as_record=False)
+    except Exception as e:  # scipy raises ValueError, TypeError, MatReadError, ...
+        raise CalibrationError(f"{path}: unreadable MAT file ({str(e).splitlines()[0]})") \
+            from None
+    found = [v for k, v in m.items() if not k.startswith("__") and hasattr(v, "_fieldnames")
+             and "RotationOfCamera2" in v._fieldnames]
+    found.sort(key=lambda v: not hasattr(getattr(v, "CameraParameters1", None), "_fieldnames"))
+    if found:  # the first whose cameras are structs too (MATLAB's 'ans' may hold objects)
+        return found[0]
+    raise CalibrationError(
+        f"{path}: MAT file without a stereoParameters struct (RotationOfCamera2, ...); save it "
+        f"with stereoParams = struct(stereoParams) and the cameras likewise"
+    )
+
+
+def _read_matlab(src: _Src, image_size, t_unit) -> Imported:
+    """MATLAB's stereoParameters saved as a struct (``struct(stereoParams)``, and
+    CameraParameters1/2 likewise; scipy cannot read the objects themselves). MATLAB's
+    conventions: row vectors, ``xyz2 = xyz1 * RotationOfCamera2 + TranslationOfCamera2``, so
+    R = RotationOfCamera2', T = TranslationOfCamera2 (WorldUnits); principal point 1-based."""
+    sp = src.data
+    cams = []
+    for name in ("CameraParameters1", "CameraParameters2"):
+        c = getattr(sp, name, None)
+        if c is None or not hasattr(c, "_fieldnames"):
+            raise CalibrationError(
+                f"{src.path}: {name} missing or still a MATLAB object (save it as a struct)")
+
+        def field(f, shape=None, c=c, name=name):
+            if f not in c._fieldnames:
+                raise CalibrationError(f"{src.path}: missing key {name}.{f}")
+            v = getattr(c, f)
+            return v if shape is None else _matrix(src, f"{name}.{f}", v, shape)
+
+        fx, fy = field("FocalLength", (2,))
+        cx, cy = field("PrincipalPoint", (2,)) - 1.0
+        skew = float(np.asarray(getattr(c, "Skew", 0.0) if "Skew" in c._fieldnames else 0.0))
+        if abs(skew) > 1e-9:
+            raise CalibrationError(f"{src.path}: {name}.Skew {skew:g}: lunarviz's K has no skew")
+        radial = np.atleast_1d(np.asarray(field("RadialDistortion"), float))
+        if radial.size not in (2, 3):
+            raise CalibrationError(f"{src.path}: {name}.RadialDistortion has {radial.size} "
+                                   f"values, expected 2 or 3")
+        tang = _matrix(src, f"{name}.TangentialDistortion", field("TangentialDistortion"), (2,))
+        K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
+        _focal_ok(src, f"{name}.FocalLength", K)
+        D = [radial[0], radial[1], tang[0], tang[1], radial[2] if radial.size == 3 else 0.0]
+        size = np.atleast_1d(np.asarray(getattr(c, "ImageSize", []), float)).ravel()
+        cams.append((K, D, (int(size[1]), int(size[0])) if size.size == 2 else None))
+    sizes = {cm[2] for cm in cams if cm[2] is not None}
+    if len(sizes) > 1:
+        raise CalibrationError(f"{src.path}: the two cameras' ImageSize differ")
+    size = sizes.pop() if sizes else None
+    if size is not None:
+        _check_size(src, size, image_size)
+    elif image_size is None:
+        raise CalibrationError(f"{src.path}: ImageSize is empty: give --image-size WxH")
+    size = size or image_size
+    units = str(getattr(sp, "WorldUnits", "mm") or "mm").strip().lower()
+    unit = {"mm": "mm", "millimeters": "mm", "cm": "cm", "centimeters": "cm", "m": "m",
+            "meters": "m"}.get(units)
+    if unit is None and t_unit is None:
+        raise CalibrationError(f"{src.path}: WorldUnits {units!r}: give --t-unit mm|cm|m")
+    R = _matrix(src, "RotationOfCamera2", sp.RotationOfCamera2, (3, 3)).T
+    T = _matrix(src, "TranslationOfCamera2", sp.TranslationOfCamera2, (3,)) * _unit(t_unit, unit)
+    rig = make_rig(cams[0][0], cams[0][1], cams[1][0], cams[1][1], R, T, size,
+                   source=str(src.path))
+    return Imported(rig, "MATLAB stereoParameters", (
+        f"{src.path}: MATLAB stereoParameters struct (CameraParameters1/2, RotationOfCamera2', "
+        f"TranslationOfCamera2 in {units}; principal points made 0-based)",))
 
 
 # ---------------------------------------------------------- CAHV, CAHVOR, CAHVORE camera models

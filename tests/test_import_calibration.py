@@ -601,3 +601,61 @@ def test_t_unit_and_image_size_checks(tmp_path, capsys):
     refused(capsys, [left, right], "but --image-size 640x480", left,
             ("--image-size", "640x480"))
     refused(capsys, [left, right], "WIDTHxHEIGHT", "--image-size", ("--image-size", "0x480"))
+
+
+# ------------------------------- MATLAB stereoParameters saved as a struct (Katwijk's form)
+
+
+def _matlab(path: Path, rig=RIG, size=True, **cam1_edits) -> Path:
+    from scipy.io import savemat
+
+    def cam(K, D, edits=None):
+        c = {"FocalLength": [K[0, 0], K[1, 1]], "PrincipalPoint": [K[0, 2] + 1, K[1, 2] + 1],
+             "RadialDistortion": [D[0], D[1], D[4]], "TangentialDistortion": [D[2], D[3]],
+             "Skew": 0.0, "ImageSize": [rig.image_size[1], rig.image_size[0]] if size else [],
+             "WorldUnits": "mm"}
+        for k, v in (edits or {}).items():
+            if v is None:
+                c.pop(k)
+            else:
+                c[k] = v
+        return c
+    savemat(str(path), {"stereoParams": {
+        "CameraParameters1": cam(rig.K1, rig.D1, cam1_edits),
+        "CameraParameters2": cam(rig.K2, rig.D2),
+        "RotationOfCamera2": rig.R.T, "TranslationOfCamera2": rig.T, "WorldUnits": "mm",
+        "MeanReprojectionError": 0.13}})
+    return path
+
+
+def test_matlab_stereo_parameters_struct_gives_the_rig_back(tmp_path, capsys):
+    path = _matlab(tmp_path / "calib.mat")
+    out = tmp_path / "calibration.yaml"
+    assert main(["import-calibration", str(path), "-o", str(out)]) == 0
+    assert_same_rig(load_rig(out))
+    path = _matlab(tmp_path / "nosize.mat", size=False)
+    refused(capsys, [path], "ImageSize is empty", path)
+    assert main(["import-calibration", str(path), "-o", str(out), "--image-size", "1280x960"]) == 0
+    assert_same_rig(load_rig(out))
+
+
+@pytest.mark.parametrize("edit,needle", [
+    (dict(Skew=0.5), "Skew"),
+    (dict(FocalLength=None), "missing key CameraParameters1.FocalLength"),
+    (dict(FocalLength=[-800.0, 800.0]), "non-positive focal"),
+    (dict(RadialDistortion=[0.1]), "RadialDistortion has 1 values"),
+    (dict(TangentialDistortion=[np.nan, 0.0]), "NaN"),
+])
+def test_matlab_bad_input(tmp_path, capsys, edit, needle):
+    path = _matlab(tmp_path / "calib.mat", **edit)
+    refused(capsys, [path], needle, path)
+
+
+def test_matlab_not_a_stereo_struct(tmp_path, capsys):
+    from scipy.io import savemat
+
+    path = tmp_path / "x.mat"
+    savemat(str(path), {"a": np.eye(3)})
+    refused(capsys, [path], "without a stereoParameters struct", path)
+    path.write_bytes(b"MATLAB 5.0 MAT-file garbage" + bytes(200))
+    refused(capsys, [path], "unreadable MAT file", path)

@@ -17,6 +17,7 @@ content:
   ROS camera_info: left.yaml right.yaml [extrinsics]: R, T from the rectification rotations
     and the right projection matrix (Tx = -fx B), or from a third file holding R and T
   Kalibr: camchain.yaml (cam0, cam1, pinhole-radtan)
+  MATLAB: a .mat holding stereoParameters saved as a struct (struct(stereoParams), cameras too)
   rover camera models, left then right: PDS3 labels (.img, .lbl: CAHV, CAHVOR) or Mars 2020
     raw-feed metadata (.json: CAHVORE). CAHV is exactly a pinhole; CAHVOR/CAHVORE are fitted
     to OpenCV's distortion model over the image and the fit residual (px, grid rays projected
@@ -30,7 +31,8 @@ an image size take it from the session's left image. Nothing is written on any e
 def register(subparsers) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
         "import-calibration",
-        help="calibration file from OpenCV, ROS, Kalibr or rover (CAHV/CAHVOR/CAHVORE) models",
+        help="calibration file from OpenCV, ROS, Kalibr, MATLAB or rover (CAHV/CAHVOR/CAHVORE) "
+        "models",
         description=DESCRIPTION,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -41,8 +43,9 @@ def register(subparsers) -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--image-size", metavar="WxH",
-        help="image size in pixels, for formats that carry none (OpenCV stereo_calib, rover "
-        "models used on other images); checked against the files that do",
+        help="image size in pixels, for formats that carry none (OpenCV stereo_calib, MATLAB "
+        "without ImageSize, rover models used on other images); checked against the files "
+        "that do",
     )
     p.add_argument(
         "--t-unit", choices=("mm", "cm", "m"),
