@@ -606,6 +606,17 @@ CASES: list[Case] = [
     Case("import-calibration:bad-output-suffix",
          lambda t, fx: _s("import-calibration", t / "x.yaml", "-o", t / "c.txt"),
          "unknown calibration format", "c.txt"),
+    Case("export-cloud:source-missing",
+         lambda t, fx: _s("export-cloud", t / "nowhere"), "no such session folder", "nowhere"),
+    Case("export-cloud:not-a-ply",
+         lambda t, fx: (t.joinpath("x.ply").write_text("hello"),
+                        _s("export-cloud", t / "x.ply", "-o", t / "y.ply"))[1],
+         "not a PLY file", "x.ply"),
+    Case("export-cloud:output-is-the-source",
+         lambda t, fx: (lambda s: _s("export-cloud", s / "output" / "cloud.ply", "-o",
+                                     s / "output" / "cloud.ply"))(
+             fx.reconstructed_copy(t / "s")),
+         "is the source cloud", "cloud.ply"),
 ]
 
 
