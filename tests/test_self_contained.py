@@ -17,13 +17,15 @@ TESTS = Path(__file__).resolve().parent
 DATA = TESTS / "data"
 REPO = TESTS.parent
 
-# Ways a test has reached outside the repository (written so this file does not match itself):
+# Ways a test has reached outside the repository. The folder's name is spelt in two halves so
+# that this file names it nowhere whole (it would match itself, and a search for it would too).
+_B = "sha" + "red"
 FORBIDDEN = [
-    re.compile(r"\.\.[/\\]" + "shared"),  # a relative path to the folder beside the repo
-    re.compile(r"[/\\]" + r"shared[/\\]data"),  # .../shared/data/...
-    re.compile(r"""["']""" + r"shared[/\\]?" + r"""["']"""),  # Path(...) / "shared"
-    re.compile(r"\b" + "shared_data" + r"\b"),  # the old conftest fixture
-    re.compile(r"\b" + "SHARED" + r"\b"),  # the old conftest constant
+    re.compile(r"\.\.[/\\]" + _B),  # a relative path to the folder beside the repo
+    re.compile(r"[/\\]" + _B + r"[/\\]data"),  # .../<folder>/data/...
+    re.compile(r"""["']""" + _B + r"[/\\]?" + r"""["']"""),  # Path(...) / "<folder>"
+    re.compile(r"\b" + _B + "_data" + r"\b"),  # the old conftest fixture
+    re.compile(r"\b" + _B.upper() + r"\b"),  # the old conftest constant
     re.compile(r"/" + r"work/"),  # an absolute path of the development machine
 ]
 
@@ -55,11 +57,12 @@ def test_nothing_under_tests_refers_to_the_folder_beside_the_repo():
 
 
 def test_the_forbidden_patterns_catch_the_old_spellings():
+    beside = _B
     old = [
-        'DATA = Path(__file__).parents[1].parent / "shared" / "data"',
-        "Data: ../shared/data/opencv_stereo_chessboard",
-        "def test_x(shared_data):",
-        'SHARED = REPO.parent / "shared"',
+        f'DATA = Path(__file__).parents[1].parent / "{beside}" / "data"',
+        f"Data: ../{beside}/data/opencv_stereo_chessboard",
+        f"def test_x({beside}_data):",
+        f'{beside.upper()} = REPO.parent / "{beside}"',
     ]
     for line in old:
         assert any(rx.search(line) for rx in FORBIDDEN), line
