@@ -208,7 +208,10 @@ class Reconstruction:
         disparity_px: (n,) float64.
         metric: millimetres (False in the projective mode).
         report: the ``report.json`` dict.
-        rut_mask: (H, W) bool rut mask in the original left image (None when loaded).
+        rut_mask: (H, W) bool rut mask in the original left image (None when loaded); a
+            property, mapped from the rectified mask of ``rut_stage`` on first use (0.7 s at
+            5 MP, which the pipeline itself never needs).
+        rut_stage: the rut stage's answer (rectified masks and ids), or None when loaded.
         disparity: the dense :class:`lunarviz.dense.DisparityMap` (None for sparse / loaded).
         rut_id: (n,) uint8, the id of the rut a point lies in (``ruts``; 0 none).
         ruts: the :class:`lunarviz.rutfind.Rut` records (geometry finder; empty otherwise).
@@ -227,7 +230,7 @@ class Reconstruction:
     disparity_px: np.ndarray
     metric: bool
     report: dict = field(default_factory=dict, compare=False)
-    rut_mask: np.ndarray | None = field(default=None, repr=False, compare=False)
+    rut_stage: object | None = field(default=None, repr=False, compare=False)
     disparity: DisparityMap | None = field(default=None, repr=False, compare=False)
     floor: np.ndarray | None = field(default=None, repr=False, compare=False)
     rut_id: np.ndarray | None = field(default=None, repr=False, compare=False)
@@ -235,6 +238,10 @@ class Reconstruction:
 
     def __len__(self) -> int:
         return int(self.points_mm.shape[0])
+
+    @property
+    def rut_mask(self) -> np.ndarray | None:
+        return None if self.rut_stage is None else self.rut_stage.rut_mask_original()
 
 
 # --------------------------------------------------------------------------- inputs
@@ -403,7 +410,7 @@ def _run(session: Session, cfg: ReconstructConfig, fp: str, write: bool) -> Reco
             points_mm=pts, uv=uv, colour=colour, depth_mm=depth, sigma_depth_mm=sigma_depth,
             in_rut=in_rut, ground=ground, soil=soil_res, plane=plane, rect_xy=xy,
             disparity_px=disp, metric=bool(rect.metric), report=report,
-            rut_mask=rs.rut_mask_original(), disparity=m.get("dmap"), floor=floor,
+            rut_stage=rs, disparity=m.get("dmap"), floor=floor,
             rut_id=rut_id, ruts=rs.ruts,
         )
         if write:
