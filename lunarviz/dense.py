@@ -266,13 +266,16 @@ def fill_invalid_rows(d: np.ndarray, valid: np.ndarray) -> np.ndarray:
     return out.astype(np.float32)
 
 
-def _smooth_valid(d: np.ndarray, valid: np.ndarray, size: int) -> np.ndarray:
-    """Normalised box smoothing of ``d`` over ``valid`` pixels (keeps linear ramps); float32."""
+def smooth_valid(d: np.ndarray, valid: np.ndarray, size: int, min_share: float = 0.3,
+                 border: int = cv2.BORDER_CONSTANT) -> np.ndarray:
+    """Normalised box smoothing of ``d`` over ``valid`` pixels (keeps linear ramps); float32,
+    NaN where fewer than ``min_share`` of the box's pixels are valid. ``border``: OpenCV's
+    border mode of the box filter."""
     num = cv2.boxFilter(np.where(valid, d, np.float32(0)).astype(np.float32), cv2.CV_32F,
-                        (size, size), normalize=False, borderType=cv2.BORDER_CONSTANT)
+                        (size, size), normalize=False, borderType=border)
     den = cv2.boxFilter(valid.astype(np.float32), cv2.CV_32F, (size, size), normalize=False,
-                        borderType=cv2.BORDER_CONSTANT)
-    good = den >= 0.3 * size * size
+                        borderType=border)
+    good = den >= min_share * size * size
     return np.divide(num, den, out=np.full(d.shape, np.nan, np.float32), where=good)
 
 
@@ -632,7 +635,7 @@ def dense_match(
         t0 = time.perf_counter()
         sl = (slice(cy0, cy1), slice(cx0, cx1))
         v = valid_full[sl]
-        start = _smooth_valid(sgbm_full[sl], v, cfg.start_smooth)
+        start = smooth_valid(sgbm_full[sl], v, cfg.start_smooth)
         # refine only where the smoothed start agrees with SGBM (not across depth edges)
         ok = v & np.isfinite(start) & (np.abs(start - sgbm_full[sl]) < 1.0)
         d_ref, conv, sig = refine_tiled(L, R, start, ok, cfg, dmax=dmin + ndisp)

@@ -54,7 +54,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from .dense import DenseConfig, dense_match
+from .dense import DenseConfig, dense_match, smooth_valid
 from .errors import GeometryError
 from .plane import Plane, fit_plane
 from .surface import SurfaceConfig, SurfaceMask, disparity_bounds, usable_surface
@@ -216,12 +216,9 @@ class RutFinding:
 
 
 def _smooth(d: np.ndarray, ok: np.ndarray, k: int, min_share: float = 0.4) -> np.ndarray:
-    num = cv2.boxFilter(np.where(ok, d, 0).astype(np.float32), -1, (k, k), normalize=False)
-    den = cv2.boxFilter(ok.astype(np.float32), -1, (k, k), normalize=False)
-    out = np.full(d.shape, np.nan, np.float32)
-    good = den >= min_share * k * k
-    out[good] = num[good] / den[good]
-    return out
+    """:func:`lunarviz.dense.smooth_valid` with the image edge reflected (a rut reaching the
+    border keeps its depth there)."""
+    return smooth_valid(d, ok, k, min_share, border=cv2.BORDER_REFLECT_101)
 
 
 def _quadratic_terms(xy: np.ndarray) -> np.ndarray:
