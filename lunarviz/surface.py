@@ -30,6 +30,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from .dense import to_grey
+
 
 @dataclass(frozen=True)
 class SurfaceConfig:
@@ -88,22 +90,13 @@ class SurfaceMask:
     texture_dn: dict = field(default_factory=dict)
 
 
-def _gray_f32(image: np.ndarray) -> np.ndarray:
-    g = np.asarray(image)
-    if g.ndim == 3:
-        code = cv2.COLOR_BGRA2GRAY if g.shape[2] == 4 else cv2.COLOR_BGR2GRAY
-        g = cv2.cvtColor(g, code)
-    if g.dtype == np.uint16:
-        return g.astype(np.float32) / 257.0
-    return g.astype(np.float32)
-
-
 def usable_surface(image: np.ndarray, valid: np.ndarray | None = None,
                    config: SurfaceConfig | None = None) -> SurfaceMask:
     """Mask what stereo cannot measure in one image.
 
     Args:
-        image: (h, w[, c]) uint8 / uint16 / float image (rectified or original).
+        image: (h, w[, c]) uint8 / uint16 image (rectified or original; grey levels on the
+            8-bit scale, :func:`lunarviz.dense.to_grey`).
         valid: optional (h, w) bool, pixels that exist at all (a rectification's valid area);
             the rest is no signal.
         config: :class:`SurfaceConfig`.
@@ -112,7 +105,7 @@ def usable_surface(image: np.ndarray, valid: np.ndarray | None = None,
         :class:`SurfaceMask` at the image's size.
     """
     cfg = config or SurfaceConfig()
-    g = _gray_f32(image)
+    g = to_grey(image).astype(np.float32)
     h, w = g.shape
     s = min(1.0, cfg.work_px / max(h, w)) if cfg.work_px else 1.0
     gs = cv2.resize(g, None, fx=s, fy=s, interpolation=cv2.INTER_AREA) if s < 1 else g
