@@ -15,8 +15,10 @@ the user's data folder instead (:func:`lunarviz.userdata.session_output`), which
 
 from __future__ import annotations
 
+import datetime
 import difflib
 import logging
+import math
 import os
 import tomllib
 from collections.abc import Iterable
@@ -31,8 +33,11 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".pgm", ".pp
 CALIBRATION_NAMES = ("calibration.yaml", "calibration.yml", "calibration.json")
 # what session.toml may hold (README, "Inputs"); [reconstruct] is checked by
 # lunarviz.reconstruct.config_from_dict against ReconstructConfig's fields
-TABLES = ("files", "reconstruct")
+TABLES = ("files", "reconstruct", "pose")
 FILE_KEYS = ("left", "right", "calibration")
+# [pose]: where the station was (lunarviz batch's traverse table; traverse.csv overrides it)
+POSE_FLOAT_KEYS = ("x_m", "y_m", "heading_deg")
+POSE_KEYS = (*POSE_FLOAT_KEYS, "time")
 
 
 def nearest(name: str, known: Iterable[str]) -> str:
@@ -79,6 +84,18 @@ def _check_config(config: dict, toml_path: Path) -> None:
         if not isinstance(value, str):
             raise SessionError(f"{toml_path}: [files] {key} must be a path (a string), "
                                f"got {value!r}")
+    for key, value in config.get("pose", {}).items():
+        if key not in POSE_KEYS:
+            raise SessionError(f"{toml_path}: unknown [pose] key {key!r}"
+                               f"{did_you_mean(key, POSE_KEYS)}")
+        if key == "time":
+            if not isinstance(value, str | datetime.datetime | datetime.date):
+                raise SessionError(f"{toml_path}: [pose] time must be an ISO-8601 time (a "
+                                   f"string), got {value!r}")
+        elif (isinstance(value, bool) or not isinstance(value, int | float)
+              or not math.isfinite(value)):
+            raise SessionError(f"{toml_path}: [pose] {key} must be a finite number, "
+                               f"got {value!r}")
 
 
 def _reconstruct_tables() -> set[str]:
@@ -115,6 +132,18 @@ class Session:
     @property
     def output(self) -> Path:
         return self.output_dir if self.output_dir is not None else self.root / "output"
+
+    @property
+    def pose(self) -> dict:
+        """The station pose of ``[pose]`` in session.toml: any of ``x_m``, ``y_m``,
+        ``heading_deg`` (float) and ``time`` (ISO-8601 str); only the keys given."""
+        pose = {}
+        for key, value in self.config.get("pose", {}).items():
+            if key == "time":
+                pose[key] = value if isinstance(value, str) else value.isoformat()
+            else:
+                pose[key] = float(value)
+        return pose
 
     @property
     def debug(self) -> Path:
