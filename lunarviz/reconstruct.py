@@ -68,6 +68,12 @@ class ReconstructConfig:
             wheels push up beside a rut: the demo's 1-2 mm berms (peak ~10 mm from the
             edge) inside the ring lifted and tilted the plane, +0.1 mm of depth on the near
             segments even with perfect points (bench/analysis_dense_bias.py).
+        match_gap: match the gap between the rut and its ring too (geometry finder): its points
+            are in the cloud (in_rut 0, rut_id 0) but neither in the plane fit nor in the
+            ruts' refinement; the berms a wheel pushes up beside a rut lie there, and the
+            profiles (:mod:`lunarviz.profiles`) read their height from them.
+        profile_step_mm: spacing of the transverse rut sections along each rut's centreline
+            (output/profiles.csv, :mod:`lunarviz.profiles`).
         dense_stride: keep every k-th rectified pixel along x and y in the output cloud
             (matching and refinement use every pixel).
         dense_refined_only: keep only dense pixels whose sub-pixel refinement converged.
@@ -103,6 +109,8 @@ class ReconstructConfig:
     baseline_mm: float | None = None
     ground_margin_frac: float = 0.04
     ground_gap_frac: float = 0.01
+    match_gap: bool = True
+    profile_step_mm: float = 50.0
     dense_stride: int = 2
     dense_refined_only: bool = True
     sigma_d_px: float = 0.05
@@ -474,6 +482,8 @@ class _Ruts:
         ruts: :class:`lunarviz.rutfind.Rut` records (geometry finder).
         finding: the :class:`lunarviz.rutfind.RutFinding` (geometry finder) or None.
         original: the rut mask in original left pixels when known (image / file sources).
+        gap_r: (h_r, w_r) the gap between the rut and its ring, matched too (``match_gap``),
+            or None.
     """
 
     rut: object
@@ -486,6 +496,7 @@ class _Ruts:
     ruts: tuple = ()
     finding: object | None = None
     original: np.ndarray | None = None
+    gap_r: np.ndarray | None = None
 
     def rut_mask_original(self) -> np.ndarray:
         if self.original is None:
@@ -555,13 +566,18 @@ def _rut_stage(session: Session, left: np.ndarray, rect, rl: np.ndarray, rr: np.
                         image_cue_mask=cue_r, rng=cfg.seed)
     rut_r = finding.mask
     usable = finding.surface.usable
+    gap = None
     if rut_r.any():
         ring = _ring(rut_r, cfg) & usable
         region = (rut_r | ring) & valid
+        if cfg.match_gap and cfg.ground_gap_frac > 0:
+            from .rut import margin
+
+            gap = margin(rut_r, cfg.ground_gap_frac * math.hypot(*shape_r)) & usable & valid
     else:  # no rut in this pair: the coarse cloud of the ground is the answer
         ring, region = usable & valid, np.zeros(shape_r, bool)
     return _Ruts(rut, _geometry_source(finding.report), rut_r, finding.labels, ring, region,
-                 rect, finding.ruts, finding)
+                 rect, finding.ruts, finding, gap_r=gap)
 
 
 def _geometry_source(rep: dict) -> str:
@@ -599,7 +615,7 @@ def _rectify_stage(left, right, rig, cfg: ReconstructConfig):
 
 
 def _match_stage(left, right, rect, rl, rr, rs: _Ruts, cfg: ReconstructConfig) -> dict:
-    region_r = rs.region_r
+    region_r = rs.region_r if rs.gap_r is None else rs.region_r | rs.gap_r
     if rs.finding is not None and not region_r.any():
         return _coarse_points(rect, rs.finding)
     if cfg.method == "sparse":
@@ -969,11 +985,27 @@ def _queue_rut_images(debug: _DebugImages, rs: _Ruts, rl: np.ndarray) -> None:
     debug.add("ruts_02_found.png", ruts)
 
 
-def ruts_json(rec: Reconstruction) -> dict:
+def rut_profiles_of(rec: Reconstruction) -> list:
+    """The ruts' transverse sections (:func:`lunarviz.profiles.rut_profiles`, every
+    ``profile_step_mm`` of the report's parameters); [] without a metric plane or ruts."""
+    if rec.plane is None or not rec.ruts:
+        return []
+    from .profiles import rut_profiles
+
+    par = rec.report.get("parameters", {})
+    step = float(par.get("profile_step_mm") or ReconstructConfig.profile_step_mm)
+    model = rec.soil.model if rec.soil is not None else None
+    return rut_profiles(rec.points_mm, rec.depth_mm, rec.sigma_depth_mm, rec.rut_id, rec.plane,
+                        rec.ruts, step, model=model)
+
+
+def ruts_json(rec: Reconstruction, profiles: list | None = None) -> dict:
     """The ``output/ruts.json`` contract: every rut with its outline (original left pixels),
     centreline (left-camera frame, mm), size and depth statistics, the coarse ones of the
-    finder and the fine ones of the measured points."""
+    finder and the fine ones of the measured points; with ``profiles`` (of
+    :func:`rut_profiles_of`) each rut's "profile" summary (:meth:`RutProfile.summary`)."""
     rep = rec.report.get("rut", {})
+    by_id = {pr.rut: pr for pr in profiles or ()}
     ruts = []
     for r in rec.ruts:
         d = r.as_dict()
@@ -984,6 +1016,8 @@ def ruts_json(rec: Reconstruction) -> dict:
         d["n_points"] = int(sel.sum())
         d["depth_mm"] = ({"median": float(np.median(dd)), "p95": float(np.percentile(dd, 95)),
                           "max": float(dd.max()), "mean": float(dd.mean())} if dd.size else None)
+        if r.id in by_id:
+            d["profile"] = by_id[r.id].summary()
         ruts.append(d)
     return _jsonable({
         "ruts": ruts, "n_tracks": rep.get("n_tracks", 0),
@@ -1041,8 +1075,17 @@ def write_outputs(session: Session, rec: Reconstruction, debug: _DebugImages) ->
     write_cloud(out / "cloud.ply", rec, sc)
     write_points_csv(out / "points.csv", rec, sc)
     debug.write(session.debug)
+    profiles = rut_profiles_of(rec)
+    if profiles:
+        from .profiles import sections_table
+
+        cols, fmt = sections_table(profiles, rec.soil.model if rec.soil is not None else None)
+        cloud_io.write_csv(out / "profiles.csv", cols, fmt)
+    elif (out / "profiles.csv").is_file():  # no ruts this time: no stale sections
+        (out / "profiles.csv").unlink()
     if rec.ruts or rec.report.get("rut", {}).get("finder") == "geometry":
-        atomic.write_text(out / "ruts.json", json.dumps(ruts_json(rec), indent=1) + "\n")
+        atomic.write_text(out / "ruts.json",
+                          json.dumps(ruts_json(rec, profiles), indent=1) + "\n")
     ground = ({"metric": True, **rec.plane.as_dict()} if rec.plane is not None else
               {"metric": False, "note": "projective reconstruction: no ground plane in mm"})
     atomic.write_text(out / "ground.json", json.dumps(ground, indent=2) + "\n")
