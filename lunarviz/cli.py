@@ -22,11 +22,14 @@ COMMAND_MODULES = (
     "serve",
     "reconstruct",
     "demo",
+    "demo_traverse",
     "calibrate",
     "import_calibration",
     "hardness",
     "fit_soil",
     "export_cloud",
+    "profile",
+    "batch",
 )
 
 EXIT_USAGE = 2
