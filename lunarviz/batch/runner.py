@@ -1,0 +1,452 @@
+"""``run_batch``: every session of a traverse reconstructed as one Dask task (issue 13).
+
+The graph is flat: one task per session (:func:`session_task`, run in a worker process), each
+returning a small dict (status, one-line reason, verdict, fingerprint, wall time), never arrays.
+By default a ``distributed.LocalCluster`` of worker processes (one thread each: OpenCV and
+OpenMP are held at one thread per worker so that N workers on N cores do not oversubscribe);
+``scheduler=`` (or ``DASK_SCHEDULER_ADDRESS``) runs the same tasks on an existing cluster whose
+workers see the sessions' folders at the same paths.
+
+Resuming is the reconstruct fingerprint's: a session whose outputs are fresh is skipped (its
+report is only read), so a second run over a finished traverse does no work; ``force`` redoes
+all. A session that fails with a :class:`~lunarviz.errors.LunarvizError` or a failed verdict is
+a result with its one-line reason; an input error is remembered with the session's fingerprint
+in ``TRAVERSE_DIR/.lunarviz-batch.json`` and not retried until the inputs change. Any other
+exception is retried by Dask (``retries``), then recorded. A worker that dies mid-session: the
+scheduler reschedules its task (at most ``retries`` times on the cluster this module starts:
+its ``allowed_failures``); outputs are written atomically with report.json last, so a session
+is complete (fresh) or reconstructed again. Ctrl-C cancels the futures, records what finished
+and closes the client and cluster; the next run resumes.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import logging
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .. import __version__
+from ..errors import InputError, LunarvizError, OutputError, SessionError
+from . import STATUS_FILE, TRAVERSE_CSV
+
+log = logging.getLogger(__name__)
+
+POSE_COLUMNS = ("x_m", "y_m", "heading_deg")
+# folders never searched for sessions: lunarviz's own outputs and the demo's truth
+SKIP_DIRS = ("output", "ground_truth", "debug", "exports", "__pycache__")
+# environment of the workers this module starts: one thread per library, no nested bars
+WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
+              "LUNARVIZ_PROGRESS": "0"}
+STATUS_WRITE_EVERY_S = 30.0  # the status file is rewritten this often during a long run
+
+
+@dataclass(frozen=True)
+class Station:
+    """One session of the traverse.
+
+    Attributes:
+        session: path of the session folder relative to TRAVERSE_DIR (POSIX form).
+        station: 0-based order along the traverse (traverse.csv's rows, else sorted paths).
+        x_m, y_m: position (m; NaN unknown), heading_deg (deg; NaN unknown).
+        time: ISO-8601 time ("" unknown).
+    """
+
+    session: str
+    station: int
+    x_m: float = math.nan
+    y_m: float = math.nan
+    heading_deg: float = math.nan
+    time: str = ""
+
+
+@dataclass(frozen=True)
+class BatchResult:
+    """What one run did.
+
+    Attributes:
+        done, skipped, failed: session relative paths (reconstructed now; fresh outputs reused;
+            failed: an input error, a failed verdict or a task that kept dying).
+        failures: {session: one-line reason}.
+        dashboard_link: the Dask dashboard of the run ("" none).
+        elapsed_s: wall time of the run (cluster start-up included).
+    """
+
+    done: list[str] = field(default_factory=list)
+    skipped: list[str] = field(default_factory=list)
+    failed: list[str] = field(default_factory=list)
+    failures: dict[str, str] = field(default_factory=dict)
+    dashboard_link: str = ""
+    elapsed_s: float = 0.0
+
+
+# --------------------------------------------------------------------------- stations
+
+
+def _is_session_dir(d: Path) -> bool:
+    from ..session import _find_image
+
+    return ((_find_image(d, "left") is not None and _find_image(d, "right") is not None)
+            or (d / "session.toml").is_file())
+
+
+def _walk_sessions(root: Path) -> list[str]:
+    """Relative paths of every session folder under ``root`` (a session's own folders are not
+    searched: sessions do not nest)."""
+    found = []
+    for dirpath, dirnames, _ in os.walk(root):
+        d = Path(dirpath)
+        if _is_session_dir(d):
+            found.append(d.relative_to(root).as_posix())
+            dirnames[:] = []
+            continue
+        dirnames[:] = sorted(n for n in dirnames if not n.startswith(".") and n not in SKIP_DIRS)
+    return sorted(found)
+
+
+def _number(text: str, where: str, column: str) -> float:
+    if text is None or not text.strip():
+        return math.nan
+    try:
+        v = float(text)
+    except ValueError:
+        raise InputError(f"{where}: {column} {text!r} is not a number") from None
+    if not math.isfinite(v):
+        raise InputError(f"{where}: {column} {text!r} is not a finite number")
+    return v
+
+
+def _read_listing(root: Path) -> list[dict]:
+    """traverse.csv's rows as {session, x_m, y_m, heading_deg, time} (NaN / "" when blank)."""
+    path = root / TRAVERSE_CSV
+    try:
+        text = path.read_text(encoding="utf-8-sig")
+    except UnicodeDecodeError:
+        raise InputError(f"{path}: unreadable (not UTF-8 text)") from None
+    except OSError as e:
+        raise InputError(f"{path}: unreadable ({e.strerror or e})") from None
+    try:
+        rows = list(csv.DictReader(text.splitlines()))
+        header = csv.DictReader(text.splitlines()).fieldnames or []
+    except csv.Error as e:
+        raise InputError(f"{path}: unreadable CSV ({e})") from None
+    header = [h.strip() for h in header if h is not None]
+    if "session" not in header:
+        raise InputError(f"{path}: no 'session' column (columns: session, optional x_m, y_m, "
+                         f"heading_deg, time; found: {', '.join(header) or 'none'})")
+    out, seen = [], {}
+    for i, row in enumerate(rows, start=2):
+        row = {(k or "").strip(): (v or "").strip() if isinstance(v, str) else ""
+               for k, v in row.items()}
+        where = f"{path} line {i}"
+        rel = row.get("session", "")
+        if not rel:
+            raise InputError(f"{where}: empty session")
+        p = (root / rel).resolve()
+        if Path(rel).is_absolute() or not p.is_relative_to(root.resolve()):
+            raise InputError(f"{where}: session {rel!r} is not a folder inside {root}")
+        rel = p.relative_to(root.resolve()).as_posix()
+        if rel in seen:
+            raise InputError(f"{where}: session {rel!r} listed twice (first on line "
+                             f"{seen[rel]})")
+        seen[rel] = i
+        rec = {"session": rel, "time": row.get("time", "")}
+        for col in POSE_COLUMNS:
+            rec[col] = _number(row.get(col, ""), where, col)
+        out.append(rec)
+    if not out:
+        raise InputError(f"{path}: lists no session")
+    return out
+
+
+def _toml_pose(root: Path, rel: str) -> dict:
+    """``[pose]`` of a session (empty when the session cannot be opened: its task says why)."""
+    from ..session import open_session
+
+    try:
+        return open_session(root / rel).pose
+    except LunarvizError:
+        return {}
+
+
+def find_sessions(traverse_dir: str | Path) -> list[Station]:
+    """The stations of a traverse, in order: traverse.csv's rows, else every session folder under
+    ``traverse_dir`` sorted by relative path; poses from traverse.csv (a blank cell: unknown),
+    else from ``[pose]`` of each session.toml.
+
+    Raises:
+        SessionError: ``traverse_dir`` is not a folder or holds no session.
+        InputError: traverse.csv is unreadable (not UTF-8, no session column, a non-number,
+            a path outside ``traverse_dir``, a session listed twice, no row).
+    """
+    root = Path(traverse_dir)
+    if not root.is_dir():
+        raise SessionError(f"{root}: not a folder")
+    if (root / TRAVERSE_CSV).exists():
+        listing = _read_listing(root)
+    else:
+        listing = [{"session": rel} for rel in _walk_sessions(root)]
+        if not listing:
+            raise SessionError(f"{root}: no session folder under it (a folder with left.* and "
+                               f"right.* images), and no {TRAVERSE_CSV} listing them")
+    stations = []
+    for i, row in enumerate(listing):
+        pose = _toml_pose(root, row["session"])
+        vals = {}
+        for col in POSE_COLUMNS:
+            v = row.get(col, math.nan)
+            vals[col] = float(pose.get(col, math.nan)) if math.isnan(v) else v
+        stations.append(Station(session=row["session"], station=i, time=row.get("time") or
+                                str(pose.get("time", "")), **vals))
+    return stations
+
+
+# --------------------------------------------------------------------------- the task
+
+
+def _fingerprint(session, cfg) -> str:
+    """The fingerprint reconstruct() checks (it resolves soil_model against the session first:
+    done here the same way; tests/test_batch.py checks the two agree)."""
+    from ..reconstruct import fingerprint
+
+    if cfg.soil_model:
+        cfg = dataclasses.replace(
+            cfg, soil_model=str(session.inside(str(cfg.soil_model), "soil_model")))
+    return fingerprint(session, cfg)
+
+
+def _one_line(e: BaseException) -> str:
+    text = " ".join(str(e).split())
+    return text or type(e).__name__
+
+
+def _verdict_reason(report: dict) -> str:
+    reasons = "; ".join(str(r) for r in report.get("verdict_reasons") or [])
+    return f"verdict failed: {reasons or 'no reason given'}"
+
+
+def session_task(traverse_dir: str, rel: str, force: bool = False,
+                 failed_fingerprint: str = "") -> dict:
+    """Reconstruct one session in a worker; a small dict, never arrays.
+
+    Returns:
+        {"session", "status" ("done" | "skipped" | "failed"), "error" (one line, "" none),
+        "verdict", "fingerprint", "input_error" (bool: a LunarvizError, not retried until the
+        inputs change), "wall_s", "pid"}. ``failed_fingerprint``: the fingerprint an earlier
+        run failed on with an input error; the same inputs fail again without work.
+    """
+    import cv2
+
+    cv2.setNumThreads(1)  # one thread per worker process (OMP_NUM_THREADS is set by the nanny)
+    from ..reconstruct import is_fresh, reconstruct, session_config
+    from ..session import open_session
+
+    t0 = time.perf_counter()
+    out = {"session": rel, "status": "failed", "error": "", "verdict": "", "fingerprint": "",
+           "input_error": False, "wall_s": 0.0, "pid": os.getpid()}
+    try:
+        session = open_session(Path(traverse_dir) / rel)
+        cfg = session_config(session)
+        fp = out["fingerprint"] = _fingerprint(session, cfg)
+        if not force and failed_fingerprint and failed_fingerprint == fp:
+            out.update(error="", input_error=True, status="failed", cached=True)
+            return out
+        if not force and is_fresh(session, fp):
+            report = json.loads((session.output / "report.json").read_text(encoding="utf-8"))
+            out["status"] = "skipped"
+        else:
+            report = reconstruct(session, cfg, write=True, force=True).report
+            out["status"] = "done"
+    except LunarvizError as e:
+        out.update(error=_one_line(e), input_error=True, status="failed")
+        out["wall_s"] = time.perf_counter() - t0
+        return out
+    out["verdict"] = str(report.get("verdict", ""))
+    if out["verdict"] == "failed":
+        out.update(status="failed", error=_verdict_reason(report))
+    out["wall_s"] = time.perf_counter() - t0
+    return out
+
+
+# --------------------------------------------------------------------------- status file
+
+
+def read_status(traverse_dir: str | Path) -> dict[str, dict]:
+    """The runner's last word on every session ({} when there is none or it is unreadable:
+    it is only a record, the outputs are the truth)."""
+    path = Path(traverse_dir) / STATUS_FILE
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+    sessions = data.get("sessions") if isinstance(data, dict) else None
+    return sessions if isinstance(sessions, dict) else {}
+
+
+def _write_status(root: Path, sessions: dict[str, dict], run: dict) -> None:
+    from .. import atomic
+
+    data = {"lunarviz_version": __version__, "run": run, "sessions": sessions}
+    atomic.write_text(root / STATUS_FILE, json.dumps(data, indent=1, sort_keys=True) + "\n")
+
+
+def _check_writable(root: Path) -> None:
+    if not os.access(root, os.W_OK | os.X_OK):
+        raise OutputError(f"{root}: not writable (the traverse table and {STATUS_FILE} go "
+                          f"there)")
+    target = root / STATUS_FILE
+    if target.is_dir():
+        raise OutputError(f"{target}: is a folder, cannot write the status file")
+
+
+# --------------------------------------------------------------------------- the run
+
+
+def default_workers() -> int:
+    """One worker process per usable core."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def _connect(scheduler: str | None, workers: int | None, memory_limit, retries: int,
+             connect_timeout_s: float):
+    """(client, cluster or None): an existing scheduler's client, or a new LocalCluster's."""
+    import dask
+    from distributed import Client, LocalCluster
+
+    address = scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS") or ""
+    if address:
+        try:
+            with dask.config.set({"distributed.comm.timeouts.connect": connect_timeout_s}):
+                client = Client(address, timeout=connect_timeout_s, set_as_default=False)
+        except (OSError, TimeoutError, ValueError) as e:
+            raise InputError(f"scheduler {address}: no answer within {connect_timeout_s:g} s "
+                             f"({_one_line(e)})") from None
+        return client, None
+    n = workers or default_workers()
+    if n < 1:
+        raise InputError(f"--workers: {n} (expected at least 1)")
+    cluster = LocalCluster(n_workers=n, processes=True, threads_per_worker=1,
+                           memory_limit="auto" if memory_limit is None else memory_limit,
+                           env=dict(WORKER_ENV), scheduler_kwargs={"allowed_failures": retries})
+    return Client(cluster, set_as_default=False), cluster
+
+
+def _record(res: dict, old: dict | None) -> dict:
+    rec = {k: res.get(k, "") for k in ("status", "error", "verdict", "fingerprint")}
+    rec["wall_s"] = round(float(res.get("wall_s") or 0.0), 4)
+    rec["input_error"] = bool(res.get("input_error"))
+    rec["worker_pid"] = int(res.get("pid") or 0)
+    if res.get("cached") and old:  # the earlier failure, unchanged inputs
+        rec["error"] = old.get("error", "")
+    return rec
+
+
+def run_batch(traverse_dir: str | Path, *, workers: int | None = None, memory_limit=None,
+              scheduler: str | None = None, force: bool = False, retries: int = 1,
+              progress: bool = True, connect_timeout_s: float = 10.0) -> BatchResult:
+    """Reconstruct every session of a traverse on Dask distributed.
+
+    Args:
+        traverse_dir: the traverse folder (see :mod:`lunarviz.batch`).
+        workers: worker processes of the LocalCluster (default: one per usable core).
+        memory_limit: per worker ("4GB", bytes; default Dask's "auto": the RAM / workers); a
+            worker above it is restarted by its nanny and its task rescheduled.
+        scheduler: address of an existing scheduler (default ``DASK_SCHEDULER_ADDRESS``; none:
+            a LocalCluster); its workers must see ``traverse_dir`` at the same path.
+        force: reconstruct every session even when its outputs are fresh.
+        retries: Dask retries of a task that raised an unexpected error; on the LocalCluster
+            also the times a task may be on a worker that died.
+        progress: a progress bar on stderr (done / skipped / failed, rate, ETA; shown on a
+            terminal or with LUNARVIZ_PROGRESS=1) and the dashboard link.
+        connect_timeout_s: how long an existing scheduler may take to answer.
+
+    Raises:
+        SessionError, InputError: no session, an unreadable traverse.csv, a scheduler that does
+            not answer (nothing is written then). KeyboardInterrupt after a clean shutdown.
+    """
+    from distributed import as_completed
+    from tqdm import tqdm
+
+    from ..progress import bar
+
+    t_start = time.perf_counter()
+    root = Path(traverse_dir)
+    stations = find_sessions(root)
+    _check_writable(root)
+    if retries < 0:
+        raise InputError(f"--retries: {retries} (expected 0 or more)")
+    status = read_status(root)
+    client, cluster = _connect(scheduler, workers, memory_limit, retries, connect_timeout_s)
+    link = ""
+    try:
+        link = str(client.dashboard_link or "")
+    except Exception:  # noqa: BLE001 - a scheduler without a dashboard
+        link = ""
+    if progress and link:
+        sys.stderr.write(f"lunarviz batch: Dask dashboard {link}\n")
+        sys.stderr.flush()
+    rels = [s.session for s in stations]
+    fails = [(status.get(r) or {}).get("fingerprint", "")
+             if (status.get(r) or {}).get("input_error") else "" for r in rels]
+    lists: dict[str, list[str]] = {"done": [], "skipped": [], "failed": []}
+    failures: dict[str, str] = {}
+    run = {"started": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()), "scheduler":
+           scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS") or "LocalCluster",
+           "sessions": len(rels), "force": force}
+    futures = []
+    last_write = time.perf_counter()
+
+    def accept(res: dict) -> None:
+        rel = res["session"]
+        status[rel] = rec = _record(res, status.get(rel))
+        lists[rec["status"]].append(rel)
+        if rec["status"] == "failed":
+            failures[rel] = rec["error"]
+
+    try:
+        futures = client.map(session_task, [str(root)] * len(rels), rels,
+                             [bool(force)] * len(rels), fails, retries=retries, pure=False)
+        index = {f.key: rel for f, rel in zip(futures, rels, strict=True)}
+        pbar = (bar(len(rels), desc="batch", unit="session") if progress
+                else tqdm(total=len(rels), disable=True))
+        with pbar:
+            for fut in as_completed(futures, loop=client.loop):
+                if fut.status == "finished":
+                    accept(fut.result())
+                else:  # the task kept raising, or its worker kept dying (KilledWorker)
+                    exc = fut.exception()
+                    accept({"session": index[fut.key], "status": "failed",
+                            "error": f"{type(exc).__name__}: {_one_line(exc)}"})
+                fut.release()
+                pbar.update(1)
+                pbar.set_postfix_str(f"done {len(lists['done'])} skipped "
+                                     f"{len(lists['skipped'])} failed {len(lists['failed'])}")
+                if time.perf_counter() - last_write > STATUS_WRITE_EVERY_S:
+                    _write_status(root, status, run)
+                    last_write = time.perf_counter()
+    except KeyboardInterrupt:
+        log.warning("interrupted: cancelling %d tasks", sum(not f.done() for f in futures))
+        run["interrupted"] = True
+        raise
+    finally:
+        if futures:
+            client.cancel(futures)
+        run["elapsed_s"] = round(time.perf_counter() - t_start, 3)
+        try:
+            _write_status(root, status, run)
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    return BatchResult(done=lists["done"], skipped=lists["skipped"], failed=lists["failed"],
+                       failures=failures, dashboard_link=link,
+                       elapsed_s=time.perf_counter() - t_start)

@@ -1,0 +1,221 @@
+"""The traverse table: one row per (session, rut), rebuilt from the sessions' own outputs.
+
+Every measured column is recomputed from a session's ``output/cloud.ply`` (per-point depth,
+sigma, state, hardness, rut id), ``output/ruts.json`` (rut ids and kinds) and
+``output/report.json`` (verdict, stage timings); the runner's ``.lunarviz-batch.json`` says only
+which sessions failed and why, and whether the last run reconstructed or reused a session. So the
+table always agrees with the files beside it. A session with no rut, or that failed, is one row
+with ``rut_id`` 0. Columns: :data:`COLUMNS` (issue 13's contract); a soil model with other state
+names than the paper's adds its ``share_<name>`` columns before ``share_none``.
+
+Written as ``TRAVERSE_DIR/traverse.parquet`` and ``traverse_table.csv`` (the name
+``traverse.csv`` is the input listing of the sessions), each atomically.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+
+from .. import atomic
+from ..errors import LunarvizError
+from . import TABLE_CSV, TABLE_PARQUET
+from .runner import Station, find_sessions, read_status
+
+PAPER_STATES = ("loose", "relatively_loose", "natural", "relatively_compacted", "compacted")
+
+
+def _schema(states: tuple[str, ...]) -> pa.Schema:
+    f64, s = pa.float64(), pa.string()
+    fields = [("session", s), ("station", pa.int64()), ("x_m", f64), ("y_m", f64),
+              ("heading_deg", f64), ("time", s), ("distance_m", f64), ("status", s),
+              ("error", s), ("verdict", s), ("verdict_reasons", s), ("rut_id", pa.int32()),
+              ("rut_kind", s), ("n_points", pa.int64()), ("depth_median_mm", f64),
+              ("depth_p95_mm", f64), ("depth_sigma_mm", f64)]
+    fields += [(f"share_{name}", f64) for name in states] + [("share_none", f64)]
+    fields += [("hardness_median_kgcm2", f64), ("hardness_lo_kgcm2", f64),
+               ("hardness_hi_kgcm2", f64), ("n_points_total", pa.int64()),
+               ("reconstruct_s", f64)]
+    return pa.schema(fields)
+
+
+COLUMNS = tuple(_schema(PAPER_STATES).names)
+MEASURES = ("depth_median_mm", "depth_p95_mm", "depth_sigma_mm", "hardness_median_kgcm2",
+            "hardness_lo_kgcm2", "hardness_hi_kgcm2")
+
+
+def _state_name(name: str) -> str:
+    return name.strip().replace(" ", "_")
+
+
+def _code_names(comments: list[str]) -> dict[int, list[str]]:
+    """{state code: [state names]} from cloud.ply's ``state i name`` comments ("a+b": two)."""
+    out = {}
+    for c in comments:
+        parts = c.split(" ", 2)
+        if len(parts) == 3 and parts[0] == "state":
+            try:
+                code = int(parts[1])
+            except ValueError:
+                continue
+            if code >= 0:
+                out[code] = [_state_name(n) for n in parts[2].split("+")]
+    return out
+
+
+def _median(a: np.ndarray) -> float:
+    a = np.asarray(a, np.float64)
+    a = a[np.isfinite(a)]
+    return float(np.median(a)) if a.size else math.nan
+
+
+def rut_measures(ply: dict, rut_id: int) -> dict:
+    """The measured columns of one rut from a cloud.ply dict (:func:`lunarviz.cloud_io.read_ply`):
+    n_points, depth median / p95, sigma median, state shares (``share_<state>``, ``share_none``;
+    a two-state point counts half to each), hardness medians (NaN where all withheld)."""
+    ids = np.asarray(ply["rut_id"], np.int64)
+    sel = ids == int(rut_id)
+    depth = np.asarray(ply["depth_mm"], np.float64)[sel]
+    depth = depth[np.isfinite(depth)]
+    n = int(sel.sum())
+    row = {"n_points": n,
+           "depth_median_mm": float(np.median(depth)) if depth.size else math.nan,
+           "depth_p95_mm": float(np.percentile(depth, 95)) if depth.size else math.nan,
+           "depth_sigma_mm": _median(ply["sigma_depth_mm"][sel])}
+    names = _code_names(ply.get("comments", []))
+    shares: dict[str, float] = {f"share_{s}": 0.0 for s in PAPER_STATES}
+    shares["share_none"] = 0.0
+    codes, counts = np.unique(np.asarray(ply["state"], np.int64)[sel], return_counts=True)
+    for code, count in zip(codes.tolist(), counts.tolist(), strict=True):
+        split = names.get(code) or ["none"]
+        for name in split:
+            key = f"share_{name}"
+            shares[key] = shares.get(key, 0.0) + count / len(split) / n
+    if n == 0:
+        shares = {k: math.nan for k in shares}
+    row.update(shares)
+    for col, src in (("hardness_median_kgcm2", "hardness_kgcm2"),
+                     ("hardness_lo_kgcm2", "hardness_lo_kgcm2"),
+                     ("hardness_hi_kgcm2", "hardness_hi_kgcm2")):
+        row[col] = _median(ply[src][sel])
+    return row
+
+
+def _empty_measures() -> dict:
+    row = {"n_points": 0, "n_points_total": 0}
+    row.update({c: math.nan for c in MEASURES})
+    row.update({f"share_{s}": math.nan for s in PAPER_STATES}, share_none=math.nan)
+    return row
+
+
+def _read_json(path: Path) -> dict | None:
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError) as e:
+        raise LunarvizError(f"{path}: unreadable ({e})") from None
+    return data if isinstance(data, dict) else None
+
+
+def session_rows(traverse_dir: str | Path, station: Station, entry: dict | None) -> list[dict]:
+    """The rows of one station (without distance_m) from its outputs and the runner's
+    ``entry`` for it (None: never run by ``lunarviz batch``)."""
+    from ..cloud_io import read_ply
+    from ..session import open_session
+
+    base = {"session": station.session, "station": station.station, "x_m": station.x_m,
+            "y_m": station.y_m, "heading_deg": station.heading_deg, "time": station.time,
+            "status": "failed", "error": "", "verdict": "", "verdict_reasons": "",
+            "rut_id": 0, "rut_kind": "", "reconstruct_s": math.nan, **_empty_measures()}
+    entry = entry or {}
+    if entry.get("status") == "failed" and entry.get("input_error"):
+        return [dict(base, error=str(entry.get("error", "")))]
+    try:
+        out = open_session(Path(traverse_dir) / station.session).output
+        report = _read_json(out / "report.json")
+        if report is None:
+            reason = str(entry.get("error") or
+                         f"{out}: no report.json (not reconstructed yet: run lunarviz batch)")
+            return [dict(base, error=reason)]
+        base.update(verdict=str(report.get("verdict", "")),
+                    verdict_reasons="; ".join(str(r) for r in report.get("verdict_reasons")
+                                              or []),
+                    reconstruct_s=round(float(sum((report.get("timings_s") or {}).values())), 4))
+        if entry.get("status") == "failed" or base["verdict"] == "failed":
+            reason = entry.get("error") or f"verdict failed: {base['verdict_reasons']}"
+            return [dict(base, error=str(reason))]
+        ply = read_ply(out / "cloud.ply")
+        ruts = _read_json(out / "ruts.json")
+    except LunarvizError as e:
+        return [dict(base, error=" ".join(str(e).split()))]
+    base.update(status=str(entry.get("status") or "done"), n_points_total=len(ply["x"]))
+    if ruts is not None:
+        listed = [(int(r["id"]), str(r.get("kind", ""))) for r in ruts.get("ruts", [])]
+    else:  # the image finder writes no ruts.json: its rut is every point with rut_id 1
+        ids = np.unique(np.asarray(ply["rut_id"], np.int64))
+        listed = [(int(i), "") for i in ids if i > 0]
+    if not listed:
+        return [base]
+    return [dict(base, rut_id=rid, rut_kind=kind, **rut_measures(ply, rid))
+            for rid, kind in listed]
+
+
+def _distances(stations: list[Station]) -> dict[int, float]:
+    """Cumulative straight-line distance (m) along the station order over the stations whose
+    x, y are known (NaN for the others)."""
+    out, total, last = {}, 0.0, None
+    for s in stations:
+        if not (math.isfinite(s.x_m) and math.isfinite(s.y_m)):
+            out[s.station] = math.nan
+            continue
+        if last is not None:
+            total += math.hypot(s.x_m - last[0], s.y_m - last[1])
+        last = (s.x_m, s.y_m)
+        out[s.station] = total
+    return out
+
+
+def build_table(traverse_dir: str | Path) -> pa.Table:
+    """The traverse table of ``traverse_dir`` (columns :data:`COLUMNS`), from the sessions'
+    outputs and the runner's status file. Raises what :func:`find_sessions` raises."""
+    stations = find_sessions(traverse_dir)
+    status = read_status(traverse_dir)
+    dist = _distances(stations)
+    rows = []
+    for st in stations:
+        for row in session_rows(traverse_dir, st, status.get(st.session)):
+            row["distance_m"] = dist[st.station]
+            rows.append(row)
+    extra = sorted({k[len("share_"):] for r in rows for k in r if k.startswith("share_")}
+                   - set(PAPER_STATES) - {"none"})
+    schema = _schema(PAPER_STATES + tuple(extra))
+    cols = {}
+    for f in schema:
+        fill = 0.0 if f.name.startswith("share_") else None
+        vals = [r.get(f.name, fill) for r in rows]
+        if f.name.startswith("share_"):  # a rut without this state: 0; a failed row: NaN
+            vals = [math.nan if r["n_points"] == 0 else v for r, v in zip(rows, vals,
+                                                                         strict=True)]
+        cols[f.name] = pa.array(vals, type=f.type)
+    return pa.table(cols, schema=schema)
+
+
+def write_table(traverse_dir: str | Path) -> tuple[Path, Path]:
+    """Write ``traverse.parquet`` and ``traverse_table.csv`` into ``traverse_dir`` atomically;
+    returns their paths."""
+    import pyarrow.csv
+    import pyarrow.parquet
+
+    root = Path(traverse_dir)
+    table = build_table(root)
+    pq_path, csv_path = root / TABLE_PARQUET, root / TABLE_CSV
+    with atomic.atomic_path(pq_path) as tmp:
+        pyarrow.parquet.write_table(table, tmp)
+    with atomic.atomic_path(csv_path) as tmp:
+        pyarrow.csv.write_csv(table, tmp)
+    return pq_path, csv_path
