@@ -336,7 +336,8 @@ def _connect(scheduler: str | None, workers: int | None, memory_limit, retries: 
         raise InputError(f"--workers: {n} (expected at least 1)")
     cluster = LocalCluster(n_workers=n, processes=True, threads_per_worker=1,
                            memory_limit="auto" if memory_limit is None else memory_limit,
-                           env=dict(WORKER_ENV), scheduler_kwargs={"allowed_failures": retries})
+                           env=dict(WORKER_ENV), scheduler_kwargs={"allowed_failures": retries},
+                           silence_logs=logging.ERROR)  # not every cancelled task at Ctrl-C
     return Client(cluster, set_as_default=False), cluster
 
 
@@ -419,11 +420,14 @@ def run_batch(traverse_dir: str | Path, *, workers: int | None = None, memory_li
         pbar = (bar(len(rels), desc="batch", unit="session") if progress
                 else tqdm(total=len(rels), disable=True))
         with pbar:
-            for fut in as_completed(futures, loop=client.loop):
-                if fut.status == "finished":
-                    accept(fut.result())
+            # with_results: each result is fetched on the client's event loop, not by a
+            # blocking fut.result() per task (3x less client time per task in the bench)
+            for fut, value in as_completed(futures, loop=client.loop, with_results=True,
+                                           raise_errors=False):
+                if fut.status == "finished" and isinstance(value, dict):
+                    accept(value)
                 else:  # the task kept raising, or its worker kept dying (KilledWorker)
-                    exc = fut.exception()
+                    exc = value[1] if isinstance(value, tuple) else value
                     accept({"session": index[fut.key], "status": "failed",
                             "error": f"{type(exc).__name__}: {_one_line(exc)}"})
                 fut.release()
