@@ -15,10 +15,12 @@ def register(sub) -> argparse.ArgumentParser:
         "depth, condition, state(s) and hardness; sample it by the paper's overlap rule or with "
         "a circle; export PLY/CSV. The session is reconstructed first when output/ is missing "
         "or stale. A .ply/.pcd point cloud (e.g. a LiDAR scan, mm) is measured the same way. "
-        "Without an argument, the bundled demo session (assets/demo).",
+        "A traverse folder (lunarviz batch's TRAVERSE_DIR) opens its station map: click a station "
+        "to open its session. Without an argument, the bundled demo session (assets/demo).",
     )
-    p.add_argument("input", nargs="?", default=None, metavar="SESSION_DIR|CLOUD",
-                   help="session folder, or a .ply/.pcd point cloud (default: the demo)")
+    p.add_argument("input", nargs="?", default=None, metavar="SESSION_DIR|CLOUD|TRAVERSE_DIR",
+                   help="session folder, a .ply/.pcd point cloud, or a traverse folder "
+                   "(default: the demo)")
     p.add_argument("--host", default="127.0.0.1",
                    help="address to listen on (default 127.0.0.1, this machine only)")
     p.add_argument("--port", type=int, default=8080, help="port (default 8080; 0: any free port)")
@@ -37,6 +39,10 @@ def run(args) -> int:
     from ..viewer.app import ViewerApp, check_port_free, mmap_large_buffers
 
     check_port_free(args.host, args.port)  # before a possibly long reconstruction
+    from ..viewer.traverse import is_traverse_dir
+
+    if is_traverse_dir(args.input):  # a traverse folder: the station map (viewer/traverse.py)
+        return _serve_traverse(args)
     mmap_large_buffers()  # before loading: keeps the long-lived server's heap compact
     data = open_any(args.input, units=args.units)
     app = ViewerApp(data, host=args.host, port=args.port).start()
@@ -47,4 +53,15 @@ def run(args) -> int:
                          "machines\n")
     sys.stdout.flush()
     app.serve_forever()
+    return 0
+
+
+def _serve_traverse(args) -> int:
+    from ..viewer.traverse import TraverseViewer
+
+    viewer = TraverseViewer(args.input, host=args.host, port=args.port).start()
+    sys.stdout.write(f"lunarviz serve: traverse {args.input} ({len(viewer.stations)} stations) "
+                     f"at {viewer.url} (Ctrl+C to stop)\n")
+    sys.stdout.flush()
+    viewer.serve_forever()
     return 0

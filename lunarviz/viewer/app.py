@@ -252,14 +252,23 @@ class ViewerApp:
         # settled render of the demo from ~3 s to ~12 s.
         server.scene.configure_environment_map(None)
         server.scene.configure_default_lights(True, cast_shadow=False)
-        # From a little behind and above the left camera, looking at the cloud's centre.
+        pos, look_at, up, fov = self.initial_view()
+        server.initial_camera.position = pos
+        server.initial_camera.look_at = look_at
+        server.initial_camera.up = up
+        if fov is not None:
+            server.initial_camera.fov = fov
+
+    def initial_view(self) -> tuple[tuple, tuple, tuple, float | None]:
+        """(position, look_at, up, fov_y or None) of the first view, scene coordinates: from a
+        little behind and above the left camera, looking at the cloud's centre (also what the
+        traverse viewer, lunarviz.viewer.traverse, sets when it opens a station)."""
+        d = self.data
+        n = d.plane.normal
         cam0 = d.cameras[0].centre_mm if d.cameras else self.centre_mm + 1500.0 * n
         pos = self.to_world(self.centre_mm + 1.25 * (cam0 - self.centre_mm) + 150.0 * n)
-        server.initial_camera.position = tuple(float(v) for v in pos)
-        server.initial_camera.look_at = (0.0, 0.0, 0.0)
-        server.initial_camera.up = tuple(float(v) for v in n)
-        if d.cameras:
-            server.initial_camera.fov = float(d.cameras[0].fov_y_rad) * 1.25
+        fov = float(d.cameras[0].fov_y_rad) * 1.25 if d.cameras else None
+        return (tuple(float(v) for v in pos), (0.0, 0.0, 0.0), tuple(float(v) for v in n), fov)
 
     def _on_connect(self, client: viser.ClientHandle) -> None:
         view = ClientView(self, client, build=False)

@@ -1,0 +1,173 @@
+"""``lunarviz serve TRAVERSE_DIR``: the station map (lunarviz.viewer.traverse). Headless: what
+is a traverse folder, the stations and their colours from a table, picking a station with a
+ray. In Debian's headless chromium, on the batched demo traverse of tests/test_traverse_demo.py:
+click a station, get its session's viewer (click a rut point, read the panel), go back, open
+another from the dropdown."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import cv2
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+from test_traverse_plots import contract_table, table_rows
+from viewer_browser import (
+    CHROMIUM_ARGS,
+    VIEWPORT,
+    chromium_path,
+    free_port,
+    project,
+    set_camera,
+    wait_for,
+    wait_rendered,
+)
+
+from lunarviz.batch import TABLE_PARQUET
+from lunarviz.viewer import overlays
+from lunarviz.viewer import traverse as tv
+
+
+def _session(folder):
+    folder.mkdir(parents=True)
+    img = np.zeros((8, 8), np.uint8)
+    for name in ("left", "right"):
+        cv2.imwrite(str(folder / f"{name}.png"), img)
+    return folder
+
+
+def test_what_is_a_traverse_folder(tmp_path):
+    one = _session(tmp_path / "trav" / "a" / "s1")
+    _session(tmp_path / "trav" / "b")
+    assert tv.is_traverse_dir(tmp_path / "trav")
+    assert not tv.is_traverse_dir(one)  # a session: the session viewer
+    (tmp_path / "empty").mkdir()
+    assert not tv.is_traverse_dir(tmp_path / "empty")
+    assert not tv.is_traverse_dir(None) and not tv.is_traverse_dir(tmp_path / "nope")
+    (tmp_path / "tab").mkdir()
+    pq.write_table(contract_table(table_rows()), tmp_path / "tab" / TABLE_PARQUET)
+    assert tv.is_traverse_dir(tmp_path / "tab")
+
+
+def test_stations_from_the_table(tmp_path):
+    rows = table_rows()
+    rows.append(dict(station=5, session="st05"))  # no pose: drawn on a row below the map
+    pq.write_table(contract_table(rows), tmp_path / TABLE_PARQUET)
+    st = tv.load_stations(tmp_path)
+    assert [s.station for s in st] == [0, 1, 2, 3, 4, 5]
+    assert st[0].hardness_kgcm2 == pytest.approx(0.55) and "0.550 kg/cm²" in st[0].label
+    assert st[1].label.endswith("doubtful") and st[2].failed and st[2].label.endswith("failed")
+    assert [s.known for s in st] == [True] * 5 + [False]
+    assert st[5].y_m < min(s.y_m for s in st[:5])
+    assert "rut 2" in st[0].summary and "no rut" in st[3].summary
+    rgb = tv.station_colours(st)
+    want = overlays._colormap(np.array([0.55, 0.40, 0.20]), *overlays.HARDNESS_SCALE_KGCM2,
+                              cv2.COLORMAP_VIRIDIS)
+    np.testing.assert_array_equal(rgb[[0, 1, 4]], want)  # the session viewer's hardness scale
+    assert tuple(rgb[2]) == tv.FAILED_RGB and tuple(rgb[3]) == tv.NO_HARDNESS_RGB
+
+
+def test_no_station_is_one_line(tmp_path):
+    from lunarviz.errors import LunarvizError
+
+    with pytest.raises(LunarvizError, match="no session"):
+        tv.load_stations(tmp_path)
+
+
+def test_pick_station_with_a_ray():
+    c = np.array([[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [4.0, 0.0, 0.0]])
+    down = np.array([0.0, 0.0, -1.0])
+    assert tv.pick_station([2.05, 0.0, 5.0], down, c, 0.1) == 1
+    assert tv.pick_station([3.0, 0.0, 5.0], down, c, 0.1) is None  # between two
+    assert tv.pick_station([2.0, 0.0, 5.0], -down, c, 0.1) is None  # behind the eye
+    # along the row: the nearest one to the eye
+    assert tv.pick_station([-5.0, 0.0, 0.0], [1.0, 0.0, 0.0], c, 0.1) == 0
+
+
+def test_cli_serves_a_traverse_folder_with_no_session_as_one_line(run_cli, tmp_path):
+    (tmp_path / "traverse.csv").write_text("session\n")
+    code, _, err = run_cli("serve", tmp_path, "--port", "0")
+    assert code == 2 and err.count("\n") == 1 and "traverse.csv" in err
+
+
+@pytest.mark.browser
+@pytest.mark.slow
+def test_map_click_station_back_and_dropdown(tmp_path_factory):
+    from playwright.sync_api import sync_playwright
+    from test_traverse_demo import batched_traverse
+
+    if chromium_path() is None:
+        pytest.fail("Debian's chromium is missing: bash scripts/setup.sh --test installs it")
+    demo, _, _ = batched_traverse(tmp_path_factory)
+    viewer = tv.TraverseViewer(demo.root, port=free_port()).start()
+    pw = sync_playwright().start()
+    browser = pw.chromium.launch(executable_path=chromium_path(), args=CHROMIUM_ARGS)
+    try:
+        page = browser.new_page(viewport=VIEWPORT)
+        page.goto(viewer.url)
+        tab = wait_for(lambda: next(iter(viewer.tabs.values()), None), what="the tab")
+
+        def has_camera():
+            try:
+                return tab.client.camera.image_height > 0
+            except AssertionError:
+                return False
+
+        wait_for(has_camera, what="the camera message")
+        assert tab.mode == "map"
+        wait_for(lambda: page.get_by_text(tv.OPEN_LABEL).count(), what="the map's GUI")
+        body = page.inner_text("body")
+        assert "3 stations" in body and "station_00" in body
+        # click station 1 (the compacted one) where the browser draws it
+        pos, look, up = viewer.map_camera()  # a little nearer than the map's own view: the
+        set_camera(tab, 0.9 * np.asarray(pos), look, up)  # browser echoes a pose that changed
+        wait_rendered(page, min_pixels=200)
+        u, v = project(page, tab, viewer.centres[1])[0]
+        page.mouse.click(float(u), float(v))
+        wait_for(lambda: tab.mode == "station" and tab.view is not None
+                 and getattr(tab.view, "gui_point", None) is not None, timeout=60,
+                 what="the station's session viewer")
+        assert tab.station == 1
+        view = tab.view
+        wait_for(lambda: page.get_by_text(tv.BACK_LABEL).count()
+                 and page.get_by_text("Colour by").count(), what="the session GUI")
+        assert "station_01" in page.inner_text("body")
+        # the session viewer works as on its own: click a rut point, read the panel
+        d, app = view.data, view.app
+        rut = np.flatnonzero(d.in_rut & np.isfinite(d.depth_mm))
+        i = int(rut[len(rut) // 2])
+        n = d.plane.normal
+        p = d.points_mm[i]
+        set_camera(tab, app.to_world(p + 700.0 * n), app.to_world(p), n)
+        wait_rendered(page)
+        u, v = project(page, tab, app.world[i])[0]
+        view.selected = None
+        page.mouse.click(float(u), float(v))
+        got = wait_for(lambda: view.selected, what="the pick")
+        assert np.linalg.norm(d.points_mm[got] - p) < 30.0
+        wait_for(lambda: f"Point {got}" in page.inner_text("body"), what="the point panel")
+        assert f"{d.depth_mm[got]:.3f} ± {d.sigma_depth_mm[got]:.3f} mm" in page.inner_text(
+            "body")
+        # back to the map
+        page.get_by_role("button", name=tv.BACK_LABEL).click()
+        wait_for(lambda: tab.mode == "map" and page.get_by_text(tv.OPEN_LABEL).count(),
+                 what="the map again")
+        assert view.closed and tab.view is None
+        # choose station 2 in the dropdown and open it
+        label2 = viewer.stations[2].label
+        page.locator(f"input[value='{tab.gui_station.value}']").first.click()
+        page.get_by_role("option", name=label2).click()
+        wait_for(lambda: tab.gui_station.value == label2, what="the dropdown choice")
+        page.get_by_role("button", name=tv.OPEN_LABEL).click()
+        wait_for(lambda: tab.mode == "station" and tab.station == 2, timeout=60,
+                 what="station 2")
+        wait_for(lambda: "station_02" in page.inner_text("body"), what="station 2's GUI")
+        assert math.isfinite(viewer.stations[2].hardness_kgcm2)
+    finally:
+        t0 = time.time()
+        browser.close()
+        pw.stop()
+        viewer.stop()
+        assert time.time() - t0 < 30
