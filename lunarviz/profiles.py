@@ -293,11 +293,11 @@ def _measure_section(t, e, sig, edges, centres, berm_reach_mm: float, floor_frac
     nb = len(centres)
     mid = np.zeros(nb, bool)
     mid[nb // 4: nb - nb // 4] = True
-    cand = np.where(mid & np.isfinite(ef), ef, np.inf)
     # a 3-bin running mean only to pick the deepest place (one noisy bin does not decide)
-    sm = np.convolve(np.where(np.isfinite(cand), cand, 0.0), np.ones(3) / 3, "same")
-    wts = np.convolve(np.isfinite(cand).astype(float), np.ones(3) / 3, "same")
-    sm = np.where(np.isfinite(cand) & (wts > 0.99), sm, np.inf)
+    fe = np.isfinite(ef)
+    sm = np.convolve(np.where(fe, ef, 0.0), np.ones(3) / 3, "same")
+    wts = np.convolve(fe.astype(float), np.ones(3) / 3, "same")
+    sm = np.where(mid & fe & (wts > 0.99), sm, np.inf)
     if not np.isfinite(sm).any():
         return out
     i0 = int(np.argmin(sm))
@@ -374,6 +374,16 @@ def _section_frames(c2: np.ndarray, s: np.ndarray, stations: np.ndarray, step: f
 def _left(d2: np.ndarray) -> np.ndarray:
     """In-plane unit vectors to the left of ``d2`` (normal x direction, normal = e1 x e2)."""
     return np.stack([-d2[:, 1], d2[:, 0]], axis=1)
+
+
+def _near(q: np.ndarray, centres: np.ndarray, radius: float) -> list[np.ndarray]:
+    """Per centre, the indices of the points ``q`` within ``radius`` (scipy's KD-tree)."""
+    from scipy.spatial import cKDTree
+
+    if len(q) == 0:
+        return [np.zeros(0, np.int64) for _ in centres]
+    tree = cKDTree(q)
+    return [np.asarray(ix, np.int64) for ix in tree.query_ball_point(centres, radius)]
 
 
 def _running_median(v: np.ndarray, k: int = 5) -> np.ndarray:
@@ -455,12 +465,15 @@ def rut_profiles(points_mm, depth_mm, sigma_depth_mm, rut_id, plane, ruts,
         # own points, smoothed along the track
         shift = np.full(m, np.nan)
         qo, do = q[own], depth[own]
+        reach = math.hypot(0.5 * step, hw) + 1e-6
+        near = _near(qo, pc, reach)
         for k in range(m):
-            rel = qo - pc[k]
+            qk, dk = qo[near[k]], do[near[k]]
+            rel = qk - pc[k]
             a, t = rel @ d[k], rel @ lf[k]
-            sel = (np.abs(a) <= 0.5 * step) & (np.abs(t) <= hw) & (do > 0)
+            sel = (np.abs(a) <= 0.5 * step) & (np.abs(t) <= hw) & (dk > 0)
             if sel.sum() >= MIN_POINTS:
-                shift[k] = float(np.sum(do[sel] * t[sel]) / np.sum(do[sel]))
+                shift[k] = float(np.sum(dk[sel] * t[sel]) / np.sum(dk[sel]))
         shift = np.nan_to_num(_running_median(shift), nan=0.0)
         pc = pc + shift[:, None] * lf
         if m >= 2:  # directions follow the moved centres
@@ -471,13 +484,15 @@ def rut_profiles(points_mm, depth_mm, sigma_depth_mm, rut_id, plane, ruts,
         centres = np.arange(-kb, kb + 1) * float(bin_mm)
         edges = np.append(centres - 0.5 * bin_mm, centres[-1] + 0.5 * bin_mm)
         qc, dc, sc = q[cand], depth[cand], sig[cand]
+        near = _near(qc, pc, reach)  # the window's corners, whatever its direction
         secs = []
         for k in range(m):
-            rel = qc - pc[k]
+            nk = near[k]
+            rel = qc[nk] - pc[k]
             a, t = rel @ d[k], rel @ lf[k]
             sel = (np.abs(a) <= 0.5 * step) & (np.abs(t) <= hw)
-            res = _measure_section(t[sel], -dc[sel], sc[sel], edges, centres, berm_reach_mm,
-                                   FLOOR_FRAC) if sel.sum() >= MIN_POINTS else {
+            res = _measure_section(t[sel], -dc[nk][sel], sc[nk][sel], edges, centres,
+                                   berm_reach_mm, FLOOR_FRAC) if sel.sum() >= MIN_POINTS else {
                 "count": np.zeros(len(centres), np.int64),
                 "elevation_mm": np.full(len(centres), np.nan),
                 "sigma_mm": np.full(len(centres), np.nan)}

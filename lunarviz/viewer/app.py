@@ -38,6 +38,7 @@ from . import exports, overlays, panels
 from .data import RutRecord, ViewerData
 from .histogram import histogram_image
 from .picking import RayPicker, tan_tolerance
+from .profiles_panel import ProfileCache, ProfilesPanel
 from .sampling import CircleSampler, overlap_sample, point_record
 
 log = logging.getLogger(__name__)
@@ -189,6 +190,7 @@ class ViewerApp:
         self._export_lock = threading.Lock()
         self.colour_cache: dict[str, np.ndarray] = {}
         self._click_pool: ThreadPoolExecutor | None = None
+        self.profiles = ProfileCache(data) if data.ruts else None  # rut sections, on first use
 
     # ------------------------------------------------------------------ frames
     def to_world(self, p_mm) -> np.ndarray:
@@ -451,6 +453,7 @@ class ClientView:
         with g.add_folder("Selection"):
             self.gui_mode = g.add_dropdown("Click to", options=MODES, initial_value=MODES[0])
             self.gui_point = g.add_markdown("_Click a point of the cloud._")
+        self.profiles = ProfilesPanel(self, self.app.profiles) if self.app.profiles else None
         with g.add_folder("Overlap rule (paper)"):
             self.gui_overlap = g.add_markdown("_Pick a point in an overlap band "
                                               "(5.5-6 or 8-9.5 mm)._")
@@ -632,6 +635,8 @@ class ClientView:
             self.sample = overlap_sample(self.data, i, self.draw)
             self._show_overlap()
             self._update_histogram()
+            if getattr(self, "profiles", None) is not None:  # set by _build_gui
+                self.profiles.show_point(i)
 
     def redraw(self) -> None:
         with self.lock:

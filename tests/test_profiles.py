@@ -1,0 +1,231 @@
+"""Rut profiles (lunarviz.profiles, issue 14 parts 1 and 4) against known truth.
+
+One demo scene (seed 0, scale 0.35) is rendered and reconstructed once. Its relief is analytic
+(lunarviz.scene: flat floor 110 mm, cosine walls to 150 mm, berms of 1-2 mm peaking 10 mm
+outside the rut's edge, the depth stepping through segments with cosine transitions), so the
+true section at any station is the relief itself: the test evaluates the scene's rut relief
+(without the roughness) across the section, averaged over the section's thickness along the
+track, and reads floor depth, width at half depth and berm height from it.
+
+* On the scene's per-pixel truth (the true surface point and depth of every 2nd pixel, the
+  true plane, the truth's centrelines) the sections must meet the issue's targets: floor
+  within 0.2 mm (median over sections), width within 5 mm, berm within 0.3 mm.
+* On the reconstruction: floor within 0.2 mm and width within 5 mm over the sections nearer
+  than 2.5 m. Beyond that the reconstruction at this scale is biased itself (rut points'
+  median depth error -0.64 mm at 2-2.5 m and -0.95 mm at 2.5-3 m, measured on this scene; at
+  scale 0.5 -0.02 / -0.18 mm). Its berms are not asserted: the dense matching's windows
+  (~30 mm on the ground) smooth the 15 mm wide berms to about a third (bench numbers in the
+  README).
+* The straightedge on a cambered road profile (a crowned road with a rut, points with
+  0.2 mm noise) within 0.5 mm of its analytic value.
+"""
+
+from __future__ import annotations
+
+import ast
+import json
+import math
+import shutil
+
+import cv2
+import numpy as np
+import pytest
+
+from lunarviz.plane import Plane
+from lunarviz.profiles import RutLine, read_output, rut_profiles, station_of
+
+SCALE = 0.35
+SEED = 0
+STEP = 50.0
+
+
+@pytest.fixture(scope="module")
+def session(tmp_path_factory):
+    from lunarviz.demo import make_demo
+    from lunarviz.reconstruct import reconstruct
+
+    root = tmp_path_factory.mktemp("profiles") / "demo"
+    make_demo(root, seed=SEED, scale=SCALE)
+    reconstruct(root)
+    return root
+
+
+def _scene(root):
+    from lunarviz.scene import SceneConfig, layout_segments, layout_tracks
+
+    sj = json.loads((root / "ground_truth" / "scene.json").read_text())
+
+    def lit(v):
+        return ast.literal_eval(v) if isinstance(v, str) else v
+
+    cfg = {k: tuple(v) if isinstance(v, list) else v for k, v in lit(sj["config"]).items()}
+    cfg = SceneConfig(**cfg)
+    lc = lit(sj["left_camera_in_ground"])
+    tracks = layout_tracks(cfg)
+    return cfg, np.array(lc["R_cam_ground"]), np.array(lc["C_ground_mm"]), tracks, \
+        layout_segments(cfg, tracks)
+
+
+def _true_section(scene, sec, step=STEP):
+    """(floor depth, width at half depth, berm height) of the scene's relief across ``sec``."""
+    from lunarviz.scene import _rut_relief  # the analytic relief (no roughness)
+
+    cfg, R, C, tracks, segs = scene
+    c, d, lf = R.T @ sec.centre_mm + C, R.T @ sec.direction, R.T @ sec.left
+    t = np.arange(-200.0, 200.01, 0.5)
+    a = np.linspace(-step / 2, step / 2, 21)
+    X = c[0] + t[None, :] * lf[0] + a[:, None] * d[0]
+    Y = c[1] + t[None, :] * lf[1] + a[:, None] * d[1]
+    z = _rut_relief(cfg, X, Y, tracks, segs).mean(axis=0)
+    i0 = int(np.argmin(z))
+    floor = -float(z[i0])
+    lo = i0 - int(np.argmax(z[i0::-1] >= -floor / 2))
+    hi = i0 + int(np.argmax(z[i0:] >= -floor / 2))
+    berm = max(z[(t < t[lo]) & (t > t[lo] - 60)].max(), z[(t > t[hi]) & (t < t[hi] + 60)].max())
+    return floor, float(t[hi] - t[lo]), float(berm)
+
+
+def _errors(profiles, scene, zmax=math.inf):
+    rows = []
+    for pr in profiles:
+        if pr.kind != "track":
+            continue
+        for s in pr.sections:
+            if not math.isfinite(s.floor_depth_mm) or s.centre_mm[2] > zmax:
+                continue
+            f, w, b = _true_section(scene, s)
+            rows.append((s.floor_depth_mm - f, s.width_mm - w, s.berm_height_mm - b))
+    return np.array(rows)
+
+
+def test_sections_on_the_scene_truth_meet_the_targets(session):
+    gt = session / "ground_truth"
+    P = np.load(gt / "points_mm.npy")[::2, ::2].reshape(-1, 3).astype(np.float64)
+    D = np.load(gt / "depth_mm.npy")[::2, ::2].ravel().astype(np.float64)
+    ids = cv2.imread(str(gt / "rut_ids.png"), cv2.IMREAD_UNCHANGED)[::2, ::2].ravel()
+    pl = json.loads((gt / "plane.json").read_text())
+    plane = Plane(np.array(pl["normal"]), pl["offset_mm"], None, 0.0, 0, 0.0)
+    feats = json.loads((gt / "ruts.json").read_text())["features"]
+    ruts = [RutLine(f["id"], f["kind"], np.array(f["centreline_mm"]), f["width_mm"])
+            for f in feats if f["kind"] == "track"]
+    prs = rut_profiles(P, D, None, ids, plane, ruts, STEP, states=False)
+    assert [pr.rut for pr in prs] == [r.id for r in ruts] and len(prs) == 2
+    E = _errors(prs, _scene(session))
+    assert len(E) >= 60
+    med = np.nanmedian(E, axis=0)
+    assert abs(med[0]) <= 0.2, f"floor depth median error {med[0]:.3f} mm"
+    assert abs(med[1]) <= 5.0, f"width at half depth median error {med[1]:.2f} mm"
+    assert abs(med[2]) <= 0.3, f"berm height median error {med[2]:.3f} mm"
+    # every section, not only the median: the floor is the segment's depth
+    assert np.nanpercentile(np.abs(E[:, 0]), 90) < 0.3
+
+
+def test_reconstructed_sections_and_outputs(session):
+    out = session / "output"
+    rec = read_output(out)
+    prs = rut_profiles(rec.points_mm, rec.depth_mm, rec.sigma_depth_mm, rec.rut_id, rec.plane,
+                       rec.ruts, rec.step_mm)
+    E = _errors(prs, _scene(session), zmax=2500.0)
+    assert len(E) >= 40
+    med = np.nanmedian(E, axis=0)
+    assert abs(med[0]) <= 0.2, f"floor depth median error {med[0]:.3f} mm"
+    assert abs(med[1]) <= 5.0, f"width at half depth median error {med[1]:.2f} mm"
+    # profiles.csv: one row per section, the same numbers; ruts.json: the medians
+    import csv
+
+    with open(out / "profiles.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    secs = [s for pr in prs for s in pr.sections]
+    assert len(rows) == len(secs)
+    got = np.array([float(r["floor_depth_mm"]) for r in rows])
+    want = np.array([s.floor_depth_mm for s in secs])
+    np.testing.assert_allclose(got, want, atol=1e-3)
+    p = np.array([[float(r[k]) for k in r if k.startswith("p_")] for r in rows])
+    ok = np.isfinite(want)
+    np.testing.assert_allclose(p[ok].sum(axis=1), 1.0, atol=2e-3)
+    doc = json.loads((out / "ruts.json").read_text())
+    for r, pr in zip((r for r in doc["ruts"] if r["id"] in {p.rut for p in prs}), prs,
+                     strict=True):
+        prof = r["profile"]
+        assert prof["n_sections"] == len(pr.sections) and prof["step_mm"] == STEP
+        f = pr.column("floor_depth_mm")
+        if pr.kind == "track":
+            assert prof["floor_depth_mm_median"] == pytest.approx(np.nanmedian(f), abs=1e-3)
+        elif not np.isfinite(f).any():  # a depression whose floor no point reached
+            assert prof["floor_depth_mm_median"] is None
+        assert len(prof["longitudinal_sinkage"]) == len(pr.sections)
+
+
+def test_profile_command(session, run_cli, tmp_path):
+    code, out, err = run_cli("profile", session, "--rut", 2, "--at", 1010, "--json")
+    assert code == 0, err
+    d = json.loads(out)
+    rec = read_output(session / "output")
+    prs = rut_profiles(rec.points_mm, rec.depth_mm, rec.sigma_depth_mm, rec.rut_id, rec.plane,
+                       [r for r in rec.ruts if r.id == 2], rec.step_mm)
+    sec = prs[0].section_at(1010)
+    assert d["station_mm"] == sec.station_mm == 1025.0  # sections at (k + 1/2) x 50 mm
+    assert d["floor_depth_mm"] == pytest.approx(sec.floor_depth_mm, abs=1e-3)
+    assert len(d["bins"]["offset_mm"]) == len(sec.offset_mm)
+    img = cv2.imread(d["png"])
+    assert img is not None and img.shape[0] > 200
+    code, out, err = run_cli("profile", session, "--rut", 2, "--at", 1010)
+    assert code == 0 and "floor depth" in out and "straightedge" in out
+    code, _, err = run_cli("profile", session, "--rut", 42, "--at", 0)
+    assert code == 2 and "no such rut" in err and len(err.strip().splitlines()) == 1
+    code, _, err = run_cli("profile", session, "--rut", 2, "--at", 1e6)
+    assert code == 2 and "long" in err
+    # outputs stale (an input changed) or missing: one line, exit 2
+    stale = tmp_path / "stale"
+    shutil.copytree(session, stale, ignore=shutil.ignore_patterns("ground_truth", "debug"))
+    (stale / "session.toml").write_text("[reconstruct]\nprofile_step_mm = 40.0\n")
+    code, _, err = run_cli("profile", stale, "--rut", 2, "--at", 100)
+    assert code == 2 and "run 'lunarviz reconstruct" in err and len(err.strip().splitlines()) == 1
+
+
+def _cambered(n=40_000, noise=0.2, seed=1):
+    """A crowned road (a parabola, its crown 150 mm left of the rut) with a cosine rut 12 mm
+    deep and 180 mm wide at t = 0, along y: points, depth, the analytic straightedge depth."""
+    from scipy.spatial import ConvexHull
+
+    rng = np.random.default_rng(seed)
+    k, t_crown, D, R = 8e-5, 150.0, 12.0, 90.0
+
+    def surface(t):
+        road = 2.0 - k * (t - t_crown) ** 2
+        return road - np.where(np.abs(t) < R, D * (0.5 + 0.5 * np.cos(np.pi * t / R)), 0.0)
+
+    # analytic: the upper (concave) hull of the noise-free profile over the section, from
+    # scipy's Qhull on a 0.01 mm grid; the largest gap under it within the rut
+    tt = np.linspace(-200, 200, 40_001)
+    g = surface(tt)
+    h = ConvexHull(np.column_stack([tt, g]))
+    v = np.unique(h.simplices.ravel())
+    upper = v[g[v] >= np.interp(tt[v], tt[[0, -1]], g[[0, -1]]) - 1e-12]
+    upper = upper[np.argsort(tt[upper])]
+    se = float(np.max((np.interp(tt, tt[upper], g[upper]) - g)[np.abs(tt) < R]))
+    t = rng.uniform(-220, 220, n)
+    y = rng.uniform(0, 1000, n)
+    # the plane z = 0, normal +z; travel along +y, so + offset (left) is -x
+    pts = np.column_stack([-t, y, surface(t) + rng.normal(0, noise, n)])
+    return pts, -pts[:, 2], se, D
+
+
+def test_straightedge_on_a_cambered_road():
+    pts, depth, se, D = _cambered()
+    plane = Plane(np.array([0.0, 0.0, 1.0]), 0.0, None, 0.0, 0, 0.0)
+    rut = RutLine(1, "track", np.array([[0.0, 0.0, 0.0], [0.0, 1000.0, 0.0]]), 150.0)
+    ids = np.where(np.abs(pts[:, 0]) < 90, 1, 0)
+    (pr,) = rut_profiles(pts, depth, np.full(len(pts), 0.2), ids, plane, [rut], 50.0,
+                         half_width_mm=200.0, states=False)
+    assert len(pr.sections) == 20
+    got = np.median(pr.column("straightedge_depth_mm"))
+    assert abs(got - se) <= 0.5, f"straightedge {got:.3f} mm, analytic {se:.3f} mm"
+    # the camber matters: nearer the analytic value than to the rut's own depth
+    assert abs(got - se) < abs(got - D)
+    # frame: travel along +y with the normal up, so + offset is to the left (-x here)
+    sec = pr.sections[3]
+    assert sec.left @ np.array([-1.0, 0.0, 0.0]) > 0.99
+    s, t = station_of(pr, np.array([-30.0, sec.station_mm + 5.0, 0.0]))
+    assert s == pytest.approx(sec.station_mm + 5.0, abs=1.0)
+    assert t == pytest.approx(30.0 - sec.centre_shift_mm, abs=1.0)  # from the rut's centre
