@@ -259,22 +259,31 @@ def _crossing(t: np.ndarray, e: np.ndarray, i0: int, level: float, step: int) ->
 
 
 def _bins(t: np.ndarray, e: np.ndarray, sig: np.ndarray, edges: np.ndarray):
-    """Per bin: count, median elevation, one-sigma of it, and each point's bin."""
+    """Per bin: count, median elevation, one-sigma of it, and each point's bin (vectorised:
+    one sort by bin then elevation, sums by np.bincount)."""
     nb = len(edges) - 1
     b = np.clip(np.searchsorted(edges, t, side="right") - 1, 0, nb - 1)
-    order = np.argsort(b, kind="stable")
-    bs, es, ss = b[order], e[order], sig[order]
-    starts = np.searchsorted(bs, np.arange(nb + 1))
-    count = np.diff(starts)
+    count = np.bincount(b, minlength=nb)
     med = np.full(nb, np.nan)
     sd = np.full(nb, np.nan)
-    for k in np.flatnonzero(count):  # per-bin medians: a loop over <= a few hundred bins
-        ek = es[starts[k]:starts[k + 1]]
-        sk = ss[starts[k]:starts[k + 1]]
-        med[k] = np.median(ek)
-        spread = float(np.std(ek)) if len(ek) > 1 else 0.0
-        own = float(np.sqrt(np.nanmean(sk ** 2))) if np.isfinite(sk).any() else 0.0
-        sd[k] = max(spread, own) / math.sqrt(len(ek))
+    has = count > 0
+    if not has.any():
+        return count, med, sd, b
+    order = np.lexsort((e, b))
+    es = e[order]
+    starts = np.concatenate([[0], np.cumsum(count)[:-1]])
+    c = count[has]
+    lo = starts[has] + (c - 1) // 2
+    hi = starts[has] + c // 2
+    med[has] = 0.5 * (es[lo] + es[hi])
+    s1 = np.bincount(b, weights=e, minlength=nb)[has]
+    s2 = np.bincount(b, weights=e * e, minlength=nb)[has]
+    spread = np.sqrt(np.maximum(s2 / c - (s1 / c) ** 2, 0.0))
+    fs = np.isfinite(sig)
+    n_own = np.bincount(b[fs], minlength=nb)[has]
+    own2 = np.bincount(b[fs], weights=sig[fs] ** 2, minlength=nb)[has]
+    own = np.sqrt(np.where(n_own > 0, own2 / np.maximum(n_own, 1), 0.0))
+    sd[has] = np.maximum(spread, own) / np.sqrt(c)
     return count, med, sd, b
 
 

@@ -1,0 +1,180 @@
+"""Benchmark: rut sections (lunarviz.profiles) against the demo scene's analytic relief.
+
+    .venv/bin/python bench/bench_profiles.py [--scales 0.35,0.5,1] [--seed 0] [--keep DIR]
+    .venv/bin/python bench/bench_profiles.py --sessions S1,S2     # already rendered demos
+
+For each scale a demo session is rendered and reconstructed (or the given sessions, which
+must be ``lunarviz demo`` folders, reconstructed), then every section of both tracks is
+compared with the true section: the scene's rut relief (lunarviz.scene, without the
+roughness) evaluated across the section and averaged over its thickness along the track:
+floor depth, width at half depth, berm height, and the straightedge depth against the true
+floor + berm. Three clouds per session:
+
+* ``recon``: the reconstruction (points, depth below the fitted plane);
+* ``truth@points``: the same points' true surface points and depths (ground_truth/
+  points_mm.npy, depth_mm.npy at their pixels) on the true plane: what the estimator makes of
+  exact depths where the reconstruction has points;
+* ``truth``: every 2nd pixel of the per-pixel truth (the estimator alone).
+
+Prints median errors over the sections (and the sections nearer than 2.5 m) and the time of
+``rut_profiles``. Speed peer: none does rut sections; the time is reported as a share of the
+session's reconstruction (report.json's wall time).
+"""
+
+from __future__ import annotations
+
+import argparse
+import ast
+import json
+import math
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+if __package__ in (None, ""):
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from lunarviz import cloud_io  # noqa: E402
+from lunarviz.plane import Plane  # noqa: E402
+from lunarviz.profiles import RutLine, read_output, rut_profiles  # noqa: E402
+
+STEP = 50.0
+
+
+def scene_of(root: Path):
+    from lunarviz.scene import SceneConfig, layout_segments, layout_tracks
+
+    sj = json.loads((root / "ground_truth" / "scene.json").read_text())
+
+    def lit(v):
+        return ast.literal_eval(v) if isinstance(v, str) else v
+
+    cfg = SceneConfig(**{k: tuple(v) if isinstance(v, list) else v
+                         for k, v in lit(sj["config"]).items()})
+    lc = lit(sj["left_camera_in_ground"])
+    tracks = layout_tracks(cfg)
+    return (cfg, np.array(lc["R_cam_ground"]), np.array(lc["C_ground_mm"]), tracks,
+            layout_segments(cfg, tracks))
+
+
+def true_section(scene, sec, step=STEP):
+    from lunarviz.scene import _rut_relief  # the analytic relief (no roughness)
+
+    cfg, R, C, tracks, segs = scene
+    c, d, lf = R.T @ sec.centre_mm + C, R.T @ sec.direction, R.T @ sec.left
+    t = np.arange(-200.0, 200.01, 0.25)
+    a = np.linspace(-step / 2, step / 2, 41)
+    z = _rut_relief(cfg, c[0] + t[None] * lf[0] + a[:, None] * d[0],
+                    c[1] + t[None] * lf[1] + a[:, None] * d[1], tracks, segs).mean(axis=0)
+    i0 = int(np.argmin(z))
+    floor = -float(z[i0])
+    lo = i0 - int(np.argmax(z[i0::-1] >= -floor / 2))
+    hi = i0 + int(np.argmax(z[i0:] >= -floor / 2))
+    berm = max(z[(t < t[lo]) & (t > t[lo] - 60)].max(), z[(t > t[hi]) & (t < t[hi] + 60)].max())
+    return floor, float(t[hi] - t[lo]), float(berm)
+
+
+def errors(profiles, scene):
+    rows = []
+    for pr in profiles:
+        if pr.kind != "track":
+            continue
+        for s in pr.sections:
+            if not math.isfinite(s.floor_depth_mm):
+                continue
+            f, w, b = true_section(scene, s)
+            rows.append((s.floor_depth_mm - f, s.width_mm - w, s.berm_height_mm - b,
+                         s.straightedge_depth_mm - (f + b), s.centre_mm[2]))
+    return np.array(rows).reshape(-1, 5)
+
+
+def clouds(root: Path):
+    out = read_output(root / "output")
+    ply = cloud_io.read_ply(root / "output" / "cloud.ply")
+    gt = root / "ground_truth"
+    D = np.load(gt / "depth_mm.npy")
+    P = np.load(gt / "points_mm.npy")
+    pl = json.loads((gt / "plane.json").read_text())
+    tplane = Plane(np.array(pl["normal"]), pl["offset_mm"], None, 0.0, 0, 0.0)
+    u = np.clip(np.round(ply["u"]).astype(int), 0, D.shape[1] - 1)
+    v = np.clip(np.round(ply["v"]).astype(int), 0, D.shape[0] - 1)
+    import cv2
+
+    ids = cv2.imread(str(gt / "rut_ids.png"), cv2.IMREAD_UNCHANGED)
+    feats = json.loads((gt / "ruts.json").read_text())["features"]
+    truth_ruts = [RutLine(f["id"], f["kind"], np.array(f["centreline_mm"]), f["width_mm"])
+                  for f in feats if f["kind"] == "track"]
+    yield "recon", (out.points_mm, out.depth_mm, out.sigma_depth_mm, out.rut_id, out.plane,
+                    out.ruts)
+    yield "truth@points", (P[v, u].astype(np.float64), D[v, u].astype(np.float64), None,
+                           out.rut_id, tplane, out.ruts)
+    yield "truth", (P[::2, ::2].reshape(-1, 3).astype(np.float64),
+                    D[::2, ::2].ravel().astype(np.float64), None, ids[::2, ::2].ravel(), tplane,
+                    truth_ruts)
+
+
+def run_session(root: Path) -> list[dict]:
+    scene = scene_of(root)
+    rep = json.loads((root / "output" / "report.json").read_text())
+    rec_s = sum(v for k, v in rep.get("timings_s", {}).items() if isinstance(v, (int, float)))
+    res = []
+    for name, args in clouds(root):
+        t0 = time.perf_counter()
+        prs = rut_profiles(*args, STEP, states=name == "recon")
+        dt = time.perf_counter() - t0
+        E = errors(prs, scene)
+        near = E[E[:, 4] < 2500.0]
+        med = np.nanmedian(E[:, :4], axis=0) if len(E) else [math.nan] * 4
+        mnear = np.nanmedian(near[:, :4], axis=0) if len(near) else [math.nan] * 4
+        res.append({"cloud": name, "points": int(len(args[0])), "sections": int(len(E)),
+                    "floor": med[0], "width": med[1], "berm": med[2], "straightedge": med[3],
+                    "floor<2.5m": mnear[0], "width<2.5m": mnear[1], "berm<2.5m": mnear[2],
+                    "time_s": dt, "share_of_reconstruct": dt / rec_s if rec_s else math.nan})
+    return res
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scales", default="0.35,0.5")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--sessions", default=None, help="comma-separated demo sessions to use")
+    ap.add_argument("--keep", default=None, help="render into this folder (kept)")
+    a = ap.parse_args(argv)
+    lv = [sys.executable, "-m", "lunarviz"]
+    if a.sessions:
+        roots = [Path(s) for s in a.sessions.split(",")]
+    else:
+        base = Path(a.keep or tempfile.mkdtemp(prefix="bench_profiles_"))
+        roots = []
+        for sc in a.scales.split(","):
+            r = base / f"demo_s{sc}"
+            subprocess.run(lv + ["demo", str(r), "--scale", sc, "--seed", str(a.seed)],
+                           check=True, stdout=subprocess.DEVNULL)
+            roots.append(r)
+    for r in roots:
+        subprocess.run(lv + ["reconstruct", str(r)], check=True, stdout=subprocess.DEVNULL)
+    cpu = next((ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo")
+                if ln.startswith("model name")), platform.machine())
+    print(f"machine: {cpu}, {len(open('/proc/cpuinfo').read().split('processor')) - 1} "
+          f"cores, load {open('/proc/loadavg').read().split()[0]}")
+    print("median error over sections (mm): floor, width at half depth, berm, straightedge - "
+          "(floor + berm); the same nearer than 2.5 m")
+    for r in roots:
+        scale = json.loads((r / "ground_truth" / "scene.json").read_text()).get("scale")
+        for row in run_session(r):
+            print(f"scale {scale} {row['cloud']:>13} {row['points']:7d} pts "
+                  f"{row['sections']:4d} sections: floor {row['floor']:+.3f} width "
+                  f"{row['width']:+.2f} berm {row['berm']:+.3f} straightedge "
+                  f"{row['straightedge']:+.3f} | <2.5 m: floor {row['floor<2.5m']:+.3f} "
+                  f"width {row['width<2.5m']:+.2f} berm {row['berm<2.5m']:+.3f} | "
+                  f"{row['time_s']:.2f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
