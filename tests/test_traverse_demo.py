@@ -1,7 +1,6 @@
 """``lunarviz demo-traverse``: its truth follows the soil model, its poses are where the listing
-and [pose] say; and the integration test of issue 13: ``lunarviz batch`` on a 3-station demo
-traverse (a real LocalCluster of 2 worker processes) gives a table whose states and hardness
-along the traverse match the truth's.
+and [pose] say; and the integration test of issue 13: ``run_batch`` on a 3-station demo traverse
+gives a table whose states and hardness along the traverse match the truth's.
 
 The rendered traverse is made once per test session (:func:`rendered_traverse`, also used by
 tests/test_viewer_traverse.py) at scale 0.35: at 0.25 the rut medians of the loose stations fall
@@ -36,14 +35,20 @@ def rendered_traverse(tmp_path_factory) -> dt.TraverseDemo:
 
 
 def batched_traverse(tmp_path_factory):
-    """The rendered traverse after ``run_batch`` (2 workers) and ``write_table``:
-    (TraverseDemo, BatchResult, pyarrow.Table)."""
+    """The rendered traverse after ``run_batch`` and ``write_table``: (TraverseDemo,
+    BatchResult, pyarrow.Table). The batch runs on an in-process cluster (``scheduler=`` its
+    address): what is checked here is the table against the truth; worker processes, their
+    deaths and retries are tests/test_batch.py's (spawning two costs ~10 s more here)."""
     if "batch" not in _CACHE:
+        from distributed import LocalCluster
+
         from lunarviz.batch.runner import run_batch
         from lunarviz.batch.table import build_table, write_table
 
         demo = rendered_traverse(tmp_path_factory)
-        res = run_batch(demo.root, workers=2, progress=False)
+        with LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                          dashboard_address=None) as cluster:
+            res = run_batch(demo.root, scheduler=cluster.scheduler_address, progress=False)
         write_table(demo.root)
         _CACHE["batch"] = (demo, res, build_table(demo.root))
     return _CACHE["batch"]
@@ -75,6 +80,7 @@ def test_station_poses_are_spacing_apart():
     np.testing.assert_allclose(step / 2.5, np.column_stack([np.sin(a), np.cos(a)]), atol=1e-5)
 
 
+@pytest.mark.slow  # the traverse's render (once per session) or the batch
 def test_truth_follows_the_soil_model(demo):
     m = soil.load_model()
     truth = dt.read_truth(demo.root)
@@ -92,6 +98,7 @@ def test_truth_follows_the_soil_model(demo):
         assert abs(t.true_median_depth_mm - t.depth_mm) < 0.1
 
 
+@pytest.mark.slow  # the traverse's render (once per session) or the batch
 def test_poses_in_listing_and_session_toml_agree(demo):
     truth = dt.read_truth(demo.root)
     with open(demo.root / dt.LISTING_NAME, newline="") as f:
@@ -126,8 +133,9 @@ def _track_rows(table):
             if d["rut_kind"][i] == "track"]
 
 
+@pytest.mark.slow  # the traverse's render (once per session) or the batch
 def test_batch_table_matches_the_truth_along_the_traverse(tmp_path_factory):
-    """Every station reconstructed (2 workers), and along the traverse the table says what the
+    """Every station reconstructed, and along the traverse the table says what the
     truth says: per track, the state with the largest share is the station's true state and the
     hardness median is within 20 % of the true hardness; the loose stations are harder (deeper
     ruts: the penetrometer fits are read at the rut's depth) than the compacted one, as in the

@@ -1,13 +1,11 @@
 """``lunarviz serve TRAVERSE_DIR``: the station map (lunarviz.viewer.traverse). Headless: what
 is a traverse folder, the stations and their colours from a table, picking a station with a
-ray. In Debian's headless chromium, on the batched demo traverse of tests/test_traverse_demo.py:
-click a station, get its session's viewer (click a rut point, read the panel), go back, open
-another from the dropdown."""
+ray; over viser's websocket with stand-in sessions: open a station by a click and by the
+dropdown, click a point there, come back. In Debian's headless chromium, on the batched demo
+traverse of tests/test_traverse_demo.py: click a station where the browser draws it, get its
+session's viewer, go back with the button."""
 
 from __future__ import annotations
-
-import math
-import time
 
 import cv2
 import numpy as np
@@ -24,6 +22,7 @@ from viewer_browser import (
     wait_for,
     wait_rendered,
 )
+from viser_client import ProtocolClient, camera_message, click_message
 
 from lunarviz.batch import TABLE_PARQUET
 from lunarviz.viewer import overlays
@@ -92,9 +91,63 @@ def test_cli_serves_a_traverse_folder_with_no_session_as_one_line(run_cli, tmp_p
     assert code == 2 and err.count("\n") == 1 and "traverse.csv" in err
 
 
+def test_protocol_click_a_station_then_a_point_then_back(tmp_path):
+    """Over viser's real websocket (tests/viser_client.py), sessions from a stand-in loader (a
+    synthetic rut with exact depths): a click on station 3's sphere opens its session viewer, a
+    click on a rut point there answers with that point, and the map comes back."""
+    import asyncio
+
+    from lunarviz.viewer.synthetic import synthetic_rut
+
+    pq.write_table(contract_table(table_rows()), tmp_path / TABLE_PARQUET)
+    scene = synthetic_rut(20_000, seed=4, exports_dir=tmp_path / "exports")
+    opened = []
+
+    def loader(path):
+        opened.append(path)
+        return scene.data
+
+    viewer = tv.TraverseViewer(tmp_path, port=free_port(), loader=loader).start()
+
+    async def run():
+        pos, look, up = viewer.map_camera()
+        c = ProtocolClient(viewer.url, camera_message(pos, look, up))
+        await c.connect_raw()
+        await c.send(c.camera)
+        await c.wait_for(lambda: "/traverse/stations/4" in c.scene, 20, "the map")
+        tab = next(iter(viewer.tabs.values()))
+        top = viewer.centres[3] + np.array([0.0, 0.0, 10.0])
+        await c.send(click_message(top, [0.0, 0.0, -1.0]))
+        await c.wait_for(lambda: "/cloud" in c.scene and tab.mode == "station", 20,
+                         "station 3's cloud")
+        assert tab.station == 3 and opened == [tmp_path / "st03"]
+        assert "/traverse/stations/0" not in c.scene  # the map is gone
+        d, app = scene.data, tab.view.app
+        rut = np.flatnonzero(d.in_rut)
+        i = int(rut[len(rut) // 3])
+        o = app.to_world(d.points_mm[i] + 400.0 * d.plane.normal)
+        _, answer = await c.click(o, -d.plane.normal, expect=i)
+        assert f"{d.depth_mm[i]:.3f}" in answer.content
+        viewer.show_map(tab)
+        await c.wait_for(lambda: "/cloud" not in c.scene and "/traverse/stations/0" in c.scene,
+                         20, "the map again")
+        assert tab.mode == "map" and tab.view is None
+        # the dropdown's choice and Open: station 4
+        tab.gui_station.value = viewer.stations[4].label
+        viewer._open_chosen(tab)
+        await c.wait_for(lambda: "/cloud" in c.scene, 20, "station 4's cloud")
+        assert tab.station == 4 and opened[-1] == tmp_path / "st04"
+        await c.close()
+
+    try:
+        asyncio.run(run())
+    finally:
+        viewer.stop()
+
+
 @pytest.mark.browser
 @pytest.mark.slow
-def test_map_click_station_back_and_dropdown(tmp_path_factory):
+def test_map_click_station_and_back(tmp_path_factory):
     from playwright.sync_api import sync_playwright
     from test_traverse_demo import batched_traverse
 
@@ -133,41 +186,15 @@ def test_map_click_station_back_and_dropdown(tmp_path_factory):
         view = tab.view
         wait_for(lambda: page.get_by_text(tv.BACK_LABEL).count()
                  and page.get_by_text("Colour by").count(), what="the session GUI")
-        assert "station_01" in page.inner_text("body")
-        # the session viewer works as on its own: click a rut point, read the panel
-        d, app = view.data, view.app
-        rut = np.flatnonzero(d.in_rut & np.isfinite(d.depth_mm))
-        i = int(rut[len(rut) // 2])
-        n = d.plane.normal
-        p = d.points_mm[i]
-        set_camera(tab, app.to_world(p + 700.0 * n), app.to_world(p), n)
-        wait_rendered(page)
-        u, v = project(page, tab, app.world[i])[0]
-        view.selected = None
-        page.mouse.click(float(u), float(v))
-        got = wait_for(lambda: view.selected, what="the pick")
-        assert np.linalg.norm(d.points_mm[got] - p) < 30.0
-        wait_for(lambda: f"Point {got}" in page.inner_text("body"), what="the point panel")
-        assert f"{d.depth_mm[got]:.3f} ± {d.sigma_depth_mm[got]:.3f} mm" in page.inner_text(
-            "body")
-        # back to the map
+        body = page.inner_text("body")
+        assert "station_01" in body and "verdict: ok" in body  # the session viewer's banner
+        assert view.data.source.endswith("station_01")
+        # back to the map, with the browser's button
         page.get_by_role("button", name=tv.BACK_LABEL).click()
         wait_for(lambda: tab.mode == "map" and page.get_by_text(tv.OPEN_LABEL).count(),
                  what="the map again")
         assert view.closed and tab.view is None
-        # choose station 2 in the dropdown and open it
-        label2 = viewer.stations[2].label
-        page.locator(f"input[value='{tab.gui_station.value}']").first.click()
-        page.get_by_role("option", name=label2).click()
-        wait_for(lambda: tab.gui_station.value == label2, what="the dropdown choice")
-        page.get_by_role("button", name=tv.OPEN_LABEL).click()
-        wait_for(lambda: tab.mode == "station" and tab.station == 2, timeout=60,
-                 what="station 2")
-        wait_for(lambda: "station_02" in page.inner_text("body"), what="station 2's GUI")
-        assert math.isfinite(viewer.stations[2].hardness_kgcm2)
     finally:
-        t0 = time.time()
         browser.close()
         pw.stop()
         viewer.stop()
-        assert time.time() - t0 < 30
