@@ -16,6 +16,12 @@ PLY layout written by :func:`write_ply` (one ``vertex`` element, properties in t
     in_rut               uchar   0 ground margin, 1 on the rut mask, 2 on the rut floor (the
                                  overlap rule's neighbour candidates)
     rut_id               uchar   the rut the point lies in (output/ruts.json ids; 0 none)
+    p_<state>            float   probability of each state, model order (the paper's five;
+                                 lunarviz.state_probability)
+    state_most_probable  int     index of the most probable state (-1 none)
+    state_probability    float   its probability
+    hardness_dlo_kgcm2   float   its hardness at depth - 1 sigma / + 1 sigma
+    hardness_dhi_kgcm2   float
 
 Only ``uchar``, ``int`` (int32), ``float`` and ``double`` are used: those are the PLY types every
 common reader keeps. Measured (Open3D 0.20, trimesh 4-5, plyfile 1.1, CloudCompare 2.11):
@@ -64,6 +70,12 @@ CLOUD_FIELDS: tuple[tuple[str, str], ...] = (
     ("state", "i4"), ("condition", "u1"),
     ("hardness_kgcm2", "f4"), ("hardness_lo_kgcm2", "f4"), ("hardness_hi_kgcm2", "f4"),
     ("flags", "i4"), ("in_rut", "u1"), ("rut_id", "u1"),
+    # state probabilities (lunarviz.state_probability.probability_columns): p_<state> of the
+    # paper's model (another model's p_<state> columns follow the layout, float too)
+    ("p_loose", "f4"), ("p_relatively_loose", "f4"), ("p_natural", "f4"),
+    ("p_relatively_compacted", "f4"), ("p_compacted", "f4"),
+    ("state_most_probable", "i4"), ("state_probability", "f4"),
+    ("hardness_dlo_kgcm2", "f4"), ("hardness_dhi_kgcm2", "f4"),
 )
 CLOUD_DTYPES: dict[str, np.dtype] = {name: np.dtype(t) for name, t in CLOUD_FIELDS}
 

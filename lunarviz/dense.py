@@ -24,8 +24,9 @@ Pipeline (:func:`dense_match`):
 Libraries: OpenCV does SGBM (and its left-right check), the window sums
 (``cv2.sepFilter2D``) and the warps (``cv2.remap``). Written by hand (no library offers
 them): the optional flipped-pair left-right check, the row-wise occlusion fill, the
-affine-disparity LK step with its vectorised closed-form 3x3 solve, and the per-pixel
-disparity uncertainty from the LK covariance.
+affine-disparity LK step with its vectorised closed-form 3x3 solve, the per-pixel
+disparity uncertainty from the LK covariance, and the calibrated per-pixel disparity sigma
+(:func:`disparity_sigma_px`: LK covariance, local curvature, the window model's floor).
 
 Conventions: rectified images, left is the reference, a left pixel (x, y) matches the right
 pixel (x - d, y); disparities in pixels, float32, NaN where there is none.
@@ -419,6 +420,62 @@ def refine_slanted(
     )
     out = np.where(m0 > 0, D, np.nan).astype(f32)
     return out, converged, sigma_px
+
+
+# The per-pixel disparity sigma (:func:`disparity_sigma_px`): coefficients of its three terms,
+# fitted once (median |error| = 0.674 sigma, a Gaussian's, each scene weighted alike) on the
+# rut points of 8 ``lunarviz demo`` scenes that no benchmark evaluates on: seeds 201-204 at
+# scales 0.35 and 0.5 (201 the default scene, 202 --sun-elev 65, 203 --yaw 20, 204
+# --horizon; depths 2.5-19 mm). bench/bench_sigma.py checks them on other seeds and scales.
+SIGMA_LK = 0.287  # x the LK covariance sigma (image noise through the window's texture)
+SIGMA_CURVATURE = 0.811  # x |box mean - value| of the refined field over one window
+SIGMA_WINDOW_MODEL = 0.0253  # x window^2 / f: the plane model of a window on a curved rut
+SIGMA_SGBM_PX = 0.2  # an unrefined SGBM disparity (DESIGN.md: median error 0.13 px)
+
+
+def disparity_sigma_px(dm: DisparityMap, focal_px: float, window: int) -> np.ndarray:
+    """Per-pixel one-sigma disparity uncertainty (px), from what the matcher knows.
+
+    Three independent terms, added in quadrature (written by hand; the box means are
+    OpenCV's):
+
+    * the refinement's own covariance (:attr:`DisparityMap.sigma_px`: the LK residual through
+      the window's texture), which alone is far too small where the window's affine model
+      does not fit the surface;
+    * the local curvature of the refined field: |mean over one window - value|, the offset a
+      window's plane makes on a curved surface (rut walls, steps of the floor);
+    * the window model's floor on a rut: a slanted window of ``window`` px fits a plane to a
+      surface of curvature kappa with a disparity bias ~ B kappa window^2 / f, independent of
+      range; ruts are curved everywhere at the scale of a window, so this term is
+      ``SIGMA_WINDOW_MODEL * window^2 / focal_px``.
+
+    Pixels with an SGBM disparity only (not refined) get ``SIGMA_SGBM_PX``. The coefficients
+    are calibrated once on demo scenes (see ``SIGMA_LK``); on them the errors have heavier
+    tails than a Gaussian (|error| / sigma: median 0.67, but p90 ~2.6 where a Gaussian has
+    1.64): walls and steps the curvature term sees only in part.
+
+    Args:
+        dm: the dense matching result.
+        focal_px: focal length of the rectified pair, px.
+        window: the refinement's window side, px.
+
+    Returns:
+        (h, w) float32, NaN where there is no disparity.
+    """
+    d = dm.disparity
+    finite = np.isfinite(d)
+    ok = finite & dm.refined
+    # the box mean over every disparity (the refined ones and the SGBM ones between them), as
+    # the coefficients were fitted
+    sm = smooth_valid(np.where(finite, d, 0).astype(np.float32), finite, int(window), 0.3,
+                      cv2.BORDER_REPLICATE)
+    curv = np.abs(sm - d)
+    curv = np.where(np.isfinite(curv), curv, 0.0)
+    lk = np.where(np.isfinite(dm.sigma_px), dm.sigma_px, 0.0)
+    floor = SIGMA_WINDOW_MODEL * float(window) ** 2 / max(float(focal_px), 1e-9)
+    sig = np.sqrt((SIGMA_LK * lk) ** 2 + (SIGMA_CURVATURE * curv) ** 2 + floor**2)
+    out = np.where(ok, sig, np.where(finite, SIGMA_SGBM_PX, np.nan))
+    return out.astype(np.float32)
 
 
 def _runs(cols: np.ndarray) -> list[tuple[int, int]]:

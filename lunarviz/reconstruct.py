@@ -77,7 +77,9 @@ class ReconstructConfig:
         dense_stride: keep every k-th rectified pixel along x and y in the output cloud
             (matching and refinement use every pixel).
         dense_refined_only: keep only dense pixels whose sub-pixel refinement converged.
-        sigma_d_px: stated disparity uncertainty (px) for the per-point depth sigma.
+        sigma_d_px: stated disparity uncertainty (px) for the per-point depth sigma of sparse
+            and coarse matches (dense ones get one per pixel,
+            :func:`lunarviz.dense.disparity_sigma_px`).
         max_reproj_px: triangulated points with a larger reprojection error are dropped.
         plane_threshold_mm: RANSAC inlier distance of the ground plane.
         min_ground_points: fewer ground points than this is an error.
@@ -681,8 +683,15 @@ def _triangulate_stage(rect, m: dict, cfg: ReconstructConfig) -> tuple[Triangula
                           cfg.max_reproj_px, R1=rect.R1)
     else:
         xy = m["rect_xy"]
+        sigma_d = cfg.sigma_d_px
+        if "dmap" in m:  # dense: one sigma per pixel from what the matcher knows
+            from .dense import disparity_sigma_px
+
+            sig = disparity_sigma_px(m["dmap"], float(rect.P1[0, 0]), cfg.dense.window)
+            xi, yi = np.round(xy[:, 0]).astype(np.int64), np.round(xy[:, 1]).astype(np.int64)
+            sigma_d = sig[yi, xi].astype(np.float64)
         tri = triangulate_disparity(rect.P1, rect.P2, xy[:, 0], xy[:, 1], m["disparity"],
-                                    sigma_d_px=cfg.sigma_d_px, max_reproj_px=cfg.max_reproj_px,
+                                    sigma_d_px=sigma_d, max_reproj_px=cfg.max_reproj_px,
                                     R1=rect.R1)
     if not tri.keep.any():
         raise GeometryError(
@@ -1018,6 +1027,13 @@ def ruts_json(rec: Reconstruction, profiles: list | None = None) -> dict:
                           "max": float(dd.max()), "mean": float(dd.mean())} if dd.size else None)
         if r.id in by_id:
             d["profile"] = by_id[r.id].summary()
+        if rec.soil is not None:  # most probable state of the rut's depth and its sigma
+            from .state_probability import rut_state
+
+            st = rut_state(rec.depth_mm[sel], rec.sigma_depth_mm[sel], rec.soil.model)
+            d["state"] = ({"most_probable": st["most_probable"],
+                           "probability": st["probability"], "depth_mm": st["depth_mm"],
+                           "sigma_mm": st["sigma_mm"]} if st is not None else None)
         ruts.append(d)
     return _jsonable({
         "ruts": ruts, "n_tracks": rep.get("n_tracks", 0),
@@ -1103,7 +1119,7 @@ def _soil_columns(rec: Reconstruction) -> dict:
                 "hardness_lo_kgcm2": np.full(n, np.nan, np.float32),
                 "hardness_hi_kgcm2": np.full(n, np.nan, np.float32),
                 "flags": np.zeros(n, np.int32), "names": np.full(n, "", dtype=object),
-                "letters": np.full(n, "", dtype=object)}
+                "letters": np.full(n, "", dtype=object), "prob": _probability_columns(rec)}
     cond = np.asarray(s.condition, dtype="<U1")
     code = cond.view(np.uint32).astype(np.uint8)  # '' -> 0, 'a' -> 97 (letters are ASCII)
     return {"state": s.state_code.astype(np.int32), "condition": code,  # int32: PLY types
@@ -1111,7 +1127,21 @@ def _soil_columns(rec: Reconstruction) -> dict:
             "hardness_lo_kgcm2": s.hardness_lo_kgcm2.astype(np.float32),
             "hardness_hi_kgcm2": s.hardness_hi_kgcm2.astype(np.float32),
             "flags": s.flags.astype(np.int32), "names": s.state_names_joined(),
-            "letters": cond.astype(object)}
+            "letters": cond.astype(object), "prob": _probability_columns(rec)}
+
+
+def _probability_columns(rec: Reconstruction) -> dict:
+    """The state-probability columns (:func:`lunarviz.state_probability.probability_columns`):
+    the overlap rule's neighbours as the judgment drew them."""
+    from .state_probability import probability_columns
+
+    s, par = rec.soil, rec.report.get("parameters", {})
+    if s is None or rec.plane is None:
+        return probability_columns(rec.depth_mm, rec.sigma_depth_mm, None)
+    return probability_columns(
+        rec.depth_mm, rec.sigma_depth_mm, s.model, rec.plane.to_plane_xy(rec.points_mm),
+        rec.floor, s, par.get("radius_mm", 200.0), par.get("n_neighbours", 10),
+        par.get("seed", 0))
 
 
 def _in_rut_code(rec: Reconstruction) -> np.ndarray:
@@ -1143,6 +1173,7 @@ def write_cloud(path: Path, rec: Reconstruction, sc: dict | None = None) -> None
         "hardness_kgcm2": sc["hardness_kgcm2"], "hardness_lo_kgcm2": sc["hardness_lo_kgcm2"],
         "hardness_hi_kgcm2": sc["hardness_hi_kgcm2"], "flags": sc["flags"],
         "in_rut": _in_rut_code(rec), "rut_id": _rut_ids(rec),
+        **sc["prob"],  # p_<state>..., state_most_probable, state_probability, hardness_d*
     }
     comments = [f"lunarviz {__version__} reconstruct ({rec.report.get('method')})",
                 "frame: left camera (x right, y down, z forward), "
@@ -1174,9 +1205,11 @@ def write_points_csv(path: Path, rec: Reconstruction, sc: dict | None = None) ->
         "hardness_hi_kgcm2": sc["hardness_hi_kgcm2"], "flags": sc["flags"],
         "in_rut": _in_rut_code(rec),
         "red": rec.colour[:, 0], "green": rec.colour[:, 1], "blue": rec.colour[:, 2],
-        "rut_id": _rut_ids(rec),
+        **sc["prob"], "rut_id": _rut_ids(rec),
     }
-    cloud_io.write_csv(path, cols, CSV_FORMATS)
+    fmt = dict(CSV_FORMATS, **{k: ("%d" if k == "state_most_probable" else "%.5f")
+                               for k in sc["prob"]})
+    cloud_io.write_csv(path, cols, fmt)
 
 
 def load_reconstruction(output: str | Path, skipped: bool = False) -> Reconstruction:

@@ -1,6 +1,10 @@
 """How sure each soil state is: state probabilities from a depth and its sigma (issue 14).
 
-A measured depth d with a one-sigma uncertainty s stands for a true depth D ~ N(d, s^2). The
+A measured depth d with a one-sigma uncertainty s stands for a true depth D = d + s e, e the
+error in units of sigma. For a Gaussian error (``error_model=GAUSSIAN``) D ~ N(d, s^2); by
+default e follows :data:`ERROR_MODEL`, the error the pipeline's rut depths were measured to
+have on demo scenes with truth (a mixture of three normals: heavier tails than a Gaussian
+and a bias toward the ground), each component's mass counted as below and weighted. The
 probability of a state is the probability that the judgment of D (judgment conditions a-j of
 :mod:`lunarviz.soil`, the same table) gives that state:
 
@@ -53,6 +57,18 @@ from .soil import (
 
 # Overlap mass below this is not worth a neighbour search (a point > ~5 sigma from a band).
 MIN_OVERLAP_MASS = 1e-7
+
+GAUSSIAN = ((1.0, 0.0, 1.0),)
+# The measured error of the pipeline's rut depths in units of their sigma
+# (lunarviz.dense.disparity_sigma_px), (true - measured) / sigma as a mixture of normals
+# (weight, mean, sd): EM fit on the rut points of the same 8 demo scenes the sigma was fitted
+# on (seeds 201-204, scales 0.35 and 0.5; 74,803 points, each scene weighted alike). Not a
+# Gaussian: |error| / sigma has its median at 0.62 but its p90 at 2.65 (a Gaussian: 1.64),
+# and the measured rut depths are shallower than the truth (median of the error +0.23
+# sigma): windows that straddle a rut wall or a step of the floor pull the depth toward the
+# ground. The mixture reproduces the |error| / sigma quantiles 0.5 / 0.8 / 0.9 / 0.95 within
+# 0.05 / 0.12 / 0.06 / 0.01.
+ERROR_MODEL = ((0.4551, 0.1405, 0.5433), (0.3991, 0.7085, 1.4607), (0.1458, 0.999, 3.2141))
 
 
 @dataclass(frozen=True)
@@ -131,6 +147,7 @@ def state_probabilities(
     neighbour_mean_mm=None,
     n_neighbours=None,
     sigma_neighbour_mean_mm=None,
+    error_model=None,
     rough_limit_mm: float | None = ROUGH_GROUND_MM,
     implausible_factor: float | None = IMPLAUSIBLE_DEPTH_FACTOR,
 ) -> StateProbabilities:
@@ -145,12 +162,16 @@ def state_probabilities(
         n_neighbours: (n,) how many neighbours went into ``neighbour_mean_mm``.
         sigma_neighbour_mean_mm: (n,) one-sigma uncertainty of the neighbours' mean (default:
             ``sigma_mm / sqrt(n_neighbours)``, independent errors of the same size).
+        error_model: ((weight, mean, sd), ...) the error (true - measured depth) in units of
+            sigma as a mixture of normals; default :data:`ERROR_MODEL` (measured),
+            :data:`GAUSSIAN` is N(0, sigma^2).
         rough_limit_mm, implausible_factor: limits of :func:`lunarviz.soil.implausible_depth`.
 
     Returns:
         :class:`StateProbabilities`.
     """
     model = model or load_model()
+    error_model = ERROR_MODEL if error_model is None else error_model
     d = np.atleast_1d(np.asarray(depth_mm, np.float64)).ravel()
     n, k = len(d), model.n_states
     s = np.broadcast_to(np.asarray(sigma_mm, np.float64), np.shape(depth_mm)).ravel()
@@ -176,23 +197,32 @@ def state_probabilities(
 
     edges, zone = _zones(model)
     p = np.zeros((n, k))
-    # zone masses (continuous part, s > 0); sigma 0 uses the table's own lookup below
-    with np.errstate(all="ignore"):
-        cdf = ndtr((edges[None, :] - dd[:, None]) / np.where(exact, 1.0, ss)[:, None])
-    mass = np.diff(cdf, axis=1)  # (n, B + 1)
+    comps = [(float(w), float(mu), float(sd)) for w, mu, sd in error_model]
+    wsum = sum(w for w, _, _ in comps)
+    s1 = np.where(exact, 1.0, ss)
+    for w_c, mu_c, sd_c in comps:
+        # this component: D ~ N(d + mu sigma, (sd sigma)^2); the neighbours' mean shifted
+        # by mu times their mean sigma (~ nb_s sqrt(n)) and its sigma scaled by sd
+        dc, sc = dd + mu_c * s1, sd_c * s1
+        nb_mc = nb_m + mu_c * nb_s * np.sqrt(nb_n)
+        nb_sc = sd_c * nb_s
+        # zone masses (continuous part, s > 0); sigma 0 uses the table's own lookup below
+        with np.errstate(all="ignore"):
+            cdf = ndtr((edges[None, :] - dc[:, None]) / sc[:, None])
+        mass = np.diff(cdf, axis=1) * (w_c / wsum)  # (n, B + 1)
+        for z, m in enumerate(zone):
+            bits = _bits(int(m))
+            if len(bits) == 1:
+                p[:, bits[0]] += mass[:, z]
+                continue
+            i, j, a, b = _pair(model, int(m))
+            w = mass[:, z]
+            sel = np.flatnonzero(~exact & (w > MIN_OVERLAP_MASS * w_c / wsum))
+            if len(sel):
+                p_i, p_j = _split(dc[sel], sc[sel], a, b, nb_mc[sel], nb_n[sel], nb_sc[sel])
+                p[sel, i] += w[sel] * p_i
+                p[sel, j] += w[sel] * p_j
     mask0, _ = _lookup(model, dd)
-    for z, m in enumerate(zone):
-        bits = _bits(int(m))
-        if len(bits) == 1:
-            p[:, bits[0]] += mass[:, z]
-            continue
-        i, j, a, b = _pair(model, int(m))
-        w = mass[:, z]
-        sel = np.flatnonzero(~exact & (w > MIN_OVERLAP_MASS))
-        if len(sel):
-            p_i, p_j = _split(dd[sel], ss[sel], a, b, nb_m[sel], nb_n[sel], nb_s[sel])
-            p[sel, i] += w[sel] * p_i
-            p[sel, j] += w[sel] * p_j
     # sigma 0: exactly the deterministic judgment (closed bands, the rule on x)
     ex = np.flatnonzero(exact & ~invalid)
     if len(ex):
@@ -337,3 +367,74 @@ def hardness_interval(
     if scalar:
         return lo[0], hi[0]
     return lo, hi
+
+
+def column_name(state: str) -> str:
+    """The per-point column of a state's probability: ``p_<state>``, spaces -> underscores."""
+    return "p_" + state.replace(" ", "_")
+
+
+def probability_columns(
+    depth_mm: np.ndarray,
+    sigma_mm: np.ndarray,
+    model: SoilModel | None,
+    xy_mm: np.ndarray | None = None,
+    neighbour_mask: np.ndarray | None = None,
+    soil=None,
+    radius_mm: float = 200.0,
+    n_neighbours: int = 10,
+    rng: np.random.Generator | int | None = 0,
+) -> dict[str, np.ndarray]:
+    """The per-point columns of points.csv and cloud.ply, in their order: ``p_<state>`` per
+    state (float32), ``state_most_probable`` (int32, -1 none), ``state_probability``
+    (float32), ``hardness_dlo_kgcm2`` / ``hardness_dhi_kgcm2`` (float32: the most probable
+    state's hardness at depth - 1 sigma / + 1 sigma). ``model`` None (no metric depth):
+    NaN / -1 columns for the paper's states."""
+    n = len(depth_mm)
+    if model is None:
+        m = load_model()
+        cols = {column_name(s): np.full(n, np.nan, np.float32) for s in m.state_names}
+        cols.update(state_most_probable=np.full(n, -1, np.int32),
+                    state_probability=np.full(n, np.nan, np.float32),
+                    hardness_dlo_kgcm2=np.full(n, np.nan, np.float32),
+                    hardness_dhi_kgcm2=np.full(n, np.nan, np.float32))
+        return cols
+    nb = overlap_neighbours(depth_mm, sigma_mm, xy_mm, neighbour_mask, model, soil,
+                            radius_mm, n_neighbours, rng)
+    sp = state_probabilities(depth_mm, sigma_mm, model, *nb)
+    lo, hi = hardness_interval(depth_mm, sigma_mm, sp.most_probable, model)
+    cols = {column_name(s): sp.p[:, k].astype(np.float32)
+            for k, s in enumerate(model.state_names)}
+    cols.update(state_most_probable=sp.most_probable.astype(np.int32),
+                state_probability=sp.p_most.astype(np.float32),
+                hardness_dlo_kgcm2=np.asarray(lo, np.float32),
+                hardness_dhi_kgcm2=np.asarray(hi, np.float32))
+    return cols
+
+
+def rut_state(depth_mm: np.ndarray, sigma_mm: np.ndarray, model: SoilModel | None = None
+              ) -> dict | None:
+    """One rut's state: the probabilities of its median depth, with the median of its
+    points' sigmas as that depth's sigma (the errors of a rut's points are correlated, a wall
+    pulls them all toward the ground, so the median is taken no surer than a typical point;
+    the overlap rule's x is the median itself). None without a finite depth.
+
+    Returns:
+        ``{"most_probable": name or None, "probability": p, "depth_mm", "sigma_mm",
+        "p": {state: p}}``.
+    """
+    model = model or load_model()
+    d = np.asarray(depth_mm, np.float64)
+    s = np.asarray(sigma_mm, np.float64)
+    ok = np.isfinite(d)
+    if not ok.any():
+        return None
+    med = float(np.median(d[ok]))
+    sig = float(np.nanmedian(s[ok])) if np.isfinite(s[ok]).any() else float("nan")
+    sp = state_probabilities(med, sig, model)
+    k = int(sp.most_probable[0])
+    return {"most_probable": model.state_names[k] if k >= 0 else None,
+            "probability": float(sp.p_most[0]) if k >= 0 else None,
+            "depth_mm": med, "sigma_mm": sig,
+            "p": ({s_: float(sp.p[0, i]) for i, s_ in enumerate(model.state_names)}
+                  if k >= 0 else None)}

@@ -7,7 +7,8 @@ clouds. For each point:
 
 * the reprojection error (px): the larger of the left and right distances between the
   rectified match and the projection of the triangulated point;
-* the depth uncertainty from a stated disparity uncertainty sigma_d (px). In the calibrated
+* the depth uncertainty from a disparity uncertainty sigma_d (px): one stated value, or one
+  per match (dense matching's :func:`lunarviz.dense.disparity_sigma_px`). In the calibrated
   (rectified, parallel) geometry ``Z = f B / d`` so ``sigma_Z = Z^2 sigma_d / (f B)``, with Z the
   depth along the rectified optical axis; the point moves along its viewing ray
   (``dP = P * dZ / Z``), so its displacement along a unit plane normal n is
@@ -40,7 +41,7 @@ class Triangulation:
         keep: (n,) bool, finite, in front of both cameras and within ``max_reproj_px``.
         n_dropped_reproj: matches dropped by the reprojection bound.
         n_dropped_invalid: matches dropped as non-finite or behind the cameras.
-        sigma_d_px: the stated disparity uncertainty used.
+        sigma_d_px: the disparity uncertainty used (the median where one per match).
         max_reproj_px: the stated reprojection bound used.
     """
 
@@ -143,7 +144,8 @@ def _ray_shift(P1, P2, a, b, X, sigma_d, R1) -> np.ndarray | None:
     with np.errstate(divide="ignore", invalid="ignore"):
         ray = X * (-d * sigma_d / (d * d - sigma_d * sigma_d))[:, None]
     k = np.linspace(0, len(a) - 1, min(len(a), 16)).astype(np.int64)
-    dx = np.array([[sigma_d, 0.0]])
+    dx = np.zeros((len(k), 2))
+    dx[:, 0] = np.broadcast_to(sigma_d, (len(a),))[k]
     ref = 0.5 * (_linear(P1, P2, a[k], b[k] - dx) - _linear(P1, P2, a[k], b[k] + dx))
     scale = np.abs(ref).max(initial=0.0)
     ok = np.isfinite(ref).all() and np.isfinite(ray[k]).all()
@@ -157,7 +159,7 @@ def triangulate(
     P2: np.ndarray,
     xy_left: np.ndarray,
     xy_right: np.ndarray,
-    sigma_d_px: float = 0.05,
+    sigma_d_px: float | np.ndarray = 0.05,
     max_reproj_px: float = 1.0,
     R1: np.ndarray | None = None,
     chunk: int = 500_000,
@@ -168,7 +170,7 @@ def triangulate(
         P1, P2: (3, 4) projections of left-camera-frame points to rectified left/right pixels.
         xy_left, xy_right: (n, 2) rectified positions of the matches (same rows after
             rectification; the right x is left x minus the disparity).
-        sigma_d_px: stated disparity uncertainty (px, one sigma).
+        sigma_d_px: disparity uncertainty (px, one sigma): a scalar, or (n,) one per match.
         max_reproj_px: points with a larger reprojection error are dropped.
         R1: (3, 3) rotation left-camera frame -> rectified left frame (calibrated mode); with
             it ``sigma_z_mm`` uses the closed form ``Z^2 sigma_d / (f B)``.
@@ -181,18 +183,22 @@ def triangulate(
     b = np.asarray(xy_right, np.float64).reshape(-1, 2)
     n = len(a)
     X = np.empty((n, 3))
-    dx = np.array([[sigma_d_px, 0.0]])
+    sig_d = np.asarray(sigma_d_px, np.float64)
+    if sig_d.ndim:
+        sig_d = sig_d.reshape(n)
+    dx = np.zeros((n, 2))
+    dx[:, 0] = np.broadcast_to(sig_d, (n,))
     for s in range(0, n, chunk):
         sl = slice(s, s + chunk)
         X[sl] = _linear(P1, P2, a[sl], b[sl])
-    ray = _ray_shift(P1, P2, a, b, X, sigma_d_px, R1)
+    ray = _ray_shift(P1, P2, a, b, X, sig_d, R1)
     if ray is None:
         ray = np.empty((n, 3))
         for s in range(0, n, chunk):
             sl = slice(s, s + chunk)
             # disparity d = xl - xr: +sigma_d means the right x moves left
-            ray[sl] = 0.5 * (_linear(P1, P2, a[sl], b[sl] - dx)
-                             - _linear(P1, P2, a[sl], b[sl] + dx))
+            ray[sl] = 0.5 * (_linear(P1, P2, a[sl], b[sl] - dx[sl])
+                             - _linear(P1, P2, a[sl], b[sl] + dx[sl]))
     pl, wl = _project(P1, X)
     pr, wr = _project(P2, X)
     err = np.maximum(np.linalg.norm(pl - a, axis=1), np.linalg.norm(pr - b, axis=1))
@@ -200,7 +206,7 @@ def triangulate(
         z = X @ np.asarray(R1)[2]
         # P2[0, 3] = -f * B for the parallel rectified pair (stereoRectify): B in mm
         fb = abs(float(P2[0, 3]) - float(P1[0, 3]))
-        sigma_z = z**2 * sigma_d_px / fb if fb > 0 else np.abs(ray @ np.asarray(R1)[2])
+        sigma_z = z**2 * sig_d / fb if fb > 0 else np.abs(ray @ np.asarray(R1)[2])
     else:
         z = X[:, 2]
         sigma_z = np.abs(ray[:, 2])
@@ -222,7 +228,7 @@ def triangulate(
         keep=keep,
         n_dropped_reproj=int((finite & ~within).sum()),
         n_dropped_invalid=int((~finite).sum()),
-        sigma_d_px=float(sigma_d_px),
+        sigma_d_px=float(np.median(sig_d)) if sig_d.size else float("nan"),
         max_reproj_px=float(max_reproj_px),
     )
 

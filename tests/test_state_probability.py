@@ -6,6 +6,8 @@ import pytest
 
 from lunarviz.soil import classify, load_model
 from lunarviz.state_probability import (
+    ERROR_MODEL,
+    GAUSSIAN,
     hardness_interval,
     overlap_neighbours,
     state_probabilities,
@@ -50,6 +52,7 @@ def test_paper_sample_13_two_states_half_each():
     assert classify([5.8237], mean_depth_mm=[5.5644], model=MODEL).state_mask[0, [i, j]].all()
 
 
+@pytest.mark.parametrize("error_model", ["gaussian", "measured"])
 @pytest.mark.parametrize("depth,sigma,nb,n_nb,sig_nb", [
     (8.7, 0.6, 9.9, 10, 0.3),   # band 8-9.5, neighbours natural
     (5.8, 0.9, 5.7, 4, 0.5),    # band 5.5-6, neighbours in the band too
@@ -57,21 +60,28 @@ def test_paper_sample_13_two_states_half_each():
     (4.0, 2.0, np.nan, 0, 0.0),  # no neighbours: x is the point's own depth
     (14.0, 3.0, np.nan, 0, 0.0),
 ])
-def test_probabilities_are_frequencies_of_the_judgment(depth, sigma, nb, n_nb, sig_nb):
-    """Monte Carlo truth: draw the true depth and the neighbours' mean, judge with classify
-    (x given), count the states (a two-state answer counts half each)."""
+def test_probabilities_are_frequencies_of_the_judgment(depth, sigma, nb, n_nb, sig_nb,
+                                                      error_model):
+    """Monte Carlo truth: draw the true depth and the neighbours' mean (their errors from the
+    same mixture component, as the model assumes), judge with classify (x given), count the
+    states (a two-state answer counts half each)."""
     rng = np.random.default_rng(7)
     m = 200_000
-    D = rng.normal(depth, sigma, m)
+    em = GAUSSIAN if error_model == "gaussian" else ERROR_MODEL
+    w = np.array([c[0] for c in em])
+    comp = rng.choice(len(em), m, p=w / w.sum())
+    mu = np.array([c[1] for c in em])[comp]
+    sd = np.array([c[2] for c in em])[comp]
+    D = depth + sigma * (mu + sd * rng.standard_normal(m))
     if n_nb:
-        M = rng.normal(nb, sig_nb, m)
+        M = nb + mu * sig_nb * np.sqrt(n_nb) + sd * sig_nb * rng.standard_normal(m)
         x = (D + n_nb * M) / (1 + n_nb)
     else:
         x = D
     res = classify(D, mean_depth_mm=x, model=MODEL, rough_limit_mm=None,
                    implausible_factor=None)
     freq = np.nanmean(_expected_from_classify(res), axis=0)
-    sp = state_probabilities(depth, sigma, MODEL, nb, n_nb, sig_nb)
+    sp = state_probabilities(depth, sigma, MODEL, nb, n_nb, sig_nb, error_model=em)
     # the rule's x is taken as normal given D in the band: a small approximation
     np.testing.assert_allclose(sp.p[0], freq, atol=0.01)
     assert sp.p[0].sum() == pytest.approx(1.0)
