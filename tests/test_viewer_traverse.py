@@ -135,7 +135,7 @@ def test_protocol_click_a_station_then_a_point_then_back(tmp_path):
         # the dropdown's choice and Open: station 4
         tab.gui_station.value = viewer.stations[4].label
         viewer._open_chosen(tab)
-        await c.wait_for(lambda: "/cloud" in c.scene, 20, "station 4's cloud")
+        await c.wait_for(lambda: "/cloud" in c.scene and tab.shown == 4, 20, "station 4")
         assert tab.station == 4 and opened[-1] == tmp_path / "st04"
         await c.close()
 
@@ -197,4 +197,43 @@ def test_map_click_station_and_back(tmp_path_factory):
     finally:
         browser.close()
         pw.stop()
+        viewer.stop()
+
+
+def test_a_long_traverse_is_one_point_cloud_and_a_number_field(tmp_path):
+    """Above MAX_MARKERS stations: one point cloud, no per-station nodes, the station chosen by
+    number; a click still opens the station under it."""
+    import asyncio
+
+    from test_traverse_plots import rut
+
+    n = tv.MAX_MARKERS + 50
+    rows = [rut(i, 1, 0.2 + 0.5 * (i % 7) / 7, 5.0, x_m=float(i), y_m=0.5 * (i % 3),
+                heading_deg=90.0, distance_m=float(i)) for i in range(n)]
+    pq.write_table(contract_table(rows), tmp_path / TABLE_PARQUET)
+    from lunarviz.viewer.synthetic import synthetic_rut
+
+    data = synthetic_rut(5_000, seed=1, exports_dir=tmp_path / "exports").data
+    opened = []
+    viewer = tv.TraverseViewer(tmp_path, port=free_port(),
+                               loader=lambda p: opened.append(p) or data).start()
+
+    async def run():
+        pos, look, up = viewer.map_camera()
+        c = ProtocolClient(viewer.url, camera_message(pos, look, up))
+        await c.connect_raw()
+        await c.send(c.camera)
+        await c.wait_for(lambda: "/traverse/stations" in c.scene, 20, "the map")
+        pts = np.asarray(c.scene["/traverse/stations"]["props"]["points"]).reshape(-1, 3)
+        np.testing.assert_allclose(pts, viewer.centres, atol=1e-5)
+        assert not any(k.startswith("/traverse/stations/") for k in c.scene)
+        tab = next(iter(viewer.tabs.values()))
+        await c.send(click_message(viewer.centres[321] + [0.0, 0.0, 5.0], [0.0, 0.0, -1.0]))
+        await c.wait_for(lambda: "/cloud" in c.scene and tab.shown == 2, 20, "station 321")
+        assert tab.station == 321 and opened == [tmp_path / "st321"]
+        await c.close()
+
+    try:
+        asyncio.run(run())
+    finally:
         viewer.stop()

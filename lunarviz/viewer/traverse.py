@@ -37,6 +37,9 @@ from ..errors import InputError, LunarvizError
 log = logging.getLogger(__name__)
 
 CACHE_SESSIONS = 3
+# Above this many stations the map draws them as one point cloud without labels, and the
+# panel chooses a station by number instead of a dropdown (a browser would crawl otherwise).
+MAX_MARKERS = 300
 PICK_FACTOR = 1.6  # a click within this many marker radii of a station's centre picks it
 FAILED_RGB = (198, 40, 40)
 NO_HARDNESS_RGB = (170, 170, 170)
@@ -232,6 +235,7 @@ class _Tab:
         self.gui_station = None
         self.gui_info = None
         self.closed = False
+        self.shown = 0  # map or station views fully sent (tests wait on it)
 
 
 class TraverseViewer:
@@ -369,6 +373,7 @@ class TraverseViewer:
             c.camera.up_direction = up
             c.camera.position = pos
             c.camera.look_at = look
+            tab.shown += 1
 
     def _build_map_scene(self, sc) -> None:
         r = self.radius_m
@@ -382,15 +387,20 @@ class TraverseViewer:
             sc.add_line_segments("/traverse/path", np.stack([p[:-1], p[1:]], axis=1),
                                  colors=PATH_RGB, thickness=2.0, thickness_units="screen")
         ticks = []
+        many = len(self.stations) > MAX_MARKERS
+        if many:
+            sc.add_point_cloud("/traverse/stations", self.centres, colors=self.colours,
+                               point_size=2.0 * r, point_shape="circle", precision="float32")
         for i, s in enumerate(self.stations):
             c = self.centres[i]
-            sc.add_icosphere(f"/traverse/stations/{i}", radius=r,
-                             color=tuple(int(v) for v in self.colours[i]),
-                             position=tuple(float(v) for v in c), cast_shadow=False,
-                             receive_shadow=False)
-            sc.add_label(f"/traverse/labels/{i}", s.label,
-                         position=(float(c[0]), float(c[1]), float(c[2] + 1.6 * r)),
-                         font_screen_scale=0.8)
+            if not many:
+                sc.add_icosphere(f"/traverse/stations/{i}", radius=r,
+                                 color=tuple(int(v) for v in self.colours[i]),
+                                 position=tuple(float(v) for v in c), cast_shadow=False,
+                                 receive_shadow=False)
+                sc.add_label(f"/traverse/labels/{i}", s.label,
+                             position=(float(c[0]), float(c[1]), float(c[2] + 1.6 * r)),
+                             font_screen_scale=0.8)
             if s.known and np.isfinite(s.heading_deg):
                 a = math.radians(s.heading_deg)
                 ticks.append([c, c + 2.5 * r * np.array([math.sin(a), math.cos(a), 0.0])])
@@ -418,8 +428,12 @@ class TraverseViewer:
             + (f", {n_failed} failed" if n_failed else "")
             + ("" if has_table else " (no traverse table yet: run lunarviz batch)")
             + ". Click a station, or choose it below.")
-        opts = tuple(s.label for s in self.stations)
-        tab.gui_station = g.add_dropdown("Station", options=opts, initial_value=opts[0])
+        if len(self.stations) > MAX_MARKERS:
+            tab.gui_station = g.add_number("Station", initial_value=0, min=0,
+                                           max=len(self.stations) - 1, step=1)
+        else:
+            opts = tuple(s.label for s in self.stations)
+            tab.gui_station = g.add_dropdown("Station", options=opts, initial_value=opts[0])
         tab.gui_open = g.add_button(OPEN_LABEL)
         tab.gui_info = g.add_markdown(self.stations[0].summary)
         g.add_image(overlays.legend_image("hardness"), label="hardness", format="png")
@@ -434,7 +448,7 @@ class TraverseViewer:
                         g.add_image(img[:, :, ::-1], label=p.name, format="png")
 
         def chosen(_):
-            k = self.station_of_label(tab.gui_station.value)
+            k = self.chosen_station(tab)
             if k is not None:
                 tab.gui_info.content = self.stations[k].summary
 
@@ -447,8 +461,24 @@ class TraverseViewer:
                 return i
         return None
 
+    def chosen_station(self, tab: _Tab) -> int | None:
+        """The station the tab's dropdown (or number field) names."""
+        if tab.gui_station is None:
+            return None
+        v = tab.gui_station.value
+        if isinstance(v, str):
+            return self.station_of_label(v)
+        k = int(round(float(v)))
+        return k if 0 <= k < len(self.stations) else None
+
+    def _show_chosen(self, tab: _Tab, k: int) -> None:
+        """Set the tab's station control to station ``k``."""
+        if tab.gui_station is not None:
+            many = len(self.stations) > MAX_MARKERS
+            tab.gui_station.value = k if many else self.stations[k].label
+
     def _open_chosen(self, tab: _Tab) -> None:
-        k = self.station_of_label(tab.gui_station.value) if tab.gui_station else None
+        k = self.chosen_station(tab)
         if k is not None:
             self.open_station(tab, k)
 
@@ -486,6 +516,7 @@ class TraverseViewer:
             c.camera.look_at = look
             if fov is not None:
                 c.camera.fov = fov
+            tab.shown += 1
 
     def _pool_submit(self, fn, *args) -> None:
         pool = self._pool
@@ -521,8 +552,7 @@ class TraverseViewer:
         with tab.lock:
             if tab.mode != "map":
                 return
-            if tab.gui_station is not None:
-                tab.gui_station.value = self.stations[k].label
+            self._show_chosen(tab, k)
         self.open_station(tab, k)
 
 
