@@ -153,8 +153,12 @@ def test_batch_table_equals_the_outputs_and_a_second_run_skips(scenes, tmp_path,
     assert len({entries[r]["worker_pid"] for r in GOOD} - {os.getpid()}) in (1, 2)
     assert os.getpid() not in {entries[r]["worker_pid"] for r in GOOD}
 
-    pq_path, csv_path = write_table(trav)
+    assert sorted(res.rows) == sorted(GOOD)  # the workers' reading of their outputs
+    pq_path, csv_path = write_table(trav, res.rows)
     assert (pq_path, csv_path) == (trav / TABLE_PARQUET, trav / TABLE_CSV)
+    text = csv_path.read_bytes()
+    write_table(trav)  # every cloud read again here: the same table
+    assert csv_path.read_bytes() == text
     table = pq.read_table(pq_path)
     assert tuple(table.column_names) == CONTRACT == COLUMNS
     rows = table.to_pylist()
@@ -210,7 +214,8 @@ def _free_port() -> int:
 
 
 @pytest.mark.parametrize("case", ["no session", "binary csv", "csv without session",
-                                  "csv not a number", "dead scheduler"])
+                                  "csv not a number", "dead scheduler", "workers 0",
+                                  "memory limit"])
 def test_bad_input_exits_2_in_one_line_and_writes_nothing(case, scenes, tmp_path, run_cli):
     trav = tmp_path / "trav"
     trav.mkdir()
@@ -227,7 +232,10 @@ def test_bad_input_exits_2_in_one_line_and_writes_nothing(case, scenes, tmp_path
         (trav / "traverse.csv").write_text("session,x_m\nst00,east\n")
     else:
         shutil.copytree(scenes / "seed0", trav / "st00")
-        args = ["--scheduler", f"tcp://127.0.0.1:{_free_port()}", "--connect-timeout", "1"]
+        args = {"dead scheduler": ["--scheduler", f"tcp://127.0.0.1:{_free_port()}",
+                                   "--connect-timeout", "1"],
+                "workers 0": ["--workers", "0"],
+                "memory limit": ["--memory-limit", "lots"]}[case]
     before = _snapshot(trav)
     t0 = time.monotonic()
     code, out, err = run_cli("batch", trav, *args)

@@ -76,6 +76,9 @@ class BatchResult:
         failures: {session: one-line reason}.
         dashboard_link: the Dask dashboard of the run ("" none).
         elapsed_s: wall time of the run (cluster start-up included).
+        rows: {session: its rows of the traverse table} as the workers read them from the
+            outputs (``write_table(traverse_dir, rows=...)`` uses them instead of reading
+            every cloud again in this process).
     """
 
     done: list[str] = field(default_factory=list)
@@ -84,6 +87,7 @@ class BatchResult:
     failures: dict[str, str] = field(default_factory=dict)
     dashboard_link: str = ""
     elapsed_s: float = 0.0
+    rows: dict[str, list[dict]] = field(default_factory=dict, repr=False, compare=False)
 
 
 # --------------------------------------------------------------------------- stations
@@ -232,14 +236,17 @@ def _verdict_reason(report: dict) -> str:
 
 
 def session_task(traverse_dir: str, rel: str, force: bool = False,
-                 failed_fingerprint: str = "") -> dict:
+                 failed_fingerprint: str = "", station: Station | None = None) -> dict:
     """Reconstruct one session in a worker; a small dict, never arrays.
 
     Returns:
         {"session", "status" ("done" | "skipped" | "failed"), "error" (one line, "" none),
         "verdict", "fingerprint", "input_error" (bool: a LunarvizError, not retried until the
-        inputs change), "wall_s", "pid"}. ``failed_fingerprint``: the fingerprint an earlier
-        run failed on with an input error; the same inputs fail again without work.
+        inputs change), "wall_s", "pid"}, and with ``station`` its "rows" of the traverse
+        table (:func:`lunarviz.batch.table.session_rows`, read here from the outputs just
+        written or found fresh: the table's reading of the clouds is spread over the workers
+        too). ``failed_fingerprint``: the fingerprint an earlier run failed on with an input
+        error; the same inputs fail again without work.
     """
     import cv2
 
@@ -271,6 +278,13 @@ def session_task(traverse_dir: str, rel: str, force: bool = False,
     if out["verdict"] == "failed":
         out.update(status="failed", error=_verdict_reason(report))
     out["wall_s"] = time.perf_counter() - t0
+    if station is not None and not out["input_error"]:  # those rows are the status file's
+        from .table import session_rows
+
+        try:
+            out["rows"] = session_rows(traverse_dir, station, out)
+        except Exception:  # noqa: BLE001 - build_table reads this session again and says why
+            log.exception("%s: table rows", rel)
     return out
 
 
@@ -330,10 +344,20 @@ def _connect(scheduler: str | None, workers: int | None, memory_limit, retries: 
         except (OSError, TimeoutError, ValueError) as e:
             raise InputError(f"scheduler {address}: no answer within {connect_timeout_s:g} s "
                              f"({_one_line(e)})") from None
+        if not client.scheduler_info().get("workers"):
+            log.warning("scheduler %s has no workers yet: the sessions wait for some", address)
         return client, None
-    n = workers or default_workers()
+    n = default_workers() if workers is None else int(workers)
     if n < 1:
         raise InputError(f"--workers: {n} (expected at least 1)")
+    if memory_limit is not None and str(memory_limit) != "auto":
+        from dask.utils import parse_bytes
+
+        try:
+            memory_limit = parse_bytes(memory_limit)
+        except (ValueError, TypeError):
+            raise InputError(f"--memory-limit: {memory_limit!r} is not a size (e.g. 4GB, "
+                             f"1500MB)") from None
     cluster = LocalCluster(n_workers=n, processes=True, threads_per_worker=1,
                            memory_limit="auto" if memory_limit is None else memory_limit,
                            env=dict(WORKER_ENV), scheduler_kwargs={"allowed_failures": retries},
@@ -385,6 +409,8 @@ def run_batch(traverse_dir: str | Path, *, workers: int | None = None, memory_li
     _check_writable(root)
     if retries < 0:
         raise InputError(f"--retries: {retries} (expected 0 or more)")
+    if not connect_timeout_s > 0:
+        raise InputError(f"--connect-timeout: {connect_timeout_s} (expected seconds > 0)")
     status = read_status(root)
     client, cluster = _connect(scheduler, workers, memory_limit, retries, connect_timeout_s)
     link = ""
@@ -406,8 +432,12 @@ def run_batch(traverse_dir: str | Path, *, workers: int | None = None, memory_li
     futures = []
     last_write = time.perf_counter()
 
+    rows: dict[str, list[dict]] = {}
+
     def accept(res: dict) -> None:
         rel = res["session"]
+        if "rows" in res:
+            rows[rel] = res.pop("rows")
         status[rel] = rec = _record(res, status.get(rel))
         lists[rec["status"]].append(rel)
         if rec["status"] == "failed":
@@ -415,7 +445,8 @@ def run_batch(traverse_dir: str | Path, *, workers: int | None = None, memory_li
 
     try:
         futures = client.map(session_task, [str(root)] * len(rels), rels,
-                             [bool(force)] * len(rels), fails, retries=retries, pure=False)
+                             [bool(force)] * len(rels), fails, stations, retries=retries,
+                             pure=False)
         index = {f.key: rel for f, rel in zip(futures, rels, strict=True)}
         pbar = (bar(len(rels), desc="batch", unit="session") if progress
                 else tqdm(total=len(rels), disable=True))
@@ -453,4 +484,4 @@ def run_batch(traverse_dir: str | Path, *, workers: int | None = None, memory_li
                 cluster.close()
     return BatchResult(done=lists["done"], skipped=lists["skipped"], failed=lists["failed"],
                        failures=failures, dashboard_link=link,
-                       elapsed_s=time.perf_counter() - t_start)
+                       elapsed_s=time.perf_counter() - t_start, rows=rows)

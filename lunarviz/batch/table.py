@@ -180,15 +180,23 @@ def _distances(stations: list[Station]) -> dict[int, float]:
     return out
 
 
-def build_table(traverse_dir: str | Path) -> pa.Table:
+def build_table(traverse_dir: str | Path, rows: dict[str, list[dict]] | None = None) -> pa.Table:
     """The traverse table of ``traverse_dir`` (columns :data:`COLUMNS`), from the sessions'
-    outputs and the runner's status file. Raises what :func:`find_sessions` raises."""
+    outputs and the runner's status file. ``rows``: {session: rows} the runner's workers read
+    from those same outputs (``BatchResult.rows``; a station's pose and order are taken from
+    here); the other sessions are read here. Raises what :func:`find_sessions` raises."""
     stations = find_sessions(traverse_dir)
     status = read_status(traverse_dir)
     dist = _distances(stations)
+    given = rows or {}
     rows = []
     for st in stations:
-        for row in session_rows(traverse_dir, st, status.get(st.session)):
+        pose = {"station": st.station, "x_m": st.x_m, "y_m": st.y_m,
+                "heading_deg": st.heading_deg, "time": st.time}
+        got = given.get(st.session)
+        got = ([dict(r, **pose) for r in got] if got is not None else
+               session_rows(traverse_dir, st, status.get(st.session)))
+        for row in got:
             row["distance_m"] = dist[st.station]
             rows.append(row)
     extra = sorted({k[len("share_"):] for r in rows for k in r if k.startswith("share_")}
@@ -205,14 +213,15 @@ def build_table(traverse_dir: str | Path) -> pa.Table:
     return pa.table(cols, schema=schema)
 
 
-def write_table(traverse_dir: str | Path) -> tuple[Path, Path]:
-    """Write ``traverse.parquet`` and ``traverse_table.csv`` into ``traverse_dir`` atomically;
-    returns their paths."""
+def write_table(traverse_dir: str | Path,
+                rows: dict[str, list[dict]] | None = None) -> tuple[Path, Path]:
+    """Write ``traverse.parquet`` and ``traverse_table.csv`` into ``traverse_dir`` atomically
+    (``rows``: as for :func:`build_table`); returns their paths."""
     import pyarrow.csv
     import pyarrow.parquet
 
     root = Path(traverse_dir)
-    table = build_table(root)
+    table = build_table(root, rows)
     pq_path, csv_path = root / TABLE_PARQUET, root / TABLE_CSV
     with atomic.atomic_path(pq_path) as tmp:
         pyarrow.parquet.write_table(table, tmp)

@@ -67,7 +67,7 @@ def run(args) -> int:
     sys.stdout.write(f"{args.traverse_dir}: {n} sessions: {len(res.done)} reconstructed, "
                      f"{len(res.skipped)} up to date, {len(res.failed)} failed "
                      f"in {res.elapsed_s:.1f} s\n")
-    pq_path, csv_path = write_table(args.traverse_dir)
+    pq_path, csv_path = write_table(args.traverse_dir, res.rows)  # rows read by the workers
     sys.stdout.write(f"wrote {pq_path} and {csv_path}\n")
     if not args.no_plots and importlib.util.find_spec("lunarviz.batch.plots") is not None:
         import pyarrow.parquet
