@@ -78,6 +78,16 @@ def test_summary_groups_rows_by_station(stations):
     assert label.startswith("distance")
 
 
+def test_a_depression_does_not_move_the_station_hardness():
+    rows = table_rows()
+    rows.insert(2, rut(0, 3, 0.10, 6.0) | {"rut_kind": "depression"})  # a crater at station 0
+    st = plots.summarise(contract_table(rows))
+    assert st[0].hardness_kgcm2 == pytest.approx(0.55)  # its two tracks
+    assert list(st[0].rut_kind) == ["track", "track", "depression"]
+    only = [rut(0, 1, 0.10, 6.0) | {"rut_kind": "depression"}]
+    assert plots.summarise(contract_table(only))[0].hardness_kgcm2 == pytest.approx(0.10)
+
+
 def test_profile_falls_back_to_station_index():
     rows = table_rows()
     rows[2]["distance_m"] = math.nan  # station 1: one unknown distance: the index for all

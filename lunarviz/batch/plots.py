@@ -8,7 +8,7 @@
   (``distance_m``; the station index when no distance is known). Failed stations are marked
   on the x axis, doubtful ones drawn hollow.
 - ``traverse_map.png``: the stations at (x_m, y_m) coloured by hardness (the median of the
-  station's ruts' medians) with a colour bar, the path in station order, heading ticks, a
+  station's tracks' medians) with a colour bar, the path in station order, heading ticks, a
   north arrow, a scale bar and a legend for failed, doubtful and rut-less stations.
 
 Figures are ``matplotlib.figure.Figure`` objects (no pyplot: no global state, no display).
@@ -42,6 +42,7 @@ class StationSummary:
         status: done | skipped | failed.
         verdict: ok | doubtful | failed | "".
         rut_id: (k,) rut ids (0: the station's one row without a rut).
+        rut_kind: (k,) "track" | "depression" | "".
         hardness_median, hardness_lo, hardness_hi: (k,) kg/cm^2, NaN where withheld.
         depth_median, depth_p95: (k,) mm.
         n_points: (k,) points of each rut.
@@ -56,6 +57,7 @@ class StationSummary:
     status: str
     verdict: str
     rut_id: np.ndarray
+    rut_kind: np.ndarray
     hardness_median: np.ndarray
     hardness_lo: np.ndarray
     hardness_hi: np.ndarray
@@ -69,8 +71,11 @@ class StationSummary:
 
     @property
     def hardness_kgcm2(self) -> float:
-        """The station's hardness: the median of its ruts' medians (NaN when none)."""
-        h = self.hardness_median[(self.rut_id > 0) & np.isfinite(self.hardness_median)]
+        """The station's hardness: the median of its tracks' medians (the wheel ruts; of every
+        rut's when it has no track; NaN when none)."""
+        ok = (self.rut_id > 0) & np.isfinite(self.hardness_median)
+        tracks = ok & (self.rut_kind == "track")
+        h = self.hardness_median[tracks if tracks.any() else ok]
         return float(np.median(h)) if len(h) else math.nan
 
 
@@ -90,6 +95,7 @@ def summarise(table) -> list[StationSummary]:
         "x_m", "y_m", "heading_deg", "distance_m", "hardness_median_kgcm2", "hardness_lo_kgcm2",
         "hardness_hi_kgcm2", "depth_median_mm", "depth_p95_mm")}
     rut_id = _column(table, "rut_id", int)
+    rut_kind = _column(table, "rut_kind")
     n_points = _column(table, "n_points", int)
     session, status, verdict = (_column(table, n) for n in ("session", "status", "verdict"))
     out = []
@@ -100,7 +106,7 @@ def summarise(table) -> list[StationSummary]:
             station=int(s), session=str(session[i]), x_m=float(cols["x_m"][i]),
             y_m=float(cols["y_m"][i]), heading_deg=float(cols["heading_deg"][i]),
             distance_m=float(cols["distance_m"][i]), status=str(status[i]),
-            verdict=str(verdict[i]), rut_id=rut_id[m],
+            verdict=str(verdict[i]), rut_id=rut_id[m], rut_kind=rut_kind[m],
             hardness_median=cols["hardness_median_kgcm2"][m],
             hardness_lo=cols["hardness_lo_kgcm2"][m], hardness_hi=cols["hardness_hi_kgcm2"][m],
             depth_median=cols["depth_median_mm"][m], depth_p95=cols["depth_p95_mm"][m],
@@ -149,12 +155,14 @@ def profile_figure(stations: list[StationSummary]):
             xj = xs + (k - (len(ruts) - 1) / 2.0) * step
             h, lo, hi = s.hardness_median[j], s.hardness_lo[j], s.hardness_hi[j]
             face = "white" if hollow else "#1f5fa8"
+            mark = "o" if s.rut_kind[j] == "track" else "D"  # a depression: a crater, a pit
             if np.isfinite(h):
                 err = [[max(h - lo, 0.0) if np.isfinite(lo) else 0.0],
                        [max(hi - h, 0.0) if np.isfinite(hi) else 0.0]]
-                ax_h.errorbar([xj], [h], yerr=err, fmt="o", color="#1f5fa8", mfc=face,
-                              capsize=3, ms=6)
-            ax_d.plot([xj], [s.depth_median[j]], "o", color="#1f5fa8", mfc=face, ms=6)
+                ax_h.errorbar([xj], [h], yerr=err, fmt=mark, color="#1f5fa8", mfc=face,
+                              capsize=3, ms=6 if mark == "o" else 5)
+            ax_d.plot([xj], [s.depth_median[j]], mark, color="#1f5fa8", mfc=face,
+                      ms=6 if mark == "o" else 5)
             ax_d.plot([xj], [s.depth_p95[j]], "v", color="#b5446e",
                       mfc="white" if hollow else "#b5446e", ms=6)
     # the station hardness, joined along the traverse
@@ -163,7 +171,8 @@ def profile_figure(stations: list[StationSummary]):
     if ok.sum() > 1:
         ax_h.plot(x[ok], hs[ok], "-", color="#1f5fa8", alpha=0.35, lw=1.2)
     ax_h.set_ylabel("hardness (kg/cm²)")
-    ax_h.set_title("Hardness along the traverse (rut median, lo-hi interval)")
+    ax_h.set_title("Hardness along the traverse (rut median, lo-hi interval; line: station "
+                   "median of the tracks)")
     ax_d.set_ylabel("sinkage: rut depth (mm)")
     ax_d.set_title("Sinkage along the traverse")
     ax_d.set_xlabel(xlabel)
@@ -174,7 +183,8 @@ def profile_figure(stations: list[StationSummary]):
     for ax in (ax_h, ax_d):
         ax.grid(True, alpha=0.3)
     handles = [
-        Line2D([], [], marker="o", ls="", color="#1f5fa8", label="rut median"),
+        Line2D([], [], marker="o", ls="", color="#1f5fa8", label="track median"),
+        Line2D([], [], marker="D", ls="", color="#1f5fa8", ms=5, label="depression median"),
         Line2D([], [], marker="v", ls="", color="#b5446e", label="rut p95 (sinkage)"),
         Line2D([], [], marker="o", ls="", color="#1f5fa8", mfc="white", label="doubtful"),
         Line2D([], [], marker="x", ls=":", color=VERDICT_COLOURS["failed"], mew=2,
@@ -254,7 +264,7 @@ def map_figure(stations: list[StationSummary]):
         ax.annotate(str(s.station), (x, y), xytext=(6, 6), textcoords="offset points",
                     fontsize=8)
     sm = ScalarMappable(norm=norm, cmap=HARDNESS_CMAP)
-    fig.colorbar(sm, ax=ax, label="hardness (kg/cm²), station median")
+    fig.colorbar(sm, ax=ax, label="hardness (kg/cm²), station median of the tracks")
     # a square view, the stations inside its middle two thirds (the corners hold the north
     # arrow and the scale bar)
     centre = 0.5 * (p.min(axis=0) + p.max(axis=0))

@@ -57,7 +57,7 @@ class MapStation:
         x_m, y_m: where it is drawn (its pose; a row below the map when unknown).
         known: whether x_m, y_m are the station's pose.
         heading_deg: clockwise from north (NaN unknown).
-        hardness_kgcm2: the median of its ruts' medians (NaN: none, or no table yet).
+        hardness_kgcm2: the median of its tracks' medians (NaN: none, or no table yet).
         status, verdict: from the table ("" without one).
         summary: Markdown of its table rows.
     """
@@ -126,7 +126,8 @@ def _rows_markdown(summary) -> str:
         lines.append("- no rut")
     for j in ruts:
         lines.append(
-            f"- rut {int(summary.rut_id[j])}: {int(summary.n_points[j])} points, depth median "
+            f"- rut {int(summary.rut_id[j])} ({summary.rut_kind[j] or '?'}): "
+            f"{int(summary.n_points[j])} points, depth median "
             f"{f(summary.depth_median[j], 2)} mm (p95 {f(summary.depth_p95[j], 2)}), hardness "
             f"**{f(summary.hardness_median[j], 3)}** kg/cm² ({f(summary.hardness_lo[j], 3)}-"
             f"{f(summary.hardness_hi[j], 3)})")
