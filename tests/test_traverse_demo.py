@@ -127,6 +127,27 @@ def test_cli_refuses_bad_arguments(run_cli, tmp_path):
     assert code == 2 and "--scale" in err and not (tmp_path / "b").exists()
 
 
+def test_cli_prints_the_states_along_the_traverse(run_cli, monkeypatch, tmp_path):
+    """The command only translates: make_traverse's arguments, then one line naming the soil
+    sequence (a stand-in renderer: the rendering is the fixture's)."""
+    seen = {}
+
+    def fake(out, stations, **kw):
+        seen.update(out=out, stations=stations, **kw)
+        states = ["loose", "relatively_loose", "compacted", "relatively_loose", "loose"]
+        return dt.TraverseDemo(root=out, stations=tuple(
+            dt.StationTruth(i, f"s{i}", 0.0, 0.0, 0.0, "", 0.0, st, "", 1.0, 1.0, 0.1, 0)
+            for i, st in enumerate(states)), timings_s=(1.0,) * 5)
+
+    monkeypatch.setattr(dt, "make_traverse", fake)
+    code, out, _ = run_cli("demo-traverse", tmp_path / "t", "--stations", "5", "--scale", "0.2",
+                           "--seed", "9", "--spacing", "3")
+    assert code == 0
+    assert seen == dict(out=str(tmp_path / "t"), stations=5, scale=0.2, seed=9, spacing_m=3.0)
+    assert "5 stations (loose -> relatively loose -> compacted -> relatively loose -> loose)" \
+        in out
+
+
 def _track_rows(table):
     d = table.to_pydict()
     return [{k: d[k][i] for k in d} for i in range(table.num_rows)

@@ -105,6 +105,10 @@ def test_protocol_click_a_station_then_a_point_then_back(tmp_path):
 
     def loader(path):
         opened.append(path)
+        if path.name == "st02":  # the failed station: its session cannot be opened
+            from lunarviz.errors import SessionError
+
+            raise SessionError(f"{path}: not a session folder")
         return scene.data
 
     viewer = tv.TraverseViewer(tmp_path, port=free_port(), loader=loader).start()
@@ -116,11 +120,16 @@ def test_protocol_click_a_station_then_a_point_then_back(tmp_path):
         await c.send(c.camera)
         await c.wait_for(lambda: "/traverse/stations/4" in c.scene, 20, "the map")
         tab = next(iter(viewer.tabs.values()))
+        # a station that cannot be opened: the map stays, its panel says why in one line
+        await c.send(click_message(viewer.centres[2] + [0.0, 0.0, 10.0], [0.0, 0.0, -1.0]))
+        await c.wait_for(lambda: any("Cannot open station 2" in m and "not a session folder"
+                                     in m for m in c.markdown.values()), 20, "the refusal")
+        assert tab.mode == "map" and "/traverse/stations/0" in c.scene
         top = viewer.centres[3] + np.array([0.0, 0.0, 10.0])
         await c.send(click_message(top, [0.0, 0.0, -1.0]))
         await c.wait_for(lambda: "/cloud" in c.scene and tab.mode == "station", 20,
                          "station 3's cloud")
-        assert tab.station == 3 and opened == [tmp_path / "st03"]
+        assert tab.station == 3 and opened == [tmp_path / "st02", tmp_path / "st03"]
         assert "/traverse/stations/0" not in c.scene  # the map is gone
         d, app = scene.data, tab.view.app
         rut = np.flatnonzero(d.in_rut)
