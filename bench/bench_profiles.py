@@ -10,7 +10,9 @@ roughness) evaluated across the section and averaged over its thickness along th
 floor depth, width at half depth, berm height, and the straightedge depth against the true
 floor + berm. Three clouds per session:
 
-* ``recon``: the reconstruction (points, depth below the fitted plane);
+* ``recon``: the reconstruction (points, depth below the fitted plane), as ``lunarviz
+  reconstruct`` writes it (gap 0) and with ``match_gap = true`` (gap 1: the gap between the rut
+  and its ground ring matched too, where the berms are);
 * ``truth@points``: the same points' true surface points and depths (ground_truth/
   points_mm.npy, depth_mm.npy at their pixels) on the true plane: what the estimator makes of
   exact depths where the reconstruction has points;
@@ -28,6 +30,7 @@ import ast
 import json
 import math
 import platform
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -156,18 +159,27 @@ def main(argv=None) -> int:
             subprocess.run(lv + ["demo", str(r), "--scale", sc, "--seed", str(a.seed)],
                            check=True, stdout=subprocess.DEVNULL)
             roots.append(r)
+    runs = []
+    work = Path(tempfile.mkdtemp(prefix="bench_profiles_gap_"))
     for r in roots:
-        subprocess.run(lv + ["reconstruct", str(r)], check=True, stdout=subprocess.DEVNULL)
+        for gap in (False, True):  # the cloud as reconstruct writes it, and with match_gap
+            c = work / f"{r.name}_gap{int(gap)}"
+            shutil.copytree(r, c, ignore=shutil.ignore_patterns("output"))
+            (c / "session.toml").write_text(f"[reconstruct]\nmatch_gap = {str(gap).lower()}\n")
+            subprocess.run(lv + ["reconstruct", str(c)], check=True, stdout=subprocess.DEVNULL)
+            runs.append((c, gap))
     cpu = next((ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo")
                 if ln.startswith("model name")), platform.machine())
     print(f"machine: {cpu}, {len(open('/proc/cpuinfo').read().split('processor')) - 1} "
           f"cores, load {open('/proc/loadavg').read().split()[0]}")
     print("median error over sections (mm): floor, width at half depth, berm, straightedge - "
           "(floor + berm); the same nearer than 2.5 m")
-    for r in roots:
+    for r, gap in runs:
         scale = json.loads((r / "ground_truth" / "scene.json").read_text()).get("scale")
         for row in run_session(r):
-            print(f"scale {scale} {row['cloud']:>13} {row['points']:7d} pts "
+            if gap and row["cloud"] == "truth":
+                continue  # the same as without the gap
+            print(f"scale {scale} gap {int(gap)} {row['cloud']:>13} {row['points']:7d} pts "
                   f"{row['sections']:4d} sections: floor {row['floor']:+.3f} width "
                   f"{row['width']:+.2f} berm {row['berm']:+.3f} straightedge "
                   f"{row['straightedge']:+.3f} | <2.5 m: floor {row['floor<2.5m']:+.3f} "

@@ -672,9 +672,12 @@ def read_output(output) -> OutputCloud:
 
     out = Path(output)
     paths = [out / n for n in ("cloud.ply", "ground.json", "ruts.json", "report.json")]
-    for p in paths:
+    for p in paths[:2] + paths[3:]:
         if not p.is_file():
             raise SessionError(f"{p}: missing (run 'lunarviz reconstruct {out.parent}' first)")
+    if not paths[2].is_file():
+        raise SessionError(f"{paths[2]}: missing: this reconstruction has no rut records (the "
+                           "geometry rut finder writes them; rut_finder = 'image' does not)")
     try:
         ply = cloud_io.read_ply(paths[0])
         ground, ruts, report = (json.loads(p.read_text(encoding="utf-8")) for p in paths[1:])

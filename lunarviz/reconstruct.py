@@ -69,9 +69,12 @@ class ReconstructConfig:
             edge) inside the ring lifted and tilted the plane, +0.1 mm of depth on the near
             segments even with perfect points (bench/analysis_dense_bias.py).
         match_gap: match the gap between the rut and its ring too (geometry finder): its points
-            are in the cloud (in_rut 0, rut_id 0) but neither in the plane fit nor in the
-            ruts' refinement; the berms a wheel pushes up beside a rut lie there, and the
-            profiles (:mod:`lunarviz.profiles`) read their height from them.
+            are in the cloud (in_rut 0, rut_id 0, also the rut's outer walls there) but
+            neither in the plane fit nor in the ruts' refinement (letting the refinement grow
+            into it took rut precision on the 0.25 demo from > 0.95 to 0.87). The berms a
+            wheel pushes up beside a rut lie there: the profiles (:mod:`lunarviz.profiles`)
+            read their height from them only with it. Off by default: the cloud stays the
+            rut and its ring.
         profile_step_mm: spacing of the transverse rut sections along each rut's centreline
             (output/profiles.csv, :mod:`lunarviz.profiles`).
         dense_stride: keep every k-th rectified pixel along x and y in the output cloud
@@ -111,7 +114,7 @@ class ReconstructConfig:
     baseline_mm: float | None = None
     ground_margin_frac: float = 0.04
     ground_gap_frac: float = 0.01
-    match_gap: bool = True
+    match_gap: bool = False
     profile_step_mm: float = 50.0
     dense_stride: int = 2
     dense_refined_only: bool = True
