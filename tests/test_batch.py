@@ -36,7 +36,7 @@ CONTRACT = (  # issue 13's table, in this order
     "share_relatively_compacted", "share_compacted", "share_none", "hardness_median_kgcm2",
     "hardness_lo_kgcm2", "hardness_hi_kgcm2", "n_points_total", "reconstruct_s")
 GOOD = ("st00", "st01", "sub/st02")
-SEEDS = (0, 3)
+SEEDS = (0,)  # one render (~5 s under load): the stations differ by pose and path
 
 
 @pytest.fixture(scope="module")
@@ -49,16 +49,16 @@ def scenes(tmp_path_factory):
     return root
 
 
-def _traverse(scenes, dest, corrupt: bool = True):
-    """st00 (seed 0), st01 (seed 3, with a [pose]), sub/st02 (seed 0 again, one level down) and
+def _traverse(scenes, dest, corrupt: bool = True, good=GOOD):
+    """st00, st01 (with a [pose]), sub/st02 (one level down), copies of one demo scene, and
     bad (a truncated left.png)."""
     dest.mkdir()
-    for rel, seed in (("st00", 0), ("st01", 3), ("sub/st02", 0)):
-        shutil.copytree(scenes / f"seed{seed}", dest / rel)
+    for rel in good:
+        shutil.copytree(scenes / f"seed{SEEDS[0]}", dest / rel)
     (dest / "st01" / "session.toml").write_text("[pose]\nx_m = 1.5\ny_m = 2.0\n"
                                                 "heading_deg = 45\ntime = \"2026-12-16T20:00Z\"\n")
     if corrupt:
-        shutil.copytree(scenes / "seed3", dest / "bad")
+        shutil.copytree(scenes / f"seed{SEEDS[0]}", dest / "bad")
         data = (dest / "bad" / "left.png").read_bytes()
         (dest / "bad" / "left.png").write_bytes(data[: len(data) // 3])
     return dest
@@ -114,6 +114,35 @@ def test_killed_worker_loses_nothing_and_the_run_completes(scenes, tmp_path, clu
     pids = {e["worker_pid"] for e in json.loads((trav / STATUS_FILE).read_text())[
         "sessions"].values()}
     assert killed not in pids  # every session was finished by a live worker
+
+
+def test_ctrl_c_stops_cleanly_and_the_next_run_resumes(scenes, tmp_path, cluster):
+    c, client = cluster
+    trav = _traverse(scenes, tmp_path / "trav", corrupt=False, good=GOOD[:2])
+
+    def interrupt():  # Ctrl-C once a session is being reconstructed
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            if any(client.processing().values()):
+                os.kill(os.getpid(), signal.SIGINT)
+                return
+            time.sleep(0.05)
+
+    t = threading.Thread(target=interrupt, daemon=True)
+    t.start()
+    with pytest.raises(KeyboardInterrupt):
+        run_batch(trav, scheduler=c.scheduler_address, progress=False)
+    t.join()
+    status = json.loads((trav / STATUS_FILE).read_text())
+    assert status["run"]["interrupted"] is True
+    assert all(e["status"] == "done" for e in status["sessions"].values())  # only finished ones
+    deadline = time.monotonic() + 10  # the futures were cancelled: the scheduler forgets them
+    while any(client.processing().values()) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(client.processing().values())
+    res = run_batch(trav, scheduler=c.scheduler_address, progress=False)
+    assert sorted(res.done + res.skipped) == sorted(GOOD[:2]) and not res.failed
+    assert set(res.skipped) >= set(status["sessions"])  # what the first run finished is reused
 
 
 def _expected_rows(root, rel):

@@ -29,6 +29,7 @@ import math
 import os
 import sys
 import time
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -358,10 +359,13 @@ def _connect(scheduler: str | None, workers: int | None, memory_limit, retries: 
         except (ValueError, TypeError):
             raise InputError(f"--memory-limit: {memory_limit!r} is not a size (e.g. 4GB, "
                              f"1500MB)") from None
-    cluster = LocalCluster(n_workers=n, processes=True, threads_per_worker=1,
-                           memory_limit="auto" if memory_limit is None else memory_limit,
-                           env=dict(WORKER_ENV), scheduler_kwargs={"allowed_failures": retries},
-                           silence_logs=logging.ERROR)  # not every cancelled task at Ctrl-C
+    with warnings.catch_warnings():  # 8787 taken: Dask picks a free port; the link names it
+        warnings.filterwarnings("ignore", message=r"Port \d+ is already in use")
+        cluster = LocalCluster(n_workers=n, processes=True, threads_per_worker=1,
+                               memory_limit="auto" if memory_limit is None else memory_limit,
+                               env=dict(WORKER_ENV),
+                               scheduler_kwargs={"allowed_failures": retries},
+                               silence_logs=logging.ERROR)  # not every cancelled task at Ctrl-C
     return Client(cluster, set_as_default=False), cluster
 
 
