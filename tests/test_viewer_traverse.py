@@ -91,6 +91,12 @@ def test_cli_serves_a_traverse_folder_with_no_session_as_one_line(run_cli, tmp_p
     assert code == 2 and err.count("\n") == 1 and "traverse.csv" in err
 
 
+def test_cli_serves_a_corrupt_table_as_one_line(run_cli, tmp_path):
+    (tmp_path / TABLE_PARQUET).write_bytes(b"PAR1 not really")
+    code, _, err = run_cli("serve", tmp_path, "--port", "0")
+    assert code == 2 and err.count("\n") == 1 and "unreadable traverse table" in err
+
+
 def test_protocol_click_a_station_then_a_point_then_back(tmp_path):
     """Over viser's real websocket (tests/viser_client.py), sessions from a stand-in loader (a
     synthetic rut with exact depths): a click on station 3's sphere opens its session viewer, a
