@@ -332,12 +332,11 @@ def _measure_section(t, e, sig, edges, centres, berm_reach_mm: float, floor_frac
             break
     if not (math.isfinite(lo) and math.isfinite(hi)) or sel.sum() < 3 or floor <= 0:
         return out
-    fe = e[sel]
-    fs = sig[sel]
-    spread = float(np.std(fe))
-    own = float(np.sqrt(np.nanmean(fs ** 2))) if np.isfinite(fs).any() else 0.0
+    ez, sz = e[sel], sig[sel]
+    spread = float(np.std(ez))
+    own = float(np.sqrt(np.nanmean(sz ** 2))) if np.isfinite(sz).any() else 0.0
     out.update(floor_depth_mm=floor,
-               floor_sigma_mm=1.2533 * max(spread, own) / math.sqrt(len(fe)),
+               floor_sigma_mm=1.2533 * max(spread, own) / math.sqrt(len(ez)),
                floor_offsets_mm=(fl_lo, fl_hi), width_mm=hi - lo,
                half_depth_offsets_mm=(lo, hi))
     # berms: the highest bin beside each crossing

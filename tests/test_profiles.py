@@ -32,7 +32,7 @@ import numpy as np
 import pytest
 
 from lunarviz.plane import Plane
-from lunarviz.profiles import RutLine, read_output, rut_profiles, station_of
+from lunarviz.profiles import RutLine, read_output, rut_profiles, section_at, station_of
 
 SCALE = 0.35
 SEED = 0
@@ -165,6 +165,9 @@ def test_profile_command(session, run_cli, tmp_path):
                        [r for r in rec.ruts if r.id == 2], rec.step_mm)
     sec = prs[0].section_at(1010)
     assert d["station_mm"] == sec.station_mm == 1025.0  # sections at (k + 1/2) x 50 mm
+    one = section_at(rec.points_mm, rec.depth_mm, rec.sigma_depth_mm, rec.rut_id, rec.plane,
+                     next(r for r in rec.ruts if r.id == 2), 1010, rec.step_mm)
+    assert one.station_mm == 1025.0 and one.floor_depth_mm == sec.floor_depth_mm
     assert d["floor_depth_mm"] == pytest.approx(sec.floor_depth_mm, abs=1e-3)
     assert len(d["bins"]["offset_mm"]) == len(sec.offset_mm)
     img = cv2.imread(d["png"])
