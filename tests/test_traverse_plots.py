@@ -155,3 +155,20 @@ def test_map_without_positions(tmp_path):
     rows = [dict(station=0, session="a"), rut(1, 1, 0.3, 8.0)]
     paths = plots.write_plots(contract_table(rows), tmp_path)
     assert all(p.stat().st_size > 1000 for p in paths)
+
+
+def test_a_long_traverse_in_any_row_order(tmp_path):
+    """500 stations, two tracks each, rows shuffled: each station gathers its own rows (its
+    hardness is the median of its two tracks), and both pictures are drawn."""
+    rng = np.random.default_rng(5)
+    n = 500
+    h = rng.uniform(0.1, 0.9, (n, 2))
+    rows = [rut(i, k + 1, float(h[i, k]), 5.0 + i % 7, x_m=float(i), y_m=float(i % 13),
+                heading_deg=45.0, distance_m=float(i)) for i in range(n) for k in range(2)]
+    rows = [rows[j] for j in rng.permutation(len(rows))]
+    st = plots.summarise(contract_table(rows))
+    assert [s.station for s in st] == list(range(n))
+    np.testing.assert_allclose([s.hardness_kgcm2 for s in st], h.mean(axis=1))
+    assert all(sorted(s.rut_id) == [1, 2] for s in st)
+    assert all(p.stat().st_size > 10_000 for p in plots.write_plots(contract_table(rows),
+                                                                    tmp_path))

@@ -28,6 +28,7 @@ PROFILE_NAME = "traverse_profile.png"
 MAP_NAME = "traverse_map.png"
 DPI = 120
 HARDNESS_CMAP = "viridis"
+MAX_LABELS = 60  # more stations than this: no per-station tick or label
 VERDICT_COLOURS = {"ok": "#2a9d3a", "doubtful": "#e6a100", "failed": "#c62828", "": "#777777"}
 
 
@@ -99,9 +100,10 @@ def summarise(table) -> list[StationSummary]:
     n_points = _column(table, "n_points", int)
     session, status, verdict = (_column(table, n) for n in ("session", "status", "verdict"))
     out = []
-    for s in np.unique(station):
-        m = np.flatnonzero(station == s)
-        i = m[0]
+    order = np.argsort(station, kind="stable")  # rows of one station together, in table order
+    firsts = np.flatnonzero(np.r_[True, np.diff(station[order]) != 0])
+    for m in np.split(order, firsts[1:]):
+        s, i = station[m[0]], m[0]
         out.append(StationSummary(
             station=int(s), session=str(session[i]), x_m=float(cols["x_m"][i]),
             y_m=float(cols["y_m"][i]), heading_deg=float(cols["heading_deg"][i]),
@@ -138,33 +140,57 @@ def profile_figure(stations: list[StationSummary]):
     ax_h, ax_d = fig.subplots(2, 1, sharex=True)
     x, xlabel = along_axis(stations)
     span = float(np.ptp(x)) if len(x) > 1 else 1.0
-    step = 0.012 * (span or 1.0)  # ruts of one station side by side
+    gaps = np.diff(np.sort(x))
+    gap = float(np.median(gaps[gaps > 0])) if (gaps > 0).any() else (span or 1.0)
+    step = min(0.012 * (span or 1.0), 0.2 * gap)  # ruts of one station side by side
+    dense = len(stations) > MAX_LABELS  # small markers, no caps
+    ms = {"o": 2.5, "D": 2.0} if dense else {"o": 6, "D": 5}
+    # gathered per style and drawn with one call each (a long traverse has 10^4+ rows)
+    hard: dict[tuple[str, bool], list] = {}
+    depth: dict[tuple[str, bool], list] = {}
+    p95: dict[bool, list] = {}
+    failed, no_rut = [], []
     for s, xs in zip(stations, x):
         ruts = np.flatnonzero(s.rut_id > 0)
         hollow = s.verdict == "doubtful"
         if s.failed:
-            for ax in (ax_h, ax_d):
-                ax.axvline(xs, color=VERDICT_COLOURS["failed"], lw=1.0, ls=":", alpha=0.8)
-            ax_d.plot([xs], [0.0], marker="x", color=VERDICT_COLOURS["failed"], ms=9, mew=2,
-                      clip_on=False, zorder=5)
+            failed.append(xs)
             continue
         if not len(ruts):  # done, but no rut found: sinkage 0 drawn grey
-            ax_d.plot([xs], [0.0], marker="o", color="#777777", mfc="white", ms=7,
-                      clip_on=False, zorder=5)
+            no_rut.append(xs)
         for k, j in enumerate(ruts):
             xj = xs + (k - (len(ruts) - 1) / 2.0) * step
             h, lo, hi = s.hardness_median[j], s.hardness_lo[j], s.hardness_hi[j]
-            face = "white" if hollow else "#1f5fa8"
             mark = "o" if s.rut_kind[j] == "track" else "D"  # a depression: a crater, a pit
             if np.isfinite(h):
-                err = [[max(h - lo, 0.0) if np.isfinite(lo) else 0.0],
-                       [max(hi - h, 0.0) if np.isfinite(hi) else 0.0]]
-                ax_h.errorbar([xj], [h], yerr=err, fmt=mark, color="#1f5fa8", mfc=face,
-                              capsize=3, ms=6 if mark == "o" else 5)
-            ax_d.plot([xj], [s.depth_median[j]], mark, color="#1f5fa8", mfc=face,
-                      ms=6 if mark == "o" else 5)
-            ax_d.plot([xj], [s.depth_p95[j]], "v", color="#b5446e",
-                      mfc="white" if hollow else "#b5446e", ms=6)
+                hard.setdefault((mark, hollow), []).append(
+                    (xj, h, max(h - lo, 0.0) if np.isfinite(lo) else 0.0,
+                     max(hi - h, 0.0) if np.isfinite(hi) else 0.0))
+            depth.setdefault((mark, hollow), []).append((xj, s.depth_median[j]))
+            p95.setdefault(hollow, []).append((xj, s.depth_p95[j]))
+    blue, red = "#1f5fa8", "#b5446e"
+    for (mark, hollow), rows in hard.items():
+        a = np.array(rows, np.float64)
+        ax_h.errorbar(a[:, 0], a[:, 1], yerr=a[:, 2:].T, fmt=mark, color=blue,
+                      mfc="white" if hollow else blue, capsize=0 if dense else 3, ms=ms[mark],
+                      elinewidth=0.5 if dense else 1.0)
+    for (mark, hollow), rows in depth.items():
+        a = np.array(rows, np.float64)
+        ax_d.plot(a[:, 0], a[:, 1], mark, color=blue, mfc="white" if hollow else blue,
+                  ms=ms[mark])
+    for hollow, rows in p95.items():
+        a = np.array(rows, np.float64)
+        ax_d.plot(a[:, 0], a[:, 1], "v", color=red, mfc="white" if hollow else red,
+                  ms=ms["o"])
+    if failed:
+        for ax in (ax_h, ax_d):
+            ax.vlines(failed, 0, 1, transform=ax.get_xaxis_transform(),
+                      colors=VERDICT_COLOURS["failed"], lw=1.0, ls=":", alpha=0.8)
+        ax_d.plot(failed, np.zeros(len(failed)), "x", color=VERDICT_COLOURS["failed"], ms=9,
+                  mew=2, clip_on=False, zorder=5)
+    if no_rut:
+        ax_d.plot(no_rut, np.zeros(len(no_rut)), "o", color="#777777", mfc="white", ms=7,
+                  clip_on=False, zorder=5)
     # the station hardness, joined along the traverse
     hs = np.array([s.hardness_kgcm2 for s in stations])
     ok = np.isfinite(hs)
@@ -178,7 +204,7 @@ def profile_figure(stations: list[StationSummary]):
     ax_d.set_xlabel(xlabel)
     ax_d.set_ylim(bottom=0.0)
     ax_h.set_ylim(bottom=0.0)
-    if xlabel == "station":
+    if xlabel == "station" and len(x) <= MAX_LABELS:
         ax_d.set_xticks(x)
     for ax in (ax_h, ax_d):
         ax.grid(True, alpha=0.3)
@@ -218,6 +244,7 @@ def _length_label(length_m: float) -> str:
 def map_figure(stations: list[StationSummary]):
     """The station map (a ``Figure``): x east, y north (m); heading clockwise from north."""
     from matplotlib.cm import ScalarMappable
+    from matplotlib.collections import LineCollection
     from matplotlib.colors import Normalize
     from matplotlib.figure import Figure
     from matplotlib.lines import Line2D
@@ -244,25 +271,38 @@ def map_figure(stations: list[StationSummary]):
     ax.plot(p[:, 0], p[:, 1], "-", color="#999999", lw=1.0, zorder=1)
     span = float(max(np.ptp(p[:, 0]), np.ptp(p[:, 1]))) if len(p) > 1 else 1.0
     span = span or 1.0
-    tick = 0.06 * span
-    for s, (x, y), kn, h in zip(stations, xy, known, hs):
-        if not kn:
-            continue
-        if np.isfinite(s.heading_deg):  # heading tick: clockwise from north (+y)
-            a = math.radians(s.heading_deg)
-            ax.plot([x, x + tick * math.sin(a)], [y, y + tick * math.cos(a)], "-",
-                    color="#333333", lw=1.5, zorder=2)
-        if s.failed:
-            ax.scatter([x], [y], marker="X", s=110, color=VERDICT_COLOURS["failed"], zorder=4)
-        elif np.isfinite(h):
-            edge = VERDICT_COLOURS["doubtful"] if s.verdict == "doubtful" else "black"
-            ax.scatter([x], [y], c=[h], cmap=HARDNESS_CMAP, norm=norm, s=110, zorder=3,
-                       edgecolors=edge, linewidths=2.5 if s.verdict == "doubtful" else 0.8)
-        else:
-            ax.scatter([x], [y], marker="o", s=90, facecolors="white",
-                       edgecolors="#777777", linewidths=1.5, zorder=3)
-        ax.annotate(str(s.station), (x, y), xytext=(6, 6), textcoords="offset points",
-                    fontsize=8)
+    many = int(known.sum()) > MAX_LABELS
+    gaps = np.linalg.norm(np.diff(p, axis=0), axis=1) if len(p) > 1 else np.zeros(0)
+    gap = float(np.median(gaps[gaps > 0])) if (gaps > 0).any() else span
+    tick = min(0.06 * span, 1.5 * gap)
+    size = 10 if many else 110  # marker area, pt^2
+    head = np.radians(np.array([s.heading_deg for s in stations]))
+    has_head = known & np.isfinite(head)
+    if has_head.any():  # heading ticks: clockwise from north (+y)
+        a0 = xy[has_head]
+        a1 = a0 + tick * np.column_stack([np.sin(head[has_head]), np.cos(head[has_head])])
+        ax.add_collection(LineCollection(np.stack([a0, a1], axis=1), colors="#333333",
+                                         linewidths=0.5 if many else 1.5, zorder=2))
+    fail = known & np.array([s.failed for s in stations])
+    doubtful = known & ~fail & np.array([s.verdict == "doubtful" for s in stations])
+    good = known & ~fail & np.isfinite(hs)
+    if fail.any():
+        ax.scatter(xy[fail, 0], xy[fail, 1], marker="X", s=size, color=VERDICT_COLOURS["failed"],
+                   zorder=4)
+    for sel, edge, lw in ((good & ~doubtful, "black", 0.0 if many else 0.8),
+                          (good & doubtful, VERDICT_COLOURS["doubtful"], 1.0 if many else 2.5)):
+        if sel.any():
+            ax.scatter(xy[sel, 0], xy[sel, 1], c=hs[sel], cmap=HARDNESS_CMAP, norm=norm, s=size,
+                       zorder=3, edgecolors=edge, linewidths=lw)
+    none = known & ~fail & ~np.isfinite(hs)
+    if none.any():
+        ax.scatter(xy[none, 0], xy[none, 1], marker="o", s=0.8 * size, facecolors="white",
+                   edgecolors="#777777", linewidths=1.5, zorder=3)
+    if not many:
+        for s, (x, y), kn in zip(stations, xy, known):
+            if kn:
+                ax.annotate(str(s.station), (x, y), xytext=(6, 6), textcoords="offset points",
+                            fontsize=8)
     sm = ScalarMappable(norm=norm, cmap=HARDNESS_CMAP)
     fig.colorbar(sm, ax=ax, label="hardness (kg/cm²), station median of the tracks")
     # a square view, the stations inside its middle two thirds (the corners hold the north
