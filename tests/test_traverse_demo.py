@@ -167,6 +167,11 @@ def test_batch_table_matches_the_truth_along_the_traverse(tmp_path_factory):
     truth = {t.session: t for t in demo.stations}
     assert sorted(res.done + res.skipped) == sorted(truth) and not res.failed
     rows = _track_rows(table)
+    for r in rows:  # shown with -s or on a failure
+        t = truth[r["session"]]
+        print(f"{r['session']} rut {r['rut_id']}: depth median {r['depth_median_mm']:.2f} mm "
+              f"(floor {t.depth_mm:.2f}), hardness {r['hardness_median_kgcm2']:.3f} kg/cm^2 "
+              f"(truth {t.hardness_kgcm2:.3f}, {t.state}), share {r['share_' + t.state]:.2f}")
     per_station: dict[str, list[float]] = {}
     for r in rows:
         t = truth[r["session"]]
