@@ -24,8 +24,12 @@ How a section is made (every ``step_mm`` along the centreline, at ``s = (k + 1/2
   sqrt(count));
 * floor depth (eq. 3): the median depth of the points in the deepest bins, the central 60 %
   of the width at half depth (so noise on a flat floor is not selected for depth); its sigma
-  is the standard error of that median (1.2533 x the larger of the scatter and the points'
-  rms sigma, over sqrt(n));
+  is the standard error of that median, 1.2533 x the larger of the scatter and the points'
+  rms sigma over sqrt(n_eff): neighbouring points' errors are correlated (the dense matching's
+  windows overlap), so n_eff counts one independent value per ``CORR_MM`` (7.5 mm) of floor
+  width (at most one per point). With it |floor error| / sigma has a median of 0.88 / 0.71 /
+  0.67 over the sections of the seed-0 demo at scale 0.35 / 0.5 / 1 (a Gaussian's: 0.674;
+  one value per point gave 1.5 / 2.0 / 4.1; bench/bench_profiles.py);
 * width at half depth: between the crossings of elevation -floor/2 on either side of the
   deepest bin (linear interpolation between bins);
 * berm height per side: the highest bin elevation within ``berm_reach_mm`` outside that
@@ -50,6 +54,7 @@ import numpy as np
 BIN_MM = 5.0
 BERM_REACH_MM = 60.0
 FLOOR_FRAC = 0.6
+CORR_MM = 7.5
 MIN_POINTS = 10
 
 
@@ -335,8 +340,11 @@ def _measure_section(t, e, sig, edges, centres, berm_reach_mm: float, floor_frac
     ez, sz = e[sel], sig[sel]
     spread = float(np.std(ez))
     own = float(np.sqrt(np.nanmean(sz ** 2))) if np.isfinite(sz).any() else 0.0
+    # neighbouring points' errors are correlated (the dense matching's windows overlap): one
+    # independent value per CORR_MM of floor width, at most one per point
+    n_eff = min(len(ez), max(1.0, (fl_hi - fl_lo) / CORR_MM))
     out.update(floor_depth_mm=floor,
-               floor_sigma_mm=1.2533 * max(spread, own) / math.sqrt(len(ez)),
+               floor_sigma_mm=1.2533 * max(spread, own) / math.sqrt(n_eff),
                floor_offsets_mm=(fl_lo, fl_hi), width_mm=hi - lo,
                half_depth_offsets_mm=(lo, hi))
     # berms: the highest bin beside each crossing

@@ -94,7 +94,8 @@ def _errors(profiles, scene, zmax=math.inf):
             if not math.isfinite(s.floor_depth_mm) or s.centre_mm[2] > zmax:
                 continue
             f, w, b = _true_section(scene, s)
-            rows.append((s.floor_depth_mm - f, s.width_mm - w, s.berm_height_mm - b))
+            rows.append((s.floor_depth_mm - f, s.width_mm - w, s.berm_height_mm - b,
+                         abs(s.floor_depth_mm - f) / s.floor_sigma_mm))
     return np.array(rows)
 
 
@@ -130,6 +131,10 @@ def test_reconstructed_sections_and_outputs(session):
     med = np.nanmedian(E, axis=0)
     assert abs(med[0]) <= 0.2, f"floor depth median error {med[0]:.3f} mm"
     assert abs(med[1]) <= 5.0, f"width at half depth median error {med[1]:.2f} mm"
+    # the floor's sigma is honest to a factor ~1.3 (a Gaussian's median |z| is 0.674; with
+    # one independent value per point instead of per 7.5 mm of floor it was 1.5 here)
+    z = np.median(_errors(prs, _scene(session))[:, 3])
+    assert 0.45 < z < 1.0, f"median |floor error| / floor sigma {z:.2f}"
     # profiles.csv: one row per section, the same numbers; ruts.json: the medians
     import csv
 
