@@ -18,7 +18,8 @@ floor + berm. Three clouds per session:
   exact depths where the reconstruction has points;
 * ``truth``: every 2nd pixel of the per-pixel truth (the estimator alone).
 
-Prints median errors over the sections (and the sections nearer than 2.5 m) and the time of
+Prints median errors over the sections (and the sections nearer than 2.5 m), the median of
+|floor error| / floor sigma (a Gaussian's: 0.674) and the time of
 ``rut_profiles``. Speed peer: none does rut sections; the time is reported as a share of the
 session's reconstruction (report.json's wall time).
 """
@@ -92,8 +93,9 @@ def errors(profiles, scene):
                 continue
             f, w, b = true_section(scene, s)
             rows.append((s.floor_depth_mm - f, s.width_mm - w, s.berm_height_mm - b,
-                         s.straightedge_depth_mm - (f + b), s.centre_mm[2]))
-    return np.array(rows).reshape(-1, 5)
+                         s.straightedge_depth_mm - (f + b), s.centre_mm[2],
+                         abs(s.floor_depth_mm - f) / s.floor_sigma_mm))
+    return np.array(rows).reshape(-1, 6)
 
 
 def clouds(root: Path):
@@ -137,6 +139,7 @@ def run_session(root: Path) -> list[dict]:
         res.append({"cloud": name, "points": int(len(args[0])), "sections": int(len(E)),
                     "floor": med[0], "width": med[1], "berm": med[2], "straightedge": med[3],
                     "floor<2.5m": mnear[0], "width<2.5m": mnear[1], "berm<2.5m": mnear[2],
+                    "z_floor": float(np.nanmedian(E[:, 5])) if len(E) else math.nan,
                     "time_s": dt, "share_of_reconstruct": dt / rec_s if rec_s else math.nan})
     return res
 
@@ -183,8 +186,8 @@ def main(argv=None) -> int:
                   f"{row['sections']:4d} sections: floor {row['floor']:+.3f} width "
                   f"{row['width']:+.2f} berm {row['berm']:+.3f} straightedge "
                   f"{row['straightedge']:+.3f} | <2.5 m: floor {row['floor<2.5m']:+.3f} "
-                  f"width {row['width<2.5m']:+.2f} berm {row['berm<2.5m']:+.3f} | "
-                  f"{row['time_s']:.2f} s")
+                  f"width {row['width<2.5m']:+.2f} berm {row['berm<2.5m']:+.3f} | median "
+                  f"|floor err|/sigma {row['z_floor']:.2f} | {row['time_s']:.2f} s")
     return 0
 
 
