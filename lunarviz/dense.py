@@ -26,7 +26,8 @@ Libraries: OpenCV does SGBM (and its left-right check), the window sums
 them): the optional flipped-pair left-right check, the row-wise occlusion fill, the
 affine-disparity LK step with its vectorised closed-form 3x3 solve, the per-pixel
 disparity uncertainty from the LK covariance, and the calibrated per-pixel disparity sigma
-(:func:`disparity_sigma_px`: LK covariance, local curvature, the window model's floor).
+(:func:`disparity_sigma_px`: LK covariance, local curvature, the window model's floor on
+a surface seen at a grazing angle).
 
 Conventions: rectified images, left is the reference, a left pixel (x, y) matches the right
 pixel (x - d, y); disparities in pixels, float32, NaN where there is none.
@@ -422,41 +423,48 @@ def refine_slanted(
     return out, converged, sigma_px
 
 
-# The per-pixel disparity sigma (:func:`disparity_sigma_px`): coefficients of its three terms,
-# fitted once (median |error| = 0.674 sigma, a Gaussian's, each scene weighted alike) on the
-# rut points of 8 ``lunarviz demo`` scenes that no benchmark evaluates on: seeds 201-204 at
-# scales 0.35 and 0.5 (201 the default scene, 202 --sun-elev 65, 203 --yaw 20, 204
-# --horizon; depths 2.5-19 mm). bench/bench_sigma.py checks them on other seeds and scales.
-SIGMA_LK = 0.287  # x the LK covariance sigma (image noise through the window's texture)
-SIGMA_CURVATURE = 0.811  # x |box mean - value| of the refined field over one window
-SIGMA_WINDOW_MODEL = 0.0253  # x window^2 / f: the plane model of a window on a curved rut
+# The per-pixel disparity sigma (:func:`disparity_sigma_px`): coefficients of its terms,
+# fitted once on the rut points of 16 ``lunarviz demo`` scenes that no benchmark evaluates
+# on: seeds 201-208 at scales 0.35 and 0.5 (201 the default scene, 202 --sun-elev 65, 203
+# --yaw 20, 204 --horizon, 205 --curve -7000, 206 --sun-az 200, 207 --horizon --yaw 10, 208
+# --sun-elev 45; depths 2.5-20 mm): median |error| = 0.674 sigma (a Gaussian's) per scene
+# (pinball loss, each scene weighted alike), then scaled together so that the median over all
+# their points is 0.674 too. The LK covariance's weight came out 0 (it sees the image noise,
+# but on rut points the window's model error dominates); it is kept as a term for other
+# images. bench/bench_sigma.py checks all of it on other seeds and scales.
+SIGMA_LK = 0.0  # x the LK covariance sigma (image noise through the window's texture)
+SIGMA_CURVATURE = 0.7536  # x |box mean - value| of the refined field over one window
+SIGMA_WINDOW_MODEL = 0.01285  # x window^2 / (f sin^2 g): a window's plane on a curved rut
 SIGMA_SGBM_PX = 0.2  # an unrefined SGBM disparity (DESIGN.md: median error 0.13 px)
 
 
-def disparity_sigma_px(dm: DisparityMap, focal_px: float, window: int) -> np.ndarray:
+def disparity_sigma_px(dm: DisparityMap, P1: np.ndarray, window: int) -> np.ndarray:
     """Per-pixel one-sigma disparity uncertainty (px), from what the matcher knows.
 
-    Three independent terms, added in quadrature (written by hand; the box means are
+    Independent terms, added in quadrature (written by hand; the box means and gradients are
     OpenCV's):
 
     * the refinement's own covariance (:attr:`DisparityMap.sigma_px`: the LK residual through
-      the window's texture), which alone is far too small where the window's affine model
-      does not fit the surface;
+      the window's texture), far too small where the window's affine model does not fit;
     * the local curvature of the refined field: |mean over one window - value|, the offset a
       window's plane makes on a curved surface (rut walls, steps of the floor);
     * the window model's floor on a rut: a slanted window of ``window`` px fits a plane to a
-      surface of curvature kappa with a disparity bias ~ B kappa window^2 / f, independent of
-      range; ruts are curved everywhere at the scale of a window, so this term is
-      ``SIGMA_WINDOW_MODEL * window^2 / focal_px``.
+      surface of curvature kappa with a disparity bias ~ B kappa window^2 / (f sin^k g), g the
+      grazing angle of the view on the surface (a window spans more ground along an oblique
+      view); k = 2 fitted best (1 and 3 tried). g comes from the disparity field itself: for
+      a plane, d = (B / h) n . (x', y', f), so the smoothed field's gradient (gx, gy) gives
+      the normal n ~ (gx, gy, (d - x' gx - y' gy) / f) and sin g = d / (|n| |(x', y', f)|)
+      (x', y' from the principal point).
 
     Pixels with an SGBM disparity only (not refined) get ``SIGMA_SGBM_PX``. The coefficients
     are calibrated once on demo scenes (see ``SIGMA_LK``); on them the errors have heavier
-    tails than a Gaussian (|error| / sigma: median 0.67, but p90 ~2.6 where a Gaussian has
-    1.64): walls and steps the curvature term sees only in part.
+    tails than a Gaussian (|error| / sigma: median 0.674, p90 ~2.5 where a Gaussian has
+    1.64): walls and steps the curvature term sees only in part
+    (:data:`lunarviz.state_probability.ERROR_MODEL` is their measured distribution).
 
     Args:
         dm: the dense matching result.
-        focal_px: focal length of the rectified pair, px.
+        P1: (3, 4) the rectified left camera's projection (f, principal point).
         window: the refinement's window side, px.
 
     Returns:
@@ -465,14 +473,29 @@ def disparity_sigma_px(dm: DisparityMap, focal_px: float, window: int) -> np.nda
     d = dm.disparity
     finite = np.isfinite(d)
     ok = finite & dm.refined
+    w = int(window)
+    dz = np.where(finite, d, 0).astype(np.float32)
     # the box mean over every disparity (the refined ones and the SGBM ones between them), as
     # the coefficients were fitted
-    sm = smooth_valid(np.where(finite, d, 0).astype(np.float32), finite, int(window), 0.3,
-                      cv2.BORDER_REPLICATE)
+    sm = smooth_valid(dz, finite, w, 0.3, cv2.BORDER_REPLICATE)
     curv = np.abs(sm - d)
     curv = np.where(np.isfinite(curv), curv, 0.0)
     lk = np.where(np.isfinite(dm.sigma_px), dm.sigma_px, 0.0)
-    floor = SIGMA_WINDOW_MODEL * float(window) ** 2 / max(float(focal_px), 1e-9)
+    # grazing angle from the field smoothed over two windows
+    f, cx, cy = float(P1[0, 0]), float(P1[0, 2]), float(P1[1, 2])
+    big = smooth_valid(dz, finite, 2 * w + 1, 0.3, cv2.BORDER_REPLICATE)
+    bv = np.isfinite(big)
+    bz = np.where(bv, big, 0).astype(np.float32)
+    gx = cv2.Sobel(bz, cv2.CV_32F, 1, 0, ksize=3) / 8
+    gy = cv2.Sobel(bz, cv2.CV_32F, 0, 1, ksize=3) / 8
+    h_, w_ = d.shape
+    xp = np.arange(w_, dtype=np.float32)[None, :] - np.float32(cx)
+    yp = np.arange(h_, dtype=np.float32)[:, None] - np.float32(cy)
+    g3 = (bz - xp * gx - yp * gy) / np.float32(f)
+    with np.errstate(all="ignore"):
+        sing = bz / (np.sqrt(gx * gx + gy * gy + g3 * g3) * np.sqrt(xp * xp + yp * yp + f * f))
+    sing = np.clip(np.where(bv & np.isfinite(sing), sing, 1.0), 0.05, 1.0)
+    floor = SIGMA_WINDOW_MODEL * float(w) ** 2 / max(f, 1e-9) / (sing * sing)
     sig = np.sqrt((SIGMA_LK * lk) ** 2 + (SIGMA_CURVATURE * curv) ** 2 + floor**2)
     out = np.where(ok, sig, np.where(finite, SIGMA_SGBM_PX, np.nan))
     return out.astype(np.float32)

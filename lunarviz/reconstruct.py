@@ -690,7 +690,7 @@ def _triangulate_stage(rect, m: dict, cfg: ReconstructConfig) -> tuple[Triangula
         if "dmap" in m:  # dense: one sigma per pixel from what the matcher knows
             from .dense import disparity_sigma_px
 
-            sig = disparity_sigma_px(m["dmap"], float(rect.P1[0, 0]), cfg.dense.window)
+            sig = disparity_sigma_px(m["dmap"], rect.P1, cfg.dense.window)
             xi, yi = np.round(xy[:, 0]).astype(np.int64), np.round(xy[:, 1]).astype(np.int64)
             sigma_d = sig[yi, xi].astype(np.float64)
         tri = triangulate_disparity(rect.P1, rect.P2, xy[:, 0], xy[:, 1], m["disparity"],
