@@ -133,7 +133,7 @@ def test_overlays_switch_with_legend_and_screenshot(env):
     uv = project(page, view, app.world[i])[0]
     view.gui_show.value = False  # the translucent ground quad tints the rut below it
     view._set_extras_visible()
-    for overlay in ("state", "depth", "hardness", "image"):
+    for overlay in ("state", "depth", "hardness", "confidence", "image"):
         # choose it in the browser's dropdown, as a user does
         page.locator(f"input[value='{view.gui_overlay.value}']").first.click()
         page.get_by_role("option", name=overlays.OVERLAY_LABELS[overlay]).click()
@@ -152,6 +152,9 @@ def test_overlays_switch_with_legend_and_screenshot(env):
             assert page.get_by_text("relatively loose (b, 12-16 mm)").count() == 1
         if overlay in ("depth", "hardness"):
             assert view.gui_legend_img.visible
+        if overlay == "confidence":  # its legend: the classes with their point counts
+            assert page.get_by_text("sure (p >= 0.95)").count() == 1
+            assert overlays.colours(d, overlay)[i].tolist() != [110, 110, 110]  # a state
     view.gui_show.value = True
     view._set_extras_visible()
     page.locator(f"input[value='{view.gui_overlay.value}']").first.click()

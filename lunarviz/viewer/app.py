@@ -34,7 +34,7 @@ import viser
 import viser.transforms as vtf
 
 from ..errors import InputError
-from . import exports, overlays, panels
+from . import confidence, exports, overlays, panels
 from .data import RutRecord, ViewerData
 from .histogram import histogram_image
 from .picking import RayPicker, tan_tolerance
@@ -664,6 +664,7 @@ class ClientView:
             f"- depth: **{_fmt(rec['depth_mm'], 3)} ± {_fmt(rec['sigma_depth_mm'], 3)} mm**",
             f"- condition: **({rec['condition'] or '-'})**",
             f"- state: **{states}**",
+            f"- {confidence.point_text(self.data, int(rec['index']))}",
             f"- hardness: {hard}",
             f"- flags: {', '.join(rec['flags']) or 'none'}",
         ])

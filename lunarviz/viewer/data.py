@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import json
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -72,6 +72,9 @@ class RutRecord:
             (NaN when not given).
         n_points: points of the rut.
         pair: id of the parallel track paired with it (None: not paired).
+        state, state_probability: the rut's most probable soil state and its probability
+            (ruts.json "state", :func:`lunarviz.state_probability.rut_state`; "" / NaN
+            when not given).
     """
 
     id: int
@@ -86,6 +89,8 @@ class RutRecord:
     depth_max_mm: float = float("nan")
     n_points: int = 0
     pair: int | None = None
+    state: str = ""
+    state_probability: float = float("nan")
 
 
 @dataclass(frozen=True)
@@ -120,6 +125,10 @@ class ViewerData:
         ruts: the ruts of ``output/ruts.json`` (empty without it).
         ground_model: ruts.json's ``ground_model`` ("plane", "quadratic"; None without it).
         rut_id: (n,) uint8 rut id per point, 0 = none (None: cloud.ply has no ``rut_id``).
+        state_columns: cloud.ply's state-probability columns (``p_<state>``,
+            ``state_most_probable``, ``state_probability``, ``hardness_d*``), or None (an
+            older cloud, or a measured one: :func:`lunarviz.viewer.confidence.state_columns`
+            computes them).
     """
 
     points_mm: np.ndarray
@@ -149,6 +158,7 @@ class ViewerData:
     ruts: tuple[RutRecord, ...] = ()
     ground_model: str | None = None
     rut_id: np.ndarray | None = None
+    state_columns: dict | None = field(default=None, compare=False, repr=False)
 
     def __len__(self) -> int:
         return int(self.points_mm.shape[0])
@@ -364,12 +374,20 @@ def load_ruts(path: str | Path) -> tuple[tuple[RutRecord, ...], str | None]:
                 depth_median_mm=_float(depth.get("median")),
                 depth_p95_mm=_float(depth.get("p95")), depth_max_mm=_float(depth.get("max")),
                 n_points=int(r.get("n_points") or 0),
-                pair=int(r["pair"]) if r.get("pair") is not None else None))
+                pair=int(r["pair"]) if r.get("pair") is not None else None,
+                **_rut_state(r.get("state"))))
         except (AttributeError, KeyError, TypeError, ValueError) as e:
             raise SessionError(f"{path}: ruts[{k}] is malformed ({type(e).__name__}: {e})") \
                 from None
     gm = doc.get("ground_model")
     return tuple(out), (str(gm) if gm is not None else None)
+
+
+def _rut_state(st) -> dict:
+    """RutRecord's state fields from ruts.json's "state" (absent in older files)."""
+    if not isinstance(st, dict) or not st.get("most_probable"):
+        return {}
+    return {"state": str(st["most_probable"]), "state_probability": _float(st.get("probability"))}
 
 
 def _thumbnail(path: Path | None, width: int = 320) -> np.ndarray | None:
@@ -484,8 +502,21 @@ def load_session_output(session, model: SoilModel | None = None) -> ViewerData:
         cameras=_cameras_from_rig(session.calibration, (session.left, session.right)),
         source=str(session.root), exports_dir=session.exports,
         verdict=load_verdict(out / "report.json"), ruts=ruts, ground_model=ground_model,
-        rut_id=ply["rut_id"].astype(np.uint8) if "rut_id" in ply else None, **cfg,
+        rut_id=ply["rut_id"].astype(np.uint8) if "rut_id" in ply else None,
+        state_columns=_state_columns(ply, model), **cfg,
     )
+
+
+def _state_columns(ply: dict, model: SoilModel) -> dict | None:
+    """cloud.ply's state-probability columns for ``model``, or None (an older cloud)."""
+    from ..state_probability import column_name
+
+    names = [column_name(s) for s in model.state_names]
+    keys = names + ["state_most_probable", "state_probability", "hardness_dlo_kgcm2",
+                    "hardness_dhi_kgcm2"]
+    if not all(k in ply for k in keys):
+        return None
+    return {k: ply[k] for k in keys}
 
 
 def open_session_data(path: str | Path, reconstruct_if_stale: bool = True) -> ViewerData:

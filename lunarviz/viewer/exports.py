@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__, cloud_io
+from .confidence import state_columns
 from .data import ViewerData
 
 SAMPLE_COLUMNS = (
@@ -58,6 +59,7 @@ def cloud_columns(data: ViewerData) -> dict[str, np.ndarray]:
         "in_rut": data.in_rut.astype(np.uint8) + (data.floor & data.in_rut).astype(np.uint8),
         "rut_id": (np.zeros(len(data), np.uint8) if data.rut_id is None
                    else np.asarray(data.rut_id).astype(np.uint8)),  # 0 = none / unknown
+        **state_columns(data),
     }
     return cols
 
@@ -90,7 +92,10 @@ def write_points_csv(data: ViewerData, path: str | Path) -> Path:
         "in_rut": data.in_rut.astype(np.uint8) + (data.floor & data.in_rut).astype(np.uint8),
         "red": data.rgb[:, 0], "green": data.rgb[:, 1], "blue": data.rgb[:, 2],
     }
-    return cloud_io.write_csv(path, cols, CSV_FORMATS)
+    sc = state_columns(data)
+    cols.update(sc)
+    fmt = dict(CSV_FORMATS, **{k: ("%d" if k == "state_most_probable" else "%.5f") for k in sc})
+    return cloud_io.write_csv(path, cols, fmt)
 
 
 def write_samples_csv(samples: list[dict], path: str | Path) -> Path:

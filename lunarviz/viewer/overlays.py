@@ -11,6 +11,8 @@ colour in every session, so two ruts can be compared by eye):
     sigma      one-sigma depth uncertainty, SIGMA_SCALE_MM (inferno)
     rut        rut id (cloud.ply's ``rut_id``): a fixed colour per id, grey off the ruts;
                offered only when some point has a rut id (:func:`available`)
+    confidence probability of the most probable state, in fixed classes
+               (:mod:`lunarviz.viewer.confidence`)
 
 Legends are small RGB images drawn with OpenCV (colour bar with ticks) or, for the state
 overlay, an HTML table of swatches with the point count of each class.
@@ -26,7 +28,7 @@ import numpy as np
 from ..soil import FLAG_INVALID, FLAG_STATE_EXTRAPOLATED
 from .data import ViewerData
 
-OVERLAYS = ("image", "depth", "state", "hardness", "sigma", "rut")
+OVERLAYS = ("image", "depth", "state", "hardness", "sigma", "rut", "confidence")
 OVERLAY_LABELS = {
     "image": "image colour",
     "depth": "rut depth (mm)",
@@ -34,6 +36,7 @@ OVERLAY_LABELS = {
     "hardness": "hardness (kg/cm^2)",
     "sigma": "depth uncertainty (mm)",
     "rut": "rut id",
+    "confidence": "state confidence",
 }
 DEPTH_SCALE_MM = (-5.0, 25.0)
 HARDNESS_SCALE_KGCM2 = (0.0, 1.2)  # the paper's states reach ~0.7 kg/cm^2 at 20 mm
@@ -134,6 +137,10 @@ def colours(data: ViewerData, overlay: str) -> np.ndarray:
         for _, rgb, mask in state_classes(data):
             out[mask] = rgb
         return out
+    if overlay == "confidence":
+        from . import confidence
+
+        return confidence.colours(data)
     raise ValueError(f"unknown overlay {overlay!r} (known: {', '.join(OVERLAYS)})")
 
 
@@ -188,6 +195,10 @@ def legend_html(data: ViewerData, overlay: str) -> str:
                 f'<table>{"".join(rows)}</table></div>')
     if overlay == "image":
         return '<div style="font-size:12px"><b>image colour</b> (left image)</div>'
+    if overlay == "confidence":
+        from . import confidence
+
+        return confidence.legend_html(data)
     if overlay == "rut":
         ids = (np.asarray(data.rut_id).astype(np.int64) if data.rut_id is not None
                else np.zeros(len(data), np.int64))

@@ -55,8 +55,11 @@ def _mm(v: float, nd: int = 1) -> str:
 
 
 def rut_label(r: RutRecord) -> str:
-    """One line per rut in the list: id, kind, median depth."""
-    return f"{r.id}: {r.kind}, median {_mm(r.depth_median_mm, 2)} mm"
+    """One line per rut in the list: id, kind, median depth, most probable state (with its
+    probability) when ruts.json gives it."""
+    state = (f", {r.state.replace('_', ' ')} {r.state_probability:.2f}"
+             if r.state and np.isfinite(r.state_probability) else "")
+    return f"{r.id}: {r.kind}, median {_mm(r.depth_median_mm, 2)} mm{state}"
 
 
 def rut_options(data: ViewerData) -> tuple[str, ...]:
@@ -83,6 +86,9 @@ def rut_markdown(r: RutRecord | None, data: ViewerData) -> str:
         f"max {_mm(r.depth_max_mm, 2)} mm",
         f"- width {_mm(r.width_mm)} mm, length {_mm(r.length_mm)} mm, "
         f"area {_mm(r.area_mm2 / 100.0, 1)} cm²",
+        (f"- most probable state: **{r.state.replace('_', ' ')}** "
+         f"(probability {r.state_probability:.2f}, from the median depth and its sigma)"
+         if r.state and np.isfinite(r.state_probability) else "- most probable state: n/a"),
         f"- {r.n_points} points; centreline of {len(r.centreline_mm)} vertices"
         + (f"; paired with rut {r.pair}" if r.pair is not None else ""),
     ])
