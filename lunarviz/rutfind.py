@@ -92,6 +92,18 @@ class RutFindConfig:
             camera (below it in the image), where the occluded near wall's smear spills onto
             the ground: with 2 (the default), point precision min 0.90 -> 0.94, median 0.978 ->
             0.984, IoU median 0.870 -> 0.863 and min 0.769 -> 0.799 (0: none).
+        near_edge_step: where a rut's floor is deep, its near wall is hidden and the matcher
+            smears the depth step there over most of a window onto the ground in front: the
+            near edge goes back to where the depth reaches this fraction of the floor's (0.5:
+            an averaged step's half height, where the step is; 0: off). On the 24-scene
+            bench point precision min 0.944 -> 0.987 (the 40 mm pothole of a horizon view),
+            IoU median unchanged (0.864), the other scenes' IoU within -0.004..+0.003.
+        near_edge_min_depth: ... where the floor is at least this many detection thresholds
+            deep (a shallow rut's walls are seen and its smear stays mostly below the
+            threshold; 8 lowered IoU by 0.010 on a yawed track scene, 16 left the pothole at
+            0.979).
+        near_edge_reach_px: how far into the rut (rectified px) the near edge may move, and
+            how far behind it the floor is looked for (about one fine matching window).
         smooth_px: side of the box that smooths the coarse depth (coarse pixels).
         min_track_length_mm: shortest track (a crater cut by the image border can look
             elongated over 400-450 mm; a wheel track in view is longer).
@@ -125,6 +137,9 @@ class RutFindConfig:
     fine_grow: float = 1.0
     fine_erode: bool = False
     fine_erode_near: int = 2
+    near_edge_step: float = 0.5
+    near_edge_min_depth: float = 12.0
+    near_edge_reach_px: int = 24
     smooth_px: int = 5
     min_track_length_mm: float = 600.0
     min_elongation: float = 3.0
@@ -580,12 +595,73 @@ def refine_ruts(xy: np.ndarray, depth_mm: np.ndarray, z_mm: np.ndarray, ground: 
         below = np.zeros_like(mask)
         below[:-1] = mask[1:]
         mask &= below
+    if cfg.near_edge_step > 0:
+        # a deep rut's near wall, hidden from the camera: the edge to the smeared step's
+        # half height (where the floor is >= near_edge_min_depth thresholds deep)
+        mask = _near_edge_to_step(mask, Ds, Zs, cfg.near_edge_step,
+                                  max(1, round(cfg.near_edge_reach_px / st)),
+                                  cfg.near_edge_min_depth * thr)
     if not seed.any():
         return np.zeros(len(xy), np.int32), np.zeros_like(labels_r)
     _, (iy, ix) = distance_transform_edt(~seed, return_indices=True)
     Lnew = np.where(mask, Lg[iy, ix], 0).astype(np.int32)
     big = cv2.resize(Lnew, (wg * st, hg * st), interpolation=cv2.INTER_NEAREST)[:h, :w]
     return Lnew[gy, gx].astype(np.int32), big.astype(np.int32)
+
+
+def _near_edge_to_step(mask: np.ndarray, Ds: np.ndarray, Zs: np.ndarray, frac: float,
+                       reach: int, min_floor: np.ndarray | float = 0.0) -> np.ndarray:
+    """Move each rut's near edge (the side facing the camera) back to where the depth reaches
+    ``frac`` of the floor's, where the floor is at least ``min_floor`` deep.
+
+    The near wall of a deep depression faces away from the camera: in the image the ground in
+    front of it and the floor seen past its rim meet at one row, a depth step. The matcher's
+    support window averages across the step: the points within about half a window in front
+    of it, on the ground, read depths between the ground's and the floor's (10-25 mm on the
+    ground 4-10 px in front of a 40 mm pothole's rim at scale 0.5), far above the noise
+    threshold, while right on the step it does not converge (no points). A step averaged by a
+    symmetric window crosses half its height where the step is. So, per image column, going
+    from a rut's near edge into it (at most ``reach`` cells): the cells up to the last
+    measured one shallower than ``frac`` x the local floor (the deepest depth of the rut
+    within ``reach`` cells behind and ``reach // 2`` beside it) before the first measured one
+    deeper are peeled, the unmeasured cells between them too; unmeasured cells behind stay.
+
+    A shallow rut's walls are seen, and there the smear of the window stays mostly below the
+    threshold: the rule only applies where the floor is ``min_floor`` deep (per cell; the
+    caller gives a multiple of the detection threshold). Written by hand (no library does it).
+
+    The near side is the one where the ground's range decreases (below the rut in an upright
+    image).
+    """
+    dz = np.diff(Zs, axis=0)
+    dz = dz[np.isfinite(dz)]
+    flip = dz.size > 0 and float(np.median(dz)) > 0  # range grows downward: image upside down
+    m = mask[::-1].copy() if flip else mask.copy()
+    d = Ds[::-1] if flip else Ds
+    mf = np.broadcast_to(np.asarray(min_floor, np.float32), m.shape)
+    mf = mf[::-1] if flip else mf
+    meas = m & np.isfinite(d)
+    dm = np.where(meas, d, -1e9).astype(np.float32)
+    # the floor: the deepest measured rut depth up to ``reach`` cells behind (above) each
+    # cell and ``reach // 2`` to either side
+    kernel = np.ones((reach + 1, 2 * (reach // 2) + 1), np.uint8)
+    floor = cv2.dilate(dm, kernel, anchor=(reach // 2, reach),
+                       borderType=cv2.BORDER_CONSTANT, borderValue=-1e9)
+    strong = meas & (dm >= frac * floor)
+    weak = meas & ~strong & (floor >= mf)
+    for x in np.flatnonzero(weak.any(axis=0)):
+        # runs [top, bottom] of the column's rut cells, each walked from its near end
+        e = np.diff(np.concatenate([[0], m[:, x].astype(np.int8), [0]]))
+        for top, bot in zip(np.flatnonzero(e == 1), np.flatnonzero(e == -1) - 1):
+            last = -1
+            for y in range(bot, max(top, bot - reach) - 1, -1):
+                if strong[y, x]:
+                    break
+                if weak[y, x]:
+                    last = y
+            if last >= 0:
+                m[last:bot + 1, x] = False
+    return m[::-1] if flip else m
 
 
 def _weighted_plane(p: np.ndarray, w: np.ndarray, prev: Plane) -> Plane:

@@ -167,3 +167,73 @@ def test_ground_model_choice_is_reported_and_tracks_pair(horizon_high_sun):
     none = reconstruct(horizon_high_sun, replace(base, rutfind=RutFindConfig(
         track_width_mm=2000.0)), write=False)
     assert all(r.pair is None for r in none.ruts)
+
+
+def _smeared_pothole(floor_mm: float, near_row: int = 35, half: int = 6):
+    """A depression's depth on a grid (rows: range falls downward, as a rover sees the
+    ground), its near rim a step at ``near_row`` (cells above it are floor), averaged over
+    +-``half`` rows the way a matching window averages it, unmeasured where the window
+    straddles the step."""
+    h, w = 60, 30
+    true = np.zeros((h, w), np.float32)
+    true[10:near_row, 5:25] = floor_mm
+    k = 2 * half + 1
+    meas = cv2.blur(true, (1, k), borderType=cv2.BORDER_REPLICATE)
+    meas[near_row - 1:near_row + 1] = np.nan  # no convergence right on the step
+    Z = np.repeat((3000.0 - 20.0 * np.arange(h, dtype=np.float32))[:, None], w, axis=1)
+    return true, meas, Z
+
+
+@pytest.mark.parametrize("flip", [False, True])
+def test_near_edge_moves_to_the_smeared_steps_half_height(flip):
+    from lunarviz.rutfind import _near_edge_to_step
+
+    true, meas, Z = _smeared_pothole(40.0)
+    mask = np.isfinite(meas) & (meas > 1.0) | (np.isnan(meas) & (true > 0))
+    mask[33:37, 5:25] = True  # the unmeasured band is closed over, as refine_ruts does
+    # the smear reaches 6 rows onto the ground in front of the rim
+    assert mask[:, 10].nonzero()[0].max() == 35 + 5
+    m, d, z = (mask[::-1], meas[::-1], Z[::-1]) if flip else (mask, meas, Z)
+    out = _near_edge_to_step(m, d, z, 0.5, reach=12)  # flip: upside down, near side above
+    if flip:
+        out = out[::-1]
+    rows = [out[:, c].nonzero()[0].max() for c in range(8, 22)]
+    assert all(abs(r - 34) <= 1 for r in rows), rows  # the last floor row is 34
+    # the far side (the visible far wall) is not touched
+    assert all(out[:, c].nonzero()[0].min() == mask[:, c].nonzero()[0].min()
+               for c in range(8, 22))
+
+
+def test_near_edge_leaves_a_shallow_rut_alone():
+    from lunarviz.rutfind import _near_edge_to_step
+
+    # 1.6 mm floor, 1 mm threshold: half the floor is below the threshold, nothing to move
+    true, meas, Z = _smeared_pothole(1.6)
+    mask = np.isfinite(meas) & (meas > 1.0)
+    out = _near_edge_to_step(mask, meas, Z, 0.5, reach=12)
+    assert np.array_equal(out, mask)
+
+
+def test_a_potholes_hidden_near_wall_does_not_spill_onto_the_ground(tmp_path):
+    """A 40 mm pothole on a horizon view: its near wall is hidden from the camera and the
+    fine matcher smears the step onto the ground in front of the rim. The near edge goes
+    back to the step (``RutFindConfig.near_edge_step``); without it 34 % of the points
+    called rut here lie on the ground (point precision 0.658; 0.851 with it)."""
+    from lunarviz.demo import make_demo
+
+    root = tmp_path / "s"
+    make_demo(root, seed=304, scale=0.25, ruts=0, depression="pothole", horizon=True)
+    ids, feats = _truth(root)
+    pothole = [k for k, f in feats.items() if f["source"] == "pothole"]
+    assert len(pothole) == 1
+    P = np.load(root / "ground_truth" / "points_mm.npy")
+    near = np.linalg.norm(P, axis=2) <= 3500  # NaN (sky) compares False
+    rec = reconstruct(root, ReconstructConfig(), write=False)
+    u = np.clip(np.round(rec.uv[:, 0]).astype(int), 0, ids.shape[1] - 1)
+    v = np.clip(np.round(rec.uv[:, 1]).astype(int), 0, ids.shape[0] - 1)
+    called = rec.in_rut & near[v, u]
+    # points called rut lie on the pothole (or a crater the truth lists)
+    assert (ids[v, u][called] > 0).mean() >= 0.8
+    # the pothole is still found, reported as a depression: only its near edge moved
+    assert rec.rut_mask[(ids == pothole[0]) & near].mean() >= 0.6  # measured 0.75
+    assert [r.kind for r in rec.ruts] == ["depression"]
