@@ -14,7 +14,8 @@ p_true(most probable state): 1, 1/2 or 0.
 Reliability: 10 equal bins of the predicted probability; per bin the mean predicted
 probability against the mean score. Target (issue 14): every bin within 0.05 (bins with
 fewer than ``--min-bin`` points are shown but not judged: their own sampling noise exceeds
-the tolerance). A reliability plot goes to bench/out/state_calibration.png.
+the tolerance). A reliability plot goes to bench/out/state_calibration_<scale>.png, the
+numbers to the .json beside it.
 
     .venv/bin/python bench/bench_state_calibration.py [--scale 0.35] [--n 6] [--keep DIR]
 """
@@ -138,10 +139,10 @@ def main(argv=None) -> int:
                                   and len(judged) == sum(r["n"] > 0 for r in rows))}
     out = REPO / "bench" / "out"
     out.mkdir(exist_ok=True)
-    plot(rows, out / "state_calibration.png",
+    plot(rows, out / f"state_calibration_{args.scale:g}.png",
          f"{len(per_scene)} demo scenes at scale {args.scale:g}, {len(p)} rut points; "
          f"worst bin gap {worst:.3f}" if worst is not None else "")
-    (out / "state_calibration.json").write_text(json.dumps(
+    (out / f"state_calibration_{args.scale:g}.json").write_text(json.dumps(
         {"machine": machine(), "summary": summary, "bins": rows, "scenes": per_scene},
         indent=1))
     sys.stdout.write(json.dumps(summary, indent=1) + "\n")

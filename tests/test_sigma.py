@@ -133,3 +133,22 @@ def test_state_probabilities_of_the_pipeline_against_the_truth(demo_rec):
     # and the unsure ones are right less often than the sure ones
     unsure = cols["state_probability"][ok] < 0.6
     assert hit[unsure].mean() < hit[sure].mean() - 0.2
+
+
+def test_each_rut_gets_the_state_of_its_median_depth(demo_rec):
+    from lunarviz.reconstruct import ruts_json
+    from lunarviz.state_probability import state_probabilities
+
+    rec, _ = demo_rec
+    doc = ruts_json(rec)
+    assert doc["ruts"]
+    for r in doc["ruts"]:
+        sel = rec.rut_id == r["id"]
+        med = float(np.median(rec.depth_mm[sel]))
+        sig = float(np.median(rec.sigma_depth_mm[sel]))
+        st = r["state"]
+        assert st["depth_mm"] == pytest.approx(med) and st["sigma_mm"] == pytest.approx(sig)
+        sp = state_probabilities(med, sig, rec.soil.model)
+        assert st["most_probable"] == rec.soil.model.state_names[sp.most_probable[0]]
+        assert st["probability"] == pytest.approx(sp.p_most[0])
+        assert st["probability"] >= 1.0 / rec.soil.model.n_states
