@@ -34,7 +34,9 @@ asphalt) it lands on the sky or a random patch. Geometry does not care about lig
    -0.001 (0.870 median), intersecting with it halves it (0.45).
 6. **Edges from the fine pass** (:func:`refine_ruts`, run by :mod:`lunarviz.reconstruct`):
    the fine points' own depths redraw each rut's edges, and a rut they do not confirm is
-   dropped.
+   dropped. A deep rut's near wall is hidden from the camera and the matcher smears its depth
+   step onto the ground in front: there the edge goes back to the step's half height
+   (:func:`_near_edge_to_step`).
 
 The fine dense pass of :mod:`lunarviz.reconstruct` then runs only on the ruts and their
 ground ring.
@@ -96,12 +98,14 @@ class RutFindConfig:
             smears the depth step there over most of a window onto the ground in front: the
             near edge goes back to where the depth reaches this fraction of the floor's (0.5:
             an averaged step's half height, where the step is; 0: off). On the 24-scene
-            bench point precision min 0.944 -> 0.987 (the 40 mm pothole of a horizon view),
-            IoU median unchanged (0.864), the other scenes' IoU within -0.004..+0.003.
+            bench (same renders) the horizon pothole's point precision 0.944 -> 0.987 and IoU
+            0.799 -> 0.819; IoU median unchanged (0.864); the other 23 scenes' IoU within
+            -0.005..+0.003 (runs repeat within ~0.002), no point precision lower.
         near_edge_min_depth: ... where the floor is at least this many detection thresholds
             deep (a shallow rut's walls are seen and its smear stays mostly below the
-            threshold; 8 lowered IoU by 0.010 on a yawed track scene, 16 left the pothole at
-            0.979).
+            threshold). Chosen on the bench, and not scale-free: 8 lowered IoU by 0.010 on a
+            yawed track scene; 16 left the bench pothole at 0.979 but a scale-0.25 one at
+            0.746 (12: 0.851, off: 0.658), where the threshold is larger against the floor.
         near_edge_reach_px: how far into the rut (rectified px) the near edge may move, and
             how far behind it the floor is looked for (about one fine matching window).
         smooth_px: side of the box that smooths the coarse depth (coarse pixels).
