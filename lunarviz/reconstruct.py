@@ -1191,7 +1191,12 @@ CSV_FORMATS = {
     "u": "%.3f", "v": "%.3f", "x_mm": "%.4f", "y_mm": "%.4f", "z_mm": "%.4f",
     "depth_mm": "%.4f", "sigma_depth_mm": "%.4f", "state": "%s", "condition": "%s",
     "hardness_kgcm2": "%.5f", "hardness_lo_kgcm2": "%.5f", "hardness_hi_kgcm2": "%.5f",
-    "flags": "%d", "in_rut": "%d", "red": "%d", "green": "%d", "blue": "%d", "rut_id": "%d",
+    "flags": "%d", "in_rut": "%d", "red": "%d", "green": "%d", "blue": "%d",
+    # the state probabilities (the paper's states; another model's p_<state> are "%.5f" too)
+    "p_loose": "%.5f", "p_relatively_loose": "%.5f", "p_natural": "%.5f",
+    "p_relatively_compacted": "%.5f", "p_compacted": "%.5f", "state_most_probable": "%d",
+    "state_probability": "%.5f", "hardness_dlo_kgcm2": "%.5f", "hardness_dhi_kgcm2": "%.5f",
+    "rut_id": "%d",
 }
 
 
