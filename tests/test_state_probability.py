@@ -106,3 +106,32 @@ def test_hardness_interval_is_the_fit_at_depth_pm_sigma():
         assert hi[q] == pytest.approx(MODEL.hardness_kgcm2(int(st[q]), d[q] + 0.5))
     assert lo[3] == 0.0  # the compacted fit is negative near the surface: clamped
     assert np.isnan(lo[4]) and np.isnan(hi[5])  # beyond the fits' stretch; no state
+
+
+def test_viewer_confidence_colouring_and_rut_list():
+    """The viewer's state-confidence classes partition the points by the probability of the
+    most probable state; the rut list shows a rut's state from ruts.json."""
+    import dataclasses
+
+    from lunarviz.viewer import confidence, overlays, panels
+    from lunarviz.viewer.data import RutRecord
+    from lunarviz.viewer.synthetic import synthetic_rut
+
+    d = synthetic_rut(3000, seed=4).data
+    cols = confidence.state_columns(d)
+    sp = state_probabilities(d.depth_mm, d.sigma_depth_mm, d.model)  # no neighbours drawn
+    far = np.abs(d.depth_mm[:, None] - np.array([5.75, 8.75])).min(axis=1) > 3
+    np.testing.assert_allclose(cols["state_probability"][far], sp.p_most[far], atol=1e-5)
+    classes = confidence.classes(d)
+    masks = np.array([m for _, _, m in classes])
+    assert (masks.sum(axis=0) == 1).all()  # every point in exactly one class
+    rgb = overlays.colours(d, "confidence")
+    for (_, colour, m), (lo, _, _) in zip(classes[:-1], confidence.CLASSES, strict=True):
+        assert (rgb[m] == colour).all() and (cols["state_probability"][m] >= lo).all()
+    assert "state confidence" in overlays.legend_html(d, "confidence")
+    assert "confidence" in overlays.available(d)
+    rut = RutRecord(id=1, kind="track", outline_uv=(), centreline_mm=np.zeros((2, 3)),
+                    depth_median_mm=9.0, state="natural", state_probability=0.734)
+    d2 = dataclasses.replace(d, ruts=(rut,))
+    assert panels.rut_options(d2)[1] == "1: track, median 9.00 mm, natural 0.73"
+    assert "most probable state: **natural** (probability 0.73" in panels.rut_markdown(rut, d2)
