@@ -6,7 +6,9 @@
    runs the traverse once to warm its workers (imports, first-call costs), then the timed run
    (``run_batch(..., scheduler=address, force=True)``): sessions per minute, the ratio 2 / 1
    workers (the peer is the 1-worker run, same machine, same minute), the median per-session
-   reconstruct time, and each worker's peak memory (``ru_maxrss`` read inside the worker).
+   reconstruct time (wall, and the CPU of its stages from report.json: on a shared machine the
+   wall time says how busy the cores were, the CPU what a free core needs), and each worker's
+   peak memory (``ru_maxrss`` read inside the worker).
 2. Scheduler cost: 10,000 no-op tasks through ``client.map`` then the same ``as_completed``
    loop the runner uses (``with_results=True``), on the 2-worker cluster: seconds per task, all
    overheads included (submission, scheduling, the result's trip back); beside it
@@ -73,12 +75,16 @@ def throughput(trav: Path, workers: int) -> dict:
         load1 = os.getloadavg()[0]
         peaks = client.run(_peak_rss_mb)
     walls = [e["wall_s"] for e in read_status(trav).values()]
+    cpus = []  # process CPU of each session's stages (report.json): what a free core would take
+    for rep in sorted(trav.glob("*/output/report.json")):
+        cpus.append(sum(json.loads(rep.read_text())["timings_cpu_s"].values()))
     n = len(res.done)
     return {"workers": workers, "sessions": n, "failed": len(res.failed),
             "cluster_start_s": round(start_s, 2), "warm_run_s": round(warm.elapsed_s, 2),
             "run_s": round(res.elapsed_s, 2),
             "sessions_per_min": round(60 * n / res.elapsed_s, 2),
             "session_wall_s_median": round(statistics.median(walls), 3),
+            "session_cpu_s_median": round(statistics.median(cpus), 3),
             "peak_rss_mb_per_worker": sorted(round(v, 1) for v in peaks.values()),
             "load_during": [round(load0, 2), round(load1, 2)]}
 
@@ -129,12 +135,16 @@ def main() -> int:
     one, two = out["throughput"]
     out["ratio_2_over_1"] = round(two["sessions_per_min"] / one["sessions_per_min"], 3)
     out["scheduler"] = scheduler_cost(2, a.tasks)
-    t_sess = one["session_wall_s_median"]
     t_task = out["scheduler"]["per_task_ms"] / 1000
-    out["projection_h"] = {str(n): {str(w): round(n * (t_sess / w + t_task) / 3600, 2)
-                                    for w in (2, 8, 32, 128)} for n in (10_000, 100_000)}
-    out["projection_note"] = (f"N * (t_session / workers + t_task), t_session = {t_sess} s "
-                              f"(1 worker, median, 907 x 680), t_task = {t_task * 1000:.3f} ms")
+    for key, t_sess in (("projection_h", one["session_wall_s_median"]),
+                        ("projection_free_cores_h", one["session_cpu_s_median"])):
+        out[key] = {str(n): {str(w): round(n * (t_sess / w + t_task) / 3600, 2)
+                             for w in (2, 8, 32, 128)} for n in (10_000, 100_000)}
+    out["projection_note"] = (
+        "N * (t_session / workers + t_task); t_session (1 worker, median, 907 x 680) = "
+        f"{one['session_wall_s_median']} s wall here (projection_h), "
+        f"{one['session_cpu_s_median']} s CPU (projection_free_cores_h: one free core per "
+        f"worker); t_task = {t_task * 1000:.3f} ms")
     out["load_after"] = os.getloadavg()
     text = json.dumps(out, indent=1)
     print(text)

@@ -243,7 +243,8 @@ def _free_port() -> int:
 
 
 @pytest.mark.parametrize("case", ["no session", "binary csv", "csv without session",
-                                  "csv not a number", "dead scheduler", "workers 0",
+                                  "csv not a number", "csv leaves the folder",
+                                  "dead scheduler", "workers 0",
                                   "memory limit"])
 def test_bad_input_exits_2_in_one_line_and_writes_nothing(case, scenes, tmp_path, run_cli):
     trav = tmp_path / "trav"
@@ -256,6 +257,8 @@ def test_bad_input_exits_2_in_one_line_and_writes_nothing(case, scenes, tmp_path
         (trav / "traverse.csv").write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe\x00")
     elif case == "csv without session":
         (trav / "traverse.csv").write_text("folder,x_m\nst00,1\n")
+    elif case == "csv leaves the folder":
+        (trav / "traverse.csv").write_text("session\n../elsewhere\n")
     elif case == "csv not a number":
         shutil.copytree(scenes / "seed0", trav / "st00")
         (trav / "traverse.csv").write_text("session,x_m\nst00,east\n")

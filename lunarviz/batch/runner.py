@@ -153,10 +153,11 @@ def _read_listing(root: Path) -> list[dict]:
         rel = row.get("session", "")
         if not rel:
             raise InputError(f"{where}: empty session")
-        p = (root / rel).resolve()
-        if Path(rel).is_absolute() or not p.is_relative_to(root.resolve()):
+        # lexically (a session may be a symbolic link into an archive), not resolve()d
+        p, top = Path(os.path.normpath(root / rel)), Path(os.path.normpath(root))
+        if Path(rel).is_absolute() or not p.is_relative_to(top):
             raise InputError(f"{where}: session {rel!r} is not a folder inside {root}")
-        rel = p.relative_to(root.resolve()).as_posix()
+        rel = p.relative_to(top).as_posix()
         if rel in seen:
             raise InputError(f"{where}: session {rel!r} listed twice (first on line "
                              f"{seen[rel]})")
