@@ -232,6 +232,17 @@ def _one_line(e: BaseException) -> str:
     return text or type(e).__name__
 
 
+def _task_error(exc: BaseException, retries: int) -> str:
+    """One line for a task Dask gave up on: its exception, or for KilledWorker (Dask's page-long
+    message) how often a worker died under it."""
+    if type(exc).__name__ == "KilledWorker":
+        n = getattr(exc, "allowed_failures", retries) + 1
+        return (f"KilledWorker: the worker died while reconstructing it ({n} time"
+                f"{'s' if n != 1 else ''}; --retries {retries}; out of memory? see "
+                f"--memory-limit and the worker's log)")
+    return f"{type(exc).__name__}: {_one_line(exc)}"
+
+
 def _verdict_reason(report: dict) -> str:
     reasons = "; ".join(str(r) for r in report.get("verdict_reasons") or [])
     return f"verdict failed: {reasons or 'no reason given'}"
@@ -465,7 +476,7 @@ def run_batch(traverse_dir: str | Path, *, workers: int | None = None, memory_li
                 else:  # the task kept raising, or its worker kept dying (KilledWorker)
                     exc = value[1] if isinstance(value, tuple) else value
                     accept({"session": index[fut.key], "status": "failed",
-                            "error": f"{type(exc).__name__}: {_one_line(exc)}"})
+                            "error": _task_error(exc, retries)})
                 fut.release()
                 pbar.update(1)
                 pbar.set_postfix_str(f"done {len(lists['done'])} skipped "
