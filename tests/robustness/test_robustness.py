@@ -617,6 +617,35 @@ CASES: list[Case] = [
                                      s / "output" / "cloud.ply"))(
              fx.reconstructed_copy(t / "s")),
          "is the source cloud", "cloud.ply"),
+    # batch (tests/test_batch.py runs real clusters; these refuse before any cluster starts)
+    Case("batch:folder-missing", lambda t, fx: _s("batch", t / "nowhere"), "nowhere", "nowhere"),
+    Case("batch:no-session", lambda t, fx: (t.joinpath("empty").mkdir(),
+                                            _s("batch", t / "empty"))[1],
+         "no session", "empty"),
+    Case("batch:traverse-csv-binary",
+         lambda t, fx: (fx.session_copy(t / "trav" / "s1"),
+                        t.joinpath("trav", "traverse.csv").write_bytes(b"\x00\xff\xfe" * 40),
+                        _s("batch", t / "trav"))[2],
+         "traverse.csv", "traverse.csv"),
+    Case("batch:workers-zero",
+         lambda t, fx: (fx.session_copy(t / "trav" / "s1"),
+                        _s("batch", t / "trav", "--workers", "0"))[1],
+         "--workers", "--workers"),
+    # demo-traverse
+    Case("demo-traverse:stations-zero",
+         lambda t, fx: _s("demo-traverse", t / "out", "--stations", "0"), "--stations",
+         "--stations"),
+    Case("demo-traverse:out-is-a-file",
+         lambda t, fx: (t.joinpath("out").write_text("x"),
+                        _s("demo-traverse", t / "out", "--stations", "2"))[1], "out", "out"),
+    # profile
+    Case("profile:not-reconstructed",
+         lambda t, fx: _s("profile", fx.session_copy(t / "s"), "--rut", "1", "--at", "100"),
+         "reconstruct", "output"),
+    Case("profile:rut-unknown",
+         lambda t, fx: _s("profile", fx.reconstructed_copy(t / "s"), "--rut", "99", "--at",
+                          "100"),
+         "99", "ruts.json"),
 ]
 
 
