@@ -153,6 +153,7 @@ def _expected_rows(root, rel):
     names = {int(c.split()[1]): c.split()[2].split("+") for c in ply["comments"]
              if c.startswith("state ") and int(c.split()[1]) >= 0}
     rows = []
+    h4 = np.stack([ply[f"hardness_{k}_kgcm2"].astype(float) for k in ("lo", "hi", "dlo", "dhi")])
     for r in ruts:
         sel = ply["rut_id"] == r["id"]
         d = ply["depth_mm"][sel].astype(float)
@@ -165,8 +166,9 @@ def _expected_rows(root, rel):
                      "depth_median_mm": np.median(d), "depth_p95_mm": np.percentile(d, 95),
                      "depth_sigma_mm": np.median(ply["sigma_depth_mm"][sel]),
                      "hardness_median_kgcm2": np.nanmedian(ply["hardness_kgcm2"][sel]),
-                     "hardness_lo_kgcm2": np.nanmedian(ply["hardness_lo_kgcm2"][sel]),
-                     "hardness_hi_kgcm2": np.nanmedian(ply["hardness_hi_kgcm2"][sel]),
+                     # the interval spans both states' hardness and depth -1 / +1 sigma
+                     "hardness_lo_kgcm2": np.nanmedian(np.fmin.reduce(h4[:, sel])),
+                     "hardness_hi_kgcm2": np.nanmedian(np.fmax.reduce(h4[:, sel])),
                      "n_points_total": len(ply["x"]),
                      **{f"share_{k}": v for k, v in share.items()}})
     return rows
@@ -206,6 +208,8 @@ def test_batch_table_equals_the_outputs_and_a_second_run_skips(scenes, tmp_path,
             for k, v in w.items():
                 assert g[k] == pytest.approx(v, rel=1e-9, abs=1e-12), (rel, k)
             assert sum(g[c] for c in CONTRACT if c.startswith("share_")) == pytest.approx(1)
+            # a hardness with an interval: the depth's sigma widens it even for one state
+            assert g["hardness_lo_kgcm2"] < g["hardness_median_kgcm2"] < g["hardness_hi_kgcm2"]
     st01 = next(r for r in rows if r["session"] == "st01")
     assert (st01["x_m"], st01["y_m"], st01["heading_deg"], st01["time"], st01["distance_m"]) == \
         (1.5, 2.0, 45.0, "2026-12-16T20:00Z", 0.0)

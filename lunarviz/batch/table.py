@@ -98,11 +98,25 @@ def rut_measures(ply: dict, rut_id: int) -> dict:
     if n == 0:
         shares = {k: math.nan for k in shares}
     row.update(shares)
-    for col, src in (("hardness_median_kgcm2", "hardness_kgcm2"),
-                     ("hardness_lo_kgcm2", "hardness_lo_kgcm2"),
-                     ("hardness_hi_kgcm2", "hardness_hi_kgcm2")):
-        row[col] = _median(ply[src][sel])
+    row["hardness_median_kgcm2"] = _median(ply["hardness_kgcm2"][sel])
+    lo, hi = point_hardness_interval(ply, sel)
+    row["hardness_lo_kgcm2"], row["hardness_hi_kgcm2"] = _median(lo), _median(hi)
     return row
+
+
+def point_hardness_interval(ply: dict, sel) -> tuple[np.ndarray, np.ndarray]:
+    """Each selected point's hardness interval: from the lower to the higher of its states'
+    hardness (two states in an overlap band) and of the hardness at its depth -1 / +1 sigma
+    (``hardness_dlo_kgcm2`` / ``hardness_dhi_kgcm2``, in clouds that carry them), so a
+    single-state rut's interval is its depth uncertainty, not zero wide."""
+    lo = np.asarray(ply["hardness_lo_kgcm2"], np.float64)[sel]
+    hi = np.asarray(ply["hardness_hi_kgcm2"], np.float64)[sel]
+    if "hardness_dlo_kgcm2" in ply and "hardness_dhi_kgcm2" in ply:
+        dlo = np.asarray(ply["hardness_dlo_kgcm2"], np.float64)[sel]
+        dhi = np.asarray(ply["hardness_dhi_kgcm2"], np.float64)[sel]
+        with np.errstate(invalid="ignore"):
+            lo, hi = np.fmin(np.fmin(lo, dlo), dhi), np.fmax(np.fmax(hi, dhi), dlo)
+    return lo, hi
 
 
 def _empty_measures() -> dict:
