@@ -140,6 +140,35 @@ def mmap_large_buffers() -> None:
         lib.mallopt(M_MMAP_THRESHOLD, 1 << 20)
 
 
+def open_server(host: str, port: int, label: str) -> viser.ViserServer:
+    """A started viser server on ``host:port`` (0: any free port), large buffers from mmap; a
+    port that is taken is one :class:`InputError`, not viser's silent move to the next one.
+    Shared by the session viewer and the traverse viewer."""
+    check_port_free(host, port)
+    server = viser.ViserServer(host=host, port=port, verbose=False, label=label)
+    if port and server.get_port() != port:  # lost a race: viser took another
+        server.stop()
+        raise InputError(f"port {port} on {host} is in use (pick another with --port)")
+    mmap_large_buffers()
+    return server
+
+
+def server_url(host: str, port: int, server: viser.ViserServer | None) -> str:
+    """The page's address (IPv6 hosts in brackets; the bound port once serving)."""
+    host = f"[{host}]" if ":" in host else host
+    return f"http://{host}:{server.get_port() if server is not None else port}/"
+
+
+def serve_forever(stop) -> None:
+    """Block the calling thread until Ctrl-C (the server runs in its own threads), then
+    ``stop()``."""
+    try:
+        while True:
+            time.sleep(1.0)
+    finally:
+        stop()
+
+
 def _trim_heap() -> None:
     """Collect a departed tab's objects (its handles and callbacks form reference cycles) and
     hand the freed heap back to the OS (glibc's ``malloc_trim``; a no-op elsewhere).
@@ -208,20 +237,11 @@ class ViewerApp:
     # ------------------------------------------------------------------ lifecycle
     @property
     def url(self) -> str:
-        host = f"[{self.host}]" if ":" in self.host else self.host
-        port = self.server.get_port() if self.server is not None else self.port
-        return f"http://{host}:{port}/"
+        return server_url(self.host, self.port, self.server)
 
     def start(self) -> ViewerApp:
         """Bind and start serving (returns at once; the server runs in threads)."""
-        check_port_free(self.host, self.port)
-        server = viser.ViserServer(host=self.host, port=self.port, verbose=False,
-                                   label="lunarviz")
-        if self.port and server.get_port() != self.port:  # lost a race: viser took another
-            server.stop()
-            raise InputError(f"port {self.port} on {self.host} is in use (pick another with "
-                             "--port)")
-        mmap_large_buffers()
+        server = open_server(self.host, self.port, "lunarviz")
         self.server = server
         self._click_pool = ThreadPoolExecutor(max_workers=4, thread_name_prefix="lunarviz-click")
         self._setup_scene(server)
@@ -239,11 +259,7 @@ class ViewerApp:
             self._click_pool = None
 
     def serve_forever(self) -> None:
-        try:
-            while True:
-                time.sleep(1.0)
-        finally:
-            self.stop()
+        serve_forever(self.stop)
 
     def _setup_scene(self, server: viser.ViserServer) -> None:
         d = self.data

@@ -273,23 +273,14 @@ class TraverseViewer:
     # ------------------------------------------------------------------ lifecycle
     @property
     def url(self) -> str:
-        host = f"[{self.host}]" if ":" in self.host else self.host
-        port = self.server.get_port() if self.server is not None else self.port
-        return f"http://{host}:{port}/"
+        from .app import server_url
+
+        return server_url(self.host, self.port, self.server)
 
     def start(self) -> TraverseViewer:
-        import viser
+        from .app import open_server
 
-        from .app import check_port_free, mmap_large_buffers
-
-        check_port_free(self.host, self.port)
-        server = viser.ViserServer(host=self.host, port=self.port, verbose=False,
-                                   label="lunarviz traverse")
-        if self.port and server.get_port() != self.port:
-            server.stop()
-            raise InputError(f"port {self.port} on {self.host} is in use (pick another with "
-                             "--port)")
-        mmap_large_buffers()
+        server = open_server(self.host, self.port, "lunarviz traverse")
         self.server = server
         self._pool = ThreadPoolExecutor(max_workers=4, thread_name_prefix="lunarviz-traverse")
         # as the session viewer: flat-shaded data colours, no environment map, no shadows
@@ -309,13 +300,9 @@ class TraverseViewer:
             self._pool = None
 
     def serve_forever(self) -> None:
-        import time
+        from .app import serve_forever
 
-        try:
-            while True:
-                time.sleep(1.0)
-        finally:
-            self.stop()
+        serve_forever(self.stop)
 
     def _on_connect(self, client) -> None:
         tab = _Tab(client)
