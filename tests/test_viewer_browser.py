@@ -10,12 +10,12 @@ import time
 import numpy as np
 import pytest
 from viewer_browser import (
-    CHROMIUM_ARGS,
     VIEWPORT,
-    chromium_path,
+    browser_page,
     connect,
     free_port,
     project,
+    require_chromium,
     screenshot,
     set_camera,
     wait_for,
@@ -32,26 +32,21 @@ pytestmark = [pytest.mark.browser]
 
 @pytest.fixture(scope="module")
 def env(tmp_path_factory):
-    if chromium_path() is None:
-        pytest.fail("Debian's chromium is missing: bash scripts/setup.sh --test installs it")
-    from playwright.sync_api import sync_playwright
-
+    require_chromium()
     out = tmp_path_factory.mktemp("viewer")
     scene = synthetic_rut(50_000, seed=2, exports_dir=out / "session" / "output" / "exports")
     app = ViewerApp(scene.data, port=free_port()).start()
-    pw = sync_playwright().start()
-    browser = pw.chromium.launch(executable_path=chromium_path(), args=CHROMIUM_ARGS)
-    page = browser.new_page(viewport=VIEWPORT, accept_downloads=True)
-    known: set[int] = set()
-    t0 = time.time()
-    view = connect(app, page, known)
-    wait_rendered(page)
-    print(f"first render after {time.time() - t0:.1f} s")
-    env = dict(scene=scene, app=app, browser=browser, page=page, view=view, known=known, out=out)
-    yield env
-    browser.close()
-    pw.stop()
-    app.stop()
+    try:
+        with browser_page(accept_downloads=True) as (browser, page):
+            known: set[int] = set()
+            t0 = time.time()
+            view = connect(app, page, known)
+            wait_rendered(page)
+            print(f"first render after {time.time() - t0:.1f} s")
+            yield dict(scene=scene, app=app, browser=browser, page=page, view=view, known=known,
+                       out=out)
+    finally:
+        app.stop()
 
 
 def look_at_segment(env, view, k: int, dist_mm: float = 900.0):

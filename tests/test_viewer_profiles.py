@@ -17,12 +17,11 @@ import cv2
 import numpy as np
 import pytest
 from viewer_browser import (
-    CHROMIUM_ARGS,
-    VIEWPORT,
-    chromium_path,
+    browser_page,
     connect,
     free_port,
     project,
+    require_chromium,
     set_camera,
     wait_for,
     wait_rendered,
@@ -38,10 +37,7 @@ pytestmark = [pytest.mark.browser]
 
 @pytest.fixture(scope="module")
 def env(tmp_path_factory):
-    if chromium_path() is None:
-        pytest.fail("Debian's chromium is missing: bash scripts/setup.sh --test installs it")
-    from playwright.sync_api import sync_playwright
-
+    require_chromium()
     out = tmp_path_factory.mktemp("viewer_profiles")
     scene = synthetic_rut(30_000, seed=3, exports_dir=out / "exports")
     d = scene.data
@@ -49,15 +45,13 @@ def env(tmp_path_factory):
                     width_mm=160.0, length_mm=float(SEGMENT_MM * (len(scene.depths_mm) - 1)))
     data = dataclasses.replace(d, ruts=(rut,), rut_id=d.in_rut.astype(np.uint8))
     app = ViewerApp(data, port=free_port()).start()
-    pw = sync_playwright().start()
-    browser = pw.chromium.launch(executable_path=chromium_path(), args=CHROMIUM_ARGS)
-    page = browser.new_page(viewport=VIEWPORT, accept_downloads=True)
-    view = connect(app, page, set())
-    wait_rendered(page)
-    yield dict(scene=scene, data=data, app=app, page=page, view=view, out=out)
-    browser.close()
-    pw.stop()
-    app.stop()
+    try:
+        with browser_page(accept_downloads=True) as (_, page):
+            view = connect(app, page, set())
+            wait_rendered(page)
+            yield dict(scene=scene, data=data, app=app, page=page, view=view, out=out)
+    finally:
+        app.stop()
 
 
 def _click_segment(env, k: int) -> int:

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import shutil
 import socket
 import threading
 import time
 
 import numpy as np
+import pytest
 
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
                  "--disable-component-update", "--disable-sync", "--no-first-run"]
@@ -22,6 +24,32 @@ def free_port() -> int:
 
 def chromium_path() -> str | None:
     return shutil.which("chromium")
+
+
+def require_chromium() -> str:
+    """Debian's chromium, or a test failure saying how to install it (never a skip: CI has it)."""
+    path = chromium_path()
+    if path is None:
+        pytest.fail("Debian's chromium is missing: bash scripts/setup.sh --test installs it")
+    return path
+
+
+@contextlib.contextmanager
+def browser_page(**page_options):
+    """A headless chromium page (Playwright driving Debian's chromium; it cannot download its
+    own here): yields (browser, page); closes both on exit."""
+    from playwright.sync_api import sync_playwright
+
+    path = require_chromium()
+    pw = sync_playwright().start()
+    try:
+        browser = pw.chromium.launch(executable_path=path, args=CHROMIUM_ARGS)
+        try:
+            yield browser, browser.new_page(viewport=VIEWPORT, **page_options)
+        finally:
+            browser.close()
+    finally:
+        pw.stop()
 
 
 def wait_for(cond, timeout=20.0, step=0.05, what="condition"):
