@@ -14,7 +14,8 @@ PLY layout written by :func:`write_ply` (one ``vertex`` element, properties in t
     hardness_hi_kgcm2    float
     flags                int     soil.FLAG_NAMES bitmask
     in_rut               uchar   0 ground margin, 1 on the rut mask, 2 on the rut floor (the
-                                 overlap rule's neighbour candidates)
+                                 overlap rule's neighbour candidates), 3 rim (matched in
+                                 the gap between rut and ring: neither rut nor ground)
     rut_id               uchar   the rut the point lies in (output/ruts.json ids; 0 none)
     p_<state>            float   probability of each state, model order (the paper's five;
                                  lunarviz.state_probability)

@@ -68,13 +68,17 @@ class ReconstructConfig:
             wheels push up beside a rut: the demo's 1-2 mm berms (peak ~10 mm from the
             edge) inside the ring lifted and tilted the plane, +0.1 mm of depth on the near
             segments even with perfect points (bench/analysis_dense_bias.py).
-        match_gap: match the gap between the rut and its ring too (geometry finder): its points
-            are in the cloud (in_rut 0, rut_id 0, also the rut's outer walls there) but
-            neither in the plane fit nor in the ruts' refinement (letting the refinement grow
-            into it took rut precision on the 0.25 demo from > 0.95 to 0.87). The berms a
-            wheel pushes up beside a rut lie there: the profiles (:mod:`lunarviz.profiles`)
-            read their height from them only with it. Off by default: the cloud stays the
-            rut and its ring.
+        match_gap: match the gap between the rut and its ring too (geometry finder; on by
+            default): the berms a wheel pushes up beside a rut lie there, and the profiles
+            (:mod:`lunarviz.profiles`) read their height from its points. They are the rim
+            class (``Reconstruction.rim``, ``in_rut`` = 3, rut_id 0): matched between rut and
+            ring, neither rut nor plane-fit ground, kept out of the plane fit, out of the
+            ruts' refinement and out of the rut's depth statistics. Not calling them rut is
+            deliberate: on the seed-5 0.25 demo 35 % of them lie on the true rut (its outer
+            walls) but the others read 1.6 mm deep too (median; the dense windows smear the
+            rut's depth over them), so no depth rule sorts them (calling the ones deeper than
+            1.5 mm rut: rut precision 0.84; letting the refinement grow into the gap: 0.87).
+            The berms need this: without it they are not in the cloud at all.
         profile_step_mm: spacing of the transverse rut sections along each rut's centreline
             (output/profiles.csv, :mod:`lunarviz.profiles`).
         dense_stride: keep every k-th rectified pixel along x and y in the output cloud
@@ -114,7 +118,7 @@ class ReconstructConfig:
     baseline_mm: float | None = None
     ground_margin_frac: float = 0.04
     ground_gap_frac: float = 0.01
-    match_gap: bool = False
+    match_gap: bool = True
     profile_step_mm: float = 50.0
     dense_stride: int = 2
     dense_refined_only: bool = True
@@ -215,6 +219,8 @@ class Reconstruction:
             (:func:`lunarviz.measure.floor_mask`); written as ``in_rut`` = 2.
         ground: (n,) bool, the ground points offered to the plane fit (off the rut, on the ring
             around it; in the depth fallback: plane inliers off the rut).
+        rim: (n,) bool or None, the rim class: matched in the gap between the rut and its
+            ground ring (``match_gap``), neither rut nor plane-fit ground (``in_rut`` = 3).
         soil: :class:`lunarviz.soil.SoilResult` or None (not metric, or loaded from files).
         plane: :class:`lunarviz.plane.Plane` or None (not metric).
         rect_xy: (n, 2) float64 rectified left pixel.
@@ -248,6 +254,7 @@ class Reconstruction:
     floor: np.ndarray | None = field(default=None, repr=False, compare=False)
     rut_id: np.ndarray | None = field(default=None, repr=False, compare=False)
     ruts: tuple = field(default=(), repr=False, compare=False)
+    rim: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     def __len__(self) -> int:
         return int(self.points_mm.shape[0])
@@ -397,6 +404,8 @@ def _run(session: Session, cfg: ReconstructConfig, fp: str, write: bool) -> Reco
         rut_id = rs.labels_r[yi, xi].clip(0, 255).astype(np.uint8)
         in_rut = rs.rut_r[yi, xi]
         ground = ~in_rut & rs.ring_r[yi, xi]
+        # the rim class: matched in the gap, neither rut nor ground (ReconstructConfig.match_gap)
+        rim = (rs.gap_r[yi, xi] & ~in_rut & ~ground) if rs.gap_r is not None else None
         colour = _colours(rl_colour, left, xy, ui, vi, cfg.method)
         with stage("measure"):
             plane, soil_res, floor = None, None, None
@@ -406,7 +415,7 @@ def _run(session: Session, cfg: ReconstructConfig, fp: str, write: bool) -> Reco
                 fallback = rs.source.startswith("depth")
                 if rs.finding is not None and in_rut.any() and "dmap" in m:
                     in_rut, ground, rut_id = _refine_ruts(rs, pts, xy, tri, in_rut, ground,
-                                                          rut_id, cfg)
+                                                          rut_id, cfg, rim)
                 meas = _measure_stage(pts, None if fallback else ground,
                                       None if fallback else in_rut, cfg)
                 plane, soil_res, depth = meas.plane, meas.soil, meas.depth_mm
@@ -417,6 +426,8 @@ def _run(session: Session, cfg: ReconstructConfig, fp: str, write: bool) -> Reco
                 sigma_depth = tri.sigma_along_mm(plane.normal)[tri.keep]
         report = _report(session, cfg, fp, rect, rs, m, tri, pts, in_rut, ground,
                          plane, soil_res, depth, sigma_depth, timings)
+        if rim is not None:
+            report["counts"]["rim_points"] = int(rim.sum())
         report.update(_verdict(cfg, rect, rs, m, in_rut, ground, plane, soil_res, depth,
                                sigma_depth, rl, rut_id))
         rec = Reconstruction(
@@ -424,7 +435,7 @@ def _run(session: Session, cfg: ReconstructConfig, fp: str, write: bool) -> Reco
             in_rut=in_rut, ground=ground, soil=soil_res, plane=plane, rect_xy=xy,
             disparity_px=disp, metric=bool(rect.metric), report=report,
             rut_stage=rs, disparity=m.get("dmap"), floor=floor,
-            rut_id=rut_id, ruts=rs.ruts,
+            rut_id=rut_id, ruts=rs.ruts, rim=rim,
         )
         if write:
             with stage("write"):
@@ -713,10 +724,13 @@ def _colours(rl_colour, left, xy, ui, vi, method) -> np.ndarray:
     return np.ascontiguousarray(bgr[:, ::-1]).astype(np.uint8)
 
 
-def _refine_ruts(rs: _Ruts, pts, xy, tri, in_rut, ground, rut_id, cfg: ReconstructConfig):
+def _refine_ruts(rs: _Ruts, pts, xy, tri, in_rut, ground, rut_id, cfg: ReconstructConfig,
+                 rim: np.ndarray | None = None):
     """The ruts' edges redrawn from the fine points (:func:`lunarviz.rutfind.refine_ruts`):
     depth below the ring's plane, the same fit the measure stage makes. Updates ``rs`` (mask,
-    labels, outlines) and returns (in_rut, ground, rut_id) per point."""
+    labels, outlines) and returns (in_rut, ground, rut_id) per point. The ``rim`` points (the
+    gap's) take no part: the refinement sees the points it saw without them, and they stay
+    off the ruts."""
     from .plane import fit_plane
     from .rutfind import refine_ruts, rut_outline_uv
 
@@ -725,8 +739,11 @@ def _refine_ruts(rs: _Ruts, pts, xy, tri, in_rut, ground, rut_id, cfg: Reconstru
     plane = fit_plane(pts[ground], threshold_mm=cfg.plane_threshold_mm, rng=cfg.seed,
                       viewpoint=(0.0, 0.0, 0.0))
     z = tri.z_mm[tri.keep]
-    ids, labels = refine_ruts(xy, plane.depth_mm(pts), z, ground, rs.labels_r, rs.region_r,
-                              cfg.dense_stride, cfg.rutfind, cfg.rut_min_depth_mm)
+    use = np.ones(len(pts), bool) if rim is None else ~rim
+    ids = np.zeros(len(pts), np.int32)
+    ids[use], labels = refine_ruts(xy[use], plane.depth_mm(pts[use]), z[use], ground[use],
+                                   rs.labels_r, rs.region_r, cfg.dense_stride, cfg.rutfind,
+                                   cfg.rut_min_depth_mm)
     # a coarse rut the fine points do not confirm (fewer than min_rut_points left: a far
     # noise blob the coarse pass let through) is dropped; the rest are renumbered 1..
     counts = np.bincount(ids, minlength=len(rs.ruts) + 1)
@@ -1148,10 +1165,19 @@ def _probability_columns(rec: Reconstruction) -> dict:
 
 
 def _in_rut_code(rec: Reconstruction) -> np.ndarray:
-    """0 ground margin, 1 rut, 2 rut floor (the overlap rule's neighbour candidates)."""
-    code = rec.in_rut.astype(np.uint8)
-    if rec.floor is not None:
-        code = code + (rec.floor & rec.in_rut).astype(np.uint8)
+    """0 ground margin, 1 rut, 2 rut floor (the overlap rule's neighbour candidates), 3 rim
+    (matched in the gap between rut and ring: neither rut nor plane-fit ground)."""
+    return in_rut_code(rec.in_rut, rec.floor, rec.rim)
+
+
+def in_rut_code(in_rut, floor=None, rim=None) -> np.ndarray:
+    """The ``in_rut`` column from the masks: 0 ground margin, 1 rut, 2 rut floor, 3 rim."""
+    in_rut = np.asarray(in_rut, bool)
+    code = in_rut.astype(np.uint8)
+    if floor is not None:
+        code = code + (np.asarray(floor, bool) & in_rut).astype(np.uint8)
+    if rim is not None:
+        code[np.asarray(rim, bool) & ~in_rut] = 3
     return code
 
 
@@ -1233,14 +1259,16 @@ def load_reconstruction(output: str | Path, skipped: bool = False) -> Reconstruc
         report = dict(report, skipped=True)
     pts = np.column_stack([ply["x"], ply["y"], ply["z"]]).astype(np.float64)
     n = len(pts)
-    in_rut = ply["in_rut"].astype(bool)
-    floor = ply["in_rut"] == 2
+    code = ply["in_rut"]
+    in_rut = (code == 1) | (code == 2)
+    floor = code == 2
+    rim = code == 3
     return Reconstruction(
         points_mm=pts, uv=np.column_stack([ply["u"], ply["v"]]).astype(np.float64),
         colour=np.column_stack([ply["red"], ply["green"], ply["blue"]]),
         depth_mm=ply["depth_mm"].astype(np.float64),
         sigma_depth_mm=ply["sigma_depth_mm"].astype(np.float64), in_rut=in_rut,
-        ground=~in_rut, soil=None, plane=None, rect_xy=np.full((n, 2), np.nan),
+        ground=code == 0, soil=None, plane=None, rect_xy=np.full((n, 2), np.nan),
         disparity_px=np.full(n, np.nan), metric=bool(report.get("metric", True)), report=report,
-        floor=floor, rut_id=ply["rut_id"] if "rut_id" in ply else None,
+        floor=floor, rut_id=ply["rut_id"] if "rut_id" in ply else None, rim=rim,
     )

@@ -123,9 +123,12 @@ def test_geometry_finder_finds_the_ruts(demo_small):
     tracks = [r.id for r in rec.ruts if r.kind == "track"]
     on = _truth_at(demo_small, rec.uv)
     in_track = np.isin(rec.rut_id, tracks)
-    # points called track are on the true ruts, and the true ruts' points are called track
+    # points called track are on the true ruts, and the true ruts' points are called track;
+    # the rim class (in_rut 3: matched in the gap between rut and ring, called neither rut
+    # nor ground, ReconstructConfig.match_gap) is left out of the recall
     assert on[in_track].mean() > 0.95
-    assert in_track[on].mean() > 0.85
+    told = ~rec.rim if rec.rim is not None else np.ones(len(on), bool)
+    assert in_track[on & told].mean() > 0.85
     # each track is long and about a wheel wide (the demo: 150 mm at the ground level)
     for r in rec.ruts:
         if r.kind == "track":

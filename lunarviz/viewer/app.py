@@ -673,7 +673,8 @@ class ClientView:
             for s, v in rec["hardness_kgcm2"].items()) or "n/a"
         states = " + ".join(s.replace("_", " ") for s in rec["states"]) or "none"
         return "\n".join([
-            f"**Point {rec['index']}**" + (" (rut)" if rec["in_rut"] else " (ground margin)"),
+            f"**Point {rec['index']}**" + (" (rut)" if rec["in_rut"] else
+                                         " (rim)" if rec.get("rim") else " (ground margin)"),
             "",
             f"- x, y, z: {_fmt(rec['x_mm'], 2)}, {_fmt(rec['y_mm'], 2)}, {_fmt(rec['z_mm'], 2)} mm",
             f"- pixel u, v: {_fmt(rec['u'], 1)}, {_fmt(rec['v'], 1)}",

@@ -112,6 +112,8 @@ class ViewerData:
         in_rut: (n,) bool, rut points.
         floor: (n,) bool, rut-floor points: the overlap rule's neighbour candidates, as in the
             pipeline (``lunarviz.measure.floor_mask``; ``in_rut`` = 2 in cloud.ply).
+        rim: (n,) bool or None, the rim class (``in_rut`` = 3 in cloud.ply): matched in the gap
+            between the rut and its ground ring, neither rut nor plane-fit ground.
         xy_mm: (n, 2) in-plane coordinates (the 200 mm circle lives here).
         plane: the ground plane.
         model: the soil model the states refer to.
@@ -159,6 +161,7 @@ class ViewerData:
     ground_model: str | None = None
     rut_id: np.ndarray | None = None
     state_columns: dict | None = field(default=None, compare=False, repr=False)
+    rim: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.points_mm.shape[0])
@@ -496,8 +499,9 @@ def load_session_output(session, model: SoilModel | None = None) -> ViewerData:
         hardness_kgcm2=mean, hardness_lo_kgcm2=lo, hardness_hi_kgcm2=hi,
         state_hardness_kgcm2=_state_hardness(model, code, depth, mean, lo, hi),
         flags=col("flags", np.uint16, 0),
-        in_rut=col("in_rut", np.uint8, 0).astype(bool),
+        in_rut=np.isin(col("in_rut", np.uint8, 0), (1, 2)),
         floor=col("in_rut", np.uint8, 0) == 2,
+        rim=col("in_rut", np.uint8, 0) == 3,  # matched in the gap: neither rut nor ground
         xy_mm=plane.to_plane_xy(pts), plane=plane, model=model,
         cameras=_cameras_from_rig(session.calibration, (session.left, session.right)),
         source=str(session.root), exports_dir=session.exports,

@@ -43,6 +43,8 @@ def _condition_codes(condition: np.ndarray) -> np.ndarray:
 def cloud_columns(data: ViewerData) -> dict[str, np.ndarray]:
     """The cloud.ply columns (lunarviz.cloud_io layout) of ``data`` (``rut_id`` 0 when the data
     has no rut ids)."""
+    from ..reconstruct import in_rut_code
+
     p = data.points_mm.astype(np.float32)
     cols = {
         "x": p[:, 0], "y": p[:, 1], "z": p[:, 2],
@@ -56,7 +58,7 @@ def cloud_columns(data: ViewerData) -> dict[str, np.ndarray]:
         "hardness_lo_kgcm2": data.hardness_lo_kgcm2.astype(np.float32),
         "hardness_hi_kgcm2": data.hardness_hi_kgcm2.astype(np.float32),
         "flags": data.flags.astype(np.int32),
-        "in_rut": data.in_rut.astype(np.uint8) + (data.floor & data.in_rut).astype(np.uint8),
+        "in_rut": in_rut_code(data.in_rut, data.floor, data.rim),
         "rut_id": (np.zeros(len(data), np.uint8) if data.rut_id is None
                    else np.asarray(data.rut_id).astype(np.uint8)),  # 0 = none / unknown
         **state_columns(data),
@@ -79,7 +81,7 @@ def write_cloud_ply(data: ViewerData, path: str | Path, flavour: str = "lunarviz
 
 def write_points_csv(data: ViewerData, path: str | Path) -> Path:
     """points.csv, one row per point (the pipeline's columns; states joined by '+')."""
-    from ..reconstruct import CSV_FORMATS
+    from ..reconstruct import CSV_FORMATS, in_rut_code
 
     names = np.array(data.model.code_names + ("",), dtype=object)[data.state_code]
     cols = {
@@ -89,7 +91,7 @@ def write_points_csv(data: ViewerData, path: str | Path) -> Path:
         "state": names, "condition": np.asarray(data.condition, "<U1").astype(object),
         "hardness_kgcm2": data.hardness_kgcm2, "hardness_lo_kgcm2": data.hardness_lo_kgcm2,
         "hardness_hi_kgcm2": data.hardness_hi_kgcm2, "flags": data.flags,
-        "in_rut": data.in_rut.astype(np.uint8) + (data.floor & data.in_rut).astype(np.uint8),
+        "in_rut": in_rut_code(data.in_rut, data.floor, data.rim),
         "red": data.rgb[:, 0], "green": data.rgb[:, 1], "blue": data.rgb[:, 2],
     }
     sc = state_columns(data)

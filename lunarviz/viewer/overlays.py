@@ -59,6 +59,7 @@ BELOW_RGB = (200, 200, 200)  # shallower than the state table (ground, < 2 mm): 
 ABOVE_RGB = (103, 0, 31)  # deeper than the state table (> 20 mm): extrapolated
 INVALID_RGB = (20, 20, 20)
 NO_RUT_RGB = (150, 150, 150)  # rut id 0: not on a rut
+RIM_RGB = (225, 205, 150)  # rut id 0 of the rim class (in_rut 3): between rut and ground ring
 # rut ids 1, 2, ...: distinct colours (Tableau 10), repeating after ten
 RUT_RGB = ((31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189),
            (140, 86, 75), (227, 119, 194), (188, 189, 34), (23, 190, 207), (127, 127, 127))
@@ -130,6 +131,8 @@ def colours(data: ViewerData, overlay: str) -> np.ndarray:
             on = ids > 0
             lut = np.asarray(RUT_RGB, np.uint8)
             out[on] = lut[(ids[on] - 1) % len(RUT_RGB)]
+            if data.rim is not None:
+                out[~on & data.rim] = RIM_RGB
         return out
     if overlay == "state":
         out = np.empty((len(data), 3), np.uint8)
@@ -203,14 +206,20 @@ def legend_html(data: ViewerData, overlay: str) -> str:
         ids = (np.asarray(data.rut_id).astype(np.int64) if data.rut_id is not None
                else np.zeros(len(data), np.int64))
         kinds = {r.id: r.kind for r in data.ruts}
+        rim = (np.asarray(data.rim, bool) & (ids == 0) if data.rim is not None
+               else np.zeros(len(data), bool))
         rows = []
-        for k in [int(v) for v in np.unique(ids)]:
-            label = "no rut" if k == 0 else f"rut {k}" + (f" ({kinds[k]})" if k in kinds else "")
+        entries = [(int(v), rut_rgb(int(v)), (ids == v) & ~rim) for v in np.unique(ids)]
+        if rim.any():
+            entries.insert(1 if entries and entries[0][0] == 0 else 0, (-1, RIM_RGB, rim))
+        for k, rgb, sel in entries:
+            label = ("rim (between rut and ground ring)" if k < 0 else "no rut" if k == 0
+                     else f"rut {k}" + (f" ({kinds[k]})" if k in kinds else ""))
             rows.append(
                 '<tr><td><span style="display:inline-block;width:14px;height:14px;'
-                f'background:rgb{rut_rgb(k)};border:1px solid #444"></span></td>'
+                f'background:rgb{rgb};border:1px solid #444"></span></td>'
                 f'<td style="padding-left:6px">{html.escape(label)}</td>'
-                f'<td style="text-align:right;padding-left:8px">{int((ids == k).sum())}</td></tr>')
+                f'<td style="text-align:right;padding-left:8px">{int(sel.sum())}</td></tr>')
         return ('<div style="font-size:12px"><b>rut id</b> (points)'
                 f'<table>{"".join(rows)}</table></div>')
     nan = {"depth": data.depth_mm, "hardness": data.hardness_kgcm2,

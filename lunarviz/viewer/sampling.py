@@ -175,4 +175,5 @@ def point_record(data: ViewerData, i: int) -> dict:
         "flags": flag_names(int(data.flags[i])),
         "flags_value": int(data.flags[i]),
         "in_rut": bool(data.in_rut[i]),
+        "rim": bool(data.rim[i]) if data.rim is not None else False,
     }
