@@ -11,8 +11,9 @@ floor depth, width at half depth, berm height, and the straightedge depth agains
 floor + berm. Three clouds per session:
 
 * ``recon``: the reconstruction (points, depth below the fitted plane), as ``lunarviz
-  reconstruct`` writes it (gap 0) and with ``match_gap = true`` (gap 1: the gap between the rut
-  and its ground ring matched too, where the berms are);
+  reconstruct`` writes it (gap 1, ``match_gap = true``, the default: the gap between the rut
+  and its ground ring matched too, where the berms are: the rim class) and without it (gap 0;
+  the peer of the rim class's time: reconstruct's and its match stage's wall time, ratio);
 * ``truth@points``: the same points' true surface points and depths (ground_truth/
   points_mm.npy, depth_mm.npy at their pixels) on the true plane: what the estimator makes of
   exact depths where the reconstruction has points;
@@ -177,6 +178,20 @@ def main(argv=None) -> int:
           f"cores, load {open('/proc/loadavg').read().split()[0]}")
     print("median error over sections (mm): floor, width at half depth, berm, straightedge - "
           "(floor + berm); the same nearer than 2.5 m")
+    walls = {}
+    for r, gap in runs:
+        rep = json.loads((r / "output" / "report.json").read_text())
+        t, c = rep.get("timings_s", {}), rep.get("timings_cpu_s", {})
+        walls[(r.name.rsplit("_gap", 1)[0], gap)] = (
+            sum(v for v in t.values() if isinstance(v, (int, float))), sum(c.values()),
+            c.get("match", math.nan), rep["counts"]["points"])
+    for (name, gap), (w, cpu, mt, n) in walls.items():
+        if gap and (name, False) in walls:  # the cost of the rim class: the same bench's peer
+            w0, cpu0, m0, n0 = walls[(name, False)]
+            print(f"{name}: with the gap matched vs without: points {n} vs {n0} "
+                  f"({n / n0:.2f}x); reconstruct CPU {cpu:.2f} vs {cpu0:.2f} s "
+                  f"({cpu / cpu0:.2f}x), wall {w:.2f} vs {w0:.2f} s ({w / w0:.2f}x); match stage "
+                  f"CPU {mt:.2f} vs {m0:.2f} s ({mt / m0:.2f}x)")
     for r, gap in runs:
         scale = json.loads((r / "ground_truth" / "scene.json").read_text()).get("scale")
         for row in run_session(r):

@@ -13,9 +13,11 @@ track, and reads floor depth, width at half depth and berm height from it.
 * On the reconstruction: floor within 0.2 mm and width within 5 mm over the sections nearer
   than 2.5 m. Beyond that the reconstruction at this scale is biased itself (rut points'
   median depth error -0.64 mm at 2-2.5 m and -0.95 mm at 2.5-3 m, measured on this scene; at
-  scale 0.5 -0.02 / -0.18 mm). Its berms are not asserted: the dense matching's windows
-  (~30 mm on the ground) smooth the 15 mm wide berms to about a third (bench numbers in the
-  README).
+  scale 0.5 -0.02 / -0.18 mm). Its berms are not asserted: the dense matching's 25 px
+  windows (58-90 mm on the ground here) smooth the 15 mm wide berms away (bench numbers in
+  the README).
+* The berms are in the cloud: the gap beside the ruts is matched (the rim class, in_rut 3)
+  and the true depths at the cloud's points meet the berm target.
 * The straightedge on a cambered road profile (a crowned road with a rut, points with
   0.2 mm noise) within 0.5 mm of its analytic value.
 """
@@ -159,6 +161,81 @@ def test_reconstructed_sections_and_outputs(session):
         elif not np.isfinite(f).any():  # a depression whose floor no point reached
             assert prof["floor_depth_mm_median"] is None
         assert len(prof["longitudinal_sinkage"]) == len(pr.sections)
+
+
+def test_the_berms_are_in_the_cloud(session):
+    """By default the gap between the rut and its ground ring is matched (match_gap): its
+    points are the rim class (in_rut 3, rut_id 0), outside the plane fit and the rut's depth
+    statistics, and they cover the berms: the sections of the TRUE depths at the cloud's own
+    points meet the berm target (without the gap: -0.91 mm, the berms are not in the cloud).
+    The reconstructed depths there are printed, not asserted: the dense windows smooth the
+    berms away (about -1.1 mm at this scale; /tmp/prompts/H_to_G.md, README)."""
+    from lunarviz import cloud_io
+    from lunarviz.reconstruct import load_reconstruction
+
+    out = session / "output"
+    ply = cloud_io.read_ply(out / "cloud.ply")
+    code = np.asarray(ply["in_rut"])
+    rim = code == 3
+    rep = json.loads((out / "report.json").read_text())
+    assert rim.sum() > 500 and rep["counts"]["rim_points"] == int(rim.sum())
+    assert (np.asarray(ply["rut_id"])[rim] == 0).all()
+    # neither rut nor plane-fit ground: the rut's statistics count codes 1-2, the plane's
+    # points are code 0 (not all of code 0: the coarse rut's cells the fine pass dropped)
+    assert rep["counts"]["rut_points"] == int(np.isin(code, (1, 2)).sum())
+    assert 0.9 * (code == 0).sum() < rep["counts"]["ground_points"] <= (code == 0).sum()
+    assert rep["depth_mm_rut"]["n"] == int((np.isin(code, (1, 2))
+                                            & np.isfinite(ply["depth_mm"])).sum())
+    rec = load_reconstruction(out)
+    assert (rec.rim == rim).all() and not (rec.in_rut & rim).any()
+    assert (rec.ground == (code == 0)).all()
+    # the rim lies beside the ruts: its true elevation reaches the berms (1-2 mm) and its
+    # points are off the ruts' floors
+    gt = session / "ground_truth"
+    D = np.load(gt / "depth_mm.npy")
+    P = np.load(gt / "points_mm.npy")
+    u = np.clip(np.round(ply["u"]).astype(int), 0, D.shape[1] - 1)
+    v = np.clip(np.round(ply["v"]).astype(int), 0, D.shape[0] - 1)
+    assert np.nanpercentile(-D[v, u][rim], 95) > 0.8
+    pl = json.loads((gt / "plane.json").read_text())
+    tplane = Plane(np.array(pl["normal"]), pl["offset_mm"], None, 0.0, 0, 0.0)
+    out_c = read_output(out)
+    scene = _scene(session)
+    args = (out_c.rut_id, tplane, out_c.ruts, STEP)
+    E = _errors(rut_profiles(P[v, u].astype(np.float64), D[v, u].astype(np.float64), None,
+                             *args, states=False), scene)
+    E_no_rim = _errors(rut_profiles(P[v, u][~rim].astype(np.float64),
+                                    D[v, u][~rim].astype(np.float64), None,
+                                    out_c.rut_id[~rim], *args[1:], states=False), scene)
+    E_rec = _errors(rut_profiles(out_c.points_mm, out_c.depth_mm, out_c.sigma_depth_mm,
+                                 out_c.rut_id, out_c.plane, out_c.ruts, STEP,
+                                 states=False), scene)
+    b, b0, br = (float(np.nanmedian(x[:, 2])) for x in (E, E_no_rim, E_rec))
+    print(f"berm median error: true depths at the cloud's points {b:+.3f} mm, without the rim "
+          f"{b0:+.3f} mm; reconstructed depths {br:+.3f} mm")
+    assert abs(b) <= 0.3, f"berm height median error {b:.3f} mm on the cloud's true depths"
+    assert b0 < -0.5  # the test can fail: without the rim the berms are missing
+
+
+def test_the_viewer_shows_and_exports_the_rim(session, tmp_path):
+    """The viewer reads the rim class from cloud.ply: neither rut nor floor, its own colour
+    and legend row in the rut-id overlay, and its exports write in_rut 3 back."""
+    from lunarviz import cloud_io
+    from lunarviz.session import open_session
+    from lunarviz.viewer import exports, overlays
+    from lunarviz.viewer.data import load_session_output
+
+    code = np.asarray(cloud_io.read_ply(session / "output" / "cloud.ply")["in_rut"])
+    d = load_session_output(open_session(session))
+    assert (d.rim == (code == 3)).all() and not (d.in_rut & d.rim).any()
+    assert not (d.floor & d.rim).any()
+    rgb = overlays.colours(d, "rut")
+    assert (rgb[d.rim] == overlays.RIM_RGB).all()
+    assert (rgb[(d.rut_id == 0) & ~d.rim] == overlays.NO_RUT_RGB).all()
+    legend = overlays.legend_html(d, "rut")
+    assert f">{int(d.rim.sum())}<" in legend and "rim" in legend
+    back = cloud_io.read_ply(exports.write_cloud_ply(d, tmp_path / "c.ply"))
+    assert (np.asarray(back["in_rut"]) == code).all()
 
 
 def test_profile_command(session, run_cli, tmp_path):
