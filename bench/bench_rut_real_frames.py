@@ -25,7 +25,10 @@ claimed; tracks without the camera the same except NRF 2.1 %. tracks_cam_follow:
 0.00 / 0.32 / 0.16, 0.0 % / 18.6 %. 0.4-1.6 s per frame. Before (2026-12-16, tracks cue):
 0.579 / 0.21 / 0.13, 2.0 % / 11.2 %; walls / intensity, whole frame: 0.00 / 0.00, 0.09 / 0.01,
 0.09 / 0.00; the intensity chain in the hand-set ROI on NLF: 0.72.
-The issue's targets (0.85, 0.8, nothing claimed) are NOT met; the last lines say so.
+Then (2026-12-16, engineer F) bands beside long straight edges (LSD: a solar panel's rims)
+rejected as rover hardware: Spirit sol 1869 11.6 % -> 0.0 % claimed with and without the camera,
+the other frames unchanged. The no-track target is met; the IoU targets (0.85, 0.8) are NOT;
+the last lines say so.
 """
 
 from __future__ import annotations

@@ -29,7 +29,7 @@ Two cues (``RutConfig.cue``):
     Spirit sol 1902 (2 tracks)  0.09 / 0.01  0.21 (0.83/0.21)    0.21            0.8: NOT met
     Spirit sol 1907 (ruts)      0.09 / 0.00  0.13 (0.37/0.17)    0.14            0.8: NOT met
     Perseverance NRF sol 731    2.3 / 1.4 %  2.0 % claimed       0.0 % claimed   none: met
-    Spirit sol 1869             6.2 / 3.7 %  11.2 % claimed      11.6 % claimed  none: NOT met
+    Spirit sol 1869             6.2 / 3.7 %  11.2 % claimed      0.0 % [3]_      none: met
     ==========================  ===========  ==================  ==============  ==============
 
     .. [1] walls / intensity cues on the whole frame (IoU, or the share of a no-track frame
@@ -61,6 +61,9 @@ Two cues (``RutConfig.cue``):
        10.3 %, the panels break up on their grid lines); judging ground-view bands by their
        tilt in the image (NLF stays 0.00: its tracks are a thin sliver at the edge of the
        ground view, where the near field is compressed).
+    .. [3] 11.6 % before bands running beside long straight edges (LSD segments: a solar
+       panel's rims) were rejected as rover hardware (``RutConfig.hardware_edge_*``,
+       :func:`_edged_by_hardware`); the other four frames are unchanged by it.
 
 Stages of the intensity chain (each kept as a uint8 image in :attr:`RutMask.stages`, in this
 order, so the pipeline can save them in ``output/debug/``):
@@ -229,6 +232,16 @@ class RutConfig:
             diagonal) that the band search leaves out, by replicating its inner edge.
         follow_min_z, follow_turn_deg: ``track_follow``: the weakest bar contrast (robust
             sigma of the flattened image) followed, and the largest turn per half-width step.
+        hardware_edge_frac, hardware_edge_deg, hardware_edge_cover: tracks cue: rover
+            hardware. A band is rejected when straight edges (LSD segments at least
+            ``hardware_edge_frac`` of the diagonal long, on the ground) within
+            ``hardware_edge_deg`` of its direction run beside it (within its width) over at
+            least ``hardware_edge_cover`` of its length: the rims of solar panels and decks are
+            straight, soil and tracks are not (:func:`_edged_by_hardware`). Measured: Spirit
+            sol 1869 (solar panels) 11.6 % -> 0.0 % claimed, the other four frames unchanged;
+            with 15 deg 2.2 % (a band across a panel's side rim, 19 deg off), 20-30 deg 0-2.2 %,
+            length 0.03-0.04 the same, 0.06 11.6 %; cover 0.15-0.3 the same, 0.5 4.3 %. Chosen
+            on these frames (no held-out real frame); 0 for the length turns it off.
     """
 
     polarity: str = "dark"
@@ -281,6 +294,9 @@ class RutConfig:
     track_to_border: bool = True
     follow_min_z: float = 0.3
     follow_turn_deg: float = 20.0
+    hardware_edge_frac: float = 0.04
+    hardware_edge_deg: float = 25.0
+    hardware_edge_cover: float = 0.3
 
 
 @dataclass(frozen=True)
@@ -877,6 +893,55 @@ def _flatten_log(gray: np.ndarray, ground: np.ndarray, cfg: RutConfig) -> np.nda
     return (np.clip((flat - med) / mad, -cfg.track_clip, cfg.track_clip) * gm).astype(np.float32)
 
 
+def _straight_edges(gray: np.ndarray, ground: np.ndarray, cfg: RutConfig) -> np.ndarray:
+    """(n, 4) float: line segments (x0, y0, x1, y1) at least ``hardware_edge_frac`` of the
+    diagonal long whose midpoint lies on the ground: OpenCV's LSD line segment detector
+    (``cv2.createLineSegmentDetector``). Soil, rocks and wheel tracks have no straight edges
+    that long (measured on the five real frames: none on a track); the rims of solar panels,
+    a deck or a mast do."""
+    h, w = gray.shape
+    if cfg.hardware_edge_frac <= 0:
+        return np.zeros((0, 4))
+    segs = cv2.createLineSegmentDetector().detect(gray)[0]
+    if segs is None:
+        return np.zeros((0, 4))
+    segs = segs.reshape(-1, 4).astype(np.float64)
+    length = np.hypot(segs[:, 2] - segs[:, 0], segs[:, 3] - segs[:, 1])
+    segs = segs[length >= cfg.hardware_edge_frac * np.hypot(h, w)]
+    mx = np.clip(np.round((segs[:, 0] + segs[:, 2]) / 2).astype(int), 0, w - 1)
+    my = np.clip(np.round((segs[:, 1] + segs[:, 3]) / 2).astype(int), 0, h - 1)
+    return segs[ground[my, mx]]
+
+
+def _edged_by_hardware(band: np.ndarray, W: int, edges: np.ndarray, L: float,
+                       cfg: RutConfig) -> bool:
+    """A band whose side runs along long straight edges (:func:`_straight_edges`): the parts
+    of the edges within the band grown by its width and within ``hardware_edge_deg`` of its
+    direction cover at least ``hardware_edge_cover`` of its length."""
+    if edges.shape[0] == 0 or L <= 0:
+        return False
+    ys, xs = np.nonzero(band)
+    if xs.size < 10:
+        return False
+    P = np.c_[xs, ys].astype(np.float64)
+    _, evec = np.linalg.eigh(np.cov((P - P.mean(axis=0)).T))
+    u = evec[:, -1]
+    zone = cv2.dilate(band.astype(np.uint8), cv2.getStructuringElement(
+        cv2.MORPH_ELLIPSE, (2 * W + 1, 2 * W + 1))) > 0
+    h, w = band.shape
+    cover = 0.0
+    for x0, y0, x1, y1 in edges:
+        d = np.array([x1 - x0, y1 - y0])
+        n = float(np.hypot(*d))
+        if abs(float(d @ u)) / n < np.cos(np.deg2rad(cfg.hardware_edge_deg)):
+            continue
+        t = np.linspace(0.0, 1.0, max(2, int(n)))
+        xi = np.clip(np.round(x0 + t * d[0]).astype(int), 0, w - 1)
+        yi = np.clip(np.round(y0 + t * d[1]).astype(int), 0, h - 1)
+        cover += n * float(zone[yi, xi].mean())
+    return cover >= cfg.hardware_edge_cover * L
+
+
 def _box(a: np.ndarray, kw: int, kh: int) -> np.ndarray:
     return cv2.boxFilter(a, cv2.CV_32F, (kw, kh), normalize=False, borderType=cv2.BORDER_CONSTANT)
 
@@ -1073,7 +1138,8 @@ def _follow(flat: np.ndarray, ground: np.ndarray, band: np.ndarray, sign: int, W
 
 
 def _search_bands(flat: np.ndarray, ground: np.ndarray, cfg: RutConfig, rng,
-                  ranges: np.ndarray | None = None, view=None):
+                  ranges: np.ndarray | None = None, view=None,
+                  edges: np.ndarray | None = None):
     """The band search and snap of :func:`_tracks_chain` on one (flattened) image: returns
     the mask, the ``bands`` stage, the band rows, their polarities and the total score. With
     ``ranges`` (metres from the camera to each pixel's ground point, inf above the horizon) a
@@ -1099,12 +1165,16 @@ def _search_bands(flat: np.ndarray, ground: np.ndarray, cfg: RutConfig, rng,
                 and min(xs.mean(), w - 1 - xs.mean()) < max(2 * W, 0.04 * w))
         far = (ranges is not None and bool(band.any())
                and float(np.median(ranges[band])) > cfg.ortho_range_m)
-        kept = bool(band.any()) and contrast <= cfg.track_max_contrast and not hugs and not far
+        edged = (edges is not None and bool(band.any()) and not hugs and not far
+                 and _edged_by_hardware(band, W, edges, float(L), cfg))
+        kept = (bool(band.any()) and contrast <= cfg.track_max_contrast and not hugs and not far
+                and not edged)
         rows.append([float(band.sum()), L / max(W, 1), float(L),
                      float(xs.mean()) if xs.size else 0.0, float(ys.mean()) if ys.size else 0.0,
                      1.0 if kept else 0.0])
         verdict = ("kept" if kept else "rejected (border)" if hugs
                    else "rejected (far field: beyond ortho_range_m)" if far
+                   else "rejected (along straight edges: rover hardware)" if edged
                    else "rejected (contrast: hardware, shadow or patch)")
         log.info("rut tracks cue: band %s, angle %.0f deg, width %d px, length %d px, score "
                  "%.2f, contrast %.2f -> %s", "bright" if sign > 0 else "dark", ang, W, L,
@@ -1237,7 +1307,9 @@ def _tracks_chain(gray: np.ndarray, cfg: RutConfig, rng) -> RutMask:
                 view = (ov, fo, go)
             except InputError:
                 view = None
-        mask, bands_img, rows, pols, total = _search_bands(flat, ground, cfg, rng, ranges, view)
+        edges = _straight_edges(gray, ground, cfg)
+        mask, bands_img, rows, pols, total = _search_bands(flat, ground, cfg, rng, ranges, view,
+                                                           edges=edges)
     stages["bands"] = bands_img
     stages["refined"] = mask.astype(np.uint8) * 255
     stages["components"] = stages["refined"]

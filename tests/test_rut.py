@@ -190,7 +190,8 @@ def test_tracks_cue_on_real_frames_against_hand_outlines(tracks_results):
     Measured (defaults, no camera model, these half-size copies; the full-size originals give
     the same to 0.01): NLF sol 670 IoU 0.712 (0.579 before the mask was continued into the
     border strip); Spirit sol 1902 IoU 0.21, sol 1907 IoU 0.14; frames with no track: NRF sol
-    731 claims 2.1 % of the frame (a far-field band), Spirit sol 1869 11.6 % (a solar panel).
+    731 claims 2.1 % of the frame (a far-field band), Spirit sol 1869 0.0 % (11.6 %, a solar
+    panel, before the hardware-edge test).
     Before this cue: whole-frame walls and intensity cues 0.00-0.09 on every frame (the
     intensity chain needed a hand-set ROI on NLF: 0.72 inside it). The bounds below are
     regression floors just under these numbers, NOT the issue's targets (see the strict xfail
@@ -253,7 +254,7 @@ def test_tracks_cue_with_camera_models(tracks_results, camera_results):
     """With the camera model a band whose ground lies beyond ``ortho_range_m`` (8 m) is not a
     track the rover can be measuring. Measured: NRF sol 731 2.1 % -> 0.0 % claimed (its
     nearest ground is 8.2 m away); the other four frames unchanged (NLF 0.712, Spirit 0.21 /
-    0.14, sol 1869 11.6 %). The ground-plane band search (``ortho_search=True``) was measured
+    0.14, sol 1869 0.0 %). The ground-plane band search (``ortho_search=True``) was measured
     worse (NLF 0.00, Spirit 0.41 / 0.00, sol 1869 18.6 %) and is not the default; so is
     following the bands on it (``track_follow``: sol 1907 0.17, sol 1902 0.21, sol 1869
     12.0 %)."""
@@ -272,17 +273,31 @@ def test_tracks_cue_with_camera_models(tracks_results, camera_results):
     assert r.mask.sum() >= base.sum() and _iou(r.mask, truth) >= _iou(base, truth)
 
 
-@pytest.mark.xfail(strict=True, reason="issue 11 targets not met yet: measured (tracks cue with "
-                   "camera models) NLF 0.712, Spirit 0.21 / 0.14, no-track frames 0.0 % (NRF) "
-                   "and 11.6 % (Spirit sol 1869, a solar panel) claimed")
+def test_tracks_cue_claims_nothing_where_a_person_sees_no_track(camera_results):
+    """Issue 11's no-track target, met: on the frames where a person sees no track at most
+    0.5 % of the frame is claimed. Measured (camera models): NRF sol 731 0.0 % (far-field bands
+    rejected), Spirit sol 1869 0.0 % (was 11.6 %: bands beside the solar panels' straight rims
+    rejected as hardware, ``RutConfig.hardware_edge_*``). With the hardware test off the panel
+    is claimed again (the test can fail); the frames with tracks keep their bands."""
+    for name in ("nrf_0731", "2n292280938"):
+        assert camera_results[name][0].mask.mean() <= 0.005, name
+    img, _, _ = _frame("2n292280938")
+    off = extract_rut(img, replace(_camera_config("2n292280938", img), hardware_edge_frac=0.0),
+                      rng=0)
+    assert off.mask.mean() > 0.05  # the solar panel's band, without the hardware test
+    for name in ("nlf_0670", "2n295212876", "2n295663162"):
+        assert camera_results[name][0].mask.any(), name
+
+
+@pytest.mark.xfail(strict=True, reason="issue 11 IoU targets not met yet: measured (tracks cue "
+                   "with camera models) NLF 0.712, Spirit sol 1902 0.21, sol 1907 0.14")
 def test_tracks_cue_meets_the_issue_targets(camera_results):
-    """Issue 11: NLF whole frame IoU >= 0.85; Spirit frames with tracks IoU >= 0.8; frames
-    where a person sees no track: at most 0.5 % of the frame claimed. Strict xfail: when the
-    cue gets there this test fails and must become a plain test."""
+    """Issue 11: NLF whole frame IoU >= 0.85; Spirit frames with tracks IoU >= 0.8 (the
+    no-track part is met: see the test above). Strict xfail: when the cue gets there this
+    test fails and must become a plain test."""
     m = {n: (r.mask, t) for n, (r, t) in camera_results.items()}
     assert _iou(*m["nlf_0670"]) >= 0.85
     assert _iou(*m["2n295212876"]) >= 0.8 and _iou(*m["2n295663162"]) >= 0.8
-    assert m["nrf_0731"][0].mean() <= 0.005 and m["2n292280938"][0].mean() <= 0.005
 
 
 def test_no_surface_mask_on_real_frames():
