@@ -37,10 +37,11 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
+from scipy.ndimage import median_filter
 
 log = logging.getLogger(__name__)
 
@@ -82,6 +83,18 @@ class DenseConfig:
             (0: the window side). Smaller keeps curved surfaces (rut walls) sharper.
         final_field_smooth: the same box for the last stage (-1: as ``field_smooth``; 1: no
             re-centring in the last stage, each pixel keeps its own window's answer).
+        field_fit: how the field is re-centred between iterations: "box" (the box mean of
+            ``field_smooth``), "median_x" (the median across the columns, then the mean down
+            the rows: a flat floor between walls keeps its level) or "auto" (the median where
+            a rut floor of ``rut_floor_mm`` is narrower than 3 boxes, seen at the pixel's
+            disparity with ``baseline_mm``: it spans d * rut_floor_mm / baseline_mm px; fully
+            below 2 boxes; the box mean elsewhere, and everywhere without a baseline). With the
+            box mean alone, floors 1-2 boxes wide read shallow: -0.99 / -0.22 mm mean error on
+            rut points of a calibration scene (seed 201) at scale 0.25 / 0.35, where the
+            median reads -0.43 / -0.08 (bench/analysis_dense_bias.py); at scale 1 the box mean
+            is kept (the median's noise: 0.161 mm median error against 0.129).
+        rut_floor_mm: the narrowest rut floor "auto" keeps (a rover wheel's flat width).
+        baseline_mm: the rig's baseline (``dense_match`` takes it from its caller).
         fill: fill invalid pixels from the background (rows) in the returned ``filled`` map.
         sgbm_band: with a mask and an estimated range, SGBM runs on bands of this many rows,
             each over its own columns and its own disparity range (ground seen obliquely
@@ -109,6 +122,9 @@ class DenseConfig:
     highpass_sigma: float | None = 4.0
     field_smooth: int = 0
     final_field_smooth: int = -1
+    field_fit: str = "auto"
+    rut_floor_mm: float = 100.0
+    baseline_mm: float | None = None
     fill: bool = False
     sgbm_band: int = 256
 
@@ -351,6 +367,19 @@ def refine_slanted(
         last = stage == len(cfg.blur_schedule) - 1
         ks = cfg.final_field_smooth if (last and cfg.final_field_smooth > 0) else ks_all
         inv_n = 1.0 / np.maximum(n_win if ks == cfg.window else box(m0, ks), f32(1e-6))
+        # where a rut floor of rut_floor_mm (d * floor / baseline px wide) is narrower than
+        # 3 boxes, the box mean would mix its walls in: re-centre with the robust fit there
+        wr_fit = None
+        if ks > 3 and (cfg.field_fit == "median_x" or (
+                cfg.field_fit == "auto" and cfg.baseline_mm and cfg.baseline_mm > 0)):
+            full_box = box(m0, ks) >= ks * ks - 0.5
+            if cfg.field_fit == "median_x":
+                wr_fit = full_box.astype(f32)
+            else:
+                floor_px = D * f32(cfg.rut_floor_mm / cfg.baseline_mm)
+                wr_fit = np.clip(3.0 - floor_px / f32(ks), 0.0, 1.0).astype(f32) * full_box
+            if not wr_fit.any():
+                wr_fit = None
         if sigma > 0:
             Ls = cv2.GaussianBlur(L0, (0, 0), sigma)
             Rs = cv2.GaussianBlur(R0, (0, 0), sigma)
@@ -390,10 +419,19 @@ def refine_slanted(
             step += np.multiply(k1, sep(ge, u1, ones), out=tmp)
             step += np.multiply(k2, sep(ge, ones, u1), out=tmp)
             np.clip(step, -0.5, 0.5, out=step)
-            # re-centre every window on the local plane of the field (its box mean: a
-            # symmetric box keeps planes), else pixel noise in D is never damped
+            # re-centre every window on the local surface of the field, else pixel noise in
+            # D is never damped: its box mean (a symmetric box keeps planes) or, where rut
+            # walls fall inside the box, the median across the columns (a flat floor keeps
+            # its level and a wall its place; the box mean reads a narrow floor shallow:
+            # bench/analysis_dense_bias.py) then the mean down the rows
             Dm = box(D, ks)
             Dm *= inv_n
+            if wr_fit is not None:
+                Dq = cv2.boxFilter(median_filter(D, size=(1, ks), mode="constant"), cv2.CV_32F,
+                                   (1, ks), borderType=cv2.BORDER_CONSTANT)
+                Dq -= Dm
+                Dq *= wr_fit
+                Dm += Dq
             Dm += step
             np.multiply(Dm, m0, out=D)
     e *= m
@@ -590,6 +628,7 @@ def dense_match(
     config: DenseConfig | None = None,
     bounds: tuple[float, float] | None = None,
     surface: np.ndarray | None = None,
+    baseline_mm: float | None = None,
 ) -> DisparityMap:
     """Dense disparity of a rectified pair over ``mask`` and a margin (or the full frame).
 
@@ -603,6 +642,7 @@ def dense_match(
         surface: optional (h, w) bool usable surface (:mod:`lunarviz.surface`): search ranges
             are estimated from it only (a sky's garbage disparities cannot widen them), and
             nothing off it is returned.
+        baseline_mm: the rig's baseline, for ``field_fit`` "auto" (unless the config has one).
 
     Returns:
         :class:`DisparityMap` in full rectified-image coordinates (NaN outside the ROI).
@@ -610,6 +650,8 @@ def dense_match(
     import time
 
     cfg = config or DenseConfig()
+    if baseline_mm and cfg.baseline_mm is None and math.isfinite(baseline_mm):
+        cfg = replace(cfg, baseline_mm=float(baseline_mm))
     lg, rg = to_grey(left), to_grey(right)
     if lg.shape != rg.shape:
         raise ValueError(f"rectified images differ in size: {lg.shape} vs {rg.shape}")

@@ -101,3 +101,25 @@ def test_blank_right_image_refines_nothing():
     blank = dense_match(L, np.full_like(R, 120))
     assert ok.refined.mean() > 0.2  # measured 0.30 (the left 50 columns have no match)
     assert not blank.refined.any()
+
+
+
+def test_narrow_rut_floors_keep_their_level(tmp_path):
+    """At scale 0.3 a rut floor is 1-2 re-centring boxes wide: the box mean mixes its walls in
+    and reads it shallow; "auto" (given the baseline) re-centres with the median across the
+    columns there. Seed 17 is not among the calibration seeds the choice was made on."""
+    import dataclasses
+
+    from lunarviz.demo import make_demo
+    from lunarviz.evaluate import evaluate
+    from lunarviz.reconstruct import ReconstructConfig, reconstruct
+    from lunarviz.rig import load_rig
+
+    root = tmp_path / "s"
+    make_demo(root, seed=17, scale=0.3)
+    base = load_rig(root / "calibration.yaml").baseline_mm
+    cfg = dataclasses.replace(ReconstructConfig(seed=0), dense=DenseConfig(baseline_mm=base))
+    rec = reconstruct(root, cfg, write=False)
+    bias = evaluate(rec.uv, rec.depth_mm, root, rec.plane.normal)["bias_mm"]
+    # measured: -0.04 mm; with the box mean everywhere (field_fit "box") -0.47
+    assert abs(bias) < 0.15, bias
