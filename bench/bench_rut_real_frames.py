@@ -14,6 +14,7 @@ cyan) and the stage images under ``<frame>_<cue>_stages/``.
 
 Cues ``tracks_cam*`` / ``tracks_ortho*`` add the frame's camera model
 (tests/data/real_frames/cameras.json, see lunarviz/groundview.py): far-field bands rejected;
+``_nohw``: without the rover-hardware test (bands beside long straight edges kept, as before);
 ``_follow``: bands followed past their ends on the ground-plane view; ``_ortho``: the band search
 on the ground-plane view itself.
 
@@ -102,6 +103,7 @@ def main(out: Path) -> int:
                               * spec["size"][0] / img.shape[1], cam_spec["camera_height_m"])
             cc = RutConfig(cue="tracks", camera=cam, wheel_width_m=cam_spec["wheel_width_m"])
             cfgs["tracks_cam"] = cc
+            cfgs["tracks_cam_nohw"] = replace(cc, hardware_edge_frac=0.0)
             cfgs["tracks_cam_follow"] = replace(cc, track_follow=True)
             cfgs["tracks_ortho"] = replace(cc, ortho_search=True)
             cfgs["tracks_ortho_follow"] = replace(cc, ortho_search=True, track_follow=True,
