@@ -77,11 +77,11 @@ def rut_points(root: Path):
     from lunarviz.rig import load_rig
 
     cfg = ReconstructConfig(seed=0)
-    if not cfg.dense.baseline_mm:
-        # the baseline for the matcher's narrow-floor re-centring (DenseConfig.field_fit
-        # "auto"), as reconstruct passes it to dense_match once its hook is in
-        cfg = dataclasses.replace(cfg, dense=dataclasses.replace(
-            cfg.dense, baseline_mm=float(load_rig(root / "calibration.yaml").baseline_mm)))
+    # the rig's baseline for the matcher's narrow-floor re-centring (DenseConfig.field_fit
+    # "auto"; by default it assumes the paper's 100 mm), as reconstruct gives it to dense_match
+    # once its hook is in
+    cfg = dataclasses.replace(cfg, dense=dataclasses.replace(
+        cfg.dense, baseline_mm=float(load_rig(root / "calibration.yaml").baseline_mm)))
     rec = reconstruct(root, cfg, write=False, force=True)
     D = np.load(root / "ground_truth" / "depth_mm.npy").astype(np.float64)
     true = map_coordinates(D, [rec.uv[:, 1], rec.uv[:, 0]], order=1, mode="nearest",

@@ -88,13 +88,14 @@ class DenseConfig:
             the rows: a flat floor between walls keeps its level) or "auto" (the median where
             a rut floor of ``rut_floor_mm`` is narrower than 3 boxes, seen at the pixel's
             disparity with ``baseline_mm``: it spans d * rut_floor_mm / baseline_mm px; fully
-            below 2 boxes; the box mean elsewhere, and everywhere without a baseline). With the
+            below 2 boxes; the box mean elsewhere, and everywhere with baseline None). With the
             box mean alone, floors 1-2 boxes wide read shallow: -0.99 / -0.22 mm mean error on
             rut points of a calibration scene (seed 201) at scale 0.25 / 0.35, where the
             median reads -0.43 / -0.08 (bench/analysis_dense_bias.py); at scale 1 the box mean
             is kept (the median's noise: 0.161 mm median error against 0.129).
         rut_floor_mm: the narrowest rut floor "auto" keeps (a rover wheel's flat width).
-        baseline_mm: the rig's baseline (``dense_match`` takes it from its caller).
+        baseline_mm: the rig's baseline; by default the paper's rig's 100 mm, replaced by
+            the ``baseline_mm`` its caller gives :func:`dense_match`.
         fill: fill invalid pixels from the background (rows) in the returned ``filled`` map.
         sgbm_band: with a mask and an estimated range, SGBM runs on bands of this many rows,
             each over its own columns and its own disparity range (ground seen obliquely
@@ -124,7 +125,7 @@ class DenseConfig:
     final_field_smooth: int = -1
     field_fit: str = "auto"
     rut_floor_mm: float = 100.0
-    baseline_mm: float | None = None
+    baseline_mm: float | None = 100.0
     fill: bool = False
     sgbm_band: int = 256
 
@@ -642,7 +643,7 @@ def dense_match(
         surface: optional (h, w) bool usable surface (:mod:`lunarviz.surface`): search ranges
             are estimated from it only (a sky's garbage disparities cannot widen them), and
             nothing off it is returned.
-        baseline_mm: the rig's baseline, for ``field_fit`` "auto" (unless the config has one).
+        baseline_mm: the rig's baseline, for ``field_fit`` "auto" (replaces the config's).
 
     Returns:
         :class:`DisparityMap` in full rectified-image coordinates (NaN outside the ROI).
@@ -650,7 +651,7 @@ def dense_match(
     import time
 
     cfg = config or DenseConfig()
-    if baseline_mm and cfg.baseline_mm is None and math.isfinite(baseline_mm):
+    if baseline_mm and math.isfinite(baseline_mm):
         cfg = replace(cfg, baseline_mm=float(baseline_mm))
     lg, rg = to_grey(left), to_grey(right)
     if lg.shape != rg.shape:
