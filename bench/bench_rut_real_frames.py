@@ -28,7 +28,8 @@ claimed; tracks without the camera the same except NRF 2.1 %. tracks_cam_follow:
 0.09 / 0.00; the intensity chain in the hand-set ROI on NLF: 0.72.
 Then (2026-12-16, engineer F) bands beside long straight edges (LSD: a solar panel's rims)
 rejected as rover hardware: Spirit sol 1869 11.6 % -> 0.0 % claimed with and without the camera,
-the other frames unchanged. The no-track target is met; the IoU targets (0.85, 0.8) are NOT;
+the other frames unchanged (tracks_cam_nohw: as before); tracks_cam_follow then 0.712 / 0.206 /
+0.173, 0.0 % / 0.0 %. The no-track target is met; the IoU targets (0.85, 0.8) are NOT;
 the last lines say so.
 """
 

@@ -63,7 +63,16 @@ Two cues (``RutConfig.cue``):
        ground view, where the near field is compressed).
     .. [3] 11.6 % before bands running beside long straight edges (LSD segments: a solar
        panel's rims) were rejected as rover hardware (``RutConfig.hardware_edge_*``,
-       :func:`_edged_by_hardware`); the other four frames are unchanged by it.
+       :func:`_edged_by_hardware`); the other four frames are unchanged by it. Also tried
+       then and dropped (IoU NLF / 1902 / 1907, sol 1869 claimed): a tread-texture cue (the
+       band search on oriented Gabor energy, wavelength 4 px at 512 px, over its mean;
+       ``cv2.getGaborKernel``, 8 orientations) added to the intensity bands: 0.742 / 0.222 /
+       0.154, 11.6 % before the hardware test, but the NLF gain came from the filters ringing at
+       the frame's edge; with the ground eroded by their reach 0.712 / 0.212 / 0.143, 0.0 %
+       (unchanged), wavelength 3 or 6 px and 2 % smoothing 0.712 / 0.217 or 0.198 / 0.143,
+       1.4 or 1.0 %; structure-tensor coherence instead: NLF 0.18-0.71, sol 1869 +4-10 %. The
+       tread marks (about 3-4 px apart on the half-size copies) are at the limit of what the
+       512 px working image resolves. Narrower bands (0.012 of the diagonal): sol 1907 0.00.
 
 Stages of the intensity chain (each kept as a uint8 image in :attr:`RutMask.stages`, in this
 order, so the pipeline can save them in ``output/debug/``):
@@ -227,7 +236,8 @@ class RutConfig:
             (NLF 0.00, Spirit sol 1902 0.41, sol 1907 0.00, sol 1869 18.6 % claimed), so off.
         track_follow: tracks cue: continue each kept band past its ends along a curving
             track (:func:`_follow`; on the ground-plane view when ``camera`` is given). Off:
-            measured +0.03 on sol 1907, -0.01 on sol 1902, +0.4 % claimed on sol 1869.
+            measured +0.03 on sol 1907, -0.01 on sol 1902 (precision 0.84 -> 0.70), sol 1869
+            0.0 % claimed with the hardware-edge test (+0.4 % without it).
         track_to_border: tracks cue: continue the mask into the border strip (1 % of the
             diagonal) that the band search leaves out, by replicating its inner edge.
         follow_min_z, follow_turn_deg: ``track_follow``: the weakest bar contrast (robust

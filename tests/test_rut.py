@@ -257,7 +257,7 @@ def test_tracks_cue_with_camera_models(tracks_results, camera_results):
     0.14, sol 1869 0.0 %). The ground-plane band search (``ortho_search=True``) was measured
     worse (NLF 0.00, Spirit 0.41 / 0.00, sol 1869 18.6 %) and is not the default; so is
     following the bands on it (``track_follow``: sol 1907 0.17, sol 1902 0.21, sol 1869
-    12.0 %)."""
+    12.0 % before the hardware-edge test, 0.0 % with it)."""
     for name, (r, truth) in camera_results.items():
         print(f"{name} (camera): IoU {_iou(r.mask, truth):.3f}, claimed {r.mask.mean():.4f}")
     assert camera_results["nrf_0731"][0].mask.mean() <= 0.005
