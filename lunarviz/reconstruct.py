@@ -650,7 +650,8 @@ def _match_stage(left, right, rect, rl, rr, rs: _Ruts, cfg: ReconstructConfig) -
     # every search stays within what the rig can produce (a sky once made it 0-1151 px)
     bounds = disparity_bounds(rect, cfg.rutfind.min_range_mm)
     surface = rs.finding.surface.usable if rs.finding is not None else None
-    dm = dense_match(rl, rr, region_r, cfg.dense, bounds=bounds, surface=surface)
+    dm = dense_match(rl, rr, region_r, cfg.dense, bounds=bounds, surface=surface,
+                     baseline_mm=rect.baseline_mm if rect.metric else None)
     sel = region_r & np.isfinite(dm.disparity)
     if cfg.dense_refined_only and cfg.dense.refine:
         sel &= dm.refined
