@@ -12,7 +12,9 @@ Printed: per segment (range, error split, disparity error in px), disparity erro
 ground points binned by range, by sub-pixel phase of the true disparity and by image column.
 
     .venv/bin/python bench/analysis_dense_bias.py SESSION [SESSION ...] [--true-rut-mask]
-        [--dense KEY=VALUE ...]   (DenseConfig overrides, e.g. --dense iterations=5)
+        [--dense KEY=VALUE ...]   (DenseConfig overrides, e.g. --dense iterations=5;
+                                   --dense 'field_fit="box"' is the matcher before the
+                                   narrow-floor re-centring, 'baseline_mm=100' the rig's)
         [--cfg KEY=VALUE ...]     (ReconstructConfig overrides, e.g. --cfg ground_gap_frac=0.01)
 """
 

@@ -1,8 +1,9 @@
 """Honest sigma: |depth - truth| / sigma_depth on the rut points of rendered demo scenes.
 
 Each scene is a ``lunarviz demo`` render (seeds 301.. with mixed depths and options; the
-per-pixel sigma's coefficients were fitted on seeds 201-204, see ``lunarviz.dense``), run
-through ``lunarviz reconstruct``'s default pipeline. A rut point is a reconstructed point on
+per-pixel sigma's coefficients were fitted on seeds 201-208, see ``lunarviz.dense``), run
+through ``lunarviz reconstruct``'s default pipeline (with the rig's baseline given to the
+matcher, as reconstruct gives it). A rut point is a reconstructed point on
 a found rut (``in_rut``); its true depth is ``ground_truth/depth_mm.npy`` at its original
 left pixel (bilinear, as :func:`lunarviz.evaluate.evaluate` reads it). For a Gaussian error
 with the right sigma, |error| / sigma has a median of 0.674, a p90 of 1.645 and 5 % beyond 2.
