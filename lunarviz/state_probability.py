@@ -61,15 +61,14 @@ MIN_OVERLAP_MASS = 1e-7
 GAUSSIAN = ((1.0, 0.0, 1.0),)
 # The measured error of the pipeline's rut depths in units of their sigma
 # (lunarviz.dense.disparity_sigma_px), (true - measured) / sigma as a mixture of normals
-# (weight, mean, sd): EM fit (weighted, by hand) on the rut points of the same 16 demo scenes
-# the sigma was fitted on (seeds 201-208, scales 0.35 and 0.5; 189,266 points, each scene
-# weighted alike), refitted after the matcher's narrow-floor re-centring (DenseConfig.field_fit
-# "auto") took most of the shallow bias away (median error +0.10 sigma, was +0.18).
-# Not a Gaussian: |error| / sigma has its median at 0.62 but its p90 at 2.14 (a Gaussian:
-# 1.64): windows that straddle a rut wall or a step of the floor. The mixture reproduces the
-# |error| / sigma quantiles 0.5 / 0.8 / 0.9 / 0.95 within 0.01 / 0.02 / 0.04 / 0.02 sigma.
-# Before the refit: ((0.4797, 0.1358, 0.6074), (0.4587, 0.4621, 1.5854), (0.0616, 1.3784, 4.6013)).
-ERROR_MODEL = ((0.5994, -0.0111, 0.6684), (0.3591, 0.4931, 1.6205), (0.0415, 2.1478, 4.6357))
+# (weight, mean, sd): EM fit on the rut points of the same 16 demo scenes the sigma was
+# fitted on (seeds 201-208, scales 0.35 and 0.5; 153,630 points, each scene weighted alike).
+# Not a Gaussian: |error| / sigma has its median at 0.675 but its p90 at 2.51 (a Gaussian:
+# 1.64), and the measured rut depths are shallower than the truth (median of the error +0.18
+# sigma): windows that straddle a rut wall or a step of the floor pull the depth toward the
+# ground. The mixture reproduces the |error| / sigma quantiles 0.5 / 0.8 / 0.9 / 0.95 within
+# 0.01 / 0.03 / 0.06 / 0.19 sigma.
+ERROR_MODEL = ((0.4797, 0.1358, 0.6074), (0.4587, 0.4621, 1.5854), (0.0616, 1.3784, 4.6013))
 
 
 @dataclass(frozen=True)
