@@ -92,7 +92,11 @@ class DenseConfig:
             box mean alone, floors 1-2 boxes wide read shallow: -0.99 / -0.22 mm mean error on
             rut points of a calibration scene (seed 201) at scale 0.25 / 0.35, where the
             median reads -0.43 / -0.08 (bench/analysis_dense_bias.py); at scale 1 the box mean
-            is kept (the median's noise: 0.161 mm median error against 0.129).
+            is kept (the median's noise: 0.161 mm median error against 0.129). Not the
+            default: with the sigma and error model fitted on the box mean's errors, "auto"
+            made the state probabilities worse calibrated on the evaluation scenes (worst bin
+            0.157 at scale 0.35, 0.063 at 0.5, against 0.059 / 0.055) and the half-depth width
+            of the profiles 6 mm narrow; it needs its own sigma fit.
         rut_floor_mm: the narrowest rut floor "auto" keeps (a rover wheel's flat width).
         baseline_mm: the rig's baseline; by default the paper's rig's 100 mm, replaced by
             the ``baseline_mm`` its caller gives :func:`dense_match`.
@@ -123,7 +127,7 @@ class DenseConfig:
     highpass_sigma: float | None = 4.0
     field_smooth: int = 0
     final_field_smooth: int = -1
-    field_fit: str = "auto"
+    field_fit: str = "box"
     rut_floor_mm: float = 100.0
     baseline_mm: float | None = 100.0
     fill: bool = False

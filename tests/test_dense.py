@@ -106,8 +106,8 @@ def test_blank_right_image_refines_nothing():
 
 def test_narrow_rut_floors_keep_their_level(tmp_path):
     """At scale 0.3 a rut floor is 1-2 re-centring boxes wide: the box mean mixes its walls in
-    and reads it shallow; "auto" (given the baseline) re-centres with the median across the
-    columns there. Seed 17 is not among the calibration seeds the choice was made on."""
+    and reads it shallow; field_fit "auto" (given the baseline) re-centres with the median
+    across the columns there. Seed 17 is not among the calibration seeds the choice was made on."""
     import dataclasses
 
     from lunarviz.demo import make_demo
@@ -118,7 +118,8 @@ def test_narrow_rut_floors_keep_their_level(tmp_path):
     root = tmp_path / "s"
     make_demo(root, seed=17, scale=0.3)
     base = load_rig(root / "calibration.yaml").baseline_mm
-    cfg = dataclasses.replace(ReconstructConfig(seed=0), dense=DenseConfig(baseline_mm=base))
+    dense = DenseConfig(field_fit="auto", baseline_mm=base)
+    cfg = dataclasses.replace(ReconstructConfig(seed=0), dense=dense)
     rec = reconstruct(root, cfg, write=False)
     bias = evaluate(rec.uv, rec.depth_mm, root, rec.plane.normal)["bias_mm"]
     # measured: -0.04 mm; with the box mean everywhere (field_fit "box") -0.47
