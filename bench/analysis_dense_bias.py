@@ -120,6 +120,11 @@ def analyse(root: Path, cfg: ReconstructConfig) -> dict:
             "point_mm": round(float(np.median(e_point[sel])), 3),
             "d_err_px": round(float(np.median(d_err[sel])), 4),
             "d_true_px": round(float(np.median(d_true[sel])), 1),
+            # the floor's width in the rectified image: d * width / baseline
+            "floor_px": round(float(np.median(d_true[sel])) * float(
+                json.loads((gt / "segments.json").read_text())["floor_width_mm"])
+                / float(np.linalg.norm(rect.P2[0, 3] / rect.P2[0, 0])), 1),
+            "true_depth_mm": round(float(np.median(true_depth[sel])), 2),
         })
     floor = seg_id >= 0
     ground = rec.ground & np.isfinite(d_err)
