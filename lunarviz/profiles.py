@@ -37,9 +37,9 @@ How a section is made (every ``step_mm`` along the centreline, at ``s = (k + 1/2
   class (``in_rut`` 3, rut_id 0: the gap between the rut and its ground ring, matched by
   default). The estimator is within 0.05 mm on the per-pixel truth and 0.10-0.19 mm on the
   true depths at the cloud's own points (scale 0.35-1, the points' sampling); on the
-  reconstruction the berms come out 0.4-0.6 mm low (0.6-1.1 before the dense matcher's
-  narrow-floor re-centring): the dense refinement's window smooths them with the rut wall
-  (bench/bench_profiles.py, README);
+  reconstruction the berms come out 0.6-1.1 mm low (0.4-0.6 with the dense matcher's
+  opt-in narrow-floor re-centring): the dense refinement's window smooths them with the rut
+  wall (bench/bench_profiles.py, README);
 * straightedge depth: the largest vertical gap between the profile and its upper convex hull
   (a straight edge resting on both rims, as road engineers lay it; here it spans the section,
   +-half_width_mm) over the rut (between the rims the hull bridges), with the rims' offsets;

@@ -14,7 +14,7 @@ track, and reads floor depth, width at half depth and berm height from it.
   than 2.5 m. Beyond that the reconstruction at this scale is biased itself (rut points'
   median depth error -0.64 mm at 2-2.5 m and -0.95 mm at 2.5-3 m, measured on this scene; at
   scale 0.5 -0.02 / -0.18 mm). Its berms are not asserted: the dense matching's 25 px
-  windows (58-90 mm on the ground here) smooth the 15 mm wide berms (0.4 mm low here;
+  windows (58-90 mm on the ground here) smooth the 15 mm wide berms (1.1 mm low here;
   bench numbers in the README).
 * The berms are in the cloud: the gap beside the ruts is matched (the rim class, in_rut 3)
   and the true depths at the cloud's points meet the berm target.
@@ -169,7 +169,7 @@ def test_the_berms_are_in_the_cloud(session):
     statistics, and they cover the berms: the sections of the TRUE depths at the cloud's own
     points meet the berm target (without the gap: -0.91 mm, the berms are not in the cloud).
     The reconstructed depths there are printed, not asserted: the dense windows smooth the
-    berms (-0.40 mm at this scale, -1.1 before the matcher's narrow-floor re-centring; README)."""
+    berms (-1.1 mm at this scale, -0.4 with the matcher's opt-in narrow-floor re-centring)."""
     from lunarviz import cloud_io
     from lunarviz.reconstruct import load_reconstruction
 
