@@ -207,7 +207,7 @@ def test_clients_that_leave_free_their_state(demo):
 @pytest.mark.browser
 @pytest.mark.slow
 def test_three_browser_tabs_click_at_once(demo):
-    """The same in Debian's headless chromium: 3 tabs x 30 clicks, each round a click in every
+    """The same in Debian's headless chromium: 3 tabs x 12 clicks, each round a click in every
     tab before any answer is awaited; each tab's pick lies under its click, its panel (in the
     browser) shows its own pick with the core's depth, never another tab's."""
     from playwright.sync_api import sync_playwright
@@ -226,7 +226,10 @@ def test_three_browser_tabs_click_at_once(demo):
         pytest.fail("Debian's chromium is missing: bash scripts/setup.sh --test installs it")
     data = demo["data"]
     app = ViewerApp(data, port=free_port()).start()
-    n_tabs, n_clicks = 3, 30
+    # 12 rounds: every round is a click in each tab before any answer is awaited, so each one
+    # tests the tabs' isolation; 30 rounds took ~60 s once a rut click also draws its profile
+    # plots in software WebGL (the suite's time budget; the load itself is bench_viewer_load's)
+    n_tabs, n_clicks = 3, 12
     t_sel = t_panel = 0.0
     pw = sync_playwright().start()
     browser = pw.chromium.launch(executable_path=chromium_path(), args=CHROMIUM_ARGS)
