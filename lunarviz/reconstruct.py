@@ -293,6 +293,16 @@ def fingerprint(session: Session, cfg: ReconstructConfig) -> str:
     return h.hexdigest()
 
 
+def resolve_config(session: Session, cfg: ReconstructConfig) -> ReconstructConfig:
+    """``cfg`` with its session-relative paths resolved (``soil_model``, inside the session
+    folder), as :func:`reconstruct` runs and fingerprints it: whoever checks freshness with
+    :func:`fingerprint` resolves it the same way first."""
+    if not cfg.soil_model:
+        return cfg
+    return dataclasses.replace(
+        cfg, soil_model=str(session.inside(str(cfg.soil_model), "soil_model")))
+
+
 def is_fresh(session: Session, fp: str) -> bool:
     """Every output exists and report.json carries the same fingerprint."""
     out = session.output
@@ -344,9 +354,7 @@ def reconstruct(
     cfg = config if config is not None else session_config(session)
     if cfg.method not in METHODS:
         raise InputError(f"method {cfg.method!r}: expected one of {', '.join(METHODS)}")
-    if cfg.soil_model:
-        cfg = dataclasses.replace(
-            cfg, soil_model=str(session.inside(str(cfg.soil_model), "soil_model")))
+    cfg = resolve_config(session, cfg)
     fp = fingerprint(session, cfg)
     if write and not force and is_fresh(session, fp):
         log.info("outputs in %s are fresh: skipping (use --force to redo)", session.output)

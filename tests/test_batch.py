@@ -23,10 +23,10 @@ import pyarrow.parquet as pq
 import pytest
 
 from lunarviz.batch import STATUS_FILE, TABLE_CSV, TABLE_PARQUET
-from lunarviz.batch.runner import _fingerprint, find_sessions, run_batch
+from lunarviz.batch.runner import find_sessions, run_batch
 from lunarviz.batch.table import COLUMNS, write_table
 from lunarviz.cloud_io import read_ply
-from lunarviz.reconstruct import is_fresh, session_config
+from lunarviz.reconstruct import fingerprint, is_fresh, resolve_config, session_config
 from lunarviz.session import open_session
 
 CONTRACT = (  # issue 13's table, in this order
@@ -83,7 +83,7 @@ def _snapshot(root):
 
 def _complete_or_untouched(root, rel) -> str:
     s = open_session(root / rel)
-    if is_fresh(s, _fingerprint(s, session_config(s))):
+    if is_fresh(s, fingerprint(s, resolve_config(s, session_config(s)))):
         return "complete"
     return "untouched" if not s.output.exists() else "partial"
 

@@ -22,7 +22,6 @@ and closes the client and cluster; the next run resumes.
 from __future__ import annotations
 
 import csv
-import dataclasses
 import json
 import logging
 import math
@@ -216,17 +215,6 @@ def find_sessions(traverse_dir: str | Path) -> list[Station]:
 # --------------------------------------------------------------------------- the task
 
 
-def _fingerprint(session, cfg) -> str:
-    """The fingerprint reconstruct() checks (it resolves soil_model against the session first:
-    done here the same way; tests/test_batch.py checks the two agree)."""
-    from ..reconstruct import fingerprint
-
-    if cfg.soil_model:
-        cfg = dataclasses.replace(
-            cfg, soil_model=str(session.inside(str(cfg.soil_model), "soil_model")))
-    return fingerprint(session, cfg)
-
-
 def _one_line(e: BaseException) -> str:
     text = " ".join(str(e).split())
     return text or type(e).__name__
@@ -264,7 +252,7 @@ def session_task(traverse_dir: str, rel: str, force: bool = False,
     import cv2
 
     cv2.setNumThreads(1)  # one thread per worker process (OMP_NUM_THREADS is set by the nanny)
-    from ..reconstruct import is_fresh, reconstruct, session_config
+    from ..reconstruct import fingerprint, is_fresh, reconstruct, resolve_config, session_config
     from ..session import open_session
 
     t0 = time.perf_counter()
@@ -273,7 +261,7 @@ def session_task(traverse_dir: str, rel: str, force: bool = False,
     try:
         session = open_session(Path(traverse_dir) / rel)
         cfg = session_config(session)
-        fp = out["fingerprint"] = _fingerprint(session, cfg)
+        fp = out["fingerprint"] = fingerprint(session, resolve_config(session, cfg))
         if not force and failed_fingerprint and failed_fingerprint == fp:
             out.update(error="", input_error=True, status="failed", cached=True)
             return out

@@ -40,17 +40,12 @@ def register(sub) -> argparse.ArgumentParser:
 def run(args) -> int:
     from .. import atomic
     from ..profiles import read_output, rut_profiles, section_png, section_text
-    from ..reconstruct import fingerprint, is_fresh, session_config
+    from ..reconstruct import fingerprint, is_fresh, resolve_config, session_config
     from ..session import open_session
     from ..soil import load_model
 
     session = open_session(args.session)
-    cfg = session_config(session)
-    if cfg.soil_model:  # resolved as reconstruct() resolves it, so the fingerprints agree
-        import dataclasses
-
-        cfg = dataclasses.replace(
-            cfg, soil_model=str(session.inside(str(cfg.soil_model), "soil_model")))
+    cfg = resolve_config(session, session_config(session))
     if not is_fresh(session, fingerprint(session, cfg)):
         raise SessionError(f"{session.output}: outputs missing or stale: run 'lunarviz "
                            f"reconstruct {args.session}' first")
