@@ -5,6 +5,8 @@ The CLI turns any :class:`LunarvizError` into one line on stderr and exit code 2
 
 from __future__ import annotations
 
+import math
+
 
 class LunarvizError(Exception):
     """Base class of every error lunarviz raises on purpose (bad input, not a bug)."""
@@ -36,3 +38,15 @@ class GeometryError(LunarvizError):
 
 class OutputError(LunarvizError):
     """An output file cannot be written (its folder is a file, no permission, disk full)."""
+
+
+def finite_number(text: str, what: str) -> float:
+    """``float(text)``, or an :class:`InputError` naming ``what`` and the text when it is not
+    a number or not finite (NaN, inf)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise InputError(f"{what} {text!r} is not a number") from None
+    if not math.isfinite(v):
+        raise InputError(f"{what} {text!r} is not a finite number")
+    return v

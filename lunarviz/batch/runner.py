@@ -33,7 +33,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .. import __version__
-from ..errors import InputError, LunarvizError, OutputError, SessionError
+from ..errors import InputError, LunarvizError, OutputError, SessionError, finite_number
 from . import STATUS_FILE, TRAVERSE_CSV
 
 log = logging.getLogger(__name__)
@@ -117,13 +117,7 @@ def _walk_sessions(root: Path) -> list[str]:
 def _number(text: str, where: str, column: str) -> float:
     if text is None or not text.strip():
         return math.nan
-    try:
-        v = float(text)
-    except ValueError:
-        raise InputError(f"{where}: {column} {text!r} is not a number") from None
-    if not math.isfinite(v):
-        raise InputError(f"{where}: {column} {text!r} is not a finite number")
-    return v
+    return finite_number(text, f"{where}: {column}")
 
 
 def _read_listing(root: Path) -> list[dict]:

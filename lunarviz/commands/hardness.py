@@ -4,21 +4,15 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import InputError, finite_number
 
 
 def _depth(text: str, what: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise InputError(f"{what} {text!r} is not a number") from None
-    if not math.isfinite(v):
-        raise InputError(f"{what} {text!r} is not a finite number")
+    v = finite_number(text, what)
     if v < 0:
         raise InputError(f"{what} {v} is negative: a rut depth below the ground is >= 0 mm")
     return v
