@@ -28,7 +28,6 @@ session's reconstruction (report.json's wall time).
 from __future__ import annotations
 
 import argparse
-import ast
 import json
 import math
 import platform
@@ -45,43 +44,11 @@ if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from lunarviz import cloud_io  # noqa: E402
+from lunarviz.evaluate import scene_relief, true_section  # noqa: E402
 from lunarviz.plane import Plane  # noqa: E402
 from lunarviz.profiles import RutLine, read_output, rut_profiles  # noqa: E402
 
 STEP = 50.0
-
-
-def scene_of(root: Path):
-    from lunarviz.scene import SceneConfig, layout_segments, layout_tracks
-
-    sj = json.loads((root / "ground_truth" / "scene.json").read_text())
-
-    def lit(v):
-        return ast.literal_eval(v) if isinstance(v, str) else v
-
-    cfg = SceneConfig(**{k: tuple(v) if isinstance(v, list) else v
-                         for k, v in lit(sj["config"]).items()})
-    lc = lit(sj["left_camera_in_ground"])
-    tracks = layout_tracks(cfg)
-    return (cfg, np.array(lc["R_cam_ground"]), np.array(lc["C_ground_mm"]), tracks,
-            layout_segments(cfg, tracks))
-
-
-def true_section(scene, sec, step=STEP):
-    from lunarviz.scene import _rut_relief  # the analytic relief (no roughness)
-
-    cfg, R, C, tracks, segs = scene
-    c, d, lf = R.T @ sec.centre_mm + C, R.T @ sec.direction, R.T @ sec.left
-    t = np.arange(-200.0, 200.01, 0.25)
-    a = np.linspace(-step / 2, step / 2, 41)
-    z = _rut_relief(cfg, c[0] + t[None] * lf[0] + a[:, None] * d[0],
-                    c[1] + t[None] * lf[1] + a[:, None] * d[1], tracks, segs).mean(axis=0)
-    i0 = int(np.argmin(z))
-    floor = -float(z[i0])
-    lo = i0 - int(np.argmax(z[i0::-1] >= -floor / 2))
-    hi = i0 + int(np.argmax(z[i0:] >= -floor / 2))
-    berm = max(z[(t < t[lo]) & (t > t[lo] - 60)].max(), z[(t > t[hi]) & (t < t[hi] + 60)].max())
-    return floor, float(t[hi] - t[lo]), float(berm)
 
 
 def errors(profiles, scene):
@@ -92,7 +59,7 @@ def errors(profiles, scene):
         for s in pr.sections:
             if not math.isfinite(s.floor_depth_mm):
                 continue
-            f, w, b = true_section(scene, s)
+            f, w, b = true_section(scene, s, STEP, dt_mm=0.25, n_along=41)
             rows.append((s.floor_depth_mm - f, s.width_mm - w, s.berm_height_mm - b,
                          s.straightedge_depth_mm - (f + b), s.centre_mm[2],
                          abs(s.floor_depth_mm - f) / s.floor_sigma_mm))
@@ -125,7 +92,7 @@ def clouds(root: Path):
 
 
 def run_session(root: Path) -> list[dict]:
-    scene = scene_of(root)
+    scene = scene_relief(root)
     rep = json.loads((root / "output" / "report.json").read_text())
     rec_s = sum(v for k, v in rep.get("timings_s", {}).items() if isinstance(v, (int, float)))
     res = []

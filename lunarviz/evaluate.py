@@ -10,7 +10,8 @@ The true depth of a point is ``ground_truth/depth_mm.npy`` bilinearly interpolat
 (u, v).
 
 :func:`rut_detection` scores a predicted rut mask against ``ground_truth/rut_ids.png`` and
-``ruts.json`` within the working range.
+``ruts.json`` within the working range. :func:`scene_relief` and :func:`true_section` give the
+analytic relief across a rut section (floor, width at half depth, berm), for the profiles.
 """
 
 from __future__ import annotations
@@ -236,3 +237,46 @@ def rut_detection(pred_mask: np.ndarray, session_root: str | Path,
     out["found_required"] = sum(f["found"] for f in req)
     out["feature_recall"] = out["found_required"] / len(req) if req else nan
     return out
+
+
+def scene_relief(session_root: str | Path) -> tuple:
+    """The demo scene's analytic relief from ``ground_truth/scene.json``: (SceneConfig,
+    R_cam_ground, C_ground_mm, tracks, segments), for :func:`true_section`."""
+    import ast
+
+    from .scene import SceneConfig, layout_segments, layout_tracks
+
+    sj = json.loads((Path(session_root) / "ground_truth" / "scene.json").read_text())
+
+    def lit(v):
+        return ast.literal_eval(v) if isinstance(v, str) else v
+
+    cfg = SceneConfig(**{k: tuple(v) if isinstance(v, list) else v
+                         for k, v in lit(sj["config"]).items()})
+    lc = lit(sj["left_camera_in_ground"])
+    tracks = layout_tracks(cfg)
+    return (cfg, np.array(lc["R_cam_ground"]), np.array(lc["C_ground_mm"]), tracks,
+            layout_segments(cfg, tracks))
+
+
+def true_section(relief: tuple, sec, step_mm: float, dt_mm: float = 0.5,
+                 n_along: int = 21) -> tuple[float, float, float]:
+    """(floor depth, width at half depth, berm height), mm, of the scene's analytic relief
+    (no roughness) across the section ``sec`` (a :class:`lunarviz.profiles.Section`: its
+    centre, direction and left in the camera frame), averaged over ``n_along`` lines within
+    +-step/2 along the track, sampled every ``dt_mm`` across it; the berm is the highest point
+    within 60 mm outside the half-depth crossings, as the profiles measure it."""
+    from .scene import _rut_relief
+
+    cfg, R, C, tracks, segs = relief
+    c, d, lf = R.T @ sec.centre_mm + C, R.T @ sec.direction, R.T @ sec.left
+    t = np.arange(-200.0, 200.0 + dt_mm / 50, dt_mm)
+    a = np.linspace(-step_mm / 2, step_mm / 2, n_along)
+    z = _rut_relief(cfg, c[0] + t[None, :] * lf[0] + a[:, None] * d[0],
+                    c[1] + t[None, :] * lf[1] + a[:, None] * d[1], tracks, segs).mean(axis=0)
+    i0 = int(np.argmin(z))
+    floor = -float(z[i0])
+    lo = i0 - int(np.argmax(z[i0::-1] >= -floor / 2))
+    hi = i0 + int(np.argmax(z[i0:] >= -floor / 2))
+    berm = max(z[(t < t[lo]) & (t > t[lo] - 60)].max(), z[(t > t[hi]) & (t < t[hi] + 60)].max())
+    return floor, float(t[hi] - t[lo]), float(berm)

@@ -24,7 +24,6 @@ track, and reads floor depth, width at half depth and berm height from it.
 
 from __future__ import annotations
 
-import ast
 import json
 import math
 import shutil
@@ -33,6 +32,7 @@ import cv2
 import numpy as np
 import pytest
 
+from lunarviz.evaluate import scene_relief, true_section
 from lunarviz.plane import Plane
 from lunarviz.profiles import RutLine, read_output, rut_profiles, section_at, station_of
 
@@ -52,41 +52,6 @@ def session(tmp_path_factory):
     return root
 
 
-def _scene(root):
-    from lunarviz.scene import SceneConfig, layout_segments, layout_tracks
-
-    sj = json.loads((root / "ground_truth" / "scene.json").read_text())
-
-    def lit(v):
-        return ast.literal_eval(v) if isinstance(v, str) else v
-
-    cfg = {k: tuple(v) if isinstance(v, list) else v for k, v in lit(sj["config"]).items()}
-    cfg = SceneConfig(**cfg)
-    lc = lit(sj["left_camera_in_ground"])
-    tracks = layout_tracks(cfg)
-    return cfg, np.array(lc["R_cam_ground"]), np.array(lc["C_ground_mm"]), tracks, \
-        layout_segments(cfg, tracks)
-
-
-def _true_section(scene, sec, step=STEP):
-    """(floor depth, width at half depth, berm height) of the scene's relief across ``sec``."""
-    from lunarviz.scene import _rut_relief  # the analytic relief (no roughness)
-
-    cfg, R, C, tracks, segs = scene
-    c, d, lf = R.T @ sec.centre_mm + C, R.T @ sec.direction, R.T @ sec.left
-    t = np.arange(-200.0, 200.01, 0.5)
-    a = np.linspace(-step / 2, step / 2, 21)
-    X = c[0] + t[None, :] * lf[0] + a[:, None] * d[0]
-    Y = c[1] + t[None, :] * lf[1] + a[:, None] * d[1]
-    z = _rut_relief(cfg, X, Y, tracks, segs).mean(axis=0)
-    i0 = int(np.argmin(z))
-    floor = -float(z[i0])
-    lo = i0 - int(np.argmax(z[i0::-1] >= -floor / 2))
-    hi = i0 + int(np.argmax(z[i0:] >= -floor / 2))
-    berm = max(z[(t < t[lo]) & (t > t[lo] - 60)].max(), z[(t > t[hi]) & (t < t[hi] + 60)].max())
-    return floor, float(t[hi] - t[lo]), float(berm)
-
-
 def _errors(profiles, scene, zmax=math.inf):
     rows = []
     for pr in profiles:
@@ -95,7 +60,7 @@ def _errors(profiles, scene, zmax=math.inf):
         for s in pr.sections:
             if not math.isfinite(s.floor_depth_mm) or s.centre_mm[2] > zmax:
                 continue
-            f, w, b = _true_section(scene, s)
+            f, w, b = true_section(scene, s, STEP)
             rows.append((s.floor_depth_mm - f, s.width_mm - w, s.berm_height_mm - b,
                          abs(s.floor_depth_mm - f) / s.floor_sigma_mm))
     return np.array(rows)
@@ -113,7 +78,7 @@ def test_sections_on_the_scene_truth_meet_the_targets(session):
             for f in feats if f["kind"] == "track"]
     prs = rut_profiles(P, D, None, ids, plane, ruts, STEP, states=False)
     assert [pr.rut for pr in prs] == [r.id for r in ruts] and len(prs) == 2
-    E = _errors(prs, _scene(session))
+    E = _errors(prs, scene_relief(session))
     assert len(E) >= 60
     med = np.nanmedian(E, axis=0)
     assert abs(med[0]) <= 0.2, f"floor depth median error {med[0]:.3f} mm"
@@ -128,14 +93,14 @@ def test_reconstructed_sections_and_outputs(session):
     rec = read_output(out)
     prs = rut_profiles(rec.points_mm, rec.depth_mm, rec.sigma_depth_mm, rec.rut_id, rec.plane,
                        rec.ruts, rec.step_mm)
-    E = _errors(prs, _scene(session), zmax=2500.0)
+    E = _errors(prs, scene_relief(session), zmax=2500.0)
     assert len(E) >= 40
     med = np.nanmedian(E, axis=0)
     assert abs(med[0]) <= 0.2, f"floor depth median error {med[0]:.3f} mm"
     assert abs(med[1]) <= 5.0, f"width at half depth median error {med[1]:.2f} mm"
     # the floor's sigma is honest to a factor ~1.3 (a Gaussian's median |z| is 0.674; with
     # one independent value per point instead of per 7.5 mm of floor it was 1.5 here)
-    z = np.median(_errors(prs, _scene(session))[:, 3])
+    z = np.median(_errors(prs, scene_relief(session))[:, 3])
     assert 0.45 < z < 1.0, f"median |floor error| / floor sigma {z:.2f}"
     # profiles.csv: one row per section, the same numbers; ruts.json: the medians
     import csv
@@ -200,7 +165,7 @@ def test_the_berms_are_in_the_cloud(session):
     pl = json.loads((gt / "plane.json").read_text())
     tplane = Plane(np.array(pl["normal"]), pl["offset_mm"], None, 0.0, 0, 0.0)
     out_c = read_output(out)
-    scene = _scene(session)
+    scene = scene_relief(session)
     args = (out_c.rut_id, tplane, out_c.ruts, STEP)
     E = _errors(rut_profiles(P[v, u].astype(np.float64), D[v, u].astype(np.float64), None,
                              *args, states=False), scene)
