@@ -19,8 +19,6 @@ the legend.
 
 from __future__ import annotations
 
-import html
-
 import numpy as np
 
 from ..state_probability import column_name, probability_columns
@@ -80,16 +78,11 @@ def colours(data: ViewerData) -> np.ndarray:
 
 def legend_html(data: ViewerData) -> str:
     """Swatches with the point count of each class, and what is shown."""
-    rows = []
-    for label, rgb, mask in classes(data):
-        rows.append(
-            '<tr><td><span style="display:inline-block;width:14px;height:14px;'
-            f'background:rgb{rgb};border:1px solid #444"></span></td>'
-            f'<td style="padding-left:6px">{html.escape(label)}</td>'
-            f'<td style="text-align:right;padding-left:8px">{int(mask.sum())}</td></tr>')
-    return ('<div style="font-size:12px"><b>state confidence</b>: probability of the most '
-            'probable soil state, from the depth and its sigma (points)'
-            f'<table>{"".join(rows)}</table></div>')
+    from .overlays import swatch_table
+
+    return swatch_table("<b>state confidence</b>: probability of the most probable soil state, "
+                        "from the depth and its sigma (points)",
+                        [(label, rgb, int(mask.sum())) for label, rgb, mask in classes(data)])
 
 
 def point_text(data: ViewerData, i: int) -> str:

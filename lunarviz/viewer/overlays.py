@@ -182,20 +182,24 @@ def legend_image(overlay: str) -> np.ndarray | None:
     return None
 
 
+def swatch_table(caption_html: str, rows) -> str:
+    """HTML legend: ``caption_html`` over a table of (label, RGB, point count) rows, each a
+    colour swatch, its label (escaped) and its count."""
+    cells = "".join(
+        '<tr><td><span style="display:inline-block;width:14px;height:14px;'
+        f'background:rgb{tuple(rgb)};border:1px solid #444"></span></td>'
+        f'<td style="padding-left:6px">{html.escape(label)}</td>'
+        f'<td style="text-align:right;padding-left:8px">{n}</td></tr>' for label, rgb, n in rows)
+    return f'<div style="font-size:12px">{caption_html}<table>{cells}</table></div>'
+
+
 def legend_html(data: ViewerData, overlay: str) -> str:
     """HTML legend text: swatches + counts for the state overlay, a caption otherwise."""
     if overlay == "state":
-        rows = []
-        for label, rgb, mask in state_classes(data):
-            n = int(mask.sum())  # absent classes keep their row: the scale is fixed
-            rows.append(
-                '<tr><td><span style="display:inline-block;width:14px;height:14px;'
-                f'background:rgb{rgb};border:1px solid #444"></span></td>'
-                f'<td style="padding-left:6px">{html.escape(label)}</td>'
-                f'<td style="text-align:right;padding-left:8px">{n}</td></tr>'
-            )
-        return ('<div style="font-size:12px"><b>soil state</b> (points)'
-                f'<table>{"".join(rows)}</table></div>')
+        # absent classes keep their row: the scale is fixed
+        return swatch_table("<b>soil state</b> (points)",
+                            [(label, rgb, int(mask.sum())) for label, rgb, mask
+                             in state_classes(data)])
     if overlay == "image":
         return '<div style="font-size:12px"><b>image colour</b> (left image)</div>'
     if overlay == "confidence":
@@ -208,20 +212,13 @@ def legend_html(data: ViewerData, overlay: str) -> str:
         kinds = {r.id: r.kind for r in data.ruts}
         rim = (np.asarray(data.rim, bool) & (ids == 0) if data.rim is not None
                else np.zeros(len(data), bool))
-        rows = []
         entries = [(int(v), rut_rgb(int(v)), (ids == v) & ~rim) for v in np.unique(ids)]
         if rim.any():
             entries.insert(1 if entries and entries[0][0] == 0 else 0, (-1, RIM_RGB, rim))
-        for k, rgb, sel in entries:
-            label = ("rim (between rut and ground ring)" if k < 0 else "no rut" if k == 0
-                     else f"rut {k}" + (f" ({kinds[k]})" if k in kinds else ""))
-            rows.append(
-                '<tr><td><span style="display:inline-block;width:14px;height:14px;'
-                f'background:rgb{rgb};border:1px solid #444"></span></td>'
-                f'<td style="padding-left:6px">{html.escape(label)}</td>'
-                f'<td style="text-align:right;padding-left:8px">{int(sel.sum())}</td></tr>')
-        return ('<div style="font-size:12px"><b>rut id</b> (points)'
-                f'<table>{"".join(rows)}</table></div>')
+        return swatch_table("<b>rut id</b> (points)", [
+            ("rim (between rut and ground ring)" if k < 0 else "no rut" if k == 0
+             else f"rut {k}" + (f" ({kinds[k]})" if k in kinds else ""), rgb, int(sel.sum()))
+            for k, rgb, sel in entries])
     nan = {"depth": data.depth_mm, "hardness": data.hardness_kgcm2,
            "sigma": data.sigma_depth_mm}[overlay]
     n_nan = int((~np.isfinite(nan)).sum())
