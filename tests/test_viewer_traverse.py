@@ -13,12 +13,12 @@ import pyarrow.parquet as pq
 import pytest
 from test_traverse_plots import contract_table, table_rows
 from viewer_browser import (
-    CHROMIUM_ARGS,
-    VIEWPORT,
-    chromium_path,
+    browser_page,
     free_port,
     project,
+    require_chromium,
     set_camera,
+    wait_camera,
     wait_for,
     wait_rendered,
 )
@@ -163,27 +163,22 @@ def test_protocol_click_a_station_then_a_point_then_back(tmp_path):
 @pytest.mark.browser
 @pytest.mark.slow
 def test_map_click_station_and_back(tmp_path_factory):
-    from playwright.sync_api import sync_playwright
     from test_traverse_demo import batched_traverse
 
-    if chromium_path() is None:
-        pytest.fail("Debian's chromium is missing: bash scripts/setup.sh --test installs it")
+    require_chromium()
     demo, _, _ = batched_traverse(tmp_path_factory)
     viewer = tv.TraverseViewer(demo.root, port=free_port()).start()
-    pw = sync_playwright().start()
-    browser = pw.chromium.launch(executable_path=chromium_path(), args=CHROMIUM_ARGS)
     try:
-        page = browser.new_page(viewport=VIEWPORT)
+        _click_station_and_back(viewer)
+    finally:
+        viewer.stop()
+
+
+def _click_station_and_back(viewer) -> None:
+    with browser_page() as (_, page):
         page.goto(viewer.url)
         tab = wait_for(lambda: next(iter(viewer.tabs.values()), None), what="the tab")
-
-        def has_camera():
-            try:
-                return tab.client.camera.image_height > 0
-            except AssertionError:
-                return False
-
-        wait_for(has_camera, what="the camera message")
+        wait_camera(tab.client)
         assert tab.mode == "map"
         wait_for(lambda: page.get_by_text(tv.OPEN_LABEL).count(), what="the map's GUI")
         body = page.inner_text("body")
@@ -209,10 +204,6 @@ def test_map_click_station_and_back(tmp_path_factory):
         wait_for(lambda: tab.mode == "map" and page.get_by_text(tv.OPEN_LABEL).count(),
                  what="the map again")
         assert view.closed and tab.view is None
-    finally:
-        browser.close()
-        pw.stop()
-        viewer.stop()
 
 
 def test_a_long_traverse_is_one_point_cloud_and_a_number_field(tmp_path):

@@ -68,15 +68,20 @@ def connect(app, page, known: set[int]):
     view = wait_for(lambda: next((v for k, v in list(app.views.items()) if k not in known), None),
                     what="the tab's websocket connection")
     known.add(view.client.client_id)
+    wait_camera(view.client, "the tab's camera message")
+    return view
+
+
+def wait_camera(client, what: str = "the camera message") -> None:
+    """Wait until the browser has sent its camera state (viser raises before it has)."""
 
     def has_camera():
         try:
-            return view.client.camera.image_height > 0
+            return client.camera.image_height > 0
         except AssertionError:
             return False
 
-    wait_for(has_camera, what="the tab's camera message")
-    return view
+    wait_for(has_camera, what=what)
 
 
 def set_camera(view, position, look_at, up, timeout=10.0):
