@@ -15,6 +15,7 @@ cyan) and the stage images under ``<frame>_<cue>_stages/``.
 Cues ``tracks_cam*`` / ``tracks_ortho*`` add the frame's camera model
 (tests/data/real_frames/cameras.json, see lunarviz/groundview.py): far-field bands rejected;
 ``_nohw``: without the rover-hardware test (bands beside long straight edges kept, as before);
+``_nogrow``: without growing the bands into the smooth soil beside them (``track_grow``);
 ``_follow``: bands followed past their ends on the ground-plane view; ``_ortho``: the band search
 on the ground-plane view itself.
 
@@ -31,6 +32,13 @@ rejected as rover hardware: Spirit sol 1869 11.6 % -> 0.0 % claimed with and wit
 the other frames unchanged (tracks_cam_nohw: as before); tracks_cam_follow then 0.712 / 0.206 /
 0.173, 0.0 % / 0.0 %. The no-track target is met; the IoU targets (0.85, 0.8) are NOT;
 the last lines say so.
+Then (2026-12-23) the bands grown into the smooth soil beside them and the gaps the frame's
+edge cuts open filled (``RutConfig.track_grow``, on; ``tracks_cam_nogrow`` is the row before
+it, same run): NLF 0.712 -> 0.865 (precision 0.96 -> 0.93, recall 0.73 -> 0.93; original
+0.714 -> 0.870): target met on the copy and the original; Spirit sol 1902 0.212 -> 0.212
+(precision 0.84 -> 0.77), sol 1907 0.143 -> 0.143; no-track frames 0.0 % / 0.0 % (no band kept,
+nothing to grow from; without the camera NRF 2.1 -> 2.6 %). Spirit targets NOT met. 2-4 s per
+frame on the loaded machine (the growth: ~0.1-0.3 s of it); the whole bench 3 min 52 s.
 """
 
 from __future__ import annotations
@@ -105,6 +113,7 @@ def main(out: Path) -> int:
             cc = RutConfig(cue="tracks", camera=cam, wheel_width_m=cam_spec["wheel_width_m"])
             cfgs["tracks_cam"] = cc
             cfgs["tracks_cam_nohw"] = replace(cc, hardware_edge_frac=0.0)
+            cfgs["tracks_cam_nogrow"] = replace(cc, track_grow=False)
             cfgs["tracks_cam_follow"] = replace(cc, track_follow=True)
             cfgs["tracks_ortho"] = replace(cc, ortho_search=True)
             cfgs["tracks_ortho_follow"] = replace(cc, ortho_search=True, track_follow=True,
