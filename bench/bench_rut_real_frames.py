@@ -38,7 +38,8 @@ it, same run): NLF 0.712 -> 0.865 (precision 0.96 -> 0.93, recall 0.73 -> 0.93; 
 0.714 -> 0.870): target met on the copy and the original; Spirit sol 1902 0.212 -> 0.212
 (precision 0.84 -> 0.77), sol 1907 0.143 -> 0.143; no-track frames 0.0 % / 0.0 % (no band kept,
 nothing to grow from; without the camera NRF 2.1 -> 2.6 %). Spirit targets NOT met. 2-4 s per
-frame on the loaded machine (the growth: ~0.1-0.3 s of it); the whole bench 3 min 52 s.
+frame on the loaded machine; grow_smooth itself 0.06-0.09 s on the copies and 0.3-0.4 s on
+frames of 1024-1288 px (its 1024 px grid), 3-5 % / 15-20 % of the cue's time in the same run.
 """
 
 from __future__ import annotations
