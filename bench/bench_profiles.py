@@ -11,16 +11,20 @@ floor depth, width at half depth, berm height, and the straightedge depth agains
 floor + berm. Three clouds per session:
 
 * ``recon``: the reconstruction (points, depth below the fitted plane), as ``lunarviz
-  reconstruct`` writes it (gap 1, ``match_gap = true``, the default: the gap between the rut
-  and its ground ring matched too, where the berms are: the rim class) and without it (gap 0;
-  the peer of the rim class's time: reconstruct's and its match stage's wall time, ratio);
+  reconstruct`` writes it, three ways: without the gap (gap 0), with the gap between the rut
+  and its ground ring matched (gap 1, ``match_gap = true``, the default: the berms' points,
+  the rim class) by the first dense pass only (rim 0) and with the gap's second,
+  small-window pass (rim W, ``rim_window``, the default; :mod:`lunarviz.rim`). Their wall and
+  CPU times are each other's peers (reconstruct's and its match stage's, ratios in one run);
 * ``truth@points``: the same points' true surface points and depths (ground_truth/
   points_mm.npy, depth_mm.npy at their pixels) on the true plane: what the estimator makes of
   exact depths where the reconstruction has points;
 * ``truth``: every 2nd pixel of the per-pixel truth (the estimator alone).
 
 Prints median errors over the sections (and the sections nearer than 2.5 m), the median of
-|floor error| / floor sigma (a Gaussian's: 0.674) and the time of
+|floor error| / floor sigma (a Gaussian's: 0.674), per point class (rut, rim) the median
+depth error against the truth at the point's pixel and the median |error| / sigma, and the
+time of
 ``rut_profiles``. Speed peer: none does rut sections; the time is reported as a share of the
 session's reconstruction (report.json's wall time).
 """
@@ -47,6 +51,7 @@ from lunarviz import cloud_io  # noqa: E402
 from lunarviz.evaluate import scene_relief, true_section  # noqa: E402
 from lunarviz.plane import Plane  # noqa: E402
 from lunarviz.profiles import RutLine, read_output, rut_profiles  # noqa: E402
+from lunarviz.reconstruct import ReconstructConfig  # noqa: E402
 
 STEP = 50.0
 
@@ -91,6 +96,23 @@ def clouds(root: Path):
                     truth_ruts)
 
 
+def point_errors(root: Path) -> dict:
+    """Per point class (rut: in_rut 1-2, rim: 3) the median depth error (reconstructed - true
+    at the point's pixel, mm), the median |error| / sigma and the count."""
+    ply = cloud_io.read_ply(root / "output" / "cloud.ply")
+    D = np.load(root / "ground_truth" / "depth_mm.npy")
+    u = np.clip(np.round(ply["u"]).astype(int), 0, D.shape[1] - 1)
+    v = np.clip(np.round(ply["v"]).astype(int), 0, D.shape[0] - 1)
+    err = ply["depth_mm"].astype(np.float64) - D[v, u]
+    z = np.abs(err) / ply["sigma_depth_mm"].astype(np.float64)
+    out = {}
+    for cls, sel in (("rut", np.isin(ply["in_rut"], (1, 2))), ("rim", ply["in_rut"] == 3)):
+        ok = sel & np.isfinite(err) & np.isfinite(z)
+        if ok.any():
+            out[cls] = (float(np.median(err[ok])), float(np.median(z[ok])), int(ok.sum()))
+    return out
+
+
 def run_session(root: Path) -> list[dict]:
     scene = scene_relief(root)
     rep = json.loads((root / "output" / "report.json").read_text())
@@ -118,6 +140,8 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--sessions", default=None, help="comma-separated demo sessions to use")
     ap.add_argument("--keep", default=None, help="render into this folder (kept)")
+    ap.add_argument("--rim-window", type=int, default=None,
+                    help="the rim pass's window, px (default: ReconstructConfig's)")
     a = ap.parse_args(argv)
     lv = [sys.executable, "-m", "lunarviz"]
     if a.sessions:
@@ -130,15 +154,18 @@ def main(argv=None) -> int:
             subprocess.run(lv + ["demo", str(r), "--scale", sc, "--seed", str(a.seed)],
                            check=True, stdout=subprocess.DEVNULL)
             roots.append(r)
+    rim_w = a.rim_window if a.rim_window is not None else ReconstructConfig().rim_window
+    variants = [(False, 0), (True, 0)] + ([(True, rim_w)] if rim_w else [])
     runs = []
     work = Path(tempfile.mkdtemp(prefix="bench_profiles_gap_"))
     for r in roots:
-        for gap in (False, True):  # the cloud as reconstruct writes it, and with match_gap
-            c = work / f"{r.name}_gap{int(gap)}"
+        for gap, rw in variants:  # without the gap, the gap by the first pass, the rim pass
+            c = work / f"{r.name}_gap{int(gap)}_rim{rw}"
             shutil.copytree(r, c, ignore=shutil.ignore_patterns("output"))
-            (c / "session.toml").write_text(f"[reconstruct]\nmatch_gap = {str(gap).lower()}\n")
+            (c / "session.toml").write_text(f"[reconstruct]\nmatch_gap = {str(gap).lower()}\n"
+                                            f"rim_window = {rw}\n")
             subprocess.run(lv + ["reconstruct", str(c)], check=True, stdout=subprocess.DEVNULL)
-            runs.append((c, gap))
+            runs.append((c, gap, rw))
     cpu = next((ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo")
                 if ln.startswith("model name")), platform.machine())
     print(f"machine: {cpu}, {len(open('/proc/cpuinfo').read().split('processor')) - 1} "
@@ -146,30 +173,37 @@ def main(argv=None) -> int:
     print("median error over sections (mm): floor, width at half depth, berm, straightedge - "
           "(floor + berm); the same nearer than 2.5 m")
     walls = {}
-    for r, gap in runs:
+    for r, gap, rw in runs:
         rep = json.loads((r / "output" / "report.json").read_text())
         t, c = rep.get("timings_s", {}), rep.get("timings_cpu_s", {})
-        walls[(r.name.rsplit("_gap", 1)[0], gap)] = (
+        walls[(r.name.rsplit("_gap", 1)[0], gap, rw)] = (
             sum(v for v in t.values() if isinstance(v, (int, float))), sum(c.values()),
             c.get("match", math.nan), rep["counts"]["points"])
-    for (name, gap), (w, cpu, mt, n) in walls.items():
-        if gap and (name, False) in walls:  # the cost of the rim class: the same bench's peer
-            w0, cpu0, m0, n0 = walls[(name, False)]
-            print(f"{name}: with the gap matched vs without: points {n} vs {n0} "
-                  f"({n / n0:.2f}x); reconstruct CPU {cpu:.2f} vs {cpu0:.2f} s "
-                  f"({cpu / cpu0:.2f}x), wall {w:.2f} vs {w0:.2f} s ({w / w0:.2f}x); match stage "
-                  f"CPU {mt:.2f} vs {m0:.2f} s ({mt / m0:.2f}x)")
-    for r, gap in runs:
+    for (name, gap, rw), (w, cpu, mt, n) in walls.items():
+        peer = (name, False, 0) if not rw else (name, True, 0)
+        if not gap or peer not in walls:
+            continue
+        what = "the gap matched vs not" if not rw else f"the rim pass ({rw} px) vs not"
+        w0, cpu0, m0, n0 = walls[peer]
+        print(f"{name}: {what}: points {n} vs {n0} "
+              f"({n / n0:.2f}x); reconstruct CPU {cpu:.2f} vs {cpu0:.2f} s "
+              f"({cpu / cpu0:.2f}x), wall {w:.2f} vs {w0:.2f} s ({w / w0:.2f}x); match stage "
+              f"CPU {mt:.2f} vs {m0:.2f} s ({mt / m0:.2f}x)")
+    for r, gap, rw in runs:
         scale = json.loads((r / "ground_truth" / "scene.json").read_text()).get("scale")
         for row in run_session(r):
-            if gap and row["cloud"] == "truth":
+            if (gap or rw) and row["cloud"] == "truth":
                 continue  # the same as without the gap
-            print(f"scale {scale} gap {int(gap)} {row['cloud']:>13} {row['points']:7d} pts "
+            print(f"scale {scale} gap {int(gap)} rim {rw:2d} {row['cloud']:>13} "
+                  f"{row['points']:7d} pts "
                   f"{row['sections']:4d} sections: floor {row['floor']:+.3f} width "
                   f"{row['width']:+.2f} berm {row['berm']:+.3f} straightedge "
                   f"{row['straightedge']:+.3f} | <2.5 m: floor {row['floor<2.5m']:+.3f} "
                   f"width {row['width<2.5m']:+.2f} berm {row['berm<2.5m']:+.3f} | median "
                   f"|floor err|/sigma {row['z_floor']:.2f} | {row['time_s']:.2f} s")
+        for cls, (err, z, n) in point_errors(r).items():
+            print(f"scale {scale} gap {int(gap)} rim {rw:2d} {cls} points: {n} median depth "
+                  f"error {err:+.3f} mm, median |error| / sigma {z:.2f}")
     return 0
 
 

@@ -79,6 +79,11 @@ class ReconstructConfig:
             rut's depth over them), so no depth rule sorts them (calling the ones deeper than
             1.5 mm rut: rut precision 0.84; letting the refinement grow into the gap: 0.87).
             The berms need this: without it they are not in the cloud at all.
+        rim_window: with ``match_gap``, the gap's pixels are refined a second time with a
+            window of this many px (odd; 0: not), from the first pass's field
+            (:func:`lunarviz.rim.refine_rim`): the first pass's window smooths the berms into
+            the rut's wall. Only the gap's disparities and sigmas change; the rut's and the
+            ring's stay the first pass's bit for bit.
         profile_step_mm: spacing of the transverse rut sections along each rut's centreline
             (output/profiles.csv, :mod:`lunarviz.profiles`).
         dense_stride: keep every k-th rectified pixel along x and y in the output cloud
@@ -119,6 +124,7 @@ class ReconstructConfig:
     ground_margin_frac: float = 0.04
     ground_gap_frac: float = 0.01
     match_gap: bool = True
+    rim_window: int = 9
     profile_step_mm: float = 50.0
     dense_stride: int = 2
     dense_refined_only: bool = True
@@ -660,6 +666,12 @@ def _match_stage(left, right, rect, rl, rr, rs: _Ruts, cfg: ReconstructConfig) -
     surface = rs.finding.surface.usable if rs.finding is not None else None
     dm = dense_match(rl, rr, region_r, cfg.dense, bounds=bounds, surface=surface,
                      baseline_mm=rect.baseline_mm if rect.metric else None)
+    rim = None
+    if rs.gap_r is not None and cfg.rim_window and cfg.dense.refine:
+        from .rim import refine_rim
+
+        rim = refine_rim(rl, rr, dm, rs.gap_r & ~rs.region_r, cfg.dense, cfg.rim_window)
+        dm = rim.after
     sel = region_r & np.isfinite(dm.disparity)
     if cfg.dense_refined_only and cfg.dense.refine:
         sel &= dm.refined
@@ -679,8 +691,12 @@ def _match_stage(left, right, rect, rl, rr, rs: _Ruts, cfg: ReconstructConfig) -
         "kept_px": int(len(xs)),
     }
     uv = rect.original_at(xs, ys)
-    return {"rect_xy": np.column_stack([xs, ys]).astype(np.float64), "disparity": d, "uv": uv,
-            "counts": counts, "dmap": dm, "region_r": region_r}
+    out = {"rect_xy": np.column_stack([xs, ys]).astype(np.float64), "disparity": d, "uv": uv,
+           "counts": counts, "dmap": dm, "region_r": region_r}
+    if rim is not None:
+        counts.update({f"rim_{k}": v for k, v in rim.counts.items()})
+        out["rim"] = rim
+    return out
 
 
 def rect_to_original_region(rect, rs: _Ruts) -> np.ndarray:
@@ -710,7 +726,11 @@ def _triangulate_stage(rect, m: dict, cfg: ReconstructConfig) -> tuple[Triangula
         if "dmap" in m:  # dense: one sigma per pixel from what the matcher knows
             from .dense import disparity_sigma_px
 
-            sig = disparity_sigma_px(m["dmap"], rect.P1, cfg.dense.window)
+            rim = m.get("rim")  # the gap's second pass: its own sigma there, the rest as is
+            sig = disparity_sigma_px(rim.before if rim else m["dmap"], rect.P1,
+                                     cfg.dense.window)
+            if rim is not None:
+                sig = rim.sigma_px(sig, rect.P1)
             xi, yi = np.round(xy[:, 0]).astype(np.int64), np.round(xy[:, 1]).astype(np.int64)
             sigma_d = sig[yi, xi].astype(np.float64)
         tri = triangulate_disparity(rect.P1, rect.P2, xy[:, 0], xy[:, 1], m["disparity"],
