@@ -87,7 +87,14 @@ Two cues (``RutConfig.cue``):
        growth ([2]_: 0.745, sol 1869 15.6 %) grew at the 512 px grid, with no gap filling, from
        the solar panel's band, which is now rejected. NLF 0.846-0.871 over a texture threshold
        of 0.5-1.5 sigma, a reach of 0.3-1 band width or a 512 px grid: chosen on these frames,
-       the margin over the target is thin.
+       the margin over the target is thin. Tried then and dropped (IoU NLF / 1902 / 1907):
+       GrabCut seeded by the bands on (flattened grey, texture, smoothed grey): 0.43 / 0.12 /
+       0.10 (it drops the tread marks, textured like the ground); the band search also on
+       a bright-ridge map (``skimage.filters.sato``, sigmas 4-11 px at 512 px): 0.865 / 0.197
+       / 0.143 (sol 1902's right track found narrower and longer, sol 1907's bend not found;
+       with ``track_min_score`` 0.1 NLF falls to 0.23 and sol 1869 claims 6 %); keeping
+       near-vertical bands at the left / right border (``hugs``): sol 1902 0.10, sol 1907
+       0.18 (they are the vignetting's residue, not the border tracks).
 
 Stages of the intensity chain (each kept as a uint8 image in :attr:`RutMask.stages`, in this
 order, so the pipeline can save them in ``output/debug/``):
