@@ -35,11 +35,14 @@ How a section is made (every ``step_mm`` along the centreline, at ``s = (k + 1/2
 * berm height per side: the highest bin elevation within ``berm_reach_mm`` outside that
   crossing; ``berm_height_mm`` is the higher side. The berms' points are the cloud's rim
   class (``in_rut`` 3, rut_id 0: the gap between the rut and its ground ring, matched by
-  default). The estimator is within 0.05 mm on the per-pixel truth and 0.10-0.19 mm on the
-  true depths at the cloud's own points (scale 0.35-1, the points' sampling); on the
-  reconstruction the berms come out 0.6-1.1 mm low (0.4-0.6 with the dense matcher's
-  opt-in narrow-floor re-centring): the dense refinement's window smooths them with the rut
-  wall (bench/bench_profiles.py, README);
+  default) and refined a second time with 9 px windows (:mod:`lunarviz.rim`). The estimator
+  is within 0.05 mm on the per-pixel truth and 0.01 mm on the true depths at the cloud's own
+  points (scale 0.35-1, the points' sampling); on the reconstruction the berms come out
+  -0.42 / +0.28 / +0.06 mm off at scale 0.35 / 0.5 / 1 (target 0.3: not met at 0.35, where
+  a 9 px window still spans 21-32 mm of ground); with the dense refinement's 25 px windows
+  alone, which smooth them with the rut wall, -1.13 / -0.94 / -0.62 (bench/bench_profiles.py,
+  README). The highest bin reads noise high: smaller rim windows (7 px) read the berms
+  0.3-0.6 mm high on calibration scenes;
 * straightedge depth: the largest vertical gap between the profile and its upper convex hull
   (a straight edge resting on both rims, as road engineers lay it; here it spans the section,
   +-half_width_mm) over the rut (between the rims the hull bridges), with the rims' offsets;

@@ -13,9 +13,10 @@ track, and reads floor depth, width at half depth and berm height from it.
 * On the reconstruction: floor within 0.2 mm and width within 5 mm over the sections nearer
   than 2.5 m. Beyond that the reconstruction at this scale is biased itself (rut points'
   median depth error -0.64 mm at 2-2.5 m and -0.95 mm at 2.5-3 m, measured on this scene; at
-  scale 0.5 -0.02 / -0.18 mm). Its berms are not asserted: the dense matching's 25 px
-  windows (58-90 mm on the ground here) smooth the 15 mm wide berms (1.1 mm low here;
-  bench numbers in the README).
+  scale 0.5 -0.02 / -0.18 mm). Its berms within 0.6 mm (below): the dense matching's 25 px
+  windows (58-90 mm on the ground here) smooth the 15 mm wide berms (1.1 mm low here), the
+  gap's second pass with 9 px windows (lunarviz.rim) leaves them 0.42 mm low (bench numbers
+  in the README).
 * The berms are in the cloud: the gap beside the ruts is matched (the rim class, in_rut 3)
   and the true depths at the cloud's points meet the berm target.
 * The straightedge on a cambered road profile (a crowned road with a rut, points with
@@ -133,8 +134,10 @@ def test_the_berms_are_in_the_cloud(session):
     points are the rim class (in_rut 3, rut_id 0), outside the plane fit and the rut's depth
     statistics, and they cover the berms: the sections of the TRUE depths at the cloud's own
     points meet the berm target (without the gap: -0.91 mm, the berms are not in the cloud).
-    The reconstructed depths there are printed, not asserted: the dense windows smooth the
-    berms (-1.1 mm at this scale, -0.4 with the matcher's opt-in narrow-floor re-centring)."""
+    The reconstructed berms (the gap re-refined with a 9 px window, lunarviz.rim) are within
+    0.6 mm: measured -0.42 mm here (field_fit 'box'), so the issue's 0.3 mm is not met at
+    this scale (-1.13 with the first pass's 25 px windows alone, which smooth the berms into
+    the wall; +0.28 / +0.06 at scale 0.5 / 1, bench/bench_profiles.py)."""
     from lunarviz import cloud_io
     from lunarviz.reconstruct import load_reconstruction
 
@@ -180,6 +183,7 @@ def test_the_berms_are_in_the_cloud(session):
           f"{b0:+.3f} mm; reconstructed depths {br:+.3f} mm")
     assert abs(b) <= 0.3, f"berm height median error {b:.3f} mm on the cloud's true depths"
     assert b0 < -0.5  # the test can fail: without the rim the berms are missing
+    assert abs(br) <= 0.6, f"reconstructed berm height median error {br:.3f} mm"
 
 
 def test_the_viewer_shows_and_exports_the_rim(session, tmp_path):
