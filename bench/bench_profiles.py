@@ -2,6 +2,7 @@
 
     .venv/bin/python bench/bench_profiles.py [--scales 0.35,0.5,1] [--seed 0] [--keep DIR]
     .venv/bin/python bench/bench_profiles.py --sessions S1,S2     # already rendered demos
+    .venv/bin/python bench/bench_profiles.py --rim-window 7       # the gap's pass, another window
 
 For each scale a demo session is rendered and reconstructed (or the given sessions, which
 must be ``lunarviz demo`` folders, reconstructed), then every section of both tracks is
