@@ -13,8 +13,8 @@ ground points binned by range, by sub-pixel phase of the true disparity and by i
 
     .venv/bin/python bench/analysis_dense_bias.py SESSION [SESSION ...] [--true-rut-mask]
         [--dense KEY=VALUE ...]   (DenseConfig overrides, e.g. --dense iterations=5;
-                                   --dense 'field_fit="box"' is the matcher before the
-                                   narrow-floor re-centring, 'baseline_mm=100' the rig's)
+                                   --dense 'field_fit="auto"' is the narrow-floor
+                                   re-centring, off by default; 'baseline_mm=100' the rig's)
         [--cfg KEY=VALUE ...]     (ReconstructConfig overrides, e.g. --cfg ground_gap_frac=0.01)
 """
 

@@ -1,7 +1,8 @@
 """Honest sigma: |depth - truth| / sigma_depth on the rut points of rendered demo scenes.
 
 Each scene is a ``lunarviz demo`` render (seeds 301.. with mixed depths and options; the
-per-pixel sigma's coefficients were fitted on seeds 201-208, see ``lunarviz.dense``), run
+per-pixel sigma's coefficients and the error model were fitted on seeds 201-208 by
+bench/fit_error_model.py, see ``lunarviz.dense``), run
 through ``lunarviz reconstruct``'s default pipeline (with the rig's baseline given to the
 matcher, as reconstruct gives it). A rut point is a reconstructed point on
 a found rut (``in_rut``); its true depth is ``ground_truth/depth_mm.npy`` at its original

@@ -92,11 +92,16 @@ class DenseConfig:
             box mean alone, floors 1-2 boxes wide read shallow: -0.99 / -0.22 mm mean error on
             rut points of a calibration scene (seed 201) at scale 0.25 / 0.35, where the
             median reads -0.43 / -0.08 (bench/analysis_dense_bias.py); at scale 1 the box mean
-            is kept (the median's noise: 0.161 mm median error against 0.129). Not the
-            default: with the sigma and error model fitted on the box mean's errors, "auto"
-            made the state probabilities worse calibrated on the evaluation scenes (worst bin
-            0.157 at scale 0.35, 0.063 at 0.5, against 0.059 / 0.055) and the half-depth width
-            of the profiles 6 mm narrow; it needs its own sigma fit.
+            is kept (the median's noise: 0.161 mm median error against 0.129; the default
+            demo's rut-floor median 0.1289 mm with "auto", 0.1288 with "box"). Not the
+            default: tried with the sigma and the error model refitted on its own errors
+            (bench/fit_error_model.py --dense 'field_fit="auto"', an error mixture per class
+            of sigma), the state probabilities' worst reliability bin on the evaluation scenes
+            was 0.056 / 0.029 at scale 0.35 / 0.5 (the box mean: 0.062 / 0.044), but at
+            scale 0.35 it reads the near floors of the profiles deep (+0.19 mm, the box mean
+            -0.04) and their half-depth width 6.1 mm narrow (-4.2: test_profiles allows 5),
+            and the sigma fitted at 0.35 / 0.5 overstates the error at scale 1 (median |z|
+            0.60).
         rut_floor_mm: the narrowest rut floor "auto" keeps (a rover wheel's flat width).
         baseline_mm: the rig's baseline; by default the paper's rig's 100 mm, replaced by
             the ``baseline_mm`` its caller gives :func:`dense_match`.
@@ -467,55 +472,30 @@ def refine_slanted(
 
 
 # The per-pixel disparity sigma (:func:`disparity_sigma_px`): coefficients of its terms,
-# fitted once on the rut points of 16 ``lunarviz demo`` scenes that no benchmark evaluates
-# on: seeds 201-208 at scales 0.35 and 0.5 (201 the default scene, 202 --sun-elev 65, 203
-# --yaw 20, 204 --horizon, 205 --curve -7000, 206 --sun-az 200, 207 --horizon --yaw 10, 208
-# --sun-elev 45; depths 2.5-20 mm): median |error| = 0.674 sigma (a Gaussian's) per scene
-# (pinball loss, each scene weighted alike), then scaled together so that the median over all
-# their points is 0.674 too. The LK covariance's weight came out 0 (it sees the image noise,
-# but on rut points the window's model error dominates); it is kept as a term for other
-# images. bench/bench_sigma.py checks all of it on other seeds and scales.
+# fitted on the rut points of 16 ``lunarviz demo`` scenes that no benchmark evaluates on,
+# through the default pipeline: seeds 201-208 at scales 0.35 and 0.5 (201 the default scene,
+# 202 --sun-elev 65, 203 --yaw 20, 204 --horizon, 205 --curve -7000, 206 --sun-az 200, 207
+# --horizon --yaw 10, 208 --sun-elev 45; depths 2.5-20 mm, each scene's in
+# bench/fit_error_model.py, the tool that fits them): median |error| = 0.674 sigma (a
+# Gaussian's) per scene (pinball loss, each scene weighted alike), then scaled together so
+# that the median over all their points is 0.674 too (154,163 points). The LK covariance's
+# weight comes out 0 (2e-5: it sees the image noise, but on rut points the window's model
+# error dominates); it is kept as a term for other images. With field_fit "auto" the same
+# tool gives 0.643 / 0.623 / 0.0103 (the median's re-centring leaves less model error).
+# bench/bench_sigma.py checks all of it on other seeds and scales.
 SIGMA_LK = 0.0  # x the LK covariance sigma (image noise through the window's texture)
-SIGMA_CURVATURE = 0.7536  # x |box mean - value| of the refined field over one window
-SIGMA_WINDOW_MODEL = 0.01285  # x window^2 / (f sin^2 g): a window's plane on a curved rut
+SIGMA_CURVATURE = 0.723  # x |box mean - value| of the refined field over one window
+SIGMA_WINDOW_MODEL = 0.01342  # x window^2 / (f sin^2 g): a window's plane on a curved rut
 SIGMA_SGBM_PX = 0.2  # an unrefined SGBM disparity (DESIGN.md: median error 0.13 px)
 
 
-def disparity_sigma_px(dm: DisparityMap, P1: np.ndarray, window: int) -> np.ndarray:
-    """Per-pixel one-sigma disparity uncertainty (px), from what the matcher knows.
-
-    Independent terms, added in quadrature (written by hand; the box means and gradients are
-    OpenCV's):
-
-    * the refinement's own covariance (:attr:`DisparityMap.sigma_px`: the LK residual through
-      the window's texture), far too small where the window's affine model does not fit;
-    * the local curvature of the refined field: |mean over one window - value|, the offset a
-      window's plane makes on a curved surface (rut walls, steps of the floor);
-    * the window model's floor on a rut: a slanted window of ``window`` px fits a plane to a
-      surface of curvature kappa with a disparity bias ~ B kappa window^2 / (f sin^k g), g the
-      grazing angle of the view on the surface (a window spans more ground along an oblique
-      view); k = 2 fitted best (1 and 3 tried). g comes from the disparity field itself: for
-      a plane, d = (B / h) n . (x', y', f), so the smoothed field's gradient (gx, gy) gives
-      the normal n ~ (gx, gy, (d - x' gx - y' gy) / f) and sin g = d / (|n| |(x', y', f)|)
-      (x', y' from the principal point).
-
-    Pixels with an SGBM disparity only (not refined) get ``SIGMA_SGBM_PX``. The coefficients
-    are calibrated once on demo scenes (see ``SIGMA_LK``); on them the errors have heavier
-    tails than a Gaussian (|error| / sigma: median 0.674, p90 ~2.5 where a Gaussian has
-    1.64): walls and steps the curvature term sees only in part
-    (:data:`lunarviz.state_probability.ERROR_MODEL` is their measured distribution).
-
-    Args:
-        dm: the dense matching result.
-        P1: (3, 4) the rectified left camera's projection (f, principal point).
-        window: the refinement's window side, px.
-
-    Returns:
-        (h, w) float32, NaN where there is no disparity.
-    """
+def disparity_sigma_terms(dm: DisparityMap, P1: np.ndarray, window: int) -> dict:
+    """The per-pixel terms of :func:`disparity_sigma_px` before their coefficients, px:
+    ``lk`` (the LK covariance sigma), ``curvature`` (|box mean - value| over one window),
+    ``window_model`` (window^2 / (f sin^2 g)); ``refined`` and ``finite`` masks. NaN-free
+    where finite (the refit, bench/fit_error_model.py, reads them at the rut points)."""
     d = dm.disparity
     finite = np.isfinite(d)
-    ok = finite & dm.refined
     w = int(window)
     dz = np.where(finite, d, 0).astype(np.float32)
     # the box mean over every disparity (the refined ones and the SGBM ones between them), as
@@ -538,10 +518,58 @@ def disparity_sigma_px(dm: DisparityMap, P1: np.ndarray, window: int) -> np.ndar
     with np.errstate(all="ignore"):
         sing = bz / (np.sqrt(gx * gx + gy * gy + g3 * g3) * np.sqrt(xp * xp + yp * yp + f * f))
     sing = np.clip(np.where(bv & np.isfinite(sing), sing, 1.0), 0.05, 1.0)
-    floor = SIGMA_WINDOW_MODEL * float(w) ** 2 / max(f, 1e-9) / (sing * sing)
-    sig = np.sqrt((SIGMA_LK * lk) ** 2 + (SIGMA_CURVATURE * curv) ** 2 + floor**2)
-    out = np.where(ok, sig, np.where(finite, SIGMA_SGBM_PX, np.nan))
+    window_model = float(w) ** 2 / max(f, 1e-9) / (sing * sing)
+    return {"lk": lk, "curvature": curv, "window_model": window_model,
+            "refined": finite & dm.refined, "finite": finite}
+
+
+def combine_sigma_terms(terms: dict, coefficients: tuple[float, float, float] | None = None,
+                        sgbm_px: float | None = None) -> np.ndarray:
+    """Add the terms of :func:`disparity_sigma_terms` in quadrature with ``coefficients``
+    (lk, curvature, window model; default the module's fitted ``SIGMA_*``); unrefined
+    pixels get ``sgbm_px`` (default ``SIGMA_SGBM_PX``), NaN where there is no disparity."""
+    a, b, c = (SIGMA_LK, SIGMA_CURVATURE, SIGMA_WINDOW_MODEL) if coefficients is None \
+        else coefficients
+    sgbm_px = SIGMA_SGBM_PX if sgbm_px is None else sgbm_px
+    sig = np.sqrt((a * terms["lk"]) ** 2 + (b * terms["curvature"]) ** 2
+                  + (c * terms["window_model"]) ** 2)
+    out = np.where(terms["refined"], sig, np.where(terms["finite"], sgbm_px, np.nan))
     return out.astype(np.float32)
+
+
+def disparity_sigma_px(dm: DisparityMap, P1: np.ndarray, window: int) -> np.ndarray:
+    """Per-pixel one-sigma disparity uncertainty (px), from what the matcher knows.
+
+    Independent terms, added in quadrature (written by hand; the box means and gradients are
+    OpenCV's):
+
+    * the refinement's own covariance (:attr:`DisparityMap.sigma_px`: the LK residual through
+      the window's texture), far too small where the window's affine model does not fit;
+    * the local curvature of the refined field: |mean over one window - value|, the offset a
+      window's plane makes on a curved surface (rut walls, steps of the floor);
+    * the window model's floor on a rut: a slanted window of ``window`` px fits a plane to a
+      surface of curvature kappa with a disparity bias ~ B kappa window^2 / (f sin^k g), g the
+      grazing angle of the view on the surface (a window spans more ground along an oblique
+      view); k = 2 fitted best (1 and 3 tried). g comes from the disparity field itself: for
+      a plane, d = (B / h) n . (x', y', f), so the smoothed field's gradient (gx, gy) gives
+      the normal n ~ (gx, gy, (d - x' gx - y' gy) / f) and sin g = d / (|n| |(x', y', f)|)
+      (x', y' from the principal point).
+
+    Pixels with an SGBM disparity only (not refined) get ``SIGMA_SGBM_PX``. The coefficients
+    are calibrated once on demo scenes (see ``SIGMA_LK``); on them the errors have heavier
+    tails than a Gaussian (|error| / sigma: median 0.674, p90 ~2.3 where a Gaussian has
+    1.64): walls and steps the curvature term sees only in part
+    (:data:`lunarviz.state_probability.ERROR_MODEL` is their measured distribution).
+
+    Args:
+        dm: the dense matching result.
+        P1: (3, 4) the rectified left camera's projection (f, principal point).
+        window: the refinement's window side, px.
+
+    Returns:
+        (h, w) float32, NaN where there is no disparity.
+    """
+    return combine_sigma_terms(disparity_sigma_terms(dm, P1, window))
 
 
 def _runs(cols: np.ndarray) -> list[tuple[int, int]]:

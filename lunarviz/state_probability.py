@@ -4,7 +4,8 @@ A measured depth d with a one-sigma uncertainty s stands for a true depth D = d 
 error in units of sigma. For a Gaussian error (``error_model=GAUSSIAN``) D ~ N(d, s^2); by
 default e follows :data:`ERROR_MODEL`, the error the pipeline's rut depths were measured to
 have on demo scenes with truth (a mixture of three normals: heavier tails than a Gaussian
-and a bias toward the ground), each component's mass counted as below and weighted. The
+and a bias toward the ground; optionally one mixture per class of sigma), each component's
+mass counted as below and weighted. The
 probability of a state is the probability that the judgment of D (judgment conditions a-j of
 :mod:`lunarviz.soil`, the same table) gives that state:
 
@@ -62,13 +63,31 @@ GAUSSIAN = ((1.0, 0.0, 1.0),)
 # The measured error of the pipeline's rut depths in units of their sigma
 # (lunarviz.dense.disparity_sigma_px), (true - measured) / sigma as a mixture of normals
 # (weight, mean, sd): EM fit on the rut points of the same 16 demo scenes the sigma was
-# fitted on (seeds 201-208, scales 0.35 and 0.5; 153,630 points, each scene weighted alike).
-# Not a Gaussian: |error| / sigma has its median at 0.675 but its p90 at 2.51 (a Gaussian:
-# 1.64), and the measured rut depths are shallower than the truth (median of the error +0.18
-# sigma): windows that straddle a rut wall or a step of the floor pull the depth toward the
-# ground. The mixture reproduces the |error| / sigma quantiles 0.5 / 0.8 / 0.9 / 0.95 within
-# 0.01 / 0.03 / 0.06 / 0.19 sigma.
-ERROR_MODEL = ((0.4797, 0.1358, 0.6074), (0.4587, 0.4621, 1.5854), (0.0616, 1.3784, 4.6013))
+# fitted on (seeds 201-208, scales 0.35 and 0.5; 154,163 points, each scene weighted alike;
+# bench/fit_error_model.py). Not a Gaussian: |error| / sigma has its median at 0.671 but its
+# p90 at 2.42 (a Gaussian: 1.64), and the measured rut depths are shallower than the truth
+# (median of the error +0.23 sigma): windows that straddle a rut wall or a step of the floor
+# pull the depth toward the ground. The mixture reproduces the |error| / sigma quantiles 0.5 /
+# 0.8 / 0.9 / 0.95 within 0.01 / 0.02 / 0.04 / 0.05 sigma. An error model may also be one
+# mixture per class of sigma, ((upper_sigma_mm, mixture), ...): the same tool fits one (< 1,
+# 1-2.5, >= 2.5 mm); with this matcher it calibrated the evaluation scenes worse at scale 0.35
+# (worst bin 0.080 against 0.068, in one run) and better at 0.5 (0.018 against 0.027), so one
+# mixture is the default. With DenseConfig.field_fit "auto" the largest sigmas overstate the
+# error (|z| median 0.55, p90 1.6), and the classes help there (0.140 -> 0.061 at scale 0.35).
+ERROR_MODEL = ((0.4671, 0.131, 0.5863), (0.4785, 0.4862, 1.5902), (0.0544, 1.482, 4.4778))
+
+
+def error_mixture(sigma_mm: float, error_model=None):
+    """The mixture ((weight, mean, sd), ...) ``error_model`` (default :data:`ERROR_MODEL`)
+    gives a point of this sigma: its class's, or the model itself if it is one mixture."""
+    em = ERROR_MODEL if error_model is None else error_model
+    if not _by_sigma(em):
+        return em
+    s = abs(float(sigma_mm)) if np.isfinite(sigma_mm) else 0.0
+    for upper, mixture in em:
+        if s < float(upper):
+            return mixture
+    return em[-1][1]
 
 
 @dataclass(frozen=True)
@@ -163,7 +182,8 @@ def state_probabilities(
         sigma_neighbour_mean_mm: (n,) one-sigma uncertainty of the neighbours' mean (default:
             ``sigma_mm / sqrt(n_neighbours)``, independent errors of the same size).
         error_model: ((weight, mean, sd), ...) the error (true - measured depth) in units of
-            sigma as a mixture of normals; default :data:`ERROR_MODEL` (measured),
+            sigma as a mixture of normals, or ((upper_sigma_mm, mixture), ...) one mixture per
+            class of sigma; default :data:`ERROR_MODEL` (measured),
             :data:`GAUSSIAN` is N(0, sigma^2).
         rough_limit_mm, implausible_factor: limits of :func:`lunarviz.soil.implausible_depth`.
 
@@ -172,6 +192,10 @@ def state_probabilities(
     """
     model = model or load_model()
     error_model = ERROR_MODEL if error_model is None else error_model
+    if _by_sigma(error_model):
+        return _by_sigma_class(depth_mm, sigma_mm, model, neighbour_mean_mm, n_neighbours,
+                               sigma_neighbour_mean_mm, error_model, rough_limit_mm,
+                               implausible_factor)
     d = np.atleast_1d(np.asarray(depth_mm, np.float64)).ravel()
     n, k = len(d), model.n_states
     s = np.broadcast_to(np.asarray(sigma_mm, np.float64), np.shape(depth_mm)).ravel()
@@ -241,6 +265,39 @@ def state_probabilities(
     p_most = np.where(invalid, np.nan, np.max(np.where(invalid[:, None], 0.0, p), axis=1))
     return StateProbabilities(p=p, most_probable=most.astype(np.int64), p_most=p_most,
                               model=model)
+
+
+def _by_sigma(error_model) -> bool:
+    """Whether ``error_model`` is one mixture per sigma class: ((upper_sigma_mm, mixture),
+    ...), not a mixture ((weight, mean, sd), ...)."""
+    first = error_model[0]
+    return len(first) == 2 and np.ndim(first[1]) == 2
+
+
+def _by_sigma_class(depth_mm, sigma_mm, model, nb_m, nb_n, nb_s, error_model, rough, factor):
+    """:func:`state_probabilities` with the mixture of each point's sigma class (a class
+    holds sigma < its upper limit and >= the one before; non-finite sigmas the first)."""
+    d = np.atleast_1d(np.asarray(depth_mm, np.float64)).ravel()
+    n = len(d)
+    s = np.broadcast_to(np.asarray(sigma_mm, np.float64), np.shape(depth_mm)).ravel()
+    sa = np.where(np.isfinite(s), np.abs(s), 0.0)
+
+    def sub(a, idx):
+        return None if a is None else np.broadcast_to(np.asarray(a, np.float64), (n,))[idx]
+
+    p = np.full((n, model.n_states), np.nan)
+    most = np.full(n, -1, np.int64)
+    p_most = np.full(n, np.nan)
+    lo = -np.inf
+    for upper, mixture in error_model:
+        idx = np.flatnonzero((sa >= lo) & (sa < float(upper)))
+        lo = float(upper)
+        if len(idx) == 0:
+            continue
+        r = state_probabilities(d[idx], s[idx], model, sub(nb_m, idx), sub(nb_n, idx),
+                                sub(nb_s, idx), mixture, rough, factor)
+        p[idx], most[idx], p_most[idx] = r.p, r.most_probable, r.p_most
+    return StateProbabilities(p=p, most_probable=most, p_most=p_most, model=model)
 
 
 def _split(d, s, a, b, nb_m, nb_n, nb_s):

@@ -152,3 +152,45 @@ def test_each_rut_gets_the_state_of_its_median_depth(demo_rec):
         assert st["most_probable"] == rec.soil.model.state_names[sp.most_probable[0]]
         assert st["probability"] == pytest.approx(sp.p_most[0])
         assert st["probability"] >= 1.0 / rec.soil.model.n_states
+
+
+def test_sigma_is_its_terms_with_the_fitted_coefficients():
+    d, _, P1 = _plane_field((0.1, -0.95, 0.3))
+    lk = np.full(d.shape, 0.01)
+    dm = _dmap(d, lk=lk)
+    terms = dense.disparity_sigma_terms(dm, P1, 25)
+    want = np.sqrt((dense.SIGMA_LK * 0.01) ** 2 + (dense.SIGMA_WINDOW_MODEL
+                                                    * terms["window_model"]) ** 2
+                   + (dense.SIGMA_CURVATURE * terms["curvature"]) ** 2)
+    np.testing.assert_allclose(disparity_sigma_px(dm, P1, 25), want, rtol=1e-5)
+    np.testing.assert_allclose(dense.combine_sigma_terms(terms, (0.0, 0.0, 1.0)),
+                               terms["window_model"], rtol=1e-6)
+
+
+def test_refit_recovers_known_coefficients_and_mixture():
+    """bench/fit_error_model.py's two fits on errors drawn from a known sigma and mixture."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # bench lives at the root
+    from bench.fit_error_model import fit_mixture, fit_sigma, sigma_px
+
+    rng = np.random.default_rng(5)
+    true_c = (0.5, 0.7, 0.012)
+    scenes = []
+    for n in (4000, 10000, 6000):
+        s = {"lk": rng.uniform(0.005, 0.04, n), "curvature": rng.exponential(0.02, n),
+             "window_model": rng.uniform(0.3, 3.0, n), "mm_per_px": rng.uniform(5, 30, n)}
+        s["err"] = s["mm_per_px"] * sigma_px(true_c, s) * rng.standard_normal(n)
+        scenes.append(s)
+    c, _ = fit_sigma(scenes, (0.3, 0.5, 0.01))
+    np.testing.assert_allclose(c, true_c, rtol=0.1)
+    mix = ((0.6, 0.0, 0.7), (0.3, 0.5, 1.5), (0.1, 1.5, 4.0))
+    z = []
+    for n in (20000, 40000):
+        comp = rng.choice(3, n, p=[m[0] for m in mix])
+        z.append(np.array([m[1] for m in mix])[comp]
+                 + np.array([m[2] for m in mix])[comp] * rng.standard_normal(n))
+    got = fit_mixture(z, ((0.5, 0.1, 0.5), (0.4, 0.3, 1.2), (0.1, 1.0, 3.0)))
+    for (w, m, sd), (w0, m0, sd0) in zip(got, mix, strict=True):
+        assert abs(w - w0) < 0.06 and abs(m - m0) < 0.15 and abs(sd - sd0) < 0.12 * sd0

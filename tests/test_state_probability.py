@@ -8,6 +8,7 @@ from lunarviz.soil import classify, load_model
 from lunarviz.state_probability import (
     ERROR_MODEL,
     GAUSSIAN,
+    error_mixture,
     hardness_interval,
     overlap_neighbours,
     state_probabilities,
@@ -67,7 +68,8 @@ def test_probabilities_are_frequencies_of_the_judgment(depth, sigma, nb, n_nb, s
     states (a two-state answer counts half each)."""
     rng = np.random.default_rng(7)
     m = 200_000
-    em = GAUSSIAN if error_model == "gaussian" else ERROR_MODEL
+    # the measured model (the mixture of this sigma's class, were it one per class)
+    em = GAUSSIAN if error_model == "gaussian" else error_mixture(sigma)
     w = np.array([c[0] for c in em])
     comp = rng.choice(len(em), m, p=w / w.sum())
     mu = np.array([c[1] for c in em])[comp]
@@ -81,11 +83,37 @@ def test_probabilities_are_frequencies_of_the_judgment(depth, sigma, nb, n_nb, s
     res = classify(D, mean_depth_mm=x, model=MODEL, rough_limit_mm=None,
                    implausible_factor=None)
     freq = np.nanmean(_expected_from_classify(res), axis=0)
-    sp = state_probabilities(depth, sigma, MODEL, nb, n_nb, sig_nb, error_model=em)
+    sp = state_probabilities(depth, sigma, MODEL, nb, n_nb, sig_nb,
+                             error_model=None if error_model == "measured" else em)
     # the rule's x is taken as normal given D in the band: a small approximation
     np.testing.assert_allclose(sp.p[0], freq, atol=0.01)
     assert sp.p[0].sum() == pytest.approx(1.0)
     assert sp.most_probable[0] == int(np.argmax(freq))
+
+
+def test_error_model_by_sigma_class():
+    """An error model of one mixture per class of sigma: each point is judged with its class's
+    mixture (the same p as that mixture alone)."""
+    by_class = ((1.0, GAUSSIAN), (2.5, ((0.7, 0.1, 0.8), (0.3, 0.5, 2.0))),
+                (np.inf, ERROR_MODEL))
+    d = np.array([3.0, 5.8, 7.0, 8.7, 9.0, 12.0, 15.0, np.nan, 10.0])
+    s = np.array([0.3, 0.99, 1.0, 1.7, 2.49, 2.5, 6.0, 1.0, np.nan])
+    nb_m = np.array([3.1, 5.7, 7.2, 9.9, 8.8, 12.2, 15.1, np.nan, np.nan])
+    nb_n = np.array([10, 4, 10, 10, 3, 10, 10, 0, 0])
+    sp = state_probabilities(d, s, MODEL, nb_m, nb_n, error_model=by_class)
+    want = [0, 0, 1, 1, 1, 2, 2]
+    for k in range(len(d) - 2):
+        em = error_mixture(s[k], by_class)
+        assert em is by_class[want[k]][1]
+        one = state_probabilities(d[k], s[k], MODEL, nb_m[k], nb_n[k], error_model=em)
+        np.testing.assert_allclose(sp.p[k], one.p[0], atol=1e-12)
+        assert sp.most_probable[k] == one.most_probable[0]
+        assert sp.p[k].sum() == pytest.approx(1.0)
+    assert (sp.most_probable[-2:] == -1).all() and np.isnan(sp.p[-2:]).all()
+    # one mixture is its own class for every sigma; the classes do differ
+    assert error_mixture(1.0) is ERROR_MODEL and error_mixture(9.0, GAUSSIAN) is GAUSSIAN
+    assert not np.allclose(sp.p[3], state_probabilities(d[3], s[3], MODEL, nb_m[3], nb_n[3],
+                                                        error_model=GAUSSIAN).p[0])
 
 
 def test_invalid_and_impossible_depths_have_no_state():
