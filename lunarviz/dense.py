@@ -92,8 +92,9 @@ class DenseConfig:
             box mean alone, floors 1-2 boxes wide read shallow: -0.99 / -0.22 mm mean error on
             rut points of a calibration scene (seed 201) at scale 0.25 / 0.35, where the
             median reads -0.43 / -0.08 (bench/analysis_dense_bias.py); at scale 1 the box mean
-            is kept (the median's noise: 0.161 mm median error against 0.129; the default
-            demo's rut-floor median 0.1289 mm with "auto", 0.1288 with "box"). Not the
+            is kept (the median's noise: 0.161 mm median error against 0.129; rut-floor
+            points of bench_reconstruct's demo, seed 11 at scale 1: median error 0.1289 mm
+            with "auto", 0.1288 with "box"). Not the
             default: tried with the sigma and the error model refitted on its own errors
             (bench/fit_error_model.py --dense 'field_fit="auto"', an error mixture per class
             of sigma), the state probabilities' worst reliability bin on the evaluation scenes
@@ -101,7 +102,8 @@ class DenseConfig:
             scale 0.35 it reads the near floors of the profiles deep (+0.19 mm, the box mean
             -0.04) and their half-depth width 6.1 mm narrow (-4.2: test_profiles allows 5),
             and the sigma fitted at 0.35 / 0.5 overstates the error at scale 1 (median |z|
-            0.60).
+            0.60); with seeds 201-208 at scale 1 among the fitting scenes (``--scales
+            0.35,0.5,1``) it is 0.66 there, but the worst bin at 0.35 becomes 0.080.
         rut_floor_mm: the narrowest rut floor "auto" keeps (a rover wheel's flat width).
         baseline_mm: the rig's baseline; by default the paper's rig's 100 mm, replaced by
             the ``baseline_mm`` its caller gives :func:`dense_match`.
