@@ -150,6 +150,38 @@ class SoilModel:
         i = self.index(state) if isinstance(state, str) else int(state)
         return np.polynomial.polynomial.polyval(np.asarray(depth_mm, float), self.coefficients[i])
 
+    def hardness_reported(self, state, depth_mm, max_factor: float | None = None
+                          ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Hardness (kg/cm^2) as the tool reports it, the one rule :func:`classify` and
+        :func:`lunarviz.state_probability.hardness_interval` share: the state's polynomial
+        clamped at 0 (a fit's negative values near the surface), NaN (withheld) deeper than
+        ``max_factor`` times the calibrated range's upper end (None: the module's
+        ``HARDNESS_MAX_EXTRAPOLATION``; inf: never), NaN where the depth is not finite or the
+        state is -1 (none).
+
+        Args:
+            state: a state name or index, or (n,) indices broadcast against ``depth_mm``.
+            depth_mm: (n,) depths, mm.
+
+        Returns:
+            (hardness, clamped, withheld): float64 and two bool arrays of depth's shape.
+        """
+        d = np.asarray(depth_mm, np.float64)
+        st = np.broadcast_to(self.index(state) if isinstance(state, str)
+                             else np.asarray(state, np.int64), d.shape)
+        y = np.full(d.shape, np.nan)
+        for k, coef in enumerate(self.coefficients):
+            sel = st == k
+            if sel.any():
+                y[sel] = np.polynomial.polynomial.polyval(d[sel], coef)
+        clamped = y < 0
+        y = np.where(clamped, 0.0, y)
+        factor = HARDNESS_MAX_EXTRAPOLATION if max_factor is None else float(max_factor)
+        with np.errstate(invalid="ignore"):
+            withheld = d > factor * float(self.calibrated_depth_mm[1])
+        y[withheld | ~np.isfinite(d)] = np.nan
+        return y, clamped, withheld
+
 
 MODEL_KEYS = ("name", "description", "calibrated_depth_mm", "states", "overlaps")
 STATE_KEYS = ("name", "label", "depth_range_mm", "letter", "overlap_letter", "coefficients")
@@ -672,19 +704,16 @@ def classify(
     # Hardness at the effective depth (x where the overlap rule ran).
     h_eff = np.where(ran, np.where(np.isfinite(x_all), x_all, dsafe), dsafe)
     hard = np.full((n, S), np.nan)
-    for s, coef in enumerate(model.coefficients):
+    factor = math.inf if hardness_max_factor is None else float(hardness_max_factor)
+    for s in range(S):
         sel = np.flatnonzero(state_mask[:, s])
-        y = np.polynomial.polynomial.polyval(h_eff[sel], coef)
-        neg = y < 0
+        y, neg, _ = model.hardness_reported(s, h_eff[sel], factor)
         flags[sel[neg]] |= FLAG_HARDNESS_CLAMPED
-        hard[sel, s] = np.maximum(y, 0.0)
+        hard[sel, s] = y
     lo_cal, hi_cal = model.calibrated_depth_mm
     out_cal = ((h_eff < lo_cal) | (h_eff > hi_cal)) & ~invalid
     flags[out_cal] |= FLAG_HARDNESS_EXTRAPOLATED
-    if hardness_max_factor is not None and np.isfinite(hardness_max_factor):
-        withheld = (h_eff > float(hardness_max_factor) * hi_cal) & ~invalid
-        hard[withheld] = np.nan
-        flags[withheld] |= FLAG_HARDNESS_WITHHELD
+    flags[model.hardness_reported(-1, h_eff, factor)[2] & ~invalid] |= FLAG_HARDNESS_WITHHELD
 
     return SoilResult(
         depth_mm=depth,

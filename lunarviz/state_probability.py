@@ -40,6 +40,7 @@ Written by hand (no library judges soil states); the normal CDF is scipy's ``ndt
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -405,21 +406,10 @@ def hardness_interval(
     scalar = np.ndim(depth_mm) == 0 and np.ndim(sigma_mm) == 0 and np.ndim(state) == 0
     d = np.atleast_1d(np.asarray(depth_mm, np.float64)).ravel()
     s = np.broadcast_to(np.asarray(sigma_mm, np.float64), d.shape)
-    if isinstance(state, str):
-        st = np.full(d.shape, model.index(state), np.int64)
-    else:
-        st = np.broadcast_to(np.asarray(state, np.int64), d.shape)
-    out = []
-    for h in (d - s, d + s):
-        y = np.full(d.shape, np.nan)
-        for k, coef in enumerate(model.coefficients):
-            sel = st == k
-            if sel.any():
-                y[sel] = np.maximum(np.polynomial.polynomial.polyval(h[sel], coef), 0.0)
-        if hardness_max_factor is not None and np.isfinite(hardness_max_factor):
-            y[h > float(hardness_max_factor) * float(model.calibrated_depth_mm[1])] = np.nan
-        y[~np.isfinite(h)] = np.nan
-        out.append(y)
+    st = (model.index(state) if isinstance(state, str)
+          else np.broadcast_to(np.asarray(state, np.int64), d.shape))
+    factor = math.inf if hardness_max_factor is None else hardness_max_factor
+    out = [model.hardness_reported(st, h, factor)[0] for h in (d - s, d + s)]
     lo, hi = out
     if scalar:
         return lo[0], hi[0]
