@@ -81,7 +81,6 @@ def rut_points(root: Path):
     cfg = ReconstructConfig(seed=0)
     # the rig's baseline for the matcher's narrow-floor re-centring (DenseConfig.field_fit
     # "auto"; by default it assumes the paper's 100 mm), as reconstruct gives it to dense_match
-    # once its hook is in
     cfg = dataclasses.replace(cfg, dense=dataclasses.replace(
         cfg.dense, baseline_mm=float(load_rig(root / "calibration.yaml").baseline_mm)))
     rec = reconstruct(root, cfg, write=False, force=True)
