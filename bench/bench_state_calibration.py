@@ -18,6 +18,10 @@ the tolerance). A reliability plot goes to bench/out/state_calibration_<scale>.p
 numbers to the .json beside it.
 
     .venv/bin/python bench/bench_state_calibration.py [--scale 0.35] [--n 6] [--keep DIR]
+
+Measured (2026-12-23, 2-core AMD EPYC, sigma and mixture from bench/fit_error_model.py): worst
+judged bin 0.062 at scale 0.35 (NOT met: per scene the mean prediction is off by up to 0.13),
+0.044 at 0.5 (met; the 105-point bin +0.046), 0.035 at 1 (met; 354,643 points).
 """
 
 from __future__ import annotations
@@ -133,10 +137,11 @@ def main(argv=None) -> int:
         sys.stdout.write(f"  p {r['bin'][0]:.1f}-{r['bin'][1]:.1f}  n {r['n']:6d}  predicted "
                          f"{r['predicted'] or 0:.3f}  observed {r['observed'] or 0:.3f}  {gap}"
                          f"{'' if r['n'] >= args.min_bin else '  (not judged)'}\n")
+    # the docstring's rule: small bins are shown (and their gap reported) but not judged
+    worst_all = max((abs(r["predicted"] - r["observed"]) for r in rows if r["n"]), default=None)
     summary = {"scale": args.scale, "scenes": len(per_scene), "points": int(len(p)),
-               "bins_judged": len(judged), "worst_gap": worst,
-               "target_met": bool(worst is not None and worst <= 0.05
-                                  and len(judged) == sum(r["n"] > 0 for r in rows))}
+               "bins_judged": len(judged), "worst_gap": worst, "worst_gap_all_bins": worst_all,
+               "target_met": bool(worst is not None and worst <= 0.05)}
     out = REPO / "bench" / "out"
     out.mkdir(exist_ok=True)
     plot(rows, out / f"state_calibration_{args.scale:g}.png",
