@@ -128,11 +128,18 @@ def test_ctrl_c_stops_cleanly_and_the_next_run_resumes(scenes, tmp_path, cluster
                 return
             time.sleep(0.05)
 
-    t = threading.Thread(target=interrupt, daemon=True)
-    t.start()
-    with pytest.raises(KeyboardInterrupt):
-        run_batch(trav, scheduler=c.scheduler_address, progress=False)
-    t.join()
+    # Python's Ctrl-C handler, as in a terminal: a run started in the background of a
+    # non-interactive shell (``pytest &``) inherits SIGINT ignored, and the SIGINT did nothing
+    # ("DID NOT RAISE KeyboardInterrupt", the batch ran to its end)
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        t = threading.Thread(target=interrupt, daemon=True)
+        t.start()
+        with pytest.raises(KeyboardInterrupt):
+            run_batch(trav, scheduler=c.scheduler_address, progress=False)
+        t.join()
+    finally:
+        signal.signal(signal.SIGINT, old)
     status = json.loads((trav / STATUS_FILE).read_text())
     assert status["run"]["interrupted"] is True
     assert all(e["status"] == "done" for e in status["sessions"].values())  # only finished ones

@@ -221,7 +221,7 @@ def test_serve_command_serves_a_cloud_on_loopback(scene, tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "lunarviz", "serve", str(f), "--port",
                              str(port)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
-    timer = threading.Timer(90, proc.kill)
+    timer = threading.Timer(300, proc.kill)  # a ceiling for a hung server, not a speed limit
     timer.start()
     try:
         line = ""
@@ -230,12 +230,12 @@ def test_serve_command_serves_a_cloud_on_loopback(scene, tmp_path):
             assert line, proc.stderr.read()
         url = f"http://127.0.0.1:{port}/"
         assert url in line and f"({len(scene.data)} points)" in line
-        with urllib.request.urlopen(url, timeout=10) as r:
+        with urllib.request.urlopen(url, timeout=60) as r:
             assert r.status == 200 and b"<html" in r.read().lower()
     finally:
         timer.cancel()
         proc.terminate()
-        proc.wait(timeout=10)
+        proc.wait(timeout=60)
 
 
 def test_session_output_reads_back_every_attribute(scene, tmp_path):

@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 import pytest
 from viewer_browser import (
+    WAIT_S,
     browser_page,
     connect,
     free_port,
@@ -111,7 +112,7 @@ def test_profile_exports_download_and_parse(env):
     pr, sec = panel.profile, panel.section
 
     def download(button):
-        with page.expect_download(timeout=30_000) as info:
+        with page.expect_download(timeout=WAIT_S * 1e3) as info:
             page.get_by_role("button", name=button).click()
         dst = env["out"] / "downloads" / info.value.suggested_filename
         dst.parent.mkdir(exist_ok=True)

@@ -190,7 +190,7 @@ def _click_station_and_back(viewer) -> None:
         u, v = project(page, tab, viewer.centres[1])[0]
         page.mouse.click(float(u), float(v))
         wait_for(lambda: tab.mode == "station" and tab.view is not None
-                 and getattr(tab.view, "gui_point", None) is not None, timeout=60,
+                 and getattr(tab.view, "gui_point", None) is not None,
                  what="the station's session viewer")
         assert tab.station == 1
         view = tab.view

@@ -14,6 +14,11 @@ import pytest
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
                  "--disable-component-update", "--disable-sync", "--no-first-run"]
 VIEWPORT = {"width": 1280, "height": 800}
+# Ceiling of every condition wait here (seconds). It bounds how long a broken viewer takes to
+# fail, not how fast a working one must be: beside other engineers' benchmarks (load ~10 on 2
+# cores) software WebGL took over 30 s to draw the demo's first frame in a second tab, and
+# waits of 10-30 s failed tests that then passed on free cores. Speed is bench/bench_viewer*'s.
+WAIT_S = 180.0
 
 
 def free_port() -> int:
@@ -45,14 +50,23 @@ def browser_page(**page_options):
     try:
         browser = pw.chromium.launch(executable_path=path, args=CHROMIUM_ARGS)
         try:
-            yield browser, browser.new_page(viewport=VIEWPORT, **page_options)
+            yield browser, new_page(browser, **page_options)
         finally:
             browser.close()
     finally:
         pw.stop()
 
 
-def wait_for(cond, timeout=20.0, step=0.05, what="condition"):
+def new_page(browser, **page_options):
+    """A new tab of ``browser`` at the tests' viewport, whose Playwright actions (clicks,
+    locators, downloads) wait up to ``WAIT_S`` (Playwright's own default, 30 s, is a wall-clock
+    limit a loaded machine overruns)."""
+    page = browser.new_page(viewport=VIEWPORT, **page_options)
+    page.set_default_timeout(WAIT_S * 1e3)
+    return page
+
+
+def wait_for(cond, timeout=WAIT_S, step=0.05, what="condition"):
     t0 = time.time()
     while time.time() - t0 < timeout:
         v = cond()
@@ -84,7 +98,7 @@ def wait_camera(client, what: str = "the camera message") -> None:
     wait_for(has_camera, what=what)
 
 
-def set_camera(view, position, look_at, up, timeout=10.0):
+def set_camera(view, position, look_at, up, timeout=WAIT_S):
     """Set the tab's camera from the server and wait until the browser has applied it."""
     cam = view.client.camera
     event = threading.Event()
@@ -103,9 +117,10 @@ def set_camera(view, position, look_at, up, timeout=10.0):
     if not event.wait(timeout):
         raise TimeoutError("the browser did not echo the camera pose")
     # Let the orbit controls settle (damping after a drag keeps moving the camera); project()
-    # then uses the pose the browser last reported.
+    # then uses the pose the browser last reported. Best effort, as before: at most 10 s (no
+    # failure when it keeps moving; a click's check then says so).
     t0 = time.time()
-    while time.time() - t0 < timeout:
+    while time.time() - t0 < 10.0:
         ts = cam.update_timestamp
         time.sleep(0.4)
         if cam.update_timestamp == ts:
@@ -142,20 +157,22 @@ def cloud_pixels(img: np.ndarray, panel_frac: float = 0.72) -> int:
     return int((a.min(axis=2) < 235).sum())
 
 
-def wait_rendered(page, min_pixels: int = 2000, timeout: float = 30.0) -> np.ndarray:
+def wait_rendered(page, min_pixels: int = 2000, timeout: float = WAIT_S) -> np.ndarray:
     """Screenshots until the cloud is drawn and two in a row agree pixel for pixel (the
     render settled, fade-in done); returns the last one.
 
     (``ClientHandle.get_render`` would be the natural round trip, but after it the browser
     stops echoing server-set camera poses in viser 1.1, so the tests do not use it.)
     """
-    t0, last = time.time(), None
+    t0, last, pixels, change = time.time(), None, 0, float("nan")
     while time.time() - t0 < timeout:
         img = screenshot(page)
         a = img[:, : int(img.shape[1] * 0.72)].astype(np.int16)
-        if (cloud_pixels(img) >= min_pixels and last is not None
-                and np.abs(a - last).mean() < 0.05):
+        pixels = cloud_pixels(img)
+        change = np.abs(a - last).mean() if last is not None else float("nan")
+        if pixels >= min_pixels and change < 0.05:
             return img
         last = a
         time.sleep(0.05)
-    raise TimeoutError(f"the cloud was not drawn within {timeout:.0f} s")
+    raise TimeoutError(f"the cloud was not drawn within {timeout:.0f} s (last screenshot: "
+                       f"{pixels} cloud pixels of {min_pixels}, mean change {change:.3f})")

@@ -146,7 +146,7 @@ class ProtocolClient:
     n_bytes: int = 0
     closed_error: BaseException | None = None
 
-    async def connect_raw(self, timeout: float = 30.0) -> ProtocolClient:
+    async def connect_raw(self, timeout: float = 120.0) -> ProtocolClient:
         """Open the websocket and start reading (no camera message yet)."""
         ws_url = self.url.replace("http://", "ws://", 1)
         self._changed = asyncio.Event()
@@ -157,7 +157,7 @@ class ProtocolClient:
         self._reader = asyncio.create_task(self._read())
         return self
 
-    async def connect(self, timeout: float = 30.0) -> ProtocolClient:
+    async def connect(self, timeout: float = 120.0) -> ProtocolClient:
         """Connect as a browser tab does: open, send the camera, wait for the GUI and cloud."""
         await self.connect_raw(timeout)
         await self.send(self.camera)
@@ -231,13 +231,13 @@ class ProtocolClient:
             with contextlib.suppress(asyncio.TimeoutError):
                 await asyncio.wait_for(self._changed.wait(), left)
 
-    async def click(self, origin, direction, expect: int | None, timeout: float = 10.0):
+    async def click(self, origin, direction, expect: int | None, timeout: float = 60.0):
         """Send a click and wait for the point panel's answer.
 
         Args:
             origin, direction: the ray (scene frame).
             expect: the point index the answer must name (None: the "no point" message).
-            timeout: seconds to wait.
+            timeout: seconds to wait (a ceiling for a lost answer, not a speed target).
 
         Returns:
             (latency in s, the answer).
@@ -291,7 +291,7 @@ def plan_clicks(ref, k: int, n_clients: int, n_clicks: int, rng) -> dict:
     return dict(camera=camera_message(pos, (0.0, 0.0, 0.0), n, FOV, W, H), origin=pos, rays=rays)
 
 
-async def run_load(url: str, plans: list[dict], rss, marks=(), timeout: float = 10.0) -> dict:
+async def run_load(url: str, plans: list[dict], rss, marks=(), timeout: float = 60.0) -> dict:
     """Connect every client at once, then all click concurrently (each waits for its answer
     before its next click). ``rss()`` is sampled when every client has made ``marks`` clicks
     (and at the end, key -1).
@@ -330,7 +330,7 @@ async def run_load(url: str, plans: list[dict], rss, marks=(), timeout: float = 
     return out
 
 
-async def churn(url: str, plans: list[dict], rounds: int, rss, timeout: float = 60.0) -> list:
+async def churn(url: str, plans: list[dict], rounds: int, rss, timeout: float = 120.0) -> list:
     """Connect/disconnect churn: ``rounds`` times, every client (one per plan) connects, makes 3
     clicks (each answered) and leaves, every other one with 3 more clicks still in flight.
     Returns ``rss()`` after each round (1 s after its clients left)."""
@@ -353,6 +353,14 @@ async def churn(url: str, plans: list[dict], rounds: int, rss, timeout: float = 
 
 
 # ---------------------------------------------------------------------------- the server
+def _default_sigint() -> None:
+    """In the server's child before exec: SIGINT back to its default. A test run started in
+    the background of a non-interactive shell (``cmd &``, as a CI step or a script) inherits
+    SIGINT ignored; Python then installs no Ctrl-C handler, :meth:`ServeProcess.stop`'s SIGINT
+    did nothing and every stop waited its 10 s before the kill."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 class ServeProcess:
     """``lunarviz serve SESSION --port P`` in a subprocess (stdout/stderr to files).
 
@@ -372,7 +380,7 @@ class ServeProcess:
         with open(self.stdout_path, "wb") as so, open(self.stderr_path, "wb") as se:
             self.proc = subprocess.Popen(
                 [sys.executable, "-m", "lunarviz.cli", "serve", str(session), "--port",
-                 str(self.port)], stdout=so, stderr=se, env=env)
+                 str(self.port)], stdout=so, stderr=se, env=env, preexec_fn=_default_sigint)
         t0 = time.time()
         while "at http://" not in self.stdout_path.read_text(errors="replace"):
             if self.proc.poll() is not None:
