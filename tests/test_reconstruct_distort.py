@@ -49,6 +49,13 @@ def _evaluate(root):
     return evaluate(rec.uv, rec.depth_mm, root, rec.plane.normal, rec.soil.state_code)
 
 
+@pytest.fixture(scope="module")
+def calibrated_eval(distorted):
+    """The distorted scene reconstructed with the user's calibration, against its truth (once:
+    the bounds test and the control both read it)."""
+    return _evaluate(distorted[0])
+
+
 def test_the_scene_is_distorted_and_the_calibration_found_it(distorted):
     _, cal, true = distorted
     assert abs(true.D1[0]) > 0.05  # k1 of the demo's lens: ~6 px at the corners at this scale
@@ -57,9 +64,8 @@ def test_the_scene_is_distorted_and_the_calibration_found_it(distorted):
     assert abs(cal.baseline_mm - true.baseline_mm) < 0.1
 
 
-def test_distorted_scene_after_calibration_is_as_good(distorted):
-    root, _, _ = distorted
-    ev = _evaluate(root)
+def test_distorted_scene_after_calibration_is_as_good(calibrated_eval):
+    ev = calibrated_eval
     print({k: v for k, v in ev.items() if k != "segments"})
     # measured with the user's calibration (the undistorted scene; before the Lanczos fix),
     # after the dense refinement's window-25 change:
@@ -74,7 +80,7 @@ def test_distorted_scene_after_calibration_is_as_good(distorted):
     assert ev["state_agreement"] > 0.95  # 0.997
 
 
-def test_ignoring_the_distortion_is_measurably_worse(distorted, tmp_path):
+def test_ignoring_the_distortion_is_measurably_worse(distorted, calibrated_eval, tmp_path):
     """Control: the same images with D = 0 in the calibration file — the test above can fail."""
     root, cal, _ = distorted
     import shutil
@@ -82,7 +88,7 @@ def test_ignoring_the_distortion_is_measurably_worse(distorted, tmp_path):
     wrong = tmp_path / "nodist"
     shutil.copytree(root, wrong, ignore=shutil.ignore_patterns("output"))
     save_rig(dataclasses.replace(cal, D1=np.zeros(5), D2=np.zeros(5)), wrong / "calibration.yaml")
-    good, bad = _evaluate(root), _evaluate(wrong)
+    good, bad = calibrated_eval, _evaluate(wrong)
     print("with D", good["median_abs_mm"], good["normal_error_deg"],
           "D = 0", bad["median_abs_mm"], bad["normal_error_deg"])
     assert bad["median_abs_mm"] > 2 * good["median_abs_mm"] or \
