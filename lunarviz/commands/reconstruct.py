@@ -33,8 +33,10 @@ def register(sub) -> argparse.ArgumentParser:
                    help="matching: dense (default: SGBM + slanted sub-pixel refinement) or "
                    "sparse (features, the paper's way)")
     p.add_argument("--weak", action="store_true", default=None,
-                   help="weakly calibrated rectification (fundamental matrix + Hartley) even "
-                   "with a calibration file")
+                   help="ignore the calibration's extrinsics: the pose from feature matches "
+                   "(essential matrix or ground homography) with its intrinsics, the baseline "
+                   "assumed (--baseline-mm); without a calibration file Hartley's projective "
+                   "rectification runs anyway")
     p.add_argument("--baseline-mm", type=float, default=None,
                    help="assumed baseline for --weak (default: the calibration's)")
     p.add_argument("--seed", type=int, default=None, help="seed of every random step")
