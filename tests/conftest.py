@@ -4,6 +4,7 @@ its README, licence and SHA256SUMS) are in ``tests/data/``; nothing here looks o
 from __future__ import annotations
 
 import os
+import shutil
 from pathlib import Path
 
 import pytest
@@ -32,6 +33,23 @@ def test_data() -> Path:
     """``tests/data``: the real data sets the tests use (each with a README saying what truth it
     carries, where it came from and what was changed)."""
     return TEST_DATA
+
+
+@pytest.fixture(scope="session")
+def reconstructed_demo(tmp_path_factory):
+    """The bundled demo, copied with its output/ dropped and opened by the viewer's loader
+    (``open_any`` reconstructs it): (session folder, ViewerData), once per test session.
+    tests/test_viewer_browser.py shows it in the browser, tests/test_viewer_load.py serves a
+    copy of it (a demo reconstruction costs ~15 s on 2 cores; each file made its own). Copy the
+    folder before writing into it."""
+    from lunarviz.demo import bundled_demo_path
+    from lunarviz.viewer.data import open_any
+
+    session = tmp_path_factory.mktemp("reconstructed_demo") / "demo"
+    shutil.copytree(bundled_demo_path(), session, ignore=shutil.ignore_patterns("output"))
+    assert not (session / "output").exists()
+    data = open_any(session)  # reconstructs: output/ is missing
+    return session, data
 
 
 @pytest.fixture

@@ -10,10 +10,11 @@ import time
 import numpy as np
 import pytest
 from viewer_browser import (
-    VIEWPORT,
+    WAIT_S,
     browser_page,
     connect,
     free_port,
+    new_page,
     project,
     require_chromium,
     screenshot,
@@ -120,6 +121,19 @@ def pixel_near(img, uv, r=2):
     return np.median(img[v - r: v + r + 1, u - r: u + r + 1].reshape(-1, 3), axis=0)
 
 
+def screenshot_showing(page, uv, want, tol=12, timeout=WAIT_S):
+    """Screenshots until the pixels at ``uv`` have the colour ``want`` (+-``tol``): the browser
+    has drawn the new overlay (it arrives after the server switched; a fixed 0.8 s sleep was
+    too short under load). Returns the last screenshot either way: the caller's assert says
+    which colour was there."""
+    t0 = time.time()
+    while True:
+        img = screenshot(page)
+        if np.abs(pixel_near(img, uv) - want).max() <= tol or time.time() - t0 > timeout:
+            return img
+        time.sleep(0.1)
+
+
 def test_overlays_switch_with_legend_and_screenshot(env):
     scene, page, view, app = env["scene"], env["page"], env["view"], env["app"]
     d = scene.data
@@ -133,11 +147,13 @@ def test_overlays_switch_with_legend_and_screenshot(env):
         page.locator(f"input[value='{view.gui_overlay.value}']").first.click()
         page.get_by_role("option", name=overlays.OVERLAY_LABELS[overlay]).click()
         wait_for(lambda o=overlay: view.overlay == o, what=f"overlay {overlay}")
-        time.sleep(0.8)
-        img = screenshot(page)
         want = overlays.colours(d, overlay)[i].astype(float)
         if overlay != "image":  # the image overlay is speckled by design
+            img = screenshot_showing(page, uv, want)
             assert np.abs(pixel_near(img, uv) - want).max() <= 12, overlay
+        else:
+            time.sleep(0.8)
+            img = screenshot(page)
         if overlay == "state":
             shot = env["out"] / "viewer_state_overlay.png"
             import cv2
@@ -178,7 +194,7 @@ def test_samples_and_exports_download(env):
     wait_for(lambda: len(view.samples) == 2, what="the circle sample")
 
     def download(button):
-        with page.expect_download(timeout=30_000) as info:
+        with page.expect_download(timeout=WAIT_S * 1e3) as info:
             page.get_by_role("button", name=button).click()
         dst = env["out"] / "downloads" / info.value.suggested_filename
         dst.parent.mkdir(exist_ok=True)
@@ -215,7 +231,7 @@ def test_samples_and_exports_download(env):
 
 def test_two_tabs_have_their_own_selection(env):
     scene, app = env["scene"], env["app"]
-    page2 = env["browser"].new_page(viewport=VIEWPORT)
+    page2 = new_page(env["browser"])
     try:
         view2 = connect(app, page2, env["known"])
         wait_rendered(page2)
@@ -254,19 +270,15 @@ def test_orbit_drag_is_not_a_pick(env):
     assert view.selected is None
 
 
-def test_demo_session_click_matches_core(env, tmp_path):
-    """The bundled demo, copied (output/ dropped) and reconstructed by the viewer's loader."""
-    from lunarviz.demo import bundled_demo_path
+def test_demo_session_click_matches_core(env, reconstructed_demo):
+    """The bundled demo, copied (output/ dropped) and reconstructed by the viewer's loader
+    (the session's one such reconstruction: conftest.reconstructed_demo)."""
     from lunarviz.soil import classify
-    from lunarviz.viewer.data import open_any
 
-    src = bundled_demo_path()
-    session = tmp_path / "demo"
-    shutil.copytree(src, session, ignore=shutil.ignore_patterns("output"))
-    data = open_any(session)  # reconstructs: output/ is missing
+    session, data = reconstructed_demo
     assert (session / "output" / "cloud.ply").is_file()
     app = ViewerApp(data, port=free_port()).start()
-    page = env["browser"].new_page(viewport=VIEWPORT)
+    page = new_page(env["browser"])
     try:
         view = connect(app, page, set())
         wait_rendered(page)
@@ -317,7 +329,7 @@ def test_verdict_banner_and_rut_list_in_the_browser(env):
     data = dataclasses.replace(d, verdict=v.as_dict(), ruts=(rut,),
                                rut_id=d.in_rut.astype(np.uint8))
     app = ViewerApp(data, port=free_port()).start()
-    page = env["browser"].new_page(viewport=VIEWPORT)
+    page = new_page(env["browser"])
     try:
         view = connect(app, page, set())
         banner = page.locator(".lunarviz-verdict")

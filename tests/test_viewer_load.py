@@ -16,6 +16,7 @@ Full-scale numbers (1M points, latency percentiles, RSS curve): ``bench/bench_vi
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import gc
 import os
 import shutil
@@ -24,7 +25,7 @@ import weakref
 
 import numpy as np
 import pytest
-from viewer_browser import free_port
+from viewer_browser import free_port, wait_for
 from viser_client import (
     CONDITION_RE,
     DEPTH_RE,
@@ -41,7 +42,10 @@ from lunarviz.viewer.app import ViewerApp, _fmt
 from lunarviz.viewer.data import open_any
 
 N_CLIENTS, N_CLICKS, N_WARM = 10, 200, 20
-CLICK_TIMEOUT_S = 10.0
+# How long a click may go unanswered before the test calls it lost: a ceiling on a condition
+# wait, not a speed target (a loaded machine, load ~10 on 2 cores, stretches the answers;
+# latency is bench/bench_viewer_load.py's)
+CLICK_TIMEOUT_S = 60.0
 # RSS growth allowed between the warm-up (20 clicks per client) and the end (200 per client).
 # Measured on the demo (~25k points; the server idles at ~114 MB, ~152 MB with 10 clients):
 # +1.8 to +2.5 MB over the 1800 clicks after warm-up, levelling off (10 x 1000 clicks: +1.8 MB,
@@ -55,16 +59,24 @@ CHURN_ROUNDS, CHURN_GROWTH_MB = 8, 25.0
 
 
 @pytest.fixture(scope="module")
-def demo(tmp_path_factory):
-    """The bundled demo, copied; opened once here so its output/ is fresh for the server."""
-    from lunarviz.demo import bundled_demo_path
-
+def demo(tmp_path_factory, reconstructed_demo):
+    """The bundled demo with a fresh output/ (the session's reconstruction of it, copied: the
+    server writes into its session), read back here as the server reads it."""
     root = tmp_path_factory.mktemp("load")
     session = root / "demo"
-    shutil.copytree(bundled_demo_path(), session)
-    data = open_any(session)  # reconstructs if the copy's output/ is stale
+    shutil.copytree(reconstructed_demo[0], session)
+    data = open_any(session)  # fresh: read back (it would reconstruct a stale output/)
     ref = ViewerApp(data, port=0)  # not started: the scene frame and picker, as the server's
     return dict(root=root, session=session, data=data, ref=ref)
+
+
+@pytest.fixture(scope="module")
+def server(demo):
+    """``lunarviz serve`` of the demo copy in a subprocess, shared by the protocol tests (one
+    server start, ~5 s on 2 cores, instead of one per test): the load test first (its RSS
+    figures are differences within the test), then the back-to-back pairs."""
+    with ServeProcess(demo["session"], demo["root"] / "serve") as srv:
+        yield srv
 
 
 def check_answer(data, expect: int, content: str) -> None:
@@ -77,28 +89,27 @@ def check_answer(data, expect: int, content: str) -> None:
     assert c and c.group(1) == (data.condition[expect] or "-"), (expect, content)
 
 
-def test_ten_clients_200_clicks_each(demo):
-    data, ref = demo["data"], demo["ref"]
+def test_ten_clients_200_clicks_each(demo, server):
+    data, ref, srv = demo["data"], demo["ref"], server
     rng = np.random.default_rng(6)
     plans = [plan_clicks(ref, k, N_CLIENTS, N_CLICKS, rng) for k in range(N_CLIENTS)]
     aimed = np.array([r[1] == r[2] for p in plans for r in p["rays"]])
     assert aimed.mean() > 0.8  # the rays hit the points they aim at (the rest: a point in front)
     t0, c0 = time.time(), os.times()
-    with ServeProcess(demo["session"], demo["root"] / "serve") as srv:
-        rss0 = srv.rss_mb()
-        res = asyncio.run(run_load(srv.url, plans, srv.rss_mb, marks=(N_WARM,),
-                                   timeout=CLICK_TIMEOUT_S))
-        rss_end, cpu = srv.rss_mb(), srv.cpu_s()
-        rss_churn = asyncio.run(churn(srv.url, plans, CHURN_ROUNDS, srv.rss_mb,
-                                      timeout=3 * CLICK_TIMEOUT_S))
-        assert srv.proc.poll() is None, "the server died"
-        err = srv.stderr()
+    rss0 = srv.rss_mb()
+    res = asyncio.run(run_load(srv.url, plans, srv.rss_mb, marks=(N_WARM,),
+                               timeout=CLICK_TIMEOUT_S))
+    rss_end, cpu = srv.rss_mb(), srv.cpu_s()
+    rss_churn = asyncio.run(churn(srv.url, plans, CHURN_ROUNDS, srv.rss_mb,
+                                  timeout=3 * CLICK_TIMEOUT_S))
+    assert srv.proc.poll() is None, "the server died"
+    err = srv.stderr()
     wall = time.time() - t0
     lat = np.concatenate([np.asarray(x) for x in res["latencies"]]) * 1e3
     print(f"\n{N_CLIENTS} clients x {N_CLICKS} clicks on the demo ({len(data)} points): connect "
           f"{res['t_connect']:.1f} s, clicks {res['t_clicks']:.1f} s; latency median "
           f"{np.median(lat):.0f} ms, p95 {np.percentile(lat, 95):.0f} ms, max {lat.max():.0f} ms; "
-          f"server RSS {rss0:.1f} MB idle, {res['rss'][N_WARM]:.1f} MB after warm-up, "
+          f"server RSS {rss0:.1f} MB before, {res['rss'][N_WARM]:.1f} MB after warm-up, "
           f"{res['rss'][-1]:.1f} MB after the clicks, {rss_end:.1f} MB once the clients left, "
           f"{rss_churn} MB after each churn round; server CPU {cpu:.1f} s; test wall "
           f"{wall:.1f} s, CPU {os.times().user - c0.user:.1f} s; load {os.getloadavg()[0]:.2f}")
@@ -122,7 +133,7 @@ def test_ten_clients_200_clicks_each(demo):
     assert growth < CHURN_GROWTH_MB, f"server RSS grew {growth:.1f} MB over the churn"
 
 
-def test_back_to_back_clicks_newest_wins(demo):
+def test_back_to_back_clicks_newest_wins(demo, server):
     """A client that clicks twice without waiting ends on its second click (viser runs sync
     callbacks on a thread pool: unordered, ~1 pair in 4 ended on the older pick)."""
     ref = demo["ref"]
@@ -147,9 +158,9 @@ def test_back_to_back_clicks_newest_wins(demo):
     async def main(url):
         return await asyncio.gather(*[one(url, p) for p in plans])
 
-    with ServeProcess(demo["session"], demo["root"] / "serve_pairs") as srv:
-        wrong = asyncio.run(main(srv.url))
-        err = srv.stderr()
+    wrong = asyncio.run(main(server.url))
+    assert server.proc.poll() is None, "the server died"
+    err = server.stderr()
     assert wrong == [0] * len(plans)
     assert "Traceback" not in err, err[-3000:]
 
@@ -189,9 +200,9 @@ def test_clients_that_leave_free_their_state(demo):
 
     try:
         asyncio.run(main())
-        t0 = time.time()
-        while (app.views or app.server.get_clients()) and time.time() - t0 < 10:
-            time.sleep(0.05)
+        with contextlib.suppress(TimeoutError):  # the asserts below say what is left
+            wait_for(lambda: not (app.views or app.server.get_clients()),
+                     what="the clients' state to be freed")
         assert app.views == {}
         assert app.server.get_clients() == {}
         assert app.server._websock_server._client_state_from_id == {}
@@ -207,18 +218,17 @@ def test_clients_that_leave_free_their_state(demo):
 @pytest.mark.browser
 @pytest.mark.slow
 def test_three_browser_tabs_click_at_once(demo):
-    """The same in Debian's headless chromium: 3 tabs x 12 clicks, each round a click in every
+    """The same in Debian's headless chromium: 3 tabs x 6 clicks, each round a click in every
     tab before any answer is awaited; each tab's pick lies under its click, its panel (in the
     browser) shows its own pick with the core's depth, never another tab's."""
     from playwright.sync_api import sync_playwright
     from viewer_browser import (
         CHROMIUM_ARGS,
-        VIEWPORT,
         chromium_path,
         connect,
+        new_page,
         project,
         set_camera,
-        wait_for,
         wait_rendered,
     )
 
@@ -226,20 +236,23 @@ def test_three_browser_tabs_click_at_once(demo):
         pytest.fail("Debian's chromium is missing: bash scripts/setup.sh --test installs it")
     data = demo["data"]
     app = ViewerApp(data, port=free_port()).start()
-    # 12 rounds: every round is a click in each tab before any answer is awaited, so each one
-    # tests the tabs' isolation; 30 rounds took ~60 s once a rut click also draws its profile
-    # plots in software WebGL (the suite's time budget; the load itself is bench_viewer_load's)
-    n_tabs, n_clicks = 3, 12
+    # 6 rounds: every round is a click in each tab before any answer is awaited, so each one
+    # tests the tabs' isolation in the browser; the statistics of crosstalk and ordering are
+    # the protocol tests' above (2000 concurrent clicks, 80 back-to-back pairs), which is why
+    # this one need not repeat them: 30 rounds took ~60 s once a rut click also draws its
+    # profile plots in software WebGL, 12 rounds ~38 s on free cores and 224 s under load ~10
+    # (the load itself is bench_viewer_load's)
+    n_tabs, n_clicks = 3, 6
     t_sel = t_panel = 0.0
     pw = sync_playwright().start()
     browser = pw.chromium.launch(executable_path=chromium_path(), args=CHROMIUM_ARGS)
     try:
         t0 = time.time()
-        pages = [browser.new_page(viewport=VIEWPORT) for _ in range(n_tabs)]
+        pages = [new_page(browser) for _ in range(n_tabs)]
         known: set[int] = set()
         views = [connect(app, page, known) for page in pages]
         for page in pages:
-            wait_rendered(page, timeout=60)
+            wait_rendered(page)
         t_ready = time.time() - t0
         n = data.plane.normal
         rut = np.flatnonzero(data.in_rut & np.isfinite(data.depth_mm))
