@@ -206,6 +206,9 @@ def config_from_dict(data: dict, base: ReconstructConfig | None = None,
     if cfg.rut_finder not in RUT_FINDERS:
         raise SessionError(f"{source}: rut_finder {cfg.rut_finder!r}: expected one of "
                            f"{', '.join(RUT_FINDERS)}")
+    if cfg.rim_window and (cfg.rim_window < 3 or cfg.rim_window % 2 == 0):
+        raise SessionError(f"{source}: rim_window {cfg.rim_window}: expected 0 (off) or an odd "
+                           "number >= 3 (px)")
     return cfg
 
 

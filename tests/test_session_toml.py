@@ -126,3 +126,14 @@ def test_misspelt_reconstruct_key_names_the_nearest_field(session):
     assert _refused(session, "[reconstruct.rutfind]\nmin_depresion_area_mm2 = 1\n", True) == \
         "unknown [reconstruct.rutfind] key 'min_depresion_area_mm2' " \
         "(did you mean 'min_depression_area_mm2'?)"
+
+
+def test_rim_window_must_be_odd_or_off(session):
+    for bad in (1, 8):
+        assert _refused(session, f"[reconstruct]\nrim_window = {bad}\n", True) == \
+            f"rim_window {bad}: expected 0 (off) or an odd number >= 3 (px)"
+    from lunarviz.reconstruct import session_config
+
+    for ok in (0, 7):
+        (session / "session.toml").write_text(f"[reconstruct]\nrim_window = {ok}\n")
+        assert session_config(open_session(session), {}).rim_window == ok
