@@ -30,8 +30,8 @@ claimed; tracks without the camera the same except NRF 2.1 %. tracks_cam_follow:
 Then (2026-12-16, engineer F) bands beside long straight edges (LSD: a solar panel's rims)
 rejected as rover hardware: Spirit sol 1869 11.6 % -> 0.0 % claimed with and without the camera,
 the other frames unchanged (tracks_cam_nohw: as before); tracks_cam_follow then 0.712 / 0.206 /
-0.173, 0.0 % / 0.0 %. The no-track target is met; the IoU targets (0.85, 0.8) are NOT;
-the last lines say so.
+0.173, 0.0 % / 0.0 %. The no-track target was met then, the IoU targets (0.85, 0.8) not;
+the last lines of a run say what is met today.
 Then (2026-12-23) the bands grown into the smooth soil beside them and the gaps the frame's
 edge cuts open filled (``RutConfig.track_grow``, on; ``tracks_cam_nogrow`` is the row before
 it, same run): NLF 0.712 -> 0.865 (precision 0.96 -> 0.93, recall 0.73 -> 0.93; original

@@ -20,7 +20,8 @@ def register(sub) -> argparse.ArgumentParser:
         help="3D points, ground plane, rut depth, soil state and hardness from a session",
         description="Reconstruct the rut of a session folder: rut mask, rectification, sparse "
         "or dense matching, triangulation, ground plane, depth, soil state and hardness. "
-        "Writes SESSION/output/ (cloud.ply, points.csv, ground.json, report.json, debug/). "
+        "Writes SESSION/output/ (cloud.ply, points.csv, ground.json, ruts.json, profiles.csv, "
+        "report.json, debug/). "
         "Skips when the outputs are newer than the inputs with the same parameters. "
         "The last line printed is the verdict on the result: 'verdict: ok' (stdout), or "
         "'verdict: doubtful — <reasons>' / 'verdict: failed — <reasons>' (stderr), each "
