@@ -52,10 +52,13 @@ CLICK_TIMEOUT_S = 60.0
 # flat from ~600 clicks per client; bench/bench_viewer_load.py prints the curve). A per-click
 # leak of 10 kB (one retained histogram image is ~16 kB) would add 18 MB.
 RSS_GROWTH_MB = 15.0
-# Churn after the load: 8 rounds of 10 clients that connect, click and leave. Before the viewer
+# Churn after the load: 4 rounds of 10 clients that connect, click and leave. Before the viewer
 # collected and trimmed on disconnect (app._trim_heap, app.mmap_large_buffers) RSS rose +65 MB
 # over 8 rounds (freed memory kept in malloc's arenas, no live objects left); now +1 to +4 MB.
-CHURN_ROUNDS, CHURN_GROWTH_MB = 8, 25.0
+# Measured again with those two switched off (10 x 200 clicks first, as here): +12, +17, +26,
+# +38, +51, +63, +76, +87 MB after rounds 1-8, about linear, so 4 rounds (+38 MB) still fail
+# that state against the 25 MB bound; 8 rounds cost ~9 s more of the suite for nothing.
+CHURN_ROUNDS, CHURN_GROWTH_MB = 4, 25.0
 
 
 @pytest.fixture(scope="module")
