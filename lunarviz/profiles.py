@@ -29,7 +29,8 @@ How a section is made (every ``step_mm`` along the centreline, at ``s = (k + 1/2
   windows overlap), so n_eff counts one independent value per ``CORR_MM`` (7.5 mm) of floor
   width (at most one per point). With it |floor error| / sigma had a median of 0.67-0.88
   over the sections of the seed-0 demo at scale 0.35, 0.5 and 1 (a Gaussian's: 0.674; one
-  value per point gave 1.5-4.1; bench/bench_profiles.py; it moves with the per-point sigma);
+  value per point gave 1.5-4.1; bench/bench_profiles.py; it moves with the per-point sigma:
+  0.71 / 0.61 at 0.35 / 0.5 after the 2026-12-23 refit, bench/fit_error_model.py);
 * width at half depth: between the crossings of elevation -floor/2 on either side of the
   deepest bin (linear interpolation between bins);
 * berm height per side: the highest bin elevation within ``berm_reach_mm`` outside that

@@ -28,7 +28,8 @@ scenes seeds 201 and 203 at scale 0.35 and 0.5, 201 at 1, none a benchmark's). T
 points' sigma is :func:`lunarviz.dense.disparity_sigma_px` of the second pass's field with
 its own window (the curvature over one small window and the window model's floor, which
 scales with window^2): median |error| / sigma 0.82 / 0.49 / 0.66 on the rim points at scale
-0.35 / 0.5 / 1 (bench/bench_profiles.py; 1.18 / 0.49 / 0.62 with the first pass's).
+0.35 / 0.5 / 1 (bench/bench_profiles.py; 1.18 / 0.49 / 0.62 with the first pass's; 0.83 /
+0.50 at 0.35 / 0.5 after the sigma refit of bench/fit_error_model.py).
 
 Written by hand: the choice of pixels and the merge; the refinement is lunarviz.dense's.
 """
