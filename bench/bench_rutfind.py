@@ -18,7 +18,8 @@ range (3.5 m from the camera) on the pixels both cameras see:
 Targets (issue 11): recall 100 %, no phantom track (none at all on ``--ruts 0``), IoU median
 >= 0.85 and min >= 0.7, point precision >= 0.95, verdict ok on all.
 
-    .venv/bin/python bench/bench_rutfind.py [--n 24] [--scale 0.5] [--first-seed 101] [--only I ...] [--keep DIR]
+    .venv/bin/python bench/bench_rutfind.py [--n 24] [--scale 0.5] [--first-seed 101]
+        [--only I ...] [--keep DIR]
 
 Prints one line per scene and a summary table; writes the JSON to bench/out/rutfind.json.
 """
