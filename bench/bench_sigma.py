@@ -68,35 +68,34 @@ def scene_root(work: Path, i: int, scale: float) -> Path:
     return work / f"s{FIRST_SEED + i}_{scale:g}"
 
 
-def rut_points(root: Path):
-    """Reconstruct ``root``; per rut point: error (mm), the new sigma and the stated one, plus
-    the reconstruction (for the calibration benchmark)."""
-    import dataclasses
-
+def truth_and_px_sigma(root: Path, rec, sigma_d_px: float):
+    """Per point of ``rec``: the truth's depth at its pixel (ground_truth/depth_mm.npy,
+    bilinear) and the depth sigma along the plane normal of ``sigma_d_px`` px of disparity
+    (triangulate_disparity's ray shift)."""
     from scipy.ndimage import map_coordinates
 
-    from lunarviz.reconstruct import ReconstructConfig, reconstruct
-    from lunarviz.rig import load_rig
+    from lunarviz.triangulate import triangulate_disparity
 
-    cfg = ReconstructConfig(seed=0)
-    # the rig's baseline for the matcher's narrow-floor re-centring (DenseConfig.field_fit
-    # "auto"; by default it assumes the paper's 100 mm), as reconstruct gives it to dense_match
-    cfg = dataclasses.replace(cfg, dense=dataclasses.replace(
-        cfg.dense, baseline_mm=float(load_rig(root / "calibration.yaml").baseline_mm)))
-    rec = reconstruct(root, cfg, write=False, force=True)
     D = np.load(root / "ground_truth" / "depth_mm.npy").astype(np.float64)
     true = map_coordinates(D, [rec.uv[:, 1], rec.uv[:, 0]], order=1, mode="nearest",
                            prefilter=False)
-    err = rec.depth_mm - true
-    # the stated sigma's depth sigma: the same points, sigma_d = cfg.sigma_d_px everywhere
-    # (the depth sigma is linear in sigma_d; ray_shift gives it per point)
-    from lunarviz.triangulate import triangulate_disparity
-
-    xy = rec.rect_xy
-    rect = rec.rut_stage.rect
+    xy, rect = rec.rect_xy, rec.rut_stage.rect
     tri = triangulate_disparity(rect.P1, rect.P2, xy[:, 0], xy[:, 1], rec.disparity_px,
-                                sigma_d_px=cfg.sigma_d_px, max_reproj_px=np.inf, R1=rect.R1)
-    stated = tri.sigma_along_mm(rec.plane.normal)
+                                sigma_d_px=sigma_d_px, max_reproj_px=np.inf, R1=rect.R1)
+    return true, tri.sigma_along_mm(rec.plane.normal)
+
+
+def rut_points(root: Path):
+    """Reconstruct ``root``; per rut point: error (mm), the new sigma and the stated one, plus
+    the reconstruction (for the calibration benchmark). The rig's baseline reaches the
+    matcher through reconstruct (dense_match's ``baseline_mm``)."""
+    from lunarviz.reconstruct import ReconstructConfig, reconstruct
+
+    cfg = ReconstructConfig(seed=0)
+    rec = reconstruct(root, cfg, write=False, force=True)
+    # the stated sigma's depth sigma: the same points, sigma_d = cfg.sigma_d_px everywhere
+    true, stated = truth_and_px_sigma(root, rec, cfg.sigma_d_px)
+    err = rec.depth_mm - true
     sel = rec.in_rut & np.isfinite(err) & np.isfinite(rec.sigma_depth_mm)
     return err[sel], rec.sigma_depth_mm[sel], stated[sel], true[sel], rec, sel
 

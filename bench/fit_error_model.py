@@ -50,7 +50,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from bench.bench_sigma import render  # noqa: E402
+from bench.bench_sigma import render, truth_and_px_sigma  # noqa: E402
 
 # The calibration scenes: seed -> demo flags (depths 2.5-20 mm, every state and both overlap
 # bands; the options the evaluation scenes vary, with other values)
@@ -70,29 +70,18 @@ Z_MEDIAN = 0.6745  # median |z| of a standard normal
 def collect(root: Path, dense_over: dict) -> dict[str, np.ndarray]:
     """Reconstruct ``root``; per rut point: err (true - measured, mm), mm_per_px (depth sigma
     of 1 px of disparity), the sigma terms lk / curvature / window_model (px)."""
-    from scipy.ndimage import map_coordinates
-
     from lunarviz.dense import disparity_sigma_terms
     from lunarviz.reconstruct import ReconstructConfig, reconstruct
-    from lunarviz.triangulate import triangulate_disparity
 
-    cfg = ReconstructConfig(seed=0)
-    if getattr(cfg, "rim_window", 0):
-        # the gap's second pass (lunarviz.rim) leaves the rut points' disparities and sigmas
-        # as the first pass made them, but the dense map the reconstruction keeps is the
-        # second pass's; without it the map is the one the rut points' sigma came from
-        cfg = dataclasses.replace(cfg, rim_window=0)
+    # the gap's second pass (lunarviz.rim) leaves the rut points' disparities and sigmas as
+    # the first pass made them, but the dense map the reconstruction keeps is the second
+    # pass's; without it the map is the one the rut points' sigma came from
+    cfg = dataclasses.replace(ReconstructConfig(seed=0), rim_window=0)
     if dense_over:
         cfg = dataclasses.replace(cfg, dense=dataclasses.replace(cfg.dense, **dense_over))
     rec = reconstruct(root, cfg, write=False, force=True)
-    D = np.load(root / "ground_truth" / "depth_mm.npy").astype(np.float64)
-    true = map_coordinates(D, [rec.uv[:, 1], rec.uv[:, 0]], order=1, mode="nearest",
-                           prefilter=False)
-    rect = rec.rut_stage.rect
-    xy = rec.rect_xy
-    tri = triangulate_disparity(rect.P1, rect.P2, xy[:, 0], xy[:, 1], rec.disparity_px,
-                                sigma_d_px=1.0, max_reproj_px=np.inf, R1=rect.R1)
-    mm_per_px = tri.sigma_along_mm(rec.plane.normal)
+    true, mm_per_px = truth_and_px_sigma(root, rec, 1.0)
+    rect, xy = rec.rut_stage.rect, rec.rect_xy
     terms = disparity_sigma_terms(rec.disparity, rect.P1, cfg.dense.window)
     xi, yi = np.round(xy[:, 0]).astype(np.int64), np.round(xy[:, 1]).astype(np.int64)
     refined = terms["refined"][yi, xi]
