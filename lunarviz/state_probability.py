@@ -84,11 +84,7 @@ def error_mixture(sigma_mm: float, error_model=None):
     em = ERROR_MODEL if error_model is None else error_model
     if not _by_sigma(em):
         return em
-    s = abs(float(sigma_mm)) if np.isfinite(sigma_mm) else 0.0
-    for upper, mixture in em:
-        if s < float(upper):
-            return mixture
-    return em[-1][1]
+    return em[int(_sigma_class(sigma_mm, em)[0])][1]
 
 
 @dataclass(frozen=True)
@@ -275,13 +271,23 @@ def _by_sigma(error_model) -> bool:
     return len(first) == 2 and np.ndim(first[1]) == 2
 
 
+def _sigma_class(sigma_mm, error_model) -> np.ndarray:
+    """(n,) the class of each |sigma| in a per-class error model: the first whose upper limit
+    it is below (sigma >= the one before); non-finite sigmas the first, beyond the last limit
+    the last."""
+    s = np.atleast_1d(np.asarray(sigma_mm, np.float64)).ravel()
+    s = np.where(np.isfinite(s), np.abs(s), 0.0)
+    upper = np.array([float(u) for u, _ in error_model])
+    return np.minimum(np.searchsorted(upper, s, side="right"), len(upper) - 1)
+
+
 def _by_sigma_class(depth_mm, sigma_mm, model, nb_m, nb_n, nb_s, error_model, rough, factor):
-    """:func:`state_probabilities` with the mixture of each point's sigma class (a class
-    holds sigma < its upper limit and >= the one before; non-finite sigmas the first)."""
+    """:func:`state_probabilities` with the mixture of each point's sigma class
+    (:func:`_sigma_class`)."""
     d = np.atleast_1d(np.asarray(depth_mm, np.float64)).ravel()
     n = len(d)
     s = np.broadcast_to(np.asarray(sigma_mm, np.float64), np.shape(depth_mm)).ravel()
-    sa = np.where(np.isfinite(s), np.abs(s), 0.0)
+    cls = _sigma_class(s, error_model)
 
     def sub(a, idx):
         return None if a is None else np.broadcast_to(np.asarray(a, np.float64), (n,))[idx]
@@ -289,10 +295,8 @@ def _by_sigma_class(depth_mm, sigma_mm, model, nb_m, nb_n, nb_s, error_model, ro
     p = np.full((n, model.n_states), np.nan)
     most = np.full(n, -1, np.int64)
     p_most = np.full(n, np.nan)
-    lo = -np.inf
-    for upper, mixture in error_model:
-        idx = np.flatnonzero((sa >= lo) & (sa < float(upper)))
-        lo = float(upper)
+    for c, (_, mixture) in enumerate(error_model):
+        idx = np.flatnonzero(cls == c)
         if len(idx) == 0:
             continue
         r = state_probabilities(d[idx], s[idx], model, sub(nb_m, idx), sub(nb_n, idx),
@@ -406,10 +410,8 @@ def hardness_interval(
     scalar = np.ndim(depth_mm) == 0 and np.ndim(sigma_mm) == 0 and np.ndim(state) == 0
     d = np.atleast_1d(np.asarray(depth_mm, np.float64)).ravel()
     s = np.broadcast_to(np.asarray(sigma_mm, np.float64), d.shape)
-    st = (model.index(state) if isinstance(state, str)
-          else np.broadcast_to(np.asarray(state, np.int64), d.shape))
     factor = math.inf if hardness_max_factor is None else hardness_max_factor
-    out = [model.hardness_reported(st, h, factor)[0] for h in (d - s, d + s)]
+    out = [model.hardness_reported(state, h, factor)[0] for h in (d - s, d + s)]
     lo, hi = out
     if scalar:
         return lo[0], hi[0]
