@@ -1360,13 +1360,23 @@ def _tracks_chain(gray: np.ndarray, cfg: RutConfig, rng) -> RutMask:
     if cfg.track_to_border and mask.any():
         # the border strip was left out of the search (box filters), not out of the ground:
         # a track that reaches it goes on to the frame's edge
-        b = max(2, int(round(0.01 * np.hypot(h, w))))
-        inner = np.ascontiguousarray(mask[b:-b, b:-b].astype(np.uint8))
-        mask = mask | (cv2.copyMakeBorder(inner, b, b, b, b, cv2.BORDER_REPLICATE) > 0)
+        mask = _continue_to_border(mask)
     stages["mask"] = mask.astype(np.uint8) * 255
     polarity = max(set(pols), key=pols.count) if pols else "dark"
     stats = np.array(rows) if rows else np.zeros((0, 6))
     return RutMask(mask, int(t), polarity, stages, stats, total)
+
+
+def _continue_to_border(mask: np.ndarray, frac: float = 0.01) -> np.ndarray:
+    """``mask`` continued across the frame's border strip (``frac`` of the diagonal, >= 2 px):
+    the strip's pixels take the value of the nearest pixel inside it (the band search's box
+    filters leave the strip out, the ground goes on to the edge)."""
+    h, w = mask.shape
+    b = max(2, int(round(frac * np.hypot(h, w))))
+    if min(h, w) <= 2 * b:
+        return mask
+    inner = np.ascontiguousarray(mask[b:-b, b:-b].astype(np.uint8))
+    return mask | (cv2.copyMakeBorder(inner, b, b, b, b, cv2.BORDER_REPLICATE) > 0)
 
 
 def _texture_z(gray: np.ndarray, ground: np.ndarray) -> np.ndarray:
@@ -1467,10 +1477,7 @@ def grow_smooth(gray: np.ndarray, mask: np.ndarray, cfg: RutConfig) -> np.ndarra
     grown = cv2.morphologyEx(grown.astype(np.uint8), cv2.MORPH_OPEN,
                              cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))) > 0
     grown = ndimage.binary_fill_holes((grown & ground) | m)
-    b = max(2, int(round(0.01 * diag)))
-    if min(h, w) > 2 * b:
-        inner = np.ascontiguousarray(grown[b:-b, b:-b].astype(np.uint8))
-        grown |= cv2.copyMakeBorder(inner, b, b, b, b, cv2.BORDER_REPLICATE) > 0
+    grown = _continue_to_border(grown)
     grown = _fill_border_pockets(grown)
     if f < 1.0:
         grown = cv2.resize(grown.astype(np.float32), (W, H), interpolation=cv2.INTER_LINEAR) >= 0.5
