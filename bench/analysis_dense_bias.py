@@ -30,10 +30,10 @@ from pathlib import Path
 import numpy as np
 from scipy.ndimage import map_coordinates
 
-from lunarviz.dense import DenseConfig
-from lunarviz.evaluate import evaluate
+from lunarviz.stereo.dense import DenseConfig
+from lunarviz.scenes.evaluate import evaluate
 from lunarviz.reconstruct import ReconstructConfig, _load_inputs, reconstruct
-from lunarviz.rectify import rectify
+from lunarviz.stereo.rectify import rectify
 from lunarviz.session import open_session
 
 
@@ -76,7 +76,7 @@ def analyse(root: Path, cfg: ReconstructConfig) -> dict:
     e_point = dep_tp - true_depth
     ev = evaluate(uv, rec.depth_mm, root, rec.plane.normal)
     # floor membership as evaluate computes it (re-derived: segment quads inset 5 mm)
-    from lunarviz.evaluate import _inside_quad
+    from lunarviz.scenes.evaluate import _inside_quad
 
     segs = json.loads((gt / "segments.json").read_text())["segments"]
     ref = np.array([1.0, 0, 0])
@@ -194,8 +194,8 @@ def make_variants(base: Path, seed: int, out: Path, ss: int = 2,
 
     import cv2
 
-    from lunarviz.demo import TARGET_GROUND_DN, make_scene
-    from lunarviz.render import Renderer, expose
+    from lunarviz.scenes.demo import TARGET_GROUND_DN, make_scene
+    from lunarviz.scenes.render import Renderer, expose
 
     scene, cams = make_scene(seed, 1.0)
     out.mkdir(parents=True, exist_ok=True)
@@ -237,8 +237,8 @@ def noise_floor(session: Path, noiseless_left: Path, electrons_per_dn: float = 4
     with the segment's depth sensitivity ``|n.X| / Z * Z^2 / (f B)`` per px."""
     import cv2
 
-    from lunarviz.evaluate import _inside_quad
-    from lunarviz.rig import load_rig
+    from lunarviz.scenes.evaluate import _inside_quad
+    from lunarviz.calibration.rig import load_rig
 
     gt = session / "ground_truth"
     P = np.load(gt / "points_mm.npy").astype(np.float64)

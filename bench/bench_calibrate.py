@@ -17,9 +17,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from lunarviz import calibrate as C
-from lunarviz.demo import make_chessboards
-from lunarviz.rig import load_rig
+from lunarviz.calibration import calibrate as C
+from lunarviz.scenes.demo import make_chessboards
+from lunarviz.calibration.rig import load_rig
 
 
 def main() -> None:

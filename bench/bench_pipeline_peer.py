@@ -35,7 +35,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from bench.run import machine  # noqa: E402
 from lunarviz.reconstruct import ReconstructConfig, reconstruct  # noqa: E402
-from lunarviz.rig import load_rig  # noqa: E402
+from lunarviz.calibration.rig import load_rig  # noqa: E402
 from lunarviz.session import open_session  # noqa: E402
 
 

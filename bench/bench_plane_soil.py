@@ -62,8 +62,8 @@ def main() -> None:
 
     import open3d as o3d
 
-    from lunarviz.measure import measure
-    from lunarviz.plane import fit_plane
+    from lunarviz.ground.measure import measure
+    from lunarviz.ground.plane import fit_plane
     from lunarviz.soil import classify, load_model
 
     pts, depth, normal = make_cloud(args.points)

@@ -1,4 +1,4 @@
-"""Benchmark: rut sections (lunarviz.profiles) against the demo scene's analytic relief.
+"""Benchmark: rut sections (lunarviz.ground.profiles) against the demo scene's analytic relief.
 
     .venv/bin/python bench/bench_profiles.py [--scales 0.35,0.5,1] [--seed 0] [--keep DIR]
     .venv/bin/python bench/bench_profiles.py --sessions S1,S2     # already rendered demos
@@ -6,7 +6,7 @@
 
 For each scale a demo session is rendered and reconstructed (or the given sessions, which
 must be ``lunarviz demo`` folders, reconstructed), then every section of both tracks is
-compared with the true section: the scene's rut relief (lunarviz.scene, without the
+compared with the true section: the scene's rut relief (lunarviz.scenes.scene, without the
 roughness) evaluated across the section and averaged over its thickness along the track:
 floor depth, width at half depth, berm height, and the straightedge depth against the true
 floor + berm. Three clouds per session:
@@ -15,7 +15,7 @@ floor + berm. Three clouds per session:
   reconstruct`` writes it, three ways: without the gap (gap 0), with the gap between the rut
   and its ground ring matched (gap 1, ``match_gap = true``, the default: the berms' points,
   the rim class) by the first dense pass only (rim 0) and with the gap's second,
-  small-window pass (rim W, ``rim_window``, the default; :mod:`lunarviz.rim`). Their wall and
+  small-window pass (rim W, ``rim_window``, the default; :mod:`lunarviz.stereo.gap`). Their wall and
   CPU times are each other's peers (reconstruct's and its match stage's, ratios in one run);
 * ``truth@points``: the same points' true surface points and depths (ground_truth/
   points_mm.npy, depth_mm.npy at their pixels) on the true plane: what the estimator makes of
@@ -49,9 +49,9 @@ if __package__ in (None, ""):
     sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from lunarviz import cloud_io  # noqa: E402
-from lunarviz.evaluate import scene_relief, true_section  # noqa: E402
-from lunarviz.plane import Plane  # noqa: E402
-from lunarviz.profiles import RutLine, read_output, rut_profiles  # noqa: E402
+from lunarviz.scenes.evaluate import scene_relief, true_section  # noqa: E402
+from lunarviz.ground.plane import Plane  # noqa: E402
+from lunarviz.ground.profiles import RutLine, read_output, rut_profiles  # noqa: E402
 from lunarviz.reconstruct import ReconstructConfig  # noqa: E402
 
 STEP = 50.0

@@ -46,8 +46,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from lunarviz.dense import DenseConfig
-from lunarviz.evaluate import evaluate
+from lunarviz.stereo.dense import DenseConfig
+from lunarviz.scenes.evaluate import evaluate
 from lunarviz.reconstruct import ReconstructConfig, reconstruct
 
 
@@ -65,7 +65,7 @@ def _summary(ev: dict) -> dict:
 def baseline_sift(root: Path) -> dict:
     """Plain full-image SIFT + brute-force + ratio test + triangulation (no rectification
     constraint beyond the rig, no refinement)."""
-    from lunarviz.rig import load_rig
+    from lunarviz.calibration.rig import load_rig
 
     L = cv2.imread(str(root / "left.png"), cv2.IMREAD_GRAYSCALE)
     R = cv2.imread(str(root / "right.png"), cv2.IMREAD_GRAYSCALE)
@@ -132,7 +132,7 @@ def main(argv=None) -> int:
     root = args.session
     result: dict = {"seed": args.seed, "scale": args.scale}
     if root is None:
-        from lunarviz.demo import make_demo
+        from lunarviz.scenes.demo import make_demo
 
         root = Path(tempfile.mkdtemp(prefix="bench_rec_")) / "s"
         t0 = time.perf_counter()

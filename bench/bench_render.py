@@ -11,7 +11,7 @@ thread per core, so on 2 idle cores the wall time is about cpu / 2 plus the sing
 scene build), and the peak resident memory of the process so far. The load average is
 printed because other processes on the same cores stretch the wall time.
 
-Variants (keyword options of ``lunarviz.demo.make_demo``): ``default``; ``horizon`` (mast
+Variants (keyword options of ``lunarviz.scenes.demo.make_demo``): ``default``; ``horizon`` (mast
 view, far field and black sky); ``horizon-bright-curve`` (bright sky, sun at 65 deg, tracks
 curving with R = 5 m, yawed 15 deg, a pothole); ``four-ruts`` (4 tracks, a footprint,
 rut floor albedo same).
@@ -40,7 +40,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from lunarviz import demo  # noqa: E402
+from lunarviz.scenes import demo  # noqa: E402
 
 VARIANTS = {
     "default": {},

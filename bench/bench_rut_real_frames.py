@@ -13,7 +13,7 @@ claimed and the time, and writes ``<frame>_<cue>_mask.png``, ``_overlay.png`` (m
 cyan) and the stage images under ``<frame>_<cue>_stages/``.
 
 Cues ``tracks_cam*`` / ``tracks_ortho*`` add the frame's camera model
-(tests/data/real_frames/cameras.json, see lunarviz/groundview.py): far-field bands rejected;
+(tests/data/real_frames/cameras.json, see lunarviz/rutfinding/groundview.py): far-field bands rejected;
 ``_nohw``: without the rover-hardware test (bands beside long straight edges kept, as before);
 ``_nogrow``: without growing the bands into the smooth soil beside them (``track_grow``);
 ``_follow``: bands followed past their ends on the ground-plane view; ``_ortho``: the band search
@@ -54,8 +54,8 @@ import cv2
 import numpy as np
 
 from lunarviz.atomic import atomic_path
-from lunarviz.groundview import load_camera
-from lunarviz.rut import RutConfig, extract_rut, to_gray_u8
+from lunarviz.rutfinding.groundview import load_camera
+from lunarviz.rutfinding.image import RutConfig, extract_rut, to_gray_u8
 
 REPO = Path(__file__).resolve().parents[1]
 FRAMES = REPO / "tests" / "data" / "real_frames"

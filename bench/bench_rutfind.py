@@ -88,7 +88,7 @@ def _truth(root: Path):
     in_range = np.linalg.norm(P, axis=2) <= 3500.0  # NaN (sky) compares False
     # ... and seen by the right camera too (the left image's outer columns are not: no
     # stereo method can measure them)
-    from lunarviz.rig import load_rig
+    from lunarviz.calibration.rig import load_rig
 
     rig = load_rig(root / "calibration.yaml")
     ok = np.isfinite(P).all(axis=2)

@@ -2,11 +2,11 @@
 
 Each scene is a ``lunarviz demo`` render (seeds 301.. with mixed depths and options; the
 per-pixel sigma's coefficients and the error model were fitted on seeds 201-208 by
-bench/fit_error_model.py, see ``lunarviz.dense``), run
+bench/fit_error_model.py, see ``lunarviz.stereo.dense``), run
 through ``lunarviz reconstruct``'s default pipeline (with the rig's baseline given to the
 matcher, as reconstruct gives it). A rut point is a reconstructed point on
 a found rut (``in_rut``); its true depth is ``ground_truth/depth_mm.npy`` at its original
-left pixel (bilinear, as :func:`lunarviz.evaluate.evaluate` reads it). For a Gaussian error
+left pixel (bilinear, as :func:`lunarviz.scenes.evaluate.evaluate` reads it). For a Gaussian error
 with the right sigma, |error| / sigma has a median of 0.674, a p90 of 1.645 and 5 % beyond 2.
 
 Peer in the same run: the stated disparity sigma (``sigma_d_px`` = 0.05 px for every pixel),
@@ -74,7 +74,7 @@ def truth_and_px_sigma(root: Path, rec, sigma_d_px: float):
     (triangulate_disparity's ray shift)."""
     from scipy.ndimage import map_coordinates
 
-    from lunarviz.triangulate import triangulate_disparity
+    from lunarviz.stereo.triangulate import triangulate_disparity
 
     D = np.load(root / "ground_truth" / "depth_mm.npy").astype(np.float64)
     true = map_coordinates(D, [rec.uv[:, 1], rec.uv[:, 0]], order=1, mode="nearest",

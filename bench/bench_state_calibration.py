@@ -4,7 +4,7 @@ against how often it is the true state, over all rut points of >= 6 rendered dem
 The scenes are bench/bench_sigma.py's (seeds 301.., depths chosen so that every state and
 both overlap bands are hit; the sigma was fitted on other seeds), run through ``lunarviz
 reconstruct``'s default pipeline; each rut point's probabilities are its points.csv columns
-(:func:`lunarviz.state_probability.probability_columns`, the neighbours as the judgment drew
+(:func:`lunarviz.soil.state_probability.probability_columns`, the neighbours as the judgment drew
 them). The true state is the one the truth depth gets through the same rule:
 :func:`lunarviz.soil.classify` of ``ground_truth/depth_mm.npy`` at the point's pixel, its
 neighbours drawn among the same floor points (their true depths); where that gives two

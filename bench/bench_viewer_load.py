@@ -39,7 +39,7 @@ sys.path.insert(0, str(REPO))  # the bench package (its machine description)
 def prepare(points: int, work: Path) -> Path:
     """What to serve: the demo session copied (0) or a synthetic rut of ``points`` as a PLY."""
     if points == 0:
-        from lunarviz.demo import bundled_demo_path
+        from lunarviz.scenes.demo import bundled_demo_path
 
         dst = work / "demo"
         shutil.copytree(bundled_demo_path(), dst)

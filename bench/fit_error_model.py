@@ -6,25 +6,25 @@ seeds 301-306), runs each through ``lunarviz reconstruct``'s default pipeline (o
 ``--dense KEY=VALUE`` matcher overrides, e.g. ``--dense field_fit='"box"'``), and on its rut
 points (``in_rut``) collects the true error (``ground_truth/depth_mm.npy`` at the point's
 original left pixel, bilinear), the terms of the disparity sigma at its rectified pixel
-(:func:`lunarviz.dense.disparity_sigma_terms`) and the depth sigma of one pixel of disparity
+(:func:`lunarviz.stereo.dense.disparity_sigma_terms`) and the depth sigma of one pixel of disparity
 there (the triangulation's, along the plane normal). Then:
 
 1. **Sigma coefficients** (``SIGMA_LK``, ``SIGMA_CURVATURE``, ``SIGMA_WINDOW_MODEL`` of
-   :mod:`lunarviz.dense`): median regression of |error| (in px of disparity) on 0.674 x the
+   :mod:`lunarviz.stereo.dense`): median regression of |error| (in px of disparity) on 0.674 x the
    quadrature sum of the terms (the pinball loss at 0.5, each scene weighted alike: a
    Gaussian's median |z| is 0.674), Nelder-Mead from the current values; then all three
    scaled together so that the median of |error| / sigma over all the points is 0.674.
-2. **Error model** (:data:`lunarviz.state_probability.ERROR_MODEL`): a mixture of three
+2. **Error model** (:data:`lunarviz.soil.state_probability.ERROR_MODEL`): a mixture of three
    normals fitted by EM (weighted: each scene alike) to (true - measured) / sigma of all the
    points with the new sigma, started from the current model; then the same per class of
    sigma (``--classes``, mm: < 1, 1-2.5, >= 2.5 by default), the error model
-   :func:`lunarviz.state_probability.state_probabilities` also takes. Printed with the |z|
+   :func:`lunarviz.soil.state_probability.state_probabilities` also takes. Printed with the |z|
    quantiles 0.5 / 0.8 / 0.9 / 0.95 of the points and of the mixture; also the share of
    points whose pipeline sigma the terms with the current coefficients do not reproduce
    within 1 % (0 when the points were collected with the current coefficients: the terms are
    read from the field the sigma came from).
 
-Prints the constants to paste into lunarviz/dense.py and lunarviz/state_probability.py and
+Prints the constants to paste into lunarviz/stereo/dense.py and lunarviz/soil/state_probability.py and
 writes them with the per-scene figures to bench/out/error_model_fit.json. Sessions and the
 collected points are kept in ``--work`` (default /tmp/lv_fit): a rerun refits without
 reconstructing (``--refresh`` reconstructs again, e.g. after a change of the matcher).
@@ -70,10 +70,10 @@ Z_MEDIAN = 0.6745  # median |z| of a standard normal
 def collect(root: Path, dense_over: dict) -> dict[str, np.ndarray]:
     """Reconstruct ``root``; per rut point: err (true - measured, mm), mm_per_px (depth sigma
     of 1 px of disparity), the sigma terms lk / curvature / window_model (px)."""
-    from lunarviz.dense import disparity_sigma_terms
+    from lunarviz.stereo.dense import disparity_sigma_terms
     from lunarviz.reconstruct import ReconstructConfig, reconstruct
 
-    # the gap's second pass (lunarviz.rim) leaves the rut points' disparities and sigmas as
+    # the gap's second pass (lunarviz.stereo.gap) leaves the rut points' disparities and sigmas as
     # the first pass made them, but the dense map the reconstruction keeps is the second
     # pass's; without it the map is the one the rut points' sigma came from
     cfg = dataclasses.replace(ReconstructConfig(seed=0), rim_window=0)
@@ -171,14 +171,14 @@ def main(argv=None) -> int:
     ap.add_argument("--classes", default="1,2.5",
                     help="sigma class limits (mm) of the per-class mixtures ('': one class)")
     args = ap.parse_args(argv)
-    from lunarviz import dense as dense_mod
-    from lunarviz import state_probability as sp
+    from lunarviz.stereo import dense as dense_mod
+    from lunarviz.soil import state_probability as sp
 
     over = {}
     for item in args.dense:
         k, v = item.split("=", 1)
         over[k] = json.loads(v)
-    from lunarviz.dense import DenseConfig
+    from lunarviz.stereo.dense import DenseConfig
 
     eff = {"field_fit": DenseConfig().field_fit, **over}  # the cache names the matcher
     tag = "_".join(f"{k}-{v}" for k, v in sorted(eff.items()))

@@ -197,7 +197,7 @@ def plane_part(sizes=(100_000, 1_000_000), repeat: int = 5, threshold_mm: float 
     """All plane rows for every cloud size. Returns {"rows": [...], "notes": [...], ...}."""
     import open3d as o3d
 
-    from lunarviz.plane import fit_plane
+    from lunarviz.ground.plane import fit_plane
 
     tool = shutil.which(pcl_tool)
     notes = []

@@ -67,7 +67,7 @@ def _task(name: str, a: dict) -> dict:
         import open3d  # noqa: F401
         import scipy.spatial  # noqa: F401
 
-        import lunarviz.plane  # noqa: F401
+        import lunarviz.ground.plane  # noqa: F401
         import lunarviz.reconstruct  # noqa: F401
 
         return {}
@@ -77,7 +77,7 @@ def _task(name: str, a: dict) -> dict:
         return plane_part(sizes=a["sizes"], repeat=a["repeat"], threshold_mm=a["threshold_mm"],
                           seed=a["seed"], pcl_tool=a["pcl_tool"])
     if name == "render":
-        from lunarviz.demo import make_demo
+        from lunarviz.scenes.demo import make_demo
 
         make_demo(Path(a["root"]), seed=a["seed"], scale=a["scale"])
         return {"root": a["root"]}

@@ -18,7 +18,7 @@ PLY layout written by :func:`write_ply` (one ``vertex`` element, properties in t
                                  the gap between rut and ring: neither rut nor ground)
     rut_id               uchar   the rut the point lies in (output/ruts.json ids; 0 none)
     p_<state>            float   probability of each state, model order (the paper's five;
-                                 lunarviz.state_probability)
+                                 lunarviz.soil.state_probability)
     state_most_probable  int     index of the most probable state (-1 none)
     state_probability    float   its probability
     hardness_dlo_kgcm2   float   its hardness at depth - 1 sigma / + 1 sigma
@@ -71,7 +71,7 @@ CLOUD_FIELDS: tuple[tuple[str, str], ...] = (
     ("state", "i4"), ("condition", "u1"),
     ("hardness_kgcm2", "f4"), ("hardness_lo_kgcm2", "f4"), ("hardness_hi_kgcm2", "f4"),
     ("flags", "i4"), ("in_rut", "u1"), ("rut_id", "u1"),
-    # state probabilities (lunarviz.state_probability.probability_columns): p_<state> of the
+    # state probabilities (lunarviz.soil.state_probability.probability_columns): p_<state> of the
     # paper's model (another model's p_<state> columns follow the layout, float too)
     ("p_loose", "f4"), ("p_relatively_loose", "f4"), ("p_natural", "f4"),
     ("p_relatively_compacted", "f4"), ("p_compacted", "f4"),

@@ -3,13 +3,13 @@
 Stages (each timed in ``report.json``)::
 
     load      left, right (+ calibration) read and checked (sizes, calibration image size)
-    rut       rut mask on the left image (lunarviz.rut, the paper's Fig. 4 chain)
+    rut       rut mask on the left image (lunarviz.rutfinding.image, the paper's Fig. 4 chain)
     rectify   calibrated stereoRectify, or weak (Hartley) without calibration / with --weak
-    match     sparse features (lunarviz.features) or dense SGBM + slanted refinement
-              (lunarviz.dense) over the rut and a ground margin around it
+    match     sparse features (lunarviz.stereo.features) or dense SGBM + slanted refinement
+              (lunarviz.stereo.dense) over the rut and a ground margin around it
     triangulate  linear least squares; reprojection error bound; depth uncertainty
     measure   plane (RANSAC + least squares) through the points outside the rut, depth below
-              it, judgment condition, state(s), hardness (lunarviz.measure)
+              it, judgment condition, state(s), hardness (lunarviz.ground.measure)
     write     output/cloud.ply, points.csv, ground.json, report.json, debug/
 
 Outputs are written only after every stage succeeded, each file atomically, report.json last
@@ -35,14 +35,14 @@ import cv2
 import numpy as np
 
 from . import __version__, atomic, cloud_io
-from .dense import DenseConfig, DisparityMap, dense_match
+from .stereo.dense import DenseConfig, DisparityMap, dense_match
 from .errors import CalibrationError, GeometryError, InputError, OutputError, SessionError
-from .features import FeatureConfig
+from .stereo.features import FeatureConfig
 from .progress import bar
-from .rut import RutConfig
-from .rutfind import RutFindConfig
+from .rutfinding.image import RutConfig
+from .rutfinding.geometry import RutFindConfig
 from .session import Session, did_you_mean, open_session
-from .triangulate import Triangulation, triangulate, triangulate_disparity
+from .stereo.triangulate import Triangulation, triangulate, triangulate_disparity
 from .verdict import VerdictLimits
 
 log = logging.getLogger(__name__)
@@ -70,7 +70,7 @@ class ReconstructConfig:
             segments even with perfect points (bench/analysis_dense_bias.py).
         match_gap: match the gap between the rut and its ring too (geometry finder; on by
             default): the berms a wheel pushes up beside a rut lie there, and the profiles
-            (:mod:`lunarviz.profiles`) read their height from its points. They are the rim
+            (:mod:`lunarviz.ground.profiles`) read their height from its points. They are the rim
             class (``Reconstruction.rim``, ``in_rut`` = 3, rut_id 0): matched between rut and
             ring, neither rut nor plane-fit ground, kept out of the plane fit, out of the
             ruts' refinement and out of the rut's depth statistics. Not calling them rut is
@@ -81,17 +81,17 @@ class ReconstructConfig:
             The berms need this: without it they are not in the cloud at all.
         rim_window: with ``match_gap``, the gap's pixels are refined a second time with a
             window of this many px (odd; 0: not), from the first pass's field
-            (:func:`lunarviz.rim.refine_rim`): the first pass's window smooths the berms into
+            (:func:`lunarviz.stereo.gap.refine_rim`): the first pass's window smooths the berms into
             the rut's wall. Only the gap's disparities and sigmas change; the rut's and the
             ring's stay the first pass's bit for bit.
         profile_step_mm: spacing of the transverse rut sections along each rut's centreline
-            (output/profiles.csv, :mod:`lunarviz.profiles`).
+            (output/profiles.csv, :mod:`lunarviz.ground.profiles`).
         dense_stride: keep every k-th rectified pixel along x and y in the output cloud
             (matching and refinement use every pixel).
         dense_refined_only: keep only dense pixels whose sub-pixel refinement converged.
         sigma_d_px: stated disparity uncertainty (px) for the per-point depth sigma of sparse
             and coarse matches (dense ones get one per pixel,
-            :func:`lunarviz.dense.disparity_sigma_px`).
+            :func:`lunarviz.stereo.dense.disparity_sigma_px`).
         max_reproj_px: triangulated points with a larger reprojection error are dropped.
         plane_threshold_mm: RANSAC inlier distance of the ground plane.
         min_ground_points: fewer ground points than this is an error.
@@ -101,9 +101,9 @@ class ReconstructConfig:
         rut_mask_file: a rut mask image (session-relative path, non-zero = rut) to use instead
             of the image-based extraction.
         rut_finder: "geometry" (default: ruts are where a coarse dense pass of the whole
-            usable surface lies significantly below the ground model, :mod:`lunarviz.rutfind`;
+            usable surface lies significantly below the ground model, :mod:`lunarviz.rutfinding.geometry`;
             the image chain only reports its agreement) or "image" (the paper's Fig. 4 chain
-            decides, :mod:`lunarviz.rut`). Without a metric rectification (no calibration
+            decides, :mod:`lunarviz.rutfinding.image`). Without a metric rectification (no calibration
             file) the image chain is used, and report.json says so.
         rut_fallback: image finder only: when the extraction finds no rut, match the whole
             frame, fit the ground to all points (RANSAC rejects the rut) and call "rut" the
@@ -225,13 +225,13 @@ class Reconstruction:
             the stated disparity uncertainty.
         in_rut: (n,) bool, on the rut mask (False: ground margin).
         floor: (n,) bool, rut-floor points, the overlap rule's neighbour candidates
-            (:func:`lunarviz.measure.floor_mask`); written as ``in_rut`` = 2.
+            (:func:`lunarviz.ground.measure.floor_mask`); written as ``in_rut`` = 2.
         ground: (n,) bool, the ground points offered to the plane fit (off the rut, on the ring
             around it; in the depth fallback: plane inliers off the rut).
         rim: (n,) bool or None, the rim class: matched in the gap between the rut and its
             ground ring (``match_gap``), neither rut nor plane-fit ground (``in_rut`` = 3).
         soil: :class:`lunarviz.soil.SoilResult` or None (not metric, or loaded from files).
-        plane: :class:`lunarviz.plane.Plane` or None (not metric).
+        plane: :class:`lunarviz.ground.plane.Plane` or None (not metric).
         rect_xy: (n, 2) float64 rectified left pixel.
         disparity_px: (n,) float64.
         metric: millimetres (False in the projective mode).
@@ -240,9 +240,9 @@ class Reconstruction:
             property, mapped from the rectified mask of ``rut_stage`` on first use (0.7 s at
             5 MP, which the pipeline itself never needs).
         rut_stage: the rut stage's answer (rectified masks and ids), or None when loaded.
-        disparity: the dense :class:`lunarviz.dense.DisparityMap` (None for sparse / loaded).
+        disparity: the dense :class:`lunarviz.stereo.dense.DisparityMap` (None for sparse / loaded).
         rut_id: (n,) uint8, the id of the rut a point lies in (``ruts``; 0 none).
-        ruts: the :class:`lunarviz.rutfind.Rut` records (geometry finder; empty otherwise).
+        ruts: the :class:`lunarviz.rutfinding.geometry.Rut` records (geometry finder; empty otherwise).
     """
 
     points_mm: np.ndarray
@@ -483,7 +483,7 @@ class _Timer:
 
 
 def _load_inputs(session: Session):
-    from .rig import load_rig
+    from .calibration.rig import load_rig
 
     left = _read_image(session.left, "left")
     right = _read_image(session.right, "right")
@@ -506,14 +506,14 @@ class _Ruts:
     """The rut stage's answer, in RECTIFIED left pixels (where the matching happens).
 
     Attributes:
-        rut: the image chain's :class:`lunarviz.rut.RutMask` (its stages are debug images; an
+        rut: the image chain's :class:`lunarviz.rutfinding.image.RutMask` (its stages are debug images; an
             empty one when the image chain did not run).
         source: where the rut came from, for report.json ("geometry ...", "image", "file: ...",
             "depth (...)").
         rut_r, labels_r, ring_r, region_r: (h_r, w_r) rut mask, rut ids (0 none), ground ring,
             matching region.
-        ruts: :class:`lunarviz.rutfind.Rut` records (geometry finder).
-        finding: the :class:`lunarviz.rutfind.RutFinding` (geometry finder) or None.
+        ruts: :class:`lunarviz.rutfinding.geometry.Rut` records (geometry finder).
+        finding: the :class:`lunarviz.rutfinding.geometry.RutFinding` (geometry finder) or None.
         original: the rut mask in original left pixels when known (image / file sources).
         gap_r: (h_r, w_r) the gap between the rut and its ring, matched too (``match_gap``),
             or None.
@@ -533,14 +533,14 @@ class _Ruts:
 
     def rut_mask_original(self) -> np.ndarray:
         if self.original is None:
-            from .rutfind import to_original_mask
+            from .rutfinding.geometry import to_original_mask
 
             self.original = to_original_mask(self.rect, self.rut_r)
         return self.original
 
 
 def _ring(rut_r: np.ndarray, cfg: ReconstructConfig) -> np.ndarray:
-    from .rut import margin
+    from .rutfinding.image import margin
 
     h, w = rut_r.shape
     diag = math.hypot(w, h)
@@ -552,7 +552,7 @@ def _ring(rut_r: np.ndarray, cfg: ReconstructConfig) -> np.ndarray:
 def _rut_stage(session: Session, left: np.ndarray, rect, rl: np.ndarray, rr: np.ndarray,
                cfg: ReconstructConfig) -> _Ruts:
     """Rut mask, rut ids, ground ring and matching region (rectified left pixels)."""
-    from .rut import RutMask, extract_rut
+    from .rutfinding.image import RutMask, extract_rut
 
     H, W = left.shape[:2]
     valid = rect.valid_mask("left")
@@ -592,7 +592,7 @@ def _rut_stage(session: Session, left: np.ndarray, rect, rl: np.ndarray, rr: np.
         src = "image" if cfg.rut_finder == "image" else \
             "image (no metric rectification for the geometry finder)"
         return _from_original(rut, src, rect, valid, cfg)
-    from .rutfind import find_ruts
+    from .rutfinding.geometry import find_ruts
 
     cue_r = rect.rectify_mask(rut.mask) if rut.mask.any() else None
     finding = find_ruts(rect, rl, rr, cfg.rutfind, rut_min_depth_mm=cfg.rut_min_depth_mm,
@@ -604,7 +604,7 @@ def _rut_stage(session: Session, left: np.ndarray, rect, rl: np.ndarray, rr: np.
         ring = _ring(rut_r, cfg) & usable
         region = (rut_r | ring) & valid
         if cfg.match_gap and cfg.ground_gap_frac > 0:
-            from .rut import margin
+            from .rutfinding.image import margin
 
             gap = margin(rut_r, cfg.ground_gap_frac * math.hypot(*shape_r)) & usable & valid
     else:  # no rut in this pair: the coarse cloud of the ground is the answer
@@ -629,8 +629,8 @@ def _from_original(rut, source: str, rect, valid: np.ndarray, cfg: ReconstructCo
 
 
 def _rectify_stage(left, right, rig, cfg: ReconstructConfig):
-    from .rectify import rectify
-    from .rut import to_gray_u8
+    from .stereo.rectify import rectify
+    from .rutfinding.image import to_gray_u8
 
     rect = rectify(left, right, rig, weak=cfg.weak, baseline_mm=cfg.baseline_mm, rng=cfg.seed)
     if not rect.metric:
@@ -652,7 +652,7 @@ def _match_stage(left, right, rect, rl, rr, rs: _Ruts, cfg: ReconstructConfig) -
     if rs.finding is not None and not region_r.any():
         return _coarse_points(rect, rs.finding)
     if cfg.method == "sparse":
-        from .features import sparse_match
+        from .stereo.features import sparse_match
 
         region = rs.rut_mask_original() | rect_to_original_region(rect, rs)
         sm = sparse_match(left, right, rect, region, cfg.features, rng=cfg.seed,
@@ -662,7 +662,7 @@ def _match_stage(left, right, rect, rl, rr, rs: _Ruts, cfg: ReconstructConfig) -
                 "sparse": sm}
     if not region_r.any():
         raise GeometryError("the rut region is empty after rectification")
-    from .surface import disparity_bounds
+    from .rutfinding.surface import disparity_bounds
 
     # every search stays within what the rig can produce (a sky once made it 0-1151 px)
     bounds = disparity_bounds(rect, cfg.rutfind.min_range_mm)
@@ -671,7 +671,7 @@ def _match_stage(left, right, rect, rl, rr, rs: _Ruts, cfg: ReconstructConfig) -
                      baseline_mm=rect.baseline_mm if rect.metric else None)
     rim = None
     if rs.gap_r is not None and cfg.rim_window and cfg.dense.refine:
-        from .rim import refine_rim
+        from .stereo.gap import refine_rim
 
         rim = refine_rim(rl, rr, dm, rs.gap_r & ~rs.region_r, cfg.dense, cfg.rim_window)
         dm = rim.after
@@ -704,7 +704,7 @@ def _match_stage(left, right, rect, rl, rr, rs: _Ruts, cfg: ReconstructConfig) -
 
 def rect_to_original_region(rect, rs: _Ruts) -> np.ndarray:
     """The ground ring of ``rs`` in original left pixels (the sparse matcher's region)."""
-    from .rutfind import to_original_mask
+    from .rutfinding.geometry import to_original_mask
 
     return to_original_mask(rect, rs.ring_r)
 
@@ -727,7 +727,7 @@ def _triangulate_stage(rect, m: dict, cfg: ReconstructConfig) -> tuple[Triangula
         xy = m["rect_xy"]
         sigma_d = cfg.sigma_d_px
         if "dmap" in m:  # dense: one sigma per pixel from what the matcher knows
-            from .dense import disparity_sigma_px
+            from .stereo.dense import disparity_sigma_px
 
             rim = m.get("rim")  # the gap's second pass: its own sigma there, the rest as is
             sig = disparity_sigma_px(rim.before if rim else m["dmap"], rect.P1,
@@ -758,13 +758,13 @@ def _colours(rl_colour, left, xy, ui, vi, method) -> np.ndarray:
 
 def _refine_ruts(rs: _Ruts, pts, xy, tri, in_rut, ground, rut_id, cfg: ReconstructConfig,
                  rim: np.ndarray | None = None):
-    """The ruts' edges redrawn from the fine points (:func:`lunarviz.rutfind.refine_ruts`):
+    """The ruts' edges redrawn from the fine points (:func:`lunarviz.rutfinding.geometry.refine_ruts`):
     depth below the ring's plane, the same fit the measure stage makes. Updates ``rs`` (mask,
     labels, outlines) and returns (in_rut, ground, rut_id) per point. The ``rim`` points (the
     gap's) take no part: the refinement sees the points it saw without them, and they stay
     off the ruts."""
-    from .plane import fit_plane
-    from .rutfind import refine_ruts, rut_outline_uv
+    from .ground.plane import fit_plane
+    from .rutfinding.geometry import refine_ruts, rut_outline_uv
 
     if int(ground.sum()) < cfg.min_ground_points:
         return in_rut, ground, rut_id  # the measure stage refuses it with its message
@@ -800,8 +800,8 @@ def _refine_ruts(rs: _Ruts, pts, xy, tri, in_rut, ground, rut_id, cfg: Reconstru
 
 
 def _measure_stage(pts, ground, in_rut, cfg: ReconstructConfig):
-    from .measure import measure
-    from .soil import load_model
+    from .ground.measure import measure
+    from .soil.model import load_model
 
     n = len(pts) if ground is None else int(ground.sum())
     if n < cfg.min_ground_points:
@@ -819,7 +819,7 @@ def _measure_stage(pts, ground, in_rut, cfg: ReconstructConfig):
 def _verdict(cfg, rect, rs: _Ruts, m, in_rut, ground, plane, soil_res, depth, sigma_depth,
              rl, rut_id) -> dict:
     """The figures the verdict judges (:func:`lunarviz.verdict.assess`), and its answer."""
-    from .surface import disparity_bounds, usable_surface
+    from .rutfinding.surface import disparity_bounds, usable_surface
     from .verdict import assess, depth_figures, plane_figures
 
     surface = (rs.finding.surface if rs.finding is not None
@@ -1047,11 +1047,11 @@ def _queue_rut_images(debug: _DebugImages, rs: _Ruts, rl: np.ndarray) -> None:
 
 
 def rut_profiles_of(rec: Reconstruction) -> list:
-    """The ruts' transverse sections (:func:`lunarviz.profiles.rut_profiles`, every
+    """The ruts' transverse sections (:func:`lunarviz.ground.profiles.rut_profiles`, every
     ``profile_step_mm`` of the report's parameters); [] without a metric plane or ruts."""
     if rec.plane is None or not rec.ruts:
         return []
-    from .profiles import rut_profiles
+    from .ground.profiles import rut_profiles
 
     par = rec.report.get("parameters", {})
     step = float(par.get("profile_step_mm") or ReconstructConfig.profile_step_mm)
@@ -1080,7 +1080,7 @@ def ruts_json(rec: Reconstruction, profiles: list | None = None) -> dict:
         if r.id in by_id:
             d["profile"] = by_id[r.id].summary()
         if rec.soil is not None:  # most probable state of the rut's depth and its sigma
-            from .state_probability import rut_state
+            from .soil.state_probability import rut_state
 
             st = rut_state(rec.depth_mm[sel], rec.sigma_depth_mm[sel], rec.soil.model)
             d["state"] = ({"most_probable": st["most_probable"],
@@ -1145,7 +1145,7 @@ def write_outputs(session: Session, rec: Reconstruction, debug: _DebugImages) ->
     debug.write(session.debug)
     profiles = rut_profiles_of(rec)
     if profiles:
-        from .profiles import sections_table
+        from .ground.profiles import sections_table
 
         cols, fmt = sections_table(profiles, rec.soil.model if rec.soil is not None else None)
         cloud_io.write_csv(out / "profiles.csv", cols, fmt)
@@ -1183,9 +1183,9 @@ def _soil_columns(rec: Reconstruction) -> dict:
 
 
 def _probability_columns(rec: Reconstruction) -> dict:
-    """The state-probability columns (:func:`lunarviz.state_probability.probability_columns`):
+    """The state-probability columns (:func:`lunarviz.soil.state_probability.probability_columns`):
     the overlap rule's neighbours as the judgment drew them."""
-    from .state_probability import probability_columns
+    from .soil.state_probability import probability_columns
 
     s, par = rec.soil, rec.report.get("parameters", {})
     if s is None or rec.plane is None:

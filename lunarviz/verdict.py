@@ -466,7 +466,7 @@ def depth_figures(depth_mm, model=None, limits: VerdictLimits = VerdictLimits())
     Returns:
         The two figures (None each when no rut depth is finite).
     """
-    from .soil import implausible_depth, load_model
+    from .soil.model import implausible_depth, load_model
 
     model = model or load_model()
     d = np.asarray(depth_mm, np.float64).ravel()

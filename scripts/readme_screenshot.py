@@ -41,7 +41,7 @@ def main(argv=None) -> int:
         set_camera,
     )
 
-    from lunarviz.demo import make_demo
+    from lunarviz.scenes.demo import make_demo
     from lunarviz.reconstruct import reconstruct
     from lunarviz.viewer.app import ViewerApp
     from lunarviz.viewer.data import open_any

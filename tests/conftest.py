@@ -42,7 +42,7 @@ def reconstructed_demo(tmp_path_factory):
     tests/test_viewer_browser.py shows it in the browser, tests/test_viewer_load.py serves a
     copy of it (a demo reconstruction costs ~15 s on 2 cores; each file made its own). Copy the
     folder before writing into it."""
-    from lunarviz.demo import bundled_demo_path
+    from lunarviz.scenes.demo import bundled_demo_path
     from lunarviz.viewer.data import open_any
 
     session = tmp_path_factory.mktemp("reconstructed_demo") / "demo"

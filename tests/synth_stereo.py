@@ -10,7 +10,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from lunarviz.rig import make_rig
+from lunarviz.calibration.rig import make_rig
 
 
 def small_rig(w: int = 800, h: int = 600):

@@ -41,7 +41,7 @@ SEEDS = (0,)  # one render (~5 s under load): the stations differ by pose and pa
 
 @pytest.fixture(scope="module")
 def scenes(tmp_path_factory):
-    from lunarviz.demo import make_demo
+    from lunarviz.scenes.demo import make_demo
 
     root = tmp_path_factory.mktemp("batch_scenes")
     for seed in SEEDS:

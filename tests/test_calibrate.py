@@ -15,10 +15,10 @@ import cv2
 import numpy as np
 import pytest
 
-from lunarviz import calibrate as C
+from lunarviz.calibration import calibrate as C
 from lunarviz.cli import main
 from lunarviz.errors import CalibrationError, InputError
-from lunarviz.rig import load_rig
+from lunarviz.calibration.rig import load_rig
 
 DATA = Path(__file__).resolve().parent / "data" / "opencv_stereo_chessboard"
 EXPECTED = json.loads((DATA / "expected_results.json").read_text())
@@ -270,7 +270,7 @@ def test_big_images_are_searched_downscaled_and_refined_at_full_size():
 
 
 def test_report_names_rejected_views(upstream_detections, tmp_path):
-    from lunarviz.calibration_report import write_report
+    from lunarviz.calibration.report import write_report
 
     det = upstream_detections
     bad = det.pairs[2]

@@ -20,9 +20,9 @@ import numpy as np
 import pytest
 from scipy.special import erf
 
-from lunarviz import calibrate as C
+from lunarviz.calibration import calibrate as C
 from lunarviz.cli import main
-from lunarviz.rig import load_rig, make_rig, save_rig
+from lunarviz.calibration.rig import load_rig, make_rig, save_rig
 
 SIZE = (1024, 768)
 BOARD = C.Board((12, 9), 30.0)
@@ -206,9 +206,9 @@ def test_demo_chessboards_recover_the_demo_rig(tmp_path, capsys):
     triangulated with the TRUE rig are as far from flat (about 0.3 mm at this scale), so the
     test checks that the calibration adds nothing to it rather than the 0.05 mm bound.
     """
-    demo = pytest.importorskip("lunarviz.demo")
+    demo = pytest.importorskip("lunarviz.scenes.demo")
     if not hasattr(demo, "make_chessboards"):
-        pytest.skip("lunarviz.demo has no make_chessboards")
+        pytest.skip("lunarviz.scenes.demo has no make_chessboards")
     images = tmp_path / "boards"
     assert main(["demo", str(images), "--chessboard", "--views", "6", "--scale", "0.5",
                  "--distort", "--ss", "3"]) == 0

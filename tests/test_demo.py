@@ -10,9 +10,10 @@ import cv2
 import numpy as np
 import pytest
 
-from lunarviz import cli, demo
-from lunarviz.render import Renderer
-from lunarviz.rig import load_rig
+from lunarviz import cli
+from lunarviz.scenes import demo
+from lunarviz.scenes.render import Renderer
+from lunarviz.calibration.rig import load_rig
 from lunarviz.session import open_session
 
 SCALE = 0.2

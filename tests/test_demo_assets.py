@@ -8,9 +8,9 @@ from pathlib import Path
 
 import numpy as np
 
-from lunarviz import demo
-from lunarviz.render import Renderer
-from lunarviz.rig import load_rig
+from lunarviz.scenes import demo
+from lunarviz.scenes.render import Renderer
+from lunarviz.calibration.rig import load_rig
 from lunarviz.session import open_session
 
 ASSET = Path(__file__).resolve().parents[1] / "assets" / "demo"

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from lunarviz import cli
-from lunarviz.rig import load_rig
+from lunarviz.calibration.rig import load_rig
 
 SCALE = 0.4
 VIEWS = 14

@@ -11,9 +11,10 @@ import cv2
 import numpy as np
 import pytest
 
-from lunarviz import cli, demo
-from lunarviz.evaluate import evaluate, rut_detection
-from lunarviz.render import Renderer
+from lunarviz import cli
+from lunarviz.scenes import demo
+from lunarviz.scenes.evaluate import evaluate, rut_detection
+from lunarviz.scenes.render import Renderer
 
 SCALE = 0.2
 

@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 
-from lunarviz.dense import DenseConfig, dense_match, fill_invalid_rows, left_right_check
+from lunarviz.stereo.dense import DenseConfig, dense_match, fill_invalid_rows, left_right_check
 
 
 def render_slanted_pair(h=360, w=480, d0=50.0, a=0.02, b=0.08, rng=0):
@@ -110,10 +110,10 @@ def test_narrow_rut_floors_keep_their_level(tmp_path):
     across the columns there. Seed 17 is not among the calibration seeds the choice was made on."""
     import dataclasses
 
-    from lunarviz.demo import make_demo
-    from lunarviz.evaluate import evaluate
+    from lunarviz.scenes.demo import make_demo
+    from lunarviz.scenes.evaluate import evaluate
     from lunarviz.reconstruct import ReconstructConfig, reconstruct
-    from lunarviz.rig import load_rig
+    from lunarviz.calibration.rig import load_rig
 
     root = tmp_path / "s"
     make_demo(root, seed=17, scale=0.3)

@@ -7,9 +7,9 @@ import pytest
 from synth_stereo import plane_points, render, small_rig, texture
 
 from lunarviz.errors import GeometryError, InputError
-from lunarviz.features import FeatureConfig, sparse_match, surf_available
-from lunarviz.rectify import rectify_calibrated
-from lunarviz.rut import margin
+from lunarviz.stereo.features import FeatureConfig, sparse_match, surf_available
+from lunarviz.stereo.rectify import rectify_calibrated
+from lunarviz.rutfinding.image import margin
 
 
 @pytest.fixture(scope="module")
@@ -92,7 +92,7 @@ def test_half_scale_detection_keeps_the_precision(scene):
 
 
 def test_right_search_mask_covers_the_disparity_range():
-    from lunarviz.features import right_search_mask
+    from lunarviz.stereo.features import right_search_mask
 
     m = np.zeros((5, 40), bool)
     m[2, 20] = True
@@ -109,7 +109,7 @@ def test_sparse_matching_on_the_real_navcam_pair_after_weak_rectification():
 
     import cv2
 
-    from lunarviz.rectify import rectify
+    from lunarviz.stereo.rectify import rectify
 
     d = Path(__file__).resolve().parent / "data" / "msl_navcam_stereo_sol1431"
     name = "B_524534514EDR_F0562034NCAM00280M_.jpeg"

@@ -6,7 +6,8 @@ import csv
 
 import numpy as np
 
-from lunarviz import fit, soil
+from lunarviz.soil import fit
+from lunarviz import soil
 
 PAPER = soil.load_model()
 DEPTHS = np.arange(1, 12) * 2.5  # 2.5, 5, ..., 27.5 mm, the paper's penetration depths

@@ -20,7 +20,7 @@ import pytest
 
 from lunarviz.cli import main
 from lunarviz.errors import CalibrationError
-from lunarviz.rig import load_rig, make_rig
+from lunarviz.calibration.rig import load_rig, make_rig
 
 DATA = Path(__file__).resolve().parent / "data"
 REAL = DATA / "real_frames"
@@ -84,7 +84,7 @@ def _own_with_extras(path: Path) -> Path:
 def test_own_format_with_stereo_calibrate_extras_is_read_and_extras_listed_once(
         tmp_path, caplog):
     path = _own_with_extras(tmp_path / "calibration.yaml")
-    with caplog.at_level(logging.WARNING, logger="lunarviz.rig"):
+    with caplog.at_level(logging.WARNING, logger="lunarviz.calibration.rig"):
         rig = load_rig(path)
         load_rig(path)
     assert_same_rig(rig)
@@ -387,7 +387,7 @@ def test_cahv_pair_is_exactly_the_pinhole_rig(tmp_path, capsys):
 def _shifted_partner(path: Path, tmp_path: Path, baseline_m=0.2) -> Path:
     """A right camera for a real single model: the same vectors, C moved by baseline_m along
     the camera's x axis (the real pairs' partners are not in tests/data)."""
-    from lunarviz.calib_import import _sniff, cahv_pinhole, read_camera_model
+    from lunarviz.calibration.importer import _sniff, cahv_pinhole, read_camera_model
 
     text = path.read_text(encoding="latin-1")
     m = read_camera_model(_sniff(path))

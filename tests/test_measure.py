@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from lunarviz.measure import measure
+from lunarviz.ground.measure import measure
 from lunarviz.soil import load_model
 
 

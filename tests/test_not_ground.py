@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from lunarviz.cloud_io import read_ply
-from lunarviz.rig import make_rig, save_rig
+from lunarviz.calibration.rig import make_rig, save_rig
 from lunarviz.soil import FLAG_IMPLAUSIBLE
 
 ALOE = Path(__file__).parent / "data" / "middlebury_aloe"

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from lunarviz.errors import GeometryError
-from lunarviz.plane import fit_plane
+from lunarviz.ground.plane import fit_plane
 
 
 def tilted_scene(n=60_000, outlier_frac=0.3, noise=0.2, seed=0):

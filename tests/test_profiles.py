@@ -1,7 +1,7 @@
-"""Rut profiles (lunarviz.profiles, issue 14 parts 1 and 4) against known truth.
+"""Rut profiles (lunarviz.ground.profiles, issue 14 parts 1 and 4) against known truth.
 
 One demo scene (seed 0, scale 0.35) is rendered and reconstructed once. Its relief is analytic
-(lunarviz.scene: flat floor 110 mm, cosine walls to 150 mm, berms of 1-2 mm peaking 10 mm
+(lunarviz.scenes.scene: flat floor 110 mm, cosine walls to 150 mm, berms of 1-2 mm peaking 10 mm
 outside the rut's edge, the depth stepping through segments with cosine transitions), so the
 true section at any station is the relief itself: the test evaluates the scene's rut relief
 (without the roughness) across the section, averaged over the section's thickness along the
@@ -15,7 +15,7 @@ track, and reads floor depth, width at half depth and berm height from it.
   median depth error -0.64 mm at 2-2.5 m and -0.95 mm at 2.5-3 m, measured on this scene; at
   scale 0.5 -0.02 / -0.18 mm). Its berms within 0.6 mm (below): the dense matching's 25 px
   windows (58-90 mm on the ground here) smooth the 15 mm wide berms (1.1 mm low here), the
-  gap's second pass with 9 px windows (lunarviz.rim) leaves them 0.42 mm low (bench numbers
+  gap's second pass with 9 px windows (lunarviz.stereo.gap) leaves them 0.42 mm low (bench numbers
   in the README).
 * The berms are in the cloud: the gap beside the ruts is matched (the rim class, in_rut 3)
   and the true depths at the cloud's points meet the berm target.
@@ -33,9 +33,9 @@ import cv2
 import numpy as np
 import pytest
 
-from lunarviz.evaluate import scene_relief, true_section
-from lunarviz.plane import Plane
-from lunarviz.profiles import RutLine, read_output, rut_profiles, section_at, station_of
+from lunarviz.scenes.evaluate import scene_relief, true_section
+from lunarviz.ground.plane import Plane
+from lunarviz.ground.profiles import RutLine, read_output, rut_profiles, section_at, station_of
 
 SCALE = 0.35
 SEED = 0
@@ -44,7 +44,7 @@ STEP = 50.0
 
 @pytest.fixture(scope="module")
 def session(tmp_path_factory):
-    from lunarviz.demo import make_demo
+    from lunarviz.scenes.demo import make_demo
     from lunarviz.reconstruct import reconstruct
 
     root = tmp_path_factory.mktemp("profiles") / "demo"
@@ -134,7 +134,7 @@ def test_the_berms_are_in_the_cloud(session):
     points are the rim class (in_rut 3, rut_id 0), outside the plane fit and the rut's depth
     statistics, and they cover the berms: the sections of the TRUE depths at the cloud's own
     points meet the berm target (without the gap: -0.91 mm, the berms are not in the cloud).
-    The reconstructed berms (the gap re-refined with a 9 px window, lunarviz.rim) are within
+    The reconstructed berms (the gap re-refined with a 9 px window, lunarviz.stereo.gap) are within
     0.6 mm: measured -0.42 mm here (field_fit 'box'), so the issue's 0.3 mm is not met at
     this scale (-1.13 with the first pass's 25 px windows alone, which smooth the berms into
     the wall; +0.28 / +0.06 at scale 0.5 / 1, bench/bench_profiles.py)."""

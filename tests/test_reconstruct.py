@@ -19,13 +19,13 @@ import numpy as np
 import pytest
 
 from lunarviz.cloud_io import read_ply
-from lunarviz.evaluate import evaluate
+from lunarviz.scenes.evaluate import evaluate
 from lunarviz.reconstruct import ReconstructConfig, reconstruct
 
 
 @pytest.fixture(scope="module")
 def demo_small(tmp_path_factory):
-    from lunarviz.demo import make_demo
+    from lunarviz.scenes.demo import make_demo
 
     root = tmp_path_factory.mktemp("demo025") / "s"
     make_demo(root, seed=5, scale=0.25)
@@ -144,7 +144,7 @@ def test_image_finder_and_its_depth_fallback(demo_small):
 
 
 def test_accuracy_scale_half(tmp_path):
-    from lunarviz.demo import make_demo
+    from lunarviz.scenes.demo import make_demo
 
     root = tmp_path / "s"
     make_demo(root, seed=3, scale=0.5)

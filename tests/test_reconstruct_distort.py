@@ -23,11 +23,11 @@ import dataclasses
 import numpy as np
 import pytest
 
-from lunarviz.calibrate import calibrate_folder
-from lunarviz.demo import make_chessboards, make_demo
-from lunarviz.evaluate import evaluate
+from lunarviz.calibration.calibrate import calibrate_folder
+from lunarviz.scenes.demo import make_chessboards, make_demo
+from lunarviz.scenes.evaluate import evaluate
 from lunarviz.reconstruct import ReconstructConfig, reconstruct
-from lunarviz.rig import load_rig, save_rig
+from lunarviz.calibration.rig import load_rig, save_rig
 
 CFG = ReconstructConfig(rut_mask_file="ground_truth/rut_mask.png")
 
@@ -122,7 +122,7 @@ def test_rectification_does_not_move_the_image_content(distorted, monkeypatch):
     import cv2
 
     from lunarviz import reconstruct as rc
-    from lunarviz.rectify import Rectification
+    from lunarviz.stereo.rectify import Rectification
 
     root, cal, _ = distorted
     left = cv2.imread(str(root / "left.png"), cv2.IMREAD_GRAYSCALE)

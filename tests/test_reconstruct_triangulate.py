@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from lunarviz.rectify import rectify_calibrated
-from lunarviz.rig import make_rig
-from lunarviz.triangulate import triangulate, triangulate_cv, triangulate_disparity
+from lunarviz.stereo.rectify import rectify_calibrated
+from lunarviz.calibration.rig import make_rig
+from lunarviz.stereo.triangulate import triangulate, triangulate_cv, triangulate_disparity
 
 
 def _rig():

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from lunarviz.errors import CalibrationError, InputError
-from lunarviz.features import FeatureConfig, match_pair
-from lunarviz.rectify import rectify, rectify_calibrated, rectify_weak
-from lunarviz.rig import make_rig
+from lunarviz.stereo.features import FeatureConfig, match_pair
+from lunarviz.stereo.rectify import rectify, rectify_calibrated, rectify_weak
+from lunarviz.calibration.rig import make_rig
 
 NAVCAM = Path(__file__).resolve().parent / "data" / "msl_navcam_stereo_sol1431"
 

@@ -24,10 +24,10 @@ import numpy as np
 import pytest
 
 from lunarviz.errors import GeometryError
-from lunarviz.evaluate import evaluate
+from lunarviz.scenes.evaluate import evaluate
 from lunarviz.reconstruct import ReconstructConfig, reconstruct
-from lunarviz.rectify import rectify, rectify_weak
-from lunarviz.rig import load_rig
+from lunarviz.stereo.rectify import rectify, rectify_weak
+from lunarviz.calibration.rig import load_rig
 
 TESTS = Path(__file__).parent
 
@@ -35,7 +35,7 @@ TESTS = Path(__file__).parent
 @pytest.fixture(scope="module")
 def demo42(tmp_path_factory):
     """Seed 42 at scale 0.25: a scene where one MAGSAC essential matrix finds the twin."""
-    from lunarviz.demo import make_demo
+    from lunarviz.scenes.demo import make_demo
 
     root = tmp_path_factory.mktemp("weak42") / "s"
     make_demo(root, seed=42, scale=0.25)
@@ -97,7 +97,7 @@ def test_weak_pose_is_the_true_rig_not_the_planar_twin(demo42):
     rel = np.linalg.norm(rect.triangulate(rl, rr) - X, axis=1) / np.linalg.norm(X, axis=1)
     assert np.median(rel) < 0.003, np.median(rel)
     # fresh matches between the rectified images: rows agree
-    from lunarviz.features import FeatureConfig, match_pair
+    from lunarviz.stereo.features import FeatureConfig, match_pair
 
     gl, gr = rect.rectify_pair(cv2.cvtColor(left, cv2.COLOR_BGR2GRAY),
                                cv2.cvtColor(right, cv2.COLOR_BGR2GRAY))

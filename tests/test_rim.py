@@ -1,8 +1,8 @@
-"""The gap's small-window second pass (lunarviz.rim) against known truth.
+"""The gap's small-window second pass (lunarviz.stereo.gap) against known truth.
 
 One demo scene (seed 2, scale 0.35: not the scene test_profiles or the bench use) is rendered
 and reconstructed twice in memory, with the rim pass (``rim_window``, the default) and
-without it (0). Its relief is analytic (lunarviz.scene: berms of 1-2 mm, ~15 mm wide, peaking
+without it (0). Its relief is analytic (lunarviz.scenes.scene: berms of 1-2 mm, ~15 mm wide, peaking
 10 mm outside each rut's edge).
 
 * Only the gap changes: the rut's and the ground ring's points (positions, depths, sigmas) and
@@ -26,11 +26,11 @@ import math
 import numpy as np
 import pytest
 
-from lunarviz.dense import DenseConfig, DisparityMap
-from lunarviz.evaluate import scene_relief, true_section
-from lunarviz.profiles import rut_profiles
+from lunarviz.stereo.dense import DenseConfig, DisparityMap
+from lunarviz.scenes.evaluate import scene_relief, true_section
+from lunarviz.ground.profiles import rut_profiles
 from lunarviz.reconstruct import ReconstructConfig, reconstruct
-from lunarviz.rim import refine_rim
+from lunarviz.stereo.gap import refine_rim
 
 SEED = 2
 SCALE = 0.35
@@ -39,7 +39,7 @@ STEP = 50.0
 
 @pytest.fixture(scope="module")
 def pair(tmp_path_factory):
-    from lunarviz.demo import make_demo
+    from lunarviz.scenes.demo import make_demo
 
     root = tmp_path_factory.mktemp("rim") / "demo"
     make_demo(root, seed=SEED, scale=SCALE)

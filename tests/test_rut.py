@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from lunarviz.errors import InputError
-from lunarviz.groundview import ground_range, load_camera, ortho_maps
-from lunarviz.rut import (
+from lunarviz.rutfinding.groundview import ground_range, load_camera, ortho_maps
+from lunarviz.rutfinding.image import (
     RutConfig,
     between_class_variance,
     extract_rut,
@@ -166,7 +166,7 @@ def test_gaps_the_frame_edge_cuts_open_are_filled():
     """A band 60 px wide running into the right edge with a 20 px notch open onto the edge:
     the notch is filled (a hole the frame cut open); the ground around the band, which meets
     the edge over far more than the band's width, is not; nor is a notch wider than it."""
-    from lunarviz.rut import _fill_border_pockets
+    from lunarviz.rutfinding.image import _fill_border_pockets
 
     m = np.zeros((200, 300), bool)
     m[100:160, 150:] = True
@@ -369,7 +369,7 @@ def test_tracks_cue_meets_the_issue_target_on_perseverance(camera_results):
     """Issue 11, met on the copy in tests/data: NLF sol 670 whole frame IoU >= 0.85. Measured
     0.865 (precision 0.93, recall 0.93; the full-size original 0.870): the band search finds
     the tread-marked track (0.712), growing it into the smooth soil beside it and filling the
-    gaps the frame's edge cuts open (:func:`lunarviz.rut.grow_smooth`) adds the second track at
+    gaps the frame's edge cuts open (:func:`lunarviz.rutfinding.image.grow_smooth`) adds the second track at
     the right border. Chosen on these frames with no held-out real frame, and thin: a texture
     threshold of 0.5 sigma gives 0.846, 1.5 sigma 0.871 (default 1.0)."""
     mask, truth = camera_results["nlf_0670"]
@@ -424,7 +424,7 @@ def test_walls_cue_on_a_demo_scene(tmp_path):
     a seed the defaults were not tuned on (tuning used seeds 0-2 at 0.25). Measured: IoU 0.905.
     The paper's intensity chain finds no rut here: the rut floor has the ground's albedo
     texture and only its shadowed and lit walls tell it apart."""
-    demo = pytest.importorskip("lunarviz.demo")
+    demo = pytest.importorskip("lunarviz.scenes.demo")
     demo.make_demo(tmp_path / "s", seed=7, scale=0.25)
     left = cv2.imread(str(tmp_path / "s" / "left.png"), cv2.IMREAD_GRAYSCALE)
     truth = cv2.imread(str(tmp_path / "s" / "ground_truth" / "rut_mask.png"), 0) > 0
@@ -445,7 +445,7 @@ def test_walls_cue_on_a_demo_scene(tmp_path):
 
 
 def test_band_extension_continues_straight_bands_only():
-    from lunarviz.rut import _extend_bands
+    from lunarviz.rutfinding.image import _extend_bands
 
     h, w = 400, 300
     straight = np.zeros((h, w), bool)

@@ -1,4 +1,4 @@
-"""Geometry-first rut finding (lunarviz.rutfind) on rendered scenes nobody tuned for.
+"""Geometry-first rut finding (lunarviz.rutfinding.geometry) on rendered scenes nobody tuned for.
 
 Reduced-scale ``lunarviz demo`` renders with exact truth (``ground_truth/rut_ids.png``,
 ``ruts.json``): a horizon view under a high sun (sky in view, almost no wall shadows: the
@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from lunarviz.reconstruct import ReconstructConfig, reconstruct
-from lunarviz.rutfind import _noise_at, _noise_bins
+from lunarviz.rutfinding.geometry import _noise_at, _noise_bins
 
 
 def _truth(root):
@@ -33,7 +33,7 @@ def _ids_at(ids, uv):
 
 @pytest.fixture(scope="module")
 def horizon_high_sun(tmp_path_factory):
-    from lunarviz.demo import make_demo
+    from lunarviz.scenes.demo import make_demo
 
     root = tmp_path_factory.mktemp("hz") / "s"
     make_demo(root, seed=301, scale=0.3, horizon=True, sun_elev=65.0, yaw=12.0)
@@ -77,7 +77,7 @@ def test_tracks_under_a_high_sun_with_the_sky_in_view(horizon_high_sun):
 
 
 def test_undisturbed_ground_has_no_track(tmp_path):
-    from lunarviz.demo import make_demo
+    from lunarviz.scenes.demo import make_demo
 
     root = tmp_path / "s"
     make_demo(root, seed=302, scale=0.3, ruts=0, horizon=True)
@@ -91,7 +91,7 @@ def test_undisturbed_ground_has_no_track(tmp_path):
 
 
 def test_no_rut_in_this_pair_is_an_answer(tmp_path, run_cli):
-    from lunarviz.demo import make_demo
+    from lunarviz.scenes.demo import make_demo
 
     root = tmp_path / "s"
     make_demo(root, seed=303, scale=0.25, ruts=0)
@@ -131,7 +131,7 @@ def test_noise_bins_follow_the_range():
 
 
 def test_quadratic_ground_is_recovered_through_ruts():
-    from lunarviz.rutfind import _fit_quadratic, _quadratic_terms
+    from lunarviz.rutfinding.geometry import _fit_quadratic, _quadratic_terms
 
     # a cambered road: 30 mm of crown over 3 m, 0.5 mm noise, two ruts 12 mm deep (15 %)
     rng = np.random.default_rng(1)
@@ -149,7 +149,7 @@ def test_quadratic_ground_is_recovered_through_ruts():
 def test_ground_model_choice_is_reported_and_tracks_pair(horizon_high_sun):
     from dataclasses import replace
 
-    from lunarviz.rutfind import RutFindConfig
+    from lunarviz.rutfinding.geometry import RutFindConfig
 
     base = ReconstructConfig()
     # flat demo ground: "auto" keeps the plane (a quadratic gains nothing), "quadratic" is used
@@ -186,7 +186,7 @@ def _smeared_pothole(floor_mm: float, near_row: int = 35, half: int = 6):
 
 @pytest.mark.parametrize("flip", [False, True])
 def test_near_edge_moves_to_the_smeared_steps_half_height(flip):
-    from lunarviz.rutfind import _near_edge_to_step
+    from lunarviz.rutfinding.geometry import _near_edge_to_step
 
     true, meas, Z = _smeared_pothole(40.0)
     mask = np.isfinite(meas) & (meas > 1.0) | (np.isnan(meas) & (true > 0))
@@ -205,7 +205,7 @@ def test_near_edge_moves_to_the_smeared_steps_half_height(flip):
 
 
 def test_near_edge_leaves_a_shallow_rut_alone():
-    from lunarviz.rutfind import _near_edge_to_step
+    from lunarviz.rutfinding.geometry import _near_edge_to_step
 
     # 1.6 mm floor, 1 mm threshold: half the floor is below the threshold, nothing to move
     true, meas, Z = _smeared_pothole(1.6)
@@ -219,7 +219,7 @@ def test_a_potholes_hidden_near_wall_does_not_spill_onto_the_ground(tmp_path):
     fine matcher smears the step onto the ground in front of the rim. The near edge goes
     back to the step (``RutFindConfig.near_edge_step``); without it 34 % of the points
     called rut here lie on the ground (point precision 0.658; 0.851 with it)."""
-    from lunarviz.demo import make_demo
+    from lunarviz.scenes.demo import make_demo
 
     root = tmp_path / "s"
     make_demo(root, seed=304, scale=0.25, ruts=0, depression="pothole", horizon=True)

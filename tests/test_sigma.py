@@ -1,5 +1,5 @@
-"""The per-pixel disparity sigma (lunarviz.dense.disparity_sigma_px) and the depth sigma it gives
-(lunarviz.triangulate): its terms on fields with known geometry, per-point sigmas through the
+"""The per-pixel disparity sigma (lunarviz.stereo.dense.disparity_sigma_px) and the depth sigma it gives
+(lunarviz.stereo.triangulate): its terms on fields with known geometry, per-point sigmas through the
 triangulation, and on a rendered demo scene (a seed the sigma was not fitted on) the ratio of
 the true depth error to sigma and the state probabilities against the truth's states."""
 
@@ -7,9 +7,9 @@ import numpy as np
 import pytest
 from scipy.ndimage import map_coordinates
 
-from lunarviz import dense
-from lunarviz.dense import DisparityMap, disparity_sigma_px
-from lunarviz.triangulate import triangulate_disparity
+from lunarviz.stereo import dense
+from lunarviz.stereo.dense import DisparityMap, disparity_sigma_px
+from lunarviz.stereo.triangulate import triangulate_disparity
 
 
 def _dmap(d, refined=None, lk=None):
@@ -88,7 +88,7 @@ def test_per_point_sigma_through_the_triangulation():
 def demo_rec(tmp_path_factory):
     """A scale-0.35 demo (seed 17: not among the sigma's calibration seeds 201-208) through
     the default pipeline; its rut points with their true depths."""
-    from lunarviz.demo import make_demo
+    from lunarviz.scenes.demo import make_demo
     from lunarviz.reconstruct import ReconstructConfig, reconstruct
 
     root = tmp_path_factory.mktemp("sigma") / "s"
@@ -137,7 +137,7 @@ def test_state_probabilities_of_the_pipeline_against_the_truth(demo_rec):
 
 def test_each_rut_gets_the_state_of_its_median_depth(demo_rec):
     from lunarviz.reconstruct import ruts_json
-    from lunarviz.state_probability import state_probabilities
+    from lunarviz.soil.state_probability import state_probabilities
 
     rec, _ = demo_rec
     doc = ruts_json(rec)

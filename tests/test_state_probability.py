@@ -1,11 +1,11 @@
-"""State probabilities (lunarviz.state_probability): sigma -> 0 is classify's judgment; with a
+"""State probabilities (lunarviz.soil.state_probability): sigma -> 0 is classify's judgment; with a
 sigma, the probabilities are the frequencies of classify's answers on depths drawn from it."""
 
 import numpy as np
 import pytest
 
 from lunarviz.soil import classify, load_model
-from lunarviz.state_probability import (
+from lunarviz.soil.state_probability import (
     ERROR_MODEL,
     GAUSSIAN,
     error_mixture,

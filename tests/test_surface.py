@@ -1,13 +1,13 @@
-"""Where stereo can work (lunarviz.surface) and the search ranges built on it (lunarviz.dense)."""
+"""Where stereo can work (lunarviz.rutfinding.surface) and the search ranges built on it (lunarviz.stereo.dense)."""
 
 from __future__ import annotations
 
 import cv2
 import numpy as np
 
-from lunarviz.dense import DenseConfig, dense_match
-from lunarviz.rectify import rectify_calibrated
-from lunarviz.surface import disparity_bounds, usable_surface
+from lunarviz.stereo.dense import DenseConfig, dense_match
+from lunarviz.stereo.rectify import rectify_calibrated
+from lunarviz.rutfinding.surface import disparity_bounds, usable_surface
 from tests.synth_stereo import small_rig, texture
 
 

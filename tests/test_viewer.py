@@ -26,7 +26,7 @@ def scene():
 
 
 def test_core_imports_without_viser():
-    code = ("import sys, lunarviz.measure, lunarviz.soil, lunarviz.plane, lunarviz.reconstruct, "
+    code = ("import sys, lunarviz.ground.measure, lunarviz.soil, lunarviz.ground.plane, lunarviz.reconstruct, "
             "lunarviz.verdict, lunarviz.viewer.panels, "
             "lunarviz.cloud_io, lunarviz.viewer.data, lunarviz.viewer.picking, "
             "lunarviz.viewer.sampling, lunarviz.viewer.overlays, lunarviz.viewer.exports; "

@@ -28,7 +28,7 @@ from viewer_browser import (
     wait_rendered,
 )
 
-from lunarviz.profiles import station_of
+from lunarviz.ground.profiles import station_of
 from lunarviz.viewer.app import ViewerApp
 from lunarviz.viewer.data import RutRecord
 from lunarviz.viewer.synthetic import SEGMENT_MM, synthetic_rut

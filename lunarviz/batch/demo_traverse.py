@@ -1,7 +1,7 @@
 """``lunarviz demo-traverse``: a rendered traverse with truth, to try ``lunarviz batch`` on.
 
 N stations along a gently curving path; at each one a ``lunarviz demo`` session
-(:func:`lunarviz.demo.make_demo`) whose two tracks have ONE depth along their whole length,
+(:func:`lunarviz.scenes.demo.make_demo`) whose two tracks have ONE depth along their whole length,
 chosen inside the part of one soil state's depth band that no other state shares (the soil
 model's ``depth_ranges_mm``), so each station's true state, condition and hardness are known.
 Along the path the soil goes loose -> compacted -> loose (the state index follows a triangle
@@ -166,7 +166,8 @@ def make_traverse(out_dir: str | Path, stations: int, scale: float = DEFAULT_SCA
     """
     import time as _time
 
-    from .. import demo, soil
+    from ..scenes import demo
+    from .. import soil
     from ..progress import bar
 
     if isinstance(stations, bool) or int(stations) != stations or not (

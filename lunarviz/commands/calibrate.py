@@ -77,9 +77,9 @@ def register(subparsers) -> argparse.ArgumentParser:
 def run(args: argparse.Namespace) -> int:
     import cv2
 
-    from .. import calibrate as cal_mod
+    from ..calibration import calibrate as cal_mod
     from ..errors import InputError
-    from ..rig import save_rig
+    from ..calibration.rig import save_rig
 
     out = Path(args.output)
     if out.suffix.lower() not in (".yaml", ".yml", ".json"):
@@ -110,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
     save_rig(cal.rig, out)
     written = []
     if args.report:
-        from ..calibration_report import write_report
+        from ..calibration.report import write_report
 
         written = write_report(cal, args.report)
     _summary(cal, out, written, sys.stdout)

@@ -89,7 +89,7 @@ def register(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args) -> int:
-    from .. import demo
+    from ..scenes import demo
 
     if args.ss is not None and not 1 <= args.ss <= 8:
         raise InputError(f"--ss: {args.ss}, expected 1-8")

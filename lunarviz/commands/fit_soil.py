@@ -32,7 +32,8 @@ def register(sub) -> argparse.ArgumentParser:
 
 
 def run(args) -> int:
-    from .. import fit, soil
+    from ..soil import fit
+    from .. import soil
 
     out = Path(args.output)
     if out.suffix.lower() != ".toml":

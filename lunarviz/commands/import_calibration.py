@@ -62,9 +62,9 @@ def register(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..calib_import import import_calibration, parse_image_size
+    from ..calibration.importer import import_calibration, parse_image_size
     from ..errors import InputError
-    from ..rig import save_rig
+    from ..calibration.rig import save_rig
 
     out = Path(args.output)
     size = parse_image_size(args.image_size) if args.image_size else None

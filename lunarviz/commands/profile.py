@@ -39,10 +39,10 @@ def register(sub) -> argparse.ArgumentParser:
 
 def run(args) -> int:
     from .. import atomic
-    from ..profiles import read_output, rut_profiles, section_png, section_text
+    from ..ground.profiles import read_output, rut_profiles, section_png, section_text
     from ..reconstruct import fingerprint, is_fresh, resolve_config, session_config
     from ..session import open_session
-    from ..soil import load_model
+    from ..soil.model import load_model
 
     session = open_session(args.session)
     cfg = resolve_config(session, session_config(session))

@@ -7,7 +7,7 @@ and benchmarkable without a browser.
 
 Modules:
     data       :class:`ViewerData`, the per-point record the viewer shows, and its builders
-               (from a :class:`~lunarviz.measure.Measurement`, a session's output/, a
+               (from a :class:`~lunarviz.ground.measure.Measurement`, a session's output/, a
                PLY/PCD point cloud).
     overlays   colour overlays on absolute scales and their legends.
     picking    :class:`RayPicker`: the front-most point nearest a click ray (KD-tree).

@@ -1,7 +1,7 @@
 """The "state confidence" overlay: how sure the most probable soil state of each point is.
 
 Each point is coloured by the probability of its most probable state
-(:mod:`lunarviz.state_probability`: the mass of the point's depth error in each state's band,
+(:mod:`lunarviz.soil.state_probability`: the mass of the point's depth error in each state's band,
 the overlap rule as the paper defines it) in fixed classes, so two sessions compare by eye:
 
     >= 0.95     sure            (dark green)
@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..state_probability import column_name, probability_columns
+from ..soil.state_probability import column_name, probability_columns
 from .data import ViewerData
 
 OVERLAY = "confidence"

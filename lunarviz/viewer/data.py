@@ -6,9 +6,9 @@ Three sources end in the same record:
   :func:`lunarviz.reconstruct.reconstruct`, which skips when the outputs are fresh), read back
   from ``cloud.ply`` + ``ground.json``; the calibration gives the camera frustums;
 * a point-cloud file (.ply/.pcd, e.g. a LiDAR scan of a rut): read with Open3D and measured
-  with :func:`lunarviz.measure.measure` (ground plane by RANSAC over all points, depth, state,
+  with :func:`lunarviz.ground.measure.measure` (ground plane by RANSAC over all points, depth, state,
   hardness) exactly as the pipeline measures stereo points;
-* a :class:`~lunarviz.measure.Measurement` made in memory (tests, benchmarks).
+* a :class:`~lunarviz.ground.measure.Measurement` made in memory (tests, benchmarks).
 
 A session also brings what its report.json judged (the verdict and its reasons, shown as a
 banner) and, when ``output/ruts.json`` exists, the ruts found (a list to pick from, each with
@@ -27,9 +27,9 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import GeometryError, InputError, SessionError
-from ..measure import Measurement, measure
-from ..plane import Plane
-from ..soil import SoilModel, load_model
+from ..ground.measure import Measurement, measure
+from ..ground.plane import Plane
+from ..soil.model import SoilModel, load_model
 
 log = logging.getLogger(__name__)
 
@@ -73,7 +73,7 @@ class RutRecord:
         n_points: points of the rut.
         pair: id of the parallel track paired with it (None: not paired).
         state, state_probability: the rut's most probable soil state and its probability
-            (ruts.json "state", :func:`lunarviz.state_probability.rut_state`; "" / NaN
+            (ruts.json "state", :func:`lunarviz.soil.state_probability.rut_state`; "" / NaN
             when not given).
     """
 
@@ -111,7 +111,7 @@ class ViewerData:
         flags: (n,) uint16 ``soil.FLAG_NAMES`` bitmask.
         in_rut: (n,) bool, rut points.
         floor: (n,) bool, rut-floor points: the overlap rule's neighbour candidates, as in the
-            pipeline (``lunarviz.measure.floor_mask``; ``in_rut`` = 2 in cloud.ply).
+            pipeline (``lunarviz.ground.measure.floor_mask``; ``in_rut`` = 2 in cloud.ply).
         rim: (n,) bool or None, the rim class (``in_rut`` = 3 in cloud.ply): matched in the gap
             between the rut and its ground ring, neither rut nor plane-fit ground.
         xy_mm: (n, 2) in-plane coordinates (the 200 mm circle lives here).
@@ -410,7 +410,7 @@ def _thumbnail(path: Path | None, width: int = 320) -> np.ndarray | None:
 def _cameras_from_rig(calibration: Path | None, images=(None, None)) -> tuple[CameraPose, ...]:
     if calibration is None:
         return ()
-    from ..rig import load_rig
+    from ..calibration.rig import load_rig
 
     rig = load_rig(calibration)
     w, h = rig.image_size
@@ -513,7 +513,7 @@ def load_session_output(session, model: SoilModel | None = None) -> ViewerData:
 
 def _state_columns(ply: dict, model: SoilModel) -> dict | None:
     """cloud.ply's state-probability columns for ``model``, or None (an older cloud)."""
-    from ..state_probability import column_name
+    from ..soil.state_probability import column_name
 
     names = [column_name(s) for s in model.state_names]
     keys = names + ["state_most_probable", "state_probability", "hardness_dlo_kgcm2",
@@ -542,7 +542,7 @@ def open_session_data(path: str | Path, reconstruct_if_stale: bool = True) -> Vi
 def open_any(path: str | Path | None, units: str = "mm") -> ViewerData:
     """``lunarviz serve`` input: None (the bundled demo), a session folder or a cloud file."""
     if path is None:
-        from ..demo import bundled_demo_path
+        from ..scenes.demo import bundled_demo_path
 
         demo = bundled_demo_path()
         if not demo.is_dir():

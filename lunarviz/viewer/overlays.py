@@ -25,7 +25,7 @@ import html
 import cv2
 import numpy as np
 
-from ..soil import FLAG_INVALID, FLAG_STATE_EXTRAPOLATED
+from ..soil.model import FLAG_INVALID, FLAG_STATE_EXTRAPOLATED
 from .data import ViewerData
 
 OVERLAYS = ("image", "depth", "state", "hardness", "sigma", "rut", "confidence")

@@ -3,7 +3,7 @@ section through it and the rut's longitudinal profile (viser's uPlot panels), wi
 line, the straightedge and the floor marked; export the rut's profiles (CSV) and the plots
 (PNG).
 
-The sections are :func:`lunarviz.profiles.rut_profiles` of the viewer's cloud (the same as
+The sections are :func:`lunarviz.ground.profiles.rut_profiles` of the viewer's cloud (the same as
 output/profiles.csv of the session), computed per rut on first use. The section shown is the
 one whose +-step/2 slab holds the clicked point (its station is the point's station along the
 rut's centreline, rounded to the section grid). No viser import here: the tab's GUI and scene
@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import atomic, cloud_io
-from ..profiles import (
+from ..ground.profiles import (
     RutProfile,
     Section,
     longitudinal_png,

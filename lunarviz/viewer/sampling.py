@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..soil import FLAG_OVERLAP_RULE, KPA_PER_KGCM2, classify, flag_names, overlap_mean_depth
+from ..soil.model import FLAG_OVERLAP_RULE, KPA_PER_KGCM2, classify, flag_names, overlap_mean_depth
 from .data import ViewerData
 
 

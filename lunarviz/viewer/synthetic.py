@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..measure import measure
+from ..ground.measure import measure
 from .data import CameraPose, ViewerData, from_measurement
 
 DEFAULT_DEPTHS_MM = (3.0, 5.8, 7.0, 9.0, 10.5, 14.0, 18.0)

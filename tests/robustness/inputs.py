@@ -100,7 +100,7 @@ def to_colour(src: Path, dst: Path, alpha: bool = False) -> Path:
 def tiny_session(dst: Path, scale: float = 0.2) -> Path:
     """A valid session: the bundled demo pair resized by ``scale`` (907x680 -> 181x136), its
     calibration's K scaled to match (pixel centres: c' = (c + 0.5) s - 0.5)."""
-    from lunarviz.rig import load_rig, make_rig, save_rig
+    from lunarviz.calibration.rig import load_rig, make_rig, save_rig
 
     dst.mkdir(parents=True, exist_ok=True)
     rig = load_rig(DEMO / "calibration.yaml")

@@ -47,7 +47,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import SoilModelError
+from ..errors import SoilModelError
 
 KPA_PER_KGCM2 = 98.0665
 
@@ -153,7 +153,7 @@ class SoilModel:
     def hardness_reported(self, state, depth_mm, max_factor: float | None = None
                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Hardness (kg/cm^2) as the tool reports it, the one rule :func:`classify` and
-        :func:`lunarviz.state_probability.hardness_interval` share: the state's polynomial
+        :func:`lunarviz.soil.state_probability.hardness_interval` share: the state's polynomial
         clamped at 0 (a fit's negative values near the surface), NaN (withheld) deeper than
         ``max_factor`` times the calibrated range's upper end (None: the module's
         ``HARDNESS_MAX_EXTRAPOLATION``; inf: never), NaN where the depth is not finite or the

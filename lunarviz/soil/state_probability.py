@@ -46,7 +46,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import ndtr
 
-from .soil import (
+from .model import (
     HARDNESS_MAX_EXTRAPOLATION,
     IMPLAUSIBLE_DEPTH_FACTOR,
     ROUGH_GROUND_MM,
@@ -62,7 +62,7 @@ MIN_OVERLAP_MASS = 1e-7
 
 GAUSSIAN = ((1.0, 0.0, 1.0),)
 # The measured error of the pipeline's rut depths in units of their sigma
-# (lunarviz.dense.disparity_sigma_px), (true - measured) / sigma as a mixture of normals
+# (lunarviz.stereo.dense.disparity_sigma_px), (true - measured) / sigma as a mixture of normals
 # (weight, mean, sd): EM fit on the rut points of the same 16 demo scenes the sigma was
 # fitted on (seeds 201-208, scales 0.35 and 0.5; 154,163 points, each scene weighted alike;
 # bench/fit_error_model.py). Not a Gaussian: |error| / sigma has its median at 0.671 but its

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import GeometryError
+from ..errors import GeometryError
 
 MIN_POINTS = 3
 

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from .dense import to_grey
+from ..stereo.dense import to_grey
 
 
 @dataclass(frozen=True)
@@ -96,7 +96,7 @@ def usable_surface(image: np.ndarray, valid: np.ndarray | None = None,
 
     Args:
         image: (h, w[, c]) uint8 / uint16 image (rectified or original; grey levels on the
-            8-bit scale, :func:`lunarviz.dense.to_grey`).
+            8-bit scale, :func:`lunarviz.stereo.dense.to_grey`).
         valid: optional (h, w) bool, pixels that exist at all (a rectification's valid area);
             the rest is no signal.
         config: :class:`SurfaceConfig`.

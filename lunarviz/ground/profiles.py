@@ -36,7 +36,7 @@ How a section is made (every ``step_mm`` along the centreline, at ``s = (k + 1/2
 * berm height per side: the highest bin elevation within ``berm_reach_mm`` outside that
   crossing; ``berm_height_mm`` is the higher side. The berms' points are the cloud's rim
   class (``in_rut`` 3, rut_id 0: the gap between the rut and its ground ring, matched by
-  default) and refined a second time with 9 px windows (:mod:`lunarviz.rim`). The estimator
+  default) and refined a second time with 9 px windows (:mod:`lunarviz.stereo.gap`). The estimator
   is within 0.05 mm on the per-pixel truth and 0.01 mm on the true depths at the cloud's own
   points (scale 0.35-1, the points' sampling); on the reconstruction the berms come out
   -0.42 / +0.28 / +0.06 mm off at scale 0.35 / 0.5 / 1 (target 0.3: not met at 0.35, where
@@ -48,7 +48,7 @@ How a section is made (every ``step_mm`` along the centreline, at ``s = (k + 1/2
   (a straight edge resting on both rims, as road engineers lay it; here it spans the section,
   +-half_width_mm) over the rut (between the rims the hull bridges), with the rims' offsets;
 * state probabilities of the section from its floor depth and sigma
-  (:func:`lunarviz.state_probability.state_probabilities`).
+  (:func:`lunarviz.soil.state_probability.state_probabilities`).
 
 A depression (one centreline point) gets one section through its centre, across its minor
 axis.
@@ -433,15 +433,15 @@ def rut_profiles(points_mm, depth_mm, sigma_depth_mm, rut_id, plane, ruts,
         depth_mm: (n,) signed depth below the ground plane (NaN: left out).
         sigma_depth_mm: (n,) one-sigma depth uncertainty (NaN: unknown) or None.
         rut_id: (n,) rut id per point (0: none) or None (every point is a candidate).
-        plane: the ground plane (:class:`lunarviz.plane.Plane`; normal toward the camera).
+        plane: the ground plane (:class:`lunarviz.ground.plane.Plane`; normal toward the camera).
         ruts: records with ``id``, ``kind``, ``centreline_mm`` ((m, 3)) and optionally
-            ``width_mm`` (:class:`lunarviz.rutfind.Rut` or the viewer's ``RutRecord``).
+            ``width_mm`` (:class:`lunarviz.rutfinding.geometry.Rut` or the viewer's ``RutRecord``).
         step_mm: section spacing (and the along-track thickness of a section).
         bin_mm: bin width across the track.
         half_width_mm: half the section's width (default: max(150, 1.5 x the rut's width)).
         berm_reach_mm: how far beside the half-depth crossing a berm is looked for.
         model: soil model for the state probabilities (default: the paper's).
-        states: compute the state probabilities (needs :mod:`lunarviz.state_probability`).
+        states: compute the state probabilities (needs :mod:`lunarviz.soil.state_probability`).
 
     Returns:
         One :class:`RutProfile` per rut with a centreline, in the order of ``ruts``.
@@ -537,14 +537,14 @@ def rut_profiles(points_mm, depth_mm, sigma_depth_mm, rut_id, plane, ruts,
 def _with_states(pr: RutProfile, model) -> RutProfile:
     """The sections with their state probabilities (from floor depth and its sigma)."""
     try:
-        from .state_probability import state_probabilities
+        from ..soil.state_probability import state_probabilities
     except ImportError:  # the probabilities module is not there: sections without states
         return pr
     if not pr.sections:
         return pr
     from dataclasses import replace
 
-    from .soil import load_model
+    from ..soil.model import load_model
 
     model = model or load_model()
     d = pr.column("floor_depth_mm")
@@ -611,7 +611,7 @@ def sections_table(profiles, model=None) -> tuple[dict, dict]:
                z_mm="%.2f")
     if secs and all(s.state_p is not None for s in secs):
         if model is None:
-            from .soil import load_model
+            from ..soil.model import load_model
 
             model = load_model()
         P = np.array([s.state_p for s in secs])
@@ -683,8 +683,8 @@ def read_output(output) -> OutputCloud:
     import json
     from pathlib import Path
 
-    from . import cloud_io
-    from .errors import InputError, SessionError
+    from .. import cloud_io
+    from ..errors import InputError, SessionError
     from .plane import Plane
 
     out = Path(output)

@@ -215,7 +215,7 @@ def _lowres_disparity(left: np.ndarray, right: np.ndarray, max_width: int = 480,
                       bounds: tuple[float, float] | None = None) -> tuple[np.ndarray, float]:
     """SGBM disparity of a copy downscaled to at most ``max_width`` columns (NaN invalid, in
     the copy's pixels) and the scale factor. ``bounds`` (full-resolution px) is the range the
-    rig can produce (:func:`lunarviz.surface.disparity_bounds`); without it the search is
+    rig can produce (:func:`lunarviz.rutfinding.surface.disparity_bounds`); without it the search is
     [0, 0.4 w] as before."""
     h, w = left.shape
     s = min(1.0, max_width / w)
@@ -561,7 +561,7 @@ def disparity_sigma_px(dm: DisparityMap, P1: np.ndarray, window: int) -> np.ndar
     are calibrated once on demo scenes (see ``SIGMA_LK``); on them the errors have heavier
     tails than a Gaussian (|error| / sigma: median 0.674, p90 ~2.3 where a Gaussian has
     1.64): walls and steps the curvature term sees only in part
-    (:data:`lunarviz.state_probability.ERROR_MODEL` is their measured distribution).
+    (:data:`lunarviz.soil.state_probability.ERROR_MODEL` is their measured distribution).
 
     Args:
         dm: the dense matching result.
@@ -673,8 +673,8 @@ def dense_match(
             rut); matching covers it plus ``config.margin_px`` around it.
         config: :class:`DenseConfig`.
         bounds: (lo, hi) disparities the rig can produce (rectified px,
-            :func:`lunarviz.surface.disparity_bounds`): every search range is clipped to it.
-        surface: optional (h, w) bool usable surface (:mod:`lunarviz.surface`): search ranges
+            :func:`lunarviz.rutfinding.surface.disparity_bounds`): every search range is clipped to it.
+        surface: optional (h, w) bool usable surface (:mod:`lunarviz.rutfinding.surface`): search ranges
             are estimated from it only (a sky's garbage disparities cannot widen them), and
             nothing off it is returned.
         baseline_mm: the rig's baseline, for ``field_fit`` "auto" (replaces the config's).

@@ -30,8 +30,8 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
-from .errors import GeometryError, InputError
-from .rut import to_gray_u8
+from ..errors import GeometryError, InputError
+from ..rutfinding.image import to_gray_u8
 
 if TYPE_CHECKING:  # pragma: no cover
     from .rectify import Rectification
@@ -556,7 +556,7 @@ def sparse_match(
 
     Args:
         left, right: original (unrectified) images, same size.
-        rect: the :class:`lunarviz.rectify.Rectification` of the pair.
+        rect: the :class:`lunarviz.stereo.rectify.Rectification` of the pair.
         mask_left: optional (H, W) bool in ORIGINAL left pixels (e.g. rut | margin(rut, px));
             warped into the rectified frame; the right image is searched where those pixels'
             matches can be (:func:`right_search_mask`, :func:`disparity_range`). Pixels near the

@@ -24,7 +24,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from .errors import InputError
+from ..errors import InputError
 
 log = logging.getLogger(__name__)
 
@@ -59,7 +59,7 @@ def evaluate(uv: np.ndarray, depth_mm: np.ndarray, session_root: str | Path,
         per-segment (median estimated vs median true depth), normal angle (deg), state
         agreement.
     """
-    from . import soil as soil_mod
+    from .. import soil as soil_mod
 
     gt = Path(session_root) / "ground_truth"
     D = np.load(gt / "depth_mm.npy").astype(np.float32)
@@ -262,7 +262,7 @@ def scene_relief(session_root: str | Path) -> tuple:
 def true_section(relief: tuple, sec, step_mm: float, dt_mm: float = 0.5,
                  n_along: int = 21) -> tuple[float, float, float]:
     """(floor depth, width at half depth, berm height), mm, of the scene's analytic relief
-    (no roughness) across the section ``sec`` (a :class:`lunarviz.profiles.Section`: its
+    (no roughness) across the section ``sec`` (a :class:`lunarviz.ground.profiles.Section`: its
     centre, direction and left in the camera frame), averaged over ``n_along`` lines within
     +-step/2 along the track, sampled every ``dt_mm`` across it; the berm is the highest point
     within 60 mm outside the half-depth crossings, as the profiles measure it."""

@@ -52,7 +52,7 @@ from dataclasses import dataclass, field, replace
 import cv2
 import numpy as np
 
-from .errors import InputError
+from ..errors import InputError
 
 log = logging.getLogger(__name__)
 

@@ -1,15 +1,15 @@
 """Geometry-first rut finding: ruts are where the surface lies below the ground.
 
-The image cue (the paper's Fig. 4 chain, :mod:`lunarviz.rut`) finds a rut where it is darker,
+The image cue (the paper's Fig. 4 chain, :mod:`lunarviz.rutfinding.image`) finds a rut where it is darker,
 or between a shadowed and a lit wall; on a rover's images (sky in view, a high sun, real
 asphalt) it lands on the sky or a random patch. Geometry does not care about light:
 
-1. **Coarse pass** over the whole usable surface (:mod:`lunarviz.surface`): the rectified
+1. **Coarse pass** over the whole usable surface (:mod:`lunarviz.rutfinding.surface`): the rectified
    pair downscaled so its longer side is ``work_px`` (~1/4 of a 5 MP frame), SGBM within the
    disparity range the rig can produce, then the slanted-window refinement with a small
-   window (:func:`lunarviz.dense.dense_match`). At 648 x 486 px this takes ~0.2 s and gives
+   window (:func:`lunarviz.stereo.dense.dense_match`). At 648 x 486 px this takes ~0.2 s and gives
    ~1 mm of depth noise at 2 m on the demo's regolith.
-2. **Ground model**: RANSAC plane (:func:`lunarviz.plane.fit_plane`) through the coarse points
+2. **Ground model**: RANSAC plane (:func:`lunarviz.ground.plane.fit_plane`) through the coarse points
    within ``max_range_mm``, then refitted by weighted total least squares (weights 1/sigma^2
    with sigma = a Z^2, the ground = points within 3 sigma): unweighted, the far field tilted
    the plane by -0.9 mm near the rover on a horizon view. ``ground_model = "quadratic"`` adds a
@@ -41,7 +41,7 @@ asphalt) it lands on the sky or a random patch. Geometry does not care about lig
 The fine dense pass of :mod:`lunarviz.reconstruct` then runs only on the ruts and their
 ground ring.
 
-Libraries: OpenCV (resizing, SGBM via :mod:`lunarviz.dense`, morphology, components,
+Libraries: OpenCV (resizing, SGBM via :mod:`lunarviz.stereo.dense`, morphology, components,
 contours), numpy. Written here (no library does it): the noise model, the hysteresis on a
 range-dependent threshold and the rut shape measures.
 """
@@ -56,11 +56,11 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from .dense import DenseConfig, dense_match, smooth_valid
-from .errors import GeometryError
-from .plane import Plane, fit_plane
+from ..stereo.dense import DenseConfig, dense_match, smooth_valid
+from ..errors import GeometryError
+from ..ground.plane import Plane, fit_plane
 from .surface import SurfaceConfig, SurfaceMask, disparity_bounds, usable_surface
-from .triangulate import triangulate_disparity
+from ..stereo.triangulate import triangulate_disparity
 
 log = logging.getLogger(__name__)
 
@@ -235,7 +235,7 @@ class RutFinding:
 
 
 def _smooth(d: np.ndarray, ok: np.ndarray, k: int, min_share: float = 0.4) -> np.ndarray:
-    """:func:`lunarviz.dense.smooth_valid` with the image edge reflected (a rut reaching the
+    """:func:`lunarviz.stereo.dense.smooth_valid` with the image edge reflected (a rut reaching the
     border keeps its depth there)."""
     return smooth_valid(d, ok, k, min_share, border=cv2.BORDER_REFLECT_101)
 
@@ -272,7 +272,7 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
     """Find the ruts of a rectified pair from geometry.
 
     Args:
-        rect: the :class:`lunarviz.rectify.Rectification` (metric).
+        rect: the :class:`lunarviz.stereo.rectify.Rectification` (metric).
         rl, rr: (h_r, w_r) rectified grey images (uint8).
         cfg: :class:`RutFindConfig`.
         rut_min_depth_mm: the shallowest rut reported (``ReconstructConfig.rut_min_depth_mm``).

@@ -3,13 +3,13 @@ chessboard calibration renders of the same rig.
 
 The rig (the paper's): two cameras 100 mm apart on a 1.5 m mast, pitched 45 deg down,
 2592 x 1944 px at ``scale=1`` with f ~ 2200 px; the right camera slightly rotated. The
-ground (see :mod:`lunarviz.scene`) is seen at ~2.1 m along the optical axis.
+ground (see :mod:`lunarviz.scenes.scene`) is seen at ~2.1 m along the optical axis.
 
 Session folder written by :func:`make_demo` (DESIGN.md contract)::
 
     OUT_DIR/
       left.png, right.png       8-bit grey, rendered (ss x ss rays per pixel)
-      calibration.yaml          the true rig (lunarviz.rig.save_rig)
+      calibration.yaml          the true rig (lunarviz.calibration.rig.save_rig)
       ground_truth/
         plane.json              true ground plane, left-camera frame: unit normal toward
                                 the camera, offset_mm; n.p + d = 0, depth = -(n.p + d)
@@ -67,11 +67,11 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from . import atomic
-from .errors import InputError
-from .progress import bar
+from .. import atomic
+from ..errors import InputError
+from ..progress import bar
 from .render import Camera, Renderer, expose, look_at_rotation, render_chessboard, rotation
-from .rig import StereoRig, make_rig, save_rig
+from ..calibration.rig import StereoRig, make_rig, save_rig
 from .scene import (
     DEFAULT_DEPTHS_MM,
     DEPRESSIONS,
@@ -117,7 +117,7 @@ def bundled_demo_path() -> Path:
     (``lunarviz/data/demo`` = ``assets/demo``, made by ``lunarviz demo``): what ``lunarviz serve``
     opens, so its outputs and exports never land in the package or the source tree
     (:func:`lunarviz.userdata.demo_session`)."""
-    from .userdata import demo_session
+    from ..userdata import demo_session
 
     return demo_session()
 
@@ -518,7 +518,7 @@ def make_demo(
             ``sun_elev_deg``, ``sun_az_deg``, ``yaw_deg``, ``curve_mm``, ``ruts``,
             ``rut_albedo``, ``depression``); the defaults give the original scene.
     """
-    from . import soil
+    from .. import soil
 
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
@@ -821,7 +821,7 @@ def _visible(renderer: Renderer, cam: Camera, Pg: np.ndarray, tol_mm: float = 0.
 
 
 def _write_samples(path: Path, s: dict, res, scene: Scene) -> None:
-    from . import soil
+    from .. import soil
 
     names = res.state_names_joined()
     model = res.model
@@ -842,7 +842,7 @@ def _write_samples(path: Path, s: dict, res, scene: Scene) -> None:
 
 def _segments_json(scene: Scene, cams: DemoRig, P: np.ndarray, depth: np.ndarray,
                    model) -> dict:
-    from . import soil
+    from .. import soil
 
     seg_map = scene.segment_index(P[..., 0], P[..., 1], 2.0)
     out = []

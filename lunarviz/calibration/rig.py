@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from . import atomic
-from .errors import CalibrationError
+from .. import atomic
+from ..errors import CalibrationError
 
 REQUIRED_KEYS = ("K1", "D1", "K2", "D2", "R", "T", "image_size")
 OPTIONAL_KEYS = ("rms_px", "board", "square_mm", "views", "created_by")
@@ -192,7 +192,7 @@ def load_rig(path: str | Path, image_size: tuple[int, int] | None = None) -> Ste
 def _plain_yaml(path: Path) -> dict | None:
     """A YAML file OpenCV's FileStorage refuses (Kalibr, ROS), read by the importer's small
     YAML reader; None when that fails too (the FileStorage error is then the one to show)."""
-    from .calib_import import parse_yaml
+    from .importer import parse_yaml
 
     try:
         data = parse_yaml(path.read_text(encoding="utf-8"), path)
@@ -202,10 +202,10 @@ def _plain_yaml(path: Path) -> dict | None:
 
 
 def _import_one(path: Path, image_size) -> StereoRig:
-    from .calib_import import import_calibration
+    from .importer import import_calibration
 
     if image_size is None:
-        from .session import _find_image
+        from ..session import _find_image
 
         left = _find_image(path.parent, "left")
         if left is not None:

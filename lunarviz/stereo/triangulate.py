@@ -8,7 +8,7 @@ clouds. For each point:
 * the reprojection error (px): the larger of the left and right distances between the
   rectified match and the projection of the triangulated point;
 * the depth uncertainty from a disparity uncertainty sigma_d (px): one stated value, or one
-  per match (dense matching's :func:`lunarviz.dense.disparity_sigma_px`). In the calibrated
+  per match (dense matching's :func:`lunarviz.stereo.dense.disparity_sigma_px`). In the calibrated
   (rectified, parallel) geometry ``Z = f B / d`` so ``sigma_Z = Z^2 sigma_d / (f B)``, with Z the
   depth along the rectified optical axis; the point moves along its viewing ray
   (``dP = P * dZ / Z``), so its displacement along a unit plane normal n is

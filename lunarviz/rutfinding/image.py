@@ -46,7 +46,7 @@ Two cues (``RutConfig.cue``):
     .. [2] the mask continued into the 1 % border strip the band search leaves out
        (``track_to_border``: NLF 0.579 -> 0.712, its tracks run along the frame's edges;
        sol 1869 11.2 -> 11.6 %), and ``RutConfig(camera=...)`` with the frame's CAHV model
-       (``lunarviz.groundview``; ``tests/data/real_frames/cameras.json``): bands whose ground
+       (``lunarviz.rutfinding.groundview``; ``tests/data/real_frames/cameras.json``): bands whose ground
        lies beyond ``ortho_range_m`` (8 m) are rejected; NRF sol 731 sees no ground nearer than
        8.2 m (without the camera: 2.1 %). The other frames are the same with or without it.
        Also measured, and off by default because they are worse overall: the band search on
@@ -146,7 +146,7 @@ import cv2
 import numpy as np
 from scipy import ndimage
 
-from .errors import InputError
+from ..errors import InputError
 from .groundview import CameraModel, ground_range, ortho_maps
 
 log = logging.getLogger(__name__)
@@ -243,7 +243,7 @@ class RutConfig:
         track_max_rejects: tracks cue: at most this many rejected bands before the search stops.
         track_work_px: tracks cue: like ``work_px``, for this cue (the band search is the
             costly part; 512 px keeps it under 2 s per frame).
-        camera: tracks cue: the frame's camera model (:class:`lunarviz.groundview.CameraModel`,
+        camera: tracks cue: the frame's camera model (:class:`lunarviz.rutfinding.groundview.CameraModel`,
             in pixels of the image given to :func:`extract_rut`), or None. With it, a band whose
             ground points lie (median) farther than ``ortho_range_m`` from the camera is rejected
             (far field: not a track the rover is measuring), and ``ortho_search`` is possible.
@@ -254,7 +254,7 @@ class RutConfig:
             band may lie; also the extent of the ground-plane view.
         ortho_px: tracks cue, ``ortho_search``: largest side of the ground-plane view (pixels).
         ortho_search: tracks cue with ``camera``: search the bands on the bird's-eye view of
-            the ground (:func:`lunarviz.groundview.ortho_maps`; a track has one width there)
+            the ground (:func:`lunarviz.rutfinding.groundview.ortho_maps`; a track has one width there)
             instead of the image, and map the mask back. Measured worse on the real frames
             (NLF 0.00, Spirit sol 1902 0.41, sol 1907 0.00, sol 1869 18.6 % claimed), so off.
         track_follow: tracks cue: continue each kept band past its ends along a curving
@@ -1255,7 +1255,7 @@ def _search_bands(flat: np.ndarray, ground: np.ndarray, cfg: RutConfig, rng,
 
 
 def _ortho_search(flat: np.ndarray, ground: np.ndarray, cfg: RutConfig, rng, stages: dict):
-    """:func:`_search_bands` on the ground-plane view (:mod:`lunarviz.groundview`) of the
+    """:func:`_search_bands` on the ground-plane view (:mod:`lunarviz.rutfinding.groundview`) of the
     flattened image, the mask mapped back to the image. With ``wheel_width_m`` the band widths
     are that width times ``track_width_factors`` on the ground (a track has one width there)."""
     h, w = flat.shape

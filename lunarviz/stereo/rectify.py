@@ -2,7 +2,7 @@
 
 Modes (:attr:`Rectification.mode`):
 
-``"calibrated"``  a full :class:`lunarviz.rig.StereoRig`: ``cv2.stereoRectify`` (Bouguet, the
+``"calibrated"``  a full :class:`lunarviz.calibration.rig.StereoRig`: ``cv2.stereoRectify`` (Bouguet, the
     OpenCV counterpart of the paper's Fusiello method) + ``cv2.initUndistortRectifyMap``.
     Metric: P1, P2 and Q in mm.
 ``"weak_intrinsics"``  intrinsics (K, D per camera) but no extrinsics: SIFT matches between the
@@ -39,8 +39,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from .errors import CalibrationError, GeometryError, InputError
-from .rig import StereoRig
+from ..errors import CalibrationError, GeometryError, InputError
+from ..calibration.rig import StereoRig
 
 log = logging.getLogger(__name__)
 
@@ -257,7 +257,7 @@ def rectify_weak(
             the scale is unobservable without it).
         mask_left: optional bool mask restricting the left features (usually None: the whole
             image constrains F best).
-        feature_config: :class:`lunarviz.features.FeatureConfig` (default SIFT, at most 8000
+        feature_config: :class:`lunarviz.stereo.features.FeatureConfig` (default SIFT, at most 8000
             features, ratio 0.8, detection at half resolution above 1600 px);
             its ``ransac_px`` is overridden by ``ransac_px``.
         ransac_px: RANSAC threshold, pixels.
@@ -271,7 +271,7 @@ def rectify_weak(
     from dataclasses import replace
 
     from .features import FeatureConfig, match_pair
-    from .rut import to_gray_u8
+    from ..rutfinding.image import to_gray_u8
 
     gl, gr = to_gray_u8(left), to_gray_u8(right)
     if gl.shape != gr.shape:
@@ -625,7 +625,7 @@ def _rectify_weak_intrinsics(pm, intrinsics, baseline_mm: float, size, ransac_px
     assumed). With a right pose the output equals the calibrated one."""
     from dataclasses import replace
 
-    from .rig import make_rig
+    from ..calibration.rig import make_rig
 
     K1, D1, K2, D2 = intrinsics
     pose = relative_pose(pm.xy_left, pm.xy_right, K1, K2, ransac_px, rng)

@@ -2,7 +2,7 @@
 
 Files written by :func:`write_report` into the report folder:
 
-- ``report.json``: every number of :class:`~lunarviz.calibrate.Calibration` (see
+- ``report.json``: every number of :class:`~lunarviz.calibration.calibrate.Calibration` (see
   :func:`report_dict`).
 - ``per_view_errors.png``: RMS reprojection error per view (left, right, pair); the top panel is
   the first fit with the outlier threshold and the rejected views in red, the bottom panel the
@@ -23,7 +23,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from . import atomic
+from .. import atomic
 from .calibrate import INTRINSIC_NAMES, Calibration, read_gray
 
 FONT = cv2.FONT_HERSHEY_SIMPLEX

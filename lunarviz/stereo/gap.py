@@ -1,10 +1,10 @@
 """A small-window second refinement of the gap beside the ruts, where the berms are.
 
-The dense matcher's slanted windows (:class:`lunarviz.dense.DenseConfig` ``window``, 25 px)
+The dense matcher's slanted windows (:class:`lunarviz.stereo.dense.DenseConfig` ``window``, 25 px)
 fit one plane over 20-90 mm of ground; beside a rut that plane spans the rut's outer wall
 and the berm a wheel pushes up (1-2 mm high, ~15 mm wide, peaking 10 mm outside the rut's
 edge on the demo scenes), so the berm is smoothed into the wall and reads low. This pass
-re-runs the same refinement (:func:`lunarviz.dense.refine_tiled`, the same affine-disparity
+re-runs the same refinement (:func:`lunarviz.stereo.dense.refine_tiled`, the same affine-disparity
 Lucas-Kanade step, the last blur stage only) with a small window on the gap's pixels only
 (``ReconstructConfig.match_gap``: between the rut and its ground ring, the cloud's rim
 class), starting from the first pass's refined field, and where the first pass did not
@@ -21,17 +21,17 @@ an overlap band are drawn anew). A gap pixel whose second pass does not converge
 first-pass value (an unrefined one stays out of the cloud).
 
 The smaller window sees less texture, so its disparity is noisier; the profiles
-(:mod:`lunarviz.profiles`) take the median of many points per 5 mm x 50 mm section bin, but
+(:mod:`lunarviz.ground.profiles`) take the median of many points per 5 mm x 50 mm section bin, but
 their berm is the highest bin, so noise reads high: 7 px windows read the berms 0.3-0.6 mm
 high, 13 px ones 0.2-0.4 mm low, 9 px +0.02 to +0.11 mm (the default; calibration
 scenes seeds 201 and 203 at scale 0.35 and 0.5, 201 at 1, none a benchmark's). The rim
-points' sigma is :func:`lunarviz.dense.disparity_sigma_px` of the second pass's field with
+points' sigma is :func:`lunarviz.stereo.dense.disparity_sigma_px` of the second pass's field with
 its own window (the curvature over one small window and the window model's floor, which
 scales with window^2): median |error| / sigma 0.82 / 0.49 / 0.66 on the rim points at scale
 0.35 / 0.5 / 1 (bench/bench_profiles.py; 1.18 / 0.49 / 0.62 with the first pass's; 0.83 /
 0.50 at 0.35 / 0.5 after the sigma refit of bench/fit_error_model.py).
 
-Written by hand: the choice of pixels and the merge; the refinement is lunarviz.dense's.
+Written by hand: the choice of pixels and the merge; the refinement is lunarviz.stereo.dense's.
 """
 
 from __future__ import annotations
@@ -53,7 +53,7 @@ class RimRefinement:
     """The second pass's answer.
 
     Attributes:
-        before: the first pass's :class:`lunarviz.dense.DisparityMap` (as dense_match gave it).
+        before: the first pass's :class:`lunarviz.stereo.dense.DisparityMap` (as dense_match gave it).
         after: the same map with the gap's re-refined pixels replaced (everything else the
             first pass's arrays, shared).
         changed: (h, w) bool, the pixels that took a second-pass value.
@@ -86,7 +86,7 @@ def refine_rim(left: np.ndarray, right: np.ndarray, dm: DisparityMap, gap: np.nd
         left, right: (h, w) uint8 grey rectified images (the ones dense_match matched).
         dm: the first pass (full rectified frame).
         gap: (h, w) bool, the pixels that may change (the gap beside the ruts).
-        cfg: the first pass's :class:`lunarviz.dense.DenseConfig`; the second pass uses its
+        cfg: the first pass's :class:`lunarviz.stereo.dense.DenseConfig`; the second pass uses its
             settings with ``window`` (and its field box) replaced and the last blur stage only
             (the start is already refined).
         window: odd window side, px.

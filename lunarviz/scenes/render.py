@@ -9,7 +9,7 @@ Shading: each pixel averages ``ss x ss`` stratified sub-pixel rays (a box filter
 pixel). Per sub-ray: the first hit on the height-field mesh, a shadow ray toward the sun
 (``test_occlusions``), a smooth normal from the interpolated height gradient, the albedo from
 the mip pyramid at the level of the ray's footprint, and Lambert's law with a small ambient
-term. A ray that hits nothing sees the sky (:meth:`~lunarviz.scene.Scene.sky_radiance`:
+term. A ray that hits nothing sees the sky (:meth:`~lunarviz.scenes.scene.Scene.sky_radiance`:
 black, or a smooth bright sky). Sensor: Gaussian read noise plus shot noise, 8-bit
 quantisation.
 
@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from .progress import bar
+from ..progress import bar
 from .scene import Scene
 
 UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 50, 1e-12)
@@ -127,7 +127,7 @@ class Hits:
 
 
 class Renderer:
-    """Ray casts a :class:`~lunarviz.scene.Scene` (the mesh is built once)."""
+    """Ray casts a :class:`~lunarviz.scenes.scene.Scene` (the mesh is built once)."""
 
     def __init__(self, scene: Scene, nthreads: int = 0):
         import open3d as o3d

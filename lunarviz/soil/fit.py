@@ -21,9 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from . import atomic
-from .errors import ReadingsError
-from .soil import SoilModel, load_model, model_from_dict
+from .. import atomic
+from ..errors import ReadingsError
+from .model import SoilModel, load_model, model_from_dict
 
 REQUIRED_COLUMNS = ("state", "depth_mm", "hardness_kgcm2")
 DEGREES = (2, 3, 4)

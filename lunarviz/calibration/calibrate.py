@@ -42,10 +42,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from . import __version__
-from .errors import CalibrationError, InputError
-from .imageio import read_image
-from .progress import progress
+from .. import __version__
+from ..errors import CalibrationError, InputError
+from ..imageio import read_image
+from ..progress import progress
 from .rig import StereoRig, make_rig
 
 log = logging.getLogger(__name__)
@@ -319,7 +319,7 @@ class SystemCheck:
         square_mm: (n,) mean measured side of a square per view (adjacent corners, 3D).
         square_mean_mm, square_std_mm: over all adjacent-corner distances of all views.
         nominal_square_mm: the board's nominal square.
-        plane_fitter: "lunarviz.plane.fit_plane" or "svd" (which fit was used).
+        plane_fitter: "lunarviz.ground.plane.fit_plane" or "svd" (which fit was used).
     """
 
     points_mm: np.ndarray
@@ -993,7 +993,7 @@ def coverage(
 def _plane_distances(points: np.ndarray, board: Board) -> tuple[np.ndarray, str]:
     """Unsigned point-to-plane distances (n,) of one view's corners, and the fitter's name."""
     try:
-        from .plane import fit_plane  # lands with the ground-plane issue
+        from ..ground.plane import fit_plane  # lands with the ground-plane issue
     except ImportError:
         fit_plane = None
     if fit_plane is not None:
@@ -1003,11 +1003,11 @@ def _plane_distances(points: np.ndarray, board: Board) -> tuple[np.ndarray, str]
             plane = fit_plane(points, threshold_mm=float(board.square_mm), rng=0)
             n = np.asarray(plane.normal, float)
             return np.abs(points @ n + float(plane.offset_mm)) / np.linalg.norm(n), (
-                "lunarviz.plane.fit_plane"
+                "lunarviz.ground.plane.fit_plane"
             )
         except Exception as e:  # pragma: no cover - fall back rather than lose the check
             log.info("fit_plane failed (%s); using the SVD plane", e)
-    # TODO: drop this fallback once lunarviz.plane.fit_plane is in main.
+    # TODO: drop this fallback once lunarviz.ground.plane.fit_plane is in main.
     c = points.mean(axis=0)
     n = np.linalg.svd(points - c, full_matrices=False)[2][-1]
     return np.abs((points - c) @ n), "svd"

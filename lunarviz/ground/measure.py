@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .plane import Plane, fit_plane
-from .soil import SoilModel, SoilResult, classify, load_model
+from ..soil.model import SoilModel, SoilResult, classify, load_model
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""Calibration from the files users already have, turned into a :class:`~lunarviz.rig.StereoRig`.
+"""Calibration from the files users already have, turned into a :class:`~lunarviz.calibration.rig.StereoRig`.
 
 Readers (each file's format is recognised from its content, not its name):
 
@@ -27,7 +27,7 @@ stereo_calib writes T in the unit of its square size, taken as mm unless ``t_uni
 Conventions of the sources: ROS's R rotates the camera frame into the rectified one (OpenCV's
 R1/R2), its P is the rectified projection (OpenCV's P1/P2); Kalibr's ``T_cn_cnm1`` maps cam0
 points into cam1 (X_1 = T X_0, metres). CAHV: a point P images at ``x = (P-C).H / (P-C).A``,
-``y = (P-C).V / (P-C).A`` (:mod:`lunarviz.groundview` reads the vectors).
+``y = (P-C).V / (P-C).A`` (:mod:`lunarviz.rutfinding.groundview` reads the vectors).
 """
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import CalibrationError, InputError
+from ..errors import CalibrationError, InputError
 from .rig import StereoRig, make_rig, note_ignored_keys
 
 T_UNITS_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
@@ -771,7 +771,7 @@ def _vec3(src: _Src, name: str, text: str) -> np.ndarray:
 
 def read_camera_model(src: _Src) -> CameraVectors:
     """The camera model of a PDS3 label or Mars 2020 metadata file."""
-    from . import groundview
+    from ..rutfinding import groundview
 
     if src.kind == "pds":
         label = src.data
