@@ -13,8 +13,9 @@ the overlap rule as the paper defines it) in fixed classes, so two sessions comp
 
 The probabilities come from cloud.ply (``state_probability``, written by ``lunarviz
 reconstruct``); a cloud without them (an older session, a measured cloud file) has them
-computed here from its depths and sigmas. Headless (no viser): the app shows the colours and
-the legend.
+computed here from its depths and sigmas. This module owns the classes (and the legend's
+caption); :mod:`lunarviz.viewer.overlays` colours and legends them like every other overlay.
+Headless (no viser): the app shows the colours and the legend.
 """
 
 from __future__ import annotations
@@ -35,6 +36,8 @@ CLASSES = (
     (0.0, "toss-up (< 0.50)", (215, 48, 39)),
 )
 NONE_RGB = (110, 110, 110)
+CAPTION_HTML = ("<b>state confidence</b>: probability of the most probable soil state, "
+                "from the depth and its sigma (points)")
 
 _CACHE: dict[int, tuple[ViewerData, dict]] = {}
 
@@ -74,15 +77,6 @@ def colours(data: ViewerData) -> np.ndarray:
     for _, rgb, mask in classes(data):
         out[mask] = rgb
     return out
-
-
-def legend_html(data: ViewerData) -> str:
-    """Swatches with the point count of each class, and what is shown."""
-    from .overlays import swatch_table
-
-    return swatch_table("<b>state confidence</b>: probability of the most probable soil state, "
-                        "from the depth and its sigma (points)",
-                        [(label, rgb, int(mask.sum())) for label, rgb, mask in classes(data)])
 
 
 def point_text(data: ViewerData, i: int) -> str:

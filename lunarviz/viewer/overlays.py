@@ -12,20 +12,26 @@ colour in every session, so two ruts can be compared by eye):
     rut        rut id (cloud.ply's ``rut_id``): a fixed colour per id, grey off the ruts;
                offered only when some point has a rut id (:func:`available`)
     confidence probability of the most probable state, in fixed classes
-               (:mod:`lunarviz.viewer.confidence`)
+               (:mod:`lunarviz.viewer.confidence` owns the classes; this module colours and
+               legends them like the others)
 
-Legends are small RGB images drawn with OpenCV (colour bar with ticks) or, for the state
-overlay, an HTML table of swatches with the point count of each class.
+The three scalar overlays are one table, :data:`SCALES` (scale, OpenCV colour map, legend
+title), read by the point colours, the colour-bar legends and the HTML captions alike; other
+views (the traverse map) colour with :func:`scale_colours`. Legends are small RGB images drawn
+with OpenCV (colour bar with ticks) or, for the class overlays (state, rut, confidence), an HTML
+table of swatches with the point count of each class (:func:`swatch_table`).
 """
 
 from __future__ import annotations
 
 import html
+from functools import lru_cache
 
 import cv2
 import numpy as np
 
 from ..soil.model import FLAG_INVALID, FLAG_STATE_EXTRAPOLATED
+from . import confidence
 from .data import ViewerData
 
 OVERLAYS = ("image", "depth", "state", "hardness", "sigma", "rut", "confidence")
@@ -42,6 +48,14 @@ DEPTH_SCALE_MM = (-5.0, 25.0)
 HARDNESS_SCALE_KGCM2 = (0.0, 1.2)  # the paper's states reach ~0.7 kg/cm^2 at 20 mm
 SIGMA_SCALE_MM = (0.0, 2.0)
 NAN_RGB = (110, 110, 110)
+# scalar overlay -> (fixed scale, OpenCV colour map, ViewerData attribute, colour-bar title)
+SCALES = {
+    "depth": (DEPTH_SCALE_MM, cv2.COLORMAP_TURBO, "depth_mm", "rut depth, mm (below ground +)"),
+    "hardness": (HARDNESS_SCALE_KGCM2, cv2.COLORMAP_VIRIDIS, "hardness_kgcm2",
+                 "hardness, kg/cm^2 (x 98.07 = kPa)"),
+    "sigma": (SIGMA_SCALE_MM, cv2.COLORMAP_INFERNO, "sigma_depth_mm",
+              "depth uncertainty 1-sigma, mm"),
+}
 
 # Fixed state colours (RGB), loose (warm) to compacted (cool), for the paper's state names;
 # another model's states get colours from PALETTE in order.
@@ -76,15 +90,30 @@ def rut_rgb(rut_id: int) -> tuple[int, int, int]:
     return NO_RUT_RGB if int(rut_id) <= 0 else RUT_RGB[(int(rut_id) - 1) % len(RUT_RGB)]
 
 
+@lru_cache(maxsize=None)
+def _lut(cmap: int) -> np.ndarray:
+    """(256, 3) uint8 RGB table of an OpenCV colour map (read-only: shared by every caller)."""
+    lut = cv2.applyColorMap(np.arange(256, dtype=np.uint8).reshape(-1, 1), cmap)[:, 0, ::-1]
+    lut = np.ascontiguousarray(lut)
+    lut.flags.writeable = False
+    return lut
+
+
 def _colormap(values: np.ndarray, lo: float, hi: float, cmap: int) -> np.ndarray:
     """(n, 3) uint8 RGB of ``values`` on the fixed scale [lo, hi]; NaN -> NAN_RGB."""
     v = np.asarray(values, np.float64)
     t = np.clip((v - lo) / (hi - lo), 0.0, 1.0)
     idx = np.round(np.nan_to_num(t) * 255).astype(np.uint8)
-    lut = cv2.applyColorMap(np.arange(256, dtype=np.uint8).reshape(-1, 1), cmap)[:, 0, ::-1]
-    out = lut[idx]
+    out = _lut(cmap)[idx]
     out[~np.isfinite(v)] = NAN_RGB
     return out
+
+
+def scale_colours(overlay: str, values: np.ndarray) -> np.ndarray:
+    """(n, 3) uint8 RGB of ``values`` as the scalar ``overlay`` (a key of SCALES) colours
+    them: its fixed scale and colour map, NaN grey."""
+    scale, cmap, _, _ = SCALES[overlay]
+    return _colormap(values, *scale, cmap)
 
 
 def state_classes(data: ViewerData) -> list[tuple[str, tuple[int, int, int], np.ndarray]]:
@@ -117,12 +146,8 @@ def colours(data: ViewerData, overlay: str) -> np.ndarray:
     """(n, 3) uint8 RGB of every point for ``overlay`` (one of OVERLAYS)."""
     if overlay == "image":
         return data.rgb
-    if overlay == "depth":
-        return _colormap(data.depth_mm, *DEPTH_SCALE_MM, cv2.COLORMAP_TURBO)
-    if overlay == "hardness":
-        return _colormap(data.hardness_kgcm2, *HARDNESS_SCALE_KGCM2, cv2.COLORMAP_VIRIDIS)
-    if overlay == "sigma":
-        return _colormap(data.sigma_depth_mm, *SIGMA_SCALE_MM, cv2.COLORMAP_INFERNO)
+    if overlay in SCALES:
+        return scale_colours(overlay, getattr(data, SCALES[overlay][2]))
     if overlay == "rut":
         out = np.empty((len(data), 3), np.uint8)
         out[:] = NO_RUT_RGB
@@ -141,8 +166,6 @@ def colours(data: ViewerData, overlay: str) -> np.ndarray:
             out[mask] = rgb
         return out
     if overlay == "confidence":
-        from . import confidence
-
         return confidence.colours(data)
     raise ValueError(f"unknown overlay {overlay!r} (known: {', '.join(OVERLAYS)})")
 
@@ -152,9 +175,8 @@ def colour_bar(lo: float, hi: float, cmap: int, title: str, ticks: int = 7,
     """(height, width, 3) uint8 RGB legend image: a horizontal colour bar with ticks."""
     img = np.full((height, width, 3), 255, np.uint8)
     x0, x1, y0, y1 = 12, width - 12, 24, 46
-    t = np.linspace(0, 255, x1 - x0).astype(np.uint8).reshape(1, -1)
-    bar = cv2.applyColorMap(t, cmap)[0]  # BGR
-    img[y0:y1, x0:x1] = bar[None, :, :]
+    t = np.linspace(0, 255, x1 - x0).astype(np.uint8)
+    img[y0:y1, x0:x1] = _lut(cmap)[t, ::-1][None, :, :]  # BGR
     img = np.ascontiguousarray(img)  # drawn in BGR, flipped at the end
     cv2.rectangle(img, (x0, y0), (x1 - 1, y1 - 1), (0, 0, 0), 1)
     cv2.putText(img, title, (x0, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
@@ -171,15 +193,11 @@ def colour_bar(lo: float, hi: float, cmap: int, title: str, ticks: int = 7,
 
 
 def legend_image(overlay: str) -> np.ndarray | None:
-    """Colour-bar legend of a scalar overlay (None for image / state)."""
-    if overlay == "depth":
-        return colour_bar(*DEPTH_SCALE_MM, cv2.COLORMAP_TURBO, "rut depth, mm (below ground +)")
-    if overlay == "hardness":
-        return colour_bar(*HARDNESS_SCALE_KGCM2, cv2.COLORMAP_VIRIDIS,
-                          "hardness, kg/cm^2 (x 98.07 = kPa)")
-    if overlay == "sigma":
-        return colour_bar(*SIGMA_SCALE_MM, cv2.COLORMAP_INFERNO, "depth uncertainty 1-sigma, mm")
-    return None
+    """Colour-bar legend of a scalar overlay (None for the class overlays and image)."""
+    if overlay not in SCALES:
+        return None
+    scale, cmap, _, title = SCALES[overlay]
+    return colour_bar(*scale, cmap, title)
 
 
 def swatch_table(caption_html: str, rows) -> str:
@@ -203,9 +221,8 @@ def legend_html(data: ViewerData, overlay: str) -> str:
     if overlay == "image":
         return '<div style="font-size:12px"><b>image colour</b> (left image)</div>'
     if overlay == "confidence":
-        from . import confidence
-
-        return confidence.legend_html(data)
+        return swatch_table(confidence.CAPTION_HTML, [
+            (label, rgb, int(mask.sum())) for label, rgb, mask in confidence.classes(data)])
     if overlay == "rut":
         ids = (np.asarray(data.rut_id).astype(np.int64) if data.rut_id is not None
                else np.zeros(len(data), np.int64))
@@ -219,12 +236,9 @@ def legend_html(data: ViewerData, overlay: str) -> str:
             ("rim (between rut and ground ring)" if k < 0 else "no rut" if k == 0
              else f"rut {k}" + (f" ({kinds[k]})" if k in kinds else ""), rgb, int(sel.sum()))
             for k, rgb, sel in entries])
-    nan = {"depth": data.depth_mm, "hardness": data.hardness_kgcm2,
-           "sigma": data.sigma_depth_mm}[overlay]
-    n_nan = int((~np.isfinite(nan)).sum())
+    scale, _, attr, _ = SCALES[overlay]
+    n_nan = int((~np.isfinite(getattr(data, attr))).sum())
     extra = (f'; <span style="background:rgb{NAN_RGB};color:white">&nbsp;grey&nbsp;</span> '
              f"= unknown ({n_nan} points)") if n_nan else ""
-    scale = {"depth": DEPTH_SCALE_MM, "hardness": HARDNESS_SCALE_KGCM2,
-             "sigma": SIGMA_SCALE_MM}[overlay]
     return (f'<div style="font-size:12px"><b>{html.escape(OVERLAY_LABELS[overlay])}</b>: fixed '
             f"scale {scale[0]:g} to {scale[1]:g}, clipped{extra}</div>")
