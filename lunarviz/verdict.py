@@ -31,6 +31,15 @@ import numpy as np
 
 OK, DOUBTFUL, FAILED, NOT_MEASURED = "ok", "doubtful", "failed", "not measured"
 _RANK = {NOT_MEASURED: -1, OK: 0, DOUBTFUL: 1, FAILED: 2}
+#: the colour of each verdict wherever one is drawn (the viewer's banner and traverse map, the
+#: traverse plots): green ok, amber doubtful, red failed
+VERDICT_COLOURS = {OK: "#2e7d32", DOUBTFUL: "#ffb300", FAILED: "#c62828"}
+
+
+def verdict_rgb(verdict: str) -> tuple[int, int, int]:
+    """:data:`VERDICT_COLOURS` of ``verdict`` as an (r, g, b) tuple of 0-255 ints."""
+    h = VERDICT_COLOURS[verdict]
+    return tuple(int(h[i:i + 2], 16) for i in (1, 3, 5))
 
 
 @dataclass(frozen=True)

@@ -23,13 +23,13 @@ from pathlib import Path
 import numpy as np
 
 from .. import atomic
+from ..verdict import VERDICT_COLOURS
 
 PROFILE_NAME = "traverse_profile.png"
 MAP_NAME = "traverse_map.png"
 DPI = 120
 HARDNESS_CMAP = "viridis"
 MAX_LABELS = 60  # more stations than this: no per-station tick or label
-VERDICT_COLOURS = {"ok": "#2a9d3a", "doubtful": "#e6a100", "failed": "#c62828", "": "#777777"}
 
 
 @dataclass(frozen=True)

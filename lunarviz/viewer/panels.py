@@ -12,13 +12,15 @@ import html
 
 import numpy as np
 
+from ..verdict import DOUBTFUL, FAILED, OK, VERDICT_COLOURS
 from .data import RutRecord, ViewerData
 
-# (background, text) colours of the banner per verdict
+# (background, text) colours of the banner per verdict: the verdict's own colour, and a text
+# colour readable on it
 BANNER_COLOURS = {
-    "ok": ("#2e7d32", "#ffffff"),
-    "doubtful": ("#ffb300", "#000000"),
-    "failed": ("#c62828", "#ffffff"),
+    OK: (VERDICT_COLOURS[OK], "#ffffff"),
+    DOUBTFUL: (VERDICT_COLOURS[DOUBTFUL], "#000000"),
+    FAILED: (VERDICT_COLOURS[FAILED], "#ffffff"),
 }
 BANNER_TITLES = {
     "ok": "verdict: ok",

@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import InputError, LunarvizError
+from ..verdict import FAILED, verdict_rgb
 
 log = logging.getLogger(__name__)
 
@@ -41,7 +42,7 @@ CACHE_SESSIONS = 3
 # panel chooses a station by number instead of a dropdown (a browser would crawl otherwise).
 MAX_MARKERS = 300
 PICK_FACTOR = 1.6  # a click within this many marker radii of a station's centre picks it
-FAILED_RGB = (198, 40, 40)
+FAILED_RGB = verdict_rgb(FAILED)
 NO_HARDNESS_RGB = (170, 170, 170)
 PATH_RGB = (120, 120, 120)
 BACK_LABEL = "Back to the traverse"
@@ -195,12 +196,10 @@ def station_spacing(xy: np.ndarray) -> float:
 def station_colours(stations: list[MapStation]) -> np.ndarray:
     """(n, 3) uint8 RGB: the session viewer's hardness colours (fixed scale), failed red,
     no hardness grey."""
-    import cv2
-
-    from .overlays import HARDNESS_SCALE_KGCM2, _colormap
+    from .overlays import scale_colours
 
     h = np.array([s.hardness_kgcm2 for s in stations], np.float64)
-    rgb = _colormap(h, *HARDNESS_SCALE_KGCM2, cv2.COLORMAP_VIRIDIS)
+    rgb = scale_colours("hardness", h)
     rgb[~np.isfinite(h)] = NO_HARDNESS_RGB
     for i, s in enumerate(stations):
         if s.failed:
