@@ -1,4 +1,4 @@
-"""A bird's-eye (ortho) view of the ground from one rover frame and its CAHV camera model.
+"""A bird's-eye (ortho) view of the ground from one rover frame and its camera model.
 
 A rover camera looks down at the ground at a slant, so a wheel track narrows with range and
 converges toward the horizon. With the camera model the frame can be warped onto a flat ground
@@ -6,107 +6,99 @@ plane below the camera: there a track is a band of constant width (the wheel's),
 tracks are parallel bands one gauge apart, and the far field (where a pixel covers decimetres
 of ground) is cut off. :func:`ortho_maps` builds the warp both ways (``cv2.remap`` maps).
 
-Camera model: CAHV (Yakimovsky & Cunningham 1978), the form the MER PDS labels give
-(``GEOMETRIC_CAMERA_MODEL``) and the first four vectors of the Mars 2020 raw feed's CAHVORE.
-A point P (metres, the rover frame: x forward, y right, z DOWN) images at
-``x = (P - C).H / (P - C).A``, ``y = (P - C).V / (P - C).A`` (model pixels); a pixel's ray is
-``(H - x A) x (V - y A)``. The CAHVORE radial terms (O, R, E) are ignored: Perseverance's
-Navcam then misplaces the frame's corners by a few percent of their range, which bends long
-straight tracks slightly but does not matter here, because the same model is used both ways
-(image -> ground -> image is the identity on every ground pixel).
+Camera model: any model of :mod:`lunarviz.calibration.camera_models` (CAHV, CAHVOR, CAHVORE
+as the MER PDS labels and the Mars 2020 raw feed give them, with their distortion), in the
+rover frame: x forward, y right, z DOWN, metres. A pixel's ground point is where its ray meets
+the ground; a ground point's pixel is the model's projection.
 
 Ground: the plane z = ``C_z + camera_height_m`` of the model's frame (a flat ground below the
 camera; slopes and the rover's tilt are ignored). Pixel grids: the model's pixels are
 ``scale`` times the image's (a model for a 5120 px sensor and a 1288 px browse PNG: scale 4;
 a half-size copy doubles it) with the origin at the image's first pixel.
-
-Written here; the only dependency is numpy (no library for CAHV was needed for this little).
 """
 
 from __future__ import annotations
 
-import re
+import json
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-from ..errors import InputError
+from ..calibration import camera_models as cm
+from ..errors import CalibrationError, InputError
 
 
 @dataclass(frozen=True)
 class CameraModel:
-    """A CAHV camera model with the ground below it.
+    """A camera model with the ground below it.
 
     Attributes:
-        C, A, H, V: the CAHV vectors (C in metres; H, V in model pixels), as tuples of 3.
+        model: the :class:`lunarviz.calibration.camera_models.CameraModel` (centre in metres,
+            the rover frame).
         scale: model pixels per image pixel of the image it is used with.
         camera_height_m: height of the camera centre above the (flat) ground.
     """
 
-    C: tuple[float, float, float]
-    A: tuple[float, float, float]
-    H: tuple[float, float, float]
-    V: tuple[float, float, float]
+    model: cm.CameraModel
     scale: float = 1.0
     camera_height_m: float = 1.5
 
+    @property
+    def C(self) -> np.ndarray:
+        """(3,) the camera centre (metres, the model's frame)."""
+        return self.model.center
+
+    @property
+    def A(self) -> np.ndarray:
+        """(3,) the pointing axis."""
+        m = self.model
+        return np.asarray(m.R, float)[2] if isinstance(m, cm.Pinhole) else np.asarray(m.A, float)
+
     def scaled(self, f: float) -> CameraModel:
         """The same model for the image resized by ``f`` (``f`` < 1: smaller image)."""
-        return CameraModel(self.C, self.A, self.H, self.V, self.scale / f, self.camera_height_m)
-
-    def _vec(self):
-        return (np.asarray(self.C, float), np.asarray(self.A, float), np.asarray(self.H, float),
-                np.asarray(self.V, float))
+        return CameraModel(self.model, self.scale / f, self.camera_height_m)
 
     def project(self, P: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Image pixels (x, y) of points P (..., 3), and whether each is in front."""
-        C, A, H, V = self._vec()
-        d = P - C
-        za = d @ A
-        safe = np.where(np.abs(za) > 1e-9, za, 1e-9)
-        return (d @ H) / safe / self.scale, (d @ V) / safe / self.scale, za > 1e-6
+        """Image pixels (x, y) of points P (..., 3), and whether each is in front (imaged)."""
+        P = np.asarray(P, np.float64)
+        q = self.model.project(P.reshape(-1, 3)).reshape(P.shape[:-1] + (2,))
+        front = np.all(np.isfinite(q), axis=-1)
+        q = np.where(front[..., None], q, 0.0) / self.scale
+        return q[..., 0], q[..., 1], front
 
     def ground_of_pixels(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Ground point (..., 3) where each image pixel's ray meets the ground, and validity
         (the ray points below the horizon)."""
-        C, A, H, V = self._vec()
-        xs, ys = x[..., None] * self.scale, y[..., None] * self.scale
-        d = np.cross(H - xs * A, V - ys * A)
-        d = np.where((d @ A)[..., None] < 0, -d, d)
-        dz = d[..., 2]
-        ok = dz > 1e-9
-        t = np.where(ok, self.camera_height_m / np.where(ok, dz, 1.0), 0.0)
-        return C + t[..., None] * d, ok
-
-
-def _triple(text: str) -> tuple[float, float, float]:
-    v = tuple(float(s) for s in re.findall(r"[-+0-9.eE]+", text))
-    if len(v) != 3:
-        raise InputError(f"camera model vector {text!r}: expected 3 numbers")
-    return v  # type: ignore[return-value]
+        x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
+        px = np.column_stack([x.ravel(), y.ravel()]) * self.scale
+        o, d = self.model.rays(px)
+        ground_z = self.C[2] + self.camera_height_m
+        dz = d[:, 2]
+        ok = np.isfinite(dz) & (dz > 1e-9)
+        t = np.where(ok, (ground_z - o[:, 2]) / np.where(ok, dz, 1.0), 0.0)
+        ok &= t > 0
+        G = np.where(ok[:, None], o + t[:, None] * np.nan_to_num(d), self.C)
+        return G.reshape(x.shape + (3,)), ok.reshape(x.shape)
 
 
 def from_pds_label(label: str, scale: float = 1.0, camera_height_m: float = 1.5) -> CameraModel:
-    """The CAHV(ORE) model of a PDS3 label (``GROUP = GEOMETRIC_CAMERA_MODEL``, components 1-4)."""
-    m = re.search(r"GROUP\s*=\s*GEOMETRIC_CAMERA_MODEL(.*?)END_GROUP", label, re.S)
-    if m is None:
+    """The camera model of a PDS3 label's text (``GROUP = GEOMETRIC_CAMERA_MODEL``)."""
+    group = cm.label_group(label)
+    if group is None:
         raise InputError("PDS label: no GEOMETRIC_CAMERA_MODEL group")
-    comps = {}
-    for k in (1, 2, 3, 4):
-        c = re.search(rf"MODEL_COMPONENT_{k}\s*=\s*\(([^)]*)\)", m.group(1))
-        if c is None:
-            raise InputError(f"PDS label: MODEL_COMPONENT_{k} missing")
-        comps[k] = _triple(c.group(1))
-    return CameraModel(comps[1], comps[2], comps[3], comps[4], scale, camera_height_m)
+    try:
+        return CameraModel(cm.from_label(group, where="PDS label"), scale, camera_height_m)
+    except CalibrationError as e:
+        raise InputError(str(e)) from None
 
 
 def from_m20_metadata(meta: dict, scale: float = 1.0, camera_height_m: float = 1.9) -> CameraModel:
-    """The CAHV part of a Mars 2020 raw-feed ``camera_model_component_list``."""
-    parts = str(meta["camera_model_component_list"]).split(";")
-    if len(parts) < 4:
-        raise InputError("camera_model_component_list: fewer than 4 vectors")
-    C, A, H, V = (_triple(p) for p in parts[:4])
-    return CameraModel(C, A, H, V, scale, camera_height_m)
+    """The model of a Mars 2020 raw-feed metadata record (``camera_model_component_list``)."""
+    try:
+        return CameraModel(cm.from_m20_metadata(meta), scale, camera_height_m)
+    except CalibrationError as e:
+        raise InputError(str(e)) from None
 
 
 @dataclass(frozen=True)
@@ -188,9 +180,6 @@ def load_camera(path, scale: float = 1.0, camera_height_m: float | None = None) 
     """A camera model from a file: a Mars 2020 raw-feed metadata ``.json`` (camera height
     1.9 m unless given) or a PDS3 label text (anything else) holding a
     ``GEOMETRIC_CAMERA_MODEL`` group (1.5 m unless given: MER Navcam)."""
-    import json
-    from pathlib import Path
-
     p = Path(path)
     text = p.read_text(encoding="latin-1")
     if p.suffix.lower() == ".json":
