@@ -53,8 +53,6 @@ a pixel whose grey value averages the pixel's area.
 
 from __future__ import annotations
 
-import csv
-import io
 import json
 import logging
 import math
@@ -64,50 +62,42 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from .. import atomic
+from ..calibration.rig import StereoRig, save_rig
 from ..errors import InputError
 from ..progress import bar
-from .render import Camera, Renderer, expose, look_at_rotation, render_chessboard, rotation
-from ..calibration.rig import StereoRig, make_rig, save_rig
-from .scene import (
-    DEFAULT_DEPTHS_MM,
-    DEPRESSIONS,
-    TRACK_OFFSETS_MM,
-    Scene,
-    SceneConfig,
-    _depth_along,
-    _end_window,
-    _track_order,
-    build_scene,
-    depression_radius_mm,
-    layout_coords,
-    layout_tracks,
-    track_point,
+from .config import DEFAULT_DEPTHS_MM, DEPRESSIONS, TRACK_OFFSETS_MM, SceneConfig
+from .demorig import (  # noqa: F401  (re-exported: the rig is part of the demo's API)
+    FULL_SIZE,
+    HORIZON_PITCH_DEG,
+    MAST_HEIGHT_MM,
+    PITCH_DEG,
+    DemoRig,
+    _ground_hits,
+    _in_view,
+    demo_rig,
+    image_size,
+)
+from .render import Camera, Renderer, expose, render_chessboard, rotation
+from .scene import Scene, _tilt_rotation, build_scene
+from .terrain import depression_radius_mm
+from .tracks import layout_coords, layout_tracks, track_point
+from .truth import (  # noqa: F401  (re-exported)
+    MIN_FEATURE_PX,
+    SEGMENT_INSET_MM,
+    _imwrite,
+    plane_in_camera,
+    write_truth,
 )
 
 log = logging.getLogger(__name__)
 
-FULL_SIZE = (2592, 1944)
-MAST_HEIGHT_MM = 1500.0
-PITCH_DEG = 45.0
-# Intrinsics at scale 1 (pixel-centre convention: integer u, v at pixel centres).
-K1_FULL = (2200.0, 2200.0, 1299.8, 968.4)
-K2_FULL = (2196.5, 2196.5, 1293.1, 973.6)
-D1_DISTORTED = (-0.062, 0.081, 0.0006, -0.0004, -0.021)
-D2_DISTORTED = (-0.058, 0.074, -0.0003, 0.0005, -0.018)
-RVEC_LEFT_RIGHT = (0.0035, -0.0087, 0.0021)  # right camera slightly rotated (~0.57 deg)
-C_RIGHT_IN_LEFT_MM = (100.0, 0.35, -0.6)  # right optical centre in the left-camera frame
-ROLL_DEG = 0.4
 TARGET_GROUND_DN = 105.0  # grey level of flat sunlit ground of albedo 1
-HORIZON_PITCH_DEG = 18.0  # --horizon: a rover mast camera's view, the sky in the top rows
 FINE_RANGE_MM = 5000.0  # --horizon: the height field reaches this ground distance
 SEGMENT_RANGE_MM = 4000.0  # --horizon: depth segments lie within this ground distance
 WORKING_RANGE_MM = 3500.0  # the paper's working range
-MIN_FEATURE_PX = 30  # truth features with fewer visible pixels are not listed
-SEGMENT_INSET_MM = 5.0  # segment_ids.png: plateau floors shrunk by this much
 SKIES = ("black", "bright")
 RUT_ALBEDOS = ("darker", "same")
 
@@ -120,63 +110,6 @@ def bundled_demo_path() -> Path:
     from ..userdata import demo_session
 
     return demo_session()
-
-
-@dataclass(frozen=True)
-class DemoRig:
-    """The true rig and its two cameras posed over the ground frame G of a scene.
-
-    Attributes:
-        rig: the calibration (left-camera frame, mm).
-        left, right: the cameras in G.
-    """
-
-    rig: StereoRig
-    left: Camera
-    right: Camera
-
-
-def _K(full: tuple[float, float, float, float], scale: float) -> np.ndarray:
-    fx, fy, cx, cy = full
-    return np.array([[fx * scale, 0.0, (cx + 0.5) * scale - 0.5],
-                     [0.0, fy * scale, (cy + 0.5) * scale - 0.5],
-                     [0.0, 0.0, 1.0]])
-
-
-def image_size(scale: float) -> tuple[int, int]:
-    """(width, height) at ``scale``."""
-    return int(round(FULL_SIZE[0] * scale)), int(round(FULL_SIZE[1] * scale))
-
-
-def demo_rig(scale: float = 1.0, distort: bool = False,
-             R_world_ground: np.ndarray | None = None,
-             pitch_deg: float = PITCH_DEG) -> DemoRig:
-    """The demo rig at ``scale`` (image size and K scale; distortion does not).
-
-    ``R_world_ground`` is the tilt of the ground (G -> W); identity when None.
-    ``pitch_deg``: the cameras' pitch below the horizontal (45; ``--horizon`` 18).
-    """
-    if not (0.05 <= scale <= 2.0):
-        raise InputError(f"--scale: {scale} is outside 0.05-2")
-    size = image_size(scale)
-    K1, K2 = _K(K1_FULL, scale), _K(K2_FULL, scale)
-    D1 = np.array(D1_DISTORTED if distort else (0.0,) * 5)
-    D2 = np.array(D2_DISTORTED if distort else (0.0,) * 5)
-    R_lr = rotation(RVEC_LEFT_RIGHT)
-    c_r = np.array(C_RIGHT_IN_LEFT_MM)
-    T = -R_lr @ c_r
-    p = math.radians(pitch_deg)
-    # World W: x right, y forward, z up. Camera rows x, y (down in the image), z (forward).
-    R_cw = look_at_rotation([0.0, math.cos(p), -math.sin(p)], [1.0, 0.0, 0.0])
-    R_cw = rotation([0.0, 0.0, math.radians(ROLL_DEG)]) @ R_cw
-    C_w = np.array([-50.0, 0.0, MAST_HEIGHT_MM])
-    R_wg = np.eye(3) if R_world_ground is None else np.asarray(R_world_ground, np.float64)
-    R_cg = R_cw @ R_wg
-    C_g = R_wg.T @ C_w
-    left = Camera(K1, D1, R_cg, C_g, size)
-    right = Camera(K2, D2, R_lr @ R_cg, C_g + R_cg.T @ c_r, size)
-    rig = make_rig(K1, D1, K2, D2, R_lr, T, size, meta={"created_by": "lunarviz demo (true rig)"})
-    return DemoRig(rig=rig, left=left, right=right)
 
 
 def visible_bounds(cams: list[Camera], step: int = 16, max_range_mm: float | None = None,
@@ -345,19 +278,6 @@ class SceneOptions:
                 and self.ruts == 2)
 
 
-def _ground_hits(cam: Camera, u, v, max_range_mm: float | None = None):
-    """G points where the pixel rays meet z = 0 (rows of NaN beyond the range or above
-    the horizon)."""
-    d = cam.ray_directions(u, v)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        s = np.where(d[:, 2] < -1e-6, -cam.C_ground[2] / d[:, 2], np.nan)
-    P = cam.C_ground + s[:, None] * d
-    if max_range_mm is not None:
-        r = np.hypot(P[:, 0] - cam.C_ground[0], P[:, 1] - cam.C_ground[1])
-        P[~(r <= max_range_mm)] = np.nan
-    return P
-
-
 def _pivot_y(cam: Camera, max_range_mm: float | None) -> float:
     """y in G of the middle of the ground seen along the image's centre column."""
     w, h = cam.size
@@ -365,14 +285,6 @@ def _pivot_y(cam: Camera, max_range_mm: float | None) -> float:
     P = _ground_hits(cam, np.full_like(v, (w - 1) / 2), v, max_range_mm)
     y = P[np.isfinite(P[:, 1]), 1]
     return float(0.5 * (y.min() + y.max()))
-
-
-def _in_view(cam: Camera, P_ground: np.ndarray, margin_px: float = 2.0) -> np.ndarray:
-    w, h = cam.size
-    front = cam.to_camera(P_ground)[:, 2] > 1.0
-    uv = cam.project(np.where(front[:, None], P_ground, cam.C_ground + cam.R_cam_ground[2]))
-    return front & (uv[:, 0] >= margin_px) & (uv[:, 0] <= w - 1 - margin_px) & (
-        uv[:, 1] >= margin_px) & (uv[:, 1] <= h - 1 - margin_px)
 
 
 def _track_visible_ranges(cfg: SceneConfig, cams: list[Camera],
@@ -460,8 +372,6 @@ def make_scene(seed: int = 0, scale: float = 1.0, distort: bool = False,
                       sky=opt.sky, rut_albedo=opt.rut_albedo, far_field=opt.horizon,
                       rut_centres_x_mm=TRACK_OFFSETS_MM[:opt.ruts], yaw_deg=opt.yaw_deg,
                       curve_radius_mm=opt.curve_mm)
-    from .scene import _tilt_rotation
-
     R_wg = _tilt_rotation(cfg.slope_x, cfg.slope_y)
     # Bounds from the full-scale undistorted rig, so every scale/distortion sees one scene.
     full = demo_rig(1.0, False, R_wg, opt.pitch_deg)
@@ -483,13 +393,6 @@ def make_scene(seed: int = 0, scale: float = 1.0, distort: bool = False,
         cfg = _place_depression(cfg, full.left, opt.depression, np.random.default_rng([seed, 4]))
     scene = build_scene(cfg, bounds, rng=seed)
     return scene, demo_rig(scale, distort, R_wg, opt.pitch_deg)
-
-
-def plane_in_camera(scene: Scene, cam: Camera) -> tuple[np.ndarray, float]:
-    """Ground plane z_G = 0 in ``cam``'s frame: unit normal toward the camera and offset d
-    (n.p + d = 0); depth = -(n.p + d) = -z_G."""
-    n = cam.R_cam_ground @ np.array([0.0, 0.0, 1.0])
-    return n, float(cam.C_ground[2])
 
 
 def make_demo(
@@ -518,8 +421,6 @@ def make_demo(
             ``sun_elev_deg``, ``sun_az_deg``, ``yaw_deg``, ``curve_mm``, ``ruts``,
             ``rut_albedo``, ``depression``); the defaults give the original scene.
     """
-    from .. import soil
-
     out = Path(out_dir)
     if out.exists() and not out.is_dir():
         raise InputError(f"{out}: exists and is not a folder")
@@ -551,61 +452,14 @@ def make_demo(
     timings["render_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    depth = (-P[..., 2]).astype(np.float32)
-    P_cam = cams.left.to_camera(P.reshape(-1, 3)).reshape(h, w, 3).astype(np.float32)
-    rut_mask = np.where(scene.rut_footprint(P[..., 0], P[..., 1]) & np.isfinite(depth),
-                        255, 0).astype(np.uint8)
-    n_c, d_c = plane_in_camera(scene, cams.left)
-    rut_ids, features = _truth_features(scene, renderer, cams, P)
-    seg_ids = scene.segment_index(P[..., 0], P[..., 1], SEGMENT_INSET_MM) + 1
-    seg_ids = np.where(np.isfinite(depth), seg_ids, 0).astype(np.uint8)
-
     gt = out / "ground_truth"
     for name, img in imgs.items():
         _imwrite(out / f"{name}.png", img)
     save_rig(cams.rig, out / "calibration.yaml")
-    save_rig(cams.rig, gt / "rig.yaml")
-    _save_npy(gt / "depth_mm.npy", depth)
-    _save_npy(gt / "points_mm.npy", P_cam)
-    _imwrite(gt / "rut_mask.png", rut_mask)
-    _imwrite(gt / "rut_ids.png", rut_ids)
-    _imwrite(gt / "segment_ids.png", seg_ids)
     camera_meta = {"pitch_deg": opt.pitch_deg, "mast_height_mm": MAST_HEIGHT_MM,
                    "horizon": opt.horizon}
-    atomic.write_text(gt / "ruts.json", json.dumps({
-        "description": "Truth features of the left image: tracks (wheel ruts) and compact "
-        "depressions (craters, a footprint, a pothole). id = value in rut_ids.png (0 = none); "
-        "footprint = floor + walls, berms and crater rims excluded (rut_mask.png: tracks "
-        f"only). Features with < {MIN_FEATURE_PX} visible pixels are neither listed nor in "
-        "rut_ids.png. depth_mm: nominal floor depths (a crater: its bowl's centre). "
-        "length_mm: visible length (tracks: of the centre line seen by the left camera). "
-        "outline_uv: the largest outer contour of the feature's pixels (cv2.findContours, "
-        "approxPolyDP 1 px), outlines_uv: all of them. centreline_mm: left-camera frame, mm, "
-        "nominal floor points of the visible centre line (depressions: the centre).",
-        "features": features,
-        "camera": camera_meta,
-    }, indent=1) + "\n")
-    tilt = math.degrees(math.acos(float(np.clip(scene.R_world_ground[2, 2], -1, 1))))
-    atomic.write_text(gt / "plane.json", json.dumps({
-        "frame": "left camera (OpenCV: x right, y down, z forward), mm",
-        "convention": "n . p + offset_mm = 0; depth_mm = -(n . p + offset_mm), positive below "
-                      "the ground; n is the unit normal toward the camera",
-        "normal": n_c.tolist(),
-        "offset_mm": d_c,
-        "camera_height_mm": d_c,
-        "tilt_from_level_deg": tilt,
-        "sun_direction_camera": (cams.left.R_cam_ground @ scene.sun_ground).tolist(),
-        "sun_elevation_over_plane_deg": math.degrees(math.asin(float(scene.sun_ground[2]))),
-    }, indent=2) + "\n")
-
-    samples = _samples(scene, renderer, cams, rng, samples_per_segment, ground_samples)
-    model = soil.load_model()
-    is_rut = samples["segment"] >= 0
-    res = soil.classify(samples["depth"], xy_mm=samples["xy"], neighbour_mask=is_rut,
-                        model=model, rng=seed)
-    _write_samples(gt / "samples.csv", samples, res, scene)
-    segs = _segments_json(scene, cams, P, depth, model)
-    atomic.write_text(gt / "segments.json", json.dumps(segs, indent=2) + "\n")
+    write_truth(gt, scene, renderer, cams, P, rng, seed, camera_meta, samples_per_segment,
+                ground_samples)
     timings["truth_s"] = time.perf_counter() - t0
     atomic.write_text(gt / "scene.json", json.dumps({
         "created_by": "lunarviz demo",
@@ -635,274 +489,6 @@ def _jsonable(x):
     if isinstance(x, (list, tuple)):
         return [_jsonable(v) for v in x]
     return x
-
-
-def _imwrite(path: Path, img: np.ndarray) -> None:
-    with atomic.atomic_path(path) as tmp:
-        if not cv2.imwrite(str(tmp), img):
-            raise InputError(f"{path}: could not write the image")
-
-
-def _save_npy(path: Path, arr: np.ndarray) -> None:
-    buf = io.BytesIO()
-    np.save(buf, arr)
-    atomic.write_bytes(path, buf.getvalue())
-
-
-def _outlines(mask: np.ndarray) -> list[list[list[int]]]:
-    """Outer contours of ``mask`` (largest first), approximated to ~1 px."""
-    cs, _ = cv2.findContours(mask.astype(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-    cs = sorted(cs, key=lambda c: -cv2.contourArea(c) - len(c))
-    return [cv2.approxPolyDP(c, 1.0, True).reshape(-1, 2).tolist() for c in cs]
-
-
-def _track_centreline(scene: Scene, renderer: Renderer, cam: Camera, tr,
-                      step_mm: float = 5.0) -> np.ndarray:
-    """(n, 3) G nominal floor points of the track's centre line that the camera sees (its
-    pixel ray meets the surface within 10 mm of the point)."""
-    cfg = scene.config
-    ny, nx = scene.heights_mm.shape
-    if tr.bounded:
-        a, b = tr.extent_mm
-    else:  # through the whole height field: its along range is y
-        a, b = scene.y0, scene.y0 + scene.grid_mm * (ny - 1)
-    t = np.arange(a, b, step_mm)
-    xy = track_point(cfg, tr.offset_mm, t)
-    order, y_range = _track_order(tr, scene.segments)
-    z = -_depth_along(cfg, order, t, y_range) * _end_window(tr, t)
-    P = np.column_stack([xy, z])
-    ok = _in_view(cam, P, 0.0)
-    idx = np.flatnonzero(ok)
-    if len(idx):
-        uv = cam.project(P[idx])
-        hits = renderer.cast(cam, uv[:, 0], uv[:, 1])
-        err = np.linalg.norm(hits.points_ground[:, :2] - P[idx, :2], axis=1)
-        ok[idx] = hits.valid & (err < 10.0)
-    return P[ok]
-
-
-def _truth_features(scene: Scene, renderer: Renderer, cams: DemoRig, P: np.ndarray,
-                    ) -> tuple[np.ndarray, list[dict]]:
-    """``rut_ids.png`` and the ``features`` of ``ruts.json`` from the left pixels' true G
-    points ``P`` (h, w, 3)."""
-    cfg = scene.config
-    X, Y = P[..., 0], P[..., 1]
-    hit = np.isfinite(X)
-    cands = []
-    for tr in scene.tracks:
-        segs = [s.depth_mm for s in scene.segments if s.rut == tr.index] or [tr.depths_mm[0]]
-        cands.append(("track", "track", tr.name, scene.track_footprint(tr.index, X, Y), {
-            "depth_mm": {"min": min(segs), "max": max(segs)},
-            "width_mm": cfg.rut_width_mm, "track": tr}))
-    if cfg.depression != "none":
-        L, W = cfg.depression_size_mm
-        cx, cy = cfg.depression_centre_mm
-        d = cfg.depression_depth_mm
-        cands.append(("depression", cfg.depression, cfg.depression,
-                      scene.depression_footprint(X, Y), {
-                          "depth_mm": {"min": d, "max": d}, "width_mm": W, "length_mm": L,
-                          "centre": (cx, cy, -d), "profile": "flat"}))
-    for k, (cx, cy, rad) in enumerate(scene.craters):
-        d = 0.2 * rad
-        cands.append(("depression", "crater", f"crater {k + 1}",
-                      scene.crater_footprint(k, X, Y), {
-                          "depth_mm": {"min": d, "max": d}, "width_mm": 2 * rad,
-                          "length_mm": 2 * rad, "centre": (cx, cy, -d), "profile": "bowl"}))
-    ids = np.zeros(X.shape, np.uint8)
-    features = []
-    for kind, source, name, mask, extra in cands:
-        m = mask & hit & (ids == 0)
-        n = int(m.sum())
-        if n < MIN_FEATURE_PX or len(features) >= 255:
-            continue
-        fid = len(features) + 1
-        ids[m] = fid
-        outlines = _outlines(m)
-        f = {"id": fid, "kind": kind, "source": source, "name": name,
-             "depth_mm": extra["depth_mm"], "width_mm": float(extra["width_mm"])}
-        if kind == "track":
-            tr = extra["track"]
-            C = _track_centreline(scene, renderer, cams.left, tr)
-            f["length_mm"] = float(5.0 * len(C))
-            keep = C[::10] if len(C) else C
-            if len(C) and (len(C) - 1) % 10:
-                keep = np.vstack([keep, C[-1:]])
-            f["centreline_mm"] = cams.left.to_camera(keep).round(2).tolist() if len(C) else []
-            f["lateral_offset_mm"] = tr.offset_mm
-        else:
-            f["length_mm"] = float(extra["length_mm"])
-            f["centreline_mm"] = cams.left.to_camera(np.array([extra["centre"]])).round(2).tolist()
-            f["centre_ground_mm"] = [round(float(v), 2) for v in extra["centre"]]
-            f["profile"] = extra["profile"]
-        f["visible_px"] = n
-        f["outline_uv"] = outlines[0] if outlines else []
-        f["outlines_uv"] = outlines
-        features.append(f)
-    return ids, features
-
-
-def _samples(scene: Scene, renderer: Renderer, cams: DemoRig, rng: np.random.Generator,
-             per_segment: int, n_ground: int) -> dict:
-    """Sample pixels with exact truth: rut-floor points of every segment, plus ground."""
-    cfg = scene.config
-    w, h = cams.rig.image_size
-    rows_uv, rows_seg = [], []
-    margin = 12.0
-    for k, seg in enumerate(scene.segments):
-        y0, y1 = seg.y_range_mm
-        got = 0
-        for _ in range(6):  # a few rounds of candidates until per_segment are found
-            m = 4 * per_segment
-            x = seg.x_centre_mm + rng.uniform(-1, 1, m) * (0.5 * cfg.floor_width_mm - margin)
-            y = rng.uniform(y0 + margin, y1 - margin, m)
-            xy = track_point(cfg, x, y)  # lateral, along -> G (identity by default)
-            uv = np.rint(cams.left.project(np.stack([xy[:, 0], xy[:, 1], np.zeros(m)], 1)))
-            ok = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
-            uv = np.unique(uv[ok], axis=0)
-            if len(uv) == 0:
-                continue
-            uv = uv[rng.permutation(len(uv))]
-            hits = renderer.cast(cams.left, uv[:, 0], uv[:, 1])
-            Pg = hits.points_ground
-            good = hits.valid & (scene.segment_index(Pg[:, 0], Pg[:, 1], 4.0) == k)
-            good &= _visible(renderer, cams.right, Pg)
-            for q in uv[good][: per_segment - got]:
-                if not any((q == r).all() for r in rows_uv):
-                    rows_uv.append(q)
-                    rows_seg.append(k)
-                    got += 1
-            if got >= per_segment:
-                break
-    # Undisturbed ground: away from ruts, berms, craters and rocks.
-    got = 0
-    for _ in range(6):
-        m = 4 * n_ground
-        uv = np.stack([rng.integers(0, w, m), rng.integers(0, h, m)], 1).astype(np.float64)
-        hits = renderer.cast(cams.left, uv[:, 0], uv[:, 1])
-        Pg = hits.points_ground
-        s, _ = scene.rut_coordinates(Pg[:, 0], Pg[:, 1])
-        good = hits.valid & (s > 0.5 * cfg.rut_width_mm + 40.0)
-        for feats, f in ((scene.craters, 2.5), (scene.rocks, 1.5)):
-            for cx, cy, rad in feats:
-                good &= np.hypot(Pg[:, 0] - cx, Pg[:, 1] - cy) > f * rad
-        if cfg.depression != "none":
-            good &= scene.depression_sd(Pg[:, 0], Pg[:, 1]) > 40.0
-        if scene.far is not None:  # on the height field, not the far plane
-            fx0, fy0, fx1, fy1 = scene.far.fine_rect
-            good &= (Pg[:, 0] > fx0) & (Pg[:, 0] < fx1) & (Pg[:, 1] > fy0) & (Pg[:, 1] < fy1)
-        good &= _visible(renderer, cams.right, Pg)
-        for q in uv[good][: n_ground - got]:
-            rows_uv.append(q)
-            rows_seg.append(-1)
-            got += 1
-        if got >= n_ground:
-            break
-    uv = np.array(rows_uv, dtype=np.float64).reshape(-1, 2)
-    hits = renderer.cast(cams.left, uv[:, 0], uv[:, 1])
-    Pg = hits.points_ground
-    return {
-        "uv": uv.astype(np.int64),
-        "P_ground": Pg,
-        "P_cam": cams.left.to_camera(Pg),
-        "xy": Pg[:, :2].copy(),
-        "depth": -Pg[:, 2],
-        "segment": np.array(rows_seg, dtype=np.int64),
-    }
-
-
-def _visible(renderer: Renderer, cam: Camera, Pg: np.ndarray, tol_mm: float = 0.05) -> np.ndarray:
-    """True where the G points are the first hit of ``cam``'s ray toward them."""
-    uv = cam.project(Pg)
-    w, h = cam.size
-    inside = (uv[:, 0] >= 0) & (uv[:, 0] <= w - 1) & (uv[:, 1] >= 0) & (uv[:, 1] <= h - 1)
-    hits = renderer.cast(cam, uv[:, 0], uv[:, 1])
-    err = np.linalg.norm(hits.points_ground - Pg, axis=1)
-    return inside & hits.valid & (err < tol_mm)
-
-
-def _write_samples(path: Path, s: dict, res, scene: Scene) -> None:
-    from .. import soil
-
-    names = res.state_names_joined()
-    model = res.model
-    buf = io.StringIO()
-    wr = csv.writer(buf, lineterminator="\n")
-    wr.writerow(["u", "v", "x_mm", "y_mm", "z_mm", "depth_mm", "segment", "state",
-                 "condition", "hardness_kgcm2", "flags"])
-    for i in range(len(s["uv"])):
-        states = res.states_of(i)
-        hard = "+".join(f"{res.hardness_kgcm2[i, model.index(st)]:.4f}" for st in states)
-        seg = scene.segments[s["segment"][i]].name if s["segment"][i] >= 0 else "ground"
-        x, y, z = s["P_cam"][i]
-        wr.writerow([int(s["uv"][i, 0]), int(s["uv"][i, 1]), f"{x:.4f}", f"{y:.4f}", f"{z:.4f}",
-                     f"{s['depth'][i]:.4f}", seg, names[i], res.condition[i], hard,
-                     "|".join(soil.flag_names(res.flags[i]))])
-    atomic.write_text(path, buf.getvalue())
-
-
-def _segments_json(scene: Scene, cams: DemoRig, P: np.ndarray, depth: np.ndarray,
-                   model) -> dict:
-    from .. import soil
-
-    seg_map = scene.segment_index(P[..., 0], P[..., 1], 2.0)
-    out = []
-    for k, seg in enumerate(scene.segments):
-        d = seg.depth_mm
-        r = soil.classify(np.array([d]), mean_depth_mm=np.array([d]), model=model)
-        states = r.states_of(0)
-        vs, us = np.nonzero(seg_map == k)
-        a = 0.5 * scene.config.floor_width_mm
-        y0, y1 = seg.y_range_mm
-        cfg = scene.config
-        lat = np.array([seg.x_centre_mm - a, seg.x_centre_mm + a, seg.x_centre_mm + a,
-                        seg.x_centre_mm - a])
-        xy = track_point(cfg, lat, np.array([y0, y0, y1, y1]))
-        corners_g = np.column_stack([xy, np.full(4, -d)])
-        # The floor's outline sampled along its edges (for curved tracks its bounding box).
-        tt = np.linspace(y0, y1, 33)
-        edge = np.concatenate([track_point(cfg, seg.x_centre_mm - a, tt),
-                               track_point(cfg, seg.x_centre_mm + a, tt)])
-        entry = {
-            "name": seg.name,
-            "rut": scene.tracks[seg.rut].name,
-            "segment_id": k + 1,
-            "index": seg.index,
-            "depth_mm": d,
-            "expected_states": states,
-            "expected_state": "+".join(states),
-            "expected_condition": str(r.condition[0]),
-            "expected_hardness_kgcm2": {st: float(r.hardness_kgcm2[0, model.index(st)])
-                                        for st in states},
-            "floor_pixels": int(len(vs)),
-            "true_median_depth_mm": float(np.median(depth[vs, us])) if len(vs) else None,
-            "true_mean_depth_mm": float(np.mean(depth[vs, us])) if len(vs) else None,
-            "pixel_bbox_uv": [int(us.min()), int(vs.min()), int(us.max()), int(vs.max())]
-            if len(vs) else None,
-            "ground_x_range_mm": [float(edge[:, 0].min()), float(edge[:, 0].max())],
-            "ground_y_range_mm": [float(edge[:, 1].min()), float(edge[:, 1].max())],
-            "along_range_mm": [y0, y1],
-            "lateral_offset_mm": seg.x_centre_mm,
-            "floor_is_rectangle": not cfg.curve_radius_mm,
-            "floor_corners_camera_mm": cams.left.to_camera(corners_g).round(3).tolist(),
-        }
-        out.append(entry)
-    return {
-        "description": "Rut segments of constant depth (plateaus, transitions excluded). "
-        "Floor pixels: left pixels whose centre ray hits the flat floor (2 mm in from its "
-        "edges) of the plateau. expected_* from lunarviz.soil.classify at the nominal depth "
-        "with the overlap rule's mean x = that depth. Ground frame G: x across, y along the "
-        "ruts, z along the plane normal; floor_corners_camera_mm in the left-camera frame "
-        "(on curved tracks the chord quadrilateral, floor_is_rectangle false). "
-        "ground_truth/segment_ids.png: segment_id of the plateau floor (shrunk by "
-        "segment_ids_inset_mm on every side) each left pixel's centre ray hits, 0 elsewhere; "
-        "along_range_mm and lateral_offset_mm are in the track layout's coordinates "
-        "(= y and x of G for the default layout).",
-        "segment_ids_inset_mm": SEGMENT_INSET_MM,
-        "rut_width_mm": scene.config.rut_width_mm,
-        "floor_width_mm": scene.config.floor_width_mm,
-        "transition_mm": scene.config.transition_mm,
-        "segments": out,
-    }
 
 
 # --------------------------------------------------------------------------- chessboards

@@ -244,7 +244,8 @@ def scene_relief(session_root: str | Path) -> tuple:
     R_cam_ground, C_ground_mm, tracks, segments), for :func:`true_section`."""
     import ast
 
-    from .scene import SceneConfig, layout_segments, layout_tracks
+    from .config import SceneConfig
+    from .tracks import layout_segments, layout_tracks
 
     sj = json.loads((Path(session_root) / "ground_truth" / "scene.json").read_text())
 
@@ -266,7 +267,7 @@ def true_section(relief: tuple, sec, step_mm: float, dt_mm: float = 0.5,
     centre, direction and left in the camera frame), averaged over ``n_along`` lines within
     +-step/2 along the track, sampled every ``dt_mm`` across it; the berm is the highest point
     within 60 mm outside the half-depth crossings, as the profiles measure it."""
-    from .scene import _rut_relief
+    from .tracks import _rut_relief
 
     cfg, R, C, tracks, segs = relief
     c, d, lf = R.T @ sec.centre_mm + C, R.T @ sec.direction, R.T @ sec.left

@@ -47,155 +47,47 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
-from ..errors import InputError
+from .config import (  # noqa: F401  (re-exported: the scene's parameters)
+    DEFAULT_DEPTHS_MM,
+    DEPRESSIONS,
+    EDGE_TAPER_MM,
+    FAR_TEXEL_MM,
+    MIN_SEGMENT_MM,
+    TRACK_OFFSETS_MM,
+    SceneConfig,
+)
+from .terrain import (  # noqa: F401
+    _depression_relief,
+    _depression_sd,
+    _octave,
+    _periodic_noise,
+    _rng,
+    depression_radius_mm,
+)
+from .tracks import (  # noqa: F401  (re-exported: the track layout)
+    Segment,
+    Track,
+    _bound_tracks,
+    _depth_along,
+    _end_window,
+    _plain_layout,
+    _rut_relief,
+    _rut_weight,
+    _track_order,
+    _wall_weight,
+    layout_coords,
+    layout_segments,
+    layout_tracks,
+    track_direction,
+    track_point,
+)
 
 log = logging.getLogger(__name__)
-
-# The issue's list plus 9 mm so that both overlap bands (5.5-6 and 8-9.5 mm) are covered:
-# 3 compacted, 5.8 compacted/relatively compacted (j), 7 relatively compacted, 9 natural/
-# relatively compacted (i), 10 natural, 14 relatively loose, 18 loose.
-DEFAULT_DEPTHS_MM = (3.0, 5.8, 7.0, 9.0, 10.0, 14.0, 18.0)
-MIN_SEGMENT_MM = 250.0
-# Lateral offsets of 0-4 tracks: the default pair, then one 800 mm right of the right track,
-# then one 800 mm left of the left track (two pairs side by side).
-TRACK_OFFSETS_MM = (-400.0, 400.0, 1200.0, -1200.0)
-TRACK_NAMES = ("left", "right", "T3", "T4")
-SEGMENT_PREFIXES = ("L", "R", "T3_", "T4_")
-TRACK_END_RAMP_MM = 100.0
-FAR_TEXEL_MM = 8.0
-EDGE_TAPER_MM = 150.0
-DEPRESSIONS = ("none", "footprint", "pothole")
-
-
-@dataclass(frozen=True)
-class SceneConfig:
-    """Parameters of the synthetic ground (lengths in mm, angles in degrees).
-
-    Attributes:
-        depths_mm: the rut depth of each segment, first along the track first (left track;
-            the right track and T4 run through them in reverse order).
-        rut_centres_x_mm: lateral offsets of the track centre lines from the layout's
-            reference line (x in G for the default straight, unyawed layout); 0-4 tracks.
-        rut_width_mm: full width of a rut at the ground level (floor + walls).
-        floor_width_mm: width of its flat floor.
-        rut_y_range_mm: (start, end) along the tracks of the segmented stretch; segments
-            share it equally (each must be >= 250 mm).
-        track_ranges_mm: per track (start, end) of its segmented stretch, overriding
-            ``rut_y_range_mm`` (None: every track uses ``rut_y_range_mm``).
-        transition_mm: length of the cosine transition between segments.
-        berm_height_mm: berm height beside the shallowest / deepest segments.
-        grouser_amplitude_mm, grouser_period_mm: zero-mean sine ridges on the rut floor.
-        roughness_rms_mm: RMS of the sub-millimetre roughness.
-        slope_x, slope_y: tilt of the ground plane in W (dz/dx, dz/dy).
-        sun_elevation_deg, sun_azimuth_deg: the sun in W; azimuth from +y toward +x.
-        ambient: fill light (earthshine, light scattered by the surrounding terrain) as a
-            fraction of a surface facing the sun.
-        grid_mm: spacing of the height-field mesh.
-        texel_mm: albedo texel size.
-        n_craters, n_rocks: counts of small craters and rocks.
-        yaw_deg: rotation of the track layout about G's z axis (see the module docstring).
-        curve_radius_mm: signed radius of the reference arc; None = straight tracks.
-        track_pivot_mm: (x, y) in G the layout turns about (and the arc is tangent at).
-        rut_albedo: ``"darker"`` (compacted floors 12 % darker) or ``"same"``.
-        depression: ``"none"``, ``"footprint"`` or ``"pothole"``.
-        depression_centre_mm: (x, y) in G of the depression's centre.
-        depression_size_mm: (length, width) of the depression at the ground level.
-        depression_depth_mm: its flat floor's depth.
-        depression_angle_deg: direction of its length axis, from +x toward +y.
-        depression_wall_mm: horizontal width of its (cosine) walls.
-        depression_shape: pothole outline harmonics (a3, phase3, a5, phase5).
-        far_field: continue the ground as the plane z = 0 beyond the height field.
-        far_field_mm: half size of the far-field square.
-        sky: ``"black"`` (lunar) or ``"bright"`` (a smooth Mars-like sky).
-    """
-
-    depths_mm: tuple[float, ...] = DEFAULT_DEPTHS_MM
-    rut_centres_x_mm: tuple[float, ...] = (-400.0, 400.0)
-    rut_width_mm: float = 150.0
-    floor_width_mm: float = 110.0
-    rut_y_range_mm: tuple[float, float] = (700.0, 3900.0)
-    track_ranges_mm: tuple[tuple[float, float], ...] | None = None
-    transition_mm: float = 60.0
-    berm_height_mm: tuple[float, float] = (1.0, 2.0)
-    grouser_amplitude_mm: float = 0.15
-    grouser_period_mm: float = 45.0
-    roughness_rms_mm: float = 0.3
-    slope_x: float = -0.035
-    slope_y: float = 0.03
-    sun_elevation_deg: float = 25.0
-    sun_azimuth_deg: float = 60.0
-    ambient: float = 0.14
-    grid_mm: float = 5.0
-    texel_mm: float = 1.0
-    n_craters: int = 10
-    n_rocks: int = 60
-    yaw_deg: float = 0.0
-    curve_radius_mm: float | None = None
-    track_pivot_mm: tuple[float, float] = (0.0, 2000.0)
-    rut_albedo: str = "darker"
-    depression: str = "none"
-    depression_centre_mm: tuple[float, float] = (0.0, 0.0)
-    depression_size_mm: tuple[float, float] = (0.0, 0.0)
-    depression_depth_mm: float = 0.0
-    depression_angle_deg: float = 0.0
-    depression_wall_mm: float = 15.0
-    depression_shape: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
-    far_field: bool = False
-    far_field_mm: float = 3.0e6
-    sky: str = "black"
-
-
-@dataclass(frozen=True)
-class Track:
-    """One wheel track.
-
-    Attributes:
-        name: ``left``, ``right``, ``T3``, ``T4``.
-        index: position in ``Scene.tracks``.
-        offset_mm: lateral offset of the centre line from the layout's reference line.
-        depths_mm: its segment depths in order of increasing along-track coordinate.
-        range_mm: (start, end) along the track of its segmented stretch.
-        extent_mm: (start, end) along the track where the rut exists (100 mm ramps at the
-            ends); (-inf, inf): through the whole height field.
-    """
-
-    name: str
-    index: int
-    offset_mm: float
-    depths_mm: tuple[float, ...]
-    range_mm: tuple[float, float]
-    extent_mm: tuple[float, float] = (-math.inf, math.inf)
-
-    @property
-    def bounded(self) -> bool:
-        return math.isfinite(self.extent_mm[0]) or math.isfinite(self.extent_mm[1])
-
-
-@dataclass(frozen=True)
-class Segment:
-    """One rut segment of constant depth.
-
-    Attributes:
-        name: ``L1``..``Ln`` (left track, first along first), ``R1``..``Rn``, ``T3_1``...
-        rut: index of its track in ``Scene.tracks`` (0 left, 1 right, 2 T3, 3 T4).
-        index: position along the track, 0 = first (nearest in the default layout).
-        depth_mm: the nominal floor depth below the ground plane.
-        y_range_mm: (start, end) along the track of the plateau (full depth, transitions
-            excluded); y in G for the default layout.
-        x_centre_mm: lateral offset of the track's centre line (x in G by default).
-    """
-
-    name: str
-    rut: int
-    index: int
-    depth_mm: float
-    y_range_mm: tuple[float, float]
-    x_centre_mm: float
 
 
 @dataclass(frozen=True)
@@ -491,40 +383,6 @@ def _remap(src: np.ndarray, mx: np.ndarray, my: np.ndarray, border: int) -> np.n
     return out.reshape(rows * cols, *ch)[:n]
 
 
-def _rng(rng) -> np.random.Generator:
-    return rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
-
-
-def _octave(rng: np.random.Generator, shape: tuple[int, int], cell: float) -> np.ndarray:
-    """Unit-variance smooth noise of ``shape`` with features ~``cell`` samples across: a
-    random grid upsampled with bicubic interpolation (value noise)."""
-    h, w = shape
-    if cell <= 1.0:
-        return rng.standard_normal(shape, dtype=np.float32)
-    gh, gw = int(math.ceil(h / cell)) + 4, int(math.ceil(w / cell)) + 4
-    g = rng.standard_normal((gh, gw), dtype=np.float32)
-    big = cv2.resize(g, (int(round(gw * cell)), int(round(gh * cell))),
-                     interpolation=cv2.INTER_CUBIC)
-    o = int(round(2 * cell))
-    out = big[o:o + h, o:o + w]
-    out = out - out.mean()
-    return out / max(float(out.std()), 1e-6)
-
-
-def _periodic_noise(rng: np.random.Generator, n: int) -> np.ndarray:
-    """(n, n) float32 periodic noise of unit variance with a ~1/sqrt(f) amplitude spectrum
-    over wavelengths of 2 to n/4 samples (FFT-filtered white noise)."""
-    white = rng.standard_normal((n, n)).astype(np.float32)
-    f = np.fft.rfft2(white)
-    ky = np.fft.fftfreq(n)[:, None]
-    kx = np.fft.rfftfreq(n)[None, :]
-    k = np.sqrt(kx * kx + ky * ky)
-    filt = np.where(k > 4.0 / n, 1.0 / np.sqrt(np.maximum(k, 1e-9)), 0.0)
-    filt *= np.exp(-((k / 0.35) ** 2))
-    out = np.fft.irfft2(f * filt, s=(n, n)).astype(np.float32)
-    out -= out.mean()
-    return out / max(float(out.std()), 1e-6)
-
 
 def _tilt_rotation(slope_x: float, slope_y: float) -> np.ndarray:
     """Rotation G -> W taking G's z axis to the plane normal (-sx, -sy, 1)/|.| in W."""
@@ -538,277 +396,6 @@ def _tilt_rotation(slope_x: float, slope_y: float) -> np.ndarray:
     R, _ = cv2.Rodrigues(axis / s * angle)
     return R
 
-
-# --------------------------------------------------------------------------- track layout
-
-
-def _plain_layout(config: SceneConfig) -> bool:
-    return config.yaw_deg == 0.0 and not config.curve_radius_mm
-
-
-def layout_coords(config: SceneConfig, x, y) -> tuple[np.ndarray, np.ndarray]:
-    """(lateral, along) coordinates of G points in the track layout of ``config``.
-
-    The default layout returns x and y themselves (the original arithmetic, bit for bit).
-    """
-    if _plain_layout(config):
-        return x, y
-    x = np.asarray(x, np.float64)
-    y = np.asarray(y, np.float64)
-    px, py = config.track_pivot_mm
-    a = math.radians(config.yaw_deg)
-    c, s = math.cos(a), math.sin(a)
-    dx, dy = x - px, y - py
-    xl = c * dx + s * dy  # the inverse rotation
-    yl = -s * dx + c * dy
-    R = config.curve_radius_mm
-    if not R:
-        return xl, yl + py
-    sg = math.copysign(1.0, R)
-    qx, qy = xl - R, yl
-    r = np.hypot(qx, qy)
-    return R - sg * r, py + abs(R) * np.arctan2(qy, -sg * qx)
-
-
-def track_point(config: SceneConfig, offset_mm, t) -> np.ndarray:
-    """(n, 2) G (x, y) of the layout points at lateral ``offset_mm`` and along ``t``."""
-    t = np.asarray(t, np.float64).ravel()
-    o = np.broadcast_to(np.asarray(offset_mm, np.float64), t.shape)
-    if _plain_layout(config):
-        return np.stack([o, t], axis=1)
-    px, py = config.track_pivot_mm
-    R = config.curve_radius_mm
-    if not R:
-        xl, yl = o, t - py
-    else:
-        sg = math.copysign(1.0, R)
-        r = abs(R) - sg * o
-        th = (t - py) / abs(R)
-        xl, yl = R - sg * r * np.cos(th), r * np.sin(th)
-    a = math.radians(config.yaw_deg)
-    c, s = math.cos(a), math.sin(a)
-    return np.stack([px + c * xl - s * yl, py + s * xl + c * yl], axis=1)
-
-
-def track_direction(config: SceneConfig, t) -> np.ndarray:
-    """(n, 2) unit direction of increasing ``t`` in G (any offset: the tracks are parallel)."""
-    t = np.asarray(t, np.float64).ravel()
-    R = config.curve_radius_mm
-    th = (t - config.track_pivot_mm[1]) / abs(R) if R else np.zeros_like(t)
-    a = math.radians(config.yaw_deg) - (math.copysign(1.0, R) * th if R else 0.0)
-    # Unrotated, the arc's direction at angle th is (sg sin th, cos th).
-    return np.stack([-np.sin(a), np.cos(a)], axis=1)
-
-
-def layout_tracks(config: SceneConfig) -> tuple[Track, ...]:
-    """The tracks of ``config`` (extents unbounded; :func:`build_scene` bounds them)."""
-    depths = tuple(float(d) for d in config.depths_mm)
-    ranges = config.track_ranges_mm
-    out = []
-    for k, off in enumerate(config.rut_centres_x_mm):
-        rng_k = tuple(ranges[k]) if ranges is not None else tuple(config.rut_y_range_mm)
-        out.append(Track(name=TRACK_NAMES[k], index=k, offset_mm=float(off),
-                         depths_mm=depths if k % 2 == 0 else depths[::-1], range_mm=rng_k))
-    return tuple(out)
-
-
-def layout_segments(config: SceneConfig, tracks: tuple[Track, ...] | None = None,
-                    ) -> tuple[Segment, ...]:
-    """The rut segments of ``config``: equal lengths over each track's segmented stretch.
-
-    A track whose stretch is too short for every depth gets the first depths that fit
-    (>= 250 mm each; a warning is logged); InputError when not even the longest fits them
-    all.
-    """
-    depths = [float(d) for d in config.depths_mm]
-    if not depths:
-        raise InputError("--depths: empty list, expected e.g. 3,5.8,7,9,10,14,18")
-    for d in depths:
-        if not math.isfinite(d) or d <= 0 or d > 40:
-            raise InputError(f"--depths: {d} mm is not a rut depth in (0, 40] mm")
-    tracks = layout_tracks(config) if tracks is None else tracks
-    if not tracks:
-        return ()
-    longest = max(tracks, key=lambda tr: tr.range_mm[1] - tr.range_mm[0])
-    y0, y1 = longest.range_mm
-    L = (y1 - y0) / len(depths)
-    if L < MIN_SEGMENT_MM:
-        raise InputError(
-            f"--depths: {len(depths)} segments leave {L:.0f} mm each over the "
-            f"{y1 - y0:.0f} mm of visible rut; at most {int((y1 - y0) // MIN_SEGMENT_MM)} "
-            f"segments of >= {MIN_SEGMENT_MM:.0f} mm fit"
-        )
-    half_t = 0.5 * config.transition_mm
-    out = []
-    for tr in tracks:
-        y0, y1 = tr.range_mm
-        order = list(tr.depths_mm)
-        n = len(order)
-        if (y1 - y0) / n < MIN_SEGMENT_MM:
-            n = int((y1 - y0) // MIN_SEGMENT_MM)
-            log.warning("demo: track %s shows %.0f mm: %d of its %d depth segments fit",
-                        tr.name, max(y1 - y0, 0.0), n, len(order))
-            order = order[:n]
-        if n == 0:
-            continue
-        L = (y1 - y0) / n
-        for i, d in enumerate(order):
-            a = y0 + i * L + (half_t if i > 0 else 0.0)
-            b = y0 + (i + 1) * L - (half_t if i < n - 1 else 0.0)
-            out.append(Segment(
-                name=f"{SEGMENT_PREFIXES[tr.index]}{i + 1}", rut=tr.index, index=i,
-                depth_mm=d, y_range_mm=(a, b), x_centre_mm=tr.offset_mm,
-            ))
-    return tuple(out)
-
-
-def _track_order(tr: Track, segments: tuple[Segment, ...]) -> tuple[list[float], tuple]:
-    """Depths and stretch the relief of track ``tr`` steps through (its laid segments)."""
-    segs = [s for s in segments if s.rut == tr.index]
-    if not segs:
-        return list(tr.depths_mm[:1]), tr.range_mm
-    return [s.depth_mm for s in segs], tr.range_mm
-
-
-def _depth_along(config: SceneConfig, order: list[float], y: np.ndarray,
-                 y_range: tuple[float, float] | None = None) -> np.ndarray:
-    """Rut floor depth along y: steps with cosine transitions centred on the boundaries."""
-    y0, y1 = config.rut_y_range_mm if y_range is None else y_range
-    L = (y1 - y0) / len(order)
-    d = np.full(np.shape(y), order[0], dtype=np.float64)
-    T = config.transition_mm
-    for i in range(1, len(order)):
-        b = y0 + i * L
-        t = np.clip((y - (b - 0.5 * T)) / T, 0.0, 1.0)
-        d += (order[i] - order[i - 1]) * (0.5 - 0.5 * np.cos(np.pi * t))
-    return d
-
-
-def _end_window(tr: Track, along: np.ndarray) -> np.ndarray | float:
-    """1 inside the track's extent, cosine ramps to 0 over its last 100 mm at both ends."""
-    if not tr.bounded:
-        return 1.0
-    a, b = tr.extent_mm
-    r = TRACK_END_RAMP_MM
-    u = np.clip(np.minimum(along - a, b - along) / r, 0.0, 1.0)
-    return 0.5 - 0.5 * np.cos(np.pi * u)
-
-
-def _wall_weight(s, a, b):
-    return np.where(s <= a, 1.0, np.where(
-        s >= b, 0.0, 0.5 + 0.5 * np.cos(np.pi * np.clip((s - a) / (b - a), 0, 1))))
-
-
-def _rut_weight(config: SceneConfig, x: np.ndarray, tracks=(), y=None) -> np.ndarray:
-    """1 on the rut floors, cosine down to 0 at the rut edges, 0 outside."""
-    a = 0.5 * config.floor_width_mm
-    b = 0.5 * config.rut_width_mm
-    if y is None:  # the default layout: a function of x only (the original arithmetic)
-        out = np.zeros(np.shape(x))
-        for c in config.rut_centres_x_mm:
-            s = np.abs(x - c)
-            out = np.maximum(out, _wall_weight(s, a, b))
-        return out
-    lat, along = layout_coords(config, x, y)
-    out = np.zeros(np.broadcast(lat, along).shape)
-    for tr in tracks:
-        out = np.maximum(out, _wall_weight(np.abs(lat - tr.offset_mm), a, b)
-                         * _end_window(tr, along))
-    return out
-
-
-def _rut_relief(config: SceneConfig, x: np.ndarray, y: np.ndarray, tracks=(),
-                segments=()) -> np.ndarray:
-    """Relief (mm, along G's z) of the tracks and their berms at G points (broadcasting)."""
-    a = 0.5 * config.floor_width_mm
-    b = 0.5 * config.rut_width_mm
-    depths = list(config.depths_mm)
-    lo_d, hi_d = min(depths), max(depths)
-    bh0, bh1 = config.berm_height_mm
-    lat, along = layout_coords(config, x, y)
-    out = np.zeros(np.broadcast(lat, along).shape, dtype=np.float64)
-    grouser = config.grouser_amplitude_mm * np.sin(2 * np.pi * along / config.grouser_period_mm)
-    for tr in tracks:
-        order, y_range = _track_order(tr, segments)
-        s = np.abs(lat - tr.offset_mm)
-        w = _wall_weight(s, a, b)
-        d = _depth_along(config, order, along, y_range)
-        frac = 0.0 if hi_d == lo_d else (d - lo_d) / (hi_d - lo_d)
-        berm = bh0 + (bh1 - bh0) * np.clip(frac, 0, 1)
-        rel = -d * w + grouser * w + berm * np.exp(-(((s - (b + 10.0)) / 9.0) ** 2))
-        if tr.bounded:
-            rel = rel * _end_window(tr, along)
-        out += rel
-    return out
-
-
-def _bound_tracks(config: SceneConfig, tracks: tuple[Track, ...],
-                  rect: tuple[float, float, float, float]) -> tuple[Track, ...]:
-    """Tracks ending where their centre line leaves ``rect`` (x0, y0, x1, y1), walking both
-    ways from the pivot (at most 0.9 pi of a curve's arc)."""
-    x0, y0, x1, y1 = rect
-    py = config.track_pivot_mm[1]
-    R = config.curve_radius_mm
-    reach = 0.9 * math.pi * abs(R) if R else 60000.0
-    step = 10.0
-    out = []
-    for tr in tracks:
-        ext = []
-        for sign in (-1.0, 1.0):
-            t = py + sign * np.arange(0.0, reach, step)
-            p = track_point(config, tr.offset_mm, t)
-            inside = (p[:, 0] > x0) & (p[:, 0] < x1) & (p[:, 1] > y0) & (p[:, 1] < y1)
-            if not inside[0]:
-                ext.append(py)
-                continue
-            n = int(np.argmin(inside)) if not inside.all() else len(t)
-            ext.append(float(t[max(n - 1, 0)]))
-        out.append(replace(tr, extent_mm=(min(ext), max(ext))))
-    return tuple(out)
-
-
-# --------------------------------------------------------------------------- depressions
-
-
-def _depression_sd(config: SceneConfig, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Signed horizontal distance to the depression's outline (< 0 inside): a rounded
-    rectangle for a footprint, a wobbly circle for a pothole."""
-    cx, cy = config.depression_centre_mm
-    a = math.radians(config.depression_angle_deg)
-    c, s = math.cos(a), math.sin(a)
-    dx, dy = x - cx, y - cy
-    u = c * dx + s * dy
-    v = -s * dx + c * dy
-    L, W = config.depression_size_mm
-    if config.depression == "footprint":
-        rc = 0.45 * W
-        qx = np.abs(u) - 0.5 * L + rc
-        qy = np.abs(v) - 0.5 * W + rc
-        outside = np.hypot(np.maximum(qx, 0.0), np.maximum(qy, 0.0))
-        return outside + np.minimum(np.maximum(qx, qy), 0.0) - rc
-    # pothole: radius varies with the angle (3rd and 5th harmonics); length/width stretch
-    a3, p3, a5, p5 = config.depression_shape
-    un, vn = u / (0.5 * L), v / (0.5 * W)
-    th = np.arctan2(vn, un)
-    rho = np.hypot(un, vn) / (1.0 + a3 * np.cos(3 * th + p3) + a5 * np.cos(5 * th + p5))
-    return (rho - 1.0) * 0.5 * min(L, W)
-
-
-def _depression_relief(config: SceneConfig, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    sd = _depression_sd(config, x, y)
-    ww = config.depression_wall_mm
-    w = np.where(sd <= -ww, 1.0, np.where(sd >= 0.0, 0.0,
-                 0.5 - 0.5 * np.cos(np.pi * np.clip(-sd / ww, 0.0, 1.0))))
-    return -config.depression_depth_mm * w
-
-
-def depression_radius_mm(config: SceneConfig) -> float:
-    """Radius of a circle around the depression's centre that contains it."""
-    if config.depression == "none":
-        return 0.0
-    L, W = config.depression_size_mm
-    a3, _, a5, _ = config.depression_shape
-    return 0.5 * max(L, W) * (1.0 + abs(a3) + abs(a5))
 
 
 def build_scene(

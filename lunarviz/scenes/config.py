@@ -1,0 +1,101 @@
+"""Parameters of the demo's synthetic ground: :class:`SceneConfig` and the layout constants.
+
+Lengths in mm, angles in degrees. The frame is G of :mod:`lunarviz.scenes.scene`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+# The issue's list plus 9 mm so that both overlap bands (5.5-6 and 8-9.5 mm) are covered:
+# 3 compacted, 5.8 compacted/relatively compacted (j), 7 relatively compacted, 9 natural/
+# relatively compacted (i), 10 natural, 14 relatively loose, 18 loose.
+DEFAULT_DEPTHS_MM = (3.0, 5.8, 7.0, 9.0, 10.0, 14.0, 18.0)
+MIN_SEGMENT_MM = 250.0
+# Lateral offsets of 0-4 tracks: the default pair, then one 800 mm right of the right track,
+# then one 800 mm left of the left track (two pairs side by side).
+TRACK_OFFSETS_MM = (-400.0, 400.0, 1200.0, -1200.0)
+TRACK_NAMES = ("left", "right", "T3", "T4")
+SEGMENT_PREFIXES = ("L", "R", "T3_", "T4_")
+TRACK_END_RAMP_MM = 100.0
+FAR_TEXEL_MM = 8.0
+EDGE_TAPER_MM = 150.0
+DEPRESSIONS = ("none", "footprint", "pothole")
+
+
+@dataclass(frozen=True)
+class SceneConfig:
+    """Parameters of the synthetic ground (lengths in mm, angles in degrees).
+
+    Attributes:
+        depths_mm: the rut depth of each segment, first along the track first (left track;
+            the right track and T4 run through them in reverse order).
+        rut_centres_x_mm: lateral offsets of the track centre lines from the layout's
+            reference line (x in G for the default straight, unyawed layout); 0-4 tracks.
+        rut_width_mm: full width of a rut at the ground level (floor + walls).
+        floor_width_mm: width of its flat floor.
+        rut_y_range_mm: (start, end) along the tracks of the segmented stretch; segments
+            share it equally (each must be >= 250 mm).
+        track_ranges_mm: per track (start, end) of its segmented stretch, overriding
+            ``rut_y_range_mm`` (None: every track uses ``rut_y_range_mm``).
+        transition_mm: length of the cosine transition between segments.
+        berm_height_mm: berm height beside the shallowest / deepest segments.
+        grouser_amplitude_mm, grouser_period_mm: zero-mean sine ridges on the rut floor.
+        roughness_rms_mm: RMS of the sub-millimetre roughness.
+        slope_x, slope_y: tilt of the ground plane in W (dz/dx, dz/dy).
+        sun_elevation_deg, sun_azimuth_deg: the sun in W; azimuth from +y toward +x.
+        ambient: fill light (earthshine, light scattered by the surrounding terrain) as a
+            fraction of a surface facing the sun.
+        grid_mm: spacing of the height-field mesh.
+        texel_mm: albedo texel size.
+        n_craters, n_rocks: counts of small craters and rocks.
+        yaw_deg: rotation of the track layout about G's z axis (see the module docstring).
+        curve_radius_mm: signed radius of the reference arc; None = straight tracks.
+        track_pivot_mm: (x, y) in G the layout turns about (and the arc is tangent at).
+        rut_albedo: ``"darker"`` (compacted floors 12 % darker) or ``"same"``.
+        depression: ``"none"``, ``"footprint"`` or ``"pothole"``.
+        depression_centre_mm: (x, y) in G of the depression's centre.
+        depression_size_mm: (length, width) of the depression at the ground level.
+        depression_depth_mm: its flat floor's depth.
+        depression_angle_deg: direction of its length axis, from +x toward +y.
+        depression_wall_mm: horizontal width of its (cosine) walls.
+        depression_shape: pothole outline harmonics (a3, phase3, a5, phase5).
+        far_field: continue the ground as the plane z = 0 beyond the height field.
+        far_field_mm: half size of the far-field square.
+        sky: ``"black"`` (lunar) or ``"bright"`` (a smooth Mars-like sky).
+    """
+
+    depths_mm: tuple[float, ...] = DEFAULT_DEPTHS_MM
+    rut_centres_x_mm: tuple[float, ...] = (-400.0, 400.0)
+    rut_width_mm: float = 150.0
+    floor_width_mm: float = 110.0
+    rut_y_range_mm: tuple[float, float] = (700.0, 3900.0)
+    track_ranges_mm: tuple[tuple[float, float], ...] | None = None
+    transition_mm: float = 60.0
+    berm_height_mm: tuple[float, float] = (1.0, 2.0)
+    grouser_amplitude_mm: float = 0.15
+    grouser_period_mm: float = 45.0
+    roughness_rms_mm: float = 0.3
+    slope_x: float = -0.035
+    slope_y: float = 0.03
+    sun_elevation_deg: float = 25.0
+    sun_azimuth_deg: float = 60.0
+    ambient: float = 0.14
+    grid_mm: float = 5.0
+    texel_mm: float = 1.0
+    n_craters: int = 10
+    n_rocks: int = 60
+    yaw_deg: float = 0.0
+    curve_radius_mm: float | None = None
+    track_pivot_mm: tuple[float, float] = (0.0, 2000.0)
+    rut_albedo: str = "darker"
+    depression: str = "none"
+    depression_centre_mm: tuple[float, float] = (0.0, 0.0)
+    depression_size_mm: tuple[float, float] = (0.0, 0.0)
+    depression_depth_mm: float = 0.0
+    depression_angle_deg: float = 0.0
+    depression_wall_mm: float = 15.0
+    depression_shape: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    far_field: bool = False
+    far_field_mm: float = 3.0e6
+    sky: str = "black"
