@@ -1,4 +1,4 @@
-"""The README and docs/cli.md tell the truth about the code they describe."""
+"""The README and docs/ tell the truth about the code they describe."""
 
 from __future__ import annotations
 
@@ -14,6 +14,9 @@ from lunarviz.cli import build_parser, command_parsers
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text(encoding="utf-8")
+COMMANDS = (ROOT / "docs" / "commands.md").read_text(encoding="utf-8")
+FORMATS = (ROOT / "docs" / "formats.md").read_text(encoding="utf-8")
+DOCS = {p.name: p.read_text(encoding="utf-8") for p in (ROOT / "docs").glob("*.md")}
 
 
 def _commands() -> dict[str, argparse.ArgumentParser]:
@@ -23,9 +26,9 @@ def _commands() -> dict[str, argparse.ArgumentParser]:
 
 
 def _section(name: str) -> str:
-    """The README's ``### `lunarviz NAME ...`` section, up to the next heading."""
-    m = re.search(rf"^### `lunarviz {re.escape(name)}\b.*?(?=^##)", README, re.M | re.S)
-    assert m, f"README has no section for `lunarviz {name}`"
+    """docs/commands.md's ``## `lunarviz NAME ...`` section, up to the next heading."""
+    m = re.search(rf"^## `lunarviz {re.escape(name)}\b.*?(?=^#|\Z)", COMMANDS, re.M | re.S)
+    assert m, f"docs/commands.md has no section for `lunarviz {name}`"
     return m.group(0)
 
 
@@ -41,7 +44,7 @@ def test_every_option_is_explained_in_its_readme_section(name):
     options = {o for a in _commands()[name]._actions for o in a.option_strings
                if o.startswith("--") and o not in ("--help", "--version")}
     missing = sorted(o for o in options if not re.search(rf"{re.escape(o)}(?![\w-])", section))
-    assert not missing, f"README section of `lunarviz {name}` does not mention {missing}"
+    assert not missing, f"docs/commands.md's `lunarviz {name}` does not mention {missing}"
 
 
 def test_quick_start_test_command_is_what_ci_runs():
@@ -51,31 +54,39 @@ def test_quick_start_test_command_is_what_ci_runs():
     assert f"```sh\n{command}\n```" in README
 
 
-def test_files_the_readme_names_exist():
-    names = set(re.findall(r"`((?:bench|tests|scripts|lunarviz|assets|docs)/[\w./-]+)`", README))
+def test_files_the_readme_and_docs_name_exist():
+    names = set()
+    for text in (README, *DOCS.values()):
+        names |= set(re.findall(r"`((?:bench|tests|scripts|lunarviz|assets|docs)/[\w./-]+)`", text))
     names |= set(re.findall(r"\]\(((?:docs|assets)/[\w./-]+)\)", README))
-    assert len(names) > 10  # the pattern still finds the README's references
+    for name, text in DOCS.items():  # links in docs/ are relative to docs/
+        names |= {"docs/" + n for n in re.findall(r"\]\(([\w.-]+\.md)(?:#[\w-]*)?\)", text)}
+    assert len(names) > 10  # the pattern still finds the references
     outputs = ("bench/out/",)  # what the benchmarks write (git-ignored), not repository files
     missing = sorted(n for n in names if not n.startswith(outputs) and not (ROOT / n).exists())
-    assert not missing, f"README names files that do not exist: {missing}"
+    assert not missing, f"README or docs/ name files that do not exist: {missing}"
 
 
-FLAT = re.sub(r"\s+", " ", README)  # line breaks in the README do not matter
+def test_readme_is_short():
+    assert len(README.splitlines()) <= 350, "README over 350 lines: move detail to docs/"
+
+
+FLAT = re.sub(r"\s+", " ", FORMATS)  # line breaks in docs/formats.md do not matter
 
 
 def test_flag_bits_in_readme_match_the_code():
     from lunarviz.soil import FLAG_NAMES
 
     for bit, name in FLAG_NAMES.items():
-        assert f"{bit} `{name}`" in FLAT, f"README's flag list lacks {bit} `{name}`"
+        assert f"{bit} `{name}`" in FLAT, f"docs/formats.md's flag list lacks {bit} `{name}`"
 
 
 def test_csv_columns_in_readme_match_the_writers():
     from lunarviz.reconstruct import CSV_FORMATS
     from lunarviz.viewer.exports import SAMPLE_COLUMNS
 
-    squeezed = re.sub(r"\s+", "", README)
-    assert ",".join(CSV_FORMATS) in squeezed, "README's points.csv header differs from the writer"
+    squeezed = re.sub(r"\s+", "", FORMATS)
+    assert ",".join(CSV_FORMATS) in squeezed, "docs/formats.md's points.csv header differs"
     samples = re.sub(r"\s*\([^)]*\)", "", FLAT)  # drop the "(point or circle)" remark
     assert ", ".join(SAMPLE_COLUMNS) in samples.replace("`", ""), \
-        "README's samples.csv columns differ from the writer"
+        "docs/formats.md's samples.csv columns differ from the writer"
