@@ -1,4 +1,4 @@
-"""The session folder: the one place lunarviz builds paths (DESIGN.md, "Session folder").
+"""The session folder: the one place lunarviz builds paths (docs/design.md, "Session folder").
 
     session/
       left.png, right.png     stereo pair (any format OpenCV reads)

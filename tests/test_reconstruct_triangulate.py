@@ -34,7 +34,7 @@ def test_dlt_matches_opencv_and_truth():
     fb = 2200.0 * 100.0
     assert np.allclose(tri.sigma_z_mm, X[:, 2] ** 2 * 0.05 / fb, rtol=1e-9)
     assert np.allclose(np.abs(tri.ray_shift_mm[:, 2]), tri.sigma_z_mm, rtol=1e-3)
-    # ~20 mm of range per pixel at 2.1 m (DESIGN.md)
+    # ~20 mm of range per pixel at 2.1 m (docs/design.md, "Accuracy physics")
     z21 = 2100.0**2 * 1.0 / fb
     assert 19.0 < z21 < 21.0
     # along a 45-deg normal the sigma shrinks by |n.P|/Z

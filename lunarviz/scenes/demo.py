@@ -5,7 +5,7 @@ The rig (the paper's): two cameras 100 mm apart on a 1.5 m mast, pitched 45 deg 
 2592 x 1944 px at ``scale=1`` with f ~ 2200 px; the right camera slightly rotated. The
 ground (see :mod:`lunarviz.scenes.scene`) is seen at ~2.1 m along the optical axis.
 
-Session folder written by :func:`make_demo` (DESIGN.md contract)::
+Session folder written by :func:`make_demo` (docs/design.md, "Session folder")::
 
     OUT_DIR/
       left.png, right.png       8-bit grey, rendered (ss x ss rays per pixel)

@@ -6,7 +6,7 @@ letter, hardness polynomial in kg/cm^2 with coefficients in ascending powers of 
 and the two-state overlap answers. Everything here is vectorised numpy: the viewer colours
 millions of points with it.
 
-How depths are judged (DESIGN.md, "Soil state from depth"), for the paper's model:
+How depths are judged (docs/design.md, "Soil state from depth"), for the paper's model:
 
     depth h (mm)      state(s)                          condition
     h < 2             compacted, flagged extrapolated   e

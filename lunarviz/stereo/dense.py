@@ -488,7 +488,8 @@ def refine_slanted(
 SIGMA_LK = 0.0  # x the LK covariance sigma (image noise through the window's texture)
 SIGMA_CURVATURE = 0.723  # x |box mean - value| of the refined field over one window
 SIGMA_WINDOW_MODEL = 0.01342  # x window^2 / (f sin^2 g): a window's plane on a curved rut
-SIGMA_SGBM_PX = 0.2  # an unrefined SGBM disparity (DESIGN.md: median error 0.13 px)
+# an unrefined SGBM disparity (median error 0.13 px: docs/design.md, "Accuracy physics")
+SIGMA_SGBM_PX = 0.2
 
 
 def disparity_sigma_terms(dm: DisparityMap, P1: np.ndarray, window: int) -> dict:
