@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import os
 import re
 import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from lunarviz.cli import build_parser, command_parsers
@@ -90,3 +92,142 @@ def test_csv_columns_in_readme_match_the_writers():
     samples = re.sub(r"\s*\([^)]*\)", "", FLAT)  # drop the "(point or circle)" remark
     assert ", ".join(SAMPLE_COLUMNS) in samples.replace("`", ""), \
         "docs/formats.md's samples.csv columns differ from the writer"
+
+
+# --------------------------------------------------------------------- the design document
+
+DESIGN = ROOT / "docs" / "design.md"
+# the name of the design notes a clone never had (spelt in two halves so that this file does
+# not match its own search)
+_OLD_NOTES = re.compile(r"\b" + "DESIGN" + r"\.md\b")
+_SKIP_DIRS = {".git", ".venv", "__pycache__", ".pytest_cache", "node_modules", "out"}
+
+
+def _slug(heading: str) -> str:
+    """The anchor GitHub gives a markdown heading: lower case, punctuation dropped, spaces to
+    hyphens."""
+    s = re.sub(r"[^\w\- ]", "", heading.strip().lower())
+    return s.replace(" ", "-")
+
+
+def _headings(text: str) -> list[str]:
+    """The markdown headings of ``text`` (lines opening with #, outside fenced code)."""
+    out, fenced = [], False
+    for line in text.splitlines():
+        if line.startswith("```"):
+            fenced = not fenced
+        elif not fenced and (m := re.match(r"#{1,6} (.+)", line)):
+            out.append(m.group(1).strip())
+    return out
+
+
+def _repository_text_files():
+    """Every text file of the working tree (the package, tests, bench, scripts, docs, CI),
+    without git's folder, the virtual environment, caches and benchmark outputs."""
+    for top, dirs, files in os.walk(ROOT):
+        dirs[:] = [d for d in dirs if d not in _SKIP_DIRS and not d.endswith(".egg-info")]
+        for name in files:
+            p = Path(top) / name
+            if p.is_symlink() or p.stat().st_size > 2_000_000:
+                continue
+            raw = p.read_bytes()
+            if b"\0" in raw[:4096]:
+                continue  # binary
+            try:
+                yield p, raw.decode("utf-8")
+            except UnicodeDecodeError:
+                continue
+
+
+def test_design_document_links_resolve():
+    text = DESIGN.read_text(encoding="utf-8")
+    anchors = {_slug(h) for h in _headings(text)}
+    links = re.findall(r"\]\(([^)\s]+)\)", text)
+    assert len(links) > 10 and len(anchors) > 20  # the patterns still find them
+    bad = []
+    for link in links:
+        if re.match(r"[a-z]+://", link):
+            continue
+        path, _, frag = link.partition("#")
+        target = (DESIGN.parent / path).resolve() if path else DESIGN
+        if not target.is_relative_to(ROOT) or not target.exists():
+            bad.append(f"{link}: no such file in the repository")
+        elif frag and target.suffix == ".md" and frag not in {
+                _slug(h) for h in _headings(target.read_text(encoding="utf-8"))}:
+            bad.append(f"{link}: no such heading")
+    assert not bad, "docs/design.md has broken links:\n" + "\n".join(bad)
+
+
+def test_citations_of_the_design_document_name_its_sections():
+    """A comment citing a section of docs/design.md by its quoted heading names a heading
+    the document has."""
+    headings = set(_headings(DESIGN.read_text(encoding="utf-8")))
+    cited, bad = 0, []
+    for path, text in _repository_text_files():
+        # the quoted heading may follow on the next line, after a comment's '#'
+        for m in re.finditer(r'docs/design\.md[,:]?\s*(?:#\s*)?"([^"]+)"', text):
+            cited += 1
+            if re.sub(r"\s+", " ", m.group(1)) not in headings:
+                n = text.count("\n", 0, m.start()) + 1
+                bad.append(f"{path.relative_to(ROOT)}:{n}: {m.group(1)!r}")
+    assert cited >= 5  # session.py, soil/model.py, dense.py, paper.toml, ... at least
+    assert not bad, "cited sections docs/design.md does not have:\n" + "\n".join(bad)
+
+
+def test_nothing_points_outside_the_repository():
+    """No file cites the design notes a clone does not have, or a path beside the repository
+    (the patterns of tests/test_self_contained.py, over the whole tree, not only tests/)."""
+    from test_self_contained import FORBIDDEN
+
+    files = list(_repository_text_files())
+    assert len(files) > 150
+    hits = []
+    for path, text in files:
+        if path == Path(__file__).resolve() or path.name == "test_self_contained.py":
+            continue  # they spell the patterns (in halves)
+        for n, line in enumerate(text.splitlines(), 1):
+            if _OLD_NOTES.search(line) or any(rx.search(line) for rx in FORBIDDEN):
+                hits.append(f"{path.relative_to(ROOT)}:{n}: {line.strip()[:100]}")
+    assert not hits, "files pointing outside the repository:\n" + "\n".join(hits)
+
+
+def _section_text(text: str, heading: str) -> str:
+    m = re.search(rf"^#+ {re.escape(heading)}\n(.*?)(?=^#+ |\Z)", text, re.M | re.S)
+    assert m, f"docs/design.md has no section {heading!r}"
+    return m.group(1)
+
+
+def test_design_document_contracts_match_the_code():
+    """The column and key lists of docs/design.md's contracts are the writers' and readers'."""
+    from lunarviz.calibration.rig import OPTIONAL_KEYS, REQUIRED_KEYS
+    from lunarviz.cloud_io import CLOUD_FIELDS
+    from lunarviz.ground.plane import Plane
+    from lunarviz.ground.profiles import SECTION_COLUMNS
+    from lunarviz.reconstruct import CSV_FORMATS
+    from lunarviz.session import CALIBRATION_NAMES, IMAGE_SUFFIXES, POSE_KEYS, TABLES
+    from lunarviz.soil import FLAG_NAMES
+    from lunarviz.viewer.exports import SAMPLE_COLUMNS
+
+    text = DESIGN.read_text(encoding="utf-8")
+
+    def named(section: str, names, why: str) -> None:
+        """Each of ``names`` in the section, in backticks (or as it is, when it has some)."""
+        body = re.sub(r"\s+", " ", _section_text(text, section))
+        missing = [n for n in names if (n if "`" in n else f"`{n}`") not in body]
+        assert not missing, f"docs/design.md, {section!r}: {why} lacks {missing}"
+
+    cloud = _section_text(text, "cloud.ply")
+    cells = re.findall(r"^\| (`[^|]+?) \|", cloud, re.M)  # the table's first column
+    listed = [n for cell in cells for n in re.findall(r"`([^`]+)`", cell)]
+    assert listed == [n for n, _ in CLOUD_FIELDS], "cloud.ply properties differ from the layout"
+    assert ",".join(CSV_FORMATS) in _section_text(text, "points.csv"), "points.csv header"
+    named("profiles.csv", SECTION_COLUMNS, "the profiles.csv columns")
+    named("debug/ and exports/", SAMPLE_COLUMNS, "samples.csv")
+    named("Calibration file", REQUIRED_KEYS + OPTIONAL_KEYS, "the calibration keys")
+    plane = Plane(normal=np.array([0.0, 0.0, -1.0]), offset_mm=1.0, inliers=np.ones(3, bool),
+                  rms_mm=0.1, n_inliers=3, threshold_mm=1.0)
+    named("ground.json", ["metric", *plane.as_dict()], "ground.json's keys")
+    named("cloud.ply", [f"{bit} `{name}`" for bit, name in FLAG_NAMES.items()], "the flags")
+    session = _section_text(text, "Session folder")
+    named("Session folder", [f"`[{t}]`" for t in TABLES] + list(POSE_KEYS), "session.toml")
+    assert all(s in session for s in IMAGE_SUFFIXES + CALIBRATION_NAMES), "session file names"
