@@ -12,12 +12,17 @@ region of interest the old test used) it prints IoU, precision, recall, the shar
 claimed and the time, and writes ``<frame>_<cue>_mask.png``, ``_overlay.png`` (mask red, outline
 cyan) and the stage images under ``<frame>_<cue>_stages/``.
 
-Cues ``tracks_cam*`` / ``tracks_ortho*`` add the frame's camera model
-(tests/data/real_frames/cameras.json, see lunarviz/rutfinding/groundview.py): far-field bands rejected;
-``_nohw``: without the rover-hardware test (bands beside long straight edges kept, as before);
-``_nogrow``: without growing the bands into the smooth soil beside them (``track_grow``);
-``_follow``: bands followed past their ends on the ground-plane view; ``_ortho``: the band search
-on the ground-plane view itself.
+Cues ``tracks_cam*`` add the frame's camera model (tests/data/real_frames/cameras.json, see
+lunarviz/rutfinding/groundview.py): far-field bands rejected; ``_nohw``: without the
+rover-hardware test (bands beside long straight edges kept, as before); ``_nogrow``: without
+growing the bands into the smooth soil beside them (``track_grow``). The ground-plane band
+search and band following (``tracks_ortho*``, ``tracks_cam_follow``) were dropped from the
+product (measured worse; their last figures are below and in docs/design.md).
+
+The last lines of a run compare the tracks cue with issue 11's targets: NLF IoU >= 0.85 and
+nothing claimed on the no-track frames are tested (tests/test_rut.py); the Spirit IoU targets
+(>= 0.8) are WITHDRAWN (issue 19 part 7: one grey frame cannot separate trodden from
+undisturbed soil), measured and printed here only.
 
 Measured (2-core machine shared with other jobs; copies; the originals agree to 0.01):
 tracks_cam (the issue's row): NLF IoU 0.712 (precision 0.96, recall 0.73), Spirit sol 1902
@@ -54,8 +59,10 @@ import cv2
 import numpy as np
 
 from lunarviz.atomic import atomic_path
+from lunarviz.imageio import to_gray_u8
+from lunarviz.rutfinding.config import RutConfig
 from lunarviz.rutfinding.groundview import load_camera
-from lunarviz.rutfinding.image import RutConfig, extract_rut, to_gray_u8
+from lunarviz.rutfinding.image import extract_rut
 
 REPO = Path(__file__).resolve().parents[1]
 FRAMES = REPO / "tests" / "data" / "real_frames"
@@ -111,14 +118,10 @@ def main(out: Path) -> int:
             cam_spec = json.loads((FRAMES / "cameras.json").read_text())["frames"][name]
             cam = load_camera(FRAMES / cam_spec["file"], cam_spec["model_px_per_source_px"]
                               * spec["size"][0] / img.shape[1], cam_spec["camera_height_m"])
-            cc = RutConfig(cue="tracks", camera=cam, wheel_width_m=cam_spec["wheel_width_m"])
+            cc = RutConfig(cue="tracks", camera=cam)
             cfgs["tracks_cam"] = cc
             cfgs["tracks_cam_nohw"] = replace(cc, hardware_edge_frac=0.0)
             cfgs["tracks_cam_nogrow"] = replace(cc, track_grow=False)
-            cfgs["tracks_cam_follow"] = replace(cc, track_follow=True)
-            cfgs["tracks_ortho"] = replace(cc, ortho_search=True)
-            cfgs["tracks_ortho_follow"] = replace(cc, ortho_search=True, track_follow=True,
-                                                  track_max_contrast=1.5)
             if name == "nlf_0670":
                 f = img.shape[1] / spec["size"][0]
                 cfgs["intensity_roi"] = RutConfig(cue="intensity", polarity="auto",
@@ -145,15 +148,17 @@ def main(out: Path) -> int:
         imwrite(out / f"{base}_overlay.png", overlay(img, m, truth))
         for i, (stage, simg) in enumerate(r.stages.items()):
             imwrite(out / f"{base}_stages" / f"{i:02d}_{stage}.png", simg)
-    print("\nissue 11 targets (tracks cue with the camera models, copies):")
-    targets = (("nlf_0670", "IoU", 0.85), ("2n295212876", "IoU", 0.8),
-               ("2n295663162", "IoU", 0.8), ("nrf_0731", "claimed", 0.0),
+    print("\nissue 11 targets (tracks cue with the camera models, copies; the Spirit IoU "
+          "targets are withdrawn, issue 19 part 7):")
+    targets = (("nlf_0670", "IoU", 0.85), ("2n295212876", "IoU (withdrawn)", 0.8),
+               ("2n295663162", "IoU (withdrawn)", 0.8), ("nrf_0731", "claimed", 0.0),
                ("2n292280938", "claimed", 0.0))
     for name, what, goal in targets:
         iou, claimed = results[(name, "copy", "tracks_cam")]
-        if what == "IoU":
+        if what.startswith("IoU"):
             ok = iou >= goal
-            print(f"  {name:12s} IoU {iou:.3f} (target >= {goal}): {'met' if ok else 'NOT met'}")
+            print(f"  {name:12s} IoU {iou:.3f} ({what} target >= {goal}): "
+                  f"{'met' if ok else 'NOT met'}")
         else:
             ok = claimed <= 0.005
             print(f"  {name:12s} no track, {100 * claimed:.1f} % of the frame claimed (target: "

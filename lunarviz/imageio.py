@@ -9,7 +9,8 @@ is allocated: OpenCV raises cv2.error above 2^30 pixels and tries to allocate be
 What a camera legitimately produces is converted, not refused: 16-bit images (12-bit
 sensors often store 0..4095 in 16 bits, so the shift to 8 bits follows the highest bit in
 use, not a fixed >> 8 that would leave them nearly black), grey or colour, and an alpha
-channel (dropped).
+channel (dropped). The same conversions for arrays already in memory: :func:`to_u8` (depth)
+and :func:`to_gray_u8` (to 8-bit grey), the one grey converter every stage uses.
 
 Validation uses Pillow (header only, then a full decode that raises on truncation without
 printing to the terminal); the pixels come from OpenCV so that orientation and colour
@@ -34,9 +35,15 @@ from .errors import InputError, LunarvizError
 MAX_PIXELS = 64_000_000
 
 
-def _shift_to_u8(img: np.ndarray) -> np.ndarray:
-    """uint16/int32/float image -> uint8. Integers: drop the bits above the highest one in use
-    (a 12-bit image in 16 bits becomes >> 4); floats: scale the maximum to 255."""
+def to_u8(img: np.ndarray) -> np.ndarray:
+    """Any integer or float image -> uint8, every channel alike (uint8 comes back as it is).
+
+    Integers: drop the bits above the highest one in use (a 12-bit image stored in 16 bits,
+    0..4095, becomes ``>> 4``; a full 16-bit one ``>> 8``), so a sensor's grey levels keep all
+    256 steps of the 8-bit scale whatever container they came in, and the two images of a pair
+    (same sensor, same depth) keep one common gain. Negative values clip to 0. Floats (and
+    bool): scaled so that the maximum maps to 255 (NaN and inf as 0).
+    """
     if img.dtype == np.uint8:
         return img
     if np.issubdtype(img.dtype, np.integer):
@@ -49,6 +56,29 @@ def _shift_to_u8(img: np.ndarray) -> np.ndarray:
     if top <= 0:
         return np.zeros(img.shape, np.uint8)
     return np.clip(np.round(f * (255.0 / top)), 0, 255).astype(np.uint8)
+
+
+def to_gray_u8(image: np.ndarray) -> np.ndarray:
+    """(H, W), (H, W, 1) or (H, W, 3|4) image of any integer/float type -> (H, W) uint8 grey.
+
+    The one grey converter of lunarviz (rut finding, surface mask, matching, rectification):
+    the depth is brought to 8 bits first by :func:`to_u8` (as :func:`read_image` does, so an
+    array and the same image read from a file give the same grey), then colour is converted
+    with ``cv2.cvtColor`` (BGR / BGRA order, as OpenCV reads files). An 8-bit grey image comes
+    back as it is.
+
+    Raises:
+        InputError: not a grey or colour image (or empty).
+    """
+    img = np.asarray(image)
+    if img.ndim == 3 and img.shape[2] == 1:
+        img = img[:, :, 0]
+    if img.size == 0 or not (img.ndim == 2 or (img.ndim == 3 and img.shape[2] in (3, 4))):
+        raise InputError(f"expected a grey or colour image, got an array of shape {img.shape}")
+    img = to_u8(img)
+    if img.ndim == 3:
+        img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY if img.shape[2] == 3 else cv2.COLOR_BGRA2GRAY)
+    return img
 
 
 def _check_with_pillow(path: Path, data: bytes, what: str, error: type[LunarvizError]) -> None:
@@ -170,7 +200,7 @@ def read_image(
         img = np.ascontiguousarray(img[:, :, 0])
     if img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] != 3):
         raise error(f"{path}: {what} image has an unsupported layout {img.shape}")
-    img = _shift_to_u8(img)
+    img = to_u8(img)
     if mode == "gray" and img.ndim == 3:
         img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
     elif mode == "color" and img.ndim == 2:

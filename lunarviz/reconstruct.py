@@ -540,7 +540,7 @@ class _Ruts:
 
 
 def _ring(rut_r: np.ndarray, cfg: ReconstructConfig) -> np.ndarray:
-    from .rutfinding.image import margin
+    from .rutfinding.config import margin
 
     h, w = rut_r.shape
     diag = math.hypot(w, h)
@@ -604,7 +604,7 @@ def _rut_stage(session: Session, left: np.ndarray, rect, rl: np.ndarray, rr: np.
         ring = _ring(rut_r, cfg) & usable
         region = (rut_r | ring) & valid
         if cfg.match_gap and cfg.ground_gap_frac > 0:
-            from .rutfinding.image import margin
+            from .rutfinding.config import margin
 
             gap = margin(rut_r, cfg.ground_gap_frac * math.hypot(*shape_r)) & usable & valid
     else:  # no rut in this pair: the coarse cloud of the ground is the answer
@@ -629,8 +629,8 @@ def _from_original(rut, source: str, rect, valid: np.ndarray, cfg: ReconstructCo
 
 
 def _rectify_stage(left, right, rig, cfg: ReconstructConfig):
+    from .imageio import to_gray_u8
     from .stereo.rectify import rectify
-    from .rutfinding.image import to_gray_u8
 
     rect = rectify(left, right, rig, weak=cfg.weak, baseline_mm=cfg.baseline_mm, rng=cfg.seed)
     if not rect.metric:

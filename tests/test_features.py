@@ -9,7 +9,7 @@ from synth_stereo import plane_points, render, small_rig, texture
 from lunarviz.errors import GeometryError, InputError
 from lunarviz.stereo.features import FeatureConfig, sparse_match, surf_available
 from lunarviz.stereo.rectify import rectify_calibrated
-from lunarviz.rutfinding.image import margin
+from lunarviz.rutfinding.config import margin
 
 
 @pytest.fixture(scope="module")

@@ -11,18 +11,18 @@ import cv2
 import numpy as np
 import pytest
 
-from lunarviz.errors import InputError
-from lunarviz.rutfinding.groundview import ground_range, load_camera, ortho_maps
-from lunarviz.rutfinding.image import (
+from lunarviz.errors import InputError, SessionError
+from lunarviz.imageio import to_gray_u8
+from lunarviz.reconstruct import config_from_dict
+from lunarviz.rutfinding.config import (
     RutConfig,
     between_class_variance,
-    extract_rut,
-    grow_smooth,
     margin,
-    no_surface_mask,
     pso_otsu_threshold,
-    to_gray_u8,
 )
+from lunarviz.rutfinding.groundview import ground_range, load_camera, ortho_maps
+from lunarviz.rutfinding.image import _extend_bands, extract_rut
+from lunarviz.rutfinding.tracks import _fill_border_pockets, grow_smooth, no_surface_mask
 
 # Everything the tests read is in the repository (tests/data/real_frames/README.md: sources,
 # licences, checksums): half-size copies of real Perseverance and Spirit Navcam frames and the
@@ -60,7 +60,7 @@ def _camera_config(name: str, img: np.ndarray) -> RutConfig:
     spec = json.loads((FRAMES / f"{name}_outline.json").read_text())
     scale = c["model_px_per_source_px"] * spec["size"][0] / img.shape[1]
     cam = load_camera(FRAMES / c["file"], scale, c["camera_height_m"])
-    return RutConfig(cue="tracks", camera=cam, wheel_width_m=c["wheel_width_m"])
+    return RutConfig(cue="tracks", camera=cam)
 
 
 def _iou(a, b):
@@ -166,8 +166,6 @@ def test_gaps_the_frame_edge_cuts_open_are_filled():
     """A band 60 px wide running into the right edge with a 20 px notch open onto the edge:
     the notch is filled (a hole the frame cut open); the ground around the band, which meets
     the edge over far more than the band's width, is not; nor is a notch wider than it."""
-    from lunarviz.rutfinding.image import _fill_border_pockets
-
     m = np.zeros((200, 300), bool)
     m[100:160, 150:] = True
     m[120:140, 270:] = False  # a notch 20 px high, 30 px deep, open onto the right edge
@@ -199,6 +197,17 @@ def test_bad_options():
         extract_rut(np.zeros((4, 4), np.uint8))
 
 
+@pytest.mark.parametrize("key", ["ortho_search", "track_follow", "follow_min_z",
+                                 "follow_turn_deg", "wheel_width_m", "track_width_factors",
+                                 "ortho_px"])
+def test_removed_tracks_options_are_refused_by_name(key):
+    """The dropped attempts (ground-plane band search, band following; docs/design.md) left
+    RutConfig: a session.toml still setting one is refused, naming the key, not ignored."""
+    with pytest.raises(SessionError, match=rf"unknown \[reconstruct.rut\] key '{key}'"):
+        config_from_dict({"rut": {key: 1}})
+    assert config_from_dict({"rut": {"track_grow": False}}).rut.track_grow is False
+
+
 # ----------------------------------------------------------------------------- real frames
 
 
@@ -212,8 +221,9 @@ def test_real_frame_copies_are_intact():
         assert sums[spec["copy"]] == digest, spec["copy"]
     img16 = _read(SPIRIT_TRACKS)
     assert img16.dtype == np.uint16 and 0 < img16.max() <= 4095
-    g = to_gray_u8(img16)
-    assert g.dtype == np.uint8 and g.max() == 255
+    g = to_gray_u8(img16)  # 12 bits in 16 (max 2767): shifted by 4, not crushed by >> 8
+    assert g.dtype == np.uint8 and np.array_equal(g, (img16 >> 4).astype(np.uint8))
+    assert len(np.unique(g)) > 120 and len(np.unique(img16 >> 8)) < 12
 
 
 def test_masks_on_real_frames_with_every_cue():
@@ -248,9 +258,10 @@ def test_tracks_cue_on_real_frames_against_hand_outlines(tracks_results):
     1869 0.0 % (11.6 %, a solar panel, before the hardware-edge test).
     Before this cue: whole-frame walls and intensity cues 0.00-0.09 on every frame (the
     intensity chain needed a hand-set ROI on NLF: 0.72 inside it). The bounds below are
-    regression floors just under these numbers, NOT the issue's targets (see the strict xfail
-    test below). The defaults were chosen on these same five frames: there is no held-out
-    real frame."""
+    regression floors just under these numbers. The Spirit IoU targets of issue 11 (0.8) are
+    withdrawn (issue 19 part 7: one grey frame cannot separate trodden from undisturbed soil);
+    bench/bench_rut_real_frames.py keeps measuring them. The defaults were chosen on these
+    same five frames: there is no held-out real frame."""
     m = {n: (r.mask, t) for n, (r, t) in tracks_results.items()}
     for name, (mask, truth) in m.items():
         print(f"{name}: IoU {_iou(mask, truth):.3f}, claimed {mask.mean():.4f} of the frame")
@@ -309,23 +320,13 @@ def test_tracks_cue_with_camera_models(tracks_results, camera_results):
     track the rover can be measuring. Measured: NRF sol 731 2.1 % -> 0.0 % claimed (its
     nearest ground is 8.2 m away; 2.6 % with ``track_grow``, which grows that band); the other
     four frames unchanged (NLF 0.865, 0.712 without ``track_grow``; Spirit 0.21 / 0.14, sol
-    1869 0.0 %). The ground-plane band search (``ortho_search=True``) was measured worse
-    (NLF 0.00, Spirit 0.41 / 0.00, sol 1869 18.6 %) and is not the default; so is following
-    the bands on it (``track_follow``: sol 1907 0.17, sol 1902 0.21, sol 1869 12.0 % before
-    the hardware-edge test, 0.0 % with it)."""
+    1869 0.0 %)."""
     for name, (r, truth) in camera_results.items():
         print(f"{name} (camera): IoU {_iou(r.mask, truth):.3f}, claimed {r.mask.mean():.4f}")
     assert camera_results["nrf_0731"][0].mask.mean() <= 0.005
     for name in ("nlf_0670", "2n295212876", "2n295663162"):
         assert _iou(camera_results[name][0].mask, camera_results[name][1]) >= _iou(
             tracks_results[name][0].mask, tracks_results[name][1]) - 0.01, name
-    img, truth, _ = _frame("2n295663162")
-    r = extract_rut(img, replace(_camera_config("2n295663162", img), ortho_search=True), rng=0)
-    assert r.mask.shape == truth.shape and "ortho" in r.stages and r.mask.mean() < 0.5
-    # following the band on the ground view: measured sol 1907 0.143 -> 0.173 (off by default)
-    base = camera_results["2n295663162"][0].mask
-    r = extract_rut(img, replace(_camera_config("2n295663162", img), track_follow=True), rng=0)
-    assert r.mask.sum() >= base.sum() and _iou(r.mask, truth) >= _iou(base, truth)
 
 
 def test_tracks_cue_grows_into_the_smooth_soil_beside_the_bands(camera_results):
@@ -369,21 +370,11 @@ def test_tracks_cue_meets_the_issue_target_on_perseverance(camera_results):
     """Issue 11, met on the copy in tests/data: NLF sol 670 whole frame IoU >= 0.85. Measured
     0.865 (precision 0.93, recall 0.93; the full-size original 0.870): the band search finds
     the tread-marked track (0.712), growing it into the smooth soil beside it and filling the
-    gaps the frame's edge cuts open (:func:`lunarviz.rutfinding.image.grow_smooth`) adds the second track at
-    the right border. Chosen on these frames with no held-out real frame, and thin: a texture
+    gaps the frame's edge cuts open (:func:`lunarviz.rutfinding.tracks.grow_smooth`) adds the
+    second track at the right border. Chosen on these frames with no held-out real frame, and thin: a texture
     threshold of 0.5 sigma gives 0.846, 1.5 sigma 0.871 (default 1.0)."""
     mask, truth = camera_results["nlf_0670"]
     assert _iou(mask.mask, truth) >= 0.85
-
-
-@pytest.mark.xfail(strict=True, reason="issue 11 IoU targets not met yet on Spirit: measured "
-                   "(tracks cue with camera models) sol 1902 0.21, sol 1907 0.14")
-def test_tracks_cue_meets_the_issue_targets_on_spirit(camera_results):
-    """Issue 11: Spirit frames with tracks IoU >= 0.8 (the no-track part is met: see the test
-    above; NLF: the test above). Strict xfail: when the cue gets there this test fails and
-    must become a plain test."""
-    m = {n: (r.mask, t) for n, (r, t) in camera_results.items()}
-    assert _iou(*m["2n295212876"]) >= 0.8 and _iou(*m["2n295663162"]) >= 0.8
 
 
 def test_no_surface_mask_on_real_frames():
@@ -445,8 +436,6 @@ def test_walls_cue_on_a_demo_scene(tmp_path):
 
 
 def test_band_extension_continues_straight_bands_only():
-    from lunarviz.rutfinding.image import _extend_bands
-
     h, w = 400, 300
     straight = np.zeros((h, w), bool)
     for y in range(150, h):  # a straight band, widening toward the bottom, missing its top

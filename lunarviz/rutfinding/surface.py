@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from ..stereo.dense import to_grey
+from ..imageio import to_gray_u8
 
 
 @dataclass(frozen=True)
@@ -96,7 +96,7 @@ def usable_surface(image: np.ndarray, valid: np.ndarray | None = None,
 
     Args:
         image: (h, w[, c]) uint8 / uint16 image (rectified or original; grey levels on the
-            8-bit scale, :func:`lunarviz.stereo.dense.to_grey`).
+            8-bit scale, :func:`lunarviz.imageio.to_gray_u8`).
         valid: optional (h, w) bool, pixels that exist at all (a rectification's valid area);
             the rest is no signal.
         config: :class:`SurfaceConfig`.
@@ -105,7 +105,7 @@ def usable_surface(image: np.ndarray, valid: np.ndarray | None = None,
         :class:`SurfaceMask` at the image's size.
     """
     cfg = config or SurfaceConfig()
-    g = to_grey(image).astype(np.float32)
+    g = to_gray_u8(image).astype(np.float32)
     h, w = g.shape
     s = min(1.0, cfg.work_px / max(h, w)) if cfg.work_px else 1.0
     gs = cv2.resize(g, None, fx=s, fy=s, interpolation=cv2.INTER_AREA) if s < 1 else g

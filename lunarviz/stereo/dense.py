@@ -43,6 +43,8 @@ import cv2
 import numpy as np
 from scipy.ndimage import median_filter
 
+from ..imageio import to_gray_u8
+
 log = logging.getLogger(__name__)
 
 
@@ -170,18 +172,6 @@ class DisparityMap:
     roi: tuple[int, int, int, int]
     disparity_range: tuple[float, float]
     timings: dict = field(default_factory=dict, compare=False)
-
-
-def to_grey(img: np.ndarray) -> np.ndarray:
-    """(h, w[, c]) image -> (h, w) uint8 grey (uint16 scaled down)."""
-    if img.ndim == 3:
-        code = cv2.COLOR_BGRA2GRAY if img.shape[2] == 4 else cv2.COLOR_BGR2GRAY
-        img = cv2.cvtColor(img, code)
-    if img.dtype == np.uint16:
-        img = (img / 257.0).round().astype(np.uint8)
-    elif img.dtype != np.uint8:
-        img = np.clip(img, 0, 255).astype(np.uint8)
-    return img
 
 
 def _sgbm(cfg: DenseConfig, dmin: int, ndisp: int, internal_lr: bool = False) -> cv2.StereoSGBM:
@@ -688,7 +678,7 @@ def dense_match(
     cfg = config or DenseConfig()
     if baseline_mm and math.isfinite(baseline_mm):
         cfg = replace(cfg, baseline_mm=float(baseline_mm))
-    lg, rg = to_grey(left), to_grey(right)
+    lg, rg = to_gray_u8(left), to_gray_u8(right)
     if lg.shape != rg.shape:
         raise ValueError(f"rectified images differ in size: {lg.shape} vs {rg.shape}")
     h, w = lg.shape

@@ -31,7 +31,7 @@ import cv2
 import numpy as np
 
 from ..errors import GeometryError, InputError
-from ..rutfinding.image import to_gray_u8
+from ..imageio import to_gray_u8
 
 if TYPE_CHECKING:  # pragma: no cover
     from .rectify import Rectification

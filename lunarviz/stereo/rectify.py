@@ -270,8 +270,8 @@ def rectify_weak(
     """
     from dataclasses import replace
 
+    from ..imageio import to_gray_u8
     from .features import FeatureConfig, match_pair
-    from ..rutfinding.image import to_gray_u8
 
     gl, gr = to_gray_u8(left), to_gray_u8(right)
     if gl.shape != gr.shape:
