@@ -11,10 +11,20 @@ import numpy as np
 from ..errors import InputError, finite_number
 
 
-def _depth(text: str, what: str) -> float:
+def _depth(text: str, what: str, model) -> float:
+    """A depth typed by the user: a finite number, not negative, not implausible for
+    ``model`` (:func:`lunarviz.soil.model.implausible_depth`: deeper than 10 x the top of its
+    calibrated range, 275 mm for the paper's), else one-line InputError."""
+    from ..soil.model import IMPLAUSIBLE_DEPTH_FACTOR, implausible_depth
+
     v = finite_number(text, what)
     if v < 0:
-        raise InputError(f"{what} {v} is negative: a rut depth below the ground is >= 0 mm")
+        raise InputError(f"{what} {v:g} is negative: a rut depth below the ground is >= 0 mm")
+    if implausible_depth([v], model, rough_limit_mm=None)[0]:
+        hi = float(model.calibrated_depth_mm[1])
+        raise InputError(f"{what} {v:g} mm is implausible: a rut deeper than "
+                         f"{IMPLAUSIBLE_DEPTH_FACTOR * hi:g} mm ({IMPLAUSIBLE_DEPTH_FACTOR:g} x "
+                         f"the {hi:g} mm the model's hardness fits reach) is not a rut depth")
     return v
 
 
@@ -46,11 +56,11 @@ def run(args) -> int:
     model_neighbours = 10  # the paper's overlap rule: 10 points within 200 mm
 
     model = soil.load_model(args.model)
-    depth = _depth(args.depth_mm, "depth")
+    depth = _depth(args.depth_mm, "depth", model)
     neighbours: list[float] = []
     if args.neighbours:
         neighbours = [
-            _depth(t.strip(), "neighbour depth") for t in args.neighbours.split(",") if t.strip()
+            _depth(t.strip(), "neighbour depth", model) for t in args.neighbours.split(",") if t.strip()
         ]
         if len(neighbours) > model_neighbours:
             raise InputError(
@@ -59,13 +69,11 @@ def run(args) -> int:
             )
     if args.state:
         k = model.index(args.state)  # raises with the valid names
-        y = float(model.hardness_kgcm2(k, depth))
-        flags = []
-        if y < 0:
-            y, flags = 0.0, ["hardness_clamped_to_zero"]
+        y, clamped, withheld = (float(a[0]) for a in model.hardness_reported(k, [depth]))
         lo, hi = model.calibrated_depth_mm
-        if not lo <= depth <= hi:
-            flags.append("hardness_extrapolated")
+        flags = ["hardness_extrapolated"] if not lo <= depth <= hi else []
+        flags += ["hardness_clamped_to_zero"] if clamped else []
+        flags += ["hardness_withheld"] if withheld else []
         out = {
             "depth_mm": depth,
             "mean_depth_mm": None,

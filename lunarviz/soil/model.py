@@ -169,17 +169,20 @@ class SoilModel:
         d = np.asarray(depth_mm, np.float64)
         st = np.broadcast_to(self.index(state) if isinstance(state, str)
                              else np.asarray(state, np.int64), d.shape)
-        y = np.full(d.shape, np.nan)
-        for k, coef in enumerate(self.coefficients):
-            sel = st == k
-            if sel.any():
-                y[sel] = np.polynomial.polynomial.polyval(d[sel], coef)
-        clamped = y < 0
-        y = np.where(clamped, 0.0, y)
         factor = HARDNESS_MAX_EXTRAPOLATION if max_factor is None else float(max_factor)
         with np.errstate(invalid="ignore"):
             withheld = d > factor * float(self.calibrated_depth_mm[1])
-        y[withheld | ~np.isfinite(d)] = np.nan
+        # only depths that get a hardness are evaluated: a polynomial at 1e308 mm overflows
+        # (numpy's warning would reach the user), and a withheld value is never clamped
+        y = np.full(d.shape, np.nan)
+        for k, coef in enumerate(self.coefficients):
+            sel = (st == k) & ~withheld & np.isfinite(d)
+            if sel.any():
+                with np.errstate(over="ignore", invalid="ignore"):  # -1e308 mm: NaN below
+                    y[sel] = np.polynomial.polynomial.polyval(d[sel], coef)
+        y[~np.isfinite(y)] = np.nan
+        clamped = y < 0
+        y = np.where(clamped, 0.0, y)
         return y, clamped, withheld
 
 
@@ -612,7 +615,8 @@ def classify(
         radius_mm, n_neighbours: the overlap rule's circle and sample size.
         rng: seed or generator for the random neighbours.
         mean_depth_mm: (n,) x given directly (e.g. from neighbour depths a user typed);
-            overrides the neighbour search.
+            overrides the neighbour search. A NaN or implausible x counts as no neighbours
+            (x is the point's own depth, ``FLAG_NO_NEIGHBOURS``).
         rough_limit_mm, implausible_factor: the limits of :func:`implausible_depth`; such
             depths get state -1, no condition, hardness NaN and ``FLAG_IMPLAUSIBLE`` (None
             disables a limit).
@@ -650,7 +654,12 @@ def classify(
     if len(over):
         if mean_depth_mm is not None:
             x = np.broadcast_to(np.asarray(mean_depth_mm, np.float64), (n,))[over]
-            c = np.full(len(over), -1)
+            # a given x that is no depth (NaN, or impossible like the point's own depth would
+            # be) leaves the point with its own depth, as if it had no neighbours
+            no_x = ~np.isfinite(x) | implausible_depth(x, model, rough_limit_mm,
+                                                        implausible_factor)
+            x = np.where(no_x, dsafe[over], x)
+            c = np.where(no_x, 0, -1)
         elif xy_mm is not None:
             xy = np.asarray(xy_mm, dtype=np.float64).reshape(n, 2)
             x, c = overlap_mean_depth(dsafe, xy, over, neighbour_mask, radius_mm, n_neighbours, rng)

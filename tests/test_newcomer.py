@@ -1,0 +1,152 @@
+"""What a newcomer tripped over (issue 22): each item's failure, reproduced against truth.
+
+Item 2: absurd depths are refused like negative ones, no numpy warning reaches a user, and the
+flags of a judged depth never contradict each other (over a grid of depths and mean depths,
+huge and tiny ones included).
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import warnings
+
+import numpy as np
+import pytest
+
+from lunarviz.soil import model as sm
+
+# ------------------------------------------------------------------ item 2: absurd inputs
+
+ABSURD = ["1e308", "600", "275.5", "1e30"]  # beyond 10 x 27.5 mm: not a rut depth
+
+
+@pytest.mark.parametrize("depth", ABSURD)
+def test_hardness_refuses_implausible_depth(run_cli, depth):
+    for args in (["hardness", depth], ["hardness", depth, "--json"],
+                 ["hardness", depth, "--state", "loose"]):
+        code, out, err = run_cli(*args)
+        assert code == 2 and out == "", (args, out)
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("lunarviz hardness: error: depth ")
+        assert "implausible" in lines[0] and "275 mm" in lines[0], lines[0]
+        assert len(lines[0]) < 200, lines[0]  # no 310-digit number echoed back
+
+
+@pytest.mark.parametrize("nb", ["1e308", "600", "5,1e30"])
+def test_hardness_refuses_implausible_neighbour(run_cli, nb):
+    code, out, err = run_cli("hardness", "5.8", "--neighbours", nb)
+    assert code == 2 and out == ""
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "neighbour depth" in lines[0] and "implausible" in lines[0]
+
+
+def test_hardness_at_the_limits_is_judged(run_cli):
+    # 275 mm is the last plausible depth (10 x 27.5): loose, extrapolated, hardness withheld
+    code, out, err = run_cli("hardness", "275", "--json")
+    assert code == 0, err
+    d = json.loads(out)
+    assert d["states"] == ["loose"] and d["hardness_kgcm2"] == {"loose": None}
+    assert set(d["flags"]) == {"state_extrapolated", "hardness_extrapolated",
+                               "hardness_withheld"}
+    # a tiny depth is a depth of 0 mm: compacted, the fit's negative value clamped to 0
+    code, out, err = run_cli("hardness", "1e-300", "--json")
+    assert code == 0, err
+    d = json.loads(out)
+    assert d["states"] == ["compacted"] and d["hardness_kgcm2"] == {"compacted": 0.0}
+    assert "hardness_clamped_to_zero" in d["flags"]
+
+
+def test_hardness_neighbours_far_below_band_no_contradiction(run_cli):
+    # 5.8 mm with a 100 mm neighbour: x = 52.9 mm, outside both candidates; the firmer side's
+    # polynomial is negative there but hardness is not withheld below 55 mm
+    code, out, err = run_cli("hardness", "5.8", "--neighbours", "100", "--json")
+    assert code == 0 and err == ""
+    d = json.loads(out)
+    assert d["mean_depth_mm"] == pytest.approx(52.9)
+    assert "mean_outside_candidates" in d["flags"]
+    assert not {"hardness_clamped_to_zero", "hardness_withheld"} <= set(d["flags"])
+    # 5.8 mm with 250 mm: x = 127.9 mm, withheld, and so NOT clamped (the issue's 600 case)
+    code, out, err = run_cli("hardness", "5.8", "--neighbours", "250", "--json")
+    assert code == 0 and err == ""
+    d = json.loads(out)
+    assert d["hardness_kgcm2"] == {"relatively_compacted": None}
+    assert "hardness_withheld" in d["flags"] and "hardness_clamped_to_zero" not in d["flags"]
+
+
+def test_hardness_given_state_withheld_not_clamped(run_cli):
+    # relatively compacted's polynomial is negative far out; at 100 mm withheld, not 0
+    assert sm.load_model().hardness_kgcm2("relatively_compacted", 100.0) < 0
+    code, out, err = run_cli("hardness", "100", "--state", "relatively_compacted", "--json")
+    assert code == 0, err
+    d = json.loads(out)
+    assert d["hardness_kgcm2"] == {"relatively_compacted": None}
+    assert set(d["flags"]) == {"hardness_extrapolated", "hardness_withheld", "state_given"}
+    code, out, _ = run_cli("hardness", "100", "--state", "relatively_compacted")
+    assert "withheld" in out and "0.0000 kg/cm^2" not in out
+
+
+DEPTHS = [-1e308, -60.0, -50.0, -1e-300, 0.0, 1e-300, 1.0, 2.0, 5.5, 5.8, 6.0, 7.0, 8.0, 9.0,
+          9.5, 12.0, 20.0, 27.5, 30.0, 55.0, 56.0, 100.0, 275.0, 276.0, 1e30, 1e308,
+          np.nan, np.inf, -np.inf]
+
+
+def _contradictions(flags: set[str], states: list[str], condition: str,
+                    hardness: np.ndarray) -> list[str]:
+    bad = []
+    nothing = {"invalid_depth", "depth_implausible"}
+    if flags & nothing and (flags - (flags & nothing) or len(flags & nothing) > 1):
+        bad.append("nothing judged, yet other flags")
+    if flags & nothing and (states or condition):
+        bad.append("nothing judged, yet a state")
+    if not flags & nothing and not states:
+        bad.append("no state and no reason")
+    if {"hardness_clamped_to_zero", "hardness_withheld"} <= flags:
+        bad.append("clamped and withheld")
+    for f in ("no_neighbours", "mean_outside_candidates"):
+        if f in flags and "overlap_rule" not in flags:
+            bad.append(f"{f} without overlap_rule")
+    if {"no_neighbours", "mean_outside_candidates"} <= flags:
+        bad.append("no neighbours, yet a mean outside the candidates")
+    if "hardness_withheld" in flags and ("hardness_extrapolated" not in flags
+                                         or np.isfinite(hardness).any()):
+        bad.append("withheld, yet a hardness or not extrapolated")
+    if states and "hardness_withheld" not in flags and not np.isfinite(hardness).all():
+        bad.append("a state without hardness and no reason")
+    if "hardness_clamped_to_zero" in flags and not (hardness == 0).any():
+        bad.append("clamped, yet no hardness of 0")
+    return bad
+
+
+def test_flags_never_contradict():
+    model = sm.load_model()
+    d = np.array([a for a, _ in itertools.product(DEPTHS, [None] + DEPTHS)])
+    x = np.array([np.nan if b is None else b for _, b in itertools.product(DEPTHS,
+                                                                             [None] + DEPTHS)])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # an overflow warning would reach a user
+        with np.errstate(all="raise"):
+            given = sm.classify(d, model=model, mean_depth_mm=x)
+            alone = sm.classify(d, model=model)
+    bad = []
+    for res in (given, alone):
+        for i in range(len(res)):
+            p = res.point(i)
+            states = p["states"]
+            hard = np.array([p["hardness_kgcm2"][s] for s in states], float)
+            for why in _contradictions(set(p["flags"]), states, p["condition"], hard):
+                bad.append(f"depth {d[i]!r} x {x[i]!r}: {why}: {p['flags']}")
+    assert not bad, "\n".join(bad[:20]) + f"\n({len(bad)} in all)"
+    # the grid reaches every flag, so the rules above were exercised
+    seen = set().union(*(sm.flag_names(f) for f in np.concatenate([given.flags, alone.flags])))
+    assert seen == set(sm.FLAG_NAMES.values())
+
+
+def test_hardness_reported_no_overflow():
+    model = sm.load_model()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        y, clamped, withheld = model.hardness_reported(
+            np.arange(5).repeat(3), np.tile([1e308, -1e308, 100.0], 5))
+    assert np.isnan(y[0::3]).all() and withheld[0::3].all() and not clamped[0::3].any()
+    assert not clamped[withheld].any()
