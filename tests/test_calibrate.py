@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 
 from lunarviz.calibration import calibrate as C
+from lunarviz.calibration import chessboard
 from lunarviz.cli import main
 from lunarviz.errors import CalibrationError, InputError
 from lunarviz.calibration.rig import load_rig
@@ -132,12 +133,14 @@ def test_outlier_rule_finds_injected_indices():
 
 def test_reversed_corner_order_is_realigned(upstream_detections):
     p = upstream_detections.pairs[0]
-    fixed = C._same_order(p.left, p.right[::-1].copy())
+    fixed = chessboard._same_order(p.left, p.right[::-1].copy())
     np.testing.assert_array_equal(fixed, p.right)
 
 
 def test_board_parsing_counts_squares():
     assert C.parse_board("12x9") == (12, 9)
+    # one owner: calibrate re-exports the chessboard module's names, it does not redefine them
+    assert C.Board is chessboard.Board and C.detect_pairs is chessboard.detect_pairs
     assert C.Board((12, 9), 30).inner == (11, 8)
     assert C.Board((12, 9), 30).object_points()[12].tolist() == [30.0, 30.0, 0.0]
     for bad in ("12", "axb", "2x9"):
