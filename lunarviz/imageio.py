@@ -30,6 +30,7 @@ import cv2
 import numpy as np
 
 from .errors import InputError, LunarvizError
+from .products import is_product, read_product
 
 #: Largest image accepted, in pixels (64 Mpx: 8000 x 8000; the paper's camera is 5 Mpx).
 MAX_PIXELS = 64_000_000
@@ -150,32 +151,8 @@ def _check_tiff_size(path: Path, data: bytes, what: str, error: type[LunarvizErr
         )
 
 
-def read_image(
-    path: str | Path,
-    what: str,
-    mode: str = "color",
-    error: type[LunarvizError] = InputError,
-) -> np.ndarray:
-    """Read an image file as 8 bits.
-
-    Args:
-        path: the image file.
-        what: what the image is, for messages ("left", "calibration view", ...).
-        mode: "color" -> (H, W, 3) uint8 BGR; "gray" -> (H, W) uint8.
-        error: the LunarvizError subclass to raise.
-
-    Returns:
-        The image (alpha dropped, 16-bit shifted to 8 bits, grey replicated or colour
-        converted as ``mode`` asks).
-
-    Raises:
-        ``error``: missing, empty, unreadable, truncated, corrupt or too large.
-    """
-    if mode not in ("color", "gray"):
-        raise ValueError(f"mode {mode!r}: expected 'color' or 'gray'")
-    path = Path(path)
-    if not path.is_file():
-        raise error(f"{path}: {what} image not found")
+def _decode_file(path: Path, what: str, error: type[LunarvizError]) -> np.ndarray:
+    """The pixels of an image file as OpenCV decodes them, checked by Pillow first."""
     try:
         data = path.read_bytes()
     except OSError as e:
@@ -192,6 +169,40 @@ def read_image(
         raise error(f"{path}: {what} image cannot be decoded ({msg})") from None
     if img is None or img.size == 0:
         raise error(f"{path}: {what} image is not one OpenCV can decode (corrupt)")
+    return img
+
+
+def read_image(
+    path: str | Path,
+    what: str,
+    mode: str = "color",
+    error: type[LunarvizError] = InputError,
+) -> np.ndarray:
+    """Read an image file as 8 bits.
+
+    Args:
+        path: the image file, or a rover product (PDS3 .IMG/.LBL, PDS4 .xml, VICAR .VIC:
+            :mod:`lunarviz.products`; a raw Bayer mosaic comes demosaiced by its label's CFA).
+        what: what the image is, for messages ("left", "calibration view", ...).
+        mode: "color" -> (H, W, 3) uint8 BGR; "gray" -> (H, W) uint8.
+        error: the LunarvizError subclass to raise.
+
+    Returns:
+        The image (alpha dropped, 16-bit shifted to 8 bits, grey replicated or colour
+        converted as ``mode`` asks).
+
+    Raises:
+        ``error``: missing, empty, unreadable, truncated, corrupt or too large.
+    """
+    if mode not in ("color", "gray"):
+        raise ValueError(f"mode {mode!r}: expected 'color' or 'gray'")
+    path = Path(path)
+    if not path.is_file():
+        raise error(f"{path}: {what} image not found")
+    if is_product(path):  # PDS3 / PDS4 / VICAR: the pixels as stored, a Bayer mosaic demosaiced
+        img = read_product(path, what, error).image()
+    else:
+        img = _decode_file(path, what, error)
     if img.ndim == 3 and img.shape[2] == 4:
         img = cv2.cvtColor(img, cv2.COLOR_BGRA2BGR)
     elif img.ndim == 3 and img.shape[2] == 2:  # grey + alpha

@@ -1,7 +1,8 @@
 """The session folder: the one place lunarviz builds paths (docs/design.md, "Session folder").
 
     session/
-      left.png, right.png     stereo pair (any format OpenCV reads)
+      left.png, right.png     stereo pair (any format OpenCV reads), or two rover products
+                              (PDS3 .IMG/.LBL, PDS4 .xml, VICAR .VIC) told apart by their labels
       calibration.yaml|json   optional; without it: weakly calibrated mode
       session.toml            optional: file names, parameters, soil model
       output/                 written by lunarviz, never the inputs
@@ -25,7 +26,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import SessionError
+from .errors import LunarvizError, SessionError
 
 log = logging.getLogger(__name__)
 
@@ -184,6 +185,41 @@ def _find_image(root: Path, stem: str) -> Path | None:
     return None
 
 
+def find_products(root: Path) -> dict[str, Path]:
+    """The stereo pair of a folder holding rover products instead of left.png/right.png:
+    exactly two products (a data file and its detached label, same name, count once; the
+    label is taken), told apart by their labels' ``FRAME_ID`` (or ``INSTRUMENT_ID``) LEFT and
+    RIGHT. Returns ``{"left": path, "right": path}``, or ``{}`` when the folder holds no product.
+
+    Raises:
+        SessionError: one product, more than two, two that the labels do not tell apart, or
+            a product whose label cannot be read.
+    """
+    from .products import PRODUCT_SUFFIXES, frame_id
+
+    groups: dict[str, list[Path]] = {}
+    for p in sorted(root.iterdir()):
+        if p.is_file() and p.suffix.lower() in PRODUCT_SUFFIXES:
+            groups.setdefault(p.stem.lower(), []).append(p)
+    if not groups:
+        return {}
+    labels_first = (".xml", ".lblx", ".lbl")
+    found = [min(g, key=lambda p: (p.suffix.lower() not in labels_first, p.name))
+             for g in groups.values()]
+    names = ", ".join(p.name for p in found)
+    if len(found) != 2:
+        raise SessionError(f"{root}: {len(found)} rover products ({names}); a session holds "
+                           f"two (or name them in session.toml [files] left/right)")
+    try:
+        sides = {frame_id(p): p for p in found}
+    except LunarvizError as e:
+        raise SessionError(str(e)) from None
+    if set(sides) != {"LEFT", "RIGHT"}:
+        raise SessionError(f"{root}: the labels of {names} do not say which is LEFT and which "
+                           f"RIGHT (FRAME_ID); name them in session.toml [files] left/right")
+    return {"left": sides["LEFT"], "right": sides["RIGHT"]}
+
+
 def _inside(root: Path, relative: str, what: str) -> Path:
     p = (root / relative).resolve()
     if not p.is_relative_to(root.resolve()):
@@ -216,11 +252,20 @@ def open_session(root: str | Path) -> Session:
             return p
         p = _find_image(root, key)
         if p is None:
+            p = products().get(key)
+        if p is None:
             raise SessionError(
                 f"{root}: not a session folder: no {key} image ({key}.png or another "
-                f"format OpenCV reads)"
+                f"format OpenCV reads, or two rover products .IMG/.LBL/.xml/.VIC)"
             )
         return p
+
+    found: list[dict[str, Path]] = []
+
+    def products() -> dict[str, Path]:  # looked for once, only when left/right.* are absent
+        if not found:
+            found.append(find_products(root))
+        return found[0]
 
     left, right = image("left"), image("right")
     calibration: Path | None = None

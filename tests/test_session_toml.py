@@ -137,3 +137,76 @@ def test_rim_window_must_be_odd_or_off(session):
     for ok in (0, 7):
         (session / "session.toml").write_text(f"[reconstruct]\nrim_window = {ok}\n")
         assert session_config(open_session(session), {}).rim_window == ok
+
+
+# ------------------------------------------------------------- rover products as inputs
+# (tests/data/m20_stereo_pds_sol709_711: cropped Mars 2020 RAD products, tests/pds_inputs.py)
+
+
+def _products_session(tmp_path, *products):
+    import shutil
+
+    root = tmp_path / "prod"
+    root.mkdir(parents=True)
+    for p in products:
+        shutil.copy(p, root / p.name)
+    return root
+
+
+def test_folder_of_two_products_is_a_session_told_apart_by_the_labels(tmp_path):
+    import pds_inputs as P
+
+    s = open_session(_products_session(tmp_path, P.ZR, P.ZL))  # names sort R after L anyway
+    assert (s.left.name, s.right.name) == (P.ZL.name, P.ZR.name)
+    assert s.calibration is None
+    assert s.left_size() == (1024, 512)
+    # the labels, not the names, decide: Navcam NLMV is LEFT, NRMV RIGHT
+    s = open_session(_products_session(tmp_path / "n", P.NR, P.NL))
+    assert (s.left.name, s.right.name) == (P.NL.name, P.NR.name)
+
+
+def test_files_may_name_products_of_every_layout(tmp_path):
+    import pds_inputs as P
+
+    from lunarviz.imageio import read_image
+
+    root = tmp_path / "any"
+    lbl = P.detached(P.ZL, root)          # PDS3, detached label
+    xml = P.pds4(P.ZR, root)              # PDS4
+    (root / "session.toml").write_text(f'[files]\nleft = "{lbl.name}"\nright = "{xml.name}"\n')
+    s = open_session(root)
+    assert (s.left, s.right) == (lbl.resolve(), xml.resolve())
+    left, right = read_image(s.left, "left"), read_image(s.right, "right")
+    assert left.shape == right.shape == (512, 1024, 3) and left.dtype == np.uint8
+    # demosaiced colour, not the mosaic: red brightest (BGR), no 2x2 pattern left
+    assert left[..., 2].mean() > left[..., 0].mean() + 30
+    g = cv2.cvtColor(left, cv2.COLOR_BGR2GRAY).astype(float)
+    assert abs(g[:, 0::2].mean() - g[:, 1::2].mean()) < 0.01 * g.mean()
+
+
+def test_product_folder_refusals_are_one_line(tmp_path):
+    import pds_inputs as P
+
+    one = _products_session(tmp_path / "one", P.ZL)
+    with pytest.raises(SessionError, match="1 rover products"):
+        open_session(one)
+    three = _products_session(tmp_path / "three", P.ZL, P.ZR, P.NL)
+    with pytest.raises(SessionError, match="3 rover products.*session.toml"):
+        open_session(three)
+    two_left = _products_session(tmp_path / "two", P.ZL, P.NL)
+    with pytest.raises(SessionError, match="do not say which is LEFT") as e:
+        open_session(two_left)
+    assert "\n" not in str(e.value)
+
+
+def test_16bit_png_pair_still_a_session(tmp_path):
+    root = tmp_path / "png16"
+    root.mkdir()
+    img = (np.random.default_rng(1).integers(0, 4096, (48, 64))).astype(np.uint16)
+    for n in ("left.png", "right.png"):
+        cv2.imwrite(str(root / n), img)
+    from lunarviz.imageio import read_image
+
+    s = open_session(root)
+    g = read_image(s.left, "left", "gray")
+    assert g.dtype == np.uint8 and np.array_equal(g, (img >> 4).astype(np.uint8))

@@ -611,11 +611,15 @@ def refine_tiled(
         y0, y1, ya, yb, xa, xb = p
         dp = d0[ya:yb, xa:xb]
         mp = mask[ya:yb, xa:xb]
-        # the right crop reaches as far left as this piece's largest disparity needs
-        reach = float(np.nanmax(dp[mp])) if mp.any() else 0.0
-        reach = min(float(dmax), reach + cfg.max_shift_px) if math.isfinite(reach) else dmax
-        xr0 = max(0, int(xa - math.ceil(reach) - 8))
-        d, c, sg = refine_slanted(left[ya:yb, xa:xb], right[ya:yb, xr0:xb], dp, mp, cfg,
+        # the right crop reaches as far left as this piece's largest disparity needs, and as
+        # far right as its smallest (a negative disparity, e.g. an uncalibrated pair, matches
+        # right of the piece: a crop ending at xb was empty beyond -(xb - xa) px, a traceback)
+        finite = dp[mp & np.isfinite(dp)]
+        reach = min(float(dmax), float(finite.max()) + cfg.max_shift_px) if finite.size else dmax
+        low = float(finite.min()) if finite.size else 0.0
+        xr0 = max(0, int(xa - math.ceil(max(0.0, reach)) - 8))
+        xr1 = xb if low >= 0 else min(right.shape[1], xb + math.ceil(cfg.max_shift_px - low) + 8)
+        d, c, sg = refine_slanted(left[ya:yb, xa:xb], right[ya:yb, xr0:xr1], dp, mp, cfg,
                                   right_offset=xa - xr0)
         core = slice(y0 - ya, y0 - ya + (y1 - y0))
         out[y0:y1, xa:xb] = d[core]
