@@ -337,7 +337,8 @@ def fill_unmatched(left: np.ndarray, right: np.ndarray, dm: DisparityMap, matche
     matched = np.asarray(matched, bool)
     ground = np.asarray(ground, bool)
     nothing = np.zeros((h, w), bool)
-    counts = {"typical_share": 0.0, "holes": 0, "tried_px": 0, "filled_px": 0, "unmeasured": 0, "unmeasured_px": 0}
+    counts = {"typical_share": 0.0, "holes": 0, "tried_px": 0, "filled_px": 0, "unmeasured": 0,
+              "unmeasured_px": 0}
     if not cfg.enabled or not ground.any():
         return Infill(dm, dm, nothing, matched, (), counts, {"infill": 0.0})
     diag = math.hypot(h, w)
