@@ -116,6 +116,10 @@ class VerdictLimits:
             range) where the depth noise lets a rut start (sigma <= ``max_seed_sigma_mm``) is
             doubtful: "no rut" there may only mean "none the rig could see" (a horizon view
             keeps ~0.6, the demo's 45 deg view 1.0).
+        unmeasured_doubtful: more regions inside the ground that neither the dense pass nor
+            its second, local pass (:mod:`lunarviz.stereo.infill`) could match is doubtful: a
+            rut or a pothole there (often a shadowed one) is not measured, and "no rut" would
+            be silent about it.
     """
 
     ground_points_doubtful: int = 300
@@ -142,6 +146,7 @@ class VerdictLimits:
     usable_doubtful: float = 0.20
     usable_failed: float = 0.05
     detectable_doubtful: float = 0.30
+    unmeasured_doubtful: int = 0
 
 
 @dataclass(frozen=True)
@@ -418,14 +423,38 @@ def _check_detectable(f: dict, lim: VerdictLimits) -> Check:
                 "see'", fmt=_pct)
 
 
+def _check_unmeasured(f: dict, lim: VerdictLimits) -> Check:
+    name = "unmeasured_regions"
+    v = _num(f.get(name))
+    what = "regions inside the ground that could not be matched"
+    if v is None:
+        return _not_measured(name, what)
+    n = int(v)
+    if n <= lim.unmeasured_doubtful:
+        return Check(name, n, lim.unmeasured_doubtful, OK,
+                     f"{n} {what} (<= {lim.unmeasured_doubtful})")
+    sh = int(_num(f.get("unmeasured_shadowed")) or 0)
+    tag = " (shadowed)" if sh == n else f" ({sh} shadowed)" if sh else ""
+    area = _num(f.get("unmeasured_area_mm2"))
+    size = (f"{_g(round(area))} mm^2 in all" if area is not None else
+            f"{_g(round(_num(f.get('unmeasured_area_px')) or 0))} px in all")
+    at = f.get("unmeasured_largest_uv")
+    where = f", the largest around pixel ({at[0]:.0f}, {at[1]:.0f})" if at else ""
+    return Check(name, n, lim.unmeasured_doubtful, DOUBTFUL,
+                 f"{n} region{'s' if n != 1 else ''} inside the ground could not be matched"
+                 f"{tag}: {size}{where}; a rut or a pothole there is not measured "
+                 "(ruts.json lists them as unmeasured)")
+
+
 CHECKS = (_check_metric, _check_usable, _check_ground_points, _check_inliers, _check_rms,
           _check_tilt, _check_height, _check_disparity, _check_no_surface, _check_rut_points,
-          _check_calibrated, _check_implausible, _check_detectable)
+          _check_calibrated, _check_implausible, _check_detectable, _check_unmeasured)
 
 
 # Figures in millimetres, ignored (not measured) in a projective reconstruction.
 MM_FIGURES = ("ground_rms_mm", "ground_sigma_mm", "camera_height_mm",
-              "depth_outside_calibrated_fraction", "implausible_depth_fraction")
+              "depth_outside_calibrated_fraction", "implausible_depth_fraction",
+              "unmeasured_area_mm2")
 
 
 def assess(figures: dict, limits: VerdictLimits = VerdictLimits()) -> Verdict:
@@ -437,7 +466,9 @@ def assess(figures: dict, limits: VerdictLimits = VerdictLimits()) -> Verdict:
             ``ground_rms_mm``, ``ground_sigma_mm``, ``rut_points``,
             ``rut_no_surface_fraction``, ``disparity_range_px``, ``rig_disparity_range_px``,
             ``depth_outside_calibrated_fraction``, ``implausible_depth_fraction``,
-            ``plane_tilt_deg``, ``camera_height_mm``, ``usable_fraction``, ``n_ruts``. Any
+            ``plane_tilt_deg``, ``camera_height_mm``, ``usable_fraction``, ``n_ruts``,
+            ``unmeasured_regions`` (with ``unmeasured_shadowed``, ``unmeasured_area_mm2``,
+            ``unmeasured_area_px``, ``unmeasured_largest_uv``). Any
             may be missing or None: its check is then "not measured".
         limits: the limits.
 

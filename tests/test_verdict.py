@@ -34,6 +34,7 @@ GOOD = {
     "n_ruts": 2,
     "detectable_fraction": 0.9,
     "min_detectable_depth_mm": 1.5,
+    "unmeasured_regions": 0,
 }
 EPS = 1e-6
 
