@@ -4,7 +4,7 @@ OpenCV's, against the published formulas written out independently (bisection, s
 round trips over the whole frame of the real Mars 2020 models.
 
 The real models are copied from the labels of ../shared/data/m20_stereo_pds_sol709_711
-(GEOMETRIC_CAMERA_MODEL groups, MODEL_COMPONENT_1..9, verbatim).
+(GEOMETRIC_CAMERA_MODEL groups, MODEL_COMPONENT_1..9, verbatim) into tests/m20_models.py.
 """
 
 from __future__ import annotations
@@ -12,44 +12,15 @@ from __future__ import annotations
 import math
 
 import cv2
+import m20_models as m20
 import numpy as np
 import pytest
 
 from lunarviz.calibration import camera_models as cm
 from lunarviz.errors import CalibrationError
 
-# ZL0_0711_0730060145_020RAD_N0332864ZCAM03552_0630LMA01.IMG (Mastcam-Z left, 63 mm)
-MCZ_L63 = {"MODEL_TYPE": "CAHVOR", "MODEL_COMPONENT_ID": ["C", "A", "H", "V", "O", "R"],
-           "MODEL_COMPONENT_1": (0.836443, 0.428735, -1.96188),
-           "MODEL_COMPONENT_2": (0.719771, -0.0831109, 0.68923),
-           "MODEL_COMPONENT_3": (1816.56, 8426.39, 423.269),
-           "MODEL_COMPONENT_4": (-5481.99, 909.436, 6564.17),
-           "MODEL_COMPONENT_5": (0.721089, -0.0762065, 0.68865),
-           "MODEL_COMPONENT_6": (-0.000264804, -0.337951, -1.73433),
-           "REFERENCE_COORD_SYSTEM_NAME": "ROVER_NAV_FRAME",
-           "REFERENCE_COORD_SYSTEM_INDEX": (33, 2864, 12)}
-# ZR0_0711_0730064931_081RAD_N0332864ZCAM03553_1100LMA01.IMG (Mastcam-Z right, 110 mm)
-MCZ_R110 = {"MODEL_TYPE": "CAHVOR",
-            "MODEL_COMPONENT_1": (0.774874, 0.443198, -1.98739),
-            "MODEL_COMPONENT_2": (-0.975881, 0.175786, -0.129505),
-            "MODEL_COMPONENT_3": (-3533.77, -14504.4, -84.8858),
-            "MODEL_COMPONENT_4": (-2576.63, 496.469, 14672.3),
-            "MODEL_COMPONENT_5": (-0.970793, 0.190573, -0.145801),
-            "MODEL_COMPONENT_6": (0.00046475, 0.547764, -0.130179)}
-# NLMV0709_0729882743_168RAD_N0332841TRAV00262_0A02LLJ01.IMG (Navcam left, fisheye type)
-NAV_L = {"MODEL_TYPE": "CAHVORE",
-         "MODEL_COMPONENT_ID": ["C", "A", "H", "V", "O", "R", "E"],
-         "MODEL_COMPONENT_1": (0.946142, 0.346313, -1.89647),
-         "MODEL_COMPONENT_2": (0.833361, 0.00929845, 0.552666),
-         "MODEL_COMPONENT_3": (533.63, 745.615, 355.864),
-         "MODEL_COMPONENT_4": (-4.25495, 2.73897, 884.46),
-         "MODEL_COMPONENT_5": (0.83329, 0.0107144, 0.552747),
-         "MODEL_COMPONENT_6": (1.736e-06, 0.0501396, -0.0171254),
-         "MODEL_COMPONENT_7": (-8.0e-09, 1.0e-08, -2.9e-08),
-         "MODEL_COMPONENT_8": 2.0, "MODEL_COMPONENT_9": 0.0,
-         "REFERENCE_COORD_SYSTEM_NAME": "ROVER_NAV_FRAME"}
-
-MCZ_SIZE, NAV_SIZE = (1648, 1200), (1280, 960)
+MCZ_L63, MCZ_R110, NAV_L = m20.MCZ63_L, m20.MCZ110_R, m20.NAV_L
+MCZ_SIZE, NAV_SIZE = m20.MCZ_SIZE, m20.NAV_SIZE
 
 
 def _frame_grid(size, n=(41, 31)):
@@ -69,8 +40,9 @@ def _round_trip_px(model, size, ranges=(0.3, 1.0, 2.5, 10.0, 1e4)):
 # ------------------------------------------------------------------------- real models
 
 
-@pytest.mark.parametrize("group,size", [(MCZ_L63, MCZ_SIZE), (MCZ_R110, MCZ_SIZE),
-                                        (NAV_L, NAV_SIZE)], ids=["mcz63", "mcz110", "navcam"])
+@pytest.mark.parametrize("group,size", [
+    (g, size) for left, right, size in m20.PAIRS.values() for g in (left, right)],
+    ids=[f"{k}_{s}" for k in m20.PAIRS for s in ("left", "right")])
 def test_real_models_round_trip_whole_frame(group, size):
     m = cm.from_label(group, size)
     assert m.kind == group["MODEL_TYPE"]
@@ -107,7 +79,7 @@ def test_label_frame_and_component_ids():
     assert m.frame == "ROVER_NAV_FRAME (33,2864,12)" and m.size == MCZ_SIZE
     np.testing.assert_allclose(m.C, MCZ_L63["MODEL_COMPONENT_1"])
     # components named out of order by MODEL_COMPONENT_ID are placed by name
-    g = dict(MCZ_L63, MODEL_COMPONENT_ID=["A", "C", "H", "V", "O", "R"],
+    g = dict(MCZ_L63, MODEL_COMPONENT_ID=("A", "C", "H", "V", "O", "R"),
              MODEL_COMPONENT_1=MCZ_L63["MODEL_COMPONENT_2"],
              MODEL_COMPONENT_2=MCZ_L63["MODEL_COMPONENT_1"])
     np.testing.assert_allclose(cm.from_label(g).C, m.C)
@@ -333,3 +305,16 @@ def test_pinhole_round_trip_and_moved():
     P = o + 2.0 * d
     np.testing.assert_allclose(ph.moved(Rw, tw).project(P @ Rw.T + tw), ph.project(P),
                                atol=1e-9)
+
+
+@pytest.mark.parametrize("group", [MCZ_L63, NAV_L], ids=["cahvor", "cahvore"])
+def test_with_pixels_crop_and_block_average(group):
+    m = cm.from_label(group)
+    P = m.rays(_frame_grid((1280, 960), (9, 7)))[1] * 3 + m.C
+    q = m.project(P)
+    crop = m.with_pixels(1.0, -100.0, 1.0, -40.0, size=(400, 300))
+    np.testing.assert_allclose(crop.project(P), q - [100.0, 40.0], atol=1e-9)
+    k = 4  # pixel i of the block average covers original pixels k i .. k i + k - 1
+    dec = m.with_pixels(1 / k, (1 / k - 1) / 2)
+    np.testing.assert_allclose(dec.project(P), (q - (k - 1) / 2) / k, atol=1e-9)
+    assert crop.size == (400, 300)

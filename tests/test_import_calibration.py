@@ -20,7 +20,7 @@ import pytest
 
 from lunarviz.cli import main
 from lunarviz.errors import CalibrationError
-from lunarviz.calibration.rig import load_rig, make_rig
+from lunarviz.calibration.rig import load_rig, make_rig, save_rig
 
 DATA = Path(__file__).resolve().parent / "data"
 REAL = DATA / "real_frames"
@@ -387,11 +387,11 @@ def test_cahv_pair_is_exactly_the_pinhole_rig(tmp_path, capsys):
 def _shifted_partner(path: Path, tmp_path: Path, baseline_m=0.2) -> Path:
     """A right camera for a real single model: the same vectors, C moved by baseline_m along
     the camera's x axis (the real pairs' partners are not in tests/data)."""
-    from lunarviz.calibration.importer import _sniff, cahv_pinhole, read_camera_model
+    from lunarviz.calibration.importer import _sniff, read_camera_model
 
     text = path.read_text(encoding="latin-1")
     m = read_camera_model(_sniff(path))
-    _, R_cam, _ = cahv_pinhole(m, path)
+    _, R_cam, _ = m.pinhole()
     C2 = m.C + baseline_m * R_cam[0]
     if path.suffix == ".json":
         meta = json.loads(text)
@@ -420,9 +420,10 @@ def test_real_spirit_cahv_converts_exactly(tmp_path, capsys, name):
     np.testing.assert_allclose(rig.R, np.eye(3), atol=1e-12)
     assert rig.K1[0, 2] == pytest.approx(511.5, abs=0.01)  # A.H, cameras.json
     assert np.all(rig.D1 == 0)
-    # exact up to the skew the vectors carry (1e-4 px), which lunarviz's K cannot hold
+    # exact up to the skew the vectors carry (1e-4 px), which OpenCV's K cannot hold (the
+    # kept model does)
     text = capsys.readouterr().out
-    figure = float(text.split("dropped (lunarviz's K has none): ")[1].split(" px")[0])
+    figure = float(text.split("dropped from K (the model keeps it): ")[1].split(" px")[0])
     assert figure < 1e-4
 
 
@@ -431,7 +432,7 @@ def test_real_spirit_cahv_converts_exactly(tmp_path, capsys, name):
      "without a GEOMETRIC_CAMERA_MODEL"),
     (lambda t: t.replace("MODEL_TYPE = CAHV", "MODEL_TYPE = PSPH"), "type PSPH is not supported"),
     (lambda t: t.replace("MODEL_COMPONENT_3", "MODEL_COMPONENT_X"), "MODEL_COMPONENT_3"),
-    (lambda t: t.replace("MODEL_COMPONENT_2 = (", "MODEL_COMPONENT_2 = (nan,"), "3 numbers"),
+    (lambda t: t.replace("MODEL_COMPONENT_2 = (", "MODEL_COMPONENT_2 = (nan,"), "expected 3"),
     (lambda t: re.sub(r"(MODEL_COMPONENT_4 = \()[^,]*", r"\1nan", t), "NaN"),
 ])
 def test_cahv_bad_labels(tmp_path, capsys, edit, needle):
@@ -501,46 +502,55 @@ def test_cahvore_metadata_pair_takes_its_size_from_dimension(tmp_path, capsys):
     assert_same_rig(load_rig(out), RADIAL, d_atol=1e-7)
 
 
-def test_real_spirit_cahvor_is_refused_with_its_residual_then_accepted(tmp_path, capsys):
+def test_real_spirit_cahvor_is_kept_with_its_opencv_residual(tmp_path, capsys):
     """Spirit sol 1869 EDR (CAHVOR, 1024 x 1024): O is 7.5 deg off A (distortion centred
     away from the principal point: 0.91 px left by OpenCV's five terms) and the CAHV part has
-    a 0.72 px skew, which lunarviz's K cannot hold: 1.03 px at the worst grid point."""
+    a 0.72 px skew, which OpenCV's K cannot hold. The model is kept as it is (lunarviz
+    rectifies through it); the OpenCV approximation written as K, D is reported, not refused."""
     left = REAL / "2n292280938_camera_model.lbl"
     right = _shifted_partner(left, tmp_path)
-    refused(capsys, [left, right], "fit residual 1.0", left, ("--image-size", "1024x1024"))
     out = tmp_path / "calibration.yaml"
     assert main(["import-calibration", str(left), str(right), "-o", str(out),
-                 "--image-size", "1024x1024", "--max-residual", "1.5"]) == 0
+                 "--image-size", "1024x1024"]) == 0
     text = capsys.readouterr().out
     figure = float(text.split("  fit residual ")[1].split(" px")[0])
-    assert 0.9 < figure < 1.1
+    assert 0.8 < figure < 1.2
+    assert "camera models kept: CAHVOR / CAHVOR" in text
     rig = load_rig(out)
     assert rig.baseline_mm == pytest.approx(200.0, abs=1e-6)
     assert abs(rig.T[0] + 200) < 1.0  # the fitted camera frame turns a little
+    from lunarviz.calibration import camera_models as cm
+    from lunarviz.calibration.importer import _sniff, read_camera_model
+
+    m = read_camera_model(_sniff(left))
+    assert isinstance(rig.models[0], cm.CAHVOR)
+    g = np.array([[0.0, 0.0], [1023.0, 1023.0], [300.5, 700.25]])
+    np.testing.assert_allclose(rig.models[0].rays(g)[1], m.rays(g)[1], atol=1e-12)
 
 
-@pytest.mark.parametrize("name,size,low,high", [
-    ("nrf_0731_metadata.json", None, 15, 30),  # model grid = the PNG's (cameras.json)
-    ("nlf_0670_metadata.json", "5120x3840", 40, 80),  # the full sensor
+@pytest.mark.parametrize("name,size", [
+    ("nrf_0731_metadata.json", None),  # model grid = the PNG's (cameras.json)
+    ("nlf_0670_metadata.json", "5120x3840"),  # the full sensor
 ])
-def test_real_perseverance_cahvore_fisheye_is_refused_with_its_residual(
-        tmp_path, capsys, name, size, low, high):
+def test_real_perseverance_cahvore_fisheye_is_kept(tmp_path, capsys, name, size):
     """Perseverance Navcam CAHVORE, type 2 (fisheye, linearity 0) over 96 x 73 deg: not a
-    pinhole + five terms; the one line gives the figure; --max-residual above it converts."""
+    pinhole + five terms (the OpenCV approximation is several px off), kept as it is."""
     left = REAL / name
     right = _shifted_partner(left, tmp_path, 0.424)
     extra = ("--image-size", size) if size else ()
-    refused(capsys, [left, right], "fit residual", left, extra)
     out = tmp_path / "calibration.yaml"
-    assert main(["import-calibration", str(left), str(right), "-o", str(out), *extra,
-                 "--max-residual", str(high)]) == 0
-    figure = float(capsys.readouterr().out.split("  fit residual ")[1].split(" px")[0])
-    assert low < figure < high
-    assert load_rig(out).baseline_mm == pytest.approx(424.0, abs=1e-6)
+    assert main(["import-calibration", str(left), str(right), "-o", str(out), *extra]) == 0
+    text = capsys.readouterr().out
+    assert float(text.split("  fit residual ")[1].split(" px")[0]) > 3
+    assert "CAHVORE fisheye" in text
+    rig = load_rig(out)
+    assert rig.baseline_mm == pytest.approx(424.0, abs=1e-6)
+    assert rig.models[0].kind == rig.models[1].kind == "CAHVORE"
+    assert rig.models[0].linearity == 0.0 and rig.models[0].size == rig.image_size
 
 
 @pytest.mark.parametrize("edit,needle", [
-    (lambda m: m.pop("camera_model_component_list"), "without a camera model"),
+    (lambda m: m.pop("camera_model_component_list"), "no camera model"),
     (lambda m: m.update(camera_model_type="PSPH"), "type PSPH is not supported"),
     (lambda m: m.update(camera_model_component_list=";".join(
         m["camera_model_component_list"].split(";")[:3])), "3 components, expected 7"),
@@ -554,13 +564,14 @@ def test_m20_bad_metadata(tmp_path, capsys, edit, needle):
     edit(meta)
     bad = tmp_path / "bad-metadata.json"
     bad.write_text(json.dumps(meta))
-    refused(capsys, [bad, bad], needle, bad, ("--max-residual", "100"))
+    refused(capsys, [bad, bad], needle, bad)
 
 
 # ------------------------------------------------- the same readers behind a session's file
 
 
 def test_session_calibration_yaml_may_be_a_kalibr_camchain_or_opencv_keys(tmp_path):
+    from lunarviz.calibration.importer import load_calibration
     from lunarviz.session import open_session
 
     sess = tmp_path / "sess"
@@ -568,17 +579,22 @@ def test_session_calibration_yaml_may_be_a_kalibr_camchain_or_opencv_keys(tmp_pa
     for name in ("left.png", "right.png"):
         cv2.imwrite(str(sess / name), np.zeros((960, 1280), np.uint8))
     (sess / "calibration.yaml").write_text(_camchain())
-    rig = load_rig(open_session(sess).calibration)
+    session = open_session(sess)
+    rig = load_calibration(session.calibration, session.left_size())
     np.testing.assert_allclose(rig.T, RIG.T, atol=1e-9)
+    with pytest.raises(CalibrationError, match="Kalibr camchain, not lunarviz's"):
+        load_rig(sess / "calibration.yaml")  # lunarviz's own file only
     # stereo_calib's keys in one file: the image size comes from the session's left image
     R1, R2, P1, P2, Q, _, _ = _rectify()
     _fs_write(sess / "calibration.yaml", {
         "M1": RIG.K1, "D1": RIG.D1.reshape(1, 5), "M2": RIG.K2, "D2": RIG.D2.reshape(1, 5),
         "R": RIG.R, "T": RIG.T.reshape(3, 1), "Q": Q})
-    assert_same_rig(load_rig(open_session(sess).calibration))
-    (sess / "left.png").unlink()
+    assert_same_rig(load_calibration(session.calibration, session.left_size()))
     with pytest.raises(CalibrationError, match="image size"):
-        load_rig(sess / "calibration.yaml")
+        load_calibration(sess / "calibration.yaml")
+    with pytest.raises(CalibrationError, match="size 1280x960 in the file, but"):
+        save_rig(RIG, sess / "calibration.yaml")
+        load_calibration(sess / "calibration.yaml", (640, 480))
 
 
 def test_m20_pair_from_two_rover_positions_is_refused(tmp_path, capsys):
@@ -587,8 +603,7 @@ def test_m20_pair_from_two_rover_positions_is_refused(tmp_path, capsys):
     meta = json.loads(right.read_text())
     meta["drive"] += 2
     right.write_text(json.dumps(meta))
-    refused(capsys, [left, right], "share their reference frame", right,
-            ("--max-residual", "100"))
+    refused(capsys, [left, right], "share their reference frame", right)
 
 
 def test_t_unit_and_image_size_checks(tmp_path, capsys):
@@ -659,3 +674,47 @@ def test_matlab_not_a_stereo_struct(tmp_path, capsys):
     refused(capsys, [path], "without a stereoParameters struct", path)
     path.write_bytes(b"MATLAB 5.0 MAT-file garbage" + bytes(200))
     refused(capsys, [path], "unreadable MAT file", path)
+
+
+# ------------------------------------- the real Mars 2020 pairs' models (tests/m20_models.py)
+
+
+@pytest.mark.parametrize("pair,baseline_mm", [("mcz63", 240.7), ("mcz110", 244.0),
+                                              ("navcam", 424.3)])
+def test_real_m20_pair_into_a_session_keeps_models_and_rover_pose(tmp_path, capsys, pair,
+                                                                  baseline_mm):
+    """``import-calibration L R -o SESSION`` writes the two native models (CAHVOR, CAHVORE
+    fisheye) and the left camera's pose in the rover frame; nothing is refused."""
+    import m20_models as m20
+
+    from lunarviz.calibration import camera_models as cm
+
+    gl, gr, size = m20.PAIRS[pair]
+    sess = tmp_path / "sess"
+    sess.mkdir()
+    for name in ("left.png", "right.png"):
+        cv2.imwrite(str(sess / name), np.zeros((size[1], size[0]), np.uint8))
+    paths = []
+    for name, g in (("L.IMG", gl), ("R.IMG", gr)):
+        (tmp_path / name).write_text(m20.label_text(g, size), encoding="latin-1")
+        paths.append(str(tmp_path / name))
+    assert main(["import-calibration", *paths, "-o", str(sess)]) == 0
+    text = capsys.readouterr().out
+    assert "camera models kept" in text and "ROVER_NAV_FRAME" in text
+    rig = load_rig(sess / "calibration.yaml")
+    ml, mr = cm.from_label(gl, size), cm.from_label(gr, size)
+    assert rig.native and rig.image_size == size
+    for got, want in zip(rig.models, (ml, mr)):
+        assert got.kind == want.kind and got.frame == want.frame
+        g = np.array([[0.0, 0.0], [size[0] - 1.0, size[1] - 1.0], [400.5, 300.25]])
+        np.testing.assert_allclose(got.rays(g)[1], want.rays(g)[1], atol=1e-12)
+    assert rig.baseline_mm == pytest.approx(1000 * np.linalg.norm(mr.C - ml.C), abs=1e-6)
+    assert rig.baseline_mm == pytest.approx(baseline_mm, abs=1.0)
+    # the left camera's pose in the rover frame: its centre maps to the origin, its axis
+    # (within the OpenCV approximation's small turn of the frame) to +z
+    M = rig.models_to_left()
+    np.testing.assert_allclose(M[:3, :3] @ ml.C + M[:3, 3], 0, atol=1e-9)
+    z = rig.R_left @ ml.A
+    assert z[2] > np.cos(np.radians(1.0))
+    # the rover frame's z points down: the camera is ~1.9-2.0 m above its origin
+    assert 1.85 < -ml.C[2] < 2.0

@@ -45,7 +45,7 @@ from __future__ import annotations
 
 import math
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -104,6 +104,13 @@ class CameraModel:
         raise NotImplementedError
 
     def as_dict(self) -> dict:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def with_pixels(self, sx: float, ox: float, sy: float | None = None,
+                    oy: float | None = None, size=None) -> CameraModel:  # pragma: no cover
+        """The same camera for another pixel grid, ``x' = sx x + ox``, ``y' = sy y + oy``
+        (a crop: s = 1, o = -first pixel; a block average by k: s = 1/k,
+        o = (1/k - 1)/2)."""
         raise NotImplementedError
 
     @property
@@ -170,6 +177,14 @@ class Pinhole(CameraModel):
         R = np.asarray(R, np.float64)
         return Pinhole(self.K, self.D, np.asarray(self.R, np.float64) @ R.T,
                        R @ self.C + np.asarray(t, np.float64), self.size, self.frame)
+
+    def with_pixels(self, sx, ox, sy=None, oy=None, size=None) -> Pinhole:
+        sy, oy = (sx, ox) if sy is None else (sy, oy)
+        S = np.array([[sx, 0.0, ox], [0.0, sy, oy], [0.0, 0.0, 1.0]])
+        if np.any(np.asarray(self.D) != 0) and sx != sy:
+            raise CalibrationError("a pinhole with distortion cannot be rescaled anisotropically")
+        return Pinhole(S @ np.asarray(self.K, np.float64), self.D, self.R, self.C, size,
+                       self.frame)
 
     def as_dict(self) -> dict:
         return {"type": self.kind, "K": np.asarray(self.K).tolist(),
@@ -240,6 +255,13 @@ class CAHV(CameraModel):
 
     def moved(self, R: np.ndarray, t: np.ndarray) -> CAHV:
         return CAHV(**self._moved_vectors(R, t), size=self.size, frame=self.frame)
+
+    def with_pixels(self, sx, ox, sy=None, oy=None, size=None) -> CAHV:
+        # x' = sx (P-C).H / (P-C).A + ox = (P-C).(sx H + ox A) / (P-C).A: only the final CAHV
+        # stage sees pixels (the distortion of CAHVOR / CAHVORE acts on the rays)
+        sy, oy = (sx, ox) if sy is None else (sy, oy)
+        return replace(self, H=sx * self.H + ox * self.A, V=sy * self.V + oy * self.A,
+                       size=None if size is None else (int(size[0]), int(size[1])))
 
     def as_dict(self) -> dict:
         return {"type": self.kind, **{k: np.asarray(getattr(self, k)).tolist()

@@ -14,20 +14,22 @@ Readers (each file's format is recognised from its content, not its name):
 * Kalibr's ``camchain.yaml`` (cam0, cam1: pinhole-radtan; ``T_cn_cnm1`` of cam1 is the rig);
 * MATLAB's stereoParameters saved as a struct (``.mat``; Katwijk's LocCam/PanCam form):
   R = RotationOfCamera2', T = TranslationOfCamera2, principal points made 0-based;
-* CAHV / CAHVOR (PDS3 labels, ``.img`` / ``.lbl``) and CAHVORE (Mars 2020 raw-feed
-  ``*-metadata.json``) camera models, a pair for the rig. CAHV is exactly a pinhole (K, R, t
-  from the vectors); CAHVOR / CAHVORE are fitted to OpenCV's model (k1 k2 p1 p2 k3, K and a
-  small rotation of the camera frame) over the image, and the fit is checked both ways on a
-  grid: model rays projected by the OpenCV model, and OpenCV rays projected by the model.
-  A model not represented within ``max_residual_px`` is refused with the figure.
+* CAHV / CAHVOR / CAHVORE camera models (PDS3 labels, ``.img`` / ``.lbl``; Mars 2020 raw-feed
+  ``*-metadata.json``), a pair for the rig: kept as they are
+  (:mod:`lunarviz.calibration.camera_models`, in the rover frame) for lunarviz to rectify
+  with. The rig's K, D, R, T are then OpenCV's approximation of the models, for the files
+  other tools read: exact for CAHV (K, R, t from the vectors); CAHVOR / CAHVORE fitted to
+  OpenCV's model (k1 k2 p1 p2 k3, K and a small rotation of the camera frame) over the image,
+  the fit's residual reported (grid rays projected both ways), never a reason to refuse.
 
-Units: T in mm. ROS, Kalibr and the rover models are in metres (converted); OpenCV's
-stereo_calib writes T in the unit of its square size, taken as mm unless ``t_unit`` says.
+Units: T in mm. ROS, Kalibr and the rover models are in metres (converted; the models keep
+their metres); OpenCV's stereo_calib writes T in the unit of its square size, taken as mm
+unless ``t_unit`` says.
 
 Conventions of the sources: ROS's R rotates the camera frame into the rectified one (OpenCV's
 R1/R2), its P is the rectified projection (OpenCV's P1/P2); Kalibr's ``T_cn_cnm1`` maps cam0
 points into cam1 (X_1 = T X_0, metres). CAHV: a point P images at ``x = (P-C).H / (P-C).A``,
-``y = (P-C).V / (P-C).A`` (:mod:`lunarviz.rutfinding.groundview` reads the vectors).
+``y = (P-C).V / (P-C).A``.
 """
 
 from __future__ import annotations
@@ -41,10 +43,10 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import CalibrationError, InputError
-from .rig import StereoRig, make_rig, note_ignored_keys
+from . import camera_models as cm
+from .rig import StereoRig, _read_filestorage, load_rig, make_rig, note_ignored_keys
 
 T_UNITS_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
-MAX_RESIDUAL_PX = 0.1
 
 
 @dataclass(frozen=True)
@@ -55,8 +57,9 @@ class Imported:
         rig: the stereo rig (T in mm, X_right = R X_left + T).
         kind: the source format, e.g. ``"Kalibr camchain"``.
         read: one line per source file: what was read from it.
-        residual_px: for fitted models, the largest grid residual of the fit (px), both
-            cameras and both ways; None when the conversion is exact.
+        residual_px: for CAHVOR / CAHVORE models, the largest grid residual (px, both
+            cameras, both ways) of the OpenCV approximation written as K, D for other tools;
+            None when that is exact. lunarviz itself uses the models.
         notes: remarks (a principal point outside the image, dropped skew, ...).
     """
 
@@ -110,8 +113,6 @@ def _sniff(path: Path) -> _Src:
             f"camera_model_component_list"
         )
     if stripped.startswith("%YAML") or stripped.startswith("<?xml"):
-        from .rig import _read_filestorage
-
         data = _read_filestorage(path)
         if "K1" in data or "K2" in data:
             return _Src(path, "own", data)
@@ -338,7 +339,6 @@ def _unit(t_unit: str | None, default: str) -> float:
 
 def import_calibration(
     paths, image_size: tuple[int, int] | None = None, t_unit: str | None = None,
-    max_residual_px: float = MAX_RESIDUAL_PX,
 ) -> Imported:
     """Read a calibration from ``paths`` (one file, or the files of a pair in the order left,
     right[, extrinsics]); ``image_size`` (w, h) where the files carry none (or to check it);
@@ -358,7 +358,7 @@ def import_calibration(
     if kinds == ["matlab"] and len(srcs) == 1:
         return _read_matlab(srcs[0], image_size, t_unit)
     if set(kinds) <= {"pds", "m20"}:
-        return _read_cmod_pair(srcs, image_size, t_unit, max_residual_px)
+        return _read_cmod_pair(srcs, image_size, t_unit)
     names = ", ".join(f"{s.path} ({KIND_NAMES[s.kind]})" for s in srcs)
     raise CalibrationError(
         f"cannot make a stereo rig of {names}: give one lunarviz or Kalibr file, OpenCV "
@@ -373,16 +373,21 @@ KIND_NAMES = {"own": "lunarviz calibration", "opencv": "OpenCV FileStorage", "ro
 
 
 def _read_own(src: _Src, image_size, t_unit) -> Imported:
-    from .rig import OPTIONAL_KEYS, REQUIRED_KEYS, load_rig
+    from .rig import OPTIONAL_KEYS, REQUIRED_KEYS, is_model_key
 
     rig = load_rig(src.path)
+    if t_unit and t_unit != "mm" and rig.models is not None:
+        raise CalibrationError(f"{src.path}: --t-unit {t_unit}: the file's camera models fix "
+                               f"the baseline (metres), T is in mm")
     if t_unit and t_unit != "mm":
         rig = make_rig(rig.K1, rig.D1, rig.K2, rig.D2, rig.R, rig.T * _unit(t_unit, "mm"),
-                       rig.image_size, rig.meta, str(src.path))
+                       rig.image_size, rig.meta, str(src.path), rig.models, rig.R_left)
     _check_size(src, rig.image_size, image_size)
-    extra = [k for k in src.data if k not in REQUIRED_KEYS + OPTIONAL_KEYS]
+    extra = [k for k in src.data if k not in REQUIRED_KEYS + OPTIONAL_KEYS
+             and not is_model_key(k)]
     return Imported(rig, "lunarviz calibration", (
         f"{src.path}: lunarviz calibration (K1 D1 K2 D2 R T image_size"
+        + (f", {rig.models[0].kind}/{rig.models[1].kind} models" if rig.models else "")
         + (f"; ignored {', '.join(extra)}" if extra else "") + ")",))
 
 
@@ -644,167 +649,19 @@ def _read_matlab(src: _Src, image_size, t_unit) -> Imported:
 
 CMOD_TYPES = ("CAHV", "CAHVOR", "CAHVORE")
 GRID = (33, 25)  # residual grid over the image (columns, rows), corners included
-FIT_GRID = (41, 31)
+FIT_GRID = (25, 19)
 RANGE_M = 2.0  # points along the model's rays (matters only for a non-central CAHVORE)
 
 
-@dataclass(frozen=True)
-class CameraVectors:
-    """A CAHV, CAHVOR or CAHVORE camera model (Yakimovsky & Cunningham; Gennery 2001).
-
-    Attributes:
-        kind: "CAHV", "CAHVOR" or "CAHVORE".
-        C: (3,) centre (metres, the model's frame); A: (3,) unit axis; H, V: (3,) model px.
-        O: (3,) unit optical axis and R: (3,) radial terms (CAHVOR, CAHVORE), E: (3,)
-            entrance-pupil terms and linearity (CAHVORE: 1 perspective, 0 fisheye).
-        frame: the reference frame the label names, or None.
-        size: (w, h) of the image the label describes, or None.
-    """
-
-    kind: str
-    C: np.ndarray
-    A: np.ndarray
-    H: np.ndarray
-    V: np.ndarray
-    O: np.ndarray | None = None  # noqa: E741 (the model's name)
-    R: np.ndarray | None = None
-    E: np.ndarray | None = None
-    linearity: float = 1.0
-    frame: str | None = None
-    size: tuple[int, int] | None = None
-
-    def project(self, P: np.ndarray) -> np.ndarray:
-        """(N, 2) model pixels of points P (N, 3)."""
-        d = P - self.C
-        if self.kind != "CAHV":
-            zeta = d @ self.O
-            lamv = d - zeta[:, None] * self.O
-            lam = np.linalg.norm(lamv, axis=1)
-            if self.kind == "CAHVOR":
-                tau = (lam / zeta) ** 2
-                mu = self.R[0] + self.R[1] * tau + self.R[2] * tau ** 2
-                d = d + mu[:, None] * lamv
-            else:
-                theta = np.arctan2(lam, zeta)
-                for _ in range(50):  # the ray from the entrance pupil C + s(theta) O to P
-                    f = (zeta - self._shift(theta)) * np.sin(theta) - lam * np.cos(theta)
-                    h = 1e-7
-                    f2 = (zeta - self._shift(theta + h)) * np.sin(theta + h) \
-                        - lam * np.cos(theta + h)
-                    step = f / np.where(np.abs(f2 - f) > 0, (f2 - f) / h, 1.0)
-                    theta = theta - step
-                    if np.all(np.abs(step) < 1e-13):
-                        break
-                chi = self._chi(theta)
-                chip = (1 + self.R[0]) * chi + self.R[1] * chi ** 3 + self.R[2] * chi ** 5
-                u = lamv / np.where(lam > 0, lam, 1.0)[:, None]
-                d = self.O[None, :] + chip[:, None] * u
-        za = d @ self.A
-        return np.stack([(d @ self.H) / za, (d @ self.V) / za], axis=1)
-
-    def rays(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Origins (N, 3) and unit directions (N, 3) of the rays of model pixels xy (N, 2)."""
-        x, y = xy[:, :1], xy[:, 1:]
-        w = np.cross(self.V - y * self.A, self.H - x * self.A)
-        w = w * np.sign(w @ self.A)[:, None]
-        origin = np.broadcast_to(self.C, w.shape).copy()
-        if self.kind != "CAHV":
-            wo = w / (w @ self.O)[:, None]
-            lamv = wo - self.O
-            lp = np.linalg.norm(lamv, axis=1)
-            u = lamv / np.where(lp > 0, lp, 1.0)[:, None]
-            r0, r1, r2 = self.R
-            t = lp.copy()  # both models: lp = t (1 + r0 + r1 t^2 + r2 t^4), solved for t
-            for _ in range(100):
-                g = (1 + r0) * t + r1 * t ** 3 + r2 * t ** 5 - lp
-                dg = (1 + r0) + 3 * r1 * t ** 2 + 5 * r2 * t ** 4
-                step = g / dg
-                t = t - step
-                if np.all(np.abs(step) < 1e-14):
-                    break
-            if self.kind == "CAHVOR":
-                w = self.O[None, :] + t[:, None] * u
-            else:
-                theta = self._theta(t)
-                w = np.cos(theta)[:, None] * self.O + np.sin(theta)[:, None] * u
-                origin = origin + self._shift(theta)[:, None] * self.O
-        return origin, w / np.linalg.norm(w, axis=1)[:, None]
-
-    def _chi(self, theta):
-        L = self.linearity
-        if L > 1e-15:
-            return np.tan(L * theta) / L
-        if L < -1e-15:
-            return np.sin(L * theta) / L
-        return theta
-
-    def _theta(self, chi):
-        L = self.linearity
-        if L > 1e-15:
-            return np.arctan(L * chi) / L
-        if L < -1e-15:
-            return np.arcsin(np.clip(L * chi, -1, 1)) / L
-        return chi
-
-    def _shift(self, theta):
-        if self.E is None:
-            return np.zeros_like(theta)
-        t2 = theta * theta
-        st = np.where(np.abs(theta) > 1e-8, theta / np.where(theta == 0, 1, np.sin(theta)), 1.0)
-        return (st - 1.0) * (self.E[0] + self.E[1] * t2 + self.E[2] * t2 * t2)
-
-
-def _vec3(src: _Src, name: str, text: str) -> np.ndarray:
-    """Three numbers "a, b, c" (stricter than groundview's reader: NaN and extra values are
-    refused, not skipped)."""
-    items = [x.strip() for x in text.strip().strip("()").split(",")]
-    try:
-        v = np.array([float(x) for x in items], float)
-    except ValueError:
-        v = np.array([])
-    if v.size != 3:
-        raise CalibrationError(f"{src.path}: {name} ({text.strip()}): expected 3 numbers")
-    if not np.all(np.isfinite(v)):
-        raise CalibrationError(f"{src.path}: {name} contains NaN or infinity")
-    return v
-
-
-def read_camera_model(src: _Src) -> CameraVectors:
-    """The camera model of a PDS3 label or Mars 2020 metadata file."""
-    from ..rutfinding import groundview
-
+def read_camera_model(src: _Src) -> cm.CameraModel:
+    """The camera model of a PDS3 label or Mars 2020 metadata file
+    (:mod:`lunarviz.calibration.camera_models`), with the image size the file gives (the
+    label's IMAGE object, the metadata's ``dimension``) or None."""
     if src.kind == "pds":
         label = src.data
-        g = re.search(r"GROUP\s*=\s*GEOMETRIC_CAMERA_MODEL(.*?)END_GROUP", label, re.S)
-        if g is None:
+        group = cm.label_group(label)
+        if group is None:
             raise CalibrationError(f"{src.path}: PDS label without a GEOMETRIC_CAMERA_MODEL group")
-        group = g.group(1)
-        m = re.search(r"MODEL_TYPE\s*=\s*\"?(\w+)", group)
-        kind = m.group(1).upper() if m else "CAHV"
-
-        def comp(k):
-            c = re.search(rf"MODEL_COMPONENT_{k}\s*=\s*\(([^)]*)\)", group)
-            if c is None:
-                raise CalibrationError(f"{src.path}: {kind} model without MODEL_COMPONENT_{k}")
-            return _vec3(src, f"MODEL_COMPONENT_{k}", c.group(1))
-
-        def scalar(k, default):
-            c = re.search(rf"MODEL_COMPONENT_{k}\s*=\s*([-+0-9.eE]+)", group)
-            return float(c.group(1)) if c else default
-
-        if kind not in CMOD_TYPES:
-            raise CalibrationError(
-                f"{src.path}: camera model type {kind} is not supported ({', '.join(CMOD_TYPES)})"
-            )
-        vecs = [comp(k) for k in range(1, {"CAHV": 4, "CAHVOR": 6, "CAHVORE": 7}[kind] + 1)]
-        try:
-            groundview.from_pds_label(label)  # groundview's reader agrees on C, A, H, V
-        except InputError as e:
-            raise CalibrationError(f"{src.path}: {e}") from None
-        mtype, mparm = scalar(8, 1), scalar(9, 0.0)
-        f = re.search(r"REFERENCE_COORD_SYSTEM_NAME\s*=\s*\"?(\w+)", group)
-        fi = re.search(r"REFERENCE_COORD_SYSTEM_INDEX\s*=\s*\(([^)]*)\)", group)
-        frame = (f.group(1) + (f" ({fi.group(1)})" if fi else "")) if f else None
         size = None
         im = re.search(r"OBJECT\s*=\s*IMAGE\s(.*?)END_OBJECT\s*=\s*IMAGE", label, re.S)
         if im:
@@ -812,75 +669,8 @@ def read_camera_model(src: _Src) -> CameraVectors:
             ln = re.search(r"\bLINES\s*=\s*(\d+)", im.group(1))
             if ls and ln:
                 size = (int(ls.group(1)), int(ln.group(1)))
-    else:
-        meta = src.data
-        kind = str(meta.get("camera_model_type", "")).upper()
-        if "camera_model_component_list" not in meta:
-            raise CalibrationError(f"{src.path}: Mars 2020 metadata without a camera model "
-                                   f"(camera_model_component_list)")
-        if kind not in CMOD_TYPES:
-            raise CalibrationError(
-                f"{src.path}: camera model type {kind or 'none'} is not supported "
-                f"({', '.join(CMOD_TYPES)})"
-            )
-        parts = str(meta["camera_model_component_list"]).split(";")
-        n = {"CAHV": 4, "CAHVOR": 6, "CAHVORE": 7}[kind]
-        if len(parts) < n:
-            raise CalibrationError(
-                f"{src.path}: {kind} model with {len(parts)} components, expected {n}")
-        vecs = [_vec3(src, f"camera model component {i + 1}", parts[i]) for i in range(n)]
-        try:
-            groundview.from_m20_metadata(meta)
-        except InputError as e:
-            raise CalibrationError(f"{src.path}: {e}") from None
-        try:
-            mtype = float(parts[7]) if len(parts) > 7 else 1
-            mparm = float(parts[8]) if len(parts) > 8 else 0.0
-        except ValueError:
-            raise CalibrationError(f"{src.path}: CAHVORE type/parameter {parts[7:9]} are not "
-                                   f"numbers") from None
-        # the rover frame moves with the rover: a pair's models share site and drive
-        frame = (f"rover frame at site {meta['site']} drive {meta['drive']}"
-                 if "site" in meta and "drive" in meta else None)
-        size = None
-        dim = re.findall(r"\d+", str(meta.get("dimension", "")))
-        if len(dim) == 2:
-            size = (int(dim[0]), int(dim[1]))
-    linearity = 1.0
-    if kind == "CAHVORE":
-        linearity = {1: 1.0, 2: 0.0}.get(int(mtype), mparm if int(mtype) == 3 else None)
-        if linearity is None:
-            raise CalibrationError(f"{src.path}: CAHVORE model type {mtype:g} is not 1, 2 or 3")
-    C, A, H, V = vecs[:4]
-    nA = np.linalg.norm(A)
-    if abs(nA - 1) > 1e-3:
-        raise CalibrationError(f"{src.path}: the model's A is not a unit vector (|A| = {nA:g})")
-    O = R = E = None  # noqa: E741
-    if kind != "CAHV":
-        O, R = vecs[4] / np.linalg.norm(vecs[4]), vecs[5]  # noqa: E741
-    if kind == "CAHVORE":
-        E = vecs[6]
-    return CameraVectors(kind, C, A / nA, H, V, O, R, E, float(linearity), frame, size)
-
-
-def cahv_pinhole(m: CameraVectors, where) -> tuple[np.ndarray, np.ndarray, float]:
-    """K (3, 3, no skew), R_cam (world -> camera, rows x right, y down, z = A) and the skew
-    (px) of the CAHV part of ``m``: ``x = fx X/Z + skew Y/Z + cx``, ``y = fy Y/Z + cy``."""
-    a = m.A
-    hc, vc = float(a @ m.H), float(a @ m.V)
-    Hp, Vp = m.H - hc * a, m.V - vc * a
-    fy = float(np.linalg.norm(Vp))
-    if fy <= 0:
-        raise CalibrationError(f"{where}: the model's V is parallel to A (non-positive focal)")
-    e2 = Vp / fy
-    e1 = np.cross(e2, a)
-    fx, skew = float(Hp @ e1), float(Hp @ e2)
-    if fx <= 0:
-        raise CalibrationError(
-            f"{where}: non-positive focal length fx {fx:g} (H points left of V x A: mirrored axes)"
-        )
-    K = np.array([[fx, 0.0, hc], [0.0, fy, vc], [0.0, 0.0, 1.0]])
-    return K, np.stack([e1, e2, a]), skew
+        return cm.from_label(group, size, where=str(src.path))
+    return cm.from_m20_metadata(src.data, where=str(src.path))
 
 
 def _grid(size, n) -> np.ndarray:
@@ -889,35 +679,40 @@ def _grid(size, n) -> np.ndarray:
     return np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
 
 
-def grid_residual(m: CameraVectors, K, D, R_cam, size, n=GRID) -> float:
+def grid_residual(m: cm.CameraModel, K, D, R_cam, size, n=GRID) -> float:
     """Largest pixel distance, over a grid of the image, between the model and the OpenCV
-    camera (K, D, R_cam at the model's C), rays projected both ways: the model's rays by
+    camera (K, D, R_cam at the model's centre), rays projected both ways: the model's rays by
     OpenCV, and OpenCV's rays by the model."""
     import cv2
 
     g = _grid(size, n)
     o, d = m.rays(g)
-    X = (o + RANGE_M * d - m.C) @ R_cam.T
+    X = (o + RANGE_M * d - m.center) @ R_cam.T
     p1, _ = cv2.projectPoints(X.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K, D)
     e1 = np.linalg.norm(p1.reshape(-1, 2) - g, axis=1)
     crit = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-14)
     xn = cv2.undistortPoints(g.reshape(-1, 1, 2), K, D, criteria=crit).reshape(-1, 2)
     rays = np.hstack([xn, np.ones((len(xn), 1))]) @ R_cam
-    P = m.C + RANGE_M * rays / np.linalg.norm(rays, axis=1)[:, None]
+    P = m.center + RANGE_M * rays / np.linalg.norm(rays, axis=1)[:, None]
     e2 = np.linalg.norm(m.project(P) - g, axis=1)
     return float(max(np.nanmax(e1), np.nanmax(e2)))
 
 
-def fit_opencv(m: CameraVectors, size, where) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def fit_opencv(m: cm.CameraModel, size, where) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """K, D (5,), R_cam of OpenCV's pinhole + k1 k2 p1 p2 k3 fitted to ``m`` over the image
-    (least squares over a grid of the model's rays; the camera frame may turn a little)."""
+    (least squares over a grid of the model's rays; the camera frame may turn a little).
+    Only for files other tools read (OpenCV's K and D): lunarviz uses the model itself."""
     import cv2
     from scipy.optimize import least_squares
 
-    K0, R0, _ = cahv_pinhole(m, where)
+    try:
+        K0, R0, _ = m.pinhole()
+    except CalibrationError as e:
+        raise CalibrationError(f"{where}: {str(e)}") from None
     g = _grid(size, FIT_GRID)
     o, d = m.rays(g)
-    obj = ((o + RANGE_M * d - m.C) @ R0.T).reshape(-1, 1, 3)
+    ok = np.all(np.isfinite(d), axis=1)
+    g, obj = g[ok], ((o + RANGE_M * d - m.center)[ok] @ R0.T).reshape(-1, 1, 3)
 
     def unpack(p):
         K = np.array([[p[3], 0, p[5]], [0, p[4], p[6]], [0, 0, 1.0]])
@@ -934,13 +729,68 @@ def fit_opencv(m: CameraVectors, size, where) -> tuple[np.ndarray, np.ndarray, n
         return np.hstack([J[:, 0:3], J[:, 6:10], J[:, 10:15]])
 
     p0 = np.concatenate([np.zeros(3), [K0[0, 0], K0[1, 1], K0[0, 2], K0[1, 2]], np.zeros(5)])
-    sol = least_squares(res, p0, jac=jac, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15,
-                        max_nfev=2000)
+    sol = least_squares(res, p0, jac=jac, method="lm", xtol=1e-12, ftol=1e-12, gtol=1e-12,
+                        max_nfev=400)
     r, K, D = unpack(sol.x)
     return K, D, cv2.Rodrigues(r)[0] @ R0
 
 
-def _read_cmod_pair(srcs, image_size, t_unit, max_residual_px) -> Imported:
+def rig_from_models(left: cm.CameraModel, right: cm.CameraModel,
+                    size: tuple[int, int] | None = None, source: str = "camera models",
+                    t_unit: str | None = None) -> tuple[StereoRig, list[float], list[str]]:
+    """A :class:`StereoRig` holding two native camera models (C in metres, one frame).
+
+    The rig's K1 D1 K2 D2 R T are OpenCV's approximation of the models (exact for CAHV
+    without skew; CAHVOR and CAHVORE fitted by :func:`fit_opencv`): what other tools read from
+    lunarviz's file. lunarviz rectifies with the models themselves
+    (:mod:`lunarviz.stereo.epipolar`). The left-camera frame (of every point lunarviz
+    reconstructs, and of R, T) is the approximation's left camera at the left model's centre;
+    ``rig.R_left`` turns the models' frame into it.
+
+    Returns:
+        (rig, [left, right] approximation residuals in px (grid rays projected both ways;
+        0 for an exact CAHV), notes).
+    """
+    from dataclasses import replace
+
+    size = size or left.size or right.size
+    if size is None:
+        raise CalibrationError(f"{source}: the models give no image size: give --image-size WxH")
+    size = (int(size[0]), int(size[1]))
+    if left.frame and right.frame and left.frame != right.frame:
+        raise CalibrationError(
+            f"{source}: right model in frame {right.frame}, the left one in {left.frame}: "
+            f"a pair's models must share their reference frame")
+    cams, residuals, notes = [], [], []
+    for m, side in ((left, "left"), (right, "right")):
+        if m.kind == "CAHV":  # exactly a pinhole (a skew, if any, is dropped from K)
+            try:
+                K, Rc, skew = m.pinhole()
+            except CalibrationError as e:
+                raise CalibrationError(f"{source} ({side}): {str(e)}") from None
+            D = np.zeros(5)
+            r = grid_residual(m, K, D, Rc, size)
+            if abs(skew) > 0:
+                notes.append(f"{side}: CAHV skew {skew:.3g} px dropped from K (the model keeps "
+                             f"it): {r:.2g} px at most")
+        else:
+            K, D, Rc = fit_opencv(m, size, f"{source} ({side})")
+            r = grid_residual(m, K, D, Rc, size)
+        residuals.append(r)
+        cx, cy = K[0, 2], K[1, 2]
+        if not (0 <= cx < size[0] and 0 <= cy < size[1]):
+            notes.append(f"{side}: principal point ({cx:.1f}, {cy:.1f}) lies outside the "
+                         f"{size[0]}x{size[1]} image: check --image-size (the model's pixel grid)")
+        cams.append((K, D, Rc))
+    (K1, D1, R1), (K2, D2, R2) = cams
+    R = R2 @ R1.T
+    T = R2 @ (left.center - right.center) * _unit(t_unit, "m")
+    rig = make_rig(K1, D1, K2, D2, R, T, size, source=source,
+                   models=(replace(left, size=size), replace(right, size=size)), R_left=R1)
+    return rig, residuals, notes
+
+
+def _read_cmod_pair(srcs, image_size, t_unit) -> Imported:
     if len(srcs) != 2:
         raise CalibrationError(
             f"{srcs[0].path}: a camera model gives one camera: give two (left, right)"
@@ -954,9 +804,15 @@ def _read_cmod_pair(srcs, image_size, t_unit, max_residual_px) -> Imported:
             f"{s2.path}: model in frame {m2.frame}, the left one ({s1.path}) in {m1.frame}: "
             f"a pair's models must share their reference frame"
         )
-    notes = []
     sizes = []
     for s, m in zip(srcs, models):
+        # a product's model is for its own pixels (the raw feed's metadata gives the browse
+        # image's size, not necessarily the model's grid)
+        if (s.kind == "pds" and image_size is not None and m.size is not None
+                and tuple(image_size) != m.size):
+            raise CalibrationError(
+                f"{s.path}: the model is for the label's {m.size[0]}x{m.size[1]} image, the "
+                f"images are {image_size[0]}x{image_size[1]}")
         size = image_size or m.size
         if size is None:
             raise CalibrationError(
@@ -967,42 +823,50 @@ def _read_cmod_pair(srcs, image_size, t_unit, max_residual_px) -> Imported:
             f"{s2.path}: image {sizes[1][0]}x{sizes[1][1]} differs from the left's "
             f"{sizes[0][0]}x{sizes[0][1]} ({s1.path}); give --image-size WxH"
         )
-    size = sizes[0]
-    cams, read, worst = [], [], 0.0
+    for s, m in zip(srcs, models):
+        if m.kind == "CAHV":
+            try:
+                m.pinhole()
+            except CalibrationError as e:
+                raise CalibrationError(f"{s.path}: {str(e)}") from None
+    rig, residuals, notes = rig_from_models(m1, m2, sizes[0], f"{s1.path} + {s2.path}", t_unit)
+    notes = [n.replace("left:", f"{s1.path}:", 1).replace("right:", f"{s2.path}:", 1)
+             for n in notes]
+    read = []
+    for s, m, side, r in ((s1, m1, "left", residuals[0]), (s2, m2, "right", residuals[1])):
+        kind = m.kind + (f" {cm.LINEARITY_TYPES[m.mtype]}" if m.kind == "CAHVORE" else "")
+        read.append(f"{s.path}: {kind} ({side}" + (f", frame {m.frame}" if m.frame else "")
+                    + (f", OpenCV approximation {r:.4f} px" if m.kind != "CAHV" else "") + ")")
     fitted = any(m.kind != "CAHV" for m in models)
-    for s, m, side in ((s1, m1, "left"), (s2, m2, "right")):
-        if m.kind == "CAHV":  # exactly a pinhole (a skew, if any, is dropped and measured)
-            K, Rc, skew = cahv_pinhole(m, s.path)
-            D = np.zeros(5)
-            r = grid_residual(m, K, D, Rc, size)
-            if abs(skew) > 0:
-                notes.append(f"{s.path}: CAHV skew {skew:.3g} px dropped (lunarviz's K has "
-                             f"none): {r:.2g} px at most")
-        else:
-            K, D, Rc = fit_opencv(m, size, s.path)
-            r = grid_residual(m, K, D, Rc, size)
-        if r > max_residual_px:
-            raise CalibrationError(
-                f"{s.path}: {m.kind} model not represented by OpenCV's distortion model within "
-                f"{max_residual_px:g} px: fit residual {r:.3f} px over the {size[0]}x{size[1]} "
-                f"image"
-            )
-        worst = max(worst, r)
-        cx, cy = K[0, 2], K[1, 2]
-        if not (0 <= cx < size[0] and 0 <= cy < size[1]):
-            notes.append(f"{s.path}: principal point ({cx:.1f}, {cy:.1f}) lies outside the "
-                         f"{size[0]}x{size[1]} image: check --image-size (the model's pixel grid)")
-        cams.append((K, D, Rc, m))
-        read.append(f"{s.path}: {m.kind} ({side}"
-                    + (f", frame {m.frame}" if m.frame else "")
-                    + (f", fit residual {r:.4f} px" if m.kind != "CAHV" else "") + ")")
-    (K1, D1, R1, m1), (K2, D2, R2, m2) = cams
-    R = R2 @ R1.T
-    T = R2 @ (m1.C - m2.C) * _unit(t_unit, "m")
-    rig = make_rig(K1, D1, K2, D2, R, T, size, source=f"{s1.path} + {s2.path}")
     kind = "+".join(sorted({m1.kind, m2.kind}, key=CMOD_TYPES.index)) + " camera models"
-    return Imported(rig, kind, tuple(read), worst if fitted else None, tuple(notes))
+    return Imported(rig, kind, tuple(read), max(residuals) if fitted else None, tuple(notes))
 
 
-__all__ = ["CameraVectors", "Imported", "import_calibration", "parse_image_size", "parse_yaml",
-           "read_camera_model"]
+def load_calibration(path, image_size: tuple[int, int] | None = None) -> StereoRig:
+    """A session's calibration file, in any one-file format :func:`import_calibration` reads:
+    lunarviz's own (also with its camera models), a Kalibr ``camchain.yaml``, or OpenCV
+    stereo_calib's keys (M1 D1 M2 D2 R T) in one file, whose image size is ``image_size``
+    (the session's left image's). Raises CalibrationError."""
+    path = Path(path)
+    src = _sniff(path)
+    if src.kind == "own":
+        rig = load_rig(path)
+        if image_size is not None:
+            _check_size(src, rig.image_size, image_size)
+        return rig
+    if src.kind in ("opencv", "kalibr"):
+        try:
+            return import_calibration([path], image_size).rig
+        except CalibrationError as e:
+            if image_size is None and "image size" in str(e):
+                raise CalibrationError(
+                    f"{path}: OpenCV stereo_calib keys carry no image size, and no left image "
+                    f"was given to take it from") from None
+            raise
+    raise CalibrationError(
+        f"{path}: a {KIND_NAMES[src.kind]} is not a calibration file by itself: convert it "
+        f"with lunarviz import-calibration")
+
+
+__all__ = ["Imported", "fit_opencv", "import_calibration", "load_calibration",
+           "parse_image_size", "parse_yaml", "read_camera_model", "rig_from_models"]

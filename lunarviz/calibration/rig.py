@@ -1,8 +1,17 @@
 """The stereo rig: intrinsics, distortion and extrinsics, and the calibration-file contract.
 
-Conventions (DESIGN.md, "Calibration file"): ``X_right = R @ X_left + T``, T in millimetres,
-as ``cv2.stereoCalibrate`` returns them; K 3x3, D 1x5 (k1, k2, p1, p2, k3); image_size [w, h].
-Files are YAML in OpenCV FileStorage form or JSON with the same keys.
+Conventions: ``X_right = R @ X_left + T``, T in millimetres, as ``cv2.stereoCalibrate``
+returns them; K 3x3, D 1x5 (k1, k2, p1, p2, k3); image_size [w, h]. Files are YAML in OpenCV
+FileStorage form or JSON with the same keys.
+
+A rig may also hold the two cameras' native models (:mod:`lunarviz.calibration.camera_models`:
+CAHV, CAHVOR, CAHVORE, in their own frame, e.g. the rover's, metres), written as the keys
+``cmod_left_*`` / ``cmod_right_*`` (type, C, A, H, V, O, R, E, mtype, mparm, frame) and
+``R_left`` (models' frame -> left-camera frame). K, D, R, T are then OpenCV's approximation
+of the models (for other tools); lunarviz rectifies with the models.
+
+This module reads lunarviz's own file only; :func:`lunarviz.calibration.importer.load_calibration`
+reads every one-file format a session's calibration file may be.
 """
 
 from __future__ import annotations
@@ -18,6 +27,7 @@ import numpy as np
 
 from .. import atomic
 from ..errors import CalibrationError
+from . import camera_models as cm
 
 REQUIRED_KEYS = ("K1", "D1", "K2", "D2", "R", "T", "image_size")
 OPTIONAL_KEYS = ("rms_px", "board", "square_mm", "views", "created_by")
@@ -37,6 +47,11 @@ class StereoRig:
         T: (3,) translation in mm, ``X_right = R @ X_left + T``.
         image_size: (width, height) in pixels.
         meta: optional extra keys (rms_px, board, ...), passed through to the file.
+        models: None, or the (left, right) native camera models
+            (:class:`lunarviz.calibration.camera_models.CameraModel`, one frame, metres); K, D,
+            R, T are then their OpenCV approximation.
+        R_left: with ``models``: (3, 3) rotation from the models' frame into the left-camera
+            frame (whose origin is the left model's centre).
     """
 
     K1: np.ndarray
@@ -47,6 +62,23 @@ class StereoRig:
     T: np.ndarray
     image_size: tuple[int, int]
     meta: dict = field(default_factory=dict, compare=False)
+    models: tuple | None = field(default=None, compare=False)
+    R_left: np.ndarray | None = field(default=None, compare=False)
+
+    @property
+    def native(self) -> bool:
+        """True when the rig holds the cameras' own models (rectified through them)."""
+        return self.models is not None
+
+    def models_to_left(self) -> np.ndarray:
+        """(4, 4) homogeneous map of the models' frame (metres) into the left-camera frame
+        (mm). Raises CalibrationError when the rig holds no models."""
+        if self.models is None or self.R_left is None:
+            raise CalibrationError("this calibration holds no camera models (no rover frame)")
+        M = np.eye(4)
+        M[:3, :3] = 1000.0 * self.R_left
+        M[:3, 3] = -1000.0 * self.R_left @ self.models[0].center
+        return M
 
     @property
     def baseline_mm(self) -> float:
@@ -79,11 +111,57 @@ class StereoRig:
             "image_size": [int(self.image_size[0]), int(self.image_size[1])],
         }
         d.update(self.meta)
+        if self.models is not None:
+            d.update(_model_keys(self.models, self.R_left))
         return d
 
 
+MODEL_SIDES = ("left", "right")
+
+
+def is_model_key(key: str) -> bool:
+    """Whether ``key`` of a calibration file belongs to its camera models."""
+    return key == "R_left" or any(key.startswith(f"cmod_{s}_") for s in MODEL_SIDES)
+
+
+def _model_keys(models, R_left) -> dict:
+    out: dict = {}
+    for side, m in zip(MODEL_SIDES, models):
+        for k, v in m.as_dict().items():
+            if v is not None:
+                out[f"cmod_{side}_{k}"] = v
+    out["R_left"] = np.asarray(R_left, np.float64).tolist()
+    return out
+
+
+def _models_of(data: dict, source: str, size=None):
+    """(models, R_left) from a file's ``cmod_*`` and ``R_left`` keys, or (None, None); the
+    models' image size is the file's ``size``."""
+    if not any(is_model_key(k) for k in data):
+        return None, None
+    models = []
+    for side in MODEL_SIDES:
+        pre = f"cmod_{side}_"
+        d = {k[len(pre):]: data[k] for k in data if k.startswith(pre)}
+        if "type" not in d:
+            raise CalibrationError(f"{source}: {pre}type missing (the {side} camera model)")
+        for k in ("type", "frame"):
+            if k in d and not isinstance(d[k], str):
+                raise CalibrationError(f"{source}: {pre}{k} is not a string")
+        for k in ("mtype", "mparm"):
+            if k in d:
+                d[k] = float(np.asarray(d[k], np.float64).reshape(-1)[0])
+        if size is not None:
+            d["size"] = [int(v) for v in np.asarray(size, np.float64).reshape(-1)[:2]]
+        models.append(cm.from_dict(d, where=f"{source} ({side} camera model)"))
+    if "R_left" not in data:
+        raise CalibrationError(f"{source}: camera models without R_left")
+    return tuple(models), data["R_left"]
+
+
 def make_rig(
-    K1, D1, K2, D2, R, T, image_size, meta: dict | None = None, source: str = "<memory>"
+    K1, D1, K2, D2, R, T, image_size, meta: dict | None = None, source: str = "<memory>",
+    models=None, R_left=None,
 ) -> StereoRig:
     """Validate arrays and build a :class:`StereoRig`; raises CalibrationError naming ``source``."""
 
@@ -123,7 +201,22 @@ def make_rig(
     size = arr("image_size", image_size, (2,))
     if np.any(size < 1) or np.any(size != np.round(size)):
         raise CalibrationError(f"{source}: image_size {size.tolist()} is not two positive integers")
-    return StereoRig(K1a, D1a, K2a, D2a, Ra, Ta, (int(size[0]), int(size[1])), dict(meta or {}))
+    RL = None
+    if models is not None:
+        models = tuple(models)
+        if len(models) != 2 or not all(isinstance(m, cm.CameraModel) for m in models):
+            raise CalibrationError(f"{source}: expected two camera models (left, right)")
+        if R_left is None:
+            raise CalibrationError(f"{source}: camera models without R_left")
+        RL = arr("R_left", R_left, (3, 3))
+        if not np.allclose(RL @ RL.T, np.eye(3), atol=1e-6) or np.linalg.det(RL) < 0:
+            raise CalibrationError(f"{source}: R_left is not a rotation matrix")
+        b = float(np.linalg.norm(models[1].center - models[0].center)) * 1000.0
+        if abs(b - float(np.linalg.norm(Ta))) > 1e-3 * max(b, 1.0):
+            raise CalibrationError(f"{source}: T ({np.linalg.norm(Ta):.3f} mm) disagrees with "
+                                   f"the camera models' baseline ({b:.3f} mm)")
+    return StereoRig(K1a, D1a, K2a, D2a, Ra, Ta, (int(size[0]), int(size[1])), dict(meta or {}),
+                     models, RL)
 
 
 def _dist5(name: str, D, source: str):
@@ -146,14 +239,10 @@ def _dist5(name: str, D, source: str):
     return D
 
 
-def load_rig(path: str | Path, image_size: tuple[int, int] | None = None) -> StereoRig:
-    """Read a calibration file (.yaml/.yml in OpenCV FileStorage form, or .json).
-
-    The same readers as ``lunarviz import-calibration`` stand behind it for the one-file
-    formats a session's ``calibration.yaml`` may be: a Kalibr ``camchain.yaml``, or OpenCV
-    stereo_calib's intrinsics and extrinsics keys (M1 D1 M2 D2 R T) in one file, whose image
-    size is ``image_size`` or, when the file lies in a session folder, its left image's.
-    """
+def load_rig(path: str | Path) -> StereoRig:
+    """Read lunarviz's calibration file (.yaml/.yml in OpenCV FileStorage form, or .json),
+    with its camera models when it holds them. Other formats (Kalibr, OpenCV's stereo_calib
+    keys) are read by :func:`lunarviz.calibration.importer.load_calibration`."""
     path = Path(path)
     if not path.is_file():
         raise CalibrationError(f"{path}: calibration file not found")
@@ -168,55 +257,31 @@ def load_rig(path: str | Path, image_size: tuple[int, int] | None = None) -> Ste
     elif suffix in (".yaml", ".yml", ".xml"):
         try:
             data = _read_filestorage(path)
-        except CalibrationError as e:  # not OpenCV's YAML: perhaps Kalibr's or ROS's
-            other = _plain_yaml(path)
-            if other is None:
-                raise e from None
-            data = other
-        if "K1" not in data and "K2" not in data and (
-                "cam0" in data or any(k in data for k in ("M1", "M2"))):
-            return _import_one(path, image_size)
+        except CalibrationError:
+            head = path.read_bytes()[:65536].decode("utf-8", "replace")
+            if re.search(r"^cam0\s*:", head, re.M):
+                data = {"cam0": None}  # a Kalibr camchain: named below
+            else:
+                raise
     else:
         raise CalibrationError(
             f"{path}: unknown calibration format {suffix!r} (use .yaml or .json)"
         )
     missing = [k for k in REQUIRED_KEYS if k not in data]
+    if missing and ("cam0" in data or "M1" in data):
+        raise CalibrationError(
+            f"{path}: a {'Kalibr camchain' if 'cam0' in data else 'OpenCV stereo_calib file'}, "
+            f"not lunarviz's calibration file: read it with importer.load_calibration, or "
+            f"convert it with lunarviz import-calibration")
     if missing:
         raise CalibrationError(f"{path}: missing key(s) {', '.join(missing)}")
     meta = {k: data[k] for k in OPTIONAL_KEYS if k in data}
-    rig = make_rig(*(data[k] for k in REQUIRED_KEYS), meta=meta, source=str(path))
-    note_ignored_keys(path, [k for k in data if k not in REQUIRED_KEYS + OPTIONAL_KEYS])
+    models, R_left = _models_of(data, str(path), data["image_size"])
+    rig = make_rig(*(data[k] for k in REQUIRED_KEYS), meta=meta, source=str(path),
+                   models=models, R_left=R_left)
+    note_ignored_keys(path, [k for k in data if k not in REQUIRED_KEYS + OPTIONAL_KEYS
+                             and not is_model_key(k)])
     return rig
-
-
-def _plain_yaml(path: Path) -> dict | None:
-    """A YAML file OpenCV's FileStorage refuses (Kalibr, ROS), read by the importer's small
-    YAML reader; None when that fails too (the FileStorage error is then the one to show)."""
-    from .importer import parse_yaml
-
-    try:
-        data = parse_yaml(path.read_text(encoding="utf-8"), path)
-    except (CalibrationError, UnicodeDecodeError):
-        return None
-    return data if isinstance(data, dict) else None
-
-
-def _import_one(path: Path, image_size) -> StereoRig:
-    from .importer import import_calibration
-
-    if image_size is None:
-        from ..session import _find_image
-
-        left = _find_image(path.parent, "left")
-        if left is not None:
-            from PIL import Image
-
-            try:
-                with Image.open(left) as im:
-                    image_size = (int(im.size[0]), int(im.size[1]))
-            except OSError:
-                image_size = None
-    return import_calibration([path], image_size).rig
 
 
 def note_ignored_keys(path: str | Path, keys) -> None:
@@ -308,5 +373,14 @@ def save_rig(rig: StereoRig, path: str | Path) -> Path:
                 fs.write(key, float(value))
             elif isinstance(value, str):
                 fs.write(key, value)
+        if rig.models is not None:
+            for key, value in _model_keys(rig.models, rig.R_left).items():
+                if isinstance(value, str):
+                    fs.write(key, value)
+                elif isinstance(value, (int, float)):
+                    fs.write(key, float(value))
+                else:
+                    a = np.asarray(value, np.float64)
+                    fs.write(key, a if a.ndim == 2 else a.reshape(1, -1))
         fs.release()
     return path

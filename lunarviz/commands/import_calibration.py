@@ -1,11 +1,13 @@
 """``lunarviz import-calibration SRC... -o calibration.yaml``: a calibration file from the files
-users already have (OpenCV, ROS, Kalibr, PDS CAHV/CAHVOR, Mars 2020 CAHVORE)."""
+users already have (OpenCV, ROS, Kalibr, MATLAB, rover camera models: CAHV, CAHVOR, CAHVORE)."""
 
 from __future__ import annotations
 
 import argparse
 import sys
 from pathlib import Path
+
+from .outpaths import add_parents_option, output_file
 
 DESCRIPTION = """\
 Convert a stereo calibration into lunarviz's calibration file (K1, D1, K2, D2, R, T,
@@ -18,10 +20,12 @@ content:
     and the right projection matrix (Tx = -fx B), or from a third file holding R and T
   Kalibr: camchain.yaml (cam0, cam1, pinhole-radtan)
   MATLAB: a .mat holding stereoParameters saved as a struct (struct(stereoParams), cameras too)
-  rover camera models, left then right: PDS3 labels (.img, .lbl: CAHV, CAHVOR) or Mars 2020
-    raw-feed metadata (.json: CAHVORE). CAHV is exactly a pinhole; CAHVOR/CAHVORE are fitted
-    to OpenCV's distortion model over the image and the fit residual (px, grid rays projected
-    both ways) is printed; a model not represented within --max-residual is refused.
+  rover camera models, left then right: PDS3 products or labels (.IMG, .img, .lbl: CAHV,
+    CAHVOR, CAHVORE) or Mars 2020 raw-feed metadata (.json). The models are written as they
+    are (keys cmod_left_*, cmod_right_*, with R_left: the left camera's pose in the models'
+    frame, e.g. the rover's) and lunarviz rectifies through them. K1 D1 K2 D2 R T are then
+    OpenCV's approximation, for other tools: exact for CAHV; for CAHVOR/CAHVORE a fit over the
+    image whose residual (px, grid rays projected both ways) is printed.
 
 -o may be a session folder: the file is written there as calibration.yaml, and formats without
 an image size take it from the session's left image. Nothing is written on any error.
@@ -52,37 +56,36 @@ def register(subparsers) -> argparse.ArgumentParser:
         help="unit of the source's translation (default: m for ROS, Kalibr and rover models, "
         "mm otherwise)",
     )
-    p.add_argument(
-        "--max-residual", type=float, default=0.1, metavar="PX",
-        help="refuse a fitted CAHVOR/CAHVORE model whose grid residual exceeds this (default "
-        "0.1 px)",
-    )
+    add_parents_option(p)
     p.set_defaults(func=run)
     return p
 
 
 def run(args: argparse.Namespace) -> int:
     from ..calibration.importer import import_calibration, parse_image_size
-    from ..errors import InputError
     from ..calibration.rig import save_rig
+    from ..errors import InputError, SessionError
 
     out = Path(args.output)
+    if not out.is_dir():  # a file: its folder must exist unless --parents
+        output_file(out, args.parents, "-o")
     size = parse_image_size(args.image_size) if args.image_size else None
     if out.is_dir():
         from ..session import open_session
 
         session = open_session(out)
         if size is None:
-            size = session.left_size()
+            try:  # formats without an image size take the left image's
+                size = session.left_size()
+            except (SessionError, InputError):
+                size = None  # rover products: their labels give it
         out = out / "calibration.yaml"
     elif out.suffix.lower() not in (".yaml", ".yml", ".json"):
         raise InputError(
             f"-o {out}: unknown calibration format {out.suffix!r} (use .yaml or .json, or a "
             f"session folder)"
         )
-    if not args.max_residual > 0:
-        raise InputError(f"--max-residual {args.max_residual}: expected a positive number")
-    imp = import_calibration(args.sources, size, args.t_unit, args.max_residual)
+    imp = import_calibration(args.sources, size, args.t_unit)
     save_rig(imp.rig, out)
     _summary(imp, out, sys.stdout)
     return 0
@@ -97,8 +100,14 @@ def _summary(imp, out, f) -> None:
         w(f"  {side:5s} fx {K[0, 0]:.3f} fy {K[1, 1]:.3f} c ({K[0, 2]:.2f}, {K[1, 2]:.2f})\n")
     T = rig.T
     w(f"  baseline {rig.baseline_mm:.3f} mm  T [{T[0]:.3f}, {T[1]:.3f}, {T[2]:.3f}] mm\n")
+    if rig.models is not None:
+        C = rig.models[0].center
+        w(f"  camera models kept: {rig.models[0].kind} / {rig.models[1].kind}, left camera at "
+          f"({C[0]:.4f}, {C[1]:.4f}, {C[2]:.4f}) m"
+          + (f" in {rig.models[0].frame}" if rig.models[0].frame else "") + "\n")
     if imp.residual_px is not None:
-        w(f"  fit residual {imp.residual_px:.4f} px (max over a grid of the image, both "
-          f"cameras, rays projected both ways)\n")
+        w(f"  fit residual {imp.residual_px:.4f} px of the OpenCV approximation written as K D "
+          f"(for other tools; lunarviz uses the models): max over a grid of the image, both "
+          f"cameras, rays projected both ways\n")
     for note in imp.notes:
         w(f"  note: {note}\n")

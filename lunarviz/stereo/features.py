@@ -34,7 +34,7 @@ from ..errors import GeometryError, InputError
 from ..imageio import to_gray_u8
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .rectify import Rectification
+    from .rectification import Rectification
 
 log = logging.getLogger(__name__)
 

@@ -4,7 +4,10 @@ Modes (:attr:`Rectification.mode`):
 
 ``"calibrated"``  a full :class:`lunarviz.calibration.rig.StereoRig`: ``cv2.stereoRectify`` (Bouguet, the
     OpenCV counterpart of the paper's Fusiello method) + ``cv2.initUndistortRectifyMap``.
-    Metric: P1, P2 and Q in mm.
+    Metric: P1, P2 and Q in mm. A rig holding the cameras' own models (CAHV, CAHVOR,
+    CAHVORE: ``rig.native``) is rectified through them instead, by linearizing both into one
+    epipolar CAHV pair with per-pixel remaps, followed by the epipolar check
+    (:mod:`lunarviz.stereo.epipolar`; ``Rectification.native`` and ``.epipolar`` are set).
 ``"weak_intrinsics"``  intrinsics (K, D per camera) but no extrinsics: SIFT matches between the
     undistorted images, the relative pose by :func:`relative_pose` (candidates from
     ``cv2.findEssentialMat`` with several robust estimators and from the ground homography's
@@ -39,140 +42,11 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from ..errors import CalibrationError, GeometryError, InputError
 from ..calibration.rig import StereoRig
+from ..errors import CalibrationError, GeometryError, InputError
+from .rectification import MODES, Rectification, _apply_h, _side  # noqa: F401 (re-exported)
 
 log = logging.getLogger(__name__)
-
-MODES = ("calibrated", "weak_intrinsics", "projective")
-_CRIT = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
-
-
-@dataclass(frozen=True)
-class Rectification:
-    """A rectified stereo geometry and the maps that produce it.
-
-    Attributes:
-        mode: one of ``MODES``.
-        metric: True when P1/P2 give millimetres (calibrated, or weak_intrinsics under the stated
-            baseline assumption).
-        assumptions: human-readable statement of what the geometry assumes.
-        image_size: (w, h) of the original images.
-        rect_size: (w, h) of the rectified images.
-        K1, D1, K2, D2: (3, 3), (5,) intrinsics used to undistort (nominal K and zero D in the
-            projective mode).
-        M1, M2: (3, 3) normalised undistorted coordinates -> rectified pixels (see module doc).
-        P1, P2: (3, 4) projection of left-camera-frame points (mm, or projective units) to the
-            rectified left / right pixels.
-        Q: (4, 4) disparity-to-depth matrix (calibrated mode) or None.
-        R1: (3, 3) rotation left-camera frame -> rectified left frame (calibrated and
-            weak_intrinsics) or None (projective).
-        F: (3, 3) fundamental matrix of the ORIGINAL pixels (``x_r^T F x_l = 0``, distortion
-            removed first) when estimated (weak modes), else derived from the rig.
-        baseline_mm: baseline length (measured, assumed, or NaN when projective).
-        stats: numbers worth reporting (matches, inliers, median |dy| before/after, ...).
-        maps: (map1x, map1y, map2x, map2y) float32 (h_r, w_r) for ``cv2.remap``.
-    """
-
-    mode: str
-    metric: bool
-    assumptions: str
-    image_size: tuple[int, int]
-    rect_size: tuple[int, int]
-    K1: np.ndarray
-    D1: np.ndarray
-    K2: np.ndarray
-    D2: np.ndarray
-    M1: np.ndarray
-    M2: np.ndarray
-    P1: np.ndarray
-    P2: np.ndarray
-    Q: np.ndarray | None
-    R1: np.ndarray | None
-    F: np.ndarray
-    baseline_mm: float
-    stats: dict = field(default_factory=dict, compare=False)
-    maps: tuple = field(default=(), repr=False, compare=False)
-
-    # ------------------------------------------------------------------ image warps
-
-    def rectify_image(self, image: np.ndarray, side: str = "left",
-                      interpolation: int = cv2.INTER_LINEAR) -> np.ndarray:
-        """Warp one original image into the rectified frame (``cv2.remap``)."""
-        i = _side(side)
-        mx, my = self.maps[2 * i], self.maps[2 * i + 1]
-        return cv2.remap(image, mx, my, interpolation, borderMode=cv2.BORDER_CONSTANT)
-
-    def rectify_pair(self, left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Both images warped into the rectified frame."""
-        return self.rectify_image(left, "left"), self.rectify_image(right, "right")
-
-    def rectify_mask(self, mask: np.ndarray, side: str = "left") -> np.ndarray:
-        """(H, W) bool mask in original pixels -> (h_r, w_r) bool in rectified pixels."""
-        m = np.asarray(mask, bool).astype(np.uint8) * 255
-        return self.rectify_image(m, side, cv2.INTER_NEAREST) > 0
-
-    def valid_mask(self, side: str = "left") -> np.ndarray:
-        """(h_r, w_r) bool: rectified pixels that come from inside the original image."""
-        i = _side(side)
-        mx, my = self.maps[2 * i], self.maps[2 * i + 1]
-        w, h = self.image_size
-        return (mx >= 0) & (mx <= w - 1) & (my >= 0) & (my <= h - 1)
-
-    # ------------------------------------------------------------------ point maps
-
-    def to_rectified(self, uv: np.ndarray, side: str = "left") -> np.ndarray:
-        """Original pixels (n, 2) -> rectified pixels (n, 2)."""
-        i = _side(side)
-        K, D, M = (self.K1, self.D1, self.M1) if i == 0 else (self.K2, self.D2, self.M2)
-        uv = np.asarray(uv, np.float64).reshape(-1, 2)
-        if len(uv) == 0:
-            return np.zeros((0, 2))
-        xn = cv2.undistortPoints(uv.reshape(-1, 1, 2), K, D, criteria=_CRIT).reshape(-1, 2)
-        return _apply_h(M, xn)
-
-    def original_at(self, xs: np.ndarray, ys: np.ndarray, side: str = "left") -> np.ndarray:
-        """Integer rectified pixels (xs, ys) -> original pixels (n, 2): read from the
-        rectification map itself, the same transform as :meth:`to_original` to float32
-        precision (1e-4 px) and ~10x faster."""
-        i = _side(side)
-        mx, my = self.maps[2 * i], self.maps[2 * i + 1]
-        return np.column_stack([mx[ys, xs], my[ys, xs]]).astype(np.float64)
-
-    def to_original(self, xy: np.ndarray, side: str = "left") -> np.ndarray:
-        """Rectified pixels (n, 2) -> original pixels (n, 2) (distortion re-applied)."""
-        i = _side(side)
-        K, D, M = (self.K1, self.D1, self.M1) if i == 0 else (self.K2, self.D2, self.M2)
-        xy = np.asarray(xy, np.float64).reshape(-1, 2)
-        if len(xy) == 0:
-            return np.zeros((0, 2))
-        ray = np.column_stack([xy, np.ones(len(xy))]) @ np.linalg.inv(M).T
-        ray = ray / ray[:, 2:3]
-        uv, _ = cv2.projectPoints(ray.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K, D)
-        return uv.reshape(-1, 2)
-
-    def triangulate(self, xy_left: np.ndarray, xy_right: np.ndarray) -> np.ndarray:
-        """Linear least-squares triangulation (``cv2.triangulatePoints``) of rectified matches.
-
-        Returns:
-            (n, 3) points in the left-camera frame (mm when ``metric``; projective otherwise).
-        """
-        a = np.asarray(xy_left, np.float64).reshape(-1, 2).T
-        b = np.asarray(xy_right, np.float64).reshape(-1, 2).T
-        X = cv2.triangulatePoints(self.P1, self.P2, a, b)
-        return (X[:3] / X[3]).T
-
-
-def _side(side: str) -> int:
-    if side not in ("left", "right"):
-        raise InputError(f"side {side!r}: expected 'left' or 'right'")
-    return 0 if side == "left" else 1
-
-
-def _apply_h(H: np.ndarray, xy: np.ndarray) -> np.ndarray:
-    p = np.column_stack([xy, np.ones(len(xy))]) @ H.T
-    return p[:, :2] / p[:, 2:3]
-
 
 def _maps(K, D, M, size, rect_size):
     # initUndistortRectifyMap inverts (newK @ R); passing newK = M and R = I gives exactly the
@@ -685,11 +559,20 @@ def rectify(
 ) -> Rectification:
     """Choose the mode: calibrated with a rig (unless ``weak``), weak_intrinsics with a rig and
     ``weak=True`` (the rig's intrinsics; the baseline assumed = ``baseline_mm`` or the rig's),
-    projective without a rig."""
+    projective without a rig. A rig holding the cameras' own models (``rig.native``) is
+    rectified through them (:func:`lunarviz.stereo.epipolar.rectify_native`), with the
+    epipolar check; ``weak`` then always refines the pose from the matches."""
     h, w = np.asarray(left).shape[:2]
     if np.asarray(right).shape[:2] != (h, w):
         hr, wr = np.asarray(right).shape[:2]
         raise InputError(f"left image is {w}x{h}, right image is {wr}x{hr}: they must match")
+    if rig is not None and rig.native:
+        from .epipolar import rectify_native
+
+        if tuple(rig.image_size) != (w, h):
+            raise CalibrationError(f"calibration is for {rig.image_size[0]}x{rig.image_size[1]} "
+                                   f"images, the images are {w}x{h}")
+        return rectify_native(left, right, rig, "always" if weak else "auto", rng=rng)
     if rig is not None and not weak:
         return rectify_calibrated(rig, image_size=(w, h), **kw)
     if rig is not None:
