@@ -92,8 +92,8 @@ def main(argv=None) -> int:
     ap.add_argument("--data", type=Path, default=DATA)
     ap.add_argument("--pairs", default=",".join(PAIRS))
     args = ap.parse_args(argv)
-    print("| pair | remap residual px | matches | before median / p95 px | refined | turn deg | right scale "
-          "| after median / p95 px (fresh matches) | time s |")
+    print("| pair | remap residual px | matches | before median / p95 px | refined | turn deg "
+          "| right scale | after median / p95 px (fresh matches) | time s |")
     print("|---|---|---|---|---|---|---|---|---|")
     for name in args.pairs.split(","):
         (li, lm), (ri, rm) = (read_pds3(args.data / f) for f in PAIRS[name])
@@ -107,8 +107,8 @@ def main(argv=None) -> int:
         dy = np.abs(xl[:, 1] - xr[:, 1])
         print(f"| {name} | {remap_residual(rect, size):.5f} | {c.n} | {c.median_px:.3f} / "
               f"{c.p95_px:.3f} | {c.refined} | {c.rotation_deg:.4f} (baseline "
-              f"{c.baseline_deg:.4f}) | {c.right_scale:.6f} | {np.median(dy):.3f} / {np.percentile(dy, 95):.3f} "
-              f"(n {len(dy)}) | {dt:.1f} |")
+              f"{c.baseline_deg:.4f}) | {c.right_scale:.6f} | {np.median(dy):.3f} / "
+              f"{np.percentile(dy, 95):.3f} (n {len(dy)}) | {dt:.1f} |")
     return 0
 
 

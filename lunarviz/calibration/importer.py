@@ -1,4 +1,5 @@
-"""Calibration from the files users already have, turned into a :class:`~lunarviz.calibration.rig.StereoRig`.
+"""Calibration from the files users already have, turned into a
+:class:`~lunarviz.calibration.rig.StereoRig`.
 
 Readers (each file's format is recognised from its content, not its name):
 

@@ -520,7 +520,7 @@ def rectify_native(left: np.ndarray, right: np.ndarray, rig, refine: str = "auto
                    stats=dict(new.stats, epipolar=check.as_dict()))
 
 
-__all__ = ["EpipolarCheck", "EpipolarPair", "NativeGeometry", "PoseRefinement", "build",
-           "measure", "rectify_native", "REFINE_MEDIAN_PX", "REFINE_P95_PX", "FAR_M", "GROUND_Z", "lin_to_original",
-           "linearize", "lk_refine", "original_to_lin", "rect_frame", "refine_right_pose",
-           "remap_maps", "vertical_offsets"]
+__all__ = ["EpipolarCheck", "EpipolarPair", "FAR_M", "GROUND_Z", "NativeGeometry",
+           "PoseRefinement", "REFINE_MEDIAN_PX", "REFINE_P95_PX", "build", "lin_to_original",
+           "linearize", "lk_refine", "measure", "original_to_lin", "rect_frame",
+           "rectify_native", "refine_right_pose", "remap_maps", "vertical_offsets"]

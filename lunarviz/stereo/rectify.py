@@ -2,8 +2,9 @@
 
 Modes (:attr:`Rectification.mode`):
 
-``"calibrated"``  a full :class:`lunarviz.calibration.rig.StereoRig`: ``cv2.stereoRectify`` (Bouguet, the
-    OpenCV counterpart of the paper's Fusiello method) + ``cv2.initUndistortRectifyMap``.
+``"calibrated"``  a full :class:`lunarviz.calibration.rig.StereoRig`: ``cv2.stereoRectify``
+    (Bouguet, the OpenCV counterpart of the paper's Fusiello method) +
+    ``cv2.initUndistortRectifyMap``.
     Metric: P1, P2 and Q in mm. A rig holding the cameras' own models (CAHV, CAHVOR,
     CAHVORE: ``rig.native``) is rectified through them instead, by linearizing both into one
     epipolar CAHV pair with per-pixel remaps, followed by the epipolar check
