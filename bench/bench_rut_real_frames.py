@@ -1,11 +1,13 @@
 """Rut masks on real single Mars rover frames, whole frame, against outlines drawn by eye.
 
-Usage: .venv/bin/python bench/bench_rut_real_frames.py [OUT_DIR]   (default bench/out/rut_real)
+Usage: .venv/bin/python bench/bench_rut_real_frames.py [OUT_DIR] [--originals DIR]
+(OUT_DIR default bench/out/rut_real)
 
 Frames: the half-size copies in tests/data/real_frames (Perseverance NLF sol 670 with tread
 tracks, NRF sol 731 with none; Spirit sol 1869 with none, sols 1902 and 1907 with tracks) and,
-when lunarviz's shared data folder ../shared/data is there, the full-size originals (Spirit
-decoded from the 16-bit PDS .img per its README). Truth: tests/data/real_frames/*_outline.json
+with ``--originals DIR`` (the data folder the copies were made from, see
+tests/data/real_frames/README.md), the full-size originals (Spirit decoded from the 16-bit PDS
+.img). Truth: tests/data/real_frames/*_outline.json
 (polygons in source pixels; empty = a person sees no track). For each frame and cue (walls =
 default, intensity with auto polarity, tracks; and for NLF the intensity chain in the hand-set
 region of interest the old test used) it prints IoU, precision, recall, the share of the frame
@@ -49,6 +51,7 @@ frames of 1024-1288 px (its 1024 px grid), 3-5 % / 15-20 % of the cue's time in 
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 import time
@@ -66,7 +69,6 @@ from lunarviz.rutfinding.image import extract_rut
 
 REPO = Path(__file__).resolve().parents[1]
 FRAMES = REPO / "tests" / "data" / "real_frames"
-SHARED = REPO.parent / "shared" / "data"
 NAMES = ("nlf_0670", "nrf_0731", "2n292280938", "2n295212876", "2n295663162")
 NLF_ROI = (940, 760, 1288, 968)  # source px: the corner the old ROI test used
 
@@ -77,9 +79,11 @@ def imwrite(path: Path, img: np.ndarray) -> None:
             raise OSError(f"cannot write {path}")
 
 
-def read_source(spec: dict) -> np.ndarray | None:
-    """The full-size original from ../shared/data, or None when it is not there."""
-    path = SHARED / spec["image"]
+def read_source(spec: dict, originals: Path | None) -> np.ndarray | None:
+    """The full-size original (``spec["image"]`` under ``originals``), or None without it."""
+    if originals is None:
+        return None
+    path = originals / spec["image"]
     if not path.exists():
         return None
     if path.suffix == ".img":  # PDS3, attached label, pixels from byte 40960 (data README)
@@ -105,12 +109,12 @@ def overlay(img: np.ndarray, mask: np.ndarray, truth: np.ndarray) -> np.ndarray:
     return g
 
 
-def main(out: Path) -> int:
+def main(out: Path, originals: Path | None = None) -> int:
     runs = []
     for name in NAMES:
         spec = json.loads((FRAMES / f"{name}_outline.json").read_text())
         copy = cv2.imread(str(FRAMES / spec["copy"]), cv2.IMREAD_UNCHANGED)
-        for label, img in (("copy", copy), ("original", read_source(spec))):
+        for label, img in (("copy", copy), ("original", read_source(spec, originals))):
             if img is None:
                 continue
             cfgs = {"walls": RutConfig(), "intensity": RutConfig(cue="intensity", polarity="auto"),
@@ -168,4 +172,9 @@ def main(out: Path) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main(Path(sys.argv[1]) if len(sys.argv) > 1 else REPO / "bench" / "out" / "rut_real"))
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("out", nargs="?", type=Path, default=REPO / "bench" / "out" / "rut_real")
+    ap.add_argument("--originals", type=Path, default=None,
+                    help="folder holding the full-size originals (the outlines' 'image' paths)")
+    args = ap.parse_args()
+    sys.exit(main(args.out, args.originals))

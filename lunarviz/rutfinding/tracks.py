@@ -88,7 +88,7 @@ def _flatten_log(gray: np.ndarray, ground: np.ndarray, cfg: RutConfig) -> np.nda
 
     A polynomial of degree ``track_poly_degree`` in (x, y) fitted to the log grey level of the
     ground (least squares, refitted twice without > 3 MAD residuals) removes vignetting (Navcam
-    frames are 30 % darker at the edges) and the sun's gradient; then the normalised Gaussian
+    frames are darker at the edges) and the sun's gradient; then the normalised Gaussian
     blur of ``flatten_sigma_frac`` of the diagonal (over the ground only) removes albedo patches
     larger than a track. The result is divided by its robust standard deviation (1.4826 MAD)
     and clipped at +-``track_clip``, so that a rock or a shadow weighs no more than soil.
@@ -127,8 +127,7 @@ def _straight_edges(gray: np.ndarray, ground: np.ndarray, cfg: RutConfig) -> np.
     """(n, 4) float: line segments (x0, y0, x1, y1) at least ``hardware_edge_frac`` of the
     diagonal long whose midpoint lies on the ground: OpenCV's LSD line segment detector
     (``cv2.createLineSegmentDetector``). Soil, rocks and wheel tracks have no straight edges
-    that long (measured on the five real frames: none on a track); the rims of solar panels,
-    a deck or a mast do."""
+    that long; the rims of solar panels, a deck or a mast do."""
     h, w = gray.shape
     if cfg.hardware_edge_frac <= 0:
         return np.zeros((0, 4))
@@ -362,8 +361,8 @@ def tracks_chain(gray: np.ndarray, cfg: RutConfig, rng) -> RutMask:
 
     A band is rejected (and the search goes on) when its mean contrast is above
     ``track_max_contrast`` robust standard deviations: churned or compacted soil differs from
-    the ground by about 0.5-1 (measured on the Spirit and Perseverance tracks); rover hardware,
-    deep shadows and bright patches differ by more (1.0-2.1 measured). The search stops when the
+    the ground less than rover hardware, deep shadows and bright patches do (the measured
+    ranges are in docs/design.md, "Rut finding: what was tried"). The search stops when the
     best band scores below ``track_min_score`` or ``max_components`` bands are kept.
     """
     h, w = gray.shape
