@@ -85,6 +85,28 @@ CLOUDCOMPARE_PREFIX = "scalar_"
 _CLOUDCOMPARE_KEEP = ("x", "y", "z", "red", "green", "blue")  # read as coordinates / colours
 
 
+class Labels:
+    """A text column given as codes into a table of labels (``labels[codes[i]]`` is row i's
+    text; a negative code counts from the end): :func:`write_csv` formats the table once
+    instead of every cell. For columns with few distinct values (state names, letters)."""
+
+    __slots__ = ("codes", "labels")
+
+    def __init__(self, codes, labels):
+        self.codes = np.asarray(codes, np.int64)
+        self.labels = tuple(str(x) for x in labels)
+
+    def __len__(self) -> int:
+        return len(self.codes)
+
+    def __getitem__(self, index) -> Labels:
+        return Labels(self.codes[index], self.labels)
+
+    def values(self) -> np.ndarray:
+        """(n,) object array of the cells' text."""
+        return np.array(self.labels, dtype=object)[self.codes]
+
+
 def cloud_layout(columns: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """``columns`` in the :data:`CLOUD_FIELDS` order and types (a ``short`` state of an old
     file becomes ``int``); names not in the layout follow, unchanged."""
@@ -107,8 +129,16 @@ def flavour_columns(columns: dict[str, np.ndarray], flavour: str) -> dict[str, n
 
 def write_cloud(path: str | Path, columns: dict[str, np.ndarray], comments: list[str] = (),
                 flavour: str = "lunarviz") -> Path:
-    """Write a cloud in the :data:`CLOUD_FIELDS` layout (types cast) named for ``flavour``."""
-    return write_ply(path, flavour_columns(cloud_layout(columns), flavour), comments)
+    """Write a cloud in the :data:`CLOUD_FIELDS` layout (types cast) named for ``flavour``.
+
+    Each column is cast once, into the file's record array (:func:`write_ply` with
+    ``types``), whatever its dtype."""
+    order = [name for name in CLOUD_DTYPES if name in columns]
+    order += [k for k in columns if k not in CLOUD_DTYPES and k != "comments"]
+    types = {name: CLOUD_DTYPES.get(name, np.asarray(columns[name]).dtype) for name in order}
+    named = flavour_columns({name: columns[name] for name in order}, flavour)
+    return write_ply(path, named, comments,
+                     types=dict(zip(named, (types[k] for k in order), strict=True)))
 
 
 def export_cloud(src: str | Path, dst: str | Path, flavour: str = "lunarviz",
@@ -123,7 +153,8 @@ def export_cloud(src: str | Path, dst: str | Path, flavour: str = "lunarviz",
     return write_cloud(dst, cols, comments + ([comment] if comment else []), flavour)
 
 
-def write_ply(path: str | Path, columns: dict[str, np.ndarray], comments: list[str] = ()) -> Path:
+def write_ply(path: str | Path, columns: dict[str, np.ndarray], comments: list[str] = (),
+              types: dict[str, np.dtype] | None = None) -> Path:
     """Write a binary little-endian PLY atomically.
 
     Args:
@@ -131,6 +162,8 @@ def write_ply(path: str | Path, columns: dict[str, np.ndarray], comments: list[s
         columns: property name -> (n,) array; the dtype of each array picks the PLY type
             (cast to little-endian). Order of the dict is the order in the file.
         comments: header comment lines (no newlines).
+        types: property name -> the dtype to store instead of the array's (cast as the
+            record array is filled: no copy per column).
 
     Returns:
         The path written.
@@ -139,12 +172,14 @@ def write_ply(path: str | Path, columns: dict[str, np.ndarray], comments: list[s
     n = len(next(iter(columns.values()))) if names else 0
     dt = []
     for name in names:
-        a = np.asarray(columns[name])
-        if a.shape != (n,):
-            raise ValueError(f"PLY property {name}: shape {a.shape}, expected ({n},)")
-        code = a.dtype.str[1:]
+        a = columns[name]
+        shape = getattr(a, "shape", None) or np.shape(a)
+        if shape != (n,):
+            raise ValueError(f"PLY property {name}: shape {shape}, expected ({n},)")
+        t = np.dtype(types[name]) if types and name in types else np.asarray(a).dtype
+        code = t.str[1:]
         if code not in _NAME_OF:
-            raise ValueError(f"PLY property {name}: unsupported dtype {a.dtype}")
+            raise ValueError(f"PLY property {name}: unsupported dtype {t}")
         dt.append((name, "<" + code))
     rec = np.empty(n, dtype=dt)
     for name in names:
@@ -157,7 +192,7 @@ def write_ply(path: str | Path, columns: dict[str, np.ndarray], comments: list[s
     with atomic.atomic_path(path) as tmp:
         with open(tmp, "wb") as f:
             f.write(("\n".join(head) + "\n").encode("ascii"))
-            f.write(rec.tobytes())
+            f.write(memoryview(rec).cast("B"))  # the records as they are, no copy
     return Path(path)
 
 
@@ -327,6 +362,9 @@ def write_csv(path: str | Path, columns: dict[str, np.ndarray], formats: dict[st
     row = ",".join(fmts) + "\n"
     cols = []
     for k, fmt in zip(names, fmts, strict=True):
+        if isinstance(columns[k], Labels):
+            cols.append(columns[k] if fmt == "%s" else columns[k].values())
+            continue
         a = np.asarray(columns[k])
         if fmt.endswith("d"):
             a = a.astype(np.int64)
@@ -343,7 +381,8 @@ def write_csv(path: str | Path, columns: dict[str, np.ndarray], formats: dict[st
                 part = [c[s0:s0 + chunk] for c in cols]
                 data = _format_rows(part, fmts) if fast else None
                 if data is None:
-                    flat = [v for tup in zip(*(c.tolist() for c in part), strict=True)
+                    flat = [v for tup in zip(*((c.values() if isinstance(c, Labels) else c)
+                                               .tolist() for c in part), strict=True)
                             for v in tup]
                     data = ((row * len(part[0])) % tuple(flat)).encode("utf-8")
                 f.write(data)
@@ -351,7 +390,7 @@ def write_csv(path: str | Path, columns: dict[str, np.ndarray], formats: dict[st
 
 
 _FIXED = re.compile(r"%\.(\d)f")
-_TRIPLES = np.array([[ord(ch) for ch in f"{i:03d}"] for i in range(1000)], np.uint8).T.copy()
+_QUADS = np.array([[ord(ch) for ch in f"{i:04d}"] for i in range(10000)], np.uint8).T.copy()
 _WORDS = np.array([list(b"nan"), list(b"inf")], np.uint8).T.copy()  # (3, 2)
 
 
@@ -363,15 +402,17 @@ def _format_rows(cols: list[np.ndarray], fmts: list[str]) -> bytes | None:
     library offers printf-exact fixed-point formatting of arrays at C speed. The rows are a
     character matrix, one row of it per character position (contiguous), NUL where a cell is
     shorter than its column's width; transposed, and the NULs deleted by ``bytes.translate``.
-    Digits come three at a time from a lookup table, using float64 arithmetic (exact for
-    integers below 2**53). Exactness: a float goes through ``rint(v * 10**N)``, equal to the
+    Digits come four at a time from a lookup table, using int64 arithmetic on the integers
+    below 2**53 that the floats round to. Exactness: a float goes through ``rint(v * 10**N)``, equal to the
     correctly rounded decimal ``%.Nf`` prints unless ``v * 10**N`` lies within rounding error
     of a half-integer; those few cells are formatted by ``%`` and their digits taken from it.
     """
     n = len(cols[0])
     blocks = []
     for a, fmt in zip(cols, fmts, strict=True):
-        if fmt == "%s":
+        if isinstance(a, Labels):
+            b = _labels_block(a)
+        elif fmt == "%s":
             b = _str_block(a)
         elif fmt == "%d":
             if len(a) and int(np.abs(a).max()) >= 2**53:
@@ -396,14 +437,23 @@ def _format_rows(cols: list[np.ndarray], fmts: list[str]) -> bytes | None:
 
 def _str_block(a: np.ndarray) -> np.ndarray | None:
     uniq, inv = np.unique(a.astype(str), return_inverse=True)  # str() of each cell, as %s
-    enc = [u.encode("utf-8") for u in uniq.tolist()]
+    return _table_block(uniq.tolist(), inv.reshape(-1))
+
+
+def _labels_block(a: Labels) -> np.ndarray | None:
+    return _table_block(a.labels, a.codes)
+
+
+def _table_block(labels, codes: np.ndarray) -> np.ndarray | None:
+    """(w, n) characters of ``labels[codes]``, NUL-padded; None when a label holds a NUL."""
+    enc = [u.encode("utf-8") for u in labels]
     if any(b"\x00" in e for e in enc):
         return None
     w = max([1] + [len(e) for e in enc])
     table = np.zeros((w, len(enc)), np.uint8)
     for j, e in enumerate(enc):
         table[:len(e), j] = np.frombuffer(e, np.uint8)
-    return table[:, inv.reshape(-1)]
+    return table[:, codes]
 
 
 def _fixed_block(v: np.ndarray, nd: int, fmt: str) -> np.ndarray | None:
@@ -431,26 +481,32 @@ def _number_block(neg: np.ndarray, q: np.ndarray, nd: int) -> np.ndarray:
     """(w, n) uint8 characters of [-]digits[.decimals] for sign ``neg`` and the float64
     integers ``q`` = |value| * 10**nd (< 2**53), NUL in place of leading zeros."""
     n = len(q)
-    ip = np.floor(q / 10.0**nd)  # exact: q < 2**53
-    nint = max(3, len(str(int(ip.max(initial=0.0)))))  # >= 3: room for nan / inf
-    total = nint + nd
-    nchunk = -(-total // 3)
-    digits = np.empty((3 * nchunk, n), np.uint8)
-    rest = q
-    for i in range(nchunk):
-        hi = np.floor(rest / 1000.0)
-        tri = (rest - hi * 1000.0).astype(np.int64)
-        digits[3 * (nchunk - 1 - i):3 * (nchunk - i)] = _TRIPLES[:, tri]
-        rest = hi
-    digits = digits[3 * nchunk - total:]
+    qi = q.astype(np.int64)  # exact: q < 2**53
+    ip = qi // 10**nd
+    nint = max(3, len(str(int(ip.max(initial=0)))))  # >= 3: room for nan / inf
     b = np.empty((1 + nint + (1 + nd if nd else 0), n), np.uint8)
     b[0] = np.where(neg, ord("-"), 0)
-    b[1:1 + nint] = digits[:nint]
+    _digits_into(b[1:1 + nint], ip)
     # no leading zeros: integer position k (0 = units) is blank when 10**k > ip, k >= 1
     for k in range(1, nint):
-        row = b[nint - k]
-        row[ip < 10.0**k] = 0
+        np.copyto(b[nint - k], 0, where=ip < 10**k)
     if nd:
         b[1 + nint] = ord(".")
-        b[2 + nint:] = digits[nint:]
+        _digits_into(b[2 + nint:], qi - ip * 10**nd)
     return b
+
+
+def _digits_into(out: np.ndarray, x: np.ndarray) -> None:
+    """The k = len(out) decimal digits of the int64 ``x`` (0 <= x < 10**k), zero-padded, as
+    characters into the rows of ``out``: four at a time from :data:`_QUADS`."""
+    pos, rest = len(out), x
+    while pos > 0:
+        w = min(4, pos)
+        if pos > 4:
+            hi = rest // 10000
+            quad = rest - hi * 10000
+            rest = hi
+        else:
+            quad = rest
+        np.take(_QUADS[4 - w:], quad, axis=1, out=out[pos - w:pos], mode="clip")
+        pos -= w

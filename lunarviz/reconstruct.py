@@ -26,7 +26,6 @@ import hashlib
 import json
 import logging
 import math
-import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,10 +33,33 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from . import __version__, atomic, cloud_io
+from . import __version__
 from .stereo.dense import DenseConfig, DisparityMap, dense_match
-from .errors import CalibrationError, GeometryError, InputError, OutputError, SessionError
+from .errors import CalibrationError, GeometryError, InputError, SessionError
 from .stereo.features import FeatureConfig
+from .output import (  # noqa: F401 - the writers' and reader's names, imported from here too
+    CLOUD,
+    CSV_FORMATS,
+    DEFAULT_STEP_MM,
+    OUTPUT_FILES,
+    REPORT,
+    RUTS,
+    DebugImages,
+    OutputRecord,
+    _probability_columns,
+    check_writable,
+    in_rut_code,
+    read_output,
+    rut_profiles_of,
+    ruts_json,
+    write_cloud,
+    write_outputs,
+    write_points_csv,
+)
+from .output import is_fresh as _output_fresh
+from .output import jsonable as _jsonable
+from .output import queue_match_images as _queue_match_images
+from .output import queue_rut_images as _queue_rut_images
 from .progress import bar
 from .rutfinding.image import RutConfig
 from .rutfinding.geometry import RutFindConfig
@@ -50,7 +72,6 @@ log = logging.getLogger(__name__)
 METHODS = ("sparse", "dense")
 RUT_FINDERS = ("geometry", "image")
 STAGES = ("load", "rectify", "rut", "match", "triangulate", "measure", "write")
-OUTPUT_FILES = ("cloud.ply", "points.csv", "ground.json", "report.json")
 
 
 @dataclass(frozen=True)
@@ -125,7 +146,7 @@ class ReconstructConfig:
     ground_gap_frac: float = 0.01
     match_gap: bool = True
     rim_window: int = 9
-    profile_step_mm: float = 50.0
+    profile_step_mm: float = DEFAULT_STEP_MM
     dense_stride: int = 2
     dense_refined_only: bool = True
     sigma_d_px: float = 0.05
@@ -149,23 +170,6 @@ class ReconstructConfig:
 
     def as_dict(self) -> dict:
         return _jsonable(dataclasses.asdict(self))
-
-
-def _jsonable(v):
-    if isinstance(v, dict):
-        return {str(k): _jsonable(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_jsonable(x) for x in v]
-    if isinstance(v, np.ndarray):
-        return _jsonable(v.tolist())
-    if isinstance(v, (np.floating, float)):
-        f = float(v)
-        return f if math.isfinite(f) else None
-    if isinstance(v, (np.integer,)):
-        return int(v)
-    if isinstance(v, (np.bool_,)):
-        return bool(v)
-    return v
 
 
 def _overlay(cur, value: dict, where: str, source: str):
@@ -314,14 +318,7 @@ def resolve_config(session: Session, cfg: ReconstructConfig) -> ReconstructConfi
 
 def is_fresh(session: Session, fp: str) -> bool:
     """Every output exists and report.json carries the same fingerprint."""
-    out = session.output
-    if not all((out / name).is_file() for name in OUTPUT_FILES):
-        return False
-    try:
-        rep = json.loads((out / "report.json").read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError):
-        return False
-    return rep.get("fingerprint") == fp
+    return _output_fresh(session, fp)
 
 
 def session_config(session: Session, overrides: dict | None = None) -> ReconstructConfig:
@@ -879,7 +876,7 @@ def _rut_report(rs: _Ruts) -> dict:
     if rs.finding is not None:
         out.update(rs.finding.report)
         out["ruts"] = [r.as_dict() | {"outline_uv": None} for r in rs.ruts]
-        out["ruts_file"] = "ruts.json"
+        out["ruts_file"] = RUTS
     return out
 
 
@@ -927,7 +924,7 @@ def _report(session, cfg, fp, rect, rs: _Ruts, m, tri, pts, in_rut, ground, plan
                           "stats": _jsonable(rect.stats)},
         "rut": _rut_report(rs),
         "ruts": ({"n_tracks": rs.finding.report["n_tracks"],
-                  "n_depressions": rs.finding.report["n_depressions"], "file": "ruts.json"}
+                  "n_depressions": rs.finding.report["n_depressions"], "file": RUTS}
                  if rs.finding is not None else None),
         "counts": counts,
         "disparity": {
@@ -951,356 +948,25 @@ def _report(session, cfg, fp, rect, rs: _Ruts, m, tri, pts, in_rut, ground, plan
 
 
 # --------------------------------------------------------------------------- outputs
+# written and read by lunarviz.output (its names are imported above, so they import from here)
 
-
-def _colour_disparity(d: np.ndarray) -> np.ndarray:
-    ok = np.isfinite(d)
-    img = np.zeros(d.shape + (3,), np.uint8)
-    if ok.any():
-        lo, hi = np.percentile(d[ok], [1, 99])
-        u8 = np.clip((d - lo) / max(hi - lo, 1e-6) * 255, 0, 255)
-        u8 = np.where(ok, u8, 0).astype(np.uint8)
-        img = cv2.applyColorMap(u8, cv2.COLORMAP_TURBO)
-        img[~ok] = 0
-    return img
-
-
-class _DebugImages:
-    """Debug images, PNG-encoded on one background thread while the pipeline runs (OpenCV
-    releases the GIL, and most stages use one core), written to ``debug/`` only once every
-    stage has succeeded. Fast compression (level 1: ~3x faster than the default, ~10 %
-    larger). Disabled (``add`` does nothing) when nothing is written."""
-
-    def __init__(self, enabled: bool = True):
-        from concurrent.futures import ThreadPoolExecutor
-
-        self._pool = (ThreadPoolExecutor(max_workers=1, thread_name_prefix="lunarviz-png")
-                      if enabled else None)
-        self._jobs: list = []
-
-    def add(self, name: str, image) -> None:
-        """Queue ``image`` ((h, w[, 3]) uint8, or a callable making it) as ``debug/name``."""
-        if self._pool is not None:
-            self._jobs.append((name, self._pool.submit(_encode_png, name, image)))
-
-    def write(self, folder: Path) -> None:
-        """Wait for the encodings and write them atomically into ``folder``."""
-        for name, job in self._jobs:
-            data = job.result()
-            with atomic.atomic_path(folder / name) as tmp, open(tmp, "wb") as f:
-                f.write(data)
-        self._jobs = []
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        if self._pool is not None:
-            self._pool.shutdown(wait=True, cancel_futures=True)
-        return False
-
-
-def _encode_png(name: str, image) -> np.ndarray:
-    img = image() if callable(image) else image
-    ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, 1])
-    if not ok:
-        raise OutputError(f"debug/{name}: could not encode the image")
-    return buf
-
-
-def _queue_rut_images(debug: _DebugImages, rs: _Ruts, rl: np.ndarray) -> None:
-    """The geometry finder's stages: usable surface, coarse depth, the ruts over the image."""
-    f = rs.finding
-    if f is None:
-        return
-
-    def surface():
-        vis = cv2.cvtColor(rl, cv2.COLOR_GRAY2BGR)
-        bad = ~f.surface.usable
-        vis[bad] = (0.4 * vis[bad] + np.array([0, 0, 150])).astype(np.uint8)
-        return vis
-
-    def depth():
-        d = f.depth
-        ok = np.isfinite(d)
-        u8 = np.clip((np.where(ok, d, 0) + 5.0) / 30.0 * 255, 0, 255).astype(np.uint8)
-        img = cv2.applyColorMap(u8, cv2.COLORMAP_TURBO)
-        img[~ok] = 0
-        return img
-
-    def ruts():
-        vis = cv2.cvtColor(rl, cv2.COLOR_GRAY2BGR)
-        cols = [(0, 200, 255), (255, 120, 0), (0, 255, 0), (255, 0, 255), (0, 0, 255)]
-        for r in rs.ruts:
-            m = (rs.labels_r == r.id).astype(np.uint8)
-            cs, _ = cv2.findContours(m, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
-            cv2.drawContours(vis, cs, -1, cols[(r.id - 1) % len(cols)], 2)
-            if cs:
-                x, y, _, _ = cv2.boundingRect(max(cs, key=cv2.contourArea))
-                cv2.putText(vis, f"{r.id} {r.kind}", (x, max(12, y - 4)),
-                            cv2.FONT_HERSHEY_SIMPLEX, 0.6, cols[(r.id - 1) % len(cols)], 2)
-        return vis
-
-    debug.add("ruts_00_surface.png", surface)
-    debug.add("ruts_01_coarse_depth.png", depth)
-    debug.add("ruts_02_found.png", ruts)
-
-
-def rut_profiles_of(rec: Reconstruction) -> list:
-    """The ruts' transverse sections (:func:`lunarviz.ground.profiles.rut_profiles`, every
-    ``profile_step_mm`` of the report's parameters); [] without a metric plane or ruts."""
-    if rec.plane is None or not rec.ruts:
-        return []
-    from .ground.profiles import rut_profiles
-
-    par = rec.report.get("parameters", {})
-    step = float(par.get("profile_step_mm") or ReconstructConfig.profile_step_mm)
-    model = rec.soil.model if rec.soil is not None else None
-    return rut_profiles(rec.points_mm, rec.depth_mm, rec.sigma_depth_mm, rec.rut_id, rec.plane,
-                        rec.ruts, step, model=model)
-
-
-def ruts_json(rec: Reconstruction, profiles: list | None = None) -> dict:
-    """The ``output/ruts.json`` contract: every rut with its outline (original left pixels),
-    centreline (left-camera frame, mm), size and depth statistics, the coarse ones of the
-    finder and the fine ones of the measured points; with ``profiles`` (of
-    :func:`rut_profiles_of`) each rut's "profile" summary (:meth:`RutProfile.summary`)."""
-    rep = rec.report.get("rut", {})
-    by_id = {pr.rut: pr for pr in profiles or ()}
-    ruts = []
-    for r in rec.ruts:
-        d = r.as_dict()
-        d["depth_mm_coarse"] = d.pop("depth_mm")
-        sel = (rec.rut_id == r.id) if rec.rut_id is not None else np.zeros(len(rec), bool)
-        dd = rec.depth_mm[sel]
-        dd = dd[np.isfinite(dd)]
-        d["n_points"] = int(sel.sum())
-        d["depth_mm"] = ({"median": float(np.median(dd)), "p95": float(np.percentile(dd, 95)),
-                          "max": float(dd.max()), "mean": float(dd.mean())} if dd.size else None)
-        if r.id in by_id:
-            d["profile"] = by_id[r.id].summary()
-        if rec.soil is not None:  # most probable state of the rut's depth and its sigma
-            from .soil.state_probability import rut_state
-
-            st = rut_state(rec.depth_mm[sel], rec.sigma_depth_mm[sel], rec.soil.model)
-            d["state"] = ({"most_probable": st["most_probable"],
-                           "probability": st["probability"], "depth_mm": st["depth_mm"],
-                           "sigma_mm": st["sigma_mm"]} if st is not None else None)
-        ruts.append(d)
-    return _jsonable({
-        "ruts": ruts, "n_tracks": rep.get("n_tracks", 0),
-        "n_depressions": rep.get("n_depressions", 0),
-        "ground_model": rep.get("ground_model"), "source": rep.get("source"),
-        "frames": "outline_uv: original left image pixels; centreline_mm: left-camera frame, mm",
-    })
-
-
-def _queue_match_images(debug: _DebugImages, m: dict, rl: np.ndarray, rr: np.ndarray) -> None:
-    dm = m.get("dmap")
-    if dm is not None:
-        debug.add("disparity.png", lambda: _colour_disparity(dm.disparity))
-        debug.add("disparity_sgbm.png", lambda: _colour_disparity(dm.sgbm))
-        debug.add("refined_mask.png", lambda: dm.refined.astype(np.uint8) * 255)
-        return
-    sm = m.get("sparse")
-    if sm is None:  # no rut: the coarse pass's points are the cloud (ruts_* images show it)
-        return
-
-    def draw():
-        vis = cv2.cvtColor(np.hstack([rl, rr]), cv2.COLOR_GRAY2BGR)
-        w = rl.shape[1]
-        step = max(1, len(sm) // 2000)
-        for (x0, y0), (x1, y1) in zip(sm.rect_left[::step], sm.rect_right[::step],
-                                      strict=True):
-            cv2.line(vis, (int(x0), int(y0)), (int(x1) + w, int(y1)), (0, 255, 0), 1)
-        return vis
-
-    debug.add("sparse_matches.png", draw)
-
-
-def check_writable(session: Session) -> None:
-    """Refuse before any work when an output cannot be written (output/ or debug/ a file,
-    an output file a folder), so a failed write never leaves a partial output/."""
-    out, dbg = session.output, session.debug
-    for folder in (out, dbg):
-        if folder.exists() and not folder.is_dir():
-            raise OutputError(f"{folder}: exists and is not a folder (lunarviz writes its "
-                              f"outputs there)")
-    for name in OUTPUT_FILES:
-        if (out / name).is_dir():
-            raise OutputError(f"{out / name}: is a folder, cannot write the output file")
-    probe = out if out.is_dir() else session.root
-    if not os.access(probe, os.W_OK):
-        raise OutputError(f"{probe}: not writable")
-
-
-def write_outputs(session: Session, rec: Reconstruction, debug: _DebugImages) -> None:
-    """Write output/ (cloud.ply, points.csv, debug images, ground.json, report.json last:
-    it carries the time of the other writes as its ``write`` stage)."""
-    out = session.output
-    t0, c0 = time.perf_counter(), time.process_time()
-    sc = _soil_columns(rec)  # once for both files (the hardness columns are computed)
-    write_cloud(out / "cloud.ply", rec, sc)
-    write_points_csv(out / "points.csv", rec, sc)
-    debug.write(session.debug)
-    profiles = rut_profiles_of(rec)
-    if profiles:
-        from .ground.profiles import sections_table
-
-        cols, fmt = sections_table(profiles, rec.soil.model if rec.soil is not None else None)
-        cloud_io.write_csv(out / "profiles.csv", cols, fmt)
-    elif (out / "profiles.csv").is_file():  # no ruts this time: no stale sections
-        (out / "profiles.csv").unlink()
-    if rec.ruts or rec.report.get("rut", {}).get("finder") == "geometry":
-        atomic.write_text(out / "ruts.json",
-                          json.dumps(ruts_json(rec, profiles), indent=1) + "\n")
-    ground = ({"metric": True, **rec.plane.as_dict()} if rec.plane is not None else
-              {"metric": False, "note": "projective reconstruction: no ground plane in mm"})
-    atomic.write_text(out / "ground.json", json.dumps(ground, indent=2) + "\n")
-    rec.report.setdefault("timings_s", {})["write"] = round(time.perf_counter() - t0, 4)
-    rec.report.setdefault("timings_cpu_s", {})["write"] = round(time.process_time() - c0, 4)
-    atomic.write_text(out / "report.json", json.dumps(rec.report, indent=2) + "\n")
-
-
-def _soil_columns(rec: Reconstruction) -> dict:
-    n = len(rec)
-    s = rec.soil
-    if s is None:
-        return {"state": np.full(n, -1, np.int32), "condition": np.zeros(n, np.uint8),
-                "hardness_kgcm2": np.full(n, np.nan, np.float32),
-                "hardness_lo_kgcm2": np.full(n, np.nan, np.float32),
-                "hardness_hi_kgcm2": np.full(n, np.nan, np.float32),
-                "flags": np.zeros(n, np.int32), "names": np.full(n, "", dtype=object),
-                "letters": np.full(n, "", dtype=object), "prob": _probability_columns(rec)}
-    cond = np.asarray(s.condition, dtype="<U1")
-    code = cond.view(np.uint32).astype(np.uint8)  # '' -> 0, 'a' -> 97 (letters are ASCII)
-    return {"state": s.state_code.astype(np.int32), "condition": code,  # int32: PLY types
-            "hardness_kgcm2": s.hardness_mean_kgcm2.astype(np.float32),
-            "hardness_lo_kgcm2": s.hardness_lo_kgcm2.astype(np.float32),
-            "hardness_hi_kgcm2": s.hardness_hi_kgcm2.astype(np.float32),
-            "flags": s.flags.astype(np.int32), "names": s.state_names_joined(),
-            "letters": cond.astype(object), "prob": _probability_columns(rec)}
-
-
-def _probability_columns(rec: Reconstruction) -> dict:
-    """The state-probability columns (:func:`lunarviz.soil.state_probability.probability_columns`):
-    the overlap rule's neighbours as the judgment drew them."""
-    from .soil.state_probability import probability_columns
-
-    s, par = rec.soil, rec.report.get("parameters", {})
-    if s is None or rec.plane is None:
-        return probability_columns(rec.depth_mm, rec.sigma_depth_mm, None)
-    return probability_columns(
-        rec.depth_mm, rec.sigma_depth_mm, s.model, rec.plane.to_plane_xy(rec.points_mm),
-        rec.floor, s, par.get("radius_mm", 200.0), par.get("n_neighbours", 10),
-        par.get("seed", 0))
-
-
-def _in_rut_code(rec: Reconstruction) -> np.ndarray:
-    """0 ground margin, 1 rut, 2 rut floor (the overlap rule's neighbour candidates), 3 rim
-    (matched in the gap between rut and ring: neither rut nor plane-fit ground)."""
-    return in_rut_code(rec.in_rut, rec.floor, rec.rim)
-
-
-def in_rut_code(in_rut, floor=None, rim=None) -> np.ndarray:
-    """The ``in_rut`` column from the masks: 0 ground margin, 1 rut, 2 rut floor, 3 rim."""
-    in_rut = np.asarray(in_rut, bool)
-    code = in_rut.astype(np.uint8)
-    if floor is not None:
-        code = code + (np.asarray(floor, bool) & in_rut).astype(np.uint8)
-    if rim is not None:
-        code[np.asarray(rim, bool) & ~in_rut] = 3
-    return code
-
-
-def _rut_ids(rec: Reconstruction) -> np.ndarray:
-    """(n,) uint8 rut id per point (0: none)."""
-    if rec.rut_id is None:
-        return rec.in_rut.astype(np.uint8)
-    return np.asarray(rec.rut_id, np.uint8)
-
-
-def write_cloud(path: Path, rec: Reconstruction, sc: dict | None = None) -> None:
-    """cloud.ply (layout in :mod:`lunarviz.cloud_io`); ``sc``: :func:`_soil_columns` of rec."""
-    sc = sc if sc is not None else _soil_columns(rec)
-    p = rec.points_mm.astype(np.float32)
-    cols = {
-        "x": p[:, 0], "y": p[:, 1], "z": p[:, 2],
-        "red": rec.colour[:, 0], "green": rec.colour[:, 1], "blue": rec.colour[:, 2],
-        "u": rec.uv[:, 0].astype(np.float32), "v": rec.uv[:, 1].astype(np.float32),
-        "depth_mm": rec.depth_mm.astype(np.float32),
-        "sigma_depth_mm": rec.sigma_depth_mm.astype(np.float32),
-        "state": sc["state"], "condition": sc["condition"],
-        "hardness_kgcm2": sc["hardness_kgcm2"], "hardness_lo_kgcm2": sc["hardness_lo_kgcm2"],
-        "hardness_hi_kgcm2": sc["hardness_hi_kgcm2"], "flags": sc["flags"],
-        "in_rut": _in_rut_code(rec), "rut_id": _rut_ids(rec),
-        **sc["prob"],  # p_<state>..., state_most_probable, state_probability, hardness_d*
-    }
-    comments = [f"lunarviz {__version__} reconstruct ({rec.report.get('method')})",
-                "frame: left camera (x right, y down, z forward), "
-                + ("mm" if rec.metric else "projective units")]
-    if rec.soil is not None:
-        comments += [f"state {i} {name}" for i, name in enumerate(rec.soil.model.code_names)]
-        comments.append("state -1 invalid")
-    cloud_io.write_cloud(path, cols, comments)  # CLOUD_FIELDS types (every reader keeps them)
-
-
-CSV_FORMATS = {
-    "u": "%.3f", "v": "%.3f", "x_mm": "%.4f", "y_mm": "%.4f", "z_mm": "%.4f",
-    "depth_mm": "%.4f", "sigma_depth_mm": "%.4f", "state": "%s", "condition": "%s",
-    "hardness_kgcm2": "%.5f", "hardness_lo_kgcm2": "%.5f", "hardness_hi_kgcm2": "%.5f",
-    "flags": "%d", "in_rut": "%d", "red": "%d", "green": "%d", "blue": "%d",
-    # the state probabilities (the paper's states; another model's p_<state> are "%.5f" too)
-    "p_loose": "%.5f", "p_relatively_loose": "%.5f", "p_natural": "%.5f",
-    "p_relatively_compacted": "%.5f", "p_compacted": "%.5f", "state_most_probable": "%d",
-    "state_probability": "%.5f", "hardness_dlo_kgcm2": "%.5f", "hardness_dhi_kgcm2": "%.5f",
-    "rut_id": "%d",
-}
-
-
-def write_points_csv(path: Path, rec: Reconstruction, sc: dict | None = None) -> None:
-    """points.csv, one row per point (state names joined by '+' for two states); ``sc``:
-    :func:`_soil_columns` of rec."""
-    sc = sc if sc is not None else _soil_columns(rec)
-    cols = {
-        "u": rec.uv[:, 0], "v": rec.uv[:, 1],
-        "x_mm": rec.points_mm[:, 0], "y_mm": rec.points_mm[:, 1], "z_mm": rec.points_mm[:, 2],
-        "depth_mm": rec.depth_mm, "sigma_depth_mm": rec.sigma_depth_mm,
-        "state": sc["names"], "condition": sc["letters"],
-        "hardness_kgcm2": sc["hardness_kgcm2"], "hardness_lo_kgcm2": sc["hardness_lo_kgcm2"],
-        "hardness_hi_kgcm2": sc["hardness_hi_kgcm2"], "flags": sc["flags"],
-        "in_rut": _in_rut_code(rec),
-        "red": rec.colour[:, 0], "green": rec.colour[:, 1], "blue": rec.colour[:, 2],
-        **sc["prob"], "rut_id": _rut_ids(rec),
-    }
-    fmt = dict(CSV_FORMATS, **{k: ("%d" if k == "state_most_probable" else "%.5f")
-                               for k in sc["prob"]})
-    cloud_io.write_csv(path, cols, fmt)
+_DebugImages = DebugImages
 
 
 def load_reconstruction(output: str | Path, skipped: bool = False) -> Reconstruction:
-    """Read output/cloud.ply + report.json back into a :class:`Reconstruction` (soil and
-    plane None; the per-point soil columns are in the PLY)."""
-    output = Path(output)
+    """Read output/cloud.ply + report.json back (:func:`lunarviz.output.read_output`) into a
+    :class:`Reconstruction` (soil and plane None; the per-point soil columns are in the PLY)."""
     try:
-        ply = cloud_io.read_ply(output / "cloud.ply")
-    except InputError as e:
+        out = read_output(output, need=(CLOUD, REPORT))
+    except SessionError as e:
         raise InputError(f"{e} (run with --force to redo the reconstruction)") from None
-    report = json.loads((output / "report.json").read_text(encoding="utf-8"))
-    if skipped:
-        report = dict(report, skipped=True)
-    pts = np.column_stack([ply["x"], ply["y"], ply["z"]]).astype(np.float64)
-    n = len(pts)
-    code = ply["in_rut"]
-    in_rut = (code == 1) | (code == 2)
-    floor = code == 2
-    rim = code == 3
+    report = dict(out.report, skipped=True) if skipped else out.report
+    n = len(out)
+    code = out.in_rut_code
     return Reconstruction(
-        points_mm=pts, uv=np.column_stack([ply["u"], ply["v"]]).astype(np.float64),
-        colour=np.column_stack([ply["red"], ply["green"], ply["blue"]]),
-        depth_mm=ply["depth_mm"].astype(np.float64),
-        sigma_depth_mm=ply["sigma_depth_mm"].astype(np.float64), in_rut=in_rut,
+        points_mm=out.points_mm, uv=out.uv, colour=out.colour, depth_mm=out.column("depth_mm"),
+        sigma_depth_mm=out.column("sigma_depth_mm"), in_rut=(code == 1) | (code == 2),
         ground=code == 0, soil=None, plane=None, rect_xy=np.full((n, 2), np.nan),
-        disparity_px=np.full(n, np.nan), metric=bool(report.get("metric", True)), report=report,
-        floor=floor, rut_id=ply["rut_id"] if "rut_id" in ply else None, rim=rim,
+        disparity_px=np.full(n, np.nan), metric=out.metric, report=report,
+        floor=code == 2, rut_id=out.rut_id, rim=code == 3,
     )
