@@ -335,9 +335,14 @@ def _pdr_image(data, path: Path, what: str, error: type[LunarvizError]) -> np.nd
         if img.ndim == 3:
             img = img[0] if img.shape[0] == 1 else np.moveaxis(img, 0, -1)
         return np.ascontiguousarray(img)
-    reason = "; ".join(str(w.message).strip().splitlines()[0] for w in caught) or "no pixels"
-    raise error(f"{path}: {what} product's pixels cannot be read: {_why_short(data, path)}"
-                f" ({reason[:160]})")
+    why = _why_short(data, path)
+    if why == _DISAGREE:  # no diagnosis of ours: pdr's own words
+        reason = "; ".join(str(w.message).strip().splitlines()[0] for w in caught) or "no pixels"
+        why += f" ({reason[:160]})"
+    raise error(f"{path}: {what} product's pixels cannot be read: {why}")
+
+
+_DISAGREE = "the label's IMAGE object and the file disagree"
 
 
 def _label_shape(data) -> tuple[int, int] | None:
@@ -368,7 +373,7 @@ def _why_short(data, path: Path) -> str:
             start = (int(pointer) - 1) * int(data.metaget_("RECORD_BYTES"))
         size = target.stat().st_size if target.is_file() else 0
     except (KeyError, TypeError, ValueError, OSError):
-        return "the label's IMAGE object and the file disagree"
+        return _DISAGREE
     if not target.is_file():
         return f"the data file {target.name} named by ^IMAGE is missing"
     if start >= size:
@@ -377,7 +382,7 @@ def _why_short(data, path: Path) -> str:
     if start + nbytes > size:
         return (f"truncated: the label's {samples}x{lines} image needs {nbytes} bytes from "
                 f"byte {start}, the file ends {start + nbytes - size} bytes short")
-    return "the label's IMAGE object and the file disagree"
+    return _DISAGREE
 
 
 def _fit_dtype(dn: np.ndarray) -> np.ndarray:

@@ -70,16 +70,32 @@ def _vec_xml(tag: str, names, values) -> str:
     return f"<geom:{tag}>{inner}</geom:{tag}>"
 
 
-def pds4(product: Path, dst: Path, *, cfa_state: str = "Encoded") -> Path:
+def pds4(product: Path, dst: Path, *, cfa_state: str = "Encoded",
+         window: tuple[int, int, int, int] | None = None) -> Path:
     """``dst``/NAME.IMG (a copy) and NAME.xml, a PDS4 label for its pixels: Array_2D_Image at
     the PDS3 ``^IMAGE`` offset (SignedMSB2), the label's scaling, the camera model as
-    ``geom:CAHVOR_Model``/``CAHVORE_Model`` and the CFA as ``img:Color_Filter_Array``."""
+    ``geom:CAHVOR_Model``/``CAHVORE_Model`` and the CFA as ``img:Color_Filter_Array``.
+
+    ``window`` (x0, y0, w, h; even x0, y0 keep the Bayer phase): instead of the copy, the
+    window's pixels alone in NAME.dat, the model moved to it (H - x0 A, V - y0 A): a small
+    product made in milliseconds."""
+    import numpy as np
+
     from lunarviz.products import read_product
 
     p = read_product(product)
     lab = p.label
     offset = (int(lab["^IMAGE"]) - 1) * int(lab["RECORD_BYTES"])
-    cm = p.camera_model
+    cm = dict(p.camera_model)
+    data_name = product.name
+    shape = p.dn.shape
+    if window is not None:
+        x0, y0, w, h = window
+        a = np.asarray(cm["MODEL_COMPONENT_2"])
+        cm["MODEL_COMPONENT_3"] = list(np.asarray(cm["MODEL_COMPONENT_3"]) - x0 * a)
+        cm["MODEL_COMPONENT_4"] = list(np.asarray(cm["MODEL_COMPONENT_4"]) - y0 * a)
+        cut = np.ascontiguousarray(p.dn[y0:y0 + h, x0:x0 + w]).astype(">i2")
+        data_name, offset, shape = product.stem + ".dat", 0, cut.shape
     parts = [("Vector_Center", ("x_position", "y_position", "z_position"), 1),
              ("Vector_Axis", ("x_unit", "y_unit", "z_unit"), 2),
              ("Vector_Horizontal", ("x_pixel", "y_pixel", "z_pixel"), 3),
@@ -87,7 +103,8 @@ def pds4(product: Path, dst: Path, *, cfa_state: str = "Encoded") -> Path:
              ("Vector_Optical", ("x_unit", "y_unit", "z_unit"), 5),
              ("Radial_Terms", ("c0", "c1", "c2"), 6),
              ("Entrance_Terms", ("c0", "c1", "c2"), 7)]
-    model = "".join(_vec_xml(t, n, cm[f"MODEL_COMPONENT_{k}"]) for t, n, k in parts
+    model = "".join(_vec_xml(t, n, [float(v) for v in cm[f"MODEL_COMPONENT_{k}"]])
+                    for t, n, k in parts
                     if f"MODEL_COMPONENT_{k}" in cm)
     if cm["MODEL_TYPE"] == "CAHVORE":
         model += (f"<geom:cahvore_model_type>{int(cm['MODEL_COMPONENT_8'])}"
@@ -135,28 +152,32 @@ def pds4(product: Path, dst: Path, *, cfa_state: str = "Encoded") -> Path:
         </Local_Internal_Reference></geom:Coordinate_Space_Reference>
       </geom:Coordinate_Space_Definition>
     </geom:Geometry_Lander></geom:Geometry>
-    <img:Imaging><img:Color_Filter_Array>
+    <img:Imaging><img:Frame><img:frame_id>{(p.frame_id or "").title()}</img:frame_id></img:Frame>
+    <img:Color_Filter_Array>
       <img:color_filter_array_state>{cfa_state}</img:color_filter_array_state>
       <img:color_filter_array_type>Bayer RGGB</img:color_filter_array_type>
     </img:Color_Filter_Array></img:Imaging>
   </Discipline_Area></Observation_Area>
   <File_Area_Observational>
-    <File><file_name>{product.name}</file_name></File>
+    <File><file_name>{data_name}</file_name></File>
     <Array_2D_Image>
       <local_identifier>image</local_identifier>
       <offset unit="byte">{offset}</offset>
       <axes>2</axes><axis_index_order>Last Index Fastest</axis_index_order>
       <Element_Array><data_type>SignedMSB2</data_type>{scaling}</Element_Array>
-      <Axis_Array><axis_name>Line</axis_name><elements>{p.dn.shape[0]}</elements>
+      <Axis_Array><axis_name>Line</axis_name><elements>{shape[0]}</elements>
         <sequence_number>1</sequence_number></Axis_Array>
-      <Axis_Array><axis_name>Sample</axis_name><elements>{p.dn.shape[1]}</elements>
+      <Axis_Array><axis_name>Sample</axis_name><elements>{shape[1]}</elements>
         <sequence_number>2</sequence_number></Axis_Array>
     </Array_2D_Image>
   </File_Area_Observational>
 </Product_Observational>
 """
     dst.mkdir(parents=True, exist_ok=True)
-    shutil.copy(product, dst / product.name)
+    if window is None:
+        shutil.copy(product, dst / product.name)
+    else:
+        (dst / data_name).write_bytes(cut.tobytes())
     out = dst / (product.stem + ".xml")
     out.write_text(xml)
     return out

@@ -737,7 +737,10 @@ def dense_match(
         ndisp = 16 * max(1, math.ceil((math.ceil(hi) - dmin + 1) / 16))
         # rows above the band give SGBM's top-down path its context
         ya, yb = max(0, b0 - (4 * pad if banded else pad)), min(h, b1 + pad)
-        ca, cb = max(0, bx0 - (dmin + ndisp) - pad), min(w, bx1 + pad)
+        # (negative disparities match right of the band: the crop reaches that far, and no
+        # less far left than the band itself)
+        ca = max(0, bx0 - max(0, dmin + ndisp) - pad)
+        cb = min(w, bx1 + pad + max(0, -dmin))
         # a band is never narrower than its search (SGBM needs width > numDisparities; a
         # 496 px band once got a 0-752 px search and OpenCV failed to allocate): widen it
         # to the right if it can, else narrow the search to what the band can hold

@@ -193,3 +193,37 @@ def grid_points(n: int = 30, spacing_mm: float = 5.0, z_mm: float = 1500.0) -> n
     u = np.arange(n) * spacing_mm
     x, y = np.meshgrid(u - u.mean(), u - u.mean())
     return np.stack([x.ravel(), y.ravel(), np.full(x.size, z_mm)], axis=1)
+
+
+# ------------------------------------------------------------------------ rover products
+# Real Mars 2020 products (tests/data/m20_stereo_pds_sol709_711), via tests/pds_inputs.py.
+
+
+def product_session(dst: Path, *products: Path) -> Path:
+    """A session folder holding just the given products (copied)."""
+    dst.mkdir(parents=True, exist_ok=True)
+    for p in products:
+        shutil.copy(p, dst / p.name)
+    return dst
+
+
+def small_bayer_session(dst: Path) -> Path:
+    """Two raw Bayer products (PDS4 labels, Mastcam-Z 63 mm, a 512x256 window of each test
+    crop, models moved to the window): a session of products that reconstructs in seconds."""
+    import pds_inputs as P
+
+    for src in (P.ZL, P.ZR):
+        P.pds4(src, dst, window=(256, 128, 512, 256))
+    return dst
+
+
+def u16_navcam_session(dst: Path) -> Path:
+    """The Navcam pair's 15-bit samples as 16-bit grey PNGs (a 512x256 window), no
+    calibration: an uncalibrated 16-bit pair of a real rover."""
+    import pds_inputs as P
+
+    from lunarviz.products import read_product
+
+    for name, src in (("left", P.NL), ("right", P.NR)):
+        write_png(dst / f"{name}.png", read_product(src).dn[112:368, 256:768])
+    return dst

@@ -36,6 +36,7 @@ from pathlib import Path
 import cv2
 import inputs as I  # noqa: N812  (tests/robustness/inputs.py)
 import numpy as np
+import pds_inputs as P  # noqa: N812  (tests/pds_inputs.py: the Mars 2020 test products)
 import pytest
 
 CASE_TIMEOUT_S = 60
@@ -508,6 +509,29 @@ CASES: list[Case] = [
          _with_session(lambda s, t: [I.to_colour(s / f"{n}.png", s / f"{n}.png", alpha=True)
                                      for n in ("left", "right")]),
          "points", "", accept=True, outputs=("sess/output",)),
+    # ------------------------------------------- reconstruct: rover products (issue 21)
+    Case("reconstruct:product-truncated",
+         lambda t, fx: _recon((lambda s: (P.truncated(P.ZR, s / P.ZR.name), s)[1])(
+             I.product_session(t / "sess", P.ZL))), "truncated", P.ZR.name),
+    Case("reconstruct:product-pointer-past-end",
+         lambda t, fx: _recon((lambda s: (P.pointer_past_end(P.ZR, s / P.ZR.name), s)[1])(
+             I.product_session(t / "sess", P.ZL))), "past the end", P.ZR.name),
+    Case("reconstruct:product-mismatched-sizes",  # a Mastcam-Z left and a Navcam right
+         lambda t, fx: _recon(I.product_session(t / "sess", P.ZL, P.NR)), "same size",
+         P.NR.name),
+    Case("reconstruct:products-not-told-apart",  # two LEFT frames
+         lambda t, fx: _recon(I.product_session(t / "sess", P.ZL, P.NL)),
+         "which is LEFT", "sess"),
+    Case("reconstruct:products-three",
+         lambda t, fx: _recon(I.product_session(t / "sess", P.ZL, P.ZR, P.NL)),
+         "3 rover products", "sess"),
+    # valid: raw Bayer products (demosaiced by their CFA) and a real 16-bit uncalibrated pair
+    Case("reconstruct:accepts-bayer-products",
+         lambda t, fx: _recon(I.small_bayer_session(t / "sess")), "points", "", accept=True,
+         outputs=("sess/output",)),
+    Case("reconstruct:accepts-uncalibrated-16bit-rover-pair",
+         lambda t, fx: _recon(I.u16_navcam_session(t / "sess")), "points", "", accept=True,
+         outputs=("sess/output",)),
     # ---------------------------------------------------------------- serve
     Case("serve:missing", lambda t, fx: _s("serve", t / "no.ply"), "no such file", "no.ply"),
     Case("serve:not-a-session",
@@ -603,6 +627,16 @@ CASES: list[Case] = [
          lambda t, fx: (t.joinpath("x.yaml").write_text("name: cam\n"),
                         _s("import-calibration", t / "x.yaml", "-o", t / "c.yaml",
                            "--image-size", "640-480"))[1], "WIDTHxHEIGHT", "--image-size"),
+    Case("import-calibration:product-without-camera-model",
+         lambda t, fx: _s("import-calibration", P.without_camera_model(P.ZL, t / "nomodel.IMG"),
+                          P.ZR, "-o", t / "c.yaml"), "GEOMETRIC_CAMERA_MODEL", "nomodel.IMG"),
+    Case("import-calibration:cahvore-unknown-linearity",
+         lambda t, fx: _s("import-calibration",
+                          P.with_label_value(P.NL, t / "lin7.IMG", "MODEL_COMPONENT_8", "7.0"),
+                          P.NR, "-o", t / "c.yaml"), "linearity", "lin7.IMG"),
+    Case("import-calibration:product-truncated-label",
+         lambda t, fx: _s("import-calibration", P.truncated(P.ZL, t / "cut.IMG", 0.01), P.ZR,
+                          "-o", t / "c.yaml"), "", "cut.IMG"),
     Case("import-calibration:bad-output-suffix",
          lambda t, fx: _s("import-calibration", t / "x.yaml", "-o", t / "c.txt"),
          "unknown calibration format", "c.txt"),
@@ -805,7 +839,8 @@ def test_corpus_covers_every_command():
 # handlers take the records): these cases, which log warnings on the way or reach OpenCV,
 # are also run as ``python -m lunarviz`` to check that the user really sees one line.
 REAL_PROCESS = ("calibrate:no-board-uniform", "calibrate:views-truncated",
-                "reconstruct:calibration-unreadable-yaml", "fit-soil:csv-bad-encoding")
+                "reconstruct:calibration-unreadable-yaml", "fit-soil:csv-bad-encoding",
+                "reconstruct:product-truncated")
 
 
 @pytest.mark.parametrize("case_id", REAL_PROCESS)
