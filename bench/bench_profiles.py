@@ -51,7 +51,8 @@ if __package__ in (None, ""):
 from lunarviz import cloud_io  # noqa: E402
 from lunarviz.scenes.evaluate import scene_relief, true_section  # noqa: E402
 from lunarviz.ground.plane import Plane  # noqa: E402
-from lunarviz.ground.profiles import RutLine, read_output, rut_profiles  # noqa: E402
+from lunarviz.ground.profiles import RutLine, rut_profiles  # noqa: E402
+from lunarviz.output import read_output  # noqa: E402
 from lunarviz.reconstruct import ReconstructConfig  # noqa: E402
 
 STEP = 50.0
@@ -89,9 +90,9 @@ def clouds(root: Path):
     truth_ruts = [RutLine(f["id"], f["kind"], np.array(f["centreline_mm"]), f["width_mm"])
                   for f in feats if f["kind"] == "track"]
     yield "recon", (out.points_mm, out.depth_mm, out.sigma_depth_mm, out.rut_id, out.plane,
-                    out.ruts)
+                    out.rut_lines)
     yield "truth@points", (P[v, u].astype(np.float64), D[v, u].astype(np.float64), None,
-                           out.rut_id, tplane, out.ruts)
+                           out.rut_id, tplane, out.rut_lines)
     yield "truth", (P[::2, ::2].reshape(-1, 3).astype(np.float64),
                     D[::2, ::2].ravel().astype(np.float64), None, ids[::2, ::2].ravel(), tplane,
                     truth_ruts)

@@ -27,6 +27,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .errors import LunarvizError, SessionError
+from .output import DEBUG_DIR, EXPORTS_DIR, OUTPUT_DIR
 
 log = logging.getLogger(__name__)
 
@@ -132,7 +133,7 @@ class Session:
 
     @property
     def output(self) -> Path:
-        return self.output_dir if self.output_dir is not None else self.root / "output"
+        return self.output_dir if self.output_dir is not None else self.root / OUTPUT_DIR
 
     @property
     def pose(self) -> dict:
@@ -148,11 +149,11 @@ class Session:
 
     @property
     def debug(self) -> Path:
-        return self.output / "debug"
+        return self.output / DEBUG_DIR
 
     @property
     def exports(self) -> Path:
-        return self.output / "exports"
+        return self.output / EXPORTS_DIR
 
     @property
     def ground_truth(self) -> Path:
@@ -279,7 +280,7 @@ def open_session(root: str | Path) -> Session:
                 calibration = root / name
                 break
     output_dir = None
-    if not _writable(root / "output"):
+    if not _writable(root / OUTPUT_DIR):
         from .userdata import session_output
 
         output_dir = session_output(root)

@@ -35,7 +35,8 @@ import pytest
 
 from lunarviz.scenes.evaluate import scene_relief, true_section
 from lunarviz.ground.plane import Plane
-from lunarviz.ground.profiles import RutLine, read_output, rut_profiles, section_at, station_of
+from lunarviz.ground.profiles import RutLine, rut_profiles, section_at, station_of
+from lunarviz.output import read_output
 
 SCALE = 0.35
 SEED = 0
@@ -93,7 +94,7 @@ def test_reconstructed_sections_and_outputs(session):
     out = session / "output"
     rec = read_output(out)
     prs = rut_profiles(rec.points_mm, rec.depth_mm, rec.sigma_depth_mm, rec.rut_id, rec.plane,
-                       rec.ruts, rec.step_mm)
+                       rec.rut_lines, rec.step_mm)
     E = _errors(prs, scene_relief(session), zmax=2500.0)
     assert len(E) >= 40
     med = np.nanmedian(E, axis=0)
@@ -169,14 +170,14 @@ def test_the_berms_are_in_the_cloud(session):
     tplane = Plane(np.array(pl["normal"]), pl["offset_mm"], None, 0.0, 0, 0.0)
     out_c = read_output(out)
     scene = scene_relief(session)
-    args = (out_c.rut_id, tplane, out_c.ruts, STEP)
+    args = (out_c.rut_id, tplane, out_c.rut_lines, STEP)
     E = _errors(rut_profiles(P[v, u].astype(np.float64), D[v, u].astype(np.float64), None,
                              *args, states=False), scene)
     E_no_rim = _errors(rut_profiles(P[v, u][~rim].astype(np.float64),
                                     D[v, u][~rim].astype(np.float64), None,
                                     out_c.rut_id[~rim], *args[1:], states=False), scene)
     E_rec = _errors(rut_profiles(out_c.points_mm, out_c.depth_mm, out_c.sigma_depth_mm,
-                                 out_c.rut_id, out_c.plane, out_c.ruts, STEP,
+                                 out_c.rut_id, out_c.plane, out_c.rut_lines, STEP,
                                  states=False), scene)
     b, b0, br = (float(np.nanmedian(x[:, 2])) for x in (E, E_no_rim, E_rec))
     print(f"berm median error: true depths at the cloud's points {b:+.3f} mm, without the rim "
@@ -213,11 +214,11 @@ def test_profile_command(session, run_cli, tmp_path):
     d = json.loads(out)
     rec = read_output(session / "output")
     prs = rut_profiles(rec.points_mm, rec.depth_mm, rec.sigma_depth_mm, rec.rut_id, rec.plane,
-                       [r for r in rec.ruts if r.id == 2], rec.step_mm)
+                       [r for r in rec.rut_lines if r.id == 2], rec.step_mm)
     sec = prs[0].section_at(1010)
     assert d["station_mm"] == sec.station_mm == 1025.0  # sections at (k + 1/2) x 50 mm
     one = section_at(rec.points_mm, rec.depth_mm, rec.sigma_depth_mm, rec.rut_id, rec.plane,
-                     next(r for r in rec.ruts if r.id == 2), 1010, rec.step_mm)
+                     next(r for r in rec.rut_lines if r.id == 2), 1010, rec.step_mm)
     assert one.station_mm == 1025.0 and one.floor_depth_mm == sec.floor_depth_mm
     assert d["floor_depth_mm"] == pytest.approx(sec.floor_depth_mm, abs=1e-3)
     assert len(d["bins"]["offset_mm"]) == len(sec.offset_mm)

@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from ..errors import InputError
+from .outpaths import add_parents_option, output_file
 
 
 def register(sub) -> argparse.ArgumentParser:
@@ -29,18 +30,22 @@ def register(sub) -> argparse.ArgumentParser:
     p.add_argument("-o", "--output", metavar="FILE",
                    help="PLY to write (default: the session's output/exports/"
                    "cloud_<flavour>.ply; next to a PLY source for a file)")
+    add_parents_option(p)
     p.set_defaults(func=run)
     return p
 
 
 def run(args) -> int:
     from .. import __version__, cloud_io
+    from ..output import CLOUD
     from ..session import open_session
 
+    if args.output:  # before any work: a missing folder is an error unless --parents
+        output_file(args.output, args.parents, "-o")
     src = Path(args.source)
     if src.is_dir():
         session = open_session(src)
-        ply, exports = session.output / "cloud.ply", session.exports
+        ply, exports = session.output / CLOUD, session.exports
         if not ply.is_file():
             raise InputError(f"{ply}: missing (run 'lunarviz reconstruct {src}')")
     elif src.is_file():

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from ..errors import InputError, SessionError
+from .outpaths import add_parents_option, output_file
 
 
 def register(sub) -> argparse.ArgumentParser:
@@ -33,28 +34,38 @@ def register(sub) -> argparse.ArgumentParser:
     p.add_argument("--png", metavar="FILE",
                    help="PNG to write (default: the session's output/exports/"
                    "profile_rut<ID>_s<STATION>.png)")
+    add_parents_option(p)
     p.set_defaults(func=run)
     return p
 
 
 def run(args) -> int:
     from .. import atomic
-    from ..ground.profiles import read_output, rut_profiles, section_png, section_text
+    from ..ground.profiles import rut_profiles, section_png, section_text
+    from ..output import CLOUD, GROUND, REPORT, RUTS, read_output
     from ..reconstruct import fingerprint, is_fresh, resolve_config, session_config
     from ..session import open_session
     from ..soil.model import load_model
 
+    if args.png:  # before any work: a missing folder is an error unless --parents
+        output_file(args.png, args.parents, "--png")
     session = open_session(args.session)
     cfg = resolve_config(session, session_config(session))
     if not is_fresh(session, fingerprint(session, cfg)):
         raise SessionError(f"{session.output}: outputs missing or stale: run 'lunarviz "
                            f"reconstruct {args.session}' first")
-    out = read_output(session.output)
-    rut = next((r for r in out.ruts if r.id == args.rut), None)
+    out = read_output(session, need=(CLOUD, GROUND, REPORT))
+    if out.ruts is None:
+        out.check(RUTS)
+        raise SessionError(f"{out.path(RUTS)}: missing: this reconstruction has no rut records "
+                           "(the geometry rut finder writes them; rut_finder = 'image' does not)")
+    if out.plane is None:
+        raise SessionError(f"{out.path(GROUND)}: projective reconstruction: no ground plane in mm")
+    lines = out.rut_lines
+    rut = next((r for r in lines if r.id == args.rut), None)
     if rut is None:
-        ids = ", ".join(str(r.id) for r in out.ruts) or "none"
-        raise InputError(f"--rut {args.rut}: no such rut in {session.output / 'ruts.json'} "
-                         f"(ruts: {ids})")
+        ids = ", ".join(str(r.id) for r in lines) or "none"
+        raise InputError(f"--rut {args.rut}: no such rut in {out.path(RUTS)} (ruts: {ids})")
     model = load_model(cfg.soil_model)
     prs = rut_profiles(out.points_mm, out.depth_mm, out.sigma_depth_mm, out.rut_id, out.plane,
                        [rut], out.step_mm, model=model)

@@ -652,74 +652,14 @@ def bins_table(profiles) -> tuple[dict, dict]:
 
 @dataclass(frozen=True)
 class RutLine:
-    """A rut as output/ruts.json gives it (what :func:`rut_profiles` needs)."""
+    """A rut as output/ruts.json gives it (what :func:`rut_profiles` needs;
+    :attr:`lunarviz.output.OutputRecord.rut_lines` reads them)."""
 
     id: int
     kind: str
     centreline_mm: np.ndarray
     width_mm: float = math.nan
     length_mm: float = math.nan
-
-
-@dataclass(frozen=True)
-class OutputCloud:
-    """What the profiles read from a session's output/ (cloud.ply, ground.json, ruts.json)."""
-
-    points_mm: np.ndarray
-    depth_mm: np.ndarray
-    sigma_depth_mm: np.ndarray
-    rut_id: np.ndarray | None
-    plane: object
-    ruts: tuple[RutLine, ...]
-    step_mm: float
-
-
-def read_output(output) -> OutputCloud:
-    """Read a session's ``output/`` for the profiles.
-
-    Raises:
-        SessionError: a file missing or unreadable, a projective reconstruction.
-    """
-    import json
-    from pathlib import Path
-
-    from .. import cloud_io
-    from ..errors import InputError, SessionError
-    from .plane import Plane
-
-    out = Path(output)
-    paths = [out / n for n in ("cloud.ply", "ground.json", "ruts.json", "report.json")]
-    for p in paths[:2] + paths[3:]:
-        if not p.is_file():
-            raise SessionError(f"{p}: missing (run 'lunarviz reconstruct {out.parent}' first)")
-    if not paths[2].is_file():
-        raise SessionError(f"{paths[2]}: missing: this reconstruction has no rut records (the "
-                           "geometry rut finder writes them; rut_finder = 'image' does not)")
-    try:
-        ply = cloud_io.read_ply(paths[0])
-        ground, ruts, report = (json.loads(p.read_text(encoding="utf-8")) for p in paths[1:])
-    except (InputError, OSError, ValueError) as e:
-        raise SessionError(f"{out}: unreadable output ({e}); run 'lunarviz reconstruct "
-                           f"{out.parent} --force'") from None
-    if not ground.get("metric", True) or "normal" not in ground:
-        raise SessionError(f"{paths[1]}: projective reconstruction: no ground plane in mm")
-    plane = Plane(np.asarray(ground["normal"], np.float64), float(ground["offset_mm"]),
-                  None, math.nan, 0, math.nan)
-    recs = []
-    for r in ruts.get("ruts", []):
-        recs.append(RutLine(int(r["id"]), str(r.get("kind", "track")),
-                            np.asarray(r.get("centreline_mm") or np.zeros((0, 3)),
-                                       np.float64).reshape(-1, 3),
-                            float(r.get("width_mm") or math.nan),
-                            float(r.get("length_mm") or math.nan)))
-    step = float((report.get("parameters") or {}).get("profile_step_mm") or 50.0)
-    pts = np.column_stack([ply["x"], ply["y"], ply["z"]]).astype(np.float64)
-    n = len(pts)
-    return OutputCloud(pts, ply["depth_mm"].astype(np.float64),
-                       ply["sigma_depth_mm"].astype(np.float64) if "sigma_depth_mm" in ply
-                       else np.full(n, np.nan),
-                       ply["rut_id"].astype(np.int64) if "rut_id" in ply else None,
-                       plane, tuple(recs), step)
 
 
 # --------------------------------------------------------------------------- figures

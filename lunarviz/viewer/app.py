@@ -34,6 +34,7 @@ import viser
 import viser.transforms as vtf
 
 from ..errors import InputError
+from ..output import POINTS_CSV
 from . import confidence, exports, overlays, panels
 from .data import RutRecord, ViewerData
 from .histogram import histogram_image
@@ -352,7 +353,7 @@ class ViewerApp:
                 name = exports.CLOUD_EXPORT_NAMES[flavour]
                 return exports.write_cloud_ply(self.data, out / name, flavour)
             if kind == "points":
-                return exports.write_points_csv(self.data, out / "points.csv")
+                return exports.write_points_csv(self.data, out / POINTS_CSV)
             if kind == "samples":
                 return exports.write_samples_csv(samples, out / "samples.csv")
         raise ValueError(f"unknown export {kind!r}")

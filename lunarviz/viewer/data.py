@@ -19,7 +19,7 @@ Frame and units: the left-camera frame (or the scanner's frame), millimetres.
 
 from __future__ import annotations
 
-import json
+import dataclasses
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,6 +29,7 @@ import numpy as np
 from ..errors import GeometryError, InputError, SessionError
 from ..ground.measure import Measurement, measure
 from ..ground.plane import Plane
+from ..output import CLOUD, EXPORTS_DIR, GROUND, OUTPUT_DIR, REPORT, RUTS, read_output
 from ..soil.model import SoilModel, load_model
 
 log = logging.getLogger(__name__)
@@ -298,20 +299,21 @@ def load_cloud_file(path: str | Path, units: str = "mm", model: SoilModel | None
     except GeometryError as e:
         raise GeometryError(f"{path}: {e}") from None
     return from_measurement(meas, rgb=rgb, source=str(path),
-                            exports_dir=path.parent / "output" / "exports", seed=seed)
+                            exports_dir=path.parent / OUTPUT_DIR / EXPORTS_DIR, seed=seed)
 
 
 def load_verdict(report_path: str | Path) -> dict | None:
     """The verdict of a report.json: ``{"verdict", "verdict_reasons", "checks"}``, or None when
     the file is missing, unreadable or has no verdict (a report from before verdicts)."""
     path = Path(report_path)
-    if not path.is_file():
-        return None
-    try:
-        rep = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as e:
-        log.warning("%s: unreadable, no verdict shown (%s)", path, e)
-        return None
+    out = read_output(path.parent, cloud=False)
+    if REPORT in out.unreadable:
+        log.warning("%s: unreadable, no verdict shown (%s)", path, out.unreadable[REPORT])
+    return verdict_of(out.report)
+
+
+def verdict_of(rep: dict | None) -> dict | None:
+    """The verdict of a parsed report.json (:func:`load_verdict`), None without one."""
     status = rep.get("verdict") if isinstance(rep, dict) else None
     if status not in ("ok", "doubtful", "failed"):
         return None
@@ -356,12 +358,15 @@ def load_ruts(path: str | Path) -> tuple[tuple[RutRecord, ...], str | None]:
         SessionError: the file exists but is not that format (named, with what was wrong).
     """
     path = Path(path)
-    if not path.is_file():
+    out = read_output(path.parent, cloud=False)
+    out.check(RUTS)
+    return ruts_of(out.ruts, path)
+
+
+def ruts_of(doc: dict | None, path: Path) -> tuple[tuple[RutRecord, ...], str | None]:
+    """:func:`load_ruts` of a parsed ruts.json (``path`` names it in errors)."""
+    if doc is None:
         return (), None
-    try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise SessionError(f"{path}: unreadable ({e})") from None
     if not isinstance(doc, dict) or not isinstance(doc.get("ruts", []), list):
         raise SessionError(f"{path}: expected {{\"ruts\": [...], \"ground_model\": ...}}")
     out = []
@@ -434,46 +439,27 @@ def load_session_output(session, model: SoilModel | None = None) -> ViewerData:
         SessionError: output missing, projective (no mm), or state codes that do not match
             the soil model.
     """
-    from .. import cloud_io
-
-    out = session.output
-    ply_path, ground_path = out / "cloud.ply", out / "ground.json"
-    for p in (ply_path, ground_path):
-        if not p.is_file():
-            raise SessionError(f"{p}: missing (run 'lunarviz reconstruct {session.root}')")
-    ply = cloud_io.read_ply(ply_path)
-    try:
-        ground = json.loads(ground_path.read_text(encoding="utf-8"))
-    except (OSError, json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise SessionError(f"{ground_path}: unreadable ({e})") from None
-    if not ground.get("metric", True) or "normal" not in ground:
+    out = read_output(session, need=(CLOUD, GROUND))
+    ply_path, ground_path = out.path(CLOUD), out.path(GROUND)
+    if out.plane is None:
         raise SessionError(f"{ground_path}: projective reconstruction (no ground plane in mm): "
                            "the viewer needs a calibrated or baseline-scaled session")
+    ply = out.cloud
     missing = [k for k in ("x", "y", "z", "depth_mm", "state", "flags") if k not in ply]
     if missing:
         raise SessionError(f"{ply_path}: lacks the properties {', '.join(missing)}")
-    pts = np.column_stack([ply["x"], ply["y"], ply["z"]]).astype(np.float64)
+    pts = out.points_mm
     n = len(pts)
     if n == 0:
         raise SessionError(f"{ply_path}: empty point cloud")
     model = model or load_model()
-    names = {}
-    for c in ply.get("comments", []):
-        parts = c.split()
-        if len(parts) == 3 and parts[0] == "state":
-            names[int(parts[1])] = parts[2]
+    names = out.state_names
     expect = dict(enumerate(model.code_names))
     if names and any(names.get(k) != v for k, v in expect.items()):
         raise SessionError(f"{ply_path}: its state codes ({names}) do not match the soil "
                            f"model {model.name!r}")
-    normal = np.asarray(ground["normal"], np.float64)
-    plane = Plane(normal=normal, offset_mm=float(ground["offset_mm"]), inliers=np.zeros(n, bool),
-                  rms_mm=float(ground.get("rms_mm", np.nan)),
-                  n_inliers=int(ground.get("n_inliers", 0)),
-                  threshold_mm=float(ground.get("threshold_mm", np.nan)))
-
-    def col(name, dtype=np.float64, fill=np.nan):
-        return ply[name].astype(dtype) if name in ply else np.full(n, fill, dtype)
+    plane = dataclasses.replace(out.plane, inliers=np.zeros(n, bool))
+    col = out.column
 
     depth = col("depth_mm")
     code = col("state", np.int16, -1)
@@ -490,7 +476,11 @@ def load_session_output(session, model: SoilModel | None = None) -> ViewerData:
         cfg = {"radius_mm": c.radius_mm, "n_neighbours": c.n_neighbours, "seed": c.seed}
     except Exception as e:  # the session's own parameters are a nicety, not a requirement
         log.info("session parameters not read: %s", e)
-    ruts, ground_model = load_ruts(out / "ruts.json")
+    if REPORT in out.unreadable:
+        log.warning("%s: unreadable, no verdict shown (%s)", out.path(REPORT),
+                    out.unreadable[REPORT])
+    out.check(RUTS)
+    ruts, ground_model = ruts_of(out.ruts, out.path(RUTS))
     return ViewerData(
         points_mm=pts, rgb=rgb,
         uv=np.column_stack([col("u"), col("v")]),
@@ -505,7 +495,7 @@ def load_session_output(session, model: SoilModel | None = None) -> ViewerData:
         xy_mm=plane.to_plane_xy(pts), plane=plane, model=model,
         cameras=_cameras_from_rig(session.calibration, (session.left, session.right)),
         source=str(session.root), exports_dir=session.exports,
-        verdict=load_verdict(out / "report.json"), ruts=ruts, ground_model=ground_model,
+        verdict=verdict_of(out.report), ruts=ruts, ground_model=ground_model,
         rut_id=ply["rut_id"].astype(np.uint8) if "rut_id" in ply else None,
         state_columns=_state_columns(ply, model), **cfg,
     )

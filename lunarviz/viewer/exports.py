@@ -2,7 +2,7 @@
 points CSV, samples CSV.
 
 All files go through :mod:`lunarviz.cloud_io` (atomic writes) into ``session/output/exports/``;
-the layouts are the pipeline's (``cloud.ply`` and ``points.csv`` of :mod:`lunarviz.reconstruct`),
+the layouts are the pipeline's (``cloud.ply`` and ``points.csv`` of :mod:`lunarviz.output`),
 so an export reads back with :func:`lunarviz.cloud_io.read_ply` like the pipeline's own output.
 The CloudCompare flavour (``cloud_cloudcompare.ply``) is the same cloud with ``scalar_`` names
 (:func:`lunarviz.cloud_io.flavour_columns`), the only properties CloudCompare loads as scalar
@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import __version__, cloud_io
+from ..output import CLOUD, condition_codes, csv_formats, in_rut_code
 from .confidence import state_columns
 from .data import ViewerData
 
@@ -35,16 +36,9 @@ SAMPLE_FORMATS = {
 }
 
 
-def _condition_codes(condition: np.ndarray) -> np.ndarray:
-    cond = np.asarray(condition, dtype="<U1")
-    return cond.view(np.uint32).astype(np.uint8)  # '' -> 0, 'a' -> 97
-
-
 def cloud_columns(data: ViewerData) -> dict[str, np.ndarray]:
     """The cloud.ply columns (lunarviz.cloud_io layout) of ``data`` (``rut_id`` 0 when the data
     has no rut ids)."""
-    from ..reconstruct import in_rut_code
-
     p = data.points_mm.astype(np.float32)
     cols = {
         "x": p[:, 0], "y": p[:, 1], "z": p[:, 2],
@@ -53,7 +47,7 @@ def cloud_columns(data: ViewerData) -> dict[str, np.ndarray]:
         "depth_mm": data.depth_mm.astype(np.float32),
         "sigma_depth_mm": data.sigma_depth_mm.astype(np.float32),
         "state": data.state_code.astype(np.int32),
-        "condition": _condition_codes(data.condition),
+        "condition": condition_codes(data.condition),
         "hardness_kgcm2": data.hardness_kgcm2.astype(np.float32),
         "hardness_lo_kgcm2": data.hardness_lo_kgcm2.astype(np.float32),
         "hardness_hi_kgcm2": data.hardness_hi_kgcm2.astype(np.float32),
@@ -66,7 +60,7 @@ def cloud_columns(data: ViewerData) -> dict[str, np.ndarray]:
     return cols
 
 
-CLOUD_EXPORT_NAMES = {"lunarviz": "cloud.ply", "cloudcompare": "cloud_cloudcompare.ply"}
+CLOUD_EXPORT_NAMES = {"lunarviz": CLOUD, "cloudcompare": "cloud_cloudcompare.ply"}
 
 
 def write_cloud_ply(data: ViewerData, path: str | Path, flavour: str = "lunarviz") -> Path:
@@ -81,8 +75,6 @@ def write_cloud_ply(data: ViewerData, path: str | Path, flavour: str = "lunarviz
 
 def write_points_csv(data: ViewerData, path: str | Path) -> Path:
     """points.csv, one row per point (the pipeline's columns; states joined by '+')."""
-    from ..reconstruct import CSV_FORMATS, in_rut_code
-
     names = np.array(data.model.code_names + ("",), dtype=object)[data.state_code]
     cols = {
         "u": data.uv[:, 0], "v": data.uv[:, 1],
@@ -96,8 +88,7 @@ def write_points_csv(data: ViewerData, path: str | Path) -> Path:
     }
     sc = state_columns(data)
     cols.update(sc)
-    fmt = dict(CSV_FORMATS, **{k: ("%d" if k == "state_most_probable" else "%.5f") for k in sc})
-    return cloud_io.write_csv(path, cols, fmt)
+    return cloud_io.write_csv(path, cols, csv_formats(sc))
 
 
 def write_samples_csv(samples: list[dict], path: str | Path) -> Path:

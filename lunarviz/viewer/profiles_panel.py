@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import atomic, cloud_io
+from ..output import DEFAULT_STEP_MM
 from ..ground.profiles import (
     RutProfile,
     Section,
@@ -33,7 +34,6 @@ from .data import ViewerData
 
 log = logging.getLogger(__name__)
 
-DEFAULT_STEP_MM = 50.0
 NEAR_RUT_MM = 250.0  # a ground point this close to a rut's centreline shows that rut
 
 PROFILE_CSV_FORMATS = {
