@@ -21,10 +21,8 @@ and closes the client and cluster; the next run resumes.
 
 from __future__ import annotations
 
-import csv
 import json
 import logging
-import math
 import os
 import sys
 import time
@@ -33,37 +31,22 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .. import __version__
-from ..errors import InputError, LunarvizError, OutputError, SessionError, finite_number
-from . import STATUS_FILE, TRAVERSE_CSV
+from ..errors import InputError, LunarvizError, OutputError
+from . import STATUS_FILE
+from .traverse import (  # noqa: F401 - the stations' names, imported from here too
+    POSE_COLUMNS,
+    SKIP_DIRS,
+    Station,
+    find_sessions,
+    read_status,
+)
 
 log = logging.getLogger(__name__)
 
-POSE_COLUMNS = ("x_m", "y_m", "heading_deg")
-# folders never searched for sessions: lunarviz's own outputs and the demo's truth
-SKIP_DIRS = ("output", "ground_truth", "debug", "exports", "__pycache__")
 # environment of the workers this module starts: one thread per library, no nested bars
 WORKER_ENV = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1",
               "LUNARVIZ_PROGRESS": "0"}
 STATUS_WRITE_EVERY_S = 30.0  # the status file is rewritten this often during a long run
-
-
-@dataclass(frozen=True)
-class Station:
-    """One session of the traverse.
-
-    Attributes:
-        session: path of the session folder relative to TRAVERSE_DIR (POSIX form).
-        station: 0-based order along the traverse (traverse.csv's rows, else sorted paths).
-        x_m, y_m: position (m; NaN unknown), heading_deg (deg; NaN unknown).
-        time: ISO-8601 time ("" unknown).
-    """
-
-    session: str
-    station: int
-    x_m: float = math.nan
-    y_m: float = math.nan
-    heading_deg: float = math.nan
-    time: str = ""
 
 
 @dataclass(frozen=True)
@@ -88,122 +71,6 @@ class BatchResult:
     dashboard_link: str = ""
     elapsed_s: float = 0.0
     rows: dict[str, list[dict]] = field(default_factory=dict, repr=False, compare=False)
-
-
-# --------------------------------------------------------------------------- stations
-
-
-def _is_session_dir(d: Path) -> bool:
-    from ..session import _find_image
-
-    return ((_find_image(d, "left") is not None and _find_image(d, "right") is not None)
-            or (d / "session.toml").is_file())
-
-
-def _walk_sessions(root: Path) -> list[str]:
-    """Relative paths of every session folder under ``root`` (a session's own folders are not
-    searched: sessions do not nest)."""
-    found = []
-    for dirpath, dirnames, _ in os.walk(root):
-        d = Path(dirpath)
-        if _is_session_dir(d):
-            found.append(d.relative_to(root).as_posix())
-            dirnames[:] = []
-            continue
-        dirnames[:] = sorted(n for n in dirnames if not n.startswith(".") and n not in SKIP_DIRS)
-    return sorted(found)
-
-
-def _number(text: str, where: str, column: str) -> float:
-    if text is None or not text.strip():
-        return math.nan
-    return finite_number(text, f"{where}: {column}")
-
-
-def _read_listing(root: Path) -> list[dict]:
-    """traverse.csv's rows as {session, x_m, y_m, heading_deg, time} (NaN / "" when blank)."""
-    path = root / TRAVERSE_CSV
-    try:
-        text = path.read_text(encoding="utf-8-sig")
-    except UnicodeDecodeError:
-        raise InputError(f"{path}: unreadable (not UTF-8 text)") from None
-    except OSError as e:
-        raise InputError(f"{path}: unreadable ({e.strerror or e})") from None
-    try:
-        rows = list(csv.DictReader(text.splitlines()))
-        header = csv.DictReader(text.splitlines()).fieldnames or []
-    except csv.Error as e:
-        raise InputError(f"{path}: unreadable CSV ({e})") from None
-    header = [h.strip() for h in header if h is not None]
-    if "session" not in header:
-        raise InputError(f"{path}: no 'session' column (columns: session, optional x_m, y_m, "
-                         f"heading_deg, time; found: {', '.join(header) or 'none'})")
-    out, seen = [], {}
-    for i, row in enumerate(rows, start=2):
-        row = {(k or "").strip(): (v or "").strip() if isinstance(v, str) else ""
-               for k, v in row.items()}
-        where = f"{path} line {i}"
-        rel = row.get("session", "")
-        if not rel:
-            raise InputError(f"{where}: empty session")
-        # lexically (a session may be a symbolic link into an archive), not resolve()d
-        p, top = Path(os.path.normpath(root / rel)), Path(os.path.normpath(root))
-        if Path(rel).is_absolute() or not p.is_relative_to(top):
-            raise InputError(f"{where}: session {rel!r} is not a folder inside {root}")
-        rel = p.relative_to(top).as_posix()
-        if rel in seen:
-            raise InputError(f"{where}: session {rel!r} listed twice (first on line "
-                             f"{seen[rel]})")
-        seen[rel] = i
-        rec = {"session": rel, "time": row.get("time", "")}
-        for col in POSE_COLUMNS:
-            rec[col] = _number(row.get(col, ""), where, col)
-        out.append(rec)
-    if not out:
-        raise InputError(f"{path}: lists no session")
-    return out
-
-
-def _toml_pose(root: Path, rel: str) -> dict:
-    """``[pose]`` of a session (empty when the session cannot be opened: its task says why)."""
-    from ..session import open_session
-
-    try:
-        return open_session(root / rel).pose
-    except LunarvizError:
-        return {}
-
-
-def find_sessions(traverse_dir: str | Path) -> list[Station]:
-    """The stations of a traverse, in order: traverse.csv's rows, else every session folder under
-    ``traverse_dir`` sorted by relative path; poses from traverse.csv (a blank cell: unknown),
-    else from ``[pose]`` of each session.toml.
-
-    Raises:
-        SessionError: ``traverse_dir`` is not a folder or holds no session.
-        InputError: traverse.csv is unreadable (not UTF-8, no session column, a non-number,
-            a path outside ``traverse_dir``, a session listed twice, no row).
-    """
-    root = Path(traverse_dir)
-    if not root.is_dir():
-        raise SessionError(f"{root}: not a folder")
-    if (root / TRAVERSE_CSV).exists():
-        listing = _read_listing(root)
-    else:
-        listing = [{"session": rel} for rel in _walk_sessions(root)]
-        if not listing:
-            raise SessionError(f"{root}: no session folder under it (a folder with left.* and "
-                               f"right.* images), and no {TRAVERSE_CSV} listing them")
-    stations = []
-    for i, row in enumerate(listing):
-        pose = _toml_pose(root, row["session"])
-        vals = {}
-        for col in POSE_COLUMNS:
-            v = row.get(col, math.nan)
-            vals[col] = float(pose.get(col, math.nan)) if math.isnan(v) else v
-        stations.append(Station(session=row["session"], station=i, time=row.get("time") or
-                                str(pose.get("time", "")), **vals))
-    return stations
 
 
 # --------------------------------------------------------------------------- the task
@@ -246,6 +113,7 @@ def session_task(traverse_dir: str, rel: str, force: bool = False,
     import cv2
 
     cv2.setNumThreads(1)  # one thread per worker process (OMP_NUM_THREADS is set by the nanny)
+    from ..output import REPORT, read_output
     from ..reconstruct import fingerprint, is_fresh, reconstruct, resolve_config, session_config
     from ..session import open_session
 
@@ -260,7 +128,7 @@ def session_task(traverse_dir: str, rel: str, force: bool = False,
             out.update(error="", input_error=True, status="failed", cached=True)
             return out
         if not force and is_fresh(session, fp):
-            report = json.loads((session.output / "report.json").read_text(encoding="utf-8"))
+            report = read_output(session, need=(REPORT,), cloud=False).report
             out["status"] = "skipped"
         else:
             report = reconstruct(session, cfg, write=True, force=True).report
@@ -284,18 +152,6 @@ def session_task(traverse_dir: str, rel: str, force: bool = False,
 
 
 # --------------------------------------------------------------------------- status file
-
-
-def read_status(traverse_dir: str | Path) -> dict[str, dict]:
-    """The runner's last word on every session ({} when there is none or it is unreadable:
-    it is only a record, the outputs are the truth)."""
-    path = Path(traverse_dir) / STATUS_FILE
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return {}
-    sessions = data.get("sessions") if isinstance(data, dict) else None
-    return sessions if isinstance(sessions, dict) else {}
 
 
 def _write_status(root: Path, sessions: dict[str, dict], run: dict) -> None:

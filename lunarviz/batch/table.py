@@ -14,7 +14,6 @@ Written as ``TRAVERSE_DIR/traverse.parquet`` and ``traverse_table.csv`` (the nam
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
@@ -23,8 +22,9 @@ import pyarrow as pa
 
 from .. import atomic
 from ..errors import LunarvizError
+from ..output import CLOUD, REPORT, RUTS, OutputRecord, read_output
 from . import TABLE_CSV, TABLE_PARQUET
-from .runner import Station, find_sessions, read_status
+from .traverse import Station, find_sessions, read_status
 
 PAPER_STATES = ("loose", "relatively_loose", "natural", "relatively_compacted", "compacted")
 
@@ -52,19 +52,10 @@ def _state_name(name: str) -> str:
     return name.strip().replace(" ", "_")
 
 
-def _code_names(comments: list[str]) -> dict[int, list[str]]:
+def _code_names(out: OutputRecord) -> dict[int, list[str]]:
     """{state code: [state names]} from cloud.ply's ``state i name`` comments ("a+b": two)."""
-    out = {}
-    for c in comments:
-        parts = c.split(" ", 2)
-        if len(parts) == 3 and parts[0] == "state":
-            try:
-                code = int(parts[1])
-            except ValueError:
-                continue
-            if code >= 0:
-                out[code] = [_state_name(n) for n in parts[2].split("+")]
-    return out
+    return {code: [_state_name(n) for n in name.split("+")]
+            for code, name in out.state_names.items() if code >= 0}
 
 
 def _median(a: np.ndarray) -> float:
@@ -73,10 +64,11 @@ def _median(a: np.ndarray) -> float:
     return float(np.median(a)) if a.size else math.nan
 
 
-def rut_measures(ply: dict, rut_id: int) -> dict:
-    """The measured columns of one rut from a cloud.ply dict (:func:`lunarviz.cloud_io.read_ply`):
-    n_points, depth median / p95, sigma median, state shares (``share_<state>``, ``share_none``;
+def rut_measures(out: OutputRecord, rut_id: int) -> dict:
+    """The measured columns of one rut of a session's output (read by
+    :func:`lunarviz.output.read_output`): n_points, depth median / p95, sigma median, state shares (``share_<state>``, ``share_none``;
     a two-state point counts half to each), hardness medians (NaN where all withheld)."""
+    ply = out.cloud
     ids = np.asarray(ply["rut_id"], np.int64)
     sel = ids == int(rut_id)
     depth = np.asarray(ply["depth_mm"], np.float64)[sel]
@@ -86,7 +78,7 @@ def rut_measures(ply: dict, rut_id: int) -> dict:
            "depth_median_mm": float(np.median(depth)) if depth.size else math.nan,
            "depth_p95_mm": float(np.percentile(depth, 95)) if depth.size else math.nan,
            "depth_sigma_mm": _median(ply["sigma_depth_mm"][sel])}
-    names = _code_names(ply.get("comments", []))
+    names = _code_names(out)
     shares: dict[str, float] = {f"share_{s}": 0.0 for s in PAPER_STATES}
     shares["share_none"] = 0.0
     codes, counts = np.unique(np.asarray(ply["state"], np.int64)[sel], return_counts=True)
@@ -126,20 +118,9 @@ def _empty_measures() -> dict:
     return row
 
 
-def _read_json(path: Path) -> dict | None:
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        return None
-    except (OSError, ValueError) as e:
-        raise LunarvizError(f"{path}: unreadable ({e})") from None
-    return data if isinstance(data, dict) else None
-
-
 def session_rows(traverse_dir: str | Path, station: Station, entry: dict | None) -> list[dict]:
     """The rows of one station (without distance_m) from its outputs and the runner's
     ``entry`` for it (None: never run by ``lunarviz batch``)."""
-    from ..cloud_io import read_ply
     from ..session import open_session
 
     base = {"session": station.session, "station": station.station, "x_m": station.x_m,
@@ -150,11 +131,12 @@ def session_rows(traverse_dir: str | Path, station: Station, entry: dict | None)
     if entry.get("status") == "failed" and entry.get("input_error"):
         return [dict(base, error=str(entry.get("error", "")))]
     try:
-        out = open_session(Path(traverse_dir) / station.session).output
-        report = _read_json(out / "report.json")
+        out = read_output(open_session(Path(traverse_dir) / station.session), cloud=False)
+        out.check(REPORT)
+        report = out.report
         if report is None:
-            reason = str(entry.get("error") or
-                         f"{out}: no report.json (not reconstructed yet: run lunarviz batch)")
+            reason = str(entry.get("error") or f"{out.folder}: no {REPORT} (not reconstructed "
+                         "yet: run lunarviz batch)")
             return [dict(base, error=reason)]
         base.update(verdict=str(report.get("verdict", "")),
                     verdict_reasons="; ".join(str(r) for r in report.get("verdict_reasons")
@@ -163,11 +145,12 @@ def session_rows(traverse_dir: str | Path, station: Station, entry: dict | None)
         if entry.get("status") == "failed" or base["verdict"] == "failed":
             reason = entry.get("error") or f"verdict failed: {base['verdict_reasons']}"
             return [dict(base, error=str(reason))]
-        ply = read_ply(out / "cloud.ply")
-        ruts = _read_json(out / "ruts.json")
+        out = read_output(out.folder, need=(CLOUD,))
+        out.check(RUTS)
     except LunarvizError as e:
         return [dict(base, error=" ".join(str(e).split()))]
-    base.update(status=str(entry.get("status") or "done"), n_points_total=len(ply["x"]))
+    ply, ruts = out.cloud, out.ruts
+    base.update(status=str(entry.get("status") or "done"), n_points_total=len(out))
     if ruts is not None:
         listed = [(int(r["id"]), str(r.get("kind", ""))) for r in ruts.get("ruts", [])]
     else:  # the image finder writes no ruts.json: its rut is every point with rut_id 1
@@ -175,7 +158,7 @@ def session_rows(traverse_dir: str | Path, station: Station, entry: dict | None)
         listed = [(int(i), "") for i in ids if i > 0]
     if not listed:
         return [base]
-    return [dict(base, rut_id=rid, rut_kind=kind, **rut_measures(ply, rid))
+    return [dict(base, rut_id=rid, rut_kind=kind, **rut_measures(out, rid))
             for rid, kind in listed]
 
 
