@@ -35,6 +35,7 @@ import numpy as np
 
 from . import __version__
 from .stereo.dense import DenseConfig, DisparityMap, dense_match
+from .stereo.infill import InfillConfig, fill_unmatched, merge_unmeasured, unmeasured_figures
 from .errors import CalibrationError, GeometryError, InputError, SessionError
 from .stereo.features import FeatureConfig
 from .output import (  # noqa: F401 - the writers' and reader's names, imported from here too
@@ -136,6 +137,8 @@ class ReconstructConfig:
             horizontal (the demo's mast camera: 45); with it the verdict checks the fitted
             ground's tilt against the one this pose expects.
         rut, rutfind, features, dense: stage configurations.
+        infill: the second, local pass over the fine pass's holes inside the ruts and their
+            ground (:mod:`lunarviz.stereo.infill`; the coarse pass has its own in ``rutfind``).
         verdict: the limits of the verdict's checks (:mod:`lunarviz.verdict`).
     """
 
@@ -166,6 +169,7 @@ class ReconstructConfig:
     rutfind: RutFindConfig = RutFindConfig()
     features: FeatureConfig = FeatureConfig()
     dense: DenseConfig = DenseConfig()
+    infill: InfillConfig = InfillConfig()
     verdict: VerdictLimits = VerdictLimits()
 
     def as_dict(self) -> dict:
@@ -666,6 +670,16 @@ def _match_stage(left, right, rect, rl, rr, rs: _Ruts, cfg: ReconstructConfig) -
     surface = rs.finding.surface.usable if rs.finding is not None else None
     dm = dense_match(rl, rr, region_r, cfg.dense, bounds=bounds, surface=surface,
                      baseline_mm=rect.baseline_mm if rect.metric else None)
+    # holes inside the ruts and their ground (a pothole's shadowed floor): a second, local
+    # pass; what stays unmatched replaces the coarse pass's unmeasured records in the region
+    kept = dm.refined if cfg.dense_refined_only and cfg.dense.refine else dm.valid
+    fill = fill_unmatched(rl, rr, dm, kept & region_r,
+                          region_r if surface is None else region_r & surface, cfg.infill,
+                          cfg.dense, bounds=bounds, rect=rect, stage="fine")
+    dm = fill.after
+    if rs.finding is not None:
+        rep = rs.finding.report
+        rep["unmeasured"] = merge_unmeasured(rep.get("unmeasured", []), fill, region_r)
     rim = None
     if rs.gap_r is not None and cfg.rim_window and cfg.dense.refine:
         from .stereo.gap import refine_rim
@@ -674,7 +688,7 @@ def _match_stage(left, right, rect, rl, rr, rs: _Ruts, cfg: ReconstructConfig) -
         dm = rim.after
     sel = region_r & np.isfinite(dm.disparity)
     if cfg.dense_refined_only and cfg.dense.refine:
-        sel &= dm.refined
+        sel &= dm.refined | fill.filled
     if cfg.dense_stride > 1:
         s = int(cfg.dense_stride)
         grid = np.zeros_like(sel)
@@ -696,6 +710,7 @@ def _match_stage(left, right, rect, rl, rr, rs: _Ruts, cfg: ReconstructConfig) -
     if rim is not None:
         counts.update({f"rim_{k}": v for k, v in rim.counts.items()})
         out["rim"] = rim
+    counts.update({f"infill_{k}": v for k, v in fill.counts.items()})
     return out
 
 
@@ -833,6 +848,7 @@ def _verdict(cfg, rect, rs: _Ruts, m, in_rut, ground, plane, soil_res, depth, si
         noise = rs.finding.report["noise"]
         fig["detectable_fraction"] = noise["detectable_fraction"]
         fig["min_detectable_depth_mm"] = noise["min_detectable_depth_mm"]
+        fig.update(unmeasured_figures(rs.finding.report.get("unmeasured", [])))
     if rs.rut_r.any():
         fig["rut_no_surface_fraction"] = float((~surface.usable[rs.rut_r]).mean())
     elif rs.finding is not None:

@@ -10,7 +10,7 @@ region, never passed over in silence.
 1. **Holes**: the share of matched pixels (the caller says which count: the coarse finder
    counts the refined ones) in a box of ``density_frac`` of the image diagonal; a hole is a
    connected region where that share is below ``hole_share`` of the ground's typical share
-   (its median: real asphalt's refinement converges on about half of a coarse image and a
+   (its mean: real asphalt's refinement converges on about half of a coarse image and a
    tenth of a full-scale one, a rendered regolith's on nearly all), on the ground the caller
    matched (``ground``: the usable surface, so sky, black, saturated and textureless areas
    are never holes), at least ``min_area_frac`` of the image, not touching the image border,
@@ -72,7 +72,7 @@ class InfillConfig:
         density_frac: side of the box over which the matched share is measured, fraction of
             the image diagonal (7 px on a 680 px coarse image, 23 px at 2079 x 1040).
         hole_share: a pixel lies in a hole where the matched share of that box is below this
-            fraction of the ground's typical (median) share.
+            fraction of the ground's typical (mean) share.
         min_area_frac: the smallest hole (and the smallest unmeasured region) as a share of
             the image (0.0005: 115 px of a 680 x 340 coarse image).
         max_area_frac: a larger hole is not a hole in the ground but a failed match.
@@ -125,6 +125,8 @@ class Unmeasured:
         mean_dn, ground_dn: mean grey of the region and of its ring (8-bit scale).
         disparity_px: (lo, hi) disparities the second pass searched, full-resolution px.
         centre_xy: its centroid, full-resolution rectified left pixels.
+        centre_uv: the same point in original left pixels (rectified ones when no
+            rectification was given).
     """
 
     id: int
@@ -137,6 +139,7 @@ class Unmeasured:
     ground_dn: float
     disparity_px: tuple[float, float]
     centre_xy: tuple[float, float] = (math.nan, math.nan)
+    centre_uv: tuple[float, float] = (math.nan, math.nan)
 
     def as_dict(self) -> dict:
         return {"id": self.id, "kind": "unmeasured", "stage": self.stage,
@@ -146,6 +149,7 @@ class Unmeasured:
                 "ground_dn": round(float(self.ground_dn), 1),
                 "disparity_px": [round(float(v), 2) for v in self.disparity_px],
                 "centre_xy": [round(float(v), 1) for v in self.centre_xy],
+                "centre_uv": [round(float(v), 1) for v in self.centre_uv],
                 "outline_uv": [np.round(np.asarray(p, float), 1).tolist()
                                for p in self.outline_uv]}
 
@@ -346,7 +350,7 @@ def fill_unmatched(left: np.ndarray, right: np.ndarray, dm: DisparityMap, matche
     ring_px = max(3, int(round(cfg.ring_frac * diag)))
     min_area = max(4.0, cfg.min_area_frac * h * w)
     share = _matched_share(matched, ground, k)
-    typical = float(np.median(share[ground]))
+    typical = float(np.mean(share[ground]))
     if typical <= 0:
         return Infill(dm, dm, nothing, matched, (), counts, {"infill": 0.0})
     hole = ground & (share < cfg.hole_share * typical)
@@ -440,10 +444,13 @@ def fill_unmatched(left: np.ndarray, right: np.ndarray, dm: DisparityMap, matche
                 centre=((px.mean() + xa + 0.5) / scale - 0.5,
                         (py.mean() + ya + 0.5) / scale - 0.5)))
     found.sort(key=lambda r: -r["n_px"])
+    for r in found:
+        c = np.array([r["centre"]], float)
+        r["centre_uv"] = tuple(rect.to_original(c, "left")[0]) if rect is not None else r["centre"]
     recs = tuple(Unmeasured(id=j, stage=stage, outline_uv=r["outline"], area_px=r["area_px"],
                             area_mm2=r["area_mm2"], shadowed=r["shadowed"], mean_dn=r["mean_dn"],
                             ground_dn=r["ground_dn"], disparity_px=r["disparity"],
-                            centre_xy=r["centre"])
+                            centre_xy=r["centre"], centre_uv=r["centre_uv"])
                  for j, r in enumerate(found, start=1))
     counts["unmeasured"] = len(recs)
     counts["unmeasured_px"] = int(sum(r["n_px"] for r in found))
@@ -475,4 +482,18 @@ def merge_unmeasured(coarse: list, fine: Infill, region: np.ndarray) -> list:
     return out
 
 
-__all__ = ["Infill", "InfillConfig", "Unmeasured", "fill_unmatched", "merge_unmeasured"]
+def unmeasured_figures(records: list) -> dict:
+    """The verdict's figures (:func:`lunarviz.verdict.assess`) of unmeasured records
+    (``as_dict`` form): their count, how many are shadowed, their total area (mm^2 when every
+    one has it, and px) and the original-pixel centre of the largest."""
+    area = [r.get("area_mm2") for r in records]
+    return {"unmeasured_regions": len(records),
+            "unmeasured_shadowed": sum(bool(r.get("shadowed")) for r in records),
+            "unmeasured_area_mm2": (float(sum(area)) if records and None not in area
+                                    else None),
+            "unmeasured_area_px": float(sum(float(r.get("area_px", 0)) for r in records)),
+            "unmeasured_largest_uv": records[0].get("centre_uv") if records else None}
+
+
+__all__ = ["Infill", "InfillConfig", "Unmeasured", "fill_unmatched", "merge_unmeasured",
+           "unmeasured_figures"]
