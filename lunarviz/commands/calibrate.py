@@ -6,6 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
+from .outpaths import add_parents_option, output_file, output_folder
+
 DESCRIPTION = """\
 Calibrate a stereo rig from chessboard pairs (Zhang's method, OpenCV) and write the calibration
 file (K1, D1, K2, D2, R, T, image_size; X_right = R X_left + T, T in mm).
@@ -70,6 +72,7 @@ def register(subparsers) -> argparse.ArgumentParser:
         "everything jointly, started from that solution",
     )
     p.add_argument("--workers", type=int, default=2, help="threads for corner detection")
+    add_parents_option(p)
     p.set_defaults(func=run)
     return p
 
@@ -92,6 +95,9 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(f"--subpix-blur {args.subpix_blur}: expected 0 or a positive sigma")
     if not args.subpix_eps > 0:
         raise InputError(f"--subpix-eps {args.subpix_eps}: expected a positive number")
+    output_file(out, args.parents, "-o")  # before the work: a missing folder is an error
+    if args.report:
+        output_folder(args.report, args.parents, "--report")
     board = cal_mod.Board(cal_mod.parse_board(args.board), float(args.square_mm))
     params = cal_mod.CornerParams(
         subpix_window=(args.subpix_window,) * 2 if args.subpix_window else None,

@@ -6,6 +6,8 @@ import argparse
 import itertools
 import sys
 
+from .outpaths import add_parents_option, output_folder
+
 DESCRIPTION = """\
 Render N stations of a rover traverse, each a 'lunarviz demo' session (left.png, right.png,
 calibration.yaml, ground_truth/, session.toml with the station's [pose]), along a gently
@@ -24,7 +26,7 @@ def register(subparsers) -> argparse.ArgumentParser:
         "demo-traverse", help="render a traverse of demo sessions whose soil changes, with truth",
         description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("out_dir", metavar="OUT", help="folder to write (created)")
+    p.add_argument("out_dir", metavar="OUT", help="folder to write (created; its parent must exist unless --parents)")
     p.add_argument("--stations", type=int, required=True, metavar="N",
                    help="number of stations (sessions), 1-10000")
     p.add_argument("--scale", type=float, default=DEFAULT_SCALE,
@@ -35,6 +37,7 @@ def register(subparsers) -> argparse.ArgumentParser:
                    "gives identical files")
     p.add_argument("--spacing", type=float, default=DEFAULT_SPACING_M, metavar="M",
                    help=f"distance between stations in m (default {DEFAULT_SPACING_M:g})")
+    add_parents_option(p)
     p.set_defaults(func=run)
     return p
 
@@ -42,6 +45,7 @@ def register(subparsers) -> argparse.ArgumentParser:
 def run(args) -> int:
     from ..batch.demo_traverse import make_traverse
 
+    output_folder(args.out_dir, args.parents, "OUT")
     res = make_traverse(args.out_dir, args.stations, scale=args.scale, seed=args.seed,
                         spacing_m=args.spacing)
     states = " -> ".join(k for k, _ in itertools.groupby(

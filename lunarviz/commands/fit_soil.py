@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 from ..errors import InputError
+from .outpaths import add_parents_option, output_file
 
 
 def register(sub) -> argparse.ArgumentParser:
@@ -27,6 +28,7 @@ def register(sub) -> argparse.ArgumentParser:
         "--no-surface-point", action="store_true", help="do not add the 0 mm / 0 kg/cm^2 point"
     )
     p.add_argument("--name", default=None, help="model name (default: the output file's stem)")
+    add_parents_option(p)
     p.set_defaults(func=run)
     return p
 
@@ -40,6 +42,7 @@ def run(args) -> int:
         raise InputError(f"{out}: the model file must end in .toml")
     if out.resolve() == Path(args.readings).resolve():
         raise InputError(f"{out}: refusing to overwrite the readings file")
+    output_file(out, args.parents, "-o")
     readings = fit.read_readings(args.readings)
     base = soil.load_model(args.base)
     model, fits = fit.fit_model(
