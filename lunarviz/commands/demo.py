@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from ..errors import InputError
+from .outpaths import add_parents_option, output_folder
 
 DESCRIPTION = """\
 Render a rover's stereo view of two wheel ruts in lunar regolith under a low sun (CPU ray
@@ -39,7 +40,7 @@ def register(subparsers) -> argparse.ArgumentParser:
         "demo", help="render a stereo rut scene with exact ground truth (or chessboards)",
         description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("out_dir", metavar="OUT_DIR", help="folder to write (created)")
+    p.add_argument("out_dir", metavar="OUT_DIR", help="folder to write (created; its parent must exist unless --parents)")
     p.add_argument("--seed", type=int, default=0, help="seed of ground, samples and noise "
                    "(default 0); the same seed gives identical files")
     p.add_argument("--scale", type=float, default=1.0,
@@ -84,6 +85,7 @@ def register(subparsers) -> argparse.ArgumentParser:
                    help="board size in SQUARES, as the paper counts (default 12x9 = 11x8 "
                    "inner corners)")
     p.add_argument("--square-mm", type=float, default=30.0, help="square size (default 30 mm)")
+    add_parents_option(p)
     p.set_defaults(func=run)
     return p
 
@@ -91,6 +93,7 @@ def register(subparsers) -> argparse.ArgumentParser:
 def run(args) -> int:
     from ..scenes import demo
 
+    output_folder(args.out_dir, args.parents, "OUT_DIR")
     if args.ss is not None and not 1 <= args.ss <= 8:
         raise InputError(f"--ss: {args.ss}, expected 1-8")
     if args.chessboard:
