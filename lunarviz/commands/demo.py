@@ -40,7 +40,8 @@ def register(subparsers) -> argparse.ArgumentParser:
         "demo", help="render a stereo rut scene with exact ground truth (or chessboards)",
         description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("out_dir", metavar="OUT_DIR", help="folder to write (created; its parent must exist unless --parents)")
+    p.add_argument("out_dir", metavar="OUT_DIR",
+                   help="folder to write (created; its parent must exist unless --parents)")
     p.add_argument("--seed", type=int, default=0, help="seed of ground, samples and noise "
                    "(default 0); the same seed gives identical files")
     p.add_argument("--scale", type=float, default=1.0,

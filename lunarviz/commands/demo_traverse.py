@@ -26,7 +26,8 @@ def register(subparsers) -> argparse.ArgumentParser:
         "demo-traverse", help="render a traverse of demo sessions whose soil changes, with truth",
         description=DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("out_dir", metavar="OUT", help="folder to write (created; its parent must exist unless --parents)")
+    p.add_argument("out_dir", metavar="OUT",
+                   help="folder to write (created; its parent must exist unless --parents)")
     p.add_argument("--stations", type=int, required=True, metavar="N",
                    help="number of stations (sessions), 1-10000")
     p.add_argument("--scale", type=float, default=DEFAULT_SCALE,
