@@ -10,6 +10,8 @@ band crop cut off the matches right of the band (a quarter of the pixels valid).
 
 from __future__ import annotations
 
+import inspect
+
 import cv2
 import numpy as np
 import pds_inputs as P
@@ -36,7 +38,13 @@ def test_shifted_real_texture_matches_its_disparity(texture, d, strips):
             mask[100:400, x:x + 6] = True
     else:
         mask[100:400, lo:hi] = True
-    dm = dense_match(left, right, mask, DenseConfig(disparity_range=(d - 40, d + 40)))
+    # the search range the truth needs (dense_match's ``search``, before it DenseConfig's
+    # ``disparity_range``: the dense module is being reworked as this is written)
+    if "search" in inspect.signature(dense_match).parameters:
+        kw = {"search": (d - 40, d + 40)}
+    else:
+        kw = {"config": DenseConfig(disparity_range=(d - 40, d + 40))}
+    dm = dense_match(left, right, mask, bounds=(d - 60, d + 60), **kw)
     v = dm.disparity[mask]
     assert np.isfinite(v).mean() > 0.99
     assert dm.refined[mask].mean() > 0.97
