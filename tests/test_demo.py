@@ -140,6 +140,69 @@ def test_same_seed_gives_identical_files(plain, tmp_path, capsys):
         assert (tmp_path / "again" / name).read_bytes() == (plain.root / name).read_bytes(), name
 
 
+# SHA-256 of the plain session's files as the code before the terrain options (rocks, ripples,
+# relief, shadowed pothole; issue 20 part 6) rendered them (seed 5, scale 0.2, this machine's
+# OpenCV / Open3D / numpy): the defaults must still give these bytes. samples.csv and
+# segments.json are hashed without what the soil model decides (state, condition, hardness,
+# expected_*), so a change of the model does not show here; scene.json without its timings.
+ORIGINAL_SHA256 = {
+    "left.png": "36b0aefefa85fa37eb2b30ef1b18176326b4939ca5020012e7becbaf85fc5bb9",
+    "right.png": "6681e803969e4e171873c7d3c03b1f4900ce368fe88fa683409e497af2541cb0",
+    "calibration.yaml": "2eb61b150753a828785c5bb9353dfa7451aaf6ac6173fdeb7cead53b918f2b57",
+    "ground_truth/depth_mm.npy":
+        "e871ba31b5eeecf97be0f7d268586fa8085fccef40e8bb4557f2827a40f621eb",
+    "ground_truth/points_mm.npy":
+        "cecae332effec842d9460fc920c2b5feee3eff6052f5f8cac9fd3092706c883d",
+    "ground_truth/rut_mask.png":
+        "a5128bf7090e25fba73ecb40c40edc69b1267b849b42e42d7513d9947918a07d",
+    "ground_truth/rut_ids.png": "d506e11baac84093722be8010a38837c68528015e977c499883362b373cd9412",
+    "ground_truth/segment_ids.png":
+        "4d3affd5b08dd4a6250530e00aacd33e52802df38fd38643866603c2b40532b6",
+    "ground_truth/ruts.json": "3767b41979c5b4726ee248255cec65bc189014de1c2dbf78d0577602601f4501",
+    "ground_truth/plane.json": "bf48e5a1752c4ff0617982251db4d71c1299761abe46c314660ec9d2db32fb23",
+    "ground_truth/scene.json": "6e9fc53db54daf909fecceff0530f9350c72788d9bd713bba077d339b88cc6e0",
+    "ground_truth/samples.csv":
+        "ddc4f329a59f1117c35a8406ca463031d4c5be8b7a91f85028d43d41eaabaeaf",
+    "ground_truth/segments.json":
+        "541e341af04fc48c4a36be3449ebf7ea64b99ba81c87dc5665891db4f1006b62",
+}
+
+
+def _digest(root, name: str) -> str:
+    import hashlib
+
+    path = root / name
+    if name.endswith("scene.json"):
+        d = json.loads(path.read_text())
+        d.pop("timings_s")
+        data = json.dumps(d, sort_keys=True).encode()
+    elif name.endswith("samples.csv"):
+        with open(path, newline="") as f:
+            data = json.dumps([r[:7] for r in csv.reader(f)]).encode()
+    elif name.endswith("segments.json"):
+        d = json.loads(path.read_text())
+        for s in d["segments"]:
+            for k in [k for k in s if k.startswith("expected_")]:
+                del s[k]
+        data = json.dumps(d, sort_keys=True).encode()
+    else:
+        data = path.read_bytes()
+    return hashlib.sha256(data).hexdigest()
+
+
+def test_defaults_render_the_original_scene_byte_for_byte(plain):
+    """The terrain options are off by default and draw from their own random stream: the
+    default session's images and truth are the bytes the code before them wrote."""
+    changed = [n for n, h in ORIGINAL_SHA256.items() if _digest(plain.root, n) != h]
+    assert not changed, changed
+    gt = plain.root / "ground_truth"
+    # the new truth agrees: below the surface is below the plane without relief or ripples
+    d, ds = np.load(gt / "depth_mm.npy"), np.load(gt / "depth_below_surface_mm.npy")
+    assert np.array_equal(np.isnan(d), np.isnan(ds)) and np.nanmax(np.abs(d - ds)) == 0.0
+    assert json.loads((gt / "rocks.json").read_text())["rocks"] == []
+    assert not cv2.imread(str(gt / "rock_ids.png"), cv2.IMREAD_UNCHANGED).any()
+
+
 def test_another_seed_gives_another_ground():
     a, _ = demo.make_scene(seed=1)
     b, _ = demo.make_scene(seed=2)

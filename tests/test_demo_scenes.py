@@ -388,8 +388,10 @@ def test_default_options_give_the_original_scene():
     base, cams = demo.make_scene(seed=1)
     explicit, cams2 = demo.make_scene(seed=1, horizon=False, sky="black", sun_elev_deg=25.0,
                                       sun_az_deg=60.0, yaw_deg=0.0, curve_mm=None, ruts=2,
-                                      rut_albedo="darker", depression="none")
+                                      rut_albedo="darker", depression="none", rocks=0,
+                                      ripples=None, relief_mm=0.0)
     assert np.array_equal(base.heights_mm, explicit.heights_mm)
+    assert base.surface_mm is None and not base.config.boulders
     assert all(np.array_equal(a, b) for a, b in zip(base.albedo, explicit.albedo))
     assert base.config == explicit.config and base.far is None
     assert np.array_equal(cams.left.R_cam_ground, cams2.left.R_cam_ground)

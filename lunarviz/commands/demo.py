@@ -20,7 +20,13 @@ pitched 45 deg.
 Scenes that look like users' scenes: --horizon (pitched 18 deg, far field and sky in view),
 --sky, --sun-elev/--sun-az (e.g. a high sun at 65 deg: almost no wall shadows), --yaw
 (tracks at an angle), --curve (curved tracks), --ruts 0-4, --rut-albedo same (no albedo
-cue), --depression footprint|pothole. The defaults render the original scene exactly.
+cue), --depression footprint|pothole|shadowed-pothole. Terrain like real terrain: --rocks N
+(partly buried boulders of 20-300 mm, off the tracks), --ripples AMPLITUDE_MM,WAVELENGTH_MM
+(sand ripples), --relief MM (metre-scale undulation and a slope of up to 4 deg); the tracks
+follow the terrain and their depth is below the undisturbed surface beside them
+(ground_truth/depth_below_surface_mm.npy; class_ids.png labels ground, rut, rock, ripple crest
+and depression; rocks.json lists the boulders; shadow_mask.png the pixels in shadow). The
+defaults render the original scene exactly.
 
 With --chessboard: render calibration pairs of the paper's board (12x9 squares of 30 mm)
 at random poses in front of the same rig (left_NN.png, right_NN.png), with the true rig
@@ -74,10 +80,23 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--rut-albedo", default="darker", metavar="darker|same",
                    help="rut floor 12%% darker than the ground (default) or the same (no "
                    "albedo cue at all)")
-    p.add_argument("--depression", default="none", metavar="none|footprint|pothole",
+    p.add_argument("--depression", default="none",
+                   metavar="none|footprint|pothole|shadowed-pothole",
                    help="a single compact depression in view, away from the tracks: a "
-                   "footprint (~300 x 120 mm, 10-25 mm deep, flat floor) or a pothole "
-                   "(300-450 mm across, ~40 mm deep, steep walls); default none")
+                   "footprint (~300 x 120 mm, 10-25 mm deep, flat floor), a pothole "
+                   "(300-450 mm across, ~40 mm deep, steep walls) or a shadowed pothole "
+                   "(180-260 mm across, 45-60 mm deep, near-vertical walls, the sun lowered to "
+                   "at most 10 deg: its interior lies in deep shadow); default none")
+    p.add_argument("--rocks", type=int, default=0, metavar="N",
+                   help="N partly buried boulders of 20-300 mm (many small, few large; their "
+                   "own albedo and texture) in view within 4 m, never in a track (default 0)")
+    p.add_argument("--ripples", default=None, metavar="AMPLITUDE_MM,WAVELENGTH_MM",
+                   help="sand ripples: half crest-to-trough height and crest spacing, e.g. "
+                   "5,300 (random orientation, slightly sinuous crests, a gentle stoss and a "
+                   "steep lee side; default none)")
+    p.add_argument("--relief", type=float, default=0.0, metavar="MM",
+                   help="metre-scale undulation of this peak height over the view, and the "
+                   "ground tilted by a random slope of 0.5-4 deg (default 0: a rough plane)")
     p.add_argument("--ss", type=int, default=None,
                    help="sub-rays per pixel along each axis (default 2; chessboards 4)")
     p.add_argument("--chessboard", action="store_true", help="render calibration pairs instead")
@@ -108,9 +127,12 @@ def run(args) -> int:
                          depths_mm=demo.parse_depths(args.depths), ss=args.ss or 2,
                          horizon=args.horizon, sky=args.sky, sun_elev_deg=args.sun_elev,
                          sun_az_deg=args.sun_az, yaw_deg=args.yaw, curve_mm=args.curve,
-                         ruts=args.ruts, rut_albedo=args.rut_albedo, depression=args.depression)
+                         ruts=args.ruts, rut_albedo=args.rut_albedo, depression=args.depression,
+                         rocks=args.rocks, ripples=args.ripples, relief_mm=args.relief)
     w, h = res.rig.image_size
     total = sum(res.timings_s.values())
+    rocks = len(res.scene.config.boulders)
     sys.stdout.write(f"wrote demo session {args.out_dir} ({w}x{h}, {len(res.scene.tracks)} "
-                     f"tracks, {len(res.scene.segments)} rut segments) in {total:.1f} s\n")
+                     f"tracks, {len(res.scene.segments)} rut segments"
+                     + (f", {rocks} boulders" if rocks else "") + f") in {total:.1f} s\n")
     return 0

@@ -6,6 +6,7 @@ Lengths in mm, angles in degrees. The frame is G of :mod:`lunarviz.scenes.scene`
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 # The issue's list plus 9 mm so that both overlap bands (5.5-6 and 8-9.5 mm) are covered:
 # 3 compacted, 5.8 compacted/relatively compacted (j), 7 relatively compacted, 9 natural/
@@ -20,7 +21,39 @@ SEGMENT_PREFIXES = ("L", "R", "T3_", "T4_")
 TRACK_END_RAMP_MM = 100.0
 FAR_TEXEL_MM = 8.0
 EDGE_TAPER_MM = 150.0
-DEPRESSIONS = ("none", "footprint", "pothole")
+DEPRESSIONS = ("none", "footprint", "pothole", "shadowed-pothole")
+# The terrain fields of SceneConfig (off at their defaults: the original scene).
+TERRAIN_FIELDS = ("terrain_seed", "relief_mm", "ripple_amplitude_mm", "ripple_wavelength_mm",
+                  "ripple_angle_deg", "ripple_phase", "ripple_stoss", "ripple_sinuosity",
+                  "boulders", "depression_ambient")
+
+
+class Boulder(NamedTuple):
+    """A partly buried boulder: an ellipsoid whose outline wobbles (2nd and 3rd harmonics),
+    its centre ``burial * c_mm`` below the undisturbed surface at (x_mm, y_mm).
+
+    Attributes:
+        x_mm, y_mm: centre in G.
+        a_mm, b_mm, c_mm: semi-axes (a, b horizontal along ``angle_deg`` and across it; c
+            vertical); the requested size is the long axis 2 a.
+        burial: fraction of c below the surface (height above it: c (1 - burial)).
+        angle_deg: direction of a, from +x toward +y.
+        e2, p2, e3, p3: amplitude and phase of the outline's 2nd and 3rd harmonics.
+        albedo: the rock's albedo relative to the regolith's mean.
+    """
+
+    x_mm: float
+    y_mm: float
+    a_mm: float
+    b_mm: float
+    c_mm: float
+    burial: float
+    angle_deg: float
+    e2: float
+    p2: float
+    e3: float
+    p3: float
+    albedo: float
 
 
 @dataclass(frozen=True)
@@ -53,7 +86,8 @@ class SceneConfig:
         curve_radius_mm: signed radius of the reference arc; None = straight tracks.
         track_pivot_mm: (x, y) in G the layout turns about (and the arc is tangent at).
         rut_albedo: ``"darker"`` (compacted floors 12 % darker) or ``"same"``.
-        depression: ``"none"``, ``"footprint"`` or ``"pothole"``.
+        depression: ``"none"``, ``"footprint"``, ``"pothole"`` or ``"shadowed-pothole"``
+            (deep, steep walls, its floor seeing little of the sky).
         depression_centre_mm: (x, y) in G of the depression's centre.
         depression_size_mm: (length, width) of the depression at the ground level.
         depression_depth_mm: its flat floor's depth.
@@ -63,6 +97,20 @@ class SceneConfig:
         far_field: continue the ground as the plane z = 0 beyond the height field.
         far_field_mm: half size of the far-field square.
         sky: ``"black"`` (lunar) or ``"bright"`` (a smooth Mars-like sky).
+        terrain_seed: seeds the relief field and the boulders' texture.
+        relief_mm: peak |height| of the metre-scale undulation over the view's bounds (0:
+            none).
+        ripple_amplitude_mm, ripple_wavelength_mm: sand ripples (half crest-to-trough
+            height, crest spacing); 0: none.
+        ripple_angle_deg: direction of the ripples' wave vector (across the crests), from +x
+            toward +y.
+        ripple_phase: phase of the ripples at the origin, in wavelengths.
+        ripple_stoss: fraction of a wavelength on the gentle (stoss) side of a crest.
+        ripple_sinuosity: (amplitude, wavelength, phase in rad) of the crest lines' sideways
+            wobble.
+        boulders: the partly buried boulders (:class:`Boulder`).
+        depression_ambient: fraction of the ambient light that reaches the depression's
+            floor (its view of the sky; 1: all of it).
     """
 
     depths_mm: tuple[float, ...] = DEFAULT_DEPTHS_MM
@@ -99,3 +147,19 @@ class SceneConfig:
     far_field: bool = False
     far_field_mm: float = 3.0e6
     sky: str = "black"
+    terrain_seed: int = 0
+    relief_mm: float = 0.0
+    ripple_amplitude_mm: float = 0.0
+    ripple_wavelength_mm: float = 0.0
+    ripple_angle_deg: float = 0.0
+    ripple_phase: float = 0.0
+    ripple_stoss: float = 0.7
+    ripple_sinuosity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    boulders: tuple[Boulder, ...] = ()
+    depression_ambient: float = 1.0
+
+    @property
+    def has_surface(self) -> bool:
+        """True when the undisturbed surface is not the plane z = 0 (relief or ripples)."""
+        return self.relief_mm > 0.0 or (self.ripple_amplitude_mm > 0.0
+                                        and self.ripple_wavelength_mm > 0.0)

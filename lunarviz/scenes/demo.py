@@ -35,7 +35,26 @@ Session folder written by :func:`make_demo` (docs/design.md, "Session folder")::
                                 state, condition, hardness_kgcm2, flags (lunarviz.soil.
                                 classify over the rows, rut rows as the overlap rule's
                                 neighbours; two states and hardnesses joined by '+')
-        segments.json           per rut segment: true depth, expected state(s), extents
+        segments.json           per rut segment: true depth (below the undisturbed
+                                surface), expected state(s), extents
+        depth_below_surface_mm.npy  (H, W) float32 depth of each centre ray's hit below the
+                                true undisturbed surface (relief + ripples, as meshed; no
+                                roughness, tracks, rocks or depressions): a rut's depth
+                                where the relief or ripples are on; equal to depth_mm
+                                without them; negative on rocks
+        class_ids.png           uint8 class of each centre ray's hit: 0 ground, 1 rut (track
+                                floor + walls), 2 rock (boulder or pebble), 3 ripple crest
+                                zone (above half the ripples' amplitude), 4 depression
+                                (crater bowl, footprint, pothole), 255 no hit; the first that
+                                applies in the order 2, 1, 4, 3, 0 (legend in rocks.json)
+        rock_ids.png            uint8, k = id of the rocks.json boulder whose exposed outline
+                                the centre ray hits, 0 elsewhere
+        rocks.json              {"rocks": [{id, kind, size_mm (long axis), axes_mm, burial,
+                                height_mm (above the undisturbed surface), apex_ground_mm,
+                                apex_camera_mm, visible_px, outline_uv, outlines_uv, ...}],
+                                "class_legend"}
+        shadow_mask.png         uint8 0/255, 255 where the centre ray's hit gets no direct
+                                sunlight (cast shadow, or facing away from the sun)
         rig.yaml                copy of the true rig
         scene.json              scene parameters, seed, scale, timings
 
@@ -43,8 +62,15 @@ Scene options (keyword arguments of :func:`make_demo` and :func:`make_scene`, fl
 ``lunarviz demo``; :class:`SceneOptions`): ``horizon`` (18 deg pitch, the ground continues
 as a far field to 3 km, rays that hit nothing are sky: ``depth_mm`` NaN), ``sky``,
 ``sun_elev_deg``/``sun_az_deg``, ``yaw_deg``, ``curve_mm``, ``ruts`` (0-4), ``rut_albedo``,
-``depression``. Their defaults reproduce the original scene file for file (the random draws
-happen in the same order).
+``depression`` (``shadowed-pothole`` too), and the terrain: ``rocks`` (boulders), ``ripples``
+(amplitude, wavelength), ``relief_mm`` (undulation and slope). The tracks, craters, pebbles
+and the depression are carved into the undisturbed surface (:mod:`lunarviz.scenes.terrain`),
+so a rut's depth below it is its nominal depth wherever the ground undulates. The defaults
+reproduce the original scene file for file (the random draws happen in the same order; the
+terrain draws from a stream of its own, ``[seed, 5]``; scene.json lists the terrain's
+parameters only when one is on). ``samples.csv``'s states and ``segments.json``'s true
+depths are of the depth below the undisturbed surface; ``samples.csv``'s ``depth_mm`` is
+below the plane, as ``depth_mm.npy``.
 
 Per-pixel truth is at pixel centres (the ray through (u, v) = (column, row)); the images are
 shaded with ``ss x ss`` sub-rays per pixel, so the truth is the point seen at the centre of
@@ -68,7 +94,13 @@ from .. import atomic
 from ..calibration.rig import StereoRig, save_rig
 from ..errors import InputError
 from ..progress import bar
-from .config import DEFAULT_DEPTHS_MM, DEPRESSIONS, TRACK_OFFSETS_MM, SceneConfig
+from .config import (
+    DEFAULT_DEPTHS_MM,
+    DEPRESSIONS,
+    TERRAIN_FIELDS,
+    TRACK_OFFSETS_MM,
+    SceneConfig,
+)
 from .demorig import (  # noqa: F401  (re-exported: the rig is part of the demo's API)
     FULL_SIZE,
     HORIZON_PITCH_DEG,
@@ -82,7 +114,7 @@ from .demorig import (  # noqa: F401  (re-exported: the rig is part of the demo'
 )
 from .render import Camera, Renderer, expose, render_chessboard, rotation
 from .scene import Scene, _tilt_rotation, build_scene
-from .terrain import depression_radius_mm
+from .terrain import boulder_diameters, boulder_reach_mm, depression_radius_mm, draw_boulder
 from .tracks import layout_coords, layout_tracks, track_point
 from .truth import (  # noqa: F401  (re-exported)
     MIN_FEATURE_PX,
@@ -100,6 +132,14 @@ SEGMENT_RANGE_MM = 4000.0  # --horizon: depth segments lie within this ground di
 WORKING_RANGE_MM = 3500.0  # the paper's working range
 SKIES = ("black", "bright")
 RUT_ALBEDOS = ("darker", "same")
+MAX_ROCKS = 250
+ROCK_RANGE_MM = 4000.0  # --rocks: boulders lie within this ground distance of the camera
+MAX_RIPPLE_STEEPNESS = 0.06  # --ripples: amplitude / wavelength (lee slopes up to ~32 deg)
+MAX_RELIEF_MM = 500.0
+MAX_SLOPE_DEG = 4.0  # --relief: the ground's random tilt
+SHADOW_SUN_ELEV_DEG = 10.0  # --depression shadowed-pothole: the sun at most this high
+SHADOW_AMBIENT = 0.25  # ... and its floor's share of the ambient light
+TERRAIN_OPTIONS = ("rocks", "ripples", "relief_mm")
 
 
 def bundled_demo_path() -> Path:
@@ -207,7 +247,15 @@ class SceneOptions:
         curve_mm: signed radius of the tracks' (concentric) arcs; None or 0 = straight.
         ruts: number of tracks, 0-4.
         rut_albedo: ``"darker"`` or ``"same"`` (no albedo cue on the rut floor).
-        depression: ``"none"``, ``"footprint"`` or ``"pothole"``.
+        depression: ``"none"``, ``"footprint"``, ``"pothole"`` or ``"shadowed-pothole"``
+            (180-260 mm across, 45-60 mm deep, near-vertical walls; the sun is lowered to
+            at most ``SHADOW_SUN_ELEV_DEG`` and the floor gets a quarter of the ambient
+            light, so its interior lies in deep shadow).
+        rocks: number of partly buried boulders of 20-300 mm (many small, few large) in
+            view within ``ROCK_RANGE_MM``, off the tracks and the depression.
+        ripples: (amplitude, wavelength) of sand ripples in mm, or None.
+        relief_mm: peak height of the metre-scale undulation (0: none); with it the ground
+            is also tilted by a random slope of up to ``MAX_SLOPE_DEG``.
     """
 
     horizon: bool = False
@@ -219,6 +267,9 @@ class SceneOptions:
     ruts: int = 2
     rut_albedo: str = "darker"
     depression: str = "none"
+    rocks: int = 0
+    ripples: tuple[float, float] | None = None
+    relief_mm: float = 0.0
 
     def validated(self) -> SceneOptions:
         """Self with normalised values; InputError naming the option otherwise."""
@@ -245,9 +296,34 @@ class SceneOptions:
         if self.rut_albedo not in RUT_ALBEDOS:
             raise InputError(f"--rut-albedo: {self.rut_albedo!r}, expected darker or same")
         if self.depression not in DEPRESSIONS:
-            raise InputError(f"--depression: {self.depression!r}, expected none, footprint "
-                             f"or pothole")
-        return replace(self, curve_mm=curve, ruts=int(ruts),
+            raise InputError(f"--depression: {self.depression!r}, expected none, footprint, "
+                             f"pothole or shadowed-pothole")
+        rocks = self.rocks
+        if isinstance(rocks, bool) or int(rocks) != rocks or not 0 <= rocks <= MAX_ROCKS:
+            raise InputError(f"--rocks: {rocks}, expected 0-{MAX_ROCKS}")
+        ripples = self.ripples
+        if ripples is not None:
+            try:
+                parts = ripples.split(",") if isinstance(ripples, str) else ripples
+                ripples = tuple(float(v) for v in parts)
+            except (TypeError, ValueError):
+                ripples = ()
+            if len(ripples) != 2 or not all(math.isfinite(v) for v in ripples):
+                raise InputError(f"--ripples: {self.ripples!r}, expected AMPLITUDE_MM,"
+                                 f"WAVELENGTH_MM")
+            amp, wl = ripples
+            if not (40.0 <= wl <= 5000.0):
+                raise InputError(f"--ripples: wavelength {wl:g} mm, expected 40-5000 mm")
+            if not (0.0 <= amp <= MAX_RIPPLE_STEEPNESS * wl):
+                raise InputError(f"--ripples: amplitude {amp:g} mm, expected 0-"
+                                 f"{MAX_RIPPLE_STEEPNESS * wl:g} mm for a {wl:g} mm "
+                                 f"wavelength (steeper lee sides than sand stands)")
+            ripples = None if amp == 0.0 else ripples
+        relief = self.relief_mm
+        if not (math.isfinite(relief) and 0.0 <= relief <= MAX_RELIEF_MM):
+            raise InputError(f"--relief: {relief}, expected 0-{MAX_RELIEF_MM:g} mm")
+        return replace(self, curve_mm=curve, ruts=int(ruts), rocks=int(rocks),
+                       ripples=ripples, relief_mm=float(relief),
                        sun_elev_deg=float(self.sun_elev_deg), sun_az_deg=float(self.sun_az_deg),
                        yaw_deg=float(self.yaw_deg))
 
@@ -256,7 +332,7 @@ class SceneOptions:
         """Validated options from keyword arguments; the flag names (``sun_elev``,
         ``sun_az``, ``yaw``, ``curve``) are accepted for the unit-carrying ones."""
         alias = {"sun_elev": "sun_elev_deg", "sun_az": "sun_az_deg", "yaw": "yaw_deg",
-                 "curve": "curve_mm"}
+                 "curve": "curve_mm", "relief": "relief_mm"}
         kw = {}
         for k, v in options.items():
             name = alias.get(k, k)
@@ -271,6 +347,11 @@ class SceneOptions:
     @property
     def pitch_deg(self) -> float:
         return HORIZON_PITCH_DEG if self.horizon else PITCH_DEG
+
+    def terrain(self) -> bool:
+        """Any of the terrain options (rocks, ripples, relief, a shadowed pothole) is on."""
+        return bool(self.rocks or self.ripples or self.relief_mm
+                    or self.depression == "shadowed-pothole")
 
     def plain_tracks(self) -> bool:
         """The original track layout: two straight tracks along y, no far field."""
@@ -323,6 +404,12 @@ def _place_depression(cfg: SceneConfig, cam: Camera, kind: str,
     if kind == "footprint":
         size = (float(rng.uniform(280.0, 320.0)), float(rng.uniform(110.0, 130.0)))
         depth, wall, shape = float(rng.uniform(10.0, 25.0)), 12.0, (0.0, 0.0, 0.0, 0.0)
+    elif kind == "shadowed-pothole":
+        diam = float(rng.uniform(180.0, 260.0))
+        size = (diam * float(rng.uniform(1.0, 1.12)), diam)
+        depth, wall = float(rng.uniform(45.0, 60.0)), 6.0
+        shape = (float(rng.uniform(0.03, 0.07)), float(rng.uniform(0, 2 * math.pi)),
+                 float(rng.uniform(0.015, 0.035)), float(rng.uniform(0, 2 * math.pi)))
     else:
         diam = float(rng.uniform(300.0, 450.0))
         size = (diam * float(rng.uniform(1.0, 1.12)), diam)
@@ -354,6 +441,68 @@ def _place_depression(cfg: SceneConfig, cam: Camera, kind: str,
                      f"{len(cfg.rut_centres_x_mm)} tracks")
 
 
+def _terrain_config(cfg: SceneConfig, opt: SceneOptions,
+                    rng: np.random.Generator) -> SceneConfig:
+    """``cfg`` with the relief (and a random slope), the ripples (random orientation, phase,
+    asymmetry and sinuosity) and the shadowed pothole's lighting that ``opt`` asks for."""
+    cfg = replace(cfg, terrain_seed=int(rng.integers(2**31)))
+    if opt.relief_mm:
+        tilt = math.radians(float(rng.uniform(0.5, MAX_SLOPE_DEG)))
+        az = float(rng.uniform(0.0, 2 * math.pi))
+        cfg = replace(cfg, relief_mm=opt.relief_mm, slope_x=math.tan(tilt) * math.cos(az),
+                      slope_y=math.tan(tilt) * math.sin(az))
+    if opt.ripples:
+        amp, wl = opt.ripples
+        cfg = replace(cfg, ripple_amplitude_mm=amp, ripple_wavelength_mm=wl,
+                      ripple_angle_deg=float(rng.uniform(0.0, 360.0)),
+                      ripple_phase=float(rng.uniform(0.0, 1.0)),
+                      ripple_stoss=float(rng.uniform(0.62, 0.75)),
+                      ripple_sinuosity=(wl * float(rng.uniform(0.08, 0.2)),
+                                        wl * float(rng.uniform(3.0, 7.0)),
+                                        float(rng.uniform(0.0, 2 * math.pi))))
+    if opt.depression == "shadowed-pothole":
+        cfg = replace(cfg, sun_elevation_deg=min(cfg.sun_elevation_deg, SHADOW_SUN_ELEV_DEG),
+                      depression_ambient=SHADOW_AMBIENT)
+    return cfg
+
+
+def _place_boulders(cfg: SceneConfig, cam: Camera, n: int,
+                    bounds: tuple[float, float, float, float],
+                    rng: np.random.Generator) -> SceneConfig:
+    """``cfg`` with ``n`` boulders (sizes from :func:`~lunarviz.scenes.terrain.
+    boulder_diameters`, largest placed first) at random spots on the ground ``cam`` sees
+    within ``ROCK_RANGE_MM``, clear of the tracks (and their berms), the depression and each
+    other. A wheel pushes rocks aside, so none lies in a track."""
+    xmin, xmax, ymin, ymax = bounds
+    dep_r = depression_radius_mm(cfg)
+    dcx, dcy = cfg.depression_centre_mm
+    clear_rut = 0.5 * cfg.rut_width_mm + 35.0
+    placed: list = []
+    for D in np.sort(boulder_diameters(rng, n))[::-1]:
+        reach = 0.5 * D * 1.14  # the outline's wobble is at most 14 %
+        for _ in range(300):
+            x, y = float(rng.uniform(xmin, xmax)), float(rng.uniform(ymin, ymax))
+            P = np.array([[x, y, 0.0]])
+            if math.hypot(x - cam.C_ground[0], y - cam.C_ground[1]) > ROCK_RANGE_MM:
+                continue
+            if not _in_view(cam, P, 2.0)[0]:
+                continue
+            lat, _ = layout_coords(cfg, x, y)
+            if any(abs(float(lat) - o) < clear_rut + reach for o in cfg.rut_centres_x_mm):
+                continue
+            if dep_r > 0 and math.hypot(x - dcx, y - dcy) < dep_r + reach + 40.0:
+                continue
+            if any(math.hypot(x - b.x_mm, y - b.y_mm) < reach + boulder_reach_mm(b) + 10.0
+                   for b in placed):
+                continue
+            placed.append(draw_boulder(rng, x, y, float(D)))
+            break
+    if len(placed) < n:
+        log.warning("demo: --rocks %d: room for %d boulders in view off the tracks", n,
+                    len(placed))
+    return replace(cfg, boulders=tuple(placed))
+
+
 def make_scene(seed: int = 0, scale: float = 1.0, distort: bool = False,
                depths_mm=DEFAULT_DEPTHS_MM, **options) -> tuple[Scene, DemoRig]:
     """The demo ground and the rig over it (no rendering). The scene does not depend on
@@ -372,6 +521,9 @@ def make_scene(seed: int = 0, scale: float = 1.0, distort: bool = False,
                       sky=opt.sky, rut_albedo=opt.rut_albedo, far_field=opt.horizon,
                       rut_centres_x_mm=TRACK_OFFSETS_MM[:opt.ruts], yaw_deg=opt.yaw_deg,
                       curve_radius_mm=opt.curve_mm)
+    trng = np.random.default_rng([seed, 5])  # the terrain's own stream: the rest is unchanged
+    if opt.terrain():
+        cfg = _terrain_config(cfg, opt, trng)
     R_wg = _tilt_rotation(cfg.slope_x, cfg.slope_y)
     # Bounds from the full-scale undistorted rig, so every scale/distortion sees one scene.
     full = demo_rig(1.0, False, R_wg, opt.pitch_deg)
@@ -391,6 +543,8 @@ def make_scene(seed: int = 0, scale: float = 1.0, distort: bool = False,
             cfg = replace(cfg, rut_y_range_mm=max(ranges, key=lambda r: r[1] - r[0]))
     if opt.depression != "none":
         cfg = _place_depression(cfg, full.left, opt.depression, np.random.default_rng([seed, 4]))
+    if opt.rocks:
+        cfg = _place_boulders(cfg, full.left, opt.rocks, bounds, trng)
     scene = build_scene(cfg, bounds, rng=seed)
     return scene, demo_rig(scale, distort, R_wg, opt.pitch_deg)
 
@@ -466,13 +620,14 @@ def make_demo(
         "seed": seed, "scale": scale, "distort": distort, "ss": ss,
         "image_size": [w, h],
         "truth_at": "pixel centres (one ray per pixel); images average ss x ss sub-rays",
-        "config": _jsonable(asdict(scene.config)),
+        "config": _jsonable(_without_defaults(asdict(scene.config), SceneConfig(),
+                                              TERRAIN_FIELDS)),
         "R_world_ground": scene.R_world_ground.tolist(),
         "left_camera_in_ground": {"R_cam_ground": cams.left.R_cam_ground.tolist(),
                                   "C_ground_mm": cams.left.C_ground.tolist()},
         "craters_xyr_mm": scene.craters.round(2).tolist(),
         "rocks_xyr_mm": scene.rocks.round(2).tolist(),
-        "options": asdict(opt),
+        "options": _without_defaults(asdict(opt), SceneOptions(), TERRAIN_OPTIONS),
         "camera": camera_meta,
         "tracks": [{"name": tr.name, "offset_mm": tr.offset_mm, "range_mm": list(tr.range_mm),
                     "extent_mm": [v if math.isfinite(v) else None for v in tr.extent_mm]}
@@ -481,6 +636,12 @@ def make_demo(
     }, indent=2) + "\n")
     log.info("demo: wrote %s (%dx%d) in %.1f s", out, w, h, sum(timings.values()))
     return DemoResult(root=out, rig=cams.rig, scene=scene, cameras=cams, timings_s=timings)
+
+
+def _without_defaults(d: dict, default, names) -> dict:
+    """``d`` without the keys ``names`` whose values are ``default``'s (so that a scene
+    without terrain writes the scene.json it always wrote)."""
+    return {k: v for k, v in d.items() if k not in names or v != getattr(default, k)}
 
 
 def _jsonable(x):

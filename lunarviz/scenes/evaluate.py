@@ -6,12 +6,17 @@ lies on the flat floor of a rut segment, shrunk by ``inset_mm``: read from the p
 truth ``ground_truth/segment_ids.png`` (segment i + 1 of ``segments.json``, made with
 ``segment_ids_inset_mm``), so curved and yawed tracks are exact too; sessions without it
 (older renders) or another inset fall back to the rectangle ``floor_corners_camera_mm``.
-The true depth of a point is ``ground_truth/depth_mm.npy`` bilinearly interpolated at its
-(u, v).
+The true depth of a point is its depth below the true undisturbed surface,
+``ground_truth/depth_below_surface_mm.npy`` (``depth_mm.npy``, below the true plane, in renders
+made before it existed: without relief or ripples the two are the same), bilinearly
+interpolated at its (u, v).
 
 :func:`rut_detection` scores a predicted rut mask against ``ground_truth/rut_ids.png`` and
-``ruts.json`` within the working range. :func:`scene_relief` and :func:`true_section` give the
-analytic relief across a rut section (floor, width at half depth, berm), for the profiles.
+``ruts.json`` within the working range; :func:`point_classes` reads the class of each point's
+pixel (``ground_truth/class_ids.png``: ground, rut, rock, ripple crest, depression), e.g. to
+check that no rock is reported as a depression. :func:`scene_relief` and :func:`true_section`
+give the analytic relief across a rut section (floor, width at half depth, berm), for the
+profiles.
 """
 
 from __future__ import annotations
@@ -48,7 +53,7 @@ def evaluate(uv: np.ndarray, depth_mm: np.ndarray, session_root: str | Path,
 
     Args:
         uv: (n, 2) original left pixels of the points.
-        depth_mm: (n,) estimated depth below the ground plane.
+        depth_mm: (n,) estimated depth below the ground (the undisturbed surface).
         session_root: the demo session folder.
         normal: (3,) estimated ground normal (left-camera frame) or None.
         state_code: (n,) estimated SoilResult.state_code or None.
@@ -62,7 +67,9 @@ def evaluate(uv: np.ndarray, depth_mm: np.ndarray, session_root: str | Path,
     from .. import soil as soil_mod
 
     gt = Path(session_root) / "ground_truth"
-    D = np.load(gt / "depth_mm.npy").astype(np.float32)
+    below_surface = gt / "depth_below_surface_mm.npy"
+    D = np.load(below_surface if below_surface.exists() else gt / "depth_mm.npy").astype(
+        np.float32)
     P = np.load(gt / "points_mm.npy").astype(np.float32)
     seg_doc = json.loads((gt / "segments.json").read_text())
     segs = seg_doc["segments"]
@@ -237,6 +244,21 @@ def rut_detection(pred_mask: np.ndarray, session_root: str | Path,
     out["found_required"] = sum(f["found"] for f in req)
     out["feature_recall"] = out["found_required"] / len(req) if req else nan
     return out
+
+
+def point_classes(uv: np.ndarray, session_root: str | Path) -> np.ndarray:
+    """(n,) uint8 class of the left pixel nearest each point's original (u, v), from
+    ``ground_truth/class_ids.png`` (its legend in ``rocks.json``: 0 ground, 1 rut, 2 rock,
+    3 ripple crest zone, 4 depression, 255 no hit)."""
+    path = Path(session_root) / "ground_truth" / "class_ids.png"
+    ids = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if ids is None:
+        raise InputError(f"{path}: missing or unreadable (rendered before class_ids.png "
+                         f"existed? render the scene again)")
+    uv = np.asarray(uv, np.float64).reshape(-1, 2)
+    u = np.clip(np.round(uv[:, 0]).astype(int), 0, ids.shape[1] - 1)
+    v = np.clip(np.round(uv[:, 1]).astype(int), 0, ids.shape[0] - 1)
+    return ids[v, u]
 
 
 def scene_relief(session_root: str | Path) -> tuple:

@@ -30,6 +30,7 @@ import numpy as np
 
 from ..progress import bar
 from .scene import Scene
+from .terrain import depression_weight
 
 UNDISTORT_CRITERIA = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 50, 1e-12)
 
@@ -163,6 +164,29 @@ class Renderer:
         V, U = np.meshgrid(r.astype(np.float64), np.arange(w, dtype=np.float64), indexing="ij")
         return self.cast(camera, U, V)
 
+    def sunlit(self, P_ground: np.ndarray) -> np.ndarray:
+        """(n,) bool: the G points (on the surface) receive direct sunlight: the shading
+        normal faces the sun and a ray toward it from just above the point hits nothing (as
+        :meth:`shade` decides it)."""
+        P = np.asarray(P_ground, np.float64).reshape(-1, 3)
+        ok = np.isfinite(P).all(axis=1)
+        out = np.zeros(len(P), bool)
+        idx = np.flatnonzero(ok)
+        if not len(idx):
+            return out
+        sc = self.scene
+        n = sc.normals_at(P[idx, 0], P[idx, 1]).astype(np.float64)
+        sun = sc.sun_ground
+        facing = n @ sun > 0
+        idx, n = idx[facing], n[facing]
+        rays = np.empty((len(idx), 6), np.float32)
+        rays[:, :3] = P[idx] + 0.02 * n
+        rays[:, 3:] = sun
+        occ = self._rc.test_occlusions(self._o3d.core.Tensor(rays), tnear=0.01,
+                                       nthreads=self.nthreads).numpy()
+        out[idx] = ~occ
+        return out
+
     def shade(self, camera: Camera, u, v, ss_footprint: float = 1.0,
               nthreads: int | None = None) -> np.ndarray:
         """(n,) float32 linear radiance (1 = albedo-1 surface facing the sun) of the rays
@@ -212,7 +236,13 @@ class Renderer:
         fp_mm = (t * dn) * np.float32(ss_footprint / f) / np.sqrt(cos_v)
         lev = np.log2(np.maximum(fp_mm / np.float32(cfg.texel_mm), np.float32(1e-6)))
         alb = sc.albedo_at(P[0], P[1], lev)
-        L = alb * (np.float32(cfg.ambient) + direct)
+        ambient = np.float32(cfg.ambient)
+        if cfg.depression != "none" and cfg.depression_ambient != 1.0:
+            # A deep depression's floor sees less of the sky and the surrounding terrain.
+            w = depression_weight(cfg, P[0], P[1])
+            ambient = (cfg.ambient * (1.0 - (1.0 - cfg.depression_ambient) * w)).astype(
+                np.float32)
+        L = alb * (ambient + direct)
         out = np.where(valid, L, np.float32(0.0))
         if cfg.sky != "black" and not valid.all():
             miss = np.flatnonzero(~valid)

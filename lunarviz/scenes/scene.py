@@ -3,12 +3,16 @@
 
 Ground frame G (millimetres): x across the ruts (to the right as the rover cameras look),
 y along them (away from the rover), z along the normal of the undisturbed ground plane, up.
-The undisturbed ground is the plane z = 0 of G; the world (gravity) frame W is G tilted by a
-few degrees (``Scene.R_world_ground``), so seen from the mast the ground is not level. Every
-relief is along G's z, so the depth of a point below the ground plane is exactly ``-z``.
+The ground plane is z = 0 of G; the world (gravity) frame W is G tilted by a few degrees
+(``Scene.R_world_ground``), so seen from the mast the ground is not level. Every relief is
+along G's z, so the depth of a point below the ground plane is exactly ``-z``. By default the
+undisturbed ground is that plane; with relief or ripples it is the surface ``S(x, y)`` of
+:mod:`lunarviz.scenes.terrain` (``Scene.surface_mm``), and the depth below it is ``S - z``.
 
 What is in the height field ``z = h(x, y)`` (a regular grid, meshed into triangles):
 
+* the undisturbed surface S (metre-scale relief, sand ripples), onto which all below is
+  carved: a track's floor lies its depth below S, a pebble on S;
 * sub-millimetre roughness (multi-octave noise, zero mean, ``roughness_rms_mm``);
 * 0 to 4 parallel tracks (default two, ``rut_centres_x_mm``, ~0.8 m apart, ``rut_width_mm``
   wide) with a flat floor (``floor_width_mm``), cosine walls, 1-2 mm berms beside them
@@ -17,7 +21,9 @@ What is in the height field ``z = h(x, y)`` (a regular grid, meshed into triangl
   by short cosine transitions; every other track runs through the same depths in reverse
   order, so every depth is seen both near and far;
 * a few small craters (bowl + rim) and rocks, kept away from the ruts;
-* optionally a single compact depression (a footprint or a pothole) away from the tracks.
+* optionally a single compact depression (a footprint or a pothole) away from the tracks;
+* optionally partly buried boulders (``boulders``, placed by :mod:`lunarviz.scenes.demo` off
+  the tracks), each with its own albedo and rock texture.
 
 Track layout. Each track is a curve at a constant lateral offset (``rut_centres_x_mm``) from
 a reference line, with an along-track coordinate ``t``. By default the reference line is G's
@@ -62,12 +68,20 @@ from .config import (  # noqa: F401  (re-exported: the scene's parameters)
     SceneConfig,
 )
 from .terrain import (  # noqa: F401
+    RIPPLE_CREST_ZONE,
     _depression_relief,
     _depression_sd,
     _octave,
     _periodic_noise,
     _rng,
+    boulder_reach_mm,
+    boulder_rho,
+    boulder_top,
     depression_radius_mm,
+    depression_weight,
+    mesh_interp,
+    ripple_unit,
+    surface_grid,
 )
 from .tracks import (  # noqa: F401  (re-exported: the track layout)
     Segment,
@@ -124,6 +138,10 @@ class Scene:
         rocks: (k, 3) x, y, radius of the rocks, mm.
         tracks: the tracks (0-4).
         far: the far field, or None.
+        surface_mm: (ny, nx) float32 undisturbed surface S at the grid nodes (relief and
+            ripples, tapered with the heights), or None when it is the plane z = 0.
+        boulder_base_mm: (len(config.boulders),) S at each boulder's centre.
+        boulder_height_mm: (len(config.boulders),) each boulder's highest node above S.
     """
 
     config: SceneConfig
@@ -141,6 +159,9 @@ class Scene:
     rocks: np.ndarray
     tracks: tuple[Track, ...] = ()
     far: FarField | None = None
+    surface_mm: np.ndarray | None = None
+    boulder_base_mm: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    boulder_height_mm: np.ndarray = field(default_factory=lambda: np.zeros(0))
     _cache: dict = field(default_factory=dict, compare=False, repr=False)
 
     @property
@@ -268,6 +289,64 @@ class Scene:
                 inside &= np.hypot(x - rx, y - ry) >= rr
         return inside
 
+    # ------------------------------------------------------------------ terrain
+
+    def surface_at(self, x, y) -> np.ndarray:
+        """The undisturbed surface S (mm, G's z) at G points, interpolated as the mesh is
+        (0 without relief or ripples, and on the far field); NaN where x is NaN."""
+        x = np.asarray(x, np.float64)
+        y = np.asarray(y, np.float64)
+        if self.surface_mm is None:
+            return np.where(np.isfinite(x), 0.0, np.nan)
+        z = mesh_interp(self.surface_mm, self.x0, self.y0, self.grid_mm, x, y)
+        return np.where(np.isfinite(x), z, np.nan)
+
+    def ripple_crest(self, x, y) -> np.ndarray:
+        """True where the ripples stand above ``RIPPLE_CREST_ZONE`` of their amplitude (all
+        False without ripples)."""
+        cfg = self.config
+        x = np.asarray(x, np.float64)
+        if not (cfg.ripple_amplitude_mm > 0.0 and cfg.ripple_wavelength_mm > 0.0):
+            return np.zeros(np.broadcast(x, np.asarray(y)).shape, bool)
+        with np.errstate(invalid="ignore"):
+            crest = ripple_unit(cfg, x, y) > RIPPLE_CREST_ZONE
+            if self.far is not None:  # no ripples on the far field nor its tapered join
+                ny, nx = self.heights_mm.shape
+                m = EDGE_TAPER_MM
+                x1, y1 = self.x0 + self.grid_mm * (nx - 1), self.y0 + self.grid_mm * (ny - 1)
+                crest &= ((x > self.x0 + m) & (x < x1 - m) & (np.asarray(y) > self.y0 + m)
+                          & (np.asarray(y) < y1 - m))
+        return crest
+
+    def boulder_index(self, x, y, min_height_mm: float = 0.5) -> np.ndarray:
+        """Index into ``config.boulders`` of the boulder whose top at the G point (x, y)
+        stands more than ``min_height_mm`` above the undisturbed surface (its exposed
+        outline; the mesh's facets blur it by up to one grid cell); -1 elsewhere."""
+        x, y = np.broadcast_arrays(np.asarray(x, np.float64), np.asarray(y, np.float64))
+        out = np.full(x.shape, -1, np.int32)
+        if not self.config.boulders:
+            return out
+        S = self.surface_at(x, y)
+        for k, b in enumerate(self.config.boulders):
+            sel = _near(x, y, b.x_mm, b.y_mm, boulder_reach_mm(b))
+            if not len(sel):
+                continue
+            top = boulder_top(b, float(self.boulder_base_mm[k]), x.flat[sel], y.flat[sel])
+            out.flat[sel[top - S.flat[sel] > min_height_mm]] = k
+        return out
+
+    def pebble_mask(self, x, y, min_height_mm: float = 0.5) -> np.ndarray:
+        """True where one of the small rocks (``rocks``) stands ``min_height_mm`` above the
+        surface beneath it."""
+        x, y = np.broadcast_arrays(np.asarray(x, np.float64), np.asarray(y, np.float64))
+        out = np.zeros(x.shape, bool)
+        for cx, cy, rad in self.rocks:
+            sel = _near(x, y, cx, cy, rad)
+            rr = np.hypot(x.flat[sel] - cx, y.flat[sel] - cy) / rad
+            out.flat[sel[0.6 * rad * np.sqrt(np.clip(1.0 - rr**2, 0.0, None))
+                         > min_height_mm]] = True
+        return out
+
     # ------------------------------------------------------------------ appearance
 
     def albedo_at(self, x, y, level: float | np.ndarray = 0.0) -> np.ndarray:
@@ -346,6 +425,34 @@ class Scene:
         flat = cfg.ambient + max(float(self.sun_ground[2]), 0.05)
         L = flat * (1.5 + 0.5 * np.exp(-np.maximum(el, 0.0) / 0.1) + 1.2 * np.exp(-ang / 0.15))
         return L.astype(np.float32)
+
+
+def _boulder_albedo(A: np.ndarray, config: SceneConfig, xs: np.ndarray, ys: np.ndarray,
+                    ) -> None:
+    """Paint the boulders into the albedo ``A`` (texel centres ``xs``, ``ys``): each its own
+    albedo with a grainy, blotchy rock texture, blended into the regolith over the outer 8 %
+    of its exposed outline (on a flat surface)."""
+    rng = np.random.default_rng([config.terrain_seed, 2])
+    t = config.texel_mm
+    for b in config.boulders:
+        r = boulder_reach_mm(b)
+        i0, i1 = np.searchsorted(ys, [b.y_mm - r, b.y_mm + r])
+        j0, j1 = np.searchsorted(xs, [b.x_mm - r, b.x_mm + r])
+        if i1 - i0 < 2 or j1 - j0 < 2:
+            continue
+        shape = (i1 - i0, j1 - j0)
+        tex = np.float32(b.albedo) * (1.0 + 0.10 * _octave(rng, shape, 12.0 / t)
+                                      + 0.12 * _octave(rng, shape, 3.0 / t)
+                                      + 0.06 * _octave(rng, shape, 1.0))
+        rho = boulder_rho(b, xs[None, j0:j1], ys[i0:i1, None]) / math.sqrt(1.0 - b.burial**2)
+        wgt = np.clip((1.0 - rho) / 0.08, 0.0, 1.0).astype(np.float32)
+        A[i0:i1, j0:j1] += wgt * (tex - A[i0:i1, j0:j1])
+
+
+def _near(x: np.ndarray, y: np.ndarray, cx: float, cy: float, r: float) -> np.ndarray:
+    """Flat indices of the points within the square of half side ``r`` around (cx, cy)."""
+    with np.errstate(invalid="ignore"):
+        return np.flatnonzero((np.abs(x - cx) <= r) & (np.abs(y - cy) <= r))
 
 
 def _pyramid_lookup(levels, texel_mm, tx0, ty0, x, y, lev, border) -> np.ndarray:
@@ -438,6 +545,10 @@ def build_scene(
     H = k * (lo * (1.0 - w_rut) + hi * (1.0 - 0.5 * w_rut)).astype(np.float64)
     del lo, hi, w_rut
     H -= H.mean()
+    # The undisturbed surface (relief, ripples): everything below is carved into it.
+    S = surface_grid(config, xs, ys, bounds_xy_mm)
+    if S is not None:
+        H += S
     H += _rut_relief(config, xs[None, :], ys[:, None], tracks, segments)
     dep_r = depression_radius_mm(config)
     if dep_r > 0:
@@ -455,6 +566,10 @@ def build_scene(
               if tr.extent_mm[0] - 300 <= float(along) <= tr.extent_mm[1] + 300]
         return min(ds) if ds else math.inf
 
+    boulders = config.boulders
+    b_xy = np.array([(b.x_mm, b.y_mm) for b in boulders]).reshape(-1, 2)
+    b_reach = np.array([boulder_reach_mm(b) for b in boulders])
+
     def place(n, rmin, rmax):
         out = []
         tries = 0
@@ -467,6 +582,9 @@ def build_scene(
             if s < keep_out + 2.0 * rad:
                 continue
             if dep_r > 0 and math.hypot(cx - dcx, cy - dcy) < dep_r + 2.5 * rad + 40.0:
+                continue
+            if len(boulders) and np.any(np.hypot(b_xy[:, 0] - cx, b_xy[:, 1] - cy)
+                                        < b_reach + 2.5 * rad + 10.0):
                 continue
             out.append((cx, cy, rad))
         return np.array(out, dtype=np.float64).reshape(-1, 3)
@@ -486,7 +604,22 @@ def build_scene(
         j0, j1 = np.searchsorted(xs, [cx - rad, cx + rad])
         rr = np.hypot(xs[None, j0:j1] - cx, ys[i0:i1, None] - cy) / rad
         h = 0.6 * rad * np.sqrt(np.clip(1.0 - rr**2, 0.0, None))
+        if S is not None:  # pebbles lie on the undisturbed surface
+            h = h + S[i0:i1, j0:j1]
         H[i0:i1, j0:j1] = np.maximum(H[i0:i1, j0:j1], h)
+    # Boulders: ellipsoids sunk into the undisturbed surface at their centres.
+    bases = np.zeros(len(boulders))
+    heights = np.zeros(len(boulders))
+    for k, b in enumerate(boulders):
+        if S is not None:
+            bases[k] = float(mesh_interp(S, x0, y0, g, b.x_mm, b.y_mm))
+        r = boulder_reach_mm(b)
+        i0, i1 = np.searchsorted(ys, [b.y_mm - r, b.y_mm + r])
+        j0, j1 = np.searchsorted(xs, [b.x_mm - r, b.x_mm + r])
+        top = boulder_top(b, bases[k], xs[None, j0:j1], ys[i0:i1, None])
+        below = S[i0:i1, j0:j1] if S is not None else 0.0
+        heights[k] = float(np.max(top - below, initial=0.0))
+        H[i0:i1, j0:j1] = np.maximum(H[i0:i1, j0:j1], top)
     if config.far_field:
         # Taper to exactly 0 at the mesh edge (the far field continues at z = 0).
         def ramp(n):
@@ -494,8 +627,13 @@ def build_scene(
             u = np.clip(d / EDGE_TAPER_MM, 0.0, 1.0)
             return 0.5 - 0.5 * np.cos(np.pi * u)
 
-        H *= ramp(ny)[:, None] * ramp(nx)[None, :]
-    heights = H.astype(np.float32)
+        taper = ramp(ny)[:, None] * ramp(nx)[None, :]
+        H *= taper
+        if S is not None:
+            S *= taper
+    surface = S.astype(np.float32) if S is not None else None
+    del S
+    heights_f = H.astype(np.float32)
     gy, gx = np.gradient(H, g)
     grad = np.stack([gx, gy], axis=-1).astype(np.float32)
     del H, gx, gy
@@ -519,10 +657,11 @@ def build_scene(
     sun_w = np.array([math.cos(el) * math.sin(az), math.cos(el) * math.cos(az), math.sin(el)])
     sun_g = R_wg.T @ sun_w
     return Scene(
-        config=config, x0=float(x0), y0=float(y0), heights_mm=heights, grad=grad,
+        config=config, x0=float(x0), y0=float(y0), heights_mm=heights_f, grad=grad,
         tex_x0=tx0, tex_y0=ty0, albedo=albedo, R_world_ground=R_wg,
         sun_ground=sun_g / np.linalg.norm(sun_g), segments=segments,
-        craters=craters, rocks=rocks, tracks=tracks, far=far,
+        craters=craters, rocks=rocks, tracks=tracks, far=far, surface_mm=surface,
+        boulder_base_mm=bases, boulder_height_mm=heights,
     )
 
 
@@ -583,6 +722,8 @@ def _albedo(config: SceneConfig, bounds, craters, rocks, rng, tracks=(), plain=T
         j0, j1 = np.searchsorted(xs, [cx - rad, cx + rad])
         rr = np.hypot(xs[None, j0:j1] - cx, ys[i0:i1, None] - cy) / rad
         A[i0:i1, j0:j1] += np.where(rr < 1.0, 0.3, 0.0).astype(np.float32)
+    if config.boulders:
+        _boulder_albedo(A, config, xs, ys)
     np.clip(A, 0.25, 2.2, out=A)
     levels = [A]
     while len(levels) < 7 and min(levels[-1].shape) > 64:

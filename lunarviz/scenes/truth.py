@@ -19,10 +19,25 @@ from ..errors import InputError
 from .demorig import DemoRig, _in_view
 from .render import Camera, Renderer
 from .scene import Scene
+from .terrain import boulder_reach_mm
 from .tracks import _depth_along, _end_window, _track_order, track_point
 
 MIN_FEATURE_PX = 30  # truth features with fewer visible pixels are not listed
 SEGMENT_INSET_MM = 5.0  # segment_ids.png: plateau floors shrunk by this much
+# class_ids.png: what each left pixel's centre ray hits (the first that applies, in this order:
+# rock, rut, depression, ripple crest, ground).
+CLASS_GROUND, CLASS_RUT, CLASS_ROCK, CLASS_RIPPLE_CREST, CLASS_DEPRESSION = 0, 1, 2, 3, 4
+CLASS_NO_HIT = 255
+CLASS_LEGEND = {
+    "0": "ground: undisturbed (the relief, ripple troughs and flanks, roughness, crater rims "
+         "and berms)",
+    "1": "rut: a track's floor and walls (rut_mask.png)",
+    "2": "rock: a boulder's exposed outline (rock_ids.png) or a pebble standing > 0.5 mm "
+         "above the surface",
+    "3": "ripple crest zone: the ripples above half their amplitude",
+    "4": "depression: a crater's bowl, a footprint or a pothole (ruts.json kind depression)",
+    "255": "no hit (sky)",
+}
 
 
 def plane_in_camera(scene: Scene, cam: Camera) -> tuple[np.ndarray, float]:
@@ -42,6 +57,10 @@ def write_truth(gt, scene: Scene, renderer: Renderer, cams: DemoRig, P: np.ndarr
 
     h, w = P.shape[:2]
     depth = (-P[..., 2]).astype(np.float32)
+    if scene.surface_mm is None:
+        depth_surface = depth
+    else:
+        depth_surface = (scene.surface_at(P[..., 0], P[..., 1]) - P[..., 2]).astype(np.float32)
     P_cam = cams.left.to_camera(P.reshape(-1, 3)).reshape(h, w, 3).astype(np.float32)
     rut_mask = np.where(scene.rut_footprint(P[..., 0], P[..., 1]) & np.isfinite(depth),
                         255, 0).astype(np.uint8)
@@ -56,6 +75,26 @@ def write_truth(gt, scene: Scene, renderer: Renderer, cams: DemoRig, P: np.ndarr
     _imwrite(gt / "rut_mask.png", rut_mask)
     _imwrite(gt / "rut_ids.png", rut_ids)
     _imwrite(gt / "segment_ids.png", seg_ids)
+    _save_npy(gt / "depth_below_surface_mm.npy", depth_surface)
+    rock_ids, rocks = _rocks(scene, cams, P)
+    _imwrite(gt / "rock_ids.png", rock_ids)
+    classes = _class_ids(scene, P, rut_mask > 0, rut_ids, features, rock_ids > 0)
+    _imwrite(gt / "class_ids.png", classes)
+    lit = renderer.sunlit(P.reshape(-1, 3)).reshape(h, w)
+    _imwrite(gt / "shadow_mask.png", np.where(np.isfinite(depth) & ~lit, 255, 0).astype(np.uint8))
+    atomic.write_text(gt / "rocks.json", json.dumps({
+        "description": "Truth boulders of the left image (lunarviz demo --rocks): id = value in "
+        "rock_ids.png (0 = none). size_mm: the long axis of the ellipsoid (the requested "
+        "20-300 mm); axes_mm: its semi-axes (a, b horizontal, c vertical); burial: fraction "
+        "of c below the undisturbed surface; height_mm: the highest point above that surface "
+        "as meshed (nominal_height_mm = c (1 - burial)); apex_*: the top's G / left-camera "
+        "point, mm; visible_px: left pixels on its exposed outline (outline_uv: the largest "
+        "outer contour, outlines_uv: all). Every boulder placed is listed, seen or not. The "
+        "small rocks (pebbles, scene.json rocks_xyr_mm) are class 2 in class_ids.png but not "
+        "listed here.",
+        "rocks": rocks,
+        "class_legend": CLASS_LEGEND,
+    }, indent=1) + "\n")
     atomic.write_text(gt / "ruts.json", json.dumps({
         "description": "Truth features of the left image: tracks (wheel ruts) and compact "
         "depressions (craters, a footprint, a pothole). id = value in rut_ids.png (0 = none); "
@@ -85,11 +124,55 @@ def write_truth(gt, scene: Scene, renderer: Renderer, cams: DemoRig, P: np.ndarr
     samples = _samples(scene, renderer, cams, rng, samples_per_segment, ground_samples)
     model = soil.load_model()
     is_rut = samples["segment"] >= 0
-    res = soil.classify(samples["depth"], xy_mm=samples["xy"], neighbour_mask=is_rut,
+    res = soil.classify(samples["depth_surface"], xy_mm=samples["xy"], neighbour_mask=is_rut,
                         model=model, rng=seed)
     _write_samples(gt / "samples.csv", samples, res, scene)
-    segs = _segments_json(scene, cams, P, depth, model)
+    segs = _segments_json(scene, cams, P, depth_surface, model)
     atomic.write_text(gt / "segments.json", json.dumps(segs, indent=2) + "\n")
+
+
+def _rocks(scene: Scene, cams: DemoRig, P: np.ndarray) -> tuple[np.ndarray, list[dict]]:
+    """``rock_ids.png`` (boulder k + 1 on its exposed outline) and the ``rocks.json``
+    records from the left pixels' true G points ``P``."""
+    boulders = scene.config.boulders
+    if len(boulders) > 254:
+        raise InputError(f"demo: {len(boulders)} boulders do not fit rock_ids.png's 8 bits")
+    idx = scene.boulder_index(P[..., 0], P[..., 1])
+    ids = np.where(np.isfinite(P[..., 0]), idx + 1, 0).astype(np.uint8)
+    out = []
+    for k, b in enumerate(boulders):
+        base = float(scene.boulder_base_mm[k])
+        apex = np.array([b.x_mm, b.y_mm, base + (1.0 - b.burial) * b.c_mm])
+        outlines = _outlines(ids == k + 1)
+        out.append({
+            "id": k + 1, "kind": "boulder", "size_mm": round(2.0 * b.a_mm, 3),
+            "axes_mm": [round(b.a_mm, 3), round(b.b_mm, 3), round(b.c_mm, 3)],
+            "burial": round(b.burial, 4), "angle_deg": round(b.angle_deg, 3),
+            "height_mm": round(float(scene.boulder_height_mm[k]), 4),
+            "nominal_height_mm": round((1.0 - b.burial) * b.c_mm, 4),
+            "surface_at_centre_mm": round(base, 4),
+            "apex_ground_mm": apex.round(3).tolist(),
+            "apex_camera_mm": cams.left.to_camera(apex[None])[0].round(3).tolist(),
+            "albedo": round(b.albedo, 4),
+            "visible_px": int((ids == k + 1).sum()),
+            "outline_uv": outlines[0] if outlines else [],
+            "outlines_uv": outlines,
+        })
+    return ids, out
+
+
+def _class_ids(scene: Scene, P: np.ndarray, rut: np.ndarray, rut_ids: np.ndarray,
+               features: list[dict], boulder: np.ndarray) -> np.ndarray:
+    """``class_ids.png`` (``CLASS_LEGEND``) from the left pixels' true G points ``P``."""
+    X, Y = P[..., 0], P[..., 1]
+    out = np.full(X.shape, CLASS_GROUND, np.uint8)
+    out[scene.ripple_crest(X, Y)] = CLASS_RIPPLE_CREST
+    dep = [f["id"] for f in features if f["kind"] == "depression"]
+    out[np.isin(rut_ids, dep)] = CLASS_DEPRESSION
+    out[rut] = CLASS_RUT
+    out[boulder | scene.pebble_mask(X, Y)] = CLASS_ROCK
+    out[~np.isfinite(X)] = CLASS_NO_HIT
+    return out
 
 
 def _imwrite(path: Path, img: np.ndarray) -> None:
@@ -240,6 +323,8 @@ def _samples(scene: Scene, renderer: Renderer, cams: DemoRig, rng: np.random.Gen
         for feats, f in ((scene.craters, 2.5), (scene.rocks, 1.5)):
             for cx, cy, rad in feats:
                 good &= np.hypot(Pg[:, 0] - cx, Pg[:, 1] - cy) > f * rad
+        for b in scene.config.boulders:
+            good &= np.hypot(Pg[:, 0] - b.x_mm, Pg[:, 1] - b.y_mm) > 1.3 * boulder_reach_mm(b)
         if cfg.depression != "none":
             good &= scene.depression_sd(Pg[:, 0], Pg[:, 1]) > 40.0
         if scene.far is not None:  # on the height field, not the far plane
@@ -255,12 +340,15 @@ def _samples(scene: Scene, renderer: Renderer, cams: DemoRig, rng: np.random.Gen
     uv = np.array(rows_uv, dtype=np.float64).reshape(-1, 2)
     hits = renderer.cast(cams.left, uv[:, 0], uv[:, 1])
     Pg = hits.points_ground
+    depth = -Pg[:, 2]
     return {
         "uv": uv.astype(np.int64),
         "P_ground": Pg,
         "P_cam": cams.left.to_camera(Pg),
         "xy": Pg[:, :2].copy(),
-        "depth": -Pg[:, 2],
+        "depth": depth,
+        "depth_surface": depth if scene.surface_mm is None
+        else scene.surface_at(Pg[:, 0], Pg[:, 1]) - Pg[:, 2],
         "segment": np.array(rows_seg, dtype=np.int64),
     }
 
