@@ -17,7 +17,6 @@ from lunarviz.cli import build_parser, command_parsers
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text(encoding="utf-8")
 COMMANDS = (ROOT / "docs" / "commands.md").read_text(encoding="utf-8")
-FORMATS = (ROOT / "docs" / "formats.md").read_text(encoding="utf-8")
 DOCS = {p.name: p.read_text(encoding="utf-8") for p in (ROOT / "docs").glob("*.md")}
 
 
@@ -71,27 +70,6 @@ def test_files_the_readme_and_docs_name_exist():
 
 def test_readme_is_short():
     assert len(README.splitlines()) <= 350, "README over 350 lines: move detail to docs/"
-
-
-FLAT = re.sub(r"\s+", " ", FORMATS)  # line breaks in docs/formats.md do not matter
-
-
-def test_flag_bits_in_readme_match_the_code():
-    from lunarviz.soil import FLAG_NAMES
-
-    for bit, name in FLAG_NAMES.items():
-        assert f"{bit} `{name}`" in FLAT, f"docs/formats.md's flag list lacks {bit} `{name}`"
-
-
-def test_csv_columns_in_readme_match_the_writers():
-    from lunarviz.reconstruct import CSV_FORMATS
-    from lunarviz.viewer.exports import SAMPLE_COLUMNS
-
-    squeezed = re.sub(r"\s+", "", FORMATS)
-    assert ",".join(CSV_FORMATS) in squeezed, "docs/formats.md's points.csv header differs"
-    samples = re.sub(r"\s*\([^)]*\)", "", FLAT)  # drop the "(point or circle)" remark
-    assert ", ".join(SAMPLE_COLUMNS) in samples.replace("`", ""), \
-        "docs/formats.md's samples.csv columns differ from the writer"
 
 
 # --------------------------------------------------------------------- the design document
@@ -223,6 +201,10 @@ def test_design_document_contracts_match_the_code():
     assert ",".join(CSV_FORMATS) in _section_text(text, "points.csv"), "points.csv header"
     named("profiles.csv", SECTION_COLUMNS, "the profiles.csv columns")
     named("debug/ and exports/", SAMPLE_COLUMNS, "samples.csv")
+    samples = _section_text(text, "debug/ and exports/").split("`samples.csv`", 1)[1]
+    listed = re.findall(r"`([^`]+)`", samples)
+    assert any(listed[i:i + len(SAMPLE_COLUMNS)] == list(SAMPLE_COLUMNS)
+               for i in range(len(listed))), "samples.csv columns not in the writer's order"
     named("Calibration file", REQUIRED_KEYS + OPTIONAL_KEYS, "the calibration keys")
     plane = Plane(normal=np.array([0.0, 0.0, -1.0]), offset_mm=1.0, inliers=np.ones(3, bool),
                   rms_mm=0.1, n_inliers=3, threshold_mm=1.0)
@@ -231,3 +213,20 @@ def test_design_document_contracts_match_the_code():
     session = _section_text(text, "Session folder")
     named("Session folder", [f"`[{t}]`" for t in TABLES] + list(POSE_KEYS), "session.toml")
     assert all(s in session for s in IMAGE_SUFFIXES + CALIBRATION_NAMES), "session file names"
+
+
+def test_one_document_owns_each_contract():
+    """The file formats and the soil model are spelled out once, in docs/design.md: the
+    points.csv header, the flag list and the judgment table appear in no other document."""
+    from lunarviz.reconstruct import CSV_FORMATS
+    from lunarviz.soil import FLAG_NAMES
+
+    needles = {"the points.csv header": ",".join(CSV_FORMATS),
+               "the flag list": f"{max(FLAG_NAMES)}`{FLAG_NAMES[max(FLAG_NAMES)]}`",
+               "the judgment table": "|8<=h<=9.5|overlap"}
+    for name, body in {"README.md": README, **DOCS}.items():
+        squeezed = re.sub(r"\s+", "", body)  # line breaks and spacing do not matter
+        for what, needle in needles.items():
+            owner = name == "design.md"
+            assert (needle in squeezed) == owner, (
+                f"{name} {'lacks' if owner else 'repeats'} {what}: docs/design.md owns it")
