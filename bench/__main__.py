@@ -2,6 +2,7 @@
 
 import sys
 
-from bench.run import main
+from bench import run
+from bench.docs_sections import run_bench
 
-sys.exit(main())
+sys.exit(run_bench(run.main, run.__file__))

@@ -171,10 +171,17 @@ def main(out: Path, originals: Path | None = None) -> int:
     return 0
 
 
-if __name__ == "__main__":
+def _cli() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("out", nargs="?", type=Path, default=REPO / "bench" / "out" / "rut_real")
     ap.add_argument("--originals", type=Path, default=None,
                     help="folder holding the full-size originals (the outlines' 'image' paths)")
     args = ap.parse_args()
-    sys.exit(main(args.out, args.originals))
+    return main(args.out, args.originals)
+
+
+if __name__ == "__main__":
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from bench.docs_sections import run_bench  # adds --write-docs (docs/measured.md)
+
+    sys.exit(run_bench(_cli, __file__))

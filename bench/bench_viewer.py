@@ -102,4 +102,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from bench.docs_sections import run_bench  # adds --write-docs (docs/measured.md)
+
+    sys.exit(run_bench(main, __file__))

@@ -473,4 +473,7 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+    from bench.docs_sections import run_bench  # adds --write-docs (docs/measured.md)
+
+    sys.exit(run_bench(main, __file__))
