@@ -321,3 +321,11 @@ def test_every_measured_section_names_a_bench_that_writes_it():
         "\n".join(bad)
     assert sorted(r.name for r in RUNS) == sorted(names), \
         "bench/measured.py's RUNS and docs/measured.md's sections differ"
+
+
+def test_readme_links_into_the_docs_name_their_headings():
+    links = re.findall(r"\]\((docs/[\w.-]+\.md)#([\w-]+)\)", README)
+    assert len(links) >= 3  # the method in brief and the file formats point into sections
+    bad = [f"{path}#{frag}" for path, frag in links if not (ROOT / path).is_file()
+           or frag not in {_slug(h) for h in _headings((ROOT / path).read_text("utf-8"))}]
+    assert not bad, f"README links to headings that do not exist: {bad}"
