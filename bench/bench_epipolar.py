@@ -1,5 +1,6 @@
 """Rectification through the cameras' own models and the epipolar check, on the real Mars 2020
-pairs (../shared/data/m20_stereo_pds_sol709_711: Mastcam-Z 63 mm and 110 mm, Navcam).
+pairs (the full-size products tests/data/m20_stereo_pds_sol709_711 was cropped from, its README
+says where they come from: Mastcam-Z 63 mm and 110 mm, Navcam), in the folder given by --data.
 
 For each pair: the models from the labels, the linearized pair and its remaps (remap residual
 against the models on a grid of 3-D points), the vertical offset of feature matches after
@@ -7,7 +8,7 @@ rectification with the models' pose (median, p95 of |dy|), the pose refinement, 
 offset measured again on the pair rectified with the refined pose (fresh matches). Full
 resolution; figures go to docs/measured.md.
 
-    .venv/bin/python bench/bench_epipolar.py [--data DIR] [--pairs mcz63,mcz110,navcam]
+    .venv/bin/python bench/bench_epipolar.py --data DIR [--pairs mcz63,mcz110,navcam]
 """
 
 from __future__ import annotations
@@ -28,7 +29,6 @@ from lunarviz.calibration import camera_models as cm  # noqa: E402
 from lunarviz.calibration.importer import rig_from_models  # noqa: E402
 from lunarviz.stereo import epipolar as ep  # noqa: E402
 
-DATA = ROOT.parent / "shared" / "data" / "m20_stereo_pds_sol709_711"
 PAIRS = {
     "mcz63": ("ZL0_0711_0730060145_020RAD_N0332864ZCAM03552_0630LMA01.IMG",
               "ZR0_0711_0730060314_988RAD_N0332864ZCAM03552_0630LMA01.IMG"),
@@ -89,7 +89,8 @@ def remap_residual(rect, size) -> float:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--data", type=Path, default=DATA)
+    ap.add_argument("--data", type=Path, required=True,
+                    help="folder holding the full-size products (see the tests/data README)")
     ap.add_argument("--pairs", default=",".join(PAIRS))
     args = ap.parse_args(argv)
     print("| pair | remap residual px | matches | before median / p95 px | refined | turn deg "

@@ -1,5 +1,6 @@
-"""The camera models of the three Mars 2020 stereo pairs in ../shared/data/m20_stereo_pds_sol709_711
-(README there: PDS3 RAD products, sols 709/711; images NASA/JPL-Caltech/ASU, public), copied
+"""The camera models of the three Mars 2020 stereo pairs of tests/data/m20_stereo_pds_sol709_711
+(its README: the source set, PDS3 RAD products, sols 709/711; images NASA/JPL-Caltech/ASU,
+public; the full-size originals, not cropped, whose labels these are), copied
 verbatim from each product"s GEOMETRIC_CAMERA_MODEL label group (pvl-style keys), for tests that
 need the real models but not the images. Sizes: Mastcam-Z 1648 x 1200, Navcam 1280 x 960.
 """

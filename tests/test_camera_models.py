@@ -3,8 +3,8 @@ linearity types) and OpenCV's pinhole, against OpenCV where a model coincides wi
 OpenCV's, against the published formulas written out independently (bisection, scalar), and
 round trips over the whole frame of the real Mars 2020 models.
 
-The real models are copied from the labels of ../shared/data/m20_stereo_pds_sol709_711
-(GEOMETRIC_CAMERA_MODEL groups, MODEL_COMPONENT_1..9, verbatim) into tests/m20_models.py.
+The real models are copied from the labels of the full-size products that
+tests/data/m20_stereo_pds_sol709_711 was cropped from (GEOMETRIC_CAMERA_MODEL groups, MODEL_COMPONENT_1..9, verbatim) into tests/m20_models.py.
 """
 
 from __future__ import annotations
