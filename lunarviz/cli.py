@@ -40,7 +40,7 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message: str):  # noqa: D401
         self.print_usage(sys.stderr)
-        self.exit(EXIT_USAGE, f"lunarviz: error: {message}\n")
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")  # names the subcommand
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -322,10 +322,16 @@ def _focal_ok(src: _Src, name: str, K: np.ndarray) -> None:
 
 def parse_image_size(text: str) -> tuple[int, int]:
     """``"1280x960"`` -> (1280, 960); raises CalibrationError."""
+    from ..imageio import MAX_PIXELS
+
     m = re.fullmatch(r"\s*(\d+)\s*[xX,]\s*(\d+)\s*", str(text))
     if m is None or int(m.group(1)) < 1 or int(m.group(2)) < 1:
         raise CalibrationError(f"--image-size {text}: expected WIDTHxHEIGHT, e.g. 1280x960")
-    return int(m.group(1)), int(m.group(2))
+    w, h = int(m.group(1)), int(m.group(2))
+    if w * h > MAX_PIXELS:  # no image this large is read (lunarviz.imageio), so none fits
+        raise CalibrationError(f"--image-size {text}: larger than the "
+                               f"{MAX_PIXELS // 1_000_000} Mpx images lunarviz reads")
+    return w, h
 
 
 def _unit(t_unit: str | None, default: str) -> float:

@@ -8,6 +8,8 @@ import importlib.util
 import logging
 import sys
 
+from .argtypes import integer, number
+
 EXIT_FAILED = 3  # --strict: a session failed
 
 
@@ -27,19 +29,20 @@ def register(sub) -> argparse.ArgumentParser:
     )
     p.add_argument("traverse_dir", metavar="TRAVERSE_DIR",
                    help="folder of session folders (any depth)")
-    p.add_argument("--workers", type=int, default=None, metavar="N",
+    p.add_argument("--workers", type=integer(1, 1024), default=None, metavar="N",
                    help="worker processes of the local cluster (default: one per core)")
-    p.add_argument("--memory-limit", default=None, metavar="SIZE",
+    p.add_argument("--memory-limit", type=_memory, default=None, metavar="SIZE",
                    help="memory per worker, e.g. 4GB (default: the RAM shared by the workers); "
                    "a worker above it is restarted and its session rescheduled")
     p.add_argument("--scheduler", default=None, metavar="tcp://HOST:8786",
                    help="run on an existing Dask scheduler (default: $DASK_SCHEDULER_ADDRESS, "
                    "else a local cluster); its workers must see TRAVERSE_DIR at the same path")
-    p.add_argument("--connect-timeout", type=float, default=10.0, metavar="S",
+    p.add_argument("--connect-timeout", type=number(0.1, 86400.0, "s"),
+                   default=10.0, metavar="S",
                    help="seconds the scheduler may take to answer (default 10)")
     p.add_argument("--force", action="store_true",
                    help="reconstruct every session even when its outputs are fresh")
-    p.add_argument("--retries", type=int, default=1, metavar="N",
+    p.add_argument("--retries", type=integer(0, 100), default=1, metavar="N",
                    help="times a session's task is retried after an unexpected error or a "
                    "worker that died under it (default 1)")
     p.add_argument("--no-plots", action="store_true",
@@ -48,6 +51,24 @@ def register(sub) -> argparse.ArgumentParser:
                    help=f"exit {EXIT_FAILED} when a session failed")
     p.set_defaults(func=run)
     return p
+
+
+MEMORY_MIN, MEMORY_MAX = 64 * 2**20, 2**50  # per worker: 64 MiB (a session needs more) to 1 PiB
+
+
+def _memory(text: str):
+    """--memory-limit: "auto" or a size Dask reads (4GB, 1500MB, bytes) within its range."""
+    if text == "auto":
+        return text
+    from dask.utils import parse_bytes
+
+    try:
+        v = parse_bytes(text)
+    except (ValueError, TypeError):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a size (e.g. 4GB, 1500MB)") from None
+    if not MEMORY_MIN <= v <= MEMORY_MAX:
+        raise argparse.ArgumentTypeError(f"{text}: expected 64MiB to 1PiB per worker")
+    return int(v)
 
 
 def run(args) -> int:

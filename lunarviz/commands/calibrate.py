@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from .argtypes import integer, number
 from .outpaths import add_parents_option, output_file, output_folder
 
 DESCRIPTION = """\
@@ -40,7 +41,7 @@ def register(subparsers) -> argparse.ArgumentParser:
         "corners (default 12x9)",
     )
     p.add_argument(
-        "--square-mm", type=float, default=30.0, metavar="MM",
+        "--square-mm", type=number(1e-3, 1e4, "mm"), default=30.0, metavar="MM",
         help="side of one square in mm (default 30); T comes out in this unit",
     )
     p.add_argument("--report", metavar="DIR", help="write report.json and PNG figures here")
@@ -53,16 +54,16 @@ def register(subparsers) -> argparse.ArgumentParser:
         "--no-reject", action="store_true", help="keep every view (no outlier rejection)"
     )
     p.add_argument(
-        "--subpix-window", type=int, default=0, metavar="PX",
+        "--subpix-window", type=integer(0, 50), default=0, metavar="PX",
         help="cornerSubPix half window in px (0 = automatic: a third of the corner spacing, "
         "3..20)",
     )
     p.add_argument(
-        "--subpix-eps", type=float, default=0.001, metavar="PX",
+        "--subpix-eps", type=number(0.0, 10.0, "px", open_low=True), default=0.001, metavar="PX",
         help="cornerSubPix stops when a corner moves less than this (default 0.001)",
     )
     p.add_argument(
-        "--subpix-blur", type=float, default=1.5, metavar="PX",
+        "--subpix-blur", type=number(0.0, 20.0, "px"), default=1.5, metavar="PX",
         help="Gaussian sigma (px) of the copy corners are refined on (default 1.5; 0 = none): "
         "counters pixel-locking on sharp edges",
     )
@@ -71,7 +72,7 @@ def register(subparsers) -> argparse.ArgumentParser:
         help="keep each camera's own intrinsics (CALIB_FIX_INTRINSIC only); default: refine "
         "everything jointly, started from that solution",
     )
-    p.add_argument("--workers", type=int, default=2, help="threads for corner detection")
+    p.add_argument("--workers", type=integer(1, 64), default=2, help="threads for corner detection")
     add_parents_option(p)
     p.set_defaults(func=run)
     return p

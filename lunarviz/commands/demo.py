@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from ..errors import InputError
+from .argtypes import integer, number, seed
 from .outpaths import add_parents_option, output_folder
 
 DESCRIPTION = """\
@@ -48,7 +49,7 @@ def register(subparsers) -> argparse.ArgumentParser:
     )
     p.add_argument("out_dir", metavar="OUT_DIR",
                    help="folder to write (created; its parent must exist unless --parents)")
-    p.add_argument("--seed", type=int, default=0, help="seed of ground, samples and noise "
+    p.add_argument("--seed", type=seed, default=0, help="seed of ground, samples and noise "
                    "(default 0); the same seed gives identical files")
     p.add_argument("--scale", type=float, default=1.0,
                    help="image size and focal length scale (1 = 2592x1944, default 1)")
@@ -66,12 +67,12 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--sun-elev", type=float, default=25.0, metavar="DEG",
                    help="sun elevation above the horizontal (default 25; e.g. 65 for a high "
                    "sun with almost no wall shadows)")
-    p.add_argument("--sun-az", type=float, default=60.0, metavar="DEG",
+    p.add_argument("--sun-az", type=number(-360.0, 360.0, "deg"), default=60.0, metavar="DEG",
                    help="sun azimuth from straight ahead toward the right (default 60)")
     p.add_argument("--yaw", type=float, default=0.0, metavar="DEG",
                    help="rotate the tracks about the ground normal so they cross the frame "
                    "at an angle (-90-90, positive counterclockwise seen from above; default 0)")
-    p.add_argument("--curve", type=float, default=None, metavar="R_MM",
+    p.add_argument("--curve", type=number(-1e6, 1e6, "mm"), default=None, metavar="R_MM",
                    help="curved tracks: concentric arcs of signed radius R (positive curves to "
                    "the right, |R| >= 2000 mm plus the track offsets; default straight)")
     p.add_argument("--ruts", type=int, default=2, metavar="N",
@@ -100,11 +101,13 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--ss", type=int, default=None,
                    help="sub-rays per pixel along each axis (default 2; chessboards 4)")
     p.add_argument("--chessboard", action="store_true", help="render calibration pairs instead")
-    p.add_argument("--views", type=int, default=20, help="chessboard pairs (default 20)")
+    p.add_argument("--views", type=integer(1, 500), default=20,
+                   help="chessboard pairs (default 20)")
     p.add_argument("--board", type=_board, default=(12, 9), metavar="COLSxROWS",
                    help="board size in SQUARES, as the paper counts (default 12x9 = 11x8 "
                    "inner corners)")
-    p.add_argument("--square-mm", type=float, default=30.0, help="square size (default 30 mm)")
+    p.add_argument("--square-mm", type=number(1.0, 100.0, "mm"), default=30.0,
+                   help="square size (default 30 mm)")
     add_parents_option(p)
     p.set_defaults(func=run)
     return p

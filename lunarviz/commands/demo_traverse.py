@@ -6,6 +6,7 @@ import argparse
 import itertools
 import sys
 
+from .argtypes import number, seed
 from .outpaths import add_parents_option, output_folder
 
 DESCRIPTION = """\
@@ -33,10 +34,11 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--scale", type=float, default=DEFAULT_SCALE,
                    help=f"image scale of every session, as 'lunarviz demo --scale' (default "
                    f"{DEFAULT_SCALE:g}: 1296x972)")
-    p.add_argument("--seed", type=int, default=0,
+    p.add_argument("--seed", type=seed, default=0,
                    help="seed of the depths and of every session (default 0); the same seed "
                    "gives identical files")
-    p.add_argument("--spacing", type=float, default=DEFAULT_SPACING_M, metavar="M",
+    p.add_argument("--spacing", type=number(0.0, 1000.0, "m", open_low=True),
+                   default=DEFAULT_SPACING_M, metavar="M",
                    help=f"distance between stations in m (default {DEFAULT_SPACING_M:g})")
     add_parents_option(p)
     p.set_defaults(func=run)

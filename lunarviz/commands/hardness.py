@@ -59,9 +59,8 @@ def run(args) -> int:
     depth = _depth(args.depth_mm, "depth", model)
     neighbours: list[float] = []
     if args.neighbours:
-        neighbours = [
-            _depth(t.strip(), "neighbour depth", model) for t in args.neighbours.split(",") if t.strip()
-        ]
+        neighbours = [_depth(t.strip(), "neighbour depth", model)
+                      for t in args.neighbours.split(",") if t.strip()]
         if len(neighbours) > model_neighbours:
             raise InputError(
                 f"--neighbours: {len(neighbours)} depths; the overlap rule averages a point with "

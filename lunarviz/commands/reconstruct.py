@@ -11,6 +11,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from .argtypes import number, seed
+
 EXIT_NOT_OK = 3  # --strict: the verdict is doubtful, failed or missing
 
 
@@ -38,9 +40,9 @@ def register(sub) -> argparse.ArgumentParser:
                    "(essential matrix or ground homography) with its intrinsics, the baseline "
                    "assumed (--baseline-mm); without a calibration file Hartley's projective "
                    "rectification runs anyway")
-    p.add_argument("--baseline-mm", type=float, default=None,
+    p.add_argument("--baseline-mm", type=number(1.0, 1e5, "mm"), default=None,
                    help="assumed baseline for --weak (default: the calibration's)")
-    p.add_argument("--seed", type=int, default=None, help="seed of every random step")
+    p.add_argument("--seed", type=seed, default=None, help="seed of every random step")
     p.add_argument("--force", action="store_true", help="recompute even when outputs are fresh")
     p.add_argument("--strict", action="store_true",
                    help=f"exit {EXIT_NOT_OK} when the verdict is doubtful or failed (or missing, "

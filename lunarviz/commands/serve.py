@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 import sys
 
+from .argtypes import integer
+
 
 def register(sub) -> argparse.ArgumentParser:
     p = sub.add_parser(
@@ -23,7 +25,8 @@ def register(sub) -> argparse.ArgumentParser:
                    "(default: the demo)")
     p.add_argument("--host", default="127.0.0.1",
                    help="address to listen on (default 127.0.0.1, this machine only)")
-    p.add_argument("--port", type=int, default=8080, help="port (default 8080; 0: any free port)")
+    p.add_argument("--port", type=integer(0, 65535), default=8080,
+                   help="port (default 8080; 0: any free port)")
     p.add_argument("--units", choices=("mm", "m"), default="mm",
                    help="units of a point-cloud file's coordinates (default mm)")
     p.set_defaults(func=run)

@@ -18,6 +18,11 @@ Some awkward inputs are VALID and must be accepted (``accept=True``): 16-bit (12
 point cloud is a flat ground scan for ``serve``. For those: exit code 0, inputs unchanged,
 new files only where the command writes its outputs, no temporary files left.
 
+Huge and tiny numbers for every numeric flag (``1e308``, ``1e-300``, 10**30, -1) are
+refused with one line, or accepted where they are valid (``stop_at`` stops an accepted demo
+before its render); an output path under a missing folder is refused, naming the folder, and
+the folder is not made (``absent``) unless ``--parents`` asks for it.
+
 ``serve`` never starts a server here: :class:`_NoServe` replaces the viewer app, so a bad
 input that slipped through shows up as exit 0 instead of a hang; every case also runs under
 a SIGALRM timeout.
@@ -49,12 +54,16 @@ class Fx:
     session: Path  # tiny valid session (181x136, calibrated)
     finalizers: list
     reconstructed: Callable[[], Path] = lambda: None  # the same, with fresh output/ (lazy)
+    demo: Callable[[], Path] = lambda: None  # the bundled demo, reconstructed (lazy; has ruts)
 
     def session_copy(self, dst: Path) -> Path:
         return I.copy_tree(self.session, dst)
 
     def reconstructed_copy(self, dst: Path) -> Path:
         return I.copy_tree(self.reconstructed(), dst)
+
+    def demo_copy(self, dst: Path) -> Path:
+        return I.copy_tree(self.demo(), dst)
 
     def defer(self, fn: Callable[[], object]) -> None:
         self.finalizers.append(fn)
@@ -69,6 +78,10 @@ class Case:
     accept: bool = False  # valid input: exit 0
     outputs: tuple[str, ...] = ()  # accept: paths (relative to tmp) that may be created
     xfail: str | None = None
+    absent: tuple[str, ...] = ()  # paths (relative to tmp) that must not exist afterwards
+    # accept: "module:name" replaced by a stub that stops the run once the input is checked
+    # (demo's scene build: a valid flag is proved valid without a 15 s render)
+    stop_at: str = ""
 
     @property
     def command(self) -> str:
@@ -117,8 +130,15 @@ def _views(t: Path, make, names=("01", "02", "03")) -> Path:
     return d
 
 
+def _out(t: Path, name: str = "m.toml") -> Path:
+    """t/out/NAME, with t/out made: an output folder that exists (issue 22: a missing one is
+    refused first, and these cases test other things)."""
+    (t / "out").mkdir(exist_ok=True)
+    return t / "out" / name
+
+
 def _cal_args(d: Path, t: Path, *extra) -> list[str]:
-    return _s("calibrate", d, "-o", t / "out" / "calibration.yaml", *extra)
+    return _s("calibrate", d, "-o", _out(t, "calibration.yaml"), *extra)
 
 
 def _board_views(t: Path, convert) -> Path:
@@ -253,49 +273,49 @@ CASES: list[Case] = [
          "states", "model.toml"),
     # ---------------------------------------------------------------- fit-soil
     Case("fit-soil:csv-missing",
-         lambda t, fx: _s("fit-soil", t / "no.csv", "-o", t / "out" / "m.toml"),
+         lambda t, fx: _s("fit-soil", t / "no.csv", "-o", _out(t)),
          "not found", "no.csv"),
     Case("fit-soil:csv-empty",
-         lambda t, fx: _s("fit-soil", _csv(t, ""), "-o", t / "out" / "m.toml"),
+         lambda t, fx: _s("fit-soil", _csv(t, ""), "-o", _out(t)),
          "", "readings.csv"),
     Case("fit-soil:csv-wrong-columns",
          lambda t, fx: _s("fit-soil", _csv(t, "soil,depth,kg\nloose,3,0.1\n"),
-                          "-o", t / "out" / "m.toml"),
+                          "-o", _out(t)),
          "missing column", "readings.csv"),
     Case("fit-soil:csv-semicolons",
          lambda t, fx: _s("fit-soil", _csv(t, GOOD_CSV.replace(",", ";")),
-                          "-o", t / "out" / "m.toml"),
+                          "-o", _out(t)),
          "separated by ';'", "readings.csv"),
     Case("fit-soil:csv-bad-encoding",
          lambda t, fx: _s("fit-soil", _csv(t, GOOD_CSV.encode() + b"l\xe9ger,3,0.1\n"),
-                          "-o", t / "out" / "m.toml"),
+                          "-o", _out(t)),
          "UTF-8", "readings.csv"),
     Case("fit-soil:csv-utf16",
          lambda t, fx: _s("fit-soil", _csv(t, GOOD_CSV.encode("utf-16")),
-                          "-o", t / "out" / "m.toml"),
+                          "-o", _out(t)),
          "UTF-8", "readings.csv"),
     Case("fit-soil:csv-not-a-number",
          lambda t, fx: _s("fit-soil", _csv(t, GOOD_CSV + "loose,abc,0.1\n"),
-                          "-o", t / "out" / "m.toml"),
+                          "-o", _out(t)),
          "not a number", "readings.csv"),
     Case("fit-soil:csv-nan",
          lambda t, fx: _s("fit-soil", _csv(t, GOOD_CSV + "loose,nan,0.1\n"),
-                          "-o", t / "out" / "m.toml"),
+                          "-o", _out(t)),
          "finite", "readings.csv"),
     Case("fit-soil:csv-header-only",
          lambda t, fx: _s("fit-soil", _csv(t, "state,depth_mm,hardness_kgcm2\n"),
-                          "-o", t / "out" / "m.toml"),
+                          "-o", _out(t)),
          "no readings", "readings.csv"),
     Case("fit-soil:csv-unknown-state",
          lambda t, fx: _s("fit-soil", _csv(t, GOOD_CSV + "mud,3,0.1\nmud,5,0.2\nmud,7,0.3\n"),
-                          "-o", t / "out" / "m.toml"),
+                          "-o", _out(t)),
          "mud", "readings.csv"),
     Case("fit-soil:csv-too-few-for-degree",
          lambda t, fx: _s("fit-soil", _csv(t, "state,depth_mm,hardness_kgcm2\nloose,3,0.1\n"),
-                          "-o", t / "out" / "m.toml", "--degree", "4", "--no-surface-point"),
+                          "-o", _out(t), "--degree", "4", "--no-surface-point"),
          "", "readings.csv"),
     Case("fit-soil:base-unreadable-toml",
-         lambda t, fx: _s("fit-soil", _csv(t, GOOD_CSV), "-o", t / "out" / "m.toml",
+         lambda t, fx: _s("fit-soil", _csv(t, GOOD_CSV), "-o", _out(t),
                           "--base", _model(t, "[[states]\n", "base.toml")),
          "unreadable TOML", "base.toml"),
     Case("fit-soil:output-parent-is-a-file",
@@ -682,6 +702,179 @@ CASES: list[Case] = [
          "99", "ruts.json"),
 ]
 
+# ------------------------------------------------------------ output under a missing folder
+# (issue 22 item 4: export-cloud -o /nonexistdir/x.ply made /nonexistdir). Refused before any
+# work, naming the folder, which is not made; --parents makes it.
+
+MISSING = "missing"  # a folder that does not exist in the case's tmp
+
+
+def _calib_file(fx: Fx) -> str:
+    return str(fx.session / "calibration.yaml")  # read only
+
+
+CASES += [
+    Case("export-cloud:output-folder-missing",
+         lambda t, fx: _s("export-cloud", fx.reconstructed_copy(t / "s"), "-o",
+                          t / MISSING / "x.ply"), "does not exist", MISSING, absent=(MISSING,)),
+    Case("export-cloud:output-folder-made-with-parents",
+         lambda t, fx: _s("export-cloud", fx.reconstructed_copy(t / "s"), "-o",
+                          t / MISSING / "sub" / "x.ply", "--parents"),
+         "x.ply", "", accept=True, outputs=(MISSING,)),
+    Case("profile:png-folder-missing",
+         lambda t, fx: _s("profile", fx.reconstructed_copy(t / "s"), "--rut", "1", "--at", "0",
+                          "--png", t / MISSING / "p.png"), "does not exist", MISSING,
+         absent=(MISSING,)),
+    Case("fit-soil:output-folder-missing",
+         lambda t, fx: _s("fit-soil", _csv(t, GOOD_CSV), "-o", t / MISSING / "m.toml"),
+         "does not exist", MISSING, absent=(MISSING,)),
+    Case("fit-soil:output-folder-made-with-parents",
+         lambda t, fx: _s("fit-soil", _csv(t, GOOD_CSV), "-o", t / MISSING / "m.toml",
+                          "--parents"), "wrote", "", accept=True, outputs=(MISSING,)),
+    Case("calibrate:output-folder-missing",
+         lambda t, fx: _s("calibrate", I.chessboard_views(t / "views"), "-o",
+                          t / MISSING / "c.yaml"), "does not exist", MISSING,
+         absent=(MISSING,)),
+    Case("calibrate:report-folder-missing",
+         lambda t, fx: _s("calibrate", I.chessboard_views(t / "views"), "-o", t / "c.yaml",
+                          "--report", t / MISSING / "report"), "does not exist", MISSING,
+         absent=(MISSING, "c.yaml")),
+    Case("import-calibration:output-folder-missing",
+         lambda t, fx: _s("import-calibration", _calib_file(fx), "-o", t / MISSING / "c.yaml"),
+         "does not exist", MISSING, absent=(MISSING,)),
+    Case("import-calibration:output-folder-made-with-parents",
+         lambda t, fx: _s("import-calibration", _calib_file(fx), "-o", t / MISSING / "c.yaml",
+                          "--parents"), "wrote", "", accept=True, outputs=(MISSING,)),
+    Case("demo:out-parent-missing",
+         lambda t, fx: _s("demo", t / MISSING / "d", "--scale", "0.1"), "does not exist",
+         MISSING, absent=(MISSING,)),
+    Case("demo:out-parent-made-with-parents",
+         lambda t, fx: _s("demo", t / MISSING / "d", "--scale", "0.1", "--parents"), "", "",
+         accept=True, stop_at="lunarviz.scenes.demo:build_scene"),
+    Case("demo-traverse:out-parent-missing",
+         lambda t, fx: _s("demo-traverse", t / MISSING / "tr", "--stations", "1"),
+         "does not exist", MISSING, absent=(MISSING,)),
+]
+
+# ------------------------------------------------------- huge and tiny numbers for every flag
+# One refused case per absurd value (exit 2, one line naming the flag and the value), and the
+# valid tiny values accepted. HUGE_INT is 10**30 written out; int flags' "tiny" is -1 or 0.
+
+HUGE, TINY, HUGE_INT = "1e308", "1e-300", "1" + "0" * 30
+
+
+def _flag(argv: list, flag: str, value: str) -> Callable[[Path, Fx], list[str]]:
+    """Builder: ``argv`` (callable of (t, fx) or a list; "{t}" expanded) + flag=value."""
+
+    def build(t: Path, fx: Fx) -> list[str]:
+        base = argv(t, fx) if callable(argv) else [a.replace("{t}", str(t)) for a in argv]
+        return [*base, f"{flag}={value}"]
+
+    return build
+
+
+def _numbers(command: str, argv, flag: str, refused: dict[str, str], accepted=(),
+             stop_at: str = "", outputs=()) -> list[Case]:
+    """Cases for one flag: ``refused`` {value: substring of the error}, ``accepted`` values."""
+    out = [Case(f"{command}:{flag.lstrip('-')}-{_label(v)}", _flag(argv, flag, v), why, flag)
+           for v, why in refused.items()]
+    out += [Case(f"{command}:{flag.lstrip('-')}-{_label(v)}-accepted", _flag(argv, flag, v),
+                 "", "", accept=True, stop_at=stop_at, outputs=outputs) for v in accepted]
+    return out
+
+
+def _label(v: str) -> str:
+    names = {HUGE: "huge", "-" + HUGE: "huge-negative", TINY: "tiny", "-" + TINY:
+             "tiny-negative", HUGE_INT: "huge-int", "-1": "minus-one", "0": "zero"}
+    return "-".join(names.get(p, p.replace("x", "-by-")) for p in v.split(",")) \
+        .replace(HUGE_INT, "huge-int").replace(HUGE, "huge")
+
+
+DEMO = ["demo", "{t}/d", "--scale", "0.1"]
+BOARDS = ["demo", "{t}/d", "--chessboard", "--scale", "0.1"]
+TRAV = ["demo-traverse", "{t}/tr", "--stations", "1", "--scale", "0.1"]
+STOP = "lunarviz.scenes.demo:build_scene"
+RANGE = "expected"
+INVALID_INT = "invalid"
+
+
+def _cal(t: Path, fx: Fx) -> list[str]:
+    return _s("calibrate", I.chessboard_views(t / "views"), "-o", t / "c.yaml", "--board",
+              "10x7")
+
+
+def _trav(t: Path, fx: Fx) -> list[str]:
+    fx.session_copy(t / "trav" / "s1")
+    return _s("batch", t / "trav", "--no-plots")
+
+
+def _rec(t: Path, fx: Fx) -> list[str]:
+    return _s("reconstruct", _session(t, fx))
+
+
+def _prof(t: Path, fx: Fx) -> list[str]:
+    return _s("profile", fx.demo_copy(t / "s"), "--rut", "1")
+
+
+CASES += [
+    Case("hardness:depth-huge", lambda t, fx: ["hardness", HUGE], "implausible", "1e+308"),
+    Case("hardness:depth-tiny-accepted", lambda t, fx: ["hardness", TINY], "compacted", "",
+         accept=True),
+    Case("hardness:neighbour-huge", lambda t, fx: ["hardness", "5.8", "--neighbours", HUGE],
+         "implausible", "neighbour depth"),
+    Case("hardness:neighbour-tiny-accepted",
+         lambda t, fx: ["hardness", "5.8", "--neighbours", TINY], "overlap rule", "",
+         accept=True),
+    *_numbers("fit-soil", lambda t, fx: _s("fit-soil", _csv(t, GOOD_CSV), "-o", t / "m.toml"),
+              "--degree", {HUGE_INT: "invalid choice", "0": "invalid choice"}),
+    *_numbers("calibrate", _cal, "--square-mm", {HUGE: RANGE, TINY: RANGE}),
+    *_numbers("calibrate", _cal, "--subpix-window", {HUGE_INT: RANGE, "-1": RANGE}),
+    *_numbers("calibrate", _cal, "--subpix-eps", {HUGE: RANGE, "0": RANGE}),
+    *_numbers("calibrate", _cal, "--subpix-blur", {HUGE: RANGE, "-" + TINY: RANGE}),
+    *_numbers("calibrate", _cal, "--workers", {HUGE_INT: RANGE, "0": RANGE}),
+    # valid: a tiny eps and blur are no refinement limit / no blur: it calibrates
+    Case("calibrate:tiny-eps-and-blur-accepted",
+         lambda t, fx: [*_cal(t, fx), f"--subpix-eps={TINY}", f"--subpix-blur={TINY}"],
+         "c.yaml", "", accept=True, outputs=("c.yaml",)),
+    *_numbers("reconstruct", _rec, "--baseline-mm", {HUGE: RANGE, TINY: RANGE, "-1": RANGE}),
+    *_numbers("reconstruct", _rec, "--seed", {HUGE_INT: RANGE, "-1": RANGE}),
+    *_numbers("demo", DEMO, "--seed", {HUGE_INT: RANGE, "-1": RANGE}),
+    *_numbers("demo", ["demo", "{t}/d"], "--scale", {HUGE: "outside", TINY: "outside"}),
+    *_numbers("demo", DEMO, "--sun-elev", {HUGE: "0-90"}, [TINY], STOP),
+    *_numbers("demo", DEMO, "--sun-az", {HUGE: RANGE, "-" + HUGE: RANGE}, [TINY], STOP),
+    *_numbers("demo", DEMO, "--yaw", {HUGE: "-90-90"}, [TINY], STOP),
+    *_numbers("demo", DEMO, "--curve", {HUGE: RANGE, TINY: "|R| >="}),
+    *_numbers("demo", DEMO, "--ruts", {HUGE_INT: "0-4", "-1": "0-4"}),
+    *_numbers("demo", DEMO, "--rocks", {HUGE_INT: "0-", "-1": "0-"}),
+    *_numbers("demo", DEMO, "--relief", {HUGE: "0-500"}, [TINY], STOP),
+    *_numbers("demo", DEMO, "--ripples", {f"{HUGE},300": "amplitude", f"5,{HUGE}":
+                                          "wavelength", f"5,{TINY}": "wavelength"},
+              [f"{TINY},300"], STOP),
+    *_numbers("demo", DEMO, "--ss", {HUGE_INT: "1-8", "0": "1-8"}),
+    *_numbers("demo", BOARDS, "--views", {HUGE_INT: RANGE, "0": RANGE}),
+    *_numbers("demo", BOARDS, "--square-mm", {HUGE: RANGE, TINY: RANGE}),
+    *_numbers("demo-traverse", ["demo-traverse", "{t}/tr", "--scale", "0.1"], "--stations",
+              {HUGE_INT: "1-10000"}),  # 0: demo-traverse:stations-zero
+    *_numbers("demo-traverse", ["demo-traverse", "{t}/tr", "--stations", "1"], "--scale",
+              {HUGE: "outside", TINY: "outside"}),
+    *_numbers("demo-traverse", TRAV, "--seed", {HUGE_INT: RANGE, "-1": RANGE}),
+    *_numbers("demo-traverse", TRAV, "--spacing", {HUGE: RANGE, "0": RANGE}, [TINY], STOP),
+    *_numbers("serve", lambda t, fx: _s("serve", I.ply(t / "c.ply", I.grid_points())),
+              "--port", {HUGE_INT: RANGE, "-1": RANGE}),
+    *_numbers("profile", lambda t, fx: [*_prof(t, fx), "--at", "0"], "--rut",
+              {HUGE_INT: "no such rut", "-1": "no such rut"}),
+    *_numbers("profile", _prof, "--at", {HUGE: "centreline", "-" + HUGE: "centreline"},
+              [TINY], outputs=("s/output/exports",)),
+    *_numbers("batch", _trav, "--workers", {HUGE_INT: RANGE}),  # 0: batch:workers-zero
+    *_numbers("batch", _trav, "--retries", {HUGE_INT: RANGE, "-1": RANGE}),
+    *_numbers("batch", _trav, "--connect-timeout", {HUGE: RANGE, TINY: RANGE}),
+    *_numbers("batch", _trav, "--memory-limit", {HUGE: RANGE, TINY: RANGE, "-1": RANGE}),
+    *_numbers("import-calibration",
+              lambda t, fx: _s("import-calibration", _calib_file(fx), "-o", t / "c.yaml"),
+              "--image-size", {f"{HUGE_INT}x2": "Mpx", "0x0": "WIDTHxHEIGHT",
+                               f"{HUGE}x{HUGE}": "WIDTHxHEIGHT"}),
+]
+
 
 # Known failures in modules being written by others right now (strict: an xfail that starts
 # passing fails the suite, so the entry must then be removed).
@@ -722,6 +915,10 @@ class _Timeout(Exception):
     pass
 
 
+class _Reached(BaseException):  # not an Exception: nothing on the way catches it
+    """Raised by a ``stop_at`` stub: the command accepted its input and began the work."""
+
+
 def _alarm(signum, frame):
     raise _Timeout(f"case took more than {CASE_TIMEOUT_S} s")
 
@@ -758,15 +955,26 @@ def _params():
 
 
 @pytest.mark.parametrize("case", _params())
-def test_case(case: Case, tmp_path, valid_session, reconstructed, capfd, caplog, monkeypatch):
+def test_case(case: Case, tmp_path, valid_session, reconstructed, capfd, caplog, monkeypatch,
+              request):
     import logging
 
     from lunarviz.cli import main
     from lunarviz.viewer import app as viewer_app
 
     monkeypatch.setattr(viewer_app, "ViewerApp", _NoServe)
+    if case.stop_at:
+        import importlib
+
+        mod, name = case.stop_at.split(":")
+
+        def _stop(*a, **k):
+            raise _Reached(case.stop_at)
+
+        monkeypatch.setattr(importlib.import_module(mod), name, _stop)
     _NoServe.served = []
-    fx = Fx(session=valid_session, finalizers=[], reconstructed=reconstructed)
+    fx = Fx(session=valid_session, finalizers=[], reconstructed=reconstructed,
+            demo=lambda: request.getfixturevalue("reconstructed_demo")[0])
     t = tmp_path / "case"
     t.mkdir()
     try:
@@ -783,6 +991,8 @@ def test_case(case: Case, tmp_path, valid_session, reconstructed, capfd, caplog,
                     code = main(argv)
                 except SystemExit as e:  # argparse usage errors
                     code = e.code if isinstance(e.code, int) else 1
+                except _Reached:
+                    code = "reached"
         finally:
             signal.alarm(0)
             signal.signal(signal.SIGALRM, old)
@@ -803,6 +1013,11 @@ def test_case(case: Case, tmp_path, valid_session, reconstructed, capfd, caplog,
     assert not tmp_left, f"temporary files left behind: {tmp_left}"
     changed = [p for p in before if after.get(p) != before[p]]
     assert not changed, f"input files changed or removed: {changed}"
+    made = [a for a in case.absent if (t / a).exists()]
+    assert not made, f"made what it must not: {made}"
+    if case.stop_at:
+        assert case.accept and code == "reached", f"exit {code}: {cap.err.strip()}"
+        return
     if case.accept:
         assert code == 0, f"valid input refused (exit {code}): {cap.err.strip()}"
         assert case.expect in cap.out, cap.out
