@@ -230,7 +230,9 @@ def ruts_json(rec, profiles: list | None = None) -> dict:
     """The ``output/ruts.json`` contract: every rut with its outline (original left pixels),
     centreline (left-camera frame, mm), size and depth statistics, the coarse ones of the
     finder and the fine ones of the measured points; with ``profiles`` (of
-    :func:`rut_profiles_of`) each rut's "profile" summary (:meth:`RutProfile.summary`)."""
+    :func:`rut_profiles_of`) each rut's "profile" summary (:meth:`RutProfile.summary`); and
+    the regions inside the ground no pass could match ("unmeasured", kind "unmeasured":
+    outline, area in px and mm^2, shadowed; :class:`lunarviz.stereo.infill.Unmeasured`)."""
     rep = rec.report.get("rut", {})
     by_id = {pr.rut: pr for pr in profiles or ()}
     ruts = []
@@ -257,6 +259,7 @@ def ruts_json(rec, profiles: list | None = None) -> dict:
         "ruts": ruts, "n_tracks": rep.get("n_tracks", 0),
         "n_depressions": rep.get("n_depressions", 0),
         "ground_model": rep.get("ground_model"), "source": rep.get("source"),
+        "unmeasured": rep.get("unmeasured", []),
         "frames": "outline_uv: original left image pixels; centreline_mm: left-camera frame, mm",
     })
 

@@ -30,10 +30,12 @@ region, never passed over in silence.
    (``block_size``) over that range and the first pass's left-right check (OpenCV's own
    ``disp12MaxDiff`` or the flipped pair, as :class:`lunarviz.stereo.dense.DenseConfig`
    says). Values at the ends of the searched range are dropped (SGBM piles textureless pixels
-   there). The hole's unmatched pixels with a value are filled; every other pixel keeps the
-   first pass's value. Filled pixels are SGBM values, not refined ones
-   (:attr:`lunarviz.stereo.dense.DisparityMap.refined` stays False there; their sigma is the
-   SGBM sigma of :func:`lunarviz.stereo.dense.disparity_sigma_px`).
+   there), and so are values where either image has no detail before the equalisation
+   (``min_texture_dn``: SGBM's paths carry disparities into a blank patch). The hole's
+   unmatched pixels with a value are filled; every other pixel keeps the first pass's value.
+   Filled pixels are SGBM values, not refined ones (:attr:`DisparityMap.refined
+   <lunarviz.stereo.dense.DisparityMap>` stays False there; their sigma is the SGBM sigma of
+   :func:`lunarviz.stereo.dense.disparity_sigma_px`).
 4. **What stays unmatched**: the parts of a hole still below ``hole_share`` after the pass,
    at least ``min_area_frac`` of the image: an :class:`Unmeasured` record with its outline
    (original left pixels when a rectification is given), area (rectified pixels, and mm^2
@@ -89,6 +91,10 @@ class InfillConfig:
             ring's own spread (3 robust sigmas of its plane residuals).
         block_size: SGBM block of the second pass (odd; the first pass's default is 5).
         clahe_clip: contrast limit of ``cv2.createCLAHE``.
+        min_texture_dn: a second-pass value is kept only where both images (the right at the
+            match) have at least this much detail within a block, before the equalisation
+            (RMS of the horizontal gradient over a block, DN / px; 1 DN of sensor noise gives
+            ~1): SGBM's paths carry disparities into a blank patch, which is no match.
         shadow_factor: an unmeasured region is shadowed when its mean grey is below this
             fraction of its ring's.
     """
@@ -106,6 +112,7 @@ class InfillConfig:
     up_margin_px: float = 2.0
     block_size: int = 9
     clahe_clip: float = 3.0
+    min_texture_dn: float = 0.5
     shadow_factor: float = 0.7
 
 
@@ -246,11 +253,15 @@ def _local_sgbm(lg: np.ndarray, rg: np.ndarray, box: tuple[int, int, int, int], 
     pad = 2 * bs
     ya, yb = max(0, y0 - pad), min(h, y1 + pad)
     # SGBM matches a left column j only when its whole search (j - rlo - ndisp + 1 .. j - rlo)
-    # lies in the right crop: reach that far to the left (and right for negative ones)
-    ca = max(0, x0 - pad - max(0, rlo + ndisp))
-    cb = min(w, x1 + pad + max(0, -rlo))
-    L = np.ascontiguousarray(lg[ya:yb, ca:cb])
+    # lies in the right crop: reach that far to the left (and right for negative ones), beyond
+    # the image's edges too (replicated columns, whose own values are dropped)
+    ca = x0 - pad - max(0, rlo + ndisp)
+    cb = x1 + pad + max(0, -rlo)
+    L = _shifted_crop(lg, ya, yb, ca, cb)
     R = _shifted_crop(rg, ya, yb, ca - shift, cb - shift)
+    # texture before the equalisation: SGBM's paths carry a disparity into a blank patch
+    # (a shadow with no signal), which is interpolation, not a match
+    tex_l, tex_r = _texture_dn(L, bs), _texture_dn(R, bs)
     grid = (max(1, round((cb - ca) / tile)), max(1, round((yb - ya) / tile)))
     clahe = cv2.createCLAHE(clipLimit=float(cfg.clahe_clip), tileGridSize=grid)
     L, R = clahe.apply(L), clahe.apply(R)
@@ -262,12 +273,25 @@ def _local_sgbm(lg: np.ndarray, rg: np.ndarray, box: tuple[int, int, int, int], 
         dr = _run_sgbm(matcher, np.ascontiguousarray(R[:, ::-1]),
                        np.ascontiguousarray(L[:, ::-1]), rlo)[:, ::-1]
         dl = np.where(left_right_check(dl, dr, dense.lr_max_diff), dl, np.nan)
+    xs = np.arange(cb - ca, dtype=np.float32)[None, :] - dl
+    rows = np.broadcast_to(np.arange(yb - ya, dtype=np.float32)[:, None], dl.shape)
+    tr = cv2.remap(tex_r, np.nan_to_num(xs, nan=-1.0), np.ascontiguousarray(rows),
+                   cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+    dl[~((tex_l >= cfg.min_texture_dn) & (tr >= cfg.min_texture_dn))] = np.nan
     d = dl + np.float32(shift)
     d[~((d >= lo) & (d <= hi))] = np.nan
-    # a match must land on the real right image (the crop's replicated columns are not)
-    xr = np.arange(ca, cb, dtype=np.float32)[None, :] - d
-    d[~((xr >= 0) & (xr <= w - 1))] = np.nan
+    # a match must start on the real left image and land on the real right one (the crops'
+    # replicated columns are neither)
+    xl = np.arange(ca, cb, dtype=np.float32)[None, :]
+    d[~((xl >= 0) & (xl <= w - 1) & (xl - d >= 0) & (xl - d <= w - 1))] = np.nan
     return d, (ca, ya, cb, yb)
+
+
+def _texture_dn(img: np.ndarray, block: int) -> np.ndarray:
+    """RMS of the horizontal grey-level gradient (DN / px, Scharr) over a block: the detail
+    a horizontal match rests on, ~1 px beyond the block where a patch is blank."""
+    gx = cv2.Scharr(img.astype(np.float32), cv2.CV_32F, 1, 0, scale=1.0 / 32.0)
+    return np.sqrt(np.maximum(cv2.boxFilter(gx * gx, -1, (block, block)), 0.0))
 
 
 def _plane_area_mm2(c: np.ndarray, xs: np.ndarray, ys: np.ndarray, rect, scale: float,
@@ -370,7 +394,8 @@ def fill_unmatched(left: np.ndarray, right: np.ndarray, dm: DisparityMap, matche
         x0, y0, bw, bh, area = (int(v) for v in stats[i])
         if area < min_area or area > cfg.max_area_frac * h * w:
             continue
-        if x0 == 0 or y0 == 0 or x0 + bw == w or y0 + bh == h:
+        e = k // 2 + 1  # the share is not measured within half a box of the border
+        if x0 <= e or y0 <= e or x0 + bw >= w - e or y0 + bh >= h - e:
             continue  # touches the border: not enclosed
         m = ring_px + k
         ya, yb, xa, xb = max(0, y0 - m), min(h, y0 + bh + m), max(0, x0 - m), min(w, x0 + bw + m)
