@@ -150,3 +150,30 @@ def test_hardness_reported_no_overflow():
             np.arange(5).repeat(3), np.tile([1e308, -1e308, 100.0], 5))
     assert np.isnan(y[0::3]).all() and withheld[0::3].all() and not clamped[0::3].any()
     assert not clamped[withheld].any()
+
+
+# ------------------------------------------------- item 6: documentation against the output
+
+
+def test_demo_traverse_goes_loose_compacted_loose_as_documented():
+    """docs/commands.md and demo-traverse --help promise "loose -> compacted -> loose"; with
+    an even number of stations the triangle's top fell between two stations and compacted was
+    never rendered (6 stations: loose -> natural -> relatively compacted -> natural -> loose)."""
+    import itertools
+    from pathlib import Path
+
+    from lunarviz.batch.demo_traverse import state_sequence
+    from lunarviz.commands.demo_traverse import DESCRIPTION
+
+    docs = (Path(__file__).resolve().parents[1] / "docs" / "commands.md").read_text()
+    promise = "loose -> compacted -> loose"
+    assert promise in docs and promise in DESCRIPTION
+    names = sm.load_model().state_names
+    for n in range(3, 41):
+        seq = state_sequence(n, len(names))
+        runs = [k for k, _ in itertools.groupby(seq)]
+        top = runs.index(max(runs))
+        assert seq[0] == seq[-1] == 0 and max(seq) == len(names) - 1, (n, seq)
+        assert seq == seq[::-1], (n, seq)
+        assert runs[:top + 1] == sorted(runs[:top + 1]) and runs[top:] == sorted(
+            runs[top:], reverse=True), (n, seq)  # up to compacted, then back

@@ -66,7 +66,7 @@ def test_clean_bands_of_the_paper_model():
 
 
 @pytest.mark.parametrize("n, want", [(1, [0]), (3, [0, 4, 0]), (5, [0, 2, 4, 2, 0]),
-                                     (4, [0, 3, 3, 0])])
+                                     (4, [0, 4, 4, 0]), (6, [0, 2, 4, 4, 2, 0])])
 def test_soil_goes_loose_compacted_loose(n, want):
     assert dt.state_sequence(n, 5) == want
 

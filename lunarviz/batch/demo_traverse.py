@@ -5,7 +5,7 @@ N stations along a gently curving path; at each one a ``lunarviz demo`` session
 chosen inside the part of one soil state's depth band that no other state shares (the soil
 model's ``depth_ranges_mm``), so each station's true state, condition and hardness are known.
 Along the path the soil goes loose -> compacted -> loose (the state index follows a triangle
-over the stations).
+over the stations, :func:`state_sequence`; from 3 stations on).
 
     OUT/
       station_00/ ...           session folders (left.png, right.png, calibration.yaml,
@@ -115,11 +115,11 @@ def clean_band_mm(model, state: int) -> tuple[float, float]:
 
 def state_sequence(n: int, n_states: int) -> list[int]:
     """State index per station: 0 (the model's first state: loose) at both ends, the last
-    (compacted) in the middle, a triangle in between."""
-    if n == 1:
-        return [0]
-    t = np.arange(n) / (n - 1)
-    return [int(v) for v in np.rint((1.0 - np.abs(2.0 * t - 1.0)) * (n_states - 1))]
+    (compacted) at the middle station, or the middle two when n is even, a triangle in
+    between (n = 6: 0, 2, 4, 4, 2, 0). One or two stations are all loose."""
+    ends = np.minimum(np.arange(n), np.arange(n)[::-1])  # stations to the nearer end
+    top = max(int(ends.max()), 1)
+    return [int(v) for v in np.rint(ends / top * (n_states - 1))]
 
 
 def station_poses(n: int, spacing_m: float) -> list[tuple[float, float, float]]:
