@@ -177,3 +177,35 @@ def test_demo_traverse_goes_loose_compacted_loose_as_documented():
         assert seq == seq[::-1], (n, seq)
         assert runs[:top + 1] == sorted(runs[:top + 1]) and runs[top:] == sorted(
             runs[top:], reverse=True), (n, seq)  # up to compacted, then back
+
+
+def test_state_legend_and_docs_table_say_the_same_depths():
+    """The viewer's legend gave relatively compacted (d) as 5.5-9.5 mm and compacted (e) as
+    2-6 mm, overlap bands included, while the docs' table of how depths are judged gives 6-8
+    and 2-5.5 mm. Both now give the single-state zone and the overlap bands, from one function;
+    this reads the docs' table and the legend and checks them against the model's ranges."""
+    import re
+    from pathlib import Path
+
+    from lunarviz.viewer.overlays import state_classes
+    from lunarviz.viewer.synthetic import synthetic_rut
+
+    model = sm.load_model()
+    zones = sm.state_zones(model)
+    # truth from the paper's ranges: d alone 6-8, bands 5.5-6 and 8-9.5; e alone 2-5.5
+    assert zones[model.index("relatively_compacted")] == ([(6.0, 8.0)], [(5.5, 6.0), (8.0, 9.5)])
+    assert zones[model.index("compacted")] == ([(2.0, 5.5)], [(5.5, 6.0)])
+    assert zones[model.index("relatively_loose")] == ([(12.0, 16.0)], [])
+    design = (Path(__file__).resolve().parents[1] / "docs" / "design.md").read_text()
+    rows = {m.group(1): (m.group(2), m.group(3)) for m in re.finditer(
+        r"^\| ([a-z ]+) \| [\d.]+-[\d.]+ \| ([\d.-]+) \|\s*([\d. and-]*?)\s*\| [a-e] \|$", design,
+        re.M)}
+    assert len(rows) == model.n_states, rows
+    legend = [label for label, _, _ in state_classes(synthetic_rut(500, seed=1).data)]
+    for s, label in enumerate(model.labels):
+        alone, shared = rows[label]
+        assert alone == sm.zone_text(zones[s][0]) and shared.strip() == sm.zone_text(zones[s][1])
+        want = f"{label} ({model.letters[s]}, {alone} mm" + (
+            f"; overlap band{'s' * (' and ' in shared)} {shared.strip()} mm)" if shared.strip()
+            else ")")
+        assert want in legend, (want, legend)

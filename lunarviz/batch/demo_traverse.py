@@ -98,19 +98,15 @@ class TraverseDemo:
 
 def clean_band_mm(model, state: int) -> tuple[float, float]:
     """The part of ``state``'s depth range that no other state's range covers (the depth alone
-    decides there: conditions a-e). Hand-written: a five-interval difference."""
-    lo, hi = (float(v) for v in model.depth_ranges_mm[state])
-    for j, (a, b) in enumerate(model.depth_ranges_mm):
-        if j == state or b <= lo or a >= hi:
-            continue
-        if a <= lo < b:
-            lo = float(b)
-        if a < hi <= b:
-            hi = float(a)
-    if hi <= lo:
+    decides there: conditions a-e): the longest of its single-state zones
+    (:func:`lunarviz.soil.model.state_zones`)."""
+    from ..soil.model import state_zones
+
+    alone = state_zones(model)[state][0]
+    if not alone:
         raise InputError(f"soil model {model.name!r}: state {model.state_names[state]!r} has no "
                          f"depth that only it covers")
-    return lo, hi
+    return max(alone, key=lambda z: z[1] - z[0])
 
 
 def state_sequence(n: int, n_states: int) -> list[int]:

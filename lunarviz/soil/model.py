@@ -186,6 +186,36 @@ class SoilModel:
         return y, clamped, withheld
 
 
+def state_zones(model: SoilModel) -> list[tuple[list[tuple[float, float]],
+                                                 list[tuple[float, float]]]]:
+    """Per state, (alone, shared): the depth intervals (mm) where it is the only candidate and
+    where its range overlaps another's (an overlap band, judged on x). For the paper's model
+    relatively compacted is ``([(6, 8)], [(5.5, 6), (8, 9.5)])``; ranges that only touch (12,
+    16) share nothing. The one wording of the states' depths: the docs' tables, the viewer's
+    legend and demo-traverse's clean bands read it. Hand-written: interval differences."""
+    R = np.asarray(model.depth_ranges_mm, float)
+    out = []
+    for s, (lo, hi) in enumerate(R):
+        shared = sorted((max(lo, a), min(hi, b)) for k, (a, b) in enumerate(R)
+                        if k != s and min(hi, b) > max(lo, a))
+        alone, cur = [], lo
+        for a, b in shared:
+            if a > cur:
+                alone.append((float(cur), float(a)))
+            cur = max(cur, b)
+        if cur < hi:
+            alone.append((float(cur), float(hi)))
+        out.append((alone, [(float(a), float(b)) for a, b in shared]))
+    return out
+
+
+def zone_text(intervals: list[tuple[float, float]]) -> str:
+    """``[(5.5, 6), (8, 9.5)]`` -> ``"5.5-6 and 8-9.5"`` (mm, as the docs write them)."""
+    parts = [f"{a:g}-{b:g}" for a, b in intervals]
+    return ", ".join(parts[:-1]) + (" and " if len(parts) > 1 else "") + parts[-1] if parts \
+        else ""
+
+
 MODEL_KEYS = ("name", "description", "calibrated_depth_mm", "states", "overlaps")
 STATE_KEYS = ("name", "label", "depth_range_mm", "letter", "overlap_letter", "coefficients")
 OVERLAP_KEYS = ("states", "letter")

@@ -30,7 +30,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from ..soil.model import FLAG_INVALID, FLAG_STATE_EXTRAPOLATED
+from ..soil.model import FLAG_INVALID, FLAG_STATE_EXTRAPOLATED, state_zones, zone_text
 from . import confidence
 from .data import ViewerData
 
@@ -128,10 +128,13 @@ def state_classes(data: ViewerData) -> list[tuple[str, tuple[int, int, int], np.
     above = extrap & ~invalid & ~below
     plain = ~extrap & ~invalid
     classes = []
+    zones = state_zones(m)  # the docs' wording: single-state zone, then its overlap bands
     for s, name in enumerate(m.state_names):
         rgb = STATE_RGB.get(name, PALETTE[s % len(PALETTE)])
-        d0, d1 = m.depth_ranges_mm[s]
-        classes.append((f"{m.labels[s]} ({m.letters[s]}, {d0:g}-{d1:g} mm)", rgb,
+        alone, shared = zones[s]
+        band = f"; overlap bands {zone_text(shared)} mm" if len(shared) > 1 else \
+            f"; overlap band {zone_text(shared)} mm" if shared else ""
+        classes.append((f"{m.labels[s]} ({m.letters[s]}, {zone_text(alone)} mm{band})", rgb,
                         plain & (code == s)))
     for k, (i, j, letter) in enumerate(m.overlaps):
         classes.append((f"{m.labels[i]} + {m.labels[j]} ({letter})",
