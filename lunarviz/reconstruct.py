@@ -38,6 +38,7 @@ from .stereo.dense import DenseConfig, DisparityMap, dense_match
 from .stereo.infill import InfillConfig, fill_unmatched, merge_unmeasured, unmeasured_figures
 from .errors import CalibrationError, GeometryError, InputError, SessionError
 from .stereo.features import FeatureConfig
+from .stereo.rectification import DEFAULT_MIN_RANGE_MM
 from .output import (  # noqa: F401 - the writers' and reader's names, imported from here too
     CLOUD,
     CSV_FORMATS,
@@ -83,6 +84,8 @@ class ReconstructConfig:
         method: "dense" (SGBM + slanted refinement) or "sparse" (features, the paper's way).
         weak: ignore the calibration's extrinsics (weakly calibrated rectification).
         baseline_mm: assumed baseline in the weak mode with intrinsics (None: the rig's).
+        min_range_mm: the nearest surface the cameras look at: with the rig it bounds every
+            disparity search (the rig's ``disparity_bounds``, :mod:`lunarviz.stereo.rectification`).
         ground_margin_frac: width of the ground ring around the rut whose points define the
             plane, as a fraction of the image diagonal.
         ground_gap_frac: the ring starts this far from the rut edge (fraction of the image
@@ -145,6 +148,7 @@ class ReconstructConfig:
     method: str = "dense"
     weak: bool = False
     baseline_mm: float | None = None
+    min_range_mm: float = DEFAULT_MIN_RANGE_MM
     ground_margin_frac: float = 0.04
     ground_gap_frac: float = 0.01
     match_gap: bool = True
@@ -176,6 +180,14 @@ class ReconstructConfig:
         return _jsonable(dataclasses.asdict(self))
 
 
+# keys that moved: (table, key) -> where the setting is now
+_RIG_RANGE = ("is no longer a setting: every disparity search lies within the rig's range, "
+              "which [reconstruct] min_range_mm bounds")
+MOVED_KEYS = {("reconstruct.rutfind", "min_range_mm"): "moved to [reconstruct] min_range_mm",
+              ("reconstruct.dense", "disparity_range"): _RIG_RANGE,
+              ("reconstruct.features", "disparity_px"): _RIG_RANGE}
+
+
 def _overlay(cur, value: dict, where: str, source: str):
     """``cur`` (a config dataclass) with the keys of ``value`` replaced, sub-tables recursively;
     unknown keys raise SessionError naming them."""
@@ -183,6 +195,8 @@ def _overlay(cur, value: dict, where: str, source: str):
         raise SessionError(f"{source}: [{where}] must be a table")
     names = {f.name for f in dataclasses.fields(cur)}
     for k in value:
+        if (where, k) in MOVED_KEYS:
+            raise SessionError(f"{source}: [{where}] {k} {MOVED_KEYS[where, k]}")
         if k not in names:
             raise SessionError(f"{source}: unknown [{where}] key {k!r}{did_you_mean(k, names)}")
     kw = {}
@@ -633,7 +647,8 @@ def _rectify_stage(left, right, rig, cfg: ReconstructConfig):
     from .imageio import to_gray_u8
     from .stereo.rectify import rectify
 
-    rect = rectify(left, right, rig, weak=cfg.weak, baseline_mm=cfg.baseline_mm, rng=cfg.seed)
+    rect = rectify(left, right, rig, weak=cfg.weak, baseline_mm=cfg.baseline_mm,
+                   rng=cfg.seed).looking_from(cfg.min_range_mm)
     if not rect.metric:
         log.info("no calibration: the reconstruction is projective (no millimetres, "
                  "no depth or soil state)")
@@ -663,10 +678,8 @@ def _match_stage(left, right, rect, rl, rr, rs: _Ruts, cfg: ReconstructConfig) -
                 "sparse": sm}
     if not region_r.any():
         raise GeometryError("the rut region is empty after rectification")
-    from .rutfinding.surface import disparity_bounds
-
     # every search stays within what the rig can produce (a sky once made it 0-1151 px)
-    bounds = disparity_bounds(rect, cfg.rutfind.min_range_mm)
+    bounds = rect.disparity_bounds
     surface = rs.finding.surface.usable if rs.finding is not None else None
     dm = dense_match(rl, rr, region_r, cfg.dense, bounds=bounds, surface=surface,
                      baseline_mm=rect.baseline_mm if rect.metric else None)
@@ -831,7 +844,7 @@ def _measure_stage(pts, ground, in_rut, cfg: ReconstructConfig):
 def _verdict(cfg, rect, rs: _Ruts, m, in_rut, ground, plane, soil_res, depth, sigma_depth,
              rl, rut_id) -> dict:
     """The figures the verdict judges (:func:`lunarviz.verdict.assess`), and its answer."""
-    from .rutfinding.surface import disparity_bounds, usable_surface
+    from .rutfinding.surface import usable_surface
     from .verdict import assess, depth_figures, plane_figures
 
     surface = (rs.finding.surface if rs.finding is not None
@@ -856,7 +869,7 @@ def _verdict(cfg, rect, rs: _Ruts, m, in_rut, ground, plane, soil_res, depth, si
     dm = m.get("dmap")
     if dm is not None:
         fig["disparity_range_px"] = list(dm.disparity_range)
-    fig["rig_disparity_range_px"] = list(disparity_bounds(rect, cfg.rutfind.min_range_mm))
+    fig["rig_disparity_range_px"] = list(rect.disparity_bounds)
     if plane is not None:
         g = ground & plane.inliers
         fig["ground_inlier_fraction"] = float(g.sum() / max(int(ground.sum()), 1))

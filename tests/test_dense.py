@@ -97,8 +97,10 @@ def test_blank_right_image_refines_nothing():
     """The refinement's Jacobian is the left image's gradient: a textureless right image must
     still leave every pixel unrefined (no convergence on the left's texture alone)."""
     L, R, D = render_slanted_pair(h=120, w=200)
-    ok = dense_match(L, R)
-    blank = dense_match(L, np.full_like(R, 120))
+    # the pair's disparities (50-64 px) reach past a rig-less pair's +-0.25 w: say where they are
+    bounds = (0.0, float(np.ceil(D.max())) + 16)
+    ok = dense_match(L, R, bounds=bounds)
+    blank = dense_match(L, np.full_like(R, 120), bounds=bounds)
     assert ok.refined.mean() > 0.2  # measured 0.30 (the left 50 columns have no match)
     assert not blank.refined.any()
 

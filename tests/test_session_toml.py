@@ -128,6 +128,21 @@ def test_misspelt_reconstruct_key_names_the_nearest_field(session):
         "(did you mean 'min_depression_area_mm2'?)"
 
 
+def test_the_old_disparity_range_keys_name_the_one_setting(session):
+    """One setting bounds every disparity search ([reconstruct] min_range_mm, read by the
+    rig): the three keys it replaced are refused in one line naming it."""
+    assert _refused(session, "[reconstruct.rutfind]\nmin_range_mm = 800\n", True) == \
+        "[reconstruct.rutfind] min_range_mm moved to [reconstruct] min_range_mm"
+    for table, key in (("dense", "disparity_range"), ("features", "disparity_px")):
+        msg = _refused(session, f"[reconstruct.{table}]\n{key} = [0, 100]\n", True)
+        assert msg.startswith(f"[reconstruct.{table}] {key} is no longer a setting"), msg
+        assert msg.endswith("[reconstruct] min_range_mm bounds"), msg
+    from lunarviz.reconstruct import session_config
+
+    (session / "session.toml").write_text("[reconstruct]\nmin_range_mm = 800.0\n")
+    assert session_config(open_session(session), {}).min_range_mm == 800.0
+
+
 def test_rim_window_must_be_odd_or_off(session):
     for bad in (1, 8):
         assert _refused(session, f"[reconstruct]\nrim_window = {bad}\n", True) == \

@@ -1,4 +1,5 @@
-"""Where stereo can work (lunarviz.rutfinding.surface) and the search ranges built on it (lunarviz.stereo.dense)."""
+"""Where stereo can work (lunarviz.rutfinding.surface) and the search ranges within the rig's
+disparities (lunarviz.stereo.dense)."""
 
 from __future__ import annotations
 
@@ -6,9 +7,8 @@ import cv2
 import numpy as np
 
 from lunarviz.stereo.dense import DenseConfig, dense_match
-from lunarviz.stereo.rectify import rectify_calibrated
-from lunarviz.rutfinding.surface import disparity_bounds, usable_surface
-from tests.synth_stereo import small_rig, texture
+from lunarviz.rutfinding.surface import usable_surface
+from tests.synth_stereo import texture
 
 
 def _scene(seed: int = 0) -> np.ndarray:
@@ -40,20 +40,6 @@ def test_usable_surface_masks_sky_saturation_and_blank_areas():
     assert full.fractions["usable"] > 0.99
 
 
-def test_disparity_bounds_follow_the_rig():
-    rig = small_rig()
-    rect = rectify_calibrated(rig)
-    lo, hi = disparity_bounds(rect, min_range_mm=500.0)
-    f = (rect.P1[:, :3] @ rect.R1.T)[0, 0]  # the rectified focal length
-    # zero-disparity layout: infinity at 0 (minus the 2 px noise margin), 500 mm at f B / Z
-    assert abs(lo + 2.0) < 1e-6
-    assert abs(hi - f * rig.baseline_mm / 500.0) < 1e-6 * hi
-    lo2, hi2 = disparity_bounds(rect, min_range_mm=1000.0)
-    assert abs(hi2 - hi / 2) < 1e-6 * hi
-    # never more than half the width, whatever the range
-    assert disparity_bounds(rect, min_range_mm=1.0)[1] <= 0.5 * rect.rect_size[0] + 1e-9
-
-
 def test_a_band_is_never_narrower_than_its_search():
     # a 60 px wide region with a search of 0-752 px on a 640 px image: SGBM used to abort
     # ("Failed to allocate 18446744073705713489 bytes"); now the band widens or its search
@@ -63,8 +49,8 @@ def test_a_band_is_never_narrower_than_its_search():
     right = np.roll(left, -12, axis=1)  # disparity 12 everywhere
     mask = np.zeros(left.shape, bool)
     mask[60:180, 560:620] = True
-    dm = dense_match(left, right, mask, DenseConfig(disparity_range=(0.0, 752.0), margin_px=0,
-                                                    refine=False))
+    dm = dense_match(left, right, mask, DenseConfig(margin_px=0, refine=False),
+                     bounds=(0.0, 752.0), search=(0.0, 752.0))
     assert dm.disparity_range[1] - dm.disparity_range[0] < 640
     dm = dense_match(left, right, mask, DenseConfig(margin_px=0, refine=False),
                      bounds=(-2.0, 40.0))

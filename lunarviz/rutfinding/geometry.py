@@ -59,7 +59,7 @@ import numpy as np
 from ..stereo.dense import DenseConfig, dense_match, smooth_valid
 from ..errors import GeometryError
 from ..ground.plane import Plane, fit_plane
-from .surface import SurfaceConfig, SurfaceMask, disparity_bounds, usable_surface
+from .surface import SurfaceConfig, SurfaceMask, usable_surface
 from ..stereo.triangulate import triangulate_disparity
 
 log = logging.getLogger(__name__)
@@ -75,7 +75,6 @@ class RutFindConfig:
 
     Attributes:
         work_px: longer side of the coarse pass's images (px).
-        min_range_mm: the nearest surface the cameras look at; bounds the disparity search.
         max_range_mm: the ground model is fitted to, and ruts are looked for among, points
             within this range of the camera (beyond it this rig's depth noise is centimetres).
         ground_model: "plane" (default), "quadratic" or "auto".
@@ -132,7 +131,6 @@ class RutFindConfig:
     """
 
     work_px: int = 680
-    min_range_mm: float = 500.0
     max_range_mm: float = 8000.0
     ground_model: str = "plane"
     auto_gain: float = 0.8
@@ -310,7 +308,7 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
     hc, wc = ls.shape[:2]
     us = cv2.resize(surface.usable.astype(np.uint8), (wc, hc),
                     interpolation=cv2.INTER_NEAREST) > 0
-    lo, hi = disparity_bounds(rect, cfg.min_range_mm)
+    lo, hi = rect.disparity_bounds
     bounds_c = (lo * s, hi * s)
     dm = dense_match(ls, rs, us, cfg.dense, bounds=bounds_c, surface=us)
     t["coarse_dense"] = time.perf_counter() - t0

@@ -1,4 +1,4 @@
-"""Where stereo can work: the usable surface of an image, and the disparities a rig can see.
+"""Where stereo can work: the usable surface of an image.
 
 Before any matching, lunarviz masks what cannot be measured:
 
@@ -14,10 +14,8 @@ own checks (uniqueness, left-right consistency, texture in the refinement): only
 touch the image border or cover a noticeable share of it count as "no surface", so a rut's
 shadowed wall is never masked away.
 
-:func:`disparity_bounds` turns the rig into the only disparities it can produce: from the
-points at infinity (disparity ``d_inf``, 0 for a calibrated ``stereoRectify``) to the nearest
-range a rover camera looks at (``min_range_mm``): ``d = f B / Z + d_inf``. A search range is
-never wider than that (a sky once made SGBM search 0-1151 px and abort).
+The disparities a rig can see are the rig's own
+(:attr:`lunarviz.stereo.rectification.Rectification.disparity_bounds`).
 
 Libraries: OpenCV for the filters and connected components; the thresholds are this module's.
 """
@@ -156,26 +154,3 @@ def usable_surface(image: np.ndarray, valid: np.ndarray | None = None,
           "saturated": float(out_sat.mean()), "textureless": float(out_tl.mean())}
     return SurfaceMask(usable=us, no_signal=out_ns, saturated=out_sat, textureless=out_tl,
                        fractions=fr, texture_dn={"typical": typical, "threshold": thr})
-
-
-def disparity_bounds(rect, min_range_mm: float = 500.0,
-                     max_frac: float = 0.5) -> tuple[float, float]:
-    """(lo, hi) disparities (rectified px) the rig can produce.
-
-    Metric rectifications: from the points at infinity (``d_inf``, the rectified principal
-    points' offset; 0 for ``stereoRectify``'s zero-disparity layout) minus 2 px of noise, to a
-    point ``min_range_mm`` in front of the cameras, ``f B / Z + d_inf``, capped at ``max_frac``
-    of the rectified width. Projective rectifications have no metric: +-``max_frac / 2`` of the
-    width (Hartley's warp may put the infinity anywhere in between).
-    """
-    w = float(rect.rect_size[0])
-    P1, P2 = np.asarray(rect.P1, float), np.asarray(rect.P2, float)
-    if not rect.metric or not math.isfinite(float(rect.baseline_mm)):
-        return -0.25 * max_frac * 2 * w, 0.25 * max_frac * 2 * w
-    R1 = np.eye(3) if rect.R1 is None else np.asarray(rect.R1, float)
-    # P1, P2 act on the left-camera frame (P = K_r [R1 | t]): undo R1 for the rectified K_r
-    K1r, K2r = P1[:, :3] @ R1.T, P2[:, :3] @ R1.T
-    f = K1r[0, 0]
-    d_inf = float(K1r[0, 2] - K2r[0, 2])  # x_l - x_r of a point at infinity
-    hi = f * float(rect.baseline_mm) / max(min_range_mm, 1.0) + d_inf
-    return d_inf - 2.0, float(min(hi, d_inf + max_frac * w))

@@ -4,7 +4,8 @@ Pipeline (:func:`dense_match`):
 
 1. **Semi-global matching** (``cv2.StereoSGBM``, 3-way by default) over the region of interest
    (the rut and its margin, or the full frame when no mask is given). The disparity search
-   range is estimated from a downscaled SGBM pass when the caller does not give one.
+   range is estimated from a downscaled SGBM pass within the disparities the rig can produce
+   (:attr:`lunarviz.stereo.rectification.Rectification.disparity_bounds`).
 2. **Left-right consistency**: by default OpenCV SGBM's own check (``disp12MaxDiff``, the
    right-reference disparities come from the same cost volume); optionally SGBM is run a
    second time on the horizontally flipped pair (right image as reference) and a left pixel
@@ -44,6 +45,7 @@ import numpy as np
 from scipy.ndimage import median_filter
 
 from ..imageio import to_gray_u8
+from .rectification import projective_bounds
 
 log = logging.getLogger(__name__)
 
@@ -57,7 +59,6 @@ class DenseConfig:
         mode: "3way" (fast, default), "sgbm" or "hh" (full 8-path, slow).
         uniqueness: SGBM uniqueness ratio, percent.
         speckle_window, speckle_range: SGBM speckle filter (pixels, disparity levels).
-        disparity_range: (min, max) disparity in px, or None to estimate it.
         margin_px: how far around the mask the region of interest reaches.
         lr_max_diff: left-right check tolerance in px.
         lr_check: "internal" (OpenCV SGBM's own check, ``disp12MaxDiff``, from the same cost
@@ -121,7 +122,6 @@ class DenseConfig:
     uniqueness: int = 10
     speckle_window: int = 100
     speckle_range: int = 2
-    disparity_range: tuple[float, float] | None = None
     margin_px: int = 40
     lr_max_diff: float = 1.0
     lr_check: str = "internal"
@@ -201,22 +201,18 @@ def _run_sgbm(matcher, left: np.ndarray, right: np.ndarray, dmin: int) -> np.nda
     return d
 
 
-def _lowres_disparity(left: np.ndarray, right: np.ndarray, max_width: int = 480,
-                      bounds: tuple[float, float] | None = None) -> tuple[np.ndarray, float]:
+def _lowres_disparity(left: np.ndarray, right: np.ndarray, bounds: tuple[float, float],
+                      max_width: int = 480) -> tuple[np.ndarray, float]:
     """SGBM disparity of a copy downscaled to at most ``max_width`` columns (NaN invalid, in
     the copy's pixels) and the scale factor. ``bounds`` (full-resolution px) is the range the
-    rig can produce (:func:`lunarviz.rutfinding.surface.disparity_bounds`); without it the search is
-    [0, 0.4 w] as before."""
+    rig can produce (:attr:`lunarviz.stereo.rectification.Rectification.disparity_bounds`)."""
     h, w = left.shape
     s = min(1.0, max_width / w)
     ls = cv2.resize(left, None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
     rs = cv2.resize(right, None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
-    if bounds is None:
-        dmin, ndisp = 0, 16 * max(1, math.ceil(ls.shape[1] * 0.4 / 16))
-    else:
-        dmin = int(math.floor(bounds[0] * s))
-        ndisp = 16 * max(1, math.ceil((bounds[1] * s - dmin + 1) / 16))
-        ndisp = min(ndisp, 16 * max(1, (ls.shape[1] // 2) // 16))
+    dmin = int(math.floor(bounds[0] * s))
+    ndisp = 16 * max(1, math.ceil((bounds[1] * s - dmin + 1) / 16))
+    ndisp = min(ndisp, 16 * max(1, (ls.shape[1] // 2) // 16))
     m = cv2.StereoSGBM_create(dmin, ndisp, 5, P1=200, P2=800, disp12MaxDiff=1,
                               uniquenessRatio=15, speckleWindowSize=50, speckleRange=2,
                               mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
@@ -227,7 +223,7 @@ def _lowres_disparity(left: np.ndarray, right: np.ndarray, max_width: int = 480,
     return d, s
 
 
-def _range_of(d: np.ndarray, s: float, bounds: tuple[float, float] | None = None
+def _range_of(d: np.ndarray, s: float, bounds: tuple[float, float]
               ) -> tuple[float, float] | None:
     """Search range (full-resolution px) covering the low-resolution disparities ``d``: robust
     ends (a few % of wrong matches sit far out), then a generous margin, clipped to ``bounds``
@@ -238,8 +234,6 @@ def _range_of(d: np.ndarray, s: float, bounds: tuple[float, float] | None = None
     lo, hi = np.percentile(v, [2.0, 98.0]) / s
     span = hi - lo
     lo, hi = float(lo - 0.25 * span - 4 / s), float(hi + 0.25 * span + 4 / s)
-    if bounds is None:
-        return max(0.0, lo), hi
     lo, hi = max(lo, bounds[0]), min(hi, bounds[1])
     return (lo, hi) if hi > lo else None
 
@@ -659,6 +653,7 @@ def dense_match(
     bounds: tuple[float, float] | None = None,
     surface: np.ndarray | None = None,
     baseline_mm: float | None = None,
+    search: tuple[float, float] | None = None,
 ) -> DisparityMap:
     """Dense disparity of a rectified pair over ``mask`` and a margin (or the full frame).
 
@@ -668,11 +663,15 @@ def dense_match(
             rut); matching covers it plus ``config.margin_px`` around it.
         config: :class:`DenseConfig`.
         bounds: (lo, hi) disparities the rig can produce (rectified px,
-            :func:`lunarviz.rutfinding.surface.disparity_bounds`): every search range is clipped to it.
+            :attr:`lunarviz.stereo.rectification.Rectification.disparity_bounds`): every
+            search range is estimated within it and clipped to it. None: a rig without a
+            metric's (:func:`lunarviz.stereo.rectification.projective_bounds` of the width).
         surface: optional (h, w) bool usable surface (:mod:`lunarviz.rutfinding.surface`): search ranges
             are estimated from it only (a sky's garbage disparities cannot widen them), and
             nothing off it is returned.
         baseline_mm: the rig's baseline, for ``field_fit`` "auto" (replaces the config's).
+        search: a fixed (min, max) search range (px, clipped to ``bounds``) instead of the
+            one estimated from a low-resolution pass (a test that knows its disparities).
 
     Returns:
         :class:`DisparityMap` in full rectified-image coordinates (NaN outside the ROI).
@@ -695,19 +694,18 @@ def dense_match(
     x0, y0, x1, y1 = _roi(mask, (h, w), cfg.margin_px)
     if cfg.lr_check not in ("internal", "flipped"):
         raise ValueError(f"lr_check {cfg.lr_check!r}: expected 'internal' or 'flipped'")
+    if bounds is None:
+        bounds = projective_bounds(w)
     low, s = None, 1.0
-    if cfg.disparity_range is None:
-        low, s = _lowres_disparity(lg, rg, bounds=bounds)
+    if search is None:
+        low, s = _lowres_disparity(lg, rg, bounds)
         if surface is not None:
             low[cv2.resize(surface.astype(np.uint8), (low.shape[1], low.shape[0]),
                            interpolation=cv2.INTER_NEAREST) == 0] = np.nan
         sy0 = int(y0 * s)
-        fallback = (0.0, float(16 * math.ceil(w * 0.25 / 16))) if bounds is None else bounds
-        roi_range = _range_of(low[sy0:max(int(y1 * s), sy0 + 1)], s, bounds) or fallback
+        roi_range = _range_of(low[sy0:max(int(y1 * s), sy0 + 1)], s, bounds) or bounds
     else:
-        roi_range = tuple(cfg.disparity_range)
-        if bounds is not None:
-            roi_range = (max(roi_range[0], bounds[0]), min(roi_range[1], bounds[1]))
+        roi_range = (max(search[0], bounds[0]), min(search[1], bounds[1]))
     t["range"] = time.perf_counter() - t0
 
     # SGBM on bands of rows (one band: the ROI), each over the columns its part of the region

@@ -60,8 +60,6 @@ class FeatureConfig:
         max_shift_px: refinement moving the right x by more than this drops the match.
         row_margin_px: the right-image detection mask (see :func:`right_search_mask`) is grown
             by this many rows.
-        disparity_px: (min, max) disparity searched, rectified pixels; None = see
-            :func:`disparity_range`.
         detect_scale: detect and match features on images resized by this factor (0.5 quarters
             the SIFT cost on a 2592 x 1944 frame); positions are scaled back and the sub-pixel
             refinement runs on the full-resolution rectified images, so precision is kept
@@ -82,7 +80,6 @@ class FeatureConfig:
     min_ncc: float = 0.6
     max_shift_px: float = 1.5
     row_margin_px: int = 4
-    disparity_px: tuple[float, float] | None = None
     detect_scale: float | None = None
 
 
@@ -532,20 +529,6 @@ def right_search_mask(mask_left: np.ndarray, d_min: float, d_max: float,
     return out > 0
 
 
-def disparity_range(rect: Rectification, config: FeatureConfig) -> tuple[float, float]:
-    """The disparity search range in rectified pixels: ``config.disparity_px`` when set; else
-    [-2, 0.15 w] in the calibrated and weak_intrinsics modes (both rectified by
-    ``stereoRectify``: points in front of the rig have d >= 0) and [-0.15 w, 0.15 w] in the
-    projective mode (Hartley's homographies may shift disparities)."""
-    if config.disparity_px is not None:
-        lo, hi = config.disparity_px
-        return float(lo), float(hi)
-    w = rect.rect_size[0]
-    if rect.mode in ("calibrated", "weak_intrinsics"):
-        return -2.0, 0.15 * w
-    return -0.15 * w, 0.15 * w
-
-
 def sparse_match(
     left: np.ndarray, right: np.ndarray, rect: Rectification,
     mask_left: np.ndarray | None = None, config: FeatureConfig = FeatureConfig(),
@@ -559,7 +542,8 @@ def sparse_match(
         rect: the :class:`lunarviz.stereo.rectify.Rectification` of the pair.
         mask_left: optional (H, W) bool in ORIGINAL left pixels (e.g. rut | margin(rut, px));
             warped into the rectified frame; the right image is searched where those pixels'
-            matches can be (:func:`right_search_mask`, :func:`disparity_range`). Pixels near the
+            matches can be (:func:`right_search_mask` over the rig's
+            :attr:`~lunarviz.stereo.rectification.Rectification.disparity_bounds`). Pixels near the
             border of the rectified images' valid area are never used.
         config: :class:`FeatureConfig`.
         rng: seed for RANSAC.
@@ -585,7 +569,7 @@ def sparse_match(
         ml = rect.rectify_mask(mask_left) & valid_l
         if not ml.any():
             raise GeometryError("feature mask is empty after rectification")
-        d_lo, d_hi = disparity_range(rect, config)
+        d_lo, d_hi = rect.disparity_bounds
         mr = right_search_mask(ml, d_lo, d_hi, config.row_margin_px) & valid_r
     sc = _detect_scale(config, rl.shape[:2])
     config = replace(config, detect_scale=sc)

@@ -383,10 +383,7 @@ def fill_unmatched(left: np.ndarray, right: np.ndarray, dm: DisparityMap, matche
     metric = rect is not None and getattr(rect, "metric", False)
     fb = d_inf = None
     if metric:
-        P1, P2 = np.asarray(rect.P1, float), np.asarray(rect.P2, float)
-        R1 = np.eye(3) if rect.R1 is None else np.asarray(rect.R1, float)
-        fb = abs(float(P2[0, 3]) - float(P1[0, 3])) * scale
-        d_inf = float((P1[:, :3] @ R1.T)[0, 2] - (P2[:, :3] @ R1.T)[0, 2]) * scale
+        fb, d_inf = rect.focal_baseline * scale, rect.d_inf * scale
     disp, sgbm, valid = dm.disparity.copy(), dm.sgbm.copy(), dm.valid.copy()
     filled = nothing.copy()
     found = []

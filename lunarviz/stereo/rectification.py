@@ -9,11 +9,20 @@ rectified matches with ``cv2.triangulatePoints(P1, P2, ...)``. Q (4 x 4,
 ``cv2.reprojectImageTo3D``) maps (x, y, disparity, 1) to the RECTIFIED left-camera frame;
 :attr:`Rectification.R1` rotates the left-camera frame into it. The modes and how each is made:
 :mod:`lunarviz.stereo.rectify`.
+
+The rectified rig owns the disparity range every matcher searches
+(:attr:`Rectification.disparity_bounds`): the only disparities it can produce, from the points
+at infinity (disparity ``d_inf``: 0 for ``stereoRectify``'s zero-disparity layout, an offset
+for a rectification through the cameras' own models, which centres each camera on its own
+axis) to the nearest range the cameras look at (``min_range_mm``): ``d = f B / Z + d_inf``.
+A projective rig has no metric: :func:`projective_bounds`.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+from dataclasses import dataclass, field, replace
+from functools import cached_property
 
 import cv2
 import numpy as np
@@ -21,6 +30,13 @@ import numpy as np
 from ..errors import InputError
 
 MODES = ("calibrated", "weak_intrinsics", "projective")
+# the nearest surface a rover camera looks at, mm ([reconstruct] min_range_mm)
+DEFAULT_MIN_RANGE_MM = 500.0
+# a search is never wider than this share of the rectified width (a sky once made SGBM search
+# 0-1151 px and abort); a projective rig searches +- half of it
+MAX_SEARCH_FRAC = 0.5
+# below the disparity at infinity: the matcher's noise, px
+INFINITY_MARGIN_PX = 2.0
 _CRIT = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
 
 
@@ -54,6 +70,8 @@ class Rectification:
         epipolar: the epipolar check (:class:`lunarviz.stereo.epipolar.EpipolarCheck`: the
             vertical offset of feature matches before and after, and the pose correction), or
             None when it did not run.
+        min_range_mm: the nearest surface the cameras look at (``[reconstruct]
+            min_range_mm``): bounds :attr:`disparity_bounds` (:meth:`looking_from` sets it).
     """
 
     mode: str
@@ -77,6 +95,49 @@ class Rectification:
     maps: tuple = field(default=(), repr=False, compare=False)
     native: object | None = field(default=None, repr=False, compare=False)
     epipolar: object | None = field(default=None, compare=False)
+    min_range_mm: float = DEFAULT_MIN_RANGE_MM
+
+    # ------------------------------------------------------------------ disparity range
+
+    def looking_from(self, min_range_mm: float) -> Rectification:
+        """This rig with ``min_range_mm`` as the nearest surface its cameras look at."""
+        if float(min_range_mm) == float(self.min_range_mm):
+            return self
+        return replace(self, min_range_mm=float(min_range_mm))
+
+    @property
+    def focal_baseline(self) -> float:
+        """f B (rectified px x mm) of a metric rig: the disparity of a point at depth Z is
+        ``f B / Z + d_inf``; NaN when not metric."""
+        if not self.metric:
+            return math.nan
+        return abs(float(self.P2[0, 3]) - float(self.P1[0, 3]))
+
+    @property
+    def d_inf(self) -> float:
+        """Disparity (rectified px, ``x_l - x_r``) of the points at infinity: the rectified
+        principal points' offset (0 for ``stereoRectify``'s zero-disparity layout); 0 when not
+        metric (unknown)."""
+        if not self.metric:
+            return 0.0
+        R1 = np.eye(3) if self.R1 is None else np.asarray(self.R1, float)
+        # P1, P2 act on the left-camera frame (P = K_r [R1 | t]): undo R1 for the rectified K_r
+        K1r = np.asarray(self.P1, float)[:, :3] @ R1.T
+        K2r = np.asarray(self.P2, float)[:, :3] @ R1.T
+        return float(K1r[0, 2] - K2r[0, 2])
+
+    @cached_property
+    def disparity_bounds(self) -> tuple[float, float]:
+        """(lo, hi) disparities (rectified px) this rig can produce, computed once per rig:
+        every disparity search (the coarse and fine dense passes, the sparse features, the
+        verdict's check) reads it here.
+
+        Metric rigs: from the points at infinity (:attr:`d_inf`) minus 2 px of noise, to a
+        point ``min_range_mm`` in front of the cameras, ``f B / Z + d_inf``, at most
+        ``MAX_SEARCH_FRAC`` of the rectified width above ``d_inf``. Projective rigs:
+        :func:`projective_bounds`.
+        """
+        return rig_disparity_bounds(self)
 
     # ------------------------------------------------------------------ image warps
 
@@ -149,6 +210,26 @@ class Rectification:
         b = np.asarray(xy_right, np.float64).reshape(-1, 2).T
         X = cv2.triangulatePoints(self.P1, self.P2, a, b)
         return (X[:3] / X[3]).T
+
+
+def projective_bounds(width: float) -> tuple[float, float]:
+    """The disparity bounds of a rig without a metric (rectified px): +- ``MAX_SEARCH_FRAC / 2``
+    of the rectified ``width`` (Hartley's warp may put the infinity anywhere in between). The
+    one default of every matcher that is given no rig."""
+    half = 0.5 * MAX_SEARCH_FRAC * float(width)
+    return -half, half
+
+
+def rig_disparity_bounds(rect: Rectification) -> tuple[float, float]:
+    """:attr:`Rectification.disparity_bounds`, computed (read it there: it is cached)."""
+    w = float(rect.rect_size[0])
+    if not rect.metric or not math.isfinite(float(rect.baseline_mm)):
+        return projective_bounds(w)
+    R1 = np.eye(3) if rect.R1 is None else np.asarray(rect.R1, float)
+    f = float((np.asarray(rect.P1, float)[:, :3] @ R1.T)[0, 0])
+    d_inf = rect.d_inf
+    hi = f * float(rect.baseline_mm) / max(float(rect.min_range_mm), 1.0) + d_inf
+    return d_inf - INFINITY_MARGIN_PX, float(min(hi, d_inf + MAX_SEARCH_FRAC * w))
 
 
 def _side(side: str) -> int:
