@@ -209,3 +209,34 @@ def test_state_legend_and_docs_table_say_the_same_depths():
             f"; overlap band{'s' * (' and ' in shared)} {shared.strip()} mm)" if shared.strip()
             else ")")
         assert want in legend, (want, legend)
+
+
+def test_demo_summary_names_the_depression(run_cli, tmp_path, monkeypatch):
+    """'demo --depression pothole' reported '2 tracks, 14 rut segments' and left the pothole
+    out. The render is stubbed (15 s): the line is built from the scene's configuration."""
+    from dataclasses import replace
+    from types import SimpleNamespace
+
+    from lunarviz.scenes import demo
+    from lunarviz.scenes.config import SceneConfig
+
+    cfg = replace(SceneConfig(), depression="pothole", depression_size_mm=(412.0, 377.0),
+                  depression_depth_mm=40.0)
+    seen = {}
+
+    def fake_make_demo(out_dir, **kw):
+        seen.update(kw)
+        return SimpleNamespace(rig=SimpleNamespace(image_size=(259, 194)), timings_s={"x": 1.0},
+                               scene=SimpleNamespace(tracks=[0, 1], segments=[0] * 14,
+                                                     config=cfg))
+
+    monkeypatch.setattr(demo, "make_demo", fake_make_demo)
+    code, out, err = run_cli("demo", tmp_path / "d", "--depression", "pothole", "--scale", "0.1")
+    assert code == 0, err
+    assert seen["depression"] == "pothole"
+    assert "2 tracks, 14 rut segments, a pothole 412 x 377 mm, 40 mm deep)" in out, out
+    monkeypatch.setattr(demo, "make_demo", lambda out_dir, **kw: SimpleNamespace(
+        rig=SimpleNamespace(image_size=(259, 194)), timings_s={"x": 1.0},
+        scene=SimpleNamespace(tracks=[0, 1], segments=[0] * 14, config=SceneConfig())))
+    code, out, _ = run_cli("demo", tmp_path / "e", "--scale", "0.1")
+    assert "(259x194, 2 tracks, 14 rut segments) in" in out, out  # no depression: as before

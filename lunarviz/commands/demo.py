@@ -134,8 +134,12 @@ def run(args) -> int:
                          rocks=args.rocks, ripples=args.ripples, relief_mm=args.relief)
     w, h = res.rig.image_size
     total = sum(res.timings_s.values())
-    rocks = len(res.scene.config.boulders)
+    c = res.scene.config
+    rocks = len(c.boulders)
+    dep = "" if c.depression == "none" else (  # the pothole was left out of this line
+        f", a {c.depression.replace('-', ' ')} {c.depression_size_mm[0]:.0f} x "
+        f"{c.depression_size_mm[1]:.0f} mm, {c.depression_depth_mm:.0f} mm deep")
     sys.stdout.write(f"wrote demo session {args.out_dir} ({w}x{h}, {len(res.scene.tracks)} "
-                     f"tracks, {len(res.scene.segments)} rut segments"
+                     f"tracks, {len(res.scene.segments)} rut segments{dep}"
                      + (f", {rocks} boulders" if rocks else "") + f") in {total:.1f} s\n")
     return 0
