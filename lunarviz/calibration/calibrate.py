@@ -15,10 +15,9 @@ Pipeline (:func:`calibrate_folder` runs all of it):
    (``CALIB_USE_INTRINSIC_GUESS | CALIB_USE_EXTRINSIC_GUESS``). Why: OpenCV advises fixing the
    intrinsics because a joint fit from scratch can diverge; started from the mono and fixed
    solutions it cannot wander far, and it adds the constraint that both cameras see the same
-   board pose. On 8 full-scale demo chessboard renders with a known rig it cut the baseline
-   error from 0.011 to 0.001 mm, the rotation error from 0.011 to 0.002 deg and halved the
-   focal error; on the other rendered sets it was as good (differences < 0.002 mm). If the
-   joint RMS is not lower than the fixed one, the fixed solution is kept (with a warning).
+   board pose (its effect on rendered boards with a known rig: docs/measured.md, "Figures
+   moved out of the code"). If the joint RMS is not lower than the fixed one, the fixed
+   solution is kept (with a warning).
    Outlier views are rejected by the rule of :func:`outlier_mask` and everything is re-fitted
    once.
 4. Quality: per-view RMS of each camera and of the pair, standard deviations of the intrinsics,

@@ -121,10 +121,10 @@ class CornerParams:
 
     Attributes:
         subpix_window: cornerSubPix half window (w, h) in px; None = automatic: a third of the
-            smallest corner spacing of the view, clipped to [3, 20] (the window must stay well
-            clear of the next corner: on the OpenCV sample set, with ~25-40 px spacing, (5, 5)
-            gives RMS 0.196 px and a fixed (11, 11) 0.408 px; on full-scale demo renders, with
-            ~60 px spacing, 20 beats 11).
+            smallest corner spacing of the view, clipped to [3, 20]: the window must stay
+            well clear of the next corner, so a fixed window too large for closely spaced
+            corners spoils them, and one too small for widely spaced corners wastes the edge
+            information (figures: docs/measured.md, "Figures moved out of the code").
         subpix_criteria: cornerSubPix termination criteria (type, max_iter, eps).
         find_flags: findChessboardCorners flags.
         max_detect_side: boards are searched in a copy downscaled to this longest side (the
@@ -132,10 +132,9 @@ class CornerParams:
             always runs at full resolution. 0 = never downscale.
         subpix_blur_px: sigma (px) of a Gaussian blur applied to the (float) copy that
             cornerSubPix refines on (0 = none). cornerSubPix locks onto pixel positions when an
-            edge is only a pixel wide (sharp optics, renders): on the demo's half-scale
-            chessboard renders the corner error drops from 0.063 to 0.034 px with sigma 1.5,
-            on the OpenCV sample set the RMS stays 0.19 px. A symmetric blur does not move a
-            corner.
+            edge is only a pixel wide (sharp optics, renders); the blur widens the edge so
+            the refinement interpolates, and a symmetric blur does not move a corner (figures:
+            docs/measured.md, "Figures moved out of the code").
     """
 
     subpix_window: tuple[int, int] | None = None
