@@ -25,7 +25,7 @@ PLY layout written by :func:`write_ply` (one ``vertex`` element, properties in t
     hardness_dhi_kgcm2   float
 
 Only ``uchar``, ``int`` (int32), ``float`` and ``double`` are used: those are the PLY types every
-common reader keeps. Measured (Open3D 0.20, trimesh 4-5, plyfile 1.1, CloudCompare 2.11):
+common reader keeps. Read back with Open3D 0.20, trimesh 4-5, plyfile 1.1 and CloudCompare 2.11:
 Open3D's tensor reader (``open3d.t.io.read_point_cloud``) skips ``char``, ``short``, ``ushort``
 and ``uint`` properties ("unsupported datatype"), so ``state`` and ``flags`` (written as ``short``
 and ``ushort`` by earlier builds) are ``int``; Open3D's legacy reader keeps x, y, z and the
@@ -40,7 +40,7 @@ but x, y, z, red, green, blue renamed ``scalar_<name>`` (``scalar_depth_mm``, ``
 ``scalar_`` (and shows it without the prefix), otherwise it keeps X Y Z R G B alone.
 
 The header is written by hand (the format is a few lines of text) and the body with a numpy
-structured array, so millions of points take well under a second. :func:`read_ply` reads any
+structured array (one vectorised write, no per-point loop). :func:`read_ply` reads any
 binary PLY with one vertex element of scalar properties back into a dict of arrays.
 """
 
@@ -352,8 +352,8 @@ def write_csv(path: str | Path, columns: dict[str, np.ndarray], formats: dict[st
         chunk: rows formatted per step.
 
     Every cell is exactly ``format % value``. With only ``%.Nf``, ``%d`` and ``%s`` formats
-    the rows are built by :func:`_format_rows` (vectorised, ~2x faster than the ``%``
-    operator); other formats, or values it does not handle, go through one ``%`` of a
+    the rows are built by :func:`_format_rows` (vectorised, per column instead of one ``%``
+    per row); other formats, or values it does not handle, go through one ``%`` of a
     repeated row template per chunk.
     """
     names = list(columns)

@@ -117,7 +117,7 @@ class RutConfig:
             ranges are in docs/design.md).
         track_max_rejects: tracks cue: at most this many rejected bands before the search stops.
         track_work_px: tracks cue: like ``work_px``, for this cue (the band search is the
-            costly part; 512 px keeps it under 2 s per frame).
+            costly part, and its time grows with the pixel count).
         camera: tracks cue: the frame's camera model
             (:class:`lunarviz.rutfinding.groundview.CameraModel`, in pixels of the image given
             to :func:`lunarviz.rutfinding.image.extract_rut`), or None. With it, a band whose
