@@ -8,10 +8,10 @@ re-runs the same refinement (:func:`lunarviz.stereo.dense.refine_tiled`, the sam
 Lucas-Kanade step, the last blur stage only) with a small window on the gap's pixels only
 (``ReconstructConfig.match_gap``: between the rut and its ground ring, the cloud's rim
 class), starting from the first pass's refined field, and where the first pass did not
-converge (~70 % of the gap on the demo scenes: its 25 px plane does not fit wall and berm)
-from the box-smoothed SGBM field as the first pass does. It converges on about as many gap
-pixels as the first pass did, not all the same ones; with the first pass's values kept where
-it does not, the rim class gets 1.4-1.8x the points (demo seed 0, scale 0.35-1).
+converge (most of the gap: its 25 px plane does not fit wall and berm) from the box-smoothed
+SGBM field as the first pass does. It converges on about as many gap pixels as the first
+pass did, not all the same ones, so with the first pass's values kept where it does not, the
+rim class gains points (figures: docs/measured.md, "Figures moved out of the code").
 The neighbours (rut and ring pixels within one window) give the windows their support, but
 only the gap's pixels take new values: every other pixel, the rut's and the ground ring's,
 keeps the first pass's disparity and sigma bit for bit, so the rut's points, depths and
@@ -22,14 +22,13 @@ first-pass value (an unrefined one stays out of the cloud).
 
 The smaller window sees less texture, so its disparity is noisier; the profiles
 (:mod:`lunarviz.ground.profiles`) take the median of many points per 5 mm x 50 mm section bin, but
-their berm is the highest bin, so noise reads high: 7 px windows read the berms 0.3-0.6 mm
-high, 13 px ones 0.2-0.4 mm low, 9 px +0.02 to +0.11 mm (the default; calibration
-scenes seeds 201 and 203 at scale 0.35 and 0.5, 201 at 1, none a benchmark's). The rim
-points' sigma is :func:`lunarviz.stereo.dense.disparity_sigma_px` of the second pass's field with
-its own window (the curvature over one small window and the window model's floor, which
-scales with window^2): median |error| / sigma 0.82 / 0.49 / 0.66 on the rim points at scale
-0.35 / 0.5 / 1 (bench/bench_profiles.py; 1.18 / 0.49 / 0.62 with the first pass's; 0.83 /
-0.50 at 0.35 / 0.5 after the sigma refit of bench/fit_error_model.py).
+their berm is the highest bin, so noise reads high: smaller windows read the berms high,
+larger ones low (the larger plane smooths them again), and the default window (9 px) was
+chosen between the two on calibration scenes, none a benchmark's. The rim points' sigma is
+:func:`lunarviz.stereo.dense.disparity_sigma_px` of the second pass's field with its own
+window (the curvature over one small window and the window model's floor, which scales with
+window^2); how well it fits the rim points' errors is measured by bench/bench_profiles.py.
+The figures behind these choices: docs/measured.md, "Figures moved out of the code".
 
 Written by hand: the choice of pixels and the merge; the refinement is lunarviz.stereo.dense's.
 """
