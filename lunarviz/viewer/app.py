@@ -132,9 +132,9 @@ def mmap_large_buffers() -> None:
     """Serve allocations above 1 MiB from mmap, always (glibc's default threshold rises to the
     largest block freed so far, so a tab's multi-MB scene messages came to live in the heap,
     where freeing them rarely returned memory to the OS). Process-wide: ``lunarviz serve``
-    calls it before loading the data (the loading's temporaries fragment the heap too).
-    Measured with 10 tabs on a 1M-point cloud: server RSS 1314 -> 667 MB, and flat over
-    connect/disconnect churn instead of +8 MB per 10 tab visits (bench/bench_viewer_load.py).
+    calls it before loading the data (the loading's temporaries fragment the heap too). The
+    effect on the server's memory with many tabs is measured by bench/bench_viewer_load.py
+    (docs/measured.md).
     """
     lib = _libc()
     if lib is not None:
@@ -174,9 +174,8 @@ def _trim_heap() -> None:
     """Collect a departed tab's objects (its handles and callbacks form reference cycles) and
     hand the freed heap back to the OS (glibc's ``malloc_trim``; a no-op elsewhere).
 
-    Without this the server's RSS crept from ~155 to ~255 MB over 350 tab visits of the demo
-    (bench/bench_viewer_load.py churn) with the live Python objects unchanged: memory freed
-    but kept in malloc's arenas.
+    Without this the server's RSS crept up over many tab visits (bench/bench_viewer_load.py
+    churn) with the live Python objects unchanged: memory freed but kept in malloc's arenas.
     """
     import gc
 
@@ -267,8 +266,8 @@ class ViewerApp:
         n = d.plane.normal
         server.scene.set_up_direction(tuple(float(v) for v in n))
         # The colours are data (flat-shaded points): no image-based lighting, no shadows. In
-        # software WebGL (SwiftShader, no GPU) the default HDRI + shadow maps took the first
-        # settled render of the demo from ~3 s to ~12 s.
+        # software WebGL (SwiftShader, no GPU) the default HDRI + shadow maps slow the first
+        # settled render severalfold (docs/measured.md).
         server.scene.configure_environment_map(None)
         server.scene.configure_default_lights(True, cast_shadow=False)
         pos, look_at, up, fov = self.initial_view()
