@@ -6,31 +6,10 @@ full-image SIFT + brute-force matching + triangulation baseline. Prints one JSON
 
     .venv/bin/python bench/bench_reconstruct.py [--seed 11] [--scale 1] [--session DIR]
 
-Measured here (2 cores shared with other jobs; rut-floor points of 14 segments; image rut mask;
-commit after "dense refinement: window 25, last stage on unblurred images"):
-
-    seed 11  dense   median 0.128 mm  p95 0.406  bias -0.012  normal 0.0031 deg  state 100 %
-                     segments 13/14 within 0.15 mm (L6 -0.171 at 3.2 m)
-             SGBM    median 1.787 mm  p95 5.10   bias +0.62   normal 0.066 deg   state 74.8 %
-             sparse  median 0.346 mm  p95 0.98   segments 10/14 (max 0.216)
-             SIFT+BF baseline (103k keypoints each): detect 19 s, brute-force match 866 s
-                     (under load), median 1.04 mm with the TRUE plane
-    seed 23  dense   median 0.128 mm  p95 0.396  bias +0.020  normal 0.0016 deg  state 100 %
-                     segments 14/14 within 0.15 mm (max 0.099)
-             SGBM    median 1.839 mm; sparse median 0.317 mm (segments up to 0.50 mm)
-    seed 41  dense   median 0.133 mm  p95 0.404  bias -0.007  normal 0.0014 deg  state 100 %
-                     segments 13/14 within 0.15 mm (L7 -0.191 at 3.5 m)
-    The far misses are sensor noise, not a bias (bench/analysis_dense_bias.py): seed 11's scene
-    under 6 sensor-noise draws puts L6 anywhere in -0.003..+0.008 px (std 0.0045 px = 0.09 mm;
-    worst segment per draw 0.11-0.18 mm, 3 of 6 draws all 14 within 0.15); the same scene
-    without noise: all 14 within 0.062 mm. Cramer-Rao floor of a far segment (its rut-floor
-    pixels, the demo's sensor noise): 0.05-0.08 mm at 3.2-3.5 m.
-    timing   `lunarviz reconstruct SESSION --method dense --force` CLI, prioritised (nice -15)
-             over the other jobs (load 3-4.7 on the 2 cores, so walls are noisy): 4.7-5.5 s
-             wall at best (stages 4.1-4.8 s: match 1.2-1.4 = SGBM 0.4 + refinement 0.75;
-             write 0.7; measure 0.55-0.75), 6.5-7.3 s CPU; the code before the speed work,
-             interleaved in the same conditions: 7.6-8.4 s wall, 8.7-9.2 s CPU. In-process API
-             without writes 3.1-3.5 s; sparse 5.8-6.0 s wall under the same load; peak RSS 0.75 GB
+Each part reports the rut-floor depth error against the render's truth (median, p95, bias),
+the ground normal's error, the share of points given their true state, the per-segment
+errors and the time and peak memory. Figures: docs/measured.md, "Dense reconstruction at full
+scale" (and "Figures moved out of the code").
 """
 
 from __future__ import annotations

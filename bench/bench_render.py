@@ -16,16 +16,9 @@ view, far field and black sky); ``horizon-bright-curve`` (bright sky, sun at 65 
 curving with R = 5 m, yawed 15 deg, a pothole); ``four-ruts`` (4 tracks, a footprint,
 rut floor albedo same).
 
-Measured 2026-12-16 on the shared 2-core machine, BUSY (load average 2.3 at scale 0.5, 4.3
-at scale 1; other engineers' jobs): wall / CPU seconds
-
-    scale 0.5: default 9.1 / 9.1, horizon 11.7 / 9.3, horizon-bright-curve 8.4 / 9.9,
-               four-ruts 6.7 / 7.5
-    scale 1:   default 38.0 / 25.5, horizon 30.7 / 24.5, horizon-bright-curve 41.4 / 27.5
-
-(quiet machine, before the scene options: 7.4 s at scale 0.5, 25 s at scale 1). The horizon
-scenes cost about what the default does: sky rays are cheap misses, the far field is 8
-triangles, and the fine height field stops at 5 m.
+The horizon scenes cost about what the default does: sky rays are cheap misses, the far
+field is 8 triangles, and the fine height field stops at 5 m. Figures: docs/measured.md, "Demo
+render time" (and "Figures moved out of the code").
 """
 
 from __future__ import annotations

@@ -19,34 +19,15 @@ lunarviz/rutfinding/groundview.py): far-field bands rejected; ``_nohw``: without
 rover-hardware test (bands beside long straight edges kept, as before); ``_nogrow``: without
 growing the bands into the smooth soil beside them (``track_grow``). The ground-plane band
 search and band following (``tracks_ortho*``, ``tracks_cam_follow``) were dropped from the
-product (measured worse; their last figures are below and in docs/design.md).
+product (they did worse: docs/design.md, "Rut finding: what was tried").
 
 The last lines of a run compare the tracks cue with issue 11's targets: NLF IoU >= 0.85 and
 nothing claimed on the no-track frames are tested (tests/test_rut.py); the Spirit IoU targets
 (>= 0.8) are WITHDRAWN (issue 19 part 7: one grey frame cannot separate trodden from
 undisturbed soil), measured and printed here only.
 
-Measured (2-core machine shared with other jobs; copies; the originals agree to 0.01):
-tracks_cam (the issue's row): NLF IoU 0.712 (precision 0.96, recall 0.73), Spirit sol 1902
-0.21, sol 1907 0.14, no-track frames 0.0 % (NRF) and 11.6 % (Spirit sol 1869, a solar panel)
-claimed; tracks without the camera the same except NRF 2.1 %. tracks_cam_follow: 0.712 / 0.21 /
-0.17, 0.0 % / 12.0 %. tracks_ortho: 0.00 / 0.41 / 0.00, 0.0 % / 18.6 %. tracks_ortho_follow:
-0.00 / 0.32 / 0.16, 0.0 % / 18.6 %. 0.4-1.6 s per frame. Before (2026-12-16, tracks cue):
-0.579 / 0.21 / 0.13, 2.0 % / 11.2 %; walls / intensity, whole frame: 0.00 / 0.00, 0.09 / 0.01,
-0.09 / 0.00; the intensity chain in the hand-set ROI on NLF: 0.72.
-Then (2026-12-16, engineer F) bands beside long straight edges (LSD: a solar panel's rims)
-rejected as rover hardware: Spirit sol 1869 11.6 % -> 0.0 % claimed with and without the camera,
-the other frames unchanged (tracks_cam_nohw: as before); tracks_cam_follow then 0.712 / 0.206 /
-0.173, 0.0 % / 0.0 %. The no-track target was met then, the IoU targets (0.85, 0.8) not;
-the last lines of a run say what is met today.
-Then (2026-12-23) the bands grown into the smooth soil beside them and the gaps the frame's
-edge cuts open filled (``RutConfig.track_grow``, on; ``tracks_cam_nogrow`` is the row before
-it, same run): NLF 0.712 -> 0.865 (precision 0.96 -> 0.93, recall 0.73 -> 0.93; original
-0.714 -> 0.870): target met on the copy and the original; Spirit sol 1902 0.212 -> 0.212
-(precision 0.84 -> 0.77), sol 1907 0.143 -> 0.143; no-track frames 0.0 % / 0.0 % (no band kept,
-nothing to grow from; without the camera NRF 2.1 -> 2.6 %). Spirit targets NOT met. 2-4 s per
-frame on the loaded machine; grow_smooth itself 0.06-0.09 s on the copies and 0.3-0.4 s on
-frames of 1024-1288 px (its 1024 px grid), 3-5 % / 15-20 % of the cue's time in the same run.
+Figures: docs/measured.md, "The image rut cue on real rover frames" (today's) and "Figures
+moved out of the code" (the history of the tracks cue's figures).
 """
 
 from __future__ import annotations

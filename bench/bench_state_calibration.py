@@ -19,9 +19,7 @@ numbers to the .json beside it.
 
     .venv/bin/python bench/bench_state_calibration.py [--scale 0.35] [--n 6] [--keep DIR]
 
-Measured (2026-12-23, 2-core AMD EPYC, sigma and mixture from bench/fit_error_model.py): worst
-judged bin 0.062 at scale 0.35 (NOT met: per scene the mean prediction is off by up to 0.13),
-0.044 at 0.5 (met; the 105-point bin +0.046), 0.035 at 1 (met; 354,643 points).
+Figures: docs/measured.md, "Calibration of the state probabilities", one section per scale.
 """
 
 from __future__ import annotations

@@ -4,9 +4,8 @@
     .venv/bin/python -m bench --full       # reconstruction at full scale
     .venv/bin/python bench/run.py --parts plane --plane-sizes 100000,1000000
 
-Measured here: --quick 75 s on a quiet machine (load ~2), 2.3 min at load 3-10; --full's
-reconstruction part 3.6 min quiet (the baseline's exhaustive matching of 103k x 104k SIFT
-keypoints: 194 s), 25 min at load 3-10 (that matching: 19 min wall, 10.5 min CPU).
+How long a run takes (--quick minutes, --full much longer: the baseline's exhaustive
+matching at full scale): docs/measured.md, "Figures moved out of the code".
 
 Parts (``--parts``, comma-separated; default all):
 
@@ -20,8 +19,8 @@ Parts (``--parts``, comma-separated; default all):
 2. ``reconstruct``: a rendered demo session (exact ground truth), lunarviz dense / plain SGBM /
    sparse vs the plain full-image SIFT + exhaustive brute-force matching baseline of
    bench/bench_reconstruct.py. ``--quick`` (the default) renders at ``--scale 0.5``
-   (1296 x 972) where the baseline's exhaustive matching takes 10-20 s; ``--full`` renders at
-   scale 1 (2592 x 1944) where it takes 15-20 min here. No subsampling either way.
+   (1296 x 972), where the baseline's exhaustive matching is short; ``--full`` renders at
+   scale 1 (2592 x 1944), where it takes most of the run. No subsampling either way.
 3. ``viewer``: server-side pick latency at 1M points (bench/bench_viewer.py).
 
 Every measured item runs in its own child process (``python -m bench.run --task ...``) so that
