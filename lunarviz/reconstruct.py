@@ -888,8 +888,9 @@ def _verdict(cfg, rect, rs: _Ruts, m, in_rut, ground, plane, soil_res, depth, si
         fig["implausible_depth_fraction"] = depth_figures(
             depth[in_rut], model, cfg.verdict)["implausible_depth_fraction"]
         if on_tracks.any():
-            fig["depth_outside_calibrated_fraction"] = depth_figures(
-                depth[on_tracks], model, cfg.verdict)["depth_outside_calibrated_fraction"]
+            fig["depth_outside_calibrated_fraction"] = depth_figures(  # each state's range
+                depth[on_tracks], model, cfg.verdict, soil_res.state_code[on_tracks]
+            )["depth_outside_calibrated_fraction"]
     v = assess(fig, cfg.verdict)
     return {**v.as_dict(), "verdict_figures": _jsonable(fig)}
 

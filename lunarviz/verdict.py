@@ -494,7 +494,8 @@ def assess(figures: dict, limits: VerdictLimits = VerdictLimits()) -> Verdict:
 # --------------------------------------------------------------------------- figure helpers
 
 
-def depth_figures(depth_mm, model=None, limits: VerdictLimits = VerdictLimits()) -> dict:
+def depth_figures(depth_mm, model=None, limits: VerdictLimits = VerdictLimits(),
+                  state_code=None) -> dict:
     """``depth_outside_calibrated_fraction`` and ``implausible_depth_fraction`` of rut depths.
 
     Args:
@@ -502,6 +503,10 @@ def depth_figures(depth_mm, model=None, limits: VerdictLimits = VerdictLimits())
             not implausible).
         model: the soil model (default: the paper's): its ``calibrated_depth_mm``.
         limits: ``implausible_depth_factor`` and ``rough_ground_mm``.
+        state_code: (n,) the points' state codes (:attr:`lunarviz.soil.SoilResult.state_code`):
+            each point is then judged against its own state's calibrated range
+            (:meth:`lunarviz.soil.model.SoilModel.calibrated_mm`; both states' for a pair),
+            as its hardness_extrapolated flag is; None: the model's range for all.
 
     Returns:
         The two figures (None each when no rut depth is finite).
@@ -510,10 +515,19 @@ def depth_figures(depth_mm, model=None, limits: VerdictLimits = VerdictLimits())
 
     model = model or load_model()
     d = np.asarray(depth_mm, np.float64).ravel()
-    d = d[np.isfinite(d)]
+    finite = np.isfinite(d)
+    d = d[finite]
     if d.size == 0:
         return {"depth_outside_calibrated_fraction": None, "implausible_depth_fraction": None}
-    lo, hi = (float(v) for v in model.calibrated_depth_mm)
+    lo, hi = (np.full(d.shape, float(v)) for v in model.calibrated_depth_mm)
+    if state_code is not None:
+        code = np.asarray(state_code, np.int64).ravel()[finite]
+        cal, S = model.calibration_table(), model.n_states
+        one = (code >= 0) & (code < S)
+        lo[one], hi[one] = cal[code[one], 0], cal[code[one], 1]
+        for k, (i, j, _) in enumerate(model.overlaps):  # a pair: inside both states' ranges
+            pc = code == S + k
+            lo[pc], hi[pc] = max(cal[i, 0], cal[j, 0]), min(cal[i, 1], cal[j, 1])
     bad = implausible_depth(d, model, limits.rough_ground_mm, limits.implausible_depth_factor)
     return {"depth_outside_calibrated_fraction": float(np.mean((d < lo) | (d > hi))),
             "implausible_depth_fraction": float(np.mean(bad))}

@@ -240,3 +240,64 @@ def test_demo_summary_names_the_depression(run_cli, tmp_path, monkeypatch):
         scene=SimpleNamespace(tracks=[0, 1], segments=[0] * 14, config=SceneConfig())))
     code, out, _ = run_cli("demo", tmp_path / "e", "--scale", "0.1")
     assert "(259x194, 2 tracks, 14 rut segments) in" in out, out  # no depression: as before
+
+
+# ------------------------------------------------------- item 5: fit-soil for one state
+
+
+def _one_state_readings(path):
+    """Readings for the loose state only, on the paper's eq. 4 at 2.5-15 mm (exact)."""
+    paper = sm.load_model()
+    rows = ["state,depth_mm,hardness_kgcm2"]
+    rows += [f"loose,{h},{float(paper.hardness_kgcm2('loose', h))!r}"
+             for h in (2.5, 5.0, 7.5, 10.0, 12.5, 15.0)]
+    path.write_text("\n".join(rows) + "\n")
+    return path
+
+
+def test_fit_soil_one_state_says_what_is_kept_and_ranges_are_per_state(run_cli, tmp_path):
+    import lunarviz.verdict as V
+
+    paper = sm.load_model()
+    out = tmp_path / "one.toml"
+    code, stdout, err = run_cli("fit-soil", _one_state_readings(tmp_path / "r.csv"), "-o", out,
+                                "--degree", "4")
+    assert code == 0, err
+    assert "fitted: loose (calibrated 0-15 mm)" in stdout
+    kept = [s for s in paper.state_names if s != "loose"]
+    assert ("kept from paper: " + ", ".join(f"{s} (calibrated 0-27.5 mm)" for s in kept)
+            in stdout), stdout
+    m = sm.load_model(out)
+    assert m.calibrated_mm("loose") == (0.0, 15.0)
+    assert all(m.calibrated_mm(s) == (0.0, 27.5) for s in kept)
+    assert tuple(m.calibrated_depth_mm) == (0.0, 27.5)  # the span of the states' ranges
+    # kept fits are the paper's, and judged against the paper's range: relatively loose at
+    # 15.5 mm is inside it (the whole model was 0-15 mm before: flagged extrapolated)
+    r = sm.classify([15.5, 20.0, 31.0], model=m)
+    got = [sm.flag_names(f) for f in r.flags]
+    assert "hardness_extrapolated" not in got[0]
+    assert r.hardness_kgcm2[0, m.index("relatively_loose")] == pytest.approx(
+        float(paper.hardness_kgcm2("relatively_loose", 15.5)))
+    assert "hardness_extrapolated" in got[1]  # loose beyond its own 15 mm
+    assert "hardness_withheld" in got[2]  # loose beyond 2 x 15 mm
+    # a kept state is not withheld at 40 mm (2 x 27.5 = 55 mm is its limit; was 2 x 15)
+    code, stdout, _ = run_cli("hardness", "40", "--state", "natural", "--model", out, "--json")
+    d = json.loads(stdout)
+    assert d["hardness_kgcm2"]["natural"] == pytest.approx(
+        float(paper.hardness_kgcm2("natural", 40.0)))
+    assert "hardness_withheld" not in d["flags"]
+    # the verdict's figure reads each point's state's range: 20 mm loose is outside 0-15
+    codes = r.state_code[:2]
+    f = V.depth_figures([15.5, 20.0], m, state_code=codes)
+    assert f["depth_outside_calibrated_fraction"] == 0.5
+    assert V.depth_figures([15.5, 20.0], m)["depth_outside_calibrated_fraction"] == 0.0
+
+
+def test_paper_model_unchanged_by_per_state_ranges():
+    paper = sm.load_model()
+    assert paper.state_calibrated_mm is None
+    assert all(paper.calibrated_mm(s) == (0.0, 27.5) for s in paper.state_names)
+    from lunarviz.soil import fit
+
+    again = sm.model_from_dict(fit.model_to_dict(paper))
+    assert again.state_calibrated_mm is None and tuple(again.calibrated_depth_mm) == (0.0, 27.5)

@@ -64,5 +64,16 @@ def run(args) -> int:
         w("    coefficients (ascending powers): " + ", ".join(f"{c:.6g}" for c in f.coefficients))
         w("\n    residuals (kg/cm^2) at depth (mm): ")
         w(", ".join(f"{h:g}:{r:+.3g}" for h, r in zip(f.depth_mm, f.residuals_kgcm2)) + "\n")
+    kept = fit.kept_states(base, readings)
+    w("fitted: " + ", ".join(f"{f.state} (calibrated {_range(model, f.state)} mm)" for f in fits)
+      + "\n")
+    if kept:  # one line saying so: their polynomials are the base model's, not the readings'
+        w(f"kept from {base.name}: " + ", ".join(f"{s} (calibrated {_range(model, s)} mm)"
+                                                  for s in kept) + "\n")
     w(f"wrote {out}\n")
     return 0
+
+
+def _range(model, state: str) -> str:
+    lo, hi = model.calibrated_mm(state)
+    return f"{lo:g}-{hi:g}"

@@ -69,7 +69,7 @@ def run(args) -> int:
     if args.state:
         k = model.index(args.state)  # raises with the valid names
         y, clamped, withheld = (float(a[0]) for a in model.hardness_reported(k, [depth]))
-        lo, hi = model.calibrated_depth_mm
+        lo, hi = model.calibrated_mm(k)  # the state's own range
         flags = ["hardness_extrapolated"] if not lo <= depth <= hi else []
         flags += ["hardness_clamped_to_zero"] if clamped else []
         flags += ["hardness_withheld"] if withheld else []
@@ -108,7 +108,7 @@ def run(args) -> int:
     for s in out["states"]:
         y = out["hardness_kgcm2"][s]
         if y is None:
-            limit = soil.HARDNESS_MAX_EXTRAPOLATION * model.calibrated_depth_mm[1]
+            limit = soil.HARDNESS_MAX_EXTRAPOLATION * model.calibrated_mm(s)[1]
             lines.append(f"hardness         withheld: the penetrometer fits are not stretched "
                          f"beyond {limit:g} mm  ({s.replace('_', ' ')})")
             continue

@@ -8,7 +8,11 @@ leave-one-out cross-validation among 2-4: the smallest degree whose LOO RMSE is 
 the best (so noise-free cubic data gives a cubic, not a quartic that fits equally well).
 
 The depth-to-state table (judgment conditions) is not in the readings: it is taken from a base
-model (the paper's by default) and only the polynomials are replaced.
+model (the paper's by default) and only the polynomials are replaced. States without readings
+keep the base's polynomial and the depths it was calibrated over; each fitted state is
+calibrated from the surface (0 mm) to its own deepest reading, so a
+model fitted from one state's readings does not claim the others' fits are backed to that
+depth (``calibrated_depth_mm`` per state, :attr:`lunarviz.soil.model.SoilModel.state_calibrated_mm`).
 """
 
 from __future__ import annotations
@@ -161,7 +165,9 @@ def fit_model(
     name: str = "fitted",
     source: str = "<readings>",
 ) -> tuple[SoilModel, list[StateFit]]:
-    """Fit every state of ``base`` that has readings; states without readings keep theirs."""
+    """Fit every state of ``base`` that has readings; states without readings keep their
+    polynomial and calibrated depths (:func:`kept_states` names them). Each fitted state's
+    calibrated depths run from 0 mm to its own deepest reading."""
     base = base or load_model()
     unknown = [s for s in readings if s not in base.state_names]
     if unknown:
@@ -178,15 +184,31 @@ def fit_model(
     except ReadingsError as e:
         raise ReadingsError(f"{source}: {e}") from None
     by_state = {f.state: f for f in fits}
-    max_depth = max(float(np.max(h)) for h, _ in readings.values())
     data = model_to_dict(base)
     data["name"] = name
-    data["description"] = f"fitted by lunarviz fit-soil from {source}"
-    data["calibrated_depth_mm"] = [0.0, max_depth]
-    for st in data["states"]:
-        if st["name"] in by_state:
-            st["coefficients"] = [float(c) for c in by_state[st["name"]].coefficients]
+    kept = kept_states(base, readings)
+    data["description"] = (f"fitted by lunarviz fit-soil from {source}"
+                           + (f"; kept from {base.name}: {', '.join(kept)}" if kept else ""))
+    cal = base.calibration_table()
+    for k, st in enumerate(data["states"]):
+        f = by_state.get(st["name"])
+        if f is not None:
+            st["coefficients"] = [float(c) for c in f.coefficients]
+            st["calibrated_depth_mm"] = [0.0, float(f.depth_mm.max())]  # from the surface
+        else:
+            st["calibrated_depth_mm"] = [float(v) for v in cal[k]]
+    every = [st["calibrated_depth_mm"] for st in data["states"]]
+    data["calibrated_depth_mm"] = [min(c[0] for c in every), max(c[1] for c in every)]
+    if all(c == every[0] for c in every):  # one range for all: no per-state key needed
+        data["calibrated_depth_mm"] = every[0]
+        for st in data["states"]:
+            del st["calibrated_depth_mm"]
     return model_from_dict(data, source=source), fits
+
+
+def kept_states(base: SoilModel, readings) -> list[str]:
+    """The states of ``base`` without readings: :func:`fit_model` keeps their fits."""
+    return [s for s in base.state_names if s not in readings]
 
 
 def model_to_dict(model: SoilModel) -> dict:
@@ -200,6 +222,8 @@ def model_to_dict(model: SoilModel) -> dict:
             "letter": model.letters[i],
             "coefficients": [float(c) for c in model.coefficients[i]],
         }
+        if model.state_calibrated_mm is not None:
+            st["calibrated_depth_mm"] = [float(v) for v in model.state_calibrated_mm[i]]
         if model.overlap_letters[i] != model.letters[i]:
             st["overlap_letter"] = model.overlap_letters[i]
         states.append(st)

@@ -103,7 +103,13 @@ class SoilModel:
         letters: (S,) judgment-condition letter when the depth alone decides.
         overlap_letters: (S,) letter when the overlap rule decides this single state.
         coefficients: (S,) arrays of polynomial coefficients, ascending powers, kg/cm^2 of mm.
-        calibrated_depth_mm: (2,) depths the hardness fits are backed by.
+        calibrated_depth_mm: (2,) depths the hardness fits are backed by, all states together
+            (the span of ``state_calibrated_mm``; it scales :func:`implausible_depth`).
+        state_calibrated_mm: (S, 2) depths each state's fit is backed by (a state's own
+            ``calibrated_depth_mm`` in the file, else the model's): a model fitted from one
+            state's readings keeps the others' fits and their ranges. The hardness of a state
+            is extrapolated (flagged) outside its own range and withheld beyond
+            ``HARDNESS_MAX_EXTRAPOLATION`` times its upper end.
         overlaps: ((i, j, letter), ...) state-index pairs that overlap and their letter.
         source: where the model was read from.
     """
@@ -119,7 +125,21 @@ class SoilModel:
     overlaps: tuple[tuple[int, int, str], ...]
     description: str = ""
     source: str = "<memory>"
+    state_calibrated_mm: np.ndarray | None = None
     _table: dict = field(default_factory=dict, compare=False, repr=False)
+
+    def calibrated_mm(self, state: str | int) -> tuple[float, float]:
+        """(low, high) depths ``state``'s fit is backed by; -1 (no state): the model's."""
+        i = self.index(state) if isinstance(state, str) else int(state)
+        cal = self.calibration_table()
+        lo, hi = self.calibrated_depth_mm if i < 0 else cal[i]
+        return float(lo), float(hi)
+
+    def calibration_table(self) -> np.ndarray:
+        """(S, 2) every state's calibrated depths (``state_calibrated_mm``, or the model's)."""
+        if self.state_calibrated_mm is not None:
+            return np.asarray(self.state_calibrated_mm, np.float64)
+        return np.tile(np.asarray(self.calibrated_depth_mm, np.float64), (self.n_states, 1))
 
     @property
     def n_states(self) -> int:
@@ -155,9 +175,10 @@ class SoilModel:
         """Hardness (kg/cm^2) as the tool reports it, the one rule :func:`classify` and
         :func:`lunarviz.soil.state_probability.hardness_interval` share: the state's polynomial
         clamped at 0 (a fit's negative values near the surface), NaN (withheld) deeper than
-        ``max_factor`` times the calibrated range's upper end (None: the module's
-        ``HARDNESS_MAX_EXTRAPOLATION``; inf: never), NaN where the depth is not finite or the
-        state is -1 (none).
+        ``max_factor`` times the upper end of the state's calibrated range
+        (:meth:`calibrated_mm`; None: the module's ``HARDNESS_MAX_EXTRAPOLATION``; inf:
+        never), NaN where the depth is not finite or the state is -1 (none; withheld beyond
+        the model's range).
 
         Args:
             state: a state name or index, or (n,) indices broadcast against ``depth_mm``.
@@ -170,8 +191,9 @@ class SoilModel:
         st = np.broadcast_to(self.index(state) if isinstance(state, str)
                              else np.asarray(state, np.int64), d.shape)
         factor = HARDNESS_MAX_EXTRAPOLATION if max_factor is None else float(max_factor)
-        with np.errstate(invalid="ignore"):
-            withheld = d > factor * float(self.calibrated_depth_mm[1])
+        top = np.append(self.calibration_table()[:, 1], self.calibrated_depth_mm[1])
+        with np.errstate(invalid="ignore"):  # state -1 reads the last entry: the model's
+            withheld = d > factor * top[np.where((st >= 0) & (st < self.n_states), st, -1)]
         # only depths that get a hardness are evaluated: a polynomial at 1e308 mm overflows
         # (numpy's warning would reach the user), and a withheld value is never clamped
         y = np.full(d.shape, np.nan)
@@ -217,7 +239,8 @@ def zone_text(intervals: list[tuple[float, float]]) -> str:
 
 
 MODEL_KEYS = ("name", "description", "calibrated_depth_mm", "states", "overlaps")
-STATE_KEYS = ("name", "label", "depth_range_mm", "letter", "overlap_letter", "coefficients")
+STATE_KEYS = ("name", "label", "depth_range_mm", "letter", "overlap_letter", "coefficients",
+              "calibrated_depth_mm")
 OVERLAP_KEYS = ("states", "letter")
 
 
@@ -261,6 +284,12 @@ def model_from_dict(data: dict, source: str = "<memory>") -> SoilModel:
     if not isinstance(states, list) or not states:
         fail("no [[states]] entries")
     names, labels, ranges, letters, oletters, coeffs = [], [], [], [], [], []
+    own_cal: list[list[float] | None] = []
+
+    def depth_pair(v) -> bool:
+        return (isinstance(v, list) and len(v) == 2
+                and all(isinstance(x, (int, float)) and math.isfinite(x) for x in v)
+                and v[0] < v[1])
     for k, st in enumerate(states):
         if not isinstance(st, dict):
             fail(f"states[{k}] is not a table")
@@ -291,15 +320,20 @@ def model_from_dict(data: dict, source: str = "<memory>") -> SoilModel:
         letters.append(str(st.get("letter", "")))
         oletters.append(str(st.get("overlap_letter", st.get("letter", ""))))
         coeffs.append(np.asarray(c, dtype=np.float64))
+        sc = st.get("calibrated_depth_mm")
+        if sc is not None and not depth_pair(sc):
+            fail(f"state {name!r}: calibrated_depth_mm must be [low, high] with low < high")
+        own_cal.append(None if sc is None else [float(sc[0]), float(sc[1])])
     ranges_a = np.asarray(ranges)
-    cal = data.get("calibrated_depth_mm", [0.0, float(ranges_a.max())])
-    if (
-        not isinstance(cal, list)
-        or len(cal) != 2
-        or not all(isinstance(v, (int, float)) and math.isfinite(v) for v in cal)
-        or not cal[0] < cal[1]
-    ):
+    given = [c for c in own_cal if c is not None]
+    default_cal = ([min(c[0] for c in given), max(c[1] for c in given)] if given
+                   else [0.0, float(ranges_a.max())])
+    cal = data.get("calibrated_depth_mm", default_cal)
+    if not depth_pair(cal):
         fail("calibrated_depth_mm must be [low, high]")
+    state_cal = (None if not given else
+                 np.asarray([c if c is not None else [float(cal[0]), float(cal[1])]
+                             for c in own_cal], np.float64))
 
     overlaps: list[tuple[int, int, str]] = []
     for k, ov in enumerate(data.get("overlaps", [])):
@@ -320,6 +354,7 @@ def model_from_dict(data: dict, source: str = "<memory>") -> SoilModel:
         overlap_letters=tuple(oletters),
         coefficients=tuple(coeffs),
         calibrated_depth_mm=np.asarray(cal, dtype=np.float64),
+        state_calibrated_mm=state_cal,
         source=source,
     )
     table, overlaps = _build_table(ranges_a, overlaps, names, fail)
@@ -744,15 +779,14 @@ def classify(
     h_eff = np.where(ran, np.where(np.isfinite(x_all), x_all, dsafe), dsafe)
     hard = np.full((n, S), np.nan)
     factor = math.inf if hardness_max_factor is None else float(hardness_max_factor)
-    for s in range(S):
+    for s in range(S):  # each state's hardness against its own calibrated range
         sel = np.flatnonzero(state_mask[:, s])
-        y, neg, _ = model.hardness_reported(s, h_eff[sel], factor)
+        y, neg, withheld = model.hardness_reported(s, h_eff[sel], factor)
+        lo_cal, hi_cal = model.calibrated_mm(s)
         flags[sel[neg]] |= FLAG_HARDNESS_CLAMPED
+        flags[sel[withheld]] |= FLAG_HARDNESS_WITHHELD
+        flags[sel[(h_eff[sel] < lo_cal) | (h_eff[sel] > hi_cal)]] |= FLAG_HARDNESS_EXTRAPOLATED
         hard[sel, s] = y
-    lo_cal, hi_cal = model.calibrated_depth_mm
-    out_cal = ((h_eff < lo_cal) | (h_eff > hi_cal)) & ~invalid
-    flags[out_cal] |= FLAG_HARDNESS_EXTRAPOLATED
-    flags[model.hardness_reported(-1, h_eff, factor)[2] & ~invalid] |= FLAG_HARDNESS_WITHHELD
 
     return SoilResult(
         depth_mm=depth,
