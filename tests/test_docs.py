@@ -329,3 +329,104 @@ def test_readme_links_into_the_docs_name_their_headings():
     bad = [f"{path}#{frag}" for path, frag in links if not (ROOT / path).is_file()
            or frag not in {_slug(h) for h in _headings((ROOT / path).read_text("utf-8"))}]
     assert not bad, f"README links to headings that do not exist: {bad}"
+
+
+# --------------------------------------- docstrings say what code does, not what it measured
+
+_NUM = r"[-+~]?\d+(?:\.\d+)?"
+_UNIT = r"(?:mm|px|s|ms|%|deg|MB|GB|min)"
+#: What a measured figure looks like in a docstring or comment (issue 19 part 6: figures live
+#: in docs/measured.md). Case-insensitive except "Measured" opening a sentence.
+FIGURE_PATTERNS = {
+    "an IoU value": rf"(?i)\bIoU\s+(?:(?:of|median|min|max|mean|=)\s+)*[01]?\.\d",
+    "a before -> after figure": rf"(?i){_NUM}\s*{_UNIT}?\s*(?:->|→)\s*{_NUM}\s*{_UNIT}?(?![\w.])",
+    "was/from X to Y": rf"(?i)\b(?:was|from)\s+{_NUM}\s*{_UNIT}?\s+(?:to|->)\s+{_NUM}\s*{_UNIT}",
+    "a median error": rf"(?i)\bmedian\s+(?:(?:depth\s+)?error\s+|\|error\|\s+)?(?:of\s+)?{_NUM}"
+                      r"\s*(?:mm|px)\b",
+    "a 'measured' figure": r"(?:^|[.;:]\s+|\()Measured\b|(?i:\bmeasured\s+(?:here|\d)"
+                           r"|\bmeasured\s+on\s+(?:an?\s+|the\s+)?(?:full|half|seed|demo|\d))",
+    "a seed's figure": r"(?i)\b(?:demo|on|scenes?)\s+\(?seeds?\s+\d",
+    "a time per item": r"(?i)\d\s*(?:s|ms)\s+(?:at\s+\d+(?:\.\d+)?\s*(?:MP|Mpx)"
+                       r"|per\s+(?:frame|pair|scene|session|pick|point))\b",
+    "an N-fold figure": r"(?i)\b\d+(?:\.\d+)?(?:-\d+(?:\.\d+)?)?\s*x\s+(?:faster|slower|less)\b",
+}
+#: Files whose owners are still editing them; their figures move to docs/measured.md when
+#: they are free (the lead empties this list).
+FIGURES_ALLOWED = {
+    "lunarviz/reconstruct.py", "lunarviz/verdict.py", "lunarviz/batch/runner.py",
+    "lunarviz/rutfinding/geometry.py", "lunarviz/soil/state_probability.py",
+    "lunarviz/stereo/dense.py", "lunarviz/stereo/features.py", "lunarviz/stereo/rectify.py",
+    "lunarviz/stereo/rectification.py", "lunarviz/stereo/triangulate.py",
+}
+
+
+def _docstrings_and_comments(src: str):
+    """(line, text) of every docstring (module, class, function, attribute) and comment."""
+    import ast
+    import io
+    import tokenize
+
+    for node in ast.walk(ast.parse(src)):
+        body = getattr(node, "body", None)
+        for st in body if isinstance(body, list) else ():  # a lambda's body is one node
+            if (isinstance(st, ast.Expr) and isinstance(st.value, ast.Constant)
+                    and isinstance(st.value.value, str)):
+                yield st.lineno, st.value.value
+    for tok in tokenize.generate_tokens(io.StringIO(src).readline):
+        if tok.type == tokenize.COMMENT:
+            yield tok.start[0], tok.string
+
+
+def _figures_in(src: str) -> list[tuple[int, str, str]]:
+    rx = {name: re.compile(p) for name, p in FIGURE_PATTERNS.items()}
+    hits = []
+    for line, text in _docstrings_and_comments(src):
+        flat = re.sub(r"\s*\n\s*#?\s*", " ", text)  # a phrase may wrap over lines
+        for name, r in rx.items():
+            for m in r.finditer(flat):
+                hits.append((line, name, flat[max(0, m.start() - 30):m.end() + 20]))
+    return hits
+
+
+def test_figure_patterns_find_the_figures_that_were_moved():
+    """The patterns catch the kinds of figure docs/measured.md took over, and leave what a
+    docstring should say (parameters, the paper's values, behaviour) alone."""
+    moved = [
+        '"""On 8 full-scale demo renders it cut the baseline error from 0.011 to 0.001 mm."""',
+        "# settled render of the demo from ~3 s to ~12 s",
+        '"""Measured with 10 tabs on a 1M-point cloud: server RSS 1314 -> 667 MB."""',
+        '"""the rim class gets 1.4-1.8x the points (demo seed 0, scale 0.35-1)."""',
+        '"""the image cue alone reaches a mask IoU of 0.44 median."""',
+        "# instead of 0.31 s at 5 MP, the same mask",
+        '"""512 px keeps it under 2 s per frame."""',
+        '"""vectorised, ~2x faster than the ``%`` operator."""',
+        '"""agree to ~1e-4 px (measured on a full-scale demo pair)."""',
+        '"""seed 11 at scale 1: median error 0.1289 mm with "auto"."""',
+    ]
+    for src in moved:
+        assert _figures_in(src), src
+    kept = [
+        '"""window: side in px (25); sigma 1.5 px; 2 <= h < 5.5 compacted; 64 Mpx at most."""',
+        '"""the distances are then measured on ALL corners; the measured points."""',
+        '"""deeper than 10 x the top of its calibrated range; ``"3,5.8,7"`` -> (3.0, 5.8, 7.0)."""',
+        '"""median of |error| / sigma within 0.6-0.8; figures: docs/measured.md."""',
+        '"""fraction of the diagonal over which the contrast is measured (0.03)."""',
+    ]
+    for src in kept:
+        assert not _figures_in(src), (src, _figures_in(src))
+
+
+def test_docstrings_hold_no_measured_figures():
+    """Docstrings and comments in lunarviz/ say what the code does and why; what it measured
+    lives in docs/measured.md (issue 19 part 6)."""
+    files = sorted((ROOT / "lunarviz").rglob("*.py"))
+    assert len(files) > 60
+    bad = []
+    for path in files:
+        rel = path.relative_to(ROOT).as_posix()
+        if rel in FIGURES_ALLOWED:
+            continue
+        for line, name, text in _figures_in(path.read_text(encoding="utf-8")):
+            bad.append(f"{rel}:{line}: {name}: ...{text}...")
+    assert not bad, ("measured figures in docstrings or comments (move them to "
+                     "docs/measured.md):\n" + "\n".join(bad))
