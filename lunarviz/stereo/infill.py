@@ -86,6 +86,10 @@ class InfillConfig:
             typical share.
         max_depth_mm: the search reaches this far below the ground around the hole (a
             pothole, a rut, a crater's floor).
+        max_range_mm: with a metric rig, a hole whose ground (the ring's plane at its
+            farthest) lies farther than this is not looked at (the rut finder's
+            ``max_range_mm``: beyond it a rig's depth noise is centimetres, and a far field's
+            holes are its failed matches, not a pothole).
         max_depth_frac: without a metric rig: down to this fraction less disparity.
         up_margin_px: the search reaches this far above (nearer than) the ground, beyond the
             ring's own spread (3 robust sigmas of its plane residuals).
@@ -108,6 +112,7 @@ class InfillConfig:
     min_ring_ground: float = 0.75
     min_ring_matched: float = 0.5
     max_depth_mm: float = 150.0
+    max_range_mm: float = 8000.0
     max_depth_frac: float = 0.25
     up_margin_px: float = 2.0
     block_size: int = 9
@@ -418,7 +423,9 @@ def fill_unmatched(left: np.ndarray, right: np.ndarray, dm: DisparityMap, matche
         dg = c[0] + c[1] * (tx + xa - cx) + c[2] * (ty + ya - cy)
         hi = float(dg.max()) + 3.0 * sig + cfg.up_margin_px
         dlo = float(dg.min())
-        if fb is not None and dlo - d_inf > 0.5:
+        if fb is not None and (dlo - d_inf <= 0 or fb / (dlo - d_inf) > cfg.max_range_mm):
+            continue  # reaches beyond the range where a hole is worth a look
+        if fb is not None:
             z = fb / (dlo - d_inf)
             deep = fb / (z + cfg.max_depth_mm) + d_inf
         else:
