@@ -403,13 +403,35 @@ def _left(d2: np.ndarray) -> np.ndarray:
 
 
 def _near(q: np.ndarray, centres: np.ndarray, radius: float) -> list[np.ndarray]:
-    """Per centre, the indices of the points ``q`` within ``radius`` (scipy's KD-tree)."""
+    """Per centre, the indices of the points ``q`` within ``radius``, in increasing order.
+
+    The points outside the centres' bounding box grown by ``radius`` are dropped first; the
+    (point, centre) pairs come from one KD-tree query of the remaining points among the
+    centres (scipy's; as many nearest centres as can lie within reach) and are grouped by
+    centre with one stable sort, so no per-centre Python list is built.
+    """
     from scipy.spatial import cKDTree
 
-    if len(q) == 0:
+    m = len(centres)
+    if len(q) == 0 or m == 0:
         return [np.zeros(0, np.int64) for _ in centres]
-    tree = cKDTree(q)
-    return [np.asarray(ix, np.int64) for ix in tree.query_ball_point(centres, radius)]
+    lo, hi = centres.min(axis=0) - radius, centres.max(axis=0) + radius
+    box = np.flatnonzero((q[:, 0] >= lo[0]) & (q[:, 0] <= hi[0])
+                         & (q[:, 1] >= lo[1]) & (q[:, 1] <= hi[1]))
+    tree = cKDTree(centres)
+    k = min(m, 16)
+    while True:
+        dist, ci = tree.query(q[box], k=k, distance_upper_bound=radius)
+        dist, ci = dist.reshape(len(box), k), ci.reshape(len(box), k)
+        if k == m or not np.isfinite(dist[:, -1]).any():
+            break  # every centre within reach of every point is found
+        k = min(m, 2 * k)
+    row, col = np.nonzero(dist <= radius)
+    cen = ci[row, col]
+    order = np.argsort(cen, kind="stable")  # rows (points) stay increasing per centre
+    pts = box[row[order]].astype(np.int64)
+    bounds = np.searchsorted(cen[order], np.arange(m + 1))
+    return [pts[bounds[i]:bounds[i + 1]] for i in range(m)]
 
 
 def _running_median(v: np.ndarray, k: int = 5) -> np.ndarray:
