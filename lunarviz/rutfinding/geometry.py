@@ -57,6 +57,7 @@ import cv2
 import numpy as np
 
 from ..stereo.dense import DenseConfig, dense_match, smooth_valid
+from ..stereo.infill import InfillConfig, fill_unmatched
 from ..errors import GeometryError
 from ..ground.plane import Plane, fit_plane
 from .surface import SurfaceConfig, SurfaceMask, usable_surface
@@ -128,6 +129,8 @@ class RutFindConfig:
         image_cue: run the paper's image chain too and report each rut's agreement with it.
         surface: the usable-surface mask's parameters.
         dense: the coarse pass's dense matching.
+        infill: the second, local pass over the coarse pass's holes inside the ground
+            (:mod:`lunarviz.stereo.infill`); what it cannot match either is reported.
     """
 
     work_px: int = 680
@@ -155,6 +158,7 @@ class RutFindConfig:
     image_cue: bool = True
     surface: SurfaceConfig = SurfaceConfig()
     dense: DenseConfig = COARSE_DENSE
+    infill: InfillConfig = InfillConfig()
 
 
 @dataclass(frozen=True)
@@ -312,9 +316,14 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
     bounds_c = (lo * s, hi * s)
     dm = dense_match(ls, rs, us, cfg.dense, bounds=bounds_c, surface=us)
     t["coarse_dense"] = time.perf_counter() - t0
+    # holes inside the ground (a pothole's shadowed interior): a second, local pass
+    fill = fill_unmatched(ls, rs, dm, dm.refined & us, us, cfg.infill, cfg.dense,
+                          bounds=bounds_c, rect=rect, scale=s, stage="coarse")
+    dm = fill.after
+    t["infill"] = fill.timings["infill"]
 
     t0 = time.perf_counter()
-    ok = dm.refined & us
+    ok = fill.matched & us
     ys, xs = np.nonzero(ok)
     if len(xs) < 200:
         raise GeometryError(f"the coarse pass matched only {len(xs)} pixels of the usable "
@@ -513,6 +522,8 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
                                                              rut_min_depth_mm)), 3)},
         "n_tracks": sum(r.kind == "track" for r in ruts),
         "n_depressions": sum(r.kind == "depression" for r in ruts),
+        "infill": fill.report(),
+        "unmeasured": [u.as_dict() for u in fill.unmeasured],
         "timings_s": {k: round(v, 4) for k, v in t.items()},
     }
     return RutFinding(labels=labels, ruts=tuple(ruts), surface=surface, plane=plane,
