@@ -60,6 +60,10 @@ from .model import (
 # Overlap mass below this is not worth a neighbour search (a point > ~5 sigma from a band).
 MIN_OVERLAP_MASS = 1e-7
 
+# ndtr(x) is exactly 1.0 in float64 from here on (1 - 1e-19 rounds to 1), so the zone masses
+# skip it there; checked once here, or always evaluated.
+_NDTR_ONE = 9.0 if float(ndtr(9.0)) == 1.0 else math.inf
+
 GAUSSIAN = ((1.0, 0.0, 1.0),)
 # The measured error of the pipeline's rut depths in units of their sigma
 # (lunarviz.stereo.dense.disparity_sigma_px), (true - measured) / sigma as a mixture of normals
@@ -217,32 +221,41 @@ def state_probabilities(
     exact = ss <= 0
 
     edges, zone = _zones(model)
-    p = np.zeros((n, k))
+    cols = [np.zeros(n) for _ in range(k)]  # p by state: contiguous columns
     comps = [(float(w), float(mu), float(sd)) for w, mu, sd in error_model]
     wsum = sum(w for w, _, _ in comps)
     s1 = np.where(exact, 1.0, ss)
+    not_exact = ~exact
     for w_c, mu_c, sd_c in comps:
         # this component: D ~ N(d + mu sigma, (sd sigma)^2); the neighbours' mean shifted
         # by mu times their mean sigma (~ nb_s sqrt(n)) and its sigma scaled by sd
         dc, sc = dd + mu_c * s1, sd_c * s1
-        nb_mc = nb_m + mu_c * nb_s * np.sqrt(nb_n)
-        nb_sc = sd_c * nb_s
-        # zone masses (continuous part, s > 0); sigma 0 uses the table's own lookup below
-        with np.errstate(all="ignore"):
-            cdf = ndtr((edges[None, :] - dc[:, None]) / sc[:, None])
-        mass = np.diff(cdf, axis=1) * (w_c / wsum)  # (n, B + 1)
+        # zone masses (continuous part, s > 0), one zone at a time: the CDF at the zone's
+        # upper edge less that at its lower (0 and 1 at the infinite ends, as ndtr gives
+        # them); sigma 0 uses the table's own lookup below
+        lower = np.zeros(n)
         for z, m in enumerate(zone):
+            upper = np.ones(n)
+            if z + 1 < len(edges) - 1:
+                with np.errstate(all="ignore"):
+                    x = (edges[z + 1] - dc) / sc
+                live = x < _NDTR_ONE  # above it ndtr is exactly 1: not evaluated
+                upper[live] = ndtr(x[live])
+            w = (upper - lower) * (w_c / wsum)
+            lower = upper
             bits = _bits(int(m))
             if len(bits) == 1:
-                p[:, bits[0]] += mass[:, z]
+                cols[bits[0]] += w
                 continue
             i, j, a, b = _pair(model, int(m))
-            w = mass[:, z]
-            sel = np.flatnonzero(~exact & (w > MIN_OVERLAP_MASS * w_c / wsum))
+            sel = np.flatnonzero(not_exact & (w > MIN_OVERLAP_MASS * w_c / wsum))
             if len(sel):
-                p_i, p_j = _split(dc[sel], sc[sel], a, b, nb_mc[sel], nb_n[sel], nb_sc[sel])
-                p[sel, i] += w[sel] * p_i
-                p[sel, j] += w[sel] * p_j
+                nb_mc = nb_m[sel] + mu_c * nb_s[sel] * np.sqrt(nb_n[sel])
+                nb_sc = sd_c * nb_s[sel]
+                p_i, p_j = _split(dc[sel], sc[sel], a, b, nb_mc, nb_n[sel], nb_sc)
+                cols[i][sel] += w[sel] * p_i
+                cols[j][sel] += w[sel] * p_j
+    p = np.stack(cols, axis=1)
     mask0, _ = _lookup(model, dd)
     # sigma 0: exactly the deterministic judgment (closed bands, the rule on x)
     ex = np.flatnonzero(exact & ~invalid)
