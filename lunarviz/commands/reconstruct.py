@@ -48,6 +48,9 @@ def register(sub) -> argparse.ArgumentParser:
                    help=f"exit {EXIT_NOT_OK} when the verdict is doubtful or failed (or missing, "
                    "from an old report.json): for scripts that must not use an untrusted result "
                    "(input errors stay exit 2)")
+    p.add_argument("-v", "--verbose", action="store_true", default=argparse.SUPPRESS,
+                   help="also print each stage's wall and CPU time (report.json's timings_s "
+                   "and timings_cpu_s) on stderr, before the verdict, and log progress details")
     p.set_defaults(func=run)
     return p
 
@@ -68,6 +71,9 @@ def run(args) -> int:
     if no_rut(r):
         sys.stdout.write("no rut in this pair\n")
     sys.stdout.flush()
+    if getattr(args, "verbose", False) and not r.get("skipped"):
+        sys.stderr.write("".join(line + "\n" for line in stage_times_lines(r)))
+        sys.stderr.flush()
     status, line = verdict_line(r)
     (sys.stdout if status == "ok" else sys.stderr).write(line + "\n")
     return EXIT_NOT_OK if args.strict and status != "ok" else 0
@@ -85,6 +91,23 @@ def summary_line(output, metric: bool, r: dict) -> str:
     elif d.get("n"):
         line += f"; rut depth median {d['median']:.2f} mm, p95 {d['p95']:.2f} mm"
     return line
+
+
+def stage_times_lines(r: dict) -> list[str]:
+    """The stage times of report.json (``timings_s``, ``timings_cpu_s``) as lines: one per
+    stage in pipeline order, wall and CPU seconds, and their total."""
+    wall = r.get("timings_s") or {}
+    cpu = r.get("timings_cpu_s") or {}
+    names = [k for k in wall if isinstance(wall[k], (int, float))]
+    if not names:
+        return []
+    lines = [f"{'stage':<12} {'wall s':>8} {'CPU s':>8}"]
+    for k in names + ["total"]:
+        w = sum(wall[n] for n in names) if k == "total" else wall[k]
+        c = (sum(float(cpu.get(n, 0.0)) for n in names) if k == "total" else cpu.get(k))
+        cs = f"{c:8.2f}" if isinstance(c, (int, float)) else f"{'-':>8}"
+        lines.append(f"{k:<12} {w:8.2f} {cs}")
+    return lines
 
 
 def no_rut(r: dict) -> bool:
