@@ -14,12 +14,13 @@ T = (-119.4, 0, 0) mm: X_right = X_left + T) and ``lunarviz reconstruct`` runs o
 before state; ``--ground-model`` sets ``[reconstruct.rutfind] ground_model``).
 
 Printed per pair: how many depressions and tracks were found, the pothole's record (the
-deepest depression), its deepest point (the maximum, the 99th percentile of its fine points'
-depths and the profile's floor), its footprint (:func:`footprint_mm`: the rut outline cast onto
-the measuring plane, the sides of its minimum-area rectangle), the unmeasured regions, the
-verdict, and the time of the reconstruction and of the second pass. Then the scan's own figures
-from gt_model_1.ply (:func:`scan_figures`): deepest point and the same footprint measure at
-1 mm below the road (the README's 77 x 94 mm is its axis-aligned box).
+deepest depression), its deepest point (the maximum and the 99th percentile of its fine
+points' depths, and the coarse pass's maximum), its footprint (:func:`footprint_mm`: the rut
+outline cast onto the measuring plane, the sides of its minimum-area rectangle), the
+unmeasured regions, the verdict, and the time of the reconstruction and of the second pass
+(both passes' calls). Then the scan's own figures from gt_model_1.ply (:func:`scan_figures`):
+deepest point and the same footprint measure at 1 mm below the road (the README's 77 x 94 mm
+is its axis-aligned box).
 
 Targets (issue 20): the pothole reported as ONE depression, deepest point within 5 mm of the
 scan's 38.9 mm, footprint within 15 mm of 77 x 94 mm. Measured figures: docs/measured.md
@@ -152,6 +153,9 @@ def main(argv=None) -> int:
         f = pothole_figures(rec)
         f["pair"], f["time_s"] = p, round(dt, 2)
         f["timings_s"] = rec.report.get("timings_s")
+        ic = (f.get("infill_coarse") or {}).get("timings_s", {}).get("infill", 0.0)
+        fi = ((rec.report.get("disparity") or {}).get("timings") or {}).get("infill", 0.0)
+        f["infill_s"] = round(float(ic) + float(fi or 0.0), 3)
         f["ground_model"] = rec.report.get("rut", {}).get("ground_model")
         rows.append(f)
         print(json.dumps(f, default=float))
@@ -159,7 +163,7 @@ def main(argv=None) -> int:
           f"{scan['box_mm'][0]:.1f} x {scan['box_mm'][1]:.1f} mm, min-area rectangle "
           f"{scan['min_rect_mm'][0]:.1f} x {scan['min_rect_mm'][1]:.1f} mm")
     print("pair | depressions | deepest max / p99 / coarse (mm) | footprint (mm) | "
-          "unmeasured | verdict | time (s)")
+          "unmeasured | verdict | time (s) | second pass (s)")
     for f in rows:
         fp = f.get("footprint_mm")
         dm = f.get("deepest_max_mm")
@@ -167,7 +171,7 @@ def main(argv=None) -> int:
               + (f"{dm:.1f} / {f['deepest_p99_mm']:.1f} / {f['coarse_max_mm']:.1f}"
                  if dm is not None else "-")
               + f" | {f'{fp[0]:.0f} x {fp[1]:.0f}' if fp else '-'} | {len(f['unmeasured'])} | "
-              f"{f['verdict']} | {f['time_s']}")
+              f"{f['verdict']} | {f['time_s']} | {f['infill_s']}")
     (out / "pothole.json").write_text(json.dumps({"scan": scan, "pairs": rows}, indent=1,
                                                  default=float) + "\n")
     return 0

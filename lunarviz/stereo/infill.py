@@ -10,8 +10,8 @@ region, never passed over in silence.
 1. **Holes**: the share of matched pixels (the caller says which count: the coarse finder
    counts the refined ones) in a box of ``density_frac`` of the image diagonal; a hole is a
    connected region where that share is below ``hole_share`` of the ground's typical share
-   (its mean: real asphalt's refinement converges on about half of a coarse image and a
-   tenth of a full-scale one, a rendered regolith's on nearly all), on the ground the caller
+   (its mean: the refinement converges on far fewer pixels of real asphalt than of a rendered
+   regolith, and fewer at full scale than on a coarse copy), on the ground the caller
    matched (``ground``: the usable surface, so sky, black, saturated and textureless areas
    are never holes), at least ``min_area_frac`` of the image, not touching the image border,
    with a ring around it that lies on that ground and is matched (``min_ring_ground``,
