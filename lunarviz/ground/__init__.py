@@ -1,7 +1,9 @@
 """Ground: the undisturbed surface and the depths below it.
 
 Modules:
-    plane     the robust ground plane fit beside the ruts.
+    plane     the robust ground plane fits (RANSAC; the finder's noise-weighted reference).
+    terrain   the run's one ground model: plane, quadratic or smooth surface, auto-chosen.
+    rocks     what stands on the ground (and the ground's first guess, its envelope).
     measure   rut depths below the ground, soil state and hardness per point.
     profiles  cross-sections of each track (floor depth, width, berms, straightedge).
 """

@@ -8,6 +8,9 @@ is oriented toward the viewpoint (the left camera, at the origin of its frame), 
 
 is positive below the ground (in the rut) and negative above it (on berms).
 
+:func:`reference_plane` is the rut finder's: RANSAC, then total least squares weighted by
+the predicted noise (:func:`weighted_plane`), so the far field does not tilt it.
+
 RANSAC is written here rather than taken from Open3D's ``segment_plane`` because it must be
 reproducible by seed whatever the thread count and cheap on millions of points: hypotheses are
 drawn in one batch and scored on a fixed random subsample; only the winner is scored on every
@@ -199,3 +202,56 @@ def fit_plane(
         n_inliers=int(full.sum()),
         threshold_mm=float(threshold_mm),
     )
+
+
+def mad(v: np.ndarray) -> float:
+    """1.4826 x the median absolute deviation from the median (NaN when empty)."""
+    v = v[np.isfinite(v)]
+    return float(1.4826 * np.median(np.abs(v - np.median(v)))) if v.size else float("nan")
+
+
+def weighted_plane(p: np.ndarray, w: np.ndarray, prev: Plane) -> Plane:
+    """Weighted total least squares plane (weighted centroid, smallest eigenvector of the
+    weighted scatter), normal turned like ``prev``'s (toward the camera)."""
+    w = w / w.sum()
+    c = w @ p
+    q = p - c
+    _, vecs = np.linalg.eigh((q * w[:, None]).T @ q)
+    n = vecs[:, 0]
+    if n @ prev.normal < 0:
+        n = -n
+    d = -float(n @ c)
+    r = q @ n
+    return Plane(n, d, prev.inliers, float(np.sqrt(w @ (r * r))), len(p), prev.threshold_mm)
+
+
+def reference_plane(points_mm: np.ndarray, z_mm: np.ndarray, near: np.ndarray,
+                    threshold_mm: float, rng: np.random.Generator,
+                    max_points: int = 60_000) -> tuple[Plane, np.ndarray, float]:
+    """The reference plane of the coarse pass: RANSAC (:func:`lunarviz.ground.plane.fit_plane`)
+    through the ``near`` points, then two rounds of total least squares weighted by
+    1 / sigma^2 with sigma = a Z^2 (a robust over the near points), the ground = points within
+    3 sigma(Z). Unweighted, the far field (noise ~ Z^2) tilts the plane.
+
+    Returns:
+        (plane, inliers (n,) bool, a) with ``a`` the last noise coefficient (mm / mm^2).
+    """
+    P = points_mm
+    near_idx = np.flatnonzero(near)
+    if len(near_idx) > max_points:  # plenty for a plane; keeps the fit ~0.05 s
+        near_idx = np.sort(rng.choice(near_idx, max_points, replace=False))
+    plane = fit_plane(P[near_idx], threshold_mm=threshold_mm, rng=rng, viewpoint=(0.0, 0.0, 0.0))
+    depth = plane.depth_mm(P)
+    # first noise model sigma(Z) = a Z^2, robust over every near point (the ruts are a
+    # minority), then the ground = points within 3 sigma(Z): a fixed RANSAC threshold that
+    # fits the far field takes in the near ruts, whose depth then counts as "noise"
+    a = mad(depth[near] / z_mm[near] ** 2)
+    inl = near & (np.abs(depth) <= np.maximum(3.0 * a * z_mm**2, 0.5))
+    for _ in range(2):
+        if inl.sum() < 50:
+            break
+        plane = weighted_plane(P[inl], 1.0 / (a * z_mm[inl] ** 2) ** 2, plane)
+        depth = plane.depth_mm(P)
+        a = mad(depth[near] / z_mm[near] ** 2)
+        inl = near & (np.abs(depth) <= np.maximum(3.0 * a * z_mm**2, 0.5))
+    return plane, inl, a
