@@ -36,10 +36,12 @@ EXIT_USAGE = 2
 
 
 class _Parser(argparse.ArgumentParser):
-    """argparse, but usage errors are one line (plus the usage) and exit code 2."""
+    """argparse, but usage errors are one line (plus the usage when arguments are missing or
+    unknown), name the subcommand, and exit with code 2."""
 
     def error(self, message: str):  # noqa: D401
-        self.print_usage(sys.stderr)
+        if not message.startswith("argument "):  # a bad value names its flag: one line
+            self.print_usage(sys.stderr)
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")  # names the subcommand
 
 
@@ -74,7 +76,10 @@ def command_parsers(parser: argparse.ArgumentParser) -> dict[str, argparse.Argum
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the console script; returns the exit code."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args, extra = parser.parse_known_args(argv)
+    if extra:  # the subcommand's parser says it, naming the subcommand and with its usage
+        sub = command_parsers(parser).get(getattr(args, "command", None) or "")
+        (sub or parser).error(f"unrecognized arguments: {' '.join(extra)}")
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING,
         format="%(levelname)s %(name)s: %(message)s",

@@ -40,6 +40,10 @@ class OutputError(LunarvizError):
     """An output file cannot be written (its folder is a file, no permission, disk full)."""
 
 
+class ClusterError(LunarvizError):
+    """The local Dask cluster of ``lunarviz batch`` could not start."""
+
+
 def finite_number(text: str, what: str) -> float:
     """``float(text)``, or an :class:`InputError` naming ``what`` and the text when it is not
     a number or not finite (NaN, inf)."""

@@ -242,6 +242,17 @@ def test_demo_summary_names_the_depression(run_cli, tmp_path, monkeypatch):
     assert "(259x194, 2 tracks, 14 rut segments) in" in out, out  # no depression: as before
 
 
+@pytest.mark.parametrize("argv", [["demo-traverse", "out", "--stations", "abc"],
+                                  ["demo", "out", "--views", "x"],
+                                  ["hardness", "5", "--bogus"]])
+def test_usage_errors_name_the_subcommand(run_cli, argv):
+    """demo-traverse --stations abc said plain 'lunarviz: error:'; the errors raised in a
+    command's run say 'lunarviz demo-traverse: error:'. argparse's now do too."""
+    code, out, err = run_cli(*argv)
+    assert code == 2 and out == ""
+    assert err.strip().splitlines()[-1].startswith(f"lunarviz {argv[0]}: error: "), err
+
+
 # ------------------------------------------------------- item 5: fit-soil for one state
 
 
@@ -301,3 +312,55 @@ def test_paper_model_unchanged_by_per_state_ranges():
 
     again = sm.model_from_dict(fit.model_to_dict(paper))
     assert again.state_calibrated_mm is None and tuple(again.calibrated_depth_mm) == (0.0, 27.5)
+
+
+# ------------------------------------------------------- item 7: a killed batch worker
+
+KILLED_WORKER_SCRIPT = '''
+import os, signal, time
+from lunarviz.batch import runner
+from lunarviz.progress import bar
+
+def task():
+    runner.session_task("/nonexistent-traverse", "s")  # a batch's task (refused: no session)
+    with bar(1, "x"):  # the bar reconstruct opens in every task
+        pass
+    return os.getpid()
+
+if __name__ == "__main__":
+    client, cluster = runner._connect(None, 1, None, 1, 10.0)  # lunarviz batch's cluster
+    try:
+        pid = client.submit(task, pure=False).result()
+        os.kill(pid, signal.SIGKILL)
+        new, deadline = pid, time.monotonic() + 90
+        while new == pid and time.monotonic() < deadline:  # the nanny starts another
+            try:
+                new = client.submit(os.getpid, pure=False).result(timeout=5)
+            except Exception:
+                time.sleep(0.2)
+        print("restarted" if new != pid else "not restarted", flush=True)
+    finally:
+        client.close()
+        cluster.close()
+'''
+
+
+def test_killed_batch_worker_leaks_nothing(tmp_path):
+    """A batch whose worker was SIGKILLed ended with Python's 'resource_tracker: There appear to
+    be 1 leaked semaphore objects' (tqdm's multiprocessing lock, made by the first progress
+    bar of the killed worker). The real cluster of lunarviz batch, in a process of its own:
+    the tracker speaks when that process ends."""
+    import os
+    import subprocess
+    import sys
+
+    script = tmp_path / "killed_worker.py"
+    script.write_text(KILLED_WORKER_SCRIPT)
+    env = {k: v for k, v in os.environ.items() if k != "LUNARVIZ_PROGRESS"}
+    r = subprocess.run([sys.executable, str(script)], capture_output=True, text=True,
+                       timeout=180, env=env, cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.strip() == "restarted", r.stdout + r.stderr
+    assert "leaked" not in r.stderr and "resource_tracker" not in r.stderr, r.stderr
+    assert r.stderr.strip() == "", r.stderr  # nothing printed at all
+

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from .. import __version__
-from ..errors import InputError, LunarvizError, OutputError
+from ..errors import ClusterError, InputError, LunarvizError, OutputError
 from . import STATUS_FILE
 from .traverse import (  # noqa: F401 - the stations' names, imported from here too
     POSE_COLUMNS,
@@ -97,6 +97,23 @@ def _verdict_reason(report: dict) -> str:
     return f"verdict failed: {reasons or 'no reason given'}"
 
 
+def _no_process_locks() -> None:
+    """Keep tqdm from taking a multiprocessing lock in this worker.
+
+    tqdm's first bar (reconstruct's, even disabled) creates a multiprocessing RLock: in a
+    spawned worker a named semaphore, registered with the resource tracker the cluster's
+    processes share. A worker killed (SIGKILL, out of memory) never unregisters it, and when
+    the batch ends Python prints "resource_tracker: There appear to be 1 leaked semaphore
+    objects to clean up at shutdown". A worker runs one task at a time with its bars off
+    (``LUNARVIZ_PROGRESS=0``): tqdm's thread lock serves, as tqdm itself falls back to it
+    where multiprocessing locks are missing.
+    """
+    from tqdm.std import TqdmDefaultWriteLock
+
+    if not hasattr(TqdmDefaultWriteLock, "mp_lock"):
+        TqdmDefaultWriteLock.mp_lock = None
+
+
 def session_task(traverse_dir: str, rel: str, force: bool = False,
                  failed_fingerprint: str = "", station: Station | None = None) -> dict:
     """Reconstruct one session in a worker; a small dict, never arrays.
@@ -113,6 +130,7 @@ def session_task(traverse_dir: str, rel: str, force: bool = False,
     import cv2
 
     cv2.setNumThreads(1)  # one thread per worker process (OMP_NUM_THREADS is set by the nanny)
+    _no_process_locks()
     from ..output import REPORT, read_output
     from ..reconstruct import fingerprint, is_fresh, reconstruct, resolve_config, session_config
     from ..session import open_session
@@ -211,11 +229,16 @@ def _connect(scheduler: str | None, workers: int | None, memory_limit, retries: 
                              f"1500MB)") from None
     with warnings.catch_warnings():  # 8787 taken: Dask picks a free port; the link names it
         warnings.filterwarnings("ignore", message=r"Port \d+ is already in use")
-        cluster = LocalCluster(n_workers=n, processes=True, threads_per_worker=1,
-                               memory_limit="auto" if memory_limit is None else memory_limit,
-                               env=dict(WORKER_ENV),
-                               scheduler_kwargs={"allowed_failures": retries},
-                               silence_logs=logging.ERROR)  # not every cancelled task at Ctrl-C
+        try:
+            cluster = LocalCluster(n_workers=n, processes=True, threads_per_worker=1,
+                                   memory_limit="auto" if memory_limit is None else memory_limit,
+                                   env=dict(WORKER_ENV),
+                                   scheduler_kwargs={"allowed_failures": retries},
+                                   silence_logs=logging.ERROR)  # not each cancelled task
+        except (RuntimeError, OSError, TimeoutError) as e:  # a worker died while starting
+            raise ClusterError(f"local cluster of {n} worker(s): could not start "
+                               f"({_one_line(e)}; a worker process killed or out of memory "
+                               "while starting?)") from None
     return Client(cluster, set_as_default=False), cluster
 
 
