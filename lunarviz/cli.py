@@ -29,6 +29,7 @@ COMMAND_MODULES = (
     "fit_soil",
     "export_cloud",
     "profile",
+    "section",
     "batch",
 )
 
