@@ -349,6 +349,54 @@ def session_config(session: Session, overrides: dict | None = None) -> Reconstru
     return cfg
 
 
+def made_with(session: Session, cfg: ReconstructConfig) -> dict:
+    """The settings ``cfg`` (resolved) has that the session's own configuration (defaults <
+    session.toml, resolved) has not: the flags a reconstruction was made with (``{"method":
+    "sparse"}`` for ``--method sparse``), top-level keys with their JSON values. report.json
+    records it beside the fingerprint (``made_with``), so that :func:`output_config` can give
+    every reader the configuration the outputs were made with."""
+    own = resolve_config(session, session_config(session)).as_dict()
+    return {k: v for k, v in cfg.as_dict().items() if own.get(k) != v}
+
+
+def output_config(session: Session) -> ReconstructConfig:
+    """The configuration the session's outputs were made with: the session's own (resolved)
+    overlaid with report.json's ``made_with``; the session's own when there is no readable
+    report or it records nothing. Readers check freshness with it (``fingerprint(session,
+    output_config(session))``), so outputs made with flags are fresh for them, and whoever
+    redoes a stale reconstruction for a reader (``lunarviz serve``, ``lunarviz batch``) redoes
+    it with the settings it was made with. After a change to session.toml the recorded flags
+    still apply, on top of the new file."""
+    cfg = resolve_config(session, session_config(session))
+    made = (read_output(session, cloud=False).report or {}).get("made_with")
+    if isinstance(made, dict) and made:
+        try:
+            cfg = config_from_dict(made, cfg, source=f"{session.output / REPORT} (made_with)")
+        except SessionError as e:  # a key this version no longer has: the session's own
+            log.warning("%s", e)
+    return cfg
+
+
+# the flags of ``lunarviz reconstruct`` that set a configuration key
+RECONSTRUCT_FLAGS = {"method": "--method", "weak": "--weak", "baseline_mm": "--baseline-mm",
+                     "seed": "--seed"}
+
+
+def made_with_text(made: dict) -> str:
+    """``made_with`` as the command line that makes it: ``--method sparse --weak``; other keys
+    (set through the Python API) as ``key=value``. "" for none."""
+    parts = []
+    for k, v in made.items():
+        flag = RECONSTRUCT_FLAGS.get(k)
+        if flag is None:
+            parts.append(f"{k}={json.dumps(v)}")
+        elif isinstance(v, bool):
+            parts.append(flag if v else f"{k}=false")
+        else:
+            parts.append(f"{flag} {v}")
+    return " ".join(parts)
+
+
 # --------------------------------------------------------------------------- pipeline
 
 
@@ -945,6 +993,7 @@ def _report(session, cfg, fp, rect, rs: _Ruts, m, tri, pts, in_rut, ground, plan
     rep = {
         "lunarviz_version": __version__,
         "fingerprint": fp,
+        "made_with": made_with(session, cfg),  # the settings beyond the session's own
         "session": str(session.root),
         "method": cfg.method,
         "metric": bool(rect.metric),

@@ -364,3 +364,79 @@ def test_killed_batch_worker_leaks_nothing(tmp_path):
     assert "leaked" not in r.stderr and "resource_tracker" not in r.stderr, r.stderr
     assert r.stderr.strip() == "", r.stderr  # nothing printed at all
 
+
+# ------------------------------------------------------------- item 1: flags forgotten
+
+
+class _NoServe:
+    """Stands in for the viewer app: serve reaches it, nothing listens."""
+
+    served: list = []
+
+    def __init__(self, data, host="127.0.0.1", port=8080, **kw):
+        self.data, self.url = data, f"http://{host}:{port}"
+
+    def start(self):
+        _NoServe.served.append(self.data)
+        return self
+
+    def serve_forever(self):
+        return None
+
+
+def _report(session_dir):
+    return json.loads((session_dir / "output" / "report.json").read_text())
+
+
+def test_outputs_made_with_flags_are_kept_by_every_reader(run_cli, tmp_path, monkeypatch):
+    """After 'reconstruct S --method sparse', profile said 'outputs missing or stale' and
+    serve silently redid a dense reconstruction over the sparse one. report.json now records
+    made_with; profile, serve and batch read the outputs with it; serve says when it must
+    redo a stale result and redoes it as it was made; reconstruct without the flag says it
+    replaces the result."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parent / "robustness"))
+    import inputs  # noqa: E402  (tests/robustness/inputs.py: the tiny calibrated session)
+
+    from lunarviz.batch.runner import session_task
+    from lunarviz.reconstruct import fingerprint, is_fresh, made_with_text, output_config
+    from lunarviz.session import open_session
+    from lunarviz.viewer import app as viewer_app
+
+    s = inputs.tiny_session(tmp_path / "trav" / "s")
+    code, out, err = run_cli("reconstruct", s, "--method", "sparse")
+    assert code == 0, err
+    rep = _report(s)
+    assert rep["method"] == "sparse" and rep["made_with"] == {"method": "sparse"}
+    assert made_with_text(rep["made_with"]) == "--method sparse"
+    cfg = output_config(open_session(s))
+    assert cfg.method == "sparse" and is_fresh(open_session(s), fingerprint(open_session(s), cfg))
+    mtime = (s / "output" / "report.json").stat().st_mtime_ns
+    # profile reads them (the tiny session has no rut: the error is about the rut, not 'stale')
+    code, _, err = run_cli("profile", s, "--rut", "1", "--at", "0")
+    assert code == 2 and "stale" not in err and "no such rut" in err, err
+    # batch skips them as fresh (in-process: the task a worker runs); not redone
+    res = session_task(str(tmp_path / "trav"), "s")
+    assert res["status"] != "done" and res["fingerprint"] == rep["fingerprint"], res
+    assert (s / "output" / "report.json").stat().st_mtime_ns == mtime
+    # serve opens them as they are: nothing said, nothing redone
+    monkeypatch.setattr(viewer_app, "ViewerApp", _NoServe)
+    code, out, err = run_cli("serve", s, "--port", "0")
+    assert code == 0 and "reconstructing" not in err, err
+    assert (s / "output" / "report.json").stat().st_mtime_ns == mtime
+    # session.toml edited: stale; serve says so and redoes it sparse, as it was made
+    (s / "session.toml").write_text("# a comment changes the file's digest\n")
+    code, out, err = run_cli("serve", s, "--port", "0")
+    assert code == 0, err
+    assert "out of date" in err and "reconstructing it with --method sparse, as it was made" \
+        in err, err
+    rep2 = _report(s)
+    assert rep2["method"] == "sparse" and rep2["made_with"] == {"method": "sparse"}
+    assert rep2["fingerprint"] != rep["fingerprint"]
+    # a plain reconstruct replaces it with the session's own settings, and says so
+    code, out, err = run_cli("reconstruct", s)
+    assert code == 0
+    assert "was made with --method sparse: replacing it with the session's own settings" in err
+    assert _report(s)["method"] == "dense" and _report(s)["made_with"] == {}

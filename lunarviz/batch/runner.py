@@ -132,7 +132,7 @@ def session_task(traverse_dir: str, rel: str, force: bool = False,
     cv2.setNumThreads(1)  # one thread per worker process (OMP_NUM_THREADS is set by the nanny)
     _no_process_locks()
     from ..output import REPORT, read_output
-    from ..reconstruct import fingerprint, is_fresh, reconstruct, resolve_config, session_config
+    from ..reconstruct import fingerprint, is_fresh, output_config, reconstruct
     from ..session import open_session
 
     t0 = time.perf_counter()
@@ -140,8 +140,8 @@ def session_task(traverse_dir: str, rel: str, force: bool = False,
            "input_error": False, "wall_s": 0.0, "pid": os.getpid()}
     try:
         session = open_session(Path(traverse_dir) / rel)
-        cfg = session_config(session)
-        fp = out["fingerprint"] = fingerprint(session, resolve_config(session, cfg))
+        cfg = output_config(session)  # outputs made with flags are fresh, and redone with them
+        fp = out["fingerprint"] = fingerprint(session, cfg)
         if not force and failed_fingerprint and failed_fingerprint == fp:
             out.update(error="", input_error=True, status="failed", cached=True)
             return out

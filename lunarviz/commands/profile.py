@@ -43,17 +43,18 @@ def run(args) -> int:
     from .. import atomic
     from ..ground.profiles import rut_profiles, section_png, section_text
     from ..output import CLOUD, GROUND, REPORT, RUTS, read_output
-    from ..reconstruct import fingerprint, is_fresh, resolve_config, session_config
+    from ..reconstruct import fingerprint, is_fresh, made_with, made_with_text, output_config
     from ..session import open_session
     from ..soil.model import load_model
 
     if args.png:  # before any work: a missing folder is an error unless --parents
         output_file(args.png, args.parents, "--png")
     session = open_session(args.session)
-    cfg = resolve_config(session, session_config(session))
+    cfg = output_config(session)  # what the outputs were made with (--method sparse, ...)
     if not is_fresh(session, fingerprint(session, cfg)):
+        flags = made_with_text(made_with(session, cfg))
         raise SessionError(f"{session.output}: outputs missing or stale: run 'lunarviz "
-                           f"reconstruct {args.session}' first")
+                           f"reconstruct {args.session}{' ' + flags if flags else ''}' first")
     out = read_output(session, need=(CLOUD, GROUND, REPORT))
     if out.ruts is None:
         out.check(RUTS)

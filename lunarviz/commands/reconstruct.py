@@ -62,6 +62,7 @@ def run(args) -> int:
     session = open_session(args.session)
     cfg = session_config(session, {"method": args.method, "weak": args.weak,
                                    "baseline_mm": args.baseline_mm, "seed": args.seed})
+    _say_if_replacing(session, cfg)
     rec = reconstruct(session, cfg, write=True, force=args.force)
     r = rec.report
     if r.get("skipped"):
@@ -77,6 +78,22 @@ def run(args) -> int:
     status, line = verdict_line(r)
     (sys.stdout if status == "ok" else sys.stderr).write(line + "\n")
     return EXIT_NOT_OK if args.strict and status != "ok" else 0
+
+
+def _say_if_replacing(session, cfg) -> None:
+    """One line on stderr when fresh outputs made with other settings are about to be
+    replaced (``reconstruct S`` after ``reconstruct S --method sparse``): flags are not kept
+    from run to run, but a result is not replaced without a word."""
+    from ..reconstruct import (fingerprint, is_fresh, made_with, made_with_text,
+                               output_config, resolve_config)
+
+    old, new = output_config(session), resolve_config(session, cfg)
+    if old.as_dict() == new.as_dict() or not is_fresh(session, fingerprint(session, old)):
+        return
+    was = made_with_text(made_with(session, old)) or "the session's own settings"
+    now = made_with_text(made_with(session, new)) or "the session's own settings"
+    sys.stderr.write(f"lunarviz reconstruct: {session.output} was made with {was}: "
+                     f"replacing it with {now}\n")
 
 
 def summary_line(output, metric: bool, r: dict) -> str:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from .argtypes import integer
 
@@ -47,6 +48,7 @@ def run(args) -> int:
     if is_traverse_dir(args.input):  # a traverse folder: the station map (viewer/traverse.py)
         return _serve_traverse(args)
     mmap_large_buffers()  # before loading: keeps the long-lived server's heap compact
+    _say_if_reconstructing(args.input)
     data = open_any(args.input, units=args.units)
     app = ViewerApp(data, host=args.host, port=args.port).start()
     sys.stdout.write(f"lunarviz serve: {data.source} ({len(data)} points) at {app.url} "
@@ -68,3 +70,36 @@ def _serve_traverse(args) -> int:
     sys.stdout.flush()
     viewer.serve_forever()
     return 0
+
+
+def _say_if_reconstructing(path) -> None:
+    """One line on stderr before a session is reconstructed for the viewer: a stale result is
+    redone with the settings it was made with (report.json's ``made_with``: ``--method
+    sparse`` stays sparse), never silently and never with other settings."""
+    from ..errors import LunarvizError
+    from ..output import REPORT
+    from ..reconstruct import fingerprint, is_fresh, made_with, made_with_text, output_config
+    from ..session import open_session
+
+    if path is None:
+        from ..scenes.demo import bundled_demo_path
+
+        path = bundled_demo_path()
+    if not Path(path).is_dir():
+        return
+    try:
+        session = open_session(path)
+        cfg = output_config(session)
+        if is_fresh(session, fingerprint(session, cfg)):
+            return
+        flags = made_with_text(made_with(session, cfg))
+    except LunarvizError:  # open_any says what is wrong
+        return
+    how = f"with {flags}, as it was made" if flags else "with the session's own settings"
+    if (session.output / REPORT).is_file():
+        what = (f"{session.output}: out of date (its inputs, session.toml or lunarviz changed "
+                f"since it was made, or a file is missing): reconstructing it {how}")
+    else:
+        what = f"{session.root}: not reconstructed yet: reconstructing it {how}"
+    sys.stderr.write(f"lunarviz serve: {what}\n")
+    sys.stderr.flush()

@@ -470,9 +470,9 @@ def load_session_output(session, model: SoilModel | None = None) -> ViewerData:
            if "red" in ply else np.full((n, 3), 170, np.uint8))
     cfg = {}
     try:
-        from ..reconstruct import session_config
+        from ..reconstruct import output_config
 
-        c = session_config(session)
+        c = output_config(session)  # the settings the outputs were made with
         cfg = {"radius_mm": c.radius_mm, "n_neighbours": c.n_neighbours, "seed": c.seed}
     except Exception as e:  # the session's own parameters are a nicety, not a requirement
         log.info("session parameters not read: %s", e)
@@ -515,15 +515,16 @@ def _state_columns(ply: dict, model: SoilModel) -> dict | None:
 
 def open_session_data(path: str | Path, reconstruct_if_stale: bool = True) -> ViewerData:
     """Open a session folder for viewing, reconstructing first when output/ is missing or
-    stale (progress bars on stderr)."""
+    stale (progress bars on stderr), with the settings the outputs were made with
+    (:func:`lunarviz.reconstruct.output_config`: a ``--method sparse`` result stays sparse)."""
     from ..session import open_session
 
     session = open_session(path)
     model = None
     if reconstruct_if_stale:
-        from ..reconstruct import reconstruct, session_config
+        from ..reconstruct import output_config, reconstruct
 
-        cfg = session_config(session)
+        cfg = output_config(session)
         reconstruct(session, cfg, write=True)  # skips (reads back) when fresh
         model = load_model(cfg.soil_model)
     return load_session_output(session, model=model)

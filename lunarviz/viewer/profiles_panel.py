@@ -49,10 +49,10 @@ def profile_step_mm(data: ViewerData) -> float:
     try:
         src = Path(data.source)
         if src.is_dir():
-            from ..reconstruct import session_config
+            from ..reconstruct import output_config
             from ..session import open_session
 
-            return float(session_config(open_session(src)).profile_step_mm)
+            return float(output_config(open_session(src)).profile_step_mm)
     except Exception as e:  # a nicety: the default serves
         log.info("profile step not read from %s: %s", data.source, e)
     return DEFAULT_STEP_MM
