@@ -82,11 +82,12 @@ def run(args) -> int:
     if out.resolve() == ply.resolve():
         raise InputError(f"{out}: is the source cloud; name another file with -o")
     out.parent.mkdir(parents=True, exist_ok=True)
-    how = f"lunarviz {__version__} export-cloud --format {fmt}"
+    how = f"lunarviz {__version__} export-cloud"
     if fmt == "ply":
         cloud_io.export_cloud(ply, out, args.flavour, comment=f"{how} --flavour {args.flavour}")
     else:
-        _export_las(ply, out, session, args.frame, fmt == "laz", how)
+        _export_las(ply, out, session, args.frame, fmt == "laz",
+                    f"{how} --format {fmt} --frame {args.frame}")
     sys.stdout.write(f"{out}\n")
     return 0
 
