@@ -232,3 +232,29 @@ def rover_pose(report: dict | None, rig) -> tuple[str, tuple[np.ndarray, np.ndar
                            f"calibration puts it at {np.round(t, 2).tolist()} mm (reconstruct "
                            f"the session again)")
     return str(rf["frame"]), (R, t)
+
+
+def session_rover_pose(session, report: dict | None = None):
+    """:func:`rover_pose` of a :class:`lunarviz.session.Session`: its report.json's
+    ``rover_frame`` (``report``, or read from its output folder) and its rig (the calibration
+    file's, else its rover products' label models); None when the session knows no rover
+    frame. The rig is loaded only when report.json has a rover frame.
+
+    Raises:
+        SessionError, CalibrationError: as :func:`rover_pose`, or the rig cannot be loaded.
+    """
+    if report is None:
+        from .output import read_output
+
+        report = read_output(session, cloud=False).report
+    if not ((report or {}).get("rover_frame") or {}).get("frame"):
+        return None
+    from .calibration.importer import load_calibration
+    from .rover_frame import rig_from_products
+
+    size = session.left_size()
+    if session.calibration is not None:
+        rig = load_calibration(session.calibration, size)
+    else:
+        rig = rig_from_products(session.left, session.right, size)[0]
+    return rover_pose(report, rig)

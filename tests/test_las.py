@@ -16,7 +16,6 @@ import pytest
 
 from lunarviz import cloud_io, las_io
 from lunarviz.calibration.rig import StereoRig
-from lunarviz.commands import export_cloud
 from lunarviz.errors import SessionError
 from lunarviz.viewer import exports
 from lunarviz.viewer.synthetic import synthetic_rut
@@ -177,7 +176,10 @@ def test_the_rover_frame_is_used_when_the_session_knows_it(scene, tmp_path, run_
     rig = _rover_rig()
     report = {"metric": True, "rover_frame": rover_frame.rover_figures(rig, d.plane, ())}
     s = _session(tmp_path / "s", d, report)
-    monkeypatch.setattr(export_cloud, "_session_rig", lambda session: rig)
+    # the session's rig (its calibration file's or its products' models: none for two PNGs)
+    # is this one
+    real = las_io.rover_pose
+    monkeypatch.setattr(las_io, "rover_pose", lambda rep, _rig: real(rep, rig))
     code, out, err = run_cli("export-cloud", s, "--format", "laz")
     assert code == 0, err
     dst = s / "output" / "exports" / "cloud.laz"
@@ -276,3 +278,28 @@ def test_cloudcompare_opens_the_las_and_laz(scene, tmp_path, suffix):
         assert k in got, (k, list(got))
         np.testing.assert_allclose(got[k], cols[k].astype(np.float64), rtol=1e-6, atol=1e-9,
                                    equal_nan=True, err_msg=k)
+
+
+def test_the_viewer_buttons_write_las_and_laz(scene, tmp_path, monkeypatch):
+    import dataclasses
+
+    rover_frame = pytest.importorskip("lunarviz.rover_frame")
+    from lunarviz.viewer.app import ViewerApp
+
+    d = scene.data
+    cols = exports.cloud_columns(d)
+    app = ViewerApp(dataclasses.replace(d, exports_dir=tmp_path / "exp"))
+    for suffix in ("las", "laz"):
+        p = app.export(f"cloud_{suffix}", [])
+        assert p == tmp_path / "exp" / f"cloud.{suffix}"
+        _check_laspy(p, cols)
+        assert las_io.read_record(p)["states"]["5"] == "natural+relatively_compacted"
+    # opened from a session that knows its rover frame: the export is in that frame
+    rig = _rover_rig()
+    s = _session(tmp_path / "s", d, {"metric": True,
+                                     "rover_frame": rover_frame.rover_figures(rig, d.plane, ())})
+    real = las_io.rover_pose
+    monkeypatch.setattr(las_io, "rover_pose", lambda rep, _rig: real(rep, rig))
+    p, frame = exports.write_cloud_las(dataclasses.replace(d, source=str(s)), tmp_path / "r.las")
+    assert frame == "ROVER_NAV_FRAME"
+    _check_laspy(p, cols, *rover_frame.left_to_rover(rig))

@@ -115,9 +115,7 @@ def _export_las(ply: Path, out: Path, session, frame: str, compress: bool, how: 
                                   for k, v in cols.items()})
     pose = None
     if frame != "camera":
-        rig = _session_rig(session) if session is not None and report and \
-            (report.get("rover_frame") or {}).get("frame") else None
-        pose = las_io.rover_pose(report, rig)
+        pose = las_io.session_rover_pose(session, report) if session is not None else None
         if pose is None and frame == "rover":
             raise SessionError(f"{ply}: the session knows no rover frame (its report.json has "
                                "no rover_frame: no camera models); use --frame camera")
@@ -126,13 +124,3 @@ def _export_las(ply: Path, out: Path, session, frame: str, compress: bool, how: 
                      comments=list(rec.comments) + [how],
                      software=f"lunarviz {__version__} export-cloud")
 
-
-def _session_rig(session):
-    """The session's rig (its calibration file's, else its rover products' label models)."""
-    from ..calibration.importer import load_calibration
-    from ..rover_frame import rig_from_products
-
-    size = session.left_size()
-    if session.calibration is not None:
-        return load_calibration(session.calibration, size)
-    return rig_from_products(session.left, session.right, size)[0]

@@ -351,6 +351,8 @@ class ViewerApp:
                 flavour = "lunarviz" if kind == "cloud" else "cloudcompare"
                 name = exports.CLOUD_EXPORT_NAMES[flavour]
                 return exports.write_cloud_ply(self.data, out / name, flavour)
+            if kind in ("cloud_las", "cloud_laz"):  # the rover frame when the session knows it
+                return exports.write_cloud_las(self.data, out / f"cloud.{kind[-3:]}")[0]
             if kind == "points":
                 return exports.write_points_csv(self.data, out / POINTS_CSV)
             if kind == "samples":
@@ -493,6 +495,8 @@ class ClientView:
         with g.add_folder("Export"):
             self.gui_exp_cloud = g.add_button("Cloud PLY (all attributes)")
             self.gui_exp_cc = g.add_button("Cloud PLY for CloudCompare (scalar_ names)")
+            self.gui_exp_las = g.add_button("Export LAS")
+            self.gui_exp_laz = g.add_button("Export LAZ")
             self.gui_exp_points = g.add_button("Points CSV")
             self.gui_exp_samples = g.add_button("Samples CSV")
             self.gui_export = g.add_markdown(
@@ -511,6 +515,8 @@ class ClientView:
         self.gui_hist_q.on_update(lambda _: self._update_histogram())
         self.gui_exp_cloud.on_click(lambda _: self.export("cloud"))
         self.gui_exp_cc.on_click(lambda _: self.export("cloud_cloudcompare"))
+        self.gui_exp_las.on_click(lambda _: self.export("cloud_las"))
+        self.gui_exp_laz.on_click(lambda _: self.export("cloud_laz"))
         self.gui_exp_points.on_click(lambda _: self.export("points"))
         self.gui_exp_samples.on_click(lambda _: self.export("samples"))
         self.set_overlay(self.overlay)

@@ -1,5 +1,6 @@
 """Exports from the viewer: cloud PLY with every attribute (lunarviz or CloudCompare names),
-points CSV, samples CSV.
+LAS / LAZ (:mod:`lunarviz.las_io`, in the rover frame when the session knows it), points CSV,
+samples CSV.
 
 All files go through :mod:`lunarviz.cloud_io` (atomic writes) into ``session/output/exports/``;
 the layouts are the pipeline's (``cloud.ply`` and ``points.csv`` of :mod:`lunarviz.output`),
@@ -15,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import __version__, cloud_io
+from .. import __version__, cloud_io, las_io
 from ..output import CLOUD, condition_codes, csv_formats, in_rut_code
 from .confidence import state_columns
 from .data import ViewerData
@@ -71,6 +72,25 @@ def write_cloud_ply(data: ViewerData, path: str | Path, flavour: str = "lunarviz
     comments += [f"state {i} {name}" for i, name in enumerate(data.model.code_names)]
     comments.append("state -1 invalid")
     return cloud_io.write_cloud(path, cloud_columns(data), comments, flavour)
+
+
+def write_cloud_las(data: ViewerData, path: str | Path) -> tuple[Path, str]:
+    """LAS / LAZ (by the suffix) of every per-point attribute (:func:`lunarviz.las_io.write_las`),
+    in the rover frame when the data comes from a session that knows it
+    (:func:`lunarviz.las_io.session_rover_pose`), else the left-camera frame; returns (path,
+    the frame written)."""
+    pose = None
+    if Path(data.source).is_dir():
+        from ..session import open_session
+
+        pose = las_io.session_rover_pose(open_session(data.source))
+    frame = pose[0] if pose else "camera"
+    how = f"lunarviz {__version__} serve export"
+    las_io.write_las(path, cloud_columns(data), frame=frame,
+                     left_to_frame=pose[1] if pose else None,
+                     state_names=dict(enumerate(data.model.code_names)) | {-1: "invalid"},
+                     comments=[f"{how} of {data.source}"], software=how)
+    return Path(path), frame
 
 
 def write_points_csv(data: ViewerData, path: str | Path) -> Path:
