@@ -149,7 +149,7 @@ def write_las(path: str | Path, columns: dict[str, np.ndarray], *, compress: boo
     header.scales = np.full(3, SCALE_M)
     header.offsets = np.floor(m.min(axis=0))
     header.system_identifier = ("lunarviz left-camera frame" if frame == "camera"
-                                else f"lunarviz rover {frame}")[:32]
+                                else f"lunarviz rover {frame.split()[0]}")[:32]
     header.generating_software = (software or f"lunarviz {__version__}")[:32]
     extras = [k for k in columns if k not in _POSITION and k != "comments"]
     types = {k: extra_dim(k, columns[k]) for k in extras}
