@@ -440,3 +440,74 @@ def test_outputs_made_with_flags_are_kept_by_every_reader(run_cli, tmp_path, mon
     assert code == 0
     assert "was made with --method sparse: replacing it with the session's own settings" in err
     assert _report(s)["method"] == "dense" and _report(s)["made_with"] == {}
+
+
+# ------------------------------------------------- item 3: a profile with no numbers
+
+
+def _ground(n=20000, seed=0, half=400.0, length=1000.0, depth_at=None):
+    """Points on the plane z = 0 (normal +z, travel along +y), depth below it from
+    ``depth_at(x, y)`` (mm), exact (no noise)."""
+    rng = np.random.default_rng(seed)
+    x, y = rng.uniform(-half, half, n), rng.uniform(-100.0, length + 100.0, n)
+    d = np.zeros(n) if depth_at is None else depth_at(x, y)
+    return np.column_stack([x, y, -d]), d
+
+
+def test_profile_sections_say_why_they_have_no_floor():
+    """'profile S --rut 3 --at 0' on a reported crater printed 'floor depth - +- - mm' and a
+    JSON of nulls. A section without a floor depth now says why; one with a floor has the
+    truth's depth and no reason."""
+    from lunarviz.ground.plane import Plane
+    from lunarviz.ground.profiles import RutLine, rut_profiles, section_text
+
+    plane = Plane(np.array([0.0, 0.0, 1.0]), 0.0, None, 0.0, 0, 0.0)
+    line = np.array([[0.0, 0.0, 0.0], [0.0, 1000.0, 0.0]])
+
+    def one(pts, depth, rut, ids=None):
+        ids = np.full(len(pts), rut.id) if ids is None else ids
+        (pr,) = rut_profiles(pts, depth, np.full(len(pts), 0.1), ids, plane, [rut], 50.0,
+                             states=False)
+        return pr.sections[len(pr.sections) // 2]
+
+    # a track 150 mm wide and 8 mm deep: its floor, no reason
+    pts, d = _ground(depth_at=lambda x, y: np.where(np.abs(x) < 75, 8.0, 0.0))
+    sec = one(pts, d, RutLine(1, "track", line, 150.0))
+    assert sec.floor_depth_mm == pytest.approx(8.0, abs=1e-6) and sec.no_floor == ""
+    assert sec.as_dict()["no_floor"] is None
+    # a crater 1.2 m across, 20 mm deep: no half-depth crossing within the section
+    pts, d = _ground(depth_at=lambda x, y: np.clip(20.0 * (1 - (x**2 + (y - 500) ** 2)
+                                                           / 600.0**2), 0, None))
+    crater = RutLine(3, "depression", np.array([[0.0, 500.0, 0.0]]), float("nan"))
+    sec = one(pts, d, crater)
+    assert not np.isfinite(sec.floor_depth_mm)
+    assert sec.no_floor.startswith("rut 3 is a depression, not a track") \
+        and "does not rise back to half its depth" in sec.no_floor, sec.no_floor
+    text = section_text(sec)
+    assert "floor depth - +- - mm" in text and f"no floor depth: {sec.no_floor}" in text
+    assert sec.as_dict()["no_floor"] == sec.no_floor
+    # flat ground: nothing below the plane
+    pts, d = _ground()
+    sec = one(pts, d, RutLine(2, "track", line, 150.0))
+    assert "nothing below the ground" in sec.no_floor, sec.no_floor
+    # a rut of 5 points: too few
+    pts, d = _ground(n=5)
+    (pr,) = rut_profiles(pts, d, np.full(5, 0.1), np.ones(5, int), plane,
+                         [RutLine(4, "track", line, 150.0)], 50.0, states=False)
+    assert all(s.no_floor.startswith("only") and "points in the section (10 needed)"
+               in s.no_floor for s in pr.sections)
+
+
+def test_viewer_profile_panel_says_why():
+    from lunarviz.ground.profiles import RutProfile, Section
+    from lunarviz.viewer.profiles_panel import _section_markdown
+    from lunarviz.viewer.synthetic import synthetic_rut
+
+    nan3 = np.full(3, np.nan)
+    sec = Section(3, 25.0, np.zeros(3), np.array([0, 1.0, 0]), np.array([1.0, 0, 0]), 0.0,
+                  nan3, np.zeros(3, int), nan3, nan3, 4, no_floor="only 4 points in the "
+                  "section (10 needed)")
+    md = _section_markdown(RutProfile(3, "depression", 50.0, 50.0, (sec,)), sec, 25.0,
+                           synthetic_rut(200, seed=1).data)
+    assert "floor depth: **n/a ± n/a mm**" in md
+    assert "no floor depth: only 4 points in the section (10 needed)" in md

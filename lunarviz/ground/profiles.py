@@ -95,6 +95,9 @@ class Section:
         state_p: (k,) probability of each state of the soil model (None: not computed).
         state_most_probable: index of the most probable state (-1 none).
         state_probability: its probability.
+        no_floor: why the section has no floor depth ("" when it has one): too few points,
+            no bin below the ground, a profile that does not come back to half depth within
+            the section (wider than it, or not a track), ...
     """
 
     rut: int
@@ -122,6 +125,7 @@ class Section:
     state_p: np.ndarray | None = None
     state_most_probable: int = -1
     state_probability: float = math.nan
+    no_floor: str = ""
 
     def hull_mm(self) -> np.ndarray:
         """(b,) elevation of the straight edge (the profile's upper hull) at every bin."""
@@ -145,6 +149,7 @@ class Section:
             "straightedge_depth_mm": _r(self.straightedge_depth_mm, 3),
             "straightedge_offset_mm": _r(self.straightedge_offset_mm, 1),
             "rims_mm": [[_r(v, 3) for v in rim] for rim in self.rims_mm],
+            "no_floor": self.no_floor or None,
             "state": None,
             "bins": {"offset_mm": [_r(v, 1) for v in self.offset_mm],
                      "count": [int(v) for v in self.count],
@@ -308,7 +313,8 @@ def _measure_section(t, e, sig, edges, centres, berm_reach_mm: float, floor_frac
     out = {"count": count, "elevation_mm": med, "sigma_mm": sd}
     ok = np.isfinite(med)
     if ok.sum() < 5:
-        return out
+        return {**out, "no_floor": f"only {int(ok.sum())} of the {len(centres)} bins across "
+                                   "the section have points (5 needed)"}
     # the profile with empty bins filled (linear) for the crossings; the deepest bin near
     # the middle (within the central half of the section)
     lo_i, hi_i = np.flatnonzero(ok)[[0, -1]]
@@ -323,10 +329,13 @@ def _measure_section(t, e, sig, edges, centres, berm_reach_mm: float, floor_frac
     wts = np.convolve(fe.astype(float), np.ones(3) / 3, "same")
     sm = np.where(mid & fe & (wts > 0.99), sm, np.inf)
     if not np.isfinite(sm).any():
-        return out
+        return {**out, "no_floor": "no three neighbouring bins with points in the middle half "
+                                   "of the section"}
     i0 = int(np.argmin(sm))
     if not np.isfinite(ef[i0]) or ef[i0] >= 0:
-        return out
+        low = f" (its lowest part is {ef[i0]:+.2f} mm from the plane)" if np.isfinite(ef[i0]) \
+            else ""
+        return {**out, "no_floor": f"nothing below the ground in the middle of the section{low}"}
     floor = -float(sm[i0])
     fl_lo = fl_hi = math.nan
     lo = hi = math.nan
@@ -345,8 +354,16 @@ def _measure_section(t, e, sig, edges, centres, berm_reach_mm: float, floor_frac
         floor = -float(np.median(e[sel]))
         if floor <= 0:
             break
-    if not (math.isfinite(lo) and math.isfinite(hi)) or sel.sum() < 3 or floor <= 0:
-        return out
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        half = centres[-1] + 0.5 * (centres[1] - centres[0])
+        return {**out, "no_floor": f"the profile does not rise back to half its depth "
+                                   f"({0.5 * floor:.2f} mm) on both sides within +-{half:.0f} "
+                                   "mm: wider than the section, or not a track's cross-section"}
+    if sel.sum() < 3:
+        return {**out, "no_floor": f"{int(sel.sum())} points on the floor between the "
+                                   "half-depth crossings (3 needed)"}
+    if floor <= 0:
+        return {**out, "no_floor": "the floor's median is not below the ground"}
     ez, sz = e[sel], sig[sel]
     spread = float(np.std(ez))
     own = float(np.sqrt(np.nanmean(sz ** 2))) if np.isfinite(sz).any() else 0.0
@@ -543,7 +560,12 @@ def rut_profiles(points_mm, depth_mm, sigma_depth_mm, rut_id, plane, ruts,
                                    berm_reach_mm, FLOOR_FRAC) if sel.sum() >= MIN_POINTS else {
                 "count": np.zeros(len(centres), np.int64),
                 "elevation_mm": np.full(len(centres), np.nan),
-                "sigma_mm": np.full(len(centres), np.nan)}
+                "sigma_mm": np.full(len(centres), np.nan),
+                "no_floor": f"only {int(sel.sum())} points in the section ({MIN_POINTS} "
+                            "needed)"}
+            if res.get("no_floor") and r.kind == "depression":  # the likely reason first
+                res["no_floor"] = (f"rut {r.id} is a depression, not a track: its section is "
+                                   f"one cut through its middle; {res['no_floor']}")
             c3 = -plane.offset_mm * nrm + pc[k, 0] * e1 + pc[k, 1] * e2
             secs.append(Section(
                 rut=int(r.id), station_mm=float(stations[k]), centre_mm=c3,
@@ -772,6 +794,8 @@ def section_text(sec: Section, model=None) -> str:
              f"{f(sec.width_mm, 1)} mm",
              f"berm left {f(sec.berm_left_mm)} mm  right {f(sec.berm_right_mm)} mm  "
              f"(height {f(sec.berm_height_mm)} mm)"]
+    if sec.no_floor:  # the dashes above, explained
+        lines.insert(2, f"no floor depth: {sec.no_floor}")
     if sec.state_p is not None and model is not None and sec.state_most_probable >= 0:
         ps = "  ".join(f"{n} {p:.3f}" for n, p in zip(model.state_names, sec.state_p,
                                                       strict=True))

@@ -296,6 +296,7 @@ def _section_markdown(pr: RutProfile, sec: Section, s_point: float, d: ViewerDat
     return (f"**Rut {pr.rut}, section at station {sec.station_mm:.0f} mm** "
             f"(point at {_f(s_point, 0)} mm; step {pr.step_mm:.0f} mm)\n"
             f"- floor depth: **{_f(sec.floor_depth_mm)} ± {_f(sec.floor_sigma_mm, 3)} mm**\n"
+            + (f"- no floor depth: {html.escape(sec.no_floor)}\n" if sec.no_floor else "") +
             f"- straightedge depth: {_f(sec.straightedge_depth_mm)} mm\n"
             f"- width at half depth: {_f(sec.width_mm, 0)} mm\n"
             f"- berms: left {_f(sec.berm_left_mm)}, right {_f(sec.berm_right_mm)} mm"
