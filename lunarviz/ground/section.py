@@ -18,7 +18,7 @@ within ``width_mm / 2`` across it. Its distance is along the line from the first
 is ``-depth_mm``, the cloud's depth below the run's ground model (:mod:`lunarviz.ground.terrain`:
 the plane, a quadratic or the smooth surface, whichever the run fitted), so the ground line of a
 section is height 0. ``ground_above_plane_mm`` says where that ground lies above the reference
-plane along the line (each point's depth below the plane less its depth below the model).
+plane along the line (each point's depth below the model less its depth below the plane).
 
 What is computed, reusing :mod:`lunarviz.ground.profiles` (the rut profiles' estimators, so
 a section across a rut reads the same floor as ``lunarviz profile``):
@@ -277,9 +277,9 @@ def section(record, p0, p1, width_mm: float = DEFAULT_WIDTH_MM, frame="camera",
     edges = np.linspace(0.0, nb * bin_mm, nb + 1)
     centres = 0.5 * (edges[:-1] + edges[1:])
     count, med, sd, _ = _bins(t, e, sig, edges)
-    # the ground model's height above the reference plane: depth below the plane less depth
-    # below the model, binned like the profile
-    gap = plane.depth_mm(pts[idx]) - depth[idx]
+    # the ground model's height above the reference plane: depth below the model less depth
+    # below the plane, binned like the profile
+    gap = depth[idx] - plane.depth_mm(pts[idx])
     _, ground_plane, _, _ = _bins(t, gap, np.full(len(idx), np.nan), edges)
     kind = _model_kind(record, report)
     base = dict(frame=fr.name, p0_mm=a0, p1_mm=a1, width_mm=width, length_mm=length,
