@@ -59,7 +59,10 @@ def true_floor(relief: tuple, plane, sec) -> float:
     c = -plane.offset_mm * n + sec.deepest_xy_mm[0] * e1 + sec.deepest_xy_mm[1] * e2
     left = u[0] * e1 + u[1] * e2
     fake = SimpleNamespace(centre_mm=c, left=left, direction=np.cross(left, n))
-    return true_section(relief, fake, sec.width_mm)[0]
+    try:
+        return true_section(relief, fake, sec.width_mm)[0]
+    except ValueError:  # no ground within 200 mm beside the place (its berm is undefined)
+        return math.nan
 
 
 def lines_across(profiles, plane, angle_deg: float = 0.0, zmax_mm: float = math.inf,
@@ -84,10 +87,14 @@ def lines_across(profiles, plane, angle_deg: float = 0.0, zmax_mm: float = math.
 
 
 def _stats(err, z):
+    bad = int(np.sum(~np.isfinite(err)))
+    err = err[np.isfinite(err)]
+    z = z[np.isfinite(z)] if z is not None else None
     a = np.abs(err)
     return (f"median {np.nanmedian(err):+.3f}, |err| median {np.nanmedian(a):.3f} p90 "
             f"{np.nanpercentile(a, 90):.3f} mm, within 0.3 mm {np.mean(a <= 0.3):.0%}"
-            + (f", |err|/sigma {np.nanmedian(z):.2f}" if z is not None else ""))
+            + (f", |err|/sigma {np.nanmedian(z):.2f}" if z is not None else "")
+            + (f" ({bad} lines without a value)" if bad else ""))
 
 
 def run_session(root: Path, widths, angles, zmax: float) -> None:

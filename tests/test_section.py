@@ -113,7 +113,6 @@ def test_the_rover_frame_gives_the_same_section():
     x = c * e1 + s * e2
     R = np.stack([x, np.cross(-n, x), -n])  # rows: rover x, y, z (z down) in the left frame
     t = np.array([120.0, -40.0, 1700.0])
-    rec.report = {"rover_frame": {"left_to_rover": {"R": R.tolist(), "t_mm": t.tolist()}}}
 
     def to_rover(X, Y):
         p = -rec.plane.offset_mm * n + X * e1 + Y * e2
@@ -121,14 +120,15 @@ def test_the_rover_frame_gives_the_same_section():
 
     # no grid point on the slab's border nor on a bin's (the grid: every 2 mm, even mm)
     cam = section(rec, (-300.5, 1200.0), (299.5, 1200.0), 51.0, "camera")
-    rov = section(rec, to_rover(-300.5, 1200.0), to_rover(299.5, 1200.0), 51.0, "rover")
+    rov = section(rec, to_rover(-300.5, 1200.0), to_rover(299.5, 1200.0), 51.0, "rover",
+                  rover_pose=(R, t))
     assert rov.frame == "rover"
     np.testing.assert_array_equal(np.sort(cam.index), np.sort(rov.index))
     assert rov.deepest_depth_mm == pytest.approx(cam.deepest_depth_mm, abs=1e-9)
     assert rov.deepest_distance_mm == pytest.approx(cam.deepest_distance_mm, abs=1e-6)
     assert rov.deepest_xy_mm == pytest.approx(to_rover(*cam.deepest_xy_mm), abs=1e-6)
     with pytest.raises(GeometryError, match="no rover frame"):
-        ground_frame("rover", rec.plane, {"frame": "ROVER_NAV_FRAME"})
+        section(rec, (0.0, 1200.0), (100.0, 1200.0), frame="rover")
     with pytest.raises(GeometryError, match="expected one of camera, rover"):
         ground_frame("site", rec.plane)
     with pytest.raises(GeometryError, match="shorter than one bin"):
@@ -229,7 +229,7 @@ def test_section_command_errors(demo, run_cli, tmp_path):
     assert code == 0, err
     assert (tmp_path / "a" / "b.csv").is_file()
     code, _, err = run_cli("section", session, *ends, "--frame", "rover")
-    assert code == 2 and "no rover frame" in err and "report.json" in err
+    assert code == 2 and "no rover frame" in err and "--frame camera" in err
     assert len(err.strip().splitlines()) == 1
     code, _, err = run_cli("section", session, "--from", "1,2,3", "--to", "0,0")
     assert code == 2 and "expected X,Y in mm" in err
@@ -240,3 +240,35 @@ def test_section_command_errors(demo, run_cli, tmp_path):
     (stale / "session.toml").write_text("[reconstruct]\nprofile_step_mm = 40.0\n")
     code, _, err = run_cli("section", stale, *ends)
     assert code == 2 and "outputs missing or stale" in err
+
+
+def test_section_command_in_the_rover_frame(demo, run_cli, monkeypatch):
+    """--frame rover takes the session's rover pose (lunarviz.las_io.session_rover_pose, as
+    export-cloud does; here a pose whose z is the ground's down): the same line given in rover
+    X, Y reads the same deepest point as in the camera frame."""
+    from lunarviz import las_io
+
+    session, data, out, prs, relief = demo
+    n = out.plane.normal
+    e1, e2 = out.plane.basis()
+    x = (e1 - e2) / math.sqrt(2)
+    R = np.stack([x, np.cross(-n, x), -n])
+    t = np.array([500.0, 20.0, -1500.0])
+    monkeypatch.setattr(las_io, "session_rover_pose", lambda s, rep: ("ROVER_NAV_FRAME", (R, t)))
+    s, p0, p1 = lines_across(prs, out.plane, 0.0, 2500.0)[5]
+
+    def rover(q):
+        return (R @ (-out.plane.offset_mm * n + q[0] * e1 + q[1] * e2) + t)[:2]
+
+    runs = []
+    for frame, a, b in (("camera", p0, p1), ("rover", rover(p0), rover(p1))):
+        code, stdout, err = run_cli("section", session, "--frame", frame, "--json",
+                                    "--from", f"{a[0]:.4f},{a[1]:.4f}",
+                                    "--to", f"{b[0]:.4f},{b[1]:.4f}")
+        assert code == 0, err
+        runs.append(json.loads(stdout))
+    cam, rov = runs
+    assert rov["frame"] == "rover" and rov["n_points"] == cam["n_points"] > 100
+    assert rov["deepest"]["depth_mm"] == pytest.approx(cam["deepest"]["depth_mm"], abs=2e-3)
+    assert rov["deepest"]["xy_mm"] == pytest.approx(list(rover(cam["deepest"]["xy_mm"])),
+                                                    abs=0.05)

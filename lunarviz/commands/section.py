@@ -18,7 +18,7 @@ FRAME_HELP = (
     "camera looks), Y along the ground away from the camera (normal x X), origin at the foot "
     "of the left camera's centre on the plane. rover: the rover navigation frame's x and y "
     "(Mars 2020: x forward, y right), for a session whose rig comes with camera models in "
-    "that frame (report.json's rover_frame)")
+    "that frame (report.json's rover_frame; the pose as export-cloud's)")
 
 
 def xy_pair(text: str) -> tuple[float, float]:
@@ -98,11 +98,20 @@ def run(args) -> int:
     if out.plane is None:
         raise SessionError(f"{out.path(GROUND)}: projective reconstruction: no ground plane in "
                            "mm, no section")
+    pose = None
+    if args.frame == "rover":
+        from ..las_io import session_rover_pose  # the rover frame's pose, export-cloud's too
+
+        found = session_rover_pose(session, out.report)
+        if found is None:
+            raise InputError(f"--frame rover: {out.path(REPORT)}: no rover frame (the session's "
+                             "rig carries no camera models in the rover's frame): use --frame "
+                             "camera")
+        pose = found[1]
     try:
-        sec = section(out, args.p0, args.p1, args.width, args.frame)
+        sec = section(out, args.p0, args.p1, args.width, args.frame, rover_pose=pose)
     except GeometryError as e:
-        where = out.path(REPORT) if args.frame == "rover" else out.path(GROUND)
-        raise InputError(f"--frame {args.frame}: {where}: {e}") from None
+        raise InputError(f"--frame {args.frame}: {out.path(GROUND)}: {e}") from None
     if sec.n_points == 0:
         raise InputError(f"--from {args.p0[0]:g},{args.p0[1]:g} --to {args.p1[0]:g},"
                          f"{args.p1[1]:g} (--frame {args.frame}, --width {args.width:g}): no "

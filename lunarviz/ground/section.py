@@ -10,8 +10,9 @@ The line's two end points are given in millimetres in the ground-plane coordinat
   looks), Y along ``e2 = normal x e1`` (along the ground away from the camera), origin at the
   foot of the left camera's centre on the plane;
 * ``rover``: the rover navigation frame's x and y (Mars 2020: x forward, y right, z down), in
-  which the camera models of a rover product are given; the transform comes from report.json's
-  ``rover_frame`` (``left_to_rover``: ``R``, ``t_mm``, so that ``p_rover = R p_left + t``).
+  which the camera models of a rover product are given; its pose ``(R, t)``, ``p_rover = R
+  p_left + t``, is the session's (:func:`lunarviz.las_io.session_rover_pose`: report.json's
+  ``rover_frame`` and the rig's models).
 
 A point belongs to the section when its (X, Y) lies between the two ends along the line and
 within ``width_mm / 2`` across it. Its distance is along the line from the first end; its height
@@ -77,17 +78,18 @@ class GroundFrame:
         return p @ self.axes.T + self.origin_mm
 
 
-def ground_frame(name: str, plane=None, rover_frame: dict | None = None) -> GroundFrame:
+def ground_frame(name: str, plane=None, rover_pose=None) -> GroundFrame:
     """The frame the section's ends are given in.
 
     Args:
         name: "camera" (the ground plane's basis) or "rover" (the rover frame's x, y).
         plane: the ground plane (:class:`lunarviz.ground.plane.Plane`; needed for "camera").
-        rover_frame: report.json's ``rover_frame`` (:func:`lunarviz.rover_frame.rover_figures`;
-            needed for "rover": its ``left_to_rover`` ``R`` and ``t_mm``).
+        rover_pose: (R, t) with a left-camera point ``p`` (mm) at ``R @ p + t`` (mm) in the
+            rover frame (needed for "rover"; :func:`lunarviz.las_io.session_rover_pose` reads
+            it from a session).
 
     Raises:
-        GeometryError: an unknown frame, no plane, or no rover transform.
+        GeometryError: an unknown frame, no plane, or no rover pose.
     """
     if name == "camera":
         if plane is None:
@@ -97,13 +99,11 @@ def ground_frame(name: str, plane=None, rover_frame: dict | None = None) -> Grou
         return GroundFrame("camera", np.stack([e1, e2]), np.zeros(2),
                            np.asarray(plane.normal, np.float64))
     if name == "rover":
-        lr = (rover_frame or {}).get("left_to_rover") if isinstance(rover_frame, dict) else None
-        if not lr or "R" not in lr or "t_mm" not in lr:
-            raise GeometryError(
-                "no rover frame: the session's rig carries no camera models in the rover's "
-                "frame (report.json's rover_frame has no left_to_rover transform)")
-        R = np.asarray(lr["R"], np.float64).reshape(3, 3)
-        t = np.asarray(lr["t_mm"], np.float64).ravel()
+        if rover_pose is None:
+            raise GeometryError("no rover frame: the session's rig carries no camera models "
+                                "in the rover's frame")
+        R = np.asarray(rover_pose[0], np.float64).reshape(3, 3)
+        t = np.asarray(rover_pose[1], np.float64).ravel()
         return GroundFrame("rover", R[:2].copy(), t[:2].copy(), -R[2])  # z points down
     raise GeometryError(f"frame {name!r}: expected one of {', '.join(FRAMES)}")
 
@@ -214,22 +214,24 @@ def _r(v, nd):
 
 
 def section(record, p0, p1, width_mm: float = DEFAULT_WIDTH_MM, frame="camera",
-            bin_mm: float = BIN_MM, ruts=None) -> LineSection:
+            bin_mm: float = BIN_MM, ruts=None, rover_pose=None) -> LineSection:
     """The section of a session's cloud along the line ``p0`` -> ``p1``.
 
     Args:
         record: the cloud and its ground: anything with ``points_mm`` (n, 3, left-camera
             frame), ``depth_mm`` (n,, below the ground model), ``sigma_depth_mm`` (n,),
-            ``plane`` and optionally ``rut_id`` (n,), ``report`` (report.json's dict, for the
-            rover frame and the ground model's kind) and ``rut_lines`` or ``ruts`` (records
-            with ``id`` and ``width_mm``): a :class:`lunarviz.output.OutputRecord` or the
-            viewer's :class:`lunarviz.viewer.data.ViewerData`.
+            ``plane`` and optionally ``rut_id`` (n,), ``ground`` / ``report`` (ground.json's
+            and report.json's dicts: the ground model's kind) and ``rut_lines`` or ``ruts``
+            (records with ``id`` and ``width_mm``): a :class:`lunarviz.output.OutputRecord`
+            or the viewer's :class:`lunarviz.viewer.data.ViewerData`.
         p0, p1: (2,) the line's ends, mm in ``frame``'s ground-plane coordinates.
         width_mm: the slab's full width across the line (> 0).
         frame: "camera", "rover" or a :class:`GroundFrame`.
         bin_mm: bin length along the line.
         ruts: the rut records (``id``, ``width_mm``) to size the deepest point's window
             (default: the record's).
+        rover_pose: (R, t), the rover frame's pose (for ``frame`` "rover",
+            :func:`ground_frame`).
 
     Returns:
         The :class:`LineSection`.
@@ -242,8 +244,7 @@ def section(record, p0, p1, width_mm: float = DEFAULT_WIDTH_MM, frame="camera",
     report = getattr(record, "report", None) or {}
     if plane is None:
         raise GeometryError("no ground plane in mm (a projective reconstruction): no section")
-    fr = frame if isinstance(frame, GroundFrame) else ground_frame(
-        frame, plane, report.get("rover_frame"))
+    fr = frame if isinstance(frame, GroundFrame) else ground_frame(frame, plane, rover_pose)
     a0 = np.asarray(p0, np.float64).ravel()
     a1 = np.asarray(p1, np.float64).ravel()
     if a0.shape != (2,) or a1.shape != (2,) or not (np.isfinite(a0).all()
