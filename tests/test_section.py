@@ -272,3 +272,22 @@ def test_section_command_in_the_rover_frame(demo, run_cli, monkeypatch):
     assert rov["deepest"]["depth_mm"] == pytest.approx(cam["deepest"]["depth_mm"], abs=2e-3)
     assert rov["deepest"]["xy_mm"] == pytest.approx(list(rover(cam["deepest"]["xy_mm"])),
                                                     abs=0.05)
+
+
+def test_two_picked_points():
+    """Issue 23 part 2's two-click measurement: on a tilted ground, a point 300 mm along the
+    ground and 12 mm above it: distance sqrt(300^2 + 12^2), height 12, horizontal 300."""
+    from lunarviz.ground.distance import distance
+
+    rec = _synthetic()
+    n = rec.plane.normal
+    e1, e2 = rec.plane.basis()
+    a = -rec.plane.offset_mm * n + 10 * e1 + 1200 * e2
+    b = a + 300 * (0.6 * e1 + 0.8 * e2) + 12 * n
+    d = distance(a, b, 3 * n)
+    assert d.distance_mm == pytest.approx(math.hypot(300, 12), abs=1e-9)
+    assert d.height_mm == pytest.approx(12.0, abs=1e-9)
+    assert d.horizontal_mm == pytest.approx(300.0, abs=1e-9)
+    assert distance(b, a, n).height_mm == pytest.approx(-12.0, abs=1e-9)
+    with pytest.raises(GeometryError):
+        distance(a, [np.nan, 0, 0], n)
