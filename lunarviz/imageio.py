@@ -10,7 +10,10 @@ What a camera legitimately produces is converted, not refused: 16-bit images (12
 sensors often store 0..4095 in 16 bits, so the shift to 8 bits follows the highest bit in
 use, not a fixed >> 8 that would leave them nearly black), grey or colour, and an alpha
 channel (dropped). The same conversions for arrays already in memory: :func:`to_u8` (depth)
-and :func:`to_gray_u8` (to 8-bit grey), the one grey converter every stage uses.
+and :func:`to_gray_u8` (to 8-bit grey), the one grey converter every stage uses. A stereo
+pair deeper than 8 bits is brought to 8 bits for matching by :func:`pair_to_u8` instead: one
+gain and offset for both images, from their joint percentiles (a rover frame's samples often
+fill a few of the bits the highest one in use implies; see docs/measured.md).
 
 Validation uses Pillow (header only, then a full decode that raises on truncation without
 printing to the terminal); the pixels come from OpenCV so that orientation and colour
@@ -34,6 +37,8 @@ from .products import is_product, read_product
 
 #: Largest image accepted, in pixels (64 Mpx: 8000 x 8000; the paper's camera is 5 Mpx).
 MAX_PIXELS = 64_000_000
+#: :func:`pair_to_u8`: the percentiles of a pair's joint samples mapped to 0 and 255
+PAIR_STRETCH_PCT = (0.5, 99.5)
 
 
 def to_u8(img: np.ndarray) -> np.ndarray:
@@ -57,6 +62,36 @@ def to_u8(img: np.ndarray) -> np.ndarray:
     if top <= 0:
         return np.zeros(img.shape, np.uint8)
     return np.clip(np.round(f * (255.0 / top)), 0, 255).astype(np.uint8)
+
+
+def pair_to_u8(left: np.ndarray, right: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A stereo pair of any depth -> uint8, both images with ONE gain and offset.
+
+    An 8-bit pair comes back as it is. Otherwise the :data:`PAIR_STRETCH_PCT` percentiles of
+    both images' samples together (every channel, every 4th row and column) are mapped to 0
+    and 255, linearly, clipped: the two images keep one common gain, as matching needs, and
+    the grey levels in use fill the 8-bit scale whatever bits the container or a few bright
+    pixels suggest (:func:`to_u8`'s highest-bit shift keeps only the levels of the bits in
+    use; docs/measured.md compares the two on rover pairs).
+    Bool images and pairs without a finite sample go through :func:`to_u8` each.
+    """
+    a, b = np.asarray(left), np.asarray(right)
+    if a.dtype == np.uint8 and b.dtype == np.uint8:
+        return a, b
+    if a.dtype == np.bool_ or b.dtype == np.bool_:
+        return to_u8(a), to_u8(b)
+    sample = np.concatenate([a[::4, ::4].ravel(), b[::4, ::4].ravel()]).astype(np.float64)
+    sample = sample[np.isfinite(sample)]
+    if sample.size == 0:
+        return to_u8(a), to_u8(b)
+    lo, hi = (float(v) for v in np.percentile(sample, PAIR_STRETCH_PCT))
+    gain = 255.0 / max(hi - lo, 1e-6 if np.issubdtype(a.dtype, np.floating) else 1.0)
+
+    def stretch(x: np.ndarray) -> np.ndarray:
+        f = np.nan_to_num(x.astype(np.float64), nan=lo, posinf=lo, neginf=lo)
+        return np.clip(np.round((f - lo) * gain), 0, 255).astype(np.uint8)
+
+    return stretch(a), stretch(b)
 
 
 def to_gray_u8(image: np.ndarray) -> np.ndarray:
@@ -177,8 +212,9 @@ def read_image(
     what: str,
     mode: str = "color",
     error: type[LunarvizError] = InputError,
+    native: bool = False,
 ) -> np.ndarray:
-    """Read an image file as 8 bits.
+    """Read an image file as 8 bits (or, with ``native``, at its stored depth).
 
     Args:
         path: the image file, or a rover product (PDS3 .IMG/.LBL, PDS4 .xml, VICAR .VIC:
@@ -186,10 +222,12 @@ def read_image(
         what: what the image is, for messages ("left", "calibration view", ...).
         mode: "color" -> (H, W, 3) uint8 BGR; "gray" -> (H, W) uint8.
         error: the LunarvizError subclass to raise.
+        native: keep the stored depth (uint16, float32 ...; other types as float32) instead
+            of shifting to 8 bits: for :func:`pair_to_u8`, which brings a pair to 8 bits.
 
     Returns:
-        The image (alpha dropped, 16-bit shifted to 8 bits, grey replicated or colour
-        converted as ``mode`` asks).
+        The image (alpha dropped, 16-bit shifted to 8 bits unless ``native``, grey
+        replicated or colour converted as ``mode`` asks).
 
     Raises:
         ``error``: missing, empty, unreadable, truncated, corrupt or too large.
@@ -211,7 +249,10 @@ def read_image(
         img = np.ascontiguousarray(img[:, :, 0])
     if img.ndim not in (2, 3) or (img.ndim == 3 and img.shape[2] != 3):
         raise error(f"{path}: {what} image has an unsupported layout {img.shape}")
-    img = to_u8(img)
+    if not native:
+        img = to_u8(img)
+    elif img.dtype not in (np.uint8, np.uint16, np.float32):
+        img = img.astype(np.float32)  # the depths cv2.cvtColor converts
     if mode == "gray" and img.ndim == 3:
         img = cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
     elif mode == "color" and img.ndim == 2:
