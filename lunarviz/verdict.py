@@ -120,6 +120,14 @@ class VerdictLimits:
             its second, local pass (:mod:`lunarviz.stereo.infill`) could match is doubtful: a
             rut or a pothole there (often a shadowed one) is not measured, and "no rut" would
             be silent about it.
+        epipolar_median_doubtful_px, epipolar_p95_doubtful_px: a pair rectified through its
+            cameras' own models whose feature matches keep a larger vertical offset after the
+            epipolar check (:mod:`lunarviz.stereo.epipolar`; median or 95th percentile of
+            |row left - row right|) is doubtful: SGBM's block matching loses precision past a
+            few tenths of a pixel, and the check's own target is 0.2 / 0.6 px.
+        epipolar_median_failed_px, epipolar_p95_failed_px: beyond these the pair is not
+            rectified (the check refines the pose above 0.5 px median): the matches along
+            rows are not of the same points.
     """
 
     ground_points_doubtful: int = 300
@@ -147,6 +155,10 @@ class VerdictLimits:
     usable_failed: float = 0.05
     detectable_doubtful: float = 0.30
     unmeasured_doubtful: int = 0
+    epipolar_median_doubtful_px: float = 0.2
+    epipolar_p95_doubtful_px: float = 0.6
+    epipolar_median_failed_px: float = 1.0
+    epipolar_p95_failed_px: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -265,8 +277,10 @@ def _check_metric(f: dict, lim: VerdictLimits) -> Check:
     if m is None:
         return _not_measured("metric", "units")
     if not bool(m):
+        why = f.get("uncalibrated_reason")
         return Check("metric", False, True, FAILED,
-                     "projective reconstruction (no millimetres): no depth, state or hardness")
+                     "projective reconstruction (no millimetres): no depth, state or hardness"
+                     + (f" ({why})" if why else ""))
     return Check("metric", True, True, OK, "millimetres (calibrated or baseline-scaled)")
 
 
@@ -446,9 +460,46 @@ def _check_unmeasured(f: dict, lim: VerdictLimits) -> Check:
                  "(ruts.json lists them as unmeasured)")
 
 
+def _check_epipolar(f: dict, lim: VerdictLimits) -> Check:
+    name = "epipolar_alignment"
+    what = "vertical offset of feature matches after rectification"
+    if not f.get("epipolar_native"):
+        return _not_measured(name, what + " (no camera models: not checked)")
+    med, p95 = _num(f.get("epipolar_median_px")), _num(f.get("epipolar_p95_px"))
+    lims = [lim.epipolar_median_doubtful_px, lim.epipolar_p95_doubtful_px]
+    n = _count(_num(f.get("epipolar_matches")) or 0)
+    if med is None or p95 is None:
+        if _num(f.get("epipolar_matches")) is None or n >= 15:
+            return _not_measured(name, what)
+        return Check(name, None, lims, DOUBTFUL,
+                     f"epipolar check: only {n} feature matches after rectification (need 15): "
+                     "the alignment of the pair through its models is not known")
+    if f.get("epipolar_refined"):
+        scale = _num(f.get("epipolar_right_scale"))
+        mag = f", right magnification x {scale:.5f}" if scale not in (None, 1.0) else ""
+        how = (f"right camera's pose refined from {_num(f.get('epipolar_before_median_px')):.2f}"
+               f" / {_num(f.get('epipolar_before_p95_px')):.2f} px, turned "
+               f"{_num(f.get('epipolar_rotation_deg')) or 0.0:.3f} deg, baseline direction "
+               f"{_num(f.get('epipolar_baseline_deg')) or 0.0:.3f} deg{mag}")
+    else:
+        how = "the models' pose kept"
+    text = f"{what} median {med:.2f} px, p95 {p95:.2f} px ({n} matches; {how})"
+    fail = [lim.epipolar_median_failed_px, lim.epipolar_p95_failed_px]
+    if med > fail[0] or p95 > fail[1]:
+        return Check(name, [med, p95], fail, FAILED,
+                     f"{text} > {_g(fail[0])} / {_g(fail[1])} px: the pair is not rectified, "
+                     "the matches along rows are not of the same points")
+    if med > lims[0] or p95 > lims[1]:
+        return Check(name, [med, p95], lims, DOUBTFUL,
+                     f"{text} > {_g(lims[0])} / {_g(lims[1])} px: the pair is still misaligned, "
+                     "its depths are less precise than their sigma says")
+    return Check(name, [med, p95], lims, OK, f"{text} <= {_g(lims[0])} / {_g(lims[1])} px")
+
+
 CHECKS = (_check_metric, _check_usable, _check_ground_points, _check_inliers, _check_rms,
           _check_tilt, _check_height, _check_disparity, _check_no_surface, _check_rut_points,
-          _check_calibrated, _check_implausible, _check_detectable, _check_unmeasured)
+          _check_calibrated, _check_implausible, _check_detectable, _check_unmeasured,
+          _check_epipolar)
 
 
 # Figures in millimetres, ignored (not measured) in a projective reconstruction.
@@ -468,7 +519,8 @@ def assess(figures: dict, limits: VerdictLimits = VerdictLimits()) -> Verdict:
             ``depth_outside_calibrated_fraction``, ``implausible_depth_fraction``,
             ``plane_tilt_deg``, ``camera_height_mm``, ``usable_fraction``, ``n_ruts``,
             ``unmeasured_regions`` (with ``unmeasured_shadowed``, ``unmeasured_area_mm2``,
-            ``unmeasured_area_px``, ``unmeasured_largest_uv``). Any
+            ``unmeasured_area_px``, ``unmeasured_largest_uv``), ``uncalibrated_reason``, the
+            epipolar check's (:func:`epipolar_figures`). Any
             may be missing or None: its check is then "not measured".
         limits: the limits.
 
@@ -553,3 +605,26 @@ def plane_figures(normal, offset_mm: float, expected_normal=None) -> dict:
         cos = abs(float(n @ e)) / (norm * float(np.linalg.norm(e)))
         tilt = math.degrees(math.acos(min(1.0, cos)))
     return {"camera_height_mm": abs(float(offset_mm)) / norm, "plane_tilt_deg": tilt}
+
+
+def epipolar_figures(check: dict | None, native: bool, matches: int | None = None) -> dict:
+    """The epipolar check's figures for :func:`assess`.
+
+    Args:
+        check: :meth:`lunarviz.stereo.epipolar.EpipolarCheck.as_dict`, or None when it did
+            not measure (too few matches, or no camera models).
+        native: whether the pair was rectified through its cameras' own models (the check
+            runs only then).
+        matches: the matches found when ``check`` is None.
+    """
+    if not check:
+        return {"epipolar_native": bool(native), "epipolar_matches": matches}
+    return {"epipolar_native": bool(native), "epipolar_matches": check.get("n"),
+            "epipolar_median_px": check.get("after_median_px"),
+            "epipolar_p95_px": check.get("after_p95_px"),
+            "epipolar_before_median_px": check.get("median_px"),
+            "epipolar_before_p95_px": check.get("p95_px"),
+            "epipolar_refined": bool(check.get("refined")),
+            "epipolar_rotation_deg": check.get("rotation_deg"),
+            "epipolar_baseline_deg": check.get("baseline_deg"),
+            "epipolar_right_scale": check.get("right_scale")}

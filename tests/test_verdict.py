@@ -35,6 +35,10 @@ GOOD = {
     "detectable_fraction": 0.9,
     "min_detectable_depth_mm": 1.5,
     "unmeasured_regions": 0,
+    "epipolar_native": True,  # a pair rectified through its models, aligned after the check
+    "epipolar_matches": 2000,
+    "epipolar_median_px": 0.06,
+    "epipolar_p95_px": 0.2,
 }
 EPS = 1e-6
 
