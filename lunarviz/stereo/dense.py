@@ -210,7 +210,8 @@ def _lowres_disparity(left: np.ndarray, right: np.ndarray, bounds: tuple[float, 
     s = min(1.0, max_width / w)
     ls = cv2.resize(left, None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
     rs = cv2.resize(right, None, fx=s, fy=s, interpolation=cv2.INTER_AREA)
-    dmin = int(math.floor(bounds[0] * s))
+    # SGBM (3-way) fails or crashes at minDisparity <= -width: no such disparity exists
+    dmin = max(int(math.floor(bounds[0] * s)), 1 - ls.shape[1])
     ndisp = 16 * max(1, math.ceil((bounds[1] * s - dmin + 1) / 16))
     ndisp = min(ndisp, 16 * max(1, (ls.shape[1] // 2) // 16))
     m = cv2.StereoSGBM_create(dmin, ndisp, 5, P1=200, P2=800, disp12MaxDiff=1,
@@ -748,6 +749,10 @@ def dense_match(
         if cb - ca < need:
             ndisp = 16 * ((cb - ca - max(0, dmin) - cfg.block_size - 1) // 16)
             if ndisp < 16:
+                continue
+        if dmin <= ca - cb:  # SGBM fails or crashes at minDisparity <= -width: widen left
+            ca = max(0, cb + dmin - 1)
+            if dmin <= ca - cb:
                 continue
         L = np.ascontiguousarray(lg[ya:yb, ca:cb])
         R = np.ascontiguousarray(rg[ya:yb, ca:cb])

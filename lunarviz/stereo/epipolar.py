@@ -360,6 +360,9 @@ class EpipolarCheck:
         rotation_vec: (3,) that turn as a rotation vector (rad, the models' frame).
         right_scale: the right camera's magnification after the refinement (1: kept; changed
             only when a pose alone leaves more than ``TARGET_MEDIAN_PX`` / ``TARGET_P95_PX``).
+        disparity_px: (1st, 99th) percentile of the matches' disparities ``x_l - x_r`` in the
+            final rectified pair: where the scene lies in the rig's range
+            (:attr:`lunarviz.stereo.rectification.Rectification.disparity_bounds`).
     """
 
     n: int
@@ -374,6 +377,7 @@ class EpipolarCheck:
     baseline_deg: float = 0.0
     rotation_vec: tuple = (0.0, 0.0, 0.0)
     right_scale: float = 1.0
+    disparity_px: tuple = ()
 
     def as_dict(self) -> dict:
         """Plain numbers for report.json."""
@@ -383,6 +387,11 @@ class EpipolarCheck:
 def _offsets(dy: np.ndarray) -> tuple[float, float, float]:
     a = np.abs(dy)
     return float(np.median(a)), float(np.percentile(a, 95)), float(np.median(dy))
+
+
+def _disparities(xl: np.ndarray, xr: np.ndarray) -> tuple[float, float]:
+    lo, hi = np.percentile(xl[:, 0] - xr[:, 0], [1.0, 99.0])
+    return float(lo), float(hi)
 
 
 def build(rig, models=None, ground_z: float = GROUND_Z, far_m: float = FAR_M):
@@ -488,7 +497,8 @@ def rectify_native(left: np.ndarray, right: np.ndarray, rig, refine: str = "auto
     do = refine == "always" or (refine == "auto" and (med > REFINE_MEDIAN_PX
                                                        or p95 > REFINE_P95_PX))
     if not do:
-        check = EpipolarCheck(len(xl), med, p95, sgn, False, med, p95, sgn)
+        check = EpipolarCheck(len(xl), med, p95, sgn, False, med, p95, sgn,
+                              disparity_px=_disparities(xl, xr))
         return replace(rect, epipolar=check, stats=dict(rect.stats, epipolar=check.as_dict()))
     nat = rect.native
     uv_l, uv_r = nat.to_original(xl, 0), nat.to_original(xr, 1)
@@ -501,15 +511,16 @@ def rectify_native(left: np.ndarray, right: np.ndarray, rig, refine: str = "auto
         yl = new.native.to_rectified(uv_l, 0)
         yr = new.native.to_rectified(uv_r, 1)
         ok = np.all(np.isfinite(yl), axis=1) & np.all(np.isfinite(yr), axis=1)
-        return pr, new, _offsets(yl[ok, 1] - yr[ok, 1])
+        return pr, new, _offsets(yl[ok, 1] - yr[ok, 1]), _disparities(yl[ok], yr[ok])
 
-    pr, new, (med2, p952, sgn2) = attempt(False)
+    pr, new, (med2, p952, sgn2), disp = attempt(False)
     if med2 > TARGET_MEDIAN_PX or p952 > TARGET_P95_PX:  # a pose alone does not do
         alt = attempt(True)
         if alt[2][1] < 0.8 * p952:
-            pr, new, (med2, p952, sgn2) = alt
+            pr, new, (med2, p952, sgn2), disp = alt
     check = EpipolarCheck(len(xl), med, p95, sgn, True, med2, p952, sgn2, pr.rotation_deg,
-                          pr.baseline_deg, tuple(float(v) for v in pr.rotation_vec), pr.scale)
+                          pr.baseline_deg, tuple(float(v) for v in pr.rotation_vec), pr.scale,
+                          disp)
     kept = ("its length and the intrinsics kept" if pr.scale == 1.0 else
             f"its length kept, the right magnification x {pr.scale:.6f}")
     assumptions = new.assumptions + (

@@ -133,9 +133,12 @@ class Rectification:
         verdict's check) reads it here.
 
         Metric rigs: from the points at infinity (:attr:`d_inf`) minus 2 px of noise, to a
-        point ``min_range_mm`` in front of the cameras, ``f B / Z + d_inf``, at most
-        ``MAX_SEARCH_FRAC`` of the rectified width above ``d_inf``. Projective rigs:
-        :func:`projective_bounds`.
+        point ``min_range_mm`` in front of the cameras, ``f B / Z + d_inf``, within +-(width
+        - 1), at most ``MAX_SEARCH_FRAC`` of the rectified width above ``d_inf``; when that
+        cap cuts the range and the epipolar check measured where its feature matches lie
+        (:attr:`lunarviz.stereo.epipolar.EpipolarCheck.disparity_px`, a toed-in pair
+        rectified through its own models), the search is placed around them instead.
+        Projective rigs: :func:`projective_bounds`.
         """
         return rig_disparity_bounds(self)
 
@@ -229,7 +232,17 @@ def rig_disparity_bounds(rect: Rectification) -> tuple[float, float]:
     f = float((np.asarray(rect.P1, float)[:, :3] @ R1.T)[0, 0])
     d_inf = rect.d_inf
     hi = f * float(rect.baseline_mm) / max(float(rect.min_range_mm), 1.0) + d_inf
-    return d_inf - INFINITY_MARGIN_PX, float(min(hi, d_inf + MAX_SEARCH_FRAC * w))
+    # no pair of images w px wide holds a disparity of w or more (SGBM fails, or crashes)
+    lo, hi = max(d_inf - INFINITY_MARGIN_PX, 1.0 - w), min(hi, w - 1.0)
+    seen = getattr(rect.epipolar, "disparity_px", ())
+    if hi - lo <= MAX_SEARCH_FRAC * w or len(seen) != 2:
+        return lo, float(min(hi, d_inf + MAX_SEARCH_FRAC * w))
+    # a toed-in pair (d_inf far from 0) sees its scene far above d_inf: the search goes
+    # where the epipolar check's feature matches lie, a quarter of their span and 16 px on
+    # either side, at least MAX_SEARCH_FRAC of the width
+    a, b = (float(v) for v in seen)
+    pad = max(0.25 * (b - a) + 16.0, 0.5 * (MAX_SEARCH_FRAC * w - (b - a)))
+    return max(lo, a - pad), float(min(hi, b + pad))
 
 
 def _side(side: str) -> int:
