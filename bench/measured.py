@@ -60,6 +60,8 @@ RUNS = [
                                     "--churn-rounds", "1"]),
     Run("bench_render", quick=["--scales", "0.25"]),
     Run("bench_profiles", full=["--scales", "0.35,0.5,1"], quick=["--scales", "0.35"]),
+    Run("bench_section", full=["--scales", "0.35,0.5"],
+        quick=["--scales", "0.35", "--widths", "50"]),
     Run("bench_pipeline_peer/horizon", full=["--repeat", "3"], quick=["--repeat", "1"],
         demo=["--horizon"]),
     Run("bench_pipeline_peer/default", full=["--repeat", "3"], quick=["--repeat", "1"],

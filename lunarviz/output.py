@@ -232,9 +232,13 @@ def ruts_json(rec, profiles: list | None = None) -> dict:
     finder and the fine ones of the measured points; with ``profiles`` (of
     :func:`rut_profiles_of`) each rut's "profile" summary (:meth:`RutProfile.summary`); and
     the regions inside the ground no pass could match ("unmeasured", kind "unmeasured":
-    outline, area in px and mm^2, shadowed; :class:`lunarviz.stereo.infill.Unmeasured`)."""
+    outline, area in px and mm^2, shadowed; :class:`lunarviz.stereo.infill.Unmeasured`); with
+    a rover frame (report.json's ``rover_frame``, :func:`lunarviz.rover_frame.rover_figures`)
+    each rut's ``centreline_rover_mm`` and the ground, camera and heights in that frame."""
     rep = rec.report.get("rut", {})
     by_id = {pr.rut: pr for pr in profiles or ()}
+    rover = dict(rec.report.get("rover_frame") or {})  # lunarviz.rover_frame.rover_figures
+    rover_lines = {r["id"]: r["centreline_mm"] for r in rover.pop("ruts", [])}
     ruts = []
     for r in rec.ruts:
         d = r.as_dict()
@@ -247,6 +251,8 @@ def ruts_json(rec, profiles: list | None = None) -> dict:
                           "max": float(dd.max()), "mean": float(dd.mean())} if dd.size else None)
         if r.id in by_id:
             d["profile"] = by_id[r.id].summary()
+        if r.id in rover_lines:
+            d["centreline_rover_mm"] = rover_lines[r.id]
         if rec.soil is not None:  # most probable state of the rut's depth and its sigma
             from .soil.state_probability import rut_state
 
@@ -260,7 +266,10 @@ def ruts_json(rec, profiles: list | None = None) -> dict:
         "n_depressions": rep.get("n_depressions", 0),
         "ground_model": rep.get("ground_model"), "source": rep.get("source"),
         "unmeasured": rep.get("unmeasured", []),
-        "frames": "outline_uv: original left image pixels; centreline_mm: left-camera frame, mm",
+        **({"rover_frame": rover} if rover else {}),
+        "frames": "outline_uv: original left image pixels; centreline_mm: left-camera frame, mm"
+                  + ("; centreline_rover_mm, rover_frame: the camera models' frame "
+                     f"({rover.get('frame')}), mm" if rover else ""),
     })
 
 

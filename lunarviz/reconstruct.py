@@ -63,6 +63,7 @@ from .output import jsonable as _jsonable
 from .output import queue_match_images as _queue_match_images
 from .output import queue_rut_images as _queue_rut_images
 from .progress import bar
+from .rover_frame import epipolar_line, report_fields, rover_up_in_left
 from .rutfinding.image import RutConfig
 from .rutfinding.geometry import RutFindConfig
 from .session import Session, did_you_mean, open_session
@@ -299,9 +300,10 @@ class Reconstruction:
 
 
 def _read_image(path: Path, what: str) -> np.ndarray:
+    """The image at its stored depth (:func:`_load_inputs` brings the pair to 8 bits)."""
     from .imageio import read_image
 
-    return read_image(path, what, "color")
+    return read_image(path, what, "color", native=True)
 
 
 def _file_digest(path: Path) -> str:
@@ -453,7 +455,7 @@ def _run(session: Session, cfg: ReconstructConfig, fp: str, write: bool) -> Reco
             return _Timer(name, timings, pbar)
 
         with stage("load"):
-            left, right, rig = _load_inputs(session)
+            left, right, rig, uncalibrated = _load_inputs(session)
         with stage("rectify"):
             rect, rl, rr, rl_colour = _rectify_stage(left, right, rig, cfg)
         debug.add("rectified_left.png", rl)
@@ -509,7 +511,9 @@ def _run(session: Session, cfg: ReconstructConfig, fp: str, write: bool) -> Reco
         if rim is not None:
             report["counts"]["rim_points"] = int(rim.sum())
         report.update(_verdict(cfg, rect, rs, m, in_rut, ground, plane, soil_res, depth,
-                               sigma_depth, rl, rut_id))
+                               sigma_depth, rl, rut_id, rig, uncalibrated))
+        report.update(_jsonable(report_fields(rect, rig, plane, rs.ruts, uncalibrated,
+                                              session.calibration)))
         rec = Reconstruction(
             points_mm=pts, uv=uv, colour=colour, depth_mm=depth, sigma_depth_mm=sigma_depth,
             in_rut=in_rut, ground=ground, soil=soil_res, plane=plane, rect_xy=xy,
@@ -546,7 +550,14 @@ class _Timer:
 
 
 def _load_inputs(session: Session):
+    """(left, right, rig, note): the pair as 8-bit BGR (a deeper pair with one gain,
+    :func:`lunarviz.imageio.pair_to_u8`), the rig (the calibration file's; without one, a
+    pair of rover products' label models, :func:`lunarviz.rover_frame.rig_from_products`;
+    else None) and why a pair of products runs uncalibrated (None otherwise)."""
+    from .calibration.importer import load_calibration
     from .calibration.rig import load_rig
+    from .imageio import pair_to_u8
+    from .rover_frame import rig_from_products
 
     left = _read_image(session.left, "left")
     right = _read_image(session.right, "right")
@@ -554,14 +565,23 @@ def _load_inputs(session: Session):
         raise InputError(
             f"{session.right}: right image is {right.shape[1]}x{right.shape[0]}, left image is "
             f"{left.shape[1]}x{left.shape[0]}: they must have the same size")
-    rig = None
-    if session.calibration is not None:
-        rig = load_rig(session.calibration)
+    left, right = pair_to_u8(left, right)
+    rig, note = None, None
+    if session.calibration is None:
+        rig, note = rig_from_products(session.left, session.right,
+                                      (left.shape[1], left.shape[0]))
+        if note:
+            log.warning("%s", note)
+    else:
+        try:  # lunarviz's own file (its image size checked below, as always)
+            rig = load_rig(session.calibration)
+        except CalibrationError:  # every other one-file format, sized by the images
+            rig = load_calibration(session.calibration, (left.shape[1], left.shape[0]))
         if tuple(rig.image_size) != (left.shape[1], left.shape[0]):
             raise CalibrationError(
                 f"{session.calibration}: calibration is for {rig.image_size[0]}x"
                 f"{rig.image_size[1]} images, the images are {left.shape[1]}x{left.shape[0]}")
-    return left, right, rig
+    return left, right, rig, note
 
 
 @dataclass
@@ -700,6 +720,9 @@ def _rectify_stage(left, right, rig, cfg: ReconstructConfig):
     if not rect.metric:
         log.info("no calibration: the reconstruction is projective (no millimetres, "
                  "no depth or soil state)")
+    epi = epipolar_line(rect)  # never match a misaligned pair silently
+    if epi is not None:
+        log.log(*epi)
     # Lanczos, not INTER_CUBIC: OpenCV's cubic (Keys, a = -0.75) does not reproduce a linear
     # ramp, it moves the image content by up to +-0.033 px (as the refinement sees the demo
     # texture) depending on the sampling phase of the map; left and right phases differ, so
@@ -890,10 +913,10 @@ def _measure_stage(pts, ground, in_rut, cfg: ReconstructConfig):
 
 
 def _verdict(cfg, rect, rs: _Ruts, m, in_rut, ground, plane, soil_res, depth, sigma_depth,
-             rl, rut_id) -> dict:
+             rl, rut_id, rig=None, uncalibrated=None) -> dict:
     """The figures the verdict judges (:func:`lunarviz.verdict.assess`), and its answer."""
     from .rutfinding.surface import usable_surface
-    from .verdict import assess, depth_figures, plane_figures
+    from .verdict import assess, depth_figures, epipolar_figures, plane_figures
 
     surface = (rs.finding.surface if rs.finding is not None
                else usable_surface(rl, rect.valid_mask("left"), cfg.rutfind.surface))
@@ -918,6 +941,9 @@ def _verdict(cfg, rect, rs: _Ruts, m, in_rut, ground, plane, soil_res, depth, si
     if dm is not None:
         fig["disparity_range_px"] = list(dm.disparity_range)
     fig["rig_disparity_range_px"] = list(rect.disparity_bounds)
+    fig["uncalibrated_reason"] = uncalibrated
+    fig.update(epipolar_figures(rect.epipolar.as_dict() if rect.epipolar is not None else None,
+                                rect.native is not None, rect.stats.get("epipolar_matches")))
     if plane is not None:
         g = ground & plane.inliers
         fig["ground_inlier_fraction"] = float(g.sum() / max(int(ground.sum()), 1))
@@ -928,6 +954,8 @@ def _verdict(cfg, rect, rs: _Ruts, m, in_rut, ground, plane, soil_res, depth, si
         if cfg.camera_pitch_deg is not None:
             p = math.radians(cfg.camera_pitch_deg)
             up = np.array([0.0, -math.cos(p), -math.sin(p)])  # world up in the camera frame
+        else:
+            up = rover_up_in_left(rig)  # the rover frame's up, when the models give it
         fig.update(plane_figures(plane.normal, plane.offset_mm, up))
     # the soil model is for wheel ruts: a pothole's or a crater's depth beyond the
     # penetrometer's range is measured right, its hardness flagged per point

@@ -94,6 +94,8 @@ def _sniff(path: Path) -> _Src:
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError:
+        if path.suffix.lower() == ".json":  # a session's calibration.json in UTF-16, say
+            raise CalibrationError(f"{path}: not valid JSON (not UTF-8 text)") from None
         raise CalibrationError(
             f"{path}: not a text file, and no PDS label with a GEOMETRIC_CAMERA_MODEL"
         ) from None
