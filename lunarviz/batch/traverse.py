@@ -46,10 +46,17 @@ class Station:
 
 
 def _is_session_dir(d: Path) -> bool:
-    from ..session import _find_image
+    """left.* and right.* images, a session.toml, or two rover products whose labels say which
+    is LEFT and which RIGHT (:func:`lunarviz.session.find_products`)."""
+    from ..session import _find_image, find_products
 
-    return ((_find_image(d, "left") is not None and _find_image(d, "right") is not None)
-            or (d / "session.toml").is_file())
+    if ((_find_image(d, "left") is not None and _find_image(d, "right") is not None)
+            or (d / "session.toml").is_file()):
+        return True
+    try:
+        return bool(find_products(d))
+    except SessionError:  # one product, three, or two the labels do not tell apart
+        return False
 
 
 def _walk_sessions(root: Path) -> list[str]:

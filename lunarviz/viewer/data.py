@@ -415,9 +415,16 @@ def _thumbnail(path: Path | None, width: int = 320) -> np.ndarray | None:
 def _cameras_from_rig(calibration: Path | None, images=(None, None)) -> tuple[CameraPose, ...]:
     if calibration is None:
         return ()
+    from ..calibration.importer import load_calibration
     from ..calibration.rig import load_rig
+    from ..errors import CalibrationError
+    from ..session import Session
 
-    rig = load_rig(calibration)
+    try:  # lunarviz's own file
+        rig = load_rig(calibration)
+    except CalibrationError:  # every other one-file format, sized by the left image's header
+        left = Session(Path(calibration).parent, images[0], images[1], calibration)
+        rig = load_calibration(calibration, left.left_size() if images[0] is not None else None)
     w, h = rig.image_size
     cams = []
     for (name, K, R, C), img in zip((
