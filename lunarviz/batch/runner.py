@@ -191,6 +191,26 @@ def _check_writable(root: Path) -> None:
 # --------------------------------------------------------------------------- the run
 
 
+MEMORY_MIN, MEMORY_MAX = 64 * 2**20, 2**50  # per worker: 64 MiB (a session needs more) to 1 PiB
+
+
+def memory_limit_bytes(text: str):
+    """A worker's memory limit from "auto" or a size Dask reads (4GB, 1500MB, bytes): "auto"
+    or an int within 64 MiB-1 PiB; InputError otherwise (-1 reached Dask's nanny as a
+    428-line traceback, 1e-300 and 1e308 were taken)."""
+    if str(text) == "auto":
+        return "auto"
+    from dask.utils import parse_bytes
+
+    try:
+        v = parse_bytes(text)
+    except (ValueError, TypeError):
+        raise InputError(f"{text!r} is not a size (e.g. 4GB, 1500MB)") from None
+    if not MEMORY_MIN <= v <= MEMORY_MAX:
+        raise InputError(f"{text}: expected 64MiB to 1PiB per worker")
+    return int(v)
+
+
 def default_workers() -> int:
     """One worker process per usable core."""
     try:

@@ -53,22 +53,16 @@ def register(sub) -> argparse.ArgumentParser:
     return p
 
 
-MEMORY_MIN, MEMORY_MAX = 64 * 2**20, 2**50  # per worker: 64 MiB (a session needs more) to 1 PiB
-
-
 def _memory(text: str):
-    """--memory-limit: "auto" or a size Dask reads (4GB, 1500MB, bytes) within its range."""
-    if text == "auto":
-        return text
-    from dask.utils import parse_bytes
+    """--memory-limit: "auto" or a size Dask reads (4GB, 1500MB, bytes) within its range
+    (:func:`lunarviz.batch.runner.memory_limit_bytes`: Dask stays in the runner)."""
+    from ..batch.runner import memory_limit_bytes
+    from ..errors import InputError
 
     try:
-        v = parse_bytes(text)
-    except (ValueError, TypeError):
-        raise argparse.ArgumentTypeError(f"{text!r} is not a size (e.g. 4GB, 1500MB)") from None
-    if not MEMORY_MIN <= v <= MEMORY_MAX:
-        raise argparse.ArgumentTypeError(f"{text}: expected 64MiB to 1PiB per worker")
-    return int(v)
+        return memory_limit_bytes(text)
+    except InputError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
 
 
 def run(args) -> int:
