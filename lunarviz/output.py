@@ -232,7 +232,9 @@ def ruts_json(rec, profiles: list | None = None) -> dict:
     finder and the fine ones of the measured points; with ``profiles`` (of
     :func:`rut_profiles_of`) each rut's "profile" summary (:meth:`RutProfile.summary`); and
     the regions inside the ground no pass could match ("unmeasured", kind "unmeasured":
-    outline, area in px and mm^2, shadowed; :class:`lunarviz.stereo.infill.Unmeasured`); with
+    outline, area in px and mm^2, shadowed; :class:`lunarviz.stereo.infill.Unmeasured`); the
+    rocks the finder found ("rocks", kind "rock": outline in the left image and on the ground,
+    height, area; :class:`lunarviz.ground.terrain.Rock`); with
     a rover frame (report.json's ``rover_frame``, :func:`lunarviz.rover_frame.rover_figures`)
     each rut's ``centreline_rover_mm`` and the ground, camera and heights in that frame."""
     rep = rec.report.get("rut", {})
@@ -266,6 +268,7 @@ def ruts_json(rec, profiles: list | None = None) -> dict:
         "n_depressions": rep.get("n_depressions", 0),
         "ground_model": rep.get("ground_model"), "source": rep.get("source"),
         "unmeasured": rep.get("unmeasured", []),
+        "rocks": rep.get("rocks", []),
         **({"rover_frame": rover} if rover else {}),
         "frames": "outline_uv: original left image pixels; centreline_mm: left-camera frame, mm"
                   + ("; centreline_rover_mm, rover_frame: the camera models' frame "
@@ -315,6 +318,8 @@ def write_outputs(session, rec, debug: DebugImages) -> None:
         atomic.write_text(out / RUTS, json.dumps(ruts_json(rec, profiles), indent=1) + "\n")
     ground = ({"metric": True, **rec.plane.as_dict()} if rec.plane is not None else
               {"metric": False, "note": "projective reconstruction: no ground plane in mm"})
+    if rec.plane is not None and getattr(rec, "terrain", None) is not None:
+        ground["model"] = rec.terrain.as_dict()  # the ground model the depths are below
     atomic.write_text(out / GROUND, json.dumps(ground, indent=2) + "\n")
     rec.report.setdefault("timings_s", {})["write"] = round(time.perf_counter() - t0, 4)
     rec.report.setdefault("timings_cpu_s", {})["write"] = round(time.process_time() - c0, 4)
@@ -369,16 +374,19 @@ def _probability_columns(rec) -> dict:
         par.get("seed", 0))
 
 
-def in_rut_code(in_rut, floor=None, rim=None) -> np.ndarray:
+def in_rut_code(in_rut, floor=None, rim=None, rock=None) -> np.ndarray:
     """The ``in_rut`` column from the masks: 0 ground margin, 1 rut, 2 rut floor (the
     overlap rule's neighbour candidates), 3 rim (matched in the gap between rut and ring:
-    neither rut nor plane-fit ground)."""
+    neither rut nor plane-fit ground), 4 rock (a protrusion above the ground model,
+    :mod:`lunarviz.ground.terrain`: neither rut nor ground)."""
     in_rut = np.asarray(in_rut, bool)
     code = in_rut.astype(np.uint8)
     if floor is not None:
         code = code + (np.asarray(floor, bool) & in_rut).astype(np.uint8)
     if rim is not None:
         code[np.asarray(rim, bool) & ~in_rut] = 3
+    if rock is not None:
+        code[np.asarray(rock, bool) & ~in_rut] = 4
     return code
 
 
@@ -412,7 +420,8 @@ def write_cloud(path: Path, rec, sc: dict | None = None) -> None:
         "state": sc["state"], "condition": sc["condition"],
         "hardness_kgcm2": sc["hardness_kgcm2"], "hardness_lo_kgcm2": sc["hardness_lo_kgcm2"],
         "hardness_hi_kgcm2": sc["hardness_hi_kgcm2"], "flags": sc["flags"],
-        "in_rut": in_rut_code(rec.in_rut, rec.floor, rec.rim), "rut_id": _rut_ids(rec),
+        "in_rut": in_rut_code(rec.in_rut, rec.floor, rec.rim, getattr(rec, "rock", None)),
+        "rut_id": _rut_ids(rec),
         **sc["prob"],  # p_<state>..., state_most_probable, state_probability, hardness_d*
     }
     # CLOUD_FIELDS types (every reader keeps them), cast as the record is filled
@@ -430,7 +439,7 @@ def write_points_csv(path: Path, rec, sc: dict | None = None) -> None:
         "state": sc["names"], "condition": sc["letters"],
         "hardness_kgcm2": sc["hardness_kgcm2"], "hardness_lo_kgcm2": sc["hardness_lo_kgcm2"],
         "hardness_hi_kgcm2": sc["hardness_hi_kgcm2"], "flags": sc["flags"],
-        "in_rut": in_rut_code(rec.in_rut, rec.floor, rec.rim),
+        "in_rut": in_rut_code(rec.in_rut, rec.floor, rec.rim, getattr(rec, "rock", None)),
         "red": rec.colour[:, 0], "green": rec.colour[:, 1], "blue": rec.colour[:, 2],
         **sc["prob"], "rut_id": _rut_ids(rec),
     }
@@ -537,7 +546,7 @@ class OutputRecord:
 
     @property
     def in_rut_code(self) -> np.ndarray:
-        """(n,) uint8: 0 ground margin, 1 rut, 2 rut floor, 3 rim (:func:`in_rut_code`)."""
+        """(n,) uint8: 0 ground margin, 1 rut, 2 rut floor, 3 rim, 4 rock (:func:`in_rut_code`)."""
         return self.column("in_rut", np.uint8, 0)
 
     @property

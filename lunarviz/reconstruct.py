@@ -226,6 +226,12 @@ def config_from_dict(data: dict, base: ReconstructConfig | None = None,
     cfg = _overlay(base, data, "reconstruct", source)
     if cfg.method not in METHODS:
         raise SessionError(f"{source}: method {cfg.method!r}: expected one of {', '.join(METHODS)}")
+    from .ground.terrain import GROUND_MODELS
+
+    if cfg.rutfind.ground_model not in GROUND_MODELS:
+        raise SessionError(f"{source}: [reconstruct.rutfind] ground_model "
+                           f"{cfg.rutfind.ground_model!r}: expected one of "
+                           f"{', '.join(GROUND_MODELS)}")
     if cfg.rut_finder not in RUT_FINDERS:
         raise SessionError(f"{source}: rut_finder {cfg.rut_finder!r}: expected one of "
                            f"{', '.join(RUT_FINDERS)}")
@@ -266,6 +272,10 @@ class Reconstruction:
         disparity: the dense :class:`lunarviz.stereo.dense.DisparityMap` (None for sparse / loaded).
         rut_id: (n,) uint8, the id of the rut a point lies in (``ruts``; 0 none).
         ruts: the :class:`lunarviz.rutfinding.geometry.Rut` records (geometry finder; empty otherwise).
+        rock: (n,) bool or None, on a rock the finder found (``in_rut`` = 4): neither rut nor
+            ground.
+        terrain: the run's ground model (:class:`lunarviz.ground.terrain.TerrainModel`) the
+            depths are below, or None (a plane fitted in the measure stage, or loaded).
     """
 
     points_mm: np.ndarray
@@ -287,6 +297,8 @@ class Reconstruction:
     rut_id: np.ndarray | None = field(default=None, repr=False, compare=False)
     ruts: tuple = field(default=(), repr=False, compare=False)
     rim: np.ndarray | None = field(default=None, repr=False, compare=False)
+    rock: np.ndarray | None = field(default=None, repr=False, compare=False)
+    terrain: object | None = field(default=None, repr=False, compare=False)
 
     def __len__(self) -> int:
         return int(self.points_mm.shape[0])
@@ -485,9 +497,15 @@ def _run(session: Session, cfg: ReconstructConfig, fp: str, write: bool) -> Reco
         vi = np.clip(np.round(uv[:, 1]).astype(np.int64), 0, H - 1)
         rut_id = rs.labels_r[yi, xi].clip(0, 255).astype(np.uint8)
         in_rut = rs.rut_r[yi, xi]
+        # rocks (the finder's protrusions above the ground model): neither rut nor ground
+        rock = ((rs.rock_r[yi, xi] > 0) & ~in_rut) if rs.rock_r is not None else None
         ground = ~in_rut & rs.ring_r[yi, xi]
+        if rock is not None:
+            ground &= ~rock
         # the rim class: matched in the gap, neither rut nor ground (ReconstructConfig.match_gap)
         rim = (rs.gap_r[yi, xi] & ~in_rut & ~ground) if rs.gap_r is not None else None
+        if rim is not None and rock is not None:
+            rim &= ~rock
         colour = _colours(rl_colour, left, xy, ui, vi, cfg.method)
         with stage("measure"):
             plane, soil_res, floor = None, None, None
@@ -498,8 +516,14 @@ def _run(session: Session, cfg: ReconstructConfig, fp: str, write: bool) -> Reco
                 if rs.finding is not None and in_rut.any() and "dmap" in m:
                     in_rut, ground, rut_id = _refine_ruts(rs, pts, xy, tri, in_rut, ground,
                                                           rut_id, cfg, rim)
+                    if rock is not None:
+                        rock &= ~in_rut
+                # one ground per run: the finder's model (refined beside the ruts)
+                terrain = None if fallback else rs.terrain
+                sig = (tri.sigma_along_mm(terrain.normal)[tri.keep] if terrain is not None
+                       else None)
                 meas = _measure_stage(pts, None if fallback else ground,
-                                      None if fallback else in_rut, cfg)
+                                      None if fallback else in_rut, cfg, terrain, sig)
                 plane, soil_res, depth = meas.plane, meas.soil, meas.depth_mm
                 floor = meas.neighbour_mask
                 if fallback:
@@ -510,6 +534,8 @@ def _run(session: Session, cfg: ReconstructConfig, fp: str, write: bool) -> Reco
                          plane, soil_res, depth, sigma_depth, timings)
         if rim is not None:
             report["counts"]["rim_points"] = int(rim.sum())
+        if rock is not None:
+            report["counts"]["rock_points"] = int(rock.sum())
         report.update(_verdict(cfg, rect, rs, m, in_rut, ground, plane, soil_res, depth,
                                sigma_depth, rl, rut_id, rig, uncalibrated))
         report.update(_jsonable(report_fields(rect, rig, plane, rs.ruts, uncalibrated,
@@ -519,7 +545,7 @@ def _run(session: Session, cfg: ReconstructConfig, fp: str, write: bool) -> Reco
             in_rut=in_rut, ground=ground, soil=soil_res, plane=plane, rect_xy=xy,
             disparity_px=disp, metric=bool(rect.metric), report=report,
             rut_stage=rs, disparity=m.get("dmap"), floor=floor,
-            rut_id=rut_id, ruts=rs.ruts, rim=rim,
+            rut_id=rut_id, ruts=rs.ruts, rim=rim, rock=rock, terrain=rs.terrain,
         )
         if write:
             with stage("write"):
@@ -600,6 +626,9 @@ class _Ruts:
         original: the rut mask in original left pixels when known (image / file sources).
         gap_r: (h_r, w_r) the gap between the rut and its ring, matched too (``match_gap``),
             or None.
+        terrain: the run's ground model (the finder's; refined by :func:`_refine_ruts`), or
+            None.
+        rock_r: (h_r, w_r) rock ids (the finder's), or None.
     """
 
     rut: object
@@ -613,6 +642,8 @@ class _Ruts:
     finding: object | None = None
     original: np.ndarray | None = None
     gap_r: np.ndarray | None = None
+    terrain: object | None = None
+    rock_r: np.ndarray | None = None
 
     def rut_mask_original(self) -> np.ndarray:
         if self.original is None:
@@ -693,7 +724,8 @@ def _rut_stage(session: Session, left: np.ndarray, rect, rl: np.ndarray, rr: np.
     else:  # no rut in this pair: the coarse cloud of the ground is the answer
         ring, region = usable & valid, np.zeros(shape_r, bool)
     return _Ruts(rut, _geometry_source(finding.report), rut_r, finding.labels, ring, region,
-                 rect, finding.ruts, finding, gap_r=gap)
+                 rect, finding.ruts, finding, gap_r=gap, terrain=finding.terrain,
+                 rock_r=finding.rock_labels)
 
 
 def _geometry_source(rep: dict) -> str:
@@ -811,8 +843,11 @@ def _coarse_points(rect, finding) -> dict:
     xy, d = finding.coarse_xy, finding.coarse_disparity
     if len(xy) == 0:
         raise GeometryError("the coarse pass matched no pixel")
-    return {"rect_xy": xy, "disparity": d, "uv": rect.to_original(xy, "left"),
-            "counts": {"coarse_px": int(len(xy))}}
+    out = {"rect_xy": xy, "disparity": d, "uv": rect.to_original(xy, "left"),
+           "counts": {"coarse_px": int(len(xy))}}
+    if finding.coarse_sigma_d is not None:  # the matcher's own sigma, not the stated one
+        out["sigma_d"] = finding.coarse_sigma_d
+    return out
 
 
 def _triangulate_stage(rect, m: dict, cfg: ReconstructConfig) -> tuple[Triangulation, np.ndarray]:
@@ -821,7 +856,7 @@ def _triangulate_stage(rect, m: dict, cfg: ReconstructConfig) -> tuple[Triangula
                           cfg.max_reproj_px, R1=rect.R1)
     else:
         xy = m["rect_xy"]
-        sigma_d = cfg.sigma_d_px
+        sigma_d = m.get("sigma_d", cfg.sigma_d_px)
         if "dmap" in m:  # dense: one sigma per pixel from what the matcher knows
             from .stereo.dense import disparity_sigma_px
 
@@ -855,23 +890,25 @@ def _colours(rl_colour, left, xy, ui, vi, method) -> np.ndarray:
 def _refine_ruts(rs: _Ruts, pts, xy, tri, in_rut, ground, rut_id, cfg: ReconstructConfig,
                  rim: np.ndarray | None = None):
     """The ruts' edges redrawn from the fine points (:func:`lunarviz.rutfinding.geometry.refine_ruts`):
-    depth below the ring's plane, the same fit the measure stage makes. Updates ``rs`` (mask,
-    labels, outlines) and returns (in_rut, ground, rut_id) per point. The ``rim`` points (the
-    gap's) take no part: the refinement sees the points it saw without them, and they stay
-    off the ruts."""
-    from .ground.plane import fit_plane
+    the run's ground model (the finder's) is refined once with the ring's fine points
+    (:func:`lunarviz.ground.terrain.refine_terrain`, kept in ``rs.terrain``: the measure
+    stage's depths are below the same model), and the depths below it redraw the edges.
+    Updates ``rs`` (mask, labels, outlines, terrain) and returns (in_rut, ground, rut_id) per
+    point. The ``rim`` points (the gap's) take no part: the refinement sees the points it saw
+    without them, and they stay off the ruts."""
+    from .ground.terrain import refine_terrain
     from .rutfinding.geometry import refine_ruts, rut_outline_uv
 
-    if int(ground.sum()) < cfg.min_ground_points:
+    if int(ground.sum()) < cfg.min_ground_points or rs.terrain is None:
         return in_rut, ground, rut_id  # the measure stage refuses it with its message
-    plane = fit_plane(pts[ground], threshold_mm=cfg.plane_threshold_mm, rng=cfg.seed,
-                      viewpoint=(0.0, 0.0, 0.0))
+    sigma = tri.sigma_along_mm(rs.terrain.normal)[tri.keep]
+    rs.terrain = refine_terrain(rs.terrain, pts, sigma, ground, cfg.rutfind.terrain)
     z = tri.z_mm[tri.keep]
     use = np.ones(len(pts), bool) if rim is None else ~rim
     ids = np.zeros(len(pts), np.int32)
-    ids[use], labels = refine_ruts(xy[use], plane.depth_mm(pts[use]), z[use], ground[use],
-                                   rs.labels_r, rs.region_r, cfg.dense_stride, cfg.rutfind,
-                                   cfg.rut_min_depth_mm)
+    ids[use], labels = refine_ruts(xy[use], rs.terrain.depth_mm(pts[use]), z[use],
+                                   ground[use], rs.labels_r, rs.region_r, cfg.dense_stride,
+                                   cfg.rutfind, cfg.rut_min_depth_mm)
     # a coarse rut the fine points do not confirm (fewer than min_rut_points left: a far
     # noise blob the coarse pass let through) is dropped; the rest are renumbered 1..
     counts = np.bincount(ids, minlength=len(rs.ruts) + 1)
@@ -895,7 +932,10 @@ def _refine_ruts(rs: _Ruts, pts, xy, tri, in_rut, ground, rut_id, cfg: Reconstru
     return in_rut, ground & ~in_rut, ids.clip(0, 255).astype(np.uint8)
 
 
-def _measure_stage(pts, ground, in_rut, cfg: ReconstructConfig):
+def _measure_stage(pts, ground, in_rut, cfg: ReconstructConfig, terrain=None, sigma=None):
+    """Depths, states and hardness (:func:`lunarviz.ground.measure.measure`): below the run's
+    ground model ``terrain`` when the geometry finder made one (no fit here), else below a
+    plane fitted to ``ground``."""
     from .ground.measure import measure
     from .soil.model import load_model
 
@@ -909,7 +949,8 @@ def _measure_stage(pts, ground, in_rut, cfg: ReconstructConfig):
                    model=load_model(cfg.soil_model), threshold_mm=cfg.plane_threshold_mm,
                    radius_mm=cfg.radius_mm, n_neighbours=cfg.n_neighbours, rng=cfg.seed,
                    viewpoint=(0.0, 0.0, 0.0), rough_limit_mm=cfg.verdict.rough_ground_mm,
-                   implausible_factor=cfg.verdict.implausible_depth_factor)
+                   implausible_factor=cfg.verdict.implausible_depth_factor,
+                   terrain=terrain, sigma_mm=sigma)
 
 
 def _verdict(cfg, rect, rs: _Ruts, m, in_rut, ground, plane, soil_res, depth, sigma_depth,
@@ -947,7 +988,8 @@ def _verdict(cfg, rect, rs: _Ruts, m, in_rut, ground, plane, soil_res, depth, si
     if plane is not None:
         g = ground & plane.inliers
         fig["ground_inlier_fraction"] = float(g.sum() / max(int(ground.sum()), 1))
-        fig["ground_rms_mm"] = float(plane.rms_mm)
+        fig["ground_rms_mm"] = float(plane.rms_mm)  # about the ground model
+        fig["ground_model"] = rs.terrain.kind if rs.terrain is not None else "plane"
         if g.any():
             fig["ground_sigma_mm"] = float(np.nanmedian(sigma_depth[g]))
         up = None
@@ -1046,6 +1088,9 @@ def _report(session, cfg, fp, rect, rs: _Ruts, m, tri, pts, in_rut, ground, plan
         "depth_mm_ground": _stats(depth[ground]),
         "sigma_depth_mm": _stats(sigma_depth),
         "plane": plane.as_dict() if plane is not None else None,
+        # the one ground model of the run (the finder's, refined beside the ruts): what
+        # the depths are below, why it was chosen, and the relief on its own
+        "ground_model": rs.terrain.as_dict() if rs.terrain is not None else None,
         "per_state": per_state,
         "timings_s": {k: v for k, v in timings.items() if k != "cpu"},
         "timings_cpu_s": dict(timings.get("cpu", {})),
@@ -1075,5 +1120,5 @@ def load_reconstruction(output: str | Path, skipped: bool = False) -> Reconstruc
         sigma_depth_mm=out.column("sigma_depth_mm"), in_rut=(code == 1) | (code == 2),
         ground=code == 0, soil=None, plane=None, rect_xy=np.full((n, 2), np.nan),
         disparity_px=np.full(n, np.nan), metric=out.metric, report=report,
-        floor=code == 2, rut_id=out.rut_id, rim=code == 3,
+        floor=code == 2, rut_id=out.rut_id, rim=code == 3, rock=code == 4,
     )

@@ -61,12 +61,15 @@ class VerdictLimits:
             of the "ground" is something else (rocks, the rut, sky mismatches).
         ground_inlier_failed: below 0.3 the plane is a minority model: it may not be the
             ground at all (Middlebury's Motorcycle gives such fits).
-        ground_rms_sigma_factor, ground_rms_floor_mm: the plane inliers' RMS is doubtful above
-            ``factor x sigma + floor``, sigma being the median predicted depth sigma of the
-            ground points (from the stated disparity sigma). 3 sigma is the usual noise bound;
-            the 0.5 mm floor is the micro-relief of undisturbed regolith (grains, clods) that
-            no matcher removes and that is not a fault. Doubtful only: a rough ground blurs
-            depths but does not make them wrong (the inlier band bounds the RMS anyway).
+        ground_rms_sigma_factor, ground_rms_floor_mm: the ground points' RMS about the
+            ground model (the plane, or the surface model on terrain that is not a plane:
+            :mod:`lunarviz.ground.terrain`; a ground that is not a plane is no fault when
+            the surface fits) is doubtful above ``factor x sigma + floor``, sigma being the
+            matcher's own median depth sigma of the ground points (per pixel, never the
+            terrain's relief). 3 sigma is the usual noise bound; the 0.5 mm floor is the
+            micro-relief of undisturbed regolith (grains, clods) that no matcher removes and
+            that is not a fault. Doubtful only: a rough ground blurs depths but does not make
+            them wrong (the inlier band bounds the RMS anyway).
         no_surface_doubtful: a larger share of the rut mask on no surface (sky, black,
             saturated, textureless) is doubtful: a few percent at the mask's edges (dilation,
             wall shadows judged black) is normal, more is not.
@@ -113,9 +116,10 @@ class VerdictLimits:
             a rover view with sky keeps about half; a fifth is a view mostly of sky or shadow.
         usable_failed: below 5 % there is next to nothing to measure.
         detectable_doubtful: a smaller share of the measured surface (within the rut finder's
-            range) where the depth noise lets a rut start (sigma <= ``max_seed_sigma_mm``) is
-            doubtful: "no rut" there may only mean "none the rig could see" (a horizon view
-            keeps ~0.6, the demo's 45 deg view 1.0).
+            range) where the matcher's depth noise lets a rut start (sigma <=
+            ``max_seed_sigma_mm``) is doubtful: "no rut" there may only mean "none the rig
+            could see" (a horizon view keeps ~0.6, the demo's 45 deg view 1.0). The
+            terrain's own roughness is reported beside it (relief, not noise).
         unmeasured_doubtful: more regions inside the ground that neither the dense pass nor
             its second, local pass (:mod:`lunarviz.stereo.infill`) could match is doubtful: a
             rut or a pothole there (often a shadowed one) is not measured, and "no rut" would
@@ -305,13 +309,17 @@ def _check_rms(f: dict, lim: VerdictLimits) -> Check:
     rms, sigma = _num(f.get("ground_rms_mm")), _num(f.get("ground_sigma_mm"))
     if rms is None or sigma is None:
         return _not_measured("ground_rms", "ground RMS against the predicted sigma")
+    model = f.get("ground_model")
+    about = f" about the {model}" if model in ("surface", "quadratic") else ""
     limit = lim.ground_rms_sigma_factor * sigma + lim.ground_rms_floor_mm
-    what = (f"ground RMS {rms:.2f} mm {'>' if rms > limit else '<='} {limit:.2f} mm "
-            f"({lim.ground_rms_sigma_factor:g} x sigma {sigma:.2f} mm + "
+    what = (f"ground RMS{about} {rms:.2f} mm {'>' if rms > limit else '<='} {limit:.2f} mm "
+            f"({lim.ground_rms_sigma_factor:g} x the matcher's sigma {sigma:.2f} mm + "
             f"{lim.ground_rms_floor_mm:g} mm)")
     if rms > limit:
-        return Check("ground_rms", rms, limit, DOUBTFUL,
-                     what + ": the ground is rougher than the noise, or not a plane")
+        meaning = (": the ground is rougher than the noise even about the smooth surface "
+                   "model" if about else ": the ground is rougher than the noise, or not a "
+                   "plane (ground_model = \"auto\" or \"surface\" follows relief)")
+        return Check("ground_rms", rms, limit, DOUBTFUL, what + meaning)
     return Check("ground_rms", rms, limit, OK, what)
 
 
@@ -430,7 +438,8 @@ def _check_detectable(f: dict, lim: VerdictLimits) -> Check:
         return _not_measured("detectable_fraction", "share of the surface where a rut can be "
                              "told from the noise")
     depth = _num(f.get("min_detectable_depth_mm"))
-    shallow = f" (the shallowest rut seen there: {depth:.1f} mm)" if depth is not None else ""
+    shallow = (f" (the shallowest rut the matcher's noise lets it tell there: {depth:.1f} mm)"
+               if depth is not None else "")
     return _low("detectable_fraction", "share of the surface where a rut can be told from the "
                 "noise" + shallow, v, lim.detectable_doubtful, None,
                 "elsewhere the depth noise hides ruts: 'no rut' may mean 'none the rig could "

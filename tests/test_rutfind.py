@@ -101,7 +101,9 @@ def test_no_rut_in_this_pair_is_an_answer(tmp_path, run_cli):
     code, out, err = run_cli("reconstruct", root, "--strict")
     assert code == 0, err
     assert "no rut in this pair" in out
-    assert out.strip().splitlines()[-1] == "verdict: ok"
+    # the last line: ok, and how deep a rut would have had to be (the matcher's noise)
+    last = out.strip().splitlines()[-1]
+    assert last.startswith("verdict: ok; no rut in this pair (one ") and "mm deep" in last
     rep = json.loads((root / "output" / "report.json").read_text())
     assert rep["ruts"] == {"n_tracks": 0, "n_depressions": 0, "file": "ruts.json"}
     assert json.loads((root / "output" / "ruts.json").read_text())["ruts"] == []
@@ -131,7 +133,8 @@ def test_noise_bins_follow_the_range():
 
 
 def test_quadratic_ground_is_recovered_through_ruts():
-    from lunarviz.rutfinding.geometry import _fit_quadratic, _quadratic_terms
+    from lunarviz.ground.terrain import fit_quadratic as _fit_quadratic
+    from lunarviz.ground.terrain import quadratic_terms as _quadratic_terms
 
     # a cambered road: 30 mm of crown over 3 m, 0.5 mm noise, two ruts 12 mm deep (15 %)
     rng = np.random.default_rng(1)

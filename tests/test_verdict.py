@@ -119,7 +119,13 @@ def test_ground_rms_against_the_predicted_sigma():
     c = check({**GOOD, "ground_sigma_mm": sigma, "ground_rms_mm": limit}, "ground_rms")
     assert c.status == "ok" and c.limit == pytest.approx(limit)
     c = check({**GOOD, "ground_sigma_mm": sigma, "ground_rms_mm": limit + EPS}, "ground_rms")
-    assert c.status == "doubtful" and "1.70 mm" in c.text and "3 x sigma 0.40 mm" in c.text
+    assert c.status == "doubtful" and "1.70 mm" in c.text
+    assert "3 x the matcher's sigma 0.40 mm" in c.text and "not a plane" in c.text
+    # about a surface model the ground is judged against the noise all the same
+    c = check({**GOOD, "ground_sigma_mm": sigma, "ground_rms_mm": limit + EPS,
+               "ground_model": "surface"}, "ground_rms")
+    assert c.status == "doubtful" and "about the surface" in c.text
+    assert "not a plane" not in c.text
     c = check({**GOOD, "ground_sigma_mm": sigma, "ground_rms_mm": 50.0}, "ground_rms")
     assert c.status == "doubtful"  # doubtful only
     assert check({**GOOD, "ground_sigma_mm": None}, "ground_rms").status == "not measured"
@@ -282,7 +288,23 @@ def test_cli_no_rut_in_this_pair(run_cli, fake_session):
     code, out, err = run_cli("reconstruct", fake_session(rep), "--strict")
     assert code == 0 and err == ""
     lines = out.strip().splitlines()
-    assert lines[-2:] == ["no rut in this pair", "verdict: ok"]
+    assert lines[-2:] == ["no rut in this pair", "verdict: ok; no rut in this pair"]
+    # with the finder's noise figures the last stdout line says how deep one had to be
+    rep["rut"] = {"noise": {"min_detectable_depth_mm": 2.92,
+                            "relief_min_detectable_depth_mm": 11.87}}
+    code, out, err = run_cli("reconstruct", fake_session(rep), "--strict")
+    assert code == 0 and err == ""
+    assert out.strip().splitlines()[-1] == (
+        "verdict: ok; no rut in this pair (one 2.9 mm deep or more would have been seen; "
+        "against this ground's roughness one 11.9 mm deep or more, pixel by pixel)")
+    # doubtful: the verdict goes to stderr, the last stdout line still says it
+    bad = report_of(assess({**GOOD, "n_ruts": 0, "rut_points": 0, "plane_tilt_deg": 12.0}),
+                    ruts={"n_tracks": 0, "n_depressions": 0},
+                    rut={"noise": {"min_detectable_depth_mm": 1.04}})
+    code, out, err = run_cli("reconstruct", fake_session(bad))
+    assert out.strip().splitlines()[-1] == ("no rut in this pair (one 1.0 mm deep or more "
+                                            "would have been seen)")
+    assert err.strip().splitlines()[-1].startswith("verdict: doubtful")
     assert "projective" not in lines[0]  # millimetres, just no rut
     # one track found: no such line
     rep["ruts"] = {"n_tracks": 1, "n_depressions": 0}

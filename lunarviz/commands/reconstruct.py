@@ -2,8 +2,11 @@
 
 The last line printed is the verdict (:mod:`lunarviz.verdict`, report.json's ``verdict`` and
 ``verdict_reasons``): ``verdict: ok`` on stdout, ``verdict: doubtful — <reasons>`` or
-``verdict: failed — <reasons>`` on stderr. Exit codes: 0 done (whatever the verdict, unless
-``--strict``), 2 input errors (the CLI's), 3 with ``--strict`` when the verdict is not ok.
+``verdict: failed — <reasons>`` on stderr. A "no rut" answer says how deep a rut would have
+had to be to be seen, on the last stdout line (``no rut in this pair (one 2.9 mm deep or
+more would have been seen)``, appended to ``verdict: ok``). Exit codes: 0 done (whatever the
+verdict, unless ``--strict``), 2 input errors (the CLI's), 3 with ``--strict`` when the
+verdict is not ok.
 """
 
 from __future__ import annotations
@@ -70,12 +73,14 @@ def run(args) -> int:
     else:
         sys.stdout.write(summary_line(session.output, rec.metric, r) + "\n")
     if no_rut(r):
-        sys.stdout.write("no rut in this pair\n")
+        sys.stdout.write(no_rut_line(r) + "\n")
     sys.stdout.flush()
     if getattr(args, "verbose", False) and not r.get("skipped"):
         sys.stderr.write("".join(line + "\n" for line in stage_times_lines(r)))
         sys.stderr.flush()
     status, line = verdict_line(r)
+    if status == "ok" and no_rut(r):  # the last stdout line says how deep one had to be
+        line += "; " + no_rut_line(r)
     (sys.stdout if status == "ok" else sys.stderr).write(line + "\n")
     return EXIT_NOT_OK if args.strict and status != "ok" else 0
 
@@ -125,6 +130,21 @@ def stage_times_lines(r: dict) -> list[str]:
         cs = f"{c:8.2f}" if isinstance(c, (int, float)) else f"{'-':>8}"
         lines.append(f"{k:<12} {w:8.2f} {cs}")
     return lines
+
+
+def no_rut_line(r: dict) -> str:
+    """"no rut in this pair", and how deep a rut would have had to be to be seen: the
+    matcher's noise (report.json's ``rut.noise.min_detectable_depth_mm``), and, where the
+    ground's roughness about its model hides more, that depth too."""
+    noise = (r.get("rut") or {}).get("noise") or {}
+    d, rel = noise.get("min_detectable_depth_mm"), noise.get("relief_min_detectable_depth_mm")
+    if d is None:
+        return "no rut in this pair"
+    line = f"no rut in this pair (one {d:.1f} mm deep or more would have been seen"
+    if rel is not None and rel > 1.5 * d:
+        line += (f"; against this ground's roughness one {rel:.1f} mm deep or more, pixel by "
+                 "pixel")
+    return line + ")"
 
 
 def no_rut(r: dict) -> bool:

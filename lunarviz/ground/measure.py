@@ -1,8 +1,11 @@
 """From 3D points to rut depth, soil state and hardness: the stage every input shares.
 
 Stereo reconstruction, a LiDAR cloud opened in the viewer and the benchmark all end here:
-points (left-camera frame, mm) -> ground plane -> signed depth (eq. 3) -> in-plane coordinates
--> soil state(s) and hardness with the overlap rule's neighbours taken among rut points.
+points (left-camera frame, mm) -> ground model -> signed depth (eq. 3, below the local
+undisturbed ground) -> in-plane coordinates -> soil state(s) and hardness with the overlap
+rule's neighbours taken among rut points. The reconstruction hands in the one ground model
+of its run (:mod:`lunarviz.ground.terrain`, fitted by the rut finder and refined beside the
+ruts); without one a plane is fitted here (RANSAC, :mod:`lunarviz.ground.plane`).
 """
 
 from __future__ import annotations
@@ -12,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .plane import Plane, fit_plane
+from .terrain import TerrainModel, ground_inliers
 from ..soil.model import SoilModel, SoilResult, classify, load_model
 
 
@@ -21,13 +25,15 @@ class Measurement:
 
     Attributes:
         points_mm: (n, 3) points, mm.
-        plane: the fitted ground plane.
-        depth_mm: (n,) signed depth below the plane (positive in the rut).
+        plane: the ground plane (with a ground model: its reference plane, whose
+            ``inliers`` / ``rms_mm`` are the ground points' about the model).
+        depth_mm: (n,) signed depth below the ground (positive in the rut).
         xy_mm: (n, 2) in-plane coordinates (the overlap rule's circle lives here).
         rut_mask: (n,) bool, rut points.
         neighbour_mask: (n,) bool, rut-floor points: those that may serve as the overlap rule's
             neighbours (see :func:`floor_mask`).
         soil: per-point soil judgment.
+        terrain: the ground model the depths are below, or None (the plane alone).
     """
 
     points_mm: np.ndarray
@@ -37,6 +43,7 @@ class Measurement:
     rut_mask: np.ndarray
     neighbour_mask: np.ndarray
     soil: SoilResult
+    terrain: TerrainModel | None = None
 
 
 def floor_mask(
@@ -124,8 +131,11 @@ def measure(
     floor_max_slope_deg: float | None = 8.0,
     rough_limit_mm: float | None = 50.0,
     implausible_factor: float | None = 10.0,
+    terrain: TerrainModel | None = None,
+    sigma_mm=None,
 ) -> Measurement:
-    """Fit the ground, measure depth and judge the soil of every point.
+    """Fit the ground (or take the run's ground model), measure depth and judge the soil of
+    every point.
 
     Args:
         points_mm: (n, 3) points, mm (left-camera frame, or any frame with ``viewpoint``).
@@ -144,10 +154,25 @@ def measure(
         rough_limit_mm, implausible_factor: physically impossible depths (above the ground by
             more than the first, deeper than the second times the model's calibrated range)
             get no state and no hardness (:func:`lunarviz.soil.implausible_depth`).
+        terrain: the run's ground model (:mod:`lunarviz.ground.terrain`): depths below it,
+            no fit here; the ground points within its band
+            (:func:`lunarviz.ground.terrain.ground_inliers`, with ``sigma_mm``) are the
+            plane's ``inliers``.
+        sigma_mm: (n,) the points' depth sigma (with ``terrain``; None: the band of the
+            model's own noise).
     """
     p = np.asarray(points_mm, dtype=np.float64).reshape(-1, 3)
     rng = np.random.default_rng(rng)
-    if plane is None:
+    if terrain is not None:
+        depth = terrain.depth_mm(p)
+        gm = np.ones(len(p), bool) if ground_mask is None else np.asarray(ground_mask, bool)
+        inl = ground_inliers(terrain, depth, gm, sigma_mm)
+        r = depth[inl]
+        base = terrain.plane
+        plane = Plane(base.normal, base.offset_mm, inl,
+                      float(np.sqrt(np.mean(r**2))) if r.size else float("nan"),
+                      int(inl.sum()), base.threshold_mm)
+    elif plane is None:
         fit_pts = p if ground_mask is None else p[np.asarray(ground_mask, bool)]
         plane = fit_plane(fit_pts, threshold_mm=threshold_mm, rng=rng, viewpoint=viewpoint)
         if ground_mask is not None:  # inliers over all points, not only the ground subset
@@ -161,7 +186,8 @@ def measure(
                 plane.n_inliers,
                 plane.threshold_mm,
             )
-    depth = plane.depth_mm(p)
+    if terrain is None:
+        depth = plane.depth_mm(p)
     xy = plane.to_plane_xy(p)
     rut = depth > rut_min_depth_mm if rut_mask is None else np.asarray(rut_mask, bool)
     neighbours = rut & (depth > rut_min_depth_mm)
@@ -178,4 +204,4 @@ def measure(
         rough_limit_mm=rough_limit_mm,
         implausible_factor=implausible_factor,
     )
-    return Measurement(p, plane, depth, xy, rut, neighbours, result)
+    return Measurement(p, plane, depth, xy, rut, neighbours, result, terrain)

@@ -111,6 +111,9 @@ class TerrainConfig:
             this size around it, and its threshold also holds ``rock_k_sigma`` x the
             ground's standard deviation there (the coarse far field and the image border
             are noisier than the matcher's sigma says).
+        detail_mm: the rut finder refits a surface model once more at this smoothing with
+            the ruts it found left out (sand ripples, relief a few wheel widths long: the
+            ground beside a rut bridges it), and looks again (0: not).
         open_mm: the first guess of the ground (:func:`envelope`) opens protrusions
             narrower than this away (rocks; the ground between two ruts is wider).
     """
@@ -133,6 +136,7 @@ class TerrainConfig:
     rock_min_slope: float = 0.1
     local_mm: float = 150.0
     open_mm: float = 400.0
+    detail_mm: float = 200.0
 
 
 @dataclass(frozen=True)
@@ -145,6 +149,7 @@ class HeightGrid:
         cell_mm: node spacing along x, mm.
         h: (ny, nx) heights above the plane, mm.
         cell_y_mm: node spacing along y (None: ``cell_mm``).
+        smooth_mm: the smoothing it was fitted with (a refit keeps it).
     """
 
     x0: float
@@ -152,6 +157,7 @@ class HeightGrid:
     cell_mm: float
     h: np.ndarray = field(repr=False)
     cell_y_mm: float | None = None
+    smooth_mm: float | None = None
 
     @property
     def cells(self) -> tuple[float, float]:
@@ -224,6 +230,7 @@ class TerrainModel:
         if self.grid is not None:
             h = self.grid.h
             out["grid"] = {"cell_mm": [round(float(c), 2) for c in self.grid.cells],
+                           "smooth_mm": self.grid.smooth_mm,
                            "nodes": [int(h.shape[1]), int(h.shape[0])],
                            "origin_mm": [round(self.grid.x0, 2), round(self.grid.y0, 2)],
                            "height_mm": [round(float(h.min()), 3), round(float(h.max()), 3)]}
@@ -311,9 +318,11 @@ def fit_quadratic(xy: np.ndarray, r: np.ndarray, scale: float, rounds: int = 4) 
 def robust_plane(points_mm: np.ndarray, sigma_mm: np.ndarray, use: np.ndarray, plane: Plane,
                  cfg: TerrainConfig, rounds: int = 6) -> tuple[Plane, float]:
     """Tukey-reweighted total least squares plane through the points ``use``, from
-    ``plane``: weights Tukey(r / (k_out s)) / s^2, s = sqrt(sigma^2 + tau^2), tau the
-    roughness above the noise (from the inliers; started at their robust scale about
-    ``plane``). The returned plane's ``inliers`` are over all points.
+    ``plane``: weights Tukey(r / (k_out s)), s = sqrt(sigma^2 + tau^2), tau the roughness
+    above the noise (from the inliers; started at their robust scale about ``plane``). Not
+    weighted by 1 / s^2 beyond the cut-off: on the ring beside a rut that tilted the plane
+    toward the near ground (the profiles' width at half depth moved). The
+    returned plane's ``inliers`` are over all points.
 
     Returns:
         (plane, tau).
@@ -329,7 +338,7 @@ def robust_plane(points_mm: np.ndarray, sigma_mm: np.ndarray, use: np.ndarray, p
         w = _ground_weights(-d, sc, cfg)
         if (w > 0).sum() < 10:
             break
-        plane = weighted_plane(p[w > 0], w[w > 0] / sc[w > 0] ** 2, plane)
+        plane = weighted_plane(p[w > 0], w[w > 0], plane)
         d = plane.depth_mm(p)
         tau = math.sqrt(max(robust_scale(d[w > 0]) ** 2 - noise2, 0.0))
     inl = np.zeros(len(P), bool)
@@ -500,7 +509,7 @@ def fit_height_field(xy: np.ndarray, z: np.ndarray, sigma: np.ndarray, use: np.n
             else 0
         if settled >= 2:
             break
-    grid = HeightGrid(x0, y0, cx, hv.reshape(ny, nx), cy)
+    grid = HeightGrid(x0, y0, cx, hv.reshape(ny, nx), cy, cfg.smooth_mm)
     r = z[idx] - grid(xy[idx])
     s = np.sqrt(np.maximum(sigma[idx], 1e-3) ** 2 + tau**2)
     out_w[idx] = _ground_weights(r, s, cfg)
@@ -766,11 +775,15 @@ def ground_inliers(model: TerrainModel, depth_mm: np.ndarray, ground: np.ndarray
 
 def refine_terrain(model: TerrainModel, points_mm: np.ndarray, sigma_mm: np.ndarray,
                    ground: np.ndarray, cfg: TerrainConfig = TerrainConfig(),
-                   prior_w: float = 0.05) -> TerrainModel:
+                   prior_w: float = 0.05, smooth_mm: float | None = None,
+                   stat: str = "refined") -> TerrainModel:
     """The same model refitted with the fine pass's ground points (the ring beside the
     ruts): the plane by Tukey-reweighted total least squares from the finder's plane, the
     quadratic's coefficients over the same plane, the surface's nodes with a pull of
-    ``prior_w`` toward the finder's (the nodes the ring does not reach keep them).
+    ``prior_w`` toward the finder's (the nodes the ring does not reach keep them). With
+    ``smooth_mm`` a surface is refitted on a finer grid (``smooth_mm / 4``) at that
+    smoothing, from the model's heights (the rut finder's detail pass, the ruts it found
+    left out of ``ground``). Its figures go to ``stats[stat]``.
 
     Raises:
         GeometryError: too few ground points.
@@ -795,14 +808,22 @@ def refine_terrain(model: TerrainModel, points_mm: np.ndarray, sigma_mm: np.ndar
         quad = fit_quadratic(xy, z, max(robust_scale(d), noise))
         new = TerrainModel("quadratic", model.plane, quad=quad, reason=model.reason,
                            stats=stats)
+    elif smooth_mm:
+        xy = model.plane.to_plane_xy(P)
+        z = -model.plane.depth_mm(P)
+        fine = dataclasses.replace(cfg, smooth_mm=smooth_mm, cell_mm=smooth_mm / 4.0)
+        g, _, tau = fit_height_field(xy, z, sig, use, fine, max(tau, noise),
+                                     start=model.height_at(xy))
+        new = TerrainModel("surface", model.plane, grid=g, reason=model.reason, stats=stats)
     else:
         xy = model.plane.to_plane_xy(P)
         z = -model.plane.depth_mm(P)
-        g, _, tau = fit_height_field(xy, z, sig, use, cfg, max(tau, noise), init=model.grid,
+        same = dataclasses.replace(cfg, smooth_mm=model.grid.smooth_mm or cfg.smooth_mm)
+        g, _, tau = fit_height_field(xy, z, sig, use, same, max(tau, noise), init=model.grid,
                                      prior_w=prior_w)
         new = TerrainModel("surface", model.plane, grid=g, reason=model.reason, stats=stats)
     r = new.depth_mm(P[use])
-    stats["refined"] = {"points": int(use.sum()), "residual_mm": robust_scale(r),
+    stats[stat] = {"points": int(use.sum()), "residual_mm": robust_scale(r),
                         "noise_mm": noise,
                         "residual_over_noise": robust_scale(r) / noise if noise > 0 else None,
                         "roughness_mm": float(tau)}

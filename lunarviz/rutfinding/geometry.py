@@ -9,18 +9,24 @@ asphalt) it lands on the sky or a random patch. Geometry does not care about lig
    disparity range the rig can produce, then the slanted-window refinement with a small
    window (:func:`lunarviz.stereo.dense.dense_match`). At 648 x 486 px this takes ~0.2 s and gives
    ~1 mm of depth noise at 2 m on the demo's regolith.
-2. **Ground model**: RANSAC plane (:func:`lunarviz.ground.plane.fit_plane`) through the coarse points
-   within ``max_range_mm``, then refitted by weighted total least squares (weights 1/sigma^2
-   with sigma = a Z^2, the ground = points within 3 sigma): unweighted, the far field tilted
-   the plane by -0.9 mm near the rover on a horizon view. ``ground_model = "quadratic"`` adds a
-   robust (Tukey) quadratic height field over the plane (cambered roads, undulating terrain);
-   ``"auto"`` takes it when it lowers the ground's robust residual to ``auto_gain`` of the
-   plane's (the choice is reported).
-3. **Noise model**: the robust scale of the smoothed coarse depth in range bins, made
+2. **Ground model**, fitted once for the run (:func:`lunarviz.ground.terrain.fit_terrain`):
+   the reference plane (RANSAC through the coarse points within ``max_range_mm``, refitted
+   weighted by 1/sigma^2, :func:`lunarviz.ground.plane.reference_plane`: unweighted, the far
+   field tilted it by -0.9 mm near the rover on a horizon view), then the plane, a quadratic
+   or a smooth surface over it (``ground_model``, "auto" by default: the plane when its
+   residual is within the matcher's noise, else the surface; the choice and why are
+   reported), with the rocks that stand on the ground (:mod:`lunarviz.ground.rocks`) kept
+   out of it and listed. Every sigma is the matcher's own (the coarse pass's per-pixel
+   :func:`lunarviz.stereo.dense.disparity_sigma_px`), never the terrain's relief; the relief
+   is reported on its own. The reconstruction refines the same model with the fine points
+   beside the ruts and measures every depth below it.
+3. **Noise model**: the robust scale of the smoothed coarse depth below the model in range
+   bins (the ground's own pixels where the model is not the plane; rocks left out), made
    non-decreasing with range (stereo noise grows at least as Z^2; the coarse far field's
    grows faster); a pixel is significantly below the ground when its smoothed depth exceeds
    ``max(k sigma(Z), rut_min_depth_mm)``, and a rut starts only where sigma(Z) is at most
-   ``max_seed_sigma_mm``.
+   ``max_seed_sigma_mm``. The detectable figures of the verdict are the matcher's noise's
+   (the same rule with its sigma); the roughness' are reported beside them.
 4. **Ruts** = connected regions of such pixels (hysteresis: grown into pixels deeper than
    ``grow`` times that threshold), closed and hole-filled, measured in 3D on the ground
    plane: area, length (principal axis), width (area / length). Elongated regions are
@@ -56,16 +62,19 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from ..stereo.dense import DenseConfig, dense_match, smooth_valid
+from ..stereo.dense import (SIGMA_SGBM_PX, DenseConfig, dense_match, disparity_sigma_px,
+                            smooth_valid)
 from ..stereo.infill import InfillConfig, fill_unmatched
 from ..errors import GeometryError
-from ..ground.plane import Plane, fit_plane
+from ..ground.plane import Plane, reference_plane
+from ..ground.rocks import ImageGrid
+from ..ground.terrain import (GROUND_MODELS, TerrainConfig, TerrainModel, fit_terrain,
+                              refine_terrain)
 from .surface import SurfaceConfig, SurfaceMask, usable_surface
 from ..stereo.triangulate import triangulate_disparity
 
 log = logging.getLogger(__name__)
 
-GROUND_MODELS = ("plane", "quadratic", "auto")
 COARSE_DENSE = DenseConfig(window=11, start_smooth=7, blur_schedule=(1.0, 0.0), iterations=4,
                            converge_px=0.03, margin_px=0, sgbm_band=96)
 
@@ -78,9 +87,10 @@ class RutFindConfig:
         work_px: longer side of the coarse pass's images (px).
         max_range_mm: the ground model is fitted to, and ruts are looked for among, points
             within this range of the camera (beyond it this rig's depth noise is centimetres).
-        ground_model: "plane" (default), "quadratic" or "auto".
-        auto_gain: "auto" takes the quadratic model when it lowers the ground's robust residual
-            (MAD) to this fraction of the plane's or less.
+        ground_model: the ground model (:mod:`lunarviz.ground.terrain`): "plane",
+            "quadratic", "surface" or "auto" (default: the plane when the ground's residual
+            about it is within the matcher's noise, else the surface; the choice and why are
+            reported).
         k_sigma: a pixel is below the ground when its smoothed depth exceeds k sigma(Z).
         grow: hysteresis: a rut grows into neighbouring pixels deeper than this fraction of the
             threshold (its walls, down to the zero crossing).
@@ -129,14 +139,14 @@ class RutFindConfig:
         image_cue: run the paper's image chain too and report each rut's agreement with it.
         surface: the usable-surface mask's parameters.
         dense: the coarse pass's dense matching.
+        terrain: the ground model's parameters (``[reconstruct.rutfind.terrain]``).
         infill: the second, local pass over the coarse pass's holes inside the ground
             (:mod:`lunarviz.stereo.infill`); what it cannot match either is reported.
     """
 
     work_px: int = 680
     max_range_mm: float = 8000.0
-    ground_model: str = "plane"
-    auto_gain: float = 0.8
+    ground_model: str = "auto"
     k_sigma: float = 3.0
     grow: float = 0.5
     fine_grow: float = 1.0
@@ -159,6 +169,7 @@ class RutFindConfig:
     surface: SurfaceConfig = SurfaceConfig()
     dense: DenseConfig = COARSE_DENSE
     infill: InfillConfig = InfillConfig()
+    terrain: TerrainConfig = TerrainConfig()
 
 
 @dataclass(frozen=True)
@@ -219,6 +230,12 @@ class RutFinding:
         scale: coarse / full rectified scale.
         coarse_xy: (m, 2) full-resolution rectified positions of the coarse matches.
         coarse_disparity: (m,) their disparities (full-resolution px).
+        terrain: the ground model (:class:`lunarviz.ground.terrain.TerrainModel`), fitted
+            once here; the reconstruction refines it with the fine points.
+        rocks: the :class:`lunarviz.ground.terrain.Rock` records.
+        rock_labels: (h_r, w_r) int32 rock id per rectified pixel (0: none).
+        coarse_sigma_d: (m,) the coarse matches' disparity sigma (full-resolution px, the
+            matcher's own: :func:`lunarviz.stereo.dense.disparity_sigma_px`).
     """
 
     labels: np.ndarray
@@ -230,6 +247,10 @@ class RutFinding:
     scale: float = 1.0
     coarse_xy: np.ndarray = field(default_factory=lambda: np.zeros((0, 2)), repr=False)
     coarse_disparity: np.ndarray = field(default_factory=lambda: np.zeros(0), repr=False)
+    terrain: TerrainModel | None = None
+    rocks: tuple = ()
+    rock_labels: np.ndarray | None = field(default=None, repr=False)
+    coarse_sigma_d: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def mask(self) -> np.ndarray:
@@ -240,27 +261,6 @@ def _smooth(d: np.ndarray, ok: np.ndarray, k: int, min_share: float = 0.4) -> np
     """:func:`lunarviz.stereo.dense.smooth_valid` with the image edge reflected (a rut reaching the
     border keeps its depth there)."""
     return smooth_valid(d, ok, k, min_share, border=cv2.BORDER_REFLECT_101)
-
-
-def _quadratic_terms(xy: np.ndarray) -> np.ndarray:
-    x, y = xy[:, 0] / 1000.0, xy[:, 1] / 1000.0  # metres: well-conditioned
-    return np.column_stack([np.ones_like(x), x, y, x * x, x * y, y * y])
-
-
-def _fit_quadratic(xy: np.ndarray, r: np.ndarray, scale: float, rounds: int = 4) -> np.ndarray:
-    """Robust (Tukey-weighted) least squares of the plane residual r (mm) over the in-plane
-    coordinates: the quadratic height field's 6 coefficients (metres in, mm out)."""
-    A = _quadratic_terms(xy)
-    w = np.ones(len(r))
-    c = np.zeros(6)
-    for _ in range(rounds):
-        sw = np.sqrt(w)
-        c, *_ = np.linalg.lstsq(A * sw[:, None], r * sw, rcond=None)
-        u = (r - A @ c) / (4.685 * max(scale, 1e-6))
-        w = np.where(np.abs(u) < 1, (1 - u * u) ** 2, 0.0)
-        if w.sum() < 10:
-            break
-    return c
 
 
 def _mad(v: np.ndarray) -> float:
@@ -331,7 +331,12 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
     d = dm.disparity[ys, xs].astype(np.float64)
     X = (xs + 0.5) / s - 0.5
     Y = (ys + 0.5) / s - 0.5
-    tri = triangulate_disparity(rect.P1, rect.P2, X, Y, d / s, sigma_d_px=0.05,
+    # the matcher's own disparity sigma per coarse pixel (full-resolution px): the ground
+    # model's noise (never the terrain's relief)
+    P1c = np.diag([s, s, 1.0]) @ np.asarray(rect.P1, float)
+    sig_d = disparity_sigma_px(dm, P1c, cfg.dense.window)[ys, xs].astype(np.float64) / s
+    sig_d = np.where(np.isfinite(sig_d), sig_d, SIGMA_SGBM_PX / s)
+    tri = triangulate_disparity(rect.P1, rect.P2, X, Y, d / s, sigma_d_px=sig_d,
                                 max_reproj_px=math.inf, R1=rect.R1)
     P = tri.points_mm
     rng_ = np.linalg.norm(P, axis=1)
@@ -345,142 +350,168 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
     sig_px = dm.sigma_px[ys, xs]
     sig_guess = float(np.nanmedian(sig_px)) if np.isfinite(sig_px).any() else 0.05
     thr0 = max(2.0, 4.0 * z_med**2 * max(sig_guess, 0.02) / s / fb)
-    near_idx = np.flatnonzero(near)
     gen = np.random.default_rng(rng)
-    if len(near_idx) > 60_000:  # plenty for a plane; keeps the fit ~0.05 s
-        near_idx = np.sort(gen.choice(near_idx, 60_000, replace=False))
-    plane = fit_plane(P[near_idx], threshold_mm=thr0, rng=gen, viewpoint=(0.0, 0.0, 0.0))
-    depth_pts = plane.depth_mm(P)
-    # first noise model sigma(Z) = a Z^2, robust over every near point (the ruts are a
-    # minority), then the ground = points within 3 sigma(Z): a fixed RANSAC threshold that
-    # fits the far field takes in the near ruts, whose depth then counts as "noise"
-    a_raw = _mad(depth_pts[near] / tri.z_mm[near] ** 2)
-    inl = near & (np.abs(depth_pts) <= np.maximum(3.0 * a_raw * tri.z_mm**2, 0.5))
-    # RANSAC + unweighted least squares let the far field (noise ~ Z^2, and coarse-pass biases)
-    # tilt the plane: -0.9 mm near the rover on a horizon view. Refit weighted by 1/sigma^2.
-    for _ in range(2):
-        if inl.sum() < 50:
-            break
-        plane = _weighted_plane(P[inl], 1.0 / (a_raw * tri.z_mm[inl] ** 2) ** 2, plane)
-        depth_pts = plane.depth_mm(P)
-        a_raw = _mad(depth_pts[near] / tri.z_mm[near] ** 2)
-        inl = near & (np.abs(depth_pts) <= np.maximum(3.0 * a_raw * tri.z_mm**2, 0.5))
+    plane, inl, a_raw = reference_plane(P, tri.z_mm, near, thr0, gen)
+    # the ground model, once: the surface tells ground from rut and rock; the model (or the
+    # "auto" choice) is what depths are measured below
+    R1 = np.eye(3) if rect.R1 is None else np.asarray(rect.R1, float)
+    fc = float((np.asarray(rect.P1, float)[:, :3] @ R1.T)[0, 0]) * s  # coarse focal length
+    cos = np.abs(P @ plane.normal) / np.maximum(rng_, 1e-9)
+    foot = (P[:, 2] / fc) ** 2 / np.maximum(cos, 0.05)  # mm^2 per coarse pixel
+    grid = ImageGrid(ys, xs, (hc, wc), np.where(good, foot, np.nan))
+    fit = fit_terrain(P, tri.sigma_along_mm(plane.normal), plane, near, cfg.ground_model,
+                      cfg.terrain, grid)
+    terrain = fit.model
+    rock_c = fit.rock_labels if fit.rock_labels is not None else np.zeros((hc, wc), np.int32)
+    if terrain.kind == "plane" and terrain.plane is plane:
+        depth_pts = plane.depth_mm(P)  # the reference plane as it was: its 3-sigma ground
+    else:
+        plane = terrain.plane
+        depth_pts = terrain.depth_mm(P)
+        inl = fit.ground & near
+    inl &= ~fit.rock
     xy = plane.to_plane_xy(P)
-    model = "plane"
-    quad = None
-    mad_plane = _mad(depth_pts[inl])
-    if cfg.ground_model in ("quadratic", "auto") and inl.sum() >= 50:
-        c = _fit_quadratic(xy[inl], -depth_pts[inl], mad_plane)
-        corr = _quadratic_terms(xy) @ c  # height of the ground above the plane, mm
-        mad_quad = _mad((depth_pts + corr)[inl])
-        if cfg.ground_model == "quadratic" or mad_quad <= cfg.auto_gain * mad_plane:
-            model, quad = "quadratic", c
-            depth_pts = depth_pts + corr
+    model = terrain.kind
+    mad_plane = _mad(plane.depth_mm(P)[inl])
     t["ground"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    D = np.full((hc, wc), np.nan, np.float32)
-    Z = np.full((hc, wc), np.nan, np.float32)
-    D[ys, xs] = np.where(good, depth_pts, np.nan)
-    Z[ys, xs] = np.where(good, tri.z_mm, np.nan)
-    okD = np.isfinite(D)
-    k = max(1, int(cfg.smooth_px) | 1)
-    Ds = _smooth(D, okD, k)
-    Zs = _smooth(Z, okD, k)
-    ground_px = np.zeros((hc, wc), bool)
-    ground_px[ys[inl], xs[inl]] = True
-    # the noise by range, robust over every matched pixel within max_range (the ruts are a
-    # minority of each range bin): the ground's own inlier set would truncate the far tails
-    in_range = np.isfinite(Ds) & (Zs <= cfg.max_range_mm)
-    gsel = ground_px & np.isfinite(Ds)
-    a = _mad(Ds[gsel] / Zs[gsel] ** 2) if gsel.sum() >= 50 else a_raw
-    if not math.isfinite(a) or a <= 0:
-        a = a_raw
-    z_bins, s_bins = _noise_bins(Zs[in_range], Ds[in_range], a)
-    sigma = _noise_at(Zs, z_bins, s_bins)
-    thr = np.maximum(cfg.k_sigma * sigma, rut_min_depth_mm)
-    fin = in_range  # no rut is looked for beyond max_range (sigma there is centimetres)
-    # a rut starts only where the noise lets a few-mm rut be told from it; it may grow
-    # beyond (a track running into the far field), but correlated far-field noise blobs of
-    # 10 mm at 6 m (sigma 5 mm) cannot start one
-    can_start = fin & (sigma <= cfg.max_seed_sigma_mm)
-    seed = can_start & (Ds > thr)
-    low = fin & (Ds > cfg.grow * thr)
-    seed = cv2.morphologyEx(seed.astype(np.uint8), cv2.MORPH_OPEN,
-                            np.ones((2, 2), np.uint8)) > 0
-    n, lab = cv2.connectedComponents(low.astype(np.uint8), connectivity=8)
-    if n > 1:
-        cnt = np.bincount(lab[seed], minlength=n)
-        keep = cnt >= cfg.min_seed_px
-        keep[0] = False
-        region = keep[lab]
-    else:
-        region = np.zeros((hc, wc), bool)
-    # close small gaps (unmatched pixels, noise) and fill holes
-    region = cv2.morphologyEx(region.astype(np.uint8), cv2.MORPH_CLOSE,
-                              cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))) > 0
-    region &= us
-    region = _fill_holes(region)
+    sig_n = tri.sigma_along_mm(plane.normal)
 
-    # measure the regions in 3D
-    R1 = np.eye(3) if rect.R1 is None else np.asarray(rect.R1, float)
-    fc = float((np.asarray(rect.P1, float)[:, :3] @ R1.T)[0, 0]) * s  # coarse focal length
-    nrm = plane.normal
-    n, lab, stats, _ = cv2.connectedComponentsWithStats(region.astype(np.uint8), connectivity=8)
-    Pimg = np.full((hc, wc, 3), np.nan, np.float32)
-    Pimg[ys, xs] = P
-    XYimg = np.full((hc, wc, 2), np.nan, np.float32)
-    XYimg[ys, xs] = xy
-    cands = []
-    for i in range(1, n):
-        comp = lab == i
-        sel = comp & okD
-        if sel.sum() < cfg.min_seed_px:
-            continue
-        Pi = Pimg[sel].astype(np.float64)
-        ri = np.linalg.norm(Pi, axis=1)
-        cos = np.abs(Pi @ nrm) / np.maximum(ri, 1e-9)
-        foot = (Pi[:, 2] / fc) ** 2 / np.maximum(cos, 0.05)  # mm^2 per coarse pixel
-        area = float(np.median(foot) * comp.sum())
-        q = XYimg[sel].astype(np.float64)
-        mu = q.mean(axis=0)
-        _, vecs = np.linalg.eigh(np.cov((q - mu).T))
-        major = vecs[:, 1]
-        t_ = (q - mu) @ major
-        lo_t, hi_t = np.percentile(t_, [1, 99])
-        length = float(max(hi_t - lo_t, 1.0))
-        width = area / length
-        dd = Ds[sel]
-        dd = dd[np.isfinite(dd)]
-        depth = {"median": float(np.median(D[sel])), "p95": float(np.percentile(D[sel], 95)),
-                 "max": float(np.max(dd)) if dd.size else math.nan,
-                 "mean": float(np.mean(D[sel]))}
-        elong = length / max(width, 1e-6)
-        if elong >= cfg.min_elongation and length >= cfg.min_track_length_mm:
-            kind = "track"
-        elif (area >= cfg.min_depression_area_mm2 and elong < cfg.min_elongation
-              and depth["max"] >= max(cfg.min_depression_depth_mm,
-                                      2.0 * float(np.nanmedian(thr[sel])))):
-            kind = "depression"
+    def detect(depth_pts, inl):
+        """The noise model and the rut candidates below the ground model (coarse grid)."""
+        D = np.full((hc, wc), np.nan, np.float32)
+        Z = np.full((hc, wc), np.nan, np.float32)
+        D[ys, xs] = np.where(good, depth_pts, np.nan)
+        Z[ys, xs] = np.where(good, tri.z_mm, np.nan)
+        okD = np.isfinite(D)
+        k = max(1, int(cfg.smooth_px) | 1)
+        Ds = _smooth(D, okD, k)
+        Zs = _smooth(Z, okD, k)
+        ground_px = np.zeros((hc, wc), bool)
+        ground_px[ys[inl], xs[inl]] = True
+        # the noise by range, robust over every matched pixel within max_range (the ruts are a
+        # minority of each range bin): the ground's own inlier set would truncate the far tails
+        in_range = np.isfinite(Ds) & (Zs <= cfg.max_range_mm) & (rock_c == 0)
+        gsel = ground_px & np.isfinite(Ds)
+        a = _mad(Ds[gsel] / Zs[gsel] ** 2) if gsel.sum() >= 50 else a_raw
+        if not math.isfinite(a) or a <= 0:
+            a = a_raw
+        if model != "plane":  # the ground's own pixels (a rock's unflagged margin is no noise)
+            g_img = np.zeros((hc, wc), bool)
+            g_img[ys[inl], xs[inl]] = True
+            bins_at = in_range & (cv2.dilate(g_img.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0)
         else:
-            continue
-        # centreline: median floor position in bins along the principal axis
-        nb = max(2, min(40, int(length // 50))) if kind == "track" else 1
-        edges = np.linspace(lo_t, hi_t, nb + 1)
-        line = []
-        for b in range(nb):
-            m = (t_ >= edges[b]) & (t_ <= edges[b + 1])
-            if m.sum() >= 3:
-                line.append(np.median(Pi[m], axis=0))
-        cands.append(dict(comp=comp, kind=kind, area=area, length=length, width=width,
-                          depth=depth, n_px=int(comp.sum()),
-                          line=np.array(line).reshape(-1, 3), major=major, mu=mu))
-    cands.sort(key=lambda c: -c["area"])
+            bins_at = in_range
+        z_bins, s_bins = _noise_bins(Zs[bins_at], Ds[bins_at], a)
+        m_bins = _median_at(tri.z_mm[inl], sig_n[inl], z_bins)
+        sigma = _noise_at(Zs, z_bins, s_bins)
+        m_sig = _noise_at(Zs, z_bins, np.maximum.accumulate(np.nan_to_num(m_bins, nan=np.inf)))
+        thr = np.maximum(cfg.k_sigma * sigma, rut_min_depth_mm)
+        fin = in_range  # no rut is looked for beyond max_range (sigma there is centimetres)
+        # a rut starts only where the noise lets a few-mm rut be told from it; it may grow
+        # beyond (a track running into the far field), but correlated far-field noise blobs of
+        # 10 mm at 6 m (sigma 5 mm) cannot start one
+        can_start = fin & (sigma <= cfg.max_seed_sigma_mm)
+        seed = can_start & (Ds > thr)
+        low = fin & (Ds > cfg.grow * thr)
+        seed = cv2.morphologyEx(seed.astype(np.uint8), cv2.MORPH_OPEN,
+                                np.ones((2, 2), np.uint8)) > 0
+        n, lab = cv2.connectedComponents(low.astype(np.uint8), connectivity=8)
+        if n > 1:
+            cnt = np.bincount(lab[seed], minlength=n)
+            keep = cnt >= cfg.min_seed_px
+            keep[0] = False
+            region = keep[lab]
+        else:
+            region = np.zeros((hc, wc), bool)
+        # close small gaps (unmatched pixels, noise) and fill holes
+        region = cv2.morphologyEx(region.astype(np.uint8), cv2.MORPH_CLOSE,
+                                  cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))) > 0
+        region &= us
+        region = _fill_holes(region)
+
+        # measure the regions in 3D
+        nrm = plane.normal
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(region.astype(np.uint8), connectivity=8)
+        Pimg = np.full((hc, wc, 3), np.nan, np.float32)
+        Pimg[ys, xs] = P
+        XYimg = np.full((hc, wc, 2), np.nan, np.float32)
+        XYimg[ys, xs] = xy
+        cands = []
+        for i in range(1, n):
+            comp = lab == i
+            sel = comp & okD
+            if sel.sum() < cfg.min_seed_px:
+                continue
+            Pi = Pimg[sel].astype(np.float64)
+            ri = np.linalg.norm(Pi, axis=1)
+            cos = np.abs(Pi @ nrm) / np.maximum(ri, 1e-9)
+            foot = (Pi[:, 2] / fc) ** 2 / np.maximum(cos, 0.05)  # mm^2 per coarse pixel
+            area = float(np.median(foot) * comp.sum())
+            q = XYimg[sel].astype(np.float64)
+            mu = q.mean(axis=0)
+            _, vecs = np.linalg.eigh(np.cov((q - mu).T))
+            major = vecs[:, 1]
+            t_ = (q - mu) @ major
+            lo_t, hi_t = np.percentile(t_, [1, 99])
+            length = float(max(hi_t - lo_t, 1.0))
+            width = area / length
+            dd = Ds[sel]
+            dd = dd[np.isfinite(dd)]
+            depth = {"median": float(np.median(D[sel])), "p95": float(np.percentile(D[sel], 95)),
+                     "max": float(np.max(dd)) if dd.size else math.nan,
+                     "mean": float(np.mean(D[sel]))}
+            elong = length / max(width, 1e-6)
+            if elong >= cfg.min_elongation and length >= cfg.min_track_length_mm:
+                kind = "track"
+            elif (area >= cfg.min_depression_area_mm2 and elong < cfg.min_elongation
+                  and depth["max"] >= max(cfg.min_depression_depth_mm,
+                                          2.0 * float(np.nanmedian(thr[sel])))):
+                kind = "depression"
+            else:
+                continue
+            # centreline: median floor position in bins along the principal axis
+            nb = max(2, min(40, int(length // 50))) if kind == "track" else 1
+            edges = np.linspace(lo_t, hi_t, nb + 1)
+            line = []
+            for b in range(nb):
+                m = (t_ >= edges[b]) & (t_ <= edges[b + 1])
+                if m.sum() >= 3:
+                    line.append(np.median(Pi[m], axis=0))
+            cands.append(dict(comp=comp, kind=kind, area=area, length=length, width=width,
+                              depth=depth, n_px=int(comp.sum()),
+                              line=np.array(line).reshape(-1, 3), major=major, mu=mu))
+        cands.sort(key=lambda c: -c["area"])
+        return dict(D=D, Ds=Ds, cands=cands, z_bins=z_bins, s_bins=s_bins, m_bins=m_bins,
+                    m_sig=m_sig, a=a, can_start=can_start, fin=fin)
+
+    det = detect(depth_pts, inl)
+    if model == "surface" and cfg.terrain.detail_mm > 0:
+        # the surface again, finer (sand ripples, a rut's own undulating ground), with the
+        # ruts found left out: it bridges them from the ground beside them
+        out_c = np.zeros((hc, wc), np.uint8)
+        for c in det["cands"]:
+            out_c[c["comp"]] = 1
+        out_c = cv2.dilate(out_c, np.ones((5, 5), np.uint8)) > 0
+        keep_g = fit.ground & ~out_c[ys, xs]
+        terrain = refine_terrain(terrain, P, sig_n, keep_g, cfg.terrain,
+                                 smooth_mm=cfg.terrain.detail_mm, stat="detail")
+        depth_pts = terrain.depth_mm(P)
+        inl = keep_g & near
+        det = detect(depth_pts, inl)
+    D, Ds, cands = det["D"], det["Ds"], det["cands"]
+    z_bins, s_bins, m_bins, m_sig, a = (det[k] for k in ("z_bins", "s_bins", "m_bins",
+                                                          "m_sig", "a"))
+    can_start, fin = det["can_start"], det["fin"]
     labels_c = np.zeros((hc, wc), np.int32)
     for j, c in enumerate(cands, start=1):
         labels_c[c["comp"]] = j
     labels = cv2.resize(labels_c, (w, h), interpolation=cv2.INTER_NEAREST) if s < 1 else labels_c
     labels = np.where(surface.usable, labels, 0).astype(np.int32)
+    rock_labels = (cv2.resize(rock_c, (w, h), interpolation=cv2.INTER_NEAREST)
+                   if s < 1 else rock_c)
+    rock_labels = np.where(surface.usable & (labels == 0), rock_labels, 0).astype(np.int32)
     pairs = _pair_tracks(cands, cfg)
     ruts = []
     for j, c in enumerate(cands, start=1):
@@ -508,18 +539,34 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
                    "inlier_fraction": round(float(inl.sum() / max(near.sum(), 1)), 4),
                    "rms_mm": round(float(plane.rms_mm), 4),
                    "mad_mm": round(mad_plane, 4),
-                   "quadratic_mm": None if quad is None else [float(v) for v in quad]},
+                   "quadratic_mm": (None if terrain.quad is None
+                                    else [float(v) for v in terrain.quad])},
+        "terrain": terrain.as_dict(),
+        "rocks": [r.as_dict(rut_outline_uv(rect, rock_labels == r.id)) for r in fit.rocks],
         "noise": {"model": "sigma(Z): robust scale (1.4826 median |depth|) of the smoothed "
-                           "coarse ground depth in range bins, non-decreasing, Z^2 beyond",
+                           "coarse depth below the ground model in range bins (rocks left "
+                           "out), non-decreasing, Z^2 beyond (the rut threshold: noise and "
+                           "the roughness the model does not follow); matcher_sigma_mm: the "
+                           "matcher's own median depth sigma of the ground in the same bins "
+                           "(the detectable figures)",
                   "range_mm": [round(float(v), 1) for v in z_bins],
                   "sigma_mm": [round(float(v), 4) for v in s_bins],
+                  "matcher_sigma_mm": [round(float(v), 4) for v in m_bins],
                   "a_per_mm": a, "sigma_mm_at_2m": float(_noise_at(np.array([2000.0]), z_bins,
                                                                    s_bins)[0]),
                   "k_sigma": cfg.k_sigma,
-                  # where a rut can be told from the noise at all, and the shallowest one there
-                  "detectable_fraction": round(float(can_start.sum() / max(fin.sum(), 1)), 4),
-                  "min_detectable_depth_mm": round(float(max(cfg.k_sigma * s_bins[0],
-                                                             rut_min_depth_mm)), 3)},
+                  # where the matcher's noise lets a rut be told at all, and the shallowest
+                  # one there (the verdict's figures: the rig's, never the terrain's relief)
+                  "detectable_fraction": round(float(
+                      (fin & (m_sig <= cfg.max_seed_sigma_mm)).sum() / max(fin.sum(), 1)), 4),
+                  "min_detectable_depth_mm": round(float(max(cfg.k_sigma * m_bins[0],
+                                                             rut_min_depth_mm)), 3),
+                  # the same with the ground's own roughness about the model (what a rut
+                  # must stand out of pixel by pixel here: relief, reported on its own)
+                  "relief_detectable_fraction": round(float(can_start.sum()
+                                                            / max(fin.sum(), 1)), 4),
+                  "relief_min_detectable_depth_mm": round(float(max(
+                      cfg.k_sigma * s_bins[0], rut_min_depth_mm)), 3)},
         "n_tracks": sum(r.kind == "track" for r in ruts),
         "n_depressions": sum(r.kind == "depression" for r in ruts),
         "infill": fill.report(),
@@ -528,7 +575,9 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
     }
     return RutFinding(labels=labels, ruts=tuple(ruts), surface=surface, plane=plane,
                       report=report, depth=Ds, scale=s,
-                      coarse_xy=np.column_stack([X, Y])[good], coarse_disparity=(d / s)[good])
+                      coarse_xy=np.column_stack([X, Y])[good], coarse_disparity=(d / s)[good],
+                      terrain=terrain, rocks=fit.rocks, rock_labels=rock_labels,
+                      coarse_sigma_d=sig_d[good])
 
 
 def refine_ruts(xy: np.ndarray, depth_mm: np.ndarray, z_mm: np.ndarray, ground: np.ndarray,
@@ -539,7 +588,7 @@ def refine_ruts(xy: np.ndarray, depth_mm: np.ndarray, z_mm: np.ndarray, ground: 
 
     The coarse pass sees the rut at ~1/4 resolution with ~1 mm of noise: its edges are a
     coarse pixel off and its shallow walls missing. The fine points (on a grid of ``stride``
-    rectified pixels) have ~10x less noise. Their depth (below the measuring plane) is
+    rectified pixels) have ~10x less noise. Their depth (below the run's ground model) is
     smoothed on that grid; the noise by range comes from the ground ring's points; a rut is
     every connected set of grid cells deeper than ``grow`` x the threshold that holds a cell of
     a coarse rut deeper than the threshold, within the matched region. Cells take the id of the
@@ -547,7 +596,7 @@ def refine_ruts(xy: np.ndarray, depth_mm: np.ndarray, z_mm: np.ndarray, ground: 
 
     Args:
         xy: (n, 2) rectified pixels of the points (multiples of ``stride``).
-        depth_mm, z_mm: (n,) depth below the plane and range of each point.
+        depth_mm, z_mm: (n,) depth below the ground model and range of each point.
         ground: (n,) bool, the ring's ground points (the noise by range).
         labels_r: (h_r, w_r) coarse rut ids; region_r: (h_r, w_r) matched region.
         stride: grid step of the points.
@@ -677,21 +726,6 @@ def _near_edge_to_step(mask: np.ndarray, Ds: np.ndarray, Zs: np.ndarray, frac: f
     return m[::-1] if flip else m
 
 
-def _weighted_plane(p: np.ndarray, w: np.ndarray, prev: Plane) -> Plane:
-    """Weighted total least squares plane (weighted centroid, smallest eigenvector of the
-    weighted scatter), normal turned like ``prev``'s (toward the camera)."""
-    w = w / w.sum()
-    c = w @ p
-    q = p - c
-    _, vecs = np.linalg.eigh((q * w[:, None]).T @ q)
-    n = vecs[:, 0]
-    if n @ prev.normal < 0:
-        n = -n
-    d = -float(n @ c)
-    r = q @ n
-    return Plane(n, d, prev.inliers, float(np.sqrt(w @ (r * r))), len(p), prev.threshold_mm)
-
-
 def _noise_bins(z: np.ndarray, d: np.ndarray, a: float, n_bins: int = 12,
                 min_per_bin: int = 200) -> tuple[np.ndarray, np.ndarray]:
     """The ground's depth noise by range: (range, sigma) at the centres of up to ``n_bins``
@@ -710,6 +744,20 @@ def _noise_bins(z: np.ndarray, d: np.ndarray, a: float, n_bins: int = 12,
     zc = np.array([np.median(z[idx == i]) for i in range(nb)])
     sc = np.array([1.4826 * np.median(np.abs(d[idx == i])) for i in range(nb)])
     return zc, np.maximum.accumulate(np.maximum(sc, 1e-6))
+
+
+def _median_at(z: np.ndarray, v: np.ndarray, zc: np.ndarray) -> np.ndarray:
+    """The median of ``v`` in range bins centred on ``zc`` (edges halfway between them)."""
+    ok = np.isfinite(z) & np.isfinite(v)
+    z, v = z[ok], v[ok]
+    if z.size == 0:
+        return np.full(len(zc), np.nan)
+    edges = np.concatenate([[-np.inf], 0.5 * (zc[1:] + zc[:-1]), [np.inf]])
+    idx = np.searchsorted(edges, z, side="right") - 1
+    out = np.array([np.median(v[idx == i]) if (idx == i).any() else np.nan
+                    for i in range(len(zc))])
+    fin = np.isfinite(out)
+    return np.interp(np.arange(len(zc)), np.flatnonzero(fin), out[fin]) if fin.any() else out
 
 
 def _noise_at(z: np.ndarray, zc: np.ndarray, sc: np.ndarray) -> np.ndarray:
