@@ -73,9 +73,9 @@ def _serve_traverse(args) -> int:
 
 
 def _say_if_reconstructing(path) -> None:
-    """One line on stderr before a session is reconstructed for the viewer: a stale result is
-    redone with the settings it was made with (report.json's ``made_with``: ``--method
-    sparse`` stays sparse), never silently and never with other settings."""
+    """One line on stderr before a session's stale result is reconstructed again for the
+    viewer: it is redone with the settings it was made with (report.json's ``made_with``:
+    ``--method sparse`` stays sparse), never silently and never with other settings."""
     from ..errors import LunarvizError
     from ..output import REPORT
     from ..reconstruct import fingerprint, is_fresh, made_with, made_with_text, output_config
@@ -95,11 +95,10 @@ def _say_if_reconstructing(path) -> None:
         flags = made_with_text(made_with(session, cfg))
     except LunarvizError:  # open_any says what is wrong
         return
+    if not (session.output / REPORT).is_file():  # no result of the user's to replace: a
+        return  # first reconstruction says nothing (a refused input stays one line)
     how = f"with {flags}, as it was made" if flags else "with the session's own settings"
-    if (session.output / REPORT).is_file():
-        what = (f"{session.output}: out of date (its inputs, session.toml or lunarviz changed "
-                f"since it was made, or a file is missing): reconstructing it {how}")
-    else:
-        what = f"{session.root}: not reconstructed yet: reconstructing it {how}"
-    sys.stderr.write(f"lunarviz serve: {what}\n")
+    sys.stderr.write(f"lunarviz serve: {session.output}: out of date (its inputs, session.toml "
+                     f"or lunarviz changed since it was made, or a file is missing): "
+                     f"reconstructing it {how}\n")
     sys.stderr.flush()
