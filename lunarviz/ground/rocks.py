@@ -253,11 +253,12 @@ def rock_labels(xy, height, sig, tau, cand, grid: ImageGrid, cfg) -> np.ndarray:
                                "fp": grid.footprint_mm2, "x": xy[:, 0], "y": xy[:, 1]})
     hs = _smooth_img(imgs["h"])
     # the level and the scale the smoothed heights really have around each pixel: the mean
-    # and the standard deviation of the ground pixels (within 3 x their scale) in a window
+    # and the standard deviation of the ground pixels (within ``rock_local_k`` x their
+    # scale: a rock's own lower margin would lift the level beside it) in a window
     # of ``local_mm`` (the matcher's sigma misses what the coarse far field and the image
     # border add; a reference below the ground's convex parts lifts its level)
     s0 = np.nan_to_num(imgs["s"], nan=0.0)
-    gnd = np.isfinite(hs) & (np.abs(hs) <= 3.0 * s0)
+    gnd = np.isfinite(hs) & (np.abs(hs) <= cfg.rock_local_k * s0)
     px = math.sqrt(float(np.nanmedian(grid.footprint_mm2)))
     k = max(5, int(round(cfg.local_mm / max(px, 1e-6))) | 1)
     k = min(k, 2 * max(grid.shape) + 1)

@@ -110,7 +110,9 @@ class TerrainConfig:
         local_mm: a rock's height is taken above the ground's mean level in a window of
             this size around it, and its threshold also holds ``rock_k_sigma`` x the
             ground's standard deviation there (the coarse far field and the image border
-            are noisier than the matcher's sigma says).
+            are noisier than the matcher's sigma says) ...
+        rock_local_k: ... from the pixels within this many scales of the reference (a
+            rock's own lower margin would lift the level beside it).
         detail_mm: the rut finder refits a surface model once more at this smoothing with
             the ruts it found left out (sand ripples, relief a few wheel widths long: the
             ground beside a rut bridges it), and looks again (0: not).
@@ -123,7 +125,7 @@ class TerrainConfig:
     max_nodes: int = 4096
     k_out: float = 4.685
     k_below: float = 4.685
-    rounds: int = 30
+    rounds: int = 20
     auto_noise_factor: float = 2.0
     auto_gain: float = 0.8
     rock_k_sigma: float = 4.0
@@ -135,6 +137,7 @@ class TerrainConfig:
     rock_grow: float = 0.5
     rock_min_slope: float = 0.1
     local_mm: float = 150.0
+    rock_local_k: float = 1.5
     open_mm: float = 400.0
     detail_mm: float = 200.0
 
@@ -316,7 +319,8 @@ def fit_quadratic(xy: np.ndarray, r: np.ndarray, scale: float, rounds: int = 4) 
 
 
 def robust_plane(points_mm: np.ndarray, sigma_mm: np.ndarray, use: np.ndarray, plane: Plane,
-                 cfg: TerrainConfig, rounds: int = 6) -> tuple[Plane, float]:
+                 cfg: TerrainConfig, rounds: int = 6,
+                 max_points: int = 30_000) -> tuple[Plane, float]:
     """Tukey-reweighted total least squares plane through the points ``use``, from
     ``plane``: weights Tukey(r / (k_out s)), s = sqrt(sigma^2 + tau^2), tau the roughness
     above the noise (from the inliers; started at their robust scale about ``plane``). Not
@@ -329,7 +333,12 @@ def robust_plane(points_mm: np.ndarray, sigma_mm: np.ndarray, use: np.ndarray, p
     """
     P = np.asarray(points_mm, np.float64)
     idx = np.flatnonzero(use)
-    p, s = P[idx], np.maximum(np.asarray(sigma_mm, np.float64)[idx], 1e-3)
+    sig_all = np.maximum(np.asarray(sigma_mm, np.float64)[idx], 1e-3)
+    # the rounds on an even subset of at most max_points (a plane's error is far below the
+    # noise at 10^4 points), the inliers on all
+    few = (np.sort(np.random.default_rng(0).choice(len(idx), max_points, replace=False))
+           if len(idx) > max_points else slice(None))
+    p, s = P[idx][few], sig_all[few]
     noise2 = float(np.median(s**2))
     d = plane.depth_mm(p)
     tau = math.sqrt(max(robust_scale(d) ** 2 - noise2, 0.0))
@@ -341,6 +350,8 @@ def robust_plane(points_mm: np.ndarray, sigma_mm: np.ndarray, use: np.ndarray, p
         plane = weighted_plane(p[w > 0], w[w > 0], plane)
         d = plane.depth_mm(p)
         tau = math.sqrt(max(robust_scale(d[w > 0]) ** 2 - noise2, 0.0))
+    p, s = P[idx], sig_all
+    d = plane.depth_mm(p)
     inl = np.zeros(len(P), bool)
     inl[idx] = _ground_weights(-d, np.sqrt(s**2 + tau**2), cfg) > 0
     r = d[inl[idx]]
@@ -454,8 +465,9 @@ def fit_height_field(xy: np.ndarray, z: np.ndarray, sigma: np.ndarray, use: np.n
     with ``prior_w`` > 0, a pull toward them (nodes the points do not reach keep them);
     with ``start`` ((n,) heights, e.g. :func:`envelope`'s), the first weights are taken
     about it instead, and only on ``start_use`` (the points near it) when given.
-    Beyond ``max_points`` the rounds run on an even random subset (seed 0; the field's
-    statistical error is far below the noise at ten points a node), the weights on all.
+    Beyond 12 points a node (at least 15 000, at most ``max_points``) the rounds run on an
+    even random subset (seed 0; the field's statistical error is then far below the noise),
+    the weights on all.
 
     Returns:
         (grid, inlier weights (n,) in [0, 1] (0 off ``use``), tau).
@@ -465,17 +477,18 @@ def fit_height_field(xy: np.ndarray, z: np.ndarray, sigma: np.ndarray, use: np.n
     idx = np.flatnonzero(use & np.isfinite(z) & np.isfinite(sigma))
     if len(idx) < 20:
         raise GeometryError(f"{len(idx)} ground points: too few for a height field")
-    sub = idx
-    if len(idx) > max_points:  # the iterations on an even subset; the weights on all
-        sub = np.sort(np.random.default_rng(0).choice(idx, max_points, replace=False))
-    q, zz, sg = xy[sub], z[sub], np.maximum(sigma[sub], 1e-3)
     if init is not None:
         x0, y0, (cx, cy) = init.x0, init.y0, init.cells
         ny, nx = init.h.shape
         h = init.h.copy()
     else:
-        x0, y0, cx, cy, nx, ny = _grid_for(q, cfg)
+        x0, y0, cx, cy, nx, ny = _grid_for(xy[idx], cfg)
         h = np.zeros((ny, nx))
+    sub = idx
+    cap = min(max_points, max(15_000, 12 * nx * ny))
+    if len(idx) > cap:  # the iterations on an even subset; the weights on all
+        sub = np.sort(np.random.default_rng(0).choice(idx, cap, replace=False))
+    q, zz, sg = xy[sub], z[sub], np.maximum(sigma[sub], 1e-3)
     A = _design(q, x0, y0, cx, cy, nx, ny)
     R = _penalty(nx, ny, cx, cy)
     hv = h.ravel()
@@ -538,7 +551,7 @@ def _plane_choice(model: str, s_plane: float, s_surface: float, noise: float,
 def fit_terrain(points_mm: np.ndarray, sigma_mm: np.ndarray, plane: Plane,
                 candidates: np.ndarray, model: str = "auto",
                 cfg: TerrainConfig = TerrainConfig(), grid: ImageGrid | None = None,
-                quad_scale: float | None = None, max_points: int = 60_000,
+                quad_scale: float | None = None, max_points: int = 30_000,
                 max_grid_points: int = 100_000) -> TerrainFit:
     """Fit the undisturbed ground once, over the reference ``plane``.
 
@@ -672,7 +685,8 @@ def _fit_terrain(P, sig, plane, cand, model, cfg, grid, quad_scale, max_points) 
             z = -plane.depth_mm(P)
             g, wr, tau = fit_height_field(xy, z, sig, use & few, cfg, max(tau, noise),
                                           start=z - r_old)
-    if rock_labels is not None:
+    if rock_labels is not None and (rock.any() or robust_scale((z - g(xy))[use & few])
+                                    <= cfg.auto_gain * robust_scale(z[use & few])):
         # again with the ground's own roughness (the envelope's scale overstates it: the
         # opening lies below the ground's convex parts): the rocks' lower parts join
         lab2 = find_rocks(xy, z - start, sig, tau, cand, grid, cfg)
