@@ -8,7 +8,8 @@ The package reads as the pipeline (``docs/design.md`` walks through it):
     ground/       the undisturbed ground, depths below it, rut profiles
     soil/         soil state and hardness from depth, state probabilities, fit-soil
     scenes/       rendered demo sessions with exact truth, and their evaluation
-    reconstruct   the pipeline on one session; session, output, verdict, cloud_io: its edges
+    reconstruct   the pipeline on one session; config, provenance, session, products, output,
+                  verdict, rover_frame, cloud_io, las_io: its edges
     viewer/ batch/ commands/   the browser viewer, many sessions on Dask, the CLI
 
 The core is headless (numpy, OpenCV, Open3D); the browser viewer (``lunarviz.viewer``) is a

@@ -5,7 +5,9 @@ The CLI turns any :class:`LunarvizError` into one line on stderr and exit code 2
 
 from __future__ import annotations
 
+import difflib
 import math
+from collections.abc import Iterable
 
 
 class LunarvizError(Exception):
@@ -54,3 +56,22 @@ def finite_number(text: str, what: str) -> float:
     if not math.isfinite(v):
         raise InputError(f"{what} {text!r} is not a finite number")
     return v
+
+
+def nearest(name: str, known: Iterable[str]) -> str:
+    """The known name closest to a misspelt ``name`` (``difflib.get_close_matches``, case
+    ignored), or ``""`` when none is close."""
+    known = list(known)
+    lower = {k.lower(): k for k in known}
+    hit = difflib.get_close_matches(str(name).lower(), list(lower), n=1)
+    return lower[hit[0]] if hit else ""
+
+
+def did_you_mean(name: str, known: Iterable[str], form: str = "{!r}") -> str:
+    """``" (did you mean 'x'?)"`` for the nearest known name, else ``" (known: 'a', 'b')"``;
+    ``form`` formats each name (``"[{}]"`` for tables). Append it to an "unknown ..." message."""
+    known = sorted(known)
+    near = nearest(name, known)
+    if near:
+        return f" (did you mean {form.format(near)}?)"
+    return f" (known: {', '.join(form.format(k) for k in known)})"

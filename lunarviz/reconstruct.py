@@ -2,18 +2,25 @@
 
 Stages (each timed in ``report.json``)::
 
-    load      left, right (+ calibration) read and checked (sizes, calibration image size)
-    rut       rut mask on the left image (lunarviz.rutfinding.image, the paper's Fig. 4 chain)
-    rectify   calibrated stereoRectify, or weak (Hartley) without calibration / with --weak
-    match     sparse features (lunarviz.stereo.features) or dense SGBM + slanted refinement
-              (lunarviz.stereo.dense) over the rut and a ground margin around it
-    triangulate  linear least squares; reprojection error bound; depth uncertainty
-    measure   plane (RANSAC + least squares) through the points outside the rut, depth below
-              it, judgment condition, state(s), hardness (lunarviz.ground.measure)
-    write     output/cloud.ply, points.csv, ground.json, report.json, debug/
+    load         left, right (images or rover products) and the rig (calibration file, or the
+                 products' camera models), read and checked
+    rectify      calibrated stereoRectify, the cameras' own models linearised into one
+                 epipolar pair with the epipolar check (lunarviz.stereo.epipolar), weak (pose
+                 from matches) or uncalibrated (Hartley)
+    rut          where the ruts are (lunarviz.rutfinding.geometry: a coarse dense pass, the
+                 ground model fitted once, depressions below it, rocks above it; or the
+                 paper's image chain)
+    match        sparse features or dense SGBM + slanted refinement over the ruts, their
+                 ground ring and the gap between; a second, local pass over the holes
+                 (lunarviz.stereo.infill)
+    triangulate  linear least squares; reprojection error; depth sigma per point
+    measure      the run's ground model refined with the fine points, depth below it,
+                 judgment condition, state(s), hardness (lunarviz.ground.measure); verdict
+    write        the output folder (lunarviz.output)
 
 Outputs are written only after every stage succeeded, each file atomically, report.json last
-(it holds the fingerprint of inputs + parameters that makes a rerun skip when fresh).
+(it holds the fingerprint, :mod:`lunarviz.provenance`, that makes a rerun skip when fresh).
+The configuration is :class:`lunarviz.config.ReconstructConfig`.
 
 Python API: :func:`reconstruct` returns a :class:`Reconstruction`; the command is a thin
 wrapper around it.
@@ -22,8 +29,6 @@ wrapper around it.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
-import json
 import logging
 import math
 import time
@@ -34,11 +39,14 @@ import cv2
 import numpy as np
 
 from . import __version__
-from .stereo.dense import DenseConfig, DisparityMap, dense_match
-from .stereo.infill import InfillConfig, fill_unmatched, merge_unmeasured, unmeasured_figures
+from .config import (  # noqa: F401 - the configuration's names, imported from here too
+    METHODS,
+    MOVED_KEYS,
+    RUT_FINDERS,
+    ReconstructConfig,
+    config_from_dict,
+)
 from .errors import CalibrationError, GeometryError, InputError, SessionError
-from .stereo.features import FeatureConfig
-from .stereo.rectification import DEFAULT_MIN_RANGE_MM
 from .output import (  # noqa: F401 - the writers' and reader's names, imported from here too
     CLOUD,
     CSV_FORMATS,
@@ -58,187 +66,29 @@ from .output import (  # noqa: F401 - the writers' and reader's names, imported 
     write_outputs,
     write_points_csv,
 )
-from .output import is_fresh as _output_fresh
 from .output import jsonable as _jsonable
 from .output import queue_match_images as _queue_match_images
 from .output import queue_rut_images as _queue_rut_images
 from .progress import bar
+from .provenance import (  # noqa: F401 - the freshness names, imported from here too
+    RECONSTRUCT_FLAGS,
+    fingerprint,
+    is_fresh,
+    made_with,
+    made_with_text,
+    output_config,
+    resolve_config,
+    session_config,
+)
 from .rover_frame import epipolar_line, report_fields, rover_up_in_left
-from .rutfinding.image import RutConfig
-from .rutfinding.geometry import RutFindConfig
-from .session import Session, did_you_mean, open_session
+from .session import Session, open_session
+from .stereo.dense import DisparityMap, dense_match
+from .stereo.infill import fill_unmatched, merge_unmeasured, unmeasured_figures
 from .stereo.triangulate import Triangulation, triangulate, triangulate_disparity
-from .verdict import VerdictLimits
 
 log = logging.getLogger(__name__)
 
-METHODS = ("sparse", "dense")
-RUT_FINDERS = ("geometry", "image")
 STAGES = ("load", "rectify", "rut", "match", "triangulate", "measure", "write")
-
-
-@dataclass(frozen=True)
-class ReconstructConfig:
-    """Parameters of the whole pipeline (defaults < session.toml [reconstruct] < CLI flags).
-
-    Attributes:
-        method: "dense" (SGBM + slanted refinement) or "sparse" (features, the paper's way).
-        weak: ignore the calibration's extrinsics (weakly calibrated rectification).
-        baseline_mm: assumed baseline in the weak mode with intrinsics (None: the rig's).
-        min_range_mm: the nearest surface the cameras look at: with the rig it bounds every
-            disparity search (the rig's ``disparity_bounds``, :mod:`lunarviz.stereo.rectification`).
-        ground_margin_frac: width of the ground ring around the rut whose points define the
-            plane, as a fraction of the image diagonal.
-        ground_gap_frac: the ring starts this far from the rut edge (fraction of the image
-            diagonal; 0.01 = 32 px at full scale, ~30 mm at 2 m), leaving out the berms that
-            wheels push up beside a rut: the demo's 1-2 mm berms (peak ~10 mm from the
-            edge) inside the ring lifted and tilted the plane, +0.1 mm of depth on the near
-            segments even with perfect points (bench/analysis_dense_bias.py).
-        match_gap: match the gap between the rut and its ring too (geometry finder; on by
-            default): the berms a wheel pushes up beside a rut lie there, and the profiles
-            (:mod:`lunarviz.ground.profiles`) read their height from its points. They are the rim
-            class (``Reconstruction.rim``, ``in_rut`` = 3, rut_id 0): matched between rut and
-            ring, neither rut nor plane-fit ground, kept out of the plane fit, out of the
-            ruts' refinement and out of the rut's depth statistics. Not calling them rut is
-            deliberate: on the seed-5 0.25 demo 35 % of them lie on the true rut (its outer
-            walls) but the others read 1.6 mm deep too (median; the dense windows smear the
-            rut's depth over them), so no depth rule sorts them (calling the ones deeper than
-            1.5 mm rut: rut precision 0.84; letting the refinement grow into the gap: 0.87).
-            The berms need this: without it they are not in the cloud at all.
-        rim_window: with ``match_gap``, the gap's pixels are refined a second time with a
-            window of this many px (odd; 0: not), from the first pass's field
-            (:func:`lunarviz.stereo.gap.refine_rim`): the first pass's window smooths the berms into
-            the rut's wall. Only the gap's disparities and sigmas change; the rut's and the
-            ring's stay the first pass's bit for bit.
-        profile_step_mm: spacing of the transverse rut sections along each rut's centreline
-            (output/profiles.csv, :mod:`lunarviz.ground.profiles`).
-        dense_stride: keep every k-th rectified pixel along x and y in the output cloud
-            (matching and refinement use every pixel).
-        dense_refined_only: keep only dense pixels whose sub-pixel refinement converged.
-        sigma_d_px: stated disparity uncertainty (px) for the per-point depth sigma of sparse
-            and coarse matches (dense ones get one per pixel,
-            :func:`lunarviz.stereo.dense.disparity_sigma_px`).
-        max_reproj_px: triangulated points with a larger reprojection error are dropped.
-        plane_threshold_mm: RANSAC inlier distance of the ground plane.
-        min_ground_points: fewer ground points than this is an error.
-        radius_mm, n_neighbours: the overlap rule's circle and sample size.
-        soil_model: soil model TOML (None: the paper's).
-        seed: seed of every random step (PSO, RANSAC, neighbour sampling).
-        rut_mask_file: a rut mask image (session-relative path, non-zero = rut) to use instead
-            of the image-based extraction.
-        rut_finder: "geometry" (default: ruts are where a coarse dense pass of the whole
-            usable surface lies significantly below the ground model, :mod:`lunarviz.rutfinding.geometry`;
-            the image chain only reports its agreement) or "image" (the paper's Fig. 4 chain
-            decides, :mod:`lunarviz.rutfinding.image`). Without a metric rectification (no calibration
-            file) the image chain is used, and report.json says so.
-        rut_fallback: image finder only: when the extraction finds no rut, match the whole
-            frame, fit the ground to all points (RANSAC rejects the rut) and call "rut" the
-            points deeper than ``rut_min_depth_mm`` (report.json says so); False makes it an
-            error.
-        rut_min_depth_mm: the shallowest rut: the geometry finder's floor on its threshold,
-            and the image finder's fallback threshold.
-        camera_pitch_deg: optional: how far the left camera's optical axis points below the
-            horizontal (the demo's mast camera: 45); with it the verdict checks the fitted
-            ground's tilt against the one this pose expects.
-        rut, rutfind, features, dense: stage configurations.
-        infill: the second, local pass over the fine pass's holes inside the ruts and their
-            ground (:mod:`lunarviz.stereo.infill`; the coarse pass has its own in ``rutfind``).
-        verdict: the limits of the verdict's checks (:mod:`lunarviz.verdict`).
-    """
-
-    method: str = "dense"
-    weak: bool = False
-    baseline_mm: float | None = None
-    min_range_mm: float = DEFAULT_MIN_RANGE_MM
-    ground_margin_frac: float = 0.04
-    ground_gap_frac: float = 0.01
-    match_gap: bool = True
-    rim_window: int = 9
-    profile_step_mm: float = DEFAULT_STEP_MM
-    dense_stride: int = 2
-    dense_refined_only: bool = True
-    sigma_d_px: float = 0.05
-    max_reproj_px: float = 1.0
-    plane_threshold_mm: float = 2.0
-    min_ground_points: int = 30
-    radius_mm: float = 200.0
-    n_neighbours: int = 10
-    soil_model: str | None = None
-    seed: int = 0
-    rut_mask_file: str | None = None
-    rut_finder: str = "geometry"
-    rut_fallback: bool = True
-    rut_min_depth_mm: float = 1.0
-    rut: RutConfig = RutConfig()
-    camera_pitch_deg: float | None = None
-    rutfind: RutFindConfig = RutFindConfig()
-    features: FeatureConfig = FeatureConfig()
-    dense: DenseConfig = DenseConfig()
-    infill: InfillConfig = InfillConfig()
-    verdict: VerdictLimits = VerdictLimits()
-
-    def as_dict(self) -> dict:
-        return _jsonable(dataclasses.asdict(self))
-
-
-# keys that moved: (table, key) -> where the setting is now
-_RIG_RANGE = ("is no longer a setting: every disparity search lies within the rig's range, "
-              "which [reconstruct] min_range_mm bounds")
-MOVED_KEYS = {("reconstruct.rutfind", "min_range_mm"): "moved to [reconstruct] min_range_mm",
-              ("reconstruct.dense", "disparity_range"): _RIG_RANGE,
-              ("reconstruct.features", "disparity_px"): _RIG_RANGE}
-
-
-def _overlay(cur, value: dict, where: str, source: str):
-    """``cur`` (a config dataclass) with the keys of ``value`` replaced, sub-tables recursively;
-    unknown keys raise SessionError naming them."""
-    if not isinstance(value, dict):
-        raise SessionError(f"{source}: [{where}] must be a table")
-    names = {f.name for f in dataclasses.fields(cur)}
-    for k in value:
-        if (where, k) in MOVED_KEYS:
-            raise SessionError(f"{source}: [{where}] {k} {MOVED_KEYS[where, k]}")
-        if k not in names:
-            raise SessionError(f"{source}: unknown [{where}] key {k!r}{did_you_mean(k, names)}")
-    kw = {}
-    for k, v in value.items():
-        sub = getattr(cur, k)
-        if dataclasses.is_dataclass(sub):
-            kw[k] = _overlay(sub, v, f"{where}.{k}", source)
-        else:
-            kw[k] = tuple(v) if isinstance(v, list) else v
-    return dataclasses.replace(cur, **kw)
-
-
-def config_from_dict(data: dict, base: ReconstructConfig | None = None,
-                     source: str = "session.toml") -> ReconstructConfig:
-    """Overlay a ``[reconstruct]`` table (with optional ``rut``/``rutfind``/``features``/
-    ``dense`` sub-tables, themselves with sub-tables) on ``base``; unknown keys raise
-    SessionError naming them."""
-    base = base or ReconstructConfig()
-    if not isinstance(data, dict):
-        raise SessionError(f"{source}: [reconstruct] must be a table")
-    top = {f.name for f in dataclasses.fields(base)}
-    for key in data:
-        if key not in top:
-            raise SessionError(f"{source}: unknown [reconstruct] key {key!r}"
-                               f"{did_you_mean(key, top)}")
-    cfg = _overlay(base, data, "reconstruct", source)
-    if cfg.method not in METHODS:
-        raise SessionError(f"{source}: method {cfg.method!r}: expected one of {', '.join(METHODS)}")
-    from .ground.terrain import GROUND_MODELS
-
-    if cfg.rutfind.ground_model not in GROUND_MODELS:
-        raise SessionError(f"{source}: [reconstruct.rutfind] ground_model "
-                           f"{cfg.rutfind.ground_model!r}: expected one of "
-                           f"{', '.join(GROUND_MODELS)}")
-    if cfg.rut_finder not in RUT_FINDERS:
-        raise SessionError(f"{source}: rut_finder {cfg.rut_finder!r}: expected one of "
-                           f"{', '.join(RUT_FINDERS)}")
-    if cfg.rim_window and (cfg.rim_window < 3 or cfg.rim_window % 2 == 0):
-        raise SessionError(f"{source}: rim_window {cfg.rim_window}: expected 0 (off) or an odd "
-                           "number >= 3 (px)")
-    return cfg
 
 
 @dataclass(frozen=True)
@@ -316,99 +166,6 @@ def _read_image(path: Path, what: str) -> np.ndarray:
     from .imageio import read_image
 
     return read_image(path, what, "color", native=True)
-
-
-def _file_digest(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
-def fingerprint(session: Session, cfg: ReconstructConfig) -> str:
-    """sha256 of the inputs' contents, the parameters and the lunarviz version."""
-    h = hashlib.sha256()
-    for p in (session.left, session.right, session.calibration, session.root / "session.toml"):
-        if p is not None and Path(p).is_file():
-            h.update(Path(p).name.encode())
-            h.update(_file_digest(Path(p)).encode())
-    h.update(json.dumps(cfg.as_dict(), sort_keys=True).encode())
-    h.update(__version__.encode())
-    return h.hexdigest()
-
-
-def resolve_config(session: Session, cfg: ReconstructConfig) -> ReconstructConfig:
-    """``cfg`` with its session-relative paths resolved (``soil_model``, inside the session
-    folder), as :func:`reconstruct` runs and fingerprints it: whoever checks freshness with
-    :func:`fingerprint` resolves it the same way first."""
-    if not cfg.soil_model:
-        return cfg
-    return dataclasses.replace(
-        cfg, soil_model=str(session.inside(str(cfg.soil_model), "soil_model")))
-
-
-def is_fresh(session: Session, fp: str) -> bool:
-    """Every output exists and report.json carries the same fingerprint."""
-    return _output_fresh(session, fp)
-
-
-def session_config(session: Session, overrides: dict | None = None) -> ReconstructConfig:
-    """Defaults < session.toml ``[reconstruct]`` < ``overrides`` (flat field names)."""
-    cfg = config_from_dict(session.config.get("reconstruct", {}),
-                           source=str(session.root / "session.toml"))
-    if overrides:
-        cfg = config_from_dict({k: v for k, v in overrides.items() if v is not None}, cfg,
-                               source="command line")
-    return cfg
-
-
-def made_with(session: Session, cfg: ReconstructConfig) -> dict:
-    """The settings ``cfg`` (resolved) has that the session's own configuration (defaults <
-    session.toml, resolved) has not: the flags a reconstruction was made with (``{"method":
-    "sparse"}`` for ``--method sparse``), top-level keys with their JSON values. report.json
-    records it beside the fingerprint (``made_with``), so that :func:`output_config` can give
-    every reader the configuration the outputs were made with."""
-    own = resolve_config(session, session_config(session)).as_dict()
-    return {k: v for k, v in cfg.as_dict().items() if own.get(k) != v}
-
-
-def output_config(session: Session) -> ReconstructConfig:
-    """The configuration the session's outputs were made with: the session's own (resolved)
-    overlaid with report.json's ``made_with``; the session's own when there is no readable
-    report or it records nothing. Readers check freshness with it (``fingerprint(session,
-    output_config(session))``), so outputs made with flags are fresh for them, and whoever
-    redoes a stale reconstruction for a reader (``lunarviz serve``, ``lunarviz batch``) redoes
-    it with the settings it was made with. After a change to session.toml the recorded flags
-    still apply, on top of the new file."""
-    cfg = resolve_config(session, session_config(session))
-    made = (read_output(session, cloud=False).report or {}).get("made_with")
-    if isinstance(made, dict) and made:
-        try:
-            cfg = config_from_dict(made, cfg, source=f"{session.output / REPORT} (made_with)")
-        except SessionError as e:  # a key this version no longer has: the session's own
-            log.warning("%s", e)
-    return cfg
-
-
-# the flags of ``lunarviz reconstruct`` that set a configuration key
-RECONSTRUCT_FLAGS = {"method": "--method", "weak": "--weak", "baseline_mm": "--baseline-mm",
-                     "seed": "--seed"}
-
-
-def made_with_text(made: dict) -> str:
-    """``made_with`` as the command line that makes it: ``--method sparse --weak``; other keys
-    (set through the Python API) as ``key=value``. "" for none."""
-    parts = []
-    for k, v in made.items():
-        flag = RECONSTRUCT_FLAGS.get(k)
-        if flag is None:
-            parts.append(f"{k}={json.dumps(v)}")
-        elif isinstance(v, bool):
-            parts.append(flag if v else f"{k}=false")
-        else:
-            parts.append(f"{flag} {v}")
-    return " ".join(parts)
 
 
 # --------------------------------------------------------------------------- pipeline

@@ -17,16 +17,14 @@ the user's data folder instead (:func:`lunarviz.userdata.session_output`), which
 from __future__ import annotations
 
 import datetime
-import difflib
 import logging
 import math
 import os
 import tomllib
-from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import LunarvizError, SessionError
+from .errors import LunarvizError, SessionError, did_you_mean, nearest  # noqa: F401 - re-exported
 from .output import DEBUG_DIR, EXPORTS_DIR, OUTPUT_DIR
 
 log = logging.getLogger(__name__)
@@ -40,25 +38,6 @@ FILE_KEYS = ("left", "right", "calibration")
 # [pose]: where the station was (lunarviz batch's traverse table; traverse.csv overrides it)
 POSE_FLOAT_KEYS = ("x_m", "y_m", "heading_deg")
 POSE_KEYS = (*POSE_FLOAT_KEYS, "time")
-
-
-def nearest(name: str, known: Iterable[str]) -> str:
-    """The known name closest to a misspelt ``name`` (``difflib.get_close_matches``, case
-    ignored), or ``""`` when none is close."""
-    known = list(known)
-    lower = {k.lower(): k for k in known}
-    hit = difflib.get_close_matches(str(name).lower(), list(lower), n=1)
-    return lower[hit[0]] if hit else ""
-
-
-def did_you_mean(name: str, known: Iterable[str], form: str = "{!r}") -> str:
-    """``" (did you mean 'x'?)"`` for the nearest known name, else ``" (known: 'a', 'b')"``;
-    ``form`` formats each name (``"[{}]"`` for tables). Append it to an "unknown ..." message."""
-    known = sorted(known)
-    near = nearest(name, known)
-    if near:
-        return f" (did you mean {form.format(near)}?)"
-    return f" (known: {', '.join(form.format(k) for k in known)})"
 
 
 def _check_config(config: dict, toml_path: Path) -> None:
@@ -102,10 +81,11 @@ def _check_config(config: dict, toml_path: Path) -> None:
 
 def _reconstruct_tables() -> set[str]:
     """The sub-tables of ``[reconstruct]`` (a user may write ``[rutfind]`` for
-    ``[reconstruct.rutfind]``). Imported only on this error path: reconstruct imports us."""
+    ``[reconstruct.rutfind]``). Imported only on this error path (the config pulls in every
+    stage's config dataclass)."""
     import dataclasses
 
-    from .reconstruct import ReconstructConfig
+    from .config import ReconstructConfig
 
     cfg = ReconstructConfig()
     return {f.name for f in dataclasses.fields(cfg)
