@@ -13,7 +13,7 @@ with the default pipeline; the figures against the issue's targets:
 - the detectable depth (the matcher's noise) <= 3 mm;
 - verdict ok.
 
-    .venv/bin/python bench/bench_m20_ground.py --data ../shared/data/m20_stereo_pds_sol709_711
+    .venv/bin/python bench/bench_m20_ground.py --data DIR   # DIR: the full-size m20_stereo_pds_sol709_711 products
         [--out bench/out/m20_ground]
 
 Prints the figures and writes OUT.json.
