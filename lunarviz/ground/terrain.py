@@ -115,7 +115,9 @@ class TerrainConfig:
             rock's own lower margin would lift the level beside it).
         detail_mm: the rut finder refits a surface model once more at this smoothing with
             the ruts it found left out (sand ripples, relief a few wheel widths long: the
-            ground beside a rut bridges it), and looks again (0: not).
+            ground beside a rut bridges it), and looks again (0: not) ...
+        detail_rounds: ... at most this many times, while the finer ground shows ruts the
+            coarser one hid.
         open_mm: the first guess of the ground (:func:`envelope`) opens protrusions
             narrower than this away (rocks; the ground between two ruts is wider).
     """
@@ -140,6 +142,7 @@ class TerrainConfig:
     rock_local_k: float = 1.5
     open_mm: float = 400.0
     detail_mm: float = 200.0
+    detail_rounds: int = 2
 
 
 @dataclass(frozen=True)

@@ -487,15 +487,21 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
                     m_sig=m_sig, a=a, can_start=can_start, fin=fin)
 
     det = detect(depth_pts, inl)
-    if model == "surface" and cfg.terrain.detail_mm > 0:
-        # the surface again, finer (sand ripples, a rut's own undulating ground), with the
-        # ruts found left out: it bridges them from the ground beside them
-        out_c = np.zeros((hc, wc), np.uint8)
+    base, out_c = terrain, np.zeros((hc, wc), bool)
+    rounds = cfg.terrain.detail_rounds if model == "surface" and cfg.terrain.detail_mm else 0
+    for _ in range(rounds):
+        # the surface again, finer (sand ripples, a rut's own undulating ground), with every
+        # rut found so far left out: it bridges them from the ground beside them; again
+        # while a finer ground shows ruts the coarser one hid
+        found = np.zeros((hc, wc), np.uint8)
         for c in det["cands"]:
-            out_c[c["comp"]] = 1
-        out_c = cv2.dilate(out_c, np.ones((5, 5), np.uint8)) > 0
+            found[c["comp"]] = 1
+        found = cv2.dilate(found, np.ones((5, 5), np.uint8)) > 0
+        if _ and not (found & ~out_c).any():
+            break
+        out_c |= found
         keep_g = fit.ground & ~out_c[ys, xs]
-        terrain = refine_terrain(terrain, P, sig_n, keep_g, cfg.terrain,
+        terrain = refine_terrain(base, P, sig_n, keep_g, cfg.terrain,
                                  smooth_mm=cfg.terrain.detail_mm, stat="detail")
         depth_pts = terrain.depth_mm(P)
         inl = keep_g & near
