@@ -549,6 +549,11 @@ def _match_stage(left, right, rect, rl, rr, rs: _Ruts, cfg: ReconstructConfig) -
     fill = fill_unmatched(rl, rr, dm, kept & region_r,
                           region_r if surface is None else region_r & surface, cfg.infill,
                           cfg.dense, bounds=bounds, rect=rect, stage="fine")
+    # where the refinement converges on most of the ground, the second pass's values join the
+    # cloud only where the first pass found no match at all (InfillConfig.converged_share)
+    joins = fill.filled
+    if fill.counts.get("typical_share", 0.0) >= cfg.infill.converged_share:
+        joins = fill.filled & ~dm.valid
     dm = fill.after
     if rs.finding is not None:
         rep = rs.finding.report
@@ -561,7 +566,7 @@ def _match_stage(left, right, rect, rl, rr, rs: _Ruts, cfg: ReconstructConfig) -
         dm = rim.after
     sel = region_r & np.isfinite(dm.disparity)
     if cfg.dense_refined_only and cfg.dense.refine:
-        sel &= dm.refined | fill.filled
+        sel &= dm.refined | joins
     if cfg.dense_stride > 1:
         s = int(cfg.dense_stride)
         grid = np.zeros_like(sel)

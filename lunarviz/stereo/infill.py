@@ -101,6 +101,11 @@ class InfillConfig:
             ~1): SGBM's paths carry disparities into a blank patch, which is no match.
         shadow_factor: an unmeasured region is shadowed when its mean grey is below this
             fraction of its ring's.
+        converged_share: (fine pass) where the refinement converged on at least this share of
+            the ground, a pixel SGBM matched but the refinement rejected is a rejected match
+            (a rut wall seen at a grazing angle), not a hole: the second pass's values join
+            the cloud only where the first pass found no match at all. Below it (real asphalt,
+            where the refinement converges on little) they join wherever they filled.
     """
 
     enabled: bool = True
@@ -119,6 +124,7 @@ class InfillConfig:
     clahe_clip: float = 3.0
     min_texture_dn: float = 0.5
     shadow_factor: float = 0.7
+    converged_share: float = 0.3
 
 
 @dataclass(frozen=True)
