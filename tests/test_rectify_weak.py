@@ -106,11 +106,24 @@ def test_weak_pose_is_the_true_rig_not_the_planar_twin(demo42):
     assert m.inliers.sum() > 500 and np.median(np.abs(dy)) < 0.1
 
 
+@pytest.fixture(scope="module")
+def weak_sparse(demo42, tmp_path_factory):
+    """A copy of the seed-42 scene reconstructed ``--weak --method sparse`` with its outputs
+    written, once: (session, Reconstruction). The accuracy test reads the reconstruction, the
+    report test its report.json (each ran the same reconstruction before)."""
+    root = tmp_path_factory.mktemp("weak42_sparse") / "s"
+    shutil.copytree(demo42, root)
+    return root, reconstruct(root, ReconstructConfig(weak=True, method="sparse"), write=True)
+
+
 @pytest.mark.parametrize("method", ["sparse", "dense"])
-def test_weak_reconstruction_is_as_good_as_calibrated(demo42, method):
+def test_weak_reconstruction_is_as_good_as_calibrated(demo42, method, request):
     ev = {}
     for weak in (False, True):
-        rec = reconstruct(demo42, ReconstructConfig(weak=weak, method=method), write=False)
+        if weak and method == "sparse":
+            rec = request.getfixturevalue("weak_sparse")[1]
+        else:
+            rec = reconstruct(demo42, ReconstructConfig(weak=weak, method=method), write=False)
         ev[weak] = evaluate(rec.uv, rec.depth_mm, demo42, normal=rec.plane.normal)
     print(method, {k: {n: e[n] for n in ("median_abs_mm", "bias_mm", "normal_error_deg")}
                    for k, e in ev.items()})
@@ -186,10 +199,8 @@ def test_cli_refuses_a_degenerate_pair_in_one_line(demo42, tmp_path, run_cli):
     assert not (root / "output" / "report.json").exists()
 
 
-def test_report_records_the_pose_choice(demo42, tmp_path):
-    root = tmp_path / "s"
-    shutil.copytree(demo42, root)
-    reconstruct(root, ReconstructConfig(weak=True, method="sparse"), write=True)
+def test_report_records_the_pose_choice(weak_sparse):
+    root = weak_sparse[0]
     rep = json.loads((root / "output" / "report.json").read_text())
     r = rep["rectification"]
     assert r["mode"] == "weak_intrinsics" and "assumed" in r["assumptions"]
