@@ -77,10 +77,13 @@ def command_parsers(parser: argparse.ArgumentParser) -> dict[str, argparse.Argum
 def main(argv: list[str] | None = None) -> int:
     """Entry point of the console script; returns the exit code."""
     parser = build_parser()
-    args, extra = parser.parse_known_args(argv)
-    if extra:  # the subcommand's parser says it, naming the subcommand and with its usage
-        sub = command_parsers(parser).get(getattr(args, "command", None) or "")
-        (sub or parser).error(f"unrecognized arguments: {' '.join(extra)}")
+    try:  # argparse exits on --help, --version and a bad argument: its code is ours
+        args, extra = parser.parse_known_args(argv)
+        if extra:  # the subcommand's parser says it, naming the subcommand and with its usage
+            sub = command_parsers(parser).get(getattr(args, "command", None) or "")
+            (sub or parser).error(f"unrecognized arguments: {' '.join(extra)}")
+    except SystemExit as e:
+        return e.code if isinstance(e.code, int) else EXIT_USAGE
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING,
         format="%(levelname)s %(name)s: %(message)s",
