@@ -274,7 +274,8 @@ def section(record, p0, p1, width_mm: float = DEFAULT_WIDTH_MM, frame="camera",
     ids = (np.zeros(len(idx), np.int64) if ids_all is None
            else np.asarray(ids_all).astype(np.int64).ravel()[idx])
 
-    nb = max(1, int(math.ceil(length / bin_mm)))
+    # a line a hair over a whole number of bins (its ends rounded to 0.01 mm) gets no extra bin
+    nb = max(1, int(math.ceil(length / bin_mm - 1e-3)))
     edges = np.linspace(0.0, nb * bin_mm, nb + 1)
     centres = 0.5 * (edges[:-1] + edges[1:])
     count, med, sd, _ = _bins(t, e, sig, edges)
