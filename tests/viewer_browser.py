@@ -13,7 +13,13 @@ import pytest
 
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
                  "--disable-component-update", "--disable-sync", "--no-first-run"]
-VIEWPORT = {"width": 1280, "height": 800}
+# The tabs' size. Software WebGL (SwiftShader) draws and screenshots every pixel on the CPU,
+# so the page's area sets most of a browser test's time: 960 x 600 is 56 % of the 1280 x 800
+# the tests used before, with the same desktop layout (the GUI panel keeps its 320 px).
+VIEWPORT = {"width": 960, "height": 600}
+# The GUI panel and its margin at the page's right edge (viser's 320 px panel 15 px from the
+# edge, and 25 px of its shadow): the cloud is looked for left of it.
+PANEL_PX = 360
 # Ceiling of every condition wait here (seconds). It bounds how long a broken viewer takes to
 # fail, not how fast a working one must be: beside other engineers' benchmarks (load ~10 on 2
 # cores) software WebGL took over 30 s to draw the demo's first frame in a second tab, and
@@ -151,9 +157,9 @@ def screenshot(page) -> np.ndarray:
     return cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)[:, :, ::-1]
 
 
-def cloud_pixels(img: np.ndarray, panel_frac: float = 0.72) -> int:
+def cloud_pixels(img: np.ndarray, panel_px: int = PANEL_PX) -> int:
     """Pixels left of the GUI panel that are not the white background."""
-    a = img[:, : int(img.shape[1] * panel_frac)].astype(np.int16)
+    a = img[:, : img.shape[1] - panel_px].astype(np.int16)
     return int((a.min(axis=2) < 235).sum())
 
 
@@ -167,7 +173,7 @@ def wait_rendered(page, min_pixels: int = 2000, timeout: float = WAIT_S) -> np.n
     t0, last, pixels, change = time.time(), None, 0, float("nan")
     while time.time() - t0 < timeout:
         img = screenshot(page)
-        a = img[:, : int(img.shape[1] * 0.72)].astype(np.int16)
+        a = img[:, : img.shape[1] - PANEL_PX].astype(np.int16)
         pixels = cloud_pixels(img)
         change = np.abs(a - last).mean() if last is not None else float("nan")
         if pixels >= min_pixels and change < 0.05:
