@@ -13,9 +13,9 @@ import pytest
 
 CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
                  "--disable-component-update", "--disable-sync", "--no-first-run"]
-# The tabs' size. Software WebGL (SwiftShader) draws and screenshots every pixel on the CPU,
-# so the page's area sets most of a browser test's time: 960 x 600 is 56 % of the 1280 x 800
-# the tests used before, with the same desktop layout (the GUI panel keeps its 320 px).
+# The tabs' size. Software WebGL (SwiftShader) draws and screenshots every pixel on the CPU:
+# 960 x 600 is 56 % of the pixels of the 1280 x 800 the tests used before, in the same
+# desktop layout (the GUI panel keeps its 320 px). Figures: docs/measured.md, 'Suite time'.
 VIEWPORT = {"width": 960, "height": 600}
 # The GUI panel and its margin at the page's right edge (viser's 320 px panel 15 px from the
 # edge, and 25 px of its shadow): the cloud is looked for left of it.
