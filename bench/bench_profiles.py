@@ -136,6 +136,22 @@ def run_session(root: Path) -> list[dict]:
     return res
 
 
+def demo_sessions(sessions: str | None, keep: str | None, scales: str, seed: int,
+                  prefix: str) -> list[Path]:
+    """The demo sessions a bench reads: the comma-separated ``sessions`` as given, else one
+    ``lunarviz demo`` render per scale (seed ``seed``) into ``keep`` or a temporary folder."""
+    if sessions:
+        return [Path(s) for s in sessions.split(",")]
+    base = Path(keep or tempfile.mkdtemp(prefix=prefix))
+    roots = []
+    for sc in scales.split(","):
+        r = base / f"demo_s{sc}"
+        subprocess.run([sys.executable, "-m", "lunarviz", "demo", str(r), "--scale", sc,
+                        "--seed", str(seed)], check=True, stdout=subprocess.DEVNULL)
+        roots.append(r)
+    return roots
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scales", default="0.35,0.5")
@@ -146,16 +162,7 @@ def main(argv=None) -> int:
                     help="the rim pass's window, px (default: ReconstructConfig's)")
     a = ap.parse_args(argv)
     lv = [sys.executable, "-m", "lunarviz"]
-    if a.sessions:
-        roots = [Path(s) for s in a.sessions.split(",")]
-    else:
-        base = Path(a.keep or tempfile.mkdtemp(prefix="bench_profiles_"))
-        roots = []
-        for sc in a.scales.split(","):
-            r = base / f"demo_s{sc}"
-            subprocess.run(lv + ["demo", str(r), "--scale", sc, "--seed", str(a.seed)],
-                           check=True, stdout=subprocess.DEVNULL)
-            roots.append(r)
+    roots = demo_sessions(a.sessions, a.keep, a.scales, a.seed, "bench_profiles_")
     rim_w = a.rim_window if a.rim_window is not None else ReconstructConfig().rim_window
     variants = [(False, 0), (True, 0)] + ([(True, rim_w)] if rim_w else [])
     runs = []

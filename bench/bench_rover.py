@@ -27,14 +27,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-PAIRS = {
-    "mcz63": ("ZL0_0711_0730060145_020RAD_N0332864ZCAM03552_0630LMA01.IMG",
-              "ZR0_0711_0730060314_988RAD_N0332864ZCAM03552_0630LMA01.IMG"),
-    "mcz110": ("ZL0_0711_0730064703_098RAD_N0332864ZCAM03553_1100LMA01.IMG",
-               "ZR0_0711_0730064931_081RAD_N0332864ZCAM03553_1100LMA01.IMG"),
-    "navcam": ("NLMV0709_0729882743_168RAD_N0332841TRAV00262_0A02LLJ01.IMG",
-               "NRMV0709_0729882743_168RAD_N0332841TRAV00262_0A02LLJ01.IMG"),
-}
+from bench.bench_epipolar import PAIRS  # noqa: E402 - the three pairs, named once
 
 
 def run_session(data: Path, name: str, tmp: Path) -> dict:

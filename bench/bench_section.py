@@ -32,7 +32,6 @@ import math
 import platform
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 from types import SimpleNamespace
@@ -46,6 +45,7 @@ from lunarviz.ground.profiles import rut_profiles  # noqa: E402
 from lunarviz.ground.section import section  # noqa: E402
 from lunarviz.output import read_output  # noqa: E402
 from lunarviz.scenes.evaluate import scene_relief, true_section  # noqa: E402
+from bench.bench_profiles import demo_sessions  # noqa: E402 - one way to get the demo sessions
 
 HALF_LENGTH_MM = 300.0
 
@@ -147,16 +147,7 @@ def main(argv=None) -> int:
     ap.add_argument("--keep", default=None, help="render into this folder (kept)")
     a = ap.parse_args(argv)
     lv = [sys.executable, "-m", "lunarviz"]
-    if a.sessions:
-        roots = [Path(s) for s in a.sessions.split(",")]
-    else:
-        base = Path(a.keep or tempfile.mkdtemp(prefix="bench_section_"))
-        roots = []
-        for sc in a.scales.split(","):
-            r = base / f"demo_s{sc}"
-            subprocess.run(lv + ["demo", str(r), "--scale", sc, "--seed", str(a.seed)],
-                           check=True, stdout=subprocess.DEVNULL)
-            roots.append(r)
+    roots = demo_sessions(a.sessions, a.keep, a.scales, a.seed, "bench_section_")
     for r in roots:  # a no-op when the outputs are fresh
         subprocess.run(lv + ["reconstruct", str(r)], check=True, stdout=subprocess.DEVNULL)
     cpu = next((ln.split(":", 1)[1].strip() for ln in open("/proc/cpuinfo")
