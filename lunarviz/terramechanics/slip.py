@@ -332,6 +332,48 @@ class RutSlip:
     windows: tuple[SlipEstimate, ...]
 
 
+def _bin_medians(b: np.ndarray, v: np.ndarray, nb: int) -> np.ndarray:
+    """Per bin ``j`` of ``range(nb)`` the median of ``v[b == j]``, as ``np.median`` gives it
+    (the middle value, or the mean of the two middle ones; NaN when the bin is empty or holds
+    a NaN), for all bins from one sort."""
+    out = np.full(nb, np.nan)
+    if len(v) == 0:
+        return out
+    order = np.lexsort((v, b))  # by bin, then by value (NaN last)
+    vs = v[order]
+    cnt = np.bincount(b, minlength=nb)
+    start = np.concatenate(([0], np.cumsum(cnt)[:-1]))
+    has = cnt > 0
+    lo = (start + (cnt - 1) // 2)[has]
+    hi = (start + cnt // 2)[has]
+    med = np.where(lo == hi, vs[lo], (vs[lo] + vs[hi]) / 2.0)
+    last = (start + cnt - 1)[has]
+    med[np.isnan(vs[last])] = np.nan
+    out[has] = med
+    return out
+
+
+def _bin_stats(b, nb, elev, sg, gv, uvn):
+    """Per bin ``j`` of ``range(nb)`` (``b``: each point's bin) the median elevation, its
+    noise (the median finite sigma times sqrt(pi / 2) over the square root of the bin's
+    count), the mean grey and the mean (u, v); NaN for an empty bin."""
+    order = np.argsort(b, kind="stable")
+    bounds = np.searchsorted(b[order], np.arange(nb + 1))
+    cnt = np.diff(bounds)
+    z = _bin_medians(b, elev, nb)
+    fin = np.isfinite(sg)
+    noise = _bin_medians(b[fin], sg[fin], nb) * math.sqrt(math.pi / 2) / np.sqrt(
+        np.maximum(cnt, 1))  # a median's sigma
+    noise[cnt == 0] = np.nan
+    g = np.full(nb, np.nan)
+    u = np.full((nb, 2), np.nan)
+    gs, us = gv[order], uvn[order]  # each bin's points, contiguous and in the same order
+    for j in np.flatnonzero(cnt):  # numpy's own mean per bin: the same sums bit for bit
+        g[j] = gs[bounds[j]:bounds[j + 1]].mean()
+        u[j] = us[bounds[j]:bounds[j + 1]].mean(axis=0)
+    return z, noise, g, u
+
+
 def floor_line(points_mm, depth_mm, sigma_mm, grey, uv, own, profile, plane, width_mm,
                bin_mm: float = BIN_MM) -> dict | None:
     """The 1-D profile of a rut's floor along its centreline (the profile's section
@@ -362,23 +404,7 @@ def floor_line(points_mm, depth_mm, sigma_mm, grey, uv, own, profile, plane, wid
     uvn = np.asarray(uv, np.float64)[own][near]
     edges = np.arange(dense[0], dense[-1] + bin_mm, bin_mm)
     b = np.clip(np.searchsorted(edges, s, side="right") - 1, 0, len(edges) - 2)
-    nb = len(edges) - 1
-    order = np.argsort(b, kind="stable")
-    bounds = np.searchsorted(b[order], np.arange(nb + 1))
-    z = np.full(nb, np.nan)
-    noise = np.full(nb, np.nan)
-    g = np.full(nb, np.nan)
-    u = np.full((nb, 2), np.nan)
-    for j in range(nb):
-        idx = order[bounds[j]:bounds[j + 1]]
-        if len(idx) == 0:
-            continue
-        z[j] = np.median(elev[idx])
-        sj = sg[idx][np.isfinite(sg[idx])]
-        noise[j] = (np.median(sj) if sj.size else np.nan) * math.sqrt(math.pi / 2) / math.sqrt(
-            len(idx))  # a median's sigma
-        g[j] = gv[idx].mean()
-        u[j] = uvn[idx].mean(axis=0)
+    z, noise, g, u = _bin_stats(b, len(edges) - 1, elev, sg, gv, uvn)
     ok = np.isfinite(u).all(axis=1)
     mm_per_px = None
     if ok.sum() >= 10:  # bins 50 mm apart: the points' spread across the line averages out
