@@ -360,6 +360,7 @@ def _bin_stats(b, nb, elev, sg, gv, uvn):
     order = np.argsort(b, kind="stable")
     bounds = np.searchsorted(b[order], np.arange(nb + 1))
     cnt = np.diff(bounds)
+    bounds = bounds.tolist()
     z = _bin_medians(b, elev, nb)
     fin = np.isfinite(sg)
     noise = _bin_medians(b[fin], sg[fin], nb) * math.sqrt(math.pi / 2) / np.sqrt(
@@ -368,9 +369,11 @@ def _bin_stats(b, nb, elev, sg, gv, uvn):
     g = np.full(nb, np.nan)
     u = np.full((nb, 2), np.nan)
     gs, us = gv[order], uvn[order]  # each bin's points, contiguous and in the same order
-    for j in np.flatnonzero(cnt):  # numpy's own mean per bin: the same sums bit for bit
-        g[j] = gs[bounds[j]:bounds[j + 1]].mean()
-        u[j] = us[bounds[j]:bounds[j + 1]].mean(axis=0)
+    add = np.add.reduce  # what ndarray.mean sums with, then / count: bit for bit its answer
+    for j in np.flatnonzero(cnt).tolist():
+        a, b_ = bounds[j], bounds[j + 1]
+        g[j] = add(gs[a:b_]) / (b_ - a)
+        u[j] = add(us[a:b_], axis=0) / (b_ - a)
     return z, noise, g, u
 
 
