@@ -228,12 +228,14 @@ def test_three_browser_tabs_click_at_once(demo):
     from playwright.sync_api import sync_playwright
     from viewer_browser import (
         CHROMIUM_ARGS,
+        NO_PIXELS_DPR,
+        canvas_box,
         chromium_path,
         connect,
         new_page,
         project,
         set_camera,
-        wait_rendered,
+        wait_drawn,
     )
 
     if chromium_path() is None:
@@ -252,11 +254,14 @@ def test_three_browser_tabs_click_at_once(demo):
     browser = pw.chromium.launch(executable_path=chromium_path(), args=CHROMIUM_ARGS)
     try:
         t0 = time.time()
+        # the clicks need the server's answers, not pictures: tabs of the usual layout whose
+        # canvas is drawn at a 16th of its pixels (clicks and the projection are in CSS
+        # pixels), ready once the whole first view went to WebGL (an in-page count)
         pages = [new_page(browser) for _ in range(n_tabs)]
         known: set[int] = set()
-        views = [connect(app, page, known) for page in pages]
-        for page in pages:
-            wait_rendered(page)
+        views = [connect(app, page, known, dpr=NO_PIXELS_DPR) for page in pages]
+        for page, view in zip(pages, views):
+            wait_drawn(page, view)
         t_ready = time.time() - t0
         n = data.plane.normal
         rut = np.flatnonzero(data.in_rut & np.isfinite(data.depth_mm))
@@ -268,7 +273,7 @@ def test_three_browser_tabs_click_at_once(demo):
             set_camera(view, app.to_world(c + 700 * n - 200 * np.cross(n, [1.0, 0, 0])),
                        app.to_world(c), n)
             uv = project(page, view, app.world)
-            box = page.locator("canvas").first.bounding_box()
+            box = canvas_box(page)
             x0, y0, w, h = box["x"], box["y"], box["width"], box["height"]
             ok = np.flatnonzero((uv[:, 0] > x0 + 40) & (uv[:, 0] < x0 + 0.6 * w)  # not the GUI
                                 & (uv[:, 1] > y0 + 40) & (uv[:, 1] < y0 + h - 40)
@@ -306,7 +311,8 @@ def test_three_browser_tabs_click_at_once(demo):
         for k, page in enumerate(pages):  # each panel shows its own tab's last pick
             assert f"Point {sel[k]}" in panel_text(page)
         print(f"\n{n_tabs} chromium tabs x {n_clicks} clicks: ready in {t_ready:.1f} s, "
-              f"clicks {t_clicks:.1f} s ({t_clicks / n_clicks / n_tabs * 1e3:.0f} ms per click "
+              f"cameras and aims {t1 - t0 - t_ready:.1f} s, clicks {t_clicks:.1f} s "
+              f"({t_clicks / n_clicks / n_tabs * 1e3:.0f} ms per click "
               f"incl. panel reads; waits: pick {t_sel:.1f} s, panel {t_panel:.1f} s); load "
               f"{os.getloadavg()[0]:.2f}")
     finally:

@@ -18,6 +18,7 @@ import json
 import numpy as np
 import pytest
 from viewer_browser import (
+    NO_PIXELS_DPR,
     WAIT_S,
     browser_page,
     connect,
@@ -26,8 +27,8 @@ from viewer_browser import (
     project,
     require_chromium,
     set_camera,
+    wait_drawn,
     wait_for,
-    wait_rendered,
 )
 
 from lunarviz.ground.distance import distance
@@ -52,8 +53,8 @@ def env(tmp_path_factory, reconstructed_demo):
     try:
         with browser_page(accept_downloads=True) as (browser, page):
             known: set[int] = set()
-            view = connect(app, page, known)
-            wait_rendered(page)
+            view = connect(app, page, known, dpr=NO_PIXELS_DPR)
+            wait_drawn(page, view)
             yield dict(session=session, data=served, app=app, browser=browser, page=page,
                        view=view, known=known, here=here)
     finally:
@@ -156,10 +157,10 @@ def test_section_across_a_rut_then_a_measurement_found_again_after_reload(env, r
 
     # --- reload: the tab is rebuilt from annotations.json
     old = view.client.client_id
-    view = connect(app, page, env["known"])
+    view = connect(app, page, env["known"], dpr=NO_PIXELS_DPR)
     assert view.client.client_id != old
     env["view"] = view
-    wait_rendered(page)
+    wait_drawn(page, view)
     mid = item["id"]
     assert mid in view.measure.items and sid in view.measure.items
     assert view.measure.items[mid]["distance_mm"] == item["distance_mm"]
@@ -173,7 +174,8 @@ def test_two_tabs_annotating_at_once_keep_both_edits(env):
     d, app = env["data"], env["app"]
     page2 = new_page(env["browser"])
     try:
-        pages, views = [env["page"], page2], [env["view"], connect(app, page2, env["known"])]
+        pages, views = [env["page"], page2], [env["view"], connect(app, page2, env["known"],
+                                                              dpr=NO_PIXELS_DPR)]
         i, j = np.flatnonzero(d.in_rut & np.isfinite(d.depth_mm))[[10, 2000]]
         for view, k, label in ((views[0], i, "left tab"), (views[1], j, "right tab")):
             view.select(int(k))

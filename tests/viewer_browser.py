@@ -20,6 +20,11 @@ CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--disable-gpu", "--disable-backg
 # 960 x 600 is 56 % of the pixels of the 1280 x 800 the tests used before, in the same
 # desktop layout (the GUI panel keeps its 320 px). Figures: docs/measured.md, 'Suite time'.
 VIEWPORT = {"width": 960, "height": 600}
+# The canvas's resolution (device pixels per CSS pixel, :func:`connect`'s ``dpr``) of the tabs
+# whose tests read no pixels (picks, panels, downloads): software WebGL draws a 16th of the
+# pixels of a full-resolution tab, the page's layout is the same. Figures: docs/measured.md,
+# 'Suite time'.
+NO_PIXELS_DPR = 0.25
 # The GUI panel and its margin at the page's right edge (viser's 320 px panel 15 px from the
 # edge, and 25 px of its shadow): the cloud is looked for left of it.
 PANEL_PX = 360
@@ -85,12 +90,41 @@ def browser_page(**page_options):
         pw.stop()
 
 
-def new_page(browser, **page_options):
-    """A new tab of ``browser`` at the tests' viewport, whose Playwright actions (clicks,
-    locators, downloads) wait up to ``WAIT_S`` (Playwright's own default, 30 s, is a wall-clock
-    limit a loaded machine overruns)."""
-    page = browser.new_page(viewport=VIEWPORT, **page_options)
+#: An in-page record of the frames that draw points, installed in every tab before the viewer's
+#: scripts run (:func:`new_page`): ``window.__lv.frames`` counts the animation frames that drew
+#: points, ``.pts`` is how many points the last of them drew. Reading it is a round trip that
+#: draws nothing; a screenshot waits for a frame of its own (1-6 s each in software WebGL).
+#: bench/bench_viewer.py's SETTLE_JS without its read-back of the canvas.
+DRAWN_JS = """
+(() => {
+  if (window.__lv) return;
+  const s = window.__lv = {frames: 0, pts: 0};
+  let drawn = 0;
+  for (const P of [WebGL2RenderingContext.prototype, WebGLRenderingContext.prototype]) {
+    const da = P.drawArrays;
+    P.drawArrays = function (mode, first, count) {
+      if (mode === this.POINTS) drawn += count;
+      return da.call(this, mode, first, count);
+    };
+  }
+  const raf = window.requestAnimationFrame.bind(window);
+  window.requestAnimationFrame = (cb) => raf((t) => {
+    drawn = 0;
+    cb(t);
+    if (drawn > 0) { s.frames += 1; s.pts = drawn; }
+  });
+})();
+"""
+
+
+def new_page(browser, viewport: dict | None = None, **page_options):
+    """A new tab of ``browser`` at ``viewport`` (the tests' ``VIEWPORT`` by default), whose
+    Playwright actions (clicks, locators, downloads) wait up to ``WAIT_S`` (Playwright's own
+    default, 30 s, is a wall-clock limit a loaded machine overruns), recording the frames that
+    draw points (``DRAWN_JS``, :func:`wait_drawn`)."""
+    page = browser.new_page(viewport=viewport or VIEWPORT, **page_options)
     page.set_default_timeout(WAIT_S * 1e3)
+    page.add_init_script(DRAWN_JS)
     return page
 
 
@@ -104,14 +138,38 @@ def wait_for(cond, timeout=WAIT_S, step=0.05, what="condition"):
     raise TimeoutError(f"timed out after {timeout:.0f} s waiting for {what}")
 
 
-def connect(app, page, known: set[int]):
-    """Load the viewer in ``page``; return the new ClientView (waits for its camera state)."""
-    page.goto(app.url)
+def connect(app, page, known: set[int], dpr: float | None = None):
+    """Load the viewer in ``page``; return the new ClientView (waits for its camera state).
+    ``dpr``: the canvas's resolution in device pixels per CSS pixel (viser's ``fixedDpr``; by
+    default the page's, 1): below 1 software WebGL draws fewer pixels (0.5: a quarter) in the
+    same page layout (clicks, :func:`project`, the panel and screenshots are in CSS pixels)."""
+    page.goto(app.url if dpr is None else f"{app.url.rstrip('/')}/?fixedDpr={dpr:g}")
     view = wait_for(lambda: next((v for k, v in list(app.views.items()) if k not in known), None),
                     what="the tab's websocket connection")
     known.add(view.client.client_id)
     wait_camera(view.client, "the tab's camera message")
     return view
+
+
+def wait_drawn(page, view, timeout: float = WAIT_S) -> int:
+    """Wait until the tab of ``view`` has drawn a frame with every point of its first view
+    (the coarse level of each layer, :meth:`ViewerLevels.counts`): the scene arrived and the
+    cloud went to WebGL whole. An in-page condition (``DRAWN_JS``): nothing is drawn for the
+    check, unlike :func:`wait_rendered`'s screenshots. Returns the points drawn."""
+    wait_for(lambda: view.levels.layers and hasattr(view, "gui_point"), timeout=timeout,
+             what="the tab's scene and GUI")
+    want = sum(a for a, _ in view.levels.counts().values())
+    last = [0, 0]
+
+    def drawn():
+        last[:] = page.evaluate("() => window.__lv ? [__lv.frames, __lv.pts] : [0, 0]")
+        return last[1] >= want and last[1]
+
+    try:
+        return wait_for(drawn, timeout=timeout, step=0.2, what="a frame of the whole first view")
+    except TimeoutError as e:
+        raise TimeoutError(f"{e} ({want} points; {last[0]} frames drew points, the last "
+                           f"{last[1]})") from None
 
 
 def wait_camera(client, what: str = "the camera message") -> None:
