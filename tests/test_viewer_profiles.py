@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 import pytest
 from viewer_browser import (
+    NO_PIXELS_DPR,
     WAIT_S,
     browser_page,
     connect,
@@ -24,8 +25,8 @@ from viewer_browser import (
     project,
     require_chromium,
     set_camera,
+    wait_drawn,
     wait_for,
-    wait_rendered,
 )
 
 from lunarviz.ground.profiles import station_of
@@ -48,8 +49,8 @@ def env(tmp_path_factory):
     app = ViewerApp(data, port=free_port()).start()
     try:
         with browser_page(accept_downloads=True) as (_, page):
-            view = connect(app, page, set())
-            wait_rendered(page)
+            view = connect(app, page, set(), dpr=NO_PIXELS_DPR)
+            wait_drawn(page, view)
             yield dict(scene=scene, data=data, app=app, page=page, view=view, out=out)
     finally:
         app.stop()

@@ -91,14 +91,14 @@ def browser_page(**page_options):
 
 
 #: An in-page record of the frames that draw points, installed in every tab before the viewer's
-#: scripts run (:func:`new_page`): ``window.__lv.frames`` counts the animation frames that drew
-#: points, ``.pts`` is how many points the last of them drew. Reading it is a round trip that
+#: scripts run (:func:`new_page`): ``window.__lvDrawn.frames`` counts the animation frames that
+#: drew points, ``.pts`` is how many points the last of them drew. Reading it is a round trip that
 #: draws nothing; a screenshot waits for a frame of its own (1-6 s each in software WebGL).
 #: bench/bench_viewer.py's SETTLE_JS without its read-back of the canvas.
 DRAWN_JS = """
 (() => {
-  if (window.__lv) return;
-  const s = window.__lv = {frames: 0, pts: 0};
+  if (window.__lvDrawn) return;
+  const s = window.__lvDrawn = {frames: 0, pts: 0};
   let drawn = 0;
   for (const P of [WebGL2RenderingContext.prototype, WebGLRenderingContext.prototype]) {
     const da = P.drawArrays;
@@ -117,12 +117,12 @@ DRAWN_JS = """
 """
 
 
-def new_page(browser, viewport: dict | None = None, **page_options):
-    """A new tab of ``browser`` at ``viewport`` (the tests' ``VIEWPORT`` by default), whose
-    Playwright actions (clicks, locators, downloads) wait up to ``WAIT_S`` (Playwright's own
-    default, 30 s, is a wall-clock limit a loaded machine overruns), recording the frames that
-    draw points (``DRAWN_JS``, :func:`wait_drawn`)."""
-    page = browser.new_page(viewport=viewport or VIEWPORT, **page_options)
+def new_page(browser, **page_options):
+    """A new tab of ``browser`` at the tests' viewport, whose Playwright actions (clicks,
+    locators, downloads) wait up to ``WAIT_S`` (Playwright's own default, 30 s, is a wall-clock
+    limit a loaded machine overruns), recording the frames that draw points (``DRAWN_JS``,
+    :func:`wait_drawn`)."""
+    page = browser.new_page(viewport=VIEWPORT, **page_options)
     page.set_default_timeout(WAIT_S * 1e3)
     page.add_init_script(DRAWN_JS)
     return page
@@ -162,7 +162,7 @@ def wait_drawn(page, view, timeout: float = WAIT_S) -> int:
     last = [0, 0]
 
     def drawn():
-        last[:] = page.evaluate("() => window.__lv ? [__lv.frames, __lv.pts] : [0, 0]")
+        last[:] = page.evaluate("() => (s => s ? [s.frames, s.pts] : [0, 0])(window.__lvDrawn)")
         return last[1] >= want and last[1]
 
     try:
