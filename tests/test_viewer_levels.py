@@ -11,14 +11,15 @@ import time
 import numpy as np
 import pytest
 from viewer_browser import (
+    NO_PIXELS_DPR,
     browser_page,
     connect,
     free_port,
     project,
     require_chromium,
     set_camera,
+    wait_drawn,
     wait_for,
-    wait_rendered,
 )
 
 from lunarviz.viewer import levels
@@ -137,8 +138,8 @@ def test_first_view_is_coarse_full_detail_arrives_and_picks_are_full(tmp_path):
     try:
         with browser_page() as (_, page):
             page.add_init_script(COUNT_POINTS_JS)
-            view = connect(app, page, set())
-            wait_rendered(page)
+            view = connect(app, page, set(), dpr=NO_PIXELS_DPR)
+            wait_drawn(page, view)
             (k_cloud, n_cloud), (k_ctx, n_ctx) = (view.levels.counts()["cloud"],
                                                   view.levels.counts()["context"])
             assert (k_cloud, n_cloud, k_ctx) == (2250, 12_000, 750)
