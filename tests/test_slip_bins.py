@@ -57,3 +57,24 @@ def test_bin_medians_empty_and_single():
     out = _bin_medians(np.array([2, 2, 0]), np.array([1.0, 4.0, -0.5]), 4)
     np.testing.assert_array_equal(out, [-0.5, np.nan, 2.5, np.nan])
     assert np.isnan(_bin_medians(np.array([], int), np.array([]), 3)).all()
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_highpass_equals_two_smoothings(seed):
+    """_highpass smooths the values and the weights in one call: the same as two calls."""
+    from scipy.ndimage import gaussian_filter1d
+
+    from lunarviz.terramechanics.slip import _highpass
+
+    rng = np.random.default_rng(seed)
+    for _ in range(20):
+        n = int(rng.integers(5, 600))
+        sig = float(rng.uniform(0.5, 80))
+        v = rng.normal(size=n) * 10 ** rng.uniform(-3, 3)
+        v[rng.random(n) < 0.3] = np.nan
+        ok = np.isfinite(v)
+        num = gaussian_filter1d(np.where(ok, v, 0.0), sig, mode="nearest")
+        den = gaussian_filter1d(ok.astype(np.float64), sig, mode="nearest")
+        with np.errstate(invalid="ignore", divide="ignore"):
+            want = np.where(ok, v - num / np.maximum(den, 1e-9), np.nan)
+        np.testing.assert_array_equal(_highpass(v, sig), want)

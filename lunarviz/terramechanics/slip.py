@@ -122,8 +122,9 @@ def _highpass(v: np.ndarray, sigma_bins: float) -> np.ndarray:
     from scipy.ndimage import gaussian_filter1d
 
     ok = np.isfinite(v)
-    num = gaussian_filter1d(np.where(ok, v, 0.0), sigma_bins, mode="nearest")
-    den = gaussian_filter1d(ok.astype(np.float64), sigma_bins, mode="nearest")
+    # both smoothings in one call, a row each (scipy filters each row on its own)
+    num, den = gaussian_filter1d(np.stack([np.where(ok, v, 0.0), ok.astype(np.float64)]),
+                                 sigma_bins, axis=1, mode="nearest")
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(ok, v - num / np.maximum(den, 1e-9), np.nan)
 
