@@ -406,9 +406,8 @@ def refine_slanted(
         # support of this stage: mask pixels whose match stays inside the right image
         np.subtract(xs, D, out=mapx)
         m = m0 * ((mapx >= 1 + cfg.max_shift_px) & (mapx <= wr - 2 - cfg.max_shift_px))
-        g = cv2.Scharr(Ls, cv2.CV_32F, 1, 0, scale=1.0 / 32.0)
-        g *= m
-        g2 = np.multiply(g, g, out=tmp)
+        g = cv2.Scharr(Ls, cv2.CV_32F, 1, 0, scale=1.0 / 32.0) * m
+        g2 = g * g
         # the 3x3 normal equations of every window, coordinates relative to its centre
         A00 = box(g2)
         A01 = sep(g2, u1, ones)
@@ -417,35 +416,18 @@ def refine_slanted(
         A12 = sep(g2, u1, u1)
         A22 = sep(g2, ones, u2)
         # a small ridge on the slopes keeps flat-textured windows well posed
-        ridge = np.multiply(f32(1e-6 * cfg.window**2), A00, out=tmp)
+        ridge = f32(1e-6 * cfg.window**2) * A00
         A11 += ridge
         A22 += ridge
-        # closed-form 3x3 solve (cofactors); only the disparity offset is needed. In place,
-        # the same float32 operations in the same order as
-        # c00 = A11 A22 - A12 A12, c01 = A02 A12 - A01 A22, c02 = A01 A12 - A02 A11,
-        # det = A00 c00 + A01 c01 + A02 c02
-        c00 = A11 * A22
-        c00 -= np.multiply(A12, A12, out=tmp)
-        c01 = A02 * A12
-        c01 -= np.multiply(A01, A22, out=tmp)
-        c02 = np.multiply(A01, A12, out=A12)
-        c02 -= np.multiply(A02, A11, out=tmp)
-        det = A00 * c00
-        det += np.multiply(A01, c01, out=tmp)
-        det += np.multiply(A02, c02, out=tmp)
-        # |det| > 1e-9 max(A00, 1e-12) |c00|
-        lim = np.maximum(A00, 1e-12, out=A11)
-        lim *= 1e-9
-        lim *= np.abs(c00, out=tmp)
-        ok = np.abs(det, out=A22) > lim
-        bad = ~ok
-        det_safe = np.negative(det, out=det)
-        det_safe[bad] = f32(1.0)
+        # closed-form 3x3 solve (cofactors); only the disparity offset is needed
+        c00 = A11 * A22 - A12 * A12
+        c01 = A02 * A12 - A01 * A22
+        c02 = A01 * A12 - A02 * A11
+        det = A00 * c00 + A01 * c01 + A02 * c02
+        ok = np.abs(det) > 1e-9 * np.maximum(A00, 1e-12) * np.abs(c00)
+        det_safe = np.where(ok, -det, f32(1.0))
         # step = -(c00 b0 + c01 b1 + c02 b2) / det with b = window sums of g e [1, u, v]
-        k0, k1, k2 = c00, c01, c02
-        for c in (k0, k1, k2):
-            c /= det_safe
-            c[bad] = f32(0.0)
+        k0, k1, k2 = (np.where(ok, c / det_safe, f32(0.0)) for c in (c00, c01, c02))
         for _ in range(cfg.iterations):
             np.subtract(xs, D, out=mapx)
             Rw = cv2.remap(Rs, mapx, mapy, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REPLICATE)
