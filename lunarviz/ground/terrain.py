@@ -448,7 +448,8 @@ def _solve_grid(A, R, z, w, smooth_mm, prior=None, prior_w=0.0, n_extra=0):
     """Penalised weighted least squares of the height field (the nodes' heights): minimise
     sum w (z - A h)^2 + lambda h^T R h (+ prior_w w_node |h - prior|^2), lambda = w_node
     (smooth_mm / 2 pi)^4 with w_node the mean data weight of an occupied node (R of
-    :func:`_penalty`, per node area: the smoothing spline's lambda / rho). The last
+    :func:`_penalty`, per node area: the smoothing spline's lambda / rho). ``prior_w`` is one
+    weight for every node or an array of the nodes' shape (0 where no pull). The last
     ``n_extra`` columns of ``A`` (a basis beside the nodes: the ripples' harmonics) are not
     penalised."""
     import scipy.sparse as sp
@@ -465,9 +466,13 @@ def _solve_grid(A, R, z, w, smooth_mm, prior=None, prior_w=0.0, n_extra=0):
     w_node = float(diag[occupied].mean()) if occupied.any() else 1.0
     lam = w_node * (smooth_mm / (2.0 * math.pi)) ** 4
     M = N + lam * R + sp.identity(n_nodes) * (1e-9 * w_node)
-    if prior is not None and prior_w > 0:
-        M = M + sp.identity(n_nodes) * (prior_w * w_node)
-        b = b + prior_w * w_node * prior.ravel()
+    pw = np.broadcast_to(np.asarray(prior_w, np.float64).ravel(), (prior.size,)) \
+        if prior is not None else None
+    if pw is not None and np.any(pw > 0):
+        if n_extra:
+            pw = np.concatenate([pw, np.zeros(n_extra)])
+        M = M + sp.diags(pw * w_node)
+        b = b + pw * w_node * np.concatenate([prior.ravel(), np.zeros(n_extra)])
     return np.asarray(spsolve(M.tocsc(), b))
 
 
@@ -522,7 +527,7 @@ def fit_height_field(xy: np.ndarray, z: np.ndarray, sigma: np.ndarray, use: np.n
 
         A = sp.hstack([A, sp.csr_matrix(basis[sub])]).tocsr()
         hv = np.concatenate([hv, np.zeros(n_extra)])
-    prior = init.h if (init is not None and prior_w > 0) else None
+    prior = init.h if (init is not None and np.any(np.asarray(prior_w) > 0)) else None
     tau = float(tau0)
     s2n = float(np.median(sg**2))
     wr = np.ones(len(sub))
