@@ -10,6 +10,7 @@ import time
 import numpy as np
 import pytest
 from viewer_browser import (
+    NO_PIXELS_DPR,
     WAIT_S,
     browser_page,
     connect,
@@ -19,8 +20,8 @@ from viewer_browser import (
     require_chromium,
     screenshot,
     set_camera,
+    wait_drawn,
     wait_for,
-    wait_rendered,
 )
 
 from lunarviz import cloud_io
@@ -41,9 +42,11 @@ def env(tmp_path_factory):
         with browser_page(accept_downloads=True) as (browser, page):
             known: set[int] = set()
             t0 = time.time()
-            view = connect(app, page, known)
-            wait_rendered(page)
-            print(f"first render after {time.time() - t0:.1f} s")
+            # half resolution: the overlay test reads the colours of the points under its
+            # clicks (each a few pixels wide); the other tests read no pixels
+            view = connect(app, page, known, dpr=0.5)
+            wait_drawn(page, view)
+            print(f"first frame of the whole cloud after {time.time() - t0:.1f} s")
             yield dict(scene=scene, app=app, browser=browser, page=page, view=view, known=known,
                        out=out)
     finally:
@@ -233,8 +236,8 @@ def test_two_tabs_have_their_own_selection(env):
     scene, app = env["scene"], env["app"]
     page2 = new_page(env["browser"])
     try:
-        view2 = connect(app, page2, env["known"])
-        wait_rendered(page2)
+        view2 = connect(app, page2, env["known"], dpr=NO_PIXELS_DPR)
+        wait_drawn(page2, view2)
         view1 = env["view"]
         look_at_segment(env, view1, 2)
         look_at_segment(env, view2, 6)
@@ -280,8 +283,8 @@ def test_demo_session_click_matches_core(env, reconstructed_demo):
     app = ViewerApp(data, port=free_port()).start()
     page = new_page(env["browser"])
     try:
-        view = connect(app, page, set())
-        wait_rendered(page)
+        view = connect(app, page, set(), dpr=NO_PIXELS_DPR)
+        wait_drawn(page, view)
         # a rut point judged by its depth alone (no overlap band, inside the state table)
         ok = data.in_rut & (data.state_code >= 0) & (data.state_code < data.model.n_states)
         ok &= data.flags == 0
@@ -332,7 +335,7 @@ def test_verdict_banner_and_rut_list_in_the_browser(env):
     app = ViewerApp(data, port=free_port()).start()
     page = new_page(env["browser"])
     try:
-        view = connect(app, page, set())
+        view = connect(app, page, set(), dpr=NO_PIXELS_DPR)
         banner = page.locator(".lunarviz-verdict")
         wait_for(lambda: banner.count() == 1, what="the verdict banner")
         text = banner.inner_text()
