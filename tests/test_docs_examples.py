@@ -39,4 +39,5 @@ def test_every_documented_example_runs(reconstructed_demo, tmp_path):
     env = chk.prepare(tmp_path / "work", session)
     lines: list[str] = []
     failures = chk.run(chk.examples(), tmp_path / "work", env, log=lines.append)
+    print("\n" + "\n".join(lines))  # each example's seconds (pytest -s)
     assert not failures, "\n".join(failures) + "\n\n" + "\n".join(lines)
