@@ -219,7 +219,9 @@ def test_context_toggle_and_save_view_in_the_browser(reconstructed_demo, tmp_pat
     app = ViewerApp(data, port=free_port()).start()
     try:
         with browser_page() as (_, page):
-            view = connect(app, page, set())
+            # the canvas at half resolution (a quarter of the pixels to draw): the coverage
+            # compared below is counted in the screenshots' CSS pixels, as before
+            view = connect(app, page, set(), dpr=0.5)
             with_ctx = wait_rendered(page)
             layer = view.context
             assert layer.points is not None

@@ -16,6 +16,7 @@ from viewer_browser import (
     connect,
     free_port,
     new_page,
+    panel_text,
     project,
     require_chromium,
     screenshot,
@@ -74,13 +75,6 @@ def click_point(env, page, view, i: int) -> int:
     u, v = project(page, view, env["app"].world[i])[0]
     page.mouse.click(float(u), float(v))
     return wait_for(lambda: view.selected, what="the pick")
-
-
-def panel_text(page) -> str:
-    # the innermost element holding the whole point panel (ancestors come first)
-    loc = page.locator("xpath=//*[starts-with(normalize-space(.), 'Point ') and "
-                       "contains(., 'flags:')]")
-    return loc.last.inner_text() if loc.count() else ""
 
 
 @pytest.mark.parametrize("k, letter", [(3, "i"), (2, "d"), (1, None)])

@@ -25,7 +25,7 @@ import weakref
 
 import numpy as np
 import pytest
-from viewer_browser import free_port, wait_for
+from viewer_browser import free_port, panel_text, wait_for
 from viser_client import (
     CONDITION_RE,
     DEPTH_RE,
@@ -319,12 +319,3 @@ def test_three_browser_tabs_click_at_once(demo):
         browser.close()
         pw.stop()
         app.stop()
-
-
-def panel_text(page) -> str:
-    """The browser's point panel as rendered text: from "Point <i>" to its "flags:" line (one
-    innerText read; an XPath over every element cost ~1 s per read in busy SwiftShader tabs)."""
-    import re
-
-    m = re.search(r"Point \d+.*?flags:[^\n]*", page.evaluate("document.body.innerText"), re.S)
-    return m.group(0) if m else ""

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import itertools
 import os
+import re
 import shutil
 import socket
 import threading
@@ -279,3 +280,11 @@ def wait_rendered(page, min_pixels: int = 2000, timeout: float = WAIT_S) -> np.n
         time.sleep(0.05)
     raise TimeoutError(f"the cloud was not drawn within {timeout:.0f} s (last screenshot: "
                        f"{pixels} cloud pixels of {min_pixels}, mean change {change:.3f})")
+
+
+def panel_text(page) -> str:
+    """The tab's point panel as rendered text: from "Point <i>" to its "flags:" line (one
+    ``innerText`` read of the page; an XPath over every element cost ~1 s per read in busy
+    software-WebGL tabs)."""
+    m = re.search(r"Point \d+.*?flags:[^\n]*", page.evaluate("document.body.innerText"), re.S)
+    return m.group(0) if m else ""
