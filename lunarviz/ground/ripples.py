@@ -46,6 +46,8 @@ class RippleFitConfig:
         knot_frac: knots of the crests' shift this many wavelengths apart along them.
         bin_frac: the periodogram's bins along the crests, in wavelengths.
         max_points: the fit runs on an even subset of at most this many points ...
+        search_points: ... and on at most this many when it searches the geometry (the
+            caller's choice; :func:`lunarviz.rutfinding.ripples.with_ripples`) ...
         periodogram_points: ... the periodogram on at most this many.
         min_gain: used when the ground's robust residual falls to at most this share ...
         min_amplitude_mm: ... and the field's peak-to-peak half height is at least this ...
@@ -62,6 +64,7 @@ class RippleFitConfig:
     knot_frac: float = 0.5
     bin_frac: float = 0.34
     max_points: int = 8000
+    search_points: int = 3000
     periodogram_points: int = 3000
     min_gain: float = 0.8
     min_amplitude_mm: float = 0.7
@@ -162,17 +165,23 @@ def _rscale(v):
 
 
 def _periodogram(u, t, r, wl, bin_frac, var):
-    """A^2 / 4 estimate of a sinusoid of wavelength ``wl`` across ``u``, phase free per bin
-    of ``bin_frac * wl`` along ``t`` (noise bias taken off; ``var``: the variance of ``r``)."""
+    """(len(wl),) A^2 / 4 estimates of a sinusoid of each wavelength ``wl`` across ``u``,
+    phase free per bin of ``bin_frac * wl`` along ``t`` (noise bias taken off; ``var``: the
+    variance of ``r``); all wavelengths in one pass (one bincount)."""
+    wl = np.atleast_1d(np.asarray(wl, np.float64))
     k = 2.0 * math.pi / wl
-    b = np.floor(t / (bin_frac * wl)).astype(np.int64)
-    b -= b.min()
-    ku = k * u
-    sr = np.bincount(b, weights=r * np.cos(ku))
-    si = np.bincount(b, weights=r * np.sin(ku))
-    n = np.bincount(b).astype(np.float64)
-    den = float((n**2).sum())
-    return float((sr**2 + si**2).sum() / den - var * n.sum() / den)
+    b = np.floor(t[None, :] / (bin_frac * wl[:, None])).astype(np.int64)
+    b -= b.min(axis=1, keepdims=True)
+    nb = int(b.max()) + 1
+    b += nb * np.arange(len(wl))[:, None]
+    ku = k[:, None] * u[None, :]
+    size = nb * len(wl)
+    sr = np.bincount(b.ravel(), weights=(r * np.cos(ku)).ravel(), minlength=size)
+    si = np.bincount(b.ravel(), weights=(r * np.sin(ku)).ravel(), minlength=size)
+    n = np.bincount(b.ravel(), minlength=size).astype(np.float64)
+    sr, si, n = (v.reshape(len(wl), nb) for v in (sr, si, n))
+    den = (n**2).sum(axis=1)
+    return (sr**2 + si**2).sum(axis=1) / den - var * n.sum(axis=1) / den
 
 
 def _shift_bins(q, r, origin, ang, wl, knot_frac):
@@ -224,10 +233,10 @@ def _search(q, r, cfg, rep):
             wls = best[2] * np.exp(np.linspace(-dl, dl, 7))
         for a in angles:
             u, t = _ut(qs, origin, a)
-            for wl in wls:
-                p = _periodogram(u, t, rs, wl, cfg.bin_frac, var)
-                if p > best[0]:
-                    best = (p, float(a), float(wl))
+            p = _periodogram(u, t, rs, wls, cfg.bin_frac, var)
+            i = int(np.argmax(p))
+            if p[i] > best[0]:
+                best = (float(p[i]), float(a), float(wls[i]))
     p, ang, wl = best
     rep.update({"peak_wavelength_mm": round(wl, 1),
                 "peak_angle_deg": round(math.degrees(ang), 1)})
@@ -338,32 +347,33 @@ def fit_ripples(xy: np.ndarray, height: np.ndarray, use: np.ndarray, noise_mm: f
         pen = sw * np.diff(x[o:], 2) if m > 2 else np.zeros(0)
         return np.concatenate([(model(x) - r) * wt, pen])
 
-    import scipy.sparse as sps
-
     n_pts = len(r)
     rows = np.arange(n_pts)
-    pen_rows = sps.diags([1.0, -2.0, 1.0], [0, 1, 2], shape=(max(m - 2, 0), m)) * sw
+    pen = np.zeros((max(m - 2, 0), o + m))
+    for i in range(m - 2):
+        pen[i, o + i:o + i + 3] = (sw, -2.0 * sw, sw)
 
     def jac(x):
-        """Analytic: d h / d theta times theta's derivatives, the harmonics' own terms."""
+        """Analytic and dense ((points + m - 2) x (2 + 2 n + m): a few thousand points by a
+        few tens of unknowns, cheaper dense than sparse): d h / d theta times theta's
+        derivatives, the harmonics' own terms."""
         u, t, j, j1, fr, slope, kk, th = geometry(x)
         c1, s1 = np.cos(th), np.sin(th)
         c, sn = c1, s1
-        cols = np.empty((n_pts, 2 * nh))
+        J = np.zeros((n_pts + pen.shape[0], o + m))
         dh = np.zeros(n_pts)
         for n in range(nh):
             if n:
                 c, sn = c * c1 - sn * s1, sn * c1 + c * s1
-            cols[:, 2 * n], cols[:, 2 * n + 1] = c, sn
+            J[:n_pts, 2 + 2 * n], J[:n_pts, 3 + 2 * n] = c * wt, sn * wt
             dh += (n + 1) * (-x[2 + 2 * n] * sn + x[3 + 2 * n] * c)
-        dense = np.column_stack([dh * th, dh * kk * (t - slope * u), cols]) * wt[:, None]
         g = dh * kk * wt
-        data = np.concatenate([dense.ravel(), g * (1.0 - fr), g * fr])
-        ri = np.concatenate([np.repeat(rows, o), rows, rows])
-        ci = np.concatenate([np.tile(np.arange(o), n_pts), o + j, o + j1])
-        J = sps.coo_matrix((data, (ri, ci)), shape=(n_pts, o + m)).tocsr()
-        P = sps.hstack([sps.csr_matrix((pen_rows.shape[0], o)), pen_rows])
-        return sps.vstack([J, P]).tocsr()
+        J[:n_pts, 0] = dh * th * wt
+        J[:n_pts, 1] = g * (t - slope * u)
+        J[rows, o + j] = g * (1.0 - fr)
+        J[rows, o + j1] += g * fr
+        J[n_pts:] = pen
+        return J
 
     try:
         sol = least_squares(resid, x0, jac=jac, loss="soft_l1", f_scale=sc, max_nfev=80,
