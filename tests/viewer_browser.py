@@ -94,8 +94,9 @@ def browser_page(**page_options):
 #: An in-page record of the frames that draw points, installed in every tab before the viewer's
 #: scripts run (:func:`new_page`): ``window.__lvDrawn.frames`` counts the animation frames that
 #: drew points, ``.pts`` is how many points the last of them drew. Reading it is a round trip that
-#: draws nothing; a screenshot waits for a frame of its own (1-6 s each in software WebGL).
-#: bench/bench_viewer.py's SETTLE_JS without its read-back of the canvas.
+#: draws nothing; a screenshot waits for a frame of its own, drawn on the CPU by software WebGL
+#: (docs/measured.md, 'Suite time'). bench/bench_viewer.py's SETTLE_JS without its read-back of
+#: the canvas.
 DRAWN_JS = """
 (() => {
   if (window.__lvDrawn) return;
@@ -284,7 +285,7 @@ def wait_rendered(page, min_pixels: int = 2000, timeout: float = WAIT_S) -> np.n
 
 def panel_text(page) -> str:
     """The tab's point panel as rendered text: from "Point <i>" to its "flags:" line (one
-    ``innerText`` read of the page; an XPath over every element cost ~1 s per read in busy
-    software-WebGL tabs)."""
+    ``innerText`` read of the page; an XPath over every element is slow in a busy
+    software-WebGL tab: docs/measured.md, 'Suite time')."""
     m = re.search(r"Point \d+.*?flags:[^\n]*", page.evaluate("document.body.innerText"), re.S)
     return m.group(0) if m else ""
