@@ -155,9 +155,10 @@ def connect(app, page, known: set[int], dpr: float | None = None):
 
 def wait_drawn(page, view, timeout: float = WAIT_S) -> int:
     """Wait until the tab of ``view`` has drawn a frame with every point of its first view
-    (the coarse level of each layer, :meth:`ViewerLevels.counts`): the scene arrived and the
-    cloud went to WebGL whole. An in-page condition (``DRAWN_JS``): nothing is drawn for the
-    check, unlike :func:`wait_rendered`'s screenshots. Returns the points drawn."""
+    (the coarse level of each layer, :meth:`lunarviz.viewer.levels.TabLevels.counts`): the
+    scene arrived and the cloud went to WebGL whole. An in-page condition (``DRAWN_JS``):
+    nothing is drawn for the check, unlike :func:`wait_rendered`'s screenshots. Returns the
+    points drawn."""
     wait_for(lambda: view.levels.layers and hasattr(view, "gui_point"), timeout=timeout,
              what="the tab's scene and GUI")
     want = sum(a for a, _ in view.levels.counts().values())
