@@ -57,3 +57,36 @@ def test_rut_floor_depth_on_relief_is_taken_below_the_ground_past_the_berm():
     ref = refine_beside_ruts(detail, P, sig, ring, rut, cfg)
     assert ref.stats["refined"]["points"] == int(past_berm(P, ring, rut, detail.plane).sum())
     assert abs(np.median(ref.depth_mm(P[floor])) - DEPTH) < 0.15
+
+
+def _raised(x, height=0.6):
+    """The ring's raised band as the bench scenes show it (berm and the matcher's window):
+    +``height`` at the rut's edge (|x| = 75 mm), fading linearly to 0 at 60 mm past it."""
+    s = np.abs(x) - 75
+    return np.where(s > 0, height * np.clip(1 - s / 60, 0, 1), 0.0)
+
+
+def test_rut_floor_bridge_rests_on_the_ring_not_on_a_sagging_finder_surface():
+    """The finder's surface sags into the rut (on bench_terrain's relief scenes 0.1-0.34 mm
+    below the true surface over the ruts, 0.1-0.2 mm within 45 mm of them): here 0.5 mm at the
+    rut's axis. Refined on the ring, the reference over the floor must be the ring's bridge:
+    within 0.06 mm of the exact depth (the pull toward the finder's nodes and the 45 mm band
+    of before left -0.12 mm)."""
+    import dataclasses
+
+    P, sig, grid, plane, x, y = _scene(lambda x, y: _relief(x, y) - _rut(x) + _raised(x),
+                                       noise=0.2)
+    cfg = TerrainConfig()
+    fit = fit_terrain(P, sig, plane, np.ones(len(P), bool), "surface", cfg, grid)
+    detail = refine_terrain(fit.model, P, sig, fit.ground & (np.abs(x) > 160), cfg,
+                            smooth_mm=200.0, stat="detail")
+    g = detail.grid
+    xs = g.x0 + g.cells[0] * np.arange(g.h.shape[1])
+    sag = dataclasses.replace(g, h=g.h - 0.5 * np.exp(-(xs[None, :] / 150.0) ** 2))
+    finder = dataclasses.replace(detail, grid=sag)
+    ring = (np.abs(x) > 100) & (np.abs(x) < 300)
+    rut = np.abs(x) < 75
+    floor = np.abs(x) < 50
+    assert np.median(finder.depth_mm(P[floor])) - DEPTH < -0.4  # the sag is there
+    ref = refine_beside_ruts(finder, P, sig, ring, rut, cfg)
+    assert abs(np.median(ref.depth_mm(P[floor])) - DEPTH) < 0.06

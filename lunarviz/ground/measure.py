@@ -47,7 +47,8 @@ class Measurement:
     terrain: TerrainModel | None = None
 
 
-BERM_MM = 45.0  # the band beside a rut left out of its depth reference (see past_berm)
+BERM_MM = 60.0  # the band beside a rut left out of its depth reference (see past_berm) ...
+BERM_RIPPLES_MM = 45.0  # ... and on a model with a sand ripples' field (refine_beside_ruts)
 
 
 def past_berm(points_mm: np.ndarray, ground: np.ndarray, rut: np.ndarray, plane,
@@ -77,19 +78,62 @@ def past_berm(points_mm: np.ndarray, ground: np.ndarray, rut: np.ndarray, plane,
     return out
 
 
+PRIOR_W = 0.05  # the refinement's pull toward the finder's surface, away from the ruts
+
+
+def prior_weights(model: TerrainModel, points_mm: np.ndarray, rut: np.ndarray,
+                  reach_mm: float | None = None, prior_w: float = PRIOR_W) -> np.ndarray | float:
+    """The refinement's pull toward the finder's surface per node of ``model``'s grid:
+    ``prior_w`` at the nodes farther than ``reach_mm`` (default: the grid's smoothing) from
+    every ``rut`` point, 0 at the rest (a float without a grid or ruts).
+
+    Over a rut the ring has no points, so its nodes are held by the smoothness penalty and
+    this pull alone; a pull toward the finder's surface (fitted on the coarse points, its
+    bridge resting on the berms) drags the bridge toward that surface instead of the ring's
+    (at 200 mm smoothing on 50 mm cells the penalty's own weight per node is ~0.16 x the data's,
+    so a 0.05 pull is not small there). Near the ruts the bridge is the ring's alone; the
+    nodes the ring does not reach keep the finder's heights. KD-tree: scipy's.
+    """
+    from scipy.spatial import cKDTree
+
+    g = model.grid
+    p = np.asarray(points_mm, np.float64).reshape(-1, 3)
+    r = np.asarray(rut, bool) & np.isfinite(p).all(axis=1)
+    if model.kind != "surface" or g is None or not r.any():
+        return prior_w
+    reach = float(reach_mm if reach_mm is not None else (g.smooth_mm or 200.0))
+    ny, nx = g.h.shape
+    cx, cy = g.cells
+    X, Y = np.meshgrid(g.x0 + cx * np.arange(nx), g.y0 + cy * np.arange(ny))
+    d, _ = cKDTree(model.plane.to_plane_xy(p[r])).query(
+        np.column_stack([X.ravel(), Y.ravel()]), k=1, distance_upper_bound=reach, workers=-1)
+    return np.where(d <= reach, 0.0, prior_w).reshape(ny, nx)
+
+
 def refine_beside_ruts(model: TerrainModel, points_mm: np.ndarray, sigma_mm: np.ndarray,
                        ground: np.ndarray, rut: np.ndarray,
                        cfg: TerrainConfig | None = None,
-                       berm_mm: float = BERM_MM) -> TerrainModel:
+                       berm_mm: float | None = None) -> TerrainModel:
     """The run's ground model refined with the ground points beside the ruts past their
     berms (:func:`past_berm`, :func:`lunarviz.ground.terrain.refine_terrain`): the depth
     reference. When the band would leave fewer than a quarter of the ``ground`` points (a
     ring narrower than the band), the whole ring is used.
+
+    Without a sand ripples' field the nodes near the ruts are not pulled toward the finder's
+    surface (:func:`prior_weights`: that surface sags into the ruts, its bridge below the
+    ground's), so the bridge rests on the ring alone, and the band is ``BERM_MM`` (the ring's
+    points stand above the ground to ~60 mm past a rut's points). With a field the ring's
+    residual about it is bridged: there the finder's surface (fitted jointly with the field)
+    keeps its pull everywhere and the band is ``BERM_RIPPLES_MM`` (as before: the free bridge
+    and the wider band read those floors worse). ``berm_mm`` overrides the band.
     """
     g = np.asarray(ground, bool)
-    past = past_berm(points_mm, g, rut, model.plane, berm_mm)
+    free = model.ripples is None
+    band = berm_mm if berm_mm is not None else (BERM_MM if free else BERM_RIPPLES_MM)
+    past = past_berm(points_mm, g, rut, model.plane, band)
     use = past if past.sum() >= max(20, 0.25 * g.sum()) else g
-    return refine_terrain(model, points_mm, sigma_mm, use, cfg or TerrainConfig())
+    return refine_terrain(model, points_mm, sigma_mm, use, cfg or TerrainConfig(),
+                          prior_w=prior_weights(model, points_mm, rut) if free else PRIOR_W)
 
 
 def floor_mask(
