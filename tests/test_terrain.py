@@ -15,7 +15,8 @@ import pytest
 
 from lunarviz.ground.plane import Plane
 from lunarviz.ground.rocks import ImageGrid, envelope
-from lunarviz.ground.terrain import TerrainConfig, fit_terrain, ground_inliers, refine_terrain
+from lunarviz.ground.terrain import (TerrainConfig, fit_terrain, ground_inliers, refine_terrain,
+                                     robust_scale)
 
 H = 2000.0  # the camera's height above the ground, mm
 
@@ -239,3 +240,47 @@ def test_a_track_seen_in_part_is_left_out_over_its_length():
     assert corr[full].mean() > 0.97
     beside = (np.abs(x - centre) > 150) & (np.abs(y) < 1400)
     assert corr[beside].mean() < 0.01
+
+
+def _far_noisy_scene(amp, far_noise=2.0, near_noise=0.3, far_y=-400.0):
+    """Ripples of ``amp`` mm at 300 mm (0: none) seen as on a view toward the horizon: the
+    points beyond ``far_y`` (three quarters of them) carry ``far_noise`` mm of depth noise
+    (their sigma says so), the near ones ``near_noise``."""
+    nx, ny, cell = 96, 80, 20.0
+    rng = np.random.default_rng(0)
+    ys, xs = np.mgrid[0:ny, 0:nx]
+    x, y = (xs - nx / 2) * cell, (ys - ny / 2) * cell
+    hgt = _ripples(x, y, amp=amp, angle_deg=80.0) if amp else 0.0 * x
+    sg = np.where(y > far_y, far_noise, near_noise)
+    P = np.dstack([x, y, H - hgt + rng.normal(0.0, 1.0, hgt.shape) * sg]).reshape(-1, 3)
+    grid = ImageGrid(ys.ravel(), xs.ravel(), (ny, nx), np.full(nx * ny, cell * cell))
+    plane = Plane(np.array([0.0, 0.0, -1.0]), H, np.ones(len(P), bool), 0.0, len(P), 2.0)
+    return P, sg.ravel(), grid, plane
+
+
+@pytest.mark.parametrize("amp", [2.0, 0.0])
+def test_ripples_are_judged_where_the_near_field_shows_them(amp):
+    """A 2 mm field at 300 mm whose far three quarters carry 2 mm of matcher noise (the
+    ripples' amplitude: over all points the median sigma is the amplitude, and the field
+    was judged within the noise): judged on the points whose sigma is at most a third of
+    the amplitude it is used, at its true amplitude and wavelength, and the near ground's
+    residual falls to the noise. The same far noise over flat ground: no field."""
+    from lunarviz.ground.ripples import RippleFitConfig
+    from lunarviz.rutfinding.ripples import with_ripples
+
+    P, sig, grid, plane = _far_noisy_scene(amp)
+    fit = fit_terrain(P, sig, plane, np.ones(len(P), bool), "surface", TerrainConfig(), grid)
+    al = np.ones(len(P), bool)
+    m, rep = with_ripples(fit.model, P, sig, al, al, plane.to_plane_xy(P), RippleFitConfig(),
+                          TerrainConfig())
+    if not amp:
+        assert m.ripples is None and not rep["used"]
+        return
+    assert rep["used"] and m.ripples is not None
+    assert np.median(sig) >= amp  # over all points the field is not above the noise
+    assert "sigma <= amplitude" in rep["judged_on"]
+    assert abs(m.ripples.wavelength_mm - 300.0) < 3.0  # measured 299.4
+    assert abs(m.ripples.amplitude_mm - amp) < 0.1 * amp  # measured 2.00
+    near = sig < 1.0
+    assert rep["residual_smooth_mm"] > 3.0 * 0.3  # the ripples left in (measured 1.05)
+    assert abs(robust_scale(m.depth_mm(P)[near]) - 0.3) < 0.05  # measured 0.30
