@@ -8,7 +8,7 @@ ripples' periodic field (:func:`lunarviz.ground.ripples.fit_ripples`) to the gro
 above the smooth ground model, away from the ruts found so far and their corridors, refits
 the smooth ground under it (the two alternately: the smooth surface follows long ripples in
 part), and looks for the ruts again below ground plus ripples; then fits the ripples once
-more without the ruts that look found (keeping the first round's geometry: the same field).
+more without the ruts that look found.
 The field is periodic, so it continues under a rut from the ground around it whatever the
 rut's direction against the crests, and the rut's depth below it is its own.
 
@@ -174,10 +174,9 @@ def ripple_ground(base, P, sig, xy, ground, seen, ys, xs, det, detect, leave_out
     for _ in range(2):
         found = leave_out(det["cands"])[ys, xs]
         use = seen & ~found
-        # the second round (the ruts found below ground plus ripples left out) keeps the
-        # first round's geometry: the same field, read from nearly the same ground
-        got, rep = with_ripples(base, P, sig, ground & ~found, use, xy, rcfg, tcfg,
-                                init=model.ripples)
+        # (the second round searches the geometry again: kept from the first, whose ground
+        # still held the ruts found only below ground plus ripples, a pothole pulled it off)
+        got, rep = with_ripples(base, P, sig, ground & ~found, use, xy, rcfg, tcfg)
         if got.ripples is None:
             break
         model = got
