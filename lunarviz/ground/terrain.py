@@ -173,23 +173,10 @@ class HeightGrid:
         """(n,) heights at in-plane ``xy`` (NaN where ``xy`` is not finite)."""
         xy = np.asarray(xy, np.float64).reshape(-1, 2)
         ny, nx = self.h.shape
-        cx, cy = self.cells
         fin = np.isfinite(xy).all(axis=1)
         out = np.full(len(xy), np.nan)
-        q = xy[fin]
-        # :func:`_bilinear`'s weights, spelled out (no (n, 4) index and weight arrays: this
-        # runs on every point of a view, many times a run)
-        gx = np.clip((q[:, 0] - self.x0) / cx, 0.0, nx - 1.0)
-        gy = np.clip((q[:, 1] - self.y0) / cy, 0.0, ny - 1.0)
-        i = np.minimum(gx.astype(np.int64), max(nx - 2, 0))  # (gx >= 0: floor)
-        j = np.minimum(gy.astype(np.int64), max(ny - 2, 0))
-        fx, fy = gx - i, gy - j
-        i1, j1 = np.minimum(i + 1, nx - 1), np.minimum(j + 1, ny - 1)
-        h = self.h.ravel()
-        r0, r1 = j * nx, j1 * nx
-        top = h[r0 + i] * (1.0 - fx) + h[r0 + i1] * fx
-        bottom = h[r1 + i] * (1.0 - fx) + h[r1 + i1] * fx
-        out[fin] = top * (1.0 - fy) + bottom * fy
+        cols, vals = _bilinear(xy[fin], self.x0, self.y0, *self.cells, nx, ny)
+        out[fin] = (self.h.ravel()[cols] * vals).sum(axis=1)
         return out
 
     def slope_deg(self) -> np.ndarray:
