@@ -15,8 +15,7 @@ import pytest
 
 from lunarviz.ground.plane import Plane
 from lunarviz.ground.rocks import ImageGrid, envelope
-from lunarviz.ground.terrain import (TerrainConfig, fit_terrain, ground_inliers, refine_terrain,
-                                     robust_scale)
+from lunarviz.ground.terrain import TerrainConfig, fit_terrain, ground_inliers, refine_terrain
 
 H = 2000.0  # the camera's height above the ground, mm
 
@@ -266,6 +265,7 @@ def test_ripples_are_judged_where_the_near_field_shows_them(amp):
     the amplitude it is used, at its true amplitude and wavelength, and the near ground's
     residual falls to the noise. The same far noise over flat ground: no field."""
     from lunarviz.ground.ripples import RippleFitConfig
+    from lunarviz.ground.terrain import robust_scale
     from lunarviz.rutfinding.ripples import with_ripples
 
     P, sig, grid, plane = _far_noisy_scene(amp)
