@@ -240,3 +240,23 @@ def test_a_potholes_hidden_near_wall_does_not_spill_onto_the_ground(tmp_path):
     # the pothole is still found, reported as a depression: only its near edge moved
     assert rec.rut_mask[(ids == pothole[0]) & near].mean() >= 0.6  # measured 0.75
     assert [r.kind for r in rec.ruts] == ["depression"]
+
+
+def test_a_far_track_as_shallow_as_the_noise_is_not_reported(tmp_path):
+    """A horizon view over rippled, undulating sand (scene 8 of bench_terrain at scale 0.3):
+    without ``min_track_snr`` the far field gives a third, 4.9 mm "track" at about the
+    matcher's noise there; with it only the two true tracks are reported, the other one
+    counted as below the noise."""
+    from lunarviz.scenes.demo import make_demo
+
+    root = tmp_path / "s"
+    make_demo(root, seed=309, scale=0.3, horizon=True, ripples=(8.0, 700.0), relief_mm=25.0)
+    rec = reconstruct(root, ReconstructConfig(), write=False)
+    ids, feats = _truth(root)
+    tracks_true = [k for k, f in feats.items() if f["kind"] == "track"]
+    reported = [r for r in rec.ruts if r.kind == "track"]
+    assert len(tracks_true) == 2 and len(reported) == 2, [r.depth_mm for r in reported]
+    hit = _ids_at(ids, rec.uv)
+    for r in reported:  # each on a true track (0.77 and more here; the far-field one: none)
+        assert np.isin(hit[rec.rut_id == r.id], tracks_true).mean() > 0.6, r
+    assert rec.report["rut"]["noise"]["tracks_below_noise"] >= 1

@@ -123,6 +123,9 @@ class RutFindConfig:
         min_track_length_mm: shortest track (a crater cut by the image border can look
             elongated over 400-450 mm; a wheel track in view is longer).
         min_elongation: length / width of a track.
+        min_track_snr: a track's median depth must reach this many times the matcher's median
+            depth sigma along it (the ones that do not are counted in the report's
+            ``noise.tracks_below_noise``; 0: off).
         min_depression_area_mm2: smallest compact depression reported (a boot print is
             ~30 000 mm^2, a 62 mm bowl 3 000 mm^2; smaller dips are the ground's roughness
             or noise).
@@ -162,6 +165,7 @@ class RutFindConfig:
     smooth_px: int = 5
     min_track_length_mm: float = 600.0
     min_elongation: float = 3.0
+    min_track_snr: float = 3.0
     min_depression_area_mm2: float = 3000.0
     min_depression_depth_mm: float = 3.0
     min_seed_px: int = 12
@@ -472,9 +476,14 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
             depth = {"median": float(np.median(D[sel])), "p95": float(np.percentile(D[sel], 95)),
                      "max": float(np.max(dd)) if dd.size else math.nan,
                      "mean": float(np.mean(D[sel]))}
-            elong = length / max(width, 1e-6)
+            elong, noise = length / max(width, 1e-6), False
             if elong >= cfg.min_elongation and length >= cfg.min_track_length_mm:
                 kind = "track"
+                # a track only a few times the matcher's own noise along it deep is noise: not
+                # reported, but left out of the ground fits like the rest
+                ms = m_sig[sel][np.isfinite(m_sig[sel])]
+                noise = bool(ms.size) and depth["median"] < cfg.min_track_snr * float(
+                    np.median(ms))
             elif (area >= cfg.min_depression_area_mm2 and elong < cfg.min_elongation
                   and depth["max"] >= max(cfg.min_depression_depth_mm,
                                           2.0 * float(np.nanmedian(thr[sel])))):
@@ -489,7 +498,8 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
                 m = (t_ >= edges[b]) & (t_ <= edges[b + 1])
                 if m.sum() >= 3:
                     line.append(np.median(Pi[m], axis=0))
-            cands.append(dict(comp=comp, kind=kind, area=area, length=length, width=width,
+            cands.append(dict(comp=comp, kind=kind, noise=noise, area=area, length=length,
+                              width=width,
                               depth=depth, n_px=int(comp.sum()), q=q,
                               line=np.array(line).reshape(-1, 3), major=major, mu=mu))
         cands.sort(key=lambda c: -c["area"])
@@ -537,7 +547,9 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
         depth_pts = terrain.depth_mm(P)
         inl = keep_g & near
         det = detect(depth_pts, inl)
-    D, Ds, cands = det["D"], det["Ds"], det["cands"]
+    Ds = det["Ds"]
+    cands = [c for c in det["cands"] if not c["noise"]]
+    below_noise = len(det["cands"]) - len(cands)
     z_bins, s_bins, m_bins, m_sig, a = (det[k] for k in ("z_bins", "s_bins", "m_bins",
                                                           "m_sig", "a"))
     can_start, fin = det["can_start"], det["fin"]
@@ -593,6 +605,7 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
                   "a_per_mm": a, "sigma_mm_at_2m": float(_noise_at(np.array([2000.0]), z_bins,
                                                                    s_bins)[0]),
                   "k_sigma": cfg.k_sigma,
+                  "tracks_below_noise": below_noise,
                   # where the matcher's noise lets a rut be told at all, and the shallowest
                   # one there (the verdict's figures: the rig's, never the terrain's relief)
                   "detectable_fraction": round(float(
