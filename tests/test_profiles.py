@@ -113,7 +113,9 @@ def test_reconstructed_sections_and_outputs(session):
     assert len(rows) == len(secs)
     got = np.array([float(r["floor_depth_mm"]) for r in rows])
     want = np.array([s.floor_depth_mm for s in secs])
-    np.testing.assert_allclose(got, want, atol=1e-3)
+    # profiles.csv rounds to 0.001 mm, and the sections here are recomputed from cloud.ply,
+    # whose float32 positions (1.2e-4 mm at 2 m) move a floor by up to ~0.6e-3 mm
+    np.testing.assert_allclose(got, want, atol=2e-3)
     p = np.array([[float(r[k]) for k in r if k.startswith("p_")] for r in rows])
     ok = np.isfinite(want)
     np.testing.assert_allclose(p[ok].sum(axis=1), 1.0, atol=2e-3)
