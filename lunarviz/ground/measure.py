@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .plane import Plane, fit_plane
-from .terrain import TerrainConfig, TerrainModel, ground_inliers, refine_terrain
+from .terrain import PRIOR_W, TerrainConfig, TerrainModel, ground_inliers, refine_terrain
 from ..soil.model import SoilModel, SoilResult, classify, load_model
 
 
@@ -76,9 +76,6 @@ def past_berm(points_mm: np.ndarray, ground: np.ndarray, rut: np.ndarray, plane,
     out = np.zeros(len(p), bool)
     out[np.flatnonzero(g)] = ~(d <= berm_mm)
     return out
-
-
-PRIOR_W = 0.05  # the refinement's pull toward the finder's surface, away from the ruts
 
 
 def prior_weights(model: TerrainModel, points_mm: np.ndarray, rut: np.ndarray,

@@ -66,6 +66,7 @@ from .rocks import ImageGrid, Rock, envelope, rock_labels as find_rocks, rock_re
 GROUND_MODELS = ("plane", "quadratic", "surface", "auto")
 TUKEY_C = 4.685  # Tukey's biweight constant for 95 % efficiency at the Gaussian
 ANNEAL = 0.7  # the robust fits' scale comes down by at most this factor a round
+PRIOR_W = 0.05  # refine_terrain's pull of a surface's nodes toward the finder's heights
 
 
 @dataclass(frozen=True)
@@ -828,7 +829,7 @@ def ground_inliers(model: TerrainModel, depth_mm: np.ndarray, ground: np.ndarray
 
 def refine_terrain(model: TerrainModel, points_mm: np.ndarray, sigma_mm: np.ndarray,
                    ground: np.ndarray, cfg: TerrainConfig = TerrainConfig(),
-                   prior_w: float = 0.05, smooth_mm: float | None = None,
+                   prior_w: float = PRIOR_W, smooth_mm: float | None = None,
                    stat: str = "refined", start_mm: np.ndarray | None = None) -> TerrainModel:
     """The same model refitted with the fine pass's ground points (the ring beside the
     ruts): the plane by Tukey-reweighted total least squares from the finder's plane, the
