@@ -52,11 +52,6 @@ class RippleFitConfig:
         min_gain: used when the ground's robust residual falls to at most this share ...
         min_amplitude_mm: ... and the field's peak-to-peak half height is at least this ...
         min_amplitude_noise: ... and this many times the matcher's noise.
-        own_gain: also used when the field, with the smooth surface fitted jointly, lowers
-            that surface's own residual to ``min_gain`` (and the one above the smoother
-            ground it was found over) without raising the ground's: ripples longer than the
-            smooth ground's smoothing, which the smooth ground follows in part (off: on the
-            views to the horizon it took the far field's troughs in; docs/measured.md).
         smooth_w: weight of the crests' shift's second differences (per knot, in mm of
             height per mm of shift curvature times a wavelength).
     """
@@ -74,7 +69,6 @@ class RippleFitConfig:
     min_gain: float = 0.8
     min_amplitude_mm: float = 0.7
     min_amplitude_noise: float = 1.0
-    own_gain: bool = False
     smooth_w: float = 0.3
 
 

@@ -8,17 +8,13 @@ ripples' periodic field (:func:`lunarviz.ground.ripples.fit_ripples`) to the gro
 above the smooth ground model, away from the ruts found so far and their corridors, refits
 the smooth ground under it (the two alternately: the smooth surface follows long ripples in
 part), and looks for the ruts again below ground plus ripples; then fits the ripples once
-more without the ruts that look found.
-The field is periodic, so it continues under a rut from the ground around it whatever the
-rut's direction against the crests, and the rut's depth below it is its own.
+more without the ruts that look found. The field is periodic, so it continues under a rut
+from the ground around it whatever the rut's direction against the crests, and the rut's
+depth below it is its own.
 
 The field is used when, on the points where it can be seen (depth sigma at most a third of
-its amplitude), it lowers the ground's robust residual enough (with
-``RippleFitConfig.own_gain`` also when, for ripples longer than the smooth ground's
-smoothing, which the smooth ground follows in part so that the residual hardly changes with
-the field or without, it explains its own smooth surface's residual and the one above the
-smoother ground it was found over), and its amplitude stands above the noise of those
-points.
+its amplitude), it lowers the ground's robust residual enough and its amplitude stands
+above the noise of those points.
 
 Libraries: numpy, OpenCV (through the finder's callbacks). Written here (no library does
 it): the alternation of the smooth ground and the ripples, the rounds with the ruts left out.
@@ -71,14 +67,11 @@ def _gain(rip) -> float:
 
 
 def with_ripples(base, P, sig, ground, use, xy, rcfg: RippleFitConfig,
-                 tcfg: TerrainConfig, rounds: int = 2, init=None):
+                 tcfg: TerrainConfig, rounds: int = 2):
     """The smooth ground ``base`` with the ripples' field: its geometry from the height
     above the smooth ground or above a smoother one (the smooth surface follows long
     ripples in part), the smooth surface and the harmonics then fitted together, the
     geometry refined on the height above that surface (``rounds`` times); (model, report).
-    With ``init`` (a :class:`~lunarviz.ground.ripples.RippleModel` of the same field, e.g.
-    an earlier round's) no search: its geometry is kept and only the smooth surface and
-    the harmonics are fitted (once).
     """
     noise = float(np.median(sig[use])) if use.any() else 0.0
     smooth = (base.grid.smooth_mm if base.grid is not None and base.grid.smooth_mm
@@ -86,10 +79,7 @@ def with_ripples(base, P, sig, ground, use, xy, rcfg: RippleFitConfig,
     plain = dataclasses.replace(base, ripples=None)
     d_plain = plain.depth_mm(P)
     best, rep = None, {"used": False}
-    if init is not None:
-        best, rounds = init, 1
-        rep = {"used": False, "geometry": "kept"}
-    for sm in ((None, SMOOTHER * smooth) if init is None else ()):
+    for sm in (None, SMOOTHER * smooth):
         d_ref = d_plain if sm is None else refine_terrain(
             plain, P, sig, ground, tcfg, smooth_mm=sm, stat="ripples").depth_mm(P)
         # the geometry on an even subset (a few thousand points: the periodogram's peak
@@ -120,10 +110,9 @@ def with_ripples(base, P, sig, ground, use, xy, rcfg: RippleFitConfig,
     vis = use & (sig <= amp / VISIBLE)
     on = vis if vis.sum() >= MIN_VISIBLE else use
     s_plain, s1 = robust_scale(d_plain[on]), robust_scale(d1[on])
-    # the joint fit's smooth surface alone: ripples longer than the smooth ground's
-    # smoothing are followed by the smooth ground in part (without the field as well), so
-    # that the field lowers the ground's residual little; it is then judged by what it
-    # explains above its own smooth surface, where it was found (above a smoother ground)
+    # the joint fit's smooth surface alone (reported: ripples longer than the smooth
+    # ground's smoothing are followed by the smooth ground in part, without the field as
+    # well, so that the field lowers the ground's residual little)
     s_own = robust_scale(d1[on] - model.ripples(xy[on]))
     noise_on = float(np.median(sig[on]))
     rep = {**rep, "residual_smooth_mm": round(s_plain, 4),
@@ -132,14 +121,11 @@ def with_ripples(base, P, sig, ground, use, xy, rcfg: RippleFitConfig,
            "judged_on": (f"{int(on.sum())} points with sigma <= amplitude / {VISIBLE:g}"
                          if on is vis else f"all {int(on.sum())} points")}
     what = (f"the field ({amp:.2f} mm at {model.ripples.wavelength_mm:.0f} mm)")
-    lowers = s1 <= rcfg.min_gain * s_plain
-    followed = (rcfg.own_gain and s1 <= s_plain and s1 <= rcfg.min_gain * s_own
-                and _gain(best) <= rcfg.min_gain)
-    if not (lowers or followed):
+    if s1 > rcfg.min_gain * s_plain:
         rep.update(used=False, reason=f"{what} lowers the ground's residual {s_plain:.2f} -> "
                    f"{s1:.2f} mm only ({rep['judged_on']})")
         return base, rep
-    rep["judged_by"] = "the ground's residual" if lowers else "its own smooth surface's"
+    rep["judged_by"] = "the ground's residual"
     if amp < max(rcfg.min_amplitude_mm, rcfg.min_amplitude_noise * noise_on):
         rep.update(used=False, reason=f"{what} is within the noise ({noise_on:.2f} mm)")
         return base, rep
