@@ -481,7 +481,8 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
                 kind = "track"
                 # a track only a few times the matcher's own noise along it deep is noise: not
                 # reported, but left out of the ground fits like the rest
-                ms = m_sig[sel][np.isfinite(m_sig[sel])]
+                ms = m_sig[sel]
+                ms = ms[np.isfinite(ms)]
                 noise = bool(ms.size) and depth["median"] < cfg.min_track_snr * float(
                     np.median(ms))
             elif (area >= cfg.min_depression_area_mm2 and elong < cfg.min_elongation
@@ -499,8 +500,7 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
                 if m.sum() >= 3:
                     line.append(np.median(Pi[m], axis=0))
             cands.append(dict(comp=comp, kind=kind, noise=noise, area=area, length=length,
-                              width=width,
-                              depth=depth, n_px=int(comp.sum()), q=q,
+                              width=width, depth=depth, n_px=int(comp.sum()), q=q,
                               line=np.array(line).reshape(-1, 3), major=major, mu=mu))
         cands.sort(key=lambda c: -c["area"])
         return dict(D=D, Ds=Ds, cands=cands, z_bins=z_bins, s_bins=s_bins, m_bins=m_bins,

@@ -307,8 +307,7 @@ def smooth_valid(d: np.ndarray, valid: np.ndarray, size: int, min_share: float =
     NaN where fewer than ``min_share`` of the box's pixels are valid. ``border``: OpenCV's
     border mode of the box filter."""
     num = cv2.boxFilter(np.where(valid, d, np.float32(0)).astype(np.float32, copy=False),
-                        cv2.CV_32F,
-                        (size, size), normalize=False, borderType=border)
+                        cv2.CV_32F, (size, size), normalize=False, borderType=border)
     den = cv2.boxFilter(valid.astype(np.float32), cv2.CV_32F, (size, size), normalize=False,
                         borderType=border)
     good = den >= min_share * size * size
