@@ -2,6 +2,7 @@
 per-bin loop of np.median / mean they replace, bit for bit, on random input."""
 
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -44,8 +45,8 @@ def test_bin_stats_equal_the_loop(seed):
         elev[rng.random(n) < 0.01] = np.nan  # np.median: NaN in a bin gives NaN
     gv = rng.uniform(0, 255, n)
     uvn = rng.uniform(0, 2592, (n, 2))
-    with np.errstate(invalid="ignore"), np.testing.suppress_warnings() as sup:
-        sup.filter(RuntimeWarning)
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # np.median / mean of empty bins
         want = _loop(b, nb, elev, sg, gv, uvn)
     got = _bin_stats(b, nb, elev, sg, gv, uvn)
     for w, g in zip(want, got, strict=True):
