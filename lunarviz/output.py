@@ -241,8 +241,8 @@ def ruts_json(rec, profiles: list | None = None, slips: dict | None = None,
     :func:`rut_profiles_of`) each rut's "profile" summary (:meth:`RutProfile.summary`); and
     the regions inside the ground no pass could match ("unmeasured", kind "unmeasured":
     outline, area in px and mm^2, shadowed; :class:`lunarviz.stereo.infill.Unmeasured`); the
-    coarse ruts the fine pass dropped ("dropped", kind "dropped": outline, area, reason;
-    :func:`lunarviz.rutfinding.dropped.dropped_records`); the
+    coarse ruts the fine pass dropped and the tracks within the matcher's noise ("dropped",
+    kind "dropped": outline, area, reason; :mod:`lunarviz.rutfinding.dropped`); the
     rocks the finder found ("rocks", kind "rock": outline in the left image and on the ground,
     height, area; :class:`lunarviz.ground.terrain.Rock`); with
     a rover frame (report.json's ``rover_frame``, :func:`lunarviz.rover_frame.rover_figures`)

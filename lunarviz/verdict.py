@@ -483,10 +483,13 @@ def _check_dropped(f: dict, lim: VerdictLimits) -> Check:
     v = _num(f.get(name))
     if v is None:
         return _not_measured(name, what)
-    n, shallow = (int(_num(f.get(k)) or 0) for k in ("dropped_unmatched", "dropped_shallow"))
+    n, shallow, noise = (int(_num(f.get(k)) or 0) for k in (
+        "dropped_unmatched", "dropped_shallow", "dropped_below_noise"))
     judged = _num(f.get("dropped_judged_mm2")) or 0.0
     refuted = (f"; {shallow} more refuted by the fine points" if shallow else "")
-    listed = " (ruts.json lists them as dropped)" if n or shallow else ""
+    refuted += (f"; {noise} track{'s' if noise != 1 else ''} within the matcher's noise not "
+                "reported" if noise else "")
+    listed = " (ruts.json lists them as dropped)" if n or shallow or noise else ""
     if judged < lim.dropped_doubtful_mm2:
         return Check(name, v, lim.dropped_doubtful_mm2, OK,
                      f"{n} coarse rut{'s' if n != 1 else ''} dropped unmatched, the largest "
@@ -654,7 +657,8 @@ def dropped_figures(records: list, n_kept: int) -> dict:
     result reports: how many for each reason, the area of the largest unmatched one (0 when
     none) and of the largest one judged (an unmatched track; with no rut kept, any unmatched
     one: the answer would be a silent "no rut"), and the original-pixel centre of the
-    judged one's outline (of the largest when none is judged)."""
+    judged one's outline (of the largest when none is judged). The tracks the coarse finder
+    left unreported as noise (reason ``below_noise``) are counted on their own."""
     un = [r for r in records if r.get("reason") == "unmatched"]
     judged = [r for r in un if r.get("was") == "track" or n_kept == 0]
 
@@ -666,7 +670,9 @@ def dropped_figures(records: list, n_kept: int) -> dict:
     if big is not None and big.get("outline_uv"):
         uv = np.concatenate([np.asarray(p, float).reshape(-1, 2)
                              for p in big["outline_uv"]]).mean(axis=0).tolist()
-    return {"dropped_unmatched": len(un), "dropped_shallow": len(records) - len(un),
+    return {"dropped_unmatched": len(un),
+            "dropped_shallow": sum(r.get("reason") == "shallow" for r in records),
+            "dropped_below_noise": sum(r.get("reason") == "below_noise" for r in records),
             "dropped_unmatched_mm2": max(map(area, un), default=0.0),
             "dropped_judged_mm2": max(map(area, judged), default=0.0),
             "dropped_largest_uv": uv}

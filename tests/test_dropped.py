@@ -7,7 +7,12 @@ import numpy as np
 import pytest
 
 from lunarviz.output import ruts_json
-from lunarviz.rutfinding.dropped import UNMATCHED_SHARE, dropped_records
+from lunarviz.rutfinding.dropped import (
+    UNMATCHED_SHARE,
+    below_noise_records,
+    dropped_records,
+    joined,
+)
 from lunarviz.rutfinding.geometry import Rut
 from lunarviz.verdict import assess, dropped_figures
 
@@ -114,3 +119,42 @@ def test_ruts_json_lists_the_dropped_records(case):
     out = ruts_json(_Rec())
     assert out["ruts"] == [] and [r["reason"] for r in out["dropped"]] == ["shallow",
                                                                           "unmatched"]
+
+
+def _noise_track(depth: float, msig: float, box) -> dict:
+    x0, y0, x1, y1 = box
+    return {"area": 90000.0, "length": 1500.0, "width": 60.0, "n_px": 300, "msig": msig,
+            "depth": {"median": depth, "p95": depth + 1, "max": depth + 2, "mean": depth},
+            "range_mm": 5200.0,
+            "outline_uv": [np.array([[x0, y0], [x1, y0], [x1, y1], [x0, y1]], float)]}
+
+
+def test_a_track_within_the_noise_is_listed_with_its_figures_and_not_judged(case):
+    """The coarse finder's tracks shallower than ``min_track_snr`` x the matcher's sigma are
+    dropped records of their own reason, numbered after the fine pass's, counted apart in the
+    verdict's figures and never judged (the verdict stays what the kept ruts make it)."""
+    ruts, labels, xy, counts = case
+    fine = dropped_records(ruts, labels, xy, counts, STRIDE, MIN_POINTS)
+    noise = below_noise_records([_noise_track(4.9, 2.2, (5, 100, 190, 118))], 3.0)
+    assert len(noise) == 1
+    r = noise[0]
+    assert (r["kind"], r["was"], r["reason"], r["coarse_id"]) == ("dropped", "track",
+                                                                  "below_noise", None)
+    assert r["depth_over_sigma"] == pytest.approx(4.9 / 2.2, abs=0.01)
+    assert r["matcher_sigma_mm"] == 2.2 and r["range_mm"] == 5200.0
+    assert "4.90 mm deep (median) at 5.2 m, 2.2 x the matcher's depth sigma 2.20 mm" in r["text"]
+    assert r["outline_uv"] == [[[5.0, 100.0], [190.0, 100.0], [190.0, 118.0], [5.0, 118.0]]]
+    both = joined(fine, noise)
+    assert [(x["id"], x["reason"]) for x in both] == [(1, "shallow"), (2, "unmatched"),
+                                                      (3, "below_noise")]
+    assert noise[0]["id"] == 1  # the inputs are left as they were
+    fig = dropped_figures(both, 1)
+    assert (fig["dropped_unmatched"], fig["dropped_shallow"], fig["dropped_below_noise"]) == (
+        1, 1, 1)
+    # 90 000 mm^2 but within the noise: listed, never judged
+    assert fig["dropped_judged_mm2"] == 0.0 and fig["dropped_unmatched_mm2"] == 2600.0
+    v = assess({"metric": True, **dropped_figures(noise, 0)})
+    assert v.status == "ok"
+    c = {c.name: c for c in v.checks}["dropped_unmatched_mm2"]
+    assert "1 track within the matcher's noise not reported" in c.text
+    assert "ruts.json lists them as dropped" in c.text

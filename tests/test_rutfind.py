@@ -246,7 +246,7 @@ def test_a_far_track_as_shallow_as_the_noise_is_not_reported(tmp_path):
     """A horizon view over rippled, undulating sand (scene 8 of bench_terrain at scale 0.3):
     without ``min_track_snr`` the far field gives a third, 4.9 mm "track" at about the
     matcher's noise there; with it only the two true tracks are reported, the other one
-    counted as below the noise."""
+    counted as below the noise and listed as a dropped record."""
     from lunarviz.scenes.demo import make_demo
 
     root = tmp_path / "s"
@@ -259,4 +259,16 @@ def test_a_far_track_as_shallow_as_the_noise_is_not_reported(tmp_path):
     hit = _ids_at(ids, rec.uv)
     for r in reported:  # each on a true track (0.77 and more here; the far-field one: none)
         assert np.isin(hit[rec.rut_id == r.id], tracks_true).mean() > 0.6, r
-    assert rec.report["rut"]["noise"]["tracks_below_noise"] >= 1
+    n_noise = rec.report["rut"]["noise"]["tracks_below_noise"]
+    assert n_noise >= 1
+    # ... and listed in ruts.json's `dropped` with its figures: here the far end of true track
+    # 2 (3.7-4.4 m, 4.9 mm at 1.8 x the sigma there), split from its reported near part
+    noise = [d for d in rec.report["rut"]["dropped"] if d["reason"] == "below_noise"]
+    assert len(noise) == n_noise and all(d["depth_over_sigma"] < 3.0 for d in noise), noise
+    P = np.load(root / "ground_truth" / "points_mm.npy")
+    for d in noise:
+        poly = [np.round(np.asarray(p)).astype(np.int32) for p in d["outline_uv"]]
+        inside = cv2.fillPoly(np.zeros(ids.shape, np.uint8), poly, 1) > 0
+        assert inside.sum() > 50, d
+        far = np.nanmedian(np.linalg.norm(P[inside], axis=1))
+        assert far > 3500 and abs(d["range_mm"] - far) < 0.1 * far, (d, far)

@@ -110,7 +110,7 @@ def envelope(xy: np.ndarray, z: np.ndarray, use: np.ndarray, open_mm: float,
     # (a disc cut by the edge would fit inside a rock there and keep it)
     inside = cv2.morphologyEx(have.astype(np.uint8), cv2.MORPH_CLOSE,
                               cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (7, 7))) > 0
-    inside = _fill_holes(inside | have)
+    inside = fill_holes(inside | have)
     base = np.where(have, img, 0.0).astype(np.float32)
     if (inside & ~have).any():
         _, (iy, ix) = _edt_indices(~have)
@@ -143,8 +143,9 @@ def _edt_indices(mask: np.ndarray):
     return distance_transform_edt(mask, return_indices=True)
 
 
-def _fill_holes(m: np.ndarray) -> np.ndarray:
-    """Holes of a binary mask filled (what the border cannot reach)."""
+def fill_holes(m: np.ndarray) -> np.ndarray:
+    """A binary mask with its holes filled: what its background cannot reach from the
+    border (4-connected)."""
     inv = (~m).astype(np.uint8)
     pad = np.pad(inv, 1, constant_values=1)
     n, lab = cv2.connectedComponents(pad, connectivity=4)
@@ -314,4 +315,4 @@ def rock_records(P, xy, depth, cand, grid: ImageGrid, labels: np.ndarray) -> tup
     return tuple(recs)
 
 
-__all__ = ["ImageGrid", "Rock", "envelope", "rock_labels", "rock_records"]
+__all__ = ["ImageGrid", "Rock", "envelope", "fill_holes", "rock_labels", "rock_records"]

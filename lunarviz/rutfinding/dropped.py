@@ -1,13 +1,18 @@
-"""The coarse ruts the fine pass does not confirm, as records (never a silent "no rut").
+"""The candidates the finder does not report, as records (never a silent "no rut").
 
 :func:`lunarviz.rutfinding.geometry.refine_ruts` redraws the coarse ruts from the fine points;
 a coarse rut that keeps fewer than ``min_rut_points`` of them is dropped by the pipeline
 (``lunarviz.reconstruct._refine_ruts``). :func:`dropped_records` says what was dropped and
 why: ``ruts.json`` lists the records under ``dropped``, and the verdict judges the large ones
-(:func:`lunarviz.verdict.dropped_figures`).
+(:func:`lunarviz.verdict.dropped_figures`). The coarse finder itself does not report a track
+whose median depth is only a few times the matcher's own depth sigma along it
+(``RutFindConfig.min_track_snr``): :func:`below_noise_records` lists those (reason
+``below_noise``), and :func:`joined` numbers both lists as one.
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 
@@ -71,4 +76,46 @@ def dropped_records(ruts, labels_r: np.ndarray, xy: np.ndarray, counts: np.ndarr
     return out
 
 
-__all__ = ["UNMATCHED_SHARE", "dropped_records"]
+def below_noise_records(tracks: list[dict], min_snr: float) -> list[dict]:
+    """Records of the coarse tracks left unreported as noise.
+
+    Args:
+        tracks: one dict per such track, as the coarse finder measured it: ``area``,
+            ``length``, ``width`` (mm, mm^2), ``depth`` (median / p95 / max / mean, mm),
+            ``n_px`` (coarse pixels), ``msig`` (the matcher's median depth sigma along it, mm),
+            ``range_mm`` (median distance from the left camera) and ``outline_uv`` (original
+            left pixels).
+        min_snr: the rule's factor: a track shallower than ``min_snr`` x ``msig`` is noise.
+
+    Returns:
+        One dict per track, ``kind = "dropped"``, ids 1..: ``was`` ("track"), ``coarse_id``
+        (None: it never was a reported rut), ``reason`` ("below_noise"), ``text`` (one line),
+        ``area_mm2``, ``length_mm``, ``width_mm``, ``depth_mm_coarse``, ``n_px_coarse``,
+        ``matcher_sigma_mm``, ``depth_over_sigma``, ``range_mm`` and ``outline_uv``.
+    """
+    out = []
+    for c in tracks:
+        d, ms = float(c["depth"]["median"]), float(c["msig"])
+        snr = d / ms if ms > 0 else math.inf
+        out.append({"id": len(out) + 1, "kind": "dropped", "was": "track", "coarse_id": None,
+                    "reason": "below_noise",
+                    "text": (f"a track {d:.2f} mm deep (median) at {c['range_mm'] / 1000:.1f} m, "
+                             f"{snr:.1f} x the matcher's depth sigma {ms:.2f} mm there (need "
+                             f"{min_snr:g} x): within the noise, not reported"),
+                    "area_mm2": round(float(c["area"]), 1),
+                    "length_mm": round(float(c["length"]), 1),
+                    "width_mm": round(float(c["width"]), 1),
+                    "depth_mm_coarse": {k: round(float(v), 3) for k, v in c["depth"].items()},
+                    "n_px_coarse": int(c["n_px"]), "matcher_sigma_mm": round(ms, 3),
+                    "depth_over_sigma": round(snr, 2), "range_mm": round(float(c["range_mm"]), 1),
+                    "outline_uv": [np.round(np.asarray(p, float), 1).tolist()
+                                   for p in c["outline_uv"]]})
+    return out
+
+
+def joined(*lists: list[dict]) -> list[dict]:
+    """The records of several lists as one, ids renumbered 1.. in order."""
+    return [{**r, "id": i} for i, r in enumerate((r for lst in lists for r in lst), start=1)]
+
+
+__all__ = ["UNMATCHED_SHARE", "below_noise_records", "dropped_records", "joined"]

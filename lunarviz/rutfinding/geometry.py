@@ -67,10 +67,11 @@ from ..stereo.dense import (SIGMA_SGBM_PX, DenseConfig, dense_match, disparity_s
 from ..stereo.infill import InfillConfig, fill_unmatched
 from ..errors import GeometryError
 from ..ground.plane import Plane, reference_plane
-from ..ground.rocks import ImageGrid
+from ..ground.rocks import ImageGrid, fill_holes
 from ..ground.terrain import (GROUND_MODELS, TerrainConfig, TerrainModel, fit_terrain,
                               refine_terrain)
 from ..ground.ripples import RippleFitConfig
+from .dropped import below_noise_records
 from .lines import track_corridors
 from .ripples import ripple_ground
 from .surface import SurfaceConfig, SurfaceMask, usable_surface
@@ -443,7 +444,7 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
         region = cv2.morphologyEx(region.astype(np.uint8), cv2.MORPH_CLOSE,
                                   cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))) > 0
         region &= us
-        region = _fill_holes(region)
+        region = fill_holes(region)
 
         # measure the regions in 3D
         nrm = plane.normal
@@ -476,15 +477,14 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
             depth = {"median": float(np.median(D[sel])), "p95": float(np.percentile(D[sel], 95)),
                      "max": float(np.max(dd)) if dd.size else math.nan,
                      "mean": float(np.mean(D[sel]))}
-            elong, noise = length / max(width, 1e-6), False
+            elong, noise, msig = length / max(width, 1e-6), False, math.nan
             if elong >= cfg.min_elongation and length >= cfg.min_track_length_mm:
                 kind = "track"
                 # a track only a few times the matcher's own noise along it deep is noise: not
-                # reported, but left out of the ground fits like the rest
+                # reported (a `dropped` record), but left out of the ground fits like the rest
                 ms = m_sig[sel]
-                ms = ms[np.isfinite(ms)]
-                noise = bool(ms.size) and depth["median"] < cfg.min_track_snr * float(
-                    np.median(ms))
+                msig = float(np.median(ms[np.isfinite(ms)])) if np.isfinite(ms).any() else msig
+                noise = depth["median"] < cfg.min_track_snr * msig
             elif (area >= cfg.min_depression_area_mm2 and elong < cfg.min_elongation
                   and depth["max"] >= max(cfg.min_depression_depth_mm,
                                           2.0 * float(np.nanmedian(thr[sel])))):
@@ -500,7 +500,8 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
                 if m.sum() >= 3:
                     line.append(np.median(Pi[m], axis=0))
             cands.append(dict(comp=comp, kind=kind, noise=noise, area=area, length=length,
-                              width=width, depth=depth, n_px=int(comp.sum()), q=q,
+                              width=width, depth=depth, n_px=int(comp.sum()), q=q, msig=msig,
+                              range_mm=float(np.median(ri)),
                               line=np.array(line).reshape(-1, 3), major=major, mu=mu))
         cands.sort(key=lambda c: -c["area"])
         return dict(D=D, Ds=Ds, cands=cands, z_bins=z_bins, s_bins=s_bins, m_bins=m_bins,
@@ -548,16 +549,20 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
         inl = keep_g & near
         det = detect(depth_pts, inl)
     Ds = det["Ds"]
-    cands = [c for c in det["cands"] if not c["noise"]]
-    below_noise = len(det["cands"]) - len(cands)
+    cands, noisy = ([c for c in det["cands"] if c["noise"] == q] for q in (False, True))
     z_bins, s_bins, m_bins, m_sig, a = (det[k] for k in ("z_bins", "s_bins", "m_bins",
                                                           "m_sig", "a"))
     can_start, fin = det["can_start"], det["fin"]
     labels_c = np.zeros((hc, wc), np.int32)
     for j, c in enumerate(cands, start=1):
         labels_c[c["comp"]] = j
+    for j, c in enumerate(noisy, start=1):  # their outlines, then off the labels
+        labels_c[c["comp"]] = -j
     labels = cv2.resize(labels_c, (w, h), interpolation=cv2.INTER_NEAREST) if s < 1 else labels_c
     labels = np.where(surface.usable, labels, 0).astype(np.int32)
+    noisy = [{**c, "outline_uv": rut_outline_uv(rect, labels == -j)}
+             for j, c in enumerate(noisy, start=1)]
+    labels = labels.clip(0)
     rock_labels = (cv2.resize(rock_c, (w, h), interpolation=cv2.INTER_NEAREST)
                    if s < 1 else rock_c)
     rock_labels = np.where(surface.usable & (labels == 0), rock_labels, 0).astype(np.int32)
@@ -605,7 +610,7 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
                   "a_per_mm": a, "sigma_mm_at_2m": float(_noise_at(np.array([2000.0]), z_bins,
                                                                    s_bins)[0]),
                   "k_sigma": cfg.k_sigma,
-                  "tracks_below_noise": below_noise,
+                  "tracks_below_noise": len(noisy),
                   # where the matcher's noise lets a rut be told at all, and the shallowest
                   # one there (the verdict's figures: the rig's, never the terrain's relief)
                   "detectable_fraction": round(float(
@@ -622,6 +627,7 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
         "n_depressions": sum(r.kind == "depression" for r in ruts),
         "infill": fill.report(),
         "unmeasured": [u.as_dict() for u in fill.unmeasured],
+        "dropped": below_noise_records(noisy, cfg.min_track_snr),  # the fine pass adds its own
         "timings_s": {k: round(v, 4) for k, v in t.items()},
     }
     return RutFinding(labels=labels, ruts=tuple(ruts), surface=surface, plane=plane,
@@ -698,7 +704,7 @@ def refine_ruts(xy: np.ndarray, depth_mm: np.ndarray, z_mm: np.ndarray, ground: 
     keep[0] = False
     mask = keep[lab]
     mask = cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)) > 0
-    mask = _fill_holes(mask) & reg
+    mask = fill_holes(mask) & reg
     if cfg.fine_erode:
         # the matcher smears a depth step over 1-2 grid cells (a rut wall occluded at a grazing
         # view): the outermost cell of a rut is more often the smear than the wall
@@ -820,21 +826,6 @@ def _noise_at(z: np.ndarray, zc: np.ndarray, sc: np.ndarray) -> np.ndarray:
     out[lo] = sc[0] * (z[lo] / zc[0]) ** 2
     out[hi] = sc[-1] * (z[hi] / zc[-1]) ** 2
     return out.astype(np.float32)
-
-
-def _fill_holes(m: np.ndarray) -> np.ndarray:
-    """Holes of a binary mask filled (the background reachable from the border stays)."""
-    if not m.any():
-        return m
-    inv = (~m).astype(np.uint8)
-    n, lab, stats, _ = cv2.connectedComponentsWithStats(inv, connectivity=4)
-    h, w = m.shape
-    x0, y0 = stats[:, cv2.CC_STAT_LEFT], stats[:, cv2.CC_STAT_TOP]
-    x1, y1 = x0 + stats[:, cv2.CC_STAT_WIDTH], y0 + stats[:, cv2.CC_STAT_HEIGHT]
-    border = (x0 == 0) | (y0 == 0) | (x1 == w) | (y1 == h)
-    hole = ~border
-    hole[0] = False  # label 0 is the mask itself
-    return m | (hole[lab] & (inv > 0))
 
 
 def rut_outline_uv(rect, mask_r: np.ndarray) -> list:
