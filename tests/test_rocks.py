@@ -94,3 +94,23 @@ def test_boulders_are_rocks_not_ruts(boulders):
     rep = json.loads((root / "output" / "report.json").read_text())
     assert rep["counts"]["rock_points"] == int(code4.sum())
     assert rep["ground_model"]["n_rocks"] == len(doc["rocks"])
+
+
+def test_the_viewer_lists_the_rocks_beside_the_ruts(boulders):
+    """The viewer's rut panel, with no rut chosen, says what ruts.json holds that is not a rut:
+    here each rock with its height and area, as ruts.json gives them."""
+    from lunarviz.viewer.data import load_session_output
+    from lunarviz.session import open_session
+    from lunarviz.viewer.panels import SET_ASIDE_SHOWN, rut_markdown
+
+    root, code, _, _ = boulders
+    assert code == 0
+    rocks = json.loads((root / "output" / "ruts.json").read_text())["rocks"]
+    assert rocks
+    data = load_session_output(open_session(root))
+    assert [d["kind"] for d in data.set_aside[:len(rocks)]] == ["rock"] * len(rocks)
+    text = rut_markdown(None, data)
+    assert "Also in ruts.json (not ruts):" in text
+    for r in rocks[:SET_ASIDE_SHOWN]:
+        assert (f"rock {r['id']}: {r['height_mm']:.0f} mm high, {r['area_mm2'] / 100:.0f} cm²"
+                in text), text

@@ -138,6 +138,8 @@ class ViewerData:
             report, or one written before verdicts).
         ruts: the ruts of ``output/ruts.json`` (empty without it).
         ground_model: ruts.json's ``ground_model`` ("plane", "quadratic"; None without it).
+        set_aside: ruts.json's records that are not ruts, as written (:func:`set_aside_of`):
+            the rocks, the unmeasured regions and the dropped candidates.
         rut_id: (n,) uint8 rut id per point, 0 = none (None: cloud.ply has no ``rut_id``).
         state_columns: cloud.ply's state-probability columns (``p_<state>``,
             ``state_most_probable``, ``state_probability``, ``hardness_d*``), or None (an
@@ -173,6 +175,7 @@ class ViewerData:
     verdict: dict | None = None
     ruts: tuple[RutRecord, ...] = ()
     ground_model: str | None = None
+    set_aside: tuple[dict, ...] = field(default=(), compare=False, repr=False)
     rut_id: np.ndarray | None = None
     state_columns: dict | None = field(default=None, compare=False, repr=False)
     rim: np.ndarray | None = None
@@ -420,6 +423,18 @@ def ruts_of(doc: dict | None, path: Path) -> tuple[tuple[RutRecord, ...], str | 
     return tuple(out), (str(gm) if gm is not None else None)
 
 
+SET_ASIDE_KEYS = ("rocks", "unmeasured", "dropped")
+
+
+def set_aside_of(doc: dict | None) -> tuple[dict, ...]:
+    """ruts.json's records that are not ruts (``rocks``, ``unmeasured``, ``dropped``, in that
+    order; each a dict with its ``kind``), skipping what is not a dict; () without them."""
+    if not isinstance(doc, dict):
+        return ()
+    return tuple(r for k in SET_ASIDE_KEYS if isinstance(doc.get(k), list)
+                 for r in doc[k] if isinstance(r, dict))
+
+
 def _rut_state(st) -> dict:
     """RutRecord's state fields from ruts.json's "state" (absent in older files)."""
     if not isinstance(st, dict) or not st.get("most_probable"):
@@ -543,6 +558,7 @@ def load_session_output(session, model: SoilModel | None = None) -> ViewerData:
         cameras=_cameras_from_rig(session.calibration, (session.left, session.right)),
         source=str(session.root), exports_dir=session.exports,
         verdict=verdict_of(out.report), ruts=ruts, ground_model=ground_model,
+        set_aside=set_aside_of(out.ruts),
         rut_id=ply["rut_id"].astype(np.uint8) if "rut_id" in ply else None,
         state_columns=_state_columns(ply, model), context=out.surface or None, **cfg,
     )

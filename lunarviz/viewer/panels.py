@@ -3,7 +3,9 @@
 The banner tops the GUI panel when the session's report.json has a verdict (green ok, amber
 doubtful, red failed), with its reasons, each a measured figure against its limit, and every
 check in a collapsible list. The rut list names each rut of ``output/ruts.json``; a chosen rut
-shows its numbers (the app draws its centreline).
+shows its numbers (the app draws its centreline). With no rut chosen the panel also lists what
+ruts.json holds that is not a rut (:func:`set_aside_lines`): the rocks, the regions no pass
+could match and the candidates dropped, each with why.
 """
 
 from __future__ import annotations
@@ -77,13 +79,52 @@ def rut_of_option(data: ViewerData, option: str) -> RutRecord | None:
     return next((r for r in data.ruts if rut_label(r) == option), None)
 
 
+#: most records :func:`set_aside_lines` lists one by one (the rest are counted)
+SET_ASIDE_SHOWN = 8
+
+
+def _set_aside_line(d: dict) -> str:
+    kind, i = str(d.get("kind", "")), d.get("id", "?")
+    if kind == "rock":
+        return (f"rock {i}: {_mm(_num(d.get('height_mm')), 0)} mm high, "
+                f"{_mm(_num(d.get('area_mm2')) / 100.0, 0)} cm², "
+                f"{_mm(_num(d.get('extent_mm')), 0)} mm across (not ground, not a rut)")
+    if kind == "unmeasured":
+        where = ", in shadow" if d.get("shadowed") else ""
+        return (f"unmeasured {i}: {_mm(_num(d.get('area_mm2')) / 100.0, 0)} cm²{where}: no "
+                "pass could match it, a rut may be there")
+    if kind == "dropped":
+        return (f"set aside {i} (a {d.get('was', 'rut')}, {d.get('reason', '?')}): "
+                f"{d.get('text', '')}")
+    return f"{kind} {i}"
+
+
+def _num(v) -> float:
+    try:
+        return float(v)
+    except (TypeError, ValueError):
+        return float("nan")
+
+
+def set_aside_lines(records) -> list[str]:
+    """One markdown bullet per record of ruts.json that is not a rut (rocks, unmeasured
+    regions, dropped candidates), at most ``SET_ASIDE_SHOWN``, then how many more."""
+    rows = [f"- {html.escape(_set_aside_line(d))}" for d in records[:SET_ASIDE_SHOWN]]
+    if len(records) > SET_ASIDE_SHOWN:
+        rows.append(f"- ... and {len(records) - SET_ASIDE_SHOWN} more (ruts.json)")
+    return rows
+
+
 def rut_markdown(r: RutRecord | None, data: ViewerData) -> str:
-    """The chosen rut's numbers."""
+    """The chosen rut's numbers; with none chosen, how many ruts and what else ruts.json
+    holds."""
     if r is None:
         n = len(data.ruts)
         gm = f" Ground model: {data.ground_model}." if data.ground_model else ""
-        return (f"_{n} rut{'s' if n != 1 else ''} found; choose one to see its numbers and "
+        head = (f"_{n} rut{'s' if n != 1 else ''} found; choose one to see its numbers and "
                 f"centreline._{gm}" if n else "_No rut in this pair._" + gm)
+        rest = set_aside_lines(tuple(getattr(data, "set_aside", ())))
+        return "\n".join([head, "", "Also in ruts.json (not ruts):", *rest]) if rest else head
     return "\n".join([
         f"**Rut {r.id}** ({r.kind})",
         "",
