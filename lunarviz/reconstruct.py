@@ -680,7 +680,8 @@ def _refine_ruts(rs: _Ruts, pts, xy, tri, in_rut, ground, rut_id, cfg: Reconstru
     ids = np.zeros(len(pts), np.int32)
     ids[use], labels = refine_ruts(xy[use], rs.terrain.depth_mm(pts[use]), z[use],
                                    ground[use], rs.labels_r, rs.region_r, cfg.dense_stride,
-                                   cfg.rutfind, cfg.rut_min_depth_mm)
+                                   cfg.rutfind, cfg.rut_min_depth_mm,
+                                   tracks=[r.id for r in rs.ruts if r.kind == "track"])
     # a coarse rut the fine points do not confirm (< min_rut_points left: coarse noise, or
     # unmatched) is dropped, never silently (its record says why); the rest renumbered 1..
     counts = np.bincount(ids, minlength=len(rs.ruts) + 1)

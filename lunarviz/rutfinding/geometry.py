@@ -42,7 +42,7 @@ asphalt) it lands on the sky or a random patch. Geometry does not care about lig
    the fine points' own depths redraw each rut's edges, and a rut they do not confirm is
    dropped. A deep rut's near wall is hidden from the camera and the matcher smears its depth
    step onto the ground in front: there the edge goes back to the step's half height
-   (:func:`_near_edge_to_step`).
+   (:func:`lunarviz.rutfinding.edges.near_edge_to_step`).
 
 The fine dense pass of :mod:`lunarviz.reconstruct` then runs only on the ruts and their
 ground ring.
@@ -72,6 +72,7 @@ from ..ground.terrain import (GROUND_MODELS, TerrainConfig, TerrainModel, fit_te
                               refine_terrain)
 from ..ground.ripples import RippleFitConfig
 from .dropped import below_noise_records
+from .edges import floor_edge, near_edge_to_step as _near_edge_to_step
 from .lines import track_corridors
 from .ripples import ripple_ground
 from .surface import SurfaceConfig, SurfaceMask, usable_surface
@@ -120,6 +121,9 @@ class RutFindConfig:
             0.746 (12: 0.851, off: 0.658), where the threshold is larger against the floor.
         near_edge_reach_px: how far into the rut (rectified px) the near edge may move, and
             how far behind it the floor is looked for (about one fine matching window).
+        fine_edge_floor: beside a track, a fine cell shallower than this fraction of the local
+            floor (the deepest depth within ``fine_edge_reach_px``) is the blurred wall's tail,
+            not rut (:func:`lunarviz.rutfinding.edges.floor_edge`; 0: off).
         smooth_px: side of the box that smooths the coarse depth (coarse pixels).
         min_track_length_mm: shortest track (a crater cut by the image border can look
             elongated over 400-450 mm; a wheel track in view is longer).
@@ -163,6 +167,8 @@ class RutFindConfig:
     near_edge_step: float = 0.5
     near_edge_min_depth: float = 12.0
     near_edge_reach_px: int = 24
+    fine_edge_floor: float = 0.3
+    fine_edge_reach_px: int = 32
     smooth_px: int = 5
     min_track_length_mm: float = 600.0
     min_elongation: float = 3.0
@@ -640,8 +646,8 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
 
 def refine_ruts(xy: np.ndarray, depth_mm: np.ndarray, z_mm: np.ndarray, ground: np.ndarray,
                 labels_r: np.ndarray, region_r: np.ndarray, stride: int,
-                cfg: RutFindConfig | None = None, rut_min_depth_mm: float = 1.0
-                ) -> tuple[np.ndarray, np.ndarray]:
+                cfg: RutFindConfig | None = None, rut_min_depth_mm: float = 1.0,
+                tracks=None) -> tuple[np.ndarray, np.ndarray]:
     """Redraw the coarse ruts' edges with the fine dense pass's depths.
 
     The coarse pass sees the rut at ~1/4 resolution with ~1 mm of noise: its edges are a
@@ -658,6 +664,7 @@ def refine_ruts(xy: np.ndarray, depth_mm: np.ndarray, z_mm: np.ndarray, ground: 
         ground: (n,) bool, the ring's ground points (the noise by range).
         labels_r: (h_r, w_r) coarse rut ids; region_r: (h_r, w_r) matched region.
         stride: grid step of the points.
+        tracks: ids of the coarse ruts that are tracks (``fine_edge_floor``; None: all).
 
     Returns:
         (rut id per point (n,) int32, refined labels (h_r, w_r) int32).
@@ -702,7 +709,8 @@ def refine_ruts(xy: np.ndarray, depth_mm: np.ndarray, z_mm: np.ndarray, ground: 
     n, lab = cv2.connectedComponents(low.astype(np.uint8), connectivity=8)
     keep = np.bincount(lab[seed], minlength=n) > 0
     keep[0] = False
-    mask = keep[lab]
+    mask = floor_edge(keep[lab], Ds, seed, cfg.fine_edge_floor, max(1, round(
+        cfg.fine_edge_reach_px / st)), np.isin(Lg, tracks) if tracks is not None else Lg > 0)
     mask = cv2.morphologyEx(mask.astype(np.uint8), cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)) > 0
     mask = fill_holes(mask) & reg
     if cfg.fine_erode:
@@ -727,61 +735,6 @@ def refine_ruts(xy: np.ndarray, depth_mm: np.ndarray, z_mm: np.ndarray, ground: 
     Lnew = np.where(mask, Lg[iy, ix], 0).astype(np.int32)
     big = cv2.resize(Lnew, (wg * st, hg * st), interpolation=cv2.INTER_NEAREST)[:h, :w]
     return Lnew[gy, gx].astype(np.int32), big.astype(np.int32)
-
-
-def _near_edge_to_step(mask: np.ndarray, Ds: np.ndarray, Zs: np.ndarray, frac: float,
-                       reach: int, min_floor: np.ndarray | float = 0.0) -> np.ndarray:
-    """Move each rut's near edge (the side facing the camera) back to where the depth reaches
-    ``frac`` of the floor's, where the floor is at least ``min_floor`` deep.
-
-    The near wall of a deep depression faces away from the camera: in the image the ground in
-    front of it and the floor seen past its rim meet at one row, a depth step. The matcher's
-    support window averages across the step: the points within about half a window in front
-    of it, on the ground, read depths between the ground's and the floor's (10-25 mm on the
-    ground 4-10 px in front of a 40 mm pothole's rim at scale 0.5), far above the noise
-    threshold, while right on the step it does not converge (no points). A step averaged by a
-    symmetric window crosses half its height where the step is. So, per image column, going
-    from a rut's near edge into it (at most ``reach`` cells): the cells up to the last
-    measured one shallower than ``frac`` x the local floor (the deepest depth of the rut
-    within ``reach`` cells behind and ``reach // 2`` beside it) before the first measured one
-    deeper are peeled, the unmeasured cells between them too; unmeasured cells behind stay.
-
-    A shallow rut's walls are seen, and there the smear of the window stays mostly below the
-    threshold: the rule only applies where the floor is ``min_floor`` deep (per cell; the
-    caller gives a multiple of the detection threshold). Written by hand (no library does it).
-
-    The near side is the one where the ground's range decreases (below the rut in an upright
-    image).
-    """
-    dz = np.diff(Zs, axis=0)
-    dz = dz[np.isfinite(dz)]
-    flip = dz.size > 0 and float(np.median(dz)) > 0  # range grows downward: image upside down
-    m = mask[::-1].copy() if flip else mask.copy()
-    d = Ds[::-1] if flip else Ds
-    mf = np.broadcast_to(np.asarray(min_floor, np.float32), m.shape)
-    mf = mf[::-1] if flip else mf
-    meas = m & np.isfinite(d)
-    dm = np.where(meas, d, -1e9).astype(np.float32)
-    # the floor: the deepest measured rut depth up to ``reach`` cells behind (above) each
-    # cell and ``reach // 2`` to either side
-    kernel = np.ones((reach + 1, 2 * (reach // 2) + 1), np.uint8)
-    floor = cv2.dilate(dm, kernel, anchor=(reach // 2, reach),
-                       borderType=cv2.BORDER_CONSTANT, borderValue=-1e9)
-    strong = meas & (dm >= frac * floor)
-    weak = meas & ~strong & (floor >= mf)
-    for x in np.flatnonzero(weak.any(axis=0)):
-        # runs [top, bottom] of the column's rut cells, each walked from its near end
-        e = np.diff(np.concatenate([[0], m[:, x].astype(np.int8), [0]]))
-        for top, bot in zip(np.flatnonzero(e == 1), np.flatnonzero(e == -1) - 1):
-            last = -1
-            for y in range(bot, max(top, bot - reach) - 1, -1):
-                if strong[y, x]:
-                    break
-                if weak[y, x]:
-                    last = y
-            if last >= 0:
-                m[last:bot + 1, x] = False
-    return m[::-1] if flip else m
 
 
 def _noise_bins(z: np.ndarray, d: np.ndarray, a: float, n_bins: int = 12,
