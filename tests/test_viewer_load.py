@@ -1,4 +1,4 @@
-"""The viewer under load: 10 concurrent headless clients x 200 clicks against ``lunarviz serve``
+"""The viewer under load: 10 concurrent headless clients x 100 clicks against ``lunarviz serve``
 of the bundled demo, every click answered with the right point, only to the client that
 clicked, within a timeout, memory flat; clients that leave free their state; and a real-browser
 variant (3 chromium tabs clicking at once).
@@ -41,21 +41,27 @@ from viser_client import (
 from lunarviz.viewer.app import ViewerApp, _fmt
 from lunarviz.viewer.data import open_any
 
-N_CLIENTS, N_CLICKS, N_WARM = 10, 200, 20
+# 100 clicks per client (1000 at once): every answer is checked (right point, right client,
+# once, in order), so crosstalk or a lost answer fails on any click; 200 per client took half
+# the file's time for no other check (the full-scale load is bench/bench_viewer_load.py's)
+N_CLIENTS, N_CLICKS, N_WARM = 10, 100, 20
 # How long a click may go unanswered before the test calls it lost: a ceiling on a condition
 # wait, not a speed target (a loaded machine, load ~10 on 2 cores, stretches the answers;
 # latency is bench/bench_viewer_load.py's)
 CLICK_TIMEOUT_S = 60.0
-# RSS growth allowed between the warm-up (20 clicks per client) and the end (200 per client).
+# RSS growth allowed between the warm-up (20 clicks per client) and the end (100 per client).
 # Measured on the demo (~25k points; the server idles at ~114 MB, ~152 MB with 10 clients):
-# +1.8 to +2.5 MB over the 1800 clicks after warm-up, levelling off (10 x 1000 clicks: +1.8 MB,
-# flat from ~600 clicks per client; bench/bench_viewer_load.py prints the curve). A per-click
-# leak of 10 kB (one retained histogram image is ~16 kB) would add 18 MB.
-RSS_GROWTH_MB = 15.0
+# +1.3 to +2.5 MB over the 1800 clicks after warm-up of 10 x 200, levelling off (10 x 1000
+# clicks: +1.8 MB, flat from ~600 clicks per client; bench/bench_viewer_load.py prints the
+# curve). The bound is tied to the clicks: 5/6 of what a per-click leak of 10 kB (one retained
+# histogram image is ~16 kB) adds over the clicks after warm-up (15 MB of 18 MB at 10 x 200;
+# 6.7 MB of 8 MB at 10 x 100).
+LEAK_KB_PER_CLICK = 10.0
+RSS_GROWTH_MB = 5 / 6 * N_CLIENTS * (N_CLICKS - N_WARM) * LEAK_KB_PER_CLICK / 1000
 # Churn after the load: 4 rounds of 10 clients that connect, click and leave. Before the viewer
 # collected and trimmed on disconnect (app._trim_heap, app.mmap_large_buffers) RSS rose +65 MB
 # over 8 rounds (freed memory kept in malloc's arenas, no live objects left); now +1 to +4 MB.
-# Measured again with those two switched off (10 x 200 clicks first, as here): +12, +17, +26,
+# Measured again with those two switched off (10 x 200 clicks first): +12, +17, +26,
 # +38, +51, +63, +76, +87 MB after rounds 1-8, about linear, so 4 rounds (+38 MB) still fail
 # that state against the 25 MB bound; 8 rounds cost ~9 s more of the suite for nothing.
 CHURN_ROUNDS, CHURN_GROWTH_MB = 4, 25.0
@@ -92,7 +98,7 @@ def check_answer(data, expect: int, content: str) -> None:
     assert c and c.group(1) == (data.condition[expect] or "-"), (expect, content)
 
 
-def test_ten_clients_200_clicks_each(demo, server):
+def test_ten_clients_100_clicks_each(demo, server):
     data, ref, srv = demo["data"], demo["ref"], server
     rng = np.random.default_rng(6)
     plans = [plan_clicks(ref, k, N_CLIENTS, N_CLICKS, rng) for k in range(N_CLIENTS)]
@@ -244,7 +250,7 @@ def test_three_browser_tabs_click_at_once(demo):
     app = ViewerApp(data, port=free_port()).start()
     # 6 rounds: every round is a click in each tab before any answer is awaited, so each one
     # tests the tabs' isolation in the browser; the statistics of crosstalk and ordering are
-    # the protocol tests' above (2000 concurrent clicks, 80 back-to-back pairs), which is why
+    # the protocol tests' above (1000 concurrent clicks, 80 back-to-back pairs), which is why
     # this one need not repeat them: 30 rounds took ~60 s once a rut click also draws its
     # profile plots in software WebGL, 12 rounds ~38 s on free cores and 224 s under load ~10
     # (the load itself is bench_viewer_load's)
