@@ -135,8 +135,10 @@ def _serve(ex: Example, work: Path, env: dict) -> str:
             p.wait()
 
 
-def run(exs: list[Example], work: Path, env: dict, log=print) -> list[str]:
-    """Run the examples; the failures, one line each."""
+def run(exs: list[Example], work: Path, env: dict, log=print,
+        every_command: bool = True) -> list[str]:
+    """Run the examples; the failures, one line each (with ``every_command``, also one if a
+    command of ``lunarviz --help`` has no example among ``exs``)."""
     failures, seen = [], set()
     for ex in exs:
         t0 = time.monotonic()
@@ -158,6 +160,8 @@ def run(exs: list[Example], work: Path, env: dict, log=print) -> list[str]:
             + (f"  -- {why}" if why else ""))
         if why:
             failures.append(f"{ex.source}: {ex.text}: {why}")
+    if not every_command:
+        return failures
     from lunarviz.cli import build_parser, command_parsers
 
     missing = sorted(set(command_parsers(build_parser())) - {ex.command for ex in exs})

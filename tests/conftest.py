@@ -3,8 +3,10 @@ its README, licence and SHA256SUMS) are in ``tests/data/``; nothing here looks o
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
+import time
 from pathlib import Path
 
 import pytest
@@ -26,8 +28,8 @@ LONG_FILES = (
     "test_surface_context.py", "test_viewer_load.py", "test_rover_session.py", "test_slip.py",
     "test_reconstruct.py", "test_terramechanics_soil.py", "test_reconstruct_distort.py",
     "test_rectify_weak.py", "test_viewer_traverse.py", "test_viewer_profiles.py",
-    "test_wheel.py", "test_docs_examples.py", "test_demo_terrain.py",
-    "test_calibrate_rendered.py", "test_demo.py", "test_annotations.py",
+    "test_wheel.py", "test_docs_examples.py", "test_docs_examples_traverse.py",
+    "test_demo_terrain.py", "test_calibrate_rendered.py", "test_demo.py", "test_annotations.py",
 )
 
 
@@ -53,6 +55,20 @@ def pytest_collection_modifyitems(config, items):
         return
     rank = {name: i for i, name in enumerate(LONG_FILES)}
     items.sort(key=lambda it: rank.get(it.path.name, len(rank)))  # stable
+
+
+def pytest_runtest_logreport(report):
+    """With ``LUNARVIZ_TEST_TIMES=FILE`` set, every setup/call/teardown appends one JSON line
+    to FILE (the worker, the item, the phase, its seconds and when it ended): the per-file and
+    per-worker sums that balance the run (docs/measured.md, 'Suite time'). Written where the
+    item ran, not again by the xdist controller."""
+    path = os.environ.get("LUNARVIZ_TEST_TIMES")
+    if not path or hasattr(report, "node"):  # report.node: the controller's copy
+        return
+    row = dict(worker=os.environ.get("PYTEST_XDIST_WORKER", "-"), nodeid=report.nodeid,
+               when=report.when, s=round(report.duration, 3), end=round(time.time(), 1))
+    with open(path, "a", encoding="utf-8") as f:
+        f.write(json.dumps(row) + "\n")
 
 
 def shared_dir(tmp_path_factory, name: str, build) -> Path:
