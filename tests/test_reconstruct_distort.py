@@ -35,7 +35,10 @@ CFG = ReconstructConfig(rut_mask_file="ground_truth/rut_mask.png")
 @pytest.fixture(scope="module")
 def distorted(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("distort")
-    make_chessboards(tmp / "boards", views=12, scale=0.5, distort=True, ss=4, seed=5)
+    # 3 x 3 rays per pixel (4 x 4 cost 23 s of CPU, 3 x 3 15 s): the calibration's errors
+    # against the true rig, k1/k2 0.0026 (0.0005 at 4 x 4; 0.0064 at 2 x 2, over the 0.005
+    # bound), focal 7e-5 relative, baseline 0.005 mm
+    make_chessboards(tmp / "boards", views=12, scale=0.5, distort=True, ss=3, seed=5)
     cal = calibrate_folder(tmp / "boards")
     root = tmp / "scene"
     make_demo(root, seed=3, scale=0.5, distort=True)
