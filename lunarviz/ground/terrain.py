@@ -452,9 +452,9 @@ def _solve_grid(A, R, z, w, smooth_mm, prior=None, prior_w=0.0, n_extra=0):
     :func:`_penalty`, per node area: the smoothing spline's lambda / rho). ``prior_w`` is one
     weight for every node or an array of the nodes' shape (0 where no pull). The last
     ``n_extra`` columns of ``A`` (a basis beside the nodes: the ripples' harmonics) are not
-    penalised."""
+    penalised. M is positive definite: SuperLU's symmetric mode (no pivoting) factorises it."""
     import scipy.sparse as sp
-    from scipy.sparse.linalg import spsolve
+    from scipy.sparse.linalg import splu
 
     n_nodes = A.shape[1]
     if n_extra:
@@ -474,7 +474,8 @@ def _solve_grid(A, R, z, w, smooth_mm, prior=None, prior_w=0.0, n_extra=0):
             pw = np.concatenate([pw, np.zeros(n_extra)])
         M = M + sp.diags(pw * w_node)
         b = b + pw * w_node * np.concatenate([prior.ravel(), np.zeros(n_extra)])
-    return np.asarray(spsolve(M.tocsc(), b))
+    return np.asarray(splu(M.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                           options={"SymmetricMode": True}).solve(np.asarray(b, np.float64)))
 
 
 def fit_height_field(xy: np.ndarray, z: np.ndarray, sigma: np.ndarray, use: np.ndarray,

@@ -16,6 +16,13 @@ The field is used when, on the points where it can be seen (depth sigma at most 
 its amplitude), it lowers the ground's robust residual enough and its amplitude stands
 above the noise of those points.
 
+Cost: every fit runs on a subset (the searches on ``search_points``, the refinement on
+``max_points``, the smooth surface's rounds on :func:`lunarviz.ground.terrain.
+fit_height_field`'s own), so the heights are evaluated on those subsets alone, and the
+smooth ground's figures once a stage; the second round searches only above the ground
+(smooth or smoother) whose field the first round chose; a field is let go after its first
+joint fit when it is clearly short of the gain rule.
+
 Libraries: numpy, OpenCV (through the finder's callbacks). Written here (no library does
 it): the alternation of the smooth ground and the ripples, the rounds with the ruts left out.
 """
@@ -24,11 +31,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import GeometryError
 from ..ground.ripples import RippleFitConfig, fit_ripples
-from ..ground.terrain import TerrainConfig, fit_height_field, refine_terrain, robust_scale
+from ..ground.terrain import TerrainConfig, fit_height_field, robust_scale
 
 # the ripples' geometry is also looked for above a surface this many times smoother
 SMOOTHER = 3.0
@@ -38,26 +47,86 @@ JOINT_ROUNDS = 6
 # when at least MIN_VISIBLE are (else on all)
 VISIBLE = 3.0
 MIN_VISIBLE = 1000
+# after the first joint fit the field is let go when the ground's residual with it is above
+# (min_gain + EARLY_MARGIN) times the smooth ground's: the refinement and the second joint
+# fit lower that ratio little (docs/measured.md, "Ripple stage: cost and the horizon views")
+EARLY_MARGIN = 0.05
 
 
-def _joint(plain, rip, P, sig, ground, xy, tcfg: TerrainConfig, smooth: float,
-           d_plain: np.ndarray):
-    """The smooth surface and the ripples' harmonics fitted together (robust, the ripples'
-    geometry fixed; the first weights about the smooth ground ``plain`` (``d_plain``: its
-    depth at ``P``) plus ``rip``): (the model with the ripples, the harmonics refitted)."""
+@dataclass(frozen=True)
+class _Smooth:
+    """The smooth ground's figures at every point, computed once a stage: ``plain`` (the
+    model without a field), ``xy`` its in-plane coordinates, ``z`` the heights above its
+    plane, ``g`` the smooth ground's, ``d`` the depth below it, ``fin`` where it is finite."""
+
+    plain: object
+    xy: np.ndarray
+    z: np.ndarray
+    g: np.ndarray
+    d: np.ndarray
+    fin: np.ndarray
+
+
+def _smooth(base, P) -> _Smooth:
+    plain = dataclasses.replace(base, ripples=None)
+    xy = plain.to_plane_xy(P)
     z = -plain.plane.depth_mm(P)
+    g = plain.height_at(xy)
+    d = -z + g  # = plain.depth_mm(P), from the parts kept
+    return _Smooth(plain, xy, z, g, d, np.isfinite(d) & np.isfinite(xy).all(axis=1))
+
+
+def _even(mask: np.ndarray, n: int) -> np.ndarray:
+    """The indices of ``mask``, at most ``n`` of them (the even subset
+    :func:`lunarviz.ground.ripples.fit_ripples` takes: seed 0, sorted)."""
+    idx = np.flatnonzero(mask)
+    if len(idx) > n:
+        idx = np.sort(np.random.default_rng(0).choice(idx, n, replace=False))
+    return idx
+
+
+def _fit_on(sm: _Smooth, xy, grid, sub, sig, noise, rcfg, **kw):
+    """:func:`fit_ripples` on the points ``sub``, the heights there above the smooth surface
+    ``grid`` over the smooth ground's plane (``None``: the smooth ground itself)."""
+    h = -sm.d[sub] if grid is None else -(-sm.z[sub] + grid(sm.xy[sub]))
+    return fit_ripples(xy[sub], h, np.ones(len(sub), bool), noise, rcfg, gate=False,
+                       sigma=sig[sub], **kw)
+
+
+def _smoother(sm: _Smooth, sig, ground, tcfg: TerrainConfig, smooth_mm: float):
+    """The smooth ground refitted ``smooth_mm`` smooth on ``ground``, from its own heights
+    (what :func:`lunarviz.ground.terrain.refine_terrain` does with ``smooth_mm``, its
+    figures at every point already in hand): the height grid."""
+    use = ground & np.isfinite(sm.z) & np.isfinite(sig)
+    if use.sum() < 20:
+        raise GeometryError(f"only {int(use.sum())} ground points beside the ruts: too few to "
+                            "refine the ground model")
+    noise = float(np.median(np.maximum(sig[use], 1e-3)))
+    tau = math.sqrt(max(robust_scale(sm.d[use]) ** 2 - noise**2, 0.0))
+    cfg = dataclasses.replace(tcfg, smooth_mm=smooth_mm, cell_mm=smooth_mm / 4.0)
+    g, _, _ = fit_height_field(sm.xy, sm.z, sig, use, cfg, max(tau, noise),
+                               start=sm.g)
+    return g
+
+
+def _joint(sm: _Smooth, rip, sig, ground, xy, tcfg: TerrainConfig, smooth: float):
+    """The smooth surface and the ripples' harmonics fitted together (robust, the ripples'
+    geometry fixed; the first weights about the smooth ground plus ``rip``): (the model with
+    the ripples, the harmonics refitted)."""
     cfg = dataclasses.replace(tcfg, smooth_mm=smooth, cell_mm=smooth / 4.0,
                               rounds=min(tcfg.rounds, JOINT_ROUNDS))
-    use = ground & np.isfinite(z) & np.isfinite(sig)
+    use = ground & np.isfinite(sm.z) & np.isfinite(sig)
     noise = float(np.median(sig[use]))
-    B = rip.basis(xy)
-    start = d_plain + z + B @ rip.coef
-    tau0 = max(math.sqrt(max(robust_scale((z - start)[use]) ** 2 - noise**2, 0.0)), noise)
+    # the harmonics where the fit reads them (its points are among ``use``)
+    B = np.zeros((len(sm.z), 2 * (len(rip.coef) // 2)))
+    B[use] = rip.basis(xy[use])
+    start = sm.d + sm.z + B @ rip.coef
+    tau0 = max(math.sqrt(max(robust_scale((sm.z - start)[use]) ** 2 - noise**2, 0.0)), noise)
     coef: list = []
-    g, _, _ = fit_height_field(xy, z, sig, use, cfg, tau0, basis=B, coef_out=coef,
+    g, _, _ = fit_height_field(xy, sm.z, sig, use, cfg, tau0, basis=B, coef_out=coef,
                                start=start)
     rip = dataclasses.replace(rip, coef=np.asarray(coef))
-    return dataclasses.replace(plain, grid=g, ripples=rip)
+    return dataclasses.replace(sm.plain, grid=g, ripples=rip)
 
 
 def _gain(rip) -> float:
@@ -66,71 +135,97 @@ def _gain(rip) -> float:
     return st["residual_after_mm"] / max(st["residual_before_mm"], 1e-9)
 
 
+def _judge(sm: _Smooth, model, use, sig, xy):
+    """The ground's residual without and with the field on the points that can see it:
+    (s_plain, s_with, s_own, the points' noise, the points, their depth below ``model``)."""
+    amp = model.ripples.amplitude_mm
+    # judged where the field can be seen: the points whose sigma is at most a third of
+    # its amplitude (far out, on a view to the horizon, the matcher's noise is larger than
+    # the ripples)
+    vis = use & (sig <= amp / VISIBLE)
+    on = vis if vis.sum() >= MIN_VISIBLE else use
+    d1 = -sm.z[on] + (model.grid(sm.xy[on]) + model.ripples(sm.xy[on]))
+    s_plain, s1 = robust_scale(sm.d[on]), robust_scale(d1)
+    # the joint fit's smooth surface alone (reported: ripples longer than the smooth
+    # ground's smoothing are followed by the smooth ground in part, without the field as
+    # well, so that the field lowers the ground's residual little)
+    s_own = robust_scale(d1 - model.ripples(xy[on]))
+    return s_plain, s1, s_own, float(np.median(sig[on])), on, on is vis
+
+
 def with_ripples(base, P, sig, ground, use, xy, rcfg: RippleFitConfig,
                  tcfg: TerrainConfig, rounds: int = 2):
     """The smooth ground ``base`` with the ripples' field: its geometry from the height
     above the smooth ground or above a smoother one (the smooth surface follows long
     ripples in part), the smooth surface and the harmonics then fitted together, the
     geometry refined on the height above that surface (``rounds`` times); (model, report).
-    """
+    ``xy``: the points' in-plane coordinates over ``base``'s plane."""
+    model, rep, _, _ = _with_ripples(_smooth(base, P), base, sig, ground, use, xy, rcfg,
+                                     tcfg, rounds)
+    return model, rep
+
+
+def _with_ripples(sm: _Smooth, base, sig, ground, use, xy, rcfg: RippleFitConfig,
+                  tcfg: TerrainConfig, rounds: int = 2, above=(None, SMOOTHER)):
+    """:func:`with_ripples` on the smooth ground's figures ``sm``, the geometry searched
+    above the grounds ``above`` (None: the smooth one; a factor: that many times smoother):
+    (model, report, the depth below the model at every point when the field is used, the
+    ground the field was found above)."""
     noise = float(np.median(sig[use])) if use.any() else 0.0
     smooth = (base.grid.smooth_mm if base.grid is not None and base.grid.smooth_mm
               else tcfg.smooth_mm)
-    plain = dataclasses.replace(base, ripples=None)
-    d_plain = plain.depth_mm(P)
-    best, rep = None, {"used": False}
-    for sm in (None, SMOOTHER * smooth):
-        d_ref = d_plain if sm is None else refine_terrain(
-            plain, P, sig, ground, tcfg, smooth_mm=sm, stat="ripples").depth_mm(P)
+    can = use & sm.fin  # the points fit_ripples may read
+    best, rep, won = None, {"used": False}, None
+    for k in above:
+        grid = None if k is None else _smoother(sm, sig, ground, tcfg, k * smooth)
         # the geometry on an even subset (a few thousand points: the periodogram's peak
         # and the crests' shift are set long before); the harmonics on all, in _joint
-        rip, r = fit_ripples(xy, -d_ref, use, noise,
-                             dataclasses.replace(rcfg, max_points=rcfg.search_points),
-                             gate=False, sigma=sig)
+        rip, r = _fit_on(sm, xy, grid, _even(can, rcfg.search_points), sig, noise,
+                         dataclasses.replace(rcfg, max_points=rcfg.search_points))
         # the one that explains more of its own ground's residual (above the smoother
         # ground a wave of metre-scale relief can be larger than short ripples)
         if rip is not None and (best is None or _gain(rip) < _gain(best)):
-            best, rep = rip, r
+            best, rep, won = rip, r, k
     if best is None:
-        return base, rep
-    rip = best
+        return base, rep, None, None
+    rip, sub = best, None
     for i in range(rounds):
-        model = _joint(plain, rip, P, sig, ground, xy, tcfg, smooth, d_plain)
+        model = _joint(sm, rip, sig, ground, xy, tcfg, smooth)
         if i == rounds - 1:
             break
-        height = -dataclasses.replace(model, ripples=None).depth_mm(P)
-        got, _ = fit_ripples(xy, height, use, noise, rcfg, init=model.ripples, gate=False,
-                             sigma=sig)
+        if i == 0 and rounds > 1:
+            # a field clearly short of the gain rule is let go before its refinement
+            s_plain, s1, _, _, _, _ = _judge(sm, model, use, sig, xy)
+            if s1 > (rcfg.min_gain + EARLY_MARGIN) * s_plain:
+                rep = {**rep, "residual_smooth_mm": round(s_plain, 4),
+                       "residual_with_ripples_mm": round(s1, 4), "used": False,
+                       "reason": f"the field ({model.ripples.amplitude_mm:.2f} mm at "
+                       f"{model.ripples.wavelength_mm:.0f} mm) lowers the ground's residual "
+                       f"{s_plain:.2f} -> {s1:.2f} mm only (after its first joint fit)"}
+                return base, rep, None, won
+        if sub is None:
+            sub = _even(can, rcfg.max_points)
+        got, _ = _fit_on(sm, xy, model.grid, sub, sig, noise, rcfg, init=model.ripples)
         rip = got if got is not None else model.ripples
     amp = model.ripples.amplitude_mm
-    d1 = model.depth_mm(P)
-    # judged where the field can be seen: the points whose sigma is at most a third of
-    # its amplitude (far out, on a view to the horizon, the matcher's noise is larger than
-    # the ripples)
-    vis = use & (sig <= amp / VISIBLE)
-    on = vis if vis.sum() >= MIN_VISIBLE else use
-    s_plain, s1 = robust_scale(d_plain[on]), robust_scale(d1[on])
-    # the joint fit's smooth surface alone (reported: ripples longer than the smooth
-    # ground's smoothing are followed by the smooth ground in part, without the field as
-    # well, so that the field lowers the ground's residual little)
-    s_own = robust_scale(d1[on] - model.ripples(xy[on]))
-    noise_on = float(np.median(sig[on]))
+    s_plain, s1, s_own, noise_on, on, is_vis = _judge(sm, model, use, sig, xy)
     rep = {**rep, "residual_smooth_mm": round(s_plain, 4),
            "residual_with_ripples_mm": round(s1, 4),
            "residual_own_smooth_mm": round(s_own, 4),
            "judged_on": (f"{int(on.sum())} points with sigma <= amplitude / {VISIBLE:g}"
-                         if on is vis else f"all {int(on.sum())} points")}
+                         if is_vis else f"all {int(on.sum())} points")}
     what = (f"the field ({amp:.2f} mm at {model.ripples.wavelength_mm:.0f} mm)")
     if s1 > rcfg.min_gain * s_plain:
         rep.update(used=False, reason=f"{what} lowers the ground's residual {s_plain:.2f} -> "
                    f"{s1:.2f} mm only ({rep['judged_on']})")
-        return base, rep
+        return base, rep, None, won
     rep["judged_by"] = "the ground's residual"
     if amp < max(rcfg.min_amplitude_mm, rcfg.min_amplitude_noise * noise_on):
         rep.update(used=False, reason=f"{what} is within the noise ({noise_on:.2f} mm)")
-        return base, rep
+        return base, rep, None, won
     rep["used"] = True
-    return model, rep
+    d1 = -sm.z + (model.grid(sm.xy) + model.ripples(sm.xy))  # = model.depth_mm(P)
+    return model, rep, d1, won
 
 
 def ripple_ground(base, P, sig, xy, ground, seen, ys, xs, det, detect, leave_out,
@@ -157,16 +252,19 @@ def ripple_ground(base, P, sig, xy, ground, seen, ys, xs, det, detect, leave_out
         report dict).
     """
     model, rep = base, {"used": False}
+    sm, above = _smooth(base, P), (None, SMOOTHER)
     for _ in range(2):
         found = leave_out(det["cands"])[ys, xs]
         use = seen & ~found
-        # (the second round searches the geometry again: kept from the first, whose ground
-        # still held the ruts found only below ground plus ripples, a pothole pulled it off)
-        got, rep = with_ripples(base, P, sig, ground & ~found, use, xy, rcfg, tcfg)
+        # the second round searches the geometry again (kept from the first, whose ground
+        # still held the ruts found only below ground plus ripples, a pothole pulled it
+        # off), but only above the ground whose field the first round chose
+        got, rep, d1, won = _with_ripples(sm, base, sig, ground & ~found, use, xy, rcfg,
+                                          tcfg, above=above)
         if got.ripples is None:
             break
-        model = got
-        det = detect(model.depth_mm(P), inl & ~found)
+        model, above = got, (won,)
+        det = detect(d1, inl & ~found)
     rep = dict(rep)
     if model.ripples is not None:
         rep = {**model.ripples.as_dict(), **rep}
