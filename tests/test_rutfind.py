@@ -189,7 +189,7 @@ def _smeared_pothole(floor_mm: float, near_row: int = 35, half: int = 6):
 
 @pytest.mark.parametrize("flip", [False, True])
 def test_near_edge_moves_to_the_smeared_steps_half_height(flip):
-    from lunarviz.rutfinding.geometry import _near_edge_to_step
+    from lunarviz.rutfinding.edges import near_edge_to_step
 
     true, meas, Z = _smeared_pothole(40.0)
     mask = np.isfinite(meas) & (meas > 1.0) | (np.isnan(meas) & (true > 0))
@@ -197,7 +197,7 @@ def test_near_edge_moves_to_the_smeared_steps_half_height(flip):
     # the smear reaches 6 rows onto the ground in front of the rim
     assert mask[:, 10].nonzero()[0].max() == 35 + 5
     m, d, z = (mask[::-1], meas[::-1], Z[::-1]) if flip else (mask, meas, Z)
-    out = _near_edge_to_step(m, d, z, 0.5, reach=12)  # flip: upside down, near side above
+    out = near_edge_to_step(m, d, z, 0.5, reach=12)  # flip: upside down, near side above
     if flip:
         out = out[::-1]
     rows = [out[:, c].nonzero()[0].max() for c in range(8, 22)]
@@ -208,12 +208,12 @@ def test_near_edge_moves_to_the_smeared_steps_half_height(flip):
 
 
 def test_near_edge_leaves_a_shallow_rut_alone():
-    from lunarviz.rutfinding.geometry import _near_edge_to_step
+    from lunarviz.rutfinding.edges import near_edge_to_step
 
     # 1.6 mm floor, 1 mm threshold: half the floor is below the threshold, nothing to move
     true, meas, Z = _smeared_pothole(1.6)
     mask = np.isfinite(meas) & (meas > 1.0)
-    out = _near_edge_to_step(mask, meas, Z, 0.5, reach=12)
+    out = near_edge_to_step(mask, meas, Z, 0.5, reach=12)
     assert np.array_equal(out, mask)
 
 

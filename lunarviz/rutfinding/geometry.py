@@ -1,14 +1,13 @@
 """Geometry-first rut finding: ruts are where the surface lies below the ground.
 
-The image cue (the paper's Fig. 4 chain, :mod:`lunarviz.rutfinding.image`) finds a rut where it is darker,
-or between a shadowed and a lit wall; on a rover's images (sky in view, a high sun, real
-asphalt) it lands on the sky or a random patch. Geometry does not care about light:
+The image cue (the paper's Fig. 4 chain, :mod:`lunarviz.rutfinding.image`) finds a rut where
+it is darker, or between a shadowed and a lit wall; on a rover's images (sky in view, a high
+sun, real asphalt) it lands on the sky or a random patch. Geometry does not care about light:
 
-1. **Coarse pass** over the whole usable surface (:mod:`lunarviz.rutfinding.surface`): the rectified
-   pair downscaled so its longer side is ``work_px`` (~1/4 of a 5 MP frame), SGBM within the
-   disparity range the rig can produce, then the slanted-window refinement with a small
-   window (:func:`lunarviz.stereo.dense.dense_match`). At 648 x 486 px this takes ~0.2 s and gives
-   ~1 mm of depth noise at 2 m on the demo's regolith.
+1. **Coarse pass** over the whole usable surface (:mod:`lunarviz.rutfinding.surface`): the
+   rectified pair downscaled so its longer side is ``work_px`` (~1/4 of a 5 MP frame), SGBM
+   within the disparity range the rig can produce, then the slanted-window refinement with a
+   small window (:func:`lunarviz.stereo.dense.dense_match`).
 2. **Ground model**, fitted once for the run (:func:`lunarviz.ground.terrain.fit_terrain`):
    the reference plane (RANSAC through the coarse points within ``max_range_mm``, refitted
    weighted by 1/sigma^2, :func:`lunarviz.ground.plane.reference_plane`: unweighted, the far
@@ -72,7 +71,7 @@ from ..ground.terrain import (GROUND_MODELS, TerrainConfig, TerrainModel, fit_te
                               refine_terrain)
 from ..ground.ripples import RippleFitConfig
 from .dropped import below_noise_records
-from .edges import floor_edge, near_edge_to_step as _near_edge_to_step
+from .edges import floor_edge, near_edge_to_step
 from .lines import track_corridors
 from .ripples import ripple_ground
 from .surface import SurfaceConfig, SurfaceMask, usable_surface
@@ -726,9 +725,9 @@ def refine_ruts(xy: np.ndarray, depth_mm: np.ndarray, z_mm: np.ndarray, ground: 
     if cfg.near_edge_step > 0:
         # a deep rut's near wall, hidden from the camera: the edge to the smeared step's
         # half height (where the floor is >= near_edge_min_depth thresholds deep)
-        mask = _near_edge_to_step(mask, Ds, Zs, cfg.near_edge_step,
-                                  max(1, round(cfg.near_edge_reach_px / st)),
-                                  cfg.near_edge_min_depth * thr)
+        mask = near_edge_to_step(mask, Ds, Zs, cfg.near_edge_step,
+                                 max(1, round(cfg.near_edge_reach_px / st)),
+                                 cfg.near_edge_min_depth * thr)
     if not seed.any():
         return np.zeros(len(xy), np.int32), np.zeros_like(labels_r)
     _, (iy, ix) = distance_transform_edt(~seed, return_indices=True)
