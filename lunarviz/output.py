@@ -244,7 +244,7 @@ def ruts_json(rec, profiles: list | None = None, slips: dict | None = None,
     coarse ruts the fine pass dropped and the tracks within the matcher's noise ("dropped",
     kind "dropped": outline, area, reason; :mod:`lunarviz.rutfinding.dropped`); the
     rocks the finder found ("rocks", kind "rock": outline in the left image and on the ground,
-    height, area; :class:`lunarviz.ground.terrain.Rock`); with
+    height, area; :class:`lunarviz.ground.rocks.Rock`); with
     a rover frame (report.json's ``rover_frame``, :func:`lunarviz.rover_frame.rover_figures`)
     each rut's ``centreline_rover_mm`` and the ground, camera and heights in that frame; with
     ``slips`` (:func:`lunarviz.terramechanics.slip.rut_slips`) each track's slip, its sigma,

@@ -5,50 +5,49 @@ ground is one plane; on real terrain (a slope, metre-scale undulation, a cambere
 between rocks) it is not, and the residual about one plane is the terrain's relief, not the
 matcher's noise. This module fits the ground model every stage uses:
 
-* ``plane``: the reference plane (:func:`lunarviz.ground.plane.reference_plane`, then
-  refitted through the ground the surface below found when it is off it);
+* ``plane``: the reference plane (:func:`lunarviz.ground.plane.reference_plane`, then refitted
+  through the ground the surface below found when it is off it);
 * ``quadratic``: a robust quadratic height field over the plane (a cambered road, a bowl);
-* ``surface``: a smooth height field over the plane on a regular grid of nodes, bilinear
-  between them, regularised by its second differences (a thin-plate penalty on the grid) so
-  that relief of wavelength ``smooth_mm`` is followed at half its amplitude, longer relief in
-  full and shorter relief not at all (the smoothing spline's transfer 1 / (1 + (lambda/rho)
-  k^4), ``lambda / rho = (smooth_mm / 2 pi)^4``);
-* ``auto``: the plane when the ground's residual about it is within ``auto_noise_factor``
-  times the matcher's noise (or the surface does not lower it to ``auto_gain`` of it: rough,
-  not curved ground), else the surface; the choice and why are reported.
+* ``surface``: a smooth height field over the plane on a regular grid of nodes, bilinear between
+  them, regularised by its second differences (a thin-plate penalty on the grid) so that relief
+  of wavelength ``smooth_mm`` is followed at half its amplitude, longer relief in full and
+  shorter relief not at all (the smoothing spline's transfer 1 / (1 + (lambda/rho) k^4),
+  ``lambda / rho = (smooth_mm / 2 pi)^4``);
+* ``auto``: the plane when the ground's residual about it is within ``auto_noise_factor`` times
+  the matcher's noise (or the surface does not lower it to ``auto_gain`` of it: rough, not
+  curved ground), else the surface; the choice and why are reported.
 
 The fit (:func:`fit_terrain`), on the coarse pass's points and their image grid:
 
 1. the ground's first guess, :func:`lunarviz.ground.rocks.envelope` (a grey opening of the
-   rasterised heights: protrusions narrower than ``open_mm`` go), the plane tilted to the
-   ground near it until it stays put (a flat disc opens a slope with a bias at the edge);
-2. the rocks: what stands above the envelope (:func:`lunarviz.ground.rocks.rock_labels`),
-   so that the surface never climbs them even where they cover most of a close view (the
-   matcher smooths a rock's edge into a flank);
-3. the surface over the rest, annealed from the plane: iteratively reweighted least squares
-   with Tukey's biweight on the residual over each point's scale ``sqrt(sigma_i^2 +
-   tau^2)``, ``sigma_i`` the matcher's own depth sigma of the point (``Z^2 sigma_d / (f B)``
-   along the normal, :mod:`lunarviz.stereo.triangulate`), ``tau`` the ground's roughness at
-   scales the model does not follow (from the points near the fit, coming down from the
-   relief's scale by at most ``ANNEAL`` a round): points far below (ruts, holes) or above
-   (rocks) do not pull it;
-4. the rocks again with the ground's own roughness; a rock stands clear of the surface
-   fitted without it, and steeply (a crest of rolling ground the opening cut does neither:
-   it returns to the ground); the ``model`` is then chosen.
+   rasterised heights: protrusions narrower than ``open_mm`` go), the plane tilted to the ground
+   near it until it stays put (a flat disc opens a slope with a bias at the edge);
+2. the rocks: what stands above the envelope (:func:`lunarviz.ground.rocks.rock_labels`), so
+   that the surface never climbs them even where they cover most of a close view (the matcher
+   smooths a rock's edge into a flank);
+3. the surface over the rest, annealed from the plane: iteratively reweighted least squares with
+   Tukey's biweight on the residual over each point's scale ``sqrt(sigma_i^2 + tau^2)``,
+   ``sigma_i`` the matcher's own depth sigma of the point (``Z^2 sigma_d / (f B)`` along the
+   normal, :mod:`lunarviz.stereo.triangulate`), ``tau`` the ground's roughness at scales the
+   model does not follow (from the points near the fit, coming down from the relief's scale by
+   at most ``ANNEAL`` a round): points far below (ruts, holes) or above (rocks) do not pull it;
+4. the rocks again with the ground's own roughness; a rock stands clear of the surface fitted
+   without it, and steeply (a crest of rolling ground the opening cut does neither: it returns
+   to the ground); the ``model`` is then chosen.
 
-The noise is never taken from the relief: the residual of the ground about the model is
-reported against the matcher's sigma, and the relief on its own (roughness, slope,
-undulation of the surface about the plane).
+The noise is never taken from the relief: the residual of the ground about the model is reported
+against the matcher's sigma, and the relief on its own (roughness, slope, undulation of the
+surface about the plane).
 
-:func:`refine_terrain` refits the same model with the fine dense pass's ground points beside
-the ruts (the finder's model is the prior where they do not reach): one ground per run, the
+:func:`refine_terrain` refits the same model with the fine dense pass's ground points beside the
+ruts (the finder's model is the prior where they do not reach): one ground per run, the
 finding's and the reported depths' alike.
 
-Depth is taken along the reference plane's normal: below a surface sloping by ``a`` against
-the plane this over-reads a depth by 1 / cos(a) - 1 (1.5 % at 10 deg).
+Depth is taken along the reference plane's normal: below a surface sloping by ``a`` against the
+plane this over-reads a depth by 1 / cos(a) - 1 (1.5 % at 10 deg).
 
-Libraries: numpy, scipy.sparse (the penalised least squares). Written here (no library
-does it): the robust penalised height field and its annealing, the model choice.
+Libraries: numpy, scipy.sparse (the penalised least squares). Written here (no library does it):
+the robust penalised height field and its annealing, the model choice.
 """
 
 from __future__ import annotations
@@ -60,8 +59,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import GeometryError
-from .plane import Plane, mad as _mad, reference_plane, weighted_plane
-from .rocks import ImageGrid, Rock, envelope, rock_labels as find_rocks, rock_records
+from .plane import Plane, mad as _mad, weighted_plane
+from .rocks import ImageGrid, envelope, rock_labels as find_rocks, rock_records
 
 GROUND_MODELS = ("plane", "quadratic", "surface", "auto")
 TUKEY_C = 4.685  # Tukey's biweight constant for 95 % efficiency at the Gaussian
@@ -454,7 +453,7 @@ def _solve_grid(A, R, z, w, smooth_mm, prior=None, prior_w=0.0, n_extra=0):
     ``n_extra`` columns of ``A`` (a basis beside the nodes: the ripples' harmonics) are not
     penalised. M is positive definite: SuperLU's symmetric mode (no pivoting) factorises it."""
     import scipy.sparse as sp
-    from scipy.sparse.linalg import splu
+    from scipy.sparse.linalg import splu, spsolve
 
     n_nodes = A.shape[1]
     if n_extra:
@@ -474,8 +473,11 @@ def _solve_grid(A, R, z, w, smooth_mm, prior=None, prior_w=0.0, n_extra=0):
             pw = np.concatenate([pw, np.zeros(n_extra)])
         M = M + sp.diags(pw * w_node)
         b = b + pw * w_node * np.concatenate([prior.ravel(), np.zeros(n_extra)])
-    return np.asarray(splu(M.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                           options={"SymmetricMode": True}).solve(np.asarray(b, np.float64)))
+    try:
+        return np.asarray(splu(M.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                               options={"SymmetricMode": True}).solve(np.asarray(b, float)))
+    except RuntimeError:  # exactly singular (degenerate data): the general solver's answer
+        return np.asarray(spsolve(M.tocsc(), b))
 
 
 def fit_height_field(xy: np.ndarray, z: np.ndarray, sigma: np.ndarray, use: np.ndarray,
@@ -893,7 +895,6 @@ def refine_terrain(model: TerrainModel, points_mm: np.ndarray, sigma_mm: np.ndar
     return new
 
 
-__all__ = ["GROUND_MODELS", "HeightGrid", "TerrainConfig", "TerrainFit",
-           "TerrainModel", "fit_height_field", "fit_quadratic", "fit_terrain",
-           "ground_inliers", "quadratic_terms", "refine_terrain", "robust_plane",
-           "robust_scale"]
+__all__ = ["GROUND_MODELS", "HeightGrid", "TerrainConfig", "TerrainFit", "TerrainModel",
+           "fit_height_field", "fit_quadratic", "fit_terrain", "ground_inliers",
+           "quadratic_terms", "refine_terrain", "robust_plane", "robust_scale"]

@@ -247,7 +247,7 @@ class RutFinding:
         coarse_disparity: (m,) their disparities (full-resolution px).
         terrain: the ground model (:class:`lunarviz.ground.terrain.TerrainModel`), fitted
             once here; the reconstruction refines it with the fine points.
-        rocks: the :class:`lunarviz.ground.terrain.Rock` records.
+        rocks: the :class:`lunarviz.ground.rocks.Rock` records.
         rock_labels: (h_r, w_r) int32 rock id per rectified pixel (0: none).
         coarse_sigma_d: (m,) the coarse matches' disparity sigma (full-resolution px, the
             matcher's own: :func:`lunarviz.stereo.dense.disparity_sigma_px`).
