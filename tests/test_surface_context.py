@@ -203,6 +203,7 @@ def test_context_toggle_and_save_view_in_the_browser(reconstructed_demo, tmp_pat
         connect,
         free_port,
         require_chromium,
+        wait_drawn,
         wait_for,
         wait_rendered,
     )
@@ -222,6 +223,9 @@ def test_context_toggle_and_save_view_in_the_browser(reconstructed_demo, tmp_pat
             # the canvas at half resolution (a quarter of the pixels to draw): the coverage
             # compared below is counted in the screenshots' CSS pixels, as before
             view = connect(app, page, set(), dpr=0.5)
+            # the tab's scene is built after its connection: on a busy machine a screenshot
+            # taken at once shows none of it (and the view has no context layer yet)
+            wait_drawn(page, view)
             with_ctx = wait_rendered(page)
             layer = view.context
             assert layer.points is not None
