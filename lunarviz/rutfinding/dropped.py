@@ -62,18 +62,24 @@ def dropped_records(ruts, labels_r: np.ndarray, xy: np.ndarray, counts: np.ndarr
         else:
             text = (f"{int(inside[r.id])} fine points inside it, {int(counts[r.id])} below "
                     f"the rut threshold (need {min_points}): no rut at the fine pass's noise")
-        out.append({"id": len(out) + 1, "kind": "dropped", "was": r.kind,
-                    "coarse_id": int(r.id), "reason": why, "text": text,
-                    "area_mm2": round(float(r.area_mm2), 1),
-                    "length_mm": round(float(r.length_mm), 1),
-                    "width_mm": round(float(r.width_mm), 1),
-                    "depth_mm_coarse": {k: round(float(v), 3) for k, v in r.depth_mm.items()},
-                    "n_px_coarse": int(r.n_px), "fine_points_confirming": int(counts[r.id]),
-                    "fine_points_inside": int(inside[r.id]),
-                    "fine_matched_share": round(share, 3),
-                    "outline_uv": [np.round(np.asarray(p, float), 1).tolist()
-                                   for p in r.outline_uv]})
+        out.append(_record(len(out) + 1, r.kind, int(r.id), why, text, r.area_mm2,
+                           r.length_mm, r.width_mm, r.depth_mm, r.n_px, r.outline_uv,
+                           fine_points_confirming=int(counts[r.id]),
+                           fine_points_inside=int(inside[r.id]),
+                           fine_matched_share=round(share, 3)))
     return out
+
+
+def _record(i, was, coarse_id, reason, text, area, length, width, depth, n_px, outline,
+            **extra) -> dict:
+    """One dropped record: the fields every reason has, then ``extra`` (the reason's own
+    figures), then the outline."""
+    return {"id": i, "kind": "dropped", "was": was, "coarse_id": coarse_id, "reason": reason,
+            "text": text, "area_mm2": round(float(area), 1),
+            "length_mm": round(float(length), 1), "width_mm": round(float(width), 1),
+            "depth_mm_coarse": {k: round(float(v), 3) for k, v in depth.items()},
+            "n_px_coarse": int(n_px), **extra,
+            "outline_uv": [np.round(np.asarray(p, float), 1).tolist() for p in outline]}
 
 
 def below_noise_records(tracks: list[dict], min_snr: float) -> list[dict]:
@@ -97,19 +103,13 @@ def below_noise_records(tracks: list[dict], min_snr: float) -> list[dict]:
     for c in tracks:
         d, ms = float(c["depth"]["median"]), float(c["msig"])
         snr = d / ms if ms > 0 else math.inf
-        out.append({"id": len(out) + 1, "kind": "dropped", "was": "track", "coarse_id": None,
-                    "reason": "below_noise",
-                    "text": (f"a track {d:.2f} mm deep (median) at {c['range_mm'] / 1000:.1f} m, "
-                             f"{snr:.1f} x the matcher's depth sigma {ms:.2f} mm there (need "
-                             f"{min_snr:g} x): within the noise, not reported"),
-                    "area_mm2": round(float(c["area"]), 1),
-                    "length_mm": round(float(c["length"]), 1),
-                    "width_mm": round(float(c["width"]), 1),
-                    "depth_mm_coarse": {k: round(float(v), 3) for k, v in c["depth"].items()},
-                    "n_px_coarse": int(c["n_px"]), "matcher_sigma_mm": round(ms, 3),
-                    "depth_over_sigma": round(snr, 2), "range_mm": round(float(c["range_mm"]), 1),
-                    "outline_uv": [np.round(np.asarray(p, float), 1).tolist()
-                                   for p in c["outline_uv"]]})
+        text = (f"a track {d:.2f} mm deep (median) at {c['range_mm'] / 1000:.1f} m, "
+                f"{snr:.1f} x the matcher's depth sigma {ms:.2f} mm there (need "
+                f"{min_snr:g} x): within the noise, not reported")
+        out.append(_record(len(out) + 1, "track", None, "below_noise", text, c["area"],
+                           c["length"], c["width"], c["depth"], c["n_px"], c["outline_uv"],
+                           matcher_sigma_mm=round(ms, 3), depth_over_sigma=round(snr, 2),
+                           range_mm=round(float(c["range_mm"]), 1)))
     return out
 
 
