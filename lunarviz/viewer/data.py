@@ -352,7 +352,8 @@ def verdict_of(rep: dict | None) -> dict | None:
     return {"verdict": status, "verdict_reasons": [str(r) for r in reasons], "checks": checks}
 
 
-def _float(v) -> float:
+def as_float(v) -> float:
+    """``v`` as a float, NaN when it is none (None, text, a list)."""
     try:
         return float(v)
     except (TypeError, ValueError):
@@ -407,14 +408,14 @@ def ruts_of(doc: dict | None, path: Path) -> tuple[tuple[RutRecord, ...], str | 
                 id=int(r["id"]), kind=str(r.get("kind", "track")),
                 outline_uv=_polygons(r.get("outline_uv")),
                 centreline_mm=_array(r.get("centreline_mm"), 3),
-                width_mm=_float(r.get("width_mm")), length_mm=_float(r.get("length_mm")),
-                area_mm2=_float(r.get("area_mm2")),
-                depth_median_mm=_float(depth.get("median")),
-                depth_p95_mm=_float(depth.get("p95")), depth_max_mm=_float(depth.get("max")),
+                width_mm=as_float(r.get("width_mm")), length_mm=as_float(r.get("length_mm")),
+                area_mm2=as_float(r.get("area_mm2")),
+                depth_median_mm=as_float(depth.get("median")),
+                depth_p95_mm=as_float(depth.get("p95")), depth_max_mm=as_float(depth.get("max")),
                 n_points=int(r.get("n_points") or 0),
                 pair=int(r["pair"]) if r.get("pair") is not None else None,
-                **_rut_state(r.get("state")), **_rut_k_eq(r), slip=_float(r.get("slip")),
-                slip_sigma=_float(r.get("slip_sigma")),
+                **_rut_state(r.get("state")), **_rut_k_eq(r), slip=as_float(r.get("slip")),
+                slip_sigma=as_float(r.get("slip_sigma")),
                 slip_reason=str(r.get("slip_reason") or "")))
         except (AttributeError, KeyError, TypeError, ValueError) as e:
             raise SessionError(f"{path}: ruts[{k}] is malformed ({type(e).__name__}: {e})") \
@@ -439,7 +440,7 @@ def _rut_state(st) -> dict:
     """RutRecord's state fields from ruts.json's "state" (absent in older files)."""
     if not isinstance(st, dict) or not st.get("most_probable"):
         return {}
-    return {"state": str(st["most_probable"]), "state_probability": _float(st.get("probability"))}
+    return {"state": str(st["most_probable"]), "state_probability": as_float(st.get("probability"))}
 
 
 def _rut_k_eq(r: dict) -> dict:
@@ -450,7 +451,7 @@ def _rut_k_eq(r: dict) -> dict:
     best = str(first.get("soil") or r.get("k_eq_n_from") or "")
     if best and first.get("verified") is False:  # the catalogue's set is a stand-in
         best += ", a stand-in Bekker set"
-    return {"k_eq": _float(r["k_eq"]), "k_eq_n": _float(r.get("k_eq_n")), "k_eq_soil": best}
+    return {"k_eq": as_float(r["k_eq"]), "k_eq_n": as_float(r.get("k_eq_n")), "k_eq_soil": best}
 
 
 def _thumbnail(path: Path | None, width: int = 320) -> np.ndarray | None:

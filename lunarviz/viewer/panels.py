@@ -15,7 +15,7 @@ import html
 import numpy as np
 
 from ..verdict import DOUBTFUL, FAILED, OK, VERDICT_COLOURS
-from .data import RutRecord, ViewerData
+from .data import RutRecord, ViewerData, as_float
 
 # (background, text) colours of the banner per verdict: the verdict's own colour, and a text
 # colour readable on it
@@ -86,24 +86,17 @@ SET_ASIDE_SHOWN = 8
 def _set_aside_line(d: dict) -> str:
     kind, i = str(d.get("kind", "")), d.get("id", "?")
     if kind == "rock":
-        return (f"rock {i}: {_mm(_num(d.get('height_mm')), 0)} mm high, "
-                f"{_mm(_num(d.get('area_mm2')) / 100.0, 0)} cm², "
-                f"{_mm(_num(d.get('extent_mm')), 0)} mm across (not ground, not a rut)")
+        return (f"rock {i}: {_mm(as_float(d.get('height_mm')), 0)} mm high, "
+                f"{_mm(as_float(d.get('area_mm2')) / 100.0, 0)} cm², "
+                f"{_mm(as_float(d.get('extent_mm')), 0)} mm across (not ground, not a rut)")
     if kind == "unmeasured":
         where = ", in shadow" if d.get("shadowed") else ""
-        return (f"unmeasured {i}: {_mm(_num(d.get('area_mm2')) / 100.0, 0)} cm²{where}: no "
+        return (f"unmeasured {i}: {_mm(as_float(d.get('area_mm2')) / 100.0, 0)} cm²{where}: no "
                 "pass could match it, a rut may be there")
     if kind == "dropped":
         return (f"set aside {i} (a {d.get('was', 'rut')}, {d.get('reason', '?')}): "
                 f"{d.get('text', '')}")
     return f"{kind} {i}"
-
-
-def _num(v) -> float:
-    try:
-        return float(v)
-    except (TypeError, ValueError):
-        return float("nan")
 
 
 def set_aside_lines(records) -> list[str]:
