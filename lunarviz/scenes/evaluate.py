@@ -217,6 +217,27 @@ def rut_detection(pred_mask: np.ndarray, session_root: str | Path,
     pred = pred.astype(bool)
     rng_mm = np.sqrt(np.einsum("hwc,hwc->hw", P, P, dtype=np.float64))
     inr = np.isfinite(rng_mm) & (rng_mm <= max_range_mm)
+    out = mask_scores(pred, ids, inr, meta, min_required_px)
+    out["max_range_mm"] = float(max_range_mm)
+    return out
+
+
+def mask_scores(pred: np.ndarray, ids: np.ndarray, inr: np.ndarray, meta: list,
+                min_required_px: int = 50) -> dict:
+    """Score a predicted rut mask against per-pixel truth ids (the part of
+    :func:`rut_detection` that reads no files; :mod:`lunarviz.scenes.inject` uses it too).
+
+    Args:
+        pred: (H, W) bool predicted rut mask.
+        ids: (H, W) truth feature id per pixel (0: none).
+        inr: (H, W) bool, the pixels that count (both sides).
+        meta: the truth features: dicts with ``id``, ``kind``, ``source``, ``name``.
+        min_required_px: features with fewer counted pixels are not required.
+
+    Returns:
+        dict: as :func:`rut_detection` (without ``max_range_mm``).
+    """
+    pred = np.asarray(pred).astype(bool)
     truth = (ids > 0) & inr
     p = pred & inr
     tp = int((truth & p).sum())
@@ -228,7 +249,6 @@ def rut_detection(pred_mask: np.ndarray, session_root: str | Path,
         "precision": tp / n_p if n_p else nan,
         "recall": tp / n_t if n_t else nan,
         "true_px": n_t, "pred_px": n_p, "in_range_px": int(inr.sum()),
-        "max_range_mm": float(max_range_mm),
     }
     feats = []
     for f in meta:

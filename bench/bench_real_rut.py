@@ -1,0 +1,192 @@
+"""A rut pair carved into a real Mars 2020 pair (exact truth, the pair's own texture and noise).
+
+The unmodified pair is reconstructed as a user does (a session of the two .IMG); its cloud,
+smoothed into a height field above its ground plane, is the real surface. A rut pair (two
+tracks: floor of depth h, cosine walls) is carved into it and the RIGHT product re-synthesised
+(:mod:`lunarviz.scenes.inject`); the left product is unchanged. Each carved session is
+reconstructed with the default pipeline plus the rover prior, and scored against the truth in
+original left pixels: each track found (covered >= 0.5 by a reported rut's outline), phantoms,
+mask IoU / precision, point precision, the reported depth vs h, the verdict, and what ruts.json
+drops.
+
+The carving is checked first: h = 0 must give back the real right image exactly; and in the
+rut, the change of the matched disparity (carved minus real, the fine cloud's points at the
+same left pixels, reprojected into the right model) against the change the carving intended.
+
+    .venv/bin/python bench/bench_real_rut.py --data /work/shared/data/m20_stereo_pds_sol709_711
+        [--depths 2,3,5,10,20] [--pair mastcam63|navcam] [--min-track-length MM]
+        [--out bench/out/real_rut]
+
+Prints one row per depth and writes OUT.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shutil
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from lunarviz.output import read_output  # noqa: E402
+from lunarviz.reconstruct import reconstruct  # noqa: E402
+from lunarviz.scenes import inject as inj  # noqa: E402
+
+PAIRS = {
+    "mastcam63": ("ZL0_0711_0730060145_020RAD_N0332864ZCAM03552_0630LMA01.IMG",
+                  "ZR0_0711_0730060314_988RAD_N0332864ZCAM03552_0630LMA01.IMG"),
+    "navcam": ("NLMV0709_0729882743_168RAD_N0332841TRAV00262_0A02LLJ01.IMG",
+               "NRMV0709_0729882743_168RAD_N0332841TRAV00262_0A02LLJ01.IMG"),
+}
+
+
+def layout(pair: str, base, depth_mm: float) -> inj.RutPair:
+    """The rut pair for a view, in the real surface's ground frame (g1 along the left
+    camera's x, g2 away from it).
+
+    Mastcam-Z 63 mm (a ~0.5 x 0.5 m footprint at 2.7-3 m, two flat rocks and a raised block
+    in the middle that the product lists as a rock): a small lab rover, tracks across the
+    view (along g1) in the sand bands above and below the block, 350 mm apart, 80 mm
+    wheels, 300 mm long (the sand's extent). Navcam: Perseverance's wheels (~400 mm wide)
+    at the track width the finder's pairing allows, along the view."""
+    hf = inj.baseline_surface(base)
+    c = base.cloud
+    P = np.column_stack([c["x"], c["y"], c["z"]]).astype(float)
+    g1, g2, _ = hf.ground(P)
+    if pair == "mastcam63":
+        lo2, hi2 = np.percentile(g2, [1, 99])
+        lo1 = float(np.percentile(g1, 1))
+        return inj.RutPair(depth_mm=depth_mm, wheel_width_mm=80.0, track_width_mm=350.0,
+                           wall_mm=15.0, centre_mm=(lo1 + 150.0, 0.5 * (lo2 + hi2)),
+                           heading_deg=90.0, length_mm=300.0)
+    return inj.RutPair(depth_mm=depth_mm, wheel_width_mm=400.0, track_width_mm=2300.0,
+                       wall_mm=60.0, centre_mm=(float(np.median(g1)), float(np.median(g2))),
+                       heading_deg=0.0)
+
+
+def disparity_check(base, out, carving, pair) -> dict:
+    """The carved reconstruction's right-image x (its points reprojected into the right
+    model) minus the real one's, at the same left pixels on the rut floor, against the
+    carving's intended change."""
+    R, t = pair["to_models"]
+
+    def right_x(c):
+        P = np.column_stack([c["x"], c["y"], c["z"]]).astype(float)
+        return pair["right_model"].project((P @ R.T + t) / 1000.0)[:, 0]
+
+    def keyed(c):
+        return (np.round(np.asarray(c["u"], float)).astype(np.int64) * 100000
+                + np.round(np.asarray(c["v"], float)).astype(np.int64))
+
+    kb, ko = keyed(base.cloud), keyed(out.cloud)
+    common, ib, io = np.intersect1d(kb, ko, return_indices=True)
+    if not len(common):
+        return {}
+    u = np.asarray(out.cloud["u"], float)[io]
+    v = np.asarray(out.cloud["v"], float)[io]
+    H, W = carving.depth_mm.shape
+    ui = np.clip(np.round(u).astype(int), 0, W - 1)
+    vi = np.clip(np.round(v).astype(int), 0, H - 1)
+    h = float(np.nanmax(carving.depth_mm))
+    floor = np.nan_to_num(carving.depth_mm[vi, ui]) >= h - 1e-6
+    outside = np.nan_to_num(carving.depth_mm[vi, ui]) == 0
+    dx = right_x(out.cloud)[io] - right_x(base.cloud)[ib]
+    want = carving.disparity_change_px[vi, ui]
+    res = {"points_floor": int(floor.sum())}
+    if floor.any():
+        e = np.abs(dx[floor]) - want[floor]
+        res.update(intended_px=round(float(np.median(want[floor])), 3),
+                   measured_px=round(float(np.median(np.abs(dx[floor]))), 3),
+                   error_median_px=round(float(np.median(e)), 3),
+                   error_mad_px=round(float(np.median(np.abs(e - np.median(e)))), 3))
+    if outside.any():
+        res["outside_change_median_px"] = round(float(np.median(np.abs(dx[outside]))), 4)
+    return res
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--data", required=True, help="the m20_stereo_pds_sol709_711 folder")
+    ap.add_argument("--depths", default="2,3,5,10,20")
+    ap.add_argument("--pair", choices=sorted(PAIRS), default="mastcam63")
+    ap.add_argument("--min-track-length", type=float, default=None,
+                    help="[reconstruct.rutfind] min_track_length_mm in the carved sessions "
+                         "(default: the finder's)")
+    ap.add_argument("--extra", default="{}", help="further [reconstruct.rutfind] keys, JSON")
+    ap.add_argument("--out", default=str(REPO / "bench" / "out" / "real_rut"))
+    ap.add_argument("--keep", default=None, help="keep the sessions in this folder")
+    args = ap.parse_args(argv)
+    depths = [float(x) for x in args.depths.split(",") if x]
+    extra = json.loads(args.extra)
+    if args.min_track_length is not None:
+        extra["min_track_length_mm"] = args.min_track_length
+    work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="lv_realrut_"))
+    work.mkdir(parents=True, exist_ok=True)
+    rows = []
+    try:
+        base_dir = work / f"{args.pair}_real"
+        base_dir.mkdir(exist_ok=True)
+        names = PAIRS[args.pair]
+        for n in names:
+            shutil.copyfile(Path(args.data) / n, base_dir / n)
+        left, right = base_dir / names[0], base_dir / names[1]
+        t0 = time.perf_counter()
+        reconstruct(base_dir, write=True, force=True)
+        base_s = time.perf_counter() - t0
+        base = read_output(base_dir / "output")
+        pair = inj.load_pair(left, right)
+        # the carving's own check: h = 0 gives the real right image back
+        zero = inj.carve(pair["left_model"], pair["right_model"], pair["size"],
+                         pair["right_dn"], inj.baseline_surface(base),
+                         layout(args.pair, base, 0.0), pair["to_models"], pair["cfa"])
+        d0 = zero.right_dn.astype(np.int64) - pair["right_dn"].astype(np.int64)
+        check = {"h0_changed_px": int((d0 != 0).sum()), "h0_max_abs_dn": int(np.abs(d0).max())}
+        sys.stdout.write(f"real pair: verdict {base.report.get('verdict')}, "
+                         f"{len(base.ruts.get('ruts', []))} rut(s); h = 0 carve: "
+                         f"{check['h0_changed_px']} px changed\n")
+        for h in depths:
+            rut = layout(args.pair, base, h)
+            folder = work / f"{args.pair}_h{h:g}"
+            t0 = time.perf_counter()
+            c = inj.inject(base, left, right, rut, folder, extra=extra, pair=pair)
+            carve_s = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            reconstruct(folder, write=True, force=True)
+            rec_s = time.perf_counter() - t0
+            out = read_output(folder / "output")
+            s = inj.score(out, c)
+            s["disparity_check"] = disparity_check(base, out, c, pair)
+            s.update(carve_s=round(carve_s, 1), reconstruct_s=round(rec_s, 1),
+                     carve_info=c.info, rut=rut.__dict__)
+            rows.append(s)
+            tr = " ".join(f"T{t['id']}:{'found' if t['found'] else 'MISSED'}"
+                          f"({t['covered']:.2f},{t.get('depth_median_mm', math.nan)})"
+                          for t in s["tracks"])
+            sys.stdout.write(
+                f"h {h:5.1f} mm  {tr}  phantoms {len(s['phantoms'])}  IoU {s['iou']:.3f}  "
+                f"point precision {s.get('point_precision', math.nan):.3f}  floor err "
+                f"{(s.get('floor_depth_error_mm') or {}).get('median')}  verdict "
+                f"{s['verdict']}  dropped {len(s['dropped'])}  below_noise "
+                f"{len(s['below_noise'])}  disp {s['disparity_check']}\n")
+            sys.stdout.flush()
+    finally:
+        if not args.keep:
+            shutil.rmtree(work, ignore_errors=True)
+    doc = {"pair": args.pair, "extra": extra, "check": check, "baseline_s": round(base_s, 1),
+           "rows": rows}
+    out_path = Path(args.out).with_suffix(".json")
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    out_path.write_text(json.dumps(doc, indent=1, default=str))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
