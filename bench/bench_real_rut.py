@@ -10,10 +10,10 @@ mask IoU / precision, point precision, the reported depth vs h, the verdict, and
 drops.
 
 The carving is checked first: h = 0 must give back the real right image exactly; and in the
-rut, the change of the matched disparity (carved minus real, the fine cloud's points at the
-same left pixels, reprojected into the right model) against the change the carving intended.
+rut, what the matcher saw of it (:func:`carve_check`: the floor's drop below the real surface
+against h, and the change of the right image x against the one the carving intended).
 
-    .venv/bin/python bench/bench_real_rut.py --data /work/shared/data/m20_stereo_pds_sol709_711
+    .venv/bin/python bench/bench_real_rut.py --data DIR  # the full-size products' folder
         [--depths 2,3,5,10,20] [--pair mastcam63|navcam] [--min-track-length MM]
         [--out bench/out/real_rut]
 
@@ -48,6 +48,16 @@ PAIRS = {
 }
 
 
+def surface_of(pair: str, base) -> inj.HeightField:
+    """The real surface: the fine cloud (Mastcam-Z: it covers the view), or with the coarse
+    surface context within 8 m, on a 20 mm grid (Navcam: the fine cloud of a pair without a
+    rut covers only a patch of it)."""
+    if pair == "mastcam63":
+        return inj.baseline_surface(base)
+    return inj.baseline_surface(base, cell_mm=20.0, smooth_mm=60.0, context=True,
+                                max_range_mm=8000.0)
+
+
 def layout(pair: str, base, depth_mm: float) -> inj.RutPair:
     """The rut pair for a view, in the real surface's ground frame (g1 along the left
     camera's x, g2 away from it).
@@ -55,10 +65,10 @@ def layout(pair: str, base, depth_mm: float) -> inj.RutPair:
     Mastcam-Z 63 mm (a ~0.5 x 0.5 m footprint at 2.7-3 m, two flat rocks and a raised block
     in the middle that the product lists as a rock): a small lab rover, tracks across the
     view (along g1) in the sand bands above and below the block, 350 mm apart, 80 mm
-    wheels, 300 mm long (the sand's extent). Navcam: Perseverance's wheels (~400 mm wide)
-    at the track width the finder's pairing allows, along the view."""
-    hf = inj.baseline_surface(base)
-    c = base.cloud
+    wheels, 300 mm long (the sand's extent). Navcam: Perseverance's wheels (400 mm, the
+    rover preset's width) 2.3 m apart, along the view over the ground 3-6 m away."""
+    hf = surface_of(pair, base)
+    c = base.cloud if pair == "mastcam63" else base.surface
     P = np.column_stack([c["x"], c["y"], c["z"]]).astype(float)
     g1, g2, _ = hf.ground(P)
     if pair == "mastcam63":
@@ -67,49 +77,70 @@ def layout(pair: str, base, depth_mm: float) -> inj.RutPair:
         return inj.RutPair(depth_mm=depth_mm, wheel_width_mm=80.0, track_width_mm=350.0,
                            wall_mm=15.0, centre_mm=(lo1 + 150.0, 0.5 * (lo2 + hi2)),
                            heading_deg=90.0, length_mm=300.0)
+    # Navcam: Perseverance's wheels (lunarviz.terramechanics.rover's preset: 400 mm wide) and
+    # a track width of 2.3 m, along the view, over the ground 3-6 m away
+    rng = np.linalg.norm(P, axis=1)
+    mid = (rng >= 3000.0) & (rng <= 6000.0)
+    if mid.sum() < 100:
+        mid = np.isfinite(rng)
+    a2, b2 = np.percentile(g2[mid], [5, 95])
+    centre = (float(np.median(g1[mid])), float(0.5 * (a2 + b2)))
     return inj.RutPair(depth_mm=depth_mm, wheel_width_mm=400.0, track_width_mm=2300.0,
-                       wall_mm=60.0, centre_mm=(float(np.median(g1)), float(np.median(g2))),
-                       heading_deg=0.0)
+                       wall_mm=60.0, centre_mm=centre, heading_deg=0.0,
+                       length_mm=float(b2 - a2))
 
 
-def disparity_check(base, out, carving, pair) -> dict:
-    """The carved reconstruction's right-image x (its points reprojected into the right
-    model) minus the real one's, at the same left pixels on the rut floor, against the
-    carving's intended change."""
+def carve_check(base, out, carving, pair, hf=None) -> dict:
+    """What the matcher saw of the carving, from the carved reconstruction's points.
+
+    ``drop_mm``: their median height above the real surface (the baseline's height field)
+    on the truth floor minus the same beside the ruts (truth: -h); ``drop_vs_real_mm``: the
+    same less the unmodified pair's points' (the height field is smoothed). ``disparity``:
+    each point reprojected into the right model, minus the right image x of its left pixel's
+    ray on the real surface, on the floor minus beside the ruts, against the carving's
+    intended change of the right image x on the floor (its median; both in px)."""
+    hf = hf or inj.baseline_surface(base)
+    c = out.cloud
+    P = np.column_stack([c["x"], c["y"], c["z"]]).astype(float)
+    uv = np.column_stack([c["u"], c["v"]]).astype(float)
+    H, W = carving.depth_mm.shape
+    ui = np.clip(np.round(uv[:, 0]).astype(int), 0, W - 1)
+    vi = np.clip(np.round(uv[:, 1]).astype(int), 0, H - 1)
+    d = np.nan_to_num(carving.depth_mm[vi, ui])
+    h = float(np.nanmax(carving.depth_mm))
+    floor, beside = d >= h - 1e-6, d == 0
+    if not floor.any() or not beside.any():
+        return {"floor_points": int(floor.sum())}
+    g1, g2, hz = hf.ground(P)
+    rel = hz - hf.height(g1, g2)
     R, t = pair["to_models"]
 
-    def right_x(c):
-        P = np.column_stack([c["x"], c["y"], c["z"]]).astype(float)
-        return pair["right_model"].project((P @ R.T + t) / 1000.0)[:, 0]
+    def right_x(X):
+        return pair["right_model"].project((X @ R.T + t) / 1000.0)[:, 0]
 
-    def keyed(c):
-        return (np.round(np.asarray(c["u"], float)).astype(np.int64) * 100000
-                + np.round(np.asarray(c["v"], float)).astype(np.int64))
-
-    kb, ko = keyed(base.cloud), keyed(out.cloud)
-    common, ib, io = np.intersect1d(kb, ko, return_indices=True)
-    if not len(common):
-        return {}
-    u = np.asarray(out.cloud["u"], float)[io]
-    v = np.asarray(out.cloud["v"], float)[io]
-    H, W = carving.depth_mm.shape
-    ui = np.clip(np.round(u).astype(int), 0, W - 1)
-    vi = np.clip(np.round(v).astype(int), 0, H - 1)
-    h = float(np.nanmax(carving.depth_mm))
-    floor = np.nan_to_num(carving.depth_mm[vi, ui]) >= h - 1e-6
-    outside = np.nan_to_num(carving.depth_mm[vi, ui]) == 0
-    dx = right_x(out.cloud)[io] - right_x(base.cloud)[ib]
-    want = carving.disparity_change_px[vi, ui]
-    res = {"points_floor": int(floor.sum())}
-    if floor.any():
-        e = np.abs(dx[floor]) - want[floor]
-        res.update(intended_px=round(float(np.median(want[floor])), 3),
-                   measured_px=round(float(np.median(np.abs(dx[floor]))), 3),
-                   error_median_px=round(float(np.median(e)), 3),
-                   error_mad_px=round(float(np.median(np.abs(e - np.median(e)))), 3))
-    if outside.any():
-        res["outside_change_median_px"] = round(float(np.median(np.abs(dx[outside]))), 4)
-    return res
+    # the same about the unmodified pair's points at the same truth pixels (the height field
+    # is smoothed: the real surface there may lie a little above or below it)
+    b = base.cloud
+    Pb = np.column_stack([b["x"], b["y"], b["z"]]).astype(float)
+    bu = np.clip(np.round(np.asarray(b["u"], float)).astype(int), 0, W - 1)
+    bv = np.clip(np.round(np.asarray(b["v"], float)).astype(int), 0, H - 1)
+    db = np.nan_to_num(carving.depth_mm[bv, bu])
+    a1, a2, az = hf.ground(Pb)
+    relb = az - hf.height(a1, a2)
+    fb, sb = db >= h - 1e-6, db == 0
+    base_drop = (float(np.median(relb[fb]) - np.median(relb[sb])) if fb.any() and sb.any()
+                 else 0.0)
+    C, D = inj.left_rays(pair["left_model"], uv, pair["to_models"])
+    P0 = C + inj.surface_hit(C, D, hf)[:, None] * D
+    dx = right_x(P) - right_x(P0)
+    return {"floor_points": int(floor.sum()),
+            "drop_mm": round(float(np.median(rel[floor]) - np.median(rel[beside])), 3),
+            "drop_vs_real_mm": round(float(np.median(rel[floor]) - np.median(rel[beside]))
+                                     - base_drop, 3),
+            "disparity_px": round(float(np.nanmedian(dx[floor]) - np.nanmedian(dx[beside])),
+                                  3),
+            "intended_px": round(float(np.median(
+                carving.disparity_change_px[vi[floor], ui[floor]])), 3)}
 
 
 def main(argv=None) -> int:
@@ -141,11 +172,12 @@ def main(argv=None) -> int:
         t0 = time.perf_counter()
         reconstruct(base_dir, write=True, force=True)
         base_s = time.perf_counter() - t0
-        base = read_output(base_dir / "output")
+        base = read_output(base_dir / "output", surface=True)
         pair = inj.load_pair(left, right)
+        hf = surface_of(args.pair, base)
         # the carving's own check: h = 0 gives the real right image back
         zero = inj.carve(pair["left_model"], pair["right_model"], pair["size"],
-                         pair["right_dn"], inj.baseline_surface(base),
+                         pair["right_dn"], hf,
                          layout(args.pair, base, 0.0), pair["to_models"], pair["cfa"])
         d0 = zero.right_dn.astype(np.int64) - pair["right_dn"].astype(np.int64)
         check = {"h0_changed_px": int((d0 != 0).sum()), "h0_max_abs_dn": int(np.abs(d0).max())}
@@ -156,14 +188,18 @@ def main(argv=None) -> int:
             rut = layout(args.pair, base, h)
             folder = work / f"{args.pair}_h{h:g}"
             t0 = time.perf_counter()
-            c = inj.inject(base, left, right, rut, folder, extra=extra, pair=pair)
+            c = inj.inject(base, left, right, rut, folder, extra=extra, pair=pair, surface=hf)
             carve_s = time.perf_counter() - t0
+            if args.keep:  # the truth beside the session
+                np.savez_compressed(folder / "truth.npz", depth_mm=c.depth_mm,
+                                    track_ids=c.track_ids,
+                                    disparity_change_px=c.disparity_change_px)
             t0 = time.perf_counter()
             reconstruct(folder, write=True, force=True)
             rec_s = time.perf_counter() - t0
             out = read_output(folder / "output")
             s = inj.score(out, c)
-            s["disparity_check"] = disparity_check(base, out, c, pair)
+            s["carve_check"] = carve_check(base, out, c, pair, hf)
             s.update(carve_s=round(carve_s, 1), reconstruct_s=round(rec_s, 1),
                      carve_info=c.info, rut=rut.__dict__)
             rows.append(s)
@@ -175,7 +211,7 @@ def main(argv=None) -> int:
                 f"point precision {s.get('point_precision', math.nan):.3f}  floor err "
                 f"{(s.get('floor_depth_error_mm') or {}).get('median')}  verdict "
                 f"{s['verdict']}  dropped {len(s['dropped'])}  below_noise "
-                f"{len(s['below_noise'])}  disp {s['disparity_check']}\n")
+                f"{len(s['below_noise'])}  carve {s['carve_check']}\n")
             sys.stdout.flush()
     finally:
         if not args.keep:

@@ -95,7 +95,7 @@ def test_carved_session_is_a_valid_product_pair(carved, pair):
 
 def test_the_matcher_measures_the_carved_floor(carved, surface):
     """The carved reconstruction's points: on the truth floor h below the real surface, as
-    much as beside the rut they are on it (measured: 19.1 mm of 20; the carve off: ~0)."""
+    much as beside the rut they are on it (docs/measured.md; the carve off: ~0)."""
     _, c, out = carved
     cl = out.cloud
     P = np.column_stack([cl["x"], cl["y"], cl["z"]]).astype(float)

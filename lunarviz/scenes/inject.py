@@ -220,6 +220,32 @@ def _march(C: np.ndarray, D: np.ndarray, t_lo: np.ndarray, t_hi: np.ndarray, f,
     return hit
 
 
+def surface_hit(C: np.ndarray, D: np.ndarray, hf: HeightField) -> np.ndarray:
+    """The ray parameter t of each ray ``C + t D`` at its hit on the height field (the
+    plane's hit, then fixed-point iterations along the normal: the field is smooth); NaN for
+    rays that do not descend toward the plane."""
+    nd = D @ hf.n
+    good = np.isfinite(D).all(axis=1) & np.isfinite(C).all(axis=1) & (nd < -1e-6)
+    t0 = np.full(len(C), np.nan)
+    Cg, Dg, ng = C[good], D[good], nd[good]
+    tt = -((Cg - hf.origin) @ hf.n) / ng
+    for _ in range(30):
+        g1, g2, hz = hf.ground(Cg + tt[:, None] * Dg)
+        step = (hz - hf.height(g1, g2)) / ng
+        tt = tt - step
+        if not len(step) or np.nanmax(np.abs(step)) < 1e-4:
+            break
+    t0[good] = tt
+    return t0
+
+
+def left_rays(left_model, px: np.ndarray, to_models) -> tuple[np.ndarray, np.ndarray]:
+    """The left model's rays of pixels ``px`` in the left-camera frame (mm): (C, D)."""
+    R, t = (np.asarray(x, float) for x in to_models)
+    C_m, D_m = left_model.rays(np.asarray(px, float))
+    return (C_m * 1000.0 - t) @ R, D_m @ R
+
+
 @dataclass
 class Carving:
     """The carved right image and its truth, in original left pixels.
@@ -229,8 +255,8 @@ class Carving:
         depth_mm: (H, W) float32 carved depth below the real surface at each left pixel's
             carved hit (0 outside the ruts; NaN: the ray misses the surface).
         track_ids: (H, W) uint8 track 1/2 (0: none).
-        disparity_change_px: (H, W) float32 ``|q1 - q0|`` along the right image's x at the
-            left pixels (0 outside).
+        disparity_change_px: (H, W) float32 ``q1 - q0`` along the right image's x at the
+            left pixels (signed; 0 outside).
         delta_right: (H_r, W_r, 2) the displacement field on the right grid (px).
         info: numbers (the height field's spread, rays, timings).
     """
@@ -264,24 +290,9 @@ def carve(left_model, right_model, left_size: tuple[int, int], right_dn: np.ndar
     R, t = (np.asarray(x, float) for x in to_models)
     u, v = np.meshgrid(np.arange(W, dtype=np.float64), np.arange(H, dtype=np.float64))
     px = np.column_stack([u.ravel(), v.ravel()])
-    C_m, D_m = left_model.rays(px)
-    C = (C_m * 1000.0 - t) @ R  # into the left-camera frame, mm (R orthonormal)
-    D = D_m @ R
-    ok = np.isfinite(D).all(axis=1)
-    # the real surface: ray against the plane, then fixed-point on the smooth height field
+    C, D = left_rays(left_model, px, to_models)
+    t0 = surface_hit(C, D, hf)
     nd = D @ hf.n
-    good = ok & (nd < -1e-6)
-    t0 = np.full(len(px), np.nan)
-    cn = (C[good] - hf.origin) @ hf.n
-    tt = -cn / nd[good]
-    Cg, Dg = C[good], D[good]
-    for _ in range(30):
-        g1, g2, hz = hf.ground(Cg + tt[:, None] * Dg)
-        step = (hz - hf.height(g1, g2)) / nd[good]
-        tt = tt - step
-        if np.nanmax(np.abs(step)) < 1e-4:
-            break
-    t0[good] = tt
     P0 = C + t0[:, None] * D
     g1, g2, _ = hf.ground(P0)
     d0, _ = rut.depth_at(g1, g2)
@@ -322,7 +333,7 @@ def carve(left_model, right_model, left_size: tuple[int, int], right_dn: np.ndar
         q0 = to_right(P0[idx])
         q1 = to_right(P1[idx])
         dq = q1 - q0
-        dchange[idx] = np.abs(dq[:, 0])
+        dchange[idx] = dq[:, 0]
         fin = np.isfinite(q0).all(axis=1) & np.isfinite(dq).all(axis=1)
         if sample > 1:
             fin &= ((px[idx, 0] % sample) == 0) & ((px[idx, 1] % sample) == 0)
@@ -495,8 +506,9 @@ def score(out, carving: Carving, max_range_mm: float = 8000.0) -> dict:
 
     Returns:
         dict: the tracks reported, per truth track (found, covered, reported depth vs h),
-        phantoms (reported ruts covering no truth track), mask IoU/precision/recall
-        (:func:`lunarviz.scenes.evaluate.mask_scores`; the truth: depth > 0), point precision
+        phantoms (reported ruts of which less than a fifth lies on a truth track), mask
+        IoU/precision/recall (:func:`lunarviz.scenes.evaluate.mask_scores`; the truth: depth
+        > 0), point precision
         (in-rut points whose (u, v) lies in the truth mask), the floor points' depth error,
         the verdict and the dropped / below-noise records.
     """
@@ -531,7 +543,7 @@ def score(out, carving: Carving, max_range_mm: float = 8000.0) -> dict:
                        depth_error_mm=round(best[0]["depth_mm"].get("median", math.nan) - h, 3))
         tracks.append(row)
     for r, m in per_rut:
-        if (m & (ids > 0)).sum() < 0.5 * max(m.sum(), 1):
+        if (m & (ids > 0)).sum() < 0.2 * max(m.sum(), 1):
             phantoms.append({"id": r["id"], "kind": r["kind"], "px": int(m.sum())})
     c = out.cloud or {}
     res: dict = {"h_mm": h, "n_ruts": len(ruts), "tracks": tracks, "phantoms": phantoms,
@@ -591,7 +603,8 @@ def load_pair(left: str | Path, right: str | Path) -> dict:
 
 def inject(baseline, left: str | Path, right: str | Path, rut: RutPair,
            folder: str | Path, extra: dict | None = None, pair: dict | None = None,
-           cell_mm: float = 10.0, smooth_mm: float = 30.0) -> Carving:
+           cell_mm: float = 10.0, smooth_mm: float = 30.0,
+           surface: HeightField | None = None) -> Carving:
     """Carve ``rut`` into the pair and write the session ``folder`` (left unchanged, right
     re-synthesised, session.toml with the rover prior).
 
@@ -605,22 +618,40 @@ def inject(baseline, left: str | Path, right: str | Path, rut: RutPair,
         extra: further ``[reconstruct.rutfind]`` keys for session.toml.
         pair: :func:`load_pair`'s result (to reuse it across depths).
         cell_mm, smooth_mm: the height field's grid and smoothing.
+        surface: the real surface, if already made (``baseline`` is then not read).
     """
     pair = pair or load_pair(left, right)
-    hf = (baseline if isinstance(baseline, HeightField)
-          else baseline_surface(baseline, cell_mm, smooth_mm))
+    hf = surface or (baseline if isinstance(baseline, HeightField)
+                     else baseline_surface(baseline, cell_mm, smooth_mm))
     c = carve(pair["left_model"], pair["right_model"], pair["size"], pair["right_dn"], hf,
               rut, pair["to_models"], pair["cfa"])
     make_session(folder, left, right, c.right_dn, rut, extra)
     return c
 
 
-def baseline_surface(baseline, cell_mm: float = 10.0, smooth_mm: float = 30.0) -> HeightField:
+def baseline_surface(baseline, cell_mm: float = 10.0, smooth_mm: float = 30.0,
+                     context: bool = False, max_range_mm: float | None = None) -> HeightField:
     """:func:`height_field` of a reconstruction's cloud above its ground plane (ground.json:
-    ``normal . p + offset = 0``, the normal toward the camera)."""
+    ``normal . p + offset = 0``, the normal toward the camera).
+
+    Args:
+        baseline: :func:`lunarviz.output.read_output`'s record (with ``surface=True`` for
+            ``context``).
+        cell_mm, smooth_mm: the field's grid and smoothing.
+        context: add surface.ply's points (the coarse surface context over the whole view:
+            a view whose fine cloud covers only part of the ground).
+        max_range_mm: leave out points farther from the left camera.
+    """
     c = baseline.cloud
     if not c or baseline.ground is None:
         raise InputError(f"{baseline.folder}: no cloud.ply / ground.json to carve into")
     P = np.column_stack([c["x"], c["y"], c["z"]]).astype(float)
+    if context:
+        sf = baseline.surface or {}
+        if not sf:
+            raise InputError(f"{baseline.folder}: no surface.ply (read it with surface=True)")
+        P = np.vstack([P, np.column_stack([sf["x"], sf["y"], sf["z"]]).astype(float)])
+    if max_range_mm is not None:
+        P = P[np.linalg.norm(P, axis=1) <= max_range_mm]
     return height_field(P, baseline.ground["normal"], baseline.ground["offset_mm"], cell_mm,
                         smooth_mm)
