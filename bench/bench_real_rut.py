@@ -50,12 +50,13 @@ PAIRS = {
 
 def surface_of(pair: str, base) -> inj.HeightField:
     """The real surface: the fine cloud (Mastcam-Z: it covers the view), or with the coarse
-    surface context within 8 m, on a 20 mm grid (Navcam: the fine cloud of a pair without a
-    rut covers only a patch of it)."""
+    surface context within 8 m and 300 mm of the ground plane, on a 20 mm grid (Navcam: the
+    fine cloud of a pair without a rut covers only a patch of it; the rover's deck is in
+    view)."""
     if pair == "mastcam63":
         return inj.baseline_surface(base)
     return inj.baseline_surface(base, cell_mm=20.0, smooth_mm=60.0, context=True,
-                                max_range_mm=8000.0)
+                                max_range_mm=8000.0, max_height_mm=300.0)
 
 
 def layout(pair: str, base, depth_mm: float) -> inj.RutPair:

@@ -630,7 +630,8 @@ def inject(baseline, left: str | Path, right: str | Path, rut: RutPair,
 
 
 def baseline_surface(baseline, cell_mm: float = 10.0, smooth_mm: float = 30.0,
-                     context: bool = False, max_range_mm: float | None = None) -> HeightField:
+                     context: bool = False, max_range_mm: float | None = None,
+                     max_height_mm: float | None = None) -> HeightField:
     """:func:`height_field` of a reconstruction's cloud above its ground plane (ground.json:
     ``normal . p + offset = 0``, the normal toward the camera).
 
@@ -640,7 +641,8 @@ def baseline_surface(baseline, cell_mm: float = 10.0, smooth_mm: float = 30.0,
         cell_mm, smooth_mm: the field's grid and smoothing.
         context: add surface.ply's points (the coarse surface context over the whole view:
             a view whose fine cloud covers only part of the ground).
-        max_range_mm: leave out points farther from the left camera.
+        max_range_mm: leave out points farther from the left camera ...
+        max_height_mm: ... and farther above or below the ground plane (the rover's deck).
     """
     c = baseline.cloud
     if not c or baseline.ground is None:
@@ -653,5 +655,8 @@ def baseline_surface(baseline, cell_mm: float = 10.0, smooth_mm: float = 30.0,
         P = np.vstack([P, np.column_stack([sf["x"], sf["y"], sf["z"]]).astype(float)])
     if max_range_mm is not None:
         P = P[np.linalg.norm(P, axis=1) <= max_range_mm]
+    if max_height_mm is not None:
+        n = np.asarray(baseline.ground["normal"], float)
+        P = P[np.abs(P @ n + baseline.ground["offset_mm"]) <= max_height_mm]
     return height_field(P, baseline.ground["normal"], baseline.ground["offset_mm"], cell_mm,
                         smooth_mm)
