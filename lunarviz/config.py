@@ -22,6 +22,7 @@ from .stereo.dense import DenseConfig
 from .stereo.features import FeatureConfig
 from .stereo.infill import InfillConfig
 from .stereo.rectification import DEFAULT_MIN_RANGE_MM
+from .terramechanics.rover import rover_from_config
 from .verdict import VerdictLimits
 
 METHODS = ("sparse", "dense")
@@ -195,3 +196,45 @@ def config_from_dict(data: dict, base: ReconstructConfig | None = None,
         raise SessionError(f"{source}: rim_window {cfg.rim_window}: expected 0 (off) or an odd "
                            "number >= 3 (px)")
     return cfg
+
+
+# the wheel the finder's millimetre scales were tuned for (the lab wheel's rut, 150 mm wide)
+LAB_WHEEL_MM = 150.0
+CLOSE_WHEELS = 1.5  # the envelope's closing, in wheel widths
+# the ground's cut-off below the model under wide ruts (Tukey's k, in scales): a rut a third
+# of the ground, partly inside the symmetric 4.685, drags the field into itself round by round
+WIDE_K_BELOW = 2.5
+
+
+def wheel_prior(cfg: ReconstructConfig, config: dict,
+                source: str = "session.toml") -> ReconstructConfig:
+    """``cfg`` with the ground model set for the wheel that made the ruts.
+
+    The width: ``[reconstruct.rutfind] wheel_width_mm`` if set, else the ``[rover]`` table's
+    (its ``wheel_width_mm``, or its preset's: :func:`lunarviz.terramechanics.rover.
+    rover_from_config`), else none. Wider than :data:`LAB_WHEEL_MM` (scale = width / 150 > 1),
+    the ruts are a third of the ground and the strip between them narrower than the
+    envelope's opening: the envelope first closes valleys narrower than :data:`CLOSE_WHEELS`
+    widths (``close_mm``) and the fit's cut-off below the model is :data:`WIDE_K_BELOW`
+    (``k_below``), each unless the session sets it; the smoothing stays (scaled with the
+    width it followed relief and ripples no longer: docs/measured.md, "Wide ruts"). At scale
+    1 (no prior, the lab wheel or a narrower one) only the width and where it came from are
+    recorded (``rutfind.terrain.wheel_width_mm`` / ``wheel_from``, in report.json's terrain).
+    """
+    rover = config.get("rover")
+    if cfg.rutfind.wheel_width_mm:
+        width, where = float(cfg.rutfind.wheel_width_mm), "[reconstruct.rutfind] wheel_width_mm"
+    elif isinstance(rover, dict):
+        wheel = rover_from_config(config, source)
+        width = float(wheel.width_mm)
+        where = ("[rover] wheel_width_mm" if "wheel_width_mm" in rover
+                 else f"[rover] preset {rover.get('preset')!r}")
+    else:
+        return cfg
+    kw: dict = {"wheel_width_mm": width, "wheel_from": where}
+    if width / LAB_WHEEL_MM > 1.0:
+        given = (config.get("reconstruct") or {}).get("rutfind", {}).get("terrain", {})
+        kw.update({k: v for k, v in (("close_mm", CLOSE_WHEELS * width),
+                                      ("k_below", WIDE_K_BELOW)) if k not in given})
+    return dataclasses.replace(cfg, rutfind=dataclasses.replace(
+        cfg.rutfind, terrain=dataclasses.replace(cfg.rutfind.terrain, **kw)))

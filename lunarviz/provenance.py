@@ -15,7 +15,7 @@ import logging
 from pathlib import Path
 
 from . import __version__
-from .config import ReconstructConfig, config_from_dict
+from .config import ReconstructConfig, config_from_dict, wheel_prior
 from .errors import SessionError
 from .output import REPORT, read_output
 from .output import is_fresh as _output_fresh
@@ -60,9 +60,11 @@ def is_fresh(session: Session, fp: str) -> bool:
 
 
 def session_config(session: Session, overrides: dict | None = None) -> ReconstructConfig:
-    """Defaults < session.toml ``[reconstruct]`` < ``overrides`` (flat field names)."""
-    cfg = config_from_dict(session.config.get("reconstruct", {}),
-                           source=str(session.root / "session.toml"))
+    """Defaults < session.toml ``[reconstruct]`` (its rut-width scales set for the session's
+    wheel: :func:`lunarviz.config.wheel_prior`) < ``overrides`` (flat field names)."""
+    cfg = wheel_prior(config_from_dict(session.config.get("reconstruct", {}),
+                                       source=str(session.root / "session.toml")),
+                      session.config, str(session.root / "session.toml"))
     if overrides:
         cfg = config_from_dict({k: v for k, v in overrides.items() if v is not None}, cfg,
                                source="command line")

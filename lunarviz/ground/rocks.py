@@ -75,12 +75,15 @@ class ImageGrid:
 
 
 def envelope(xy: np.ndarray, z: np.ndarray, use: np.ndarray, open_mm: float,
-             at: np.ndarray | None = None) -> np.ndarray:
+             at: np.ndarray | None = None, close_mm: float = 0.0) -> np.ndarray:
     """The undisturbed ground's first guess at every point: the heights rasterised over
     the plane (cell median), a 3-cell median against stray cells, then a grey opening by a
     disc of ``open_mm``: protrusions narrower than it go (rocks stand on the ground; ruts and
     holes stay, the robust fit started from here leaves them out), relief wider than it
-    stays. Read back at each point of ``at`` ((n,) bool, default ``use``: its cell; NaN
+    stays. With ``close_mm`` > 0, a grey closing by a disc of ``close_mm`` comes first:
+    valleys narrower than it (wide ruts) are lifted to the ground beside them, and the strip
+    of ground between two wide ruts, narrower than ``open_mm``, is no longer opened away with
+    them. Read back at each point of ``at`` ((n,) bool, default ``use``: its cell; NaN
     beyond the rasterised ground). OpenCV's morphology on the raster; written here: the
     rasterising."""
     out = np.full(len(z), np.nan)
@@ -116,6 +119,13 @@ def envelope(xy: np.ndarray, z: np.ndarray, use: np.ndarray, open_mm: float,
         _, (iy, ix) = _edt_indices(~have)
         base = np.where(have, base, base[iy, ix]).astype(np.float32)
     base = np.where(inside, cv2.medianBlur(base, 3), base).astype(np.float32)
+    if close_mm > 0:  # on a box mean of a quarter of it (a closing lifts by the noise)
+        kc, kb = (max(3, int(round(f * close_mm / cell)) | 1) for f in (1.0, 0.25))
+        shut = cv2.morphologyEx(cv2.blur(base, (kb, kb), borderType=cv2.BORDER_REPLICATE),
+                                cv2.MORPH_CLOSE, cv2.getStructuringElement(
+                                    cv2.MORPH_ELLIPSE, (kc, kc)),
+                                borderType=cv2.BORDER_REPLICATE)
+        base = np.where(inside, shut, base).astype(np.float32)
     k = max(3, int(round(open_mm / cell)) | 1)
     disc = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
     # a disc opens only where at least half of it lies on the ground (cut deeper by the edge

@@ -20,8 +20,9 @@ matcher's noise. This module fits the ground model every stage uses:
 The fit (:func:`fit_terrain`), on the coarse pass's points and their image grid:
 
 1. the ground's first guess, :func:`lunarviz.ground.rocks.envelope` (a grey opening of the
-   rasterised heights: protrusions narrower than ``open_mm`` go), the plane tilted to the ground
-   near it until it stays put (a flat disc opens a slope with a bias at the edge);
+   rasterised heights: protrusions narrower than ``open_mm`` go; for a wide wheel a closing
+   first, ``close_mm``), the plane tilted to the ground near it until it stays put (a flat
+   disc opens a slope with a bias at the edge);
 2. the rocks: what stands above the envelope (:func:`lunarviz.ground.rocks.rock_labels`), so
    that the surface never climbs them even where they cover most of a close view (the matcher
    smooths a rock's edge into a flank);
@@ -59,6 +60,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import GeometryError
+from .gridfit import bilinear, design_matrix, solve_grid, thin_plate_penalty
 from .plane import Plane, mad as _mad, weighted_plane
 from .rocks import ImageGrid, envelope, rock_labels as find_rocks, rock_records
 
@@ -119,7 +121,14 @@ class TerrainConfig:
         detail_rounds: ... at most this many times, while the finer ground shows ruts the
             coarser one hid.
         open_mm: the first guess of the ground (:func:`envelope`) opens protrusions
-            narrower than this away (rocks; the ground between two ruts is wider).
+            narrower than this away (rocks; the ground between two ruts is wider) ...
+        close_mm: ... after closing valleys narrower than this (0: not): wide ruts, a third
+            of the ground, with a strip between them narrower than ``open_mm``. The first
+            surface fit then starts about it, leaves out what lies more than ``k_below``
+            scales below it (the ruts it bridged, as the rocks) and takes the roughness
+            from the points above the field only (:func:`fit_height_field`).
+        wheel_width_mm, wheel_from: the wheel the scales were set for, and where its width
+            came from (:func:`lunarviz.config.wheel_prior`; reported, never read).
     """
 
     smooth_mm: float = 450.0
@@ -143,6 +152,9 @@ class TerrainConfig:
     open_mm: float = 400.0
     detail_mm: float = 200.0
     detail_rounds: int = 2
+    close_mm: float = 0.0
+    wheel_width_mm: float | None = None
+    wheel_from: str = ""
 
 
 @dataclass(frozen=True)
@@ -175,7 +187,7 @@ class HeightGrid:
         ny, nx = self.h.shape
         fin = np.isfinite(xy).all(axis=1)
         out = np.full(len(xy), np.nan)
-        cols, vals = _bilinear(xy[fin], self.x0, self.y0, *self.cells, nx, ny)
+        cols, vals = bilinear(xy[fin], self.x0, self.y0, *self.cells, nx, ny)
         out[fin] = (self.h.ravel()[cols] * vals).sum(axis=1)
         return out
 
@@ -380,44 +392,6 @@ def robust_plane(points_mm: np.ndarray, sigma_mm: np.ndarray, use: np.ndarray, p
 # --------------------------------------------------------------------------- height field
 
 
-def _bilinear(xy: np.ndarray, x0: float, y0: float, cx: float, cy: float, nx: int, ny: int
-              ) -> tuple[np.ndarray, np.ndarray]:
-    """(n, 4) node indices and bilinear weights of in-plane points (clamped to the grid)."""
-    gx = np.clip((xy[:, 0] - x0) / cx, 0.0, nx - 1.0)
-    gy = np.clip((xy[:, 1] - y0) / cy, 0.0, ny - 1.0)
-    i = np.minimum(np.floor(gx).astype(np.int64), max(nx - 2, 0))
-    j = np.minimum(np.floor(gy).astype(np.int64), max(ny - 2, 0))
-    fx, fy = gx - i, gy - j
-    i1, j1 = np.minimum(i + 1, nx - 1), np.minimum(j + 1, ny - 1)
-    cols = np.column_stack([j * nx + i, j * nx + i1, j1 * nx + i, j1 * nx + i1])
-    vals = np.column_stack([(1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy])
-    return cols, vals
-
-
-def _penalty(nx: int, ny: int, cx: float, cy: float):
-    """Thin-plate penalty on the grid: the squared second derivatives along x, y and the
-    mixed one (x2) as second differences over the node spacings, as a sparse (nx ny, nx ny)
-    matrix (mm^-4)."""
-    import scipy.sparse as sp
-
-    def d2(n):
-        if n < 3:
-            return sp.csr_matrix((0, n))
-        return sp.diags([1.0, -2.0, 1.0], [0, 1, 2], shape=(n - 2, n))
-
-    def d1(n):
-        if n < 2:
-            return sp.csr_matrix((0, n))
-        return sp.diags([-1.0, 1.0], [0, 1], shape=(n - 1, n))
-
-    Ix, Iy = sp.identity(nx), sp.identity(ny)
-    Dxx = sp.kron(Iy, d2(nx))
-    Dyy = sp.kron(d2(ny), Ix)
-    Dxy = sp.kron(d1(ny), d1(nx))
-    return (Dxx.T @ Dxx / cx**4 + Dyy.T @ Dyy / cy**4
-            + 2.0 * (Dxy.T @ Dxy) / (cx * cy) ** 2).tocsr()
-
-
 def _grid_for(xy: np.ndarray, cfg: TerrainConfig):
     """(x0, y0, cx, cy, nx, ny): nodes spanning the points' extent exactly (the edge nodes
     rest on the edge points), spaced at most ``cell_mm`` (grown for ``max_nodes``)."""
@@ -435,51 +409,6 @@ def _grid_for(xy: np.ndarray, cfg: TerrainConfig):
         nx, ny
 
 
-def _design(xy, x0, y0, cx, cy, nx, ny):
-    """(n, nodes) sparse bilinear design matrix."""
-    import scipy.sparse as sp
-
-    cols, vals = _bilinear(xy, x0, y0, cx, cy, nx, ny)
-    rows = np.repeat(np.arange(len(xy)), 4)
-    return sp.csr_matrix((vals.ravel(), (rows, cols.ravel())), shape=(len(xy), nx * ny))
-
-
-def _solve_grid(A, R, z, w, smooth_mm, prior=None, prior_w=0.0, n_extra=0):
-    """Penalised weighted least squares of the height field (the nodes' heights): minimise
-    sum w (z - A h)^2 + lambda h^T R h (+ prior_w w_node |h - prior|^2), lambda = w_node
-    (smooth_mm / 2 pi)^4 with w_node the mean data weight of an occupied node (R of
-    :func:`_penalty`, per node area: the smoothing spline's lambda / rho). ``prior_w`` is one
-    weight for every node or an array of the nodes' shape (0 where no pull). The last
-    ``n_extra`` columns of ``A`` (a basis beside the nodes: the ripples' harmonics) are not
-    penalised. M is positive definite: SuperLU's symmetric mode (no pivoting) factorises it."""
-    import scipy.sparse as sp
-    from scipy.sparse.linalg import splu, spsolve
-
-    n_nodes = A.shape[1]
-    if n_extra:
-        R = sp.block_diag((R, sp.csr_matrix((n_extra, n_extra)))).tocsr()
-    AtW = A.T.multiply(w[None, :]).tocsr()
-    N = (AtW @ A).tocsr()
-    b = AtW @ z
-    diag = N.diagonal()[:n_nodes - n_extra]
-    occupied = diag > 0
-    w_node = float(diag[occupied].mean()) if occupied.any() else 1.0
-    lam = w_node * (smooth_mm / (2.0 * math.pi)) ** 4
-    M = N + lam * R + sp.identity(n_nodes) * (1e-9 * w_node)
-    pw = np.broadcast_to(np.asarray(prior_w, np.float64).ravel(), (prior.size,)) \
-        if prior is not None else None
-    if pw is not None and np.any(pw > 0):
-        if n_extra:
-            pw = np.concatenate([pw, np.zeros(n_extra)])
-        M = M + sp.diags(pw * w_node)
-        b = b + pw * w_node * np.concatenate([prior.ravel(), np.zeros(n_extra)])
-    try:
-        return np.asarray(splu(M.tocsc(), permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
-                               options={"SymmetricMode": True}).solve(np.asarray(b, float)))
-    except RuntimeError:  # exactly singular (degenerate data): the general solver's answer
-        return np.asarray(spsolve(M.tocsc(), b))
-
-
 def fit_height_field(xy: np.ndarray, z: np.ndarray, sigma: np.ndarray, use: np.ndarray,
                      cfg: TerrainConfig, tau0: float, init: HeightGrid | None = None,
                      prior_w: float = 0.0, start: np.ndarray | None = None,
@@ -492,7 +421,8 @@ def fit_height_field(xy: np.ndarray, z: np.ndarray, sigma: np.ndarray, use: np.n
     Iteratively reweighted: weights Tukey(r / (k_out s)) / s^2 with s = sqrt(sigma^2 +
     tau^2); tau starts at ``tau0`` (the relief's scale) and follows the inliers' robust scale
     above the noise, at most halving per round (annealing: the fit settles on the locally
-    dominant level before it narrows). With ``init``, its grid and values are the start and,
+    dominant level before it narrows); with ``cfg.close_mm`` > 0 (wide ruts below the
+    ground) that scale is the points' above the field alone. With ``init``, its grid and values are the start and,
     with ``prior_w`` > 0, a pull toward them (nodes the points do not reach keep them);
     with ``start`` ((n,) heights, e.g. :func:`envelope`'s), the first weights are taken
     about it instead, and only on ``start_use`` (the points near it) when given.
@@ -522,8 +452,8 @@ def fit_height_field(xy: np.ndarray, z: np.ndarray, sigma: np.ndarray, use: np.n
     if len(idx) > cap:  # the iterations on an even subset; the weights on all
         sub = np.sort(np.random.default_rng(0).choice(idx, cap, replace=False))
     q, zz, sg = xy[sub], z[sub], np.maximum(sigma[sub], 1e-3)
-    A = _design(q, x0, y0, cx, cy, nx, ny)
-    R = _penalty(nx, ny, cx, cy)
+    A = design_matrix(q, x0, y0, cx, cy, nx, ny)
+    R = thin_plate_penalty(nx, ny, cx, cy)
     hv = h.ravel()
     n_extra = 0 if basis is None else basis.shape[1]
     if n_extra:
@@ -544,7 +474,7 @@ def fit_height_field(xy: np.ndarray, z: np.ndarray, sigma: np.ndarray, use: np.n
             wr = wr * start_use[sub]
         if wr.sum() < 10:
             break
-        hv = _solve_grid(A, R, zz, wr / s**2, cfg.smooth_mm, prior, prior_w, n_extra)
+        hv = solve_grid(A, R, zz, wr / s**2, cfg.smooth_mm, prior, prior_w, n_extra)
         r_old = r
         r = zz - A @ hv
         change = float(np.percentile(np.abs(r - r_old), 99))
@@ -552,7 +482,7 @@ def fit_height_field(xy: np.ndarray, z: np.ndarray, sigma: np.ndarray, use: np.n
         # truncate it, and the fit would lock out ground it does not yet follow); it comes
         # down by at most ANNEAL a round (faster, the field has not settled on the ground
         # before the cut-off closes on it)
-        near = np.abs(r) < 2.0 * cfg.k_out * s
+        near = (np.abs(r) < 2.0 * cfg.k_out * s) & ((r > 0) | (cfg.close_mm <= 0))
         est = math.sqrt(max(robust_scale(r[near]) ** 2 - s2n, 0.0))
         annealing = est < ANNEAL * tau
         tau = max(est, ANNEAL * tau)
@@ -676,7 +606,7 @@ def _fit_terrain(P, sig, plane, cand, model, cfg, grid, quad_scale, max_points) 
     open_mm = cfg.open_mm
     tol = max(cfg.rock_min_height_mm, 4.0 * noise)
     for _ in range(3):
-        g0 = envelope(xy, z, few, open_mm, at=cand)
+        g0 = envelope(xy, z, few, open_mm, at=cand, close_mm=cfg.close_mm)
         r0 = z - g0
         # the ground near the envelope (about its own median there: the envelope may be off
         # by a few mm where a slope meets the edge of view)
@@ -713,8 +643,17 @@ def _fit_terrain(P, sig, plane, cand, model, cfg, grid, quad_scale, max_points) 
     # the surface over the rest, annealed from the plane (the envelope trims crests of
     # rolling ground; the annealed fit follows them)
     use = cand & ~rock
-    g, wr, tau = fit_height_field(xy, z, sig, use & few, cfg,
-                                  max(robust_scale(z[use & few]), 3.0 * noise))
+    valley = np.zeros(n, bool)
+    if cfg.close_mm > 0:  # from the closed envelope, its scale from the ground above it;
+        # what lies clearly below it (the wide ruts it bridged) is left out, as the rocks
+        up = use & few & (z > g0)
+        tau0 = max(math.sqrt(max(robust_scale((z - g0)[up]) ** 2 - noise**2, 0.0)), noise)
+        valley = cand & (z - g0 < -cfg.k_below * np.sqrt(sig**2 + tau0**2))
+        use &= ~valley
+        g, wr, tau = fit_height_field(xy, z, sig, use & few, cfg, tau0, start=g0)
+    else:
+        g, wr, tau = fit_height_field(xy, z, sig, use & few, cfg,
+                                      max(robust_scale(z[use & few]), 3.0 * noise))
     # the reference plane through the ground the surface found, when the first one is off
     # it (it may rest on rocks or be tilted by them)
     gnd = (wr > 0) & few
@@ -735,7 +674,7 @@ def _fit_terrain(P, sig, plane, cand, model, cfg, grid, quad_scale, max_points) 
         lab2 = find_rocks(xy, z - start, sig, tau, cand, grid, cfg)
         rock2 = (lab2[grid.ys, grid.xs] > 0) & cand
         if (rock2 & ~rock).sum() > 0.01 * max(int(rock.sum()), 1):
-            rock_labels, rock, use = lab2, rock2, cand & ~rock2
+            rock_labels, rock, use = lab2, rock2, cand & ~rock2 & ~valley
             g, wr, tau = fit_height_field(xy, z, sig, use & few, cfg, tau, start=g(xy))
         # a rock stands clear of the surface fitted without it, and steeply: a crest of
         # rolling ground the opening cut is neither (its kept ones return to the ground)
@@ -749,7 +688,7 @@ def _fit_terrain(P, sig, plane, cand, model, cfg, grid, quad_scale, max_points) 
                 remap[r.id] = new_id
             rock_labels = remap[rock_labels]
             rock = (rock_labels[grid.ys, grid.xs] > 0) & cand
-            g, wr, tau = fit_height_field(xy, z, sig, cand & ~rock & few, cfg, tau,
+            g, wr, tau = fit_height_field(xy, z, sig, cand & ~rock & ~valley & few, cfg, tau,
                                           start=g(xy))
             recs = rock_records(P, xy, g(xy) - z, cand, grid, rock_labels)
         rocks = recs
@@ -766,11 +705,13 @@ def _fit_terrain(P, sig, plane, cand, model, cfg, grid, quad_scale, max_points) 
         if kind == "quadratic":
             quad = fit_quadratic(xy[ground], z[ground], quad_scale or max(s_plane, noise))
         m = TerrainModel(kind, plane, quad=quad, reason=reason)
-        ground, tau = _inliers(m.depth_mm(P), sig, cand & ~rock, cfg, s_plane)
+        ground, tau = _inliers(m.depth_mm(P), sig, cand & ~rock & ~valley, cfg, s_plane)
     depth = m.depth_mm(P)
     stats = {"noise_mm": noise}
     stats.update(_relief(g, xy, depth, sig, ground, cand, s_plane, tau, noise))
     stats["envelope_open_mm"] = open_mm
+    stats["wheel"] = {"width_mm": cfg.wheel_width_mm, "from": cfg.wheel_from or "none",
+                      "smooth_mm": cfg.smooth_mm, "close_mm": cfg.close_mm}
     stats["n_rocks"] = len(rocks)
     m = TerrainModel(m.kind, m.plane, m.quad, m.grid, m.reason, stats)
     return TerrainFit(m, ground, depth, rock, rocks, rock_labels)

@@ -417,7 +417,9 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
         a = _mad(Ds[gsel] / Zs[gsel] ** 2) if gsel.sum() >= 50 else a_raw
         if not math.isfinite(a) or a <= 0:
             a = a_raw
-        if model != "plane":  # the ground's own pixels (a rock's unflagged margin is no noise)
+        # the ground's own pixels (a rock's unflagged margin is no noise; wide ruts, a third
+        # of the view, would inflate it)
+        if model != "plane" or cfg.terrain.close_mm > 0:
             g_img = np.zeros((hc, wc), bool)
             g_img[ys[inl], xs[inl]] = True
             bins_at = in_range & (cv2.dilate(g_img.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0)
