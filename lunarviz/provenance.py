@@ -60,7 +60,7 @@ def is_fresh(session: Session, fp: str) -> bool:
 
 
 def session_config(session: Session, overrides: dict | None = None) -> ReconstructConfig:
-    """Defaults < session.toml ``[reconstruct]`` (its rut-width scales set for the session's
+    """Defaults < session.toml ``[reconstruct]`` (its ground model set for the session's
     wheel: :func:`lunarviz.config.wheel_prior`) < ``overrides`` (flat field names)."""
     cfg = wheel_prior(config_from_dict(session.config.get("reconstruct", {}),
                                        source=str(session.root / "session.toml")),

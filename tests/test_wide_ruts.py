@@ -1,11 +1,11 @@
-"""Wide ruts (a Curiosity wheel, 400 mm): the ground model's rut-width scales follow the
-session's wheel (:func:`lunarviz.config.wheel_prior`), and the lab wheel's results stay
-exactly as they were.
+"""Wide ruts (a Curiosity wheel, 400 mm): the ground model is set for the session's wheel
+(:func:`lunarviz.config.wheel_prior`: the envelope's closing, the cut-off below the model),
+and the lab wheel's results stay exactly as they were.
 
 Truth: the demo's rendered scenes (``ground_truth/``: the rut ids per pixel and the depth below
 the undisturbed surface). The msl scene at scale 0.25 (seed 7, JSC-1A: two 440 mm wide,
 7.2 mm deep tracks at x = +-400 mm) measured 2 tracks, IoU 0.94, rut-floor depth error median
-0.44 mm, bias -0.01 mm with the scaling; without it no track and a bias of -7.1 mm (the ground
+0.44 mm, bias -0.01 mm with the prior; without it no track and a bias of -7.1 mm (the ground
 model follows the ruts). docs/measured.md, "Wide ruts (Curiosity / Perseverance wheels)".
 """
 

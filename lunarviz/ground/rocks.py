@@ -80,8 +80,10 @@ def envelope(xy: np.ndarray, z: np.ndarray, use: np.ndarray, open_mm: float,
     the plane (cell median), a 3-cell median against stray cells, then a grey opening by a
     disc of ``open_mm``: protrusions narrower than it go (rocks stand on the ground; ruts and
     holes stay, the robust fit started from here leaves them out), relief wider than it
-    stays. With ``close_mm`` > 0, a grey closing by a disc of ``close_mm`` comes first:
-    valleys narrower than it (wide ruts) are lifted to the ground beside them, and the strip
+    stays. With ``close_mm`` > 0, a grey closing by a disc of ``close_mm`` comes first (of
+    the raster's box mean over ``close_mm / 4``: a closing of the raw cells would lift the
+    ground by their noise): valleys narrower than it (wide ruts) are lifted to the ground
+    beside them, and the strip
     of ground between two wide ruts, narrower than ``open_mm``, is no longer opened away with
     them. Read back at each point of ``at`` ((n,) bool, default ``use``: its cell; NaN
     beyond the rasterised ground). OpenCV's morphology on the raster; written here: the
