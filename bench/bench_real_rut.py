@@ -36,16 +36,12 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from bench.bench_epipolar import PAIRS as _PRODUCTS  # noqa: E402 - the products' file names
 from lunarviz.output import read_output  # noqa: E402
 from lunarviz.reconstruct import reconstruct  # noqa: E402
 from lunarviz.scenes import inject as inj  # noqa: E402
 
-PAIRS = {
-    "mastcam63": ("ZL0_0711_0730060145_020RAD_N0332864ZCAM03552_0630LMA01.IMG",
-                  "ZR0_0711_0730060314_988RAD_N0332864ZCAM03552_0630LMA01.IMG"),
-    "navcam": ("NLMV0709_0729882743_168RAD_N0332841TRAV00262_0A02LLJ01.IMG",
-               "NRMV0709_0729882743_168RAD_N0332841TRAV00262_0A02LLJ01.IMG"),
-}
+PAIRS = {"mastcam63": _PRODUCTS["mcz63"], "navcam": _PRODUCTS["navcam"]}
 
 
 def surface_of(pair: str, base) -> inj.HeightField:
