@@ -59,7 +59,8 @@ def verdict_dict(cfg, rect, rs, m, in_rut, ground, plane, soil_res, depth, sigma
         fig["detectable_fraction"] = noise["detectable_fraction"]
         fig["min_detectable_depth_mm"] = noise["min_detectable_depth_mm"]
         fig.update(unmeasured_figures(rs.finding.report.get("unmeasured", [])))
-        fig.update(dropped_figures(rs.finding.report.get("dropped", []), len(rs.ruts)))
+        fig.update(dropped_figures(rs.finding.report.get("dropped", []), len(rs.ruts),
+                                   noise["min_detectable_depth_mm"]))
     if rs.rut_r.any():
         fig["rut_no_surface_fraction"] = float((~surface.usable[rs.rut_r]).mean())
     elif rs.finding is not None:

@@ -130,7 +130,12 @@ class VerdictLimits:
             wheel's width squared); so is a depression that large when no rut is kept (the
             answer would be a silent "no rut"). A depression dropped beside measured ruts (a
             far crater) and those the fine points refute ("shallow") are listed in
-            ruts.json, not judged.
+            ruts.json, not judged ...
+        refuted_depth_factor: ... unless the coarse pass read a refuted track (with no rut
+            kept, any refuted rut) at least this many times the detectable depth deep
+            (median): two passes of one matcher that disagree that far beyond its noise are
+            not a refutation (the fine pass's refitted ground may have followed the rut), and
+            a "no rut" over it would be a false one: doubtful.
         epipolar_median_doubtful_px, epipolar_p95_doubtful_px: a pair rectified through its
             cameras' own models whose feature matches keep a larger vertical offset after the
             epipolar check (:mod:`lunarviz.stereo.epipolar`; median or 95th percentile of
@@ -167,6 +172,7 @@ class VerdictLimits:
     detectable_doubtful: float = 0.30
     unmeasured_doubtful: int = 0
     dropped_doubtful_mm2: float = 2500.0
+    refuted_depth_factor: float = 3.0
     epipolar_median_doubtful_px: float = 0.2
     epipolar_p95_doubtful_px: float = 0.6
     epipolar_median_failed_px: float = 1.0
@@ -486,6 +492,14 @@ def _check_dropped(f: dict, lim: VerdictLimits) -> Check:
     n, shallow, noise = (int(_num(f.get(k)) or 0) for k in (
         "dropped_unmatched", "dropped_shallow", "dropped_below_noise"))
     judged = _num(f.get("dropped_judged_mm2")) or 0.0
+    deep, ratio = _num(f.get("dropped_refuted_depth_mm")), _num(f.get("dropped_refuted_ratio"))
+    if judged < lim.dropped_doubtful_mm2 and ratio is not None and \
+            ratio >= lim.refuted_depth_factor:
+        return Check("dropped_refuted_ratio", ratio, lim.refuted_depth_factor, DOUBTFUL,
+                     f"the coarse pass read a rut {deep:.1f} mm deep (median; {ratio:.1f} x the "
+                     f"detectable depth, >= {_g(lim.refuted_depth_factor)} x) that the fine "
+                     "points refute: the passes disagree beyond the noise, a rut may be there "
+                     "(ruts.json lists it as dropped, 'shallow')")
     refuted = (f"; {shallow} more refuted by the fine points" if shallow else "")
     refuted += (f"; {noise} track{'s' if noise != 1 else ''} within the matcher's noise not "
                 "reported" if noise else "")
@@ -549,7 +563,8 @@ CHECKS = (_check_metric, _check_usable, _check_ground_points, _check_inliers, _c
 # Figures in millimetres, ignored (not measured) in a projective reconstruction.
 MM_FIGURES = ("ground_rms_mm", "ground_sigma_mm", "camera_height_mm",
               "depth_outside_calibrated_fraction", "implausible_depth_fraction",
-              "unmeasured_area_mm2", "dropped_unmatched_mm2", "dropped_judged_mm2")
+              "unmeasured_area_mm2", "dropped_unmatched_mm2", "dropped_judged_mm2",
+              "dropped_refuted_depth_mm", "dropped_refuted_ratio")
 
 
 def assess(figures: dict, limits: VerdictLimits = VerdictLimits()) -> Verdict:
@@ -651,16 +666,21 @@ def plane_figures(normal, offset_mm: float, expected_normal=None) -> dict:
     return {"camera_height_mm": abs(float(offset_mm)) / norm, "plane_tilt_deg": tilt}
 
 
-def dropped_figures(records: list, n_kept: int) -> dict:
+def dropped_figures(records: list, n_kept: int, detectable_mm: float | None = None) -> dict:
     """The verdict's figures of the coarse ruts the fine pass dropped
     (:func:`lunarviz.rutfinding.dropped.dropped_records`) beside the ``n_kept`` ruts the
     result reports: how many for each reason, the area of the largest unmatched one (0 when
     none) and of the largest one judged (an unmatched track; with no rut kept, any unmatched
     one: the answer would be a silent "no rut"), and the original-pixel centre of the
     judged one's outline (of the largest when none is judged). The tracks the coarse finder
-    left unreported as noise (reason ``below_noise``) are counted on their own."""
+    left unreported as noise (reason ``below_noise``) are counted on their own. Of the
+    refuted ones (``shallow``) judged the same way, the deepest coarse median depth and, with
+    ``detectable_mm`` (the matcher's detectable depth), its ratio to it."""
     un = [r for r in records if r.get("reason") == "unmatched"]
     judged = [r for r in un if r.get("was") == "track" or n_kept == 0]
+    refuted = [float((r.get("depth_mm_coarse") or {}).get("median") or 0.0) for r in records
+               if r.get("reason") == "shallow" and (r.get("was") == "track" or n_kept == 0)]
+    deep = max(refuted, default=None)
 
     def area(r):
         return float(r.get("area_mm2") or 0.0)
@@ -675,7 +695,9 @@ def dropped_figures(records: list, n_kept: int) -> dict:
             "dropped_below_noise": sum(r.get("reason") == "below_noise" for r in records),
             "dropped_unmatched_mm2": max(map(area, un), default=0.0),
             "dropped_judged_mm2": max(map(area, judged), default=0.0),
-            "dropped_largest_uv": uv}
+            "dropped_largest_uv": uv, "dropped_refuted_depth_mm": deep,
+            "dropped_refuted_ratio": (deep / detectable_mm if deep is not None
+                                      and detectable_mm else None)}
 
 
 def epipolar_figures(check: dict | None, native: bool, matches: int | None = None) -> dict:

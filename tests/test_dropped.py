@@ -158,3 +158,35 @@ def test_a_track_within_the_noise_is_listed_with_its_figures_and_not_judged(case
     c = {c.name: c for c in v.checks}["dropped_unmatched_mm2"]
     assert "1 track within the matcher's noise not reported" in c.text
     assert "ruts.json lists them as dropped" in c.text
+
+
+def test_a_deep_rut_the_fine_points_refute_makes_the_verdict_doubtful(case):
+    """A refuted ("shallow") candidate is trusted only while the two passes disagree within
+    the noise: one the coarse pass read >= 3 x the detectable depth deep (median) is a
+    disagreement, and "no rut" over it would be false (the carved real pair of
+    docs/measured.md: 18.1 mm coarse, 3.0 mm detectable, refuted, verdict ok before)."""
+    ruts, labels, xy, counts = case
+    rec = dropped_records(ruts, labels, xy, counts, STRIDE, MIN_POINTS)
+    shallow = [r for r in rec if r["reason"] == "shallow"]
+    med = shallow[0]["depth_mm_coarse"]["median"]
+    fig = dropped_figures(shallow, 0, detectable_mm=med / 3.5)
+    assert fig["dropped_refuted_depth_mm"] == med
+    assert fig["dropped_refuted_ratio"] == pytest.approx(3.5)
+    v = assess({"metric": True, **fig})
+    assert v.status == "doubtful"
+    assert any(f"the coarse pass read a rut {med:.1f} mm deep (median; 3.5 x the detectable "
+               "depth" in t for t in v.reason_texts), v.reason_texts
+    # within the noise: a refutation, listed only
+    assert assess({"metric": True, **dropped_figures(shallow, 0, med / 2.5)}).status == "ok"
+    # beside kept ruts a refuted track is judged, a refuted depression is not
+    assert shallow[0]["was"] == "track"
+    assert assess({"metric": True, **dropped_figures(shallow, 1, med / 3.5)}).status == \
+        "doubtful"
+    dep = [dict(r, was="depression") for r in shallow]
+    assert dropped_figures(dep, 1, med / 3.5)["dropped_refuted_ratio"] is None
+    assert assess({"metric": True, **dropped_figures(dep, 1, med / 3.5)}).status == "ok"
+    # without the detectable depth there is no ratio to judge
+    assert assess({"metric": True, **dropped_figures(shallow, 0)}).status == "ok"
+    # projective units: not judged
+    c = {c.name: c for c in assess({"metric": False, **fig}).checks}["dropped_unmatched_mm2"]
+    assert c.status == "not measured"

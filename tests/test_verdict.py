@@ -306,6 +306,19 @@ def test_cli_no_rut_in_this_pair(run_cli, fake_session):
     assert out.strip().splitlines()[-1] == ("no rut in this pair (one 1.0 mm deep or more "
                                             "would have been seen)")
     assert err.strip().splitlines()[-1].startswith("verdict: doubtful")
+    # candidates the fine pass did not confirm are outside the claim, and the line says so
+    # (the tracks within the matcher's noise are below the claimed depth: not counted)
+    bad["rut"]["dropped"] = [{"reason": "shallow"}, {"reason": "unmatched"},
+                             {"reason": "below_noise"}]
+    code, out, err = run_cli("reconstruct", fake_session(bad))
+    assert out.strip().splitlines()[-1] == (
+        "no rut in this pair (one 1.0 mm deep or more would have been seen; 2 candidates the "
+        "coarse pass found were not confirmed by the fine pass: ruts.json 'dropped')")
+    bad["rut"] = {"dropped": [{"reason": "shallow"}]}
+    code, out, err = run_cli("reconstruct", fake_session(bad))
+    assert out.strip().splitlines()[-1] == (
+        "no rut in this pair (1 candidate the coarse pass found was not confirmed by the fine "
+        "pass: ruts.json 'dropped')")
     assert "projective" not in lines[0]  # millimetres, just no rut
     # one track found: no such line
     rep["ruts"] = {"n_tracks": 1, "n_depressions": 0}

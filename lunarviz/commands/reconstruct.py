@@ -135,16 +135,24 @@ def stage_times_lines(r: dict) -> list[str]:
 def no_rut_line(r: dict) -> str:
     """"no rut in this pair", and how deep a rut would have had to be to be seen: the
     matcher's noise (report.json's ``rut.noise.min_detectable_depth_mm``), and, where the
-    ground's roughness about its model hides more, that depth too."""
-    noise = (r.get("rut") or {}).get("noise") or {}
+    ground's roughness about its model hides more, that depth too; and how many coarse
+    candidates the fine pass did not confirm (ruts.json's ``dropped`` records, but for the
+    tracks within the matcher's noise), which the claim does not cover."""
+    rut = r.get("rut") or {}
+    noise = rut.get("noise") or {}
     d, rel = noise.get("min_detectable_depth_mm"), noise.get("relief_min_detectable_depth_mm")
+    n = sum(isinstance(x, dict) and x.get("reason") in ("shallow", "unmatched")
+            for x in rut.get("dropped") or [])
+    but = (f"; {n} candidate{'s' if n != 1 else ''} the coarse pass found "
+           f"{'were' if n != 1 else 'was'} not confirmed by the fine pass: ruts.json 'dropped'"
+           if n else "")
     if d is None:
-        return "no rut in this pair"
+        return "no rut in this pair" + (f" ({but[2:]})" if n else "")
     line = f"no rut in this pair (one {d:.1f} mm deep or more would have been seen"
     if rel is not None and rel > 1.5 * d:
         line += (f"; against this ground's roughness one {rel:.1f} mm deep or more, pixel by "
                  "pixel")
-    return line + ")"
+    return line + but + ")"
 
 
 def no_rut(r: dict) -> bool:
