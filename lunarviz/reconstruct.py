@@ -681,7 +681,8 @@ def _refine_ruts(rs: _Ruts, pts, xy, tri, in_rut, ground, rut_id, cfg: Reconstru
     ids[use], labels = refine_ruts(xy[use], rs.terrain.depth_mm(pts[use]), z[use],
                                    ground[use], rs.labels_r, rs.region_r, cfg.dense_stride,
                                    cfg.rutfind, cfg.rut_min_depth_mm,
-                                   tracks=[r.id for r in rs.ruts if r.kind == "track"])
+                                   tracks=[r.id for r in rs.ruts if r.kind == "track"],
+                                   coarse_noise=_coarse_noise(rs))
     # a coarse rut the fine points do not confirm (< min_rut_points left: coarse noise, or
     # unmatched) is dropped, never silently (its record says why); the rest renumbered 1..
     counts = np.bincount(ids, minlength=len(rs.ruts) + 1)
@@ -707,6 +708,13 @@ def _refine_ruts(rs: _Ruts, pts, xy, tri, in_rut, ground, rut_id, cfg: Reconstru
         rs.source = _geometry_source(rep)
     in_rut = ids > 0
     return in_rut, ground & ~in_rut, ids.clip(0, 255).astype(np.uint8)
+
+
+def _coarse_noise(rs: _Ruts):
+    """The coarse pass's noise bins (range_mm, sigma_mm) from its report, or None."""
+    noise = (rs.finding.report.get("noise") or {}) if rs.finding is not None else {}
+    zc, sc = noise.get("range_mm"), noise.get("sigma_mm")
+    return (zc, sc) if zc and sc and len(zc) == len(sc) else None
 
 
 def _measure_stage(pts, ground, in_rut, cfg: ReconstructConfig, terrain=None, sigma=None):

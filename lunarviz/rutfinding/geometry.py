@@ -648,7 +648,7 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
 def refine_ruts(xy: np.ndarray, depth_mm: np.ndarray, z_mm: np.ndarray, ground: np.ndarray,
                 labels_r: np.ndarray, region_r: np.ndarray, stride: int,
                 cfg: RutFindConfig | None = None, rut_min_depth_mm: float = 1.0,
-                tracks=None) -> tuple[np.ndarray, np.ndarray]:
+                tracks=None, coarse_noise=None) -> tuple[np.ndarray, np.ndarray]:
     """Redraw the coarse ruts' edges with the fine dense pass's depths.
 
     The coarse pass sees the rut at ~1/4 resolution with ~1 mm of noise: its edges are a
@@ -666,6 +666,10 @@ def refine_ruts(xy: np.ndarray, depth_mm: np.ndarray, z_mm: np.ndarray, ground: 
         labels_r: (h_r, w_r) coarse rut ids; region_r: (h_r, w_r) matched region.
         stride: grid step of the points.
         tracks: ids of the coarse ruts that are tracks (``fine_edge_floor``; None: all).
+        coarse_noise: (range_mm, sigma_mm) of the coarse pass's noise bins (report.json's
+            ``rut.noise``): the fine noise is at most that (the finer pass sees less noise; a
+            ring of real relief its ground model does not follow must not raise the
+            threshold above the one that found the ruts). None: not capped.
 
     Returns:
         (rut id per point (n,) int32, refined labels (h_r, w_r) int32).
@@ -696,6 +700,8 @@ def refine_ruts(xy: np.ndarray, depth_mm: np.ndarray, z_mm: np.ndarray, ground: 
     dd = Ds[gy[g], gx[g]]
     a = _mad(dd / zd**2)
     zb, sb = _noise_bins(zd, dd, a if math.isfinite(a) else 1e-7)
+    if coarse_noise is not None and len(coarse_noise[0]):
+        sb = np.minimum(sb, _noise_at(zb, *(np.asarray(v, np.float64) for v in coarse_noise)))
     fz = np.isfinite(Zs)
     sig = np.full((hg, wg), np.inf, np.float32)
     sig[fz] = _noise_at(Zs[fz], zb, sb)
