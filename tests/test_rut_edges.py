@@ -91,3 +91,26 @@ def test_floor_edge_keeps_only_what_a_seed_holds():
     assert out[:, 10:30].all() and not out[:, 8:10].any() and not out[:, 30:32].any()
     # no seed in a component: it goes
     assert not floor_edge(mask, Ds, np.zeros_like(mask), 0.3, 5, mask).any()
+
+
+def test_the_fine_noise_is_capped_at_the_coarse_pass():
+    """A ring of real relief the refitted ground does not follow (+-20 mm hummocks beside the
+    track, as on the carved real Mastcam-Z pair) must not raise the fine threshold above the
+    one that found the rut: capped at the coarse pass's noise the 15 mm track stays; without
+    the cap its fine points are all refuted."""
+    xy, d, z, g, lab, reg = _track(15.0)
+    rng = np.random.default_rng(1)
+    xs, ys = xy[:, 0].astype(int), xy[:, 1].astype(int)
+    # hummocks on the ring only: +-20 mm cells 40 px across
+    bumps = rng.uniform(-20.0, 20.0, (H // 40 + 1, W // 40 + 1))
+    d = np.where(g, d + bumps[ys // 40, xs // 40], d)
+    cfg = RutFindConfig()
+    free = refine_ruts(xy, d, z, g, lab, reg, STRIDE, cfg, 1.0, tracks=[1])[1]
+    capped = refine_ruts(xy, d, z, g, lab, reg, STRIDE, cfg, 1.0, tracks=[1],
+                         coarse_noise=([2000.0, 3500.0], [0.5, 0.5]))[1]
+    assert not (free > 0).any()
+    assert _iou(capped) >= 0.9, _iou(capped)
+    # the cap never raises the fine noise: a noisier coarse pass leaves it as it was
+    assert np.array_equal(refine_ruts(xy, d, z, g, lab, reg, STRIDE, cfg, 1.0, tracks=[1],
+                                      coarse_noise=([2000.0, 3500.0], [500.0, 500.0]))[1],
+                          free)
