@@ -61,8 +61,10 @@ import numpy as np
 
 from ..errors import GeometryError
 from .gridfit import bilinear, design_matrix, solve_grid, thin_plate_penalty
-from .plane import Plane, mad as _mad, weighted_plane
-from .rocks import ImageGrid, envelope, rock_labels as find_rocks, rock_records
+from .plane import Plane, weighted_plane
+from .plane import mad as _mad
+from .rocks import ImageGrid, envelope, rock_records
+from .rocks import rock_labels as find_rocks
 
 GROUND_MODELS = ("plane", "quadratic", "surface", "auto")
 TUKEY_C = 4.685  # Tukey's biweight constant for 95 % efficiency at the Gaussian
@@ -422,8 +424,9 @@ def fit_height_field(xy: np.ndarray, z: np.ndarray, sigma: np.ndarray, use: np.n
     tau^2); tau starts at ``tau0`` (the relief's scale) and follows the inliers' robust scale
     above the noise, at most halving per round (annealing: the fit settles on the locally
     dominant level before it narrows); with ``cfg.close_mm`` > 0 (wide ruts below the
-    ground) that scale is the points' above the field alone. With ``init``, its grid and values are the start and,
-    with ``prior_w`` > 0, a pull toward them (nodes the points do not reach keep them);
+    ground) that scale is the points' above the field alone. With ``init``, its grid and
+    values are the start and, with ``prior_w`` > 0, a pull toward them (nodes the points do
+    not reach keep them);
     with ``start`` ((n,) heights, e.g. :func:`envelope`'s), the first weights are taken
     about it instead, and only on ``start_use`` (the points near it) when given.
     Beyond 12 points a node (at least 15 000, at most ``max_points``) the rounds run on an
