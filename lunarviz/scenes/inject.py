@@ -26,7 +26,6 @@ right camera's ray meets a rut wall first, the warp folds instead of hiding text
 from __future__ import annotations
 
 import math
-import re
 import shutil
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -420,33 +419,25 @@ def warp_samples(dn: np.ndarray, sx: np.ndarray, sy: np.ndarray, cfa: bool) -> n
 # ------------------------------------------------------------------------ the PDS3 product
 
 
-def _odl_int(text: str, key: str) -> int:
-    m = re.search(rf"^\s*{re.escape(key)}\s*=\s*(\d+)", text, re.M)
-    if not m:
-        raise InputError(f"PDS3 label without {key}")
-    return int(m.group(1))
-
-
 def image_span(path: str | Path) -> tuple[int, int, str]:
     """(byte offset, byte count, numpy dtype) of a PDS3 attached-label product's IMAGE
-    (``^IMAGE`` records of ``RECORD_BYTES``; 16-bit ``MSB``/``LSB`` integers)."""
+    (``^IMAGE`` records of ``RECORD_BYTES``; 16-bit ``MSB``/``LSB`` integers), from its label
+    (:func:`lunarviz.products.read_label`)."""
+    from ..products import read_label
+
     path = Path(path)
-    head = path.read_bytes()[:65536].decode("latin-1")
-    rb = _odl_int(head, "RECORD_BYTES")
-    rec = _odl_int(head, "^IMAGE")
-    obj = re.search(r"^OBJECT\s*=\s*IMAGE\r?$(.*?)^END_OBJECT", head, re.M | re.S)
-    if not obj:
-        raise InputError(f"{path}: PDS3 label without an IMAGE object")
-    body = obj.group(1)
-    lines, samples = _odl_int(body, "LINES"), _odl_int(body, "LINE_SAMPLES")
-    bits = _odl_int(body, "SAMPLE_BITS")
-    stype = re.search(r"^\s*SAMPLE_TYPE\s*=\s*(\S+)", body, re.M).group(1).strip('"')
+    label = read_label(path)
+    img, rb, rec = label.get("IMAGE"), label.get("RECORD_BYTES"), label.get("^IMAGE")
+    if not isinstance(img, dict) or not isinstance(rb, int) or not isinstance(rec, int):
+        raise InputError(f"{path}: not a PDS3 product with an attached label and an IMAGE "
+                         "object (RECORD_BYTES, ^IMAGE as a record number)")
+    bits, stype = img.get("SAMPLE_BITS"), str(img.get("SAMPLE_TYPE", ""))
     if bits != 16:
         raise InputError(f"{path}: SAMPLE_BITS {bits} (16-bit products only)")
     dtype = ">u2" if stype.startswith("MSB") else "<u2"
     if "INTEGER" in stype and "UNSIGNED" not in stype:
         dtype = dtype.replace("u", "i")
-    return (rec - 1) * rb, lines * samples * 2, dtype
+    return (rec - 1) * rb, int(img["LINES"]) * int(img["LINE_SAMPLES"]) * 2, dtype
 
 
 def write_like(src: str | Path, dst: str | Path, dn: np.ndarray) -> Path:
