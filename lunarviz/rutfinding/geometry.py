@@ -125,7 +125,10 @@ class RutFindConfig:
             not rut (:func:`lunarviz.rutfinding.edges.floor_edge`; 0: off).
         smooth_px: side of the box that smooths the coarse depth (coarse pixels).
         min_track_length_mm: shortest track (a crater cut by the image border can look
-            elongated over 400-450 mm; a wheel track in view is longer).
+            elongated over 400-450 mm; a wheel track in view is longer), or ``view_span`` of
+            the measured ground's extent along the region's axis where the view is shorter
+            (a narrow camera's footprint, a Mastcam-Z view half a metre long).
+        view_span: see ``min_track_length_mm``.
         min_elongation: length / width of a track.
         min_track_snr: a track's median depth must reach this many times the matcher's median
             depth sigma along it (the ones that do not are counted in the report's
@@ -170,6 +173,7 @@ class RutFindConfig:
     fine_edge_reach_px: int = 32
     smooth_px: int = 5
     min_track_length_mm: float = 600.0
+    view_span: float = 0.8
     min_elongation: float = 3.0
     min_track_snr: float = 3.0
     min_depression_area_mm2: float = 3000.0
@@ -461,6 +465,7 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
         XYimg = np.full((hc, wc, 2), np.nan, np.float32)
         XYimg[ys, xs] = xy
         cands = []
+        q_all = XYimg[np.isfinite(XYimg).all(axis=2)].astype(np.float64)
         for i in range(1, n):
             comp = lab == i
             sel = comp & okD
@@ -485,7 +490,9 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
                      "max": float(np.max(dd)) if dd.size else math.nan,
                      "mean": float(np.mean(D[sel]))}
             elong, noise, msig = length / max(width, 1e-6), False, math.nan
-            if elong >= cfg.min_elongation and length >= cfg.min_track_length_mm:
+            min_len = (track_min_length(cfg, q_all, major) if length < cfg.min_track_length_mm
+                       and elong >= cfg.min_elongation else cfg.min_track_length_mm)
+            if elong >= cfg.min_elongation and length >= min_len:
                 kind = "track"
                 # a track only a few times the matcher's own noise along it deep is noise: not
                 # reported (a `dropped` record), but left out of the ground fits like the rest
@@ -742,6 +749,17 @@ def refine_ruts(xy: np.ndarray, depth_mm: np.ndarray, z_mm: np.ndarray, ground: 
     Lnew = np.where(mask, Lg[iy, ix], 0).astype(np.int32)
     big = cv2.resize(Lnew, (wg * st, hg * st), interpolation=cv2.INTER_NEAREST)[:h, :w]
     return Lnew[gy, gx].astype(np.int32), big.astype(np.int32)
+
+
+def track_min_length(cfg: RutFindConfig, ground_xy: np.ndarray, axis: np.ndarray) -> float:
+    """The shortest track along ``axis`` (unit, in-plane): ``cfg.min_track_length_mm``, or
+    ``cfg.view_span`` of the measured ground's extent along it (``ground_xy``: (m, 2) in-plane
+    positions; 1st to 99th percentile) where that is shorter: a track may cross all of a
+    narrow view."""
+    if len(ground_xy) == 0:
+        return cfg.min_track_length_mm
+    lo, hi = np.percentile(np.asarray(ground_xy, np.float64) @ np.asarray(axis), [1, 99])
+    return min(cfg.min_track_length_mm, cfg.view_span * float(hi - lo))
 
 
 def _noise_bins(z: np.ndarray, d: np.ndarray, a: float, n_bins: int = 12,
