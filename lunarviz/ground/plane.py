@@ -28,6 +28,16 @@ from ..errors import GeometryError
 MIN_POINTS = 3
 
 
+def plane_basis(normal) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors spanning the plane of unit ``normal`` (e1 follows the camera's x axis
+    where it can, e2 = normal x e1)."""
+    n = np.asarray(normal, np.float64)
+    ref = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = ref - n * (ref @ n)
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(n, e1)
+
+
 @dataclass(frozen=True)
 class Plane:
     """A fitted plane ``normal . p + offset_mm = 0``.
@@ -58,12 +68,8 @@ class Plane:
         return -self.signed_distance(points_mm)
 
     def basis(self) -> tuple[np.ndarray, np.ndarray]:
-        """Two unit vectors spanning the plane (e1 follows the camera's x axis where it can)."""
-        n = self.normal
-        ref = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-        e1 = ref - n * (ref @ n)
-        e1 /= np.linalg.norm(e1)
-        return e1, np.cross(n, e1)
+        """Two unit vectors spanning the plane (:func:`plane_basis` of its normal)."""
+        return plane_basis(self.normal)
 
     def to_plane_xy(self, points_mm) -> np.ndarray:
         """(n, 2) in-plane coordinates, mm (for the overlap rule's 200 mm circle)."""

@@ -106,7 +106,7 @@ def envelope(xy: np.ndarray, z: np.ndarray, use: np.ndarray, open_mm: float,
     starts = np.flatnonzero(np.r_[True, ks[1:] != ks[:-1]])
     counts = np.diff(np.r_[starts, len(ks)])
     img = np.full(ny * nx, np.nan, np.float32)
-    img[ks[starts]] = _group_medians(vs, starts, counts)
+    img[ks[starts]] = group_medians(vs, starts, counts)
     img = img.reshape(ny, nx)
     have = np.isfinite(img)
     big = np.float32(1e9)
@@ -165,7 +165,7 @@ def fill_holes(m: np.ndarray) -> np.ndarray:
     return m | ~outside[1:-1, 1:-1]
 
 
-def _group_medians(vs: np.ndarray, starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
+def group_medians(vs: np.ndarray, starts: np.ndarray, counts: np.ndarray) -> np.ndarray:
     """Medians of consecutive groups (sorted by group, then by value within each)."""
     grp = np.repeat(np.arange(len(starts)), counts)
     o = np.lexsort((vs, grp))

@@ -34,7 +34,10 @@ import cv2
 import numpy as np
 from scipy import ndimage
 
+from .. import atomic
 from ..errors import GeometryError, InputError
+from ..ground.plane import plane_basis
+from ..ground.rocks import group_medians
 
 #: the Bayer phase planes' (row, column) offsets in a 2x2 cell
 PHASES = ((0, 0), (0, 1), (1, 0), (1, 1))
@@ -162,10 +165,7 @@ def height_field(points_mm: np.ndarray, normal, offset_mm: float, cell_mm: float
     n = np.asarray(normal, float)
     n = n / np.linalg.norm(n)
     origin = -offset_mm * n
-    ref = np.array([1.0, 0, 0]) if abs(n[0]) < 0.9 else np.array([0, 1.0, 0])
-    e1 = ref - n * (ref @ n)
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(n, e1)
+    e1, e2 = plane_basis(n)
     d = P - origin
     g1, g2, hz = d @ e1, d @ e2, d @ n
     lo1, lo2 = g1.min() - 2 * cell_mm, g2.min() - 2 * cell_mm
@@ -175,8 +175,8 @@ def height_field(points_mm: np.ndarray, normal, offset_mm: float, cell_mm: float
     ri = np.clip(((g2 - lo2) / cell_mm + 0.5).astype(int), 0, nr - 1)
     flat = ri * nc + ci
     order = np.argsort(flat, kind="stable")
-    cells, start = np.unique(flat[order], return_index=True)
-    med = np.array([np.median(v) for v in np.split(hz[order], start[1:])])
+    cells, start, counts = np.unique(flat[order], return_index=True, return_counts=True)
+    med = group_medians(hz[order], start, counts)
     Z = np.full((nr, nc), np.nan)
     Z.flat[cells] = med
     empty = ~np.isfinite(Z)
@@ -452,11 +452,7 @@ def write_like(src: str | Path, dst: str | Path, dn: np.ndarray) -> Path:
     if len(new) != n:
         raise InputError(f"{src}: image of {n} bytes, replacement {len(new)}")
     data[off:off + n] = new
-    dst = Path(dst)
-    tmp = dst.with_suffix(dst.suffix + ".part")
-    tmp.write_bytes(bytes(data))
-    tmp.replace(dst)
-    return dst
+    return atomic.write_bytes(dst, bytes(data))
 
 
 def session_toml(rut: RutPair, extra: dict | None = None) -> str:
@@ -485,7 +481,7 @@ def make_session(folder: str | Path, left: str | Path, right: str | Path,
     folder.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(left, folder / Path(left).name)
     write_like(right, folder / Path(right).name, right_dn)
-    (folder / "session.toml").write_text(session_toml(rut, extra))
+    atomic.write_text(folder / "session.toml", session_toml(rut, extra))
     return folder
 
 
