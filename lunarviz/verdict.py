@@ -676,10 +676,13 @@ def dropped_figures(records: list, n_kept: int, detectable_mm: float | None = No
     left unreported as noise (reason ``below_noise``) are counted on their own. Of the
     refuted ones (``shallow``) judged the same way, the deepest coarse median depth and, with
     ``detectable_mm`` (the matcher's detectable depth), its ratio to it."""
+    def judged_kind(r):  # a track, or anything when the answer is "no rut"
+        return r.get("was") == "track" or n_kept == 0
+
     un = [r for r in records if r.get("reason") == "unmatched"]
-    judged = [r for r in un if r.get("was") == "track" or n_kept == 0]
+    judged = [r for r in un if judged_kind(r)]
     refuted = [float((r.get("depth_mm_coarse") or {}).get("median") or 0.0) for r in records
-               if r.get("reason") == "shallow" and (r.get("was") == "track" or n_kept == 0)]
+               if r.get("reason") == "shallow" and judged_kind(r)]
     deep = max(refuted, default=None)
 
     def area(r):
