@@ -96,6 +96,51 @@ def shared_dir(tmp_path_factory, name: str, build) -> Path:
     return folder
 
 
+def shared_demo(tmp_path_factory, name: str, **kw) -> Path:
+    """``make_demo(folder, **kw)``'s session folder, rendered once per test run
+    (:func:`shared_dir`): test files that need the same scene ask for it by the same ``name``
+    and ``kw`` and share one render (one per run, not one per file). Read-only: copy it before
+    writing into it."""
+
+    def build(folder: Path) -> None:
+        from lunarviz.scenes.demo import make_demo
+
+        make_demo(folder / "s", **kw)
+
+    return shared_dir(tmp_path_factory, name, build) / "s"
+
+
+@pytest.fixture(scope="session")
+def demo_seed5_025(tmp_path_factory) -> Path:
+    """The demo of seed 5 at scale 0.25 (a seed the defaults were not tuned on; tuning used
+    0-2 at 0.25), once per run: test_reconstruct's session and test_rut's walls-cue scene."""
+    return shared_demo(tmp_path_factory, "demo_seed5_025", seed=5, scale=0.25)
+
+
+@pytest.fixture(scope="session")
+def demo_seed17_035(tmp_path_factory):
+    """The demo of seed 17 at scale 0.35 (not among the sigma's calibration seeds 201-208, nor
+    the scene test_profiles or the benches use) and its reconstruction with the default
+    ReconstructConfig in memory (``write=False``): (session folder, Reconstruction), once per
+    run. test_sigma and test_rim read it; under xdist the worker that renders it pickles the
+    Reconstruction beside the scene and the other unpickles it. Copy the folder before writing
+    into it; do not change the Reconstruction's arrays."""
+    import pickle
+
+    from lunarviz.reconstruct import ReconstructConfig, reconstruct
+
+    def build(folder: Path) -> None:
+        from lunarviz.scenes.demo import make_demo
+
+        make_demo(folder / "s", seed=17, scale=0.35)
+        rec = reconstruct(folder / "s", ReconstructConfig(), write=False)
+        (folder / "reconstruction.pickle").write_bytes(pickle.dumps(rec, protocol=5))
+
+    folder = shared_dir(tmp_path_factory, "demo_seed17_035", build)
+    rec = pickle.loads((folder / "reconstruction.pickle").read_bytes())
+    return folder / "s", rec
+
+
 @pytest.fixture(scope="session", autouse=True)
 def _user_data_dir(tmp_path_factory):
     """The user's data folder (the demo's writable copy, outputs of read-only sessions) is a

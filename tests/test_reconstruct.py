@@ -24,12 +24,10 @@ from lunarviz.reconstruct import ReconstructConfig, reconstruct
 
 
 @pytest.fixture(scope="module")
-def demo_small(tmp_path_factory):
-    from lunarviz.scenes.demo import make_demo
-
-    root = tmp_path_factory.mktemp("demo025") / "s"
-    make_demo(root, seed=5, scale=0.25)
-    return root
+def demo_small(demo_seed5_025):
+    """The demo of seed 5 at scale 0.25, the run's one render of it (conftest.demo_seed5_025,
+    shared with test_rut): read-only, the ``session`` fixture copies it."""
+    return demo_seed5_025
 
 
 @pytest.fixture

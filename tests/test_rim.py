@@ -1,19 +1,19 @@
 """The gap's small-window second pass (lunarviz.stereo.gap) against known truth.
 
-One demo scene (seed 2, scale 0.35: not the scene test_profiles or the bench use) is rendered
-and reconstructed twice in memory, with the rim pass (``rim_window``, the default) and
-without it (0). Its relief is analytic (lunarviz.scenes.scene: berms of 1-2 mm, ~15 mm wide, peaking
-10 mm outside each rut's edge).
+One demo scene (seed 17, scale 0.35: not the scene test_profiles or the bench use; the run's
+one render of it, shared with test_sigma: conftest.demo_seed17_035) is reconstructed twice
+in memory, with the rim pass (``rim_window``, the default) and without it (0). Its relief is
+analytic (lunarviz.scenes.scene: berms of 1-2 mm, ~15 mm wide, peaking 10 mm outside each
+rut's edge).
 
 * Only the gap changes: the rut's and the ground ring's points (positions, depths, sigmas) and
   the plane are the first pass's bit for bit.
 * The berm height of the sections (median over the 94 sections of both tracks) is within
   the issue's 0.3 mm and nearer the truth than without the pass by more than 0.2 mm
-  (measured here: -0.04 mm with it, -1.20 without; with the dense matcher's narrow-floor
-  re-centring, field_fit 'auto', -0.14 / -0.43; on the bench's seed 0 at this scale it is
-  -0.42 / -1.13, bench/bench_profiles.py).
+  (measured on seed 17: -0.05 mm with it, -1.15 without; on seed 2, the scene before, +0.00 /
+  -1.15; on the bench's seed 0 at this scale it was -0.42 / -1.13, bench/bench_profiles.py).
 * The rim points' sigma is honest: median |depth error| / sigma within 0.5-1.0 (a Gaussian's
-  0.674; measured 0.70, without the pass 1.05), against the truth at each point's pixel.
+  0.674; measured 0.71 on seed 17, 0.70 on seed 2), against the truth at each point's pixel.
 * On a synthetic textured plane the pass moves only the gap's pixels and takes a first pass
   off by 0.1 px per pixel to the true disparity.
 """
@@ -32,20 +32,16 @@ from lunarviz.ground.profiles import rut_profiles
 from lunarviz.reconstruct import ReconstructConfig, reconstruct
 from lunarviz.stereo.gap import refine_rim
 
-SEED = 2
-SCALE = 0.35
 STEP = 50.0
 
 
 @pytest.fixture(scope="module")
-def pair(tmp_path_factory):
-    from lunarviz.scenes.demo import make_demo
-
-    root = tmp_path_factory.mktemp("rim") / "demo"
-    make_demo(root, seed=SEED, scale=SCALE)
+def pair(demo_seed17_035):
+    """The run's seed-17 scene (conftest.demo_seed17_035, shared with test_sigma) as the
+    defaults reconstruct it (with the rim pass) and without the pass."""
+    root, with_rim = demo_seed17_035
     cfg = ReconstructConfig()
     assert cfg.rim_window > 0 and cfg.match_gap
-    with_rim = reconstruct(root, cfg, write=False)
     without = reconstruct(root, dataclasses.replace(cfg, rim_window=0), write=False)
     return root, with_rim, without
 

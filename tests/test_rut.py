@@ -410,19 +410,19 @@ def test_perseverance_tracks_in_the_old_region_of_interest():
 # ----------------------------------------------------------------------------- demo scene
 
 
-def test_walls_cue_on_a_demo_scene(tmp_path):
-    """A rendered scene with exact truth (ground_truth/rut_mask.png), seed 7 at scale 0.25 —
-    a seed the defaults were not tuned on (tuning used seeds 0-2 at 0.25). Measured: IoU 0.905.
-    The paper's intensity chain finds no rut here: the rut floor has the ground's albedo
-    texture and only its shadowed and lit walls tell it apart."""
-    demo = pytest.importorskip("lunarviz.scenes.demo")
-    demo.make_demo(tmp_path / "s", seed=7, scale=0.25)
-    left = cv2.imread(str(tmp_path / "s" / "left.png"), cv2.IMREAD_GRAYSCALE)
-    truth = cv2.imread(str(tmp_path / "s" / "ground_truth" / "rut_mask.png"), 0) > 0
+def test_walls_cue_on_a_demo_scene(demo_seed5_025):
+    """A rendered scene with exact truth (ground_truth/rut_mask.png), seed 5 at scale 0.25 —
+    a seed the defaults were not tuned on (tuning used seeds 0-2 at 0.25); the run's one
+    render of it (conftest.demo_seed5_025, shared with test_reconstruct). Measured: IoU 0.902,
+    recall 0.996, without the band extension 0.833 (seed 7, the scene before: 0.905, 0.995,
+    0.825). The paper's intensity chain finds no rut here: the rut floor has the ground's
+    albedo texture and only its shadowed and lit walls tell it apart."""
+    left = cv2.imread(str(demo_seed5_025 / "left.png"), cv2.IMREAD_GRAYSCALE)
+    truth = cv2.imread(str(demo_seed5_025 / "ground_truth" / "rut_mask.png"), 0) > 0
     r = extract_rut(left, RutConfig(), rng=0)
     iou = _iou(r.mask, truth)
     recall = (r.mask & truth).sum() / truth.sum()
-    print(f"demo seed 7 scale 0.25: walls-cue IoU {iou:.3f}, recall {recall:.3f}")
+    print(f"demo seed 5 scale 0.25: walls-cue IoU {iou:.3f}, recall {recall:.3f}")
     assert iou >= 0.8 and recall >= 0.9
     assert list(r.stages)[-1] == "mask" and np.array_equal(r.stages["mask"] > 0, r.mask)
     # without continuing the bands the shallow segment is lost: the option does something

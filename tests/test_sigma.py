@@ -85,15 +85,14 @@ def test_per_point_sigma_through_the_triangulation():
 
 
 @pytest.fixture(scope="module")
-def demo_rec(tmp_path_factory):
+def demo_rec(demo_seed17_035):
     """A scale-0.35 demo (seed 17: not among the sigma's calibration seeds 201-208) through
-    the default pipeline; its rut points with their true depths."""
-    from lunarviz.scenes.demo import make_demo
-    from lunarviz.reconstruct import ReconstructConfig, reconstruct
+    the default pipeline (the run's one reconstruction of it, shared with test_rim:
+    conftest.demo_seed17_035); its rut points with their true depths."""
+    from lunarviz.reconstruct import ReconstructConfig
 
-    root = tmp_path_factory.mktemp("sigma") / "s"
-    make_demo(root, seed=17, scale=0.35)
-    rec = reconstruct(root, ReconstructConfig(seed=0), write=False)
+    assert ReconstructConfig() == ReconstructConfig(seed=0)  # the pipeline's seed is 0
+    root, rec = demo_seed17_035
     D = np.load(root / "ground_truth" / "depth_mm.npy").astype(np.float64)
     true = map_coordinates(D, [rec.uv[:, 1], rec.uv[:, 0]], order=1, mode="nearest",
                            prefilter=False)

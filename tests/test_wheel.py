@@ -26,7 +26,7 @@ import pytest
 REPO = Path(__file__).resolve().parents[1]
 SKIP_DIRS = {".venv", ".git", "build", "__pycache__", ".pytest_cache", ".ruff_cache"}
 
-# builds a wheel and a venv: 14 s here with pip's cache warm, more when PyPI is fetched
+# builds a wheel and a venv: ~10 s here with pip's cache warm, more when PyPI is fetched
 pytestmark = pytest.mark.slow
 
 
@@ -65,13 +65,16 @@ def installed(tmp_path_factory):
         assert f"lunarviz/data/demo/{f}" in names, f
     assert not [n for n in names if "/output/" in n], "the wheel ships a demo output/"
 
-    _run([sys.executable, "-m", "venv", tmp / "venv"])
+    # a venv without its own pip (ensurepip's copy of pip into it was ~7 of the fixture's 16 s):
+    # the test environment's pip installs the wheel into it (``pip --python``: pip runs under
+    # the venv's interpreter and installs into its site-packages, as the venv's own pip would)
+    _run([sys.executable, "-m", "venv", "--without-pip", tmp / "venv"])
     py = tmp / "venv" / ("Scripts" if os.name == "nt" else "bin") / "python"
     site = Path(_run([py, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"])
                 .stdout.strip())
     (site / "_lunarviz_test_deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
-    _run([py, "-m", "pip", "install", "-q", "--no-deps", "--no-index",
-          "--disable-pip-version-check", wheels[0]])
+    _run([sys.executable, "-m", "pip", "--python", py, "install", "-q", "--no-deps",
+          "--no-index", "--disable-pip-version-check", wheels[0]])
     env["LUNARVIZ_DATA_DIR"] = str(tmp / "user data")
     env["LUNARVIZ_PROGRESS"] = "0"
     return py, env, tmp / "user data", site
