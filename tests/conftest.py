@@ -96,18 +96,36 @@ def shared_dir(tmp_path_factory, name: str, build) -> Path:
     return folder
 
 
-def shared_demo(tmp_path_factory, name: str, **kw) -> Path:
+def shared_demo(tmp_path_factory, name: str, result: bool = False, **kw):
     """``make_demo(folder, **kw)``'s session folder, rendered once per test run
     (:func:`shared_dir`): test files that need the same scene ask for it by the same ``name``
-    and ``kw`` and share one render (one per run, not one per file). Read-only: copy it before
-    writing into it."""
+    and ``kw`` and share one render (one per run, not one per file). With ``result`` the
+    :class:`~lunarviz.scenes.demo.DemoResult` instead (its scene and cameras too: pickled
+    beside the session for the other xdist worker). Read-only: copy it before writing into
+    it."""
+    import pickle
 
     def build(folder: Path) -> None:
         from lunarviz.scenes.demo import make_demo
 
-        make_demo(folder / "s", **kw)
+        res = make_demo(folder / "s", **kw)
+        if result:
+            (folder / "result.pickle").write_bytes(pickle.dumps(res, protocol=5))
 
-    return shared_dir(tmp_path_factory, name, build) / "s"
+    folder = shared_dir(tmp_path_factory, name, build)
+    if not result:
+        return folder / "s"
+    res = pickle.loads((folder / "result.pickle").read_bytes())
+    assert Path(res.root) == folder / "s", (res.root, folder)
+    return res
+
+
+@pytest.fixture(scope="session")
+def demo_seed5_020(tmp_path_factory):
+    """The demo of seed 5 at scale 0.2 (its DemoResult), once per run: test_demo's plain scene
+    (its files are checked byte for byte against the original scene's) and test_batch's
+    stations."""
+    return shared_demo(tmp_path_factory, "demo_seed5_020", result=True, seed=5, scale=0.2)
 
 
 @pytest.fixture(scope="session")

@@ -38,17 +38,14 @@ CONTRACT = (  # issue 13's table, in this order
     "slip", "slip_sigma", "imprint_spacing_mm",  # issue 24: the track's wheel slip
     "k_eq", "k_eq_lo", "k_eq_hi", "k_eq_n")  # ... and its Bekker soil stiffness
 GOOD = ("st00", "st01", "sub/st02")
-SEEDS = (0,)  # one render (~5 s under load): the stations differ by pose and path
 
 
 @pytest.fixture(scope="module")
-def scenes(tmp_path_factory):
-    from lunarviz.scenes.demo import make_demo
-
-    root = tmp_path_factory.mktemp("batch_scenes")
-    for seed in SEEDS:
-        make_demo(root / f"seed{seed}", seed=seed, scale=0.2)
-    return root
+def scenes(demo_seed5_020):
+    """The one demo scene every station copies (the stations differ by pose and path): seed 5
+    at scale 0.2, the run's one render of it (conftest.demo_seed5_020, shared with test_demo;
+    seed 0 before: both give verdict ok and the two tracks). Read-only: the tests copy it."""
+    return demo_seed5_020.root
 
 
 def _traverse(scenes, dest, corrupt: bool = True, good=GOOD):
@@ -56,11 +53,11 @@ def _traverse(scenes, dest, corrupt: bool = True, good=GOOD):
     bad (a truncated left.png)."""
     dest.mkdir()
     for rel in good:
-        shutil.copytree(scenes / f"seed{SEEDS[0]}", dest / rel)
+        shutil.copytree(scenes, dest / rel)
     (dest / "st01" / "session.toml").write_text("[pose]\nx_m = 1.5\ny_m = 2.0\n"
                                                 "heading_deg = 45\ntime = \"2026-12-16T20:00Z\"\n")
     if corrupt:
-        shutil.copytree(scenes / f"seed{SEEDS[0]}", dest / "bad")
+        shutil.copytree(scenes, dest / "bad")
         data = (dest / "bad" / "left.png").read_bytes()
         (dest / "bad" / "left.png").write_bytes(data[: len(data) // 3])
     return dest
@@ -273,10 +270,10 @@ def test_bad_input_exits_2_in_one_line_and_writes_nothing(case, scenes, tmp_path
     elif case == "csv leaves the folder":
         (trav / "traverse.csv").write_text("session\n../elsewhere\n")
     elif case == "csv not a number":
-        shutil.copytree(scenes / "seed0", trav / "st00")
+        shutil.copytree(scenes, trav / "st00")
         (trav / "traverse.csv").write_text("session,x_m\nst00,east\n")
     else:
-        shutil.copytree(scenes / "seed0", trav / "st00")
+        shutil.copytree(scenes, trav / "st00")
         args = {"dead scheduler": ["--scheduler", f"tcp://127.0.0.1:{_free_port()}",
                                    "--connect-timeout", "1"],
                 "workers 0": ["--workers", "0"],

@@ -22,10 +22,11 @@ SEED = 5
 
 
 @pytest.fixture(scope="module")
-def plain(tmp_path_factory):
-    out = tmp_path_factory.mktemp("demo_plain")
-    res = demo.make_demo(out, seed=SEED, scale=SCALE)
-    return res
+def plain(demo_seed5_020):
+    """``make_demo(seed=SEED, scale=SCALE)``'s DemoResult, the run's one render of it
+    (conftest.demo_seed5_020, shared with test_batch; read-only)."""
+    assert (SEED, SCALE) == (5, 0.2)
+    return demo_seed5_020
 
 
 @pytest.fixture(scope="module")
