@@ -96,13 +96,13 @@ def shared_dir(tmp_path_factory, name: str, build) -> Path:
     return folder
 
 
-def shared_demo(tmp_path_factory, name: str, result: bool = False, **kw):
-    """``make_demo(folder, **kw)``'s session folder, rendered once per test run
-    (:func:`shared_dir`): test files that need the same scene ask for it by the same ``name``
-    and ``kw`` and share one render (one per run, not one per file). With ``result`` the
-    :class:`~lunarviz.scenes.demo.DemoResult` instead (its scene and cameras too: pickled
-    beside the session for the other xdist worker). Read-only: copy it before writing into
-    it."""
+def shared_demo(tmp_path_factory, name: str, result: bool = False, **kw) -> Path:
+    """``make_demo(folder / "s", **kw)`` in a folder made once per test run (:func:`shared_dir`):
+    test files that need the same scene ask for it by the same ``name`` and ``kw`` and share
+    one render (one per run, not one per file). With ``result`` its
+    :class:`~lunarviz.scenes.demo.DemoResult` (scene and cameras too) is pickled beside the
+    session as ``result.pickle`` for the other xdist worker (:func:`unpickle`). Returns the
+    folder; the session is ``folder / "s"``. Read-only: copy it before writing into it."""
     import pickle
 
     def build(folder: Path) -> None:
@@ -112,51 +112,62 @@ def shared_demo(tmp_path_factory, name: str, result: bool = False, **kw):
         if result:
             (folder / "result.pickle").write_bytes(pickle.dumps(res, protocol=5))
 
-    folder = shared_dir(tmp_path_factory, name, build)
-    if not result:
-        return folder / "s"
-    res = pickle.loads((folder / "result.pickle").read_bytes())
-    assert Path(res.root) == folder / "s", (res.root, folder)
-    return res
+    return shared_dir(tmp_path_factory, name, build)
+
+
+def unpickle(path: Path):
+    """The object a :func:`shared_demo` build pickled (each test module its own copy, freed
+    with the module's fixtures instead of held for the whole run)."""
+    import pickle
+
+    return pickle.loads(Path(path).read_bytes())
 
 
 @pytest.fixture(scope="session")
-def demo_seed5_020(tmp_path_factory):
-    """The demo of seed 5 at scale 0.2 (its DemoResult), once per run: test_demo's plain scene
-    (its files are checked byte for byte against the original scene's) and test_batch's
-    stations."""
+def _demo_seed5_020(tmp_path_factory) -> Path:
     return shared_demo(tmp_path_factory, "demo_seed5_020", result=True, seed=5, scale=0.2)
+
+
+@pytest.fixture(scope="module")
+def demo_seed5_020(_demo_seed5_020):
+    """The demo of seed 5 at scale 0.2 (its DemoResult; ``.root`` the session), rendered once
+    per run: test_demo's plain scene (its files are checked byte for byte against the
+    original scene's) and test_batch's stations."""
+    res = unpickle(_demo_seed5_020 / "result.pickle")
+    assert Path(res.root) == _demo_seed5_020 / "s", (res.root, _demo_seed5_020)
+    return res
 
 
 @pytest.fixture(scope="session")
 def demo_seed5_025(tmp_path_factory) -> Path:
     """The demo of seed 5 at scale 0.25 (a seed the defaults were not tuned on; tuning used
     0-2 at 0.25), once per run: test_reconstruct's session and test_rut's walls-cue scene."""
-    return shared_demo(tmp_path_factory, "demo_seed5_025", seed=5, scale=0.25)
+    return shared_demo(tmp_path_factory, "demo_seed5_025", seed=5, scale=0.25) / "s"
 
 
 @pytest.fixture(scope="session")
-def demo_seed17_035(tmp_path_factory):
-    """The demo of seed 17 at scale 0.35 (not among the sigma's calibration seeds 201-208, nor
-    the scene test_profiles or the benches use) and its reconstruction with the default
-    ReconstructConfig in memory (``write=False``): (session folder, Reconstruction), once per
-    run. test_sigma and test_rim read it; under xdist the worker that renders it pickles the
-    Reconstruction beside the scene and the other unpickles it. Copy the folder before writing
-    into it; do not change the Reconstruction's arrays."""
-    import pickle
-
-    from lunarviz.reconstruct import ReconstructConfig, reconstruct
-
+def _demo_seed17_035(tmp_path_factory) -> Path:
     def build(folder: Path) -> None:
+        import pickle
+
+        from lunarviz.reconstruct import ReconstructConfig, reconstruct
         from lunarviz.scenes.demo import make_demo
 
         make_demo(folder / "s", seed=17, scale=0.35)
         rec = reconstruct(folder / "s", ReconstructConfig(), write=False)
         (folder / "reconstruction.pickle").write_bytes(pickle.dumps(rec, protocol=5))
 
-    folder = shared_dir(tmp_path_factory, "demo_seed17_035", build)
-    rec = pickle.loads((folder / "reconstruction.pickle").read_bytes())
-    return folder / "s", rec
+    return shared_dir(tmp_path_factory, "demo_seed17_035", build)
+
+
+@pytest.fixture(scope="module")
+def demo_seed17_035(_demo_seed17_035):
+    """The demo of seed 17 at scale 0.35 (not among the sigma's calibration seeds 201-208, nor
+    the scene test_profiles or the benches use) and its reconstruction with the default
+    ReconstructConfig in memory (``write=False``): (session folder, Reconstruction), rendered
+    and reconstructed once per run (the Reconstruction pickled beside the scene for the other
+    xdist worker). test_sigma and test_rim read it. Copy the folder before writing into it."""
+    return _demo_seed17_035 / "s", unpickle(_demo_seed17_035 / "reconstruction.pickle")
 
 
 @pytest.fixture(scope="session", autouse=True)
