@@ -668,7 +668,7 @@ def _refine_ruts(rs: _Ruts, pts, xy, tri, in_rut, ground, rut_id, cfg: Reconstru
     point. The ``rim`` points (the gap's) take no part: the refinement sees the points it saw
     without them, and they stay off the ruts."""
     from .ground.measure import refine_beside_ruts
-    from .rutfinding.dropped import dropped_records, joined
+    from .rutfinding.dropped import COARSE_REASONS, dropped_records, joined
     from .rutfinding.geometry import refine_ruts, rut_outline_uv
 
     if int(ground.sum()) < cfg.min_ground_points or rs.terrain is None:
@@ -704,7 +704,7 @@ def _refine_ruts(rs: _Ruts, pts, xy, tri, in_rut, ground, rut_id, cfg: Reconstru
         rep["n_depressions"] = sum(r.kind == "depression" for r in rs.ruts)
         rep["dropped_by_fine_pass"] = len(counts) - 1 - len(kept)
         rep["dropped"] = joined(dropped, [r for r in rep.get("dropped", [])
-                                          if r.get("reason") == "below_noise"])
+                                          if r.get("reason") in COARSE_REASONS])
         rs.source = _geometry_source(rep)
     in_rut = ids > 0
     return in_rut, ground & ~in_rut, ids.clip(0, 255).astype(np.uint8)

@@ -123,3 +123,43 @@ def test_lab_wheel_ruts_are_bit_identical(tmp_path):
     ses = open_session(b)
     reconstruct(b, config_from_dict(ses.config.get("reconstruct", {})), write=True, force=True)
     assert (b / "output" / "ruts.json").read_bytes() == ruts_b
+
+
+#: the cropped real Mars 2020 Navcam pair (tests/data, its README): flat plates with sand
+#: between them, no wheel track in view
+NAVCAM = ("NLMV0709_0729882743_168RAD_N0332841TRAV00262_0A02LLJ01.IMG",
+          "NRMV0709_0729882743_168RAD_N0332841TRAV00262_0A02LLJ01.IMG")
+
+
+def test_sand_between_slabs_is_no_hollow_under_the_wide_start(tmp_path):
+    """Real plated ground with Perseverance's wheel: the closed envelope bridges the sand
+    between the slabs, and those gaps are not claimed as depressions (each a `bridged`
+    record instead); without the wheel the same pair reports nothing either."""
+    from pathlib import Path
+
+    src = Path(__file__).parent / "data" / "m20_stereo_pds_sol709_711"
+    for n in NAVCAM:
+        shutil.copyfile(src / n, tmp_path / n)
+    (tmp_path / "session.toml").write_text(
+        "[reconstruct.rutfind]\nwheel_width_mm = 400.0\ntrack_width_mm = 2300.0\n",
+        encoding="utf-8")
+    reconstruct(tmp_path, None, write=True, force=True)
+    out = json.loads((tmp_path / "output" / "ruts.json").read_text(encoding="utf-8"))
+    report = json.loads((tmp_path / "output" / "report.json").read_text(encoding="utf-8"))
+    assert report["rut"]["terrain"]["wheel"]["close_mm"] == 600.0
+    assert out["ruts"] == [], [(r["kind"], r["width_mm"]) for r in out["ruts"]]
+    bridged = [r for r in out["dropped"] if r["reason"] == "bridged"]
+    assert bridged and all(r["width_mm"] < 600.0 and r["outline_uv"] for r in bridged)
+    assert all("not reported" in r["text"] for r in bridged)
+
+
+def test_a_pothole_beside_wide_ruts_is_still_a_hollow(tmp_path):
+    """A rendered pothole (exact truth) in a Curiosity-wheel scene: narrower than the closing,
+    but a hollow against the ground fitted without it too, so it is reported."""
+    root = tmp_path / "msl_pothole"
+    demo.make_demo(root, seed=7, scale=SCALE, soil="JSC-1A", wheel_preset="msl",
+                   depression="pothole")
+    got = _measure(root, session_config(open_session(root)))
+    assert got["features_found"] == got["features_required"] == 3, got
+    assert got["tracks_reported"] == 2 and got["depressions_reported"] == 1
+    assert not got["phantoms"]

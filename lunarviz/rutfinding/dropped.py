@@ -7,7 +7,9 @@ why: ``ruts.json`` lists the records under ``dropped``, and the verdict judges t
 (:func:`lunarviz.verdict.dropped_figures`). The coarse finder itself does not report a track
 whose median depth is only a few times the matcher's own depth sigma along it
 (``RutFindConfig.min_track_snr``): :func:`below_noise_records` lists those (reason
-``below_noise``), and :func:`joined` numbers both lists as one.
+``below_noise``); under the wide ruts' ground start it does not report a compact hollow
+narrower than the envelope's closing: :func:`bridged_records` lists those (reason
+``bridged``); :func:`joined` numbers the lists as one.
 """
 
 from __future__ import annotations
@@ -19,6 +21,8 @@ import numpy as np
 # a dropped coarse rut is "unmatched" (the fine pass could not look) when the fine pass
 # matched less than this share of the grid points its coarse outline holds, else "shallow"
 UNMATCHED_SHARE = 0.3
+# the reasons the coarse finder itself gives (the fine pass adds "unmatched" and "shallow")
+COARSE_REASONS = ("below_noise", "bridged")
 
 
 def dropped_records(ruts, labels_r: np.ndarray, xy: np.ndarray, counts: np.ndarray,
@@ -113,9 +117,41 @@ def below_noise_records(tracks: list[dict], min_snr: float) -> list[dict]:
     return out
 
 
+def bridged_records(hollows: list[dict], close_mm: float) -> list[dict]:
+    """Records of the compact hollows the wide ruts' start left unclaimed.
+
+    With wide wheels the ground model starts from an envelope that closes every valley
+    narrower than ``close_mm`` (:func:`lunarviz.config.wheel_prior`); a compact depression
+    narrower than that is there the gap between higher ground (sand between slabs or
+    rocks) as much as a hollow in the ground, and is not reported.
+
+    Args:
+        hollows: one dict per such depression, as the coarse finder measured it (``area``,
+            ``length``, ``width``, ``depth``, ``n_px``, ``range_mm``, ``outline_uv``).
+        close_mm: the envelope's closing.
+
+    Returns:
+        One dict per hollow, ``kind = "dropped"``: ``was`` ("depression"), ``coarse_id``
+        (None), ``reason`` ("bridged"), ``text``, the coarse figures, ``close_mm``,
+        ``range_mm`` and ``outline_uv``.
+    """
+    out = []
+    for c in hollows:
+        text = (f"a hollow {float(c['depth']['median']):.1f} mm deep (median), "
+                f"{float(c['width']):.0f} mm wide, at {c['range_mm'] / 1000:.1f} m: narrower "
+                f"than the {close_mm:.0f} mm the wide ruts' ground start closes, so as much "
+                "the gap between higher ground as a hollow in it: not reported")
+        out.append(_record(len(out) + 1, "depression", None, "bridged", text, c["area"],
+                           c["length"], c["width"], c["depth"], c["n_px"], c["outline_uv"],
+                           close_mm=round(float(close_mm), 1),
+                           range_mm=round(float(c["range_mm"]), 1)))
+    return out
+
+
 def joined(*lists: list[dict]) -> list[dict]:
     """The records of several lists as one, ids renumbered 1.. in order."""
     return [{**r, "id": i} for i, r in enumerate((r for lst in lists for r in lst), start=1)]
 
 
-__all__ = ["UNMATCHED_SHARE", "below_noise_records", "dropped_records", "joined"]
+__all__ = ["COARSE_REASONS", "UNMATCHED_SHARE", "below_noise_records", "bridged_records", "dropped_records",
+           "joined"]

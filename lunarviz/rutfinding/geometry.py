@@ -56,7 +56,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -70,7 +70,7 @@ from ..ground.rocks import ImageGrid, fill_holes
 from ..ground.terrain import (GROUND_MODELS, TerrainConfig, TerrainModel, fit_terrain,
                               refine_terrain)
 from ..ground.ripples import RippleFitConfig
-from .dropped import below_noise_records
+from .dropped import below_noise_records, bridged_records, joined
 from .edges import floor_edge, near_edge_to_step
 from .lines import track_corridors
 from .ripples import ripple_ground
@@ -385,6 +385,20 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
     grid = ImageGrid(ys, xs, (hc, wc), np.where(good, foot, np.nan))
     fit = fit_terrain(P, tri.sigma_along_mm(plane.normal), plane, near, cfg.ground_model,
                       cfg.terrain, grid)
+    unclosed: dict = {}  # the ground without the wide ruts' closing, fitted when asked for
+    plane_0 = plane
+
+    def unclosed_depth() -> np.ndarray:
+        """(hc, wc) depth below the ground model fitted without the envelope's closing: a
+        hollow the closing bridged that is a hollow against this ground too is one in the
+        ground, not the gap between higher slabs."""
+        if "D" not in unclosed:
+            f0 = fit_terrain(P, tri.sigma_along_mm(plane_0.normal), plane_0, near,
+                             cfg.ground_model, replace(cfg.terrain, close_mm=0.0,
+                                                       k_below=TerrainConfig().k_below), grid)
+            unclosed["D"] = np.full((hc, wc), np.nan)
+            unclosed["D"][ys, xs] = np.where(good, f0.depth_mm, np.nan)
+        return unclosed["D"]
     terrain = fit.model
     rock_c = fit.rock_labels if fit.rock_labels is not None else np.zeros((hc, wc), np.int32)
     if terrain.kind == "plane" and terrain.plane is plane:
@@ -503,6 +517,13 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
                   and depth["max"] >= max(cfg.min_depression_depth_mm,
                                           2.0 * float(np.nanmedian(thr[sel])))):
                 kind = "depression"
+                # the wide ruts' start closed every valley narrower than close_mm: a compact
+                # hollow that narrow may be the gap between higher ground (sand between
+                # slabs); claimed only if it is one below the ground fitted without the
+                # closing too (else a `dropped` record)
+                noise = bool(cfg.terrain.close_mm > 0 and width < cfg.terrain.close_mm
+                             and not np.nanmedian(unclosed_depth()[sel])
+                             > float(np.nanmedian(thr[sel])))
             else:
                 continue
             # centreline: median floor position in bins along the principal axis
@@ -564,6 +585,7 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
         det = detect(depth_pts, inl)
     Ds = det["Ds"]
     cands, noisy = ([c for c in det["cands"] if c["noise"] == q] for q in (False, True))
+    # (the tracks within the matcher's noise, and the hollows the closed envelope bridged)
     z_bins, s_bins, m_bins, m_sig, a = (det[k] for k in ("z_bins", "s_bins", "m_bins",
                                                           "m_sig", "a"))
     can_start, fin = det["can_start"], det["fin"]
@@ -624,7 +646,7 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
                   "a_per_mm": a, "sigma_mm_at_2m": float(_noise_at(np.array([2000.0]), z_bins,
                                                                    s_bins)[0]),
                   "k_sigma": cfg.k_sigma,
-                  "tracks_below_noise": len(noisy),
+                  "tracks_below_noise": sum(c["kind"] == "track" for c in noisy),
                   # where the matcher's noise lets a rut be told at all, and the shallowest
                   # one there (the verdict's figures: the rig's, never the terrain's relief)
                   "detectable_fraction": round(float(
@@ -641,7 +663,10 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
         "n_depressions": sum(r.kind == "depression" for r in ruts),
         "infill": fill.report(),
         "unmeasured": [u.as_dict() for u in fill.unmeasured],
-        "dropped": below_noise_records(noisy, cfg.min_track_snr),  # the fine pass adds its own
+        "dropped": joined(  # the fine pass adds its own
+            below_noise_records([c for c in noisy if c["kind"] == "track"], cfg.min_track_snr),
+            bridged_records([c for c in noisy if c["kind"] == "depression"],
+                            cfg.terrain.close_mm)),
         "timings_s": {k: round(v, 4) for k, v in t.items()},
     }
     return RutFinding(labels=labels, ruts=tuple(ruts), surface=surface, plane=plane,
