@@ -62,18 +62,20 @@ def layout(pair: str, base, depth_mm: float) -> inj.RutPair:
     Mastcam-Z 63 mm (a ~0.5 x 0.5 m footprint at 2.7-3 m, two flat rocks and a raised block
     in the middle that the product lists as a rock): a small lab rover, tracks across the
     view (along g1) in the sand bands above and below the block, 350 mm apart, 80 mm
-    wheels, 300 mm long (the sand's extent). Navcam: Perseverance's wheels (400 mm, the
-    rover preset's width) 2.3 m apart, along the view over the ground 3-6 m away."""
+    wheels, across all of the view (1st to 99th percentile along g1: a rover's pass crosses
+    a narrow view; where a track meets a plate at the end, the plate is carved too). Navcam:
+    Perseverance's wheels (400 mm, the rover preset's width) 2.3 m apart, along the view
+    over the ground 3-6 m away."""
     hf = surface_of(pair, base)
     c = base.cloud if pair == "mastcam63" else base.surface
     P = np.column_stack([c["x"], c["y"], c["z"]]).astype(float)
     g1, g2, _ = hf.ground(P)
     if pair == "mastcam63":
         lo2, hi2 = np.percentile(g2, [1, 99])
-        lo1 = float(np.percentile(g1, 1))
+        lo1, hi1 = np.percentile(g1, [1, 99])
         return inj.RutPair(depth_mm=depth_mm, wheel_width_mm=80.0, track_width_mm=350.0,
-                           wall_mm=15.0, centre_mm=(lo1 + 150.0, 0.5 * (lo2 + hi2)),
-                           heading_deg=90.0, length_mm=300.0)
+                           wall_mm=15.0, centre_mm=(0.5 * (lo1 + hi1), 0.5 * (lo2 + hi2)),
+                           heading_deg=90.0, length_mm=float(hi1 - lo1))
     # Navcam: Perseverance's wheels (lunarviz.terramechanics.rover's preset: 400 mm wide) and
     # a track width of 2.3 m, along the view, over the ground 3-6 m away
     rng = np.linalg.norm(P, axis=1)
