@@ -116,10 +116,11 @@ class VerdictLimits:
             a rover view with sky keeps about half; a fifth is a view mostly of sky or shadow.
         usable_failed: below 5 % there is next to nothing to measure.
         detectable_doubtful: a smaller share of the measured surface (within the rut finder's
-            range) where the matcher's depth noise lets a rut start (sigma <=
-            ``max_seed_sigma_mm``) is doubtful: "no rut" there may only mean "none the rig
-            could see" (a horizon view keeps ~0.6, the demo's 45 deg view 1.0). The
-            terrain's own roughness is reported beside it (relief, not noise).
+            range) where a rut can start is doubtful: the matcher's depth noise and the
+            ground's robust scale about its model both within ``max_seed_sigma_mm`` (the
+            second is what the finder gates on: ruts the model follows, or relief it does
+            not, widen it). "No rut" there may only mean "none the rig could see" (a
+            horizon view keeps ~0.6, the demo's 45 deg view 1.0).
         unmeasured_doubtful: more regions inside the ground that neither the dense pass nor
             its second, local pass (:mod:`lunarviz.stereo.infill`) could match is doubtful: a
             rut or a pothole there (often a shadowed one) is not measured, and "no rut" would
@@ -456,8 +457,8 @@ def _check_detectable(f: dict, lim: VerdictLimits) -> Check:
                if depth is not None else "")
     return _low("detectable_fraction", "share of the surface where a rut can be told from the "
                 "noise" + shallow, v, lim.detectable_doubtful, None,
-                "elsewhere the depth noise hides ruts: 'no rut' may mean 'none the rig could "
-                "see'", fmt=_pct)
+                "elsewhere the depth noise, or the ground's scatter about its model, hides "
+                "ruts: 'no rut' may mean 'none the rig could see'", fmt=_pct)
 
 
 def _check_unmeasured(f: dict, lim: VerdictLimits) -> Check:

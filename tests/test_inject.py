@@ -120,3 +120,16 @@ def test_the_finder_reports_both_carved_tracks(carved):
     assert s["found"] == 2 and not s["phantoms"]
     for t in s["tracks"]:
         assert abs(t["depth_error_mm"]) <= 3.0
+
+
+def test_a_missed_carved_rut_is_no_confident_no_rut(carved):
+    """Until the finder reports the carved pair, its answer must not be an ok "no rut": the
+    verdict's detectable share is where a rut can start (the ground's scatter about its model,
+    which the ruts it follows widen, within the seed bound), not where the matcher alone
+    could tell one."""
+    _, c, out = carved
+    s = inj.score(out, c)
+    noise = out.report["rut"]["noise"]
+    assert noise["detectable_fraction"] <= min(noise["matcher_detectable_fraction"],
+                                               noise["relief_detectable_fraction"])
+    assert s["found"] == 2 or out.report["verdict"] != "ok", (s["found"], noise)

@@ -647,9 +647,14 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
                                                                    s_bins)[0]),
                   "k_sigma": cfg.k_sigma,
                   "tracks_below_noise": sum(c["kind"] == "track" for c in noisy),
-                  # where the matcher's noise lets a rut be told at all, and the shallowest
-                  # one there (the verdict's figures: the rig's, never the terrain's relief)
+                  # where the matcher's noise lets a rut be told and the finder lets one
+                  # start (the ground's scale about its model within the same bound: ruts
+                  # the model follows widen it), and the shallowest one the matcher's noise
+                  # lets it tell there (the verdict's figures; the relief's on their own)
                   "detectable_fraction": round(float(
+                      (can_start & (m_sig <= cfg.max_seed_sigma_mm)).sum()
+                      / max(fin.sum(), 1)), 4),
+                  "matcher_detectable_fraction": round(float(
                       (fin & (m_sig <= cfg.max_seed_sigma_mm)).sum() / max(fin.sum(), 1)), 4),
                   "min_detectable_depth_mm": round(float(max(cfg.k_sigma * m_bins[0],
                                                              rut_min_depth_mm)), 3),
