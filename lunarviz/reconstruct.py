@@ -674,7 +674,9 @@ def _refine_ruts(rs: _Ruts, pts, xy, tri, in_rut, ground, rut_id, cfg: Reconstru
     if int(ground.sum()) < cfg.min_ground_points or rs.terrain is None:
         return in_rut, ground, rut_id  # the measure stage refuses it with its message
     sigma = tri.sigma_along_mm(rs.terrain.normal)[tri.keep]
-    rs.terrain = refine_beside_ruts(rs.terrain, pts, sigma, ground, in_rut, cfg.rutfind.terrain)
+    hollow = in_rut & np.isin(rut_id, [r.id for r in rs.ruts if r.kind == "depression"])
+    rs.terrain = refine_beside_ruts(rs.terrain, pts, sigma, ground, in_rut, cfg.rutfind.terrain,
+                                    hollow=hollow)
     z = tri.z_mm[tri.keep]
     use = np.ones(len(pts), bool) if rim is None else ~rim
     ids = np.zeros(len(pts), np.int32)

@@ -49,6 +49,7 @@ class Measurement:
 
 BERM_MM = 60.0  # the band beside a rut left out of its depth reference (see past_berm) ...
 BERM_RIPPLES_MM = 45.0  # ... and on a model with a sand ripples' field (refine_beside_ruts)
+HOLLOW_BAND_MM = 45.0  # ... and beside a compact depression (no wheel pushed a berm up there)
 
 
 def past_berm(points_mm: np.ndarray, ground: np.ndarray, rut: np.ndarray, plane,
@@ -110,7 +111,8 @@ def prior_weights(model: TerrainModel, points_mm: np.ndarray, rut: np.ndarray,
 def refine_beside_ruts(model: TerrainModel, points_mm: np.ndarray, sigma_mm: np.ndarray,
                        ground: np.ndarray, rut: np.ndarray,
                        cfg: TerrainConfig | None = None,
-                       berm_mm: float | None = None) -> TerrainModel:
+                       berm_mm: float | None = None,
+                       hollow: np.ndarray | None = None) -> TerrainModel:
     """The run's ground model refined with the ground points beside the ruts past their
     berms (:func:`past_berm`, :func:`lunarviz.ground.terrain.refine_terrain`): the depth
     reference. When the band would leave fewer than a quarter of the ``ground`` points (a
@@ -122,12 +124,18 @@ def refine_beside_ruts(model: TerrainModel, points_mm: np.ndarray, sigma_mm: np.
     points stand above the ground to ~60 mm past a rut's points). With a field the ring's
     residual about it is bridged: there the finder's surface (fitted jointly with the field)
     keeps its pull everywhere and the band is ``BERM_RIPPLES_MM`` (as before: the free bridge
-    and the wider band read those floors worse). ``berm_mm`` overrides the band.
+    and the wider band read those floors worse). ``berm_mm`` overrides the band. Beside the
+    ``hollow`` points (of the ``rut`` ones: compact depressions, a pothole or a footprint,
+    where no wheel pushed a berm up) the band is at most ``HOLLOW_BAND_MM`` (a real
+    pothole's outline, 77 x 94 mm by its laser scan, read 68 x 74 mm with the wider band).
     """
     g = np.asarray(ground, bool)
     free = model.ripples is None
     band = berm_mm if berm_mm is not None else (BERM_MM if free else BERM_RIPPLES_MM)
-    past = past_berm(points_mm, g, rut, model.plane, band)
+    r = np.asarray(rut, bool)
+    h = r & np.asarray(hollow, bool) if hollow is not None else np.zeros_like(r)
+    past = (past_berm(points_mm, g, r & ~h, model.plane, band)
+            & past_berm(points_mm, g, h, model.plane, min(band, HOLLOW_BAND_MM)))
     use = past if past.sum() >= max(20, 0.25 * g.sum()) else g
     return refine_terrain(model, points_mm, sigma_mm, use, cfg or TerrainConfig(),
                           prior_w=prior_weights(model, points_mm, rut) if free else PRIOR_W)
