@@ -494,6 +494,14 @@ def _check_dropped(f: dict, lim: VerdictLimits) -> Check:
         "dropped_unmatched", "dropped_shallow", "dropped_below_noise"))
     judged = _num(f.get("dropped_judged_mm2")) or 0.0
     deep, ratio = _num(f.get("dropped_refuted_depth_mm")), _num(f.get("dropped_refuted_ratio"))
+    s_deep, s_ratio = _num(f.get("dropped_short_depth_mm")), _num(f.get("dropped_short_ratio"))
+    if judged < lim.dropped_doubtful_mm2 and s_ratio is not None and \
+            s_ratio >= lim.refuted_depth_factor:
+        return Check("dropped_short_ratio", s_ratio, lim.refuted_depth_factor, DOUBTFUL,
+                     f"the coarse pass saw a hollow {s_deep:.1f} mm deep (max; {s_ratio:.1f} x "
+                     f"the detectable depth) too elongated for a depression and too short for "
+                     "a track: 'no rut' may be wrong there (ruts.json lists it as dropped, "
+                     "'short')")
     if judged < lim.dropped_doubtful_mm2 and ratio is not None and \
             ratio >= lim.refuted_depth_factor:
         return Check("dropped_refuted_ratio", ratio, lim.refuted_depth_factor, DOUBTFUL,
@@ -676,7 +684,9 @@ def dropped_figures(records: list, n_kept: int, detectable_mm: float | None = No
     judged one's outline (of the largest when none is judged). The tracks the coarse finder
     left unreported as noise (reason ``below_noise``) are counted on their own. Of the
     refuted ones (``shallow``) judged the same way, the deepest coarse median depth and, with
-    ``detectable_mm`` (the matcher's detectable depth), its ratio to it."""
+    ``detectable_mm`` (the matcher's detectable depth), its ratio to it; the same for the
+    hollows the coarse finder could class as neither a track nor a depression (``short``),
+    judged in a "no rut" answer, by their coarse maximum depth."""
     def judged_kind(r):  # a track, or anything when the answer is "no rut"
         return r.get("was") == "track" or n_kept == 0
 
@@ -689,6 +699,11 @@ def dropped_figures(records: list, n_kept: int, detectable_mm: float | None = No
     def area(r):
         return float(r.get("area_mm2") or 0.0)
 
+    # the hollows the coarse finder could class as neither (reason "short"), judged in a
+    # "no rut" answer: the deepest (its coarse maximum)
+    short = [float((r.get("depth_mm_coarse") or {}).get("max") or 0.0) for r in records
+             if r.get("reason") == "short" and n_kept == 0]
+    deep_short = max(short, default=None)
     big = max(judged or un, key=area, default=None)
     uv = None
     if big is not None and big.get("outline_uv"):
@@ -701,7 +716,11 @@ def dropped_figures(records: list, n_kept: int, detectable_mm: float | None = No
             "dropped_judged_mm2": max(map(area, judged), default=0.0),
             "dropped_largest_uv": uv, "dropped_refuted_depth_mm": deep,
             "dropped_refuted_ratio": (deep / detectable_mm if deep is not None
-                                      and detectable_mm else None)}
+                                      and detectable_mm else None),
+            "dropped_short": sum(r.get("reason") == "short" for r in records),
+            "dropped_short_depth_mm": deep_short,
+            "dropped_short_ratio": (deep_short / detectable_mm if deep_short is not None
+                                    and detectable_mm else None)}
 
 
 def epipolar_figures(check: dict | None, native: bool, matches: int | None = None) -> dict:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import json
 import math
 import shutil
+from types import SimpleNamespace
 
 import cv2
 import numpy as np
@@ -211,6 +212,17 @@ def pothole_9(tmp_path_factory):
     return reconstruct(s, write=False), json.loads((POTHOLE / "scan.json").read_text())
 
 
+@pytest.fixture(scope="module")
+def pothole_14(tmp_path_factory):
+    from lunarviz.reconstruct import reconstruct
+
+    s = tmp_path_factory.mktemp("pothole14")
+    shutil.copyfile(POTHOLE / "L14.png", s / "left.png")
+    shutil.copyfile(POTHOLE / "R14.png", s / "right.png")
+    shutil.copyfile(POTHOLE / "calibration_14.json", s / "calibration.json")
+    return reconstruct(s, write=False), json.loads((POTHOLE / "scan.json").read_text())
+
+
 def _centre_uv(rut) -> np.ndarray:
     return np.concatenate([np.asarray(p, float) for p in rut.outline_uv]).mean(axis=0)
 
@@ -262,3 +274,45 @@ def test_the_real_pothole_is_one_depression_measured_against_its_scan(pothole_9)
     for u in rut.get("unmeasured", []):
         cu, cv = u["centre_uv"]
         assert not (x0 <= cu <= x1 and y0 <= cv <= y1), u
+
+
+def test_the_second_pairs_pothole_is_never_a_silent_no_rut(pothole_14):
+    """L14/R14's crop (a strip 440 rows high): the pothole's coarse region grows along the
+    strip to 218 x 72 mm, too elongated for a depression and too short for a track. Until it
+    is reported, a `short` record lies on it and the verdict is doubtful, never an ok "no
+    rut"."""
+    rec, scan = pothole_14
+    x0, y0, x1, y1 = scan["pothole_box_px"]["14"]
+
+    def at(records):
+        return [r for r in records if r.get("outline_uv")
+                and x0 <= _centre_uv(SimpleNamespace(**r))[0] <= x1
+                and y0 <= _centre_uv(SimpleNamespace(**r))[1] <= y1]
+
+    deps = [r for r in rec.ruts if r.kind == "depression"
+            and x0 <= _centre_uv(r)[0] <= x1 and y0 <= _centre_uv(r)[1] <= y1]
+    if deps:
+        return  # reported: the next test measures it
+    short = at([d for d in rec.report["rut"]["dropped"] if d["reason"] == "short"])
+    assert len(short) == 1, rec.report["rut"]["dropped"]
+    assert short[0]["depth_mm_coarse"]["max"] >= 30.0  # the mould is 38.9 mm deep
+    assert rec.report["verdict"] == "doubtful", rec.report["verdict_reasons"]
+    assert any("'short'" in t for t in rec.report["verdict_reasons"])
+
+
+@pytest.mark.xfail(strict=True, reason="issue 20: on the cropped strip the pothole's coarse "
+                   "region is elongated (3.0) and shorter than a track: not reported")
+def test_the_second_pair_sees_one_pothole_of_the_scans_footprint(pothole_14):
+    """L14/R14, the same pothole from another place: one depression at it, its outline within
+    the issue's 15 mm of the mould's 77 x 94 mm (a fine pass whose threshold fell to the
+    coarse pass's around it grew the outline into the road: 120 x 212 mm on the full pair)."""
+    from bench.bench_pothole import footprint_mm
+
+    rec, scan = pothole_14
+    x0, y0, x1, y1 = scan["pothole_box_px"]["14"]
+    deps = [r for r in rec.ruts if r.kind == "depression"]
+    at = [r for r in deps if x0 <= _centre_uv(r)[0] <= x1 and y0 <= _centre_uv(r)[1] <= y1]
+    assert len(at) == 1, [(r.id, _centre_uv(r)) for r in deps]
+    fp = footprint_mm(rec, at[0])
+    assert fp is not None
+    assert abs(fp[0] - scan["footprint_mm"][0]) <= 15 and abs(fp[1] - scan["footprint_mm"][1]) <= 15, fp

@@ -9,7 +9,9 @@ whose median depth is only a few times the matcher's own depth sigma along it
 (``RutFindConfig.min_track_snr``): :func:`below_noise_records` lists those (reason
 ``below_noise``); under the wide ruts' ground start it does not report a compact hollow
 narrower than the envelope's closing: :func:`bridged_records` lists those (reason
-``bridged``); :func:`joined` numbers the lists as one.
+``bridged``); a region deep enough for a depression but too elongated for one and too short
+for a track: :func:`short_records` (reason ``short``); :func:`joined` numbers the lists as
+one.
 """
 
 from __future__ import annotations
@@ -22,7 +24,7 @@ import numpy as np
 # matched less than this share of the grid points its coarse outline holds, else "shallow"
 UNMATCHED_SHARE = 0.3
 # the reasons the coarse finder itself gives (the fine pass adds "unmatched" and "shallow")
-COARSE_REASONS = ("below_noise", "bridged")
+COARSE_REASONS = ("below_noise", "bridged", "short")
 
 
 def dropped_records(ruts, labels_r: np.ndarray, xy: np.ndarray, counts: np.ndarray,
@@ -148,10 +150,41 @@ def bridged_records(hollows: list[dict], close_mm: float) -> list[dict]:
     return out
 
 
+def short_records(regions: list[dict], min_elongation: float) -> list[dict]:
+    """Records of the regions deep enough for a depression but too elongated for one
+    (length / width >= ``min_elongation``) and too short for a track (under the shortest
+    track there, ``min_len``): a real pothole seen in a narrow strip of road grows into such a
+    shape. Not reported, never silent.
+
+    Args:
+        regions: one dict per region, as the coarse finder measured it (``area``,
+            ``length``, ``width``, ``depth``, ``n_px``, ``min_len``, ``range_mm``,
+            ``outline_uv``).
+        min_elongation: the finder's elongation of a track.
+
+    Returns:
+        One dict per region, ``kind = "dropped"``: ``was`` ("unclassified"), ``coarse_id``
+        (None), ``reason`` ("short"), ``text``, the coarse figures, ``min_length_mm``,
+        ``range_mm`` and ``outline_uv``.
+    """
+    out = []
+    for c in regions:
+        d = c["depth"]
+        text = (f"a hollow {float(d['max']):.1f} mm deep (max), {float(c['length']):.0f} x "
+                f"{float(c['width']):.0f} mm, at {c['range_mm'] / 1000:.1f} m: too elongated "
+                f"for a depression (>= {min_elongation:g} x) and shorter than a track there "
+                f"({float(c['min_len']):.0f} mm): not reported, a rut or a hollow may be there")
+        out.append(_record(len(out) + 1, "unclassified", None, "short", text, c["area"],
+                           c["length"], c["width"], d, c["n_px"], c["outline_uv"],
+                           min_length_mm=round(float(c["min_len"]), 1),
+                           range_mm=round(float(c["range_mm"]), 1)))
+    return out
+
+
 def joined(*lists: list[dict]) -> list[dict]:
     """The records of several lists as one, ids renumbered 1.. in order."""
     return [{**r, "id": i} for i, r in enumerate((r for lst in lists for r in lst), start=1)]
 
 
-__all__ = ["COARSE_REASONS", "UNMATCHED_SHARE", "below_noise_records", "bridged_records", "dropped_records",
-           "joined"]
+__all__ = ["COARSE_REASONS", "UNMATCHED_SHARE", "below_noise_records", "bridged_records",
+           "dropped_records", "joined", "short_records"]

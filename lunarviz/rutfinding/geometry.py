@@ -70,7 +70,7 @@ from ..ground.rocks import ImageGrid, fill_holes
 from ..ground.terrain import (GROUND_MODELS, TerrainConfig, TerrainModel, fit_terrain,
                               refine_terrain)
 from ..ground.ripples import RippleFitConfig
-from .dropped import below_noise_records, bridged_records, joined
+from .dropped import below_noise_records, bridged_records, joined, short_records
 from .edges import floor_edge, near_edge_to_step
 from .lines import track_corridors
 from .ripples import ripple_ground
@@ -478,7 +478,7 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
         Pimg[ys, xs] = P
         XYimg = np.full((hc, wc, 2), np.nan, np.float32)
         XYimg[ys, xs] = xy
-        cands = []
+        cands, short = [], []
         q_all = XYimg[np.isfinite(XYimg).all(axis=2)].astype(np.float64)
         for i in range(1, n):
             comp = lab == i
@@ -525,6 +525,13 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
                              and not np.nanmedian(unclosed_depth()[sel])
                              > float(np.nanmedian(thr[sel])))
             else:
+                if (area >= cfg.min_depression_area_mm2 and depth["max"] >= max(
+                        cfg.min_depression_depth_mm, 2.0 * float(np.nanmedian(thr[sel])))):
+                    # deep enough for a depression but too elongated for one, too short for
+                    # a track: neither reported nor left out, but never silent (a record)
+                    short.append(dict(comp=comp, area=area, length=length, width=width,
+                                      depth=depth, n_px=int(comp.sum()), min_len=min_len,
+                                      range_mm=float(np.median(ri))))
                 continue
             # centreline: median floor position in bins along the principal axis
             nb = max(2, min(40, int(length // 50))) if kind == "track" else 1
@@ -540,7 +547,7 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
                               line=np.array(line).reshape(-1, 3), major=major, mu=mu))
         cands.sort(key=lambda c: -c["area"])
         return dict(D=D, Ds=Ds, cands=cands, z_bins=z_bins, s_bins=s_bins, m_bins=m_bins,
-                    m_sig=m_sig, a=a, can_start=can_start, fin=fin)
+                    m_sig=m_sig, a=a, can_start=can_start, fin=fin, short=short)
 
     det = detect(depth_pts, inl)
     base, out_c = terrain, np.zeros((hc, wc), bool)
@@ -598,6 +605,9 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
     labels = np.where(surface.usable, labels, 0).astype(np.int32)
     noisy = [{**c, "outline_uv": rut_outline_uv(rect, labels == -j)}
              for j, c in enumerate(noisy, start=1)]
+    short = [{**c, "outline_uv": rut_outline_uv(rect, surface.usable & (cv2.resize(
+        c["comp"].astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0))}
+        for c in det["short"]]
     labels = labels.clip(0)
     rock_labels = (cv2.resize(rock_c, (w, h), interpolation=cv2.INTER_NEAREST)
                    if s < 1 else rock_c)
@@ -671,7 +681,8 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
         "dropped": joined(  # the fine pass adds its own
             below_noise_records([c for c in noisy if c["kind"] == "track"], cfg.min_track_snr),
             bridged_records([c for c in noisy if c["kind"] == "depression"],
-                            cfg.terrain.close_mm)),
+                            cfg.terrain.close_mm),
+            short_records(short, cfg.min_elongation)),
         "timings_s": {k: round(v, 4) for k, v in t.items()},
     }
     return RutFinding(labels=labels, ruts=tuple(ruts), surface=surface, plane=plane,
