@@ -201,26 +201,26 @@ def test_unmeasured_records_reach_the_verdict_and_merge_by_region():
 POTHOLE = TEST_DATA / "pothole_stereo_laser_model2"
 
 
-@pytest.fixture(scope="module")
-def pothole_9(tmp_path_factory):
+def _pothole(tmp_path_factory, pair: str):
+    """A session of one real pair (its crop, the data set's working calibration),
+    reconstructed, and the scan's figures."""
     from lunarviz.reconstruct import reconstruct
 
-    s = tmp_path_factory.mktemp("pothole9")
-    shutil.copyfile(POTHOLE / "L9.png", s / "left.png")
-    shutil.copyfile(POTHOLE / "R9.png", s / "right.png")
-    shutil.copyfile(POTHOLE / "calibration_9.json", s / "calibration.json")
+    s = tmp_path_factory.mktemp(f"pothole{pair}")
+    shutil.copyfile(POTHOLE / f"L{pair}.png", s / "left.png")
+    shutil.copyfile(POTHOLE / f"R{pair}.png", s / "right.png")
+    shutil.copyfile(POTHOLE / f"calibration_{pair}.json", s / "calibration.json")
     return reconstruct(s, write=False), json.loads((POTHOLE / "scan.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def pothole_9(tmp_path_factory):
+    return _pothole(tmp_path_factory, "9")
 
 
 @pytest.fixture(scope="module")
 def pothole_14(tmp_path_factory):
-    from lunarviz.reconstruct import reconstruct
-
-    s = tmp_path_factory.mktemp("pothole14")
-    shutil.copyfile(POTHOLE / "L14.png", s / "left.png")
-    shutil.copyfile(POTHOLE / "R14.png", s / "right.png")
-    shutil.copyfile(POTHOLE / "calibration_14.json", s / "calibration.json")
-    return reconstruct(s, write=False), json.loads((POTHOLE / "scan.json").read_text())
+    return _pothole(tmp_path_factory, "14")
 
 
 def _centre_uv(rut) -> np.ndarray:
