@@ -126,8 +126,9 @@ def refine_beside_ruts(model: TerrainModel, points_mm: np.ndarray, sigma_mm: np.
     keeps its pull everywhere and the band is ``BERM_RIPPLES_MM`` (as before: the free bridge
     and the wider band read those floors worse). ``berm_mm`` overrides the band. Beside the
     ``hollow`` points (of the ``rut`` ones: compact depressions, a pothole or a footprint,
-    where no wheel pushed a berm up) the band is at most ``HOLLOW_BAND_MM`` (a real
-    pothole's outline, 77 x 94 mm by its laser scan, read 68 x 74 mm with the wider band).
+    where no wheel pushed a berm up) the band is at most ``HOLLOW_BAND_MM`` (with the wider
+    band a real pothole's outline read short of its laser scan: docs/measured.md, "The real
+    pothole again").
     """
     g = np.asarray(ground, bool)
     free = model.ripples is None
