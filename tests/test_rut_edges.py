@@ -114,3 +114,22 @@ def test_the_fine_noise_is_capped_at_the_coarse_pass():
     assert np.array_equal(refine_ruts(xy, d, z, g, lab, reg, STRIDE, cfg, 1.0, tracks=[1],
                                       coarse_noise=([2000.0, 3500.0], [500.0, 500.0]))[1],
                           free)
+
+
+def test_the_cap_leaves_a_depression_alone():
+    """The same hummocky ring around a coarse rut that is no track (a pothole): its fine
+    outline is what it is without the cap (under the lower threshold a real pothole's outline
+    grew into the road: docs/measured.md, "The real pothole again")."""
+    xy, d, z, g, lab, reg = _track(15.0)
+    rng = np.random.default_rng(1)
+    xs, ys = xy[:, 0].astype(int), xy[:, 1].astype(int)
+    bumps = rng.uniform(-20.0, 20.0, (H // 40 + 1, W // 40 + 1))
+    d = np.where(g, d + bumps[ys // 40, xs // 40], d)
+    cfg = RutFindConfig()
+    free = refine_ruts(xy, d, z, g, lab, reg, STRIDE, cfg, 1.0, tracks=[])[1]
+    capped = refine_ruts(xy, d, z, g, lab, reg, STRIDE, cfg, 1.0, tracks=[],
+                         coarse_noise=([2000.0, 3500.0], [0.5, 0.5]))[1]
+    assert np.array_equal(capped, free)
+    # and the same coarse rut as a track is capped (the test above): the two differ
+    assert not np.array_equal(refine_ruts(xy, d, z, g, lab, reg, STRIDE, cfg, 1.0, tracks=[1],
+                                          coarse_noise=([2000.0, 3500.0], [0.5, 0.5]))[1], free)

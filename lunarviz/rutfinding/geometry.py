@@ -715,9 +715,10 @@ def refine_ruts(xy: np.ndarray, depth_mm: np.ndarray, z_mm: np.ndarray, ground: 
         stride: grid step of the points.
         tracks: ids of the coarse ruts that are tracks (``fine_edge_floor``; None: all).
         coarse_noise: (range_mm, sigma_mm) of the coarse pass's noise bins (report.json's
-            ``rut.noise``): the fine noise is at most that (the finer pass sees less noise; a
-            ring of real relief its ground model does not follow must not raise the
-            threshold above the one that found the ruts). None: not capped.
+            ``rut.noise``): at the tracks and within ``fine_edge_reach_px`` of them the fine
+            noise is at most that (the finer pass sees less noise; a ring of real relief its
+            ground model does not follow must not raise the threshold above the one that
+            found the ruts). None: not capped.
 
     Returns:
         (rut id per point (n,) int32, refined labels (h_r, w_r) int32).
@@ -748,11 +749,18 @@ def refine_ruts(xy: np.ndarray, depth_mm: np.ndarray, z_mm: np.ndarray, ground: 
     dd = Ds[gy[g], gx[g]]
     a = _mad(dd / zd**2)
     zb, sb = _noise_bins(zd, dd, a if math.isfinite(a) else 1e-7)
-    if coarse_noise is not None and len(coarse_noise[0]):
-        sb = np.minimum(sb, _noise_at(zb, *(np.asarray(v, np.float64) for v in coarse_noise)))
     fz = np.isfinite(Zs)
     sig = np.full((hg, wg), np.inf, np.float32)
     sig[fz] = _noise_at(Zs[fz], zb, sb)
+    is_track = np.isin(Lg, tracks) if tracks is not None else Lg > 0
+    if coarse_noise is not None and len(coarse_noise[0]) and is_track.any():
+        # at the tracks and beside them only: a compact depression's fine outline grows
+        # into the ground around it under the lower threshold (a real pothole's did:
+        # docs/measured.md, "The real pothole again")
+        sbc = np.minimum(sb, _noise_at(zb, *(np.asarray(v, np.float64) for v in coarse_noise)))
+        reach = 2 * max(1, round(cfg.fine_edge_reach_px / st)) + 1
+        near = cv2.dilate(is_track.astype(np.uint8), np.ones((reach, reach), np.uint8)) > 0
+        sig[fz & near] = _noise_at(Zs[fz & near], zb, sbc)
     thr = np.maximum(cfg.k_sigma * sig, rut_min_depth_mm)
     reg = region_r[::st, ::st][:hg, :wg]
     good = np.isfinite(Ds) & reg
