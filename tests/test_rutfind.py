@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from lunarviz.reconstruct import ReconstructConfig, reconstruct
-from lunarviz.rutfinding.geometry import _noise_at, _noise_bins
+from lunarviz.rutfinding.noise import noise_at, noise_bins
 
 
 def _truth(root):
@@ -122,9 +122,9 @@ def test_noise_bins_follow_the_range():
     sigma = 0.5 * (z / 2000) ** 3
     d = rng.normal(0, sigma)
     d[:6000] += 15.0  # ruts: a minority of every bin
-    zc, sc = _noise_bins(z, d, a=1e-7)
+    zc, sc = noise_bins(z, d, a=1e-7)
     assert np.all(np.diff(sc) >= 0)
-    got = _noise_at(np.array([2000.0, 4000.0, 6500.0]), zc, sc)
+    got = noise_at(np.array([2000.0, 4000.0, 6500.0]), zc, sc)
     want = 0.5 * (np.array([2000.0, 4000.0, 6500.0]) / 2000) ** 3
     assert np.all(np.abs(got / want - 1) < 0.3), (got, want)
     # one a Z^2 fitted over all of it would be far off at both ends

@@ -73,6 +73,7 @@ from ..ground.ripples import RippleFitConfig
 from .dropped import below_noise_records, bridged_records, joined, short_records
 from .edges import floor_edge, near_edge_to_step
 from .lines import track_corridors
+from .noise import median_at, noise_at, noise_bins
 from .ripples import ripple_ground
 from .surface import SurfaceConfig, SurfaceMask, usable_surface
 from ..stereo.triangulate import triangulate_disparity
@@ -443,10 +444,10 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
             bins_at = in_range & (cv2.dilate(g_img.astype(np.uint8), np.ones((3, 3), np.uint8)) > 0)
         else:
             bins_at = in_range
-        z_bins, s_bins = _noise_bins(Zs[bins_at], Ds[bins_at], a)
-        m_bins = _median_at(tri.z_mm[inl], sig_n[inl], z_bins)
-        sigma = _noise_at(Zs, z_bins, s_bins)
-        m_sig = _noise_at(Zs, z_bins, np.maximum.accumulate(np.nan_to_num(m_bins, nan=np.inf)))
+        z_bins, s_bins = noise_bins(Zs[bins_at], Ds[bins_at], a)
+        m_bins = median_at(tri.z_mm[inl], sig_n[inl], z_bins)
+        sigma = noise_at(Zs, z_bins, s_bins)
+        m_sig = noise_at(Zs, z_bins, np.maximum.accumulate(np.nan_to_num(m_bins, nan=np.inf)))
         thr = np.maximum(cfg.k_sigma * sigma, rut_min_depth_mm)
         fin = in_range  # no rut is looked for beyond max_range (sigma there is centimetres)
         # a rut starts only where the noise lets a few-mm rut be told from it; it may grow
@@ -653,7 +654,7 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
                   "range_mm": [round(float(v), 1) for v in z_bins],
                   "sigma_mm": [round(float(v), 4) for v in s_bins],
                   "matcher_sigma_mm": [round(float(v), 4) for v in m_bins],
-                  "a_per_mm": a, "sigma_mm_at_2m": float(_noise_at(np.array([2000.0]), z_bins,
+                  "a_per_mm": a, "sigma_mm_at_2m": float(noise_at(np.array([2000.0]), z_bins,
                                                                    s_bins)[0]),
                   "k_sigma": cfg.k_sigma,
                   "tracks_below_noise": sum(c["kind"] == "track" for c in noisy),
@@ -748,19 +749,19 @@ def refine_ruts(xy: np.ndarray, depth_mm: np.ndarray, z_mm: np.ndarray, ground: 
     zd = Zs[gy[g], gx[g]]
     dd = Ds[gy[g], gx[g]]
     a = _mad(dd / zd**2)
-    zb, sb = _noise_bins(zd, dd, a if math.isfinite(a) else 1e-7)
+    zb, sb = noise_bins(zd, dd, a if math.isfinite(a) else 1e-7)
     fz = np.isfinite(Zs)
     sig = np.full((hg, wg), np.inf, np.float32)
-    sig[fz] = _noise_at(Zs[fz], zb, sb)
+    sig[fz] = noise_at(Zs[fz], zb, sb)
     is_track = np.isin(Lg, tracks) if tracks is not None else Lg > 0
     if coarse_noise is not None and len(coarse_noise[0]) and is_track.any():
         # at the tracks and beside them only: a compact depression's fine outline grows
         # into the ground around it under the lower threshold (a real pothole's did:
         # docs/measured.md, "The real pothole again")
-        sbc = np.minimum(sb, _noise_at(zb, *(np.asarray(v, np.float64) for v in coarse_noise)))
+        sbc = np.minimum(sb, noise_at(zb, *(np.asarray(v, np.float64) for v in coarse_noise)))
         reach = 2 * max(1, round(cfg.fine_edge_reach_px / st)) + 1
         near = cv2.dilate(is_track.astype(np.uint8), np.ones((reach, reach), np.uint8)) > 0
-        sig[fz & near] = _noise_at(Zs[fz & near], zb, sbc)
+        sig[fz & near] = noise_at(Zs[fz & near], zb, sbc)
     thr = np.maximum(cfg.k_sigma * sig, rut_min_depth_mm)
     reg = region_r[::st, ::st][:hg, :wg]
     good = np.isfinite(Ds) & reg
@@ -809,50 +810,6 @@ def track_min_length(cfg: RutFindConfig, ground_xy: np.ndarray, axis: np.ndarray
         return cfg.min_track_length_mm
     lo, hi = np.percentile(np.asarray(ground_xy, np.float64) @ np.asarray(axis), [1, 99])
     return min(cfg.min_track_length_mm, cfg.view_span * float(hi - lo))
-
-
-def _noise_bins(z: np.ndarray, d: np.ndarray, a: float, n_bins: int = 12,
-                min_per_bin: int = 200) -> tuple[np.ndarray, np.ndarray]:
-    """The ground's depth noise by range: (range, sigma) at the centres of up to ``n_bins``
-    range quantile bins, sigma = 1.4826 median |depth| (about 0, so a ground model that drifts
-    with range counts as noise too), made non-decreasing with range. Stereo noise grows at
-    least as Z^2; at coarse resolution the far field's texture blurs and it grows faster, so
-    one a Z^2 fitted where most pixels are (near) would let far noise through as ruts."""
-    ok = np.isfinite(z) & np.isfinite(d)
-    z, d = z[ok], d[ok]
-    nb = int(min(n_bins, len(z) // min_per_bin))
-    if nb < 2:
-        zz = np.array([2000.0])
-        return zz, a * zz**2
-    edges = np.quantile(z, np.linspace(0, 1, nb + 1))
-    idx = np.clip(np.searchsorted(edges, z, side="right") - 1, 0, nb - 1)
-    zc = np.array([np.median(z[idx == i]) for i in range(nb)])
-    sc = np.array([1.4826 * np.median(np.abs(d[idx == i])) for i in range(nb)])
-    return zc, np.maximum.accumulate(np.maximum(sc, 1e-6))
-
-
-def _median_at(z: np.ndarray, v: np.ndarray, zc: np.ndarray) -> np.ndarray:
-    """The median of ``v`` in range bins centred on ``zc`` (edges halfway between them)."""
-    ok = np.isfinite(z) & np.isfinite(v)
-    z, v = z[ok], v[ok]
-    if z.size == 0:
-        return np.full(len(zc), np.nan)
-    edges = np.concatenate([[-np.inf], 0.5 * (zc[1:] + zc[:-1]), [np.inf]])
-    idx = np.searchsorted(edges, z, side="right") - 1
-    out = np.array([np.median(v[idx == i]) if (idx == i).any() else np.nan
-                    for i in range(len(zc))])
-    fin = np.isfinite(out)
-    return np.interp(np.arange(len(zc)), np.flatnonzero(fin), out[fin]) if fin.any() else out
-
-
-def _noise_at(z: np.ndarray, zc: np.ndarray, sc: np.ndarray) -> np.ndarray:
-    """sigma at ranges ``z`` from the bins: interpolated, Z^2 beyond either end."""
-    z = np.asarray(z, np.float64)
-    out = np.interp(z, zc, sc)
-    lo, hi = z < zc[0], z > zc[-1]
-    out[lo] = sc[0] * (z[lo] / zc[0]) ** 2
-    out[hi] = sc[-1] * (z[hi] / zc[-1]) ** 2
-    return out.astype(np.float32)
 
 
 def rut_outline_uv(rect, mask_r: np.ndarray) -> list:
