@@ -493,22 +493,19 @@ def _check_dropped(f: dict, lim: VerdictLimits) -> Check:
     n, shallow, noise = (int(_num(f.get(k)) or 0) for k in (
         "dropped_unmatched", "dropped_shallow", "dropped_below_noise"))
     judged = _num(f.get("dropped_judged_mm2")) or 0.0
-    deep, ratio = _num(f.get("dropped_refuted_depth_mm")), _num(f.get("dropped_refuted_ratio"))
-    s_deep, s_ratio = _num(f.get("dropped_short_depth_mm")), _num(f.get("dropped_short_ratio"))
-    if judged < lim.dropped_doubtful_mm2 and s_ratio is not None and \
-            s_ratio >= lim.refuted_depth_factor:
-        return Check("dropped_short_ratio", s_ratio, lim.refuted_depth_factor, DOUBTFUL,
-                     f"the coarse pass saw a hollow {s_deep:.1f} mm deep (max; {s_ratio:.1f} x "
-                     f"the detectable depth) too elongated for a depression and too short for "
-                     "a track: 'no rut' may be wrong there (ruts.json lists it as dropped, "
-                     "'short')")
-    if judged < lim.dropped_doubtful_mm2 and ratio is not None and \
-            ratio >= lim.refuted_depth_factor:
-        return Check("dropped_refuted_ratio", ratio, lim.refuted_depth_factor, DOUBTFUL,
-                     f"the coarse pass read a rut {deep:.1f} mm deep (median; {ratio:.1f} x the "
-                     f"detectable depth, >= {_g(lim.refuted_depth_factor)} x) that the fine "
-                     "points refute: the passes disagree beyond the noise, a rut may be there "
-                     "(ruts.json lists it as dropped, 'shallow')")
+    # a dropped hollow the coarse pass read >= refuted_depth_factor x the detectable depth
+    # deep is no refutation (unless an unmatched one already makes the verdict doubtful)
+    k = lim.refuted_depth_factor
+    for key, text in (
+            ("dropped_short", "the coarse pass saw a hollow {d:.1f} mm deep (max; {r:.1f} x the "
+             "detectable depth) too elongated for a depression and too short for a track: 'no "
+             "rut' may be wrong there (ruts.json lists it as dropped, 'short')"),
+            ("dropped_refuted", "the coarse pass read a rut {d:.1f} mm deep (median; {r:.1f} x "
+             "the detectable depth, >= {k} x) that the fine points refute: the passes disagree "
+             "beyond the noise, a rut may be there (ruts.json lists it as dropped, 'shallow')")):
+        deep, ratio = _num(f.get(f"{key}_depth_mm")), _num(f.get(f"{key}_ratio"))
+        if judged < lim.dropped_doubtful_mm2 and ratio is not None and ratio >= k:
+            return Check(f"{key}_ratio", ratio, k, DOUBTFUL, text.format(d=deep, r=ratio, k=_g(k)))
     refuted = (f"; {shallow} more refuted by the fine points" if shallow else "")
     refuted += (f"; {noise} track{'s' if noise != 1 else ''} within the matcher's noise not "
                 "reported" if noise else "")

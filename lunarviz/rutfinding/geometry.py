@@ -384,19 +384,20 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
     cos = np.abs(P @ plane.normal) / np.maximum(rng_, 1e-9)
     foot = (P[:, 2] / fc) ** 2 / np.maximum(cos, 0.05)  # mm^2 per coarse pixel
     grid = ImageGrid(ys, xs, (hc, wc), np.where(good, foot, np.nan))
-    fit = fit_terrain(P, tri.sigma_along_mm(plane.normal), plane, near, cfg.ground_model,
-                      cfg.terrain, grid)
+    plane_0, sig_0 = plane, tri.sigma_along_mm(plane.normal)  # (plane is refitted below)
+
+    def fit_ground(tcfg: TerrainConfig):
+        return fit_terrain(P, sig_0, plane_0, near, cfg.ground_model, tcfg, grid)
+
+    fit = fit_ground(cfg.terrain)
     unclosed: dict = {}  # the ground without the wide ruts' closing, fitted when asked for
-    plane_0 = plane
 
     def unclosed_depth() -> np.ndarray:
         """(hc, wc) depth below the ground model fitted without the envelope's closing: a
         hollow the closing bridged that is a hollow against this ground too is one in the
         ground, not the gap between higher slabs."""
         if "D" not in unclosed:
-            f0 = fit_terrain(P, tri.sigma_along_mm(plane_0.normal), plane_0, near,
-                             cfg.ground_model, replace(cfg.terrain, close_mm=0.0,
-                                                       k_below=TerrainConfig().k_below), grid)
+            f0 = fit_ground(replace(cfg.terrain, close_mm=0.0, k_below=TerrainConfig().k_below))
             unclosed["D"] = np.full((hc, wc), np.nan)
             unclosed["D"][ys, xs] = np.where(good, f0.depth_mm, np.nan)
         return unclosed["D"]
@@ -505,6 +506,9 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
                      "max": float(np.max(dd)) if dd.size else math.nan,
                      "mean": float(np.mean(D[sel]))}
             elong, noise, msig = length / max(width, 1e-6), False, math.nan
+            # deep and large enough for a compact depression (whatever its shape)
+            hollow = (area >= cfg.min_depression_area_mm2 and depth["max"] >= max(
+                cfg.min_depression_depth_mm, 2.0 * float(np.nanmedian(thr[sel]))))
             min_len = (track_min_length(cfg, q_all, major) if length < cfg.min_track_length_mm
                        and elong >= cfg.min_elongation else cfg.min_track_length_mm)
             if elong >= cfg.min_elongation and length >= min_len:
@@ -514,9 +518,7 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
                 ms = m_sig[sel]
                 msig = float(np.median(ms[np.isfinite(ms)])) if np.isfinite(ms).any() else msig
                 noise = depth["median"] < cfg.min_track_snr * msig
-            elif (area >= cfg.min_depression_area_mm2 and elong < cfg.min_elongation
-                  and depth["max"] >= max(cfg.min_depression_depth_mm,
-                                          2.0 * float(np.nanmedian(thr[sel])))):
+            elif hollow and elong < cfg.min_elongation:
                 kind = "depression"
                 # the wide ruts' start closed every valley narrower than close_mm: a compact
                 # hollow that narrow may be the gap between higher ground (sand between
@@ -526,8 +528,7 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
                              and not np.nanmedian(unclosed_depth()[sel])
                              > float(np.nanmedian(thr[sel])))
             else:
-                if (area >= cfg.min_depression_area_mm2 and depth["max"] >= max(
-                        cfg.min_depression_depth_mm, 2.0 * float(np.nanmedian(thr[sel])))):
+                if hollow:
                     # deep enough for a depression but too elongated for one, too short for
                     # a track: neither reported nor left out, but never silent (a record)
                     short.append(dict(comp=comp, area=area, length=length, width=width,
