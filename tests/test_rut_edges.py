@@ -93,17 +93,21 @@ def test_floor_edge_keeps_only_what_a_seed_holds():
     assert not floor_edge(mask, Ds, np.zeros_like(mask), 0.3, 5, mask).any()
 
 
+def _hummocky_track(depth_mm: float):
+    """:func:`_track` with hummocks on the ring only: +-20 mm cells 40 px across."""
+    xy, d, z, g, lab, reg = _track(depth_mm)
+    rng = np.random.default_rng(1)
+    xs, ys = xy[:, 0].astype(int), xy[:, 1].astype(int)
+    bumps = rng.uniform(-20.0, 20.0, (H // 40 + 1, W // 40 + 1))
+    return xy, np.where(g, d + bumps[ys // 40, xs // 40], d), z, g, lab, reg
+
+
 def test_the_fine_noise_is_capped_at_the_coarse_pass():
     """A ring of real relief the refitted ground does not follow (+-20 mm hummocks beside the
     track, as on the carved real Mastcam-Z pair) must not raise the fine threshold above the
     one that found the rut: capped at the coarse pass's noise the 15 mm track stays; without
     the cap its fine points are all refuted."""
-    xy, d, z, g, lab, reg = _track(15.0)
-    rng = np.random.default_rng(1)
-    xs, ys = xy[:, 0].astype(int), xy[:, 1].astype(int)
-    # hummocks on the ring only: +-20 mm cells 40 px across
-    bumps = rng.uniform(-20.0, 20.0, (H // 40 + 1, W // 40 + 1))
-    d = np.where(g, d + bumps[ys // 40, xs // 40], d)
+    xy, d, z, g, lab, reg = _hummocky_track(15.0)
     cfg = RutFindConfig()
     free = refine_ruts(xy, d, z, g, lab, reg, STRIDE, cfg, 1.0, tracks=[1])[1]
     capped = refine_ruts(xy, d, z, g, lab, reg, STRIDE, cfg, 1.0, tracks=[1],
@@ -120,11 +124,7 @@ def test_the_cap_leaves_a_depression_alone():
     """The same hummocky ring around a coarse rut that is no track (a pothole): its fine
     outline is what it is without the cap (under the lower threshold a real pothole's outline
     grew into the road: docs/measured.md, "The real pothole again")."""
-    xy, d, z, g, lab, reg = _track(15.0)
-    rng = np.random.default_rng(1)
-    xs, ys = xy[:, 0].astype(int), xy[:, 1].astype(int)
-    bumps = rng.uniform(-20.0, 20.0, (H // 40 + 1, W // 40 + 1))
-    d = np.where(g, d + bumps[ys // 40, xs // 40], d)
+    xy, d, z, g, lab, reg = _hummocky_track(15.0)
     cfg = RutFindConfig()
     free = refine_ruts(xy, d, z, g, lab, reg, STRIDE, cfg, 1.0, tracks=[])[1]
     capped = refine_ruts(xy, d, z, g, lab, reg, STRIDE, cfg, 1.0, tracks=[],
