@@ -12,6 +12,7 @@ from lunarviz.rutfinding.dropped import (
     below_noise_records,
     dropped_records,
     joined,
+    narrow_records,
 )
 from lunarviz.rutfinding.geometry import Rut
 from lunarviz.verdict import assess, dropped_figures
@@ -158,6 +159,26 @@ def test_a_track_within_the_noise_is_listed_with_its_figures_and_not_judged(case
     c = {c.name: c for c in v.checks}["dropped_unmatched_mm2"]
     assert "1 track within the matcher's noise not reported" in c.text
     assert "ruts.json lists them as dropped" in c.text
+
+
+def test_a_track_narrower_than_the_wheel_is_listed_and_not_judged():
+    """A coarse track narrower than the wheel's share is a dropped record of its own reason
+    (``narrow``) naming its width and the wheel, counted apart and never judged."""
+    c = {**_noise_track(16.0, 1.1, (5, 100, 190, 118)), "width": 151.0}
+    r = narrow_records([c], 300.0, 0.6)[0]
+    assert (r["kind"], r["was"], r["reason"], r["coarse_id"]) == ("dropped", "track",
+                                                                  "narrow", None)
+    assert r["width_mm"] == 151.0 and r["wheel_width_mm"] == 300.0
+    assert "16.0 mm deep (median), 151 mm wide, at 5.2 m: narrower than 0.6 x the 300 mm wheel" \
+        in r["text"]
+    fig = dropped_figures([r], 0)
+    assert (fig["dropped_narrow"], fig["dropped_below_noise"], fig["dropped_judged_mm2"]) == (
+        1, 0, 0.0)
+    v = assess({"metric": True, **fig})
+    assert v.status == "ok"
+    text = {c.name: c for c in v.checks}["dropped_unmatched_mm2"].text
+    assert "1 track narrower than the wheel not reported" in text
+    assert "ruts.json lists them as dropped" in text
 
 
 def test_a_deep_rut_the_fine_points_refute_makes_the_verdict_doubtful(case):

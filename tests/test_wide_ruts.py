@@ -15,6 +15,7 @@ import dataclasses
 import json
 import shutil
 
+import numpy as np
 import pytest
 
 from bench.bench_terrain import depth_error, score
@@ -101,19 +102,27 @@ def _without_k_eq(path) -> tuple[dict, list]:
     return data, dropped
 
 
-def test_lab_wheel_ruts_are_bit_identical(tmp_path):
+@pytest.fixture(scope="module")
+def lab(tmp_path_factory):
+    """A lab-wheel demo scene (seed 3, scale 0.2: two tracks 106-122 mm wide as measured)
+    reconstructed with no wheel known. Read-only: copy it before writing into it."""
+    a = tmp_path_factory.mktemp("lab") / "a"
+    demo.make_demo(a, seed=3, scale=0.2)
+    (a / "session.toml").write_text("", encoding="utf-8")
+    reconstruct(a, None, write=True, force=True)
+    return a
+
+
+def test_lab_wheel_ruts_are_bit_identical(lab, tmp_path):
     """A lab-wheel demo scene without and with a [rover] table of 150 mm (the gate's scale 1):
     the same ruts.json but for the k_eq fields that read the table; the same bytes with the
     wheel prior left out of the same session."""
-    a = tmp_path / "a"
-    demo.make_demo(a, seed=3, scale=0.2)
-    (a / "session.toml").write_text("", encoding="utf-8")
+    a = lab
     b = tmp_path / "b"
-    shutil.copytree(a, b)
+    shutil.copytree(a, b, ignore=shutil.ignore_patterns("output"))
     (b / "session.toml").write_text("[rover]\nwheel_radius_mm = 100.0\nwheel_width_mm = 150.0\n",
                                     encoding="utf-8")
-    for root in (a, b):
-        reconstruct(root, None, write=True, force=True)
+    reconstruct(b, None, write=True, force=True)
     assert session_config(open_session(b)).rutfind.terrain.wheel_width_mm == 150.0
     got_a, _ = _without_k_eq(a / "output" / "ruts.json")
     got_b, dropped = _without_k_eq(b / "output" / "ruts.json")
@@ -123,6 +132,30 @@ def test_lab_wheel_ruts_are_bit_identical(tmp_path):
     ses = open_session(b)
     reconstruct(b, config_from_dict(ses.config.get("reconstruct", {})), write=True, force=True)
     assert (b / "output" / "ruts.json").read_bytes() == ruts_b
+
+
+def test_a_track_far_narrower_than_the_wheel_is_not_its_rut(lab, tmp_path):
+    """The same lab scene with a 300 mm wheel declared (its ground start left as the lab
+    wheel's): its tracks, 106-122 mm wide, are narrower than 0.6 x 300 mm, so neither is
+    reported; each is a `narrow` dropped record with the width the scene without a wheel
+    measured. (On the real Mastcam-Z pair with Perseverance's wheel this is the sand strip
+    between slabs: docs/measured.md, "A track narrower than the wheel".)"""
+    seen = json.loads((lab / "output" / "ruts.json").read_text(encoding="utf-8"))
+    widths = sorted(r["width_mm"] for r in seen["ruts"] if r["kind"] == "track")
+    assert len(widths) == 2 and max(widths) < 0.6 * 300.0
+    c = tmp_path / "c"
+    shutil.copytree(lab, c, ignore=shutil.ignore_patterns("output"))
+    (c / "session.toml").write_text(
+        "[reconstruct.rutfind]\nwheel_width_mm = 300.0\n"
+        "[reconstruct.rutfind.terrain]\nclose_mm = 0.0\nk_below = 4.685\n", encoding="utf-8")
+    reconstruct(c, None, write=True, force=True)
+    out = json.loads((c / "output" / "ruts.json").read_text(encoding="utf-8"))
+    assert [r for r in out["ruts"] if r["kind"] == "track"] == []
+    narrow = [r for r in out["dropped"] if r["reason"] == "narrow"]
+    assert len(narrow) == 2 and all(r["was"] == "track" and r["outline_uv"] for r in narrow)
+    assert all(r["wheel_width_mm"] == 300.0 and "300 mm wheel" in r["text"] for r in narrow)
+    # the coarse widths: within 15 % of the fine outlines the scene without a wheel reported
+    np.testing.assert_allclose(sorted(r["width_mm"] for r in narrow), widths, rtol=0.15)
 
 
 #: the cropped real Mars 2020 Navcam pair (tests/data, its README): flat plates with sand

@@ -9,9 +9,10 @@ whose median depth is only a few times the matcher's own depth sigma along it
 (``RutFindConfig.min_track_snr``): :func:`below_noise_records` lists those (reason
 ``below_noise``); under the wide ruts' ground start it does not report a compact hollow
 narrower than the envelope's closing: :func:`bridged_records` lists those (reason
-``bridged``); a region deep enough for a depression but too elongated for one and too short
-for a track: :func:`short_records` (reason ``short``); :func:`joined` numbers the lists as
-one.
+``bridged``); with a wheel known, a track narrower than ``min_track_wheel_share`` of it:
+:func:`narrow_records` (reason ``narrow``); a region deep enough for a depression but too
+elongated for one and too short for a track: :func:`short_records` (reason ``short``);
+:func:`joined` numbers the lists as one.
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ import numpy as np
 # matched less than this share of the grid points its coarse outline holds, else "shallow"
 UNMATCHED_SHARE = 0.3
 # the reasons the coarse finder itself gives (the fine pass adds "unmatched" and "shallow")
-COARSE_REASONS = ("below_noise", "bridged", "short")
+COARSE_REASONS = ("below_noise", "bridged", "narrow", "short")
 
 
 def dropped_records(ruts, labels_r: np.ndarray, xy: np.ndarray, counts: np.ndarray,
@@ -119,6 +120,37 @@ def below_noise_records(tracks: list[dict], min_snr: float) -> list[dict]:
     return out
 
 
+def narrow_records(tracks: list[dict], wheel_mm: float | None, share: float) -> list[dict]:
+    """Records of the coarse tracks too narrow for the wheel that made the ruts.
+
+    A rigid wheel sinks over its whole width, so its rut is about as wide as the wheel; a
+    track narrower than ``share`` x ``wheel_mm`` is another groove (sand between slabs, a
+    narrower wheel's rut) and is not reported as this wheel's.
+
+    Args:
+        tracks: one dict per such track, as the coarse finder measured it (``area``,
+            ``length``, ``width``, ``depth``, ``n_px``, ``range_mm``, ``outline_uv``).
+        wheel_mm: the wheel's width (mm).
+        share: the rule's share of it.
+
+    Returns:
+        One dict per track, ``kind = "dropped"``: ``was`` ("track"), ``coarse_id`` (None),
+        ``reason`` ("narrow"), ``text``, the coarse figures, ``wheel_width_mm``,
+        ``range_mm`` and ``outline_uv``.
+    """
+    out = []
+    for c in tracks:
+        text = (f"a track {float(c['depth']['median']):.1f} mm deep (median), "
+                f"{float(c['width']):.0f} mm wide, at {c['range_mm'] / 1000:.1f} m: narrower "
+                f"than {share:g} x the {float(wheel_mm or 0):.0f} mm wheel (a rigid wheel's "
+                "rut is as wide as it): not this wheel's rut, not reported")
+        out.append(_record(len(out) + 1, "track", None, "narrow", text, c["area"],
+                           c["length"], c["width"], c["depth"], c["n_px"], c["outline_uv"],
+                           wheel_width_mm=round(float(wheel_mm or 0), 1),
+                           range_mm=round(float(c["range_mm"]), 1)))
+    return out
+
+
 def bridged_records(hollows: list[dict], close_mm: float) -> list[dict]:
     """Records of the compact hollows the wide ruts' start left unclaimed.
 
@@ -187,4 +219,4 @@ def joined(*lists: list[dict]) -> list[dict]:
 
 
 __all__ = ["COARSE_REASONS", "UNMATCHED_SHARE", "below_noise_records", "bridged_records",
-           "dropped_records", "joined", "short_records"]
+           "dropped_records", "joined", "narrow_records", "short_records"]

@@ -70,7 +70,8 @@ from ..ground.rocks import ImageGrid, fill_holes
 from ..ground.terrain import (GROUND_MODELS, TerrainConfig, TerrainModel, fit_terrain,
                               refine_terrain)
 from ..ground.ripples import RippleFitConfig
-from .dropped import below_noise_records, bridged_records, joined, short_records
+from .dropped import (below_noise_records, bridged_records, joined, narrow_records,
+                      short_records)
 from .edges import floor_edge, near_edge_to_step
 from .lines import track_corridors
 from .noise import median_at, noise_at, noise_bins
@@ -134,6 +135,11 @@ class RutFindConfig:
         min_track_snr: a track's median depth must reach this many times the matcher's median
             depth sigma along it (the ones that do not are counted in the report's
             ``noise.tracks_below_noise``; 0: off).
+        min_track_wheel_share: with a wheel width known (``terrain.wheel_width_mm`` from the
+            ``[rover]`` table, or ``wheel_width_mm``), a track narrower than this share of it
+            is not that wheel's rut (a rigid wheel sinks over its whole width: sand between
+            slabs, a narrower groove) and is not reported (a ``narrow`` dropped record; 0:
+            off). No wheel known: no such rule.
         min_depression_area_mm2: smallest compact depression reported (a boot print is
             ~30 000 mm^2, a 62 mm bowl 3 000 mm^2; smaller dips are the ground's roughness
             or noise).
@@ -177,6 +183,7 @@ class RutFindConfig:
     view_span: float = 0.8
     min_elongation: float = 3.0
     min_track_snr: float = 3.0
+    min_track_wheel_share: float = 0.6
     min_depression_area_mm2: float = 3000.0
     min_depression_depth_mm: float = 3.0
     min_seed_px: int = 12
@@ -414,6 +421,7 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
     model = terrain.kind
     mad_plane = _mad(plane.depth_mm(P)[inl])
     t["ground"] = time.perf_counter() - t0
+    wheel_mm = cfg.terrain.wheel_width_mm or cfg.wheel_width_mm  # the wheel, if one is known
 
     t0 = time.perf_counter()
     sig_n = tri.sigma_along_mm(plane.normal)
@@ -518,6 +526,10 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
                 ms = m_sig[sel]
                 msig = float(np.median(ms[np.isfinite(ms)])) if np.isfinite(ms).any() else msig
                 noise = depth["median"] < cfg.min_track_snr * msig
+                why = "below_noise" if noise else ""
+                # a known wheel sinks over its whole width: a track much narrower is not its
+                if not noise and wheel_mm and width < cfg.min_track_wheel_share * wheel_mm:
+                    noise, why = True, "narrow"
             elif hollow and elong < cfg.min_elongation:
                 kind = "depression"
                 # the wide ruts' start closed every valley narrower than close_mm: a compact
@@ -527,6 +539,7 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
                 noise = bool(cfg.terrain.close_mm > 0 and width < cfg.terrain.close_mm
                              and not np.nanmedian(unclosed_depth()[sel])
                              > float(np.nanmedian(thr[sel])))
+                why = "bridged" if noise else ""
             else:
                 if hollow:
                     # deep enough for a depression but too elongated for one, too short for
@@ -543,7 +556,7 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
                 m = (t_ >= edges[b]) & (t_ <= edges[b + 1])
                 if m.sum() >= 3:
                     line.append(np.median(Pi[m], axis=0))
-            cands.append(dict(comp=comp, kind=kind, noise=noise, area=area, length=length,
+            cands.append(dict(comp=comp, kind=kind, noise=noise, why=why, area=area, length=length,
                               width=width, depth=depth, n_px=int(comp.sum()), q=q, msig=msig,
                               range_mm=float(np.median(ri)),
                               line=np.array(line).reshape(-1, 3), major=major, mu=mu))
@@ -658,7 +671,7 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
                   "a_per_mm": a, "sigma_mm_at_2m": float(noise_at(np.array([2000.0]), z_bins,
                                                                    s_bins)[0]),
                   "k_sigma": cfg.k_sigma,
-                  "tracks_below_noise": sum(c["kind"] == "track" for c in noisy),
+                  "tracks_below_noise": sum(c["why"] == "below_noise" for c in noisy),
                   # where the matcher's noise lets a rut be told and the finder lets one
                   # start (the ground's scale about its model within the same bound: ruts
                   # the model follows widen it), and the shallowest one the matcher's noise
@@ -681,8 +694,11 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
         "infill": fill.report(),
         "unmeasured": [u.as_dict() for u in fill.unmeasured],
         "dropped": joined(  # the fine pass adds its own
-            below_noise_records([c for c in noisy if c["kind"] == "track"], cfg.min_track_snr),
-            bridged_records([c for c in noisy if c["kind"] == "depression"],
+            below_noise_records([c for c in noisy if c["why"] == "below_noise"],
+                                cfg.min_track_snr),
+            narrow_records([c for c in noisy if c["why"] == "narrow"], wheel_mm,
+                           cfg.min_track_wheel_share),
+            bridged_records([c for c in noisy if c["why"] == "bridged"],
                             cfg.terrain.close_mm),
             short_records(short, cfg.min_elongation)),
         "timings_s": {k: round(v, 4) for k, v in t.items()},
