@@ -411,7 +411,7 @@ class _Ruts:
 
     def rut_mask_original(self) -> np.ndarray:
         if self.original is None:
-            from .rutfinding.geometry import to_original_mask
+            from .rutfinding.outlines import to_original_mask
 
             self.original = to_original_mask(self.rect, self.rut_r)
         return self.original
@@ -602,7 +602,7 @@ def _match_stage(left, right, rect, rl, rr, rs: _Ruts, cfg: ReconstructConfig) -
 
 def rect_to_original_region(rect, rs: _Ruts) -> np.ndarray:
     """The ground ring of ``rs`` in original left pixels (the sparse matcher's region)."""
-    from .rutfinding.geometry import to_original_mask
+    from .rutfinding.outlines import to_original_mask
 
     return to_original_mask(rect, rs.ring_r)
 
@@ -669,7 +669,8 @@ def _refine_ruts(rs: _Ruts, pts, xy, tri, in_rut, ground, rut_id, cfg: Reconstru
     without them, and they stay off the ruts."""
     from .ground.measure import refine_beside_ruts
     from .rutfinding.dropped import COARSE_REASONS, dropped_records, joined
-    from .rutfinding.geometry import refine_ruts, rut_outline_uv
+    from .rutfinding.geometry import refine_ruts
+    from .rutfinding.outlines import rut_outline_uv
 
     if int(ground.sum()) < cfg.min_ground_points or rs.terrain is None:
         return in_rut, ground, rut_id  # the measure stage refuses it with its message

@@ -75,6 +75,7 @@ from .dropped import (below_noise_records, bridged_records, joined, narrow_recor
 from .edges import floor_edge, near_edge_to_step
 from .lines import track_corridors
 from .noise import median_at, noise_at, noise_bins
+from .outlines import rut_outline_uv, to_original_mask
 from .ripples import ripple_ground
 from .surface import SurfaceConfig, SurfaceMask, usable_surface
 from ..stereo.triangulate import triangulate_disparity
@@ -829,21 +830,6 @@ def track_min_length(cfg: RutFindConfig, ground_xy: np.ndarray, axis: np.ndarray
     return min(cfg.min_track_length_mm, cfg.view_span * float(hi - lo))
 
 
-def rut_outline_uv(rect, mask_r: np.ndarray) -> list:
-    """Closed polygons of a rectified mask, in original left pixels."""
-    if not mask_r.any():
-        return []
-    cs, _ = cv2.findContours(mask_r.astype(np.uint8), cv2.RETR_EXTERNAL,
-                             cv2.CHAIN_APPROX_SIMPLE)
-    out = []
-    for c in cs:
-        if len(c) < 3:
-            continue
-        c = cv2.approxPolyDP(c, 1.5, True).reshape(-1, 2).astype(np.float64)
-        out.append(rect.to_original(c, "left"))
-    return out
-
-
 def _pair_tracks(cands: list, cfg: RutFindConfig) -> dict[int, int]:
     """Pair parallel tracks whose centrelines lie ``track_width_mm`` apart (the rover's prior)."""
     if cfg.track_width_mm is None:
@@ -864,27 +850,6 @@ def _pair_tracks(cands: list, cfg: RutFindConfig) -> dict[int, int]:
             if abs(sep - cfg.track_width_mm) <= tol:
                 out[ja], out[jb] = jb, ja
     return out
-
-
-def to_original_mask(rect, mask_r: np.ndarray, step: int = 8) -> np.ndarray:
-    """A rectified-left mask in ORIGINAL left pixels: the inverse map (original -> rectified,
-    :meth:`Rectification.to_rectified`) sampled every ``step`` px, interpolated bilinearly
-    (``scipy.ndimage.map_coordinates``), then ``cv2.remap`` of the mask."""
-    from scipy.ndimage import map_coordinates
-
-    W, H = rect.image_size
-    gu = np.arange(0, W + step, step, dtype=np.float64)
-    gv = np.arange(0, H + step, step, dtype=np.float64)
-    uu, vv = np.meshgrid(gu, gv)
-    xy = rect.to_rectified(np.column_stack([uu.ravel(), vv.ravel()]), "left")
-    mx = xy[:, 0].reshape(uu.shape)
-    my = xy[:, 1].reshape(uu.shape)
-    vi, ui = np.mgrid[0:H, 0:W].astype(np.float32) / step
-    mapx = map_coordinates(mx, [vi, ui], order=1, mode="nearest").astype(np.float32)
-    mapy = map_coordinates(my, [vi, ui], order=1, mode="nearest").astype(np.float32)
-    m = cv2.remap(mask_r.astype(np.uint8) * 255, mapx, mapy, cv2.INTER_NEAREST,
-                  borderMode=cv2.BORDER_CONSTANT)
-    return m > 127
 
 
 __all__ = ["GROUND_MODELS", "Rut", "RutFindConfig", "RutFinding", "find_ruts",
