@@ -490,8 +490,9 @@ def _check_dropped(f: dict, lim: VerdictLimits) -> Check:
     v = _num(f.get(name))
     if v is None:
         return _not_measured(name, what)
-    n, shallow, noise, narrow = (int(_num(f.get(k)) or 0) for k in (
-        "dropped_unmatched", "dropped_shallow", "dropped_below_noise", "dropped_narrow"))
+    n, shallow, noise, narrow, open_ = (int(_num(f.get(k)) or 0) for k in (
+        "dropped_unmatched", "dropped_shallow", "dropped_below_noise", "dropped_narrow",
+        "dropped_open"))
     judged = _num(f.get("dropped_judged_mm2")) or 0.0
     # a dropped hollow the coarse pass read >= refuted_depth_factor x the detectable depth
     # deep is no refutation (unless an unmatched one already makes the verdict doubtful)
@@ -511,7 +512,10 @@ def _check_dropped(f: dict, lim: VerdictLimits) -> Check:
                 "reported" if noise else "")
     refuted += (f"; {narrow} track{'s' if narrow != 1 else ''} narrower than the wheel not "
                 "reported" if narrow else "")
-    listed = " (ruts.json lists them as dropped)" if n or shallow or noise or narrow else ""
+    refuted += (f"; {open_} hollow{'s' if open_ != 1 else ''} open at the ends (valleys) not "
+                "reported" if open_ else "")
+    listed = (" (ruts.json lists them as dropped)" if n or shallow or noise or narrow or open_
+              else "")
     if judged < lim.dropped_doubtful_mm2:
         return Check(name, v, lim.dropped_doubtful_mm2, OK,
                      f"{n} coarse rut{'s' if n != 1 else ''} dropped unmatched, the largest "
@@ -682,7 +686,7 @@ def dropped_figures(records: list, n_kept: int, detectable_mm: float | None = No
     one: the answer would be a silent "no rut"), and the original-pixel centre of the
     judged one's outline (of the largest when none is judged). The tracks the coarse finder
     left unreported as noise (reason ``below_noise``), and those narrower than the wheel
-    (``narrow``), are counted on their own. Of the
+    (``narrow``), and the hollows open at their ends (``open``), are counted on their own. Of the
     refuted ones (``shallow``) judged the same way, the deepest coarse median depth and, with
     ``detectable_mm`` (the matcher's detectable depth), its ratio to it; the same for the
     hollows the coarse finder could class as neither a track nor a depression (``short``),
@@ -713,6 +717,7 @@ def dropped_figures(records: list, n_kept: int, detectable_mm: float | None = No
             "dropped_shallow": sum(r.get("reason") == "shallow" for r in records),
             "dropped_below_noise": sum(r.get("reason") == "below_noise" for r in records),
             "dropped_narrow": sum(r.get("reason") == "narrow" for r in records),
+            "dropped_open": sum(r.get("reason") == "open" for r in records),
             "dropped_unmatched_mm2": max(map(area, un), default=0.0),
             "dropped_judged_mm2": max(map(area, judged), default=0.0),
             "dropped_largest_uv": uv, "dropped_refuted_depth_mm": deep,

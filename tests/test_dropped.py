@@ -13,6 +13,7 @@ from lunarviz.rutfinding.dropped import (
     dropped_records,
     joined,
     narrow_records,
+    open_records,
 )
 from lunarviz.rutfinding.geometry import Rut
 from lunarviz.verdict import assess, dropped_figures
@@ -179,6 +180,23 @@ def test_a_track_narrower_than_the_wheel_is_listed_and_not_judged():
     text = {c.name: c for c in v.checks}["dropped_unmatched_mm2"].text
     assert "1 track narrower than the wheel not reported" in text
     assert "ruts.json lists them as dropped" in text
+
+
+def test_a_hollow_open_at_its_ends_is_listed_and_not_judged():
+    """A compact hollow open along its axis (the sand between slabs) is a dropped record of
+    its own reason (``open``) with its dip below the straightedge, counted, never judged."""
+    c = {**_noise_track(6.4, 1.1, (5, 100, 190, 118)), "length": 109.0, "width": 55.0,
+         "dip": 0.96}
+    r = open_records([c], 0.5)[0]
+    assert (r["was"], r["reason"], r["lengthwise_dip_mm"]) == ("depression", "open", 0.96)
+    assert "6.4 mm deep (median below the ground model), 109 x 55 mm, at 5.2 m: only 1.0 mm " \
+        "below a straightedge along it (need 0.5 x its depth)" in r["text"]
+    fig = dropped_figures([r], 0)
+    assert (fig["dropped_open"], fig["dropped_judged_mm2"]) == (1, 0.0)
+    v = assess({"metric": True, **fig})
+    assert v.status == "ok"
+    assert "1 hollow open at the ends (valleys) not reported" in {
+        c.name: c for c in v.checks}["dropped_unmatched_mm2"].text
 
 
 def test_a_deep_rut_the_fine_points_refute_makes_the_verdict_doubtful(case):

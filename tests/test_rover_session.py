@@ -193,3 +193,21 @@ def test_the_verdict_judges_the_alignment_after_the_check(after, status):
         V.NOT_MEASURED
     few = V._check_epipolar(V.epipolar_figures(None, True, 9), V.VerdictLimits())
     assert few.status == V.DOUBTFUL and "only 9 feature matches" in few.text
+
+
+def test_the_sand_gap_between_plates_is_an_open_valley_not_a_hollow(navcam):
+    """Real plated ground (no wheel track in view): the smooth ground model dips over the
+    sand between two slabs, and the gap (~160 x 55 mm, ~3 mm below the model) reads as a
+    compact hollow. Along its long axis the sand goes on at the floor's level, so it is an
+    `open` dropped record, not a depression (before the straightedge rule it was a coarse
+    depression the fine pass dropped unmatched, which made the verdict doubtful)."""
+    _, _, ruts = navcam
+    assert ruts["ruts"] == []
+    gaps = [d for d in ruts["dropped"] if d["reason"] == "open"]
+    assert len(gaps) == 1 and gaps[0]["was"] == "depression" and gaps[0]["outline_uv"]
+    g = gaps[0]
+    assert 100.0 < g["length_mm"] < 250.0 and g["width_mm"] < 100.0
+    # the floor lies less than half its depth below the straightedge along it
+    assert g["lengthwise_dip_mm"] < 0.5 * g["depth_mm_coarse"]["median"]
+    assert "open at its ends" in g["text"]
+    assert not [d for d in ruts["dropped"] if d["reason"] == "unmatched"]

@@ -10,7 +10,9 @@ whose median depth is only a few times the matcher's own depth sigma along it
 ``below_noise``); under the wide ruts' ground start it does not report a compact hollow
 narrower than the envelope's closing: :func:`bridged_records` lists those (reason
 ``bridged``); with a wheel known, a track narrower than ``min_track_wheel_share`` of it:
-:func:`narrow_records` (reason ``narrow``); a region deep enough for a depression but too
+:func:`narrow_records` (reason ``narrow``); a compact hollow whose floor is not below a
+straightedge along its long axis (open at its ends: the sand between slabs):
+:func:`open_records` (reason ``open``); a region deep enough for a depression but too
 elongated for one and too short for a track: :func:`short_records` (reason ``short``);
 :func:`joined` numbers the lists as one.
 """
@@ -25,7 +27,7 @@ import numpy as np
 # matched less than this share of the grid points its coarse outline holds, else "shallow"
 UNMATCHED_SHARE = 0.3
 # the reasons the coarse finder itself gives (the fine pass adds "unmatched" and "shallow")
-COARSE_REASONS = ("below_noise", "bridged", "narrow", "short")
+COARSE_REASONS = ("below_noise", "bridged", "narrow", "open", "short")
 
 
 def dropped_records(ruts, labels_r: np.ndarray, xy: np.ndarray, counts: np.ndarray,
@@ -151,6 +153,41 @@ def narrow_records(tracks: list[dict], wheel_mm: float | None, share: float) -> 
     return out
 
 
+def open_records(hollows: list[dict], share: float) -> list[dict]:
+    """Records of the compact hollows open along their long axis.
+
+    A smooth ground model over flat slabs dips where the sand between them widens, and the
+    gap reads as a hollow below the model; along the gap the sand goes on at the floor's
+    level (:func:`lunarviz.rutfinding.straightedge.lengthwise_dip`). A hollow whose floor
+    lies less than ``share`` x its depth below a straightedge along its long axis is not
+    reported as a depression.
+
+    Args:
+        hollows: one dict per such depression, as the coarse finder measured it (``area``,
+            ``length``, ``width``, ``depth``, ``n_px``, ``dip``, ``range_mm``,
+            ``outline_uv``).
+        share: the rule's share of the depth.
+
+    Returns:
+        One dict per hollow, ``kind = "dropped"``: ``was`` ("depression"), ``coarse_id``
+        (None), ``reason`` ("open"), ``text``, the coarse figures, ``lengthwise_dip_mm``,
+        ``range_mm`` and ``outline_uv``.
+    """
+    out = []
+    for c in hollows:
+        d = float(c["depth"]["median"])
+        text = (f"a hollow {d:.1f} mm deep (median below the ground model), "
+                f"{float(c['length']):.0f} x {float(c['width']):.0f} mm, at "
+                f"{c['range_mm'] / 1000:.1f} m: only {float(c['dip']):.1f} mm below a "
+                f"straightedge along it (need {share:g} x its depth): open at its ends, a "
+                "valley (the gap between higher ground), not reported")
+        out.append(_record(len(out) + 1, "depression", None, "open", text, c["area"],
+                           c["length"], c["width"], c["depth"], c["n_px"], c["outline_uv"],
+                           lengthwise_dip_mm=round(float(c["dip"]), 2),
+                           range_mm=round(float(c["range_mm"]), 1)))
+    return out
+
+
 def bridged_records(hollows: list[dict], close_mm: float) -> list[dict]:
     """Records of the compact hollows the wide ruts' start left unclaimed.
 
@@ -219,4 +256,4 @@ def joined(*lists: list[dict]) -> list[dict]:
 
 
 __all__ = ["COARSE_REASONS", "UNMATCHED_SHARE", "below_noise_records", "bridged_records",
-           "dropped_records", "joined", "narrow_records", "short_records"]
+           "dropped_records", "joined", "narrow_records", "open_records", "short_records"]

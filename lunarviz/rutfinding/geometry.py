@@ -71,11 +71,12 @@ from ..ground.terrain import (GROUND_MODELS, TerrainConfig, TerrainModel, fit_te
                               refine_terrain)
 from ..ground.ripples import RippleFitConfig
 from .dropped import (below_noise_records, bridged_records, joined, narrow_records,
-                      short_records)
+                      open_records, short_records)
 from .edges import floor_edge, near_edge_to_step
 from .lines import track_corridors
 from .noise import median_at, noise_at, noise_bins
 from .outlines import rut_outline_uv, to_original_mask
+from .straightedge import lengthwise_dip
 from .ripples import ripple_ground
 from .surface import SurfaceConfig, SurfaceMask, usable_surface
 from ..stereo.triangulate import triangulate_disparity
@@ -141,6 +142,11 @@ class RutFindConfig:
             is not that wheel's rut (a rigid wheel sinks over its whole width: sand between
             slabs, a narrower groove) and is not reported (a ``narrow`` dropped record; 0:
             off). No wheel known: no such rule.
+        min_depression_dip: a compact depression's floor must lie this share of its depth
+            below a straightedge along its long axis, onto the ground beyond its ends
+            (:mod:`lunarviz.rutfinding.straightedge`): the sand between two slabs dips
+            below the smooth ground model but goes on at the floor's level along the gap
+            (an ``open`` dropped record; 0: off).
         min_depression_area_mm2: smallest compact depression reported (a boot print is
             ~30 000 mm^2, a 62 mm bowl 3 000 mm^2; smaller dips are the ground's roughness
             or noise).
@@ -187,6 +193,7 @@ class RutFindConfig:
     min_track_wheel_share: float = 0.6
     min_depression_area_mm2: float = 3000.0
     min_depression_depth_mm: float = 3.0
+    min_depression_dip: float = 0.5
     min_seed_px: int = 12
     min_rut_points: int = 50
     max_seed_sigma_mm: float = 2.0
@@ -559,8 +566,17 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
                     line.append(np.median(Pi[m], axis=0))
             cands.append(dict(comp=comp, kind=kind, noise=noise, why=why, area=area, length=length,
                               width=width, depth=depth, n_px=int(comp.sum()), q=q, msig=msig,
-                              range_mm=float(np.median(ri)),
+                              range_mm=float(np.median(ri)), span=(lo_t, hi_t),
                               line=np.array(line).reshape(-1, 3), major=major, mu=mu))
+        if cfg.min_depression_dip > 0:  # open along its axis: the sand between slabs
+            Dp = np.full((hc, wc), np.nan, np.float32)
+            Dp[ys, xs] = np.where(good, plane.depth_mm(P), np.nan)
+            taken = (rock_c > 0) | np.any([c["comp"] for c in cands], axis=0)
+            for c in (c for c in cands if c["kind"] == "depression" and not c["noise"]):
+                c["dip"] = lengthwise_dip(c["comp"], XYimg, Dp, c["mu"], c["major"], c["span"],
+                                          c["width"], taken)
+                if c["dip"] < cfg.min_depression_dip * c["depth"]["median"]:
+                    c["noise"], c["why"] = True, "open"
         cands.sort(key=lambda c: -c["area"])
         return dict(D=D, Ds=Ds, cands=cands, z_bins=z_bins, s_bins=s_bins, m_bins=m_bins,
                     m_sig=m_sig, a=a, can_start=can_start, fin=fin, short=short)
@@ -701,6 +717,7 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
                            cfg.min_track_wheel_share),
             bridged_records([c for c in noisy if c["why"] == "bridged"],
                             cfg.terrain.close_mm),
+            open_records([c for c in noisy if c["why"] == "open"], cfg.min_depression_dip),
             short_records(short, cfg.min_elongation)),
         "timings_s": {k: round(v, 4) for k, v in t.items()},
     }
