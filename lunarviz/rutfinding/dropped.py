@@ -91,6 +91,13 @@ def _record(i, was, coarse_id, reason, text, area, length, width, depth, n_px, o
             "outline_uv": [np.round(np.asarray(p, float), 1).tolist() for p in outline]}
 
 
+def _coarse_record(i: int, c: dict, was: str, reason: str, text: str, **extra) -> dict:
+    """One record of a candidate the coarse finder itself left unreported (``coarse_id``
+    None): its coarse figures from ``c``, then ``extra``, then its median range."""
+    return _record(i, was, None, reason, text, c["area"], c["length"], c["width"], c["depth"],
+                   c["n_px"], c["outline_uv"], **extra, range_mm=round(float(c["range_mm"]), 1))
+
+
 def below_noise_records(tracks: list[dict], min_snr: float) -> list[dict]:
     """Records of the coarse tracks left unreported as noise.
 
@@ -115,10 +122,8 @@ def below_noise_records(tracks: list[dict], min_snr: float) -> list[dict]:
         text = (f"a track {d:.2f} mm deep (median) at {c['range_mm'] / 1000:.1f} m, "
                 f"{snr:.1f} x the matcher's depth sigma {ms:.2f} mm there (need "
                 f"{min_snr:g} x): within the noise, not reported")
-        out.append(_record(len(out) + 1, "track", None, "below_noise", text, c["area"],
-                           c["length"], c["width"], c["depth"], c["n_px"], c["outline_uv"],
-                           matcher_sigma_mm=round(ms, 3), depth_over_sigma=round(snr, 2),
-                           range_mm=round(float(c["range_mm"]), 1)))
+        out.append(_coarse_record(len(out) + 1, c, "track", "below_noise", text,
+                                  matcher_sigma_mm=round(ms, 3), depth_over_sigma=round(snr, 2)))
     return out
 
 
@@ -146,10 +151,8 @@ def narrow_records(tracks: list[dict], wheel_mm: float | None, share: float) -> 
                 f"{float(c['width']):.0f} mm wide, at {c['range_mm'] / 1000:.1f} m: narrower "
                 f"than {share:g} x the {float(wheel_mm or 0):.0f} mm wheel (a rigid wheel's "
                 "rut is as wide as it): not this wheel's rut, not reported")
-        out.append(_record(len(out) + 1, "track", None, "narrow", text, c["area"],
-                           c["length"], c["width"], c["depth"], c["n_px"], c["outline_uv"],
-                           wheel_width_mm=round(float(wheel_mm or 0), 1),
-                           range_mm=round(float(c["range_mm"]), 1)))
+        out.append(_coarse_record(len(out) + 1, c, "track", "narrow", text,
+                                  wheel_width_mm=round(float(wheel_mm or 0), 1)))
     return out
 
 
@@ -181,10 +184,8 @@ def open_records(hollows: list[dict], share: float) -> list[dict]:
                 f"{c['range_mm'] / 1000:.1f} m: only {float(c['dip']):.1f} mm below a "
                 f"straightedge along it (need {share:g} x its depth): open at its ends, a "
                 "valley (the gap between higher ground), not reported")
-        out.append(_record(len(out) + 1, "depression", None, "open", text, c["area"],
-                           c["length"], c["width"], c["depth"], c["n_px"], c["outline_uv"],
-                           lengthwise_dip_mm=round(float(c["dip"]), 2),
-                           range_mm=round(float(c["range_mm"]), 1)))
+        out.append(_coarse_record(len(out) + 1, c, "depression", "open", text,
+                                  lengthwise_dip_mm=round(float(c["dip"]), 2)))
     return out
 
 
@@ -212,10 +213,8 @@ def bridged_records(hollows: list[dict], close_mm: float) -> list[dict]:
                 f"{float(c['width']):.0f} mm wide, at {c['range_mm'] / 1000:.1f} m: narrower "
                 f"than the {close_mm:.0f} mm the wide ruts' ground start closes, so as much "
                 "the gap between higher ground as a hollow in it: not reported")
-        out.append(_record(len(out) + 1, "depression", None, "bridged", text, c["area"],
-                           c["length"], c["width"], c["depth"], c["n_px"], c["outline_uv"],
-                           close_mm=round(float(close_mm), 1),
-                           range_mm=round(float(c["range_mm"]), 1)))
+        out.append(_coarse_record(len(out) + 1, c, "depression", "bridged", text,
+                                  close_mm=round(float(close_mm), 1)))
     return out
 
 
@@ -243,10 +242,8 @@ def short_records(regions: list[dict], min_elongation: float) -> list[dict]:
                 f"{float(c['width']):.0f} mm, at {c['range_mm'] / 1000:.1f} m: too elongated "
                 f"for a depression (>= {min_elongation:g} x) and shorter than a track there "
                 f"({float(c['min_len']):.0f} mm): not reported, a rut or a hollow may be there")
-        out.append(_record(len(out) + 1, "unclassified", None, "short", text, c["area"],
-                           c["length"], c["width"], d, c["n_px"], c["outline_uv"],
-                           min_length_mm=round(float(c["min_len"]), 1),
-                           range_mm=round(float(c["range_mm"]), 1)))
+        out.append(_coarse_record(len(out) + 1, c, "unclassified", "short", text,
+                                  min_length_mm=round(float(c["min_len"]), 1)))
     return out
 
 
