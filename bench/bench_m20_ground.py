@@ -13,8 +13,11 @@ with the default pipeline; the figures against the issue's targets:
 - the detectable depth (the matcher's noise) <= 3 mm;
 - verdict ok.
 
+With ``--preset`` the session names a rover (``[rover] preset``), so the wheel's own rules run
+too (the wide-rut start, a track narrower than the wheel): still no rut may be claimed.
+
     .venv/bin/python bench/bench_m20_ground.py --data DIR   # DIR: the full-size m20_stereo_pds_sol709_711 products
-        [--out bench/out/m20_ground]
+        [--out bench/out/m20_ground] [--preset perseverance]
 
 Prints the figures and writes OUT.json.
 """
@@ -70,6 +73,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", required=True, help="the m20_stereo_pds_sol709_711 folder")
     ap.add_argument("--out", default=str(REPO / "bench" / "out" / "m20_ground"))
+    ap.add_argument("--preset", default="",
+                    help="a [rover] preset for the session (e.g. perseverance, the mission's "
+                         "own rover: the wheel's rules); default none")
     args = ap.parse_args(argv)
     work = Path(tempfile.mkdtemp(prefix="lv_m20_"))
     try:
@@ -77,12 +83,18 @@ def main(argv=None) -> int:
         s.mkdir()
         for name in PAIR:
             shutil.copyfile(Path(args.data) / name, s / name)
+        if args.preset:
+            (s / "session.toml").write_text(f'[rover]\npreset = "{args.preset}"\n',
+                                            encoding="utf-8")
         t0 = time.perf_counter()
         rec = reconstruct(open_session(s), write=True, force=True)
         elapsed = time.perf_counter() - t0
         ruts = json.loads((s / "output" / "ruts.json").read_text())
         fig = figures(rec.report, ruts)
         fig["reconstruct_s"] = round(elapsed, 2)
+        fig["preset"] = args.preset or None
+        fig["dropped"] = [{k: r.get(k) for k in ("reason", "was", "length_mm", "width_mm")}
+                          for r in ruts.get("dropped", [])]
         fig["timings_s"] = rec.report.get("timings_s")
     finally:
         shutil.rmtree(work, ignore_errors=True)
