@@ -276,36 +276,41 @@ def test_the_real_pothole_is_one_depression_measured_against_its_scan(pothole_9)
         assert not (x0 <= cu <= x1 and y0 <= cv <= y1), u
 
 
-def test_the_second_pairs_pothole_is_never_a_silent_no_rut(pothole_14):
-    """L14/R14's crop (a strip 440 rows high): the pothole's coarse region grows along the
-    strip to 218 x 72 mm, too elongated for a depression and too short for a track. Until it
-    is reported, a `short` record lies on it and the verdict is doubtful, never an ok "no
+def test_the_second_pairs_pothole_is_never_a_silent_no_rut(tmp_path):
+    """L14/R14's crop (a strip 440 rows high) without the core rule
+    (``depression_core_share = 0``): the pothole's coarse region grows along the strip, over
+    a shallow dish of the road, to 218 x 72 mm, too elongated for a depression and too short
+    for a track. A `short` record lies on it and the verdict is doubtful, never an ok "no
     rut"."""
-    rec, scan = pothole_14
+    from lunarviz.reconstruct import reconstruct
+
+    shutil.copyfile(POTHOLE / "L14.png", tmp_path / "left.png")
+    shutil.copyfile(POTHOLE / "R14.png", tmp_path / "right.png")
+    shutil.copyfile(POTHOLE / "calibration_14.json", tmp_path / "calibration.json")
+    (tmp_path / "session.toml").write_text(
+        "[reconstruct.rutfind]\ndepression_core_share = 0.0\n", encoding="utf-8")
+    rec = reconstruct(tmp_path, write=False)
+    scan = json.loads((POTHOLE / "scan.json").read_text())
     x0, y0, x1, y1 = scan["pothole_box_px"]["14"]
-
-    def at(records):
-        return [r for r in records if r.get("outline_uv")
-                and x0 <= _centre_uv(SimpleNamespace(**r))[0] <= x1
-                and y0 <= _centre_uv(SimpleNamespace(**r))[1] <= y1]
-
-    deps = [r for r in rec.ruts if r.kind == "depression"
-            and x0 <= _centre_uv(r)[0] <= x1 and y0 <= _centre_uv(r)[1] <= y1]
-    if deps:
-        return  # reported: the next test measures it
-    short = at([d for d in rec.report["rut"]["dropped"] if d["reason"] == "short"])
+    assert not [r for r in rec.ruts if r.kind == "depression"]
+    short = [d for d in rec.report["rut"]["dropped"] if d["reason"] == "short"
+             and x0 <= _centre_uv(SimpleNamespace(**d))[0] <= x1
+             and y0 <= _centre_uv(SimpleNamespace(**d))[1] <= y1]
     assert len(short) == 1, rec.report["rut"]["dropped"]
     assert short[0]["depth_mm_coarse"]["max"] >= 30.0  # the mould is 38.9 mm deep
+    assert short[0]["length_mm"] > 150.0  # drawn out by the dish
     assert rec.report["verdict"] == "doubtful", rec.report["verdict_reasons"]
     assert any("'short'" in t for t in rec.report["verdict_reasons"])
 
 
-@pytest.mark.xfail(strict=True, reason="issue 20: on the cropped strip the pothole's coarse "
-                   "region is elongated (3.0) and shorter than a track: not reported")
 def test_the_second_pair_sees_one_pothole_of_the_scans_footprint(pothole_14):
-    """L14/R14, the same pothole from another place: one depression at it, its outline within
-    the issue's 15 mm of the mould's 77 x 94 mm (a fine pass whose threshold fell to the
-    coarse pass's around it grew the outline into the road: 120 x 212 mm on the full pair)."""
+    """L14/R14's crop, the same pothole from another place: one depression at it, its outline
+    within the issue's 15 mm of the mould's 77 x 94 mm (measured 72 x 93 mm). On the strip the
+    coarse region grows over a shallow dish of the road around the pothole; the finder classes
+    that region's deep core again (``depression_core_share``: deeper than a tenth of its
+    maximum) and the core is the depression (the test above holds the region without it). A
+    fine pass whose threshold fell to the coarse pass's around it once grew the outline into
+    the road: 120 x 212 mm on the full pair."""
     from bench.bench_pothole import footprint_mm
 
     rec, scan = pothole_14

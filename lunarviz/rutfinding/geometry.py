@@ -147,6 +147,11 @@ class RutFindConfig:
             (:mod:`lunarviz.rutfinding.straightedge`): the sand between two slabs dips
             below the smooth ground model but goes on at the floor's level along the gap
             (an ``open`` dropped record; 0: off).
+        depression_core_share: a region deep enough for a depression but neither a
+            depression (too elongated) nor a track (too short) is classed again as its core
+            alone: the connected part around its deepest point deeper than this share of its
+            maximum depth (a real pothole in a shallow dish of the road, seen in a narrow
+            strip, grows along the strip at a 1 mm threshold; 0: off).
         min_depression_area_mm2: smallest compact depression reported (a boot print is
             ~30 000 mm^2, a 62 mm bowl 3 000 mm^2; smaller dips are the ground's roughness
             or noise).
@@ -194,6 +199,7 @@ class RutFindConfig:
     min_depression_area_mm2: float = 3000.0
     min_depression_depth_mm: float = 3.0
     min_depression_dip: float = 0.5
+    depression_core_share: float = 0.1
     min_seed_px: int = 12
     min_rut_points: int = 50
     max_seed_sigma_mm: float = 2.0
@@ -498,8 +504,9 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
         XYimg[ys, xs] = xy
         cands, short = [], []
         q_all = XYimg[np.isfinite(XYimg).all(axis=2)].astype(np.float64)
-        for i in range(1, n):
-            comp = lab == i
+        comps = [(lab == i, False) for i in range(1, n)]
+        while comps:
+            comp, cored = comps.pop(0)
             sel = comp & okD
             if sel.sum() < cfg.min_seed_px:
                 continue
@@ -549,6 +556,18 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
                              > float(np.nanmedian(thr[sel])))
                 why = "bridged" if noise else ""
             else:
+                if hollow and cfg.depression_core_share > 0 and not cored:
+                    # its deep core alone, classed again (a pothole in a shallow dish of
+                    # the ground: the dish drew the region out)
+                    deep_px = comp & (Ds > cfg.depression_core_share * depth["max"])
+                    nl, cl = cv2.connectedComponents(deep_px.astype(np.uint8), connectivity=8)
+                    if nl > 1:
+                        iy, ix = np.unravel_index(np.nanargmax(np.where(comp, Ds, -np.inf)),
+                                                  comp.shape)
+                        core = cl == cl[iy, ix]
+                        if cl[iy, ix] > 0 and core.sum() < comp.sum():
+                            comps.insert(0, (core, True))
+                            continue
                 if hollow:
                     # deep enough for a depression but too elongated for one, too short for
                     # a track: neither reported nor left out, but never silent (a record)
