@@ -484,15 +484,21 @@ def _check_unmeasured(f: dict, lim: VerdictLimits) -> Check:
                  "(ruts.json lists them as unmeasured)")
 
 
+# the dropped records the dropped check counts in its text but never judges: (reason, what
+# one is, how it was left out)
+_LISTED_DROPS = (("shallow", "", "more refuted by the fine points"),
+                 ("below_noise", "track", "within the matcher's noise not reported"),
+                 ("narrow", "track", "narrower than the wheel not reported"),
+                 ("open", "hollow", "open at the ends (valleys) not reported"))
+
+
 def _check_dropped(f: dict, lim: VerdictLimits) -> Check:
     name = "dropped_unmatched_mm2"
     what = "largest coarse rut the fine pass dropped unmatched"
     v = _num(f.get(name))
     if v is None:
         return _not_measured(name, what)
-    n, shallow, noise, narrow, open_ = (int(_num(f.get(k)) or 0) for k in (
-        "dropped_unmatched", "dropped_shallow", "dropped_below_noise", "dropped_narrow",
-        "dropped_open"))
+    n = int(_num(f.get("dropped_unmatched")) or 0)
     judged = _num(f.get("dropped_judged_mm2")) or 0.0
     # a dropped hollow the coarse pass read >= refuted_depth_factor x the detectable depth
     # deep is no refutation (unless an unmatched one already makes the verdict doubtful)
@@ -507,15 +513,12 @@ def _check_dropped(f: dict, lim: VerdictLimits) -> Check:
         deep, ratio = _num(f.get(f"{key}_depth_mm")), _num(f.get(f"{key}_ratio"))
         if judged < lim.dropped_doubtful_mm2 and ratio is not None and ratio >= k:
             return Check(f"{key}_ratio", ratio, k, DOUBTFUL, text.format(d=deep, r=ratio, k=_g(k)))
-    refuted = (f"; {shallow} more refuted by the fine points" if shallow else "")
-    refuted += (f"; {noise} track{'s' if noise != 1 else ''} within the matcher's noise not "
-                "reported" if noise else "")
-    refuted += (f"; {narrow} track{'s' if narrow != 1 else ''} narrower than the wheel not "
-                "reported" if narrow else "")
-    refuted += (f"; {open_} hollow{'s' if open_ != 1 else ''} open at the ends (valleys) not "
-                "reported" if open_ else "")
-    listed = (" (ruts.json lists them as dropped)" if n or shallow or noise or narrow or open_
-              else "")
+    refuted, listed = "", " (ruts.json lists them as dropped)" if n else ""
+    for reason, noun, phrase in _LISTED_DROPS:  # counted, never judged
+        c = int(_num(f.get(f"dropped_{reason}")) or 0)
+        if c:
+            refuted += f"; {c} {noun + ('s' if c != 1 else '') + ' ' if noun else ''}{phrase}"
+            listed = " (ruts.json lists them as dropped)"
     if judged < lim.dropped_doubtful_mm2:
         return Check(name, v, lim.dropped_doubtful_mm2, OK,
                      f"{n} coarse rut{'s' if n != 1 else ''} dropped unmatched, the largest "
@@ -714,16 +717,13 @@ def dropped_figures(records: list, n_kept: int, detectable_mm: float | None = No
         uv = np.concatenate([np.asarray(p, float).reshape(-1, 2)
                              for p in big["outline_uv"]]).mean(axis=0).tolist()
     return {"dropped_unmatched": len(un),
-            "dropped_shallow": sum(r.get("reason") == "shallow" for r in records),
-            "dropped_below_noise": sum(r.get("reason") == "below_noise" for r in records),
-            "dropped_narrow": sum(r.get("reason") == "narrow" for r in records),
-            "dropped_open": sum(r.get("reason") == "open" for r in records),
+            **{f"dropped_{reason}": sum(r.get("reason") == reason for r in records)
+               for reason in ("shallow", "below_noise", "narrow", "open", "short")},
             "dropped_unmatched_mm2": max(map(area, un), default=0.0),
             "dropped_judged_mm2": max(map(area, judged), default=0.0),
             "dropped_largest_uv": uv, "dropped_refuted_depth_mm": deep,
             "dropped_refuted_ratio": (deep / detectable_mm if deep is not None
                                       and detectable_mm else None),
-            "dropped_short": sum(r.get("reason") == "short" for r in records),
             "dropped_short_depth_mm": deep_short,
             "dropped_short_ratio": (deep_short / detectable_mm if deep_short is not None
                                     and detectable_mm else None)}
