@@ -439,6 +439,8 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
 
     t0 = time.perf_counter()
     sig_n = tri.sigma_along_mm(plane.normal)
+    D_plane = np.full((hc, wc), np.nan, np.float32)  # depth below the plane (the straightedge)
+    D_plane[ys, xs] = np.where(good, plane.depth_mm(P), np.nan)
 
     def detect(depth_pts, inl):
         """The noise model and the rut candidates below the ground model (coarse grid)."""
@@ -528,7 +530,7 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
             depth = {"median": float(np.median(D[sel])), "p95": float(np.percentile(D[sel], 95)),
                      "max": float(np.max(dd)) if dd.size else math.nan,
                      "mean": float(np.mean(D[sel]))}
-            elong, noise, msig = length / max(width, 1e-6), False, math.nan
+            elong, msig = length / max(width, 1e-6), math.nan
             # deep and large enough for a compact depression (whatever its shape)
             hollow = (area >= cfg.min_depression_area_mm2 and depth["max"] >= max(
                 cfg.min_depression_depth_mm, 2.0 * float(np.nanmedian(thr[sel]))))
@@ -536,38 +538,36 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
                        and elong >= cfg.min_elongation else cfg.min_track_length_mm)
             if elong >= cfg.min_elongation and length >= min_len:
                 kind = "track"
-                # a track only a few times the matcher's own noise along it deep is noise: not
-                # reported (a `dropped` record), but left out of the ground fits like the rest
+                # why a track is not reported (a `dropped` record, but left out of the ground
+                # fits like the rest; "": reported): only a few times the matcher's own noise
+                # along it deep, or much narrower than a known wheel (which sinks over its
+                # whole width)
                 ms = m_sig[sel]
                 msig = float(np.median(ms[np.isfinite(ms)])) if np.isfinite(ms).any() else msig
-                noise = depth["median"] < cfg.min_track_snr * msig
-                why = "below_noise" if noise else ""
-                # a known wheel sinks over its whole width: a track much narrower is not its
-                if not noise and wheel_mm and width < cfg.min_track_wheel_share * wheel_mm:
-                    noise, why = True, "narrow"
+                why = ("below_noise" if depth["median"] < cfg.min_track_snr * msig else
+                       "narrow" if wheel_mm and width < cfg.min_track_wheel_share * wheel_mm
+                       else "")
             elif hollow and elong < cfg.min_elongation:
                 kind = "depression"
                 # the wide ruts' start closed every valley narrower than close_mm: a compact
                 # hollow that narrow may be the gap between higher ground (sand between
                 # slabs); claimed only if it is one below the ground fitted without the
                 # closing too (else a `dropped` record)
-                noise = bool(cfg.terrain.close_mm > 0 and width < cfg.terrain.close_mm
-                             and not np.nanmedian(unclosed_depth()[sel])
-                             > float(np.nanmedian(thr[sel])))
-                why = "bridged" if noise else ""
+                why = "bridged" if (cfg.terrain.close_mm > 0 and width < cfg.terrain.close_mm
+                                    and not np.nanmedian(unclosed_depth()[sel])
+                                    > float(np.nanmedian(thr[sel]))) else ""
             else:
                 if hollow and cfg.depression_core_share > 0 and not cored:
                     # its deep core alone, classed again (a pothole in a shallow dish of
                     # the ground: the dish drew the region out)
                     deep_px = comp & (Ds > cfg.depression_core_share * depth["max"])
-                    nl, cl = cv2.connectedComponents(deep_px.astype(np.uint8), connectivity=8)
-                    if nl > 1:
-                        iy, ix = np.unravel_index(np.nanargmax(np.where(comp, Ds, -np.inf)),
-                                                  comp.shape)
-                        core = cl == cl[iy, ix]
-                        if cl[iy, ix] > 0 and core.sum() < comp.sum():
-                            comps.insert(0, (core, True))
-                            continue
+                    _, cl = cv2.connectedComponents(deep_px.astype(np.uint8), connectivity=8)
+                    iy, ix = np.unravel_index(np.nanargmax(np.where(comp, Ds, -np.inf)),
+                                              comp.shape)
+                    core = cl == cl[iy, ix]
+                    if cl[iy, ix] > 0 and core.sum() < comp.sum():
+                        comps.insert(0, (core, True))
+                        continue
                 if hollow:
                     # deep enough for a depression but too elongated for one, too short for
                     # a track: neither reported nor left out, but never silent (a record)
@@ -583,19 +583,17 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
                 m = (t_ >= edges[b]) & (t_ <= edges[b + 1])
                 if m.sum() >= 3:
                     line.append(np.median(Pi[m], axis=0))
-            cands.append(dict(comp=comp, kind=kind, noise=noise, why=why, area=area, length=length,
+            cands.append(dict(comp=comp, kind=kind, why=why, area=area, length=length,
                               width=width, depth=depth, n_px=int(comp.sum()), q=q, msig=msig,
                               range_mm=float(np.median(ri)), span=(lo_t, hi_t),
                               line=np.array(line).reshape(-1, 3), major=major, mu=mu))
         if cfg.min_depression_dip > 0:  # open along its axis: the sand between slabs
-            Dp = np.full((hc, wc), np.nan, np.float32)
-            Dp[ys, xs] = np.where(good, plane.depth_mm(P), np.nan)
             taken = (rock_c > 0) | np.any([c["comp"] for c in cands], axis=0)
-            for c in (c for c in cands if c["kind"] == "depression" and not c["noise"]):
-                c["dip"] = lengthwise_dip(c["comp"], XYimg, Dp, c["mu"], c["major"], c["span"],
-                                          c["width"], taken)
+            for c in (c for c in cands if c["kind"] == "depression" and not c["why"]):
+                c["dip"] = lengthwise_dip(c["comp"], XYimg, D_plane, c["mu"], c["major"],
+                                          c["span"], c["width"], taken)
                 if c["dip"] < cfg.min_depression_dip * c["depth"]["median"]:
-                    c["noise"], c["why"] = True, "open"
+                    c["why"] = "open"
         cands.sort(key=lambda c: -c["area"])
         return dict(D=D, Ds=Ds, cands=cands, z_bins=z_bins, s_bins=s_bins, m_bins=m_bins,
                     m_sig=m_sig, a=a, can_start=can_start, fin=fin, short=short)
@@ -642,7 +640,7 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
         inl = keep_g & near
         det = detect(depth_pts, inl)
     Ds = det["Ds"]
-    cands, noisy = ([c for c in det["cands"] if c["noise"] == q] for q in (False, True))
+    cands, noisy = ([c for c in det["cands"] if bool(c["why"]) == q] for q in (False, True))
     # (the tracks within the matcher's noise, and the hollows the closed envelope bridged)
     z_bins, s_bins, m_bins, m_sig, a = (det[k] for k in ("z_bins", "s_bins", "m_bins",
                                                           "m_sig", "a"))
