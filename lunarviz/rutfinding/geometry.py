@@ -645,22 +645,18 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
     z_bins, s_bins, m_bins, m_sig, a = (det[k] for k in ("z_bins", "s_bins", "m_bins",
                                                           "m_sig", "a"))
     can_start, fin = det["can_start"], det["fin"]
+    def full(img_c: np.ndarray) -> np.ndarray:  # a coarse image at full resolution
+        return cv2.resize(img_c, (w, h), interpolation=cv2.INTER_NEAREST) if s < 1 else img_c
+
     labels_c = np.zeros((hc, wc), np.int32)
     for j, c in enumerate(cands, start=1):
         labels_c[c["comp"]] = j
-    for j, c in enumerate(noisy, start=1):  # their outlines, then off the labels
-        labels_c[c["comp"]] = -j
-    labels = cv2.resize(labels_c, (w, h), interpolation=cv2.INTER_NEAREST) if s < 1 else labels_c
-    labels = np.where(surface.usable, labels, 0).astype(np.int32)
-    noisy = [{**c, "outline_uv": rut_outline_uv(rect, labels == -j)}
-             for j, c in enumerate(noisy, start=1)]
-    short = [{**c, "outline_uv": rut_outline_uv(rect, surface.usable & (cv2.resize(
-        c["comp"].astype(np.uint8), (w, h), interpolation=cv2.INTER_NEAREST) > 0))}
-        for c in det["short"]]
-    labels = labels.clip(0)
-    rock_labels = (cv2.resize(rock_c, (w, h), interpolation=cv2.INTER_NEAREST)
-                   if s < 1 else rock_c)
-    rock_labels = np.where(surface.usable & (labels == 0), rock_labels, 0).astype(np.int32)
+    labels = np.where(surface.usable, full(labels_c), 0).astype(np.int32)
+    # the outlines of the candidates not reported (the dropped records')
+    noisy, short = ([{**c, "outline_uv": rut_outline_uv(
+        rect, surface.usable & (full(c["comp"].astype(np.uint8)) > 0))} for c in group]
+        for group in (noisy, det["short"]))
+    rock_labels = np.where(surface.usable & (labels == 0), full(rock_c), 0).astype(np.int32)
     pairs = _pair_tracks(cands, cfg)
     ruts = []
     for j, c in enumerate(cands, start=1):
