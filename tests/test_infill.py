@@ -201,26 +201,27 @@ def test_unmeasured_records_reach_the_verdict_and_merge_by_region():
 POTHOLE = TEST_DATA / "pothole_stereo_laser_model2"
 
 
-def _pothole(tmp_path_factory, pair: str):
-    """A session of one real pair (its crop, the data set's working calibration),
-    reconstructed, and the scan's figures."""
+def _pothole(s, pair: str, session_toml: str = ""):
+    """A session in ``s`` of one real pair (its crop, the data set's working calibration;
+    ``session_toml`` if given), reconstructed, and the scan's figures."""
     from lunarviz.reconstruct import reconstruct
 
-    s = tmp_path_factory.mktemp(f"pothole{pair}")
     shutil.copyfile(POTHOLE / f"L{pair}.png", s / "left.png")
     shutil.copyfile(POTHOLE / f"R{pair}.png", s / "right.png")
     shutil.copyfile(POTHOLE / f"calibration_{pair}.json", s / "calibration.json")
+    if session_toml:
+        (s / "session.toml").write_text(session_toml, encoding="utf-8")
     return reconstruct(s, write=False), json.loads((POTHOLE / "scan.json").read_text())
 
 
 @pytest.fixture(scope="module")
 def pothole_9(tmp_path_factory):
-    return _pothole(tmp_path_factory, "9")
+    return _pothole(tmp_path_factory.mktemp("pothole9"), "9")
 
 
 @pytest.fixture(scope="module")
 def pothole_14(tmp_path_factory):
-    return _pothole(tmp_path_factory, "14")
+    return _pothole(tmp_path_factory.mktemp("pothole14"), "14")
 
 
 def _centre_uv(rut) -> np.ndarray:
@@ -282,15 +283,7 @@ def test_the_second_pairs_pothole_is_never_a_silent_no_rut(tmp_path):
     a shallow dish of the road, to 218 x 72 mm, too elongated for a depression and too short
     for a track. A `short` record lies on it and the verdict is doubtful, never an ok "no
     rut"."""
-    from lunarviz.reconstruct import reconstruct
-
-    shutil.copyfile(POTHOLE / "L14.png", tmp_path / "left.png")
-    shutil.copyfile(POTHOLE / "R14.png", tmp_path / "right.png")
-    shutil.copyfile(POTHOLE / "calibration_14.json", tmp_path / "calibration.json")
-    (tmp_path / "session.toml").write_text(
-        "[reconstruct.rutfind]\ndepression_core_share = 0.0\n", encoding="utf-8")
-    rec = reconstruct(tmp_path, write=False)
-    scan = json.loads((POTHOLE / "scan.json").read_text())
+    rec, scan = _pothole(tmp_path, "14", "[reconstruct.rutfind]\ndepression_core_share = 0.0\n")
     x0, y0, x1, y1 = scan["pothole_box_px"]["14"]
     assert not [r for r in rec.ruts if r.kind == "depression"]
     short = [d for d in rec.report["rut"]["dropped"] if d["reason"] == "short"
