@@ -17,19 +17,23 @@ TEST_DATA = REPO / "tests" / "data"
 
 os.environ.setdefault("LUNARVIZ_PROGRESS", "0")
 
-#: Test files that take the longest (docs/measured.md, 'Suite time'), run first so that the two
-#: xdist workers (pyproject's addopts: ``-n 2 --dist loadfile``, one file per worker, the next
-#: file to the first worker free) end together instead of one of them finishing a long file
-#: alone at the end. test_viewer_traverse.py comes well after test_traverse_demo.py: both use
-#: the run's one batched traverse (built by the first to ask; the other waits for it).
+#: Test files by the time they take, longest first (docs/measured.md, 'Suite time'), run first
+#: so that the two xdist workers (pyproject's addopts: ``-n 2 --dist loadfile``, one file per
+#: worker, the next file to the first worker free) end together instead of one of them
+#: finishing a long file alone at the end. test_viewer_traverse.py comes well after
+#: test_traverse_demo.py: both use the run's one batched traverse (built by the first to ask;
+#: the other waits for it).
 LONG_FILES = (
-    "test_viewer_browser.py", "test_batch.py", "test_traverse_demo.py", "test_demo_scenes.py",
-    "test_rut.py", "test_rutfind.py", "test_viewer_measure.py", "test_robustness.py",
-    "test_surface_context.py", "test_viewer_load.py", "test_rover_session.py", "test_slip.py",
-    "test_reconstruct.py", "test_terramechanics_soil.py", "test_reconstruct_distort.py",
-    "test_rectify_weak.py", "test_viewer_traverse.py", "test_viewer_profiles.py",
-    "test_wheel.py", "test_docs_examples.py", "test_docs_examples_traverse.py",
-    "test_demo_terrain.py", "test_calibrate_rendered.py", "test_demo.py", "test_annotations.py",
+    "test_rutfind.py", "test_viewer_load.py", "test_viewer_browser.py", "test_traverse_demo.py",
+    "test_demo_scenes.py", "test_batch.py", "test_docs_examples.py", "test_wide_ruts.py",
+    "test_rectify_weak.py", "test_rut.py", "test_reconstruct.py", "test_reconstruct_distort.py",
+    "test_viewer_measure.py", "test_wheel.py", "test_rim.py", "test_robustness.py",
+    "test_demo_chessboard.py", "test_profiles.py", "test_demo.py",
+    "test_docs_examples_traverse.py", "test_rover_session.py", "test_dense.py",
+    "test_calibrate_rendered.py", "test_inject.py", "test_surface_context.py", "test_rocks.py",
+    "test_infill.py", "test_slip.py", "test_viewer_traverse.py", "test_terramechanics_soil.py",
+    "test_demo_terrain.py", "test_viewer_levels.py", "test_viewer_profiles.py", "test_sigma.py",
+    "test_rectify.py", "test_annotations.py",
 )
 
 
