@@ -224,6 +224,43 @@ def test_shallow_ruts_on_sand_ripples_are_told_from_their_troughs(crest_deg, amp
     assert m2.ripples is None and not rep2["used"]
 
 
+@pytest.mark.parametrize("ny", [280, 140])
+def test_long_ripples_the_smooth_ground_follows_are_kept_under_the_ruts(ny):
+    """Ripples 5 mm high and 1200 mm apart, crossing two 6 mm ruts. On the ground the smooth
+    surface follows them itself, so the field lowers the ground's residual little (0.36 ->
+    0.31 mm) and the gain rule lets it go. Under the ruts, though, the smooth ground bridges
+    from beside them and cannot follow. Seen over 3.7 wavelengths (ny 280) the field comes in
+    the second way: periodic, and explaining the height above its own smooth surface. The
+    floors' depth error p95 then falls from 0.91-0.93 to 0.60 mm. Seen over 2.2 wavelengths
+    (ny 140) a wave cannot be told from relief, and the field is let go."""
+    from lunarviz.ground.ripples import RippleFitConfig
+    from lunarviz.rutfinding.ripples import with_ripples
+
+    rut = lambda x, y: _ruts(x, y, depth=6.0, centres=(-400.0, 400.0))  # noqa: E731
+    P, sig, grid, plane, x, y = _scene(
+        lambda x, y: _ripples(x, y, amp=5.0, wl=1200.0, angle_deg=10.0) - rut(x, y), nx=160,
+        ny=ny, cell=16.0)
+    fit = fit_terrain(P, sig, plane, np.ones(len(P), bool), "auto", TerrainConfig(), grid)
+    seen = np.abs(np.abs(x) - 400.0) < 120.0  # the ruts as the finder sees them, left out
+    floor = (rut(x, y) >= 6.0) & (np.abs(x) < 0.45 * 160 * 16) & (np.abs(y) < 0.45 * ny * 16)
+
+    def floor_p95(cfg):
+        m, rep = with_ripples(fit.model, P, sig, ~seen, ~seen, plane.to_plane_xy(P), cfg,
+                              TerrainConfig())
+        return rep, float(np.percentile(np.abs(m.depth_mm(P)[floor] - 6.0), 95))
+
+    gain_only, p95_gain = floor_p95(RippleFitConfig(min_cycles=np.inf))
+    assert not gain_only["used"]  # the gain rule alone lets the field go
+    rep, p95 = floor_p95(RippleFitConfig())
+    if ny == 140:
+        assert not rep["used"]  # 2.2 wavelengths in view
+        return
+    assert rep["used"] and rep["judged_by"].startswith("periodic over")
+    assert rep["cycles"] >= 3.0  # measured 3.69
+    assert p95_gain > 0.85  # measured 0.93
+    assert p95 < 0.7  # measured 0.60
+
+
 def test_a_track_seen_in_part_is_left_out_over_its_length():
     """The corridor of a track seen over its middle third covers the whole rut (continued
     along it), and little ground beside it."""

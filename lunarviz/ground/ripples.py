@@ -52,6 +52,9 @@ class RippleFitConfig:
         min_gain: used when the ground's robust residual falls to at most this share ...
         min_amplitude_mm: ... and the field's peak-to-peak half height is at least this ...
         min_amplitude_noise: ... and this many times the matcher's noise.
+        min_cycles: the finder's second way to use a field
+            (:func:`lunarviz.rutfinding.ripples.with_ripples`): it spans at least this many
+            wavelengths of the ground it is judged on ...
         smooth_w: weight of the crests' shift's second differences (per knot, in mm of
             height per mm of shift curvature times a wavelength).
     """
@@ -69,6 +72,7 @@ class RippleFitConfig:
     min_gain: float = 0.8
     min_amplitude_mm: float = 0.7
     min_amplitude_noise: float = 1.0
+    min_cycles: float = 3.0
     smooth_w: float = 0.3
 
 
@@ -105,6 +109,16 @@ class RippleModel:
                                                                  self.shift_mm))
         out[fin] = _series(th, self.coef)
         return out
+
+    def cycles(self, xy: np.ndarray) -> float:
+        """How many wavelengths the finite in-plane points ``xy`` span across the crests
+        (between the 2nd and the 98th percentile of their position along the wave vector)."""
+        xy = np.asarray(xy, np.float64).reshape(-1, 2)
+        u, _ = _ut(xy[np.isfinite(xy).all(axis=1)], self.origin, self.angle)
+        if not len(u):
+            return 0.0
+        lo, hi = np.percentile(u, [2, 98])
+        return float(hi - lo) / self.wavelength_mm
 
     def basis(self, xy: np.ndarray) -> np.ndarray:
         """(n, 2 n_harmonics) the harmonics ``cos(n theta), sin(n theta)`` at in-plane

@@ -14,7 +14,13 @@ depth below it is its own.
 
 The field is used when, on the points where it can be seen (depth sigma at most a third of
 its amplitude), it lowers the ground's robust residual enough and its amplitude stands
-above the noise of those points.
+above the noise of those points. Ripples longer than the smooth ground's smoothing are
+followed by the smooth ground itself, on the ground, so that the field lowers the residual
+there little; under a rut, though, the smooth ground bridges from beside it and cannot follow
+them. Such a field is used too when it is periodic over the ground it is judged on (at least
+``min_cycles`` wavelengths across the crests), explains the height above the joint fit's own
+smooth surface (its residual at most ``min_gain`` of that surface's), and leaves the ground's
+residual no larger than the smooth ground's.
 
 Cost: every fit runs on a subset (the searches on ``search_points``, the refinement on
 ``max_points``, the smooth surface's rounds on :func:`lunarviz.ground.terrain.
@@ -137,7 +143,8 @@ def _gain(rip) -> float:
 
 def _judge(sm: _Smooth, model, use, sig, xy):
     """The ground's residual without and with the field on the points that can see it:
-    (s_plain, s_with, s_own, the points' noise, the points, their depth below ``model``)."""
+    (s_plain, s_with, s_own, the wavelengths the points span across the crests, the points'
+    noise, the points, whether they are the visible ones)."""
     amp = model.ripples.amplitude_mm
     # judged where the field can be seen: the points whose sigma is at most a third of
     # its amplitude (far out, on a view to the horizon, the matcher's noise is larger than
@@ -150,7 +157,14 @@ def _judge(sm: _Smooth, model, use, sig, xy):
     # ground's smoothing are followed by the smooth ground in part, without the field as
     # well, so that the field lowers the ground's residual little)
     s_own = robust_scale(d1 - model.ripples(xy[on]))
-    return s_plain, s1, s_own, float(np.median(sig[on])), on, on is vis
+    cycles = model.ripples.cycles(sm.xy[on])
+    return s_plain, s1, s_own, cycles, float(np.median(sig[on])), on, on is vis
+
+
+def _periodic(s_plain, s1, s_own, cycles, rcfg) -> bool:
+    """The field's second way in (module docstring): periodic over the judged ground,
+    explaining the height above its own smooth surface, no worse than the smooth ground."""
+    return cycles >= rcfg.min_cycles and s1 <= rcfg.min_gain * s_own and s1 <= s_plain
 
 
 def with_ripples(base, P, sig, ground, use, xy, rcfg: RippleFitConfig,
@@ -195,8 +209,9 @@ def _with_ripples(sm: _Smooth, base, sig, ground, use, xy, rcfg: RippleFitConfig
             break
         if i == 0 and rounds > 1:
             # a field clearly short of the gain rule is let go before its refinement
-            s_plain, s1, _, _, _, _ = _judge(sm, model, use, sig, xy)
-            if s1 > (rcfg.min_gain + EARLY_MARGIN) * s_plain:
+            s_plain, s1, s_own, cycles, _, _, _ = _judge(sm, model, use, sig, xy)
+            if (s1 > (rcfg.min_gain + EARLY_MARGIN) * s_plain
+                    and not _periodic(s_plain, s1, s_own, cycles, rcfg)):
                 rep = {**rep, "residual_smooth_mm": round(s_plain, 4),
                        "residual_with_ripples_mm": round(s1, 4), "used": False,
                        "reason": f"the field ({model.ripples.amplitude_mm:.2f} mm at "
@@ -208,18 +223,22 @@ def _with_ripples(sm: _Smooth, base, sig, ground, use, xy, rcfg: RippleFitConfig
         got, _ = _fit_on(sm, xy, model.grid, sub, sig, noise, rcfg, init=model.ripples)
         rip = got if got is not None else model.ripples
     amp = model.ripples.amplitude_mm
-    s_plain, s1, s_own, noise_on, on, is_vis = _judge(sm, model, use, sig, xy)
+    s_plain, s1, s_own, cycles, noise_on, on, is_vis = _judge(sm, model, use, sig, xy)
     rep = {**rep, "residual_smooth_mm": round(s_plain, 4),
            "residual_with_ripples_mm": round(s1, 4),
-           "residual_own_smooth_mm": round(s_own, 4),
+           "residual_own_smooth_mm": round(s_own, 4), "cycles": round(cycles, 2),
            "judged_on": (f"{int(on.sum())} points with sigma <= amplitude / {VISIBLE:g}"
                          if is_vis else f"all {int(on.sum())} points")}
     what = (f"the field ({amp:.2f} mm at {model.ripples.wavelength_mm:.0f} mm)")
-    if s1 > rcfg.min_gain * s_plain:
+    if s1 <= rcfg.min_gain * s_plain:
+        rep["judged_by"] = "the ground's residual"
+    elif _periodic(s_plain, s1, s_own, cycles, rcfg):
+        rep["judged_by"] = (f"periodic over {cycles:.1f} wavelengths, the height above its own "
+                            f"smooth surface {s_own:.2f} -> {s1:.2f} mm")
+    else:
         rep.update(used=False, reason=f"{what} lowers the ground's residual {s_plain:.2f} -> "
                    f"{s1:.2f} mm only ({rep['judged_on']})")
         return base, rep, None, won
-    rep["judged_by"] = "the ground's residual"
     if amp < max(rcfg.min_amplitude_mm, rcfg.min_amplitude_noise * noise_on):
         rep.update(used=False, reason=f"{what} is within the noise ({noise_on:.2f} mm)")
         return base, rep, None, won
