@@ -487,7 +487,7 @@ def _check_unmeasured(f: dict, lim: VerdictLimits) -> Check:
 # the dropped records the dropped check counts in its text but never judges: (reason, what
 # one is, how it was left out)
 _LISTED_DROPS = (("shallow", "", "more refuted by the fine points"),
-                 ("below_noise", "track", "within the matcher's noise not reported"),
+                 ("below_noise", "rut", "within the matcher's noise not reported"),
                  ("narrow", "track", "narrower than the wheel not reported"),
                  ("open", "hollow", "open at the ends (valleys) not reported"))
 

@@ -158,8 +158,22 @@ def test_a_track_within_the_noise_is_listed_with_its_figures_and_not_judged(case
     v = assess({"metric": True, **dropped_figures(noise, 0)})
     assert v.status == "ok"
     c = {c.name: c for c in v.checks}["dropped_unmatched_mm2"]
-    assert "1 track within the matcher's noise not reported" in c.text
+    assert "1 rut within the matcher's noise not reported" in c.text
     assert "ruts.json lists them as dropped" in c.text
+
+
+def test_a_hollow_within_the_noise_is_listed_as_a_hollow_and_not_judged():
+    """A compact hollow only a few times the matcher's sigma deep (a ripple's trough at the
+    working range's far edge) is a ``below_noise`` record too, named for what it was."""
+    hollow = {**_noise_track(3.39, 1.8, (5, 100, 60, 140)), "kind": "depression",
+              "area": 75000.0, "length": 330.0, "width": 230.0, "range_mm": 3560.0}
+    r = below_noise_records([hollow], 3.0)[0]
+    assert (r["was"], r["reason"]) == ("depression", "below_noise")
+    assert r["text"].startswith("a hollow 3.39 mm deep (median) at 3.6 m, 1.9 x")
+    v = assess({"metric": True, **dropped_figures([r], 0)})
+    assert v.status == "ok"  # listed, never judged
+    c = {c.name: c for c in v.checks}["dropped_unmatched_mm2"]
+    assert "1 rut within the matcher's noise not reported" in c.text
 
 
 def test_a_track_narrower_than_the_wheel_is_listed_and_not_judged():

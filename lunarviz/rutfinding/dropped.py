@@ -4,8 +4,8 @@
 a coarse rut that keeps fewer than ``min_rut_points`` of them is dropped by the pipeline
 (``lunarviz.reconstruct._refine_ruts``). :func:`dropped_records` says what was dropped and
 why: ``ruts.json`` lists the records under ``dropped``, and the verdict judges the large ones
-(:func:`lunarviz.verdict.dropped_figures`). The coarse finder itself does not report a track
-whose median depth is only a few times the matcher's own depth sigma along it
+(:func:`lunarviz.verdict.dropped_figures`). The coarse finder itself does not report a track or a
+compact hollow whose median depth is only a few times the matcher's own depth sigma there
 (``RutFindConfig.min_track_snr``): :func:`below_noise_records` lists those (reason
 ``below_noise``); under the wide ruts' ground start it does not report a compact hollow
 narrower than the envelope's closing: :func:`bridged_records` lists those (reason
@@ -99,18 +99,20 @@ def _coarse_record(i: int, c: dict, was: str, reason: str, text: str, **extra) -
 
 
 def below_noise_records(tracks: list[dict], min_snr: float) -> list[dict]:
-    """Records of the coarse tracks left unreported as noise.
+    """Records of the coarse tracks and compact hollows left unreported as noise.
 
     Args:
-        tracks: one dict per such track, as the coarse finder measured it: ``area``,
+        tracks: one dict per such candidate, as the coarse finder measured it: ``kind``
+            ("track" or "depression"), ``area``,
             ``length``, ``width`` (mm, mm^2), ``depth`` (median / p95 / max / mean, mm),
             ``n_px`` (coarse pixels), ``msig`` (the matcher's median depth sigma along it, mm),
             ``range_mm`` (median distance from the left camera) and ``outline_uv`` (original
             left pixels).
-        min_snr: the rule's factor: a track shallower than ``min_snr`` x ``msig`` is noise.
+        min_snr: the rule's factor: a candidate shallower than ``min_snr`` x ``msig`` is
+            noise.
 
     Returns:
-        One dict per track, ``kind = "dropped"``, ids 1..: ``was`` ("track"), ``coarse_id``
+        One dict per candidate, ``kind = "dropped"``, ids 1..: ``was`` (its kind), ``coarse_id``
         (None: it never was a reported rut), ``reason`` ("below_noise"), ``text`` (one line),
         ``area_mm2``, ``length_mm``, ``width_mm``, ``depth_mm_coarse``, ``n_px_coarse``,
         ``matcher_sigma_mm``, ``depth_over_sigma``, ``range_mm`` and ``outline_uv``.
@@ -119,10 +121,11 @@ def below_noise_records(tracks: list[dict], min_snr: float) -> list[dict]:
     for c in tracks:
         d, ms = float(c["depth"]["median"]), float(c["msig"])
         snr = d / ms if ms > 0 else math.inf
-        text = (f"a track {d:.2f} mm deep (median) at {c['range_mm'] / 1000:.1f} m, "
-                f"{snr:.1f} x the matcher's depth sigma {ms:.2f} mm there (need "
-                f"{min_snr:g} x): within the noise, not reported")
-        out.append(_coarse_record(len(out) + 1, c, "track", "below_noise", text,
+        was = c.get("kind", "track")
+        text = (f"a {'track' if was == 'track' else 'hollow'} {d:.2f} mm deep (median) at "
+                f"{c['range_mm'] / 1000:.1f} m, {snr:.1f} x the matcher's depth sigma "
+                f"{ms:.2f} mm there (need {min_snr:g} x): within the noise, not reported")
+        out.append(_coarse_record(len(out) + 1, c, was, "below_noise", text,
                                   matcher_sigma_mm=round(ms, 3), depth_over_sigma=round(snr, 2)))
     return out
 

@@ -136,7 +136,8 @@ class RutFindConfig:
         min_elongation: length / width of a track.
         min_track_snr: a track's median depth must reach this many times the matcher's median
             depth sigma along it (the ones that do not are counted in the report's
-            ``noise.tracks_below_noise``; 0: off).
+            ``noise.tracks_below_noise``; 0: off), and a compact depression's over it (both
+            become ``below_noise`` dropped records).
         min_track_wheel_share: with a wheel width known (``terrain.wheel_width_mm`` from the
             ``[rover]`` table, or ``wheel_width_mm``), a track narrower than this share of it
             is not that wheel's rut (a rigid wheel sinks over its whole width: sand between
@@ -506,6 +507,12 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
         XYimg[ys, xs] = xy
         cands, short = [], []
         q_all = XYimg[np.isfinite(XYimg).all(axis=2)].astype(np.float64)
+
+        def matcher_sigma(sel) -> float:
+            """The matcher's median depth sigma over a candidate's coarse pixels."""
+            ms = m_sig[sel]
+            return float(np.median(ms[np.isfinite(ms)])) if np.isfinite(ms).any() else math.nan
+
         comps = [(lab == i, False) for i in range(1, n)]
         while comps:
             comp, cored = comps.pop(0)
@@ -542,8 +549,7 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
                 # fits like the rest; "": reported): only a few times the matcher's own noise
                 # along it deep, or much narrower than a known wheel (which sinks over its
                 # whole width)
-                ms = m_sig[sel]
-                msig = float(np.median(ms[np.isfinite(ms)])) if np.isfinite(ms).any() else msig
+                msig = matcher_sigma(sel)
                 why = ("below_noise" if depth["median"] < cfg.min_track_snr * msig else
                        "narrow" if wheel_mm and width < cfg.min_track_wheel_share * wheel_mm
                        else "")
@@ -553,9 +559,12 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
                 # hollow that narrow may be the gap between higher ground (sand between
                 # slabs); claimed only if it is one below the ground fitted without the
                 # closing too (else a `dropped` record)
-                why = "bridged" if (cfg.terrain.close_mm > 0 and width < cfg.terrain.close_mm
-                                    and not np.nanmedian(unclosed_depth()[sel])
-                                    > float(np.nanmedian(thr[sel]))) else ""
+                # only a few times the matcher's own noise deep, as for a track
+                msig = matcher_sigma(sel)
+                why = "below_noise" if depth["median"] < cfg.min_track_snr * msig else (
+                    "bridged" if (cfg.terrain.close_mm > 0 and width < cfg.terrain.close_mm
+                                  and not np.nanmedian(unclosed_depth()[sel])
+                                  > float(np.nanmedian(thr[sel]))) else "")
             else:
                 if hollow and cfg.depression_core_share > 0 and not cored:
                     # its deep core alone, classed again (a pothole in a shallow dish of
@@ -701,7 +710,8 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
                   "a_per_mm": a, "sigma_mm_at_2m": float(noise_at(np.array([2000.0]), z_bins,
                                                                    s_bins)[0]),
                   "k_sigma": cfg.k_sigma,
-                  "tracks_below_noise": sum(c["why"] == "below_noise" for c in noisy),
+                  "tracks_below_noise": sum(c["why"] == "below_noise" and c["kind"] == "track"
+                                            for c in noisy),
                   # where the matcher's noise lets a rut be told and the finder lets one
                   # start (the ground's scale about its model within the same bound: ruts
                   # the model follows widen it), and the shallowest one the matcher's noise
