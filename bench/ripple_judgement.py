@@ -24,18 +24,6 @@ sys.path.insert(0, str(REPO))
 from bench.bench_terrain import SCENES  # noqa: E402
 
 
-def cycles(rip, xy) -> float:
-    """How many wavelengths the in-plane points ``xy`` span across the field's crests (2nd to
-    98th percentile of their position along the wave vector)."""
-    import numpy as np
-
-    from lunarviz.ground.ripples import _ut
-
-    u, _ = _ut(np.asarray(xy, float), rip.origin, rip.angle)
-    lo, hi = np.percentile(u, [2, 98]) if len(u) else (0.0, 0.0)
-    return float(hi - lo) / rip.wavelength_mm
-
-
 def judge_scene(root: Path, full: bool) -> tuple[list[dict], dict]:
     """Reconstruct ``root`` with ``_judge`` observed: (the judgements, the final report)."""
     from lunarviz.reconstruct import ReconstructConfig, reconstruct
@@ -46,10 +34,10 @@ def judge_scene(root: Path, full: bool) -> tuple[list[dict], dict]:
 
     def observed(sm, model, use, sig, xy):
         out = judge(sm, model, use, sig, xy)
-        s_plain, s1, s_own, on = out[0], out[1], out[2], out[4]
+        s_plain, s1, s_own, cycles = out[:4]
         seen.append({"amplitude_mm": model.ripples.amplitude_mm,
                      "wavelength_mm": model.ripples.wavelength_mm, "s_plain": s_plain,
-                     "s_with": s1, "s_own": s_own, "cycles": cycles(model.ripples, sm.xy[on])})
+                     "s_with": s1, "s_own": s_own, "cycles": cycles})
         return out
 
     rr._judge = observed
