@@ -9,6 +9,7 @@ scale 0.5 is ``bench/bench_rutfind.py``.
 from __future__ import annotations
 
 import json
+import math
 
 import cv2
 import numpy as np
@@ -243,15 +244,20 @@ def test_a_potholes_hidden_near_wall_does_not_spill_onto_the_ground(tmp_path):
 
 
 def test_a_far_track_as_shallow_as_the_noise_is_not_reported(tmp_path):
-    """A horizon view over rippled, undulating sand (scene 8 of bench_terrain at scale 0.3):
-    without ``min_track_snr`` the far field gives a third, 4.9 mm "track" at about the
-    matcher's noise there; with it only the two true tracks are reported, the other one
-    counted as below the noise and listed as a dropped record."""
+    """A horizon view over rippled, undulating sand (scene 8 of bench_terrain at scale 0.3),
+    with the ripples' field held to the gain rule alone (``min_cycles`` off: by default the
+    field now comes in as periodic, and the far field then gives no such candidate): without
+    ``min_track_snr`` the far field gives a third, 4.9 mm "track" at about the matcher's
+    noise there; with it only the two true tracks are reported, the other one counted as
+    below the noise and listed as a dropped record."""
+    from lunarviz.ground.ripples import RippleFitConfig
+    from lunarviz.rutfinding.geometry import RutFindConfig
     from lunarviz.scenes.demo import make_demo
 
     root = tmp_path / "s"
     make_demo(root, seed=309, scale=0.3, horizon=True, ripples=(8.0, 700.0), relief_mm=25.0)
-    rec = reconstruct(root, ReconstructConfig(), write=False)
+    gain_only = RutFindConfig(ripples=RippleFitConfig(min_cycles=math.inf))
+    rec = reconstruct(root, ReconstructConfig(rutfind=gain_only), write=False)
     ids, feats = _truth(root)
     tracks_true = [k for k, f in feats.items() if f["kind"] == "track"]
     reported = [r for r in rec.ruts if r.kind == "track"]
@@ -263,7 +269,8 @@ def test_a_far_track_as_shallow_as_the_noise_is_not_reported(tmp_path):
     assert n_noise >= 1
     # ... and listed in ruts.json's `dropped` with its figures: here the far end of true track
     # 2 (3.7-4.4 m, 4.9 mm at 1.8 x the sigma there), split from its reported near part
-    noise = [d for d in rec.report["rut"]["dropped"] if d["reason"] == "below_noise"]
+    noise = [d for d in rec.report["rut"]["dropped"]
+             if d["reason"] == "below_noise" and d["was"] == "track"]
     assert len(noise) == n_noise and all(d["depth_over_sigma"] < 3.0 for d in noise), noise
     P = np.load(root / "ground_truth" / "points_mm.npy")
     for d in noise:
