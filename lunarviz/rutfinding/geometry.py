@@ -537,7 +537,11 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
             depth = {"median": float(np.median(D[sel])), "p95": float(np.percentile(D[sel], 95)),
                      "max": float(np.max(dd)) if dd.size else math.nan,
                      "mean": float(np.mean(D[sel]))}
-            elong, msig = length / max(width, 1e-6), math.nan
+            elong = length / max(width, 1e-6)
+            # only a few times the matcher's own noise there deep (a track or a compact
+            # hollow alike): not reported
+            msig = matcher_sigma(sel)
+            faint = depth["median"] < cfg.min_track_snr * msig
             # deep and large enough for a compact depression (whatever its shape)
             hollow = (area >= cfg.min_depression_area_mm2 and depth["max"] >= max(
                 cfg.min_depression_depth_mm, 2.0 * float(np.nanmedian(thr[sel]))))
@@ -546,22 +550,18 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
             if elong >= cfg.min_elongation and length >= min_len:
                 kind = "track"
                 # why a track is not reported (a `dropped` record, but left out of the ground
-                # fits like the rest; "": reported): only a few times the matcher's own noise
-                # along it deep, or much narrower than a known wheel (which sinks over its
-                # whole width)
-                msig = matcher_sigma(sel)
-                why = ("below_noise" if depth["median"] < cfg.min_track_snr * msig else
+                # fits like the rest; "": reported): within the noise, or much narrower than a
+                # known wheel (which sinks over its whole width)
+                why = ("below_noise" if faint else
                        "narrow" if wheel_mm and width < cfg.min_track_wheel_share * wheel_mm
                        else "")
             elif hollow and elong < cfg.min_elongation:
                 kind = "depression"
-                # the wide ruts' start closed every valley narrower than close_mm: a compact
-                # hollow that narrow may be the gap between higher ground (sand between
-                # slabs); claimed only if it is one below the ground fitted without the
-                # closing too (else a `dropped` record)
-                # only a few times the matcher's own noise deep, as for a track
-                msig = matcher_sigma(sel)
-                why = "below_noise" if depth["median"] < cfg.min_track_snr * msig else (
+                # within the noise, as a track; or: the wide ruts' start closed every valley
+                # narrower than close_mm, so a compact hollow that narrow may be the gap
+                # between higher ground (sand between slabs), claimed only if it is one below
+                # the ground fitted without the closing too (else a `dropped` record)
+                why = "below_noise" if faint else (
                     "bridged" if (cfg.terrain.close_mm > 0 and width < cfg.terrain.close_mm
                                   and not np.nanmedian(unclosed_depth()[sel])
                                   > float(np.nanmedian(thr[sel]))) else "")
@@ -649,11 +649,13 @@ def find_ruts(rect, rl: np.ndarray, rr: np.ndarray, cfg: RutFindConfig | None = 
         inl = keep_g & near
         det = detect(depth_pts, inl)
     Ds = det["Ds"]
+    # the candidates reported, and those not (`why`: within the noise, narrower than the
+    # wheel, bridged by the closed envelope, open at their ends)
     cands, noisy = ([c for c in det["cands"] if bool(c["why"]) == q] for q in (False, True))
-    # (the tracks within the matcher's noise, and the hollows the closed envelope bridged)
     z_bins, s_bins, m_bins, m_sig, a = (det[k] for k in ("z_bins", "s_bins", "m_bins",
                                                           "m_sig", "a"))
     can_start, fin = det["can_start"], det["fin"]
+
     def full(img_c: np.ndarray) -> np.ndarray:  # a coarse image at full resolution
         return cv2.resize(img_c, (w, h), interpolation=cv2.INTER_NEAREST) if s < 1 else img_c
 
