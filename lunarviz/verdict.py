@@ -690,8 +690,9 @@ def dropped_figures(records: list, n_kept: int, detectable_mm: float | None = No
     judged one's outline (of the largest when none is judged). The tracks and compact hollows
     the coarse finder left unreported as noise (reason ``below_noise``), the tracks narrower
     than the wheel (``narrow``), and the hollows open at their ends (``open``), are counted on
-    their own. Of the refuted ones (``shallow``) judged the same way, the deepest coarse median depth and, with
-    ``detectable_mm`` (the matcher's detectable depth), its ratio to it; the same for the
+    their own. Of the refuted ones (``shallow``) judged the same way, the deepest coarse
+    median depth and, with ``detectable_mm`` (the matcher's detectable depth), its ratio to
+    it; the same for the
     hollows the coarse finder could class as neither a track nor a depression (``short``),
     judged in a "no rut" answer, by their coarse maximum depth."""
     def judged_kind(r):  # a track, or anything when the answer is "no rut"
